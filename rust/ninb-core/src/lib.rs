@@ -1,0 +1,16 @@
+//! ninb-core: the pure-Rust kernels of ninb (no Python here).
+//!
+//! Conventions (shared with the Python API):
+//! - quaternions are `[x, y, z, w]`, unit length, acting on column vectors;
+//! - a joint's global rotation is `G[parent] * L[joint]`, its position
+//!   `P[parent] + G[parent] * offset[joint]`; joints with parent `-1` sit at
+//!   `root_pos + offset[joint]`;
+//! - lengths are in whatever unit the caller uses (metres inside ninb).
+
+pub mod bvh;
+pub mod error;
+pub mod kinematics;
+pub mod metrics;
+pub mod rotation;
+
+pub use error::CoreError;

@@ -1,0 +1,1 @@
+//! placeholder module, to be written
