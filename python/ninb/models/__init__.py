@@ -1,0 +1,3 @@
+"""Neural networks of ninb (pure ``nn.Module``s)."""
+
+from ninb.models.dit import DIT_PRESETS, DiT, DiTConfig, dit_from_preset

@@ -1,0 +1,350 @@
+"""DiT denoiser predicting z0 from (z_t, t, keyframe tokens).
+
+Structure (after DiT, Peebles & Xie 2023, with the NINB change of attending to
+keyframes):
+
+* the latent z_t (B, D) is split into ``n_tokens`` tokens of ``ceil(D / n_tokens)``
+  values (zero-padded), linearly embedded to ``hidden`` and given a learned
+  positional embedding;
+* the timestep is embedded with a 256-D sinusoid followed by an MLP (SiLU);
+* each block applies adaLN-Zero modulation (LayerNorm without affine, eps 1e-6;
+  SiLU -> Linear(H -> 9H), zero-initialised, giving shift/scale/gate) around
+  (a) self-attention over the latent tokens, (b) cross-attention from latent
+  tokens to keyframe tokens, (c) an MLP (ratio 4, GELU-tanh);
+* a final adaLN layer + Linear (zero-initialised) maps tokens back to z0.
+
+Keyframe tokens: ``Linear(F -> H)(feats * mask) + PE(frame index)`` where PE is
+a fixed sinusoidal table of ``max_frames`` rows. Non-keyframes are zeroed *and*
+removed from attention via a key-padding mask. One learned *null* token is
+always appended to the keys, so a sample with no keyframes (CFG-unconditional,
+or dropped condition) attends only to it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable, Dict, Mapping, Optional, Union
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ninb.errors import NinbValueError, ShapeError
+
+__all__ = ["DiTConfig", "DiT", "DIT_PRESETS", "dit_from_preset", "timestep_embedding", "sinusoidal_table"]
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """DiT / ADM sinusoidal timestep embedding: ``[cos(t f), sin(t f)]`` of width ``dim``."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
+    args = t.float()[:, None] * freqs[None]
+    emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+    if dim % 2:
+        emb = torch.cat([emb, torch.zeros_like(emb[:, :1])], dim=-1)
+    return emb
+
+
+def sinusoidal_table(n: int, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Transformer sinusoidal positional table of shape (n, dim) for positions 0..n-1."""
+    return timestep_embedding(torch.arange(n, dtype=torch.float32), dim, max_period)
+
+
+def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale.unsqueeze(1)) + shift.unsqueeze(1)
+
+
+@dataclass
+class DiTConfig:
+    """Hyper-parameters of :class:`DiT` (JSON-serialisable via ``to_dict``/``from_dict``).
+
+    Args:
+        latent_dim: D, the size of the VAE latent (1280 in the paper).
+        key_feat_dim: F, the per-frame pose feature size of the keyframe input.
+        hidden: transformer width H.
+        n_tokens: number of tokens the latent is split into.
+        heads: attention heads (must divide ``hidden``).
+        depth: number of blocks.
+        mlp_ratio: MLP hidden width / H.
+        max_frames: rows of the keyframe positional table (max sequence length).
+        freq_dim: width of the sinusoidal timestep embedding.
+    """
+
+    latent_dim: int
+    key_feat_dim: int
+    hidden: int = 512
+    n_tokens: int = 8
+    heads: int = 8
+    depth: int = 4
+    mlp_ratio: float = 4.0
+    max_frames: int = 128
+    freq_dim: int = 256
+
+    def __post_init__(self) -> None:
+        for name in ("latent_dim", "key_feat_dim", "hidden", "n_tokens", "heads", "depth", "max_frames", "freq_dim"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise NinbValueError(f"DiTConfig.{name} must be a positive integer, got {v!r}")
+        if self.hidden % self.heads:
+            raise NinbValueError(f"hidden ({self.hidden}) must be divisible by heads ({self.heads})")
+        if self.n_tokens > self.latent_dim:
+            raise NinbValueError("n_tokens must not exceed latent_dim")
+        if self.mlp_ratio <= 0:
+            raise NinbValueError("mlp_ratio must be > 0")
+
+    @property
+    def token_dim(self) -> int:
+        """Values per latent token, ``ceil(latent_dim / n_tokens)``."""
+        return -(-self.latent_dim // self.n_tokens)
+
+    def to_dict(self) -> Dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "DiTConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise NinbValueError(f"unknown DiTConfig keys: {sorted(unknown)}")
+        return cls(**dict(d))
+
+
+class TimestepEmbedder(nn.Module):
+    """256-D sinusoid -> Linear -> SiLU -> Linear, to width ``hidden``."""
+
+    def __init__(self, hidden: int, freq_dim: int = 256) -> None:
+        super().__init__()
+        self.freq_dim = freq_dim
+        self.mlp = nn.Sequential(nn.Linear(freq_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        emb = timestep_embedding(t, self.freq_dim).to(self.mlp[0].weight.dtype)
+        return self.mlp(emb)
+
+
+class Attention(nn.Module):
+    """Multi-head attention on ``scaled_dot_product_attention``; self- or cross-."""
+
+    def __init__(self, hidden: int, heads: int, cross: bool) -> None:
+        super().__init__()
+        self.heads = heads
+        self.cross = cross
+        if cross:
+            self.q = nn.Linear(hidden, hidden)
+            self.kv = nn.Linear(hidden, 2 * hidden)
+        else:
+            self.qkv = nn.Linear(hidden, 3 * hidden)
+        self.proj = nn.Linear(hidden, hidden)
+
+    def _split(self, x: torch.Tensor) -> torch.Tensor:
+        B, N, H = x.shape
+        return x.view(B, N, self.heads, H // self.heads).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor, context: Optional[torch.Tensor] = None,
+                key_valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+        B, N, H = x.shape
+        if self.cross:
+            assert context is not None
+            q = self._split(self.q(x))
+            k, v = (self._split(y) for y in self.kv(context).chunk(2, dim=-1))
+        else:
+            q, k, v = (self._split(y) for y in self.qkv(x).chunk(3, dim=-1))
+        mask = key_valid[:, None, None, :] if key_valid is not None else None
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        return self.proj(out.transpose(1, 2).reshape(B, N, H))
+
+
+class DiTBlock(nn.Module):
+    """adaLN-Zero block: self-attention, cross-attention to keyframes, MLP."""
+
+    def __init__(self, hidden: int, heads: int, mlp_ratio: float) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(hidden, heads, cross=False)
+        self.norm2 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.cross = Attention(hidden, heads, cross=True)
+        self.norm3 = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        mlp_hidden = int(hidden * mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(hidden, mlp_hidden), nn.GELU(approximate="tanh"),
+                                 nn.Linear(mlp_hidden, hidden))
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 9 * hidden))
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor, context: torch.Tensor,
+                key_valid: torch.Tensor) -> torch.Tensor:
+        (sh_a, sc_a, g_a, sh_c, sc_c, g_c, sh_m, sc_m, g_m) = self.adaLN_modulation(c).chunk(9, dim=-1)
+        x = x + g_a.unsqueeze(1) * self.attn(_modulate(self.norm1(x), sh_a, sc_a))
+        x = x + g_c.unsqueeze(1) * self.cross(_modulate(self.norm2(x), sh_c, sc_c), context, key_valid)
+        x = x + g_m.unsqueeze(1) * self.mlp(_modulate(self.norm3(x), sh_m, sc_m))
+        return x
+
+
+class FinalLayer(nn.Module):
+    """adaLN (shift, scale) + Linear back to token values."""
+
+    def __init__(self, hidden: int, out_dim: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.linear = nn.Linear(hidden, out_dim)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 2 * hidden))
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
+        return self.linear(_modulate(self.norm(x), shift, scale))
+
+
+class DiT(nn.Module):
+    """Keyframe-conditioned DiT that predicts z0 from (z_t, t).
+
+    Args:
+        config: a :class:`DiTConfig`.
+    """
+
+    def __init__(self, config: DiTConfig) -> None:
+        super().__init__()
+        self.config = config
+        H, tok = config.hidden, config.token_dim
+        self.pad = config.n_tokens * tok - config.latent_dim
+        self.x_embed = nn.Linear(tok, H)
+        self.pos_embed = nn.Parameter(torch.zeros(1, config.n_tokens, H))
+        self.t_embed = TimestepEmbedder(H, config.freq_dim)
+        self.key_embed = nn.Linear(config.key_feat_dim, H)
+        self.null_token = nn.Parameter(torch.zeros(1, 1, H))
+        self.register_buffer("frame_pe", sinusoidal_table(config.max_frames, H), persistent=False)
+        self.blocks = nn.ModuleList([DiTBlock(H, config.heads, config.mlp_ratio) for _ in range(config.depth)])
+        self.final = FinalLayer(H, tok)
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        """DiT init: Xavier-uniform Linears, N(0, 0.02) embeddings, adaLN-Zero."""
+
+        def _basic(m: nn.Module) -> None:
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+
+        self.apply(_basic)
+        nn.init.normal_(self.pos_embed, std=0.02)
+        nn.init.normal_(self.null_token, std=0.02)
+        nn.init.normal_(self.t_embed.mlp[0].weight, std=0.02)
+        nn.init.normal_(self.t_embed.mlp[2].weight, std=0.02)
+        for blk in self.blocks:
+            nn.init.zeros_(blk.adaLN_modulation[-1].weight)
+            nn.init.zeros_(blk.adaLN_modulation[-1].bias)
+        nn.init.zeros_(self.final.adaLN_modulation[-1].weight)
+        nn.init.zeros_(self.final.adaLN_modulation[-1].bias)
+        nn.init.zeros_(self.final.linear.weight)
+        nn.init.zeros_(self.final.linear.bias)
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, z_t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor) -> None:
+        cfg = self.config
+        if z_t.dim() != 2 or z_t.shape[1] != cfg.latent_dim:
+            raise ShapeError(f"z_t must have shape (B, {cfg.latent_dim}), got {tuple(z_t.shape)}")
+        B = z_t.shape[0]
+        if key_feats.dim() != 3 or key_feats.shape[0] != B or key_feats.shape[2] != cfg.key_feat_dim:
+            raise ShapeError(f"key_feats must have shape ({B}, T, {cfg.key_feat_dim}), got {tuple(key_feats.shape)}")
+        T = key_feats.shape[1]
+        if T > cfg.max_frames:
+            raise ShapeError(f"key_feats has {T} frames, more than max_frames={cfg.max_frames}")
+        if key_mask.shape != (B, T):
+            raise ShapeError(f"key_mask must have shape ({B}, {T}), got {tuple(key_mask.shape)}")
+
+    def keyframe_tokens(self, key_feats: torch.Tensor, key_mask: torch.Tensor):
+        """Keys/values for cross-attention.
+
+        Returns:
+            ``(tokens, valid)``: tokens (B, T+1, H) (last one the learned null
+            token) and a bool mask (B, T+1), True where attention is allowed.
+        """
+        B, T, _ = key_feats.shape
+        m = key_mask.to(torch.bool)
+        feats = key_feats * m.unsqueeze(-1).to(key_feats.dtype)
+        tok = self.key_embed(feats) + self.frame_pe[:T].to(feats.dtype).unsqueeze(0)
+        tok = torch.cat([tok, self.null_token.expand(B, 1, -1).to(tok.dtype)], dim=1)
+        valid = torch.cat([m, torch.ones(B, 1, dtype=torch.bool, device=m.device)], dim=1)
+        return tok, valid
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, z_t: torch.Tensor, t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor,
+                drop_cond: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Predict z0.
+
+        Args:
+            z_t: noisy latent (B, D).
+            t: timesteps (B,) (int or float) or a scalar.
+            key_feats: per-frame pose features (B, T, F); only keyframes are read.
+            key_mask: (B, T) bool, True at keyframes.
+            drop_cond: optional (B,) bool; True drops the whole condition of a
+                sample (all keyframes masked, only the null token remains).
+        """
+        self._check(z_t, key_feats, key_mask)
+        B = z_t.shape[0]
+        cfg = self.config
+        key_mask = key_mask.to(torch.bool)
+        if drop_cond is not None:
+            drop_cond = torch.as_tensor(drop_cond, dtype=torch.bool, device=key_mask.device)
+            if drop_cond.shape != (B,):
+                raise ShapeError(f"drop_cond must have shape ({B},), got {tuple(drop_cond.shape)}")
+            key_mask = key_mask & ~drop_cond[:, None]
+        t = torch.as_tensor(t, device=z_t.device)
+        if t.dim() == 0:
+            t = t.expand(B)
+        x = F.pad(z_t, (0, self.pad)) if self.pad else z_t
+        x = self.x_embed(x.view(B, cfg.n_tokens, cfg.token_dim)) + self.pos_embed
+        c = self.t_embed(t)
+        context, valid = self.keyframe_tokens(key_feats, key_mask)
+        for blk in self.blocks:
+            x = blk(x, c, context, valid)
+        out = self.final(x, c).reshape(B, cfg.n_tokens * cfg.token_dim)
+        return out[:, : cfg.latent_dim]
+
+    def forward_cfg(self, z_t: torch.Tensor, t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor,
+                    scale: float) -> torch.Tensor:
+        """Classifier-free guidance: ``uncond + scale * (cond - uncond)``.
+
+        Both branches run as one batch of 2B; ``scale == 1`` runs only the
+        conditional branch.
+        """
+        if scale == 1.0:
+            return self.forward(z_t, t, key_feats, key_mask)
+        B = z_t.shape[0]
+        t = torch.as_tensor(t, device=z_t.device)
+        if t.dim() == 0:
+            t = t.expand(B)
+        drop = torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)]).to(z_t.device)
+        out = self.forward(torch.cat([z_t, z_t]), torch.cat([t, t]), torch.cat([key_feats, key_feats]),
+                           torch.cat([key_mask, key_mask]), drop_cond=drop)
+        cond, uncond = out[:B], out[B:]
+        return uncond + scale * (cond - uncond)
+
+    def denoiser(self, key_feats: torch.Tensor, key_mask: torch.Tensor,
+                 cfg_scale: float = 1.0) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """Bind a condition: returns ``denoise(z_t, t) -> z0_hat`` for the samplers."""
+
+        def denoise(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.forward_cfg(z_t, t, key_feats, key_mask, cfg_scale)
+
+        return denoise
+
+
+DIT_PRESETS: Dict[str, Dict[str, Any]] = {
+    # The paper: 4 blocks over the 1280-D NeMF latent (8 tokens of 160).
+    "paper": dict(hidden=512, n_tokens=8, heads=8, depth=4),
+    "small": dict(hidden=256, n_tokens=8, heads=4, depth=4),
+    # For CI / smoke tests only.
+    "tiny": dict(hidden=64, n_tokens=4, heads=4, depth=2),
+}
+
+
+def dit_from_preset(name: str, latent_dim: int, key_feat_dim: int, **overrides: Any) -> DiT:
+    """Build a :class:`DiT` from a named preset (``paper``, ``small``, ``tiny``).
+
+    ``overrides`` replace any :class:`DiTConfig` field of the preset.
+    """
+    if name not in DIT_PRESETS:
+        raise NinbValueError(f"unknown DiT preset {name!r}; choose from {sorted(DIT_PRESETS)}")
+    kw: Dict[str, Union[int, float]] = dict(DIT_PRESETS[name])
+    kw.update(overrides)
+    return DiT(DiTConfig(latent_dim=latent_dim, key_feat_dim=key_feat_dim, **kw))
