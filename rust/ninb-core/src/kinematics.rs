@@ -1,1 +1,539 @@
-//! placeholder module, to be written
+//! Forward kinematics (forward and reverse mode), the SLERP reference motion
+//! and the Gaussian keyframe weights.
+//!
+//! FK conventions: parents are topologically ordered (`parents[j] < j`, `-1`
+//! for roots). With `L[j] = R(q[j])` (the unnormalised-quaternion matrix,
+//! i.e. `R(q/|q|)`):
+//! `G[j] = G[p] L[j]`, `P[j] = P[p] + G[p] offset[j]`; a root has `G = L`,
+//! `P = root_pos + offset[j]`. The global quaternion output is
+//! `Qg[j] = Qg[p] * (q[j]/|q[j]|)` (unit, the same rotation as `G[j]`).
+//!
+//! Batches are flat: `n` poses of `J` joints each, processed in parallel.
+
+use crate::error::{CoreError, Result};
+use crate::rotation::{mat_mul, mat_vec, quat_conj, quat_mul, quat_normalize, quat_slerp, quat_to_mat, Mat3, Quat, Real};
+use rayon::prelude::*;
+
+/// Checks `parents` (`-1` or `0 <= p < j`) and converts them to `Option`s.
+pub fn validate_parents(parents: &[i64]) -> Result<Vec<Option<usize>>> {
+    parents
+        .iter()
+        .enumerate()
+        .map(|(j, &p)| {
+            if p == -1 {
+                Ok(None)
+            } else if p >= 0 && (p as usize) < j {
+                Ok(Some(p as usize))
+            } else {
+                Err(CoreError::Value(
+                    "parents".into(),
+                    format!("parents[{j}] = {p}: must be -1 or in [0, {j}) (topological order)"),
+                ))
+            }
+        })
+        .collect()
+}
+
+fn check_len(arg: &str, got: usize, want: usize, what: &str) -> Result<()> {
+    if got != want {
+        return Err(CoreError::Shape(arg.into(), format!("expected {want} values ({what}), got {got}")));
+    }
+    Ok(())
+}
+
+#[inline(always)]
+fn q4<T: Real>(s: &[T]) -> Quat {
+    [s[0].to_f64(), s[1].to_f64(), s[2].to_f64(), s[3].to_f64()]
+}
+
+/// Batched FK. `local_rot` is `n*J*4`, `root_pos` `n*3`, `offsets` `J*3`;
+/// writes `global_pos` (`n*J*3`) and `global_rot` (`n*J*4`).
+pub fn fk_forward<T: Real>(
+    local_rot: &[T],
+    root_pos: &[T],
+    offsets: &[f64],
+    parents: &[i64],
+    global_pos: &mut [T],
+    global_rot: &mut [T],
+) -> Result<()> {
+    let par = validate_parents(parents)?;
+    let j = par.len();
+    check_len("offsets", offsets.len(), j * 3, "(J, 3)")?;
+    let n = root_pos.len() / 3;
+    check_len("root_pos", root_pos.len(), n * 3, "(..., 3)")?;
+    check_len("local_rot", local_rot.len(), n * j * 4, "(..., J, 4)")?;
+    check_len("global_pos", global_pos.len(), n * j * 3, "(..., J, 3)")?;
+    check_len("global_rot", global_rot.len(), n * j * 4, "(..., J, 4)")?;
+    if j == 0 || n == 0 {
+        return Ok(());
+    }
+    global_pos
+        .par_chunks_mut(j * 3)
+        .zip(global_rot.par_chunks_mut(j * 4))
+        .zip(local_rot.par_chunks(j * 4).zip(root_pos.par_chunks(3)))
+        .with_min_len(8)
+        .for_each_init(
+            || (vec![[0.0f64; 9]; j], vec![[0.0f64; 3]; j], vec![[0.0f64; 4]; j]),
+            |(gm, gp, gq), ((opos, orot), (lr, rp))| {
+                let root = [rp[0].to_f64(), rp[1].to_f64(), rp[2].to_f64()];
+                for k in 0..j {
+                    let q = q4(&lr[k * 4..]);
+                    let m = quat_to_mat(&q);
+                    let qn = quat_normalize(&q);
+                    let off = [offsets[k * 3], offsets[k * 3 + 1], offsets[k * 3 + 2]];
+                    match par[k] {
+                        None => {
+                            gm[k] = m;
+                            gq[k] = qn;
+                            gp[k] = [root[0] + off[0], root[1] + off[1], root[2] + off[2]];
+                        }
+                        Some(p) => {
+                            let r = mat_vec(&gm[p], &off);
+                            gp[k] = [gp[p][0] + r[0], gp[p][1] + r[1], gp[p][2] + r[2]];
+                            gm[k] = mat_mul(&gm[p], &m);
+                            gq[k] = quat_mul(&gq[p], &qn);
+                        }
+                    }
+                    for c in 0..3 {
+                        opos[k * 3 + c] = T::from_f64(gp[k][c]);
+                    }
+                    for c in 0..4 {
+                        orot[k * 4 + c] = T::from_f64(gq[k][c]);
+                    }
+                }
+            },
+        );
+    Ok(())
+}
+
+/// `dR(q)/dq` contracted with the adjoint `a` (3x3), for the unnormalised
+/// formula `R = I + (2/s) K(q)`, `s = |q|^2`.
+#[inline(always)]
+fn mat_vjp(q: &Quat, a: &Mat3) -> Quat {
+    let [x, y, z, w] = *q;
+    let s = x * x + y * y + z * z + w * w;
+    if s <= 0.0 {
+        return [0.0; 4];
+    }
+    let k = [
+        -(y * y + z * z),
+        x * y - z * w,
+        x * z + y * w,
+        x * y + z * w,
+        -(x * x + z * z),
+        y * z - x * w,
+        x * z - y * w,
+        y * z + x * w,
+        -(x * x + y * y),
+    ];
+    let dk: [[f64; 9]; 4] = [
+        [0.0, y, z, y, -2.0 * x, -w, z, w, -2.0 * x],
+        [-2.0 * y, x, w, x, 0.0, z, -w, z, -2.0 * y],
+        [-2.0 * z, -w, x, w, -2.0 * z, y, x, y, 0.0],
+        [0.0, -z, y, z, 0.0, -x, -y, x, 0.0],
+    ];
+    let ak: f64 = (0..9).map(|i| a[i] * k[i]).sum();
+    let mut g = [0.0; 4];
+    for c in 0..4 {
+        let adk: f64 = (0..9).map(|i| a[i] * dk[c][i]).sum();
+        g[c] = 2.0 / s * adk - 4.0 * q[c] / (s * s) * ak;
+    }
+    g
+}
+
+/// Reverse mode of [`fk_forward`]: given the gradients of `global_pos` and
+/// `global_rot`, writes the gradients w.r.t. `local_rot` (raw 4-vectors) and
+/// `root_pos`. Offsets are treated as constants (no gradient).
+#[allow(clippy::too_many_arguments)]
+pub fn fk_backward<T: Real>(
+    local_rot: &[T],
+    offsets: &[f64],
+    parents: &[i64],
+    grad_pos: &[T],
+    grad_rot: &[T],
+    grad_local_rot: &mut [T],
+    grad_root_pos: &mut [T],
+) -> Result<()> {
+    let par = validate_parents(parents)?;
+    let j = par.len();
+    check_len("offsets", offsets.len(), j * 3, "(J, 3)")?;
+    let n = grad_root_pos.len() / 3;
+    check_len("local_rot", local_rot.len(), n * j * 4, "(..., J, 4)")?;
+    check_len("grad_pos", grad_pos.len(), n * j * 3, "(..., J, 3)")?;
+    check_len("grad_rot", grad_rot.len(), n * j * 4, "(..., J, 4)")?;
+    check_len("grad_local_rot", grad_local_rot.len(), n * j * 4, "(..., J, 4)")?;
+    if j == 0 {
+        grad_root_pos.iter_mut().for_each(|v| *v = T::from_f64(0.0));
+        return Ok(());
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    struct Scratch {
+        m: Vec<Mat3>,
+        gm: Vec<Mat3>,
+        gq: Vec<Quat>,
+        qn: Vec<Quat>,
+        ap: Vec<[f64; 3]>,
+        ag: Vec<Mat3>,
+        aq: Vec<Quat>,
+    }
+    grad_local_rot
+        .par_chunks_mut(j * 4)
+        .zip(grad_root_pos.par_chunks_mut(3))
+        .zip(local_rot.par_chunks(j * 4).zip(grad_pos.par_chunks(j * 3).zip(grad_rot.par_chunks(j * 4))))
+        .with_min_len(8)
+        .for_each_init(
+            || Scratch {
+                m: vec![[0.0; 9]; j],
+                gm: vec![[0.0; 9]; j],
+                gq: vec![[0.0; 4]; j],
+                qn: vec![[0.0; 4]; j],
+                ap: vec![[0.0; 3]; j],
+                ag: vec![[0.0; 9]; j],
+                aq: vec![[0.0; 4]; j],
+            },
+            |s, ((glr, grp), (lr, (gp, gr)))| {
+                // forward recompute (rotations only; positions are not needed)
+                for k in 0..j {
+                    let q = q4(&lr[k * 4..]);
+                    s.m[k] = quat_to_mat(&q);
+                    s.qn[k] = quat_normalize(&q);
+                    match par[k] {
+                        None => {
+                            s.gm[k] = s.m[k];
+                            s.gq[k] = s.qn[k];
+                        }
+                        Some(p) => {
+                            s.gm[k] = mat_mul(&s.gm[p], &s.m[k]);
+                            s.gq[k] = quat_mul(&s.gq[p], &s.qn[k]);
+                        }
+                    }
+                    s.ap[k] = [gp[k * 3].to_f64(), gp[k * 3 + 1].to_f64(), gp[k * 3 + 2].to_f64()];
+                    s.aq[k] = q4(&gr[k * 4..]);
+                    s.ag[k] = [0.0; 9];
+                }
+                let mut aroot = [0.0f64; 3];
+                for k in (0..j).rev() {
+                    let q = q4(&lr[k * 4..]);
+                    let off = [offsets[k * 3], offsets[k * 3 + 1], offsets[k * 3 + 2]];
+                    let ap = s.ap[k];
+                    let ag = s.ag[k];
+                    let aq = s.aq[k];
+                    let am: Mat3;
+                    let an: Quat;
+                    match par[k] {
+                        None => {
+                            for c in 0..3 {
+                                aroot[c] += ap[c];
+                            }
+                            am = ag;
+                            an = aq;
+                        }
+                        Some(p) => {
+                            // P[k] = P[p] + G[p] off
+                            for c in 0..3 {
+                                s.ap[p][c] += ap[c];
+                            }
+                            for r in 0..3 {
+                                for c in 0..3 {
+                                    s.ag[p][r * 3 + c] += ap[r] * off[c];
+                                }
+                            }
+                            // G[k] = G[p] M[k]: aG[p] += aG[k] M^T ; aM = G[p]^T aG[k]
+                            let m = &s.m[k];
+                            let gpm = s.gm[p];
+                            let mut amm = [0.0; 9];
+                            for r in 0..3 {
+                                for c in 0..3 {
+                                    let mut acc = 0.0;
+                                    let mut acc2 = 0.0;
+                                    for t in 0..3 {
+                                        acc += ag[r * 3 + t] * m[c * 3 + t];
+                                        acc2 += gpm[t * 3 + r] * ag[t * 3 + c];
+                                    }
+                                    s.ag[p][r * 3 + c] += acc;
+                                    amm[r * 3 + c] = acc2;
+                                }
+                            }
+                            am = amm;
+                            // Qg[k] = Qg[p] * n[k]
+                            an = quat_mul(&quat_conj(&s.gq[p]), &aq);
+                            let up = quat_mul(&aq, &quat_conj(&s.qn[k]));
+                            for c in 0..4 {
+                                s.aq[p][c] += up[c];
+                            }
+                        }
+                    }
+                    // through n = q/|q| and M = R(q)
+                    let nq = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+                    let mut g = mat_vjp(&q, &am);
+                    if nq > 0.0 {
+                        let n = &s.qn[k];
+                        let d = n[0] * an[0] + n[1] * an[1] + n[2] * an[2] + n[3] * an[3];
+                        for c in 0..4 {
+                            g[c] += (an[c] - n[c] * d) / nq;
+                        }
+                    }
+                    for c in 0..4 {
+                        glr[k * 4 + c] = T::from_f64(g[c]);
+                    }
+                }
+                for c in 0..3 {
+                    grp[c] = T::from_f64(aroot[c]);
+                }
+            },
+        );
+    Ok(())
+}
+
+/// Validates sorted, unique keyframe indices in `[0, length)`.
+pub fn validate_keyframes(arg: &str, frames: &[i64], length: usize) -> Result<()> {
+    if frames.is_empty() {
+        return Err(CoreError::Value(arg.into(), "need at least one keyframe".into()));
+    }
+    for (i, &f) in frames.iter().enumerate() {
+        if f < 0 || f as u64 >= length as u64 {
+            return Err(CoreError::Value(arg.into(), format!("index {f} out of range [0, {length})")));
+        }
+        if i > 0 && f <= frames[i - 1] {
+            return Err(CoreError::Value(arg.into(), format!("indices must be strictly increasing ({} then {f})", frames[i - 1])));
+        }
+    }
+    Ok(())
+}
+
+/// SLERP reference motion for `b` keyframe sets. `key_frames` is `b*K`
+/// (each row sorted, unique, in `[0, length)`), `key_rot` `b*K*J*4`,
+/// `key_root` `b*K*3`; writes `rot` (`b*T*J*4`) and `root` (`b*T*3`).
+/// Per joint: shortest-path slerp of the normalised quaternions between the
+/// neighbouring keyframes; root: linear; constant hold outside `[k0, kK-1]`.
+#[allow(clippy::too_many_arguments)]
+pub fn slerp_reference<T: Real>(
+    key_frames: &[i64],
+    key_rot: &[T],
+    key_root: &[T],
+    b: usize,
+    k: usize,
+    j: usize,
+    length: usize,
+    rot: &mut [T],
+    root: &mut [T],
+) -> Result<()> {
+    check_len("key_frames", key_frames.len(), b * k, "(B, K)")?;
+    check_len("key_rot", key_rot.len(), b * k * j * 4, "(B, K, J, 4)")?;
+    check_len("key_root", key_root.len(), b * k * 3, "(B, K, 3)")?;
+    check_len("rot", rot.len(), b * length * j * 4, "(B, T, J, 4)")?;
+    check_len("root", root.len(), b * length * 3, "(B, T, 3)")?;
+    if b == 0 {
+        return Ok(());
+    }
+    for row in key_frames.chunks(k) {
+        validate_keyframes("key_frames", row, length)?;
+    }
+    let tj4 = length * j * 4;
+    rot.par_chunks_mut(tj4.max(1))
+        .zip(root.par_chunks_mut((length * 3).max(1)))
+        .enumerate()
+        .for_each(|(bi, (orot, oroot))| {
+            let kf = &key_frames[bi * k..(bi + 1) * k];
+            let kr = &key_rot[bi * k * j * 4..(bi + 1) * k * j * 4];
+            let kt = &key_root[bi * k * 3..(bi + 1) * k * 3];
+            let mut seg = 0usize; // kf[seg] <= t < kf[seg+1]
+            for t in 0..length {
+                let ti = t as i64;
+                while seg + 1 < k && kf[seg + 1] <= ti {
+                    seg += 1;
+                }
+                let (a, bb, u) = if ti <= kf[0] {
+                    (0, 0, 0.0)
+                } else if seg + 1 >= k {
+                    (k - 1, k - 1, 0.0)
+                } else {
+                    (seg, seg + 1, (ti - kf[seg]) as f64 / (kf[seg + 1] - kf[seg]) as f64)
+                };
+                for c in 0..3 {
+                    let ra = kt[a * 3 + c].to_f64();
+                    let rb = kt[bb * 3 + c].to_f64();
+                    oroot[t * 3 + c] = T::from_f64(ra + u * (rb - ra));
+                }
+                for jj in 0..j {
+                    let qa = quat_normalize(&q4(&kr[(a * j + jj) * 4..]));
+                    let q = if a == bb || u == 0.0 {
+                        qa
+                    } else {
+                        let qb = quat_normalize(&q4(&kr[(bb * j + jj) * 4..]));
+                        quat_slerp(&qa, &qb, u)
+                    };
+                    for c in 0..4 {
+                        orot[(t * j + jj) * 4 + c] = T::from_f64(q[c]);
+                    }
+                }
+            }
+        });
+    Ok(())
+}
+
+/// Gaussian keyframe weights. `mask` is `n*T` (nonzero = keyframe); with
+/// `d[t]` the distance to the nearest keyframe and `sigma = window / 3`:
+/// `weight[t] = exp(-d^2 / (2 sigma^2))` if `d <= window`, else 0
+/// (equivalently the max over keyframes of the truncated Gaussian). A row
+/// without keyframes is all zeros; `window = 0` returns the mask.
+pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut [T]) -> Result<()> {
+    check_len("weights", out.len(), mask.len(), "same as mask")?;
+    if t == 0 || mask.is_empty() {
+        return Ok(());
+    }
+    check_len("mask", mask.len(), (mask.len() / t) * t, "(..., T)")?;
+    let sigma = window as f64 / 3.0;
+    let table: Vec<f64> = (0..=window)
+        .map(|d| if d == 0 { 1.0 } else { (-((d * d) as f64) / (2.0 * sigma * sigma)).exp() })
+        .collect();
+    out.par_chunks_mut(t).zip(mask.par_chunks(t)).for_each(|(o, m)| {
+        let big = usize::MAX / 2;
+        let mut dist = vec![big; t];
+        let mut last = big;
+        for i in 0..t {
+            if m[i] != 0 {
+                last = i;
+            }
+            if last != big {
+                dist[i] = i - last;
+            }
+        }
+        let mut next = big;
+        for i in (0..t).rev() {
+            if m[i] != 0 {
+                next = i;
+            }
+            if next != big {
+                dist[i] = dist[i].min(next - i);
+            }
+        }
+        for i in 0..t {
+            o[i] = T::from_f64(if dist[i] <= window { table[dist[i]] } else { 0.0 });
+        }
+    });
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotation::quat_dot;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    fn chain() -> (Vec<i64>, Vec<f64>) {
+        (vec![-1, 0, 1, 1, -1], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 2.0])
+    }
+
+    #[test]
+    fn parents_validation() {
+        assert!(validate_parents(&[-1, 0, 1]).is_ok());
+        assert!(validate_parents(&[-1, 1]).is_err());
+        assert!(validate_parents(&[0]).is_err());
+        assert!(validate_parents(&[-1, -2]).is_err());
+    }
+
+    #[test]
+    fn fk_identity_sums_offsets() {
+        let (par, off) = chain();
+        let j = par.len();
+        let lr: Vec<f64> = (0..j).flat_map(|_| [0.0, 0.0, 0.0, 1.0]).collect();
+        let root = [1.0, 2.0, 3.0];
+        let mut gp = vec![0.0; j * 3];
+        let mut gr = vec![0.0; j * 4];
+        fk_forward(&lr, &root, &off, &par, &mut gp, &mut gr).unwrap();
+        assert_eq!(&gp[6..9], &[2.0, 3.0, 3.0]);
+        assert_eq!(&gp[12..15], &[1.0, 2.0, 5.0]);
+    }
+
+    #[test]
+    fn fk_rotation_of_root_moves_children() {
+        // root rotated 90 deg about z: child offset x -> y
+        let par = vec![-1, 0];
+        let off = vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let lr = vec![0.0, 0.0, h, h, 0.0, 0.0, 0.0, 1.0];
+        let mut gp = vec![0.0; 6];
+        let mut gr = vec![0.0; 8];
+        fk_forward(&lr, &[0.0; 3], &off, &par, &mut gp, &mut gr).unwrap();
+        assert!((gp[3]).abs() < 1e-12 && (gp[4] - 1.0).abs() < 1e-12);
+        assert!(quat_dot(&[gr[4], gr[5], gr[6], gr[7]], &[0.0, 0.0, h, h]) > 1.0 - 1e-12);
+    }
+
+    #[test]
+    fn fk_backward_matches_finite_differences() {
+        let (par, off) = chain();
+        let j = par.len();
+        let n = 3;
+        let mut s = 7u64;
+        let lr: Vec<f64> = (0..n * j * 4).map(|_| lcg(&mut s)).collect();
+        let root: Vec<f64> = (0..n * 3).map(|_| lcg(&mut s)).collect();
+        let wp: Vec<f64> = (0..n * j * 3).map(|_| lcg(&mut s)).collect();
+        let wr: Vec<f64> = (0..n * j * 4).map(|_| lcg(&mut s)).collect();
+        let loss = |lr: &[f64], root: &[f64]| {
+            let mut gp = vec![0.0; n * j * 3];
+            let mut gr = vec![0.0; n * j * 4];
+            fk_forward(lr, root, &off, &par, &mut gp, &mut gr).unwrap();
+            gp.iter().zip(&wp).map(|(a, b)| a * b).sum::<f64>() + gr.iter().zip(&wr).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let mut glr = vec![0.0; n * j * 4];
+        let mut grp = vec![0.0; n * 3];
+        fk_backward(&lr, &off, &par, &wp, &wr, &mut glr, &mut grp).unwrap();
+        let h = 1e-6;
+        for i in 0..lr.len() {
+            let mut a = lr.clone();
+            a[i] += h;
+            let mut b = lr.clone();
+            b[i] -= h;
+            let fd = (loss(&a, &root) - loss(&b, &root)) / (2.0 * h);
+            assert!((fd - glr[i]).abs() < 1e-6, "local_rot[{i}]: fd {fd} vs {}", glr[i]);
+        }
+        for i in 0..root.len() {
+            let mut a = root.clone();
+            a[i] += h;
+            let mut b = root.clone();
+            b[i] -= h;
+            let fd = (loss(&lr, &a) - loss(&lr, &b)) / (2.0 * h);
+            assert!((fd - grp[i]).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn slerp_reference_holds_and_interpolates() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let kf = [2i64, 6];
+        let kr = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h];
+        let kt = [0.0, 0.0, 0.0, 4.0, 0.0, 0.0];
+        let t = 9;
+        let mut rot = vec![0.0; t * 4];
+        let mut root = vec![0.0; t * 3];
+        slerp_reference(&kf, &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).unwrap();
+        assert_eq!(root[0], 0.0);
+        assert_eq!(root[4 * 3], 2.0);
+        assert_eq!(root[8 * 3], 4.0);
+        // frame 4 = halfway: 45 deg about z
+        let a = std::f64::consts::PI / 8.0;
+        assert!((rot[4 * 4 + 2] - a.sin()).abs() < 1e-12);
+        assert!(slerp_reference(&[6, 2], &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).is_err());
+        assert!(slerp_reference(&[2, 9], &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).is_err());
+    }
+
+    #[test]
+    fn weights_formula() {
+        let mask = [0u8, 0, 1, 0, 0, 0, 0, 0, 0, 0];
+        let mut w = vec![0.0f64; 10];
+        keyframe_weights(&mask, 10, 3, &mut w).unwrap();
+        assert_eq!(w[2], 1.0);
+        assert!((w[3] - (-0.5f64).exp()).abs() < 1e-12);
+        assert!((w[5] - (-4.5f64).exp()).abs() < 1e-12);
+        assert_eq!(w[6], 0.0);
+        keyframe_weights(&mask, 10, 0, &mut w).unwrap();
+        assert_eq!(w, mask.iter().map(|&m| m as f64).collect::<Vec<_>>());
+    }
+}
