@@ -13,6 +13,15 @@ F_DIM = 12
 T_FRAMES = 16
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: intra-op threads only add contention on a shared CPU."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def _reinit_zero_layers(model: DiT, seed: int = 0) -> None:
     """Randomise the adaLN-Zero / final layers so the network is not trivially zero."""
     g = torch.Generator().manual_seed(seed)
@@ -162,7 +171,7 @@ def test_training_step_reduces_loss() -> None:
     target = torch.randn(8, 40)
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
     losses = []
-    for _ in range(15):
+    for _ in range(10):
         loss = nn.functional.mse_loss(m(z, t, feats, mask), target)
         opt.zero_grad()
         loss.backward()

@@ -1,0 +1,284 @@
+"""Tests of the noise schedule and the DDIM/DDPM samplers (tiny, CPU-only)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from ninb.diffusion import DDIMSampler, NoiseSchedule, ddim_differentiable, training_targets
+from ninb.errors import NinbValueError, ShapeError
+
+MU = torch.tensor([1.0, -0.5, 0.25], dtype=torch.float64)
+SIG = 0.5
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: intra-op threads only add contention on a shared CPU."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def gaussian_posterior_mean(schedule: NoiseSchedule):
+    """Exact E[z0 | z_t] for z0 ~ N(MU, SIG^2 I): the ideal x0-denoiser."""
+
+    def denoise(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        ab = schedule.alphas_cumprod.to(z_t.dtype)[t].unsqueeze(-1)
+        mu = MU.to(z_t.dtype)
+        k = ab.sqrt() * SIG ** 2 / (ab * SIG ** 2 + 1 - ab)
+        return mu + k * (z_t - ab.sqrt() * mu)
+
+    return denoise
+
+
+def nonlinear_denoiser(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    return torch.tanh(z_t) * (1 + t.to(z_t.dtype).unsqueeze(-1) / 1000) + 0.1
+
+
+# ---------------------------------------------------------------- schedule
+@pytest.mark.parametrize("kind", ["linear", "cosine"])
+def test_schedule_values(kind: str) -> None:
+    s = NoiseSchedule(kind=kind)
+    ab = s.alphas_cumprod
+    assert s.betas.dtype == torch.float64 and ab.shape == (1000,)
+    assert bool((ab[1:] < ab[:-1]).all()) and 0 < float(ab[-1]) < float(ab[0]) < 1
+    torch.testing.assert_close(ab, torch.cumprod(1 - s.betas, 0))
+    torch.testing.assert_close(s.alphas_cumprod_prev[1:], ab[:-1])
+    assert float(ab[-1]) < 1e-3  # z_T is essentially pure noise
+    if kind == "linear":
+        assert float(s.betas[0]) == pytest.approx(1e-4) and float(s.betas[-1]) == pytest.approx(0.02)
+    assert s.alpha_bar(-1) == 1.0 and s.alpha_bar(0) == pytest.approx(float(ab[0]))
+
+
+def test_schedule_default_and_roundtrip() -> None:
+    s = NoiseSchedule()
+    assert s.kind == "linear" and s.num_steps == 1000
+    for sched in (s, NoiseSchedule(kind="cosine", num_steps=500)):
+        d = json.loads(json.dumps(sched.to_dict()))
+        s2 = NoiseSchedule.from_dict(d)
+        assert s2 == sched
+        torch.testing.assert_close(s2.alphas_cumprod, sched.alphas_cumprod)
+    with pytest.raises(NinbValueError):
+        NoiseSchedule(kind="sigmoid")
+    with pytest.raises(NinbValueError):
+        NoiseSchedule.from_dict({"num_steps": 10, "what": 1})
+
+
+def test_q_sample_statistics() -> None:
+    s = NoiseSchedule()
+    g = torch.Generator().manual_seed(0)
+    n = 20000
+    z0 = torch.full((n, 2), 2.0)
+    for tt in (0, 300, 999):
+        t = torch.full((n,), tt)
+        zt = s.q_sample(z0, t, torch.randn(n, 2, generator=g))
+        ab = s.alpha_bar(tt)
+        assert zt.mean().item() == pytest.approx(2 * math.sqrt(ab), abs=0.03)
+        assert zt.std().item() == pytest.approx(math.sqrt(1 - ab), abs=0.03)
+    zt = s.q_sample(z0[:4], torch.tensor(10), torch.zeros(4, 2))  # scalar t, zero noise
+    torch.testing.assert_close(zt, z0[:4] * math.sqrt(s.alpha_bar(10)))
+    with pytest.raises(ShapeError):
+        s.q_sample(z0[:4], torch.zeros(3, dtype=torch.long))
+    with pytest.raises(NinbValueError):
+        s.q_sample(z0[:4], torch.full((4,), 1000))
+
+
+@pytest.mark.parametrize("n", [1, 2, 20, 50, 100, 999, 1000])
+def test_respace(n: int) -> None:
+    ts = NoiseSchedule().respace(n)
+    assert len(ts) == n and ts[0] == 999
+    assert all(b < a for a, b in zip(ts, ts[1:]))
+    if n > 1:
+        assert ts[-1] == 0
+        gaps = [a - b for a, b in zip(ts, ts[1:])]
+        assert max(gaps) - min(gaps) <= 1  # uniform up to rounding
+    if n == 1000:
+        assert ts == list(range(999, -1, -1))
+    for bad in (0, 1001):
+        with pytest.raises(NinbValueError):
+            NoiseSchedule().respace(bad)
+
+
+def test_training_targets() -> None:
+    s = NoiseSchedule()
+    z0 = torch.randn(64, 5)
+    t, noise, zt = training_targets(s, z0, torch.Generator().manual_seed(1))
+    assert t.dtype == torch.long and t.shape == (64,) and 0 <= int(t.min()) and int(t.max()) < 1000
+    assert noise.shape == z0.shape
+    torch.testing.assert_close(zt, s.q_sample(z0, t, noise))
+    t2, noise2, _ = training_targets(s, z0, torch.Generator().manual_seed(1))
+    assert torch.equal(t, t2) and torch.equal(noise, noise2)
+
+
+# ---------------------------------------------------------------- samplers
+@pytest.mark.parametrize("mode,eta,steps", [("ddim", 0.0, 200), ("ddim", 0.5, 250), ("ddpm", 0.0, 500)])
+def test_gaussian_data_model(mode: str, eta: float, steps: int) -> None:
+    # With the exact posterior-mean denoiser the samplers must recover N(MU, SIG^2).
+    # (Few-step samplers under-disperse by a few percent, hence >= 200 steps here.)
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, steps, eta=eta, mode=mode)
+    g = torch.Generator().manual_seed(1)
+    z = sampler.sample(gaussian_posterior_mean(s), (3000, 3), generator=g, dtype=torch.float64)
+    torch.testing.assert_close(z.mean(0), MU, atol=0.035, rtol=0)
+    torch.testing.assert_close(z.std(0), torch.full((3,), SIG, dtype=torch.float64), atol=0.035, rtol=0)
+
+
+def _trajectory(sampler: DDIMSampler, seed: int, hook=None):
+    g = torch.Generator().manual_seed(seed)
+    return list(sampler.sample_loop_progressive(nonlinear_denoiser, (3, 4), generator=g,
+                                                dtype=torch.float64, hook=hook))
+
+
+def test_ddim_eta1_full_equals_ddpm_step_for_step() -> None:
+    s = NoiseSchedule()
+
+    def hook(i, t, t_prev, z_t, z0):
+        return z0 * 0.9  # guidance changes z0; both modes must agree with eps_from="guided"
+
+    for h in (None, hook):
+        a = _trajectory(DDIMSampler(s, 1000, eta=1.0, mode="ddim"), 7, h)
+        b = _trajectory(DDIMSampler(s, 1000, mode="ddpm"), 7, h)
+        assert len(a) == len(b) == 1000
+        for sa, sb in zip(a, b):
+            assert (sa.step_index, sa.t, sa.t_prev) == (sb.step_index, sb.t, sb.t_prev)
+            torch.testing.assert_close(sa.z_prev, sb.z_prev, rtol=1e-9, atol=1e-9)
+    assert a[-1].t == 0 and a[-1].t_prev == -1
+
+
+def test_ddpm_full_matches_algorithm1_coefficients() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 1000, mode="ddpm")
+    i = 500
+    t = sampler.timesteps[i]
+    ab, ab_prev, alpha, beta = (s.alpha_bar(t), s.alpha_bar(t - 1), float(s.alphas[t]), float(s.betas[t]))
+    z_t, z0 = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 3, dtype=torch.float64)
+    n = torch.randn(2, 3, dtype=torch.float64)
+    expect = (math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * z_t + math.sqrt(ab_prev) * beta / (1 - ab) * z0
+              + math.sqrt((1 - ab_prev) / (1 - ab) * beta) * n)
+    torch.testing.assert_close(sampler.update(i, z_t, z0, noise=n), expect)
+
+
+def test_seed_determinism() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 20, eta=0.5)
+    a = sampler.sample(nonlinear_denoiser, (4, 6), generator=torch.Generator().manual_seed(3))
+    b = sampler.sample(nonlinear_denoiser, (4, 6), generator=torch.Generator().manual_seed(3))
+    c = sampler.sample(nonlinear_denoiser, (4, 6), generator=torch.Generator().manual_seed(4))
+    assert torch.equal(a, b) and not torch.allclose(a, c)
+    # eta = 0 is deterministic given z_T
+    z_T = torch.randn(4, 6)
+    d0 = DDIMSampler(s, 20)
+    assert torch.equal(d0.sample(nonlinear_denoiser, (4, 6), z_T=z_T, generator=torch.Generator().manual_seed(1)),
+                       d0.sample(nonlinear_denoiser, (4, 6), z_T=z_T, generator=torch.Generator().manual_seed(2)))
+
+
+def test_hook_called_each_step_and_used() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 20, eta=0.5)
+    calls = []
+    target = torch.full((2, 3), 0.7)
+
+    def hook(i, t, t_prev, z_t, z0):
+        calls.append((i, t, t_prev))
+        assert not z0.requires_grad
+        with torch.enable_grad():  # guidance may use autograd inside the hook
+            z = z0.clone().requires_grad_(True)
+            (g,) = torch.autograd.grad((z - target).pow(2).sum(), z)
+        return (z - 0.5 * g).detach()  # a full step: z0' == target
+
+    states = list(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), hook=hook,
+                                                  generator=torch.Generator().manual_seed(0)))
+    ts = sampler.timesteps
+    assert calls == [(i, ts[i], ts[i + 1] if i + 1 < len(ts) else -1) for i in range(20)]
+    for st in states:
+        torch.testing.assert_close(st.z0_hat, target)
+        assert not torch.allclose(st.z0_raw, target)
+    torch.testing.assert_close(states[-1].z_prev, target)  # the last step returns z0'
+
+
+def test_eps_from_unguided_differs_only_with_a_hook() -> None:
+    s = NoiseSchedule()
+    z_T = torch.randn(2, 3)
+    kw = dict(z_T=z_T)
+    g_ = DDIMSampler(s, 10, eps_from="guided")
+    u_ = DDIMSampler(s, 10, eps_from="unguided")
+    assert torch.equal(g_.sample(nonlinear_denoiser, (2, 3), **kw), u_.sample(nonlinear_denoiser, (2, 3), **kw))
+
+    def hook(i, t, t_prev, z_t, z0):
+        return z0 + 0.3
+
+    a = g_.sample(nonlinear_denoiser, (2, 3), hook=hook, **kw)
+    b = u_.sample(nonlinear_denoiser, (2, 3), hook=hook, **kw)
+    assert not torch.allclose(a, b)
+    # one unguided DDIM step by hand
+    st = next(u_.sample_loop_progressive(nonlinear_denoiser, (2, 3), hook=hook, **kw))
+    ab, ab_prev = s.alpha_bar(st.t), s.alpha_bar(st.t_prev)
+    eps = (z_T - math.sqrt(ab) * st.z0_raw) / math.sqrt(1 - ab)
+    torch.testing.assert_close(st.z_prev, math.sqrt(ab_prev) * st.z0_hat + math.sqrt(1 - ab_prev) * eps)
+
+
+def test_sampler_validation_and_explicit_timesteps() -> None:
+    s = NoiseSchedule()
+    with pytest.raises(NinbValueError):
+        DDIMSampler(s, 10, mode="euler")
+    with pytest.raises(NinbValueError):
+        DDIMSampler(s, 10, eps_from="x")
+    with pytest.raises(NinbValueError):
+        DDIMSampler(s, [10, 20])
+    with pytest.raises(ShapeError):
+        DDIMSampler(s, 5).sample(nonlinear_denoiser, (2, 3), z_T=torch.zeros(2, 4))
+    sm = DDIMSampler(s, [999, 500, 0])
+    assert len(sm) == 3 and sm.t_prev(2) == -1
+    out = sm.sample(nonlinear_denoiser, (2, 3), progress=False, generator=torch.Generator().manual_seed(0))
+    assert out.shape == (2, 3) and out.dtype == torch.float32
+
+
+def test_ddim_differentiable_matches_sampler_and_grads_flow() -> None:
+    s = NoiseSchedule()
+    lin = torch.nn.Linear(4, 4)
+
+    def denoise(z, t):
+        return torch.tanh(lin(z)) * (1 - t.to(z.dtype).unsqueeze(-1) / 2000)
+
+    z_T = torch.randn(3, 4, requires_grad=True)
+    out = ddim_differentiable(denoise, z_T, 10, s)
+    with torch.no_grad():
+        ref = DDIMSampler(s, 10).sample(denoise, (3, 4), z_T=z_T.detach())
+    torch.testing.assert_close(out.detach(), ref)
+    out.pow(2).sum().backward()
+    g_plain = z_T.grad.clone()
+    assert g_plain.abs().sum() > 0 and lin.weight.grad.abs().sum() > 0
+    z_T.grad = None
+    ddim_differentiable(denoise, z_T, 10, s, use_checkpoint=True).pow(2).sum().backward()
+    torch.testing.assert_close(z_T.grad, g_plain)
+
+
+def test_ddim_differentiable_gradcheck() -> None:
+    s = NoiseSchedule()
+    torch.manual_seed(0)
+    w = torch.randn(3, 3, dtype=torch.float64) * 0.5
+
+    def denoise(z, t):
+        return torch.sin(z @ w) + 0.01 * t.to(z.dtype).unsqueeze(-1) / 1000
+
+    z_T = torch.randn(2, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda z: ddim_differentiable(denoise, z, 3, s), (z_T,))
+    assert torch.autograd.gradcheck(lambda z: ddim_differentiable(denoise, z, 3, s, use_checkpoint=True), (z_T,))
+
+
+def test_dit_end_to_end_sampling() -> None:
+    from ninb.models import dit_from_preset
+
+    torch.manual_seed(0)
+    m = dit_from_preset("tiny", latent_dim=24, key_feat_dim=5).eval()
+    feats = torch.randn(2, 8, 5)
+    mask = torch.zeros(2, 8, dtype=torch.bool)
+    mask[:, [0, 7]] = True
+    sampler = DDIMSampler(NoiseSchedule(), 5)
+    z = sampler.sample(m.denoiser(feats, mask, cfg_scale=1.5), (2, 24), generator=torch.Generator().manual_seed(0))
+    assert z.shape == (2, 24) and torch.isfinite(z).all()
