@@ -1,0 +1,276 @@
+"""``ninb data prepare``: BVH clips -> a windowed, split, normalised training cache.
+
+Output folder:
+
+- ``train.safetensors``, ``val.safetensors``, ``test.safetensors``: per window
+  ``local_rot`` (N, 128, J, 4) xyzw, ``root_pos`` (N, 128, 3) metres,
+  ``content``, ``style``, ``clip``, ``start``, ``valid`` (real frames), ``mirrored``;
+- ``stats.safetensors``: mean / std of the encoder features over the training split;
+- ``manifest.json``: format version, parameters, skeleton, label vocabularies,
+  per clip its source name, SHA-256, split, frames and labels, counts per split.
+
+Windows are canonicalised (frame 0 root at the origin in x/z, facing +Z; heights kept).
+Clips shorter than a window but at least ``min_frames`` long are padded to the window
+by holding their last pose (``valid`` records the real length); shorter ones are
+dropped and counted. Splits are by source file, stratified by content, seeded.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+from safetensors.numpy import save_file
+from tqdm import tqdm
+
+from ..errors import NinbError
+from ..io.bvh import motion_from_raw
+from ..motion import Motion, Skeleton
+from .representation import compute_features, global_features, local_features
+
+__all__ = ["PrepareConfig", "prepare_dataset", "parse_labels", "window_starts", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+_LABEL_RE = re.compile(r"^(dataset-\d+)_(.+)_([A-Za-z]+)_(\d+)$")
+
+
+@dataclass
+class PrepareConfig:
+    window: int = 128
+    fps: float = 30.0
+    stride: int = 32
+    eval_stride: int = 64
+    min_frames: int = 64
+    mirror: bool = True
+    split: Tuple[float, float, float] = (0.8, 0.1, 0.1)
+    seed: int = 0
+    scale: Optional[float] = None  # None: centimetre files detected from the hips height
+    all_test: bool = False
+
+
+def parse_labels(name: str) -> Tuple[str, str]:
+    """``dataset-2_walk-turn-left_normal_001`` -> (``walk-turn-left``, ``normal``)."""
+    m = _LABEL_RE.match(Path(name).stem)
+    if not m:
+        return "unknown", "unknown"
+    return m.group(2), m.group(3)
+
+
+def _mirror_label(label: str, vocab: Sequence[str]) -> str:
+    swapped = re.sub(r"left|right", lambda m: "right" if m.group(0) == "left" else "left", label)
+    return swapped if swapped in vocab else label
+
+
+def window_starts(n_frames: int, window: int, stride: int) -> List[int]:
+    """Window start frames covering a clip; the last window ends at the clip's end."""
+    if n_frames < window:
+        return [0]
+    starts = list(range(0, n_frames - window + 1, stride))
+    if starts[-1] != n_frames - window:
+        starts.append(n_frames - window)
+    return starts
+
+
+def _iter_sources(src: Path) -> List[Tuple[str, bytes]]:
+    from ..io.raw import iter_tar_xz
+
+    if src.is_dir():
+        files = sorted(p for p in src.rglob("*") if p.suffix.lower() == ".bvh")
+        return [(p.name, p.read_bytes()) for p in files]
+    if src.name.endswith(".tar.xz") or src.name.endswith(".txz"):
+        return list(iter_tar_xz(str(src)))
+    if src.suffix.lower() == ".bvh":
+        return [(src.name, src.read_bytes())]
+    raise NinbError(f"SRC: expected a folder, a .tar.xz or a .bvh file, got {src}")
+
+
+def _split_clips(names: List[str], contents: List[str], cfg: PrepareConfig) -> List[str]:
+    if cfg.all_test:
+        return ["test"] * len(names)
+    rng = np.random.default_rng(cfg.seed)
+    out = [""] * len(names)
+    for c in sorted(set(contents)):
+        idx = sorted((i for i in range(len(names)) if contents[i] == c), key=lambda i: names[i])
+        idx = [idx[k] for k in rng.permutation(len(idx))]
+        n_val = int(round(cfg.split[1] * len(idx)))
+        n_test = int(round(cfg.split[2] * len(idx)))
+        for k, i in enumerate(idx):
+            out[i] = "test" if k < n_test else "val" if k < n_test + n_val else "train"
+    return out
+
+
+def _window_arrays(m: Motion, starts: Sequence[int], window: int) -> Tuple[np.ndarray, np.ndarray, List[int]]:
+    rots, roots, valid = [], [], []
+    for s in starts:
+        n = min(window, m.n_frames - s)
+        w = m.slice(s, s + n)
+        if n < window:  # hold the last pose
+            pad = window - n
+            w = w.with_arrays(
+                np.concatenate([w.local_rot, np.repeat(w.local_rot[-1:], pad, 0)]),
+                np.concatenate([w.root_pos, np.repeat(w.root_pos[-1:], pad, 0)]),
+            )
+        w = w.canonicalize(ground=False)
+        rots.append(w.local_rot.astype(np.float32))
+        roots.append(w.root_pos.astype(np.float32))
+        valid.append(n)
+    return np.stack(rots), np.stack(roots), valid
+
+
+def feature_stats(
+    local_rot: np.ndarray, root_pos: np.ndarray, skeleton: Skeleton, fps: float, batch: int = 256
+) -> Dict[str, np.ndarray]:
+    """Mean / std (std 0 -> 1) of the encoder's local and global feature channels."""
+    from ..ops.geometry import quat_to_matrix
+
+    offsets = torch.tensor(skeleton.offsets, dtype=torch.float64)
+    feet = skeleton.foot_joints()
+    sums = None
+    n = 0
+    for i in range(0, len(local_rot), batch):
+        q = torch.from_numpy(local_rot[i : i + batch]).double()
+        r = torch.from_numpy(root_pos[i : i + batch]).double()
+        f = compute_features(quat_to_matrix(q), r, offsets, skeleton.parents, feet, fps)
+        lf = local_features(f).reshape(-1, local_features(f).shape[-1])
+        gf = global_features(f).reshape(-1, 12)
+        parts = [lf.sum(0), (lf**2).sum(0), gf.sum(0), (gf**2).sum(0)]
+        sums = parts if sums is None else [a + b for a, b in zip(sums, parts)]
+        n += lf.shape[0]
+    if sums is None:
+        raise NinbError("no training windows: cannot compute normalisation statistics")
+    out = {}
+    for key, (s, s2) in {"local": sums[:2], "global": sums[2:]}.items():
+        mean = s / n
+        std = (s2 / n - mean**2).clamp_min(0).sqrt()
+        std = torch.where(std < 1e-6, torch.ones_like(std), std)
+        out[f"{key}_mean"] = mean.float().numpy()
+        out[f"{key}_std"] = std.float().numpy()
+    return out
+
+
+def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, progress: bool = True) -> dict:
+    """Build the cache; returns the manifest. Refuses to write into a non-empty folder
+    that holds a manifest already (nothing on disk is overwritten unasked)."""
+    from ..io.raw import read_raw_many_bytes
+
+    t0 = time.time()
+    src, out = Path(src), Path(out)
+    if not src.exists():
+        raise NinbError(f"SRC: {src} does not exist")
+    if (out / "manifest.json").exists():
+        raise NinbError(f"--out: {out} already holds a prepared dataset; choose another folder or delete it")
+    items = _iter_sources(src)
+    if not items:
+        raise NinbError(f"SRC: no .bvh files found in {src}")
+    names = [Path(n).name for n, _ in items]
+    hashes = [hashlib.sha256(b).hexdigest() for _, b in items]
+    raws = read_raw_many_bytes(items)
+    del items
+
+    labels = [parse_labels(n) for n in names]
+    contents = [c for c, _ in labels]
+    styles = [s for _, s in labels]
+    content_vocab = sorted(set(contents))
+    style_vocab = sorted(set(styles))
+    splits = _split_clips(names, contents, cfg)
+
+    buckets: Dict[str, Dict[str, list]] = {s: {k: [] for k in ("local_rot", "root_pos", "content", "style", "clip", "start", "valid", "mirrored")} for s in ("train", "val", "test")}
+    clips_meta, dropped = [], 0
+    motions: List[Motion] = []
+    for i, raw in enumerate(raws):
+        scale = cfg.scale
+        if scale is None:  # centimetre files have bones tens of units long
+            scale = 0.01 if np.median(np.linalg.norm(np.asarray(raw.offsets), axis=1)) > 2.0 else 1.0
+        m = motion_from_raw(raw, scale=scale, name=names[i])
+        if abs(m.fps - cfg.fps) > 1e-3:
+            m = m.resample(cfg.fps)
+        if motions and m.skeleton.names != motions[0].skeleton.names:
+            raise NinbError(f"{names[i]}: its skeleton differs from the first file's; one dataset holds one skeleton")
+        motions.append(m)
+    del raws
+    # One skeleton for the whole dataset: the mean bone offsets of the statistics split
+    # (the actors differ slightly); each clip keeps its rotations and has its root
+    # trajectory scaled by the ratio of total bone lengths, so feet stay planted.
+    ref_split = "test" if cfg.all_test else "train"
+    ref = [m for m, s in zip(motions, splits) if s == ref_split] or motions
+    skeleton = copy.deepcopy(motions[0].skeleton)
+    skeleton.offsets = np.mean([m.skeleton.offsets for m in ref], axis=0)
+    canon_len = np.linalg.norm(skeleton.offsets, axis=1).sum()
+    it = tqdm(range(len(motions)), desc="windows", disable=not progress, unit="clip")
+    for i in it:
+        m = motions[i]
+        ratio = canon_len / max(np.linalg.norm(m.skeleton.offsets, axis=1).sum(), 1e-9)
+        m = Motion(skeleton, m.local_rot, m.root_pos * ratio, m.fps, m.scale, m.units, m.name)
+        meta = {"name": names[i], "sha256": hashes[i], "split": splits[i], "frames": m.n_frames,
+                "content": contents[i], "style": styles[i], "windows": 0}
+        clips_meta.append(meta)
+        if m.n_frames < cfg.min_frames:
+            dropped += 1
+            meta["split"] = "dropped"
+            continue
+        stride = cfg.stride if splits[i] == "train" else cfg.eval_stride
+        starts = window_starts(m.n_frames, cfg.window, stride)
+        variants = [(m, False)]
+        if cfg.mirror and splits[i] == "train":
+            variants.append((m.mirror(), True))
+        b = buckets[splits[i]]
+        for mm, mirrored in variants:
+            rot, root, valid = _window_arrays(mm, starts, cfg.window)
+            c = _mirror_label(contents[i], content_vocab) if mirrored else contents[i]
+            b["local_rot"].append(rot)
+            b["root_pos"].append(root)
+            b["content"] += [content_vocab.index(c)] * len(starts)
+            b["style"] += [style_vocab.index(styles[i])] * len(starts)
+            b["clip"] += [i] * len(starts)
+            b["start"] += list(starts)
+            b["valid"] += valid
+            b["mirrored"] += [int(mirrored)] * len(starts)
+            meta["windows"] += len(starts)
+    out.mkdir(parents=True, exist_ok=True)
+    counts = {}
+    arrays: Dict[str, Dict[str, np.ndarray]] = {}
+    for split, b in buckets.items():
+        j = skeleton.n_joints
+        arr = {
+            "local_rot": np.concatenate(b["local_rot"]) if b["local_rot"] else np.zeros((0, cfg.window, j, 4), np.float32),
+            "root_pos": np.concatenate(b["root_pos"]) if b["root_pos"] else np.zeros((0, cfg.window, 3), np.float32),
+        }
+        for k in ("content", "style", "clip", "start", "valid", "mirrored"):
+            arr[k] = np.asarray(b[k], dtype=np.int64)
+        arrays[split] = arr
+        counts[split] = {
+            "clips": sum(1 for c in clips_meta if c["split"] == split),
+            "windows": int(len(arr["content"])),
+        }
+        save_file(arr, str(out / f"{split}.safetensors"))
+    counts["dropped_clips"] = dropped
+    stats_src = arrays["train"] if len(arrays["train"]["content"]) else arrays["test"]
+    stats = feature_stats(stats_src["local_rot"], stats_src["root_pos"], skeleton, cfg.fps)
+    save_file(stats, str(out / "stats.safetensors"))
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "source": str(src),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+        "skeleton": skeleton.to_dict(),
+        "feet": skeleton.foot_joints(),
+        "file_scale": float(motions[0].scale) if motions else 1.0,
+        "content_labels": content_vocab,
+        "style_labels": style_vocab,
+        "counts": counts,
+        "statistics": {k: v.tolist() for k, v in stats.items()},
+        "statistics_from": "train" if len(arrays["train"]["content"]) else "test",
+        "clips": clips_meta,
+        "seconds": round(time.time() - t0, 2),
+    }
+    with open(out / "manifest.json", "w") as f:
+        json.dump(manifest, f, indent=1)
+    return manifest

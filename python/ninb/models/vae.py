@@ -1,0 +1,235 @@
+"""The motion INR VAE (NeMF-style): two convolutional encoders and an implicit decoder D(z, t).
+
+- The **local encoder** reads the 128-frame window of normalised joint features
+  (positions, velocities, 6D rotations, angular velocities; J*15 channels) and
+  gives z_l; the **global encoder** reads the root trajectory (orientation 6D,
+  translation, velocity; 12 channels) and gives z_g.
+- The **decoder** is an MLP over a positional encoding of continuous time t
+  (frame / 128 * 2 - 1, frequencies 2^k for k < 7, as NeMF) with the input
+  [PE(t), z_l] re-fed to every layer. The local layers output root-relative
+  global 6D joint rotations; the global layers also see z_g and output the root
+  orientation, the root translation and foot-contact logits.
+
+Root translation is decoded directly (not by NeMF's separate global-motion
+predictor): windows are canonicalised (frame 0 at the origin facing +Z), so the
+trajectory is a bounded smooth function of t that an INR fits well, keyframe
+losses on translation reach z without integrating velocities, and decoding at
+any t needs no cumulative sum.
+
+Skip inputs are applied as W_h h + W_t PE(t) + W_z z: the W_z z part is the same
+for every time of a window, so it is computed once per window, and a decode costs
+about hidden^2 multiply-adds per layer and time point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..data.representation import GLOBAL_CHANNELS, LOCAL_CHANNELS_PER_JOINT
+from ..ops.geometry import sixd_to_matrix
+
+__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAENet", "time_encoding", "positions_from_global"]
+
+
+@dataclass
+class VAEConfig:
+    n_joints: int = 21
+    n_contacts: int = 4
+    window: int = 128
+    z_local: int = 256
+    z_global: int = 32
+    hidden: int = 320
+    local_layers: int = 5
+    global_layers: int = 2
+    enc_local_channels: List[int] = field(default_factory=lambda: [256, 256, 384, 384])
+    enc_global_channels: List[int] = field(default_factory=lambda: [64, 128, 128, 128])
+    bandwidth: int = 7
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "VAEConfig":
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+    @property
+    def latent_dim(self) -> int:
+        return self.z_local + self.z_global
+
+
+VAE_PRESETS: Dict[str, dict] = {
+    # NeMF sizes: z_l 1024, z_g 256, an 11-layer (8 local + 3 global) 1024-wide decoder
+    "paper": dict(
+        z_local=1024, z_global=256, hidden=1024, local_layers=8, global_layers=3,
+        enc_local_channels=[512, 512, 1024, 1024], enc_global_channels=[128, 256, 512, 512],
+    ),
+    # trains in about an hour on 2 CPU cores
+    "small": dict(
+        z_local=256, z_global=32, hidden=320, local_layers=5, global_layers=2,
+        enc_local_channels=[256, 256, 384, 384], enc_global_channels=[64, 128, 128, 128],
+    ),
+    # for tests
+    "tiny": dict(
+        z_local=24, z_global=8, hidden=48, local_layers=2, global_layers=1,
+        enc_local_channels=[32, 32, 32, 32], enc_global_channels=[16, 16, 16, 16],
+    ),
+}
+
+
+def time_encoding(frames: torch.Tensor, window: int, bandwidth: int) -> torch.Tensor:
+    """Positional encoding of (fractional) frame indices: t = f / window * 2 - 1,
+    [sin(2^k t), cos(2^k t)] for k < bandwidth, interleaved -> (..., 2*bandwidth)."""
+    t = frames.to(torch.float32) / window * 2.0 - 1.0
+    freqs = 2.0 ** torch.arange(bandwidth, dtype=t.dtype, device=t.device)
+    ang = t.unsqueeze(-1) * freqs
+    return torch.stack([ang.sin(), ang.cos()], dim=-1).flatten(-2)
+
+
+class _ConvEncoder(nn.Module):
+    """Four stride-2 residual conv levels over time (128 -> 8), then mu / logvar heads."""
+
+    def __init__(self, c_in: int, channels: Sequence[int], window: int, z: int) -> None:
+        super().__init__()
+        levels = []
+        c = c_in
+        for c_out in channels:
+            levels.append(
+                nn.ModuleDict(
+                    {
+                        "down": nn.Conv1d(c, c_out, 4, 2, 1, padding_mode="reflect"),
+                        "conv": nn.Conv1d(c_out, c_out, 3, 1, 1, padding_mode="reflect"),
+                    }
+                )
+            )
+            c = c_out
+        self.levels = nn.ModuleList(levels)
+        t = window // (2 ** len(channels))
+        self.head = nn.Linear(c * t, 2 * z)
+        self.window = window
+
+    def forward(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        # x: (B, T, C)
+        h = x.transpose(1, 2)
+        for lv in self.levels:
+            h = F.gelu(lv["down"](h))
+            h = h + F.gelu(lv["conv"](h))
+        mu, logvar = self.head(h.flatten(1)).chunk(2, dim=-1)
+        return mu, logvar.clamp(-20.0, 10.0)
+
+
+class _SkipLayer(nn.Module):
+    """Linear([h, PE(t), z]) -> LayerNorm -> ReLU, with the z part computed once per window."""
+
+    def __init__(self, h_in: int, pe_dim: int, z_dim: int, h_out: int) -> None:
+        super().__init__()
+        self.w_h = nn.Linear(h_in, h_out, bias=True) if h_in > 0 else None
+        self.w_t = nn.Linear(pe_dim, h_out, bias=False)
+        self.w_z = nn.Linear(z_dim, h_out, bias=h_in == 0)
+        self.norm = nn.LayerNorm(h_out)
+
+    def forward(self, h: Optional[torch.Tensor], pe_proj: torch.Tensor, z_proj: torch.Tensor) -> torch.Tensor:
+        # h: (B, N, H) or None; pe_proj: (B or 1, N, H); z_proj: (B, 1, H)
+        y = pe_proj + z_proj
+        if self.w_h is not None and h is not None:
+            y = y + self.w_h(h)
+        return F.relu(self.norm(y))
+
+    def project(self, pe: torch.Tensor, z: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        return self.w_t(pe), self.w_z(z).unsqueeze(1)
+
+
+class MotionVAENet(nn.Module):
+    """Encoders and INR decoder; knows nothing of files, skeleton names or statistics."""
+
+    def __init__(self, cfg: VAEConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        j = cfg.n_joints
+        self.local_encoder = _ConvEncoder(j * LOCAL_CHANNELS_PER_JOINT, cfg.enc_local_channels, cfg.window, cfg.z_local)
+        self.global_encoder = _ConvEncoder(GLOBAL_CHANNELS, cfg.enc_global_channels, cfg.window, cfg.z_global)
+        pe = 2 * cfg.bandwidth
+        h = cfg.hidden
+        self.local_layers = nn.ModuleList(
+            [_SkipLayer(0 if k == 0 else h, pe, cfg.z_local, h) for k in range(cfg.local_layers)]
+        )
+        self.global_layers = nn.ModuleList(
+            [_SkipLayer(h, pe, cfg.z_local + cfg.z_global, h) for _ in range(cfg.global_layers)]
+        )
+        self.local_head = nn.Linear(h, (j - 1) * 6)
+        self.global_head = nn.Linear(h, 6 + 3 + cfg.n_contacts)
+        # start near the identity rotation so early training is stable
+        with torch.no_grad():
+            ident = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            self.local_head.weight.mul_(0.1)
+            self.local_head.bias.copy_(ident.repeat(j - 1))
+            self.global_head.weight.mul_(0.1)
+            self.global_head.bias.zero_()
+            self.global_head.bias[:6].copy_(ident)
+
+    # --- encoder ---
+    def encode(self, local_x: torch.Tensor, global_x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Normalised features (B, T, J*15), (B, T, 12) -> (mu, logvar), each (B, z_l + z_g)."""
+        if local_x.shape[1] != self.cfg.window or global_x.shape[1] != self.cfg.window:
+            raise ValueError(f"encoder input: expected {self.cfg.window} frames, got {local_x.shape[1]}")
+        mu_l, lv_l = self.local_encoder(local_x)
+        mu_g, lv_g = self.global_encoder(global_x)
+        return torch.cat([mu_l, mu_g], -1), torch.cat([lv_l, lv_g], -1)
+
+    # --- decoder ---
+    def decode(self, z: torch.Tensor, frames: torch.Tensor) -> Dict[str, torch.Tensor]:
+        """Decode latents z (B, D) at frames (N,) shared by the batch or (B, N) per sample.
+
+        Returns ``rot6`` (B, N, J, 6) root-relative global rotations (joint 0 is the
+        identity), ``root_orient`` (B, N, 6), ``root_pos`` (B, N, 3), ``contacts``
+        (B, N, F) logits.
+        """
+        cfg = self.cfg
+        b = z.shape[0]
+        z_l = z[:, : cfg.z_local]
+        pe = time_encoding(frames, cfg.window, cfg.bandwidth).to(z.dtype)
+        if pe.dim() == 2:
+            pe = pe.unsqueeze(0)
+        h = None
+        for layer in self.local_layers:
+            pe_p, z_p = layer.project(pe, z_l)
+            h = layer(h, pe_p, z_p)
+        local = self.local_head(h)
+        n = local.shape[1]
+        ident = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0], dtype=z.dtype, device=z.device)
+        rot6 = torch.cat([ident.expand(b, n, 1, 6), local.reshape(b, n, cfg.n_joints - 1, 6)], dim=2)
+        g = h
+        for layer in self.global_layers:
+            pe_p, z_p = layer.project(pe, z)
+            g = layer(g, pe_p, z_p)
+        out = self.global_head(g)
+        return {
+            "rot6": rot6,
+            "root_orient": out[..., :6],
+            "root_pos": out[..., 6:9],
+            "contacts": out[..., 9:],
+        }
+
+    def parameter_count(self) -> Dict[str, int]:
+        enc = sum(p.numel() for m in (self.local_encoder, self.global_encoder) for p in m.parameters())
+        total = sum(p.numel() for p in self.parameters())
+        return {"encoder": enc, "decoder": total - enc, "total": total}
+
+
+def positions_from_global(rot6: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Root-relative joint positions from root-relative global rotations: p_j = p_parent + G_parent o_j."""
+    g = sixd_to_matrix(rot6)
+    parents = [int(p) for p in parents]
+    ps: List[torch.Tensor] = []
+    for j, par in enumerate(parents):
+        if par < 0:
+            ps.append(torch.zeros(rot6.shape[:-2] + (3,), dtype=rot6.dtype, device=rot6.device) + offsets[j])
+        else:
+            ps.append(ps[par] + (g[..., par, :, :] @ offsets[j].unsqueeze(-1)).squeeze(-1))
+    return torch.stack(ps, dim=-2)
+

@@ -1,0 +1,383 @@
+"""The one motion type of ninb: a skeleton plus per-frame local rotations and root translation.
+
+Conventions: quaternions ``(x, y, z, w)``; Y up; lengths in metres once a BVH is
+loaded with the right ``scale`` (the loader records it so saving restores the
+file's units); frames are 0-indexed.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .errors import NinbValueError, ShapeError
+
+__all__ = ["Skeleton", "Motion", "BvhNode"]
+
+_SIDE_PATTERNS = [
+    (re.compile(r"_L$"), "_R"),
+    (re.compile(r"_R$"), "_L"),
+    (re.compile(r"^Left"), "Right"),
+    (re.compile(r"^Right"), "Left"),
+    (re.compile(r"^L(?=[A-Z])"), "R"),
+    (re.compile(r"^R(?=[A-Z])"), "L"),
+    (re.compile(r"\.L$"), ".R"),
+    (re.compile(r"\.R$"), ".L"),
+    (re.compile(r"^left"), "right"),
+    (re.compile(r"^right"), "left"),
+]
+
+
+def _counterpart(name: str) -> Optional[str]:
+    for pat, repl in _SIDE_PATTERNS:
+        if pat.search(name):
+            return pat.sub(repl, name, count=1)
+    return None
+
+
+def _is_left(name: str) -> bool:
+    return bool(re.search(r"(_L$|^Left|^L(?=[A-Z])|\.L$|^left)", name))
+
+
+@dataclass
+class BvhNode:
+    """A BVH node that a Motion folds into its root (for instance ``joint_Root``).
+
+    Saving writes it back with its offset in its position channels and zero rotation.
+    """
+
+    name: str
+    offset: np.ndarray  # in file units
+    channels: List[str]
+
+
+@dataclass
+class Skeleton:
+    """Joint hierarchy.
+
+    Attributes:
+        names: joint names, in topological order.
+        parents: (J,) int32, ``-1`` for the root, ``parents[j] < j``.
+        offsets: (J, 3) float64 bone offsets in the motion's units. The root's
+            offset is zero: its placement lives in ``Motion.root_pos``.
+        end_sites: per joint, the End Site offset (3,) or ``None``.
+        channels: per joint, the BVH channel names it was read with (kept for saving).
+        bvh_prefix: nodes above the root that were composed into it when loading.
+        bvh_root_offset: the root's original OFFSET line (file units), written back on save.
+    """
+
+    names: List[str]
+    parents: np.ndarray
+    offsets: np.ndarray
+    end_sites: List[Optional[np.ndarray]] = field(default_factory=list)
+    channels: List[List[str]] = field(default_factory=list)
+    bvh_prefix: List[BvhNode] = field(default_factory=list)
+    bvh_root_offset: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        self.parents = np.asarray(self.parents, dtype=np.int32).reshape(-1)
+        self.offsets = np.asarray(self.offsets, dtype=np.float64)
+        j = len(self.names)
+        if self.parents.shape != (j,):
+            raise ShapeError(f"parents: expected shape ({j},), got {self.parents.shape}")
+        if self.offsets.shape != (j, 3):
+            raise ShapeError(f"offsets: expected shape ({j}, 3), got {self.offsets.shape}")
+        for k, p in enumerate(self.parents):
+            if p >= k or p < -1 or (k > 0 and p < 0):
+                raise NinbValueError(
+                    f"parents: joint {k} ({self.names[k]}) has parent {p}; expected a single root at 0 "
+                    "and parents[j] < j"
+                )
+        if not self.end_sites:
+            self.end_sites = [None] * j
+        if not self.channels:
+            rot = ["Zrotation", "Xrotation", "Yrotation"]
+            self.channels = [["Xposition", "Yposition", "Zposition"] + rot] + [list(rot) for _ in range(j - 1)]
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise NinbValueError(f"joint {name!r} is not in the skeleton ({', '.join(self.names)})") from None
+
+    def mirror_map(self) -> np.ndarray:
+        """Index of each joint's left/right counterpart (itself for centre joints)."""
+        out = np.arange(self.n_joints)
+        for j, n in enumerate(self.names):
+            c = _counterpart(n)
+            if c is not None and c in self.names:
+                out[j] = self.names.index(c)
+        return out
+
+    def foot_joints(self) -> List[int]:
+        """Joints used for contacts and foot skating: feet and toes, left then right."""
+        pats = [r"foot", r"toe", r"ankle"]
+        feet = [j for j, n in enumerate(self.names) if any(re.search(p, n, re.I) for p in pats)]
+        feet = [j for j in feet if self.names[j].lower().find("end") < 0]
+        return sorted(feet, key=lambda j: (not _is_left(self.names[j]), j))
+
+    def hip_pair(self) -> Tuple[int, int]:
+        """(left, right) joint indices spanning the body's left-right axis."""
+        m = self.mirror_map()
+        pairs = [(j, int(m[j])) for j in range(self.n_joints) if m[j] != j and _is_left(self.names[j])]
+        if not pairs:
+            raise NinbValueError("skeleton has no left/right joint pair; cannot find the facing direction")
+        root_children = [p for p in pairs if self.parents[p[0]] == 0]
+        legs = [p for p in pairs if re.search(r"(leg|thigh|hip)", self.names[p[0]], re.I)]
+        return (legs or root_children or pairs)[0]
+
+    def same_as(self, other: "Skeleton", atol: float = 1e-4) -> bool:
+        return (
+            self.names == other.names
+            and np.array_equal(self.parents, other.parents)
+            and np.allclose(self.offsets, other.offsets, atol=atol)
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "names": list(self.names),
+            "parents": self.parents.tolist(),
+            "offsets": self.offsets.tolist(),
+            "end_sites": [None if e is None else np.asarray(e).tolist() for e in self.end_sites],
+            "channels": [list(c) for c in self.channels],
+            "bvh_prefix": [
+                {"name": n.name, "offset": np.asarray(n.offset).tolist(), "channels": list(n.channels)}
+                for n in self.bvh_prefix
+            ],
+            "bvh_root_offset": None if self.bvh_root_offset is None else np.asarray(self.bvh_root_offset).tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Skeleton":
+        return cls(
+            names=list(d["names"]),
+            parents=np.asarray(d["parents"], dtype=np.int32),
+            offsets=np.asarray(d["offsets"], dtype=np.float64),
+            end_sites=[None if e is None else np.asarray(e, dtype=np.float64) for e in d.get("end_sites") or []],
+            channels=[list(c) for c in d.get("channels") or []],
+            bvh_prefix=[
+                BvhNode(n["name"], np.asarray(n["offset"], dtype=np.float64), list(n["channels"]))
+                for n in d.get("bvh_prefix") or []
+            ],
+            bvh_root_offset=None if d.get("bvh_root_offset") is None else np.asarray(d["bvh_root_offset"]),
+        )
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Shortest-path slerp of (..., 4) quaternions with weights u broadcast to (..., 1)."""
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot).clip(-1.0, 1.0)
+    theta = np.arccos(dot)
+    sin = np.sin(theta)
+    small = sin < 1e-6
+    safe = np.where(small, 1.0, sin)
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
+    w1 = np.where(small, u, np.sin(u * theta) / safe)
+    out = w0 * q0 + w1 * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+@dataclass
+class Motion:
+    """A skeleton animation.
+
+    Attributes:
+        skeleton: the joint hierarchy.
+        local_rot: (T, J, 4) float64 parent-relative rotations, xyzw.
+        root_pos: (T, 3) float64 root translation.
+        fps: frames per second.
+        scale: factor from the source file's units to these units (saving divides by it).
+        units: a label for the length unit ("m" after scaling a centimetre file by 0.01).
+    """
+
+    skeleton: Skeleton
+    local_rot: np.ndarray
+    root_pos: np.ndarray
+    fps: float = 30.0
+    scale: float = 1.0
+    units: str = "m"
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.local_rot = np.asarray(self.local_rot, dtype=np.float64)
+        self.root_pos = np.asarray(self.root_pos, dtype=np.float64)
+        j = self.skeleton.n_joints
+        if self.local_rot.ndim != 3 or self.local_rot.shape[1:] != (j, 4):
+            raise ShapeError(f"local_rot: expected shape (T, {j}, 4), got {self.local_rot.shape}")
+        t = self.local_rot.shape[0]
+        if self.root_pos.shape != (t, 3):
+            raise ShapeError(f"root_pos: expected shape ({t}, 3), got {self.root_pos.shape}")
+        if not np.isfinite(self.local_rot).all() or not np.isfinite(self.root_pos).all():
+            raise NinbValueError("motion: local_rot or root_pos contains NaN or inf")
+        if not (self.fps > 0 and np.isfinite(self.fps)):
+            raise NinbValueError(f"fps: expected a positive number, got {self.fps}")
+
+    # --- basic views -------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return self.local_rot.shape[0]
+
+    @property
+    def n_joints(self) -> int:
+        return self.skeleton.n_joints
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def copy(self) -> "Motion":
+        return copy.deepcopy(self)
+
+    def fk(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(global positions (T, J, 3), global rotations (T, J, 4)) through the native FK."""
+        from .kinematics import forward_kinematics
+
+        return forward_kinematics(
+            np.ascontiguousarray(self.local_rot),
+            np.ascontiguousarray(self.root_pos),
+            np.ascontiguousarray(self.skeleton.offsets),
+            self.skeleton.parents,
+        )
+
+    def global_positions(self) -> np.ndarray:
+        """Global joint positions (T, J, 3)."""
+        return self.fk()[0]
+
+    def global_rotations(self) -> np.ndarray:
+        """Global joint rotations (T, J, 4) xyzw."""
+        return self.fk()[1]
+
+    # --- editing -------------------------------------------------------------------
+    def slice(self, start: int, stop: Optional[int] = None) -> "Motion":
+        """Frames ``[start, stop)`` as a new Motion."""
+        stop = self.n_frames if stop is None else stop
+        if not (0 <= start < stop <= self.n_frames):
+            raise NinbValueError(f"slice: expected 0 <= start < stop <= {self.n_frames}, got [{start}, {stop})")
+        out = self.copy()
+        out.local_rot = self.local_rot[start:stop].copy()
+        out.root_pos = self.root_pos[start:stop].copy()
+        return out
+
+    def __getitem__(self, item: slice) -> "Motion":
+        if not isinstance(item, slice) or item.step not in (None, 1):
+            raise TypeError("Motion supports contiguous slices only, e.g. motion[10:50]")
+        start, stop, _ = item.indices(self.n_frames)
+        return self.slice(start, stop)
+
+    def resample(self, fps: float) -> "Motion":
+        """Resample to ``fps`` (slerp for rotations, linear for the root), keeping the duration."""
+        if not (fps > 0 and np.isfinite(fps)):
+            raise NinbValueError(f"fps: expected a positive number, got {fps}")
+        if self.n_frames < 2 or abs(fps - self.fps) < 1e-9:
+            out = self.copy()
+            out.fps = float(fps)
+            return out
+        duration = (self.n_frames - 1) / self.fps
+        n_new = int(np.floor(duration * fps + 1e-6)) + 1
+        src = np.arange(n_new) * (self.fps / fps)
+        i0 = np.clip(np.floor(src).astype(np.int64), 0, self.n_frames - 1)
+        i1 = np.clip(i0 + 1, 0, self.n_frames - 1)
+        u = (src - i0)[:, None]
+        rot = _slerp(self.local_rot[i0], self.local_rot[i1], u[:, None, :].repeat(self.n_joints, 1))
+        root = self.root_pos[i0] * (1 - u) + self.root_pos[i1] * u
+        out = self.copy()
+        out.local_rot, out.root_pos, out.fps = rot, root, float(fps)
+        return out
+
+    def mirror(self) -> "Motion":
+        """Left/right mirror across the world YZ plane (x -> -x), swapping joints by name.
+
+        The skeleton is kept: each joint's local frame is reflected by the one axis
+        flip ``K`` that best maps every bone offset onto its counterpart's, so that
+        mirroring twice is exactly the identity.
+        """
+        from .rotations import matrix_to_quat, quat_to_matrix
+
+        sk = self.skeleton
+        swap = sk.mirror_map()
+        ks = [np.diag(d).astype(np.float64) for d in ([-1, 1, 1], [1, -1, 1], [1, 1, -1])]
+        child = np.arange(1, sk.n_joints)
+        errs = [np.abs(sk.offsets[child] @ k.T - sk.offsets[swap[child]]).sum() for k in ks]
+        k = ks[int(np.argmin(errs))]
+        m_world = np.diag([-1.0, 1.0, 1.0])
+        mats = quat_to_matrix(np.ascontiguousarray(self.local_rot))
+        new = k @ mats[:, swap] @ k  # K L_s(j) K
+        new[:, 0] = m_world @ mats[:, 0] @ k
+        out = self.copy()
+        out.local_rot = matrix_to_quat(np.ascontiguousarray(new))
+        out.root_pos = self.root_pos @ m_world.T
+        return out
+
+    def facing(self, frame: int = 0) -> np.ndarray:
+        """Unit horizontal facing direction (3,) at ``frame`` (Y up)."""
+        pos = self.slice(frame, frame + 1).global_positions()[0]
+        left, right = self.skeleton.hip_pair()
+        across = pos[left] - pos[right]
+        fwd = np.cross(across, np.array([0.0, 1.0, 0.0]))
+        fwd[1] = 0.0
+        n = np.linalg.norm(fwd)
+        if n < 1e-9:
+            raise NinbValueError("facing: the hips are vertical at this frame; facing is undefined")
+        return fwd / n
+
+    def transformed(self, yaw: float, shift: np.ndarray) -> "Motion":
+        """Rotate the whole motion by ``yaw`` radians about +Y (through the origin), then
+        translate it by ``shift`` (3,)."""
+        from .rotations import quat_mul
+
+        half = 0.5 * yaw
+        q = np.array([0.0, np.sin(half), 0.0, np.cos(half)])
+        c, s = np.cos(yaw), np.sin(yaw)
+        rmat = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        out = self.copy()
+        out.root_pos = self.root_pos @ rmat.T + np.asarray(shift, dtype=np.float64)
+        out.local_rot[:, 0] = quat_mul(np.ascontiguousarray(np.broadcast_to(q, (self.n_frames, 4))), np.ascontiguousarray(self.local_rot[:, 0]))
+        return out
+
+    def canonical_transform(self, frame: int = 0) -> Tuple[float, np.ndarray]:
+        """(yaw, shift) such that ``transformed(yaw, shift)`` puts ``frame``'s root at the
+        origin in x/z, facing +Z (heights unchanged)."""
+        fwd = self.facing(frame)
+        yaw = -float(np.arctan2(fwd[0], fwd[2]))
+        c, s = np.cos(yaw), np.sin(yaw)
+        rmat = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        p = rmat @ self.root_pos[frame]
+        return yaw, np.array([-p[0], 0.0, -p[2]])
+
+    def canonicalize(self, ground: bool = True, frame: int = 0) -> "Motion":
+        """Move ``frame``'s root to the origin (x, z), facing +Z, and (if ``ground``)
+        its lowest joint onto y = 0."""
+        out = self.transformed(*self.canonical_transform(frame))
+        if ground:
+            pos = out.slice(frame, frame + 1).global_positions()[0]
+            out.root_pos[:, 1] -= pos[:, 1].min()
+        return out
+
+    def with_arrays(self, local_rot: np.ndarray, root_pos: np.ndarray, fps: Optional[float] = None) -> "Motion":
+        """A Motion of this skeleton with new frames."""
+        return Motion(self.skeleton, local_rot, root_pos, fps or self.fps, self.scale, self.units, self.name)
+
+    def __repr__(self) -> str:
+        return (
+            f"Motion(name={self.name!r}, frames={self.n_frames}, joints={self.n_joints}, "
+            f"fps={self.fps:g}, units={self.units!r})"
+        )
+
+
+def stack_motions(motions: Sequence[Motion]) -> Tuple[np.ndarray, np.ndarray]:
+    """Stack equally long motions of one skeleton into ((B, T, J, 4), (B, T, 3))."""
+    if not motions:
+        raise NinbValueError("motions: expected at least one motion")
+    t = motions[0].n_frames
+    for m in motions:
+        if m.n_frames != t or not m.skeleton.same_as(motions[0].skeleton):
+            raise NinbValueError("motions: all motions must share one skeleton and length")
+    return np.stack([m.local_rot for m in motions]), np.stack([m.root_pos for m in motions])

@@ -1,0 +1,109 @@
+"""Pieces shared by the training loops: datasets, logging, optimizer state on disk."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from ..errors import CheckpointError, NinbError
+from ..motion import Skeleton
+
+__all__ = ["WindowDataset", "make_logger", "save_optimizer", "load_optimizer", "lr_at", "Timer"]
+
+
+class WindowDataset:
+    """One split of a prepared cache (``ninb data prepare``), held in memory."""
+
+    def __init__(self, data_dir: os.PathLike, split: str) -> None:
+        d = Path(data_dir)
+        man = d / "manifest.json"
+        if not man.is_file():
+            raise NinbError(f"--data: {d} has no manifest.json; run `ninb data prepare` first")
+        self.manifest = json.loads(man.read_text())
+        path = d / f"{split}.safetensors"
+        if not path.is_file():
+            raise NinbError(f"--data: {path} is missing")
+        arr = load_file(str(path))
+        self.local_rot = arr["local_rot"]
+        self.root_pos = arr["root_pos"]
+        self.content = arr["content"]
+        self.style = arr["style"]
+        self.valid = arr["valid"]
+        self.clip = arr["clip"]
+        self.mirrored = arr["mirrored"]
+        self.skeleton = Skeleton.from_dict(self.manifest["skeleton"])
+        st = load_file(str(d / "stats.safetensors"))
+        self.stats = {k: v.numpy() for k, v in st.items()}
+        self.split = split
+
+    def __len__(self) -> int:
+        return int(self.local_rot.shape[0])
+
+    def batch(self, idx: torch.Tensor):
+        return self.local_rot[idx], self.root_pos[idx]
+
+
+def make_logger(out_dir: Path, name: str) -> logging.Logger:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = logging.getLogger(f"ninb.train.{name}.{out_dir}")
+    log.setLevel(logging.INFO)
+    if not log.handlers:
+        fh = logging.FileHandler(out_dir / "train.log")
+        fh.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+        log.addHandler(fh)
+    return log
+
+
+def save_optimizer(opt: torch.optim.Optimizer, path: Path, extra: dict) -> None:
+    sd = opt.state_dict()
+    tensors: Dict[str, torch.Tensor] = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    tmp = path.with_suffix(".tmp")
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+    meta = {"param_groups": sd["param_groups"], **extra}
+    jtmp = path.with_suffix(".json.tmp")
+    jtmp.write_text(json.dumps(meta))
+    os.replace(jtmp, path.with_suffix(".json"))
+
+
+def load_optimizer(opt: torch.optim.Optimizer, path: Path) -> dict:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no optimizer state to resume from")
+    meta = json.loads(path.with_suffix(".json").read_text())
+    tensors = load_file(str(path))
+    state: Dict[int, Dict[str, torch.Tensor]] = {}
+    for key, v in tensors.items():
+        pid, k = key.split(".", 1)
+        state.setdefault(int(pid), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    return meta
+
+
+def lr_at(frac: float, base: float, warmup: float = 0.02, floor: float = 0.02) -> float:
+    """Linear warm-up then cosine decay to ``floor * base`` over training progress ``frac``."""
+    if frac < warmup:
+        return base * max(frac / warmup, 0.01)
+    f = min(1.0, (frac - warmup) / max(1e-9, 1 - warmup))
+    return base * (floor + (1 - floor) * 0.5 * (1 + np.cos(np.pi * f)))
+
+
+class Timer:
+    """Wall-clock budget that survives a resume (``offset`` = seconds already spent)."""
+
+    def __init__(self, offset: float = 0.0) -> None:
+        self.t0 = time.time() - offset
+
+    @property
+    def elapsed(self) -> float:
+        return time.time() - self.t0

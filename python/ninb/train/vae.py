@@ -1,0 +1,214 @@
+"""``ninb train vae``: NeMF-style training of the motion INR VAE.
+
+Loss per window (decoded at ``time_points`` random frames per window, an INR's
+advantage): geodesic error of root-relative global joint rotations (w_rot) and of
+the root orientation (w_ori), L1 of root-relative joint positions in metres
+(w_pos = 10, NeMF), L1 of the root translation (w_trans), BCE of foot contacts,
+and a KL term whose weight ramps linearly from 0 over the first ``kl_warmup`` of
+training. Validation decodes all 128 frames; the best-on-validation checkpoint
+is kept in ``OUT/best``, the latest (with optimizer state) in ``OUT/last``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from ..errors import CheckpointError
+from ..models.vae import positions_from_global
+from ..ops.geometry import geodesic_angle, quat_to_matrix, sixd_to_matrix
+from ..vae import MotionVAE
+from .common import Timer, WindowDataset, load_optimizer, lr_at, make_logger, save_optimizer
+
+__all__ = ["VAETrainConfig", "train_vae", "vae_losses", "evaluate_vae"]
+
+
+@dataclass
+class VAETrainConfig:
+    preset: str = "small"
+    batch: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    minutes: float = 60.0
+    max_steps: Optional[int] = None
+    time_points: int = 32
+    w_rot: float = 1.0
+    w_ori: float = 1.0
+    w_pos: float = 10.0
+    w_trans: float = 1.0
+    w_contact: float = 0.1
+    kl_weight: float = 1e-5
+    kl_warmup: float = 0.2
+    eval_every: int = 200
+    val_windows: int = 512
+    checkpoint_minutes: float = 3.0
+    seed: int = 0
+    threads: int = 2
+
+
+def _targets(model: MotionVAE, q: torch.Tensor, r: torch.Tensor) -> Dict[str, torch.Tensor]:
+    mats = quat_to_matrix(q)
+    f = model.features(mats, r)
+    f["glob"] = sixd_to_matrix(f["rot6"])
+    f["root_mat"] = mats[:, :, 0]
+    return f
+
+
+def vae_losses(model: MotionVAE, q: torch.Tensor, r: torch.Tensor, cfg: VAETrainConfig,
+               frames: Optional[torch.Tensor], generator: torch.Generator, sample: bool = True) -> Dict[str, torch.Tensor]:
+    """All loss terms for a batch of canonical windows; ``frames`` (B, N) or None for all."""
+    f = _targets(model, q, r)
+    lx, gx = model.normalized_inputs(f)
+    mu, logvar = model.net.encode(lx, gx)
+    z = mu + torch.randn(mu.shape, generator=generator) * (0.5 * logvar).exp() if sample else mu
+    b = q.shape[0]
+    if frames is None:
+        frames = torch.arange(q.shape[1]).expand(b, -1)
+    out = model.net.decode(z, frames.float())
+    gather = lambda x: torch.gather(x, 1, frames.reshape(b, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))
+    g_glob, g_root = gather(f["glob"]), gather(f["root_mat"])
+    g_pos, g_trans, g_con = gather(f["pos"]), gather(f["root_pos"]), gather(f["contacts"])
+    p_glob = sixd_to_matrix(out["rot6"])
+    p_root = sixd_to_matrix(out["root_orient"])
+    p_pos = positions_from_global(out["rot6"], model.offsets, model.parents)
+    kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
+    return {
+        "rot": geodesic_angle(p_glob[:, :, 1:], g_glob[:, :, 1:]).mean(),
+        "ori": geodesic_angle(p_root, g_root).mean(),
+        "pos": (p_pos - g_pos).abs().mean(),
+        "trans": (out["root_pos"] - g_trans).abs().mean(),
+        "contact": F.binary_cross_entropy_with_logits(out["contacts"], g_con),
+        "kl": kl,
+        # metric-style errors for logs: mean L2 in metres
+        "pos_l2": (p_pos - g_pos).norm(dim=-1).mean().detach(),
+        "trans_l2": (out["root_pos"] - g_trans).norm(dim=-1).mean().detach(),
+    }
+
+
+def _total(l: Dict[str, torch.Tensor], cfg: VAETrainConfig, kl_w: float) -> torch.Tensor:
+    return (cfg.w_rot * l["rot"] + cfg.w_ori * l["ori"] + cfg.w_pos * l["pos"] + cfg.w_trans * l["trans"]
+            + cfg.w_contact * l["contact"] + kl_w * l["kl"])
+
+
+@torch.no_grad()
+def evaluate_vae(model: MotionVAE, ds: WindowDataset, cfg: VAETrainConfig, limit: Optional[int] = None) -> Dict[str, float]:
+    """Deterministic validation: encode means, decode all frames."""
+    model.eval()
+    n = len(ds) if limit is None else min(limit, len(ds))
+    g = torch.Generator().manual_seed(0)
+    idx = torch.randperm(len(ds), generator=g)[:n]
+    sums: Dict[str, float] = {}
+    for i in range(0, n, 128):
+        q, r = ds.batch(idx[i : i + 128])
+        l = vae_losses(model, q, r, cfg, None, g, sample=False)
+        l["total"] = _total(l, cfg, 0.0)
+        for k, v in l.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(q)
+    model.train()
+    return {k: v / n for k, v in sums.items()}
+
+
+@torch.no_grad()
+def latent_statistics(model: MotionVAE, ds: WindowDataset) -> None:
+    """Per-dimension mean / std of the encoder means over ``ds``, stored in the model."""
+    model.eval()
+    zs = []
+    for i in range(0, len(ds), 256):
+        q, r = ds.batch(torch.arange(i, min(i + 256, len(ds))))
+        zs.append(model.encode_arrays(q, r))
+    z = torch.cat(zs)
+    model.latent_mean.copy_(z.mean(0))
+    model.latent_std.copy_(z.std(0).clamp_min(1e-4))
+
+
+def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, progress: bool = True) -> Dict[str, float]:
+    """Train the VAE; returns the best validation metrics."""
+    torch.set_num_threads(cfg.threads)
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
+    log = make_logger(out, "vae")
+    train = WindowDataset(data_dir, "train")
+    val = WindowDataset(data_dir, "val")
+    torch.manual_seed(cfg.seed)
+    file_scale = float(train.manifest.get("file_scale", 1.0))
+    model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats)
+    model.file_scale = file_scale
+    opt = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, offset, best = 0, 0.0, float("inf")
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if resume and (out / "last" / "config.json").is_file():
+        last = MotionVAE.from_pretrained(out / "last")
+        model.net.load_state_dict(last.net.state_dict())
+        meta = load_optimizer(opt, out / "last" / "optimizer.safetensors")
+        step, offset, best = meta["step"], meta["elapsed"], meta["best"]
+        gen.manual_seed(cfg.seed + step)
+        log.info(f"resumed at step {step}, {offset:.0f}s elapsed, best {best:.4f}")
+    (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    params = model.net.parameter_count()
+    log.info(f"params {params}; train windows {len(train)}, val windows {len(val)}")
+    budget = cfg.minutes * 60.0
+    timer = Timer(offset)
+    last_ckpt = time.time()
+    model.train()
+    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc="train vae", initial=int(offset))
+    best_metrics: Dict[str, float] = {}
+
+    def save_last() -> None:
+        model.save(out / "last", meta={"step": step})
+        save_optimizer(opt, out / "last" / "optimizer.safetensors", {"step": step, "elapsed": timer.elapsed, "best": best})
+
+    while True:
+        frac = timer.elapsed / budget
+        if frac >= 1.0 or (cfg.max_steps is not None and step >= cfg.max_steps):
+            break
+        for gp in opt.param_groups:
+            gp["lr"] = lr_at(frac, cfg.lr)
+        idx = torch.randint(0, len(train), (cfg.batch,), generator=gen)
+        q, r = train.batch(idx)
+        frames = torch.stack([torch.randperm(q.shape[1], generator=gen)[: cfg.time_points] for _ in range(cfg.batch)])
+        l = vae_losses(model, q, r, cfg, frames, gen)
+        kl_w = cfg.kl_weight * min(1.0, frac / max(cfg.kl_warmup, 1e-9))
+        loss = _total(l, cfg, kl_w)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        if step % 20 == 0:
+            bar.n = int(timer.elapsed)
+            bar.set_postfix(loss=f"{float(loss):.4f}", pos_cm=f"{100 * float(l['pos_l2']):.2f}")
+            bar.refresh()
+        if step % 50 == 0:
+            log.info(f"step {step} loss {float(loss):.5f} " + " ".join(f"{k} {float(v):.5f}" for k, v in l.items()))
+        if step % cfg.eval_every == 0:
+            m = evaluate_vae(model, val, cfg, cfg.val_windows)
+            log.info(f"val step {step}: " + " ".join(f"{k} {v:.5f}" for k, v in m.items()))
+            if m["total"] < best:
+                best, best_metrics = m["total"], m
+                model.save(out / "best", meta={"step": step, "val": m})
+        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
+            save_last()
+            last_ckpt = time.time()
+    bar.close()
+    m = evaluate_vae(model, val, cfg, cfg.val_windows)
+    if m["total"] < best or not (out / "best" / "config.json").is_file():
+        best, best_metrics = m["total"], m
+        model.save(out / "best", meta={"step": step, "val": m})
+    save_last()
+    # latent statistics for the diffusion model, from the kept (best) weights
+    final = MotionVAE.from_pretrained(out / "best")
+    final.file_scale = file_scale
+    latent_statistics(final, train)
+    final.save(out / "best", meta={"step": step, "val": best_metrics, "params": params,
+                                   "train_seconds": timer.elapsed, "train_config": asdict(cfg)})
+    log.info(f"done: step {step}, {timer.elapsed:.0f}s, best val {best_metrics}")
+    return best_metrics

@@ -1,0 +1,240 @@
+"""``MotionVAE``: the INR VAE bound to its skeleton and statistics, with Motion in and out."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from .checkpoint import load_checkpoint, load_state, save_checkpoint
+from .data.representation import compute_features, global_features, local_features
+from .errors import CheckpointError, KeyframeError, NinbValueError
+from .models.vae import VAE_PRESETS, MotionVAENet, VAEConfig, positions_from_global
+from .motion import Motion, Skeleton
+from .ops.geometry import global_to_local, matrix_to_quat, quat_to_matrix, sixd_to_matrix
+
+__all__ = ["MotionVAE", "resolve_model_dir", "inverse_transform"]
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+
+
+def resolve_model_dir(name_or_dir: Union[str, os.PathLike], sub: str = "") -> Path:
+    """A shipped model name (``bandai-small``) or a folder -> the folder (``/sub`` inside)."""
+    p = Path(name_or_dir)
+    if p.is_dir():
+        return p / sub if sub and (p / sub).is_dir() else p
+    shipped = WEIGHTS_DIR / str(name_or_dir)
+    if shipped.is_dir():
+        return shipped / sub if sub else shipped
+    names = sorted(q.name for q in WEIGHTS_DIR.iterdir() if q.is_dir()) if WEIGHTS_DIR.is_dir() else []
+    raise CheckpointError(f"{name_or_dir}: neither a folder nor a shipped model (shipped: {', '.join(names) or 'none'})")
+
+
+def inverse_transform(yaw: float, shift: np.ndarray) -> Tuple[float, np.ndarray]:
+    """The (yaw, shift) that undoes ``Motion.transformed(yaw, shift)``."""
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return -yaw, -(r @ np.asarray(shift, dtype=np.float64))
+
+
+class MotionVAE(nn.Module):
+    """The motion INR VAE with its skeleton, feature statistics and latent statistics.
+
+    ``encode`` takes canonical 128-frame windows and returns the posterior means;
+    ``decode`` evaluates D(z, t) at any frame times (fractional times super-sample).
+    """
+
+    def __init__(
+        self,
+        config: VAEConfig,
+        skeleton: Skeleton,
+        stats: Dict[str, np.ndarray],
+        fps: float = 30.0,
+        latent_mean: Optional[torch.Tensor] = None,
+        latent_std: Optional[torch.Tensor] = None,
+        file_scale: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if config.n_joints != skeleton.n_joints:
+            raise CheckpointError(f"config: n_joints {config.n_joints} does not match the skeleton's {skeleton.n_joints}")
+        self.config = config
+        self.skeleton = skeleton
+        self.fps = float(fps)
+        self.file_scale = float(file_scale)  # source-file units -> metres, so saved BVH keep the data's units
+        self.net = MotionVAENet(config)
+        self.parents: List[int] = [int(p) for p in skeleton.parents]
+        self.feet: List[int] = skeleton.foot_joints()
+        self.register_buffer("offsets", torch.tensor(skeleton.offsets, dtype=torch.float32))
+        for k in ("local_mean", "local_std", "global_mean", "global_std"):
+            self.register_buffer(k, torch.as_tensor(np.asarray(stats[k]), dtype=torch.float32).reshape(-1))
+        d = config.latent_dim
+        self.register_buffer("latent_mean", torch.zeros(d) if latent_mean is None else latent_mean.float())
+        self.register_buffer("latent_std", torch.ones(d) if latent_std is None else latent_std.float())
+
+    @classmethod
+    def from_preset(cls, preset: str, skeleton: Skeleton, stats: Dict[str, np.ndarray], **overrides) -> "MotionVAE":
+        if preset not in VAE_PRESETS:
+            raise NinbValueError(f"preset: expected one of {sorted(VAE_PRESETS)}, got {preset!r}")
+        cfg = VAEConfig(n_joints=skeleton.n_joints, n_contacts=len(skeleton.foot_joints()), **{**VAE_PRESETS[preset], **overrides})
+        return cls(cfg, skeleton, stats)
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    @property
+    def window(self) -> int:
+        return self.config.window
+
+    # --- features ----------------------------------------------------------------
+    def features(self, local_mats: torch.Tensor, root_pos: torch.Tensor) -> Dict[str, torch.Tensor]:
+        return compute_features(local_mats, root_pos, self.offsets.to(local_mats.dtype), self.parents, self.feet, self.fps)
+
+    def normalized_inputs(self, feats: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+        lx = (local_features(feats) - self.local_mean) / self.local_std
+        gx = (global_features(feats) - self.global_mean) / self.global_std
+        return lx.float(), gx.float()
+
+    # --- encode ------------------------------------------------------------------
+    def encode_arrays(self, local_rot: torch.Tensor, root_pos: torch.Tensor, sample: bool = False,
+                      generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Canonical windows (B, 128, J, 4) xyzw + (B, 128, 3) -> latents (B, D) (means unless ``sample``)."""
+        return self.encode_mats(quat_to_matrix(local_rot), root_pos, sample, generator)
+
+    def encode_mats(self, local_mats: torch.Tensor, root_pos: torch.Tensor, sample: bool = False,
+                    generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        lx, gx = self.normalized_inputs(self.features(local_mats, root_pos))
+        mu, logvar = self.net.encode(lx, gx)
+        if not sample:
+            return mu
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        return mu + eps * (0.5 * logvar).exp()
+
+    @torch.no_grad()
+    def encode(self, motions: Union[Motion, Sequence[Motion]]) -> torch.Tensor:
+        """Encode 128-frame windows of this skeleton (each is canonicalised first) -> (B, D) means."""
+        ms = [motions] if isinstance(motions, Motion) else list(motions)
+        rots, roots = [], []
+        for m in ms:
+            m = self._check_motion(m)
+            if m.n_frames != self.window:
+                raise NinbValueError(f"motions: encode takes {self.window}-frame windows, got {m.n_frames}; use reconstruct() for other lengths")
+            c = m.canonicalize(ground=False)
+            rots.append(c.local_rot)
+            roots.append(c.root_pos)
+        q = torch.tensor(np.stack(rots), dtype=torch.float32)
+        r = torch.tensor(np.stack(roots), dtype=torch.float32)
+        return self.encode_arrays(q, r)
+
+    # --- decode ------------------------------------------------------------------
+    def decode(self, z: torch.Tensor, times: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+        """D(z, t): latents (B, D) at frame times (N,) or (B, N) (default 0..127).
+
+        Returns the network outputs plus ``local_mats`` (B, N, J, 3, 3) parent-relative
+        rotations (joint 0 global), ``rel_pos`` (B, N, J, 3) root-relative positions and
+        ``world_pos`` (B, N, J, 3).
+        """
+        if times is None:
+            times = torch.arange(self.window, dtype=torch.float32, device=z.device)
+        out = self.net.decode(z, times)
+        glob = sixd_to_matrix(out["rot6"])
+        root = sixd_to_matrix(out["root_orient"])
+        local = global_to_local(glob, self.parents)
+        local = torch.cat([root.unsqueeze(2), local[:, :, 1:]], dim=2)
+        rel = positions_from_global(out["rot6"], self.offsets.to(z.dtype), self.parents)
+        world = (root.unsqueeze(2) @ rel.unsqueeze(-1)).squeeze(-1) + out["root_pos"].unsqueeze(2)
+        out.update(local_mats=local, root_mats=root, glob_mats=glob, rel_pos=rel, world_pos=world)
+        return out
+
+    def decode_arrays(self, z: torch.Tensor, times: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Latents -> (local quaternions (B, N, J, 4), root positions (B, N, 3))."""
+        out = self.decode(z, times)
+        return matrix_to_quat(out["local_mats"]), out["root_pos"]
+
+    @torch.no_grad()
+    def decode_motions(self, z: torch.Tensor, times: Optional[torch.Tensor] = None, fps: Optional[float] = None) -> List[Motion]:
+        q, r = self.decode_arrays(z, times)
+        fps = fps or self.fps
+        return [Motion(self.skeleton, q[i].double().numpy(), r[i].double().numpy(), fps=fps, scale=self.file_scale, units="m")
+                for i in range(q.shape[0])]
+
+    # --- whole motions -------------------------------------------------------------
+    def _check_motion(self, m: Motion) -> Motion:
+        if m.skeleton.names != self.skeleton.names:
+            raise KeyframeError(
+                f"motion skeleton ({m.n_joints} joints: {', '.join(m.skeleton.names[:4])}...) does not match "
+                f"the model's ({self.skeleton.n_joints} joints: {', '.join(self.skeleton.names[:4])}...)"
+            )
+        if abs(m.fps - self.fps) > 1e-6:
+            m = m.resample(self.fps)
+        return m
+
+    @torch.no_grad()
+    def reconstruct(self, motion: Motion) -> Motion:
+        """Encode and decode a motion of any length >= 128 frames through 128-frame windows.
+
+        Windows start every 128 frames, the last one aligned to the end; each frame is
+        taken from the first window covering it. The result has the input's skeleton,
+        fps and placement.
+        """
+        src_fps = motion.fps
+        m = self._check_motion(motion)
+        if m.n_frames < self.window:
+            raise NinbValueError(f"motion: reconstruct needs at least {self.window} frames at {self.fps:g} fps, got {m.n_frames}")
+        starts = list(range(0, m.n_frames - self.window + 1, self.window))
+        if starts[-1] != m.n_frames - self.window:
+            starts.append(m.n_frames - self.window)
+        rot = np.empty_like(m.local_rot)
+        root = np.empty_like(m.root_pos)
+        done = 0
+        for s in starts:
+            w = m.slice(s, s + self.window)
+            yaw, shift = w.canonical_transform()
+            c = w.transformed(yaw, shift)
+            z = self.encode_arrays(torch.tensor(c.local_rot[None], dtype=torch.float32),
+                                   torch.tensor(c.root_pos[None], dtype=torch.float32))
+            dec = self.decode_motions(z)[0]
+            back = w.with_arrays(dec.local_rot, dec.root_pos).transformed(*inverse_transform(yaw, shift))
+            rot[done : s + self.window] = back.local_rot[done - s :]
+            root[done : s + self.window] = back.root_pos[done - s :]
+            done = s + self.window
+        out = Motion(m.skeleton, rot, root, self.fps, motion.scale, motion.units, motion.name)
+        out.skeleton = motion.skeleton
+        return out.resample(src_fps) if abs(src_fps - self.fps) > 1e-6 else out
+
+    # --- latent normalisation ------------------------------------------------------
+    def normalize_latent(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.latent_mean) / self.latent_std
+
+    def denormalize_latent(self, zn: torch.Tensor) -> torch.Tensor:
+        return zn * self.latent_std + self.latent_mean
+
+    # --- persistence ---------------------------------------------------------------
+    def save(self, directory: os.PathLike, meta: Optional[dict] = None) -> Path:
+        stats = {k: getattr(self, k) for k in ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std")}
+        net = {k: v for k, v in self.net.state_dict().items()}
+        return save_checkpoint(
+            directory, "ninb.vae", self.config.to_dict(), {"vae": net, "vae_stats": stats},
+            meta={"skeleton": self.skeleton.to_dict(), "fps": self.fps, "file_scale": self.file_scale, **(meta or {})},
+        )
+
+    @classmethod
+    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike]) -> "MotionVAE":
+        """Load a shipped model (``"bandai-small"``) or a checkpoint folder."""
+        d = resolve_model_dir(name_or_dir, "vae")
+        doc, files = load_checkpoint(d, "ninb.vae")
+        try:
+            cfg = VAEConfig.from_dict(doc["config"])
+            sk = Skeleton.from_dict(doc["meta"]["skeleton"])
+            st = files["vae_stats"]
+            model = cls(cfg, sk, {k: st[k].numpy() for k in ("local_mean", "local_std", "global_mean", "global_std")},
+                        fps=doc["meta"].get("fps", 30.0), file_scale=doc["meta"].get("file_scale", 1.0), latent_mean=st["latent_mean"], latent_std=st["latent_std"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"{d}: config or statistics incomplete ({e!r})") from None
+        load_state(model.net, files["vae"], str(d))
+        model.eval()
+        return model
