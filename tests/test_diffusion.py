@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -232,6 +233,7 @@ def test_sampler_validation_and_explicit_timesteps() -> None:
         DDIMSampler(s, [10, 20])
     with pytest.raises(ShapeError):
         DDIMSampler(s, 5).sample(nonlinear_denoiser, (2, 3), z_T=torch.zeros(2, 4))
+    assert DDIMSampler(s, np.int64(20)).timesteps == s.respace(20)
     sm = DDIMSampler(s, [999, 500, 0])
     assert len(sm) == 3 and sm.t_prev(2) == -1
     out = sm.sample(nonlinear_denoiser, (2, 3), progress=False, generator=torch.Generator().manual_seed(0))

@@ -31,6 +31,7 @@ DDIM equals the DDPM mode exactly (up to rounding).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Callable, Iterator, List, Optional, Sequence, Tuple, Union
 
@@ -84,8 +85,8 @@ def _randn(shape: Sequence[int], generator: Optional[torch.Generator], device: t
 
 
 def _timesteps(schedule: NoiseSchedule, steps: Union[int, Sequence[int]]) -> List[int]:
-    if isinstance(steps, int):
-        return schedule.respace(steps)
+    if isinstance(steps, numbers.Integral) and not isinstance(steps, bool):
+        return schedule.respace(int(steps))
     ts = [int(x) for x in steps]
     if not ts:
         raise NinbValueError("timestep list is empty")
