@@ -89,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
     tv.set_defaults(fn=_cmd_train_vae)
     tl.set_defaults(fn=_cmd_train_ldm)
+
+    from .eval import commands as eval_commands  # `eval`, `report`, `train evaluator`
+
+    eval_commands.register(sub, train)
     return p
 
 

@@ -135,10 +135,13 @@ class _SkipLayer(nn.Module):
 
     def forward(self, h: Optional[torch.Tensor], pe_proj: torch.Tensor, z_proj: torch.Tensor) -> torch.Tensor:
         # h: (B, N, H) or None; pe_proj: (B or 1, N, H); z_proj: (B, 1, H)
-        y = pe_proj + z_proj
         if self.w_h is not None and h is not None:
-            y = y + self.w_h(h)
-        return F.relu(self.norm(y))
+            y = self.w_h(h)
+            y += pe_proj  # in place: fewer (B, N, H) temporaries on the hot path
+            y += z_proj
+        else:
+            y = pe_proj + z_proj
+        return F.relu_(self.norm(y))
 
     def project(self, pe: torch.Tensor, z: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         return self.w_t(pe), self.w_z(z).unsqueeze(1)
