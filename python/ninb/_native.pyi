@@ -6,12 +6,61 @@ follows the input), C-contiguous.
 
 import numpy as np
 from numpy.typing import NDArray
+from typing import Optional, Sequence, Tuple
 
 __version__: str
 
 # --- kinematics (rotations, FK, SLERP, keyframe weights) ---
+# Quaternions xyzw; matrices (row-major 9 values) act on column vectors.
+# Errors: ninb.errors.ShapeError (shape/dtype), ninb.errors.NinbValueError
+# (NaN/inf, bad parents or keyframes). Non-contiguous input is copied.
+
+def rot_op(op: str, x: NDArray[np.floating], order: Optional[str] = None) -> NDArray[np.floating]:
+    """x (..., in_width) f -> (..., out_width) f. ops: quat_normalize, quat_inverse,
+    quat_to_matrix, matrix_to_quat, quat_to_6d, sixd_to_quat, matrix_to_6d,
+    sixd_to_matrix, axis_angle_to_quat, quat_to_axis_angle, euler_to_quat,
+    quat_to_euler (the Euler ops need order, e.g. "ZXY")."""
+def fk_forward(
+    local_rot: NDArray[np.floating], root_pos: NDArray[np.floating], offsets: NDArray[np.floating], parents: Sequence[int]
+) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
+    """local_rot (..., J, 4) f, root_pos (..., 3) same f, offsets (J, 3) f, parents (J,)
+    -> (global_pos (..., J, 3), global_rot (..., J, 4))."""
+def fk_backward(
+    local_rot: NDArray[np.floating],
+    offsets: NDArray[np.floating],
+    parents: Sequence[int],
+    grad_pos: NDArray[np.floating],
+    grad_rot: NDArray[np.floating],
+) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
+    """-> (grad_local_rot (..., J, 4), grad_root_pos (..., 3)); offsets get no gradient."""
+def slerp_reference(
+    key_frames: Sequence[Sequence[int]], key_rot: NDArray[np.floating], key_root: NDArray[np.floating], length: int
+) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
+    """key_frames (B, K), key_rot (B, K, J, 4) f, key_root (B, K, 3) f
+    -> (rot (B, T, J, 4), root (B, T, 3))."""
+def keyframe_weights(mask: NDArray[np.uint8], window: int, float32: bool = False) -> NDArray[np.floating]:
+    """mask (..., T) uint8 -> weights (..., T) float64 (float32 if asked)."""
 
 # --- metrics ---
+# pos / gt_pos: (B, T, J, 3) f (same dtype); outputs follow that dtype.
+
+def jerk(pos: NDArray[np.floating]) -> NDArray[np.floating]:
+    """-> (B, T-3), T >= 4."""
+def foot_skating(
+    pos: NDArray[np.floating],
+    feet: Sequence[int],
+    fps: float,
+    height_threshold: float,
+    velocity_threshold: float,
+    all_feet: bool,
+    avg_window: Optional[int],
+    up_axis: int,
+) -> NDArray[np.floating]:
+    """-> (B,) skating ratios, T >= 2."""
+def keyframe_error(pos: NDArray[np.floating], gt_pos: NDArray[np.floating], mask: NDArray[np.uint8]) -> NDArray[np.floating]:
+    """mask (B, T) uint8 -> (B,)."""
+def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np.floating]:
+    """-> (B,)."""
 
 # --- bvh ---
 # A raw BVH dict: {"names": list[str], "parents": int32 (J,), "offsets": float64 (J, 3),

@@ -1,0 +1,207 @@
+"""Metrics vs plain numpy/scipy re-implementations of the reference formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.ndimage import uniform_filter1d
+
+from ninb import metrics as M
+from ninb.errors import NinbValueError, ShapeError
+
+
+def jerk_ref(pos):
+    d3 = pos[:, 3:] - 3 * pos[:, 2:-1] + 3 * pos[:, 1:-2] - pos[:, :-3]
+    return np.abs(d3).sum(-1).max(-1)
+
+
+def skating_ref(pos, feet, fps, h_thr, v_thr, mode, avg, up=1):
+    """CondMDI calculate_skating_ratio, generalised (numpy + scipy)."""
+    horiz = [a for a in range(3) if a != up]
+    fp = pos[:, :, feet]  # B T F 3
+    v = np.linalg.norm(fp[:, 1:][..., horiz] - fp[:, :-1][..., horiz], axis=-1) * fps  # B T-1 F
+    h = fp[..., up]
+    contact = (h[:, :-1] < h_thr) & (h[:, 1:] < h_thr)
+    sk = contact & (v > v_thr)
+    if avg is not None:
+        vbar = uniform_filter1d(v, avg, axis=1, mode="constant")
+        sk &= vbar > v_thr
+    frame = sk.all(-1) if mode == "both" else sk.any(-1)
+    return frame.sum(1) / (pos.shape[1] - 1)
+
+
+def rand_motion(rng, b, t, j, scale=0.05):
+    # random walk near the ground so that contacts and sliding both occur
+    steps = rng.normal(scale=scale, size=(b, t, j, 3))
+    pos = np.cumsum(steps, axis=1)
+    pos[..., 1] = np.abs(pos[..., 1]) * rng.uniform(0.2, 1.5)
+    return pos
+
+
+@settings(max_examples=50, deadline=None)
+@given(b=st.integers(0, 4), t=st.integers(4, 40), j=st.integers(1, 24), seed=st.integers(0, 2**31 - 1))
+def test_jerk_family(b, t, j, seed):
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(b, t, j, 3))
+    got = M.jerk(pos)
+    assert got.shape == (b, t - 3)
+    np.testing.assert_allclose(got, jerk_ref(pos), rtol=1e-12, atol=1e-12)
+    if b:
+        curve = jerk_ref(pos).mean(0)
+        assert M.peak_jerk(pos) == pytest.approx(curve.max(), rel=1e-12)
+        assert M.auj(pos, 0.033) == pytest.approx(np.abs(curve - 0.033).sum(), rel=1e-12)
+        ref = rng.random(t - 3)
+        assert M.auj(pos, ref) == pytest.approx(np.abs(curve - ref).sum(), rel=1e-12)
+
+
+def test_jerk_known_value_and_float32():
+    t = np.arange(10, dtype=np.float64)
+    pos = np.zeros((1, 10, 2, 3))
+    pos[0, :, 0, 0] = t**3  # jerk 6
+    pos[0, :, 1, 2] = -2 * t**3  # jerk 12 -> max
+    np.testing.assert_allclose(M.jerk(pos), 12.0)
+    j32 = M.jerk(pos.astype(np.float32))
+    assert j32.dtype == np.float32
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    b=st.integers(1, 4),
+    t=st.integers(2, 50),
+    seed=st.integers(0, 2**31 - 1),
+    preset=st.sampled_from(["paper", "condmdi"]),
+    avg=st.sampled_from([None, 1, 2, 4, 5]),
+    mode=st.sampled_from(["both", "either"]),
+    up=st.sampled_from([1, 2]),
+)
+def test_foot_skating_vs_reference(b, t, seed, preset, avg, mode, up):
+    rng = np.random.default_rng(seed)
+    pos = rand_motion(rng, b, t, 22)
+    if up == 2:
+        pos = pos[..., [0, 2, 1]]
+    got = M.foot_skating_ratio(pos, [10, 11], 20.0, preset=preset, up_axis=up, avg_window=avg, mode=mode)
+    cfg = M.SKATING_PRESETS[preset]
+    ref = skating_ref(pos, [10, 11], 20.0, cfg["height_threshold"], cfg["velocity_threshold"], mode, avg, up)
+    assert got.shape == (b,)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+def test_foot_skating_presets_known_values():
+    # foot 0 slides on the ground at 0.3 m/s, foot 1 stands still: paper (both) -> 0,
+    # "either" at 0.2 m/s -> 1, condmdi (0.5 m/s) -> 0
+    t = 21
+    pos = np.zeros((1, t, 2, 3))
+    pos[0, :, 0, 0] = np.arange(t) * 0.3 / 20
+    assert M.foot_skating_ratio(pos, [0, 1], 20)[0] == 0.0
+    assert M.foot_skating_ratio(pos, [0, 1], 20, mode="either")[0] == 1.0
+    assert M.foot_skating_ratio(pos, [0, 1], 20, preset="condmdi")[0] == 0.0
+    pos[0, :, 1, 2] = np.arange(t) * 0.3 / 20  # now both slide
+    assert M.foot_skating_ratio(pos, [0, 1], 20)[0] == 1.0
+    pos[0, 10:, :, 1] = 0.2  # lifted from frame 10: contact needs h[t] and h[t+1]
+    assert M.foot_skating_ratio(pos, [0, 1], 20)[0] == pytest.approx(9 / 20)
+
+
+@settings(max_examples=50, deadline=None)
+@given(b=st.integers(1, 4), t=st.integers(1, 30), j=st.integers(1, 24), seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["shared", "per", "mask"]))
+def test_keyframe_error_and_mpjpe(b, t, j, seed, kind):
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(b, t, j, 3))
+    gt = rng.normal(size=(b, t, j, 3))
+    k = int(rng.integers(1, t + 1))
+    if kind == "shared":
+        kf = np.sort(rng.choice(t, size=k, replace=False))
+        idx = np.broadcast_to(kf, (b, k))
+    elif kind == "per":
+        idx = np.stack([np.sort(rng.choice(t, size=k, replace=False)) for _ in range(b)])
+        kf = idx
+    else:
+        mask = rng.random((b, t)) < 0.3
+        mask[:, 0] = True
+        kf = mask
+        idx = None
+    err = np.linalg.norm(pos - gt, axis=-1).mean(-1)  # B T
+    if idx is not None:
+        ref = np.take_along_axis(err, idx, axis=1).mean(1)
+    else:
+        ref = np.array([err[i, mask[i]].mean() for i in range(b)])
+    np.testing.assert_allclose(M.keyframe_error(pos, gt, kf), ref, rtol=1e-12)
+    np.testing.assert_allclose(M.mpjpe(pos, gt), err.mean(1), rtol=1e-12)
+
+
+def fast_npss_ref(gt_seq, pred_seq):
+    """LAFAN1 benchmarks.fast_npss, transcribed."""
+    gt_f = np.real(np.fft.fft(gt_seq, axis=1))
+    pr_f = np.real(np.fft.fft(pred_seq, axis=1))
+    gt_p, pr_p = gt_f**2, pr_f**2
+    gt_tot, pr_tot = gt_p.sum(1), pr_p.sum(1)
+    gt_n, pr_n = gt_p / gt_tot[:, None, :], pr_p / pr_tot[:, None, :]
+    emd = np.linalg.norm(np.cumsum(pr_n, 1) - np.cumsum(gt_n, 1), ord=1, axis=1)
+    return np.average(emd, weights=gt_tot)
+
+
+def test_lafan1_metrics():
+    rng = np.random.default_rng(7)
+    b, t, j = 3, 12, 5
+    q = rng.normal(size=(b, t, j, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    g = q + rng.normal(scale=0.05, size=q.shape)
+    g /= np.linalg.norm(g, axis=-1, keepdims=True)
+    assert M.npss(q, g) == pytest.approx(fast_npss_ref(g.reshape(b, t, -1), q.reshape(b, t, -1)), rel=1e-12)
+    assert M.npss(g, g) == pytest.approx(0.0, abs=1e-12)
+    # l2q is sign invariant and zero for the same rotations
+    signs = rng.choice([-1.0, 1.0], size=(b, t, j, 1))
+    assert M.l2q(q * signs, q) == pytest.approx(0.0, abs=1e-12)
+    ref = np.mean(np.sqrt(np.sum((q - g) ** 2, axis=(2, 3))))
+    assert M.l2q(q, g) == pytest.approx(ref, rel=1e-9)
+    # l2p with LAFAN1 normalisation
+    p, gp = rng.normal(size=(b, t, j, 3)), rng.normal(size=(b, t, j, 3))
+    mu, sd = rng.normal(size=j * 3), rng.uniform(0.5, 2, size=j * 3)
+    pn = (p.reshape(b, t, -1) - mu) / sd
+    gn = (gp.reshape(b, t, -1) - mu) / sd
+    assert M.l2p(p, gp, mu, sd) == pytest.approx(np.mean(np.linalg.norm(pn - gn, axis=-1)), rel=1e-12)
+    assert M.l2p(p, gp, mu.reshape(1, -1, 1), sd.reshape(1, -1, 1)) == pytest.approx(M.l2p(p, gp, mu, sd))
+    assert M.l2p(p, gp) == pytest.approx(np.mean(np.linalg.norm((p - gp).reshape(b, t, -1), axis=-1)), rel=1e-12)
+
+
+def test_errors():
+    pos = np.zeros((2, 6, 3, 3))
+    with pytest.raises(ShapeError, match=r"pos: expected shape \(B, T, J, 3\)"):
+        M.jerk(pos[..., :2])
+    with pytest.raises(ShapeError, match="T >= 4"):
+        M.jerk(pos[:, :3])
+    with pytest.raises(ShapeError, match="gt_pos: expected shape"):
+        M.mpjpe(pos, pos[:1])
+    with pytest.raises(ShapeError, match="pos: expected dtype"):
+        M.mpjpe(pos.astype(np.int32), pos)
+    bad = pos.copy()
+    bad[1, 2, 0, 1] = np.nan
+    with pytest.raises(NinbValueError, match="pos: contains NaN"):
+        M.jerk(bad)
+    with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
+        M.keyframe_error(pos, bad, [0])
+    with pytest.raises(NinbValueError, match="pos: contains NaN"):
+        M.foot_skating_ratio(bad, [0], 20)
+    with pytest.raises(NinbValueError, match=r"key_frames: indices must be in \[0, 6\)"):
+        M.keyframe_error(pos, pos, [0, 6])
+    with pytest.raises(ShapeError, match=r"key_frames: expected a bool mask of shape \(2, 6\)"):
+        M.keyframe_error(pos, pos, np.ones((2, 5), dtype=bool))
+    with pytest.raises(NinbValueError, match="key_frames: sample 1 has no keyframes"):
+        m = np.zeros((2, 6), dtype=bool)
+        m[0, 0] = True
+        M.keyframe_error(pos, pos, m)
+    with pytest.raises(NinbValueError, match="feet"):
+        M.foot_skating_ratio(pos, [3], 20)
+    with pytest.raises(NinbValueError, match="preset"):
+        M.foot_skating_ratio(pos, [0], 20, preset="nope")
+    with pytest.raises(NinbValueError, match="overrides"):
+        M.foot_skating_ratio(pos, [0], 20, threshold=1)
+    with pytest.raises(NinbValueError, match="mode"):
+        M.foot_skating_ratio(pos, [0], 20, mode="all")
+    with pytest.raises(ShapeError, match="reference_jerk"):
+        M.auj(pos, np.zeros(5))
+    with pytest.raises(ShapeError, match="gt_global_quat"):
+        M.l2q(np.zeros((1, 2, 3, 4)), np.zeros((1, 2, 2, 4)))
+    with pytest.raises(NinbValueError, match="std"):
+        M.l2p(pos, pos, np.zeros(9), np.zeros(9))
