@@ -1,0 +1,143 @@
+"""Distribution metrics over evaluator embeddings, classification accuracy and confidence intervals.
+
+These follow the HumanML3D / CondMDI evaluation code (``data_loaders/humanml/utils/metrics.py``):
+
+* :func:`fid` -- Fréchet distance between Gaussian fits ``N(mu_a, S_a)`` and ``N(mu_b, S_b)``
+  (``np.cov(rowvar=False)``): ``|mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^{1/2})``, with
+  ``scipy.linalg.sqrtm``; when the product's square root is not finite (singular covariances) the
+  diagonals get ``eps`` jitter and it is recomputed (also when scipy warns that the product is
+  singular, as it is whenever a set has fewer samples than dimensions); the real part is kept.
+* :func:`diversity` -- mean L2 distance over ``n_pairs`` random pairs; both index sets are drawn
+  without replacement as in the reference when the set holds at least ``n_pairs`` items, otherwise
+  with replacement and ``a != b`` (a pair of an item with itself would bias it towards zero).
+* :func:`multimodality` -- per condition, the mean L2 distance over ``n_pairs`` random pairs of
+  its repeats (distinct repeats when fewer than ``n_pairs`` are available), averaged over conditions.
+* :func:`accuracy_topk` -- the fraction of rows whose label is among the ``k`` largest logits.
+* :func:`ci95` -- ``1.96 * std / sqrt(R)`` over R repeats (``np.std``, ddof 0, as the reference).
+
+All take numpy arrays (or torch tensors, converted) and return Python floats.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+from scipy import linalg
+
+from ..errors import NinbValueError, ShapeError
+
+__all__ = ["gaussian_stats", "frechet_distance", "fid", "diversity", "multimodality", "accuracy_topk", "ci95",
+           "mean_ci"]
+
+
+def _as_np(x, dtype=np.float64) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=dtype)
+
+
+def gaussian_stats(feats) -> Tuple[np.ndarray, np.ndarray]:
+    """(N, E) features -> (mean (E,), covariance (E, E)) in float64."""
+    f = _as_np(feats)
+    if f.ndim != 2 or f.shape[0] < 2:
+        raise ShapeError(f"features: expected (N >= 2, E), got {f.shape}")
+    return f.mean(0), np.cov(f, rowvar=False)
+
+
+def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray,
+                     eps: float = 1e-6) -> float:
+    """Fréchet distance between two Gaussians given by their means and covariances."""
+    mu1, mu2 = np.atleast_1d(_as_np(mu1)), np.atleast_1d(_as_np(mu2))
+    s1, s2 = np.atleast_2d(_as_np(sigma1)), np.atleast_2d(_as_np(sigma2))
+    if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (mu1.shape[0],) * 2:
+        raise ShapeError(f"frechet_distance: mismatched shapes {mu1.shape}, {s1.shape}, {mu2.shape}, {s2.shape}")
+    diff = mu1 - mu2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", linalg.LinAlgWarning)
+        covmean = linalg.sqrtm(s1 @ s2)
+    singular = any(issubclass(w.category, linalg.LinAlgWarning) for w in caught)
+    if singular or not np.isfinite(covmean).all():
+        off = np.eye(s1.shape[0]) * eps
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", linalg.LinAlgWarning)
+            covmean = linalg.sqrtm((s1 + off) @ (s2 + off))
+    if np.iscomplexobj(covmean):
+        covmean = covmean.real
+    d = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * np.trace(covmean))
+    return max(d, 0.0)  # rounding can leave identical sets at -1e-12
+
+
+def fid(feats_a, feats_b, eps: float = 1e-6) -> float:
+    """Fréchet distance between Gaussian fits of two (N, E) feature sets.
+
+    ``feats_b`` may also be a precomputed ``(mean, cov)`` tuple (the reference set's statistics).
+    """
+    mu1, s1 = gaussian_stats(feats_a)
+    if isinstance(feats_b, tuple):
+        mu2, s2 = _as_np(feats_b[0]), _as_np(feats_b[1])
+    else:
+        mu2, s2 = gaussian_stats(feats_b)
+    return frechet_distance(mu1, s1, mu2, s2, eps)
+
+
+def _pairs(n: int, n_pairs: int, rng: np.random.Generator) -> Tuple[np.ndarray, np.ndarray]:
+    if n < 2:
+        raise NinbValueError(f"need at least 2 items to draw pairs, got {n}")
+    if n >= n_pairs:
+        return rng.choice(n, n_pairs, replace=False), rng.choice(n, n_pairs, replace=False)
+    a = rng.integers(0, n, n_pairs)
+    b = (a + rng.integers(1, n, n_pairs)) % n  # uniform over the other items
+    return a, b
+
+
+def diversity(feats, n_pairs: int = 300, seed: Optional[int] = 0) -> float:
+    """Mean L2 distance between ``n_pairs`` random pairs of the (N, E) features."""
+    f = _as_np(feats)
+    if f.ndim != 2:
+        raise ShapeError(f"diversity: expected (N, E) features, got {f.shape}")
+    a, b = _pairs(f.shape[0], n_pairs, np.random.default_rng(seed))
+    return float(np.linalg.norm(f[a] - f[b], axis=1).mean())
+
+
+def multimodality(feats_per_condition, n_pairs: int = 10, seed: Optional[int] = 0) -> float:
+    """Mean L2 distance between pairs of repeats of the same condition: features (C, R, E)."""
+    f = _as_np(feats_per_condition)
+    if f.ndim != 3 or f.shape[1] < 2:
+        raise ShapeError(f"multimodality: expected (C, R >= 2, E) features, got {f.shape}")
+    rng = np.random.default_rng(seed)
+    dists = []
+    for c in range(f.shape[0]):
+        a, b = _pairs(f.shape[1], n_pairs, rng)
+        dists.append(np.linalg.norm(f[c, a] - f[c, b], axis=1).mean())
+    return float(np.mean(dists))
+
+
+def accuracy_topk(logits, labels, k: int = 1) -> float:
+    """Fraction of rows of (N, C) logits whose label (N,) is among the k highest scores."""
+    lg = _as_np(logits)
+    lb = _as_np(labels, np.int64).reshape(-1)
+    if lg.ndim != 2 or lg.shape[0] != lb.shape[0]:
+        raise ShapeError(f"accuracy_topk: logits {lg.shape} do not match labels {lb.shape}")
+    if k < 1:
+        raise NinbValueError(f"accuracy_topk: k must be >= 1, got {k}")
+    k = min(k, lg.shape[1])
+    if lg.shape[0] == 0:
+        return float("nan")
+    top = np.argpartition(-lg, k - 1, axis=1)[:, :k] if k < lg.shape[1] else np.tile(np.arange(lg.shape[1]), (lg.shape[0], 1))
+    return float((top == lb[:, None]).any(axis=1).mean())
+
+
+def ci95(values: Sequence[float]) -> float:
+    """Half-width of the 95 % interval of the mean over R repeats: 1.96 * std / sqrt(R)."""
+    v = _as_np(values).reshape(-1)
+    if v.size == 0:
+        raise NinbValueError("ci95: no values")
+    return float(1.96 * v.std() / np.sqrt(v.size))
+
+
+def mean_ci(values: Sequence[float]) -> dict:
+    """``{"mean": ..., "ci95": ...}`` of repeated measurements (the results.json cell)."""
+    v = _as_np(values).reshape(-1)
+    return {"mean": float(v.mean()), "ci95": ci95(v)}

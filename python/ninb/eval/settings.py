@@ -1,0 +1,79 @@
+"""Keyframe settings of the evaluation (the paper's Tables 1 and 2).
+
+========== ============================================================================
+name       keyframes of a 128-frame window
+========== ============================================================================
+random1    1 random frame
+random5    5 distinct random frames (sorted)
+random20   20 distinct random frames (sorted)
+startend2  frames 0 and T-1 (K/2 first and K/2 last frames)
+startend8  frames 0..3 and T-4..T-1
+========== ============================================================================
+
+Random masks are drawn per window from ``numpy.random.default_rng(seed)``, so a
+(setting, B, T, seed) always gives the same mask; Start/End masks do not depend on the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List
+
+import numpy as np
+
+from ..errors import NinbValueError
+
+__all__ = ["Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS"]
+
+#: Methods of the protocol (``real`` = the ground-truth windows) and the metrics of results.json.
+METHODS: List[str] = ["real", "slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-slerp"]
+METRICS: List[str] = ["fid", "diversity", "multimodality", "accuracy_top1", "accuracy_top3", "keyframe_error",
+                      "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    kind: str  # "random" or "startend"
+    k: int
+    title: str
+
+    def mask(self, batch: int, frames: int = 128, seed: int = 0) -> np.ndarray:
+        """(batch, frames) bool keyframe mask."""
+        if self.k > frames or (self.kind == "startend" and self.k % 2):
+            raise NinbValueError(f"setting {self.name}: K={self.k} does not fit {frames} frames")
+        m = np.zeros((batch, frames), dtype=bool)
+        if self.kind == "startend":
+            h = self.k // 2
+            m[:, :h] = True
+            m[:, frames - h:] = True
+            return m
+        rng = np.random.default_rng(seed)
+        for b in range(batch):
+            m[b, np.sort(rng.choice(frames, self.k, replace=False))] = True
+        return m
+
+
+SETTINGS: Dict[str, Setting] = {
+    s.name: s
+    for s in (
+        Setting("random1", "random", 1, "Random K=1"),
+        Setting("random5", "random", 5, "Random K=5"),
+        Setting("random20", "random", 20, "Random K=20"),
+        Setting("startend2", "startend", 2, "Start/End K=2"),
+        Setting("startend8", "startend", 8, "Start/End K=8"),
+    )
+}
+SETTING_NAMES: List[str] = list(SETTINGS)
+
+
+def get_setting(name: str) -> Setting:
+    try:
+        return SETTINGS[name]
+    except KeyError:
+        raise NinbValueError(f"unknown setting {name!r} (known: {', '.join(SETTING_NAMES)})") from None
+
+
+def keyframe_mask(name: str, batch: int, frames: int = 128, seed: int = 0) -> np.ndarray:
+    """The (batch, frames) bool keyframe mask of setting ``name``."""
+    return get_setting(name).mask(batch, frames, seed)
