@@ -1,0 +1,167 @@
+"""Training of the motion evaluator (``ninb train evaluator``).
+
+Trains on the train split of a prepared cache (mirrored copies included, their content label
+mirrored by ``prepare``), with two augmentations on the normalised features: a random time shift
+of up to ``max_shift`` frames (edge frames repeated) and Gaussian noise (``noise`` std). Windows are
+canonical, so there is no yaw augmentation. Loss: cross-entropy on content plus on style (label
+smoothing 0.05). AdamW with warm-up + cosine decay over the wall-clock budget. After every epoch it
+scores the validation split and keeps the checkpoint with the best mean of content and style top-1
+accuracy in ``OUT/best``; at the end it reports validation and test accuracy of that checkpoint in
+``OUT/metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..errors import NinbError
+from ..eval.metrics import accuracy_topk
+from ..models.evaluator import Evaluator, EvaluatorConfig
+from .common import Timer, WindowDataset, lr_at, make_logger
+
+__all__ = ["EvaluatorTrainConfig", "train_evaluator", "evaluate_accuracy", "augment"]
+
+
+@dataclass
+class EvaluatorTrainConfig:
+    minutes: float = 8.0
+    max_epochs: Optional[int] = None
+    max_steps: Optional[int] = None
+    batch: int = 64
+    lr: float = 2e-3
+    weight_decay: float = 1e-2
+    noise: float = 0.05
+    max_shift: int = 8
+    label_smoothing: float = 0.05
+    seed: int = 0
+    threads: int = 2
+    stats_windows: int = 4000
+    widths: Optional[list] = None
+    embed_dim: int = 256
+    dropout: float = 0.2
+
+
+def augment(x: torch.Tensor, gen: torch.Generator, noise: float, max_shift: int) -> torch.Tensor:
+    """Random time shift (edge-replicated) per window plus Gaussian noise, on (B, T, C) features."""
+    b, t, _ = x.shape
+    if max_shift > 0:
+        shift = torch.randint(-max_shift, max_shift + 1, (b,), generator=gen)
+        idx = (torch.arange(t).unsqueeze(0) - shift.unsqueeze(1)).clamp(0, t - 1)
+        x = torch.gather(x, 1, idx.unsqueeze(-1).expand_as(x))
+    if noise > 0:
+        x = x + noise * torch.randn(x.shape, generator=gen)
+    return x
+
+
+def evaluate_accuracy(model: Evaluator, ds: WindowDataset, batch: int = 512) -> Dict[str, float]:
+    """Content top-1/top-3 and style top-1 accuracy of ``model`` on a split."""
+    if len(ds) == 0:
+        return {"content_top1": float("nan"), "content_top3": float("nan"), "style_top1": float("nan"), "windows": 0}
+    s = model.score(ds.local_rot, ds.root_pos, batch=batch)
+    return {
+        "content_top1": accuracy_topk(s["content_logits"], ds.content.numpy(), 1),
+        "content_top3": accuracy_topk(s["content_logits"], ds.content.numpy(), 3),
+        "style_top1": accuracy_topk(s["style_logits"], ds.style.numpy(), 1),
+        "windows": len(ds),
+    }
+
+
+def train_evaluator(data_dir, out_dir, cfg: EvaluatorTrainConfig, progress: bool = True) -> dict:
+    """Train, keep the best-on-val checkpoint in ``out/best`` and return its metrics."""
+    t_start = time.time()
+    out = Path(out_dir)
+    log = make_logger(out, "evaluator")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, cfg.threads))
+    try:
+        train = WindowDataset(data_dir, "train")
+        val = WindowDataset(data_dir, "val")
+        if len(train) == 0:
+            raise NinbError(f"--data: {data_dir} has no training windows")
+        man = train.manifest
+        ecfg = EvaluatorConfig(n_joints=train.skeleton.n_joints, n_content=len(man["content_labels"]),
+                               n_style=len(man["style_labels"]), embed_dim=cfg.embed_dim, dropout=cfg.dropout,
+                               window=int(train.local_rot.shape[1]))
+        if cfg.widths:
+            ecfg.widths = list(cfg.widths)
+        model = Evaluator(ecfg, train.skeleton, content_labels=man["content_labels"], style_labels=man["style_labels"],
+                          feet=man.get("feet"))
+        gen = torch.Generator().manual_seed(cfg.seed)
+        sidx = torch.randperm(len(train), generator=gen)[: cfg.stats_windows]
+        model.fit_normalisation(train.local_rot[sidx], train.root_pos[sidx])
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        budget = cfg.minutes * 60.0
+        timer = Timer()
+        steps_per_epoch = max(1, len(train) // cfg.batch)
+        total_steps = cfg.max_steps or (cfg.max_epochs * steps_per_epoch if cfg.max_epochs else None)
+        best, best_score, step, epoch = None, -1.0, 0, 0
+        history = []
+        log.info(f"train {len(train)} windows, val {len(val)}; {sum(p.numel() for p in model.parameters())} parameters")
+        done = False
+        while not done:
+            model.train()
+            perm = torch.randperm(len(train), generator=gen)
+            losses = []
+            for i in range(steps_per_epoch):
+                frac = step / total_steps if total_steps else timer.elapsed / budget
+                if frac >= 1.0 or (total_steps is None and timer.elapsed >= budget):
+                    done = True
+                    break
+                for g in opt.param_groups:
+                    g["lr"] = lr_at(frac, cfg.lr)
+                idx = perm[i * cfg.batch:(i + 1) * cfg.batch]
+                with torch.no_grad():
+                    x = augment(model.features(train.local_rot[idx], train.root_pos[idx]), gen, cfg.noise, cfg.max_shift)
+                _, lc, ls = model.forward_features(x)
+                loss = (F.cross_entropy(lc, train.content[idx], label_smoothing=cfg.label_smoothing)
+                        + F.cross_entropy(ls, train.style[idx], label_smoothing=cfg.label_smoothing))
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(float(loss.detach()))
+                step += 1
+            if not losses:
+                break
+            epoch += 1
+            acc = evaluate_accuracy(model, val) if len(val) else evaluate_accuracy(model, train)
+            score = 0.5 * (acc["content_top1"] + acc["style_top1"])
+            history.append({"epoch": epoch, "step": step, "loss": float(np.mean(losses)), "val": acc,
+                            "seconds": round(timer.elapsed, 1)})
+            msg = (f"epoch {epoch} step {step} loss {np.mean(losses):.3f} val content {acc['content_top1']:.3f}"
+                   f"/{acc['content_top3']:.3f} style {acc['style_top1']:.3f} ({timer.elapsed:.0f}s)")
+            log.info(msg)
+            if progress:
+                print(msg, flush=True)
+            if score > best_score:
+                best_score = score
+                best = {"epoch": epoch, "step": step}
+                model.save(out / "best", meta={"epoch": epoch, "step": step, "val": acc, "data": str(data_dir)})
+            if cfg.max_epochs and epoch >= cfg.max_epochs:
+                done = True
+        train_seconds = timer.elapsed
+        best_model = Evaluator.from_pretrained(out / "best")
+        metrics = {"train_seconds": round(train_seconds, 1), "epochs": epoch, "steps": step, "best": best,
+                   "val": evaluate_accuracy(best_model, val), "train_config": asdict(cfg),
+                   "parameters": sum(p.numel() for p in best_model.parameters()), "embedding_size": best_model.embed_dim}
+        try:
+            test = WindowDataset(data_dir, "test")
+            metrics["test"] = evaluate_accuracy(best_model, test)
+        except NinbError:
+            metrics["test"] = None
+        metrics["history"] = history
+        metrics["total_seconds"] = round(time.time() - t_start, 1)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        log.info(f"done: {json.dumps({k: metrics[k] for k in ('val', 'test', 'train_seconds')})}")
+        return metrics
+    finally:
+        torch.set_num_threads(prev_threads)
