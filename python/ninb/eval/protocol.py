@@ -1,0 +1,356 @@
+"""The evaluation protocol behind the paper's Tables 1-2: settings x methods x repeats.
+
+For every keyframe setting (:mod:`ninb.eval.settings`) and method, and for each of R repeats:
+
+1. take the evaluated windows of the split (canonical 128-frame windows of a prepared cache);
+2. draw the setting's keyframe mask for the repeat (seeded; the same masks for every method);
+3. hand the keyframes (non-key frames blanked: identity rotations, zero root) to
+   ``pipe.sample_windows(key_rot, key_root, key_mask, method, steps=..., cfg=..., seed=...)``
+   in batches (the same seeds for every method);
+4. score the outputs: evaluator embedding and logits, and global joint positions by FK with the
+   data's skeleton, then
+
+   ============================ ============================================================
+   ``fid``                      Fréchet distance of the outputs' embeddings to the embeddings
+                                of *all* windows of the split (the reference, computed once)
+   ``diversity``                300 random pairs of the outputs
+   ``multimodality``            per condition (window + keyframes), ``mm_repeats`` outputs with
+                                different noise, 10 pairs each; ``mm_conditions`` conditions
+   ``accuracy_top1/top3``       evaluator content accuracy against the window's content label
+   ``keyframe_error``           metres, mean over keyframes of the mean joint error
+   ``foot_skating_paper``       :func:`ninb.metrics.foot_skating_ratio` presets ``paper`` and
+   ``foot_skating_condmdi``     ``condmdi`` (feet and toes of the skeleton), mean over windows
+   ``peak_jerk``, ``auj``       FlowMDM, m/frame^3 at 30 fps; AUJ's reference is the split's
+                                average per-frame jerk over real frames (``config.reference_jerk``)
+   ``mpjpe``                    metres, to the ground-truth window
+   ============================ ============================================================
+
+5. report each metric as mean and ``1.96 std / sqrt(R)`` over the repeats.
+
+Method ``real`` scores the ground-truth windows themselves (no keyframe error, MPJPE or
+multimodality: they do not apply); ``slerp`` is deterministic, so its multimodality is omitted.
+
+Protocols (parameters are also written to ``config.params`` of the results):
+
+========== ======================================================================================
+``paper``  all windows of the split, 10 repeats, 1000 sampling steps, cfg 1.2, multimodality on
+           100 conditions x 10 samples
+``quick``  64 windows (a fixed seeded subset), 2 repeats, 50 sampling steps, cfg 1.2,
+           multimodality on 8 conditions x 4 samples: 192 generated windows per (setting,
+           method), 7,680 for all 5 settings x 8 generative methods
+========== ======================================================================================
+
+Results are written to ``out_path`` (JSON, atomically) after every finished (setting, method);
+with ``resume`` the finished entries of an existing file made with the same parameters are kept
+and skipped. The file's shape is fixed:
+``{"settings": {SETTING: {METHOD: {METRIC: {"mean": x, "ci95": y}}}}, "config": {...}}``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from ..errors import NinbError, NinbValueError
+from ..train.common import WindowDataset
+from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
+from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
+
+__all__ = ["METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "protocol_params", "run_protocol",
+           "window_positions", "reference_jerk"]
+
+DETERMINISTIC = {"real", "slerp"}
+NOT_FOR_REAL = {"keyframe_error", "mpjpe", "multimodality"}
+
+
+@dataclass(frozen=True)
+class ProtocolParams:
+    name: str
+    n_windows: Optional[int]  # None: every window of the split
+    repeats: int
+    steps: int
+    cfg: float = 1.2
+    mm_conditions: int = 8
+    mm_repeats: int = 4
+    mm_pairs: int = 10
+    diversity_pairs: int = 300
+    batch_size: int = 64
+    seed: int = 0
+
+
+PROTOCOLS: Dict[str, ProtocolParams] = {
+    "paper": ProtocolParams("paper", None, 10, 1000, mm_conditions=100, mm_repeats=10),
+    "quick": ProtocolParams("quick", 64, 2, 50, mm_conditions=8, mm_repeats=4),
+}
+
+
+def protocol_params(protocol: str, overrides: Optional[dict] = None) -> ProtocolParams:
+    if protocol not in PROTOCOLS:
+        raise NinbValueError(f"--protocol: expected one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    p = PROTOCOLS[protocol]
+    if overrides:
+        unknown = set(overrides) - set(ProtocolParams.__dataclass_fields__)
+        if unknown:
+            raise NinbValueError(f"protocol overrides: unknown parameter(s) {sorted(unknown)}")
+        p = replace(p, **{k: v for k, v in overrides.items() if v is not None})
+    if p.repeats < 1 or p.steps < 1 or p.batch_size < 1:
+        raise NinbValueError(f"protocol {p.name}: repeats, steps and batch_size must be >= 1 ({p})")
+    if p.mm_conditions > 0 and p.mm_repeats < 2:
+        raise NinbValueError(f"protocol {p.name}: multimodality needs mm_repeats >= 2")
+    return p
+
+
+def window_positions(local_rot, root_pos, offsets, parents, batch: int = 2048) -> np.ndarray:
+    """Global joint positions (N, T, J, 3) float32 metres by (native) FK, in chunks."""
+    from ..kinematics import forward_kinematics
+
+    lr = local_rot.detach().cpu().numpy() if torch.is_tensor(local_rot) else np.asarray(local_rot)
+    rp = root_pos.detach().cpu().numpy() if torch.is_tensor(root_pos) else np.asarray(root_pos)
+    off = offsets.detach().cpu().numpy() if torch.is_tensor(offsets) else np.asarray(offsets)
+    out = [forward_kinematics(lr[i:i + batch].astype(np.float32), rp[i:i + batch].astype(np.float32),
+                              off.astype(np.float64), parents)[0] for i in range(0, lr.shape[0], batch)]
+    return np.concatenate(out) if out else np.zeros((0,) + lr.shape[1:3] + (3,), np.float32)
+
+
+def reference_jerk(ds: WindowDataset, offsets: torch.Tensor, batch: int = 512) -> float:
+    """The split's average per-frame jerk (m/frame^3), over frames whose 4-frame stencil is real."""
+    from ..metrics import jerk
+
+    total, count = 0.0, 0
+    for i in range(0, len(ds), batch):
+        pos = window_positions(ds.local_rot[i:i + batch], ds.root_pos[i:i + batch], offsets, ds.skeleton.parents)
+        j = np.asarray(jerk(pos), dtype=np.float64)  # (b, T-3)
+        valid = ds.valid[i:i + batch].numpy()
+        m = np.arange(j.shape[1])[None, :] + 3 < valid[:, None]
+        total += float(j[m].sum())
+        count += int(m.sum())
+    if count == 0:
+        raise NinbError(f"split {ds.split}: no window has 4 real frames; cannot compute the reference jerk")
+    return total / count
+
+
+def _atomic_json(path: Path, doc: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+
+
+def _fingerprint(params: ProtocolParams, split: str, idx: np.ndarray, n_split: int) -> str:
+    h = hashlib.sha256(json.dumps({"params": asdict(params), "split": split, "n": n_split}, sort_keys=True).encode())
+    h.update(np.ascontiguousarray(idx, dtype=np.int64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _sample(pipe, gt_rot: torch.Tensor, gt_root: torch.Tensor, mask: np.ndarray, method: str, p: ProtocolParams,
+            seed: int, kwargs: dict):
+    """Blank the non-key frames, call ``pipe.sample_windows`` in batches, return (rot, root) tensors."""
+    m = torch.from_numpy(mask)
+    ident = torch.zeros_like(gt_rot)
+    ident[..., 3] = 1.0
+    key_rot = torch.where(m[:, :, None, None], gt_rot, ident)
+    key_root = torch.where(m[:, :, None], gt_root, torch.zeros_like(gt_root))
+    rots, roots = [], []
+    for c, i in enumerate(range(0, gt_rot.shape[0], p.batch_size)):
+        sl = slice(i, i + p.batch_size)
+        r, t = pipe.sample_windows(key_rot[sl], key_root[sl], m[sl], method, steps=p.steps, cfg=p.cfg,
+                                   seed=seed + c, **kwargs)
+        r, t = torch.as_tensor(r).detach().cpu().float(), torch.as_tensor(t).detach().cpu().float()
+        if r.shape != gt_rot[sl].shape or t.shape != gt_root[sl].shape:
+            raise NinbError(f"method {method}: sample_windows returned {tuple(r.shape)}, {tuple(t.shape)}; "
+                            f"expected {tuple(gt_rot[sl].shape)}, {tuple(gt_root[sl].shape)}")
+        rots.append(r)
+        roots.append(t)
+    return torch.cat(rots), torch.cat(roots)
+
+
+def _score(evaluator, rot, root, offsets, parents, batch: int = 512):
+    s = evaluator.score(rot, root, batch=batch)
+    return s, window_positions(rot, root, offsets, parents)
+
+
+def _check_data(pipe, ds: WindowDataset, data_dir, strict_normalisation: bool) -> None:
+    sk = getattr(pipe, "skeleton", None)
+    if sk is not None and (list(sk.names) != list(ds.skeleton.names)
+                           or list(np.asarray(sk.parents)) != list(np.asarray(ds.skeleton.parents))):
+        raise NinbError(f"--data: {data_dir} has skeleton {ds.skeleton.names[:4]}... ({ds.skeleton.n_joints} joints), "
+                        f"the model {list(sk.names)[:4]}... ({len(sk.names)} joints); one skeleton per model")
+    fps = float(getattr(pipe, "fps", 30.0))
+    if abs(fps - 30.0) > 1e-3:
+        raise NinbError(f"model runs at {fps} fps; the protocol's windows are 30 fps")
+    if not strict_normalisation:
+        vae = getattr(pipe, "vae", None)
+        if vae is None:
+            raise NinbError("data_override_normalisation_from_model=False needs pipe.vae to compare statistics")
+        for k in ("local_mean", "local_std", "global_mean", "global_std"):
+            a = np.asarray(getattr(vae, k).detach().cpu() if torch.is_tensor(getattr(vae, k)) else getattr(vae, k))
+            if k not in ds.stats or a.shape != ds.stats[k].shape or not np.allclose(a, ds.stats[k], rtol=1e-4, atol=1e-5):
+                raise NinbError(f"--data: {data_dir}/stats.safetensors {k} differs from the model's; the data was "
+                                "not prepared from the model's training pool")
+
+
+def run_protocol(
+    pipe,
+    evaluator,
+    data_dir: os.PathLike,
+    split: str = "test",
+    protocol: str = "quick",
+    settings: Optional[Sequence[str]] = None,
+    methods: Optional[Sequence[str]] = None,
+    out_path: os.PathLike = "results.json",
+    resume: bool = True,
+    progress: bool = True,
+    data_override_normalisation_from_model: bool = True,
+    params: Optional[dict] = None,
+    method_kwargs: Optional[Dict[str, dict]] = None,
+    model_name: Optional[str] = None,
+    evaluator_name: Optional[str] = None,
+    log: Optional[Callable[[str], None]] = None,
+) -> dict:
+    """Run the protocol and return the results document (also written to ``out_path``).
+
+    ``pipe`` has ``sample_windows`` (see module docstring), ``skeleton`` and ``fps``; ``evaluator``
+    is a :class:`ninb.models.evaluator.Evaluator`. Normalisation always comes from the models (the
+    evaluator's and the pipeline's own statistics); the data's ``stats.safetensors`` is not used.
+    With ``data_override_normalisation_from_model=False`` the data's statistics must in addition
+    equal the model's VAE statistics (a check that the data comes from the model's training pool).
+    ``params`` overrides fields of the protocol's :class:`ProtocolParams`; ``method_kwargs`` maps a
+    method to extra keyword arguments of ``sample_windows``.
+    """
+    from .. import metrics as M
+
+    t_all = time.time()
+    p = protocol_params(protocol, params)
+    settings = list(settings or SETTING_NAMES)
+    methods = list(methods or METHODS)
+    for s in settings:
+        get_setting(s)
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise NinbValueError(f"--methods: unknown {bad} (known: {', '.join(METHODS)})")
+    method_kwargs = method_kwargs or {}
+    say = log or (lambda msg: None)
+
+    ds = WindowDataset(data_dir, split)
+    if len(ds) < 2:
+        raise NinbError(f"--data: split {split} of {data_dir} has {len(ds)} windows; the protocol needs at least 2")
+    _check_data(pipe, ds, data_dir, data_override_normalisation_from_model)
+    frames = int(ds.local_rot.shape[1])
+    parents = ds.skeleton.parents
+    offsets = torch.tensor(ds.skeleton.offsets, dtype=torch.float32)
+    feet = list(ds.manifest.get("feet") or ds.skeleton.foot_joints())
+    fps = 30.0
+
+    n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
+    idx = np.sort(np.random.default_rng(p.seed).permutation(len(ds))[:n])
+    fingerprint = _fingerprint(p, split, idx, len(ds))
+    out_path = Path(out_path)
+
+    doc = None
+    if resume and out_path.is_file():
+        try:
+            doc = json.loads(out_path.read_text())
+        except json.JSONDecodeError as e:
+            raise NinbError(f"--out: {out_path} is not valid JSON ({e}); delete it or pass --no-resume") from None
+        if doc.get("config", {}).get("fingerprint") != fingerprint:
+            raise NinbError(f"--out: {out_path} holds results of other protocol parameters or data; "
+                            "choose another --out or pass --no-resume to overwrite it")
+        say(f"resuming {out_path}: {sum(len(v) for v in doc.get('settings', {}).values())} entries done")
+
+    if doc is None:
+        t0 = time.time()
+        ref = evaluator.score(ds.local_rot, ds.root_pos)
+        ref_jerk = reference_jerk(ds, offsets)
+        doc = {"settings": {}, "config": {
+            "protocol": p.name, "params": asdict(p), "split": split, "data": str(data_dir),
+            "model": model_name, "evaluator": evaluator_name, "embedding_size": int(ref["embedding"].shape[1]),
+            "windows_in_split": len(ds), "windows_evaluated": n, "window_indices": idx.tolist(),
+            "frames": frames, "fps": fps, "feet": feet, "reference_jerk": ref_jerk,
+            "reference_jerk_units": "m/frame^3 (per-frame third difference at 30 fps)",
+            "fid_reference": f"evaluator embeddings of all {len(ds)} windows of the {split} split",
+            "real_test_accuracy": {
+                "content_top1": accuracy_topk(ref["content_logits"], ds.content.numpy(), 1),
+                "content_top3": accuracy_topk(ref["content_logits"], ds.content.numpy(), 3),
+                "style_top1": accuracy_topk(ref["style_logits"], ds.style.numpy(), 1)},
+            "normalisation": "from the models (evaluator and pipeline statistics); data stats unused",
+            "method_kwargs": method_kwargs, "fingerprint": fingerprint, "timings": {}, "host": platform.node(),
+            "torch_threads": torch.get_num_threads(), "reference_seconds": round(time.time() - t0, 2),
+        }}
+        ref_stats = gaussian_stats(ref["embedding"])
+    else:
+        ref_stats = None
+    cfgd = doc["config"]
+    cfgd["settings_requested"], cfgd["methods_requested"] = settings, methods
+    ref_jerk = float(cfgd["reference_jerk"])
+    _atomic_json(out_path, doc)
+
+    todo = [(s, m) for s in settings for m in methods if m not in doc["settings"].get(s, {})]
+    if todo and ref_stats is None:
+        ref_stats = gaussian_stats(evaluator.score(ds.local_rot, ds.root_pos)["embedding"])
+
+    gt_rot = ds.local_rot[torch.from_numpy(idx)].float()
+    gt_root = ds.root_pos[torch.from_numpy(idx)].float()
+    gt_pos = window_positions(gt_rot, gt_root, offsets, parents)
+    labels = ds.content[torch.from_numpy(idx)].numpy()
+    n_mm = min(p.mm_conditions, n)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo) * p.repeats, desc="eval", unit="run", disable=not progress)
+    try:
+        for s, m in todo:
+            st = get_setting(s)
+            s_index = SETTING_NAMES.index(s)
+            t0 = time.time()
+            vals: Dict[str, List[float]] = {k: [] for k in METRICS}
+            kw = dict(method_kwargs.get(m, {}))
+            for r in range(p.repeats):
+                bar.set_postfix_str(f"{s} {m} repeat {r + 1}/{p.repeats}")
+                mask_seed = p.seed + 100_003 * r + 1_009 * s_index
+                mask = st.mask(n, frames, seed=mask_seed)
+                sample_seed = p.seed + 10_007 * r + 101 * s_index + 1
+                if m == "real":
+                    rot, root = gt_rot, gt_root
+                else:
+                    rot, root = _sample(pipe, gt_rot, gt_root, mask, m, p, sample_seed, kw)
+                sc, pos = _score(evaluator, rot, root, offsets, parents)
+                emb = sc["embedding"]
+                vals["fid"].append(fid(emb, ref_stats))
+                vals["diversity"].append(diversity(emb, p.diversity_pairs, seed=p.seed + r))
+                vals["accuracy_top1"].append(accuracy_topk(sc["content_logits"], labels, 1))
+                vals["accuracy_top3"].append(accuracy_topk(sc["content_logits"], labels, 3))
+                vals["foot_skating_paper"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="paper"))))
+                vals["foot_skating_condmdi"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="condmdi"))))
+                vals["peak_jerk"].append(M.peak_jerk(pos))
+                vals["auj"].append(M.auj(pos, ref_jerk))
+                if m != "real":
+                    vals["keyframe_error"].append(float(np.mean(M.keyframe_error(pos, gt_pos, mask))))
+                    vals["mpjpe"].append(float(np.mean(M.mpjpe(pos, gt_pos))))
+                if m not in DETERMINISTIC and n_mm > 0:
+                    # the first n_mm windows with this repeat's keyframes, mm_repeats noise draws each
+                    reps = p.mm_repeats
+                    tile = torch.arange(n_mm).repeat(reps)  # (reps * n_mm,), repeat-major
+                    mrot, mroot = _sample(pipe, gt_rot[tile], gt_root[tile], mask[tile.numpy()], m, p,
+                                          sample_seed + 500_000, kw)
+                    e = evaluator.score(mrot, mroot)["embedding"].reshape(reps, n_mm, -1).transpose(1, 0, 2)
+                    vals["multimodality"].append(multimodality(e, p.mm_pairs, seed=p.seed + r))
+                bar.update(1)
+            entry = {k: mean_ci(v) for k, v in vals.items() if v}
+            doc["settings"].setdefault(s, {})[m] = entry
+            cfgd["timings"].setdefault(s, {})[m] = round(time.time() - t0, 2)
+            _atomic_json(out_path, doc)
+            say(f"{s} {m}: " + ", ".join(f"{k} {v['mean']:.4g}" for k, v in entry.items()))
+    finally:
+        bar.close()
+    cfgd["last_run_seconds"] = round(time.time() - t_all, 2)
+    _atomic_json(out_path, doc)
+    return doc

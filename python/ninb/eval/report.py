@@ -1,0 +1,136 @@
+"""Markdown tables of a results.json, laid out like the paper's Tables 1-2.
+
+One table per setting: rows are methods (``real`` first, as the reference row), columns are the
+metrics, cells are ``mean ± ci95``. Among the non-``real`` rows the best value of a column is
+**bold** and the second best _italic_. "Best" is:
+
+* lowest for FID, keyframe error, both foot-skating ratios, AUJ and MPJPE;
+* highest for content accuracy (top-1, top-3) and multimodality;
+* closest to the ``real`` row for Diversity and Peak Jerk (the paper's "→": an over-smooth
+  interpolation has a low jerk and is not better for it); without a ``real`` row, highest
+  diversity and lowest peak jerk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Dict, List, Optional
+
+from ..errors import NinbError
+from .settings import METHODS, SETTINGS
+
+__all__ = ["render_report", "load_results", "METRIC_TITLES", "RULES"]
+
+METRIC_TITLES: Dict[str, str] = {
+    "fid": "FID↓", "accuracy_top1": "Top-1↑", "accuracy_top3": "Top-3↑", "diversity": "Diversity→",
+    "multimodality": "MModality↑", "keyframe_error": "Keyframe err (m)↓", "foot_skating_paper": "Skate (paper)↓",
+    "foot_skating_condmdi": "Skate (CondMDI)↓", "peak_jerk": "Peak jerk→", "auj": "AUJ↓", "mpjpe": "MPJPE (m)↓",
+}
+COLUMNS: List[str] = ["fid", "accuracy_top1", "accuracy_top3", "diversity", "multimodality", "keyframe_error",
+                      "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
+RULES: Dict[str, str] = {
+    "fid": "min", "keyframe_error": "min", "foot_skating_paper": "min", "foot_skating_condmdi": "min",
+    "auj": "min", "mpjpe": "min", "accuracy_top1": "max", "accuracy_top3": "max", "multimodality": "max",
+    "diversity": "real", "peak_jerk": "real",
+}
+_FALLBACK = {"diversity": "max", "peak_jerk": "min"}
+METHOD_TITLES = {"real": "Real", "slerp": "SLERP", "latent-opt": "Latent-opt (NeMF)", "dno": "DNO", "dps": "DPS",
+                 "none": "Ours w/o IMG", "img": "Ours (IMG)", "img-geo": "Ours (IMG-geo)", "img-slerp": "Ours (IMG-slerp)"}
+RULE_TEXT = ("Best **bold**, second best _italic_, among the non-Real rows: lowest for FID, keyframe error, "
+             "foot skating, AUJ and MPJPE; highest for Top-1/Top-3 content accuracy and multimodality; closest "
+             "to Real for Diversity and Peak jerk (→). Cells: mean ± 1.96·std/√R over R repeats.")
+
+
+def load_results(path: os.PathLike) -> dict:
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except FileNotFoundError:
+        raise NinbError(f"{path}: no such results file") from None
+    except json.JSONDecodeError as e:
+        raise NinbError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("settings"), dict):
+        raise NinbError(f"{path}: not a ninb results file (no 'settings')")
+    return doc
+
+
+def _rank(values: Dict[str, float], rule: str, real: Optional[float]) -> Dict[str, int]:
+    """method -> 1 (best) or 2 (second) for a column."""
+    if rule == "real":
+        if real is None or not math.isfinite(real):
+            return {}
+        key = {m: abs(v - real) for m, v in values.items()}
+    elif rule == "min":
+        key = dict(values)
+    else:
+        key = {m: -v for m, v in values.items()}
+    key = {m: k for m, k in key.items() if math.isfinite(k)}
+    order = sorted(key, key=lambda m: key[m])
+    out: Dict[str, int] = {}
+    if order:
+        best = key[order[0]]
+        for m in order:
+            if key[m] == best:
+                out[m] = 1
+        rest = [m for m in order if out.get(m) != 1]
+        if rest:
+            second = key[rest[0]]
+            for m in rest:
+                if key[m] == second:
+                    out[m] = 2
+    return out
+
+
+def _fmt(cell: dict, digits: int = 3) -> str:
+    m, c = cell["mean"], cell.get("ci95", 0.0)
+    return f"{m:.{digits}f} ± {c:.{digits}f}"
+
+
+def render_report(doc: dict, digits: int = 3) -> str:
+    """The Markdown report of a results document."""
+    cfg = doc.get("config", {})
+    lines: List[str] = ["# Evaluation results", ""]
+    p = cfg.get("params", {})
+    if cfg:
+        lines.append(f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: "
+                     f"{cfg.get('windows_evaluated')} of {cfg.get('windows_in_split')} windows, "
+                     f"{p.get('repeats')} repeats, {p.get('steps')} steps, cfg {p.get('cfg')}, multimodality "
+                     f"{p.get('mm_conditions')} conditions × {p.get('mm_repeats')} samples; model "
+                     f"`{cfg.get('model')}`, evaluator `{cfg.get('evaluator')}` ({cfg.get('embedding_size')}-D "
+                     f"embedding); AUJ reference jerk {cfg.get('reference_jerk', float('nan')):.5f} m/frame³.")
+        lines.append("")
+    order = [s for s in SETTINGS if s in doc["settings"]] + [s for s in doc["settings"] if s not in SETTINGS]
+    for s in order:
+        rows = doc["settings"][s]
+        methods = [m for m in METHODS if m in rows] + [m for m in rows if m not in METHODS]
+        cols = [c for c in COLUMNS if any(c in rows[m] for m in methods)]
+        cols += [c for m in methods for c in rows[m] if c not in cols]
+        title = SETTINGS[s].title if s in SETTINGS else s
+        lines += [f"## {title} (`{s}`)", ""]
+        lines.append("| Method | " + " | ".join(METRIC_TITLES.get(c, c) for c in cols) + " |")
+        lines.append("|---|" + "---:|" * len(cols))
+        ranks: Dict[str, Dict[str, int]] = {}
+        for c in cols:
+            vals = {m: rows[m][c]["mean"] for m in methods if m != "real" and c in rows[m]}
+            real = rows.get("real", {}).get(c, {}).get("mean")
+            rule = RULES.get(c, "min")
+            if rule == "real" and real is None:
+                rule = _FALLBACK.get(c, "min")
+            ranks[c] = _rank(vals, rule, real)
+        for m in methods:
+            cells = []
+            for c in cols:
+                if c not in rows[m]:
+                    cells.append("-")
+                    continue
+                t = _fmt(rows[m][c], digits)
+                r = ranks[c].get(m)
+                cells.append(f"**{t}**" if r == 1 else f"_{t}_" if r == 2 else t)
+            lines.append(f"| {METHOD_TITLES.get(m, m)} | " + " | ".join(cells) + " |")
+        lines += ["", RULE_TEXT, ""]
+    t = cfg.get("last_run_seconds")
+    if t is not None:
+        lines.append(f"Last run: {t / 60:.1f} min.")
+    return "\n".join(lines).rstrip() + "\n"

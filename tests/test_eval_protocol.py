@@ -1,0 +1,250 @@
+"""Keyframe settings, the evaluation protocol end to end (fake pipeline, tiny evaluator) and the report."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from eval_fixtures import CONTENT, STYLE, FakeInBetweener, make_dataset, skeleton  # noqa: E402
+
+from ninb.errors import NinbError, NinbValueError  # noqa: E402
+from ninb.eval.protocol import METHODS, METRICS, PROTOCOLS, protocol_params, run_protocol  # noqa: E402
+from ninb.eval.report import render_report  # noqa: E402
+from ninb.eval.settings import SETTING_NAMES, keyframe_mask  # noqa: E402
+from ninb.models.evaluator import Evaluator, EvaluatorConfig  # noqa: E402
+from ninb.train.common import WindowDataset  # noqa: E402
+
+SMALL = {"n_windows": 6, "repeats": 2, "mm_conditions": 2, "mm_repeats": 3, "batch_size": 4, "steps": 3}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    data = make_dataset(root / "data", n_train=6, n_val=3, n_test=9)
+    ds = WindowDataset(data, "test")
+    torch.manual_seed(0)
+    ev = Evaluator(EvaluatorConfig(n_joints=7, n_content=3, n_style=2, widths=[16, 16, 16, 16], embed_dim=16),
+                   skeleton(), content_labels=CONTENT, style_labels=STYLE)
+    ev.fit_normalisation(ds.local_rot, ds.root_pos)
+    return root, data, ds, ev
+
+
+# --- settings -------------------------------------------------------------------------
+@pytest.mark.parametrize("name,k", [("random1", 1), ("random5", 5), ("random20", 20)])
+def test_random_masks(name, k):
+    m = keyframe_mask(name, 50, 128, seed=3)
+    assert m.shape == (50, 128) and m.dtype == bool
+    assert (m.sum(1) == k).all()
+    assert np.array_equal(m, keyframe_mask(name, 50, 128, seed=3))  # deterministic
+    assert not np.array_equal(m, keyframe_mask(name, 50, 128, seed=4))
+    if k > 1:  # rows differ from each other
+        assert len({r.tobytes() for r in m}) > 40
+    # frames spread over the whole window
+    assert m[:, :64].any() and m[:, 64:].any()
+
+
+def test_startend_masks():
+    m2 = keyframe_mask("startend2", 4, 128, seed=0)
+    assert (m2.sum(1) == 2).all() and m2[:, 0].all() and m2[:, 127].all()
+    m8 = keyframe_mask("startend8", 4, 128, seed=9)
+    want = np.zeros(128, bool)
+    want[:4] = want[124:] = True
+    assert (m8 == want).all()
+    assert np.array_equal(m8, keyframe_mask("startend8", 4, 128, seed=1))
+    with pytest.raises(NinbValueError):
+        keyframe_mask("random3", 1)
+    assert SETTING_NAMES == ["random1", "random5", "random20", "startend2", "startend8"]
+
+
+def test_protocol_parameters():
+    q, p = PROTOCOLS["quick"], PROTOCOLS["paper"]
+    assert (p.n_windows, p.repeats, p.steps, p.mm_repeats) == (None, 10, 1000, 10)
+    assert q.n_windows == 64 and q.steps < p.steps and q.repeats >= 2
+    assert protocol_params("quick", {"repeats": 3}).repeats == 3
+    with pytest.raises(NinbValueError):
+        protocol_params("fast")
+    with pytest.raises(NinbValueError):
+        protocol_params("quick", {"bogus": 1})
+
+
+# --- protocol end to end --------------------------------------------------------------
+def _check_shape(doc, settings, methods):
+    assert set(doc) == {"settings", "config"}
+    assert list(doc["settings"]) == settings
+    for s in settings:
+        assert list(doc["settings"][s]) == methods
+        for m in methods:
+            entry = doc["settings"][s][m]
+            assert set(entry) <= set(METRICS)
+            for cell in entry.values():
+                assert set(cell) == {"mean", "ci95"}
+                assert np.isfinite(cell["mean"]) and cell["ci95"] >= 0
+
+
+def test_protocol_end_to_end_and_resume(setup, tmp_path):
+    root, data, ds, ev = setup
+    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
+    out = tmp_path / "results.json"
+    settings, methods = ["random5", "startend2"], ["real", "slerp", "img", "none"]
+    doc = run_protocol(pipe, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
+                       progress=False, params=SMALL, model_name="fake")
+    _check_shape(doc, settings, methods)
+    assert json.loads(out.read_text()) == doc
+    cfg = doc["config"]
+    assert cfg["params"]["repeats"] == 2 and cfg["windows_evaluated"] == 6 and cfg["embedding_size"] == 16
+    assert cfg["reference_jerk"] > 0
+    real, slerp, img, none = (doc["settings"]["random5"][m] for m in methods)
+    # real: no keyframe error / MPJPE / multimodality; generated methods have all metrics
+    assert set(real) == set(METRICS) - {"keyframe_error", "mpjpe", "multimodality"}
+    assert set(img) == set(METRICS) and "multimodality" not in slerp
+    assert real["fid"]["mean"] >= 0
+    # the fake returns ground truth + method noise: more noise -> larger error, FID and jerk
+    assert slerp["mpjpe"]["mean"] < 1e-6 and slerp["fid"]["mean"] == pytest.approx(real["fid"]["mean"], abs=1e-6)
+    assert img["mpjpe"]["mean"] < none["mpjpe"]["mean"]
+    assert img["fid"]["mean"] < none["fid"]["mean"]
+    assert real["peak_jerk"]["mean"] < img["peak_jerk"]["mean"] < none["peak_jerk"]["mean"]
+    assert none["multimodality"]["mean"] > img["multimodality"]["mean"] > 0
+    # keyframes pinned by the fake -> zero keyframe error, while MPJPE is not
+    assert img["keyframe_error"]["mean"] < 1e-6 < img["mpjpe"]["mean"]
+    # per setting and repeat: windows (6) in batches of 4 -> 2 calls, multimodality 2 x 3 = 6 -> 2 more
+    calls = [c for c in pipe.calls if c[0] == "img"]
+    assert len(calls) == 2 * 2 * (2 + 2) and [c[1] for c in calls[:4]] == [4, 2, 4, 2]
+    assert all(c[2] == 3 for c in calls) and len({c[3] for c in calls}) == len(calls)  # steps, distinct seeds
+
+    # resume: everything done -> no sampling at all, same numbers
+    pipe2 = FakeInBetweener(ds.local_rot, ds.root_pos)
+    doc2 = run_protocol(pipe2, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
+                        progress=False, params=SMALL)
+    assert pipe2.calls == [] and doc2["settings"] == doc["settings"]
+    # a partial file: drop one entry, only that one is recomputed, and identically (seeded)
+    partial = json.loads(out.read_text())
+    del partial["settings"]["startend2"]["img"]
+    out.write_text(json.dumps(partial))
+    pipe3 = FakeInBetweener(ds.local_rot, ds.root_pos)
+    doc3 = run_protocol(pipe3, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
+                        progress=False, params=SMALL)
+    assert {c[0] for c in pipe3.calls} == {"img"}
+    assert doc3["settings"]["startend2"]["img"] == doc["settings"]["startend2"]["img"]
+    # other parameters -> refuse to mix results, unless resume is off
+    with pytest.raises(NinbError, match="no-resume"):
+        run_protocol(pipe3, ev, data, settings=settings, methods=methods, out_path=out, progress=False,
+                     params={**SMALL, "repeats": 3})
+    doc4 = run_protocol(pipe3, ev, data, settings=["random1"], methods=["real"], out_path=out, progress=False,
+                        params={**SMALL, "repeats": 3}, resume=False)
+    assert list(doc4["settings"]) == ["random1"] and doc4["config"]["params"]["repeats"] == 3
+
+
+def test_protocol_default_runs_all_settings_and_methods(setup, tmp_path):
+    root, data, ds, ev = setup
+    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
+    doc = run_protocol(pipe, ev, data, out_path=tmp_path / "r.json", progress=False,
+                       params={**SMALL, "repeats": 1, "mm_conditions": 0})
+    _check_shape(doc, SETTING_NAMES, METHODS)
+    # repeats=1 -> ci95 0; no multimodality when mm_conditions=0
+    assert all(c["ci95"] == 0 for s in doc["settings"].values() for m in s.values() for c in m.values())
+    assert all("multimodality" not in m for s in doc["settings"].values() for m in s.values())
+
+
+def test_protocol_rejects_bad_input(setup, tmp_path):
+    root, data, ds, ev = setup
+    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
+    with pytest.raises(NinbValueError):
+        run_protocol(pipe, ev, data, methods=["ours"], out_path=tmp_path / "r.json", progress=False)
+    with pytest.raises(NinbValueError):
+        run_protocol(pipe, ev, data, settings=["random7"], out_path=tmp_path / "r.json", progress=False)
+
+    class OtherSkeleton(FakeInBetweener):
+        pass
+
+    other = OtherSkeleton(ds.local_rot, ds.root_pos)
+    other.skeleton = type(other.skeleton)(["a", "b"], np.array([-1, 0]), np.zeros((2, 3)))
+    with pytest.raises(NinbError, match="skeleton"):
+        run_protocol(other, ev, data, out_path=tmp_path / "r.json", progress=False, params=SMALL)
+
+    class Broken(FakeInBetweener):
+        def sample_windows(self, key_rot, key_root, key_mask, method, **kw):
+            r, t = super().sample_windows(key_rot, key_root, key_mask, method, **kw)
+            return r[:, :64], t[:, :64]
+
+    with pytest.raises(NinbError, match="sample_windows returned"):
+        run_protocol(Broken(ds.local_rot, ds.root_pos), ev, data, settings=["random1"], methods=["img"],
+                     out_path=tmp_path / "r.json", progress=False, params=SMALL, resume=False)
+
+
+def test_keyframes_are_the_only_ground_truth_given(setup, tmp_path):
+    root, data, ds, ev = setup
+    seen = {}
+
+    class Spy(FakeInBetweener):
+        def sample_windows(self, key_rot, key_root, key_mask, method, **kw):
+            seen["rot"], seen["root"], seen["mask"] = key_rot.clone(), key_root.clone(), key_mask.clone()
+            return super().sample_windows(key_rot, key_root, key_mask, method, **kw)
+
+    run_protocol(Spy(ds.local_rot, ds.root_pos), ev, data, settings=["random5"], methods=["dps"],
+                 out_path=tmp_path / "r.json", progress=False, params={**SMALL, "mm_conditions": 0, "repeats": 1})
+    m = seen["mask"]
+    assert (m.sum(1) == 5).all()
+    off = ~m
+    assert torch.all(seen["root"][off] == 0)
+    assert torch.all(seen["rot"][off] == torch.tensor([0.0, 0.0, 0.0, 1.0]))
+
+
+# --- report ---------------------------------------------------------------------------
+def _doc():
+    cell = lambda m, c=0.01: {"mean": m, "ci95": c}  # noqa: E731
+    return {"settings": {"startend2": {
+        "real": {"fid": cell(0.01), "diversity": cell(10.0), "peak_jerk": cell(0.033), "accuracy_top3": cell(0.7)},
+        "slerp": {"fid": cell(8.6), "diversity": cell(7.7), "peak_jerk": cell(0.002), "accuracy_top3": cell(0.4),
+                  "keyframe_error": cell(0.0)},
+        "dno": {"fid": cell(6.3), "diversity": cell(12.5), "peak_jerk": cell(0.050), "accuracy_top3": cell(0.5),
+                "keyframe_error": cell(0.02), "multimodality": cell(0.5)},
+        "img": {"fid": cell(0.5), "diversity": cell(9.7), "peak_jerk": cell(0.032), "accuracy_top3": cell(0.6),
+                "keyframe_error": cell(0.08), "multimodality": cell(2.2)},
+    }}, "config": {"protocol": "quick", "params": {"repeats": 2, "steps": 50}, "reference_jerk": 0.01}}
+
+
+def test_report_marks_best_and_second():
+    text = render_report(_doc())
+    assert "## Start/End K=2 (`startend2`)" in text
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| ") and "Method" not in line}
+    header = [line for line in text.splitlines() if line.startswith("| Method")][0]
+    cols = [c.strip() for c in header.split("|")[2:-1]]
+    col = {name: cols.index(t) for name, t in (("fid", "FID↓"), ("div", "Diversity→"), ("pj", "Peak jerk→"),
+                                              ("top3", "Top-3↑"), ("kf", "Keyframe err (m)↓"), ("mm", "MModality↑"))}
+    ours, dno, slerp, real = rows["Ours (IMG)"], rows["DNO"], rows["SLERP"], rows["Real"]
+    assert ours[col["fid"]] == "**0.500 ± 0.010**" and dno[col["fid"]] == "_6.300 ± 0.010_"
+    assert not real[col["fid"]].startswith("**")  # the reference row is never ranked
+    assert slerp[col["fid"]] == "8.600 ± 0.010"
+    # diversity and peak jerk: closest to real (10.0 / 0.033), not highest / lowest
+    assert ours[col["div"]].startswith("**") and slerp[col["div"]].startswith("_")
+    assert ours[col["pj"]].startswith("**") and dno[col["pj"]].startswith("_") and not slerp[col["pj"]].startswith("*")
+    assert ours[col["top3"]].startswith("**") and dno[col["top3"]].startswith("_")
+    assert slerp[col["kf"]].startswith("**") and dno[col["kf"]].startswith("_")
+    assert ours[col["mm"]].startswith("**") and dno[col["mm"]].startswith("_") and slerp[col["mm"]] == "-"
+    assert "closest to Real" in text and "lowest for FID" in text
+
+
+def test_report_command(setup, tmp_path, capsys):
+    from ninb.cli import main
+
+    p = tmp_path / "results.json"
+    p.write_text(json.dumps(_doc()))
+    assert main(["report", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "| Method |" in out and "**0.500 ± 0.010**" in out
+    assert main(["report", str(tmp_path / "missing.json")]) == 2
