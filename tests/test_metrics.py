@@ -180,9 +180,14 @@ def test_errors():
     with pytest.raises(NinbValueError, match="pos: contains NaN"):
         M.jerk(bad)
     with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
-        M.keyframe_error(pos, bad, [0])
+        M.keyframe_error(pos, bad, [2])
+    with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
+        M.keyframe_error(pos, bad, np.isin(np.arange(6), [1, 2])[None].repeat(2, 0) | np.eye(2, 6, dtype=bool))
     with pytest.raises(NinbValueError, match="pos: contains NaN"):
         M.foot_skating_ratio(bad, [0], 20)
+    # documented: only the data a metric reads is checked
+    assert np.isfinite(M.keyframe_error(pos, bad, [0])).all()
+    assert np.isfinite(M.foot_skating_ratio(bad, [1], 20)).all()
     with pytest.raises(NinbValueError, match=r"key_frames: indices must be in \[0, 6\)"):
         M.keyframe_error(pos, pos, [0, 6])
     with pytest.raises(ShapeError, match=r"key_frames: expected a bool mask of shape \(2, 6\)"):

@@ -11,7 +11,7 @@
 //! Batches are flat: `n` poses of `J` joints each, processed in parallel.
 
 use crate::error::{CoreError, Result};
-use crate::rotation::{mat_mul, mat_vec, quat_conj, quat_mul, quat_normalize, quat_slerp, quat_to_mat, Mat3, Quat, Real};
+use crate::rotation::{mat_mul, quat_conj, quat_mul, quat_normalize, quat_slerp, quat_to_mat, Mat3, Quat, Real};
 use rayon::prelude::*;
 
 /// Checks `parents` (`-1` or `0 <= p < j`) and converts them to `Option`s.
@@ -73,24 +73,22 @@ pub fn fk_forward<T: Real>(
         .zip(local_rot.par_chunks(j * 4).zip(root_pos.par_chunks(3)))
         .with_min_len(8)
         .for_each_init(
-            || (vec![[0.0f64; 9]; j], vec![[0.0f64; 3]; j], vec![[0.0f64; 4]; j]),
-            |(gm, gp, gq), ((opos, orot), (lr, rp))| {
+            || (vec![[0.0f64; 3]; j], vec![[0.0f64; 4]; j]),
+            |(gp, gq), ((opos, orot), (lr, rp))| {
+                // Quaternion-only chain: G[p] off == rotate(Qg[p], off) for the
+                // unit Qg[p], so no matrices are needed in the forward pass.
                 let root = [rp[0].to_f64(), rp[1].to_f64(), rp[2].to_f64()];
                 for k in 0..j {
-                    let q = q4(&lr[k * 4..]);
-                    let m = quat_to_mat(&q);
-                    let qn = quat_normalize(&q);
+                    let qn = quat_normalize(&q4(&lr[k * 4..]));
                     let off = [offsets[k * 3], offsets[k * 3 + 1], offsets[k * 3 + 2]];
                     match par[k] {
                         None => {
-                            gm[k] = m;
                             gq[k] = qn;
                             gp[k] = [root[0] + off[0], root[1] + off[1], root[2] + off[2]];
                         }
                         Some(p) => {
-                            let r = mat_vec(&gm[p], &off);
+                            let r = quat_rotate(&gq[p], &off);
                             gp[k] = [gp[p][0] + r[0], gp[p][1] + r[1], gp[p][2] + r[2]];
-                            gm[k] = mat_mul(&gm[p], &m);
                             gq[k] = quat_mul(&gq[p], &qn);
                         }
                     }
@@ -104,6 +102,20 @@ pub fn fk_forward<T: Real>(
             },
         );
     Ok(())
+}
+
+/// Rotates `v` by the unit quaternion `q`: `v + 2w (u x v) + 2 u x (u x v)`.
+#[inline(always)]
+fn quat_rotate(q: &Quat, v: &[f64; 3]) -> [f64; 3] {
+    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
+    let tx = 2.0 * (y * v[2] - z * v[1]);
+    let ty = 2.0 * (z * v[0] - x * v[2]);
+    let tz = 2.0 * (x * v[1] - y * v[0]);
+    [
+        v[0] + w * tx + (y * tz - z * ty),
+        v[1] + w * ty + (z * tx - x * tz),
+        v[2] + w * tz + (x * ty - y * tx),
+    ]
 }
 
 /// `dR(q)/dq` contracted with the adjoint `a` (3x3), for the unnormalised

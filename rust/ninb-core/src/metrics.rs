@@ -34,21 +34,21 @@ pub fn jerk<T: Real>(pos: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> 
     }
     let fs = j * 3;
     out.par_chunks_mut(t - 3).zip(pos.par_chunks(t * fs)).for_each(|(o, p)| {
-        for f in 0..t - 3 {
+        for (f, of) in o.iter_mut().enumerate() {
+            let a = &p[f * fs..(f + 1) * fs];
+            let b = &p[(f + 1) * fs..(f + 2) * fs];
+            let c = &p[(f + 2) * fs..(f + 3) * fs];
+            let d = &p[(f + 3) * fs..(f + 4) * fs];
             let mut m = if j == 0 { 0.0 } else { f64::NEG_INFINITY };
-            for jj in 0..j {
+            for (((a, b), c), d) in a.chunks_exact(3).zip(b.chunks_exact(3)).zip(c.chunks_exact(3)).zip(d.chunks_exact(3)) {
                 let mut s = 0.0;
-                for c in 0..3 {
-                    let i = f * fs + jj * 3 + c;
-                    let d = p[i + 3 * fs].to_f64() - 3.0 * p[i + 2 * fs].to_f64() + 3.0 * p[i + fs].to_f64()
-                        - p[i].to_f64();
-                    s += d.abs();
+                for k in 0..3 {
+                    let v = d[k].to_f64() - 3.0 * c[k].to_f64() + 3.0 * b[k].to_f64() - a[k].to_f64();
+                    s += v.abs();
                 }
-                if s > m {
-                    m = s;
-                }
+                m = if s > m { s } else { m };
             }
-            o[f] = T::from_f64(m);
+            *of = T::from_f64(m);
         }
     });
     Ok(())

@@ -71,7 +71,8 @@ pub(crate) fn owned_f64(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> Py
 }
 
 pub(crate) fn check_finite<T: Real>(arg: &str, data: &[T]) -> Result<(), CoreError> {
-    if data.iter().any(|v| !v.to_f64().is_finite()) {
+    use rayon::prelude::*;
+    if data.par_chunks(1 << 15).any(|c| c.iter().any(|v| !v.to_f64().is_finite())) {
         return Err(CoreError::Value(arg.into(), "contains NaN or infinite values".into()));
     }
     Ok(())
