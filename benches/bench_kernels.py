@@ -1,0 +1,185 @@
+"""Speed of the native kinematics and metric kernels vs torch / numpy / scipy.
+
+Run:  RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py [--quick]
+
+Uses 2 threads on both sides (rayon pool and torch intra-op). Prints a
+markdown table (median of repeats, milliseconds). Shapes: B=256, T=128, J=22
+(SMPL/HumanML-like chain) plus a small sweep over B and T.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAYON_NUM_THREADS", "2")
+
+import argparse
+import platform
+import time
+
+import numpy as np
+import torch
+from scipy.ndimage import uniform_filter1d
+from scipy.spatial.transform import Rotation, Slerp
+
+from ninb import metrics as M
+from ninb.kinematics import forward_kinematics, slerp_reference_batched
+from ninb.ops import fk, fk_torch
+
+torch.set_num_threads(2)
+
+# SMPL 22-joint parents (HumanML3D order)
+PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19]
+
+
+def timeit(f, repeat=7, warmup=2):
+    for _ in range(warmup):
+        f()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
+def bandwidth_gbs():
+    a = np.ones(64 * 2**20 // 4, dtype=np.float32)  # 64 MiB
+    b = np.empty_like(a)
+    ms = timeit(lambda: np.copyto(b, a), repeat=9)
+    return 2 * a.nbytes / (ms * 1e-3) / 1e9  # read + write
+
+
+def fk_inputs(b, t, j=22, seed=0):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(b, t, j, 4)).astype(np.float32)
+    root = rng.normal(size=(b, t, 3)).astype(np.float32)
+    off = rng.normal(size=(j, 3))
+    return q, root, off
+
+
+def bench_fk(b, t, rows, bw, with_floor=False, repeat=7):
+    q, root, off = fk_inputs(b, t)
+    qt, rt = torch.from_numpy(q), torch.from_numpy(root)
+    offt = torch.from_numpy(off).float()
+    nat = timeit(lambda: forward_kinematics(q, root, off, PARENTS), repeat)
+    tor = timeit(lambda: fk_torch(qt, rt, offt, PARENTS), repeat)
+    rows.append((f"FK forward f32 B={b} T={t}", nat, tor, "torch fk_torch (CPU)"))
+    if with_floor:
+        n = b * t
+        nbytes = n * 22 * 4 * 4 + n * 3 * 4 + n * 22 * 3 * 4 + n * 22 * 4 * 4
+        floor = nbytes / (bw * 1e9) * 1e3
+        return nat, floor, nbytes
+    return nat, None, None
+
+
+def bench_fk_bwd(b, t, rows, repeat=5):
+    q, root, off = fk_inputs(b, t)
+    rng = np.random.default_rng(1)
+    wp = torch.from_numpy(rng.normal(size=(b, t, 22, 3)).astype(np.float32))
+    wr = torch.from_numpy(rng.normal(size=(b, t, 22, 4)).astype(np.float32))
+    offt = torch.from_numpy(off).float()
+
+    def run(f):
+        lr = torch.from_numpy(q).requires_grad_()
+        rp = torch.from_numpy(root).requires_grad_()
+        p, r = f(lr, rp, offt, PARENTS)
+        ((p * wp).sum() + (r * wr).sum()).backward()
+
+    nat = timeit(lambda: run(fk), repeat)
+    tor = timeit(lambda: run(fk_torch), repeat)
+    rows.append((f"FK forward+backward f32 B={b} T={t}", nat, tor, "torch autograd of fk_torch"))
+
+
+def bench_slerp(rows, b=256, t=128, j=22, k=8, scipy_sets=8):
+    rng = np.random.default_rng(2)
+    kf = np.stack([np.sort(rng.choice(t, size=k, replace=False)) for _ in range(b)])
+    kr = rng.normal(size=(b, k, j, 4))
+    kr /= np.linalg.norm(kr, axis=-1, keepdims=True)
+    kt = rng.normal(size=(b, k, 3))
+    nat = timeit(lambda: slerp_reference_batched(kf, kr, kt, t), 7) / b
+
+    def scipy_one(i):
+        times = np.clip(np.arange(t), kf[i, 0], kf[i, -1])
+        out = np.empty((t, j, 4))
+        for jj in range(j):
+            out[:, jj] = Slerp(kf[i], Rotation.from_quat(kr[i, :, jj]))(times).as_quat()
+        root = np.stack([np.interp(np.arange(t), kf[i], kt[i, :, c]) for c in range(3)], -1)
+        return out, root
+
+    sp = timeit(lambda: [scipy_one(i) for i in range(scipy_sets)], 3, 1) / scipy_sets
+    rows.append((f"SLERP reference per set (T={t}, J={j}, K={k}; native batched B={b})", nat, sp, "scipy Slerp per joint"))
+
+
+def np_jerk(pos):
+    d3 = pos[:, 3:] - 3 * pos[:, 2:-1] + 3 * pos[:, 1:-2] - pos[:, :-3]
+    return np.abs(d3).sum(-1).max(-1)
+
+
+def np_skate(pos, feet=(10, 11), fps=20.0):
+    fp = pos[:, :, list(feet)]
+    v = np.linalg.norm(fp[:, 1:][..., [0, 2]] - fp[:, :-1][..., [0, 2]], axis=-1) * fps
+    h = fp[..., 1]
+    contact = (h[:, :-1] < 0.05) & (h[:, 1:] < 0.05)
+    vbar = uniform_filter1d(v, 5, axis=1, mode="constant")
+    sk = contact & (v > 0.5) & (vbar > 0.5)
+    return sk.any(-1).sum(1) / (pos.shape[1] - 1)
+
+
+def np_kpe(pos, gt, kf):
+    err = np.linalg.norm(pos[:, kf] - gt[:, kf], axis=-1).mean(-1)
+    return err.mean(1)
+
+
+def np_mpjpe(pos, gt):
+    return np.linalg.norm(pos - gt, axis=-1).mean((1, 2))
+
+
+def bench_metrics(rows, b=256, t=128, j=22):
+    rng = np.random.default_rng(3)
+    pos = np.cumsum(rng.normal(scale=0.02, size=(b, t, j, 3)), axis=1).astype(np.float32)
+    pos[..., 1] = np.abs(pos[..., 1])
+    gt = pos + rng.normal(scale=0.01, size=pos.shape).astype(np.float32)
+    kf = np.array([0, 20, 45, 70, 100, 127])
+    np.testing.assert_allclose(M.jerk(pos), np_jerk(pos), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), np_skate(pos), atol=1e-6)
+    cases = [
+        ("jerk", lambda: M.jerk(pos), lambda: np_jerk(pos)),
+        ("foot skating (condmdi)", lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), lambda: np_skate(pos)),
+        ("keyframe error (K=6)", lambda: M.keyframe_error(pos, gt, kf), lambda: np_kpe(pos, gt, kf)),
+        ("MPJPE", lambda: M.mpjpe(pos, gt), lambda: np_mpjpe(pos, gt)),
+    ]
+    for name, nat, ref in cases:
+        rows.append((f"{name} f32 B={b} T={t}", timeit(nat), timeit(ref), "vectorised numpy"))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="skip the sweep")
+    args = ap.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
+          f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
+          f"torch {torch.__version__}, numpy {np.__version__}")
+    bw = bandwidth_gbs()
+    print(f"measured copy bandwidth (read+write, 64 MiB np.copyto): {bw:.1f} GB/s")
+    rows: list = []
+    nat, floor, nbytes = bench_fk(256, 128, rows, bw, with_floor=True)
+    bench_fk_bwd(256, 128, rows)
+    bench_slerp(rows)
+    bench_metrics(rows)
+    if not args.quick:
+        for b, t in [(32, 128), (1024, 128), (256, 64), (256, 256)]:
+            bench_fk(b, t, rows, bw, repeat=5)
+        bench_fk_bwd(32, 128, rows, repeat=5)
+    print()
+    print("| kernel | native ms | baseline ms | speed-up | baseline |")
+    print("| --- | ---: | ---: | ---: | --- |")
+    for name, n, b, base in rows:
+        print(f"| {name} | {n:.3f} | {b:.3f} | {b / n:.1f}x | {base} |")
+    print()
+    print(f"FK memory-traffic floor at B=256 T=128 J=22 f32: {nbytes / 1e6:.1f} MB in+out / {bw:.1f} GB/s = "
+          f"{floor:.2f} ms; measured {nat:.2f} ms = {floor / nat * 100:.0f}% of the floor")
+
+
+if __name__ == "__main__":
+    main()
