@@ -132,3 +132,39 @@ fn write_refuses_overwrite() {
     assert_eq!(left.len(), 1, "temp files left behind");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+fn data_dir() -> std::path::PathBuf {
+    match std::env::var_os("NINB_DATA") {
+        Some(d) => d.into(),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"),
+    }
+}
+
+#[test]
+fn real_files_parse_and_round_trip() {
+    let mut paths: Vec<std::path::PathBuf> = Vec::new();
+    for sub in ["bandai/fixtures", "other"] {
+        if let Ok(rd) = std::fs::read_dir(data_dir().join(sub)) {
+            paths.extend(rd.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "bvh")));
+        }
+    }
+    if paths.is_empty() {
+        eprintln!("no BVH data found; skipping");
+        return;
+    }
+    paths.sort();
+    let all = read_many(&paths).unwrap();
+    for (p, r) in paths.iter().zip(&all) {
+        let back = parse(format(r).unwrap().as_bytes(), "back").unwrap();
+        assert_eq!(r.names, back.names, "{}", p.display());
+        assert_eq!(r.channels, back.channels);
+        assert_eq!(r.end_sites.iter().map(Option::is_some).collect::<Vec<_>>(),
+                   back.end_sites.iter().map(Option::is_some).collect::<Vec<_>>());
+        let worst = r.frames.iter().zip(&back.frames).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-4, "{}: {worst}", p.display());
+        if p.to_string_lossy().contains("bandai") {
+            assert_eq!(r.n_joints(), 22);
+            assert_eq!(r.end_sites.iter().filter(|e| **e == Some([0.0; 3])).count(), 5);
+        }
+    }
+}
