@@ -9,6 +9,8 @@
 //! `Qg[j] = Qg[p] * (q[j]/|q[j]|)` (unit, the same rotation as `G[j]`).
 //!
 //! Batches are flat: `n` poses of `J` joints each, processed in parallel.
+// Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
+#![allow(clippy::needless_range_loop)]
 
 use crate::error::{CoreError, Result};
 use crate::rotation::{mat_mul, quat_conj, quat_mul, quat_normalize, quat_slerp, quat_to_mat, Mat3, Quat, Real};

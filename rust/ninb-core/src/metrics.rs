@@ -10,6 +10,8 @@
 //! - MPJPE: mean over frames and joints of the L2 error.
 //!
 //! Accumulation is `f64`; every kernel runs in parallel over samples.
+// Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
+#![allow(clippy::needless_range_loop)]
 
 use crate::error::{CoreError, Result};
 use crate::rotation::Real;

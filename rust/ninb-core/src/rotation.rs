@@ -12,6 +12,8 @@
 //!
 //! All arithmetic is `f64`; the batched entry points read and write any
 //! [`Real`] (`f32` or `f64`) and run in parallel with rayon.
+// Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
+#![allow(clippy::needless_range_loop)]
 
 use crate::error::{CoreError, Result};
 use rayon::prelude::*;

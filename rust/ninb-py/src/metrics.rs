@@ -19,11 +19,10 @@ fn pos4<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) ->
     Ok((p, b, t, j))
 }
 
-fn pair<T: Element + Copy>(
-    py: Python<'_>,
-    pos: &Bound<'_, PyAny>,
-    gt: &Bound<'_, PyAny>,
-) -> PyResult<(Owned<T>, Owned<T>, usize, usize, usize)> {
+/// (pos, gt_pos, B, T, J)
+type Pair<T> = (Owned<T>, Owned<T>, usize, usize, usize);
+
+fn pair<T: Element + Copy>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Pair<T>> {
     let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
     let g = owned::<T>(py, "gt_pos", gt)?;
     if g.shape != p.shape {
