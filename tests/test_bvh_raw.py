@@ -32,7 +32,9 @@ DATA = Path(os.environ.get("NINB_DATA", ROOT.parent / "shared" / "data"))
 FIXTURES = sorted(glob.glob(str(DATA / "bandai" / "fixtures" / "*.bvh")))
 CMU = sorted(glob.glob(str(DATA / "other" / "*.bvh")))
 ALL = FIXTURES + CMU
-REGRESSIONS = sorted(glob.glob(str(ROOT / "tests" / "fuzz_regressions" / "*")))
+REGRESSIONS = sorted(
+    p for p in glob.glob(str(ROOT / "tests" / "fuzz_regressions" / "*")) if not p.endswith("README.md")
+)
 
 needs_data = pytest.mark.skipif(len(FIXTURES) != 16 or len(CMU) != 3, reason=f"BVH data not found under {DATA}")
 
@@ -214,6 +216,14 @@ def test_fixture_crlf_sci_variant():
     assert_same(base, read_raw_bytes((head + "MOTION" + sci).encode(), "c"), tol=1e-6)
 
 
+def test_end_site_with_name_and_inline_brace():
+    a = read_raw_bytes(SMALL.encode(), "a")
+    b = read_raw_bytes(SMALL.replace("\t\tEnd Site\n\t\t{", "\t\tEnd Site Head_end\n\t\t{").encode(), "b")
+    c = read_raw_bytes(SMALL.replace("\t\tEnd Site\n\t\t{", "\t\tEnd Site {").encode(), "c")
+    assert_same(a, b, tol=0)
+    assert_same(a, c, tol=0)
+
+
 def test_zero_channel_joints_and_inline_brace():
     text = (
         "HIERARCHY\nROOT A {\n OFFSET 0 0 0\n CHANNELS 3 Yposition Xrotation Zposition\n"
@@ -331,6 +341,30 @@ def test_read_many_reports_first_failing_file(tmp_path):
     with pytest.raises(BvhError) as ei:
         read_raw_many_bytes([("a", SMALL.encode()), ("b", b""), ("c", b"x")])
     assert ei.value.path == "b" and ei.value.line == 1
+
+
+def test_adversarial_inputs():
+    # 20,000 nested joints: no recursion, so no stack overflow (parse and write)
+    n = 20000
+    text = "HIERARCHY\n" + "".join(
+        f"{'ROOT' if i == 0 else 'JOINT'} j{i}\n{{\nOFFSET 0 0 1\nCHANNELS 1 Zrotation\n" for i in range(n)
+    ) + "}\n" * n + "MOTION\nFrames: 1\nFrame Time: 1\n" + " ".join(["0.5"] * n) + "\n"
+    r = read_raw_bytes(text.encode(), "deep")
+    assert r.n_joints == n and r.parents[-1] == n - 2
+    assert read_raw_bytes(format_raw(r).encode(), "deep2").n_joints == n
+    with pytest.raises(BvhError) as ei:  # unclosed: missing '}' reported at the end
+        read_raw_bytes(text[: text.index("MOTION")][:-2].encode(), "deep3")
+    assert "missing '}'" in str(ei.value)
+    # a huge declared frame count does not allocate it
+    with pytest.raises(BvhError) as ei:
+        read_raw_bytes(SMALL.replace("Frames: 2", "Frames: 999999999999999").encode(), "huge")
+    assert "999999999999999" in str(ei.value) and ei.value.line == 20
+    with pytest.raises(BvhError):
+        read_raw_bytes(SMALL.replace("Frames: 2", "Frames: 99999999999999999999").encode(), "huge2")
+    # many ROOTs
+    many = "HIERARCHY\n" + "ROOT r\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\n" * 500 + "MOTION\nFrames: 3\nFrame Time: 1\n"
+    r = read_raw_bytes(many.encode(), "roots")
+    assert (r.parents == -1).all() and r.frames.shape == (3, 0)
 
 
 @pytest.mark.parametrize("path", REGRESSIONS, ids=os.path.basename)

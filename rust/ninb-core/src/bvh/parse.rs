@@ -364,9 +364,15 @@ pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
             if end_sites[j].is_some() || stack.iter().any(|o| o.kind == Kind::EndSite) {
                 return Err(lx.err(t.line, format!("joint {} has a second End Site", names[j])));
             }
-            let b = lx.expect_tok("'{' after End Site")?;
-            if lx.text(b) != b"{" {
-                return Err(lx.err(b.line, format!("expected '{{' after End Site, found {}", show(lx.text(b)))));
+            // Some exporters put a name after "End Site" (Blender ignores it): skip
+            // the rest of the line unless it opens the block.
+            let rest = lx.rest_of_line();
+            let inline_brace = rest == b"{" || (rest.ends_with(b"{") && rest.len() >= 2 && is_ws(rest[rest.len() - 2]));
+            if !inline_brace {
+                let b = lx.expect_tok("'{' after End Site")?;
+                if lx.text(b) != b"{" {
+                    return Err(lx.err(b.line, format!("expected '{{' after End Site, found {}", show(lx.text(b)))));
+                }
             }
             stack.push(Open { kind: Kind::EndSite, joint: j, line: t.line, offset: None, has_channels: false });
         } else if kw(s, "OFFSET") {
