@@ -421,21 +421,26 @@ pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
                     }
                     Some(ch) => list.push(ch),
                     None => {
-                        return Err(lx.err(
-                            c.line,
+                        let tok = lx.text(c);
+                        let structural = [&b"{"[..], b"}", b"JOINT", b"End", b"OFFSET", b"CHANNELS", b"MOTION", b"ROOT"]
+                            .iter()
+                            .any(|k| tok.eq_ignore_ascii_case(k));
+                        let msg = if structural {
                             format!(
-                                "CHANNELS {count} lists only {} channels: expected a channel name \
-                                 (Xposition..Zrotation), found {}",
+                                "CHANNELS {count} lists only {} channel names (found {} next)",
                                 list.len(),
-                                show(lx.text(c))
-                            ),
-                        ))
+                                show(tok)
+                            )
+                        } else {
+                            format!("unknown channel name {} (expected Xposition..Zrotation)", show(tok))
+                        };
+                        return Err(lx.err(c.line, msg));
                     }
                 }
             }
             if let Some(p) = lx.peek() {
                 if Channel::from_name(lx.text(p)).is_some() {
-                    return Err(lx.err(p.line, format!("CHANNELS {count} is followed by more channel names than {count}")));
+                    return Err(lx.err(p.line, format!("CHANNELS {count} lists more than {count} channel names")));
                 }
             }
             stack.last_mut().unwrap().has_channels = true;
