@@ -344,14 +344,17 @@ def test_read_many_reports_first_failing_file(tmp_path):
 
 
 def test_adversarial_inputs():
-    # 20,000 nested joints: no recursion, so no stack overflow (parse and write)
+    # 20,000 nested joints: no recursion, so no stack overflow (parse and write;
+    # written text indents each level by a tab, so it grows quadratically: write 3,000)
     n = 20000
     text = "HIERARCHY\n" + "".join(
         f"{'ROOT' if i == 0 else 'JOINT'} j{i}\n{{\nOFFSET 0 0 1\nCHANNELS 1 Zrotation\n" for i in range(n)
     ) + "}\n" * n + "MOTION\nFrames: 1\nFrame Time: 1\n" + " ".join(["0.5"] * n) + "\n"
     r = read_raw_bytes(text.encode(), "deep")
     assert r.n_joints == n and r.parents[-1] == n - 2
-    assert read_raw_bytes(format_raw(r).encode(), "deep2").n_joints == n
+    k = 3000
+    small = RawBvh(r.names[:k], r.parents[:k], r.offsets[:k], r.channels[:k], r.end_sites[:k], 1.0, r.frames[:, :k])
+    assert read_raw_bytes(format_raw(small).encode(), "deep2").parents.tolist() == list(range(-1, k - 1))
     with pytest.raises(BvhError) as ei:  # unclosed: missing '}' reported at the end
         read_raw_bytes(text[: text.index("MOTION")][:-2].encode(), "deep3")
     assert "missing '}'" in str(ei.value)
