@@ -171,6 +171,13 @@ class Skeleton:
         )
 
 
+def quat_fix(q: np.ndarray) -> np.ndarray:
+    """Sign continuity along the first axis (time)."""
+    from .rotations import quat_fix_continuity
+
+    return quat_fix_continuity(np.ascontiguousarray(q), axis=0)
+
+
 def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Shortest-path slerp of (..., 4) quaternions with weights u broadcast to (..., 1)."""
     dot = np.sum(q0 * q1, axis=-1, keepdims=True)
@@ -292,27 +299,73 @@ class Motion:
         out.local_rot, out.root_pos, out.fps = rot, root, float(fps)
         return out
 
-    def mirror(self) -> "Motion":
+    def mirror_frames(self) -> np.ndarray:
+        """Per joint, the reflection K_j (3, 3) relating its local frame to its mirror
+        counterpart's, as used by :meth:`mirror`.
+
+        K_j must map every child's bone offset onto the counterpart child's offset
+        (so mirrored positions are exact up to the skeleton's own asymmetry); among the
+        axis flips that do, the one whose mirrored rotations best match this motion's
+        own average rotations of the joint is kept (it fixes the twist a bone offset
+        alone leaves open). K_j = K_s(j), so mirroring twice is the identity.
+        """
+        from .rotations import quat_to_matrix
+
+        sk = self.skeleton
+        swap = sk.mirror_map()
+        cands = [np.diag(d).astype(np.float64) for d in ([-1, 1, 1], [1, -1, 1], [1, 1, -1], [-1, -1, -1])]
+        mats = quat_to_matrix(np.ascontiguousarray(self.local_rot))
+        mean = mats.mean(axis=0)  # (J, 3, 3) chordal average of each joint's rotation
+        m_world = np.diag([-1.0, 1.0, 1.0])
+        ks = [None] * sk.n_joints
+        children = [[c for c in range(sk.n_joints) if sk.parents[c] == j] for j in range(sk.n_joints)]
+        for j in range(sk.n_joints):
+            if ks[j] is not None:
+                continue
+            pair = sorted({j, int(swap[j])})
+            scale = max(1e-6, float(np.abs(sk.offsets).max()))
+            def offset_err(k):
+                return sum(np.abs(k @ sk.offsets[c] - sk.offsets[swap[c]]).sum() for q in pair for c in children[q]) / scale
+            errs = [offset_err(k) for k in cands]
+            ok = [k for k, e in zip(cands, errs) if e <= min(errs) + 1e-3 * max(1, len(children[j]))]
+            def rot_err(k):
+                tot = 0.0
+                for q in pair:
+                    sq = int(swap[q])
+                    if sk.parents[q] < 0:
+                        mirrored = m_world @ mean[sq] @ k
+                    else:
+                        kp = ks[int(sk.parents[q])]
+                        mirrored = kp @ mean[sq] @ k
+                    tot += np.abs(mirrored - mean[q]).sum()
+                return tot
+            best = min(ok, key=rot_err)
+            for q in pair:
+                ks[q] = best
+        return np.stack(ks)
+
+    def mirror(self, frames: Optional[np.ndarray] = None) -> "Motion":
         """Left/right mirror across the world YZ plane (x -> -x), swapping joints by name.
 
-        The skeleton is kept: each joint's local frame is reflected by the one axis
-        flip ``K`` that best maps every bone offset onto its counterpart's, so that
-        mirroring twice is exactly the identity.
+        The skeleton is kept; ``frames`` are the per-joint reflections of
+        :meth:`mirror_frames` (computed from this motion when not given — pass one set
+        to mirror many clips of a skeleton consistently). Mirroring twice with the same
+        frames is exactly the identity.
         """
         from .rotations import matrix_to_quat, quat_to_matrix
 
         sk = self.skeleton
         swap = sk.mirror_map()
-        ks = [np.diag(d).astype(np.float64) for d in ([-1, 1, 1], [1, -1, 1], [1, 1, -1])]
-        child = np.arange(1, sk.n_joints)
-        errs = [np.abs(sk.offsets[child] @ k.T - sk.offsets[swap[child]]).sum() for k in ks]
-        k = ks[int(np.argmin(errs))]
+        k = self.mirror_frames() if frames is None else np.asarray(frames, dtype=np.float64)
         m_world = np.diag([-1.0, 1.0, 1.0])
         mats = quat_to_matrix(np.ascontiguousarray(self.local_rot))
-        new = k @ mats[:, swap] @ k  # K L_s(j) K
-        new[:, 0] = m_world @ mats[:, 0] @ k
+        new = np.empty_like(mats)
+        for j in range(sk.n_joints):
+            p = int(sk.parents[j])
+            left = m_world if p < 0 else k[p]
+            new[:, j] = left @ mats[:, int(swap[j])] @ k[j]
         out = self.copy()
-        out.local_rot = matrix_to_quat(np.ascontiguousarray(new))
+        out.local_rot = quat_fix(matrix_to_quat(np.ascontiguousarray(new)))
         out.root_pos = self.root_pos @ m_world.T
         return out
 

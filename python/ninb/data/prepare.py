@@ -205,6 +205,9 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
     skeleton = copy.deepcopy(motions[0].skeleton)
     skeleton.offsets = np.mean([m.skeleton.offsets for m in ref], axis=0)
     canon_len = np.linalg.norm(skeleton.offsets, axis=1).sum()
+    # one set of mirror frames for the skeleton, so every mirrored clip agrees
+    longest = max(ref, key=lambda m: m.n_frames)
+    mirror_k = Motion(skeleton, longest.local_rot, longest.root_pos, longest.fps).mirror_frames()
     it = tqdm(range(len(motions)), desc="windows", disable=not progress, unit="clip")
     for i in it:
         m = motions[i]
@@ -221,7 +224,7 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
         starts = window_starts(m.n_frames, cfg.window, stride)
         variants = [(m, False)]
         if cfg.mirror and splits[i] == "train":
-            variants.append((m.mirror(), True))
+            variants.append((m.mirror(mirror_k), True))
         b = buckets[splits[i]]
         for mm, mirrored in variants:
             rot, root, valid = _window_arrays(mm, starts, cfg.window)

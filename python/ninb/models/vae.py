@@ -72,7 +72,7 @@ VAE_PRESETS: Dict[str, dict] = {
     # trains in about an hour on 2 CPU cores
     "small": dict(
         z_local=256, z_global=32, hidden=320, local_layers=5, global_layers=2,
-        enc_local_channels=[256, 256, 384, 384], enc_global_channels=[64, 128, 128, 128],
+        enc_local_channels=[96, 192, 256, 320], enc_global_channels=[64, 128, 128, 128],
     ),
     # for tests
     "tiny": dict(

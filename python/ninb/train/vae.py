@@ -54,27 +54,40 @@ class VAETrainConfig:
     threads: int = 2
 
 
-def _targets(model: MotionVAE, q: torch.Tensor, r: torch.Tensor) -> Dict[str, torch.Tensor]:
-    mats = quat_to_matrix(q)
-    f = model.features(mats, r)
-    f["glob"] = sixd_to_matrix(f["rot6"])
-    f["root_mat"] = mats[:, :, 0]
-    return f
+_CACHE_KEYS = ("lx", "gx", "rot6", "root_orient", "pos", "root_pos", "contacts")
 
 
-def vae_losses(model: MotionVAE, q: torch.Tensor, r: torch.Tensor, cfg: VAETrainConfig,
+@torch.no_grad()
+def precompute(model: MotionVAE, ds: WindowDataset, batch: int = 256) -> Dict[str, torch.Tensor]:
+    """Encoder inputs and loss targets of every window, computed once (features are
+    deterministic, so recomputing them each step would only cost time)."""
+    parts: Dict[str, list] = {k: [] for k in _CACHE_KEYS}
+    for i in range(0, len(ds), batch):
+        q, r = ds.batch(torch.arange(i, min(i + batch, len(ds))))
+        f = model.features(quat_to_matrix(q), r)
+        f["lx"], f["gx"] = model.normalized_inputs(f)
+        for k in _CACHE_KEYS:
+            parts[k].append(f[k].float())
+    return {k: torch.cat(v) for k, v in parts.items()}
+
+
+def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig,
                frames: Optional[torch.Tensor], generator: torch.Generator, sample: bool = True) -> Dict[str, torch.Tensor]:
-    """All loss terms for a batch of canonical windows; ``frames`` (B, N) or None for all."""
-    f = _targets(model, q, r)
-    lx, gx = model.normalized_inputs(f)
-    mu, logvar = model.net.encode(lx, gx)
+    """All loss terms for a batch of precomputed windows (see :func:`precompute`);
+    ``frames`` (B, N) are the decoded times, or None for all frames."""
+    mu, logvar = model.net.encode(f["lx"], f["gx"])
     z = mu + torch.randn(mu.shape, generator=generator) * (0.5 * logvar).exp() if sample else mu
-    b = q.shape[0]
+    b, t = f["lx"].shape[:2]
     if frames is None:
-        frames = torch.arange(q.shape[1]).expand(b, -1)
+        frames = torch.arange(t).expand(b, -1)
     out = model.net.decode(z, frames.float())
-    gather = lambda x: torch.gather(x, 1, frames.reshape(b, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))
-    g_glob, g_root = gather(f["glob"]), gather(f["root_mat"])
+
+    def gather(x: torch.Tensor) -> torch.Tensor:
+        idx = frames.reshape(b, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+        return torch.gather(x, 1, idx)
+
+    g_glob = sixd_to_matrix(gather(f["rot6"]))
+    g_root = sixd_to_matrix(gather(f["root_orient"]))
     g_pos, g_trans, g_con = gather(f["pos"]), gather(f["root_pos"]), gather(f["contacts"])
     p_glob = sixd_to_matrix(out["rot6"])
     p_root = sixd_to_matrix(out["root_orient"])
@@ -93,25 +106,30 @@ def vae_losses(model: MotionVAE, q: torch.Tensor, r: torch.Tensor, cfg: VAETrain
     }
 
 
+def _take(cache: Dict[str, torch.Tensor], idx: torch.Tensor) -> Dict[str, torch.Tensor]:
+    return {k: v[idx] for k, v in cache.items()}
+
+
 def _total(l: Dict[str, torch.Tensor], cfg: VAETrainConfig, kl_w: float) -> torch.Tensor:
     return (cfg.w_rot * l["rot"] + cfg.w_ori * l["ori"] + cfg.w_pos * l["pos"] + cfg.w_trans * l["trans"]
             + cfg.w_contact * l["contact"] + kl_w * l["kl"])
 
 
 @torch.no_grad()
-def evaluate_vae(model: MotionVAE, ds: WindowDataset, cfg: VAETrainConfig, limit: Optional[int] = None) -> Dict[str, float]:
-    """Deterministic validation: encode means, decode all frames."""
+def evaluate_vae(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig, limit: Optional[int] = None) -> Dict[str, float]:
+    """Deterministic validation on precomputed windows: encode means, decode all frames."""
     model.eval()
-    n = len(ds) if limit is None else min(limit, len(ds))
+    total = cache["lx"].shape[0]
+    n = total if limit is None else min(limit, total)
     g = torch.Generator().manual_seed(0)
-    idx = torch.randperm(len(ds), generator=g)[:n]
+    idx = torch.randperm(total, generator=g)[:n]
     sums: Dict[str, float] = {}
     for i in range(0, n, 128):
-        q, r = ds.batch(idx[i : i + 128])
-        l = vae_losses(model, q, r, cfg, None, g, sample=False)
+        sel = idx[i : i + 128]
+        l = vae_losses(model, _take(cache, sel), cfg, None, g, sample=False)
         l["total"] = _total(l, cfg, 0.0)
         for k, v in l.items():
-            sums[k] = sums.get(k, 0.0) + float(v) * len(q)
+            sums[k] = sums.get(k, 0.0) + float(v) * len(sel)
     model.train()
     return {k: v / n for k, v in sums.items()}
 
@@ -155,6 +173,9 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
     params = model.net.parameter_count()
     log.info(f"params {params}; train windows {len(train)}, val windows {len(val)}")
+    t_pre = time.time()
+    train_cache, val_cache = precompute(model, train), precompute(model, val)
+    log.info(f"precomputed features in {time.time() - t_pre:.0f}s")
     budget = cfg.minutes * 60.0
     timer = Timer(offset)
     last_ckpt = time.time()
@@ -173,9 +194,10 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
         for gp in opt.param_groups:
             gp["lr"] = lr_at(frac, cfg.lr)
         idx = torch.randint(0, len(train), (cfg.batch,), generator=gen)
-        q, r = train.batch(idx)
-        frames = torch.stack([torch.randperm(q.shape[1], generator=gen)[: cfg.time_points] for _ in range(cfg.batch)])
-        l = vae_losses(model, q, r, cfg, frames, gen)
+        batch = _take(train_cache, idx)
+        t_len = batch["lx"].shape[1]
+        frames = torch.argsort(torch.rand(cfg.batch, t_len, generator=gen), dim=1)[:, : cfg.time_points]
+        l = vae_losses(model, batch, cfg, frames, gen)
         kl_w = cfg.kl_weight * min(1.0, frac / max(cfg.kl_warmup, 1e-9))
         loss = _total(l, cfg, kl_w)
         opt.zero_grad(set_to_none=True)
@@ -185,12 +207,12 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
         step += 1
         if step % 20 == 0:
             bar.n = int(timer.elapsed)
-            bar.set_postfix(loss=f"{float(loss):.4f}", pos_cm=f"{100 * float(l['pos_l2']):.2f}")
+            bar.set_postfix(loss=f"{float(loss.detach()):.4f}", pos_cm=f"{100 * float(l['pos_l2']):.2f}")
             bar.refresh()
         if step % 50 == 0:
             log.info(f"step {step} loss {float(loss):.5f} " + " ".join(f"{k} {float(v):.5f}" for k, v in l.items()))
         if step % cfg.eval_every == 0:
-            m = evaluate_vae(model, val, cfg, cfg.val_windows)
+            m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
             log.info(f"val step {step}: " + " ".join(f"{k} {v:.5f}" for k, v in m.items()))
             if m["total"] < best:
                 best, best_metrics = m["total"], m
@@ -199,7 +221,7 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
             save_last()
             last_ckpt = time.time()
     bar.close()
-    m = evaluate_vae(model, val, cfg, cfg.val_windows)
+    m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
     if m["total"] < best or not (out / "best" / "config.json").is_file():
         best, best_metrics = m["total"], m
         model.save(out / "best", meta={"step": step, "val": m})
