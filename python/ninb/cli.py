@@ -53,9 +53,106 @@ def _cmd_train_ldm(a: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_frames(text: str) -> List[int]:
+    try:
+        return [int(x) for x in text.replace(" ", "").split(",") if x != ""]
+    except ValueError:
+        raise NinbError(f"--frames: expected comma-separated integers such as 0,40,80,127, got {text!r}") from None
+
+
+def _free_dir(base: Path) -> Path:
+    """``base`` if it does not exist yet, else ``base-1``, ``base-2``, ... (never reuse a folder)."""
+    if not base.exists():
+        return base
+    k = 1
+    while Path(f"{base}-{k}").exists():
+        k += 1
+    return Path(f"{base}-{k}")
+
+
+def _write_samples(samples, out: Path, overwrite: bool, stem: str = "sample") -> List[Path]:
+    from .io.bvh import save_bvh
+
+    paths = []
+    for i, m in enumerate(samples):
+        p = out / f"{stem}_{i:02d}.bvh"
+        save_bvh(m, p, overwrite=overwrite)
+        paths.append(p)
+    return paths
+
+
+def _cmd_inbetween(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .io.bvh import load_bvh
+    from .keyframes import Keyframes
+    from .pipeline import InBetweener
+
+    src = Path(a.input)
+    pipe = InBetweener.from_pretrained(a.model)
+    scale = a.scale if a.scale is not None else pipe.vae.file_scale
+    motion = load_bvh(src, scale=scale)
+    frames = _parse_frames(a.frames)
+    keys = Keyframes.from_motion(motion, frames)
+    length = a.length if a.length is not None else int(max(frames)) + 1
+    samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
+                             cfg=a.cfg, seed=a.seed, progress=not a.quiet)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = _write_samples(samples, out, a.overwrite, stem=src.stem + "_" + a.method)
+    if a.preview:
+        from .viz import render_gif
+
+        paths.append(render_gif(samples, out / f"{src.stem}_{a.method}_preview.gif", key_frames=frames, overwrite=a.overwrite))
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    out = _free_dir(Path(a.out)) if a.out else _free_dir(Path("ninb-demo"))
+    paths = run_demo(a.model, out, n_samples=a.samples, method=a.method, steps=a.steps, seed=a.seed,
+                     progress=not a.quiet)
+    print(f"ninb demo: wrote {len(paths)} files into {out.resolve()}")
+    for p in paths:
+        print(f"  {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ninb", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
+
+    from .guidance.methods import METHODS
+
+    demo = sub.add_parser("demo", help="run the shipped model end to end on its built-in keyframes")
+    demo.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
+    demo.add_argument("--out", default=None, help="output folder (default: ./ninb-demo, never overwritten)")
+    demo.add_argument("--samples", type=int, default=4)
+    demo.add_argument("--method", default="img", choices=METHODS)
+    demo.add_argument("--steps", type=int, default=100)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--quiet", action="store_true")
+    demo.set_defaults(fn=_cmd_demo)
+
+    ib = sub.add_parser("inbetween", help="sample in-betweens through keyframes taken from a BVH file")
+    ib.add_argument("input", help="BVH file of the model's skeleton")
+    ib.add_argument("--frames", required=True, help="keyframe indices, e.g. 0,40,80,127")
+    ib.add_argument("--samples", type=int, default=4)
+    ib.add_argument("--method", default="img", choices=METHODS)
+    ib.add_argument("--out", required=True, help="output folder")
+    ib.add_argument("--model", default="bandai-small")
+    ib.add_argument("--length", type=int, default=None, help="output frames (default: last keyframe + 1)")
+    ib.add_argument("--steps", type=int, default=100)
+    ib.add_argument("--cfg", type=float, default=1.2)
+    ib.add_argument("--seed", type=int, default=None)
+    ib.add_argument("--scale", type=float, default=None, help="file units to metres (default: the model's data scale)")
+    ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
+    ib.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    ib.add_argument("--quiet", action="store_true")
+    ib.set_defaults(fn=_cmd_inbetween)
 
     data = sub.add_parser("data", help="dataset tools").add_subparsers(dest="data_command", required=True)
     prep = data.add_parser("prepare", help="window, split and normalise BVH clips into a training cache")
