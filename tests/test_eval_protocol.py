@@ -248,3 +248,42 @@ def test_report_command(setup, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| Method |" in out and "**0.500 ± 0.010**" in out
     assert main(["report", str(tmp_path / "missing.json")]) == 2
+
+
+def test_eval_command_with_a_stand_in_pipeline(setup, tmp_path, monkeypatch, capsys):
+    """`ninb eval` wiring: model loading, overrides, results file, printed report."""
+    import types
+
+    from ninb.cli import main
+
+    root, data, ds, ev = setup
+    ev.save(tmp_path / "ev")
+    loaded = {}
+
+    class Stub:
+        @staticmethod
+        def from_pretrained(name):
+            loaded["name"] = name
+            return FakeInBetweener(ds.local_rot, ds.root_pos)
+
+    monkeypatch.setitem(sys.modules, "ninb.pipeline", types.SimpleNamespace(InBetweener=Stub))
+    out = tmp_path / "res.json"
+    rc = main(["eval", "--model", "stand-in", "--data", str(data), "--out", str(out), "--evaluator", str(tmp_path / "ev"),
+               "--settings", "startend8", "--methods", "real", "img", "--windows", "4", "--repeats", "2",
+               "--steps", "2", "--mm-conditions", "2", "--mm-repeats", "2", "--threads", "1", "--quiet"])
+    assert rc == 0 and loaded["name"] == "stand-in"
+    doc = json.loads(out.read_text())
+    _check_shape(doc, ["startend8"], ["real", "img"])
+    assert doc["config"]["params"]["n_windows"] == 4 and doc["config"]["params"]["steps"] == 2
+    assert doc["config"]["model"] == "stand-in"
+    assert "## Start/End K=8 (`startend8`)" in capsys.readouterr().out
+
+
+def test_labels_are_matched_by_name():
+    from ninb.eval.protocol import _accuracy, _label_map
+
+    lab = _label_map(["run", "walk", "jump"], ["walk", "run"], np.array([0, 1, 2, 1]))
+    assert lab.tolist() == [1, 0, -1, 0]
+    logits = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    assert _accuracy(logits, lab, 1) == pytest.approx(2 / 3)  # the unknown label is left out
+    assert _accuracy(logits, np.full(4, -1), 1) is None

@@ -17,6 +17,8 @@ For every keyframe setting (:mod:`ninb.eval.settings`) and method, and for each 
    ``multimodality``            per condition (window + keyframes), ``mm_repeats`` outputs with
                                 different noise, 10 pairs each; ``mm_conditions`` conditions
    ``accuracy_top1/top3``       evaluator content accuracy against the window's content label
+                                (matched by name; windows whose label the evaluator does not
+                                know are left out, and with none known the metric is omitted)
    ``keyframe_error``           metres, mean over keyframes of the mean joint error
    ``foot_skating_paper``       :func:`ninb.metrics.foot_skating_ratio` presets ``paper`` and
    ``foot_skating_condmdi``     ``condmdi`` (feet and toes of the skeleton), mean over windows
@@ -136,6 +138,17 @@ def reference_jerk(ds: WindowDataset, offsets: torch.Tensor, batch: int = 512) -
     if count == 0:
         raise NinbError(f"split {ds.split}: no window has 4 real frames; cannot compute the reference jerk")
     return total / count
+
+
+def _label_map(data_labels: Sequence[str], model_labels: Sequence[str], values: np.ndarray) -> np.ndarray:
+    """Data label indices -> the evaluator's indices by name (-1 where the evaluator lacks the label)."""
+    lut = np.array([list(model_labels).index(n) if n in model_labels else -1 for n in data_labels] or [-1])
+    return lut[np.asarray(values, dtype=np.int64)]
+
+
+def _accuracy(logits: np.ndarray, labels: np.ndarray, k: int) -> Optional[float]:
+    known = labels >= 0
+    return accuracy_topk(logits[known], labels[known], k) if known.any() else None
 
 
 def _atomic_json(path: Path, doc: dict) -> None:
@@ -266,6 +279,9 @@ def run_protocol(
                             "choose another --out or pass --no-resume to overwrite it")
         say(f"resuming {out_path}: {sum(len(v) for v in doc.get('settings', {}).values())} entries done")
 
+    man = ds.manifest
+    all_content = _label_map(man.get("content_labels", []), evaluator.content_labels, ds.content.numpy())
+    all_style = _label_map(man.get("style_labels", []), evaluator.style_labels, ds.style.numpy())
     if doc is None:
         t0 = time.time()
         ref = evaluator.score(ds.local_rot, ds.root_pos)
@@ -277,10 +293,10 @@ def run_protocol(
             "frames": frames, "fps": fps, "feet": feet, "reference_jerk": ref_jerk,
             "reference_jerk_units": "m/frame^3 (per-frame third difference at 30 fps)",
             "fid_reference": f"evaluator embeddings of all {len(ds)} windows of the {split} split",
-            "real_test_accuracy": {
-                "content_top1": accuracy_topk(ref["content_logits"], ds.content.numpy(), 1),
-                "content_top3": accuracy_topk(ref["content_logits"], ds.content.numpy(), 3),
-                "style_top1": accuracy_topk(ref["style_logits"], ds.style.numpy(), 1)},
+            "real_split_accuracy": {
+                "content_top1": _accuracy(ref["content_logits"], all_content, 1),
+                "content_top3": _accuracy(ref["content_logits"], all_content, 3),
+                "style_top1": _accuracy(ref["style_logits"], all_style, 1)},
             "normalisation": "from the models (evaluator and pipeline statistics); data stats unused",
             "method_kwargs": method_kwargs, "fingerprint": fingerprint, "timings": {}, "host": platform.node(),
             "torch_threads": torch.get_num_threads(), "reference_seconds": round(time.time() - t0, 2),
@@ -300,7 +316,7 @@ def run_protocol(
     gt_rot = ds.local_rot[torch.from_numpy(idx)].float()
     gt_root = ds.root_pos[torch.from_numpy(idx)].float()
     gt_pos = window_positions(gt_rot, gt_root, offsets, parents)
-    labels = ds.content[torch.from_numpy(idx)].numpy()
+    labels = all_content[idx]  # by name in the evaluator's vocabulary; -1 = unknown to it
     n_mm = min(p.mm_conditions, n)
 
     from tqdm import tqdm
@@ -326,8 +342,9 @@ def run_protocol(
                 emb = sc["embedding"]
                 vals["fid"].append(fid(emb, ref_stats))
                 vals["diversity"].append(diversity(emb, p.diversity_pairs, seed=p.seed + r))
-                vals["accuracy_top1"].append(accuracy_topk(sc["content_logits"], labels, 1))
-                vals["accuracy_top3"].append(accuracy_topk(sc["content_logits"], labels, 3))
+                if (labels >= 0).any():
+                    vals["accuracy_top1"].append(_accuracy(sc["content_logits"], labels, 1))
+                    vals["accuracy_top3"].append(_accuracy(sc["content_logits"], labels, 3))
                 vals["foot_skating_paper"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="paper"))))
                 vals["foot_skating_condmdi"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="condmdi"))))
                 vals["peak_jerk"].append(M.peak_jerk(pos))
