@@ -204,6 +204,10 @@ class Motion:
         fps: frames per second.
         scale: factor from the source file's units to these units (saving divides by it).
         units: a label for the length unit ("m" after scaling a centimetre file by 0.01).
+        bvh_euler_alt: optional (T, J) bool, set by the BVH loader: frames and joints whose
+            Euler angles the file wrote on the non-principal branch (middle angle beyond
+            +-90 degrees). Saving writes those the same way, so load -> save -> load keeps
+            every channel; it never changes a pose (both branches are the same rotation).
     """
 
     skeleton: Skeleton
@@ -213,6 +217,7 @@ class Motion:
     scale: float = 1.0
     units: str = "m"
     name: str = ""
+    bvh_euler_alt: Optional[np.ndarray] = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.local_rot = np.asarray(self.local_rot, dtype=np.float64)
@@ -271,6 +276,8 @@ class Motion:
         out = self.copy()
         out.local_rot = self.local_rot[start:stop].copy()
         out.root_pos = self.root_pos[start:stop].copy()
+        if self.bvh_euler_alt is not None:
+            out.bvh_euler_alt = self.bvh_euler_alt[start:stop].copy()
         return out
 
     def __getitem__(self, item: slice) -> "Motion":
@@ -297,6 +304,7 @@ class Motion:
         root = self.root_pos[i0] * (1 - u) + self.root_pos[i1] * u
         out = self.copy()
         out.local_rot, out.root_pos, out.fps = rot, root, float(fps)
+        out.bvh_euler_alt = None  # new frames: no file branch to keep
         return out
 
     def mirror_frames(self) -> np.ndarray:
@@ -367,6 +375,7 @@ class Motion:
         out = self.copy()
         out.local_rot = quat_fix(matrix_to_quat(np.ascontiguousarray(new)))
         out.root_pos = self.root_pos @ m_world.T
+        out.bvh_euler_alt = None
         return out
 
     def facing(self, frame: int = 0) -> np.ndarray:

@@ -11,7 +11,9 @@ turns them into a Motion and back:
   ``joint_Root`` above ``Hips``) is composed into the Motion's root rather than
   dropped, and written back as identity nodes on save;
 - Euler channels are intrinsic in the order written ("Zrotation Xrotation
-  Yrotation" is R = Rz Rx Ry), in degrees.
+  Yrotation" is R = Rz Rx Ry), in degrees. Saving writes the principal branch
+  (middle angle in [-90, 90]) except where the loaded file used the other one
+  (``Motion.bvh_euler_alt``), so a round trip reproduces every channel.
 """
 
 from __future__ import annotations
@@ -135,6 +137,12 @@ def motion_from_raw(raw: RawBvh, scale: float = 1.0, path: Optional[str] = None,
     from ..rotations import quat_fix_continuity
 
     local = quat_fix_continuity(np.ascontiguousarray(local), axis=0)
+    euler_alt = np.zeros((t, len(keep)), dtype=bool)
+    for j in keep:
+        rc = _rot_channels(chans[j])
+        if len(rc) == 3 and len({a for _, a in rc}) == 3:
+            mid = frames[:, starts[j] + rc[1][0]]
+            euler_alt[:, index[j]] = np.abs((mid + 180.0) % 360.0 - 180.0) > 90.0
     sk = Skeleton(
         names=[names[j] for j in keep],
         parents=np.array([-1] + [index[int(parents[j])] for j in keep[1:]], dtype=np.int32),
@@ -146,7 +154,8 @@ def motion_from_raw(raw: RawBvh, scale: float = 1.0, path: Optional[str] = None,
     )
     fps = 1.0 / raw.frame_time if raw.frame_time > 0 else 30.0
     units = "m" if abs(scale - 1.0) > 1e-12 else "file"
-    return Motion(sk, local, root_p * scale, fps=fps, scale=scale, units=units, name=name)
+    return Motion(sk, local, root_p * scale, fps=fps, scale=scale, units=units, name=name,
+                  bvh_euler_alt=euler_alt if euler_alt.any() else None)
 
 
 def _descends(j: int, root: int, parents: np.ndarray) -> bool:
@@ -164,6 +173,9 @@ def motion_to_raw(motion: Motion) -> RawBvh:
     sk = motion.skeleton
     t = motion.n_frames
     s = motion.scale
+    alt = motion.bvh_euler_alt
+    if alt is not None and np.shape(alt) != (t, sk.n_joints):
+        alt = None
     names, parents, offsets, chans, ends, cols = [], [], [], [], [], []
     prefix_shift = np.zeros(3)
     for k, node in enumerate(sk.bvh_prefix):
@@ -204,6 +216,11 @@ def motion_to_raw(motion: Motion) -> RawBvh:
             q = np.ascontiguousarray(motion.local_rot[:, j])
             if len(axes) == 3 and len(set(axes)) == 3:
                 ang = quat_to_euler(q, axes)
+                if alt is not None and alt[:, j].any():
+                    # the same rotation on the file's branch: (a + 180, 180 - b, c + 180)
+                    a = alt[:, j]
+                    other = np.stack([ang[a, 0] + 180.0, 180.0 - ang[a, 1], ang[a, 2] + 180.0], axis=1)
+                    ang[a] = (other + 180.0) % 360.0 - 180.0
                 for (c, _), a in zip(rc, ang.T):
                     block[:, c] = a
             else:
