@@ -254,16 +254,28 @@ class DiT(nn.Module):
     def keyframe_tokens(self, key_feats: torch.Tensor, key_mask: torch.Tensor):
         """Keys/values for cross-attention.
 
+        Only keyframes become tokens: each row's keyframes are packed to the front
+        (K = the largest keyframe count in the batch) and padded entries masked, so
+        the cost follows the number of keyframes rather than the window length.
+        Masked frames never reach attention, so this equals attending over all T
+        frames with a padding mask.
+
         Returns:
-            ``(tokens, valid)``: tokens (B, T+1, H) (last one the learned null
-            token) and a bool mask (B, T+1), True where attention is allowed.
+            ``(tokens, valid)``: tokens (B, K+1, H) (last one the learned null
+            token) and a bool mask (B, K+1), True where attention is allowed.
         """
-        B, T, _ = key_feats.shape
+        B, T, F_ = key_feats.shape
         m = key_mask.to(torch.bool)
-        feats = key_feats * m.unsqueeze(-1).to(key_feats.dtype)
-        tok = self.key_embed(feats) + self.frame_pe[:T].to(feats.dtype).unsqueeze(0)
+        counts = m.sum(1)
+        k = int(counts.max()) if B > 0 else 0
+        order = torch.argsort((~m).to(torch.int8), dim=1, stable=True)[:, :k]  # keyframe indices first
+        valid_k = torch.arange(k, device=m.device)[None, :] < counts[:, None]
+        feats = torch.gather(key_feats, 1, order.unsqueeze(-1).expand(-1, -1, F_))
+        feats = feats * valid_k.unsqueeze(-1).to(feats.dtype)
+        pe = self.frame_pe.to(feats.dtype)[order]
+        tok = self.key_embed(feats) + pe
         tok = torch.cat([tok, self.null_token.expand(B, 1, -1).to(tok.dtype)], dim=1)
-        valid = torch.cat([m, torch.ones(B, 1, dtype=torch.bool, device=m.device)], dim=1)
+        valid = torch.cat([valid_k, torch.ones(B, 1, dtype=torch.bool, device=m.device)], dim=1)
         return tok, valid
 
     # ------------------------------------------------------------------ forward
