@@ -9,7 +9,7 @@ z-scored with the latent statistics stored in the VAE checkpoint. Per step:
   start/end pattern of K ~ U{1..10} consecutive frames split between the start
   and the end; the whole condition is dropped with probability 0.1 (CFG);
 - loss = λ_z ||z0 - DM(z_t, t)||^2 + λ_geo (10 L_pos + L_trans + L_rot + L_ori), the
-  geometric terms computed on D(ẑ0) at the keyframes only (L1 for positions and
+  geometric terms computed on D(ẑ0) at up to ``geo_frames`` random keyframes (L1 for positions and
   translation in metres, geodesic radians for rotations); dropped samples get no
   geometric term. λ_z = 1, λ_geo = 0.1 by default.
 
@@ -52,6 +52,7 @@ class LDMTrainConfig:
     p_bernoulli: float = 0.6
     lambda_z: float = 1.0
     lambda_geo: float = 0.1
+    geo_frames: int = 8
     ema: float = 0.999
     eval_every: int = 500
     checkpoint_minutes: float = 3.0
@@ -120,7 +121,11 @@ def _losses(dit, vae, schedule, z0, raw, cfg: LDMTrainConfig, gen) -> Dict[str, 
     z_t = schedule.q_sample(z0, t, noise)
     pred = dit(z_t, t, kb.feats, mask, drop_cond=drop)
     l_z = ((pred - z0) ** 2).mean()
-    geo = keyframe_loss(vae, vae.denormalize_latent(pred), kb)
+    # the geometric loss decodes at most `geo_frames` random keyframes per sample (unbiased, cheaper)
+    score = torch.where(mask, torch.rand(b, t_len, generator=gen), torch.full((b, t_len), -1.0))
+    top = score.topk(min(cfg.geo_frames, t_len), dim=1)
+    loss_mask = torch.zeros_like(mask).scatter_(1, top.indices, top.values >= 0)
+    geo = keyframe_loss(vae, vae.denormalize_latent(pred), batch_from_features(raw, loss_mask, vae))
     keep = (~drop).float()
     l_geo = (geo * keep).sum() / keep.sum().clamp_min(1.0)
     return {"z": l_z, "geo": l_geo, "total": cfg.lambda_z * l_z + cfg.lambda_geo * l_geo}

@@ -1,0 +1,139 @@
+"""Speed of the VAE decoder and of in-betweening, with a time profile.
+
+    PYTHONPATH=python .venv/bin/python benches/bench_pipeline.py [--model bandai-small] [--threads 2]
+
+Measures, in one run on this machine:
+- decoding 256 windows x 128 frames with the shipped INR decoder vs the same
+  weights evaluated the naive way (concatenating [h, PE(t), z] per time point, as
+  NeMF's decoder does);
+- one 128-frame in-between (1 sample, ``img``, 100 steps), 32 samples with ``img``,
+  32 samples with ``none``; the IMG-over-none overhead at equal steps;
+- how sampling time splits between the denoiser, the decoder, the encoder and the
+  rest of the guidance step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+
+def _median_time(fn, repeat: int = 3) -> float:
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def naive_decode(net, z: torch.Tensor, frames: torch.Tensor):
+    """The same decoder evaluated as written in NeMF: concatenate inputs per point."""
+    from ninb.models.vae import time_encoding
+
+    cfg = net.cfg
+    b, n = z.shape[0], frames.shape[0]
+    pe = time_encoding(frames, cfg.window, cfg.bandwidth).unsqueeze(0).expand(b, -1, -1)
+    zl = z[:, None, : cfg.z_local].expand(-1, n, -1)
+    za = z[:, None, :].expand(-1, n, -1)
+    h = None
+    for layer in net.local_layers:
+        parts = [pe, zl] if h is None else [h, pe, zl]
+        w = torch.cat(([layer.w_h.weight] if h is not None else []) + [layer.w_t.weight, layer.w_z.weight], 1)
+        bias = (layer.w_h.bias if h is not None else 0) + (layer.w_z.bias if layer.w_z.bias is not None else 0)
+        h = torch.relu(layer.norm(torch.cat(parts, -1) @ w.T + bias))
+    local = net.local_head(h)
+    g = h
+    for layer in net.global_layers:
+        w = torch.cat([layer.w_h.weight, layer.w_t.weight, layer.w_z.weight], 1)
+        g = torch.relu(layer.norm(torch.cat([g, pe, za], -1) @ w.T + layer.w_h.bias))
+    return local, net.global_head(g)
+
+
+class Profile:
+    """Wall time spent inside the denoiser, the decoder and the encoder."""
+
+    def __init__(self, pipe) -> None:
+        self.t = {"denoiser": 0.0, "decoder": 0.0, "encoder": 0.0}
+        self.pipe = pipe
+
+    @contextmanager
+    def active(self):
+        dit, vae = self.pipe.dit, self.pipe.vae
+        orig = (dit.forward, vae.net.decode, vae.net.encode)
+
+        def wrap(fn, key):
+            def inner(*a, **k):
+                t = time.perf_counter()
+                try:
+                    return fn(*a, **k)
+                finally:
+                    self.t[key] += time.perf_counter() - t
+            return inner
+
+        dit.forward = wrap(orig[0], "denoiser")
+        vae.net.decode = wrap(orig[1], "decoder")
+        vae.net.encode = wrap(orig[2], "encoder")
+        try:
+            yield self
+        finally:
+            del dit.forward, vae.net.decode, vae.net.encode
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="bandai-small")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--json", default=None, help="also write the numbers here")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    from ninb.demo import demo_keyframes
+    from ninb.pipeline import InBetweener
+
+    pipe = InBetweener.from_pretrained(a.model)
+    vae = pipe.vae
+    res = {"threads": a.threads, "model": a.model}
+    with torch.inference_mode():
+        z = torch.randn(256, vae.latent_dim)
+        frames = torch.arange(128, dtype=torch.float32)
+        res["decode_256_s"] = _median_time(lambda: vae.net.decode(z, frames))
+        res["decode_256_naive_s"] = _median_time(lambda: naive_decode(vae.net, z, frames))
+        ref = vae.net.decode(z[:4], frames)
+        loc, glo = naive_decode(vae.net, z[:4], frames)
+        res["naive_max_abs_diff"] = float((ref["rot6"][:, :, 1:].reshape(4, 128, -1) - loc).abs().max())
+    keys = demo_keyframes(pipe)
+    length = int(keys.frames.max()) + 1
+
+    def run(method, n):
+        return lambda: pipe.inbetween(keys, length=length, n_samples=n, method=method, steps=a.steps, seed=0)
+
+    res["img_1_s"] = _median_time(run("img", 1))
+    res["img_32_s"] = _median_time(run("img", 32), repeat=1)
+    res["none_32_s"] = _median_time(run("none", 32), repeat=1)
+    res["none_1_s"] = _median_time(run("none", 1))
+    res["img_over_none_32"] = res["img_32_s"] / res["none_32_s"]
+    res["img_over_none_1"] = res["img_1_s"] / res["none_1_s"]
+    for method, n in (("img", 32), ("none", 32)):
+        prof = Profile(pipe)
+        t = time.perf_counter()
+        with prof.active():
+            run(method, n)()
+        total = time.perf_counter() - t
+        res[f"profile_{method}_32"] = {**{k: round(v, 3) for k, v in prof.t.items()}, "total": round(total, 3),
+                                      "other": round(total - sum(prof.t.values()), 3)}
+    print(json.dumps(res, indent=1))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

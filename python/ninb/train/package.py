@@ -1,0 +1,85 @@
+"""Assemble a model folder (``vae/``, ``dit/``, ``model.json``) from trained runs.
+
+    python -m ninb.train.package --vae runs/vae_small/best --dit runs/ldm_small/best \\
+        --data cache/bandai --out python/ninb/weights/bandai-small [--guidance guidance.json]
+
+``model.json`` is the model card: data source and licence, the guidance defaults,
+and two representative poses of the training split for ``ninb demo`` (the first
+frames of two walking windows, in canonical placement).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import NinbError
+from .common import WindowDataset
+
+__all__ = ["package_model"]
+
+
+def _demo_poses(ds: WindowDataset) -> list:
+    labels = ds.manifest["content_labels"]
+    walk = labels.index("walk") if "walk" in labels else 0
+    idx = [i for i in range(len(ds)) if int(ds.content[i]) == walk and not int(ds.mirrored[i])]
+    if len(idx) < 2:
+        idx = list(range(min(2, len(ds))))
+    picks = [idx[0], idx[len(idx) // 2]]
+    poses = []
+    for i in picks:
+        poses.append({
+            "local_rot": ds.local_rot[i, 0].double().numpy().round(6).tolist(),
+            "root_pos": ds.root_pos[i, 0].double().numpy().round(6).tolist(),
+            "source": ds.manifest["clips"][int(ds.clip[i])]["name"],
+        })
+    return poses
+
+
+def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False) -> Path:
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise NinbError(f"--out: {out} exists; pass --overwrite to replace it")
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    for src, name in ((vae_dir, "vae"), (dit_dir, "dit")):
+        (out / name).mkdir()
+        for f in Path(src).iterdir():
+            if f.suffix in (".json", ".safetensors") and not f.name.startswith("optimizer"):
+                shutil.copy2(f, out / name / f.name)
+    ds = WindowDataset(data_dir, "train")
+    card = {
+        "name": out.name,
+        "data": "Bandai-Namco-Research-Motiondataset dataset-2 (Kobayashi et al. 2023, arXiv 2306.08861), "
+                "training split of `ninb data prepare`; weights under CC BY-NC 4.0 (non-commercial)",
+        "licence": "CC BY-NC 4.0",
+        "fps": 30,
+        "window": 128,
+        "guidance": guidance or {},
+        "demo": {"poses": _demo_poses(ds), "frames": [0, 100], "offset": [0.0, 0.0, 3.0]},
+    }
+    (out / "model.json").write_text(json.dumps(card, indent=1))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vae", required=True)
+    p.add_argument("--dit", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--guidance", default=None, help="JSON file of GuidanceConfig defaults")
+    p.add_argument("--overwrite", action="store_true")
+    a = p.parse_args(argv)
+    g = json.loads(Path(a.guidance).read_text()) if a.guidance else None
+    print(package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
