@@ -111,9 +111,29 @@ def bench_slerp(rows, b=256, t=128, j=22, k=8, scipy_sets=8):
     rows.append((f"SLERP reference per set (T={t}, J={j}, K={k}; native batched B={b})", nat, sp, "scipy Slerp per joint"))
 
 
-def np_jerk(pos):
+# Numpy baselines: for each metric several vectorised formulations are timed and
+# the fastest one is the baseline (so the comparison is against numpy's best).
+
+
+def np_jerk_a(pos):
     d3 = pos[:, 3:] - 3 * pos[:, 2:-1] + 3 * pos[:, 1:-2] - pos[:, :-3]
     return np.abs(d3).sum(-1).max(-1)
+
+
+def np_jerk_b(pos):
+    return np.abs(np.diff(pos, n=3, axis=1)).sum(-1).max(-1)
+
+
+def np_jerk_c(pos):
+    # fewer temporaries: (d - a) + 3 (b - c), in place; xyz sum as strided adds
+    d3 = pos[:, 3:] - pos[:, :-3]
+    tmp = pos[:, 1:-2] - pos[:, 2:-1]
+    tmp *= 3
+    d3 += tmp
+    np.abs(d3, out=d3)
+    s = d3[..., 0] + d3[..., 1]
+    s += d3[..., 2]
+    return s.max(-1)
 
 
 def np_skate(pos, feet=(10, 11), fps=20.0):
@@ -126,36 +146,110 @@ def np_skate(pos, feet=(10, 11), fps=20.0):
     return sk.any(-1).sum(1) / (pos.shape[1] - 1)
 
 
-def np_kpe(pos, gt, kf):
+def np_kpe_a(pos, gt, kf):
     err = np.linalg.norm(pos[:, kf] - gt[:, kf], axis=-1).mean(-1)
     return err.mean(1)
 
 
-def np_mpjpe(pos, gt):
+def np_kpe_b(pos, gt, kf):
+    d = pos[:, kf] - gt[:, kf]
+    return np.sqrt(np.einsum("bkjc,bkjc->bkj", d, d)).mean((1, 2))
+
+
+def np_mpjpe_a(pos, gt):
     return np.linalg.norm(pos - gt, axis=-1).mean((1, 2))
 
 
-def bench_metrics(rows, b=256, t=128, j=22):
+def np_mpjpe_b(pos, gt):
+    d = pos - gt
+    return np.sqrt(np.einsum("btjc,btjc->btj", d, d)).mean((1, 2))
+
+
+def np_mpjpe_c(pos, gt):
+    d = pos - gt
+    d *= d
+    s = d[..., 0] + d[..., 1]
+    s += d[..., 2]
+    np.sqrt(s, out=s)
+    return s.reshape(s.shape[0], -1).mean(1)
+
+
+def timeit_pair(f, g, repeat=15, warmup=2):
+    """Median ms of f and g, timed interleaved (f, g, f, g, ...) so that load
+    changes on the shared machine hit both sides alike."""
+    for _ in range(warmup):
+        f()
+        g()
+    tf, tg = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        t1 = time.perf_counter()
+        g()
+        t2 = time.perf_counter()
+        tf.append(t1 - t0)
+        tg.append(t2 - t1)
+    return float(np.median(tf)) * 1e3, float(np.median(tg)) * 1e3
+
+
+def fastest(cands, repeat=7):
+    """The fastest of several equivalent numpy formulations: (name, f)."""
+    ts = [(timeit(f, repeat), name, f) for name, f in cands]
+    print("  numpy formulations: " + ", ".join(f"{name} {t:.3f} ms" for t, name, _ in ts))
+    t, name, f = min(ts, key=lambda x: x[0])
+    return name, f
+
+
+def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
     rng = np.random.default_rng(3)
     pos = np.cumsum(rng.normal(scale=0.02, size=(b, t, j, 3)), axis=1).astype(np.float32)
     pos[..., 1] = np.abs(pos[..., 1])
     gt = pos + rng.normal(scale=0.01, size=pos.shape).astype(np.float32)
     kf = np.array([0, 20, 45, 70, 100, 127])
-    np.testing.assert_allclose(M.jerk(pos), np_jerk(pos), rtol=1e-4, atol=1e-6)
+    for f in (np_jerk_a, np_jerk_b, np_jerk_c):
+        np.testing.assert_allclose(M.jerk(pos), f(pos), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), np_skate(pos), atol=1e-6)
+    for f in (np_kpe_a, np_kpe_b):
+        np.testing.assert_allclose(M.keyframe_error(pos, gt, kf), f(pos, gt, kf), rtol=1e-5)
+    for f in (np_mpjpe_a, np_mpjpe_b, np_mpjpe_c):
+        np.testing.assert_allclose(M.mpjpe(pos, gt), f(pos, gt), rtol=1e-5)
+    jk = fastest([("d3 formula", lambda: np_jerk_a(pos)), ("np.diff n=3", lambda: np_jerk_b(pos)),
+                  ("in-place d3, strided xyz sum", lambda: np_jerk_c(pos))])
+    kp = fastest([("linalg.norm", lambda: np_kpe_a(pos, gt, kf)), ("einsum", lambda: np_kpe_b(pos, gt, kf))])
+    mp = fastest([("linalg.norm", lambda: np_mpjpe_a(pos, gt)), ("einsum", lambda: np_mpjpe_b(pos, gt)),
+                  ("in-place, strided xyz sum", lambda: np_mpjpe_c(pos, gt))])
     cases = [
-        ("jerk", lambda: M.jerk(pos), lambda: np_jerk(pos)),
-        ("foot skating (condmdi)", lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), lambda: np_skate(pos)),
-        ("keyframe error (K=6)", lambda: M.keyframe_error(pos, gt, kf), lambda: np_kpe(pos, gt, kf)),
-        ("MPJPE", lambda: M.mpjpe(pos, gt), lambda: np_mpjpe(pos, gt)),
+        ("jerk", lambda: M.jerk(pos), jk),
+        ("foot skating (condmdi)", lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"),
+         ("+ scipy uniform_filter1d", lambda: np_skate(pos))),
+        ("keyframe error (K=6)", lambda: M.keyframe_error(pos, gt, kf), kp),
+        ("MPJPE", lambda: M.mpjpe(pos, gt), mp),
     ]
-    for name, nat, ref in cases:
-        rows.append((f"{name} f32 B={b} T={t}", timeit(nat), timeit(ref), "vectorised numpy"))
+    for name, nat, (how, ref) in cases:
+        tn, tr = timeit_pair(nat, ref, repeat)
+        rows.append((f"{name} f32 B={b} T={t}", tn, tr, f"vectorised numpy ({how})"))
+    if bw:
+        # memory-traffic floor: every byte the kernel must read, at the copy bandwidth
+        fb = pos.nbytes
+        fl = {"jerk": fb, "MPJPE": 2 * fb, "keyframe error (K=6)": 2 * b * len(kf) * j * 3 * 4,
+              "foot skating (condmdi)": b * t * 64}  # 2 feet: one 64-byte cache line per frame
+        print(f"metric memory-traffic floors at {bw:.1f} GB/s: "
+              + ", ".join(f"{k} {v / 1e6:.2f} MB -> {v / (bw * 1e9) * 1e3:.3f} ms" for k, v in fl.items()))
+
+
+def print_rows(rows):
+    print()
+    print("| kernel | native ms | baseline ms | speed-up | baseline |")
+    print("| --- | ---: | ---: | ---: | --- |")
+    for name, n, b, base in rows:
+        print(f"| {name} | {n:.3f} | {b:.3f} | {b / n:.1f}x | {base} |")
+    print()
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="skip the sweep")
+    ap.add_argument("--metrics", action="store_true", help="only the metric kernels")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
@@ -163,20 +257,19 @@ def main():
     bw = bandwidth_gbs()
     print(f"measured copy bandwidth (read+write, 64 MiB np.copyto): {bw:.1f} GB/s")
     rows: list = []
+    if args.metrics:
+        bench_metrics(rows, bw=bw)
+        print_rows(rows)
+        return
     nat, floor, nbytes = bench_fk(256, 128, rows, bw, with_floor=True)
     bench_fk_bwd(256, 128, rows)
     bench_slerp(rows)
-    bench_metrics(rows)
+    bench_metrics(rows, bw=bw)
     if not args.quick:
         for b, t in [(32, 128), (1024, 128), (256, 64), (256, 256)]:
             bench_fk(b, t, rows, bw, repeat=5)
         bench_fk_bwd(32, 128, rows, repeat=5)
-    print()
-    print("| kernel | native ms | baseline ms | speed-up | baseline |")
-    print("| --- | ---: | ---: | ---: | --- |")
-    for name, n, b, base in rows:
-        print(f"| {name} | {n:.3f} | {b:.3f} | {b / n:.1f}x | {base} |")
-    print()
+    print_rows(rows)
     print(f"FK memory-traffic floor at B=256 T=128 J=22 f32: {nbytes / 1e6:.1f} MB in+out / {bw:.1f} GB/s = "
           f"{floor:.2f} ms; measured {nat:.2f} ms = {floor / nat * 100:.0f}% of the floor")
 

@@ -210,3 +210,51 @@ def test_errors():
         M.l2q(np.zeros((1, 2, 3, 4)), np.zeros((1, 2, 2, 4)))
     with pytest.raises(NinbValueError, match="std"):
         M.l2p(pos, pos, np.zeros(9), np.zeros(9))
+
+
+def test_float32_agrees_with_float64_and_layouts():
+    """f32 fast path (f32 math, f64 sums) vs f64; strided / Fortran-order input
+    (copied, not read in place) gives the same numbers as C-ordered input."""
+    rng = np.random.default_rng(11)
+    pos = rand_motion(rng, 40, 20, 22)
+    gt = pos + rng.normal(scale=0.01, size=pos.shape)
+    p32, g32 = pos.astype(np.float32), gt.astype(np.float32)
+    r64 = p32.astype(np.float64), g32.astype(np.float64)
+    kf = [0, 5, 19]
+    np.testing.assert_allclose(M.jerk(p32), M.jerk(r64[0]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(M.mpjpe(p32, g32), M.mpjpe(*r64), rtol=1e-5)
+    np.testing.assert_allclose(M.keyframe_error(p32, g32, kf), M.keyframe_error(*r64, kf), rtol=1e-5)
+    assert M.mpjpe(p32, g32).dtype == np.float32
+    for x, y in [(p32, g32), (pos, gt)]:
+        wide = np.zeros(x.shape[:3] + (6,), x.dtype)
+        wide[..., ::2] = x
+        strided = wide[..., ::2]  # non-contiguous view
+        fort = np.asfortranarray(x)
+        for v in (strided, fort, x[::-1][::-1]):
+            np.testing.assert_array_equal(M.jerk(v), M.jerk(x))
+            np.testing.assert_array_equal(M.mpjpe(v, y), M.mpjpe(x, y))
+            np.testing.assert_array_equal(M.keyframe_error(v, y, kf), M.keyframe_error(x, y, kf))
+            np.testing.assert_array_equal(
+                M.foot_skating_ratio(v, [10, 11], 20, preset="condmdi"), M.foot_skating_ratio(x, [10, 11], 20, preset="condmdi")
+            )
+
+
+def test_nan_reported_on_big_and_small_inputs():
+    # large calls release the GIL and run in parallel, small ones do not: both report NaN
+    rng = np.random.default_rng(5)
+    for b in (2, 300):
+        pos = rng.normal(size=(b, 16, 22, 3)).astype(np.float32)
+        bad = pos.copy()
+        bad[-1, -1, -1, -1] = np.inf
+        with pytest.raises(NinbValueError, match="pos: contains NaN"):
+            M.jerk(bad)
+        with pytest.raises(NinbValueError, match="pos: contains NaN"):
+            M.mpjpe(bad, pos)
+        with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
+            M.mpjpe(pos, bad)
+        with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
+            M.keyframe_error(pos, bad, [15])
+        assert np.isfinite(M.keyframe_error(pos, bad, [14])).all()
+        with pytest.raises(NinbValueError, match="pos: contains NaN"):
+            M.foot_skating_ratio(bad, [21], 20)
+        assert np.isfinite(M.foot_skating_ratio(bad, [10, 11], 20)).all()

@@ -17,7 +17,7 @@ default). Definitions follow the reference code (research-anchors.md §2):
 
 Input rules: float32/float64 numpy arrays or torch tensors (moved to CPU);
 the output dtype follows ``pos``; ``gt_pos`` is cast to ``pos``'s dtype;
-non-contiguous arrays are copied. NaN/inf is reported for the data a metric
+C-contiguous arrays are read in place, others are copied. NaN/inf is reported for the data a metric
 reads (foot skating reads only the foot joints, keyframe error only the
 keyframes). Wrong shapes raise
 :class:`ninb.errors.ShapeError` (naming the argument and expected shape);
@@ -122,11 +122,10 @@ def foot_skating_ratio(
     feet_l = [int(f) for f in np.atleast_1d(np.asarray(feet))]
     if not feet_l or any(f < 0 or f >= p.shape[2] for f in feet_l):
         raise NinbValueError(f"feet: joint indices must be in [0, {p.shape[2]}), got {feet_l}")
-    # only the foot joints are read (and NaN-checked): gather them first
-    pf = np.ascontiguousarray(p[:, :, feet_l])
+    # the kernel reads (and NaN-checks) only the foot joints, in place
     return _native.foot_skating(
-        pf,
-        list(range(len(feet_l))),
+        p,
+        feet_l,
         float(fps),
         float(cfg["height_threshold"]),
         float(cfg["velocity_threshold"]),
@@ -195,16 +194,8 @@ def keyframe_error(pos: Any, gt_pos: Any, key_frames: Any) -> FloatArray:
     """
     p, g = _pair(pos, gt_pos)
     b, t = p.shape[:2]
-    mask = _key_mask(key_frames, b, t)
-    counts = mask.sum(axis=1)
-    if b and counts.min() == counts.max() and counts[0] > 0:
-        # same K everywhere: gather the keyframes (only they are read and NaN-checked)
-        idx = np.nonzero(mask)[1].reshape(b, int(counts[0]))
-        sel = (np.arange(b)[:, None], idx)
-        return _native.keyframe_error(
-            np.ascontiguousarray(p[sel]), np.ascontiguousarray(g[sel]), np.ones(idx.shape, dtype=np.uint8)
-        )
-    return _native.keyframe_error(p, g, mask)
+    # the kernel reads (and NaN-checks) only the keyframes, in place
+    return _native.keyframe_error(p, g, _key_mask(key_frames, b, t))
 
 
 def mpjpe(pos: Any, gt_pos: Any) -> FloatArray:

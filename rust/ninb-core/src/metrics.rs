@@ -9,13 +9,105 @@
 //!   joints of the L2 error, mean over the sample's keyframes;
 //! - MPJPE: mean over frames and joints of the L2 error.
 //!
-//! Accumulation is `f64`; every kernel runs in parallel over samples.
-// Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
+//! Every kernel also reports NaN/inf in the data it reads, as
+//! `CoreError::Value(arg, "contains NaN or infinite values")`, without a
+//! separate scan: the pass carries a cheap "poison" accumulator (`x * 0` is 0
+//! for finite `x` and NaN otherwise). Only when that flags something is the
+//! read data scanned, to name the argument (or, when the inputs are finite
+//! and only the fast arithmetic overflowed, the pass is redone in `f64`).
+//!
+//! Arithmetic: float32 input is computed in f32 (per-element work, so it
+//! vectorises twice as wide), with per-sample sums accumulated in f64;
+//! float64 input in f64. Inner loops run over fixed-size chunks of whole
+//! joints (8 / 4 xyz triples of one frame, contiguous) so that LLVM turns
+//! them into SIMD; an AVX2 build of each per-sample body is picked at run
+//! time when the CPU has it (no FMA, so results are the same bits as the
+//! baseline build). Samples run in parallel (rayon) only when the whole call
+//! is large enough to pay for the hand-off, in tasks of at least
+//! [`TASK_MIN_VALUES`] values.
+
+// Index loops mirror the math (frames, windows) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
+
+use std::ops::{Add, Mul, Sub};
 
 use crate::error::{CoreError, Result};
 use crate::rotation::Real;
 use rayon::prelude::*;
+
+/// Below this many values read, a call runs on the calling thread.
+pub const PAR_MIN_VALUES: usize = 1 << 17;
+/// Smallest parallel task (values read).
+pub const TASK_MIN_VALUES: usize = 1 << 15;
+
+/// The float types of the kernels (f32, f64): arithmetic + exact casts.
+pub trait Flt: Real + PartialOrd + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
+    const ZERO: Self;
+    const THREE: Self;
+    const NEG_INF: Self;
+    fn from_f32(v: f32) -> Self;
+    /// Exact conversion between the two float types (widening or rounding).
+    fn cast<U: Flt>(self) -> U;
+    fn abs(self) -> Self;
+    fn sqrt(self) -> Self;
+    fn is_finite(self) -> bool;
+    /// `true` for f32 (arithmetic that may overflow where f64 would not).
+    const NARROW: bool;
+}
+
+impl Flt for f32 {
+    const ZERO: Self = 0.0;
+    const THREE: Self = 3.0;
+    const NEG_INF: Self = f32::NEG_INFINITY;
+    const NARROW: bool = true;
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn cast<U: Flt>(self) -> U {
+        U::from_f32(self)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f32::abs(self)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+    #[inline(always)]
+    fn is_finite(self) -> bool {
+        f32::is_finite(self)
+    }
+}
+
+impl Flt for f64 {
+    const ZERO: Self = 0.0;
+    const THREE: Self = 3.0;
+    const NEG_INF: Self = f64::NEG_INFINITY;
+    const NARROW: bool = false;
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v as f64
+    }
+    #[inline(always)]
+    fn cast<U: Flt>(self) -> U {
+        U::from_f64(self)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f64::abs(self)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn is_finite(self) -> bool {
+        f64::is_finite(self)
+    }
+}
 
 fn check_len(arg: &str, got: usize, want: usize, what: &str) -> Result<()> {
     if got != want {
@@ -24,8 +116,303 @@ fn check_len(arg: &str, got: usize, want: usize, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// Per-frame jerk, `out` is `n * (t - 3)`; needs `t >= 4`.
-pub fn jerk<T: Real>(pos: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
+fn nonfinite(arg: &str) -> CoreError {
+    CoreError::Value(arg.into(), "contains NaN or infinite values".into())
+}
+
+fn all_finite<T: Flt>(d: &[T]) -> bool {
+    if d.len() >= PAR_MIN_VALUES {
+        d.par_chunks(TASK_MIN_VALUES).all(|c| c.iter().all(|v| v.is_finite()))
+    } else {
+        d.iter().all(|v| v.is_finite())
+    }
+}
+
+/// Runs `f(sample, out_chunk) -> finite` over the samples (serially for small
+/// calls), returns whether every sample was finite.
+fn for_samples<T: Send, F>(out: &mut [T], chunk: usize, values_per_sample: usize, f: F) -> bool
+where
+    F: Fn(usize, &mut [T]) -> bool + Sync + Send,
+{
+    let n = out.len() / chunk.max(1);
+    if chunk == 0 || n == 0 {
+        return true;
+    }
+    if n < 2 || n * values_per_sample < PAR_MIN_VALUES || rayon::current_num_threads() < 2 {
+        out.chunks_mut(chunk).enumerate().fold(true, |ok, (i, o)| f(i, o) & ok)
+    } else {
+        let min_len = (TASK_MIN_VALUES / values_per_sample.max(1)).max(1);
+        out.par_chunks_mut(chunk).enumerate().with_min_len(min_len).map(|(i, o)| f(i, o)).reduce(|| true, |a, b| a & b)
+    }
+}
+
+/// Picks the AVX2 build of a per-sample body when the CPU has AVX2.
+macro_rules! dispatch {
+    ($body:ident, $avx:ident, <$($g:ident),*>, ($($a:ident: $t:ty),*) -> $r:ty) => {{
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn $avx<$($g: Flt),*>($($a: $t),*) -> $r {
+            $body::<$($g),*>($($a),*)
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                (|$($a: $t),*| unsafe { $avx::<$($g),*>($($a),*) }) as fn($($t),*) -> $r
+            } else {
+                $body::<$($g),*> as fn($($t),*) -> $r
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $body::<$($g),*> as fn($($t),*) -> $r
+        }
+    }};
+}
+
+
+// ---------------------------------------------------------------- AVX2 f32
+
+/// Hand-written AVX2 bodies for float32 input (the hot path): an xyz
+/// triple per joint does not map onto SIMD lanes by itself, and LLVM turns
+/// the per-joint sums into scalar shuffles; here 8 joints (24 floats, 3
+/// registers) are de-interleaved with 6 blends + 3 permutes.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// `e[0..24]` = xyz of 8 joints in `a, b, c`; returns `(x + y) + z`
+    /// per joint, in joint order.
+    #[inline(always)]
+    unsafe fn sum3(a: __m256, b: __m256, c: __m256) -> __m256 {
+        let x = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(a, b), c);
+        let y = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(a, b), c);
+        let z = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(a, b), c);
+        let x = _mm256_permutevar8x32_ps(x, _mm256_setr_epi32(0, 3, 6, 1, 4, 7, 2, 5));
+        let y = _mm256_permutevar8x32_ps(y, _mm256_setr_epi32(1, 4, 7, 2, 5, 0, 3, 6));
+        let z = _mm256_permutevar8x32_ps(z, _mm256_setr_epi32(2, 5, 0, 3, 6, 1, 4, 7));
+        _mm256_add_ps(_mm256_add_ps(x, y), z)
+    }
+
+    #[inline(always)]
+    unsafe fn hmax(v: __m256) -> f32 {
+        let m = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+        let m = _mm_max_ss(m, _mm_shuffle_ps::<1>(m, m));
+        _mm_cvtss_f32(m)
+    }
+
+    #[inline(always)]
+    unsafe fn hsum_pd(v: __m256d) -> f64 {
+        let s = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd::<1>(v));
+        _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
+    }
+
+    /// Jerk of one sample; joints past the last group of 8 go through the
+    /// generic code. Returns "all finite".
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn jerk_sample(p: &[f32], j: usize, out: &mut [f32]) -> bool {
+        let fs = j * 3;
+        let groups = j / 8;
+        let three = _mm256_set1_ps(3.0);
+        let sign = _mm256_set1_ps(-0.0);
+        let zero = _mm256_setzero_ps();
+        let mut chk = zero;
+        let mut tail_chk = 0.0f32;
+        assert!(p.len() >= (out.len() + 3) * fs);
+        let base = p.as_ptr();
+        for (f, o) in out.iter_mut().enumerate() {
+            let a = base.add(f * fs);
+            let (b, c, d) = (a.add(fs), a.add(2 * fs), a.add(3 * fs));
+            let mut m = _mm256_set1_ps(f32::NEG_INFINITY);
+            for g in 0..groups {
+                let mut v = [zero; 3];
+                for (r, vr) in v.iter_mut().enumerate() {
+                    let k = g * 24 + r * 8;
+                    let x = _mm256_sub_ps(_mm256_loadu_ps(d.add(k)), _mm256_mul_ps(three, _mm256_loadu_ps(c.add(k))));
+                    let x = _mm256_add_ps(x, _mm256_mul_ps(three, _mm256_loadu_ps(b.add(k))));
+                    let x = _mm256_sub_ps(x, _mm256_loadu_ps(a.add(k)));
+                    *vr = _mm256_andnot_ps(sign, x);
+                }
+                let s = sum3(v[0], v[1], v[2]);
+                m = _mm256_max_ps(s, m);
+                chk = _mm256_add_ps(chk, _mm256_mul_ps(s, zero));
+            }
+            let mut mx = if groups > 0 { hmax(m) } else if j == 0 { 0.0 } else { f32::NEG_INFINITY };
+            let r0 = groups * 24;
+            let row = |q: *const f32| std::slice::from_raw_parts(q.add(r0), fs - r0);
+            super::jerk_tail::<f32, f32>(row(a), row(b), row(c), row(d), &mut mx, &mut tail_chk);
+            *o = mx;
+        }
+        let mut c = [0.0f32; 8];
+        _mm256_storeu_ps(c.as_mut_ptr(), chk);
+        c.iter().fold(tail_chk, |s, &x| s + x).is_finite()
+    }
+
+    /// Sum over the xyz triples of `|p - g|_2` (f32 math, f64 sums).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn l2_sum(p: &[f32], g: &[f32]) -> f64 {
+        let len = p.len().min(g.len());
+        let groups = len / 24;
+        let (pp, gp) = (p.as_ptr(), g.as_ptr());
+        let mut lo = _mm256_setzero_pd();
+        let mut hi = _mm256_setzero_pd();
+        for k in 0..groups {
+            let mut q = [_mm256_setzero_ps(); 3];
+            for (r, qr) in q.iter_mut().enumerate() {
+                let o = k * 24 + r * 8;
+                let d = _mm256_sub_ps(_mm256_loadu_ps(pp.add(o)), _mm256_loadu_ps(gp.add(o)));
+                *qr = _mm256_mul_ps(d, d);
+            }
+            let s = _mm256_sqrt_ps(sum3(q[0], q[1], q[2]));
+            lo = _mm256_add_pd(lo, _mm256_cvtps_pd(_mm256_castps256_ps128(s)));
+            hi = _mm256_add_pd(hi, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
+        }
+        let r0 = groups * 24;
+        hsum_pd(_mm256_add_pd(lo, hi)) + super::l2_sum::<f32, f32>(&p[r0..len], &g[r0..len])
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn mpjpe_sample(p: &[f32], g: &[f32], o: &mut [f32]) -> bool {
+        let s = l2_sum(p, g);
+        o[0] = (s / (p.len() / 3) as f64) as f32;
+        s.is_finite()
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn kpe_sample(p: &[f32], g: &[f32], m: &[u8], o: &mut [f32]) -> bool {
+        let fs = p.len() / m.len().max(1);
+        let j = (fs / 3).max(1) as f64;
+        let mut acc = 0.0f64;
+        let mut cnt = 0usize;
+        for (f, &k) in m.iter().enumerate() {
+            if k != 0 {
+                acc += l2_sum(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
+                cnt += 1;
+            }
+        }
+        o[0] = (acc / cnt as f64) as f32;
+        acc.is_finite()
+    }
+}
+
+/// `true` when `T` and `A` are both f32 and the CPU has AVX2.
+#[inline]
+fn use_avx2_f32<T: 'static, A: 'static>() -> bool {
+    use std::any::TypeId;
+    #[cfg(target_arch = "x86_64")]
+    {
+        TypeId::of::<T>() == TypeId::of::<f32>()
+            && TypeId::of::<A>() == TypeId::of::<f32>()
+            && std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `&[T]` as `&[f32]`; only called when `T` is f32 (checked by TypeId).
+#[inline]
+fn as_f32<T: 'static>(x: &[T]) -> &[f32] {
+    assert_eq!(std::any::TypeId::of::<T>(), std::any::TypeId::of::<f32>());
+    // SAFETY: T is f32 (asserted), same layout and lifetime.
+    unsafe { std::slice::from_raw_parts(x.as_ptr() as *const f32, x.len()) }
+}
+
+#[inline]
+fn as_f32_mut<T: 'static>(x: &mut [T]) -> &mut [f32] {
+    assert_eq!(std::any::TypeId::of::<T>(), std::any::TypeId::of::<f32>());
+    // SAFETY: T is f32 (asserted), same layout; the borrow is unique.
+    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr() as *mut f32, x.len()) }
+}
+
+// ---------------------------------------------------------------- jerk
+
+/// `N = 3 * joints` values of four consecutive frames: per joint
+/// `sum_xyz |((d - 3c) + 3b) - a|` (numpy's evaluation order); folds the
+/// joint maxima into `m` and the poison `s * 0` into `chk`.
+#[inline(always)]
+fn jerk_chunk<T: Flt, A: Flt, const N: usize>(a: &[T], b: &[T], c: &[T], d: &[T], m: &mut A, chk: &mut A) {
+    let (a, b, c, d) = (&a[..N], &b[..N], &c[..N], &d[..N]);
+    let mut v = [A::ZERO; N];
+    for k in 0..N {
+        let x = ((d[k].cast::<A>() - A::THREE * c[k].cast::<A>()) + A::THREE * b[k].cast::<A>()) - a[k].cast::<A>();
+        v[k] = x.abs();
+    }
+    let mut mm = *m;
+    let mut cc = *chk;
+    for q in 0..N / 3 {
+        let s = (v[3 * q] + v[3 * q + 1]) + v[3 * q + 2];
+        mm = if s > mm { s } else { mm };
+        cc = cc + s * A::ZERO;
+    }
+    *m = mm;
+    *chk = cc;
+}
+
+/// One sample (`t * j * 3` values) -> `t - 3` jerks; returns "all finite".
+#[inline(always)]
+fn jerk_sample<T: Flt, A: Flt>(p: &[T], j: usize, out: &mut [T]) -> bool {
+    let fs = j * 3;
+    let mut chk = A::ZERO;
+    for (f, o) in out.iter_mut().enumerate() {
+        let a = &p[f * fs..(f + 1) * fs];
+        let b = &p[(f + 1) * fs..(f + 2) * fs];
+        let c = &p[(f + 2) * fs..(f + 3) * fs];
+        let d = &p[(f + 3) * fs..(f + 4) * fs];
+        let mut m = if j == 0 { A::ZERO } else { A::NEG_INF };
+        jerk_tail::<T, A>(a, b, c, d, &mut m, &mut chk);
+        *o = m.cast::<T>();
+    }
+    chk.is_finite()
+}
+
+/// Rows `a..d` (same length, whole joints) of four frames into `m`, `chk`.
+#[inline(always)]
+fn jerk_tail<T: Flt, A: Flt>(a: &[T], b: &[T], c: &[T], d: &[T], m: &mut A, chk: &mut A) {
+    let fs = a.len();
+    let mut i = 0;
+    while i + 24 <= fs {
+        jerk_chunk::<T, A, 24>(&a[i..], &b[i..], &c[i..], &d[i..], m, chk);
+        i += 24;
+    }
+    if i + 12 <= fs {
+        jerk_chunk::<T, A, 12>(&a[i..], &b[i..], &c[i..], &d[i..], m, chk);
+        i += 12;
+    }
+    while i + 3 <= fs {
+        jerk_chunk::<T, A, 3>(&a[i..], &b[i..], &c[i..], &d[i..], m, chk);
+        i += 3;
+    }
+}
+
+fn jerk_pass<T: Flt, A: Flt>(pos: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> bool {
+    let body = dispatch!(jerk_sample, jerk_sample_avx2, <T, A>, (p: &[T], j: usize, o: &mut [T]) -> bool);
+    let ss = t * j * 3;
+    let _ = n;
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2_f32::<T, A>() {
+        let pos = as_f32(pos);
+        // SAFETY (all avx2:: calls): use_avx2_f32 checked the CPU.
+        return for_samples(as_f32_mut(out), t - 3, ss, |i, o| unsafe { avx2::jerk_sample(&pos[i * ss..(i + 1) * ss], j, o) });
+    }
+    for_samples(out, t - 3, ss, |i, o| body(&pos[i * ss..(i + 1) * ss], j, o))
+}
+
+/// Per-frame jerk, `out` is `n * (t - 3)`; needs `t >= 4`. NaN/inf in `pos`
+/// is an error.
+pub fn jerk<T: Flt>(pos: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
     if t < 4 {
         return Err(CoreError::Shape("pos".into(), format!("need T >= 4 frames for jerk, got {t}")));
     }
@@ -34,27 +421,175 @@ pub fn jerk<T: Real>(pos: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> 
     if n == 0 {
         return Ok(());
     }
-    let fs = j * 3;
-    out.par_chunks_mut(t - 3).zip(pos.par_chunks(t * fs)).for_each(|(o, p)| {
-        for (f, of) in o.iter_mut().enumerate() {
-            let a = &p[f * fs..(f + 1) * fs];
-            let b = &p[(f + 1) * fs..(f + 2) * fs];
-            let c = &p[(f + 2) * fs..(f + 3) * fs];
-            let d = &p[(f + 3) * fs..(f + 4) * fs];
-            let mut m = if j == 0 { 0.0 } else { f64::NEG_INFINITY };
-            for (((a, b), c), d) in a.chunks_exact(3).zip(b.chunks_exact(3)).zip(c.chunks_exact(3)).zip(d.chunks_exact(3)) {
-                let mut s = 0.0;
-                for k in 0..3 {
-                    let v = d[k].to_f64() - 3.0 * c[k].to_f64() + 3.0 * b[k].to_f64() - a[k].to_f64();
-                    s += v.abs();
-                }
-                m = if s > m { s } else { m };
-            }
-            *of = T::from_f64(m);
-        }
-    });
+    // every value enters some frame's difference with a weight of +-1 or +-3,
+    // so NaN/inf input makes the poison NaN
+    if jerk_pass::<T, T>(pos, n, t, j, out) {
+        return Ok(());
+    }
+    if !all_finite(pos) {
+        return Err(nonfinite("pos"));
+    }
+    if T::NARROW {
+        jerk_pass::<T, f64>(pos, n, t, j, out); // finite input, f32 overflow: redo in f64
+    }
     Ok(())
 }
+
+// ---------------------------------------------------------------- L2 error
+
+/// `N = 3 * joints` values: adds each joint's `|p - g|_2` to the lanes of `acc`.
+#[inline(always)]
+fn l2_chunk<T: Flt, A: Flt, const N: usize>(p: &[T], g: &[T], acc: &mut [f64; 8]) {
+    let (p, g) = (&p[..N], &g[..N]);
+    let mut q = [A::ZERO; N];
+    for k in 0..N {
+        let d = p[k].cast::<A>() - g[k].cast::<A>();
+        q[k] = d * d;
+    }
+    for k in 0..N / 3 {
+        acc[k] += ((q[3 * k] + q[3 * k + 1]) + q[3 * k + 2]).sqrt().to_f64();
+    }
+}
+
+/// Sum over the xyz triples of `p`, `g` (same length) of `|p - g|_2`, in f64.
+#[inline(always)]
+fn l2_sum<T: Flt, A: Flt>(p: &[T], g: &[T]) -> f64 {
+    let len = p.len().min(g.len());
+    let mut acc = [0.0f64; 8];
+    let mut i = 0;
+    while i + 24 <= len {
+        l2_chunk::<T, A, 24>(&p[i..], &g[i..], &mut acc);
+        i += 24;
+    }
+    if i + 12 <= len {
+        l2_chunk::<T, A, 12>(&p[i..], &g[i..], &mut acc);
+        i += 12;
+    }
+    while i + 3 <= len {
+        l2_chunk::<T, A, 3>(&p[i..], &g[i..], &mut acc);
+        i += 3;
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+}
+
+#[inline(always)]
+fn mpjpe_sample<T: Flt, A: Flt>(p: &[T], g: &[T], o: &mut [T]) -> bool {
+    let joints = p.len() / 3;
+    let s = l2_sum::<T, A>(p, g);
+    o[0] = T::from_f64(s / joints as f64);
+    s.is_finite()
+}
+
+fn mpjpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], ss: usize, out: &mut [T]) -> bool {
+    let body = dispatch!(mpjpe_sample, mpjpe_sample_avx2, <T, A>, (p: &[T], g: &[T], o: &mut [T]) -> bool);
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2_f32::<T, A>() {
+        let (pos, gt) = (as_f32(pos), as_f32(gt));
+        return for_samples(as_f32_mut(out), 1, 2 * ss, |i, o| unsafe {
+            avx2::mpjpe_sample(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], o)
+        });
+    }
+    for_samples(out, 1, 2 * ss, |i, o| body(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], o))
+}
+
+/// MPJPE per sample: mean over frames and joints of the L2 error. NaN/inf
+/// in `pos` or `gt` is an error.
+pub fn mpjpe<T: Flt>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
+    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("out", out.len(), n, "(B,)")?;
+    if t * j == 0 {
+        return Err(CoreError::Shape("pos".into(), "need T >= 1 and J >= 1".into()));
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let ss = t * j * 3;
+    if mpjpe_pass::<T, T>(pos, gt, ss, out) {
+        return Ok(());
+    }
+    if !all_finite(pos) {
+        return Err(nonfinite("pos"));
+    }
+    if !all_finite(gt) {
+        return Err(nonfinite("gt_pos"));
+    }
+    if T::NARROW {
+        mpjpe_pass::<T, f64>(pos, gt, ss, out);
+    }
+    Ok(())
+}
+
+#[inline(always)]
+fn kpe_sample<T: Flt, A: Flt>(p: &[T], g: &[T], m: &[u8], o: &mut [T]) -> bool {
+    let fs = p.len() / m.len().max(1);
+    let j = (fs / 3).max(1) as f64;
+    let mut acc = 0.0f64;
+    let mut cnt = 0usize;
+    for (f, &k) in m.iter().enumerate() {
+        if k != 0 {
+            acc += l2_sum::<T, A>(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
+            cnt += 1;
+        }
+    }
+    o[0] = T::from_f64(acc / cnt as f64);
+    acc.is_finite()
+}
+
+fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], mask: &[u8], t: usize, fs: usize, out: &mut [T]) -> bool {
+    let body = dispatch!(kpe_sample, kpe_sample_avx2, <T, A>, (p: &[T], g: &[T], m: &[u8], o: &mut [T]) -> bool);
+    let ss = t * fs;
+    let keys = mask.iter().filter(|&&k| k != 0).count();
+    let per = (2 * keys * fs / out.len().max(1)).max(1);
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2_f32::<T, A>() {
+        let (pos, gt) = (as_f32(pos), as_f32(gt));
+        return for_samples(as_f32_mut(out), 1, per, |i, o| unsafe {
+            avx2::kpe_sample(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &mask[i * t..(i + 1) * t], o)
+        });
+    }
+    for_samples(out, 1, per, |i, o| body(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &mask[i * t..(i + 1) * t], o))
+}
+
+/// Keyframe error per sample: `mask` is `n * T` (nonzero = keyframe); each
+/// sample needs at least one keyframe. Only keyframes are read (and checked
+/// for NaN/inf).
+pub fn keyframe_error<T: Flt>(pos: &[T], gt: &[T], mask: &[u8], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
+    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("key_frames", mask.len(), n * t, "(B, T) mask")?;
+    check_len("out", out.len(), n, "(B,)")?;
+    if j == 0 {
+        return Err(CoreError::Shape("pos".into(), "need at least one joint".into()));
+    }
+    if let Some(b) = mask.chunks(t.max(1)).position(|m| m.iter().all(|&x| x == 0)) {
+        if n > 0 {
+            return Err(CoreError::Value("key_frames".into(), format!("sample {b} has no keyframes")));
+        }
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let fs = j * 3;
+    if kpe_pass::<T, T>(pos, gt, mask, t, fs, out) {
+        return Ok(());
+    }
+    let keyed = |x: &[T]| {
+        x.chunks_exact(fs).zip(mask).all(|(fr, &k)| k == 0 || fr.iter().all(|v| v.is_finite()))
+    };
+    if !keyed(pos) {
+        return Err(nonfinite("pos"));
+    }
+    if !keyed(gt) {
+        return Err(nonfinite("gt_pos"));
+    }
+    if T::NARROW {
+        kpe_pass::<T, f64>(pos, gt, mask, t, fs, out);
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- skating
 
 /// Parameters of the foot-skating ratio.
 #[derive(Clone, Debug, PartialEq)]
@@ -76,7 +611,9 @@ pub struct SkateParams {
 /// other than `up_axis`), `contact[t] = h[t] < H && h[t+1] < H`,
 /// `skate[t] = contact && v > V && (avg_window is None || vbar > V)`. A frame
 /// skates when all (or any) feet skate; ratio = skating frames / (T - 1).
-pub fn foot_skating<T: Real>(
+/// Only the foot joints are read, in place (strided), and checked for
+/// NaN/inf. Arithmetic is f64 (the kernel is bound by the strided reads).
+pub fn foot_skating<T: Flt>(
     pos: &[T],
     n: usize,
     t: usize,
@@ -111,121 +648,87 @@ pub fn foot_skating<T: Real>(
         _ => (0, 1),
     };
     let fs = j * 3;
+    let ss = t * fs;
     let m = t - 1;
-    out.par_iter_mut().zip(pos.par_chunks(t * fs)).for_each_init(
-        || (vec![0.0f64; m], vec![0.0f64; m], vec![0u8; m]),
-        |(v, vbar, skate), (o, s)| {
-            for (fi, &foot) in feet.iter().enumerate() {
+    let up = p.up_axis;
+    let sample = |s: &[T], o: &mut T, v: &mut [f64], vbar: &mut [f64], skate: &mut [u8]| -> bool {
+        let mut chk = 0.0f64;
+        for (fi, &foot) in feet.iter().enumerate() {
+            let s = &s[foot * 3..];
+            let mut prev = &s[..3];
+            let h0 = prev[up].to_f64();
+            chk += h0 * 0.0;
+            let mut low_prev = h0 < p.height_threshold;
+            for f in 0..m {
+                let cur = &s[(f + 1) * fs..(f + 1) * fs + 3];
+                let dx = cur[ha].to_f64() - prev[ha].to_f64();
+                let dz = cur[hb].to_f64() - prev[hb].to_f64();
+                let vf = (dx * dx + dz * dz).sqrt() * p.fps;
+                let h1 = cur[up].to_f64();
+                chk += (vf + h1) * 0.0;
+                let low = h1 < p.height_threshold;
+                v[f] = vf;
+                // bit 0: contact && v > V; refined below with the window
+                let sk = (low_prev && low && vf > p.velocity_threshold) as u8;
+                skate[m + f] = sk;
+                low_prev = low;
+                prev = cur;
+            }
+            if let Some(w) = p.avg_window {
+                // scipy uniform_filter1d, mode="constant" (zeros outside):
+                // window [f - w/2, f - w/2 + w - 1]
+                let left = (w / 2) as isize;
                 for f in 0..m {
-                    let a = f * fs + foot * 3;
-                    let b = a + fs;
-                    let dx = s[b + ha].to_f64() - s[a + ha].to_f64();
-                    let dz = s[b + hb].to_f64() - s[a + hb].to_f64();
-                    v[f] = (dx * dx + dz * dz).sqrt() * p.fps;
-                }
-                if let Some(w) = p.avg_window {
-                    // scipy uniform_filter1d, mode="constant" (zeros outside):
-                    // window [f - w/2, f - w/2 + w - 1]
-                    let left = (w / 2) as isize;
-                    for f in 0..m {
-                        let lo = f as isize - left;
-                        let hi = lo + w as isize - 1;
-                        let mut acc = 0.0;
-                        for i in lo.max(0)..=hi.min(m as isize - 1) {
-                            acc += v[i as usize];
-                        }
-                        vbar[f] = acc / w as f64;
+                    let lo = f as isize - left;
+                    let hi = lo + w as isize - 1;
+                    let mut acc = 0.0;
+                    for i in lo.max(0)..=hi.min(m as isize - 1) {
+                        acc += v[i as usize];
                     }
+                    vbar[f] = acc / w as f64;
                 }
-                for f in 0..m {
-                    let h0 = s[f * fs + foot * 3 + p.up_axis].to_f64();
-                    let h1 = s[(f + 1) * fs + foot * 3 + p.up_axis].to_f64();
-                    let contact = h0 < p.height_threshold && h1 < p.height_threshold;
-                    let sk = contact
-                        && v[f] > p.velocity_threshold
-                        && (p.avg_window.is_none() || vbar[f] > p.velocity_threshold);
-                    let sk = sk as u8;
-                    skate[f] = if fi == 0 {
-                        sk
-                    } else if p.all_feet {
-                        skate[f] & sk
-                    } else {
-                        skate[f] | sk
-                    };
+                for (sk, &vb) in skate[m..].iter_mut().zip(vbar.iter()) {
+                    *sk &= (vb > p.velocity_threshold) as u8;
                 }
             }
-            let count = skate.iter().filter(|&&x| x != 0).count();
-            *o = T::from_f64(count as f64 / m as f64);
-        },
-    );
-    Ok(())
-}
-
-/// Keyframe error per sample: `mask` is `n * T` (nonzero = keyframe); each
-/// sample needs at least one keyframe.
-pub fn keyframe_error<T: Real>(pos: &[T], gt: &[T], mask: &[u8], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
-    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
-    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
-    check_len("key_frames", mask.len(), n * t, "(B, T) mask")?;
-    check_len("out", out.len(), n, "(B,)")?;
-    if j == 0 {
-        return Err(CoreError::Shape("pos".into(), "need at least one joint".into()));
-    }
-    if let Some(b) = mask.chunks(t.max(1)).position(|m| m.iter().all(|&x| x == 0)) {
-        if n > 0 {
-            return Err(CoreError::Value("key_frames".into(), format!("sample {b} has no keyframes")));
+            let (acc, cur) = skate.split_at_mut(m);
+            if fi == 0 {
+                acc.copy_from_slice(cur);
+            } else if p.all_feet {
+                acc.iter_mut().zip(cur.iter()).for_each(|(a, c)| *a &= *c);
+            } else {
+                acc.iter_mut().zip(cur.iter()).for_each(|(a, c)| *a |= *c);
+            }
         }
+        let count = skate[..m].iter().filter(|&&x| x != 0).count();
+        *o = T::from_f64(count as f64 / m as f64);
+        chk.is_finite()
+    };
+    // work per sample: the cache lines of the feet, ~8 values of effort each
+    let per = t * feet.len() * 8;
+    let finite = if n * per < PAR_MIN_VALUES || rayon::current_num_threads() < 2 {
+        let (mut v, mut vbar, mut skate) = (vec![0.0f64; m], vec![0.0f64; m], vec![0u8; 2 * m]);
+        out.iter_mut()
+            .zip(pos.chunks_exact(ss))
+            .fold(true, |ok, (o, s)| sample(s, o, &mut v, &mut vbar, &mut skate) & ok)
+    } else {
+        out.par_iter_mut()
+            .zip(pos.par_chunks_exact(ss))
+            .with_min_len((TASK_MIN_VALUES / per).max(1))
+            .map_init(
+                || (vec![0.0f64; m], vec![0.0f64; m], vec![0u8; 2 * m]),
+                |(v, vbar, skate), (o, s)| sample(s, o, v, vbar, skate),
+            )
+            .reduce(|| true, |a, b| a & b)
+    };
+    if !finite {
+        let bad = pos.chunks_exact(fs).any(|fr| feet.iter().any(|&f| fr[f * 3..f * 3 + 3].iter().any(|v| !v.is_finite())));
+        if bad {
+            return Err(nonfinite("pos"));
+        }
+        // finite input: the f64 arithmetic itself overflowed (huge values or
+        // fps); the result is what the f64 formula gives
     }
-    if n == 0 {
-        return Ok(());
-    }
-    let fs = j * 3;
-    out.par_iter_mut()
-        .zip(pos.par_chunks(t * fs).zip(gt.par_chunks(t * fs)))
-        .zip(mask.par_chunks(t))
-        .for_each(|((o, (p, g)), m)| {
-            let mut acc = 0.0;
-            let mut cnt = 0usize;
-            for f in 0..t {
-                if m[f] == 0 {
-                    continue;
-                }
-                acc += frame_l2(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j as f64;
-                cnt += 1;
-            }
-            *o = T::from_f64(acc / cnt as f64);
-        });
-    Ok(())
-}
-
-#[inline(always)]
-fn frame_l2<T: Real>(p: &[T], g: &[T]) -> f64 {
-    p.chunks_exact(3)
-        .zip(g.chunks_exact(3))
-        .map(|(a, b)| {
-            let dx = a[0].to_f64() - b[0].to_f64();
-            let dy = a[1].to_f64() - b[1].to_f64();
-            let dz = a[2].to_f64() - b[2].to_f64();
-            (dx * dx + dy * dy + dz * dz).sqrt()
-        })
-        .sum()
-}
-
-/// MPJPE per sample: mean over frames and joints of the L2 error.
-pub fn mpjpe<T: Real>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
-    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
-    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
-    check_len("out", out.len(), n, "(B,)")?;
-    if t * j == 0 {
-        return Err(CoreError::Shape("pos".into(), "need T >= 1 and J >= 1".into()));
-    }
-    if n == 0 {
-        return Ok(());
-    }
-    let fs = t * j * 3;
-    out.par_iter_mut().zip(pos.par_chunks(fs).zip(gt.par_chunks(fs))).for_each(|(o, (p, g))| {
-        *o = T::from_f64(frame_l2(p, g) / (t * j) as f64);
-    });
     Ok(())
 }
 
@@ -266,6 +769,98 @@ mod tests {
         foot_skating(&pos, 1, t, 2, &[0], &params(false, Some(5)), &mut out).unwrap();
         assert_eq!(out[0], 1.0);
         assert!(foot_skating(&pos, 1, t, 2, &[2], &params(false, None), &mut out).is_err());
+    }
+
+    /// Deterministic pseudo-random positions.
+    fn noise(len: usize, seed: u64) -> Vec<f64> {
+        let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..len)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn f32_fast_paths_agree_with_f64() {
+        // joint counts around the 8-joint SIMD groups; n large enough to go parallel
+        for &j in &[1usize, 2, 7, 8, 9, 16, 22, 24, 25] {
+            let (n, t) = (if j == 22 { 64 } else { 3 }, 9);
+            let p64 = noise(n * t * j * 3, j as u64);
+            let g64: Vec<f64> = noise(n * t * j * 3, 99 + j as u64).iter().zip(&p64).map(|(a, b)| a * 0.1 + b).collect();
+            let p32: Vec<f32> = p64.iter().map(|&v| v as f32).collect();
+            let g32: Vec<f32> = g64.iter().map(|&v| v as f32).collect();
+            // reference in f64 on the f32-rounded values
+            let (pr, gr): (Vec<f64>, Vec<f64>) = (p32.iter().map(|&v| v as f64).collect(), g32.iter().map(|&v| v as f64).collect());
+            let (mut a, mut b) = (vec![0.0f64; n * (t - 3)], vec![0.0f32; n * (t - 3)]);
+            jerk(&pr, n, t, j, &mut a).unwrap();
+            jerk(&p32, n, t, j, &mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - *y as f64).abs() <= 1e-5 * x.abs().max(1.0), "jerk j={j}: {x} vs {y}");
+            }
+            let (mut a, mut b) = (vec![0.0f64; n], vec![0.0f32; n]);
+            mpjpe(&pr, &gr, n, t, j, &mut a).unwrap();
+            mpjpe(&p32, &g32, n, t, j, &mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - *y as f64).abs() <= 1e-5 * x.abs(), "mpjpe j={j}: {x} vs {y}");
+            }
+            let mask: Vec<u8> = (0..n * t).map(|i| (i % 3 == 0) as u8).collect();
+            keyframe_error(&pr, &gr, &mask, n, t, j, &mut a).unwrap();
+            keyframe_error(&p32, &g32, &mask, n, t, j, &mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - *y as f64).abs() <= 1e-5 * x.abs(), "kpe j={j}: {x} vs {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn nan_is_reported_with_the_argument_name() {
+        let (n, t, j) = (2, 6, 9);
+        let p = noise(n * t * j * 3, 1);
+        for &at in &[0usize, 7 * 3 + 1, p.len() - 1] {
+            for bad in [f64::NAN, f64::INFINITY] {
+                let mut q = p.clone();
+                q[at] = bad;
+                let q32: Vec<f32> = q.iter().map(|&v| v as f32).collect();
+                let mut o = vec![0.0; n * (t - 3)];
+                let mut o32 = vec![0.0f32; n * (t - 3)];
+                assert!(matches!(jerk(&q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
+                assert!(matches!(jerk(&q32, n, t, j, &mut o32), Err(CoreError::Value(a, _)) if a == "pos"));
+                let mut o = vec![0.0; n];
+                assert!(matches!(mpjpe(&p, &q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
+                assert!(matches!(mpjpe(&q, &p, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
+                let all = vec![1u8; n * t];
+                assert!(matches!(keyframe_error(&p, &q, &all, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
+            }
+        }
+        // keyframe error reads only keyframes: NaN in frame 1 of sample 0 is not read
+        let mut q = p.clone();
+        q[j * 3] = f64::NAN;
+        let mut mask = vec![0u8; n * t];
+        mask[0] = 1;
+        mask[t] = 1;
+        let mut o = vec![0.0; n];
+        keyframe_error(&p, &q, &mask, n, t, j, &mut o).unwrap();
+        // foot skating reads only the feet
+        let sp = params(false, Some(3));
+        foot_skating(&q, n, t, j, &[1, 2], &sp, &mut o).unwrap();
+        assert!(matches!(foot_skating(&q, n, t, j, &[0], &sp, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
+    }
+
+    #[test]
+    fn f32_overflow_falls_back_to_f64() {
+        // finite f32 values whose f32 differences overflow: redone in f64
+        let (n, t, j) = (1, 4, 1);
+        let p: Vec<f32> = [3e38f32, 0.0, 0.0, -3e38, 0.0, 0.0, 3e38, 0.0, 0.0, -3e38, 0.0, 0.0].to_vec();
+        let mut o = vec![0.0f32; 1];
+        jerk(&p, n, t, j, &mut o).unwrap();
+        assert_eq!(o[0], f32::INFINITY); // 2.4e39 does not fit f32, but no NaN error
+        let g = vec![0.0f32; 12];
+        let a: Vec<f32> = vec![2e19; 12];
+        mpjpe(&a, &g, n, t, j, &mut o).unwrap();
+        let want = (3.0f64 * 4e38).sqrt() as f32;
+        assert!((o[0] - want).abs() <= 1e-6 * want, "{} vs {want}", o[0]);
     }
 
     #[test]

@@ -1,45 +1,121 @@
 //! Bindings of the metric kernels (`jerk`, `foot_skating`, `keyframe_error`,
 //! `mpjpe`). Positions are (B, T, J, 3) float32/float64; outputs follow the
-//! input dtype. Same copying/NaN/GIL rules as `kinematics.rs`.
+//! input dtype.
+//!
+//! Unlike the kinematics bindings, the input is NOT copied: C-contiguous,
+//! aligned arrays are read in place (anything else — strided views,
+//! Fortran order, misaligned buffers — is first copied into a C-ordered
+//! buffer). There is no separate NaN scan either: the kernels report NaN/inf
+//! in the data they read from the same pass (see `ninb_core::metrics`).
+//!
+//! GIL: calls that read fewer than [`GIL_RELEASE_MIN`] values run with the
+//! GIL held (releasing and re-taking it costs more than the work); larger
+//! ones release it for the kernel.
+//!
+//! Soundness of reading in place with the GIL released: the slice handed to
+//! the kernel is borrowed (by the type system) from a `PyReadonlyArray`
+//! guard that lives in the calling frame for the whole `py.detach` call, so
+//! (1) the guard's strong reference keeps the array object — and with it
+//! the buffer — alive; (2) the guard holds numpy's shared borrow flag, so no
+//! Rust code (ours or another extension built on the `numpy` crate) can take
+//! a `PyReadwriteArray` to the same memory until we return, and the array
+//! cannot be resized in place while we hold a reference to it. What a guard
+//! cannot stop is *Python* code in another thread writing to the same array
+//! while the GIL is released; that is the same contract numpy's own
+//! GIL-releasing loops have, and all the kernel does with the memory is
+//! read plain floats (every bit pattern is a valid value).
 
 use ninb_core::metrics as km;
-use ninb_core::rotation::Real;
-use numpy::Element;
+use numpy::{Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::shape_error;
-use crate::kinematics::{check_finite, dtype_of, fmt_shape, owned, run, to_numpy, Dt, Owned};
+use crate::errors::{shape_error, value_error};
+use crate::kinematics::{dtype_of, fmt_shape, run, to_numpy, Dt};
 
-fn pos4<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<(Owned<T>, usize, usize, usize)> {
-    let p = owned::<T>(py, arg, obj)?;
-    if p.shape.len() != 4 || p.shape[3] != 3 {
-        return Err(shape_error(py, arg, format!("expected shape (B, T, J, 3), got {}", fmt_shape(&p.shape))));
+/// Calls reading fewer values than this keep the GIL.
+pub(crate) const GIL_RELEASE_MIN: usize = 1 << 16;
+
+/// A borrowed numpy array: read in place, or copied when not C-contiguous.
+struct In<'py, T: Element> {
+    ro: PyReadonlyArrayDyn<'py, T>,
+    copy: Option<Vec<T>>,
+}
+
+impl<'py, T: Element + Copy> In<'py, T> {
+    fn new(py: Python<'py>, arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+        let arr = obj
+            .cast::<PyArrayDyn<T>>()
+            .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
+        let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
+        // `as_slice` accepts Fortran order too: only C order is read in place
+        let in_place = ro.is_c_contiguous() && ro.as_slice().is_ok();
+        let copy = if in_place { None } else { Some(ro.as_array().iter().copied().collect()) };
+        Ok(In { ro, copy })
     }
-    let (b, t, j) = (p.shape[0], p.shape[1], p.shape[2]);
+
+    fn shape(&self) -> &[usize] {
+        self.ro.shape()
+    }
+
+    fn data(&self) -> &[T] {
+        match &self.copy {
+            Some(v) => v,
+            // checked in `new`
+            None => self.ro.as_slice().unwrap_or(&[]),
+        }
+    }
+}
+
+/// Runs the kernel with the GIL released when it reads at least
+/// `GIL_RELEASE_MIN` values, else on this thread with the GIL held.
+fn call<R: Send>(py: Python<'_>, values: usize, f: impl FnOnce() -> Result<R, ninb_core::CoreError> + Send) -> PyResult<R> {
+    if values >= GIL_RELEASE_MIN {
+        run(py, f)
+    } else {
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+        match r {
+            Ok(Ok(v)) => Ok(v),
+            Ok(Err(e)) => Err(crate::errors::to_py_err(py, e)),
+            Err(_) => Err(value_error(py, "internal", "a native kernel panicked (please report this bug)")),
+        }
+    }
+}
+
+fn pos4<'py, T: Element + Copy>(py: Python<'py>, arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<(In<'py, T>, usize, usize, usize)> {
+    let p = In::<T>::new(py, arg, obj)?;
+    let s = p.shape();
+    if s.len() != 4 || s[3] != 3 {
+        return Err(shape_error(py, arg, format!("expected shape (B, T, J, 3), got {}", fmt_shape(s))));
+    }
+    let (b, t, j) = (s[0], s[1], s[2]);
     Ok((p, b, t, j))
 }
 
 /// (pos, gt_pos, B, T, J)
-type Pair<T> = (Owned<T>, Owned<T>, usize, usize, usize);
+type Pair<'py, T> = (In<'py, T>, In<'py, T>, usize, usize, usize);
 
-fn pair<T: Element + Copy>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Pair<T>> {
+fn pair<'py, T: Element + Copy>(py: Python<'py>, pos: &Bound<'py, PyAny>, gt: &Bound<'py, PyAny>) -> PyResult<Pair<'py, T>> {
     let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
-    let g = owned::<T>(py, "gt_pos", gt)?;
-    if g.shape != p.shape {
-        return Err(shape_error(py, "gt_pos", format!("expected shape {} (same as pos), got {}", fmt_shape(&p.shape), fmt_shape(&g.shape))));
+    let g = In::<T>::new(py, "gt_pos", gt)?;
+    if g.shape() != p.shape() {
+        return Err(shape_error(
+            py,
+            "gt_pos",
+            format!("expected shape {} (same as pos), got {}", fmt_shape(p.shape()), fmt_shape(g.shape())),
+        ));
     }
     Ok((p, g, b, t, j))
 }
 
-fn jerk_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn jerk_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
     if t < 4 {
-        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(&p.shape))));
+        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(p.shape()))));
     }
-    let out = run(py, move || {
-        check_finite("pos", &p.data)?;
+    let data = p.data(); // borrowed from the guard `p`, which outlives the call
+    let out = call(py, data.len(), move || {
         let mut o = vec![T::from_f64(0.0); b * (t - 3)];
-        km::jerk(&p.data, b, t, j, &mut o)?;
+        km::jerk(data, b, t, j, &mut o)?;
         Ok(o)
     })?;
     to_numpy(py, out, &[b, t - 3])
@@ -54,21 +130,21 @@ fn jerk(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     }
 }
 
-fn skate_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<usize>, p: km::SkateParams) -> PyResult<Py<PyAny>> {
+fn skate_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<usize>, p: km::SkateParams) -> PyResult<Py<PyAny>> {
     let (x, b, t, j) = pos4::<T>(py, "pos", pos)?;
     if t < 2 {
-        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(&x.shape))));
+        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(x.shape()))));
     }
-    let out = run(py, move || {
-        check_finite("pos", &x.data)?;
+    let data = x.data();
+    let out = call(py, b * t * feet.len() * 3, move || {
         let mut o = vec![T::from_f64(0.0); b];
-        km::foot_skating(&x.data, b, t, j, &feet, &p, &mut o)?;
+        km::foot_skating(data, b, t, j, &feet, &p, &mut o)?;
         Ok(o)
     })?;
     to_numpy(py, out, &[b])
 }
 
-/// Foot-skating ratio per sample (B,).
+/// Foot-skating ratio per sample (B,); reads only the `feet` joints of `pos`.
 #[pyfunction]
 #[pyo3(signature = (pos, feet, fps, height_threshold, velocity_threshold, all_feet, avg_window, up_axis))]
 #[allow(clippy::too_many_arguments)]
@@ -90,23 +166,27 @@ fn foot_skating(
     }
 }
 
-fn kpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn kpe_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
-    let m = owned::<u8>(py, "key_frames", mask).map_err(|_| shape_error(py, "key_frames", "expected a uint8 mask array"))?;
-    if m.shape != [b, t] {
-        return Err(shape_error(py, "key_frames", format!("expected a mask of shape ({b}, {t}), got {}", fmt_shape(&m.shape))));
+    if mask.cast::<PyArrayDyn<u8>>().is_err() {
+        return Err(shape_error(py, "key_frames", "expected a uint8 mask array"));
     }
-    let out = run(py, move || {
-        check_finite("pos", &p.data)?;
-        check_finite("gt_pos", &g.data)?;
+    let m = In::<u8>::new(py, "key_frames", mask)?;
+    if m.shape() != [b, t] {
+        return Err(shape_error(py, "key_frames", format!("expected a mask of shape ({b}, {t}), got {}", fmt_shape(m.shape()))));
+    }
+    let (pd, gd, md) = (p.data(), g.data(), m.data());
+    let keys = md.iter().filter(|&&k| k != 0).count();
+    let out = call(py, 2 * keys * j * 3, move || {
         let mut o = vec![T::from_f64(0.0); b];
-        km::keyframe_error(&p.data, &g.data, &m.data, b, t, j, &mut o)?;
+        km::keyframe_error(pd, gd, md, b, t, j, &mut o)?;
         Ok(o)
     })?;
     to_numpy(py, out, &[b])
 }
 
-/// Keyframe error per sample (B,), `mask` a uint8 (B, T) keyframe mask.
+/// Keyframe error per sample (B,), `mask` a uint8 (B, T) keyframe mask; only
+/// the keyframes of `pos` / `gt_pos` are read.
 #[pyfunction]
 fn keyframe_error(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     match dtype_of(py, "pos", pos)? {
@@ -115,13 +195,12 @@ fn keyframe_error(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyA
     }
 }
 
-fn mpjpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn mpjpe_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
-    let out = run(py, move || {
-        check_finite("pos", &p.data)?;
-        check_finite("gt_pos", &g.data)?;
+    let (pd, gd) = (p.data(), g.data());
+    let out = call(py, 2 * pd.len(), move || {
         let mut o = vec![T::from_f64(0.0); b];
-        km::mpjpe(&p.data, &g.data, b, t, j, &mut o)?;
+        km::mpjpe(pd, gd, b, t, j, &mut o)?;
         Ok(o)
     })?;
     to_numpy(py, out, &[b])
