@@ -287,3 +287,35 @@ def test_labels_are_matched_by_name():
     logits = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     assert _accuracy(logits, lab, 1) == pytest.approx(2 / 3)  # the unknown label is left out
     assert _accuracy(logits, np.full(4, -1), 1) is None
+
+
+def test_protocol_on_a_tiny_real_model(setup, tmp_path):
+    """The protocol drives the real InBetweener (untrained tiny VAE + DiT): every method runs."""
+    from ninb.diffusion import NoiseSchedule
+    from ninb.guidance.conditioning import key_feature_dim
+    from ninb.models.dit import dit_from_preset
+    from ninb.pipeline import InBetweener
+    from ninb.vae import MotionVAE
+
+    root, data, ds, ev = setup
+    torch.manual_seed(0)
+    vae = MotionVAE.from_preset("tiny", ds.skeleton, ds.stats)
+    dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(ds.skeleton.n_joints))
+    pipe = InBetweener(vae, dit, NoiseSchedule())
+    kw = {"latent-opt": {"lo_steps": 2}, "dno": {"dno_steps": 2, "dno_ode_steps": 2}}
+    doc = run_protocol(pipe, ev, data, settings=["random5"], methods=METHODS, out_path=tmp_path / "r.json",
+                       progress=False, params={"n_windows": 3, "repeats": 1, "steps": 2, "mm_conditions": 2,
+                                               "mm_repeats": 2, "batch_size": 4},
+                       method_kwargs=kw, data_override_normalisation_from_model=False)
+    _check_shape(doc, ["random5"], METHODS)
+    res = doc["settings"]["random5"]
+    assert set(res["img"]) == set(METRICS) and set(res["dno"]) == set(METRICS)
+    assert doc["config"]["method_kwargs"] == kw
+    # SLERP passes through its keyframes (up to FK of the reference), the untrained model does not
+    assert res["slerp"]["keyframe_error"]["mean"] < 1e-3
+    # the strict mode refuses data whose statistics are not the model's
+    with torch.no_grad():
+        pipe.vae.local_mean += 1.0
+    with pytest.raises(NinbError, match="differs from the model"):
+        run_protocol(pipe, ev, data, settings=["random5"], methods=["real"], out_path=tmp_path / "r2.json",
+                     progress=False, params={"n_windows": 3, "repeats": 1}, data_override_normalisation_from_model=False)
