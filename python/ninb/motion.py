@@ -295,7 +295,9 @@ class Motion:
             out.fps = float(fps)
             return out
         duration = (self.n_frames - 1) / self.fps
-        n_new = int(np.floor(duration * fps + 1e-6)) + 1
+        # BVH frame times are written rounded (0.0333333 s is 30.00003 fps): allow 1e-3 of a
+        # frame, or 100 frames of such a file would resample to 198 frames at 60 fps, not 199
+        n_new = int(np.floor(duration * fps + 1e-3)) + 1
         src = np.arange(n_new) * (self.fps / fps)
         i0 = np.clip(np.floor(src).astype(np.int64), 0, self.n_frames - 1)
         i1 = np.clip(i0 + 1, 0, self.n_frames - 1)
