@@ -272,3 +272,20 @@ def test_keyframe_weights_dtypes_and_errors():
         keyframe_weights(np.array([0, np.nan, 0]), 1)
     with pytest.raises(ShapeError, match="mask"):
         keyframe_weights(np.array(1), 1)
+
+
+def test_fortran_ordered_input_is_read_in_logical_order():
+    # regression: Fortran-contiguous arrays were once read in memory order
+    from ninb.rotations import euler_to_quat, quat_to_matrix
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(5, 7, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    r, o = rng.normal(size=(5, 3)), rng.normal(size=(7, 3))
+    parents = np.array([-1, 0, 1, 1, 2, 3, 0])
+    a = forward_kinematics(q, r, o, parents)[0]
+    b = forward_kinematics(np.asfortranarray(q), np.asfortranarray(r), np.asfortranarray(o), parents)[0]
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(quat_to_matrix(q), quat_to_matrix(np.asfortranarray(q)))
+    e = rng.normal(size=(6, 3)) * 50
+    np.testing.assert_array_equal(euler_to_quat(e, "ZXY"), euler_to_quat(np.asfortranarray(e), "ZXY"))

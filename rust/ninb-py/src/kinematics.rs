@@ -52,9 +52,11 @@ pub(crate) fn owned<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_
         .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
     let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
     let shape = ro.shape().to_vec();
+    // `as_slice` also accepts Fortran-contiguous arrays (memory order), so only take
+    // the fast path for C order; `iter()` walks logical (C) order for anything else.
     let data = match ro.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => ro.as_array().iter().copied().collect(),
+        Ok(s) if ro.is_c_contiguous() => s.to_vec(),
+        _ => ro.as_array().iter().copied().collect(),
     };
     Ok(Owned { data, shape })
 }
