@@ -214,7 +214,7 @@ impl RawBvh {
             }
         }
         if let Some(k) = self.frames.iter().position(|v| !v.is_finite()) {
-            let (t, col) = if c > 0 { (k / c, k % c) } else { (0, 0) };
+            let (t, col) = (k.checked_div(c).unwrap_or(0), k.checked_rem(c).unwrap_or(0));
             return err(format!("frames[{t}, {col}] is not finite ({})", self.frames[k]));
         }
         Ok(())
