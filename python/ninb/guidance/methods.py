@@ -14,9 +14,14 @@ Diffusion methods sample the z-scored latent with the DDIM sampler of
   ``γ ∇ ||ẑ0 - ẑ_inp||²`` with ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached by default),
   w the native Gaussian keyframe weights, SLERP(y) the native reference motion.
 
-IMG variants act during the last ``guide_frac`` of the steps (default 30 %), the
-geometric step is ``λ_i = geo_scale`` (``step_schedule="constant"``) or
-``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``); ``inner_steps`` repeats the geometric step.
+IMG variants act during the last ``guide_frac`` of the steps (default 30 %).
+Gradient steps (IMG's geometric term, ``img-slerp``'s reference term, DPS) are damped
+Polyak steps ``λ_i · L / |∇L|² · ∇L`` (:func:`polyak_step`): the step that would zero
+the loss under its linearisation, times ``λ_i``; ``λ_i = geo_scale`` (``step_schedule=
+"constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), capped in RMS per latent
+dimension by ``max_step_rms``. This keeps one setting valid across models and loss
+units instead of a raw learning rate per model; ``inner_steps`` repeats the geometric
+step. The manifold term is the plain gradient step ``γ · 2(ẑ0 - ẑ_inp)``.
 
 Baselines: ``slerp`` (the native reference motion itself), ``latent-opt`` (NeMF:
 encode the SLERP reference, then Adam lr 0.1 on the latent for 600 iterations with
@@ -40,7 +45,7 @@ from ..errors import NinbValueError
 from ..ops.geometry import geodesic_angle, matrix_to_quat, quat_to_matrix
 from .conditioning import KeyframeBatch, keyframe_loss
 
-__all__ = ["METHODS", "GuidanceConfig", "run_method"]
+__all__ = ["METHODS", "GuidanceConfig", "run_method", "polyak_step"]
 
 METHODS = ("slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-slerp")
 
@@ -50,15 +55,16 @@ class GuidanceConfig:
     """Guidance hyper-parameters (one set for all methods; each reads its own)."""
 
     eta: float = 0.0
-    geo_scale: float = 0.05
+    geo_scale: float = 0.5
     step_schedule: str = "constant"
     manifold_scale: float = 0.25
-    slerp_scale: float = 0.05
+    slerp_scale: float = 0.5
+    max_step_rms: float = 1.0
     window: int = 9
     guide_frac: float = 0.3
     inner_steps: int = 2
     detach_inp: bool = True
-    dps_scale: float = 0.05
+    dps_scale: float = 0.5
     dno_steps: int = 300
     dno_lr: float = 5e-2
     dno_ode_steps: int = 10
@@ -83,6 +89,19 @@ def _nlerp_quats(q0: torch.Tensor, q1: torch.Tensor, w: torch.Tensor) -> torch.T
 
 def _decode_full(vae, zn: torch.Tensor, t: int) -> Dict[str, torch.Tensor]:
     return vae.decode(vae.denormalize_latent(zn), torch.arange(t, dtype=torch.float32))
+
+
+def polyak_step(grad: torch.Tensor, loss: torch.Tensor, scale: float, max_rms: float) -> torch.Tensor:
+    """Per-sample damped Polyak step ``scale * L / |g|^2 * g`` (the step that zeroes the
+    loss under its linearisation, times ``scale``), its RMS per latent dimension capped
+    at ``max_rms``. Scale-free: it needs no tuning to the loss or latent units."""
+    b = grad.shape[0]
+    g = grad.reshape(b, -1)
+    coef = scale * loss.reshape(b, 1) / (g.pow(2).sum(1, keepdim=True) + 1e-12)
+    step = coef * g
+    rms = step.pow(2).mean(1, keepdim=True).sqrt()
+    step = step * torch.clamp(max_rms / (rms + 1e-12), max=1.0)
+    return step.reshape(grad.shape)
 
 
 def _geo_grad(vae, zn: torch.Tensor, kb: KeyframeBatch, targets, weights) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -133,7 +152,7 @@ class _IMGHook:
                 loss = (geodesic_angle(dec["local_mats"], ref_mats).mean((-1, -2))
                         + (dec["root_pos"] - root_ref).abs().mean((-1, -2)))
                 (grad,) = torch.autograd.grad(loss.sum(), x)
-            return (z0 - g.slerp_scale * grad).detach()
+            return (z0 - polyak_step(grad, loss.detach(), g.slerp_scale, g.max_step_rms)).detach()
         new = z0
         if self.method == "img":
             q_ref, root_ref = self._reference(z0)
@@ -148,12 +167,12 @@ class _IMGHook:
                     zi = vae.normalize_latent(vae.encode_mats(quat_to_matrix(q_r), r_r))
                     (man_grad,) = torch.autograd.grad(((x - zi) ** 2).sum(), x)
         geo_grad, loss = _geo_grad(vae, z0, self.kb, self.targets, g.loss_weights)
-        new = z0 - lam * geo_grad
+        new = z0 - polyak_step(geo_grad, loss, lam, g.max_step_rms)
         if self.method == "img":
             new = new - g.manifold_scale * man_grad
         for _ in range(max(0, g.inner_steps - 1)):
             geo_grad, loss = _geo_grad(vae, new, self.kb, self.targets, g.loss_weights)
-            new = new - lam * geo_grad
+            new = new - polyak_step(geo_grad, loss, lam, g.max_step_rms)
         self.last_loss = loss
         return new.detach()
 
@@ -180,7 +199,7 @@ def _sample_dps(dit, vae, schedule, kb, steps, cfg_scale, gen, gcfg: GuidanceCon
         noise = torch.randn(z.shape, generator=gen) if sampler.noise_std(i) > 0 else None
         z = sampler.update(i, z, z0.detach(), noise=noise)
         if i < len(sampler) - 1:
-            z = z - gcfg.dps_scale * g
+            z = z - polyak_step(g, loss.detach(), gcfg.dps_scale, gcfg.max_step_rms)
     return z.detach()
 
 
