@@ -20,6 +20,9 @@ from .ops.geometry import global_to_local, matrix_to_quat, quat_to_matrix, sixd_
 __all__ = ["MotionVAE", "resolve_model_dir", "inverse_transform"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
+# BVH frame times are written rounded (0.0333333 s reads as 30.00003 fps): motions this
+# close to the model's rate are taken as is, as ``prepare_dataset`` does, not resampled
+FPS_TOLERANCE = 1e-3
 
 
 def resolve_model_dir(name_or_dir: Union[str, os.PathLike], sub: str = "") -> Path:
@@ -169,7 +172,7 @@ class MotionVAE(nn.Module):
                 f"motion skeleton ({m.n_joints} joints: {', '.join(m.skeleton.names[:4])}...) does not match "
                 f"the model's ({self.skeleton.n_joints} joints: {', '.join(self.skeleton.names[:4])}...)"
             )
-        if abs(m.fps - self.fps) > 1e-6:
+        if abs(m.fps - self.fps) > FPS_TOLERANCE:
             m = m.resample(self.fps)
         return m
 
@@ -203,8 +206,12 @@ class MotionVAE(nn.Module):
             root[done : s + self.window] = back.root_pos[done - s :]
             done = s + self.window
         out = Motion(m.skeleton, rot, root, self.fps, motion.scale, motion.units, motion.name)
+        if abs(src_fps - self.fps) > FPS_TOLERANCE:
+            out = out.resample(src_fps)
+        else:
+            out.fps = float(src_fps)
         out.skeleton = motion.skeleton
-        return out.resample(src_fps) if abs(src_fps - self.fps) > 1e-6 else out
+        return out
 
     # --- latent normalisation ------------------------------------------------------
     def normalize_latent(self, z: torch.Tensor) -> torch.Tensor:
