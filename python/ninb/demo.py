@@ -30,7 +30,9 @@ def demo_keyframes(pipe: InBetweener) -> Keyframes:
     root = np.array([p["root_pos"] for p in poses[: len(frames)]], dtype=np.float64)
     ahead = np.array(demo.get("offset", [0.0, 0.0, 3.0]), dtype=np.float64)
     root[-1, [0, 2]] = root[0, [0, 2]] + ahead[[0, 2]]
-    return Keyframes.from_poses(pipe.skeleton, frames, rot, root, fps=pipe.fps)
+    # the model's file scale, so the demo BVH are written in the training data's units
+    # (the skeleton's root OFFSET is kept in file units; scale 1 would mix metres and those)
+    return Keyframes.from_poses(pipe.skeleton, frames, rot, root, fps=pipe.fps, scale=pipe.vae.file_scale)
 
 
 def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: int = 100, seed: int = 0,

@@ -77,9 +77,12 @@ class Keyframes:
 
     @classmethod
     def from_poses(cls, skeleton: Skeleton, frames: Sequence[int], local_rot: np.ndarray, root_pos: np.ndarray,
-                   fps: float = 30.0) -> "Keyframes":
-        """Explicit poses: ``local_rot`` (K, J, 4) xyzw, ``root_pos`` (K, 3) metres."""
-        return cls(skeleton, np.asarray(list(frames)), local_rot, root_pos, fps)
+                   fps: float = 30.0, scale: float = 1.0) -> "Keyframes":
+        """Explicit poses: ``local_rot`` (K, J, 4) xyzw, ``root_pos`` (K, 3) metres.
+
+        ``scale`` (file units -> metres, as in :func:`ninb.io.bvh.load_bvh`) is carried to
+        the outputs, so saving them writes the skeleton's original file units."""
+        return cls(skeleton, np.asarray(list(frames)), local_rot, root_pos, fps, scale)
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
