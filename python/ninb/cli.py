@@ -95,15 +95,22 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
     frames = _parse_frames(a.frames)
     keys = Keyframes.from_motion(motion, frames)
     length = a.length if a.length is not None else int(max(frames)) + 1
+    out = Path(a.out)
+    stem = src.stem + "_" + a.method
+    targets = [out / f"{stem}_{i:02d}.bvh" for i in range(a.samples)]
+    if a.preview:
+        targets.append(out / f"{stem}_preview.gif")
+    existing = [str(p) for p in targets if p.exists()]
+    if existing and not a.overwrite:  # before sampling, and before writing anything
+        raise NinbError(f"{', '.join(existing)}: exists; pass --overwrite to replace")
     samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                              cfg=a.cfg, seed=a.seed, progress=not a.quiet)
-    out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = _write_samples(samples, out, a.overwrite, stem=src.stem + "_" + a.method)
+    paths = _write_samples(samples, out, a.overwrite, stem=stem)
     if a.preview:
         from .viz import render_gif
 
-        paths.append(render_gif(samples, out / f"{src.stem}_{a.method}_preview.gif", key_frames=frames, overwrite=a.overwrite))
+        paths.append(render_gif(samples, targets[-1], key_frames=frames, overwrite=a.overwrite))
     for p in paths:
         print(p)
     return 0
