@@ -1,0 +1,122 @@
+"""A tiny in-betweening model folder (``vae/``, ``dit/``, ``model.json``) for the tests.
+
+The VAE is the ``tiny`` preset on the Bandai skeleton with feature statistics of a
+fixture walk; the DiT is the ``tiny`` preset with its adaLN-Zero / output layers
+re-initialised randomly, so its predictions depend on the noise and the keyframes
+(a zero-initialised DiT would predict z0 = 0 for every input). ``model.json``
+carries demo poses taken from a fixture, as a shipped model card does.
+
+Use the session fixtures ``tiny_model_dir`` / ``tiny_pipe`` (import them into a
+test module); everything is built once per session into a temporary folder.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Dict
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+try:
+    from data_paths import REPO, fixture  # noqa: E402
+except ImportError:  # same rule as data_paths: NINB_DATA, else <repo>/../shared/data (never the cwd)
+    import os
+
+    REPO = Path(__file__).resolve().parents[1]
+
+    def fixture(name: str) -> Path:
+        data = Path(os.environ["NINB_DATA"]) if os.environ.get("NINB_DATA") else REPO.parent / "shared" / "data"
+        return data / "bandai" / "fixtures" / name
+
+from ninb.data.prepare import feature_stats  # noqa: E402
+from ninb.diffusion import NoiseSchedule  # noqa: E402
+from ninb.guidance import key_feature_dim  # noqa: E402
+from ninb.io.bvh import load_bvh  # noqa: E402
+from ninb.models import dit_from_preset  # noqa: E402
+from ninb.motion import Motion  # noqa: E402
+from ninb.train.ldm import save_dit  # noqa: E402
+from ninb.vae import MotionVAE  # noqa: E402
+
+WALK = fixture("dataset-2_walk_normal_003.bvh")
+SCALE = 0.01
+PYTHON_DIR = REPO / "python"
+
+_CACHE: Dict[str, object] = {}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models: intra-op threads only add contention on the shared CPU."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def require_fixture(path: Path) -> Path:
+    assert path.is_file(), f"BVH fixture {path} not found (set NINB_DATA to the shared data folder)"
+    return path
+
+
+def walk_motion() -> Motion:
+    if "walk" not in _CACHE:
+        _CACHE["walk"] = load_bvh(require_fixture(WALK), scale=SCALE)
+    return _CACHE["walk"].copy()  # type: ignore[union-attr]
+
+
+def _windows(m: Motion, t: int = 128, stride: int = 64):
+    starts = range(0, m.n_frames - t + 1, stride)
+    rot = np.stack([m.local_rot[s : s + t] for s in starts])
+    root = np.stack([m.canonicalize(frame=s).root_pos[s : s + t] for s in starts])
+    return rot, root
+
+
+def build_tiny_model(directory: Path, seed: int = 0) -> Path:
+    """Write a tiny model folder into ``directory`` and return it."""
+    torch.manual_seed(seed)
+    m = walk_motion()
+    sk = m.skeleton
+    rot, root = _windows(m)
+    stats = feature_stats(rot, root, sk, 30.0)
+    vae = MotionVAE.from_preset("tiny", sk, stats)
+    vae.file_scale = SCALE
+    vae.save(directory / "vae")
+
+    dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(sk.n_joints))
+    with torch.no_grad():
+        layers = [blk.adaLN_modulation[-1] for blk in dit.blocks] + [dit.final.adaLN_modulation[-1], dit.final.linear]
+        for lin in layers:
+            torch.nn.init.normal_(lin.weight, std=0.05)
+            torch.nn.init.normal_(lin.bias, std=0.05)
+    save_dit(dit, directory / "dit", NoiseSchedule())
+
+    poses = [{"local_rot": m.local_rot[f].tolist(), "root_pos": m.root_pos[f].tolist()} for f in (0, 60)]
+    card = {"name": "tiny-test", "demo": {"poses": poses, "frames": [0, 40], "offset": [0.0, 0.0, 2.0]}}
+    (directory / "model.json").write_text(json.dumps(card))
+    return directory
+
+
+@pytest.fixture(scope="session")
+def tiny_model_dir(tmp_path_factory) -> Path:
+    if "dir" not in _CACHE:
+        _CACHE["dir"] = build_tiny_model(tmp_path_factory.mktemp("tiny_model"))
+    return _CACHE["dir"]  # type: ignore[return-value]
+
+
+@pytest.fixture(scope="session")
+def tiny_pipe(tiny_model_dir):
+    from ninb.pipeline import InBetweener
+
+    if "pipe" not in _CACHE:
+        _CACHE["pipe"] = InBetweener.from_pretrained(tiny_model_dir)
+    return _CACHE["pipe"]
+
+
+# settings that keep every method to a fraction of a second on the tiny model
+STEPS = 5
+FAST = dict(dno_steps=2, dno_ode_steps=2, lo_steps=3)

@@ -1,0 +1,207 @@
+"""``ninb inbetween`` and ``ninb demo`` as a user runs them: a fresh process, a clean working
+directory, the tiny model folder (and the shipped ``bandai-small`` default)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import PYTHON_DIR, SCALE, WALK, _one_thread, require_fixture, tiny_model_dir, walk_motion  # noqa: E402,F401
+
+import ninb  # noqa: E402
+
+SHIPPED = PYTHON_DIR / "ninb" / "weights" / "bandai-small"
+
+
+def run_ninb(args, cwd: Path, timeout: float = 180.0) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(PYTHON_DIR) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", "ninb.cli", *map(str, args)], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _digest(paths):
+    return {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) for p in paths}
+
+
+def _gif_frames(path: Path) -> int:
+    with Image.open(path) as im:
+        assert im.format == "GIF"
+        return getattr(im, "n_frames", 1)
+
+
+def _check_bvh(path: Path, n_frames: int, like: ninb.Motion):
+    m = ninb.load_bvh(path, scale=SCALE)
+    assert m.n_frames == n_frames
+    assert m.skeleton.names == like.skeleton.names
+    # written in the data's units: loads back with the data's scale to the same bones
+    np.testing.assert_allclose(m.skeleton.offsets, like.skeleton.offsets, atol=1e-4)
+    assert np.isfinite(m.local_rot).all() and np.isfinite(m.root_pos).all()
+    return m
+
+
+# --- ninb inbetween -------------------------------------------------------------------------------
+def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_dir, tmp_path):
+    src = require_fixture(WALK)
+    out = tmp_path / "out"
+    args = ["inbetween", src, "--frames", "0,20,40", "--samples", "2", "--method", "slerp", "--out", out,
+            "--model", tiny_model_dir, "--preview", "--quiet"]
+    r = run_ninb(args, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    bvhs = sorted(out.glob("*.bvh"))
+    gifs = sorted(out.glob("*.gif"))
+    assert len(bvhs) == 2 and len(gifs) == 1, sorted(p.name for p in out.iterdir())
+    printed = [Path(line.strip()) for line in r.stdout.splitlines() if line.strip()]
+    assert sorted(printed) == sorted(bvhs + gifs)
+    walk = walk_motion()
+    for p in bvhs:
+        m = _check_bvh(p, 41, walk)
+        # slerp through the file's own frames: the keyframes come back
+        np.testing.assert_allclose(m.global_positions()[[0, 20, 40]], walk.global_positions()[[0, 20, 40]], atol=1e-4)
+    assert _gif_frames(gifs[0]) > 1
+
+    before = _digest(bvhs + gifs)
+    again = run_ninb(args, cwd=tmp_path)
+    assert again.returncode == 2
+    assert "ninb: error:" in again.stderr and "exists" in again.stderr
+    assert "overwrite" in again.stderr
+    assert "Traceback" not in again.stderr
+    assert _digest(bvhs + gifs) == before
+    assert sorted(out.iterdir()) == sorted(bvhs + gifs)
+
+    from ninb.cli import main
+
+    assert main([str(a) for a in args] + ["--overwrite", "--seed", "3"]) == 0
+    assert sorted(out.iterdir()) == sorted(bvhs + gifs)
+
+
+def test_inbetween_refuses_before_sampling_and_writes_nothing(tiny_model_dir, tmp_path, capsys, monkeypatch):
+    """An existing output is reported before any sampling (which can take minutes), and a
+    refused run writes none of its files, not even the ones that did not exist yet."""
+    from ninb.cli import main
+    from ninb.pipeline import InBetweener
+
+    src = require_fixture(WALK)
+    out = tmp_path / "out"
+    args = ["inbetween", str(src), "--frames", "0,10", "--samples", "2", "--method", "slerp", "--out", str(out),
+            "--model", str(tiny_model_dir), "--preview", "--quiet"]
+    assert main(args) == 0
+    first, second, gif = sorted(out.glob("*_00.bvh")) + sorted(out.glob("*_01.bvh")) + sorted(out.glob("*.gif"))
+    first.unlink()
+    kept = _digest([second, gif])
+
+    def no_sampling(*a, **k):
+        raise AssertionError("sampled although the outputs exist")
+
+    monkeypatch.setattr(InBetweener, "inbetween", no_sampling)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "exists" in err and "--overwrite" in err and second.name in err and gif.name in err
+    assert not first.exists()
+    assert _digest([second, gif]) == kept
+
+
+def test_inbetween_bad_keyframes_exit_2_with_a_message(tiny_model_dir, tmp_path, capsys):
+    from ninb.cli import main
+
+    src = require_fixture(WALK)
+    base = ["inbetween", str(src), "--samples", "1", "--method", "slerp", "--model", str(tiny_model_dir), "--quiet",
+            "--out", str(tmp_path / "o")]
+    cases = ((["--frames", "0,20,20"], "duplicated"), (["--frames", "0,9999"], "out of range"),
+             (["--frames", "0,x"], "comma-separated"), (["--frames", "0,20", "--length", "200"], "at most 128"),
+             (["--frames", "0,20", "--steps", "0"], "steps"))
+    for extra, words in cases:
+        assert main(base + extra) == 2, extra
+        err = capsys.readouterr().err
+        assert err.startswith("ninb: error:") and words in err, (extra, err)
+    out = tmp_path / "o"
+    assert not out.exists() or not any(out.iterdir())  # nothing written on an error
+
+
+# --- ninb demo -----------------------------------------------------------------------------------
+_WROTE = re.compile(r"wrote (\d+) files into (.+)$", re.M)
+
+
+def _demo_folder(r: subprocess.CompletedProcess) -> Path:
+    assert r.returncode == 0, r.stderr
+    m = _WROTE.search(r.stdout)
+    assert m, r.stdout
+    return Path(m.group(2).strip())
+
+
+def _check_demo_folder(folder: Path, n_samples: int, pipe_skeleton_like: ninb.Motion, n_frames: int):
+    assert folder.is_dir()
+    bvhs = sorted(folder.glob("*.bvh"))
+    assert len(bvhs) == n_samples
+    for p in bvhs:
+        _check_bvh(p, n_frames, pipe_skeleton_like)
+    assert (folder / "preview.gif").is_file() and _gif_frames(folder / "preview.gif") > 1
+
+
+def test_demo_from_a_clean_directory_never_overwrites(tiny_model_dir, tmp_path):
+    cwd = tmp_path / "clean"
+    cwd.mkdir()
+    walk = walk_motion()
+    args = ["demo", "--model", tiny_model_dir, "--samples", "2", "--steps", "5", "--quiet"]
+    first = _demo_folder(run_ninb(args + ["--out", "demo_out"], cwd=cwd))
+    assert first == (cwd / "demo_out").resolve()
+    _check_demo_folder(first, 2, walk, 41)  # the tiny card puts its keyframes at frames 0 and 40
+    before = _digest(sorted(first.iterdir()))
+
+    second = _demo_folder(run_ninb(args + ["--out", "demo_out"], cwd=cwd))
+    assert second != first and second.parent == first.parent
+    _check_demo_folder(second, 2, walk, 41)
+    assert _digest(sorted(first.iterdir())) == before
+
+    # without --out: ./ninb-demo in the working directory
+    d1 = _demo_folder(run_ninb(args, cwd=cwd))
+    assert d1 == (cwd / "ninb-demo").resolve()
+    _check_demo_folder(d1, 2, walk, 41)
+    assert sorted(p.name for p in cwd.iterdir()) == ["demo_out", "demo_out-1", "ninb-demo"]
+
+
+def test_demo_keyframes_come_from_the_card(tiny_model_dir):
+    from ninb.demo import demo_keyframes
+    from ninb.pipeline import InBetweener
+
+    pipe = InBetweener.from_pretrained(tiny_model_dir)
+    keys = demo_keyframes(pipe)
+    assert keys.frames.tolist() == [0, 40]
+    assert keys.fps == pipe.fps and keys.scale == pipe.vae.file_scale
+    moved = keys.root_pos[1, [0, 2]] - keys.root_pos[0, [0, 2]]
+    np.testing.assert_allclose(moved, [0.0, 2.0])
+
+
+def test_demo_without_poses_is_a_clear_error(tiny_model_dir, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    from ninb.cli import main
+
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    (d / "model.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--model", str(d), "--samples", "1", "--steps", "2", "--quiet"]) == 2
+    assert "no demo poses" in capsys.readouterr().err
+    assert not (tmp_path / "ninb-demo").exists()
+
+
+def test_demo_with_the_shipped_model(tmp_path):
+    assert (SHIPPED / "model.json").is_file() and (SHIPPED / "vae").is_dir() and (SHIPPED / "dit").is_dir(), (
+        f"the shipped default model is missing: expected {SHIPPED} with vae/, dit/ and model.json "
+        "(issue 5, item 6: bandai-small committed with the package)"
+    )
+    r = run_ninb(["demo", "--steps", "10", "--samples", "1", "--quiet"], cwd=tmp_path, timeout=300)
+    folder = _demo_folder(r)
+    assert folder.parent == tmp_path.resolve()
+    assert len(list(folder.glob("*.bvh"))) == 1 and _gif_frames(folder / "preview.gif") > 1

@@ -1,0 +1,252 @@
+"""``InBetweener`` on a tiny model: every method, exact SLERP keyframes (also far from the
+origin and rotated), seeding, lengths, frame rates, the batch form and model loading."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import FAST, STEPS, _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+
+from ninb.errors import CheckpointError  # noqa: E402
+from ninb.guidance import METHODS, GuidanceConfig  # noqa: E402
+from ninb.keyframes import Keyframes  # noqa: E402
+from ninb.motion import Motion  # noqa: E402
+from ninb.pipeline import InBetweener  # noqa: E402
+
+FRAMES = [0, 20, 40]
+STOCHASTIC = ["none", "dps", "img-geo", "img-slerp", "img", "dno"]
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return walk_motion()
+
+
+@pytest.fixture(scope="module")
+def keys(walk):
+    return Keyframes.from_motion(walk, FRAMES)
+
+
+def _check_motions(ms, keys, length, n):
+    assert isinstance(ms, list) and len(ms) == n
+    for m in ms:
+        assert isinstance(m, Motion)
+        sk = m.skeleton
+        assert sk.names == keys.skeleton.names and np.array_equal(sk.parents, keys.skeleton.parents)
+        assert np.array_equal(sk.offsets, keys.skeleton.offsets) and sk.channels == keys.skeleton.channels
+        assert m.scale == keys.scale
+        assert m.fps == keys.fps
+        assert m.n_frames == length
+        assert m.local_rot.shape == (length, keys.skeleton.n_joints, 4)
+        assert np.isfinite(m.local_rot).all() and np.isfinite(m.root_pos).all()
+        np.testing.assert_allclose(np.linalg.norm(m.local_rot, axis=-1), 1.0, atol=1e-4)
+        assert np.isfinite(m.global_positions()).all()
+
+
+def _kf_error(ms, ref, frames):
+    """Largest global-position error (m) at the keyframes."""
+    g = ref.global_positions()[frames]
+    return max(float(np.abs(m.global_positions()[frames] - g).max()) for m in ms)
+
+
+def test_methods_are_the_documented_ones():
+    assert set(METHODS) == {"slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-slerp"}
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_runs(tiny_pipe, keys, method):
+    ms = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, **FAST)
+    _check_motions(ms, keys, 41, 2)
+    assert ms[0].name != ms[1].name
+
+
+# --- SLERP hits its keyframes -----------------------------------------------------------------
+@pytest.mark.parametrize("frames, length", [([0, 20, 40], 41), ([0, 64, 127], 128), ([5, 50], 90), ([10], 32)])
+def test_slerp_hits_keyframes_exactly(tiny_pipe, walk, frames, length):
+    keys = Keyframes.from_motion(walk, frames)
+    (m,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
+    assert m.n_frames == length
+    assert _kf_error([m], walk, frames) < 1e-5
+    np.testing.assert_allclose(m.root_pos[frames], walk.root_pos[frames], atol=1e-5)
+
+
+@pytest.mark.parametrize("yaw, shift", [(2.0, [40.0, 0.3, -25.0]), (-2.9, [-120.0, 0.0, 75.0]), (np.pi, [0.0, 0.0, 0.0])])
+def test_slerp_hits_keyframes_far_from_origin_and_rotated(tiny_pipe, walk, yaw, shift):
+    moved = walk.transformed(yaw, np.asarray(shift))
+    frames = [3, 50, 110]
+    keys = Keyframes.from_motion(moved, frames)
+    (m,) = tiny_pipe.inbetween(keys, length=120, method="slerp")
+    assert _kf_error([m], moved, frames) < 1e-5
+    # the in-betweens stay where the keyframes are (not at the canonical origin)
+    mid = m.root_pos[25]
+    assert np.linalg.norm(mid[[0, 2]] - moved.root_pos[25, [0, 2]]) < 1.0
+
+
+def test_slerp_in_between_is_the_interpolation(tiny_pipe, walk):
+    """Halfway between two keyframes the root lies halfway between theirs."""
+    keys = Keyframes.from_motion(walk, [0, 40])
+    (m,) = tiny_pipe.inbetween(keys, length=41, method="slerp")
+    np.testing.assert_allclose(m.root_pos[20], 0.5 * (walk.root_pos[0] + walk.root_pos[40]), atol=1e-5)
+
+
+# --- seeding --------------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_same_seed_same_motions(tiny_pipe, keys, method):
+    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, **FAST)
+    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, **FAST)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.local_rot, y.local_rot)
+        np.testing.assert_array_equal(x.root_pos, y.root_pos)
+
+
+@pytest.mark.parametrize("method", STOCHASTIC)
+def test_different_seeds_differ(tiny_pipe, keys, method):
+    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, **FAST)
+    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=1, **FAST)
+    assert np.abs(a[0].root_pos - b[0].root_pos).max() > 1e-4
+    # and the samples of one call differ from each other
+    assert np.abs(a[0].local_rot - a[1].local_rot).max() > 1e-4
+
+
+def test_seed_none_still_runs_and_varies(tiny_pipe, keys):
+    a = tiny_pipe.inbetween(keys, length=41, method="none", steps=STEPS, seed=None)
+    b = tiny_pipe.inbetween(keys, length=41, method="none", steps=STEPS, seed=None)
+    assert np.abs(a[0].root_pos - b[0].root_pos).max() > 1e-6
+
+
+def test_seeding_does_not_touch_the_global_rng(tiny_pipe, keys):
+    torch.manual_seed(7)
+    expected = torch.rand(3)
+    torch.manual_seed(7)
+    tiny_pipe.inbetween(keys, length=41, method="none", steps=STEPS, seed=5)
+    torch.testing.assert_close(torch.rand(3), expected)
+
+
+# --- lengths and frame rates --------------------------------------------------------------------
+@pytest.mark.parametrize("length", [1, 17, 41, 127, 128])
+def test_lengths_up_to_the_window(tiny_pipe, walk, length):
+    keys = Keyframes.from_motion(walk, [0])
+    for method in ("slerp", "none"):
+        ms = tiny_pipe.inbetween(keys, length=length, method=method, steps=2, seed=0)
+        _check_motions(ms, keys, length, 1)
+
+
+def test_keyframe_at_the_last_frame_of_a_short_length(tiny_pipe, walk):
+    keys = Keyframes.from_motion(walk, [0, 63])
+    (m,) = tiny_pipe.inbetween(keys, length=64, method="img", steps=STEPS, seed=0)
+    assert m.n_frames == 64
+
+
+@pytest.mark.parametrize("length, frames", [(100, [0, 40, 98]), (101, [0, 100]), (102, [0, 40, 100]), (200, [0, 60, 199])])
+def test_60fps_input_gives_60fps_output_of_the_requested_length(tiny_pipe, walk, length, frames):
+    m60 = walk.resample(60.0)
+    keys = Keyframes.from_motion(m60, frames)
+    for method in ("slerp", "none"):
+        ms = tiny_pipe.inbetween(keys, length=length, n_samples=2, method=method, steps=STEPS, seed=0)
+        _check_motions(ms, keys, length, 2)
+        assert ms[0].fps == 60.0
+    (s,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
+    even = [f for f in frames if f % 2 == 0]  # on the model's 30 fps grid
+    assert _kf_error([s], m60, even) < 1e-5
+
+
+@pytest.mark.parametrize("length", [10, 11, 40])
+def test_24fps_input_gives_the_requested_length(tiny_pipe, walk, length):
+    m24 = walk.resample(24.0)
+    keys = Keyframes.from_motion(m24, [0, length - 1])
+    (m,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
+    assert m.fps == 24.0 and m.n_frames == length
+
+
+def test_60fps_window_limit_is_in_model_frames(tiny_pipe, walk):
+    from ninb.errors import KeyframeError
+
+    m60 = walk.resample(60.0)
+    keys = Keyframes.from_motion(m60, [0, 100])
+    tiny_pipe.inbetween(keys, length=255, method="slerp")  # 254 / 2 + 1 = 128 model frames
+    with pytest.raises(KeyframeError, match="at most 128"):
+        tiny_pipe.inbetween(keys, length=258, method="slerp")
+
+
+# --- batch form ---------------------------------------------------------------------------------
+def test_batch_of_two_sets_two_samples(tiny_pipe, walk):
+    sets = [Keyframes.from_motion(walk, [0, 20, 40]), Keyframes.from_motion(walk.transformed(1.0, np.array([5.0, 0, 2.0])), [10, 45])]
+    for method in ("slerp", "img"):
+        out = tiny_pipe.inbetween_batch(sets, length=50, n_samples=2, method=method, steps=STEPS, seed=0)
+        assert isinstance(out, list) and len(out) == 2
+        for ms, k in zip(out, sets):
+            _check_motions(ms, k, 50, 2)
+        assert len({m.name for ms in out for m in ms}) == 4
+    out = tiny_pipe.inbetween_batch(sets, length=50, n_samples=2, method="slerp")
+    assert _kf_error(out[0], walk, [0, 20, 40]) < 1e-5
+    g = out[1][0].global_positions()[[10, 45]]
+    np.testing.assert_allclose(g, sets[1].as_motion().global_positions(), atol=1e-5)
+
+
+def test_batch_matches_single_for_slerp(tiny_pipe, walk):
+    k1 = Keyframes.from_motion(walk, [0, 30])
+    k2 = Keyframes.from_motion(walk, [5, 25, 39])
+    batch = tiny_pipe.inbetween_batch([k1, k2], length=40, method="slerp")
+    single = tiny_pipe.inbetween(k2, length=40, method="slerp")
+    np.testing.assert_allclose(batch[1][0].root_pos, single[0].root_pos, atol=1e-6)
+
+
+# --- sample_windows -------------------------------------------------------------------------------
+def test_sample_windows_shapes(tiny_pipe, walk):
+    t, j = 64, walk.n_joints
+    c = walk.canonicalize()
+    rot = torch.tensor(c.local_rot[None, :t], dtype=torch.float32).repeat(2, 1, 1, 1)
+    root = torch.tensor(c.root_pos[None, :t], dtype=torch.float32).repeat(2, 1, 1)
+    mask = torch.zeros(2, t, dtype=torch.bool)
+    mask[:, [0, 63]] = True
+    mask[1, 30] = True
+    q, r = tiny_pipe.sample_windows(rot, root, mask, method="img-geo", steps=STEPS, seed=0)
+    assert q.shape == (2, t, j, 4) and r.shape == (2, t, 3)
+    assert torch.isfinite(q).all() and torch.isfinite(r).all()
+    q, r = tiny_pipe.sample_windows(rot, root, mask, method="slerp")
+    torch.testing.assert_close(r[mask], root[mask], atol=1e-5, rtol=0)
+
+
+# --- loading -------------------------------------------------------------------------------------
+def test_from_pretrained_reads_the_card(tiny_pipe, tiny_model_dir):
+    assert tiny_pipe.card["name"] == "tiny-test"
+    assert tiny_pipe.directory == tiny_model_dir
+    assert tiny_pipe.window == 128 and tiny_pipe.fps == 30.0
+    assert tiny_pipe.skeleton.n_joints == walk_motion().n_joints
+    assert all(not p.requires_grad for p in tiny_pipe.vae.parameters())
+    assert all(not p.requires_grad for p in tiny_pipe.dit.parameters())
+
+
+def test_card_guidance_defaults_are_used(tiny_model_dir, tmp_path, keys):
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    card = json.loads((d / "model.json").read_text())
+    card["guidance"] = {"geo_scale": 0.7, "guide_frac": 0.5, "not_a_field": 1}
+    (d / "model.json").write_text(json.dumps(card))
+    pipe = InBetweener.from_pretrained(d)
+    assert pipe.guidance.geo_scale == 0.7 and pipe.guidance.guide_frac == 0.5
+    assert pipe.guidance.window == GuidanceConfig().window
+    pipe.inbetween(keys, length=41, method="img", steps=STEPS, seed=0)
+
+
+def test_missing_parts_raise_checkpoint_errors(tiny_model_dir, tmp_path):
+    d = tmp_path / "no_dit"
+    shutil.copytree(tiny_model_dir, d)
+    shutil.rmtree(d / "dit")
+    with pytest.raises(CheckpointError, match="no dit/"):
+        InBetweener.from_pretrained(d)
+    d2 = tmp_path / "bad_json"
+    shutil.copytree(tiny_model_dir, d2)
+    (d2 / "model.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        InBetweener.from_pretrained(d2)
+    with pytest.raises(CheckpointError, match="neither a folder nor a shipped model"):
+        InBetweener.from_pretrained("no-such-model-xyz")
