@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from ..errors import CheckpointError
+from ..errors import CheckpointError, NinbError
 from ..models.vae import positions_from_global
 from ..ops.geometry import geodesic_angle, quat_to_matrix, sixd_to_matrix
 from ..vae import MotionVAE
@@ -153,9 +153,13 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not resume:
         raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
-    log = make_logger(out, "vae")
     train = WindowDataset(data_dir, "train")
     val = WindowDataset(data_dir, "val")
+    for ds in (train, val):
+        if len(ds) == 0:  # checked before anything is written to --out
+            raise NinbError(f"--data: the {ds.split} split of {data_dir} has no windows; prepare it with a "
+                            "non-zero fraction for that split (or more clips)")
+    log = make_logger(out, "vae")
     torch.manual_seed(cfg.seed)
     file_scale = float(train.manifest.get("file_scale", 1.0))
     model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats)
