@@ -73,7 +73,7 @@ def test_startend_masks():
 def test_protocol_parameters():
     q, p = PROTOCOLS["quick"], PROTOCOLS["paper"]
     assert (p.n_windows, p.repeats, p.steps, p.mm_repeats) == (None, 10, 1000, 10)
-    assert q.n_windows == 64 and q.steps < p.steps and q.repeats >= 2
+    assert q.n_windows == 16 and q.steps < p.steps and q.repeats >= 2
     assert protocol_params("quick", {"repeats": 3}).repeats == 3
     with pytest.raises(NinbValueError):
         protocol_params("fast")
@@ -154,6 +154,7 @@ def test_protocol_default_runs_all_settings_and_methods(setup, tmp_path):
     doc = run_protocol(pipe, ev, data, out_path=tmp_path / "r.json", progress=False,
                        params={**SMALL, "repeats": 1, "mm_conditions": 0})
     _check_shape(doc, SETTING_NAMES, METHODS)
+    assert doc["config"]["method_kwargs"]["dno"] == {"dno_steps": 5, "dno_ode_steps": 4}  # quick cut-downs
     # repeats=1 -> ci95 0; no multimodality when mm_conditions=0
     assert all(c["ci95"] == 0 for s in doc["settings"].values() for m in s.values() for c in m.values())
     assert all("multimodality" not in m for s in doc["settings"].values() for m in s.values())
@@ -302,7 +303,7 @@ def test_protocol_on_a_tiny_real_model(setup, tmp_path):
     vae = MotionVAE.from_preset("tiny", ds.skeleton, ds.stats)
     dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(ds.skeleton.n_joints))
     pipe = InBetweener(vae, dit, NoiseSchedule())
-    kw = {"latent-opt": {"lo_steps": 2}, "dno": {"dno_steps": 2, "dno_ode_steps": 2}}
+    kw = {"latent-opt": {"lo_steps": 2}, "dno": {"dno_steps": 2, "dno_ode_steps": 2}, "dps": {"dps_scale": 0.01}}
     doc = run_protocol(pipe, ev, data, settings=["random5"], methods=METHODS, out_path=tmp_path / "r.json",
                        progress=False, params={"n_windows": 3, "repeats": 1, "steps": 2, "mm_conditions": 2,
                                                "mm_repeats": 2, "batch_size": 4},

@@ -36,10 +36,15 @@ Protocols (parameters are also written to ``config.params`` of the results):
 
 ========== ======================================================================================
 ``paper``  all windows of the split, 10 repeats, 1000 sampling steps, cfg 1.2, multimodality on
-           100 conditions x 10 samples
-``quick``  64 windows (a fixed seeded subset), 2 repeats, 50 sampling steps, cfg 1.2,
-           multimodality on 8 conditions x 4 samples: 192 generated windows per (setting,
-           method), 7,680 for all 5 settings x 8 generative methods
+           100 conditions x 10 samples; every method with the pipeline's own guidance settings
+           (latent-opt 600 Adam steps, DNO 300 steps through a 10-step ODE)
+``quick``  16 windows (a fixed seeded subset of the split), 2 repeats, 20 sampling steps, cfg 1.2,
+           multimodality on 4 conditions x 2 samples: 48 generated windows per (setting, method),
+           1,920 for all 5 settings x 8 generative methods; the optimisation baselines are cut
+           down (latent-opt ``lo_steps=50``; DNO ``dno_steps=5``, ``dno_ode_steps=4``).
+           Calibrated with the ``small`` VAE + DiT presets on the shared 2-core CPU (load ~5):
+           per window and setting, about 0.3 s (none), 0.6 s (img, img-geo), 0.9 s (dps),
+           2.6 s (img-slerp), 1.2 s (latent-opt), 2.9 s (DNO) -> about 30-35 min in all.
 ========== ======================================================================================
 
 Results are written to ``out_path`` (JSON, atomically) after every finished (setting, method);
@@ -67,7 +72,7 @@ from ..train.common import WindowDataset
 from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
 
-__all__ = ["METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "protocol_params", "run_protocol",
+__all__ = ["METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
            "window_positions", "reference_jerk"]
 
 DETERMINISTIC = {"real", "slerp"}
@@ -91,7 +96,14 @@ class ProtocolParams:
 
 PROTOCOLS: Dict[str, ProtocolParams] = {
     "paper": ProtocolParams("paper", None, 10, 1000, mm_conditions=100, mm_repeats=10),
-    "quick": ProtocolParams("quick", 64, 2, 50, mm_conditions=8, mm_repeats=4),
+    "quick": ProtocolParams("quick", 16, 2, 20, mm_conditions=4, mm_repeats=2),
+}
+
+#: Keyword arguments of ``sample_windows`` per method that a protocol applies unless the caller
+#: overrides them (the quick protocol's cut-down optimisation baselines).
+PROTOCOL_METHOD_KWARGS: Dict[str, Dict[str, dict]] = {
+    "paper": {},
+    "quick": {"latent-opt": {"lo_steps": 50}, "dno": {"dno_steps": 5, "dno_ode_steps": 4}},
 }
 
 
@@ -158,8 +170,9 @@ def _atomic_json(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
-def _fingerprint(params: ProtocolParams, split: str, idx: np.ndarray, n_split: int) -> str:
-    h = hashlib.sha256(json.dumps({"params": asdict(params), "split": split, "n": n_split}, sort_keys=True).encode())
+def _fingerprint(params: ProtocolParams, split: str, idx: np.ndarray, n_split: int, kwargs: dict) -> str:
+    h = hashlib.sha256(json.dumps({"params": asdict(params), "split": split, "n": n_split, "kwargs": kwargs},
+                                  sort_keys=True).encode())
     h.update(np.ascontiguousarray(idx, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
 
@@ -250,7 +263,9 @@ def run_protocol(
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise NinbValueError(f"--methods: unknown {bad} (known: {', '.join(METHODS)})")
-    method_kwargs = method_kwargs or {}
+    base_kwargs = PROTOCOL_METHOD_KWARGS.get(p.name, {})
+    method_kwargs = {m: {**base_kwargs.get(m, {}), **(method_kwargs or {}).get(m, {})}
+                     for m in set(base_kwargs) | set(method_kwargs or {})}
     say = log or (lambda msg: None)
 
     ds = WindowDataset(data_dir, split)
@@ -265,7 +280,7 @@ def run_protocol(
 
     n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
     idx = np.sort(np.random.default_rng(p.seed).permutation(len(ds))[:n])
-    fingerprint = _fingerprint(p, split, idx, len(ds))
+    fingerprint = _fingerprint(p, split, idx, len(ds), method_kwargs)
     out_path = Path(out_path)
 
     doc = None
