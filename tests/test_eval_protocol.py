@@ -320,3 +320,12 @@ def test_protocol_on_a_tiny_real_model(setup, tmp_path):
     with pytest.raises(NinbError, match="differs from the model"):
         run_protocol(pipe, ev, data, settings=["random5"], methods=["real"], out_path=tmp_path / "r2.json",
                      progress=False, params={"n_windows": 3, "repeats": 1}, data_override_normalisation_from_model=False)
+
+
+def test_skating_joints_are_the_distal_foot_joints():
+    from ninb.eval.protocol import skating_joints
+
+    # hips 0; left: upper leg 1, foot 2, toes 3; right: 4, 5, 6
+    parents = [-1, 0, 1, 2, 0, 4, 5]
+    assert skating_joints(parents, [2, 3, 5, 6]) == [3, 6]
+    assert skating_joints(parents, [2, 5]) == [2, 5]

@@ -21,7 +21,8 @@ For every keyframe setting (:mod:`ninb.eval.settings`) and method, and for each 
                                 know are left out, and with none known the metric is omitted)
    ``keyframe_error``           metres, mean over keyframes of the mean joint error
    ``foot_skating_paper``       :func:`ninb.metrics.foot_skating_ratio` presets ``paper`` and
-   ``foot_skating_condmdi``     ``condmdi`` (feet and toes of the skeleton), mean over windows
+   ``foot_skating_condmdi``     ``condmdi`` on the distal foot joints (toes; :func:`skating_joints`),
+                                mean over windows
    ``peak_jerk``, ``auj``       FlowMDM, m/frame^3 at 30 fps; AUJ's reference is the split's
                                 average per-frame jerk over real frames (``config.reference_jerk``)
    ``mpjpe``                    metres, to the ground-truth window
@@ -72,7 +73,7 @@ from ..train.common import WindowDataset
 from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
 
-__all__ = ["METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
+__all__ = ["skating_joints", "METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
            "window_positions", "reference_jerk"]
 
 DETERMINISTIC = {"real", "slerp"}
@@ -150,6 +151,16 @@ def reference_jerk(ds: WindowDataset, offsets: torch.Tensor, batch: int = 512) -
     if count == 0:
         raise NinbError(f"split {ds.split}: no window has 4 real frames; cannot compute the reference jerk")
     return total / count
+
+
+def skating_joints(parents, feet: Sequence[int]) -> List[int]:
+    """The distal joints of the foot set (toes when feet and toes are listed): one per foot, the
+    joints nearest the ground, as HumanML3D's feet 10/11 are. ``mode="both"`` needs every listed
+    joint in contact, which an ankle 12 cm above the floor never is."""
+    feet = [int(f) for f in feet]
+    par = [int(p) for p in np.asarray(parents)]
+    leaves = [f for f in feet if not any(par[g] == f for g in feet)]
+    return leaves or feet
 
 
 def _label_map(data_labels: Sequence[str], model_labels: Sequence[str], values: np.ndarray) -> np.ndarray:
@@ -275,7 +286,7 @@ def run_protocol(
     frames = int(ds.local_rot.shape[1])
     parents = ds.skeleton.parents
     offsets = torch.tensor(ds.skeleton.offsets, dtype=torch.float32)
-    feet = list(ds.manifest.get("feet") or ds.skeleton.foot_joints())
+    feet = skating_joints(parents, ds.manifest.get("feet") or ds.skeleton.foot_joints())
     fps = 30.0
 
     n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
@@ -305,7 +316,7 @@ def run_protocol(
             "protocol": p.name, "params": asdict(p), "split": split, "data": str(data_dir),
             "model": model_name, "evaluator": evaluator_name, "embedding_size": int(ref["embedding"].shape[1]),
             "windows_in_split": len(ds), "windows_evaluated": n, "window_indices": idx.tolist(),
-            "frames": frames, "fps": fps, "feet": feet, "reference_jerk": ref_jerk,
+            "frames": frames, "fps": fps, "skating_joints": [ds.skeleton.names[f] for f in feet], "reference_jerk": ref_jerk,
             "reference_jerk_units": "m/frame^3 (per-frame third difference at 30 fps)",
             "fid_reference": f"evaluator embeddings of all {len(ds)} windows of the {split} split",
             "real_split_accuracy": {
