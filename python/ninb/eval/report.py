@@ -100,6 +100,12 @@ def render_report(doc: dict, digits: int = 3) -> str:
                      f"{p.get('mm_conditions')} conditions × {p.get('mm_repeats')} samples; model "
                      f"`{cfg.get('model')}`, evaluator `{cfg.get('evaluator')}` ({cfg.get('embedding_size')}-D "
                      f"embedding); AUJ reference jerk {cfg.get('reference_jerk', float('nan')):.5f} m/frame³.")
+        n, total = cfg.get("windows_evaluated"), cfg.get("windows_in_split")
+        if n and total and n < total:
+            lines.append("")
+            lines.append(f"FID compares {n} outputs with all {total} windows of the split; with fewer outputs than "
+                         f"embedding dimensions it carries a large small-sample bias, which the Real row (the same "
+                         f"{n} ground-truth windows) measures: read FID relative to it.")
         lines.append("")
     order = [s for s in SETTINGS if s in doc["settings"]] + [s for s in doc["settings"] if s not in SETTINGS]
     for s in order:
