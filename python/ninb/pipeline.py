@@ -9,6 +9,7 @@ placed on the model's canonical window (the first keyframe at the origin facing
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple, Union
@@ -24,6 +25,15 @@ from .motion import Motion
 from .vae import MotionVAE, inverse_transform, resolve_model_dir
 
 __all__ = ["InBetweener"]
+
+
+def _model_length(length: int, scale: float) -> int:
+    """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
+    return int(math.ceil((length - 1) * scale - 1e-9)) + 1
+
+
+def _same_fps(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-3 * max(a, b)  # BVH frame times are printed with few digits
 
 
 class InBetweener:
@@ -134,8 +144,8 @@ class InBetweener:
             )
         if not isinstance(length, (int, np.integer)) or length < 1:
             raise KeyframeError(f"length: expected a positive integer, got {length!r}")
-        scale = self.fps / keyframes.fps
-        model_len = int(round((length - 1) * scale)) + 1
+        scale = 1.0 if _same_fps(keyframes.fps, self.fps) else self.fps / keyframes.fps
+        model_len = _model_length(length, scale)
         if model_len > self.window:
             raise KeyframeError(
                 f"length: {length} frames at {keyframes.fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
@@ -148,8 +158,8 @@ class InBetweener:
     def _canonical_batch(self, keysets: Sequence[Keyframes], length: int):
         rots, roots, masks, transforms, model_lens = [], [], [], [], []
         for keys in keysets:
-            scale = self.fps / keys.fps
-            model_len = int(round((length - 1) * scale)) + 1
+            scale = 1.0 if _same_fps(keys.fps, self.fps) else self.fps / keys.fps
+            model_len = _model_length(length, scale)
             frames = np.round(keys.frames * scale).astype(np.int64)
             if len(np.unique(frames)) != len(frames):
                 raise KeyframeError(f"frames: {keys.frames.tolist()} collide after resampling to {self.fps:g} fps")
@@ -188,8 +198,10 @@ class InBetweener:
                 k = i * n_samples + s
                 m = Motion(keys.skeleton, q[k].double().numpy(), r[k].double().numpy(), self.fps, keys.scale, "m")
                 m = m.transformed(*transforms[i])
-                if abs(keys.fps - self.fps) > 1e-6:
+                if not _same_fps(keys.fps, self.fps):
                     m = m.resample(keys.fps)
+                else:
+                    m.fps = float(keys.fps)  # the input's own (printed) rate, not the model's
                 m = m.slice(0, min(length, m.n_frames))
                 m.name = f"inbetween_{i:03d}_{s:02d}"
                 ms.append(m)
