@@ -1,0 +1,308 @@
+"""``prepare_dataset`` on a small folder of fixture copies: windows, splits, labels, mirroring."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from safetensors.numpy import load_file
+
+from data_paths import fixture, needs_data
+from ninb.data.prepare import PrepareConfig, _split_clips, feature_stats, parse_labels, prepare_dataset, window_starts
+from ninb.errors import NinbError
+from ninb.io.bvh import load_bvh
+from ninb.motion import Motion, Skeleton
+from ninb.train.common import WindowDataset
+
+pytestmark = needs_data
+
+# source fixture -> the names its copies get (contents repeat, styles differ)
+COPIES = {
+    "dataset-2_walk_normal_003.bvh": ["dataset-2_walk_normal_003", "dataset-2_walk_happy_011", "dataset-2_walk_angry_012"],
+    "dataset-2_wave-left-hand_normal_002.bvh": [
+        "dataset-2_wave-left-hand_normal_002", "dataset-2_wave-left-hand_happy_021", "dataset-2_wave-left-hand_angry_022",
+    ],
+    "dataset-2_wave-right-hand_normal_001.bvh": ["dataset-2_wave-right-hand_normal_001"],
+    "dataset-2_run_normal_001.bvh": ["dataset-2_run_normal_001"],  # 68 frames: padded to a window
+    "dataset-2_raise-up-left-hand_normal_001.bvh": ["dataset-2_raise-up-left-hand_normal_001"],  # 55 < 64: dropped
+}
+SOURCE_OF = {n + ".bvh": src for src, names in COPIES.items() for n in names}
+CFG = PrepareConfig(split=(0.34, 0.33, 0.33), seed=0)
+SPLITS = ("train", "val", "test")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("prepare")
+    src = root / "src"
+    src.mkdir()
+    for f, names in COPIES.items():
+        for n in names:
+            shutil.copy(fixture(f), src / f"{n}.bvh")
+    out1, out2 = root / "out1", root / "out2"
+    m1 = prepare_dataset(src, out1, CFG, progress=False)
+    m2 = prepare_dataset(src, out2, CFG, progress=False)
+    return {"src": src, "out": out1, "out2": out2, "manifest": m1, "manifest2": m2, "root": root}
+
+
+def arrays(out: Path, split: str) -> dict:
+    return load_file(str(out / f"{split}.safetensors"))
+
+
+def clip_meta(man: dict, name: str) -> dict:
+    return next(c for c in man["clips"] if c["name"] == name)
+
+
+def skeleton(man: dict) -> Skeleton:
+    return Skeleton.from_dict(man["skeleton"])
+
+
+# --- what is on disk -------------------------------------------------------------------------
+def test_files_and_manifest(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["manifest.json", "stats.safetensors", "train.safetensors", "val.safetensors", "test.safetensors"]
+    )
+    assert json.loads((out / "manifest.json").read_text()) == man
+    assert man["format_version"] == 1 and man["config"]["window"] == 128
+    assert len(man["clips"]) == 9
+    for c in man["clips"]:
+        data = (prepared["src"] / c["name"]).read_bytes()
+        assert c["sha256"] == hashlib.sha256(data).hexdigest()
+    assert man["skeleton"]["names"][0] == "Hips" and len(man["skeleton"]["names"]) == 21
+    assert man["file_scale"] == 0.01
+
+
+def test_window_shapes_and_counts(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    total = 0
+    for split in SPLITS:
+        a = arrays(out, split)
+        n = a["content"].shape[0]
+        assert a["local_rot"].shape == (n, 128, 21, 4) and a["local_rot"].dtype == np.float32
+        assert a["root_pos"].shape == (n, 128, 3) and a["root_pos"].dtype == np.float32
+        for k in ("style", "clip", "start", "valid", "mirrored"):
+            assert a[k].shape == (n,)
+        assert man["counts"][split]["windows"] == n
+        assert man["counts"][split]["clips"] == sum(c["split"] == split for c in man["clips"])
+        np.testing.assert_allclose(np.linalg.norm(a["local_rot"], axis=-1), 1.0, atol=1e-5)
+        total += n
+    assert total == sum(c["windows"] for c in man["clips"])
+    for c in man["clips"]:
+        if c["split"] == "dropped":
+            continue
+        stride = CFG.stride if c["split"] == "train" else CFG.eval_stride
+        n_var = 2 if c["split"] == "train" else 1
+        assert c["windows"] == n_var * len(window_starts(c["frames"], 128, stride))
+
+
+def test_windows_are_canonical_slices_of_their_clip(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    sk = skeleton(man)
+    for split in SPLITS:
+        a = arrays(out, split)
+        for i in range(len(a["content"])):
+            assert abs(a["root_pos"][i, 0, 0]) < 1e-5 and abs(a["root_pos"][i, 0, 2]) < 1e-5
+            if i % 3 == 0:  # facing +Z at frame 0 (FK in float64)
+                w = Motion(sk, a["local_rot"][i].astype(np.float64), a["root_pos"][i].astype(np.float64))
+                np.testing.assert_allclose(w.facing(0), [0, 0, 1], atol=1e-5)
+        # the joints' own rotations are the source file's, frame for frame
+        for i in np.flatnonzero(a["mirrored"] == 0)[:4]:
+            name = man["clips"][int(a["clip"][i])]["name"]
+            m = load_bvh(fixture(SOURCE_OF[name]), scale=0.01)
+            s, v = int(a["start"][i]), int(a["valid"][i])
+            src = m.local_rot[s : s + v, 1:]
+            got = a["local_rot"][i, :v, 1:].astype(np.float64)
+            dots = np.abs(np.sum(src * got, axis=-1))
+            assert dots.min() > 1 - 1e-5
+
+
+def test_short_clips_are_padded_and_shorter_ones_dropped(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    run = clip_meta(man, "dataset-2_run_normal_001.bvh")
+    assert run["frames"] == 68 and run["split"] != "dropped"
+    a = arrays(out, run["split"])
+    idx = np.flatnonzero(a["clip"] == man["clips"].index(run))
+    assert len(idx) == (2 if run["split"] == "train" else 1)
+    for i in idx:
+        assert a["valid"][i] == 68 and a["start"][i] == 0
+        np.testing.assert_array_equal(a["local_rot"][i, 68:], np.repeat(a["local_rot"][i, 67:68], 60, 0))
+        np.testing.assert_array_equal(a["root_pos"][i, 68:], np.repeat(a["root_pos"][i, 67:68], 60, 0))
+    raise_up = clip_meta(man, "dataset-2_raise-up-left-hand_normal_001.bvh")
+    assert raise_up["frames"] == 55 and raise_up["split"] == "dropped" and raise_up["windows"] == 0
+    assert man["counts"]["dropped_clips"] == 1
+    k = man["clips"].index(raise_up)
+    for split in SPLITS:
+        assert k not in arrays(out, split)["clip"]
+    # valid counts real frames everywhere
+    for split in SPLITS:
+        a = arrays(out, split)
+        for i in range(len(a["valid"])):
+            frames = man["clips"][int(a["clip"][i])]["frames"]
+            assert a["valid"][i] == min(128, frames - a["start"][i])
+
+
+def test_min_frames_is_configurable_and_tar_sources_work(tmp_path):
+    tar = tmp_path / "pool.tar.xz"
+    names = ["dataset-2_run_normal_001.bvh", "dataset-2_walk_normal_003.bvh", "dataset-2_wave-right-hand_normal_001.bvh"]
+    with tarfile.open(tar, "w:xz") as tf:
+        for n in names:
+            tf.add(fixture(n), arcname=f"pool/{n}")
+    man = prepare_dataset(tar, tmp_path / "out", PrepareConfig(min_frames=70, mirror=False, split=(1.0, 0.0, 0.0)), progress=False)
+    assert [c["name"] for c in man["clips"]] == names
+    assert man["counts"]["dropped_clips"] == 1 and clip_meta(man, names[0])["split"] == "dropped"
+    assert man["counts"]["train"]["clips"] == 2 and man["counts"]["val"]["windows"] == 0
+    a = arrays(tmp_path / "out", "train")
+    assert (a["mirrored"] == 0).all()
+    assert clip_meta(man, names[1])["sha256"] == hashlib.sha256(fixture(names[1]).read_bytes()).hexdigest()
+
+
+# --- splits ----------------------------------------------------------------------------------------
+def test_splits_are_by_file(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    seen = {}
+    for split in SPLITS:
+        for k in np.unique(arrays(out, split)["clip"]):
+            assert int(k) not in seen, "a clip's windows are in two splits"
+            seen[int(k)] = split
+            assert man["clips"][int(k)]["split"] == split
+    kept = [k for k, c in enumerate(man["clips"]) if c["split"] != "dropped"]
+    assert sorted(seen) == kept
+    # a content with three files puts one in each split (stratified by content)
+    for content in ("walk", "wave-left-hand"):
+        got = sorted(c["split"] for c in man["clips"] if c["content"] == content)
+        assert got == ["test", "train", "val"]
+
+
+def test_splits_are_deterministic_for_a_seed(prepared):
+    a, b = dict(prepared["manifest"]), dict(prepared["manifest2"])
+    a.pop("seconds"), b.pop("seconds")
+    assert a == b
+    for split in SPLITS + ("stats",):
+        x = load_file(str(prepared["out"] / f"{split}.safetensors"))
+        y = load_file(str(prepared["out2"] / f"{split}.safetensors"))
+        assert x.keys() == y.keys()
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+
+
+def test_the_seed_changes_the_split():
+    names = [f"dataset-2_walk_normal_{i:03d}" for i in range(20)]
+    contents = ["walk"] * 20
+    cfg = PrepareConfig(split=(0.6, 0.2, 0.2))
+    splits = {s: tuple(_split_clips(names, contents, PrepareConfig(split=(0.6, 0.2, 0.2), seed=s))) for s in range(4)}
+    assert len(set(splits.values())) > 1
+    for s in splits.values():
+        assert s.count("val") == 4 and s.count("test") == 4 and s.count("train") == 12
+    assert tuple(_split_clips(names, contents, cfg)) == splits[0]
+    assert _split_clips(names, contents, PrepareConfig(all_test=True)) == ["test"] * 20
+
+
+# --- labels and mirroring ---------------------------------------------------------------------------
+def test_labels_come_from_file_names(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    assert man["content_labels"] == ["raise-up-left-hand", "run", "walk", "wave-left-hand", "wave-right-hand"]
+    assert man["style_labels"] == ["angry", "happy", "normal"]
+    for c in man["clips"]:
+        assert (c["content"], c["style"]) == parse_labels(c["name"])
+    for split in SPLITS:
+        a = arrays(out, split)
+        for i in np.flatnonzero(a["mirrored"] == 0):
+            c = man["clips"][int(a["clip"][i])]
+            assert man["content_labels"][int(a["content"][i])] == c["content"]
+            assert man["style_labels"][int(a["style"][i])] == c["style"]
+
+
+def test_mirrored_copies_swap_left_and_right(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    a = arrays(out, "train")
+    sk = skeleton(man)
+    hl, hr = sk.index("Hand_L"), sk.index("Hand_R")
+    labels = man["content_labels"]
+    mirrored = np.flatnonzero(a["mirrored"] == 1)
+    assert len(mirrored) == len(a["mirrored"]) // 2 > 0
+    for split in ("val", "test"):
+        assert (arrays(out, split)["mirrored"] == 0).all()
+    seen = set()
+    for i in mirrored:
+        c = man["clips"][int(a["clip"][i])]
+        got = labels[int(a["content"][i])]
+        assert got == {"wave-left-hand": "wave-right-hand", "wave-right-hand": "wave-left-hand"}.get(c["content"], c["content"])
+        assert a["style"][i] == man["style_labels"].index(c["style"])
+        if "wave" in c["content"]:
+            seen.add(c["content"])
+            pos = Motion(sk, a["local_rot"][i].astype(np.float64), a["root_pos"][i].astype(np.float64)).global_positions()
+            up = "Hand_R" if got == "wave-right-hand" else "Hand_L"
+            hi, lo = (hr, hl) if up == "Hand_R" else (hl, hr)
+            assert pos[:, hi, 1].max() > pos[:, lo, 1].max() + 0.1, "the mirrored motion waves the other hand"
+    assert seen == {"wave-left-hand", "wave-right-hand"}
+
+
+# --- statistics, refusal, errors ----------------------------------------------------------------
+def test_statistics_are_from_the_training_split(prepared):
+    out, man = prepared["out"], prepared["manifest"]
+    st_ = load_file(str(out / "stats.safetensors"))
+    assert st_["local_mean"].shape == st_["local_std"].shape == (21 * 15,)
+    assert st_["global_mean"].shape == st_["global_std"].shape == (12,)
+    assert (st_["local_std"] > 0).all() and (st_["global_std"] > 0).all()
+    a = arrays(out, "train")
+    ref = feature_stats(a["local_rot"], a["root_pos"], skeleton(man), 30.0)
+    for k in ref:
+        np.testing.assert_allclose(st_[k], ref[k], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(man["statistics"]["local_mean"]), st_["local_mean"], rtol=1e-6)
+    assert man["statistics_from"] == "train"
+    ds = WindowDataset(out, "train")
+    assert len(ds) == len(a["content"]) and ds.skeleton.names == man["skeleton"]["names"]
+
+
+def test_refuses_to_overwrite_a_prepared_folder(prepared):
+    out = prepared["out"]
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(NinbError, match="already"):
+        prepare_dataset(prepared["src"], out, CFG, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_bad_sources(tmp_path):
+    with pytest.raises(NinbError, match="does not exist"):
+        prepare_dataset(tmp_path / "missing", tmp_path / "out", CFG, progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(NinbError, match="no .bvh"):
+        prepare_dataset(tmp_path / "empty", tmp_path / "out", CFG, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+# --- helpers ----------------------------------------------------------------------------------------
+def test_parse_labels():
+    assert parse_labels("dataset-2_walk-turn-left_normal_001") == ("walk-turn-left", "normal")
+    assert parse_labels("dataset-2_raise-up-both-hands_happy_012.bvh") == ("raise-up-both-hands", "happy")
+    assert parse_labels("some/dir/dataset-1_kick_angry_003.bvh") == ("kick", "angry")
+    assert parse_labels("cmu_01_01") == ("unknown", "unknown")
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 600), window=st.integers(8, 160), stride=st.integers(1, 80))
+def test_window_starts_cover_the_clip(n, window, stride):
+    s = window_starts(n, window, stride)
+    if n < window:
+        assert s == [0]
+        return
+    assert s[0] == 0 and s[-1] == n - window
+    assert all(0 <= x <= n - window for x in s)
+    d = np.diff(s)
+    assert (d > 0).all() and (d <= stride).all()
+    assert (d[:-1] == stride).all()

@@ -1,0 +1,394 @@
+"""The motion INR VAE: shapes, decoding at any time, determinism, persistence, a tiny overfit."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import ninb
+from data_paths import cmu_fairmotion, fixture, needs_data
+from ninb.data.prepare import feature_stats
+from ninb.errors import CheckpointError, KeyframeError, NinbValueError
+from ninb.io.bvh import load_bvh
+from ninb.models.vae import VAE_PRESETS, MotionVAENet, VAEConfig, time_encoding
+from ninb.ops.geometry import quat_to_matrix
+from ninb.train.vae import VAETrainConfig, _total, vae_losses
+from ninb.vae import MotionVAE
+
+pytestmark = needs_data
+
+WALK = "dataset-2_walk_normal_003.bvh"  # 280 frames
+WAVE = "dataset-2_wave-left-hand_normal_002.bvh"  # 206 frames
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def data():
+    torch.set_num_threads(1)
+    walk = load_bvh(fixture(WALK), scale=0.01)
+    wave = load_bvh(fixture(WAVE), scale=0.01)
+    wins = [walk.slice(0, 128), walk.slice(140, 268), wave.slice(0, 128), wave.slice(70, 198)]
+    wins = [w.canonicalize(ground=False) for w in wins]
+    q = np.stack([w.local_rot for w in wins]).astype(np.float32)
+    r = np.stack([w.root_pos for w in wins]).astype(np.float32)
+    stats = feature_stats(q, r, walk.skeleton, 30.0)
+    return {"walk": walk, "wave": wave, "wins": wins, "q": torch.from_numpy(q), "r": torch.from_numpy(r),
+            "stats": stats, "skeleton": walk.skeleton}
+
+
+def tiny(data, seed: int = 0) -> MotionVAE:
+    torch.manual_seed(seed)
+    return MotionVAE.from_preset("tiny", data["skeleton"], data["stats"]).eval()
+
+
+def _decode_shapes(out: dict, b: int, n: int, j: int, f: int) -> None:
+    assert out["rot6"].shape == (b, n, j, 6)
+    assert out["root_orient"].shape == (b, n, 6)
+    assert out["root_pos"].shape == (b, n, 3)
+    assert out["contacts"].shape == (b, n, f)
+    assert out["local_mats"].shape == (b, n, j, 3, 3)
+    assert out["world_pos"].shape == out["rel_pos"].shape == (b, n, j, 3)
+
+
+# --- shapes --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("preset", ["tiny", "small"])
+def test_shapes(data, preset):
+    torch.manual_seed(0)
+    model = MotionVAE.from_preset(preset, data["skeleton"], data["stats"]).eval()
+    cfg = model.config
+    assert cfg.n_joints == 21 and cfg.n_contacts == 4 and model.window == 128
+    assert model.latent_dim == VAE_PRESETS[preset]["z_local"] + VAE_PRESETS[preset]["z_global"]
+    with torch.no_grad():
+        z = model.encode_arrays(data["q"], data["r"])
+        assert z.shape == (4, model.latent_dim) and torch.isfinite(z).all()
+        out = model.decode(z)
+    _decode_shapes(out, 4, 128, 21, 4)
+    # rotations are rotations; the root's root-relative rotation is the identity
+    m = out["local_mats"]
+    eye = torch.eye(3).expand_as(m)
+    torch.testing.assert_close(m @ m.transpose(-1, -2), eye, atol=1e-4, rtol=0)
+    torch.testing.assert_close(out["rot6"][:, :, 0], torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(4, 128, 6))
+    # the motions it decodes have the model's skeleton
+    ms = model.decode_motions(z[:2])
+    assert len(ms) == 2 and ms[0].n_frames == 128 and ms[0].skeleton is model.skeleton and ms[0].fps == 30.0
+
+
+def test_paper_preset_constructs_and_decodes(data):
+    torch.manual_seed(0)
+    model = MotionVAE.from_preset("paper", data["skeleton"], data["stats"]).eval()
+    cfg = model.config
+    assert (cfg.z_local, cfg.z_global, cfg.hidden) == (1024, 256, 1024)
+    assert cfg.local_layers + cfg.global_layers == 11
+    assert model.latent_dim == 1280
+    assert len(model.net.local_layers) == 8 and len(model.net.global_layers) == 3
+    with torch.no_grad():
+        z = torch.randn(2, 1280)
+        out = model.decode(z, torch.tensor([0.0, 10.5, 64.0, 127.0]))
+    _decode_shapes(out, 2, 4, 21, 4)
+    assert torch.isfinite(out["world_pos"]).all()
+
+
+def test_presets_and_config():
+    assert set(VAE_PRESETS) >= {"paper", "small", "tiny"}
+    cfg = VAEConfig(**VAE_PRESETS["small"])
+    assert VAEConfig.from_dict({**cfg.to_dict(), "unknown_key": 1}) == cfg
+    with pytest.raises(NinbValueError, match="preset"):
+        MotionVAE.from_preset("huge", None, {})  # type: ignore[arg-type]
+
+
+def test_encoder_wants_128_frames(data):
+    model = tiny(data)
+    with pytest.raises(ValueError, match="128"):
+        model.encode_arrays(data["q"][:, :64], data["r"][:, :64])
+    with pytest.raises(NinbValueError, match="128"):
+        model.encode(data["walk"].slice(0, 100))
+
+
+# --- decoding at any time ---------------------------------------------------------------------------
+def test_decode_at_arbitrary_times(data):
+    model = tiny(data)
+    with torch.no_grad():
+        z = model.encode_arrays(data["q"][:2], data["r"][:2])
+        base = model.decode(z)
+        t60 = torch.arange(255, dtype=torch.float32) / 2.0  # 60 fps over the same 128 frames
+        up = model.decode(z, t60)
+        _decode_shapes(up, 2, 255, 21, 4)
+        # the integer times of the 60 fps grid are the 30 fps frames
+        for k in ("rot6", "root_orient", "root_pos", "world_pos"):
+            torch.testing.assert_close(up[k][:, ::2], base[k], atol=1e-5, rtol=1e-5)
+        # per-sample times (B, N), fractional and unsorted
+        times = torch.tensor([[3.25, 100.0, 0.5], [127.0, 64.5, 1.0]])
+        per = model.decode(z, times)
+        _decode_shapes(per, 2, 3, 21, 4)
+        for b in range(2):
+            one = model.decode(z[b : b + 1], times[b])
+            torch.testing.assert_close(per["world_pos"][b], one["world_pos"][0], atol=1e-5, rtol=1e-5)
+        # a continuous function of t: half-frame decodes lie near their neighbours
+        gap = (up["world_pos"][:, 1:] - up["world_pos"][:, :-1]).norm(dim=-1).max()
+        assert gap < 0.5
+        ms = model.decode_motions(z, t60, fps=60.0)
+    assert ms[0].n_frames == 255 and ms[0].fps == 60.0
+
+
+def test_time_encoding():
+    pe = time_encoding(torch.tensor([0.0, 64.0, 127.5]), 128, 7)
+    assert pe.shape == (3, 14)
+    t = torch.tensor([0.0, 64.0, 127.5]) / 128 * 2 - 1
+    torch.testing.assert_close(pe[:, 0], torch.sin(t))
+    torch.testing.assert_close(pe[:, 1], torch.cos(t))
+    torch.testing.assert_close(pe[:, 12], torch.sin(64 * t))
+
+
+# --- determinism ----------------------------------------------------------------------------------------
+def test_encode_decode_are_deterministic(data):
+    model = tiny(data)
+    with torch.no_grad():
+        z1 = model.encode_arrays(data["q"], data["r"])
+        z2 = model.encode_arrays(data["q"], data["r"])
+        assert torch.equal(z1, z2)
+        # encode(Motion) canonicalises: the same windows, moved and turned, give the same latents
+        moved = [w.transformed(1.0, np.array([2.0, 0.0, -3.0])) for w in data["wins"]]
+        z3 = model.encode(moved)
+        torch.testing.assert_close(z3, z1, atol=1e-4, rtol=1e-4)
+        d1, d2 = model.decode(z1), model.decode(z1)
+        for k in d1:
+            assert torch.equal(d1[k], d2[k]), k
+        # a batch decodes as its members do
+        one = model.decode(z1[1:2])
+        torch.testing.assert_close(one["world_pos"][0], d1["world_pos"][1], atol=1e-5, rtol=1e-5)
+        # sampling is seeded, and differs from the mean
+        g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+        s1 = model.encode_arrays(data["q"], data["r"], sample=True, generator=g1)
+        s2 = model.encode_arrays(data["q"], data["r"], sample=True, generator=g2)
+        assert torch.equal(s1, s2) and not torch.equal(s1, z1)
+    # two models from the same seed are the same model
+    assert torch.equal(tiny(data).encode_arrays(data["q"], data["r"]).detach(), z1)
+
+
+def test_latent_normalisation(data):
+    model = tiny(data)
+    model.latent_mean.copy_(torch.linspace(-1, 1, model.latent_dim))
+    model.latent_std.copy_(torch.linspace(0.5, 2, model.latent_dim))
+    z = torch.randn(3, model.latent_dim)
+    torch.testing.assert_close(model.denormalize_latent(model.normalize_latent(z)), z)
+    torch.testing.assert_close(model.normalize_latent(model.latent_mean.expand(3, -1)), torch.zeros(3, model.latent_dim))
+
+
+# --- checkpoints ----------------------------------------------------------------------------------------
+def _trained_looking(data) -> MotionVAE:
+    model = tiny(data, seed=3)
+    with torch.no_grad():
+        for p in model.net.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+        model.latent_mean.copy_(torch.randn(model.latent_dim))
+        model.latent_std.copy_(torch.rand(model.latent_dim) + 0.5)
+    model.file_scale = 0.01
+    return model
+
+
+def test_checkpoint_round_trip(data, tmp_path):
+    model = _trained_looking(data)
+    d = model.save(tmp_path / "vae", meta={"note": "test"})
+    assert (d / "config.json").is_file() and (d / "vae.safetensors").is_file() and (d / "vae_stats.safetensors").is_file()
+    back = MotionVAE.from_pretrained(d)
+    assert back.config == model.config
+    assert back.skeleton.same_as(model.skeleton, atol=0) and back.skeleton.names == model.skeleton.names
+    assert back.fps == model.fps and back.file_scale == 0.01
+    sa, sb = model.net.state_dict(), back.net.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+    for k in ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std", "offsets"):
+        assert torch.equal(getattr(model, k), getattr(back, k)), k
+    assert not back.training
+    with torch.no_grad():
+        assert torch.equal(model.encode_arrays(data["q"], data["r"]), back.encode_arrays(data["q"], data["r"]))
+    doc = json.loads((d / "config.json").read_text())
+    assert doc["kind"] == "ninb.vae" and doc["meta"]["note"] == "test"
+    assert set(doc["files"]) == {"vae.safetensors", "vae_stats.safetensors"}
+
+
+def test_corrupted_weights_raise_checkpoint_error(data, tmp_path):
+    d = _trained_looking(data).save(tmp_path / "vae")
+    w = d / "vae.safetensors"
+    raw = bytearray(w.read_bytes())
+    for k in (len(raw) // 2, len(raw) - 7):
+        raw[k] ^= 0xFF
+    w.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="vae.safetensors"):
+        MotionVAE.from_pretrained(d)
+
+
+def test_unreadable_weights_with_matching_checksum_raise(data, tmp_path):
+    from ninb.checkpoint import sha256_file
+
+    d = _trained_looking(data).save(tmp_path / "vae")
+    w = d / "vae.safetensors"
+    w.write_bytes(b"\xff" * 64)
+    doc = json.loads((d / "config.json").read_text())
+    doc["files"]["vae.safetensors"] = sha256_file(w)
+    (d / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError):
+        MotionVAE.from_pretrained(d)
+
+
+@pytest.mark.parametrize("edit", ["hidden", "z_local", "local_layers", "n_joints"])
+def test_mismatched_config_raises_checkpoint_error(data, tmp_path, edit):
+    d = _trained_looking(data).save(tmp_path / "vae")
+    doc = json.loads((d / "config.json").read_text())
+    doc["config"][edit] += 8 if edit != "local_layers" else 1
+    (d / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError):
+        MotionVAE.from_pretrained(d)
+
+
+def test_missing_or_broken_checkpoints_raise(data, tmp_path):
+    with pytest.raises(CheckpointError):
+        MotionVAE.from_pretrained(tmp_path / "does-not-exist")
+    with pytest.raises(CheckpointError):
+        MotionVAE.from_pretrained("no-such-shipped-model")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="config.json"):
+        MotionVAE.from_pretrained(tmp_path / "empty")
+    d = _trained_looking(data).save(tmp_path / "vae")
+    (d / "vae_stats.safetensors").unlink()
+    with pytest.raises(CheckpointError, match="missing"):
+        MotionVAE.from_pretrained(d)
+    d2 = _trained_looking(data).save(tmp_path / "vae2")
+    (d2 / "config.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="JSON"):
+        MotionVAE.from_pretrained(d2)
+    assert issubclass(ninb.CheckpointError, ninb.NinbError)
+
+
+# --- a tiny overfit -------------------------------------------------------------------------------------------
+def test_tiny_overfits_four_windows(data):
+    t0 = time.time()
+    torch.manual_seed(0)
+    model = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"])
+    with torch.no_grad():
+        f = model.features(quat_to_matrix(data["q"]), data["r"])
+        f["lx"], f["gx"] = model.normalized_inputs(f)
+        f = {k: f[k].float() for k in ("lx", "gx", "rot6", "root_orient", "pos", "root_pos", "contacts")}
+    cfg = VAETrainConfig(preset="tiny", time_points=32)
+    opt = torch.optim.Adam(model.net.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+
+    def error() -> dict:
+        model.eval()
+        with torch.no_grad():
+            e = vae_losses(model, f, cfg, None, g, sample=False)
+        model.train()
+        return {k: float(v) for k, v in e.items()}
+
+    start = error()
+    model.train()
+    best = start
+    for step in range(1, 401):
+        frames = torch.argsort(torch.rand(4, 128, generator=g), dim=1)[:, : cfg.time_points]
+        loss = _total(vae_losses(model, f, cfg, frames, g, sample=False), cfg, 0.0)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)
+        opt.step()
+        if step % 50 == 0:
+            best = error()
+            if best["pos_l2"] < 0.02 and best["trans_l2"] < 0.05:
+                break
+    assert start["pos_l2"] > 0.1  # it really had to learn something
+    assert best["pos_l2"] < 0.03, f"root-relative position error {100 * best['pos_l2']:.2f} cm after {step} steps"
+    assert best["trans_l2"] < 0.1
+    assert time.time() - t0 < 60.0
+
+
+# --- whole motions ----------------------------------------------------------------------------------------------
+def test_reconstruct_keeps_length_skeleton_and_fps(data):
+    model = tiny(data)
+    m = data["walk"]  # 280 frames: windows at 0, 128 and 152
+    out = model.reconstruct(m)
+    assert out.n_frames == m.n_frames and out.fps == m.fps
+    assert out.skeleton is m.skeleton and out.name == m.name and out.scale == m.scale
+    assert np.isfinite(out.local_rot).all()
+    # placed where the input is (untrained: only roughly)
+    assert np.linalg.norm(out.root_pos[0, [0, 2]] - m.root_pos[0, [0, 2]]) < 1.0
+    exact = model.reconstruct(m.slice(0, 128))
+    assert exact.n_frames == 128
+    # a 60 fps input comes back at 60 fps with its own frame count
+    m60 = m.slice(0, 140).resample(60.0)
+    back = model.reconstruct(m60)
+    assert back.fps == 60.0 and back.n_frames == m60.n_frames
+
+
+def test_reconstruct_rejects_other_skeletons_and_short_motions(data):
+    model = tiny(data)
+    cmu = load_bvh(cmu_fairmotion()).slice(0, 600)
+    with pytest.raises(KeyframeError, match="skeleton"):
+        model.reconstruct(cmu)
+    with pytest.raises(KeyframeError):
+        model.encode(cmu.resample(30.0).slice(0, 128))
+    with pytest.raises(NinbValueError, match="128"):
+        model.reconstruct(data["walk"].slice(0, 127))
+
+
+# --- the training loop end to end (a few steps) ---------------------------------------------------------------
+def _prepared(tmp_path, split):
+    import shutil
+
+    from ninb.data.prepare import PrepareConfig, prepare_dataset
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for f, styles in ((WALK, ("normal", "happy", "angry")), (WAVE, ("normal", "happy", "angry"))):
+        content = f.split("_")[1]
+        for k, s in enumerate(styles):
+            shutil.copy(fixture(f), src / f"dataset-2_{content}_{s}_{k:03d}.bvh")
+    prepare_dataset(src, tmp_path / "data", PrepareConfig(split=split), progress=False)
+    return tmp_path / "data"
+
+
+def test_train_vae_writes_resumable_checkpoints_with_latent_statistics(tmp_path):
+    from ninb.train.common import WindowDataset
+    from ninb.train.vae import train_vae
+
+    data_dir = _prepared(tmp_path, (0.34, 0.33, 0.33))
+    out = tmp_path / "run"
+    cfg = VAETrainConfig(preset="tiny", max_steps=4, eval_every=2, batch=8, time_points=16, threads=1, minutes=5.0)
+    metrics = train_vae(data_dir, out, cfg, progress=False)
+    assert {"total", "pos_l2", "rot"} <= set(metrics) and np.isfinite(metrics["total"])
+    for p in ("best/config.json", "best/vae.safetensors", "last/config.json", "last/optimizer.safetensors",
+              "train.log", "train_config.json"):
+        assert (out / p).is_file(), p
+    best = MotionVAE.from_pretrained(out / "best")
+    assert best.file_scale == 0.01 and best.config.z_local == VAE_PRESETS["tiny"]["z_local"]
+    # latent statistics: per-dimension mean / std of the encoder means over the training split
+    train = WindowDataset(data_dir, "train")
+    with torch.no_grad():
+        z = best.encode_arrays(train.local_rot, train.root_pos)
+    torch.testing.assert_close(best.latent_mean, z.mean(0), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(best.latent_std, z.std(0).clamp_min(1e-4), atol=1e-5, rtol=1e-4)
+    doc = json.loads((out / "best" / "config.json").read_text())
+    assert doc["meta"]["step"] == 4 and doc["meta"]["params"]["total"] > 0
+    # a non-empty --out needs --resume; resuming continues the step count
+    with pytest.raises(CheckpointError, match="resume"):
+        train_vae(data_dir, out, cfg, progress=False)
+    train_vae(data_dir, out, VAETrainConfig(**{**cfg.__dict__, "max_steps": 6}), resume=True, progress=False)
+    assert json.loads((out / "last" / "config.json").read_text())["meta"]["step"] == 6
+
+
+def test_train_vae_refuses_an_empty_validation_split(tmp_path):
+    from ninb.errors import NinbError
+    from ninb.train.vae import train_vae
+
+    data_dir = _prepared(tmp_path, (1.0, 0.0, 0.0))
+    with pytest.raises(NinbError, match="val split"):
+        train_vae(data_dir, tmp_path / "run", VAETrainConfig(preset="tiny", max_steps=2, threads=1), progress=False)
+    assert not (tmp_path / "run").exists()
