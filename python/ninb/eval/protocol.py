@@ -43,9 +43,10 @@ Protocols (parameters are also written to ``config.params`` of the results):
            multimodality on 4 conditions x 2 samples: 48 generated windows per (setting, method),
            1,920 for all 5 settings x 8 generative methods; the optimisation baselines are cut
            down (latent-opt ``lo_steps=50``; DNO ``dno_steps=5``, ``dno_ode_steps=4``).
-           Calibrated with the ``small`` VAE + DiT presets on the shared 2-core CPU (load ~5):
-           per window and setting, about 0.3 s (none), 0.6 s (img, img-geo), 0.9 s (dps),
-           2.6 s (img-slerp), 1.2 s (latent-opt), 2.9 s (DNO) -> about 30-35 min in all.
+           Measured with the untrained ``small`` VAE + DiT presets (the shipped model's cost) on
+           the shared 2-core CPU at load ~5, seconds per setting: real 5, slerp 3, latent-opt 76,
+           dno 51, dps 80, none 23, img 41, img-geo 32, img-slerp 48 -- 363 s, so about 30 min
+           for the 5 settings.
 ========== ======================================================================================
 
 Results are written to ``out_path`` (JSON, atomically) after every finished (setting, method);

@@ -103,9 +103,10 @@ def render_report(doc: dict, digits: int = 3) -> str:
         n, total = cfg.get("windows_evaluated"), cfg.get("windows_in_split")
         if n and total and n < total:
             lines.append("")
-            lines.append(f"FID compares {n} outputs with all {total} windows of the split; with fewer outputs than "
-                         f"embedding dimensions it carries a large small-sample bias, which the Real row (the same "
-                         f"{n} ground-truth windows) measures: read FID relative to it.")
+            few = "fewer outputs than embedding dimensions" if n < (cfg.get("embedding_size") or 0) else "a subset"
+            lines.append(f"FID compares {n} outputs with all {total} windows of the split; on {few} it carries a "
+                         f"small-sample bias, which the Real row (the same {n} ground-truth windows) measures: "
+                         f"read FID relative to it.")
         lines.append("")
     order = [s for s in SETTINGS if s in doc["settings"]] + [s for s in doc["settings"] if s not in SETTINGS]
     for s in order:
