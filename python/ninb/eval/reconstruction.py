@@ -42,7 +42,9 @@ def evaluate_reconstruction(vae: MotionVAE, data_dir, split: str = "test", batch
         trans_err.append((out["root_pos"] - r).norm(dim=-1).mean(1).numpy())
     real = np.concatenate(real_pos)
     rec = np.concatenate(rec_pos)
-    feet = vae.feet
+    from .protocol import skating_joints
+
+    feet = skating_joints(vae.skeleton.parents, vae.feet)  # toes: as the evaluation protocol
     ref_jerk = float(metrics.jerk(real).mean())
     res = {
         "windows": int(len(ds)),
