@@ -35,11 +35,6 @@ BANDAI_JOINTS = [
 ]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 def _ids(paths):
     return [Path(p).name for p in paths]
 

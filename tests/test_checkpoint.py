@@ -11,11 +11,6 @@ from ninb.checkpoint import CHECKPOINT_VERSION, load_checkpoint, load_state, sav
 from ninb.errors import CheckpointError
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 def _tensors():
     g = torch.Generator().manual_seed(0)
     return {

@@ -16,15 +16,6 @@ MU = torch.tensor([1.0, -0.5, 0.25], dtype=torch.float64)
 SIG = 0.5
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add contention on a shared CPU."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def gaussian_posterior_mean(schedule: NoiseSchedule):
     """Exact E[z0 | z_t] for z0 ~ N(MU, SIG^2 I): the ideal x0-denoiser."""
 

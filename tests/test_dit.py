@@ -13,15 +13,6 @@ F_DIM = 12
 T_FRAMES = 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add contention on a shared CPU."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _reinit_zero_layers(model: DiT, seed: int = 0) -> None:
     """Randomise the adaLN-Zero / final layers so the network is not trivially zero."""
     g = torch.Generator().manual_seed(seed)

@@ -23,14 +23,6 @@ from ninb.train.common import WindowDataset  # noqa: E402
 SMALL = {"n_windows": 6, "repeats": 2, "mm_conditions": 2, "mm_repeats": 3, "batch_size": 4, "steps": 3}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")

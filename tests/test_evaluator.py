@@ -21,14 +21,6 @@ from ninb.models.evaluator import Evaluator, EvaluatorConfig, evaluator_channels
 from ninb.ops.geometry import quat_to_matrix  # noqa: E402
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _windows(n=12, seed=0):
     rng = np.random.default_rng(seed)
     content = np.arange(n) % len(CONTENT)

@@ -19,11 +19,6 @@ from ninb.motion import Motion, Skeleton, stack_motions
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 _CACHE: dict = {}
 
 

@@ -39,11 +39,6 @@ CFG = PrepareConfig(split=(0.34, 0.33, 0.33), seed=0)
 SPLITS = ("train", "val", "test")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 @pytest.fixture(scope="module")
 def prepared(tmp_path_factory):
     torch.set_num_threads(1)

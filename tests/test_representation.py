@@ -28,11 +28,6 @@ pytestmark = needs_data
 SETTINGS = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 WINDOWS = [
     ("dataset-2_walk_normal_003.bvh", 40),
     ("dataset-2_walk-turn-right_normal_001.bvh", 0),  # < 128 frames: the whole clip

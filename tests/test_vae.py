@@ -26,11 +26,6 @@ WALK = "dataset-2_walk_normal_003.bvh"  # 280 frames
 WAVE = "dataset-2_wave-left-hand_normal_002.bvh"  # 206 frames
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
 @pytest.fixture(scope="module")
 def data():
     torch.set_num_threads(1)

@@ -28,6 +28,8 @@ from typing import Any, Sequence, Tuple
 
 import numpy as np
 import torch
+
+from .geometry import quat_mul
 from torch.autograd.function import once_differentiable
 
 from .. import _native
@@ -55,20 +57,6 @@ def quat_to_matrix_unnormalized(q: torch.Tensor) -> torch.Tensor:
         f * (xz - yw), f * (yz + xw), 1.0 - f * (xx + yy),
     ]
     return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
-
-
-def _quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    ax, ay, az, aw = a.unbind(-1)
-    bx, by, bz, bw = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        dim=-1,
-    )
 
 
 def _check_shapes(local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: torch.Tensor, n_par: int) -> None:
@@ -114,7 +102,7 @@ def fk_torch(
         else:
             g_pos.append(g_pos[p] + torch.einsum("...ij,j->...i", g_mat[p], off[j]))
             g_mat.append(g_mat[p] @ mats[..., j, :, :])
-            g_rot.append(_quat_mul(g_rot[p], qn[..., j, :]))
+            g_rot.append(quat_mul(g_rot[p], qn[..., j, :]))
     return torch.stack(g_pos, dim=-2), torch.stack(g_rot, dim=-2)
 
 
