@@ -28,12 +28,11 @@ from typing import Any, Sequence, Tuple
 
 import numpy as np
 import torch
-
-from .geometry import quat_mul
 from torch.autograd.function import once_differentiable
 
 from .. import _native
 from ..errors import ShapeError
+from .geometry import quat_mul
 
 __all__ = ["fk", "fk_torch", "quat_to_matrix_unnormalized"]
 
