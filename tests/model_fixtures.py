@@ -44,7 +44,11 @@ from ninb.vae import MotionVAE  # noqa: E402
 
 WALK = fixture("dataset-2_walk_normal_003.bvh")
 SCALE = 0.01
-PYTHON_DIR = REPO / "python"
+import ninb as _ninb  # noqa: E402
+
+# the folder holding the `ninb` package actually under test (the source tree in development,
+# site-packages after `pip install .`), so subprocesses import the same build
+PYTHON_DIR = Path(_ninb.__file__).resolve().parent.parent
 
 _CACHE: Dict[str, object] = {}
 
