@@ -258,3 +258,83 @@ def test_nan_reported_on_big_and_small_inputs():
         with pytest.raises(NinbValueError, match="pos: contains NaN"):
             M.foot_skating_ratio(bad, [21], 20)
         assert np.isfinite(M.foot_skating_ratio(bad, [10, 11], 20)).all()
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    b=st.integers(1, 3),
+    t=st.integers(2, 12),
+    avg=st.integers(1, 15),
+    seed=st.integers(0, 2**31 - 1),
+    mode=st.sampled_from(["both", "either"]),
+    on_edge=st.booleans(),
+)
+def test_foot_skating_window_matches_scipy_bit_for_bit(b, t, avg, seed, mode, on_edge):
+    """The O(T) running-sum window vs scipy uniform_filter1d (mode='constant'),
+    also for T - 1 < window; with the velocity threshold set to one of scipy's
+    own window means, a one-ulp difference would flip that frame."""
+    rng = np.random.default_rng(seed)
+    pos = rand_motion(rng, b, t, 3, scale=0.03)
+    pos[..., 1] *= 0.02  # mostly in contact
+    feet = [0, 2]
+    v_thr = 0.3
+    if on_edge:
+        fp = pos[:, :, feet]
+        v = np.linalg.norm(fp[:, 1:][..., [0, 2]] - fp[:, :-1][..., [0, 2]], axis=-1) * 20.0
+        vbar = uniform_filter1d(v, avg, axis=1, mode="constant")
+        v_thr = float(vbar.flat[rng.integers(vbar.size)])
+    got = M.foot_skating_ratio(pos, feet, 20.0, preset="condmdi", avg_window=avg, mode=mode, velocity_threshold=v_thr)
+    ref = skating_ref(pos, feet, 20.0, 0.05, v_thr, mode, avg)
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_foot_skating_large_batch_and_layouts():
+    # big enough for the parallel path; same numbers as per-sample calls
+    rng = np.random.default_rng(9)
+    pos = rand_motion(rng, 70, 64, 22)
+    for preset in ("paper", "condmdi"):
+        got = M.foot_skating_ratio(pos, [10, 11, 7], 20.0, preset=preset)
+        cfg = M.SKATING_PRESETS[preset]
+        ref = skating_ref(pos, [10, 11, 7], 20.0, cfg["height_threshold"], cfg["velocity_threshold"], cfg["mode"], cfg["avg_window"])
+        np.testing.assert_array_equal(got, ref)
+        one = np.concatenate([M.foot_skating_ratio(pos[i : i + 1], [10, 11, 7], 20.0, preset=preset) for i in range(70)])
+        np.testing.assert_array_equal(got, one)
+
+
+@settings(max_examples=40, deadline=None)
+@given(b=st.integers(0, 4), t=st.integers(1, 20), seed=st.integers(0, 2**31 - 1), dt=st.sampled_from([np.int64, np.int32, np.uint8]))
+def test_keyframe_error_index_and_mask_paths_agree(b, t, seed, dt):
+    """Indices (K,) / (B, K) (native index path, with duplicates) and the bool
+    mask path give the same numbers, in float32 and float64."""
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(b, t, 9, 3))
+    gt = pos + rng.normal(scale=0.1, size=pos.shape)
+    per = rng.integers(0, t, size=(b, 5)).astype(dt)
+    shared = rng.integers(0, t, size=4).astype(dt)
+    for kf in (shared, per, list(shared)):
+        idx = np.broadcast_to(np.asarray(kf), (b, np.asarray(kf).shape[-1]))
+        mask = np.zeros((b, t), dtype=bool)
+        np.put_along_axis(mask, idx.astype(np.int64), True, axis=1)
+        for x, y in ((pos, gt), (pos.astype(np.float32), gt.astype(np.float32))):
+            np.testing.assert_array_equal(M.keyframe_error(x, y, kf), M.keyframe_error(x, y, mask))
+            np.testing.assert_array_equal(M.keyframe_error(x, y, kf), M.keyframe_error(x, y, np.asfortranarray(mask)))
+
+
+def test_keyframe_error_index_errors():
+    pos = np.zeros((2, 6, 3, 3))
+    with pytest.raises(NinbValueError, match=r"key_frames: indices must be in \[0, 6\), got range \[-1, 2\]"):
+        M.keyframe_error(pos, pos, [-1, 2])
+    with pytest.raises(NinbValueError, match=r"key_frames: indices must be in \[0, 6\), got range \[0, 9\]"):
+        M.keyframe_error(pos, pos, np.array([[0, 1], [9, 2]]))
+    with pytest.raises(ShapeError, match=r"key_frames: expected shape \(K,\), \(2, K\) or a bool mask \(2, 6\), got \(3, 1\)"):
+        M.keyframe_error(pos, pos, np.zeros((3, 1), dtype=np.int64))
+    with pytest.raises(ShapeError, match="key_frames: expected integer indices"):
+        M.keyframe_error(pos, pos, [0.5])
+    with pytest.raises(NinbValueError, match="key_frames: sample 0 has no keyframes"):
+        M.keyframe_error(pos, pos, [])
+    with pytest.raises(NinbValueError, match="key_frames: sample 0 has no keyframes"):
+        M.keyframe_error(pos, pos, np.zeros((2, 0), dtype=np.int64))
+    assert M.keyframe_error(pos[:0], pos[:0], [0, 99]).shape == (0,)
+    import torch
+
+    assert M.keyframe_error(pos, pos, torch.tensor([1, 3])).shape == (2,)

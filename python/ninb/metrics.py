@@ -162,26 +162,26 @@ def auj(pos: Any, reference_jerk: Union[float, Any]) -> float:
     return float(np.abs(curve - ref).sum())
 
 
-def _key_mask(key_frames: Any, b: int, t: int) -> np.ndarray:
+def _keyframe_native(p: np.ndarray, g: np.ndarray, key_frames: Any) -> FloatArray:
+    """Validates ``key_frames`` and calls the matching native kernel: a bool
+    (B, T) mask goes in as a uint8 view (no copy when C-contiguous), integer
+    indices (K,) / (B, K) go in as int64 (range-checked and de-duplicated
+    natively, no (B, T) mask is built)."""
+    b, t = p.shape[:2]
     if hasattr(key_frames, "detach"):
         key_frames = key_frames.detach().cpu().numpy()
-    kf = np.asarray(key_frames)
+    kf = key_frames if type(key_frames) is np.ndarray else np.asarray(key_frames)
     if kf.dtype == np.bool_:
         if kf.shape != (b, t):
             raise ShapeError(f"key_frames: expected a bool mask of shape ({b}, {t}), got {_fmt(kf.shape)}")
-        return np.ascontiguousarray(kf, dtype=np.uint8)
-    if kf.size and not np.issubdtype(kf.dtype, np.integer):
+        m = kf.view(np.uint8) if kf.flags.c_contiguous else np.ascontiguousarray(kf, dtype=np.uint8)
+        return _native.keyframe_error(p, g, m)
+    if kf.size and kf.dtype.kind not in "iu":
         raise ShapeError(f"key_frames: expected integer indices (K,) / (B, K) or a bool mask (B, T), got dtype {kf.dtype}")
-    if kf.ndim == 1:
-        kf = np.broadcast_to(kf, (b, kf.shape[0]))
-    if kf.ndim != 2 or kf.shape[0] != b:
+    if kf.ndim != 1 and (kf.ndim != 2 or kf.shape[0] != b):
         raise ShapeError(f"key_frames: expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {_fmt(kf.shape)}")
-    kf = kf.astype(np.int64)
-    if kf.size and (kf.min() < 0 or kf.max() >= t):
-        raise NinbValueError(f"key_frames: indices must be in [0, {t}), got range [{kf.min()}, {kf.max()}]")
-    mask = np.zeros((b, t), dtype=np.uint8)
-    np.put_along_axis(mask, kf, 1, axis=1)
-    return mask
+    # range errors ("indices must be in [0, T), got range [min, max]") come from the kernel
+    return _native.keyframe_error_idx(p, g, kf.astype(np.int64, copy=False))
 
 
 def keyframe_error(pos: Any, gt_pos: Any, key_frames: Any) -> FloatArray:
@@ -193,9 +193,8 @@ def keyframe_error(pos: Any, gt_pos: Any, key_frames: Any) -> FloatArray:
     indices count once. Every sample needs at least one keyframe.
     """
     p, g = _pair(pos, gt_pos)
-    b, t = p.shape[:2]
     # the kernel reads (and NaN-checks) only the keyframes, in place
-    return _native.keyframe_error(p, g, _key_mask(key_frames, b, t))
+    return _keyframe_native(p, g, key_frames)
 
 
 def mpjpe(pos: Any, gt_pos: Any) -> FloatArray:

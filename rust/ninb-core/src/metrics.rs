@@ -275,6 +275,24 @@ mod avx2 {
             hi = _mm256_add_pd(hi, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
         }
         let r0 = groups * 24;
+        let rem = len - r0;
+        if groups > 0 && rem >= 3 {
+            // the last 8 joints again (overlapping the last group), with the
+            // lanes of the joints already summed zeroed
+            let o0 = len - 24;
+            let mut q = [_mm256_setzero_ps(); 3];
+            for (r, qr) in q.iter_mut().enumerate() {
+                let o = o0 + r * 8;
+                let d = _mm256_sub_ps(_mm256_loadu_ps(pp.add(o)), _mm256_loadu_ps(gp.add(o)));
+                *qr = _mm256_mul_ps(d, d);
+            }
+            let skip = (8 - rem / 3) as i32;
+            let keep = _mm256_cmpgt_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(skip - 1));
+            let s = _mm256_and_ps(_mm256_sqrt_ps(sum3(q[0], q[1], q[2])), _mm256_castsi256_ps(keep));
+            lo = _mm256_add_pd(lo, _mm256_cvtps_pd(_mm256_castps256_ps128(s)));
+            hi = _mm256_add_pd(hi, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
+            return hsum_pd(_mm256_add_pd(lo, hi));
+        }
         hsum_pd(_mm256_add_pd(lo, hi)) + super::l2_sum::<f32, f32>(&p[r0..len], &g[r0..len])
     }
 
@@ -290,18 +308,16 @@ mod avx2 {
     /// # Safety
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn kpe_sample(p: &[f32], g: &[f32], m: &[u8], o: &mut [f32]) -> bool {
-        let fs = p.len() / m.len().max(1);
+    pub unsafe fn kpe_sample(p: &[f32], g: &[f32], keys: &[u32], fs: usize, next: super::Next<'_, f32>, o: &mut [f32]) -> bool {
         let j = (fs / 3).max(1) as f64;
         let mut acc = 0.0f64;
-        let mut cnt = 0usize;
-        for (f, &k) in m.iter().enumerate() {
-            if k != 0 {
-                acc += l2_sum(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
-                cnt += 1;
-            }
+        for (q, &k) in keys.iter().enumerate() {
+            super::prefetch_key(next, q, fs);
+            let f = k as usize;
+            acc += l2_sum(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
         }
-        o[0] = (acc / cnt as f64) as f32;
+        super::prefetch_rest(next, keys.len(), fs);
+        o[0] = (acc / keys.len() as f64) as f32;
         acc.is_finite()
     }
 }
@@ -520,40 +536,88 @@ pub fn mpjpe<T: Flt>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mu
     Ok(())
 }
 
+/// The next sample's keyframes (`pos`, `gt` of that sample, its keys), to
+/// prefetch while the current one is computed; empty slices for none.
+pub(crate) type Next<'a, T> = (&'a [T], &'a [T], &'a [u32]);
+
+/// Prefetches the cache lines of frame `keys[q]` of the next sample (both arrays).
 #[inline(always)]
-fn kpe_sample<T: Flt, A: Flt>(p: &[T], g: &[T], m: &[u8], o: &mut [T]) -> bool {
-    let fs = p.len() / m.len().max(1);
+fn prefetch_key<T>(next: Next<'_, T>, q: usize, fs: usize) {
+    let (p, g, keys) = next;
+    if let Some(&k) = keys.get(q) {
+        let bytes = fs * std::mem::size_of::<T>();
+        let (pb, gb) = (p.as_ptr().wrapping_add(k as usize * fs) as *const u8, g.as_ptr().wrapping_add(k as usize * fs) as *const u8);
+        let mut off = 0;
+        while off < bytes {
+            prefetch(pb.wrapping_add(off));
+            prefetch(gb.wrapping_add(off));
+            off += 64;
+        }
+        prefetch(pb.wrapping_add(bytes - 1));
+        prefetch(gb.wrapping_add(bytes - 1));
+    }
+}
+
+/// Prefetches the next sample's keys from `from` on.
+#[inline(always)]
+fn prefetch_rest<T>(next: Next<'_, T>, from: usize, fs: usize) {
+    for q in from..next.2.len() {
+        prefetch_key(next, q, fs);
+    }
+}
+
+#[inline(always)]
+fn kpe_sample<T: Flt, A: Flt>(p: &[T], g: &[T], keys: &[u32], fs: usize, next: Next<'_, T>, o: &mut [T]) -> bool {
     let j = (fs / 3).max(1) as f64;
     let mut acc = 0.0f64;
-    let mut cnt = 0usize;
-    for (f, &k) in m.iter().enumerate() {
-        if k != 0 {
-            acc += l2_sum::<T, A>(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
-            cnt += 1;
-        }
+    for (q, &k) in keys.iter().enumerate() {
+        prefetch_key(next, q, fs);
+        let f = k as usize;
+        acc += l2_sum::<T, A>(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
     }
-    o[0] = T::from_f64(acc / cnt as f64);
+    prefetch_rest(next, keys.len(), fs);
+    o[0] = T::from_f64(acc / keys.len() as f64);
     acc.is_finite()
 }
 
-fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], mask: &[u8], t: usize, fs: usize, out: &mut [T]) -> bool {
-    let body = dispatch!(kpe_sample, kpe_sample_avx2, <T, A>, (p: &[T], g: &[T], m: &[u8], o: &mut [T]) -> bool);
+fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], keys: &[u32], starts: &[usize], t: usize, fs: usize, out: &mut [T]) -> bool {
+    let body = dispatch!(kpe_sample, kpe_sample_avx2, <T, A>,
+        (p: &[T], g: &[T], k: &[u32], fs: usize, nx: Next<'_, T>, o: &mut [T]) -> bool);
+    let n = out.len();
     let ss = t * fs;
-    let keys = mask.iter().filter(|&&k| k != 0).count();
-    let per = (2 * keys * fs / out.len().max(1)).max(1);
+    let per = (2 * keys.len() * fs / n.max(1)).max(1);
+    let sample = |i: usize| -> (&[T], &[T], &[u32]) {
+        if i < n {
+            (&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &keys[starts[i]..starts[i + 1]])
+        } else {
+            (&[], &[], &[])
+        }
+    };
     #[cfg(target_arch = "x86_64")]
     if use_avx2_f32::<T, A>() {
         let (pos, gt) = (as_f32(pos), as_f32(gt));
+        let sample = |i: usize| -> (&[f32], &[f32], &[u32]) {
+            if i < n {
+                (&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &keys[starts[i]..starts[i + 1]])
+            } else {
+                (&[], &[], &[])
+            }
+        };
+        // SAFETY: use_avx2_f32 checked the CPU.
         return for_samples(as_f32_mut(out), 1, per, |i, o| unsafe {
-            avx2::kpe_sample(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &mask[i * t..(i + 1) * t], o)
+            let (p, g, k) = sample(i);
+            avx2::kpe_sample(p, g, k, fs, sample(i + 1), o)
         });
     }
-    for_samples(out, 1, per, |i, o| body(&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &mask[i * t..(i + 1) * t], o))
+    for_samples(out, 1, per, |i, o| {
+        let (p, g, k) = sample(i);
+        body(p, g, k, fs, sample(i + 1), o)
+    })
 }
 
 /// Keyframe error per sample: `mask` is `n * T` (nonzero = keyframe); each
 /// sample needs at least one keyframe. Only keyframes are read (and checked
-/// for NaN/inf).
+/// for NaN/inf). Same as [`keyframe_error_keys`] with the mask's frames.
 pub fn keyframe_error<T: Flt>(pos: &[T], gt: &[T], mask: &[u8], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
     check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
     check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
@@ -562,20 +626,125 @@ pub fn keyframe_error<T: Flt>(pos: &[T], gt: &[T], mask: &[u8], n: usize, t: usi
     if j == 0 {
         return Err(CoreError::Shape("pos".into(), "need at least one joint".into()));
     }
-    if let Some(b) = mask.chunks(t.max(1)).position(|m| m.iter().all(|&x| x == 0)) {
-        if n > 0 {
-            return Err(CoreError::Value("key_frames".into(), format!("sample {b} has no keyframes")));
+    if n == 0 {
+        return Ok(());
+    }
+    let (keys, starts) = keys_from_mask(mask, n, t);
+    keyframe_error_keys(pos, gt, &keys, &starts, n, t, j, out)
+}
+
+/// Keyframes of a `n * T` mask (nonzero = keyframe): the frame indices of
+/// sample `i`, ascending, are `keys[starts[i]..starts[i + 1]]`.
+pub fn keys_from_mask(mask: &[u8], n: usize, t: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut keys = Vec::new();
+    let mut starts = Vec::with_capacity(n + 1);
+    starts.push(0);
+    for row in mask.chunks_exact(t.max(1)).take(n) {
+        let mut f = 0;
+        for c in row.chunks(8) {
+            // skip 8 empty frames at once
+            if c.len() == 8 && u64::from_ne_bytes(c.try_into().unwrap_or([0; 8])) == 0 {
+                f += 8;
+                continue;
+            }
+            for &m in c {
+                if m != 0 {
+                    keys.push(f as u32);
+                }
+                f += 1;
+            }
         }
+        starts.push(keys.len());
+    }
+    starts.resize(n + 1, keys.len());
+    (keys, starts)
+}
+
+/// Keyframes from integer indices: `idx` is `(k,)` shared by the `n` samples
+/// (`shared`) or `(n, k)` per sample. Indices must lie in `[0, t)` (else
+/// `Value("key_frames", "indices must be in [0, t), got range [min, max]")`);
+/// duplicates count once. Layout as [`keys_from_mask`] (ascending).
+pub fn keys_from_indices(idx: &[i64], n: usize, k: usize, shared: bool, t: usize) -> Result<(Vec<u32>, Vec<usize>)> {
+    check_len("key_frames", idx.len(), if shared { k } else { n * k }, if shared { "(K,)" } else { "(B, K)" })?;
+    if n == 0 {
+        return Ok((Vec::new(), vec![0]));
+    }
+    if let (Some(&lo), Some(&hi)) = (idx.iter().min(), idx.iter().max()) {
+        if lo < 0 || hi >= t as i64 {
+            return Err(CoreError::Value("key_frames".into(), format!("indices must be in [0, {t}), got range [{lo}, {hi}]")));
+        }
+    }
+    let row = |r: &[i64]| -> Vec<u32> {
+        let mut v: Vec<u32> = r.iter().map(|&x| x as u32).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    let mut keys = Vec::new();
+    let mut starts = Vec::with_capacity(n + 1);
+    starts.push(0);
+    if shared {
+        let r = row(idx);
+        keys.reserve(r.len() * n);
+        for _ in 0..n {
+            keys.extend_from_slice(&r);
+            starts.push(keys.len());
+        }
+    } else {
+        for r in idx.chunks_exact(k.max(1)).take(if k == 0 { 0 } else { n }) {
+            keys.extend(row(r));
+            starts.push(keys.len());
+        }
+        starts.resize(n + 1, keys.len());
+    }
+    Ok((keys, starts))
+}
+
+/// Keyframe error per sample from keyframe lists (`keys[starts[i]..starts[i + 1]]`
+/// are sample `i`'s frames, ascending, no duplicates, as [`keys_from_mask`]
+/// / [`keys_from_indices`] make them). Each sample needs at least one
+/// keyframe. Only keyframes are read (and checked for NaN/inf); the next
+/// sample's keyframes are prefetched while one is computed.
+#[allow(clippy::too_many_arguments)]
+pub fn keyframe_error_keys<T: Flt>(
+    pos: &[T],
+    gt: &[T],
+    keys: &[u32],
+    starts: &[usize],
+    n: usize,
+    t: usize,
+    j: usize,
+    out: &mut [T],
+) -> Result<()> {
+    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("out", out.len(), n, "(B,)")?;
+    check_len("key_frames", starts.len(), n + 1, "n + 1 sample offsets")?;
+    if j == 0 {
+        return Err(CoreError::Shape("pos".into(), "need at least one joint".into()));
+    }
+    if starts.windows(2).any(|w| w[0] > w[1]) || starts[n] != keys.len() || starts[0] != 0 {
+        return Err(CoreError::Value("key_frames".into(), "sample offsets must be ascending from 0 to the number of keys".into()));
+    }
+    if let Some(b) = starts.windows(2).position(|w| w[0] == w[1]) {
+        return Err(CoreError::Value("key_frames".into(), format!("sample {b} has no keyframes")));
+    }
+    if let Some(&k) = keys.iter().find(|&&k| k as usize >= t) {
+        return Err(CoreError::Value("key_frames".into(), format!("frame {k} out of range [0, {t})")));
     }
     if n == 0 {
         return Ok(());
     }
     let fs = j * 3;
-    if kpe_pass::<T, T>(pos, gt, mask, t, fs, out) {
+    if kpe_pass::<T, T>(pos, gt, keys, starts, t, fs, out) {
         return Ok(());
     }
+    let ss = t * fs;
     let keyed = |x: &[T]| {
-        x.chunks_exact(fs).zip(mask).all(|(fr, &k)| k == 0 || fr.iter().all(|v| v.is_finite()))
+        (0..n).all(|i| keys[starts[i]..starts[i + 1]].iter().all(|&k| {
+            let o = i * ss + k as usize * fs;
+            x[o..o + fs].iter().all(|v| v.is_finite())
+        }))
     };
     if !keyed(pos) {
         return Err(nonfinite("pos"));
@@ -584,7 +753,7 @@ pub fn keyframe_error<T: Flt>(pos: &[T], gt: &[T], mask: &[u8], n: usize, t: usi
         return Err(nonfinite("gt_pos"));
     }
     if T::NARROW {
-        kpe_pass::<T, f64>(pos, gt, mask, t, fs, out);
+        kpe_pass::<T, f64>(pos, gt, keys, starts, t, fs, out);
     }
     Ok(())
 }
@@ -605,14 +774,195 @@ pub struct SkateParams {
     pub up_axis: usize,
 }
 
+/// scipy `uniform_filter1d(v, w, mode="constant")` of one line, as the SUM of
+/// each window (divide by `w` for the mean), with scipy's own running sum,
+/// so that `sums[f] / w` is bit-for-bit scipy's output: over the zero-padded
+/// line `x = [0; w/2] ++ v ++ [0; w - w/2 - 1]`, `s = x[0] + .. + x[w-1]`
+/// (left to right, from 0), then `s += x[f + w - 1] - x[f - 1]` per frame.
+/// `padded` is that padded line (`m + w - 1` values), `sums` gets `m`.
+/// O(m), whatever `w` (also when `w > m`).
+pub fn window_sums(padded: &[f64], w: usize, sums: &mut [f64]) {
+    let m = sums.len();
+    if m == 0 {
+        return;
+    }
+    assert!(w >= 1 && padded.len() == m + w - 1, "padded line must have m + w - 1 values");
+    let mut s = 0.0f64;
+    for &x in &padded[..w] {
+        s += x;
+    }
+    sums[0] = s;
+    let (head, tail) = (&padded[..m - 1], &padded[w..]);
+    for ((o, &old), &new) in sums[1..].iter_mut().zip(head).zip(tail) {
+        s += new - old;
+        *o = s;
+    }
+}
+
+/// [`window_sums`] of two lines at once (same results bit for bit; the two
+/// serial chains overlap).
+#[inline(always)]
+fn window_sums2(pa: &[f64], pb: &[f64], w: usize, sa: &mut [f64], sb: &mut [f64]) {
+    let m = sa.len();
+    if m == 0 {
+        return;
+    }
+    assert!(w >= 1 && pa.len() == m + w - 1 && pb.len() == m + w - 1 && sb.len() == m);
+    let (mut x, mut y) = (0.0f64, 0.0f64);
+    for k in 0..w {
+        x += pa[k];
+        y += pb[k];
+    }
+    sa[0] = x;
+    sb[0] = y;
+    for f in 1..m {
+        x += pa[f + w - 1] - pa[f - 1];
+        y += pb[f + w - 1] - pb[f - 1];
+        sa[f] = x;
+        sb[f] = y;
+    }
+}
+
+/// How many frames ahead the skating gather prefetches.
+const PREFETCH_FRAMES: usize = 16;
+
+/// Per-worker scratch of the skating kernel (one sample at a time).
+struct SkateScratch {
+    /// gathered foot coordinates, foot-major: `[foot][axis a | axis b | up][frame]`
+    xyz: Vec<f64>,
+    /// zero-padded speeds, per foot (`m + w - 1` each)
+    v: Vec<f64>,
+    /// window sums of two feet
+    sums: Vec<f64>,
+    /// per-foot skating flags (`m` each)
+    sk: Vec<u8>,
+    acc: Vec<u8>,
+}
+
+impl SkateScratch {
+    fn new(nf: usize, t: usize, w: usize) -> Self {
+        let m = t - 1;
+        SkateScratch { xyz: vec![0.0; nf * 3 * t], v: vec![0.0; nf * (m + w - 1)], sums: vec![0.0; 2 * m], sk: vec![0; nf * m], acc: vec![0; m] }
+    }
+}
+
+/// Issues a prefetch of the cache line at `p` (any address: no access is made).
+#[inline(always)]
+fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: prefetch never faults, whatever the address; SSE is baseline on x86_64.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// One sample of foot skating; returns "the foot joints are finite".
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn skate_sample<T: Flt>(s: &[T], t: usize, fs: usize, feet: &[usize], axes: [usize; 3], p: &SkateParams, sc: &mut SkateScratch) -> f64 {
+    let m = t - 1;
+    let nf = feet.len();
+    let xyz = &mut sc.xyz[..nf * 3 * t];
+    // 1. gather the feet into contiguous f64 lines (foot by foot: the second
+    //    foot's reads hit the cache lines the first one brought in)
+    assert!(s.len() >= t * fs && feet.iter().all(|&f| f * 3 + 3 <= fs) && xyz.len() == nf * 3 * t);
+    // first foot to the last value of the last foot (the second prefetch)
+    let span = feet.iter().map(|&f| f * 3 + 2).max().unwrap_or(0).saturating_sub(feet[0] * 3);
+    for (k, &foot) in feet.iter().enumerate() {
+        let (ga, rest) = xyz[k * 3 * t..(k + 1) * 3 * t].split_at_mut(t);
+        let (gb, gh) = rest.split_at_mut(t);
+        let base = s.as_ptr().wrapping_add(foot * 3);
+        for f in 0..t {
+            let q = base.wrapping_add(f * fs);
+            if k == 0 {
+                // DRAM latency is many frames of work: run well ahead (past the
+                // sample's end into the next one, which follows it in memory)
+                prefetch(q.wrapping_add(PREFETCH_FRAMES * fs));
+                prefetch(q.wrapping_add(PREFETCH_FRAMES * fs + span));
+            }
+            // SAFETY: f < t and foot * 3 + 3 <= fs, so q..q+3 lies in s (asserted above)
+            unsafe {
+                ga[f] = (*q.add(axes[0])).to_f64();
+                gb[f] = (*q.add(axes[1])).to_f64();
+                gh[f] = (*q.add(axes[2])).to_f64();
+            }
+        }
+    }
+    let bad = xyz.iter().fold(false, |bad, v| bad | !v.is_finite());
+    let (hthr, vthr, fps) = (p.height_threshold, p.velocity_threshold, p.fps);
+    let w = p.avg_window.unwrap_or(1);
+    let left = if p.avg_window.is_some() { w / 2 } else { 0 };
+    let pl = m + w - 1;
+    let (v, sums, sk, acc) = (&mut sc.v[..nf * pl], &mut sc.sums[..2 * m], &mut sc.sk[..nf * m], &mut sc.acc[..m]);
+    for ((fx, vk), sk) in xyz.chunks_exact(3 * t).zip(v.chunks_exact_mut(pl)).zip(sk.chunks_exact_mut(m)) {
+        let (a, rest) = fx.split_at(t);
+        let (b, h) = rest.split_at(t);
+        // 2. speed v[f] = |horizontal(p[f+1] - p[f])| * fps (as numpy's
+        //    linalg.norm over 2 values: sqrt(dx^2 + dz^2)), into the padded line
+        let vl = &mut vk[left..left + m];
+        for f in 0..m {
+            let dx = a[f + 1] - a[f];
+            let dz = b[f + 1] - b[f];
+            vl[f] = (dx * dx + dz * dz).sqrt() * fps;
+        }
+        // 3. contact (h[f] and h[f+1] below H) and fast
+        for f in 0..m {
+            sk[f] = ((h[f] < hthr) & (h[f + 1] < hthr) & (vl[f] > vthr)) as u8;
+        }
+    }
+    // 4. windowed mean speed above V too; two feet at a time (two
+    //    independent running-sum chains overlap in the pipeline)
+    if p.avg_window.is_some() {
+        let wf = w as f64;
+        let (s0, s1) = sums.split_at_mut(m);
+        let mut k = 0;
+        while k < nf {
+            if k + 1 < nf {
+                window_sums2(&v[k * pl..(k + 1) * pl], &v[(k + 1) * pl..(k + 2) * pl], w, s0, s1);
+            } else {
+                window_sums(&v[k * pl..(k + 1) * pl], w, s0);
+            }
+            for (q, sq) in [(k, &*s0), (k + 1, &*s1)] {
+                if q < nf {
+                    for (x, &s) in sk[q * m..(q + 1) * m].iter_mut().zip(sq.iter()) {
+                        *x &= (s / wf > vthr) as u8;
+                    }
+                }
+            }
+            k += 2;
+        }
+    }
+    // 5. all / any over the feet
+    acc.copy_from_slice(&sk[..m]);
+    for skk in sk.chunks_exact(m).skip(1) {
+        if p.all_feet {
+            acc.iter_mut().zip(skk.iter()).for_each(|(x, y)| *x &= *y);
+        } else {
+            acc.iter_mut().zip(skk.iter()).for_each(|(x, y)| *x |= *y);
+        }
+    }
+    let count: u32 = acc.iter().map(|&x| x as u32).sum();
+    if bad {
+        f64::NAN
+    } else {
+        count as f64 / m as f64
+    }
+}
+
 /// Foot-skating ratio per sample (`out` is `n`), needs `t >= 2`.
 ///
 /// For each foot: `v[t] = |horizontal(p[t+1] - p[t])| * fps` (the two axes
 /// other than `up_axis`), `contact[t] = h[t] < H && h[t+1] < H`,
-/// `skate[t] = contact && v > V && (avg_window is None || vbar > V)`. A frame
-/// skates when all (or any) feet skate; ratio = skating frames / (T - 1).
-/// Only the foot joints are read, in place (strided), and checked for
-/// NaN/inf. Arithmetic is f64 (the kernel is bound by the strided reads).
+/// `skate[t] = contact && v > V && (avg_window is None || vbar > V)`, where
+/// `vbar` is scipy's `uniform_filter1d(v, avg_window, mode="constant")`,
+/// bit for bit (same running sum, see [`window_sums`]; O(T) per foot). A
+/// frame skates when all (or any) feet skate; ratio = skating frames / (T - 1).
+///
+/// Only the foot joints are read (gathered per sample into a small
+/// contiguous buffer, one pass over the frames) and checked for NaN/inf.
+/// Arithmetic is f64 (also for f32 input).
 pub fn foot_skating<T: Flt>(
     pos: &[T],
     n: usize,
@@ -642,92 +992,36 @@ pub fn foot_skating<T: Flt>(
     if n == 0 {
         return Ok(());
     }
-    let (ha, hb) = match p.up_axis {
-        0 => (1, 2),
-        1 => (0, 2),
-        _ => (0, 1),
+    let axes = match p.up_axis {
+        0 => [1, 2, 0],
+        1 => [0, 2, 1],
+        _ => [0, 1, 2],
     };
     let fs = j * 3;
     let ss = t * fs;
-    let m = t - 1;
-    let up = p.up_axis;
-    let sample = |s: &[T], o: &mut T, v: &mut [f64], vbar: &mut [f64], skate: &mut [u8]| -> bool {
-        let mut chk = 0.0f64;
-        for (fi, &foot) in feet.iter().enumerate() {
-            let s = &s[foot * 3..];
-            let mut prev = &s[..3];
-            let h0 = prev[up].to_f64();
-            chk += h0 * 0.0;
-            let mut low_prev = h0 < p.height_threshold;
-            for f in 0..m {
-                let cur = &s[(f + 1) * fs..(f + 1) * fs + 3];
-                let dx = cur[ha].to_f64() - prev[ha].to_f64();
-                let dz = cur[hb].to_f64() - prev[hb].to_f64();
-                let vf = (dx * dx + dz * dz).sqrt() * p.fps;
-                let h1 = cur[up].to_f64();
-                chk += (vf + h1) * 0.0;
-                let low = h1 < p.height_threshold;
-                v[f] = vf;
-                // bit 0: contact && v > V; refined below with the window
-                let sk = (low_prev && low && vf > p.velocity_threshold) as u8;
-                skate[m + f] = sk;
-                low_prev = low;
-                prev = cur;
-            }
-            if let Some(w) = p.avg_window {
-                // scipy uniform_filter1d, mode="constant" (zeros outside):
-                // window [f - w/2, f - w/2 + w - 1]
-                let left = (w / 2) as isize;
-                for f in 0..m {
-                    let lo = f as isize - left;
-                    let hi = lo + w as isize - 1;
-                    let mut acc = 0.0;
-                    for i in lo.max(0)..=hi.min(m as isize - 1) {
-                        acc += v[i as usize];
-                    }
-                    vbar[f] = acc / w as f64;
-                }
-                for (sk, &vb) in skate[m..].iter_mut().zip(vbar.iter()) {
-                    *sk &= (vb > p.velocity_threshold) as u8;
-                }
-            }
-            let (acc, cur) = skate.split_at_mut(m);
-            if fi == 0 {
-                acc.copy_from_slice(cur);
-            } else if p.all_feet {
-                acc.iter_mut().zip(cur.iter()).for_each(|(a, c)| *a &= *c);
-            } else {
-                acc.iter_mut().zip(cur.iter()).for_each(|(a, c)| *a |= *c);
-            }
-        }
-        let count = skate[..m].iter().filter(|&&x| x != 0).count();
-        *o = T::from_f64(count as f64 / m as f64);
-        chk.is_finite()
+    let w = p.avg_window.unwrap_or(1);
+    let nf = feet.len();
+    let body = dispatch!(skate_sample, skate_sample_avx2, <T>,
+        (s: &[T], t: usize, fs: usize, feet: &[usize], axes: [usize; 3], p: &SkateParams, sc: &mut SkateScratch) -> f64);
+    let run = |o: &mut T, s: &[T], sc: &mut SkateScratch| -> bool {
+        let r = body(s, t, fs, feet, axes, p, sc);
+        *o = T::from_f64(r);
+        !r.is_nan()
     };
-    // work per sample: the cache lines of the feet, ~8 values of effort each
-    let per = t * feet.len() * 8;
+    // values read per sample: the feet's xyz (about one cache line per frame)
+    let per = t * nf * 3;
     let finite = if n * per < PAR_MIN_VALUES || rayon::current_num_threads() < 2 {
-        let (mut v, mut vbar, mut skate) = (vec![0.0f64; m], vec![0.0f64; m], vec![0u8; 2 * m]);
-        out.iter_mut()
-            .zip(pos.chunks_exact(ss))
-            .fold(true, |ok, (o, s)| sample(s, o, &mut v, &mut vbar, &mut skate) & ok)
+        let mut sc = SkateScratch::new(nf, t, w);
+        out.iter_mut().zip(pos.chunks_exact(ss)).fold(true, |ok, (o, s)| run(o, s, &mut sc) & ok)
     } else {
         out.par_iter_mut()
             .zip(pos.par_chunks_exact(ss))
             .with_min_len((TASK_MIN_VALUES / per).max(1))
-            .map_init(
-                || (vec![0.0f64; m], vec![0.0f64; m], vec![0u8; 2 * m]),
-                |(v, vbar, skate), (o, s)| sample(s, o, v, vbar, skate),
-            )
+            .map_init(|| SkateScratch::new(nf, t, w), |sc, (o, s)| run(o, s, sc))
             .reduce(|| true, |a, b| a & b)
     };
     if !finite {
-        let bad = pos.chunks_exact(fs).any(|fr| feet.iter().any(|&f| fr[f * 3..f * 3 + 3].iter().any(|v| !v.is_finite())));
-        if bad {
-            return Err(nonfinite("pos"));
-        }
-        // finite input: the f64 arithmetic itself overflowed (huge values or
-        // fps); the result is what the f64 formula gives
+        return Err(nonfinite("pos"));
     }
     Ok(())
 }
@@ -861,6 +1155,62 @@ mod tests {
         mpjpe(&a, &g, n, t, j, &mut o).unwrap();
         let want = (3.0f64 * 4e38).sqrt() as f32;
         assert!((o[0] - want).abs() <= 1e-6 * want, "{} vs {want}", o[0]);
+    }
+
+    #[test]
+    fn window_sums_is_the_zero_padded_window_sum() {
+        // running sum vs the direct sum of each window, for windows shorter
+        // and longer than the line; the two-line version gives the same bits
+        for m in [1usize, 2, 3, 7, 20] {
+            for w in [1usize, 2, 3, 4, 5, 8, 25] {
+                let v: Vec<f64> = noise(m, (m * 31 + w) as u64).iter().map(|x| x.abs() * 3.0).collect();
+                let l = w / 2;
+                let mut padded = vec![0.0; l];
+                padded.extend(&v);
+                padded.resize(m + w - 1, 0.0);
+                let mut s = vec![0.0; m];
+                window_sums(&padded, w, &mut s);
+                for f in 0..m {
+                    let lo = f as isize - l as isize;
+                    let direct: f64 = (lo..lo + w as isize).filter(|&i| i >= 0 && (i as usize) < m).map(|i| v[i as usize]).sum();
+                    assert!((s[f] - direct).abs() <= 1e-12 * direct.max(1.0), "m={m} w={w} f={f}: {} vs {direct}", s[f]);
+                }
+                let other: Vec<f64> = padded.iter().rev().copied().collect();
+                let (mut a, mut b, mut c) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+                window_sums2(&padded, &other, w, &mut a, &mut b);
+                window_sums(&other, w, &mut c);
+                assert_eq!(a, s);
+                assert_eq!(b, c);
+            }
+        }
+    }
+
+    #[test]
+    fn keyframe_lists_from_masks_and_indices() {
+        let (n, t) = (3, 19);
+        let mask: Vec<u8> = (0..n * t).map(|i| (i % 7 == 0 || i % 11 == 3) as u8).collect();
+        let (keys, starts) = keys_from_mask(&mask, n, t);
+        assert_eq!(starts.len(), n + 1);
+        for i in 0..n {
+            let want: Vec<u32> = (0..t).filter(|&f| mask[i * t + f] != 0).map(|f| f as u32).collect();
+            assert_eq!(&keys[starts[i]..starts[i + 1]], &want[..]);
+        }
+        // indices: unsorted with duplicates -> ascending, unique; shared or per sample
+        let (k, s) = keys_from_indices(&[5, 1, 5, 0], 2, 4, true, 6).unwrap();
+        assert_eq!((k, s), (vec![0, 1, 5, 0, 1, 5], vec![0, 3, 6]));
+        let (k, s) = keys_from_indices(&[3, 3, 2, 0], 2, 2, false, 6).unwrap();
+        assert_eq!((k, s), (vec![3, 0, 2], vec![0, 1, 3]));
+        assert!(matches!(keys_from_indices(&[0, 6], 1, 2, true, 6), Err(CoreError::Value(a, m)) if a == "key_frames" && m.contains("[0, 6]")));
+        assert!(keys_from_indices(&[0, 6], 0, 2, true, 6).is_ok()); // no samples: nothing is read
+        // every path gives the same numbers (f32 AVX2 and f64), and matches the mask
+        let j = 22;
+        let p = noise(n * t * j * 3, 4);
+        let g: Vec<f64> = noise(n * t * j * 3, 5).iter().zip(&p).map(|(a, b)| a * 0.1 + b).collect();
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        keyframe_error(&p, &g, &mask, n, t, j, &mut a).unwrap();
+        keyframe_error_keys(&p, &g, &keys, &starts, n, t, j, &mut b).unwrap();
+        assert_eq!(a, b);
+        assert!(keyframe_error_keys(&p, &g, &keys, &[0, 0, starts[2], starts[3]], n, t, j, &mut b).is_err());
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! Bindings of the metric kernels (`jerk`, `foot_skating`, `keyframe_error`,
-//! `mpjpe`). Positions are (B, T, J, 3) float32/float64; outputs follow the
+//! Bindings of the metric kernels (`jerk`, `foot_skating`, `keyframe_error`
+//! / `keyframe_error_idx`, `mpjpe`). Positions are (B, T, J, 3) float32/float64; outputs follow the
 //! input dtype.
 //!
 //! Unlike the kinematics bindings, the input is NOT copied: C-contiguous,
@@ -195,6 +195,40 @@ fn keyframe_error(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyA
     }
 }
 
+fn kpe_idx_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+    let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
+    if idx.cast::<PyArrayDyn<i64>>().is_err() {
+        return Err(shape_error(py, "key_frames", "expected an int64 index array"));
+    }
+    let ix = In::<i64>::new(py, "key_frames", idx)?;
+    let (k, shared) = match ix.shape() {
+        [k] => (*k, true),
+        [bb, k] if *bb == b => (*k, false),
+        s => {
+            return Err(shape_error(py, "key_frames", format!("expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {}", fmt_shape(s))))
+        }
+    };
+    let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t).map_err(|e| crate::errors::to_py_err(py, e))?;
+    let (pd, gd) = (p.data(), g.data());
+    let out = call(py, 2 * keys.len() * j * 3, move || {
+        let mut o = vec![T::from_f64(0.0); b];
+        km::keyframe_error_keys(pd, gd, &keys, &starts, b, t, j, &mut o)?;
+        Ok(o)
+    })?;
+    to_numpy(py, out, &[b])
+}
+
+/// Keyframe error per sample (B,) from int64 frame indices `idx`: (K,) shared
+/// by the batch or (B, K) per sample (duplicates count once; range-checked
+/// here). Only the keyframes of `pos` / `gt_pos` are read.
+#[pyfunction]
+fn keyframe_error_idx(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+    match dtype_of(py, "pos", pos)? {
+        Dt::F32 => kpe_idx_t::<f32>(py, pos, gt_pos, idx),
+        Dt::F64 => kpe_idx_t::<f64>(py, pos, gt_pos, idx),
+    }
+}
+
 fn mpjpe_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
     let (pd, gd) = (p.data(), g.data());
@@ -219,6 +253,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jerk, m)?)?;
     m.add_function(wrap_pyfunction!(foot_skating, m)?)?;
     m.add_function(wrap_pyfunction!(keyframe_error, m)?)?;
+    m.add_function(wrap_pyfunction!(keyframe_error_idx, m)?)?;
     m.add_function(wrap_pyfunction!(mpjpe, m)?)?;
     Ok(())
 }
