@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checkpoint import load_checkpoint, save_checkpoint
 from ..errors import NinbError
 from .common import WindowDataset
 
@@ -42,16 +43,21 @@ def _demo_poses(ds: WindowDataset) -> list:
 
 def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False) -> Path:
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise NinbError(f"--out: {out} exists; pass --overwrite to replace it")
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    for src, name in ((vae_dir, "vae"), (dit_dir, "dit")):
-        (out / name).mkdir()
-        for f in Path(src).iterdir():
-            if f.suffix in (".json", ".safetensors") and not f.name.startswith("optimizer"):
-                shutil.copy2(f, out / name / f.name)
+    ours = [out / "vae", out / "dit", out / "model.json"]
+    present = [p for p in ours if p.exists()]
+    if present and not overwrite:
+        raise NinbError(f"--out: {', '.join(map(str, present))} exist; pass --overwrite to replace them")
+    for p in present:  # other parts of the folder (the evaluator) are kept
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    for src, name, kind in ((vae_dir, "vae", "ninb.vae"), (dit_dir, "dit", "ninb.dit")):
+        doc, files = load_checkpoint(src, kind)
+        # network weights ship as float16 (half the size; loading casts back to float32),
+        # statistics stay float32
+        tensors = {stem: {k: (v.half() if v.is_floating_point() and not stem.endswith("_stats") else v)
+                          for k, v in sd.items()} for stem, sd in files.items()}
+        save_checkpoint(out / name, kind, doc["config"], tensors,
+                        meta={**doc.get("meta", {}), "stored_dtype": "float16"})
     ds = WindowDataset(data_dir, "train")
     card = {
         "name": out.name,
