@@ -40,11 +40,11 @@ def keyframe_masks(n: int, t: int, setting: str, seed: int) -> torch.Tensor:
 
 
 def score_method(pipe: InBetweener, ds: WindowDataset, idx: np.ndarray, setting: str, method: str, steps: int,
-                 seed: int = 0, **kw) -> dict:
+                 seed: int = 0, cfg: float = 1.2, **kw) -> dict:
     q, r = ds.batch(torch.from_numpy(idx))
     mask = keyframe_masks(len(idx), q.shape[1], setting, seed)
     t0 = time.time()
-    oq, orr = pipe.sample_windows(q, r, mask, method=method, steps=steps, seed=seed, **kw)
+    oq, orr = pipe.sample_windows(q, r, mask, method=method, steps=steps, cfg=cfg, seed=seed, **kw)
     dt = time.time() - t0
     sk = pipe.skeleton
     gen = forward_kinematics(oq.double().numpy(), orr.double().numpy(), sk.offsets, sk.parents)[0]
@@ -68,10 +68,12 @@ def main(argv=None) -> int:
     p.add_argument("--grid", default=None, help='JSON dict of lists, e.g. {"geo_scale": [0.25, 0.5]}')
     p.add_argument("--methods", default="none,img-geo,img,dps")
     p.add_argument("--settings", default="random5,startend2")
+    p.add_argument("--split", default="val", help="val for choosing settings; test only to report the chosen ones")
+    p.add_argument("--cfg", type=float, default=1.2)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     pipe = InBetweener.from_pretrained(a.model)
-    ds = WindowDataset(a.data, "val")
+    ds = WindowDataset(a.data, a.split)
     idx = np.random.default_rng(0).choice(len(ds), size=min(a.windows, len(ds)), replace=False)
     grid = json.loads(a.grid) if a.grid else {}
     keys = sorted(grid)
@@ -79,7 +81,7 @@ def main(argv=None) -> int:
         kw = dict(zip(keys, combo))
         for setting in a.settings.split(","):
             for method in a.methods.split(","):
-                res = score_method(pipe, ds, idx, setting, method, a.steps, **kw)
+                res = score_method(pipe, ds, idx, setting, method, a.steps, cfg=a.cfg, **kw)
                 print(json.dumps({"setting": setting, "method": method, **kw, **{k: round(v, 4) for k, v in res.items()}}), flush=True)
     return 0
 
