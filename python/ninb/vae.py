@@ -148,7 +148,7 @@ class MotionVAE(nn.Module):
         root = sixd_to_matrix(out["root_orient"])
         local = global_to_local(glob, self.parents)
         local = torch.cat([root.unsqueeze(2), local[:, :, 1:]], dim=2)
-        rel = positions_from_global(out["rot6"], self.offsets.to(z.dtype), self.parents)
+        rel = positions_from_global(out["rot6"], self.offsets.to(z.dtype), self.parents, mats=glob)
         world = (root.unsqueeze(2) @ rel.unsqueeze(-1)).squeeze(-1) + out["root_pos"].unsqueeze(2)
         out.update(local_mats=local, root_mats=root, glob_mats=glob, rel_pos=rel, world_pos=world)
         return out

@@ -224,15 +224,18 @@ class MotionVAENet(nn.Module):
         return {"encoder": enc, "decoder": total - enc, "total": total}
 
 
-def positions_from_global(rot6: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
-    """Root-relative joint positions from root-relative global rotations: p_j = p_parent + G_parent o_j."""
-    g = sixd_to_matrix(rot6)
-    parents = [int(p) for p in parents]
-    ps: List[torch.Tensor] = []
-    for j, par in enumerate(parents):
-        if par < 0:
-            ps.append(torch.zeros(rot6.shape[:-2] + (3,), dtype=rot6.dtype, device=rot6.device) + offsets[j])
-        else:
-            ps.append(ps[par] + (g[..., par, :, :] @ offsets[j].unsqueeze(-1)).squeeze(-1))
-    return torch.stack(ps, dim=-2)
+def positions_from_global(rot6: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
+                          mats: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Root-relative joint positions from root-relative global rotations: p_j = p_parent + G_parent o_j.
 
+    All bone vectors G_parent o_j come from one batched product; only the cheap sums walk
+    the chain. ``mats`` may pass the rotation matrices of ``rot6`` if already computed.
+    """
+    g = sixd_to_matrix(rot6) if mats is None else mats
+    parents = [int(p) for p in parents]
+    par = torch.tensor([max(p, 0) for p in parents], device=rot6.device)
+    bones = (g.index_select(-3, par) @ offsets.to(g.dtype).unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
+    ps: List[torch.Tensor] = []
+    for j, p in enumerate(parents):
+        ps.append(offsets[j].to(g.dtype).expand_as(bones[..., j, :]) if p < 0 else ps[p] + bones[..., j, :])
+    return torch.stack(ps, dim=-2)

@@ -153,7 +153,7 @@ def fk_matrices(
 def global_to_local(glob_mats: torch.Tensor, parents) -> torch.Tensor:
     """Global rotation matrices (..., J, 3, 3) -> parent-relative ones."""
     parents = [int(p) for p in parents]
-    out = [glob_mats[..., 0, :, :]]
-    for j in range(1, len(parents)):
-        out.append(glob_mats[..., parents[j], :, :].transpose(-1, -2) @ glob_mats[..., j, :, :])
-    return torch.stack(out, dim=-3)
+    par = torch.tensor([max(p, 0) for p in parents], device=glob_mats.device)
+    local = glob_mats.index_select(-3, par).transpose(-1, -2) @ glob_mats  # one batched product
+    roots = torch.tensor([p < 0 for p in parents], device=glob_mats.device)
+    return torch.where(roots[:, None, None], glob_mats, local)
