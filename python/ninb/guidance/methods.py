@@ -52,17 +52,21 @@ METHODS = ("slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-s
 
 @dataclass
 class GuidanceConfig:
-    """Guidance hyper-parameters (one set for all methods; each reads its own)."""
+    """Guidance hyper-parameters (one set for all methods; each reads its own).
+
+    Defaults were chosen on the validation split of the Bandai data with
+    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 50 steps): see EVAL.md.
+    """
 
     eta: float = 0.0
     geo_scale: float = 0.5
     step_schedule: str = "constant"
     manifold_scale: float = 0.25
-    slerp_scale: float = 0.5
+    slerp_scale: float = 0.9
     max_step_rms: float = 1.0
     window: int = 9
     guide_frac: float = 0.3
-    inner_steps: int = 2
+    inner_steps: int = 5
     detach_inp: bool = True
     dps_scale: float = 0.5
     dno_steps: int = 300
