@@ -241,3 +241,22 @@ def test_latent_opt_reduces_keyframe_loss_with_more_steps(tiny_pipe):
     few = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
     more = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
     assert more < few, (more, few)
+
+
+def test_bf16_denoiser_is_close_to_fp32_and_option_is_checked(tiny_pipe):
+    from ninb.guidance.methods import with_precision
+
+    rot, root, mask = _window_batch([[0, 40, 127]])
+    kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
+    base = tiny_pipe.dit.denoiser(kb.feats, kb.mask, 1.2)
+    z = torch.randn(1, tiny_pipe.vae.latent_dim, generator=torch.Generator().manual_seed(0))
+    t = torch.full((1,), 500)
+    with torch.no_grad():
+        ref = base(z, t)
+        half = with_precision(base, GuidanceConfig(denoiser_precision="bf16"))(z, t)
+        same = with_precision(base, GuidanceConfig(denoiser_precision="fp32"))(z, t)
+    assert half.dtype == torch.float32
+    torch.testing.assert_close(same, ref)
+    assert float((half - ref).norm() / ref.norm().clamp_min(1e-12)) < 0.05
+    with pytest.raises(NinbValueError, match="denoiser_precision"):
+        with_precision(base, GuidanceConfig(denoiser_precision="half"))
