@@ -66,7 +66,7 @@ class GuidanceConfig:
     max_step_rms: float = 1.0
     window: int = 9
     guide_frac: float = 0.3
-    inner_steps: int = 5
+    inner_steps: int = 10
     detach_inp: bool = True
     dps_scale: float = 0.5
     dno_steps: int = 300
