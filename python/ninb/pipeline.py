@@ -118,16 +118,19 @@ class InBetweener:
         unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
         if unknown:
             raise NinbValueError(f"unknown guidance options: {', '.join(sorted(unknown))}")
-        kb = KeyframeBatch.build(self.vae, key_rot.float(), key_root.float(), key_mask)
-        t = kb.length
-        if t < self.window:  # the model always works on its full window; the tail is free
+        if key_mask.dim() != 2:
+            raise KeyframeError(f"key_mask: expected shape (B, T), got {tuple(key_mask.shape)}")
+        t = int(key_mask.shape[1])
+        if t > self.window:
+            raise KeyframeError(f"length: at most {self.window} frames for this model, got {t}")
+        key_rot, key_root, key_mask = key_rot.float(), key_root.float(), key_mask.to(torch.bool)
+        if t < self.window and key_rot.dim() == 4 and key_root.dim() == 3:
+            # the model always works on its full window; the free tail holds no keyframes
             pad = self.window - t
-            kb = KeyframeBatch.build(
-                self.vae,
-                torch.cat([kb.local_rot, kb.local_rot[:, -1:].expand(-1, pad, -1, -1)], 1),
-                torch.cat([kb.root_pos, kb.root_pos[:, -1:].expand(-1, pad, -1)], 1),
-                torch.cat([kb.mask, torch.zeros(kb.batch, pad, dtype=torch.bool)], 1),
-            )
+            key_rot = torch.cat([key_rot, key_rot[:, -1:].expand(-1, pad, -1, -1)], 1)
+            key_root = torch.cat([key_root, key_root[:, -1:].expand(-1, pad, -1)], 1)
+            key_mask = torch.cat([key_mask, torch.zeros(key_mask.shape[0], pad, dtype=torch.bool)], 1)
+        kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask)
         gen = torch.Generator().manual_seed(int(seed) if seed is not None else int(torch.randint(0, 2**31 - 1, (1,))))
         q, r = run_method(method, self.vae, self.dit, self.schedule, kb, steps=steps, cfg_scale=cfg,
                           generator=gen, gcfg=gcfg, progress=progress)
