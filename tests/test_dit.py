@@ -128,6 +128,38 @@ def test_cfg(tiny: DiT) -> None:
         torch.testing.assert_close(den(z, t), tiny.forward_cfg(z, t, feats, mask, s))
 
 
+@pytest.mark.parametrize("scale", [1.0, 1.2, 3.0])
+@pytest.mark.parametrize("shared_t", [True, False])
+def test_prepared_condition_matches_forward_cfg(tiny: DiT, scale: float, shared_t: bool) -> None:
+    """The sampling fast path (cached keys/values, constant null-token output for the
+    unconditional rows, one adaLN row for a shared timestep) computes the same function."""
+    z, t, feats, mask = _inputs(5, 40, seed=11)
+    mask[1] = False
+    mask[1, 7] = True  # one keyframe only: padded keys in the packed batch
+    if shared_t:
+        t = torch.full((5,), 321)
+    with torch.no_grad():
+        cond = tiny.prepare(feats, mask)
+        assert cond.batch == 5
+        got = tiny.forward_prepared(z, t, cond, scale)
+        torch.testing.assert_close(got, tiny.forward_cfg(z, t, feats, mask, scale), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ShapeError, match="z_t"):
+        tiny.forward_prepared(z[:2], t[:2], cond, scale)
+
+
+def test_small_attention_path_matches_fused_kernel() -> None:
+    from ninb.models.dit import attend
+
+    g = torch.Generator().manual_seed(3)
+    q, k, v = (torch.randn(4, 2, 8, 16, generator=g) for _ in range(3))
+    valid = torch.rand(4, 8, generator=g) < 0.6
+    valid[:, -1] = True
+    ref = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=valid[:, None, None, :])
+    torch.testing.assert_close(attend(q, k, v, valid), ref, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(attend(q, k, v, None), torch.nn.functional.scaled_dot_product_attention(q, k, v),
+                               rtol=1e-5, atol=1e-5)
+
+
 def test_timestep_matters_and_scalar_t(tiny: DiT) -> None:
     z, _, feats, mask = _inputs(2, 40, seed=5)
     with torch.no_grad():

@@ -244,19 +244,37 @@ def test_latent_opt_reduces_keyframe_loss_with_more_steps(tiny_pipe):
 
 
 def test_bf16_denoiser_is_close_to_fp32_and_option_is_checked(tiny_pipe):
-    from ninb.guidance.methods import with_precision
+    from ninb.guidance.methods import make_denoiser
 
     rot, root, mask = _window_batch([[0, 40, 127]])
     kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
-    base = tiny_pipe.dit.denoiser(kb.feats, kb.mask, 1.2)
+    dit = tiny_pipe.dit
     z = torch.randn(1, tiny_pipe.vae.latent_dim, generator=torch.Generator().manual_seed(0))
     t = torch.full((1,), 500)
     with torch.no_grad():
-        ref = base(z, t)
-        half = with_precision(base, GuidanceConfig(denoiser_precision="bf16"))(z, t)
-        same = with_precision(base, GuidanceConfig(denoiser_precision="fp32"))(z, t)
+        ref = dit.forward_cfg(z, t, kb.feats, kb.mask, 1.2)
+        half = make_denoiser(dit, kb.feats, kb.mask, 1.2, GuidanceConfig(denoiser_precision="bf16"))(z, t)
+        same = make_denoiser(dit, kb.feats, kb.mask, 1.2, GuidanceConfig(denoiser_precision="fp32"))(z, t)
     assert half.dtype == torch.float32
-    torch.testing.assert_close(same, ref)
+    torch.testing.assert_close(same, ref, rtol=1e-5, atol=1e-5)
     assert float((half - ref).norm() / ref.norm().clamp_min(1e-12)) < 0.05
+    assert float((half - ref).norm()) > 0  # it really ran in bfloat16
     with pytest.raises(NinbValueError, match="denoiser_precision"):
-        with_precision(base, GuidanceConfig(denoiser_precision="half"))
+        make_denoiser(dit, kb.feats, kb.mask, 1.2, GuidanceConfig(denoiser_precision="half"))
+
+
+def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
+    dit = tiny_pipe.dit
+    a = dit.cast_copy(torch.bfloat16)
+    assert dit.cast_copy(torch.bfloat16) is a
+    assert all(p.dtype == torch.bfloat16 for p in a.parameters())
+    w = dit.final.linear.bias
+    with torch.no_grad():
+        w.add_(1.0)
+    try:
+        b = dit.cast_copy(torch.bfloat16)
+        assert b is not a
+        torch.testing.assert_close(b.final.linear.bias.float(), w.detach(), rtol=1e-2, atol=1e-2)
+    finally:
+        with torch.no_grad():
+            w.sub_(1.0)

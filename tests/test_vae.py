@@ -387,3 +387,77 @@ def test_train_vae_refuses_an_empty_validation_split(tmp_path):
     with pytest.raises(NinbError, match="val split"):
         train_vae(data_dir, tmp_path / "run", VAETrainConfig(preset="tiny", max_steps=2, threads=1), progress=False)
     assert not (tmp_path / "run").exists()
+
+
+# --- decoder fast paths ------------------------------------------------------------------------
+def _decode_per_layer(net: MotionVAENet, z: torch.Tensor, frames: torch.Tensor):
+    """The decoder written out layer by layer (every skip input projected separately)."""
+    cfg = net.cfg
+    pe = time_encoding(frames, cfg.window, cfg.bandwidth).unsqueeze(0)
+    h = None
+    for layer in net.local_layers:
+        h = layer(h, layer.w_t(pe), layer.w_z(z[:, : cfg.z_local]).unsqueeze(1))
+    local = net.local_head(h)
+    g = h
+    for layer in net.global_layers:
+        g = layer(g, layer.w_t(pe), layer.w_z(z).unsqueeze(1))
+    return local, net.global_head(g)
+
+
+def test_fused_skip_projections_match_per_layer_and_follow_weight_changes(data):
+    model = tiny(data)
+    net = model.net
+    z = torch.randn(3, model.latent_dim, generator=torch.Generator().manual_seed(1))
+    frames = torch.tensor([0.0, 5.5, 40.0, 127.0])
+    with torch.no_grad():
+        out = net.decode(z, frames)
+        local, glob = _decode_per_layer(net, z, frames)
+        torch.testing.assert_close(out["rot6"][:, :, 1:].reshape(3, 4, -1), local, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(out["root_pos"], glob[..., 6:9], rtol=1e-5, atol=1e-5)
+        # the cached stacked weights must not go stale when a weight changes in place
+        net.local_layers[1].w_z.weight.add_(0.5)
+        out2 = net.decode(z, frames)
+        local2, _ = _decode_per_layer(net, z, frames)
+        torch.testing.assert_close(out2["rot6"][:, :, 1:].reshape(3, 4, -1), local2, rtol=1e-5, atol=1e-5)
+        assert not torch.allclose(out2["rot6"], out["rot6"])
+
+
+def test_fused_skip_projections_train_every_layer(data):
+    """In training the stacked weights stay in the graph: each layer's w_t and w_z get gradients."""
+    model = tiny(data).train()
+    z = torch.randn(2, model.latent_dim, generator=torch.Generator().manual_seed(2), requires_grad=True)
+    out = model.net.decode(z, torch.arange(8, dtype=torch.float32))
+    (out["rot6"].pow(2).sum() + out["root_pos"].pow(2).sum()).backward()
+    for layer in list(model.net.local_layers) + list(model.net.global_layers):
+        assert layer.w_t.weight.grad is not None and layer.w_t.weight.grad.abs().sum() > 0
+        assert layer.w_z.weight.grad is not None and layer.w_z.weight.grad.abs().sum() > 0
+    assert z.grad is not None and torch.isfinite(z.grad).all()
+
+
+def test_positions_from_global_matches_chain_walk(data):
+    from ninb.models.vae import ancestor_matrix, positions_from_global
+    from ninb.ops.geometry import sixd_to_matrix
+
+    g = torch.Generator().manual_seed(4)
+    for parents in ([-1, 0, 1, 2, 1, 4, 0, 6], [-1], [-1, 0, 0, 2, 3, -1, 5]):
+        j = len(parents)
+        rot6 = torch.randn(2, 5, j, 6, generator=g, dtype=torch.float64)
+        off = torch.randn(j, 3, generator=g, dtype=torch.float64)
+        mats = sixd_to_matrix(rot6)
+        want = []
+        for k, p in enumerate(parents):
+            want.append(off[k].expand(2, 5, 3) if p < 0 else want[p] + mats[:, :, p] @ off[k])
+        torch.testing.assert_close(positions_from_global(rot6, off, parents), torch.stack(want, dim=2))
+        a = ancestor_matrix(parents)
+        assert a.shape == (j, j) and float(a.diagonal()[[k for k, p in enumerate(parents) if p >= 0]].min() if j > 1 else 1) == 1.0
+
+
+def test_light_decode_keeps_the_loss_fields(data):
+    model = tiny(data)
+    z = torch.randn(2, model.latent_dim, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        full = model.decode(z, torch.arange(6, dtype=torch.float32))
+        light = model.decode(z, torch.arange(6, dtype=torch.float32), full=False)
+    assert "local_mats" not in light and "world_pos" not in light
+    for k in ("rel_pos", "glob_mats", "root_mats", "root_pos"):
+        assert torch.equal(light[k], full[k])

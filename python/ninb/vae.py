@@ -134,23 +134,27 @@ class MotionVAE(nn.Module):
         return self.encode_arrays(q, r)
 
     # --- decode ------------------------------------------------------------------
-    def decode(self, z: torch.Tensor, times: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+    def decode(self, z: torch.Tensor, times: Optional[torch.Tensor] = None, full: bool = True) -> Dict[str, torch.Tensor]:
         """D(z, t): latents (B, D) at frame times (N,) or (B, N) (default 0..127).
 
-        Returns the network outputs plus ``local_mats`` (B, N, J, 3, 3) parent-relative
-        rotations (joint 0 global), ``rel_pos`` (B, N, J, 3) root-relative positions and
-        ``world_pos`` (B, N, J, 3).
+        Returns the network outputs plus ``glob_mats`` (B, N, J, 3, 3) root-relative global
+        rotations, ``root_mats`` (B, N, 3, 3) root orientations, ``rel_pos`` (B, N, J, 3)
+        root-relative positions and, unless ``full=False`` (what the keyframe losses need,
+        cheaper), ``local_mats`` (B, N, J, 3, 3) parent-relative rotations (joint 0 global)
+        and ``world_pos`` (B, N, J, 3).
         """
         if times is None:
             times = torch.arange(self.window, dtype=torch.float32, device=z.device)
         out = self.net.decode(z, times)
-        glob = sixd_to_matrix(out["rot6"])
-        root = sixd_to_matrix(out["root_orient"])
-        local = global_to_local(glob, self.parents)
-        local = torch.cat([root.unsqueeze(2), local[:, :, 1:]], dim=2)
+        mats = sixd_to_matrix(torch.cat([out["rot6"], out["root_orient"].unsqueeze(2)], dim=2))
+        glob, root = mats[:, :, :-1], mats[:, :, -1]
         rel = positions_from_global(out["rot6"], self.offsets.to(z.dtype), self.parents, mats=glob)
-        world = (root.unsqueeze(2) @ rel.unsqueeze(-1)).squeeze(-1) + out["root_pos"].unsqueeze(2)
-        out.update(local_mats=local, root_mats=root, glob_mats=glob, rel_pos=rel, world_pos=world)
+        out.update(root_mats=root, glob_mats=glob, rel_pos=rel)
+        if full:
+            local = global_to_local(glob, self.parents)
+            local = torch.cat([root.unsqueeze(2), local[:, :, 1:]], dim=2)
+            world = (root.unsqueeze(2) @ rel.unsqueeze(-1)).squeeze(-1) + out["root_pos"].unsqueeze(2)
+            out.update(local_mats=local, world_pos=world)
         return out
 
     def decode_arrays(self, z: torch.Tensor, times: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -169,7 +169,7 @@ def keyframe_loss(vae, z: torch.Tensor, kb: KeyframeBatch, weights: Optional[Dic
     w = {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0, **(weights or {})}
     j = vae.skeleton.n_joints
     tg = targets if targets is not None else kb.targets(j)
-    out = vae.decode(z, kb.key_frames.float())
+    out = vae.decode(z, kb.key_frames.float(), full=False)
     valid = kb.key_valid.to(z.dtype)
     n = valid.sum(1).clamp_min(1.0)
     l_pos = (out["rel_pos"] - tg["rel_pos"]).abs().mean((-1, -2))

@@ -92,20 +92,25 @@ def _bf16_native() -> bool:
         return False
 
 
-def with_precision(denoise: Callable, gcfg: "GuidanceConfig", device: str = "cpu") -> Callable:
-    """Run the denoiser under bfloat16 autocast when asked (``"bf16"``) or, with ``"auto"``,
-    when the CPU has native BF16 dot products (AVX512-BF16): about 1.9x faster on such CPUs,
-    0.7 % relative change of ẑ0. The VAE and every guidance gradient stay float32."""
+def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float,
+                  gcfg: "GuidanceConfig", device: str = "cpu") -> Callable:
+    """``denoise(z_t, t) -> ẑ0`` (float32 in and out) for a keyframe condition, with CFG.
+
+    The denoiser runs in bfloat16 when asked (``denoiser_precision="bf16"``) or, with
+    ``"auto"``, when the CPU has native BF16 dot products (AVX512-BF16): a cached bfloat16
+    copy of the DiT, about 2.3x faster than float32 on such CPUs (autocast, which re-casts
+    the weights at every call, gave 1.9x); ẑ0 moves by about 1 % relative. The VAE and every
+    guidance gradient stay float32; gradients still flow to ``z_t`` (DPS, DNO).
+    """
     p = gcfg.denoiser_precision
     if p not in ("auto", "bf16", "fp32"):
         raise NinbValueError(f"denoiser_precision: expected 'auto', 'bf16' or 'fp32', got {p!r}")
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):
-        return denoise
+        return dit.denoiser(feats, mask, cfg_scale)
+    inner = dit.cast_copy(torch.bfloat16).denoiser(feats.to(torch.bfloat16), mask, cfg_scale)
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        with torch.autocast(device, dtype=torch.bfloat16):
-            out = denoise(z_t, t)
-        return out.float()
+        return inner(z_t.to(torch.bfloat16), t).float()
 
     return run
 
@@ -215,7 +220,7 @@ class _IMGHook:
 
 def _sample_dps(dit, vae, schedule, kb, steps, cfg_scale, gen, gcfg: GuidanceConfig, progress: bool) -> torch.Tensor:
     sampler = DDIMSampler(schedule, steps, eta=gcfg.eta)
-    denoise = with_precision(dit.denoiser(kb.feats, kb.mask, cfg_scale), gcfg)
+    denoise = make_denoiser(dit, kb.feats, kb.mask, cfg_scale, gcfg)
     targets = kb.targets(vae.skeleton.n_joints)
     z = torch.randn((kb.batch, vae.latent_dim), generator=gen)
     for i in tqdm(range(len(sampler)), disable=not progress, desc="dps"):
@@ -234,7 +239,7 @@ def _sample_dps(dit, vae, schedule, kb, steps, cfg_scale, gen, gcfg: GuidanceCon
 
 
 def _sample_dno(dit, vae, schedule, kb, cfg_scale, gen, gcfg: GuidanceConfig, progress: bool) -> torch.Tensor:
-    denoise = with_precision(dit.denoiser(kb.feats, kb.mask, cfg_scale), gcfg)
+    denoise = make_denoiser(dit, kb.feats, kb.mask, cfg_scale, gcfg)
     targets = kb.targets(vae.skeleton.n_joints)
     z_T = torch.randn((kb.batch, vae.latent_dim), generator=gen).requires_grad_(True)
     opt = torch.optim.Adam([z_T], lr=gcfg.dno_lr)
@@ -295,7 +300,7 @@ def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch
     else:
         sampler = DDIMSampler(schedule, steps, eta=gcfg.eta)
         hook = None if method == "none" else _IMGHook(method, vae, kb, sampler, gcfg)
-        denoise = with_precision(dit.denoiser(kb.feats, kb.mask, cfg_scale), gcfg)
+        denoise = make_denoiser(dit, kb.feats, kb.mask, cfg_scale, gcfg)
         with torch.no_grad():
             zn = sampler.sample(denoise, (kb.batch, vae.latent_dim), generator=gen, hook=hook, progress=progress)
     with torch.no_grad():

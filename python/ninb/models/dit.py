@@ -22,9 +22,10 @@ or dropped condition) attends only to it.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable, Dict, Mapping, Optional, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import torch
 import torch.nn.functional as F
@@ -32,7 +33,7 @@ from torch import nn
 
 from ninb.errors import NinbValueError, ShapeError
 
-__all__ = ["DiTConfig", "DiT", "DIT_PRESETS", "dit_from_preset", "timestep_embedding", "sinusoidal_table"]
+__all__ = ["DiTConfig", "DiT", "PreparedCondition", "attend", "DIT_PRESETS", "dit_from_preset", "timestep_embedding", "sinusoidal_table"]
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
@@ -123,8 +124,27 @@ class TimestepEmbedder(nn.Module):
         return self.mlp(emb)
 
 
+# Above this many query x key pairs per head the fused kernel wins; below it (the DiT's
+# 8 latent tokens against a handful of keyframes) its fixed cost is ~3x the plain math.
+_MATH_ATTENTION_MAX_PAIRS = 4096
+
+
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_valid: Optional[torch.Tensor]) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d)) v over (B, heads, N, d) tensors; ``key_valid`` (B, M) bool masks keys.
+
+    Every row must keep at least one valid key (the DiT's null token guarantees it).
+    """
+    mask = key_valid[:, None, None, :] if key_valid is not None else None
+    if q.is_cuda or q.shape[-2] * k.shape[-2] > _MATH_ATTENTION_MAX_PAIRS:
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    s = (q @ k.transpose(-1, -2)) * (q.shape[-1] ** -0.5)
+    if mask is not None:
+        s = s.masked_fill(~mask, float("-inf"))
+    return s.softmax(-1).to(v.dtype) @ v
+
+
 class Attention(nn.Module):
-    """Multi-head attention on ``scaled_dot_product_attention``; self- or cross-."""
+    """Multi-head attention; self- or cross-."""
 
     def __init__(self, hidden: int, heads: int, cross: bool) -> None:
         super().__init__()
@@ -141,18 +161,32 @@ class Attention(nn.Module):
         B, N, H = x.shape
         return x.view(B, N, self.heads, H // self.heads).transpose(1, 2)
 
+    def keys_values(self, context: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Cross-attention keys and values of ``context`` (B, M, H), each (B, heads, M, H/heads):
+        constant over the sampling steps, so samplers compute them once."""
+        k, v = self.kv(context).chunk(2, dim=-1)
+        return self._split(k), self._split(v)
+
     def forward(self, x: torch.Tensor, context: Optional[torch.Tensor] = None,
-                key_valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+                key_valid: Optional[torch.Tensor] = None,
+                kv: Optional[Tuple[torch.Tensor, torch.Tensor]] = None) -> torch.Tensor:
         B, N, H = x.shape
         if self.cross:
-            assert context is not None
             q = self._split(self.q(x))
-            k, v = (self._split(y) for y in self.kv(context).chunk(2, dim=-1))
+            if kv is None:
+                assert context is not None
+                kv = self.keys_values(context)
+            k, v = kv
         else:
             q, k, v = (self._split(y) for y in self.qkv(x).chunk(3, dim=-1))
-        mask = key_valid[:, None, None, :] if key_valid is not None else None
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        out = attend(q, k, v, key_valid)
         return self.proj(out.transpose(1, 2).reshape(B, N, H))
+
+    def null_output(self, null_token: torch.Tensor) -> torch.Tensor:
+        """The output for a query that may attend only to ``null_token`` (1, 1, H): the softmax
+        over one key is 1, so it is proj(v_null) whatever the query."""
+        _, v = self.kv(null_token).chunk(2, dim=-1)
+        return self.proj(v)
 
 
 class DiTBlock(nn.Module):
@@ -170,11 +204,21 @@ class DiTBlock(nn.Module):
                                  nn.Linear(mlp_hidden, hidden))
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 9 * hidden))
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, context: torch.Tensor,
-                key_valid: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, c: torch.Tensor, context: Optional[torch.Tensor],
+                key_valid: torch.Tensor, kv: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
+                null_out: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """``c`` (B or 1, H). With ``null_out`` (1, 1, H) the rows past ``key_valid``'s batch are
+        condition-dropped: their cross-attention output is ``null_out`` without computing it."""
         (sh_a, sc_a, g_a, sh_c, sc_c, g_c, sh_m, sc_m, g_m) = self.adaLN_modulation(c).chunk(9, dim=-1)
         x = x + g_a.unsqueeze(1) * self.attn(_modulate(self.norm1(x), sh_a, sc_a))
-        x = x + g_c.unsqueeze(1) * self.cross(_modulate(self.norm2(x), sh_c, sc_c), context, key_valid)
+        h = _modulate(self.norm2(x), sh_c, sc_c)
+        if null_out is None:
+            cross = self.cross(h, context, key_valid, kv=kv)
+        else:
+            n = key_valid.shape[0]
+            cross = torch.cat([self.cross(h[:n], context, key_valid, kv=kv),
+                               null_out.to(h.dtype).expand(x.shape[0] - n, x.shape[1], -1)])
+        x = x + g_c.unsqueeze(1) * cross
         x = x + g_m.unsqueeze(1) * self.mlp(_modulate(self.norm3(x), sh_m, sc_m))
         return x
 
@@ -237,6 +281,21 @@ class DiT(nn.Module):
         nn.init.zeros_(self.final.linear.weight)
         nn.init.zeros_(self.final.linear.bias)
 
+    def cast_copy(self, dtype: torch.dtype) -> "DiT":
+        """An inference copy with every weight in ``dtype`` (e.g. bfloat16), cached until any
+        weight of this model changes. Faster than autocast, which re-casts each weight on
+        every call."""
+        version = tuple(p._version for p in self.parameters())
+        cache = self.__dict__.setdefault("_cast_cache", {})
+        hit = cache.get(dtype)
+        if hit is not None and hit[0] == version:
+            return hit[1]
+        self.__dict__["_cast_cache"] = {}
+        twin = copy.deepcopy(self).to(dtype).eval()
+        twin.requires_grad_(False)
+        self.__dict__["_cast_cache"] = {dtype: (version, twin)}
+        return twin
+
     # ------------------------------------------------------------------ helpers
     def _check(self, z_t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor) -> None:
         cfg = self.config
@@ -278,6 +337,28 @@ class DiT(nn.Module):
         valid = torch.cat([valid_k, torch.ones(B, 1, dtype=torch.bool, device=m.device)], dim=1)
         return tok, valid
 
+    def _time_condition(self, t: Union[torch.Tensor, int, float], batch: int, device: torch.device) -> torch.Tensor:
+        """Timestep embedding (B, H), or (1, H) when every sample shares the timestep (as in
+        sampling): the adaLN modulation then runs once and broadcasts."""
+        t = torch.as_tensor(t, device=device)
+        if t.dim() == 0:
+            t = t.reshape(1)
+        elif t.shape != (batch,):
+            raise ShapeError(f"t must be a scalar or have shape ({batch},), got {tuple(t.shape)}")
+        elif batch > 1 and bool((t == t[0]).all()):
+            t = t[:1]
+        return self.t_embed(t)
+
+    def _embed_latent(self, z_t: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        x = F.pad(z_t, (0, self.pad)) if self.pad else z_t
+        return self.x_embed(x.view(z_t.shape[0], cfg.n_tokens, cfg.token_dim)) + self.pos_embed
+
+    def _unembed(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        out = self.final(x, c).reshape(x.shape[0], cfg.n_tokens * cfg.token_dim)
+        return out[:, : cfg.latent_dim]
+
     # ------------------------------------------------------------------ forward
     def forward(self, z_t: torch.Tensor, t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor,
                 drop_cond: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -293,24 +374,52 @@ class DiT(nn.Module):
         """
         self._check(z_t, key_feats, key_mask)
         B = z_t.shape[0]
-        cfg = self.config
         key_mask = key_mask.to(torch.bool)
         if drop_cond is not None:
             drop_cond = torch.as_tensor(drop_cond, dtype=torch.bool, device=key_mask.device)
             if drop_cond.shape != (B,):
                 raise ShapeError(f"drop_cond must have shape ({B},), got {tuple(drop_cond.shape)}")
             key_mask = key_mask & ~drop_cond[:, None]
-        t = torch.as_tensor(t, device=z_t.device)
-        if t.dim() == 0:
-            t = t.expand(B)
-        x = F.pad(z_t, (0, self.pad)) if self.pad else z_t
-        x = self.x_embed(x.view(B, cfg.n_tokens, cfg.token_dim)) + self.pos_embed
-        c = self.t_embed(t)
+        x = self._embed_latent(z_t)
+        c = self._time_condition(t, B, z_t.device)
         context, valid = self.keyframe_tokens(key_feats, key_mask)
         for blk in self.blocks:
             x = blk(x, c, context, valid)
-        out = self.final(x, c).reshape(B, cfg.n_tokens * cfg.token_dim)
-        return out[:, : cfg.latent_dim]
+        return self._unembed(x, c)
+
+    def prepare(self, key_feats: torch.Tensor, key_mask: torch.Tensor) -> "PreparedCondition":
+        """Bind a keyframe condition for sampling: the keyframe tokens' cross-attention keys and
+        values of every block, and the condition-dropped rows' cross-attention output, computed
+        once instead of at every step. Not differentiable with respect to the DiT's weights."""
+        cfg = self.config
+        B = key_feats.shape[0] if key_feats.dim() == 3 else -1
+        self._check(torch.empty(max(B, 0), cfg.latent_dim, device=key_feats.device), key_feats, key_mask)
+        with torch.no_grad():
+            context, valid = self.keyframe_tokens(key_feats, key_mask.to(torch.bool))
+            kv = [blk.cross.keys_values(context) for blk in self.blocks]
+            null = [blk.cross.null_output(self.null_token) for blk in self.blocks]
+        return PreparedCondition(valid=valid, kv=kv, null_out=null)
+
+    def forward_prepared(self, z_t: torch.Tensor, t: Union[torch.Tensor, int, float], cond: "PreparedCondition",
+                         scale: float = 1.0) -> torch.Tensor:
+        """``forward_cfg`` on a condition from :meth:`prepare` (same result, less work per step)."""
+        B = cond.batch
+        if z_t.dim() != 2 or z_t.shape != (B, self.config.latent_dim):
+            raise ShapeError(f"z_t must have shape ({B}, {self.config.latent_dim}), got {tuple(z_t.shape)}")
+        x = self._embed_latent(z_t)
+        c = self._time_condition(t, B, z_t.device)
+        guided = scale != 1.0
+        if guided:
+            x = torch.cat([x, x])
+            if c.shape[0] > 1:
+                c = torch.cat([c, c])
+        for blk, kv, null in zip(self.blocks, cond.kv, cond.null_out):
+            x = blk(x, c, None, cond.valid, kv=kv, null_out=null if guided else None)
+        out = self._unembed(x, c)
+        if not guided:
+            return out
+        cond_out, uncond = out[:B], out[B:]
+        return uncond + scale * (cond_out - uncond)
 
     def forward_cfg(self, z_t: torch.Tensor, t: torch.Tensor, key_feats: torch.Tensor, key_mask: torch.Tensor,
                     scale: float) -> torch.Tensor:
@@ -333,12 +442,33 @@ class DiT(nn.Module):
 
     def denoiser(self, key_feats: torch.Tensor, key_mask: torch.Tensor,
                  cfg_scale: float = 1.0) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """Bind a condition: returns ``denoise(z_t, t) -> z0_hat`` for the samplers."""
+        """Bind a condition: returns ``denoise(z_t, t) -> z0_hat`` for the samplers (CFG at
+        ``cfg_scale``; the condition is prepared once, see :meth:`prepare`)."""
+        cond = self.prepare(key_feats, key_mask)
 
         def denoise(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.forward_cfg(z_t, t, key_feats, key_mask, cfg_scale)
+            return self.forward_prepared(z_t, t, cond, cfg_scale)
 
         return denoise
+
+
+@dataclass
+class PreparedCondition:
+    """A keyframe condition bound to a DiT by :meth:`DiT.prepare`.
+
+    Attributes:
+        valid: (B, K+1) bool, the keys each sample may attend to.
+        kv: per block, the cross-attention keys and values (B, heads, K+1, H/heads).
+        null_out: per block, the cross-attention output (1, 1, H) of a condition-dropped row.
+    """
+
+    valid: torch.Tensor
+    kv: List[Tuple[torch.Tensor, torch.Tensor]]
+    null_out: List[torch.Tensor]
+
+    @property
+    def batch(self) -> int:
+        return int(self.valid.shape[0])
 
 
 DIT_PRESETS: Dict[str, Dict[str, Any]] = {

@@ -23,6 +23,7 @@ about hidden^2 multiply-adds per layer and time point.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -33,7 +34,7 @@ import torch.nn.functional as F
 from ..data.representation import GLOBAL_CHANNELS, LOCAL_CHANNELS_PER_JOINT
 from ..ops.geometry import sixd_to_matrix
 
-__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAENet", "time_encoding", "positions_from_global"]
+__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAENet", "time_encoding", "positions_from_global", "ancestor_matrix"]
 
 
 @dataclass
@@ -185,6 +186,36 @@ class MotionVAENet(nn.Module):
         return torch.cat([mu_l, mu_g], -1), torch.cat([lv_l, lv_g], -1)
 
     # --- decoder ---
+    def _skip_weights(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every skip layer's PE(t) weights, and the z weights and biases of the local and of the
+        global layers, each stacked into one matrix so a decode makes three products instead of
+        two per layer. Cached while no weight changes and none needs a gradient (inference and
+        guidance, where the weights are frozen); rebuilt in the graph for training."""
+        layers = list(self.local_layers) + list(self.global_layers)
+        params = [p for l in layers for p in (l.w_t.weight, l.w_z.weight, l.w_z.bias) if p is not None]
+        grad = torch.is_grad_enabled() and any(p.requires_grad for p in params)
+        key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in params)
+        cached = self.__dict__.get("_skip_cache")
+        if not grad and cached is not None and cached[0] == key:
+            return cached[1]
+
+        def zb(group):
+            w = torch.cat([l.w_z.weight for l in group])
+            b = torch.cat([l.w_z.bias if l.w_z.bias is not None else l.w_z.weight.new_zeros(l.w_z.out_features)
+                           for l in group])
+            return w, b
+
+        w_t = torch.cat([l.w_t.weight for l in layers])
+        w_zl, b_zl = zb(self.local_layers)
+        w_zg, b_zg = zb(self.global_layers)
+        out = (w_t, w_zl, b_zl, w_zg, b_zg)
+        if grad:
+            self.__dict__.pop("_skip_cache", None)
+        else:
+            out = tuple(t.detach() for t in out)
+            self.__dict__["_skip_cache"] = (key, out)
+        return out
+
     def decode(self, z: torch.Tensor, frames: torch.Tensor) -> Dict[str, torch.Tensor]:
         """Decode latents z (B, D) at frames (N,) shared by the batch or (B, N) per sample.
 
@@ -198,18 +229,21 @@ class MotionVAENet(nn.Module):
         pe = time_encoding(frames, cfg.window, cfg.bandwidth).to(z.dtype)
         if pe.dim() == 2:
             pe = pe.unsqueeze(0)
+        w_t, w_zl, b_zl, w_zg, b_zg = self._skip_weights()
+        n_local = len(self.local_layers)
+        pe_p = (pe @ w_t.to(z.dtype).T).split(cfg.hidden, dim=-1)
+        zl_p = F.linear(z_l, w_zl.to(z.dtype), b_zl.to(z.dtype)).unsqueeze(1).split(cfg.hidden, dim=-1)
+        zg_p = F.linear(z, w_zg.to(z.dtype), b_zg.to(z.dtype)).unsqueeze(1).split(cfg.hidden, dim=-1)
         h = None
-        for layer in self.local_layers:
-            pe_p, z_p = layer.project(pe, z_l)
-            h = layer(h, pe_p, z_p)
+        for k, layer in enumerate(self.local_layers):
+            h = layer(h, pe_p[k], zl_p[k])
         local = self.local_head(h)
         n = local.shape[1]
         ident = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0], dtype=z.dtype, device=z.device)
         rot6 = torch.cat([ident.expand(b, n, 1, 6), local.reshape(b, n, cfg.n_joints - 1, 6)], dim=2)
         g = h
-        for layer in self.global_layers:
-            pe_p, z_p = layer.project(pe, z)
-            g = layer(g, pe_p, z_p)
+        for k, layer in enumerate(self.global_layers):
+            g = layer(g, pe_p[n_local + k], zg_p[k])
         out = self.global_head(g)
         return {
             "rot6": rot6,
@@ -224,18 +258,36 @@ class MotionVAENet(nn.Module):
         return {"encoder": enc, "decoder": total - enc, "total": total}
 
 
+@functools.lru_cache(maxsize=64)
+def _chain_tables(parents: Tuple[int, ...]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(ancestor matrix, parent index with roots mapped to 0, root of each joint's chain)."""
+    a = torch.zeros(len(parents), len(parents))
+    root_of = list(range(len(parents)))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            a[j] = a[p]
+            a[j, j] = 1.0
+            root_of[j] = root_of[p]
+    par = torch.tensor([max(p, 0) for p in parents])
+    return a, par, torch.tensor(root_of)
+
+
+def ancestor_matrix(parents: Sequence[int]) -> torch.Tensor:
+    """(J, J) with A[j, k] = 1 when non-root joint k lies on the chain from the root to j
+    (j itself included): root-relative positions are ``offsets[root] + A @ bones``."""
+    return _chain_tables(tuple(int(p) for p in parents))[0].clone()
+
+
 def positions_from_global(rot6: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
                           mats: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Root-relative joint positions from root-relative global rotations: p_j = p_parent + G_parent o_j.
 
-    All bone vectors G_parent o_j come from one batched product; only the cheap sums walk
-    the chain. ``mats`` may pass the rotation matrices of ``rot6`` if already computed.
+    All bone vectors G_parent o_j come from one batched product and the sums along the chain
+    from one product with the ancestor matrix (no per-joint loop in the autograd graph).
+    ``mats`` may pass the rotation matrices of ``rot6`` if already computed.
     """
     g = sixd_to_matrix(rot6) if mats is None else mats
-    parents = [int(p) for p in parents]
-    par = torch.tensor([max(p, 0) for p in parents], device=rot6.device)
-    bones = (g.index_select(-3, par) @ offsets.to(g.dtype).unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
-    ps: List[torch.Tensor] = []
-    for j, p in enumerate(parents):
-        ps.append(offsets[j].to(g.dtype).expand_as(bones[..., j, :]) if p < 0 else ps[p] + bones[..., j, :])
-    return torch.stack(ps, dim=-2)
+    a, par, root_of = _chain_tables(tuple(int(p) for p in parents))
+    off = offsets.to(g.dtype)
+    bones = (g.index_select(-3, par.to(g.device)) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
+    return torch.matmul(a.to(dtype=g.dtype, device=g.device), bones) + off[root_of.to(g.device)]
