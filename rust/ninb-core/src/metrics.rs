@@ -22,9 +22,10 @@
 //! joints (8 / 4 xyz triples of one frame, contiguous) so that LLVM turns
 //! them into SIMD; an AVX2 build of each per-sample body is picked at run
 //! time when the CPU has it (no FMA, so results are the same bits as the
-//! baseline build). Samples run in parallel (rayon) only when the whole call
-//! is large enough to pay for the hand-off, in tasks of at least
-//! [`TASK_MIN_VALUES`] values.
+//! baseline build). Calls of at least [`PAR_MIN_VALUES`] (weighted) values
+//! split the samples into tasks of about [`TASK_MIN_VALUES`] values that the
+//! calling thread starts on at once and rayon helper threads share when they
+//! wake up (`par`: the caller never blocks on a sleeping pool).
 
 // Index loops mirror the math (frames, windows) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
@@ -33,11 +34,16 @@ use std::ops::{Add, Mul, Sub};
 
 use crate::error::{CoreError, Result};
 use crate::rotation::Real;
-use rayon::prelude::*;
 
-/// Below this many values read, a call runs on the calling thread.
-pub const PAR_MIN_VALUES: usize = 1 << 17;
-/// Smallest parallel task (values read).
+mod par;
+
+/// Below this many values read (times the kernel's cost weight), a call runs
+/// on the calling thread only: waking a helper thread costs the caller up
+/// to ~30 us and the helper starts 40-100 us later on the 2-core VM, so it
+/// pays only for calls of ~0.1 ms or more.
+pub const PAR_MIN_VALUES: usize = 1 << 19;
+/// Smallest parallel task (values read times the cost weight): also the
+/// most a caller waits for a helper's last chunk (~5-10 us).
 pub const TASK_MIN_VALUES: usize = 1 << 15;
 
 /// The float types of the kernels (f32, f64): arithmetic + exact casts.
@@ -121,29 +127,72 @@ fn nonfinite(arg: &str) -> CoreError {
 }
 
 fn all_finite<T: Flt>(d: &[T]) -> bool {
-    if d.len() >= PAR_MIN_VALUES {
-        d.par_chunks(TASK_MIN_VALUES).all(|c| c.iter().all(|v| v.is_finite()))
-    } else {
-        d.iter().all(|v| v.is_finite())
+    let tasks = d.len().div_ceil(TASK_MIN_VALUES);
+    par::run_chunks(tasks, par::helpers_for(d.len(), PAR_MIN_VALUES), |i| {
+        d[i * TASK_MIN_VALUES..((i + 1) * TASK_MIN_VALUES).min(d.len())].iter().all(|v| v.is_finite())
+    })
+}
+
+/// Runs `task(lo, hi)` over sample ranges covering `0..n`: one range on
+/// this thread for small calls, else tasks of about [`TASK_MIN_VALUES`]
+/// (weighted) values shared with helper threads (see [`par`]). `cost` is
+/// the kernel's weight per value read (1 for streaming kernels). Returns
+/// whether every task returned true.
+fn par_samples<G>(n: usize, values_per_sample: usize, cost: usize, task: G) -> bool
+where
+    G: Fn(usize, usize) -> bool + Sync,
+{
+    let per = values_per_sample.max(1).saturating_mul(cost.max(1));
+    let helpers = par::helpers_for(n.saturating_mul(per), PAR_MIN_VALUES);
+    if helpers == 0 || n < 2 {
+        return task(0, n);
     }
+    let per_task = (TASK_MIN_VALUES / per).max(1);
+    par::run_chunks(n.div_ceil(per_task), helpers, |i| task(i * per_task, ((i + 1) * per_task).min(n)))
+}
+
+/// A raw output pointer shared by tasks that write disjoint ranges.
+struct OutPtr<T>(*mut T);
+// SAFETY: only used to hand disjoint sub-slices of one `&mut [T]` to tasks.
+unsafe impl<T: Send> Send for OutPtr<T> {}
+unsafe impl<T: Send> Sync for OutPtr<T> {}
+impl<T> OutPtr<T> {
+    /// # Safety
+    /// `lo..lo + len` must be in bounds and not handed to any other task.
+    #[inline(always)]
+    unsafe fn slice<'a>(&self, lo: usize, len: usize) -> &'a mut [T] {
+        std::slice::from_raw_parts_mut(self.0.add(lo), len)
+    }
+}
+
+/// Runs `f(range_start, samples, out_chunk) -> finite` over sample ranges
+/// (see [`par_samples`]); `out` holds `chunk` outputs per sample. Returns
+/// whether every sample was finite.
+fn for_sample_ranges<T: Send, F>(out: &mut [T], chunk: usize, values_per_sample: usize, cost: usize, f: F) -> bool
+where
+    F: Fn(usize, usize, &mut [T]) -> bool + Sync,
+{
+    if chunk == 0 {
+        return true;
+    }
+    let n = out.len() / chunk;
+    let ptr = OutPtr(out.as_mut_ptr());
+    par_samples(n, values_per_sample, cost, |lo, hi| {
+        // SAFETY: the ranges of par_samples are disjoint and within 0..n
+        let o = unsafe { ptr.slice(lo * chunk, (hi - lo) * chunk) };
+        f(lo, hi, o)
+    })
 }
 
 /// Runs `f(sample, out_chunk) -> finite` over the samples (serially for small
 /// calls), returns whether every sample was finite.
 fn for_samples<T: Send, F>(out: &mut [T], chunk: usize, values_per_sample: usize, f: F) -> bool
 where
-    F: Fn(usize, &mut [T]) -> bool + Sync + Send,
+    F: Fn(usize, &mut [T]) -> bool + Sync,
 {
-    let n = out.len() / chunk.max(1);
-    if chunk == 0 || n == 0 {
-        return true;
-    }
-    if n < 2 || n * values_per_sample < PAR_MIN_VALUES || rayon::current_num_threads() < 2 {
-        out.chunks_mut(chunk).enumerate().fold(true, |ok, (i, o)| f(i, o) & ok)
-    } else {
-        let min_len = (TASK_MIN_VALUES / values_per_sample.max(1)).max(1);
-        out.par_chunks_mut(chunk).enumerate().with_min_len(min_len).map(|(i, o)| f(i, o)).reduce(|| true, |a, b| a & b)
-    }
+    for_sample_ranges(out, chunk, values_per_sample, 1, |lo, _, o| {
+        o.chunks_mut(chunk).enumerate().fold(true, |ok, (k, oc)| f(lo + k, oc) & ok)
+    })
 }
 
 /// Picks the AVX2 build of a per-sample body when the CPU has AVX2.
@@ -823,6 +872,9 @@ fn window_sums2(pa: &[f64], pb: &[f64], w: usize, sa: &mut [f64], sb: &mut [f64]
     }
 }
 
+/// Cost weight of a value read by the skating kernel (see [`par_samples`]).
+const SKATE_COST: usize = 8;
+
 /// How many frames ahead the skating gather prefetches.
 const PREFETCH_FRAMES: usize = 16;
 
@@ -1008,18 +1060,14 @@ pub fn foot_skating<T: Flt>(
         *o = T::from_f64(r);
         !r.is_nan()
     };
-    // values read per sample: the feet's xyz (about one cache line per frame)
+    // values read per sample: the feet's xyz (about one cache line per frame);
+    // per value the gather + speed / contact / window passes cost ~8x a
+    // streaming kernel's
     let per = t * nf * 3;
-    let finite = if n * per < PAR_MIN_VALUES || rayon::current_num_threads() < 2 {
+    let finite = for_sample_ranges(out, 1, per, SKATE_COST, |lo, hi, o| {
         let mut sc = SkateScratch::new(nf, t, w);
-        out.iter_mut().zip(pos.chunks_exact(ss)).fold(true, |ok, (o, s)| run(o, s, &mut sc) & ok)
-    } else {
-        out.par_iter_mut()
-            .zip(pos.par_chunks_exact(ss))
-            .with_min_len((TASK_MIN_VALUES / per).max(1))
-            .map_init(|| SkateScratch::new(nf, t, w), |sc, (o, s)| run(o, s, sc))
-            .reduce(|| true, |a, b| a & b)
-    };
+        o.iter_mut().zip(pos[lo * ss..hi * ss].chunks_exact(ss)).fold(true, |ok, (o, s)| run(o, s, &mut sc) & ok)
+    });
     if !finite {
         return Err(nonfinite("pos"));
     }
