@@ -239,11 +239,30 @@ def test_float32_agrees_with_float64_and_layouts():
             )
 
 
+@settings(max_examples=60, deadline=None)
+@given(b=st.integers(1, 3), t=st.integers(4, 60), j=st.integers(1, 30), seed=st.integers(0, 2**31 - 1))
+def test_float32_kernels_vs_float64_reference(b, t, j, seed):
+    """The float32 AVX2 bodies (frame blocks of the jerk, joint groups that
+    cross frames, overlapping last groups) against the float64 numpy
+    references on the same (float32-rounded) values."""
+    rng = np.random.default_rng(seed)
+    p32 = rand_motion(rng, b, t, j).astype(np.float32)
+    g32 = (p32 + rng.normal(scale=0.02, size=p32.shape)).astype(np.float32)
+    p64, g64 = p32.astype(np.float64), g32.astype(np.float64)
+    np.testing.assert_allclose(M.jerk(p32), jerk_ref(p64), rtol=1e-5, atol=1e-6)
+    err = np.linalg.norm(p64 - g64, axis=-1).mean(-1)  # B T
+    np.testing.assert_allclose(M.mpjpe(p32, g32), err.mean(1), rtol=1e-5)
+    kf = np.sort(rng.choice(t, size=int(rng.integers(1, t + 1)), replace=False))
+    np.testing.assert_allclose(M.keyframe_error(p32, g32, kf), err[:, kf].mean(1), rtol=1e-5)
+
+
 def test_nan_reported_on_big_and_small_inputs():
-    # large calls release the GIL and run in parallel, small ones do not: both report NaN
+    # large calls release the GIL and run on helper threads too, small ones do
+    # not: both report NaN (the big shape is above the kernels' parallel
+    # threshold of 2**19 values read, also for skating's one foot)
     rng = np.random.default_rng(5)
-    for b in (2, 300):
-        pos = rng.normal(size=(b, 16, 22, 3)).astype(np.float32)
+    for b, t in ((2, 16), (1200, 32)):
+        pos = rng.normal(size=(b, t, 22, 3)).astype(np.float32)
         bad = pos.copy()
         bad[-1, -1, -1, -1] = np.inf
         with pytest.raises(NinbValueError, match="pos: contains NaN"):
@@ -253,8 +272,8 @@ def test_nan_reported_on_big_and_small_inputs():
         with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
             M.mpjpe(pos, bad)
         with pytest.raises(NinbValueError, match="gt_pos: contains NaN"):
-            M.keyframe_error(pos, bad, [15])
-        assert np.isfinite(M.keyframe_error(pos, bad, [14])).all()
+            M.keyframe_error(pos, bad, [t - 1])
+        assert np.isfinite(M.keyframe_error(pos, bad, [t - 2])).all()
         with pytest.raises(NinbValueError, match="pos: contains NaN"):
             M.foot_skating_ratio(bad, [21], 20)
         assert np.isfinite(M.foot_skating_ratio(bad, [10, 11], 20)).all()

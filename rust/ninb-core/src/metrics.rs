@@ -12,20 +12,28 @@
 //! Every kernel also reports NaN/inf in the data it reads, as
 //! `CoreError::Value(arg, "contains NaN or infinite values")`, without a
 //! separate scan: the pass carries a cheap "poison" accumulator (`x * 0` is 0
-//! for finite `x` and NaN otherwise). Only when that flags something is the
-//! read data scanned, to name the argument (or, when the inputs are finite
-//! and only the fast arithmetic overflowed, the pass is redone in `f64`).
+//! for finite `x` and NaN otherwise; the AVX2 jerk sums its non-negative
+//! joint sums instead, and the L2 sums are NaN/inf themselves). Only when that
+//! flags something is the read data scanned, to name the argument (or, when
+//! the inputs are finite and only the fast arithmetic overflowed, the pass is
+//! redone in `f64`).
 //!
 //! Arithmetic: float32 input is computed in f32 (per-element work, so it
 //! vectorises twice as wide), with per-sample sums accumulated in f64;
-//! float64 input in f64. Inner loops run over fixed-size chunks of whole
-//! joints (8 / 4 xyz triples of one frame, contiguous) so that LLVM turns
-//! them into SIMD; an AVX2 build of each per-sample body is picked at run
-//! time when the CPU has it (no FMA, so results are the same bits as the
-//! baseline build). Calls of at least [`PAR_MIN_VALUES`] (weighted) values
-//! split the samples into tasks of about [`TASK_MIN_VALUES`] values that the
-//! calling thread starts on at once and rayon helper threads share when they
-//! wake up (`par`: the caller never blocks on a sleeping pool).
+//! float64 input in f64. The generic inner loops run over fixed-size chunks
+//! of whole joints (8 / 4 xyz triples of one frame, contiguous) so that LLVM
+//! turns them into SIMD; an AVX2 build of each per-sample body is picked at
+//! run time when the CPU has it, and float32 input has hand-written AVX2
+//! bodies (module `avx2`: jerk, L2 sums) that run over a sample's frames as one
+//! stream of joints. No FMA anywhere: the AVX2 jerk gives the same bits as
+//! the generic code; the AVX2 L2 sums add in another order (and sum up to 4
+//! groups of 8 joints in f32 before the f64 accumulators), so they differ
+//! from the generic ones in the last bits (relative error <= 2e-7).
+//!
+//! Threads: calls of at least [`PAR_MIN_VALUES`] (weighted) values split the
+//! samples into tasks of about [`TASK_MIN_VALUES`] values that the calling
+//! thread starts on at once and rayon helper threads share when they wake up
+//! (`par`: the caller never blocks on a sleeping pool).
 
 // Index loops mirror the math (frames, windows) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
@@ -200,6 +208,7 @@ macro_rules! dispatch {
     ($body:ident, $avx:ident, <$($g:ident),*>, ($($a:ident: $t:ty),*) -> $r:ty) => {{
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
         unsafe fn $avx<$($g: Flt),*>($($a: $t),*) -> $r {
             $body::<$($g),*>($($a),*)
         }
@@ -257,48 +266,196 @@ mod avx2 {
         _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
     }
 
-    /// Jerk of one sample; joints past the last group of 8 go through the
-    /// generic code. Returns "all finite".
+    /// `|(d - a) + 3 (b - c)|` of 8 floats at `a`, with `b, c, d` at
+    /// `+fs, +2fs, +3fs`.
+    #[inline(always)]
+    unsafe fn d3abs(a: *const f32, fs: usize, three: __m256, sign: __m256) -> __m256 {
+        let av = _mm256_loadu_ps(a);
+        let bv = _mm256_loadu_ps(a.add(fs));
+        let cv = _mm256_loadu_ps(a.add(2 * fs));
+        let dv = _mm256_loadu_ps(a.add(3 * fs));
+        let x = _mm256_add_ps(_mm256_sub_ps(dv, av), _mm256_mul_ps(three, _mm256_sub_ps(bv, cv)));
+        _mm256_andnot_ps(sign, x)
+    }
+
+    /// Per-joint `|dx| + |dy| + |dz|` of the third difference of the 8
+    /// joints (24 floats) at `a` (frame stride `fs`).
+    #[inline(always)]
+    unsafe fn jerk_group(a: *const f32, fs: usize, three: __m256, sign: __m256) -> __m256 {
+        sum3(d3abs(a, fs, three, sign), d3abs(a.add(8), fs, three, sign), d3abs(a.add(16), fs, three, sign))
+    }
+
+    /// Frames per block of the jerk kernel (its joint sums stay in L1).
+    pub const JERK_BLOCK: usize = 16;
+
+    /// Jerk of one sample (`j >= 8` joints); `s` is scratch of at least
+    /// `JERK_BLOCK * j` floats. Returns "all finite".
+    ///
+    /// The frames of one sample are contiguous and a frame is whole joints,
+    /// so a block of frames is one run of joints: the per-joint sums
+    /// `|dx| + |dy| + |dz|` go 8 joints (24 floats) at a time straight
+    /// through the block, whatever `j` (a last, overlapping group covers the
+    /// rest), into `s`; then each frame takes the max of its `j` sums (the
+    /// last 8-wide load overlapping, max is idempotent). Same bits as the
+    /// generic code.
     ///
     /// # Safety
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn jerk_sample(p: &[f32], j: usize, out: &mut [f32]) -> bool {
+    pub unsafe fn jerk_sample(p: &[f32], j: usize, out: &mut [f32], s: &mut [f32]) -> bool {
         let fs = j * 3;
-        let groups = j / 8;
+        let nfr = out.len();
+        assert!(j >= 8 && p.len() >= (nfr + 3) * fs && s.len() >= JERK_BLOCK * j);
         let three = _mm256_set1_ps(3.0);
         let sign = _mm256_set1_ps(-0.0);
-        let zero = _mm256_setzero_ps();
-        let mut chk = zero;
-        let mut tail_chk = 0.0f32;
-        assert!(p.len() >= (out.len() + 3) * fs);
-        let base = p.as_ptr();
-        for (f, o) in out.iter_mut().enumerate() {
-            let a = base.add(f * fs);
-            let (b, c, d) = (a.add(fs), a.add(2 * fs), a.add(3 * fs));
-            let mut m = _mm256_set1_ps(f32::NEG_INFINITY);
-            for g in 0..groups {
-                let mut v = [zero; 3];
-                for (r, vr) in v.iter_mut().enumerate() {
-                    let k = g * 24 + r * 8;
-                    let x = _mm256_sub_ps(_mm256_loadu_ps(d.add(k)), _mm256_mul_ps(three, _mm256_loadu_ps(c.add(k))));
-                    let x = _mm256_add_ps(x, _mm256_mul_ps(three, _mm256_loadu_ps(b.add(k))));
-                    let x = _mm256_sub_ps(x, _mm256_loadu_ps(a.add(k)));
-                    *vr = _mm256_andnot_ps(sign, x);
-                }
-                let s = sum3(v[0], v[1], v[2]);
-                m = _mm256_max_ps(s, m);
-                chk = _mm256_add_ps(chk, _mm256_mul_ps(s, zero));
+        // sum of all joint sums: NaN/inf when any input is (every value enters
+        // some frame's difference), or when the f32 arithmetic overflowed
+        let mut chk = _mm256_setzero_ps();
+        let sp = s.as_mut_ptr();
+        let op = out.as_mut_ptr();
+        let mut f0 = 0;
+        while f0 < nfr {
+            let nb = JERK_BLOCK.min(nfr - f0);
+            let nj = nb * j;
+            let a0 = p.as_ptr().add(f0 * fs);
+            let mut q = 0;
+            while q + 8 <= nj {
+                let v = jerk_group(a0.add(q * 3), fs, three, sign);
+                chk = _mm256_add_ps(chk, v);
+                _mm256_storeu_ps(sp.add(q), v);
+                q += 8;
             }
-            let mut mx = if groups > 0 { hmax(m) } else if j == 0 { 0.0 } else { f32::NEG_INFINITY };
-            let r0 = groups * 24;
-            let row = |q: *const f32| std::slice::from_raw_parts(q.add(r0), fs - r0);
-            super::jerk_tail::<f32, f32>(row(a), row(b), row(c), row(d), &mut mx, &mut tail_chk);
-            *o = mx;
+            if q < nj {
+                let v = jerk_group(a0.add((nj - 8) * 3), fs, three, sign);
+                chk = _mm256_add_ps(chk, v);
+                _mm256_storeu_ps(sp.add(nj - 8), v);
+            }
+            for fl in 0..nb {
+                let row = sp.add(fl * j);
+                let mut m = _mm256_loadu_ps(row);
+                let mut k = 8;
+                while k + 8 <= j {
+                    m = _mm256_max_ps(m, _mm256_loadu_ps(row.add(k)));
+                    k += 8;
+                }
+                if k < j {
+                    m = _mm256_max_ps(m, _mm256_loadu_ps(row.add(j - 8)));
+                }
+                *op.add(f0 + fl) = hmax(m);
+            }
+            f0 += nb;
         }
         let mut c = [0.0f32; 8];
         _mm256_storeu_ps(c.as_mut_ptr(), chk);
-        c.iter().fold(tail_chk, |s, &x| s + x).is_finite()
+        c.iter().fold(0.0f32, |s, &x| s + x).is_finite()
+    }
+
+    /// `e[0..24]` = xyz of 8 joints in `a, b, c`; returns `(x + y) + z` per
+    /// joint in the lane order [`UNORDERED`] (for sums over joints, where
+    /// the order does not matter): the x blend is left in place and y, z
+    /// (which the blends leave rotated by one and two lanes against x) are
+    /// rotated back, 2 permutes instead of [`sum3`]'s 3.
+    #[inline(always)]
+    unsafe fn sum3_unordered(a: __m256, b: __m256, c: __m256) -> __m256 {
+        let x = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(a, b), c);
+        let y = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(a, b), c);
+        let z = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(a, b), c);
+        let y = _mm256_permutevar8x32_ps(y, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 0));
+        let z = _mm256_permutevar8x32_ps(z, _mm256_setr_epi32(2, 3, 4, 5, 6, 7, 0, 1));
+        _mm256_add_ps(_mm256_add_ps(x, y), z)
+    }
+
+    /// Joint (0..8) of each lane of [`sum3_unordered`].
+    const UNORDERED: [i32; 8] = [0, 3, 6, 1, 4, 7, 2, 5];
+
+    /// Layout of the rows of one L2-sum call: `len` floats (whole joints),
+    /// `groups` full groups of 8 joints, and when `len` is not a multiple of
+    /// 24 a last group at `len - 24` (overlapping) whose lanes of joints
+    /// already summed are masked off.
+    #[derive(Clone, Copy)]
+    pub struct Rows {
+        len: usize,
+        groups: usize,
+        tail: Option<__m256>,
+    }
+
+    impl Rows {
+        /// `None` for rows shorter than one group (8 joints).
+        #[inline(always)]
+        pub unsafe fn new(len: usize) -> Option<Rows> {
+            if len < 24 {
+                return None;
+            }
+            let rem = (len % 24) / 3;
+            let tail = (rem > 0).then(|| {
+                // keep the lanes of the group's last `rem` joints
+                let order = _mm256_loadu_si256(UNORDERED.as_ptr() as *const __m256i);
+                _mm256_castsi256_ps(_mm256_cmpgt_epi32(order, _mm256_set1_epi32(7 - rem as i32)))
+            });
+            Some(Rows { len, groups: len / 24, tail })
+        }
+    }
+
+    /// Per-joint `|p - g|_2` of the 8 joints at `p`, `g` (lane order [`UNORDERED`]).
+    #[inline(always)]
+    unsafe fn l2_group(pp: *const f32, gp: *const f32) -> __m256 {
+        let mut q = [_mm256_setzero_ps(); 3];
+        for (r, qr) in q.iter_mut().enumerate() {
+            let d = _mm256_sub_ps(_mm256_loadu_ps(pp.add(r * 8)), _mm256_loadu_ps(gp.add(r * 8)));
+            *qr = _mm256_mul_ps(d, d);
+        }
+        _mm256_sqrt_ps(sum3_unordered(q[0], q[1], q[2]))
+    }
+
+    /// f64 accumulators (lanes 0-3, 4-7) of per-joint L2 errors.
+    #[derive(Clone, Copy)]
+    pub struct Acc(__m256d, __m256d);
+
+    impl Acc {
+        #[inline(always)]
+        pub unsafe fn zero() -> Acc {
+            Acc(_mm256_setzero_pd(), _mm256_setzero_pd())
+        }
+
+        #[inline(always)]
+        unsafe fn add(&mut self, s: __m256) {
+            self.0 = _mm256_add_pd(self.0, _mm256_cvtps_pd(_mm256_castps256_ps128(s)));
+            self.1 = _mm256_add_pd(self.1, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
+        }
+
+        #[inline(always)]
+        pub unsafe fn sum(self) -> f64 {
+            hsum_pd(_mm256_add_pd(self.0, self.1))
+        }
+    }
+
+    /// Groups summed in f32 before they go into the f64 accumulators (a
+    /// partial sum of <= 4 non-negative values: relative error <= 2e-7).
+    const F32_RUN: usize = 4;
+
+    /// Adds the per-joint `|p - g|_2` of one row (`r.len` floats at `p`,
+    /// `g`) to `acc`.
+    ///
+    /// # Safety
+    /// `p`, `g` must hold `r.len` floats; the CPU must support AVX2.
+    #[inline(always)]
+    pub unsafe fn l2_row(p: *const f32, g: *const f32, r: &Rows, acc: &mut Acc) {
+        let mut k = 0;
+        while k < r.groups {
+            let end = (k + F32_RUN).min(r.groups);
+            let mut s = l2_group(p.add(k * 24), g.add(k * 24));
+            for q in k + 1..end {
+                s = _mm256_add_ps(s, l2_group(p.add(q * 24), g.add(q * 24)));
+            }
+            if end == r.groups {
+                if let Some(keep) = r.tail {
+                    let o = r.len - 24;
+                    s = _mm256_add_ps(s, _mm256_and_ps(l2_group(p.add(o), g.add(o)), keep));
+                }
+            }
+            acc.add(s);
+            k = end;
+        }
     }
 
     /// Sum over the xyz triples of `|p - g|_2` (f32 math, f64 sums).
@@ -308,41 +465,14 @@ mod avx2 {
     #[target_feature(enable = "avx2")]
     pub unsafe fn l2_sum(p: &[f32], g: &[f32]) -> f64 {
         let len = p.len().min(g.len());
-        let groups = len / 24;
-        let (pp, gp) = (p.as_ptr(), g.as_ptr());
-        let mut lo = _mm256_setzero_pd();
-        let mut hi = _mm256_setzero_pd();
-        for k in 0..groups {
-            let mut q = [_mm256_setzero_ps(); 3];
-            for (r, qr) in q.iter_mut().enumerate() {
-                let o = k * 24 + r * 8;
-                let d = _mm256_sub_ps(_mm256_loadu_ps(pp.add(o)), _mm256_loadu_ps(gp.add(o)));
-                *qr = _mm256_mul_ps(d, d);
+        match Rows::new(len) {
+            Some(r) => {
+                let mut acc = Acc::zero();
+                l2_row(p.as_ptr(), g.as_ptr(), &r, &mut acc);
+                acc.sum()
             }
-            let s = _mm256_sqrt_ps(sum3(q[0], q[1], q[2]));
-            lo = _mm256_add_pd(lo, _mm256_cvtps_pd(_mm256_castps256_ps128(s)));
-            hi = _mm256_add_pd(hi, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
+            None => super::l2_sum::<f32, f32>(&p[..len], &g[..len]),
         }
-        let r0 = groups * 24;
-        let rem = len - r0;
-        if groups > 0 && rem >= 3 {
-            // the last 8 joints again (overlapping the last group), with the
-            // lanes of the joints already summed zeroed
-            let o0 = len - 24;
-            let mut q = [_mm256_setzero_ps(); 3];
-            for (r, qr) in q.iter_mut().enumerate() {
-                let o = o0 + r * 8;
-                let d = _mm256_sub_ps(_mm256_loadu_ps(pp.add(o)), _mm256_loadu_ps(gp.add(o)));
-                *qr = _mm256_mul_ps(d, d);
-            }
-            let skip = (8 - rem / 3) as i32;
-            let keep = _mm256_cmpgt_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(skip - 1));
-            let s = _mm256_and_ps(_mm256_sqrt_ps(sum3(q[0], q[1], q[2])), _mm256_castsi256_ps(keep));
-            lo = _mm256_add_pd(lo, _mm256_cvtps_pd(_mm256_castps256_ps128(s)));
-            hi = _mm256_add_pd(hi, _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s)));
-            return hsum_pd(_mm256_add_pd(lo, hi));
-        }
-        hsum_pd(_mm256_add_pd(lo, hi)) + super::l2_sum::<f32, f32>(&p[r0..len], &g[r0..len])
     }
 
     /// # Safety
@@ -354,20 +484,35 @@ mod avx2 {
         s.is_finite()
     }
 
+    /// [`super::kpe_range`] with the AVX2 row sums (one set of vector
+    /// accumulators per sample, reduced once).
+    ///
     /// # Safety
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn kpe_sample(p: &[f32], g: &[f32], keys: &[u32], fs: usize, next: super::Next<'_, f32>, o: &mut [f32]) -> bool {
-        let j = (fs / 3).max(1) as f64;
-        let mut acc = 0.0f64;
-        for (q, &k) in keys.iter().enumerate() {
-            super::prefetch_key(next, q, fs);
-            let f = k as usize;
-            acc += l2_sum(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn kpe_range(p: &[f32], g: &[f32], keys: &[u32], starts: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [f32]) -> bool {
+        let Some(rows) = Rows::new(fs) else {
+            return super::kpe_range::<f32, f32>(p, g, keys, starts, lo, hi, ss, fs, o);
+        };
+        assert!(hi <= o.len() + lo && starts.len() > hi && p.len() >= (starts.len() - 1) * ss && g.len() == p.len());
+        assert!(keys[starts[lo]..starts[hi]].iter().all(|&k| (k as usize + 1) * fs <= ss));
+        let mut pf = super::KeyPrefetch::new(starts, lo, hi);
+        let j = fs / 3;
+        let mut ok = true;
+        for i in lo..hi {
+            let mut acc = Acc::zero();
+            for q in starts[i]..starts[i + 1] {
+                pf.ahead(p, g, keys, q, ss, fs);
+                // in bounds: asserted above (sample i < n, key row inside the sample)
+                let off = i * ss + *keys.get_unchecked(q) as usize * fs;
+                l2_row(p.as_ptr().add(off), g.as_ptr().add(off), &rows, &mut acc);
+            }
+            let sum = acc.sum();
+            o[i - lo] = (sum / ((starts[i + 1] - starts[i]) * j) as f64) as f32;
+            ok &= sum.is_finite();
         }
-        super::prefetch_rest(next, keys.len(), fs);
-        o[0] = (acc / keys.len() as f64) as f32;
-        acc.is_finite()
+        ok
     }
 }
 
@@ -405,14 +550,14 @@ fn as_f32_mut<T: 'static>(x: &mut [T]) -> &mut [f32] {
 // ---------------------------------------------------------------- jerk
 
 /// `N = 3 * joints` values of four consecutive frames: per joint
-/// `sum_xyz |((d - 3c) + 3b) - a|` (numpy's evaluation order); folds the
+/// `sum_xyz |(d - a) + 3 (b - c)|` (as the AVX2 code: same bits); folds the
 /// joint maxima into `m` and the poison `s * 0` into `chk`.
 #[inline(always)]
 fn jerk_chunk<T: Flt, A: Flt, const N: usize>(a: &[T], b: &[T], c: &[T], d: &[T], m: &mut A, chk: &mut A) {
     let (a, b, c, d) = (&a[..N], &b[..N], &c[..N], &d[..N]);
     let mut v = [A::ZERO; N];
     for k in 0..N {
-        let x = ((d[k].cast::<A>() - A::THREE * c[k].cast::<A>()) + A::THREE * b[k].cast::<A>()) - a[k].cast::<A>();
+        let x = (d[k].cast::<A>() - a[k].cast::<A>()) + A::THREE * (b[k].cast::<A>() - c[k].cast::<A>());
         v[k] = x.abs();
     }
     let mut mm = *m;
@@ -467,10 +612,16 @@ fn jerk_pass<T: Flt, A: Flt>(pos: &[T], n: usize, t: usize, j: usize, out: &mut 
     let ss = t * j * 3;
     let _ = n;
     #[cfg(target_arch = "x86_64")]
-    if use_avx2_f32::<T, A>() {
+    if j >= 8 && use_avx2_f32::<T, A>() {
         let pos = as_f32(pos);
-        // SAFETY (all avx2:: calls): use_avx2_f32 checked the CPU.
-        return for_samples(as_f32_mut(out), t - 3, ss, |i, o| unsafe { avx2::jerk_sample(&pos[i * ss..(i + 1) * ss], j, o) });
+        return for_sample_ranges(as_f32_mut(out), t - 3, ss, 1, |lo, _, o| {
+            let mut s = vec![0.0f32; avx2::JERK_BLOCK * j];
+            o.chunks_exact_mut(t - 3).enumerate().fold(true, |ok, (k, oc)| {
+                let i = lo + k;
+                // SAFETY: use_avx2_f32 checked the CPU.
+                ok & unsafe { avx2::jerk_sample(&pos[i * ss..(i + 1) * ss], j, oc, &mut s) }
+            })
+        });
     }
     for_samples(out, t - 3, ss, |i, o| body(&pos[i * ss..(i + 1) * ss], j, o))
 }
@@ -585,83 +736,93 @@ pub fn mpjpe<T: Flt>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mu
     Ok(())
 }
 
-/// The next sample's keyframes (`pos`, `gt` of that sample, its keys), to
-/// prefetch while the current one is computed; empty slices for none.
-pub(crate) type Next<'a, T> = (&'a [T], &'a [T], &'a [u32]);
+/// How many keys ahead (in the flat key list) the keyframe-error loop
+/// prefetches rows: one key is ~10 cache lines (two rows of `j * 3` values).
+const KPE_AHEAD: usize = 8;
 
-/// Prefetches the cache lines of frame `keys[q]` of the next sample (both arrays).
-#[inline(always)]
-fn prefetch_key<T>(next: Next<'_, T>, q: usize, fs: usize) {
-    let (p, g, keys) = next;
-    if let Some(&k) = keys.get(q) {
-        let bytes = fs * std::mem::size_of::<T>();
-        let (pb, gb) = (p.as_ptr().wrapping_add(k as usize * fs) as *const u8, g.as_ptr().wrapping_add(k as usize * fs) as *const u8);
-        let mut off = 0;
-        while off < bytes {
-            prefetch(pb.wrapping_add(off));
-            prefetch(gb.wrapping_add(off));
-            off += 64;
+/// Prefetch cursor of the keyframe-error loop over samples `lo..hi`: the
+/// next key of the flat list to prefetch and the sample it belongs to.
+struct KeyPrefetch<'a> {
+    starts: &'a [usize],
+    sample: usize,
+    next: usize,
+    end: usize,
+}
+
+impl<'a> KeyPrefetch<'a> {
+    #[inline(always)]
+    fn new(starts: &'a [usize], lo: usize, hi: usize) -> Self {
+        KeyPrefetch { starts, sample: lo, next: starts[lo], end: starts[hi] }
+    }
+
+    /// Called for key `q` (in order): prefetches the rows of the keys up to
+    /// `q + KPE_AHEAD` not prefetched yet (the first call primes the window).
+    #[inline(always)]
+    fn ahead<T>(&mut self, p: &[T], g: &[T], keys: &[u32], q: usize, ss: usize, fs: usize) {
+        let upto = (q + KPE_AHEAD + 1).min(self.end);
+        while self.next < upto {
+            let qa = self.next;
+            while self.starts[self.sample + 1] <= qa {
+                self.sample += 1;
+            }
+            let off = self.sample * ss + keys[qa] as usize * fs;
+            prefetch_row(p, off, fs);
+            prefetch_row(g, off, fs);
+            self.next += 1;
         }
-        prefetch(pb.wrapping_add(bytes - 1));
-        prefetch(gb.wrapping_add(bytes - 1));
     }
 }
 
-/// Prefetches the next sample's keys from `from` on.
+/// Prefetches the cache lines of `x[off..off + len]` (no access is made).
 #[inline(always)]
-fn prefetch_rest<T>(next: Next<'_, T>, from: usize, fs: usize) {
-    for q in from..next.2.len() {
-        prefetch_key(next, q, fs);
+fn prefetch_row<T>(x: &[T], off: usize, len: usize) {
+    let bytes = len * std::mem::size_of::<T>();
+    let b = x.as_ptr().wrapping_add(off) as *const u8;
+    let mut k = 0;
+    while k < bytes {
+        prefetch(b.wrapping_add(k));
+        k += 64;
     }
+    prefetch(b.wrapping_add(bytes - 1));
 }
 
+/// Keyframe error of samples `lo..hi` into `o` (`hi - lo` values): per
+/// sample the sum over its keys of the per-joint L2 errors, divided by
+/// (keys * joints), i.e. the mean over the keys of the mean over the
+/// joints. Rows are prefetched [`KPE_AHEAD`] keys ahead. Returns "finite".
 #[inline(always)]
-fn kpe_sample<T: Flt, A: Flt>(p: &[T], g: &[T], keys: &[u32], fs: usize, next: Next<'_, T>, o: &mut [T]) -> bool {
-    let j = (fs / 3).max(1) as f64;
-    let mut acc = 0.0f64;
-    for (q, &k) in keys.iter().enumerate() {
-        prefetch_key(next, q, fs);
-        let f = k as usize;
-        acc += l2_sum::<T, A>(&p[f * fs..(f + 1) * fs], &g[f * fs..(f + 1) * fs]) / j;
+#[allow(clippy::too_many_arguments)]
+fn kpe_range<T: Flt, A: Flt>(p: &[T], g: &[T], keys: &[u32], starts: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool {
+    let mut pf = KeyPrefetch::new(starts, lo, hi);
+    let j = fs / 3;
+    let mut ok = true;
+    for i in lo..hi {
+        let mut acc = 0.0f64;
+        for q in starts[i]..starts[i + 1] {
+            pf.ahead(p, g, keys, q, ss, fs);
+            let off = i * ss + keys[q] as usize * fs;
+            acc += l2_sum::<T, A>(&p[off..off + fs], &g[off..off + fs]);
+        }
+        o[i - lo] = T::from_f64(acc / ((starts[i + 1] - starts[i]) * j) as f64);
+        ok &= acc.is_finite();
     }
-    prefetch_rest(next, keys.len(), fs);
-    o[0] = T::from_f64(acc / keys.len() as f64);
-    acc.is_finite()
+    ok
 }
 
 fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], keys: &[u32], starts: &[usize], t: usize, fs: usize, out: &mut [T]) -> bool {
-    let body = dispatch!(kpe_sample, kpe_sample_avx2, <T, A>,
-        (p: &[T], g: &[T], k: &[u32], fs: usize, nx: Next<'_, T>, o: &mut [T]) -> bool);
+    #[allow(clippy::type_complexity)]
+    let body = dispatch!(kpe_range, kpe_range_avx2, <T, A>,
+        (p: &[T], g: &[T], k: &[u32], s: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool);
     let n = out.len();
     let ss = t * fs;
     let per = (2 * keys.len() * fs / n.max(1)).max(1);
-    let sample = |i: usize| -> (&[T], &[T], &[u32]) {
-        if i < n {
-            (&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &keys[starts[i]..starts[i + 1]])
-        } else {
-            (&[], &[], &[])
-        }
-    };
     #[cfg(target_arch = "x86_64")]
     if use_avx2_f32::<T, A>() {
         let (pos, gt) = (as_f32(pos), as_f32(gt));
-        let sample = |i: usize| -> (&[f32], &[f32], &[u32]) {
-            if i < n {
-                (&pos[i * ss..(i + 1) * ss], &gt[i * ss..(i + 1) * ss], &keys[starts[i]..starts[i + 1]])
-            } else {
-                (&[], &[], &[])
-            }
-        };
         // SAFETY: use_avx2_f32 checked the CPU.
-        return for_samples(as_f32_mut(out), 1, per, |i, o| unsafe {
-            let (p, g, k) = sample(i);
-            avx2::kpe_sample(p, g, k, fs, sample(i + 1), o)
-        });
+        return for_sample_ranges(as_f32_mut(out), 1, per, 1, |lo, hi, o| unsafe { avx2::kpe_range(pos, gt, keys, starts, lo, hi, ss, fs, o) });
     }
-    for_samples(out, 1, per, |i, o| {
-        let (p, g, k) = sample(i);
-        body(p, g, k, fs, sample(i + 1), o)
-    })
+    for_sample_ranges(out, 1, per, 1, |lo, hi, o| body(pos, gt, keys, starts, lo, hi, ss, fs, o))
 }
 
 /// Keyframe error per sample: `mask` is `n * T` (nonzero = keyframe); each
@@ -1154,6 +1315,92 @@ mod tests {
                 assert!((x - *y as f64).abs() <= 1e-5 * x.abs(), "kpe j={j}: {x} vs {y}");
             }
         }
+    }
+
+    #[test]
+    fn jerk_avx2_blocks_give_the_generic_bits() {
+        // frame blocks of avx2::JERK_BLOCK, joint runs crossing frames, the
+        // overlapping last group: same bits as the generic per-frame code
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            for j in (8usize..=26).chain([31, 40]) {
+                for t in [4usize, 5, 6, 19, 20, 21, 36, 128] {
+                    let p: Vec<f32> = noise(t * j * 3, (j * 1000 + t) as u64).iter().map(|&v| v as f32).collect();
+                    let mut a = vec![0.0f32; t - 3];
+                    let mut b = vec![0.0f32; t - 3];
+                    let mut s = vec![0.0f32; avx2::JERK_BLOCK * j];
+                    assert!(jerk_sample::<f32, f32>(&p, j, &mut a));
+                    // SAFETY: AVX2 checked above.
+                    assert!(unsafe { avx2::jerk_sample(&p, j, &mut b, &mut s) });
+                    assert_eq!(a, b, "j={j} t={t}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn l2_avx2_matches_generic() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            for j in 1usize..=26 {
+                let len = 5 * j * 3;
+                let p: Vec<f32> = noise(len, j as u64).iter().map(|&v| v as f32).collect();
+                let g: Vec<f32> = noise(len, 50 + j as u64).iter().map(|&v| v as f32).collect();
+                for l in [j * 3, len] {
+                    let want = l2_sum::<f32, f64>(&p[..l], &g[..l]);
+                    // SAFETY: AVX2 checked above.
+                    let got = unsafe { avx2::l2_sum(&p[..l], &g[..l]) };
+                    assert!((want - got).abs() <= 1e-6 * want, "j={j} len={l}: {want} vs {got}");
+                }
+                // keyframe ranges: AVX2 vs generic
+                let (n, t) = (3, 5);
+                let (keys, starts) = keys_from_indices(&[4, 0, 2], n, 3, true, t).unwrap();
+                let (mut a, mut b) = (vec![0.0f32; n], vec![0.0f32; n]);
+                let fs = j * 3;
+                let big_p: Vec<f32> = noise(n * t * fs, 7 + j as u64).iter().map(|&v| v as f32).collect();
+                let big_g: Vec<f32> = noise(n * t * fs, 9 + j as u64).iter().map(|&v| v as f32).collect();
+                assert!(kpe_range::<f32, f64>(&big_p, &big_g, &keys, &starts, 0, n, t * fs, fs, &mut a));
+                // SAFETY: AVX2 checked above.
+                assert!(unsafe { avx2::kpe_range(&big_p, &big_g, &keys, &starts, 0, n, t * fs, fs, &mut b) });
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x - y).abs() <= 1e-6 * x.abs(), "kpe j={j}: {x} vs {y}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn parallel_calls_match_per_sample_calls() {
+        // big enough for helper threads (when the pool has 2+): every sample
+        // goes through the same per-sample code, so the numbers are identical
+        let (n, t, j) = (700usize, 32usize, 22usize);
+        assert!(n * t * j * 3 >= PAR_MIN_VALUES);
+        let p: Vec<f32> = noise(n * t * j * 3, 3).iter().map(|&v| v as f32).collect();
+        let g: Vec<f32> = noise(n * t * j * 3, 4).iter().map(|&v| v as f32).collect();
+        let ss = t * j * 3;
+        let mut jb = vec![0.0f32; n * (t - 3)];
+        jerk(&p, n, t, j, &mut jb).unwrap();
+        let mut mb = vec![0.0f32; n];
+        mpjpe(&p, &g, n, t, j, &mut mb).unwrap();
+        let sp = params(false, Some(5));
+        let mut sb = vec![0.0f32; n];
+        foot_skating(&p, n, t, j, &[10, 11], &sp, &mut sb).unwrap();
+        for i in 0..n {
+            let (pi, gi) = (&p[i * ss..(i + 1) * ss], &g[i * ss..(i + 1) * ss]);
+            let mut o = vec![0.0f32; t - 3];
+            jerk(pi, 1, t, j, &mut o).unwrap();
+            assert_eq!(&jb[i * (t - 3)..(i + 1) * (t - 3)], &o[..]);
+            let mut o = [0.0f32];
+            mpjpe(pi, gi, 1, t, j, &mut o).unwrap();
+            assert_eq!(mb[i], o[0]);
+            foot_skating(pi, 1, t, j, &[10, 11], &sp, &mut o).unwrap();
+            assert_eq!(sb[i], o[0]);
+        }
+        // NaN in the last sample (handled by whichever thread takes it)
+        let mut q = p.clone();
+        *q.last_mut().unwrap() = f32::NAN;
+        assert!(matches!(jerk(&q, n, t, j, &mut jb), Err(CoreError::Value(a, _)) if a == "pos"));
+        assert!(matches!(mpjpe(&p, &q, n, t, j, &mut mb), Err(CoreError::Value(a, _)) if a == "gt_pos"));
     }
 
     #[test]
