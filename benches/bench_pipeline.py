@@ -66,8 +66,12 @@ class Profile:
 
     @contextmanager
     def active(self):
-        dit, vae = self.pipe.dit, self.pipe.vae
-        orig = (dit.forward, vae.net.decode, vae.net.encode)
+        from ninb.models.dit import DiT
+
+        vae = self.pipe.vae
+        # class level: sampling runs a cached bfloat16 copy of the DiT, not the instance itself
+        orig_dit = (DiT.forward, DiT.forward_prepared)
+        orig_vae = (vae.net.decode, vae.net.encode)
 
         def wrap(fn, key):
             def inner(*a, **k):
@@ -78,13 +82,15 @@ class Profile:
                     self.t[key] += time.perf_counter() - t
             return inner
 
-        dit.forward = wrap(orig[0], "denoiser")
-        vae.net.decode = wrap(orig[1], "decoder")
-        vae.net.encode = wrap(orig[2], "encoder")
+        DiT.forward = wrap(orig_dit[0], "denoiser")
+        DiT.forward_prepared = wrap(orig_dit[1], "denoiser")
+        vae.net.decode = wrap(orig_vae[0], "decoder")
+        vae.net.encode = wrap(orig_vae[1], "encoder")
         try:
             yield self
         finally:
-            del dit.forward, vae.net.decode, vae.net.encode
+            DiT.forward, DiT.forward_prepared = orig_dit
+            del vae.net.decode, vae.net.encode
 
 
 def main() -> None:

@@ -278,3 +278,39 @@ def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
     finally:
         with torch.no_grad():
             w.sub_(1.0)
+
+
+def test_world_loss_term_is_the_keyframe_error_metric(vae):
+    """With only the ``world`` weight, the loss is the native keyframe-error metric (mean joint
+    L2 of global positions at the keyframes) between the decoded motion and the keyframe poses."""
+    from ninb import metrics
+    from ninb.kinematics import forward_kinematics
+
+    rot, root, mask = _window_batch([[0, 40, 127], [10, 90]])
+    kb = KeyframeBatch.build(vae, rot, root, mask)
+    z = torch.randn(2, vae.latent_dim, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        loss = keyframe_loss(vae, z, kb, {"pos": 0, "trans": 0, "rot": 0, "ori": 0, "world": 1.0})
+        q, r = vae.decode_arrays(z)
+    sk = vae.skeleton
+    gen = forward_kinematics(q.double().numpy(), r.double().numpy(), sk.offsets, sk.parents)[0]
+    gt = forward_kinematics(rot.double().numpy(), root.double().numpy(), sk.offsets, sk.parents)[0]
+    want = metrics.keyframe_error(gen, gt, mask.numpy())
+    np.testing.assert_allclose(loss.numpy(), want, rtol=1e-3, atol=1e-5)
+    with pytest.raises(KeyframeError, match="loss_weights"):
+        keyframe_loss(vae, z, kb, {"wrld": 1.0})
+
+
+def test_final_inner_steps_refine_the_output(tiny_pipe):
+    """Extra geometric steps at the last sampling step (whose ẑ0' is the output) pull the result
+    further toward the keyframes; ``None`` means the same count as every other guided step."""
+    walk = walk_motion()
+    frames = [0, 20, 40]
+    keys = Keyframes.from_motion(walk, frames)
+    kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method="img-geo", inner_steps=1)
+    same = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
+    one = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
+    more = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
+    assert same == pytest.approx(one, rel=1e-6)
+    # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
+    assert more < one - 0.03, (more, one)

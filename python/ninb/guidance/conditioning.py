@@ -122,11 +122,14 @@ class KeyframeBatch:
         b, k = raw.shape[:2]
         pos = raw[..., : 3 * j].reshape(b, k, j, 3)
         rot6 = raw[..., 3 * j : 9 * j].reshape(b, k, j, 6)
+        root_mats = sixd_to_matrix(raw[..., 9 * j : 9 * j + 6])
+        root_pos = raw[..., 9 * j + 6 : 9 * j + 9]
         return {
             "rel_pos": pos,
             "glob_mats": sixd_to_matrix(rot6),
-            "root_mats": sixd_to_matrix(raw[..., 9 * j : 9 * j + 6]),
-            "root_pos": raw[..., 9 * j + 6 : 9 * j + 9],
+            "root_mats": root_mats,
+            "root_pos": root_pos,
+            "world_pos": _world(root_mats, pos, root_pos),
         }
 
     def slerp_reference(self) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -159,14 +162,24 @@ def slerp_reference_torch(local_rot: torch.Tensor, root_pos: torch.Tensor, mask:
     return torch.from_numpy(np.stack(rots)).to(local_rot.dtype), torch.from_numpy(np.stack(roots)).to(root_pos.dtype)
 
 
+def _world(root_mats: torch.Tensor, rel_pos: torch.Tensor, root_pos: torch.Tensor) -> torch.Tensor:
+    """Global joint positions (B, K, J, 3) from root orientation, root-relative positions and root position."""
+    return (root_mats.unsqueeze(2) @ rel_pos.unsqueeze(-1)).squeeze(-1) + root_pos.unsqueeze(2)
+
+
 def keyframe_loss(vae, z: torch.Tensor, kb: KeyframeBatch, weights: Optional[Dict[str, float]] = None,
                   targets: Optional[Dict[str, torch.Tensor]] = None) -> torch.Tensor:
     """Per-sample geometric keyframe loss of unnormalised latents z (B, D):
-    ``w_pos L1(rel pos) + w_trans L1(root pos) + w_rot geo(joint rot) + w_ori geo(root orient)``
-    averaged over each sample's keyframes (decoding only the keyframe times)."""
+    ``w_pos L1(rel pos) + w_trans L1(root pos) + w_rot geo(joint rot) + w_ori geo(root orient)
+    + w_world L2(world pos)`` averaged over each sample's keyframes (decoding only the keyframe
+    times). ``world`` is the mean Euclidean error of the global joint positions (the keyframe
+    error metric itself, in metres); its weight defaults to 0 (the training loss)."""
     from ..ops.geometry import geodesic_angle
 
-    w = {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0, **(weights or {})}
+    w = {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0, "world": 0.0, **(weights or {})}
+    unknown = set(w) - {"pos", "trans", "rot", "ori", "world"}
+    if unknown:
+        raise KeyframeError(f"loss_weights: unknown terms {sorted(unknown)}; expected pos, trans, rot, ori, world")
     j = vae.skeleton.n_joints
     tg = targets if targets is not None else kb.targets(j)
     out = vae.decode(z, kb.key_frames.float(), full=False)
@@ -177,6 +190,11 @@ def keyframe_loss(vae, z: torch.Tensor, kb: KeyframeBatch, weights: Optional[Dic
     l_rot = geodesic_angle(out["glob_mats"][:, :, 1:], tg["glob_mats"][:, :, 1:]).mean(-1)
     l_ori = geodesic_angle(out["root_mats"], tg["root_mats"])
     per = w["pos"] * l_pos + w["trans"] * l_trans + w["rot"] * l_rot + w["ori"] * l_ori
+    if w["world"]:
+        world = _world(out["root_mats"], out["rel_pos"], out["root_pos"])
+        want = tg["world_pos"] if "world_pos" in tg else _world(tg["root_mats"], tg["rel_pos"], tg["root_pos"])
+        # eps inside the root keeps the gradient finite where a joint sits exactly on its target
+        per = per + w["world"] * ((world - want).pow(2).sum(-1) + 1e-12).sqrt().mean(-1)
     return (per * valid).sum(1) / n
 
 

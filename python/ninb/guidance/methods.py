@@ -21,7 +21,7 @@ the loss under its linearisation, times ``λ_i``; ``λ_i = geo_scale`` (``step_s
 "constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), capped in RMS per latent
 dimension by ``max_step_rms``. This keeps one setting valid across models and loss
 units instead of a raw learning rate per model; ``inner_steps`` repeats the geometric
-step. The manifold term is the plain gradient step ``γ · 2(ẑ0 - ẑ_inp)``.
+step (``final_inner_steps``, when set, at the last sampling step, whose ẑ0' is the output). The manifold term is the plain gradient step ``γ · 2(ẑ0 - ẑ_inp)``.
 
 Baselines: ``slerp`` (the native reference motion itself), ``latent-opt`` (NeMF:
 encode the SLERP reference, then Adam lr 0.1 on the latent for 600 iterations with
@@ -55,7 +55,7 @@ class GuidanceConfig:
     """Guidance hyper-parameters (one set for all methods; each reads its own).
 
     Defaults were chosen on the validation split of the Bandai data with
-    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 50 steps): see EVAL.md.
+    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 32 windows, 100 steps): see EVAL.md.
     """
 
     eta: float = 0.0
@@ -66,16 +66,18 @@ class GuidanceConfig:
     max_step_rms: float = 1.0
     window: int = 9
     guide_frac: float = 0.3
-    inner_steps: int = 10
+    inner_steps: int = 5
+    final_inner_steps: Optional[int] = 40
     detach_inp: bool = True
-    dps_scale: float = 0.5
+    dps_scale: float = 0.25
     dno_steps: int = 300
     dno_lr: float = 5e-2
     dno_ode_steps: int = 10
     lo_steps: int = 600
     lo_lr: float = 0.1
     denoiser_precision: str = "auto"
-    loss_weights: Dict[str, float] = field(default_factory=lambda: {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0})
+    loss_weights: Dict[str, float] = field(
+        default_factory=lambda: {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0, "world": 30.0})
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -205,7 +207,9 @@ class _IMGHook:
         new = z0 - polyak_step(geo_grad, loss, lam, g.max_step_rms)
         if self.method == "img":
             new = new - g.manifold_scale * man_grad
-        for _ in range(max(0, g.inner_steps - 1)):
+        last = i == len(self.sampler) - 1
+        inner = g.final_inner_steps if (last and g.final_inner_steps is not None) else g.inner_steps
+        for _ in range(max(0, inner - 1)):
             geo_grad, loss = _geo_grad(vae, new, self.kb, self.targets, g.loss_weights)
             new = new - polyak_step(geo_grad, loss, lam, g.max_step_rms)
         self.last_loss = loss
