@@ -74,7 +74,7 @@ def test_jerk_known_value_and_float32():
     preset=st.sampled_from(["paper", "condmdi"]),
     avg=st.sampled_from([None, 1, 2, 4, 5]),
     mode=st.sampled_from(["both", "either"]),
-    up=st.sampled_from([1, 2]),
+    up=st.sampled_from([0, 1, 2]),
 )
 def test_foot_skating_vs_reference(b, t, seed, preset, avg, mode, up):
     rng = np.random.default_rng(seed)

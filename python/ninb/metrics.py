@@ -26,6 +26,7 @@ NaN/inf and bad values raise :class:`ninb.errors.NinbValueError`.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Dict, Optional, Sequence, Union
 
 import numpy as np
@@ -57,8 +58,18 @@ SKATING_PRESETS: Dict[str, Dict[str, Any]] = {
 }
 
 
+_F32 = np.dtype(np.float32)
+_F64 = np.dtype(np.float64)
+_I64 = np.dtype(np.int64)
+
+
 def _pos(x: Any, name: str, dtype: Optional[np.dtype] = None) -> np.ndarray:
-    a = as_float_array(x, name, dtype=dtype)
+    # fast path (a float32/float64 ndarray, nothing to convert): the kernels
+    # take ~0.03-0.5 ms, so the microseconds of the generic checks count
+    if type(x) is np.ndarray and (x.dtype is _F32 or x.dtype is _F64) and (dtype is None or x.dtype is dtype):
+        a = x
+    else:
+        a = as_float_array(x, name, dtype=dtype)
     if a.ndim != 4 or a.shape[3] != 3:
         raise ShapeError(f"{name}: expected shape (B, T, J, 3), got {_fmt(a.shape)}")
     return a
@@ -103,23 +114,33 @@ def foot_skating_ratio(
     """
     if preset not in SKATING_PRESETS:
         raise NinbValueError(f"preset: expected one of {sorted(SKATING_PRESETS)}, got {preset!r}")
-    unknown = set(overrides) - set(SKATING_PRESETS[preset])
-    if unknown:
-        raise NinbValueError(f"overrides: unknown parameter(s) {sorted(unknown)}")
-    cfg = {**SKATING_PRESETS[preset], **overrides}
+    if overrides:
+        unknown = set(overrides) - set(SKATING_PRESETS[preset])
+        if unknown:
+            raise NinbValueError(f"overrides: unknown parameter(s) {sorted(unknown)}")
+        cfg = {**SKATING_PRESETS[preset], **overrides}
+    else:
+        cfg = SKATING_PRESETS[preset]
     if cfg["mode"] not in ("both", "either"):
         raise NinbValueError(f"mode: expected 'both' or 'either', got {cfg['mode']!r}")
     aw = cfg["avg_window"]
     if aw is not None and (isinstance(aw, bool) or not isinstance(aw, (int, np.integer)) or aw < 1):
         raise NinbValueError(f"avg_window: expected None or an int >= 1, got {aw!r}")
-    if not np.isfinite(fps) or fps <= 0:
+    if type(fps) is float or type(fps) is int:
+        fps_ok = math.isfinite(fps) and fps > 0
+    else:
+        fps_ok = bool(np.isfinite(fps) and fps > 0)
+    if not fps_ok:
         raise NinbValueError(f"fps: expected a positive number, got {fps!r}")
     if up_axis not in (0, 1, 2):
         raise NinbValueError(f"up_axis: expected 0, 1 or 2, got {up_axis!r}")
     p = _pos(pos, "pos")
     if p.shape[1] < 2:
         raise ShapeError(f"pos: expected shape (B, T, J, 3) with T >= 2, got {_fmt(p.shape)}")
-    feet_l = [int(f) for f in np.atleast_1d(np.asarray(feet))]
+    if type(feet) is list and all(type(f) is int for f in feet):
+        feet_l = feet
+    else:
+        feet_l = [int(f) for f in np.atleast_1d(np.asarray(feet))]
     if not feet_l or any(f < 0 or f >= p.shape[2] for f in feet_l):
         raise NinbValueError(f"feet: joint indices must be in [0, {p.shape[2]}), got {feet_l}")
     # the kernel reads (and NaN-checks) only the foot joints, in place
@@ -168,6 +189,9 @@ def _keyframe_native(p: np.ndarray, g: np.ndarray, key_frames: Any) -> FloatArra
     indices (K,) / (B, K) go in as int64 (range-checked and de-duplicated
     natively, no (B, T) mask is built)."""
     b, t = p.shape[:2]
+    if type(key_frames) is np.ndarray and key_frames.dtype is _I64 and key_frames.ndim == 1:
+        # fast path: shared int64 indices (range errors come from the kernel)
+        return _native.keyframe_error_idx(p, g, key_frames)
     if hasattr(key_frames, "detach"):
         key_frames = key_frames.detach().cpu().numpy()
     kf = key_frames if type(key_frames) is np.ndarray else np.asarray(key_frames)

@@ -44,6 +44,8 @@ use crate::error::{CoreError, Result};
 use crate::rotation::Real;
 
 mod par;
+#[cfg(target_arch = "x86_64")]
+mod skate4;
 
 /// Below this many values read (times the kernel's cost weight), a call runs
 /// on the calling thread only: waking a helper thread costs the caller up
@@ -491,25 +493,26 @@ mod avx2 {
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    pub unsafe fn kpe_range(p: &[f32], g: &[f32], keys: &[u32], starts: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [f32]) -> bool {
+    pub unsafe fn kpe_range(p: &[f32], g: &[f32], ks: &super::KeySet<'_>, lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [f32]) -> bool {
         let Some(rows) = Rows::new(fs) else {
-            return super::kpe_range::<f32, f32>(p, g, keys, starts, lo, hi, ss, fs, o);
+            return super::kpe_range::<f32, f32>(p, g, ks, lo, hi, ss, fs, o);
         };
-        assert!(hi <= o.len() + lo && starts.len() > hi && p.len() >= (starts.len() - 1) * ss && g.len() == p.len());
-        assert!(keys[starts[lo]..starts[hi]].iter().all(|&k| (k as usize + 1) * fs <= ss));
-        let mut pf = super::KeyPrefetch::new(starts, lo, hi);
+        assert!(hi - lo <= o.len() && hi <= ks.samples() && p.len() >= ks.samples() * ss && g.len() == p.len());
+        assert!(ks.max_key() * fs + fs <= ss);
+        let mut pf = super::KeyPrefetch::new(ks, lo, hi);
         let j = fs / 3;
         let mut ok = true;
         for i in lo..hi {
             let mut acc = Acc::zero();
-            for q in starts[i]..starts[i + 1] {
-                pf.ahead(p, g, keys, q, ss, fs);
+            let keys = ks.of(i);
+            for &k in keys {
+                pf.ahead(p, g, ss, fs);
                 // in bounds: asserted above (sample i < n, key row inside the sample)
-                let off = i * ss + *keys.get_unchecked(q) as usize * fs;
+                let off = i * ss + k as usize * fs;
                 l2_row(p.as_ptr().add(off), g.as_ptr().add(off), &rows, &mut acc);
             }
             let sum = acc.sum();
-            o[i - lo] = (sum / ((starts[i + 1] - starts[i]) * j) as f64) as f32;
+            o[i - lo] = (sum / (keys.len() * j) as f64) as f32;
             ok &= sum.is_finite();
         }
         ok
@@ -538,6 +541,14 @@ fn as_f32<T: 'static>(x: &[T]) -> &[f32] {
     assert_eq!(std::any::TypeId::of::<T>(), std::any::TypeId::of::<f32>());
     // SAFETY: T is f32 (asserted), same layout and lifetime.
     unsafe { std::slice::from_raw_parts(x.as_ptr() as *const f32, x.len()) }
+}
+
+/// `&[T]` as `&[f64]`; only called when `T` is f64 (checked by TypeId).
+#[inline]
+fn as_f64<T: 'static>(x: &[T]) -> &[f64] {
+    assert_eq!(std::any::TypeId::of::<T>(), std::any::TypeId::of::<f64>());
+    // SAFETY: T is f64 (asserted), same layout and lifetime.
+    unsafe { std::slice::from_raw_parts(x.as_ptr() as *const f64, x.len()) }
 }
 
 #[inline]
@@ -740,35 +751,80 @@ pub fn mpjpe<T: Flt>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mu
 /// prefetches rows: one key is ~10 cache lines (two rows of `j * 3` values).
 const KPE_AHEAD: usize = 8;
 
+/// The keyframes of each sample: one list shared by all samples, or per
+/// sample lists (`keys[starts[i]..starts[i + 1]]`). Ascending, no
+/// duplicates, non-empty, in range (checked by the public functions).
+#[derive(Clone, Copy)]
+pub(crate) enum KeySet<'a> {
+    Shared { keys: &'a [u32], n: usize },
+    Lists { keys: &'a [u32], starts: &'a [usize] },
+}
+
+impl<'a> KeySet<'a> {
+    #[inline(always)]
+    fn of(&self, i: usize) -> &'a [u32] {
+        match *self {
+            KeySet::Shared { keys, .. } => keys,
+            KeySet::Lists { keys, starts } => &keys[starts[i]..starts[i + 1]],
+        }
+    }
+
+    fn samples(&self) -> usize {
+        match *self {
+            KeySet::Shared { n, .. } => n,
+            KeySet::Lists { starts, .. } => starts.len() - 1,
+        }
+    }
+
+    fn total(&self) -> usize {
+        match *self {
+            KeySet::Shared { keys, n } => keys.len() * n,
+            KeySet::Lists { keys, .. } => keys.len(),
+        }
+    }
+
+    fn max_key(&self) -> usize {
+        match *self {
+            KeySet::Shared { keys, .. } | KeySet::Lists { keys, .. } => keys.iter().copied().max().unwrap_or(0) as usize,
+        }
+    }
+}
+
 /// Prefetch cursor of the keyframe-error loop over samples `lo..hi`: the
-/// next key of the flat list to prefetch and the sample it belongs to.
+/// next (sample, key) to prefetch, [`KPE_AHEAD`] keys ahead of the loop.
 struct KeyPrefetch<'a> {
-    starts: &'a [usize],
+    ks: &'a KeySet<'a>,
     sample: usize,
-    next: usize,
-    end: usize,
+    key: usize,
+    hi: usize,
+    primed: bool,
 }
 
 impl<'a> KeyPrefetch<'a> {
     #[inline(always)]
-    fn new(starts: &'a [usize], lo: usize, hi: usize) -> Self {
-        KeyPrefetch { starts, sample: lo, next: starts[lo], end: starts[hi] }
+    fn new(ks: &'a KeySet<'a>, lo: usize, hi: usize) -> Self {
+        KeyPrefetch { ks, sample: lo, key: 0, hi, primed: false }
     }
 
-    /// Called for key `q` (in order): prefetches the rows of the keys up to
-    /// `q + KPE_AHEAD` not prefetched yet (the first call primes the window).
+    /// Prefetches the rows of the next key (the first call: of the next
+    /// `KPE_AHEAD + 1` keys).
     #[inline(always)]
-    fn ahead<T>(&mut self, p: &[T], g: &[T], keys: &[u32], q: usize, ss: usize, fs: usize) {
-        let upto = (q + KPE_AHEAD + 1).min(self.end);
-        while self.next < upto {
-            let qa = self.next;
-            while self.starts[self.sample + 1] <= qa {
-                self.sample += 1;
+    fn ahead<T>(&mut self, p: &[T], g: &[T], ss: usize, fs: usize) {
+        let todo = if self.primed { 1 } else { KPE_AHEAD + 1 };
+        self.primed = true;
+        for _ in 0..todo {
+            if self.sample >= self.hi {
+                return;
             }
-            let off = self.sample * ss + keys[qa] as usize * fs;
+            let keys = self.ks.of(self.sample);
+            let off = self.sample * ss + keys[self.key] as usize * fs;
             prefetch_row(p, off, fs);
             prefetch_row(g, off, fs);
-            self.next += 1;
+            self.key += 1;
+            if self.key == keys.len() {
+                self.key = 0;
+                self.sample += 1;
+            }
         }
     }
 }
@@ -792,37 +848,38 @@ fn prefetch_row<T>(x: &[T], off: usize, len: usize) {
 /// joints. Rows are prefetched [`KPE_AHEAD`] keys ahead. Returns "finite".
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn kpe_range<T: Flt, A: Flt>(p: &[T], g: &[T], keys: &[u32], starts: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool {
-    let mut pf = KeyPrefetch::new(starts, lo, hi);
+fn kpe_range<T: Flt, A: Flt>(p: &[T], g: &[T], ks: &KeySet<'_>, lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool {
+    let mut pf = KeyPrefetch::new(ks, lo, hi);
     let j = fs / 3;
     let mut ok = true;
     for i in lo..hi {
         let mut acc = 0.0f64;
-        for q in starts[i]..starts[i + 1] {
-            pf.ahead(p, g, keys, q, ss, fs);
-            let off = i * ss + keys[q] as usize * fs;
+        let keys = ks.of(i);
+        for &k in keys {
+            pf.ahead(p, g, ss, fs);
+            let off = i * ss + k as usize * fs;
             acc += l2_sum::<T, A>(&p[off..off + fs], &g[off..off + fs]);
         }
-        o[i - lo] = T::from_f64(acc / ((starts[i + 1] - starts[i]) * j) as f64);
+        o[i - lo] = T::from_f64(acc / (keys.len() * j) as f64);
         ok &= acc.is_finite();
     }
     ok
 }
 
-fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], keys: &[u32], starts: &[usize], t: usize, fs: usize, out: &mut [T]) -> bool {
+fn kpe_pass<T: Flt, A: Flt>(pos: &[T], gt: &[T], ks: &KeySet<'_>, t: usize, fs: usize, out: &mut [T]) -> bool {
     #[allow(clippy::type_complexity)]
     let body = dispatch!(kpe_range, kpe_range_avx2, <T, A>,
-        (p: &[T], g: &[T], k: &[u32], s: &[usize], lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool);
+        (p: &[T], g: &[T], ks: &KeySet<'_>, lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [T]) -> bool);
     let n = out.len();
     let ss = t * fs;
-    let per = (2 * keys.len() * fs / n.max(1)).max(1);
+    let per = (2 * ks.total() * fs / n.max(1)).max(1);
     #[cfg(target_arch = "x86_64")]
     if use_avx2_f32::<T, A>() {
         let (pos, gt) = (as_f32(pos), as_f32(gt));
         // SAFETY: use_avx2_f32 checked the CPU.
-        return for_sample_ranges(as_f32_mut(out), 1, per, 1, |lo, hi, o| unsafe { avx2::kpe_range(pos, gt, keys, starts, lo, hi, ss, fs, o) });
+        return for_sample_ranges(as_f32_mut(out), 1, per, 1, |lo, hi, o| unsafe { avx2::kpe_range(pos, gt, ks, lo, hi, ss, fs, o) });
     }
-    for_sample_ranges(out, 1, per, 1, |lo, hi, o| body(pos, gt, keys, starts, lo, hi, ss, fs, o))
+    for_sample_ranges(out, 1, per, 1, |lo, hi, o| body(pos, gt, ks, lo, hi, ss, fs, o))
 }
 
 /// Keyframe error per sample: `mask` is `n * T` (nonzero = keyframe); each
@@ -945,16 +1002,48 @@ pub fn keyframe_error_keys<T: Flt>(
     if n == 0 {
         return Ok(());
     }
+    kpe_run(pos, gt, &KeySet::Lists { keys, starts }, t, j, out)
+}
+
+/// Keyframe error per sample with the frame indices `key_frames` shared by
+/// all `n` samples (any order, duplicates count once; in `[0, t)`, else
+/// `Value("key_frames", "indices must be in [0, t), got range [min, max]")`
+/// as [`keys_from_indices`]). Only keyframes are read (and checked for
+/// NaN/inf). Same numbers as [`keyframe_error_keys`] with the list repeated.
+#[allow(clippy::too_many_arguments)]
+pub fn keyframe_error_shared<T: Flt>(pos: &[T], gt: &[T], key_frames: &[i64], n: usize, t: usize, j: usize, out: &mut [T]) -> Result<()> {
+    check_len("pos", pos.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("gt_pos", gt.len(), n * t * j * 3, "(B, T, J, 3)")?;
+    check_len("out", out.len(), n, "(B,)")?;
+    if j == 0 {
+        return Err(CoreError::Shape("pos".into(), "need at least one joint".into()));
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let (keys, _) = keys_from_indices(key_frames, 1, key_frames.len(), true, t)?;
+    if keys.is_empty() {
+        return Err(CoreError::Value("key_frames".into(), "sample 0 has no keyframes".into()));
+    }
+    kpe_run(pos, gt, &KeySet::Shared { keys: &keys, n }, t, j, out)
+}
+
+/// The checked keyframe-error call: fast pass, then on a non-finite sum the
+/// NaN scan of the keyframes (naming the argument) or the f64 redo.
+fn kpe_run<T: Flt>(pos: &[T], gt: &[T], ks: &KeySet<'_>, t: usize, j: usize, out: &mut [T]) -> Result<()> {
+    let n = ks.samples();
     let fs = j * 3;
-    if kpe_pass::<T, T>(pos, gt, keys, starts, t, fs, out) {
+    if kpe_pass::<T, T>(pos, gt, ks, t, fs, out) {
         return Ok(());
     }
     let ss = t * fs;
     let keyed = |x: &[T]| {
-        (0..n).all(|i| keys[starts[i]..starts[i + 1]].iter().all(|&k| {
-            let o = i * ss + k as usize * fs;
-            x[o..o + fs].iter().all(|v| v.is_finite())
-        }))
+        (0..n).all(|i| {
+            ks.of(i).iter().all(|&k| {
+                let o = i * ss + k as usize * fs;
+                x[o..o + fs].iter().all(|v| v.is_finite())
+            })
+        })
     };
     if !keyed(pos) {
         return Err(nonfinite("pos"));
@@ -963,7 +1052,7 @@ pub fn keyframe_error_keys<T: Flt>(
         return Err(nonfinite("gt_pos"));
     }
     if T::NARROW {
-        kpe_pass::<T, f64>(pos, gt, keys, starts, t, fs, out);
+        kpe_pass::<T, f64>(pos, gt, ks, t, fs, out);
     }
     Ok(())
 }
@@ -1033,8 +1122,11 @@ fn window_sums2(pa: &[f64], pb: &[f64], w: usize, sa: &mut [f64], sb: &mut [f64]
     }
 }
 
-/// Cost weight of a value read by the skating kernel (see [`par_samples`]).
-const SKATE_COST: usize = 8;
+/// Cost weight of a value read by the skating kernel (see [`par_samples`]):
+/// per value of the feet, the gather, f64 square root and window pass cost
+/// ~4x a streaming kernel's (B=256, T=128, 2 feet: ~0.12 ms on one thread,
+/// so a helper pays when it starts within ~50 us).
+const SKATE_COST: usize = 4;
 
 /// How many frames ahead the skating gather prefetches.
 const PREFETCH_FRAMES: usize = 16;
@@ -1164,6 +1256,73 @@ fn skate_sample<T: Flt>(s: &[T], t: usize, fs: usize, feet: &[usize], axes: [usi
     }
 }
 
+/// Foot skating four samples at a time ([`skate4`], AVX2), in tasks of
+/// groups; a group whose check sum is not finite is redone per sample with
+/// `one` (the per-sample kernel, which tells NaN/inf input from overflow).
+/// Returns "the foot values are finite".
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+fn skate_groups<T: Flt>(
+    pos: &[T],
+    n: usize,
+    t: usize,
+    fs: usize,
+    feet: &[usize],
+    axes: [usize; 3],
+    p: &SkateParams,
+    out: &mut [T],
+    one: &(dyn Fn(&mut T, &[T], &mut SkateScratch) -> bool + Sync),
+) -> bool {
+    use std::any::TypeId;
+    let ss = t * fs;
+    let w = p.avg_window.unwrap_or(1);
+    let th = skate4::Thresholds::new(p);
+    let groups = n.div_ceil(4);
+    let ptr = OutPtr(out.as_mut_ptr());
+    par_samples(groups, 4 * t * feet.len() * 3, SKATE_COST, |lo, hi| {
+        let mut sc = skate4::Scratch4::new(t, w);
+        let mut one_sc: Option<SkateScratch> = None;
+        let mut ok = true;
+        for gi in lo..hi {
+            let s0 = gi * 4;
+            let lanes = (n - s0).min(4);
+            let base: [usize; 4] = std::array::from_fn(|l| (s0 + l.min(lanes - 1)) * ss);
+            // SAFETY: AVX2 checked by the caller; samples and feet in range (checked by foot_skating)
+            let (r, fin) = unsafe {
+                if TypeId::of::<T>() == TypeId::of::<f32>() {
+                    let x = as_f32(pos);
+                    match axes {
+                        [1, 2, 0] => skate4::skate4::<f32, 1, 2, 0>(x, base, t, fs, feet, p, &th, &mut sc),
+                        [0, 2, 1] => skate4::skate4::<f32, 0, 2, 1>(x, base, t, fs, feet, p, &th, &mut sc),
+                        _ => skate4::skate4::<f32, 0, 1, 2>(x, base, t, fs, feet, p, &th, &mut sc),
+                    }
+                } else {
+                    let x = as_f64(pos);
+                    match axes {
+                        [1, 2, 0] => skate4::skate4::<f64, 1, 2, 0>(x, base, t, fs, feet, p, &th, &mut sc),
+                        [0, 2, 1] => skate4::skate4::<f64, 0, 2, 1>(x, base, t, fs, feet, p, &th, &mut sc),
+                        _ => skate4::skate4::<f64, 0, 1, 2>(x, base, t, fs, feet, p, &th, &mut sc),
+                    }
+                }
+            };
+            // SAFETY: groups of par_samples are disjoint, so are their samples
+            let o = unsafe { ptr.slice(s0, lanes) };
+            if fin {
+                for (x, &v) in o.iter_mut().zip(&r) {
+                    *x = T::from_f64(v);
+                }
+            } else {
+                let sc1 = one_sc.get_or_insert_with(|| SkateScratch::new(feet.len(), t, w));
+                for (l, x) in o.iter_mut().enumerate() {
+                    let s = (s0 + l) * ss;
+                    ok &= one(x, &pos[s..s + ss], sc1);
+                }
+            }
+        }
+        ok
+    })
+}
+
 /// Foot-skating ratio per sample (`out` is `n`), needs `t >= 2`.
 ///
 /// For each foot: `v[t] = |horizontal(p[t+1] - p[t])| * fps` (the two axes
@@ -1221,10 +1380,16 @@ pub fn foot_skating<T: Flt>(
         *o = T::from_f64(r);
         !r.is_nan()
     };
-    // values read per sample: the feet's xyz (about one cache line per frame);
-    // per value the gather + speed / contact / window passes cost ~8x a
-    // streaming kernel's
+    // values read per sample: the feet's xyz (about one cache line per frame)
     let per = t * nf * 3;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        let finite = skate_groups(pos, n, t, fs, feet, axes, p, out, &|o: &mut T, s: &[T], sc: &mut SkateScratch| run(o, s, sc));
+        if !finite {
+            return Err(nonfinite("pos"));
+        }
+        return Ok(());
+    }
     let finite = for_sample_ranges(out, 1, per, SKATE_COST, |lo, hi, o| {
         let mut sc = SkateScratch::new(nf, t, w);
         o.iter_mut().zip(pos[lo * ss..hi * ss].chunks_exact(ss)).fold(true, |ok, (o, s)| run(o, s, &mut sc) & ok)
@@ -1359,9 +1524,16 @@ mod tests {
                 let fs = j * 3;
                 let big_p: Vec<f32> = noise(n * t * fs, 7 + j as u64).iter().map(|&v| v as f32).collect();
                 let big_g: Vec<f32> = noise(n * t * fs, 9 + j as u64).iter().map(|&v| v as f32).collect();
-                assert!(kpe_range::<f32, f64>(&big_p, &big_g, &keys, &starts, 0, n, t * fs, fs, &mut a));
+                let ks = KeySet::Lists { keys: &keys, starts: &starts };
+                assert!(kpe_range::<f32, f64>(&big_p, &big_g, &ks, 0, n, t * fs, fs, &mut a));
                 // SAFETY: AVX2 checked above.
-                assert!(unsafe { avx2::kpe_range(&big_p, &big_g, &keys, &starts, 0, n, t * fs, fs, &mut b) });
+                assert!(unsafe { avx2::kpe_range(&big_p, &big_g, &ks, 0, n, t * fs, fs, &mut b) });
+                // the shared list gives the same numbers
+                let mut c = vec![0.0f32; n];
+                keyframe_error_shared(&big_p, &big_g, &[4, 0, 2, 2], n, t, j, &mut c).unwrap();
+                let mut d = vec![0.0f32; n];
+                keyframe_error_keys(&big_p, &big_g, &keys, &starts, n, t, j, &mut d).unwrap();
+                assert_eq!(c, d);
                 for (x, y) in a.iter().zip(&b) {
                     assert!((x - y).abs() <= 1e-6 * x.abs(), "kpe j={j}: {x} vs {y}");
                 }
@@ -1401,6 +1573,42 @@ mod tests {
         *q.last_mut().unwrap() = f32::NAN;
         assert!(matches!(jerk(&q, n, t, j, &mut jb), Err(CoreError::Value(a, _)) if a == "pos"));
         assert!(matches!(mpjpe(&p, &q, n, t, j, &mut mb), Err(CoreError::Value(a, _)) if a == "gt_pos"));
+    }
+
+    #[test]
+    fn skate_groups_match_the_per_sample_kernel() {
+        // the four-sample AVX2 kernel vs skate_sample on every sample: same
+        // ratios (bits), f32 and f64, every up axis, windows longer than the
+        // line, all / any, a last group with fewer than 4 samples
+        let (n, j) = (7usize, 5usize);
+        for t in [2usize, 3, 6, 40] {
+            let p64: Vec<f64> = noise(n * t * j * 3, t as u64).iter().map(|x| x * 0.08).collect();
+            let p32: Vec<f32> = p64.iter().map(|&v| v as f32).collect();
+            for up in 0..3 {
+                for avg in [None, Some(1), Some(2), Some(5), Some(9)] {
+                    for all in [false, true] {
+                        let sp = SkateParams { fps: 20.0, height_threshold: 0.03, velocity_threshold: 0.4, all_feet: all, avg_window: avg, up_axis: up };
+                        let axes = match up {
+                            0 => [1, 2, 0],
+                            1 => [0, 2, 1],
+                            _ => [0, 1, 2],
+                        };
+                        let feet = [4usize, 1];
+                        let (mut a, mut b) = (vec![0.0f64; n], vec![0.0f32; n]);
+                        foot_skating(&p64, n, t, j, &feet, &sp, &mut a).unwrap();
+                        foot_skating(&p32, n, t, j, &feet, &sp, &mut b).unwrap();
+                        let ss = t * j * 3;
+                        let mut sc = SkateScratch::new(feet.len(), t, avg.unwrap_or(1));
+                        for i in 0..n {
+                            let want = skate_sample(&p64[i * ss..(i + 1) * ss], t, j * 3, &feet, axes, &sp, &mut sc);
+                            assert_eq!(a[i], want, "f64 t={t} up={up} avg={avg:?} all={all} i={i}");
+                            let want = skate_sample(&p32[i * ss..(i + 1) * ss], t, j * 3, &feet, axes, &sp, &mut sc);
+                            assert_eq!(b[i], want as f32, "f32 t={t} up={up} avg={avg:?} all={all} i={i}");
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
@@ -1506,6 +1714,10 @@ mod tests {
         keyframe_error_keys(&p, &g, &keys, &starts, n, t, j, &mut b).unwrap();
         assert_eq!(a, b);
         assert!(keyframe_error_keys(&p, &g, &keys, &[0, 0, starts[2], starts[3]], n, t, j, &mut b).is_err());
+        // shared indices: range error as keys_from_indices, no keys, no samples
+        assert!(matches!(keyframe_error_shared(&p, &g, &[0, 19], n, t, j, &mut b), Err(CoreError::Value(a, m)) if a == "key_frames" && m.contains("[0, 19]")));
+        assert!(matches!(keyframe_error_shared(&p, &g, &[], n, t, j, &mut b), Err(CoreError::Value(a, m)) if a == "key_frames" && m.contains("no keyframes")));
+        assert!(keyframe_error_shared::<f64>(&[], &[], &[99], 0, t, j, &mut []).is_ok());
     }
 
     #[test]

@@ -208,8 +208,17 @@ fn kpe_idx_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &
             return Err(shape_error(py, "key_frames", format!("expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {}", fmt_shape(s))))
         }
     };
-    let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t).map_err(|e| crate::errors::to_py_err(py, e))?;
-    let (pd, gd) = (p.data(), g.data());
+    let (pd, gd, id) = (p.data(), g.data(), ix.data());
+    if shared {
+        // one list for the batch: sorted / de-duplicated / range-checked once, not per sample
+        let out = call(py, 2 * b * k * j * 3, move || {
+            let mut o = vec![T::from_f64(0.0); b];
+            km::keyframe_error_shared(pd, gd, id, b, t, j, &mut o)?;
+            Ok(o)
+        })?;
+        return to_numpy(py, out, &[b]);
+    }
+    let (keys, starts) = km::keys_from_indices(id, b, k, false, t).map_err(|e| crate::errors::to_py_err(py, e))?;
     let out = call(py, 2 * keys.len() * j * 3, move || {
         let mut o = vec![T::from_f64(0.0); b];
         km::keyframe_error_keys(pd, gd, &keys, &starts, b, t, j, &mut o)?;

@@ -12,6 +12,14 @@
 //! those in the middle of a chunk. So a call is never slower than the serial
 //! loop by more than the cost of queueing the helper jobs and one chunk.
 //!
+//! Busy machine: when the other cores are taken (another process), a woken
+//! helper is queued behind it or lands on the caller's own core and
+//! time-slices with the caller: no gain, only switches. So a helper that
+//! finds itself on the caller's core (Linux x86_64: `rdtscp` reports the
+//! CPU) takes no chunk, and when the helpers of a call were late or on the
+//! caller's core, the next calls run serially for a while (1, 2, 4 ... 64
+//! calls), then try again.
+//!
 //! Soundness: helpers get the work closure through a lifetime-erased
 //! pointer. A helper may only dereference it between a successful *join*
 //! (`active += 1`, then `closed` read as false) and its `active -= 1`; the
@@ -23,7 +31,7 @@
 //! a failed chunk and re-raised on the caller.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::*};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering::*};
 use std::sync::Arc;
 
 /// Work: chunk index -> "all values finite".
@@ -38,6 +46,10 @@ struct Shared {
     panicked: AtomicBool,
     /// Lifetime-erased `&Work`; valid while `closed` is false or a helper is active.
     work: *const Work<'static>,
+    /// The caller's CPU (`None`: unknown).
+    caller_cpu: Option<u32>,
+    /// Helpers that took part from another CPU.
+    useful: AtomicUsize,
 }
 
 // SAFETY: `work` points to a `Sync` closure and is only dereferenced under the
@@ -59,12 +71,38 @@ impl Shared {
     }
 }
 
+/// The CPU this thread runs on, where cheap to know (Linux x86_64 with
+/// `rdtscp`, whose TSC_AUX Linux sets to `node << 12 | cpu`).
+fn current_cpu() -> Option<u32> {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    {
+        use std::sync::OnceLock;
+        static HAS_RDTSCP: OnceLock<bool> = OnceLock::new();
+        // SAFETY: cpuid is baseline on x86_64 (a safe function in newer Rust)
+        #[allow(unused_unsafe)]
+        let has = *HAS_RDTSCP.get_or_init(|| unsafe { (std::arch::x86_64::__cpuid(0x8000_0001).edx >> 27) & 1 == 1 });
+        if has {
+            let mut aux = 0u32;
+            // SAFETY: the CPU supports rdtscp (checked above)
+            unsafe { std::arch::x86_64::__rdtscp(&mut aux) };
+            return Some(aux & 0xfff);
+        }
+    }
+    None
+}
+
 fn helper(sh: Arc<Shared>) {
     sh.active.fetch_add(1, SeqCst);
     if sh.closed.load(SeqCst) {
         sh.active.fetch_sub(1, Release);
         return;
     }
+    if sh.caller_cpu.is_some() && current_cpu() == sh.caller_cpu {
+        // on the caller's core: running here only takes turns with the caller
+        sh.active.fetch_sub(1, Release);
+        return;
+    }
+    sh.useful.fetch_add(1, Relaxed);
     // SAFETY: joined while open, so the caller waits for `active == 0`
     // before the closure goes away.
     let work: &Work<'_> = unsafe { &*sh.work };
@@ -104,7 +142,7 @@ impl Drop for Close<'_> {
 /// `helpers == 0` (or `n < 2`) runs serially. Panics in any chunk are
 /// re-raised here (after every helper has left).
 pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, work: F) -> bool {
-    if helpers == 0 || n < 2 {
+    if helpers == 0 || n < 2 || Backoff::skip() {
         return (0..n).fold(true, |ok, i| work(i) & ok);
     }
     let wref: &Work<'_> = &work;
@@ -118,6 +156,8 @@ pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, 
         ok: AtomicBool::new(true),
         panicked: AtomicBool::new(false),
         work: wptr,
+        caller_cpu: current_cpu(),
+        useful: AtomicUsize::new(0),
     });
     let ok = {
         let _close = Close(&sh);
@@ -127,10 +167,41 @@ pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, 
         }
         sh.drain(&work)
     }; // `_close` dropped here: no helper is inside `work` any more
+    Backoff::record(sh.useful.load(Relaxed) > 0);
     if sh.panicked.load(Relaxed) {
         panic!("a metric kernel panicked in a helper thread");
     }
     ok && sh.ok.load(Relaxed)
+}
+
+/// Serial runs after calls whose helpers did not help (process-wide; a
+/// heuristic, so the races between concurrent callers do not matter).
+struct Backoff;
+
+static SKIP: AtomicU32 = AtomicU32::new(0);
+static PENALTY: AtomicU32 = AtomicU32::new(0);
+const MAX_PENALTY: u32 = 64;
+
+impl Backoff {
+    /// Whether this call should run serially (and counts it).
+    fn skip() -> bool {
+        let s = SKIP.load(Relaxed);
+        if s == 0 {
+            return false;
+        }
+        SKIP.store(s - 1, Relaxed);
+        true
+    }
+
+    fn record(helped: bool) {
+        if helped {
+            PENALTY.store(0, Relaxed);
+        } else {
+            let p = (PENALTY.load(Relaxed) * 2).clamp(1, MAX_PENALTY);
+            PENALTY.store(p, Relaxed);
+            SKIP.store(p, Relaxed);
+        }
+    }
 }
 
 /// Helper count for a call reading about `values` values (weighted by the
