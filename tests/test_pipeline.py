@@ -68,6 +68,28 @@ def test_every_method_runs(tiny_pipe, keys, method):
     assert ms[0].name != ms[1].name
 
 
+@pytest.mark.parametrize("method", ["img", "dps"])
+def test_guided_methods_work_inside_and_after_inference_mode(tiny_pipe, keys, method):
+    """Serving code often wraps calls in ``torch.inference_mode``; guidance differentiates
+    through the decoder, and caches first filled under inference_mode must not poison it."""
+    import torch
+
+    kw = dict(length=41, n_samples=1, method=method, steps=STEPS, seed=3, **FAST)
+    from ninb.models.vae import _chain_tables
+
+    ref = tiny_pipe.inbetween(keys, **kw)
+    tiny_pipe.vae.net.__dict__.pop("_skip_cache", None)
+    tiny_pipe.dit.__dict__.pop("_cast_cache", None)
+    _chain_tables.cache_clear()
+    with torch.inference_mode():
+        tiny_pipe.vae.decode(torch.randn(2, tiny_pipe.vae.latent_dim))  # refills the caches here
+        tiny_pipe.dit.cast_copy(torch.bfloat16)
+        inside = tiny_pipe.inbetween(keys, **kw)
+    after = tiny_pipe.inbetween(keys, **kw)
+    for ms in (inside, after):
+        np.testing.assert_allclose(ms[0].local_rot, ref[0].local_rot, atol=1e-5)
+
+
 # --- SLERP hits its keyframes -----------------------------------------------------------------
 @pytest.mark.parametrize("frames, length", [([0, 20, 40], 41), ([0, 64, 127], 128), ([5, 50], 90), ([10], 32)])
 def test_slerp_hits_keyframes_exactly(tiny_pipe, walk, frames, length):

@@ -123,6 +123,14 @@ class InBetweener:
         t = int(key_mask.shape[1])
         if t > self.window:
             raise KeyframeError(f"length: at most {self.window} frames for this model, got {t}")
+        # Guidance differentiates through the decoder, which inference_mode forbids: leave it
+        # (a caller's inference_mode block is a common pattern in serving code) and work on
+        # ordinary copies of tensors created inside it.
+        with torch.inference_mode(False):
+            key_rot, key_root, key_mask = (x.clone() if x.is_inference() else x for x in (key_rot, key_root, key_mask))
+            return self._sample_windows(key_rot, key_root, key_mask, t, method, steps, cfg, seed, progress, gcfg)
+
+    def _sample_windows(self, key_rot, key_root, key_mask, t, method, steps, cfg, seed, progress, gcfg):
         key_rot, key_root, key_mask = key_rot.float(), key_root.float(), key_mask.to(torch.bool)
         if t < self.window and key_rot.dim() == 4 and key_root.dim() == 3:
             # the model always works on its full window; the free tail holds no keyframes

@@ -291,7 +291,9 @@ class DiT(nn.Module):
         if hit is not None and hit[0] == version:
             return hit[1]
         self.__dict__["_cast_cache"] = {}
-        twin = copy.deepcopy(self).to(dtype).eval()
+        # ordinary tensors even under inference_mode: DPS and DNO differentiate through the copy
+        with torch.inference_mode(False), torch.no_grad():
+            twin = copy.deepcopy(self).to(dtype).eval()
         twin.requires_grad_(False)
         self.__dict__["_cast_cache"] = {dtype: (version, twin)}
         return twin

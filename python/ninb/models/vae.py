@@ -205,15 +205,19 @@ class MotionVAENet(nn.Module):
                            for l in group])
             return w, b
 
-        w_t = torch.cat([l.w_t.weight for l in layers])
-        w_zl, b_zl = zb(self.local_layers)
-        w_zg, b_zg = zb(self.global_layers)
-        out = (w_t, w_zl, b_zl, w_zg, b_zg)
+        def build():
+            w_zl, b_zl = zb(self.local_layers)
+            w_zg, b_zg = zb(self.global_layers)
+            return (torch.cat([l.w_t.weight for l in layers]), w_zl, b_zl, w_zg, b_zg)
+
         if grad:
             self.__dict__.pop("_skip_cache", None)
-        else:
-            out = tuple(t.detach() for t in out)
-            self.__dict__["_skip_cache"] = (key, out)
+            return build()
+        # built as ordinary tensors even under inference_mode, so a later autograd pass
+        # (guidance) can use the cache
+        with torch.inference_mode(False), torch.no_grad():
+            out = build()
+        self.__dict__["_skip_cache"] = (key, out)
         return out
 
     def decode(self, z: torch.Tensor, frames: torch.Tensor) -> Dict[str, torch.Tensor]:
@@ -260,16 +264,17 @@ class MotionVAENet(nn.Module):
 
 @functools.lru_cache(maxsize=64)
 def _chain_tables(parents: Tuple[int, ...]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(ancestor matrix, parent index with roots mapped to 0, root of each joint's chain)."""
-    a = torch.zeros(len(parents), len(parents))
-    root_of = list(range(len(parents)))
-    for j, p in enumerate(parents):
-        if p >= 0:
-            a[j] = a[p]
-            a[j, j] = 1.0
-            root_of[j] = root_of[p]
-    par = torch.tensor([max(p, 0) for p in parents])
-    return a, par, torch.tensor(root_of)
+    """(ancestor matrix, parent index with roots mapped to 0, root of each joint's chain);
+    ordinary tensors even when first asked for under inference_mode, since they are cached."""
+    with torch.inference_mode(False):
+        a = torch.zeros(len(parents), len(parents))
+        root_of = list(range(len(parents)))
+        for j, p in enumerate(parents):
+            if p >= 0:
+                a[j] = a[p]
+                a[j, j] = 1.0
+                root_of[j] = root_of[p]
+        return a, torch.tensor([max(p, 0) for p in parents]), torch.tensor(root_of)
 
 
 def ancestor_matrix(parents: Sequence[int]) -> torch.Tensor:
