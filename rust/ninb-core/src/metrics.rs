@@ -487,7 +487,9 @@ mod avx2 {
     }
 
     /// [`super::kpe_range`] with the AVX2 row sums (one set of vector
-    /// accumulators per sample, reduced once).
+    /// accumulators per sample, reduced once). Rows of 8..=39 joints run
+    /// through a build with the group count fixed at compile time
+    /// ([`kpe_range_fixed`]: no group loop per key).
     ///
     /// # Safety
     /// The CPU must support AVX2.
@@ -499,6 +501,39 @@ mod avx2 {
         };
         assert!(hi - lo <= o.len() && hi <= ks.samples() && p.len() >= ks.samples() * ss && g.len() == p.len());
         assert!(ks.max_key() * fs + fs <= ss);
+        match (rows.groups, rows.tail) {
+            (1, None) => kpe_range_fixed::<1, false>(p, g, ks, lo, hi, ss, &rows, o),
+            (1, Some(_)) => kpe_range_fixed::<1, true>(p, g, ks, lo, hi, ss, &rows, o),
+            (2, None) => kpe_range_fixed::<2, false>(p, g, ks, lo, hi, ss, &rows, o),
+            (2, Some(_)) => kpe_range_fixed::<2, true>(p, g, ks, lo, hi, ss, &rows, o),
+            (3, None) => kpe_range_fixed::<3, false>(p, g, ks, lo, hi, ss, &rows, o),
+            (3, Some(_)) => kpe_range_fixed::<3, true>(p, g, ks, lo, hi, ss, &rows, o),
+            (4, None) => kpe_range_fixed::<4, false>(p, g, ks, lo, hi, ss, &rows, o),
+            (4, Some(_)) => kpe_range_fixed::<4, true>(p, g, ks, lo, hi, ss, &rows, o),
+            _ => kpe_range_rows(p, g, ks, lo, hi, ss, &rows, o),
+        }
+    }
+
+    /// Keyframe error with `G` full groups per row (and a masked tail group
+    /// when `TAIL`), unrolled; same sums as [`l2_row`] for these rows.
+    ///
+    /// # Safety
+    /// As [`kpe_range`] after its checks; `rows` has `G` groups and a tail
+    /// iff `TAIL`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn kpe_range_fixed<const G: usize, const TAIL: bool>(
+        p: &[f32],
+        g: &[f32],
+        ks: &super::KeySet<'_>,
+        lo: usize,
+        hi: usize,
+        ss: usize,
+        rows: &Rows,
+        o: &mut [f32],
+    ) -> bool {
+        let fs = rows.len;
+        let keep = rows.tail.unwrap_or(_mm256_setzero_ps());
         let mut pf = super::KeyPrefetch::new(ks, lo, hi);
         let j = fs / 3;
         let mut ok = true;
@@ -507,9 +542,44 @@ mod avx2 {
             let keys = ks.of(i);
             for &k in keys {
                 pf.ahead(p, g, ss, fs);
-                // in bounds: asserted above (sample i < n, key row inside the sample)
                 let off = i * ss + k as usize * fs;
-                l2_row(p.as_ptr().add(off), g.as_ptr().add(off), &rows, &mut acc);
+                let (pp, gp) = (p.as_ptr().add(off), g.as_ptr().add(off));
+                // G <= 4 groups: one f32 run (as l2_row with F32_RUN = 4)
+                let mut s = l2_group(pp, gp);
+                for q in 1..G {
+                    s = _mm256_add_ps(s, l2_group(pp.add(q * 24), gp.add(q * 24)));
+                }
+                if TAIL {
+                    s = _mm256_add_ps(s, _mm256_and_ps(l2_group(pp.add(fs - 24), gp.add(fs - 24)), keep));
+                }
+                acc.add(s);
+            }
+            let sum = acc.sum();
+            o[i - lo] = (sum / (keys.len() * j) as f64) as f32;
+            ok &= sum.is_finite();
+        }
+        ok
+    }
+
+    /// Keyframe error for any row layout (the group loop of [`l2_row`]).
+    ///
+    /// # Safety
+    /// As [`kpe_range`] after its checks.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn kpe_range_rows(p: &[f32], g: &[f32], ks: &super::KeySet<'_>, lo: usize, hi: usize, ss: usize, rows: &Rows, o: &mut [f32]) -> bool {
+        let fs = rows.len;
+        let mut pf = super::KeyPrefetch::new(ks, lo, hi);
+        let j = fs / 3;
+        let mut ok = true;
+        for i in lo..hi {
+            let mut acc = Acc::zero();
+            let keys = ks.of(i);
+            for &k in keys {
+                pf.ahead(p, g, ss, fs);
+                // in bounds: asserted by the caller (sample i < n, key row inside the sample)
+                let off = i * ss + k as usize * fs;
+                l2_row(p.as_ptr().add(off), g.as_ptr().add(off), rows, &mut acc);
             }
             let sum = acc.sum();
             o[i - lo] = (sum / (keys.len() * j) as f64) as f32;
@@ -749,7 +819,7 @@ pub fn mpjpe<T: Flt>(pos: &[T], gt: &[T], n: usize, t: usize, j: usize, out: &mu
 
 /// How many keys ahead (in the flat key list) the keyframe-error loop
 /// prefetches rows: one key is ~10 cache lines (two rows of `j * 3` values).
-const KPE_AHEAD: usize = 8;
+const KPE_AHEAD: usize = 16;
 
 /// The keyframes of each sample: one list shared by all samples, or per
 /// sample lists (`keys[starts[i]..starts[i + 1]]`). Ascending, no
@@ -1507,7 +1577,7 @@ mod tests {
     fn l2_avx2_matches_generic() {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
-            for j in 1usize..=26 {
+            for j in (1usize..=26).chain([32, 33, 39, 40, 47]) {
                 let len = 5 * j * 3;
                 let p: Vec<f32> = noise(len, j as u64).iter().map(|&v| v as f32).collect();
                 let g: Vec<f32> = noise(len, 50 + j as u64).iter().map(|&v| v as f32).collect();
