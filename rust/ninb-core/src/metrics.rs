@@ -24,11 +24,13 @@
 //! of whole joints (8 / 4 xyz triples of one frame, contiguous) so that LLVM
 //! turns them into SIMD; an AVX2 build of each per-sample body is picked at
 //! run time when the CPU has it, and float32 input has hand-written AVX2
-//! bodies (module `avx2`: jerk, L2 sums) that run over a sample's frames as one
-//! stream of joints. No FMA anywhere: the AVX2 jerk gives the same bits as
-//! the generic code; the AVX2 L2 sums add in another order (and sum up to 4
-//! groups of 8 joints in f32 before the f64 accumulators), so they differ
-//! from the generic ones in the last bits (relative error <= 2e-7).
+//! bodies (module `avx2`: jerk, L2 sums; foot skating for both dtypes in
+//! `skate4`). No FMA anywhere. The AVX2 L2 sums add in another order (and
+//! sum up to 4 groups of 8 joints in f32 before the f64 accumulators), the
+//! AVX2 jerk takes the third difference as differences of differences, so
+//! both differ from the generic code in the last bits (tested against f64:
+//! within 1e-6 / 2e-6 relative); the foot-skating ratios are the same
+//! bits.
 //!
 //! Threads: calls of at least [`PAR_MIN_VALUES`] (weighted) values split the
 //! samples into tasks of about [`TASK_MIN_VALUES`] values that the calling
@@ -236,23 +238,12 @@ macro_rules! dispatch {
 /// Hand-written AVX2 bodies for float32 input (the hot path): an xyz
 /// triple per joint does not map onto SIMD lanes by itself, and LLVM turns
 /// the per-joint sums into scalar shuffles; here 8 joints (24 floats, 3
-/// registers) are de-interleaved with 6 blends + 3 permutes.
+/// registers) are de-interleaved with 6 blends + 2 permutes (the joints end
+/// up in a fixed lane order, which neither a sum over joints nor a max over
+/// one frame's joints depends on).
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
-
-    /// `e[0..24]` = xyz of 8 joints in `a, b, c`; returns `(x + y) + z`
-    /// per joint, in joint order.
-    #[inline(always)]
-    unsafe fn sum3(a: __m256, b: __m256, c: __m256) -> __m256 {
-        let x = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(a, b), c);
-        let y = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(a, b), c);
-        let z = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(a, b), c);
-        let x = _mm256_permutevar8x32_ps(x, _mm256_setr_epi32(0, 3, 6, 1, 4, 7, 2, 5));
-        let y = _mm256_permutevar8x32_ps(y, _mm256_setr_epi32(1, 4, 7, 2, 5, 0, 3, 6));
-        let z = _mm256_permutevar8x32_ps(z, _mm256_setr_epi32(2, 5, 0, 3, 6, 1, 4, 7));
-        _mm256_add_ps(_mm256_add_ps(x, y), z)
-    }
 
     #[inline(always)]
     unsafe fn hmax(v: __m256) -> f32 {
@@ -268,95 +259,122 @@ mod avx2 {
         _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
     }
 
-    /// `|(d - a) + 3 (b - c)|` of 8 floats at `a`, with `b, c, d` at
-    /// `+fs, +2fs, +3fs`.
-    #[inline(always)]
-    unsafe fn d3abs(a: *const f32, fs: usize, three: __m256, sign: __m256) -> __m256 {
-        let av = _mm256_loadu_ps(a);
-        let bv = _mm256_loadu_ps(a.add(fs));
-        let cv = _mm256_loadu_ps(a.add(2 * fs));
-        let dv = _mm256_loadu_ps(a.add(3 * fs));
-        let x = _mm256_add_ps(_mm256_sub_ps(dv, av), _mm256_mul_ps(three, _mm256_sub_ps(bv, cv)));
-        _mm256_andnot_ps(sign, x)
+    /// Frames per block of the jerk kernel (the block's rows and per-frame
+    /// maxima stay in L1 while its column groups go over it).
+    pub const JERK_BLOCK: usize = 32;
+
+    /// Running differences of one column group (8 joints, 3 vectors) down
+    /// the frames: the first and second differences at the last row read.
+    #[derive(Clone, Copy)]
+    pub struct Col {
+        u: [__m256; 3],
+        w: [__m256; 3],
     }
 
-    /// Per-joint `|dx| + |dy| + |dz|` of the third difference of the 8
-    /// joints (24 floats) at `a` (frame stride `fs`).
-    #[inline(always)]
-    unsafe fn jerk_group(a: *const f32, fs: usize, three: __m256, sign: __m256) -> __m256 {
-        sum3(d3abs(a, fs, three, sign), d3abs(a.add(8), fs, three, sign), d3abs(a.add(16), fs, three, sign))
+    impl Col {
+        /// # Safety
+        /// The CPU must support AVX (AVX2 callers).
+        #[inline(always)]
+        pub unsafe fn zero() -> Col {
+            let z = _mm256_setzero_ps();
+            Col { u: [z; 3], w: [z; 3] }
+        }
     }
 
-    /// Frames per block of the jerk kernel (its joint sums stay in L1).
-    pub const JERK_BLOCK: usize = 16;
-
-    /// Jerk of one sample (`j >= 8` joints); `s` is scratch of at least
-    /// `JERK_BLOCK * j` floats. Returns "all finite".
+    /// Jerk of one sample (`j >= 8` joints, `t = out.len() + 3` frames);
+    /// `cols` is scratch for `j.div_ceil(8)` column groups, `m` for
+    /// [`JERK_BLOCK`] per-frame maxima. Returns "all finite".
     ///
-    /// The frames of one sample are contiguous and a frame is whole joints,
-    /// so a block of frames is one run of joints: the per-joint sums
-    /// `|dx| + |dy| + |dz|` go 8 joints (24 floats) at a time straight
-    /// through the block, whatever `j` (a last, overlapping group covers the
-    /// rest), into `s`; then each frame takes the max of its `j` sums (the
-    /// last 8-wide load overlapping, max is idempotent). Same bits as the
-    /// generic code.
+    /// A frame's joints are split into column groups of 8 joints (24
+    /// floats; the last one ends at the row's end and overlaps the one
+    /// before when `j % 8 != 0`: harmless for a max). Each group goes down
+    /// the frames keeping its first difference `u` and second difference `w`
+    /// in registers, so a frame costs two loads per vector (this row and the
+    /// last): `u' = x - x_prev`, `w' = u' - u`, `d3 = w' - w` (the third difference,
+    /// `x[f] - 3x[f-1] + 3x[f-2] - x[f-3]`, as differences of differences:
+    /// not the generic code's bits, and closer to exact, since the
+    /// differences of nearby positions round less than `3 * x`). The
+    /// group's `|dx| + |dy| + |dz|` go into the frame's running max over
+    /// the groups.
     ///
     /// # Safety
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn jerk_sample(p: &[f32], j: usize, out: &mut [f32], s: &mut [f32]) -> bool {
+    pub unsafe fn jerk_sample(p: &[f32], j: usize, out: &mut [f32], cols: &mut [Col], m: &mut [__m256]) -> bool {
         let fs = j * 3;
         let nfr = out.len();
-        assert!(j >= 8 && p.len() >= (nfr + 3) * fs && s.len() >= JERK_BLOCK * j);
-        let three = _mm256_set1_ps(3.0);
+        let t = nfr + 3;
+        let ng = j.div_ceil(8);
+        assert!(j >= 8 && p.len() >= t * fs && cols.len() >= ng && m.len() >= JERK_BLOCK);
         let sign = _mm256_set1_ps(-0.0);
+        let base = p.as_ptr();
+        let col_off = |gi: usize| if gi + 1 == ng { fs - 24 } else { gi * 24 };
+        let ld = |f: usize, c: usize, r: usize| _mm256_loadu_ps(base.add(f * fs + c + r * 8));
+        // frames 0..3 start the differences
+        for (gi, st) in cols[..ng].iter_mut().enumerate() {
+            let c = col_off(gi);
+            for r in 0..3 {
+                let (x0, x1, x2) = (ld(0, c, r), ld(1, c, r), ld(2, c, r));
+                let u1 = _mm256_sub_ps(x1, x0);
+                let u2 = _mm256_sub_ps(x2, x1);
+                st.u[r] = u2;
+                st.w[r] = _mm256_sub_ps(u2, u1);
+            }
+        }
         // sum of all joint sums: NaN/inf when any input is (every value enters
         // some frame's difference), or when the f32 arithmetic overflowed
         let mut chk = _mm256_setzero_ps();
-        let sp = s.as_mut_ptr();
-        let op = out.as_mut_ptr();
-        let mut f0 = 0;
-        while f0 < nfr {
-            let nb = JERK_BLOCK.min(nfr - f0);
-            let nj = nb * j;
-            let a0 = p.as_ptr().add(f0 * fs);
-            let mut q = 0;
-            while q + 8 <= nj {
-                let v = jerk_group(a0.add(q * 3), fs, three, sign);
-                chk = _mm256_add_ps(chk, v);
-                _mm256_storeu_ps(sp.add(q), v);
-                q += 8;
-            }
-            if q < nj {
-                let v = jerk_group(a0.add((nj - 8) * 3), fs, three, sign);
-                chk = _mm256_add_ps(chk, v);
-                _mm256_storeu_ps(sp.add(nj - 8), v);
-            }
-            for fl in 0..nb {
-                let row = sp.add(fl * j);
-                let mut m = _mm256_loadu_ps(row);
-                let mut k = 8;
-                while k + 8 <= j {
-                    m = _mm256_max_ps(m, _mm256_loadu_ps(row.add(k)));
-                    k += 8;
+        let mp = m.as_mut_ptr();
+        let mut o0 = 0;
+        while o0 < nfr {
+            let nb = JERK_BLOCK.min(nfr - o0);
+            for (gi, st) in cols[..ng].iter_mut().enumerate() {
+                let c = col_off(gi);
+                let mut s = *st;
+                // one frame of the group: its joint sums, the state moved on
+                let step = |s: &mut Col, f: usize| -> __m256 {
+                    let mut a = [_mm256_setzero_ps(); 3];
+                    for r in 0..3 {
+                        // the previous row is reloaded (an L1 hit) rather than
+                        // kept: 6 state registers per group, not 9 (AVX2 has 16)
+                        let u = _mm256_sub_ps(ld(f, c, r), ld(f - 1, c, r));
+                        let w = _mm256_sub_ps(u, s.u[r]);
+                        a[r] = _mm256_andnot_ps(sign, _mm256_sub_ps(w, s.w[r]));
+                        s.u[r] = u;
+                        s.w[r] = w;
+                    }
+                    sum3_unordered(a[0], a[1], a[2])
+                };
+                if gi == 0 {
+                    for k in 0..nb {
+                        let v = step(&mut s, o0 + k + 3);
+                        chk = _mm256_add_ps(chk, v);
+                        *mp.add(k) = v;
+                    }
+                } else {
+                    for k in 0..nb {
+                        let v = step(&mut s, o0 + k + 3);
+                        chk = _mm256_add_ps(chk, v);
+                        *mp.add(k) = _mm256_max_ps(*mp.add(k), v);
+                    }
                 }
-                if k < j {
-                    m = _mm256_max_ps(m, _mm256_loadu_ps(row.add(j - 8)));
-                }
-                *op.add(f0 + fl) = hmax(m);
+                *st = s;
             }
-            f0 += nb;
+            for k in 0..nb {
+                *out.get_unchecked_mut(o0 + k) = hmax(*mp.add(k));
+            }
+            o0 += nb;
         }
-        let mut c = [0.0f32; 8];
-        _mm256_storeu_ps(c.as_mut_ptr(), chk);
-        c.iter().fold(0.0f32, |s, &x| s + x).is_finite()
+        let mut cs = [0.0f32; 8];
+        _mm256_storeu_ps(cs.as_mut_ptr(), chk);
+        cs.iter().fold(0.0f32, |s, &x| s + x).is_finite()
     }
 
     /// `e[0..24]` = xyz of 8 joints in `a, b, c`; returns `(x + y) + z` per
     /// joint in the lane order [`UNORDERED`] (for sums over joints, where
     /// the order does not matter): the x blend is left in place and y, z
     /// (which the blends leave rotated by one and two lanes against x) are
-    /// rotated back, 2 permutes instead of [`sum3`]'s 3.
+    /// rotated back: 2 permutes, where joint order would take 3.
     #[inline(always)]
     unsafe fn sum3_unordered(a: __m256, b: __m256, c: __m256) -> __m256 {
         let x = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(a, b), c);
@@ -696,11 +714,12 @@ fn jerk_pass<T: Flt, A: Flt>(pos: &[T], n: usize, t: usize, j: usize, out: &mut 
     if j >= 8 && use_avx2_f32::<T, A>() {
         let pos = as_f32(pos);
         return for_sample_ranges(as_f32_mut(out), t - 3, ss, 1, |lo, _, o| {
-            let mut s = vec![0.0f32; avx2::JERK_BLOCK * j];
+            // SAFETY (all avx2:: calls): use_avx2_f32 checked the CPU.
+            let mut cols = vec![unsafe { avx2::Col::zero() }; j.div_ceil(8)];
+            let mut m = vec![unsafe { std::arch::x86_64::_mm256_setzero_ps() }; avx2::JERK_BLOCK];
             o.chunks_exact_mut(t - 3).enumerate().fold(true, |ok, (k, oc)| {
                 let i = lo + k;
-                // SAFETY: use_avx2_f32 checked the CPU.
-                ok & unsafe { avx2::jerk_sample(&pos[i * ss..(i + 1) * ss], j, oc, &mut s) }
+                ok & unsafe { avx2::jerk_sample(&pos[i * ss..(i + 1) * ss], j, oc, &mut cols, &mut m) }
             })
         });
     }
@@ -1553,21 +1572,34 @@ mod tests {
     }
 
     #[test]
-    fn jerk_avx2_blocks_give_the_generic_bits() {
-        // frame blocks of avx2::JERK_BLOCK, joint runs crossing frames, the
-        // overlapping last group: same bits as the generic per-frame code
+    fn jerk_avx2_columns_match_f64() {
+        // column groups (the last one overlapping), frame blocks of
+        // avx2::JERK_BLOCK, the running differences across blocks: vs the
+        // generic f64 jerk of the same f32 values
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             for j in (8usize..=26).chain([31, 40]) {
-                for t in [4usize, 5, 6, 19, 20, 21, 36, 128] {
-                    let p: Vec<f32> = noise(t * j * 3, (j * 1000 + t) as u64).iter().map(|&v| v as f32).collect();
-                    let mut a = vec![0.0f32; t - 3];
+                for t in [4usize, 5, 6, 34, 35, 36, 67, 128] {
+                    let p: Vec<f32> = noise(t * j * 3, (j * 1000 + t) as u64).iter().map(|&v| (v * 3.0) as f32).collect();
+                    let p64: Vec<f64> = p.iter().map(|&v| v as f64).collect();
+                    let mut a = vec![0.0f64; t - 3];
                     let mut b = vec![0.0f32; t - 3];
-                    let mut s = vec![0.0f32; avx2::JERK_BLOCK * j];
-                    assert!(jerk_sample::<f32, f32>(&p, j, &mut a));
                     // SAFETY: AVX2 checked above.
-                    assert!(unsafe { avx2::jerk_sample(&p, j, &mut b, &mut s) });
-                    assert_eq!(a, b, "j={j} t={t}");
+                    let mut cols = vec![unsafe { avx2::Col::zero() }; j.div_ceil(8)];
+                    let mut m = vec![unsafe { std::arch::x86_64::_mm256_setzero_ps() }; avx2::JERK_BLOCK];
+                    assert!(jerk_sample::<f64, f64>(&p64, j, &mut a));
+                    // SAFETY: AVX2 checked above.
+                    assert!(unsafe { avx2::jerk_sample(&p, j, &mut b, &mut cols, &mut m) });
+                    for (f, (x, y)) in a.iter().zip(&b).enumerate() {
+                        assert!((x - *y as f64).abs() <= 2e-6 * x.abs().max(1.0), "j={j} t={t} f={f}: {x} vs {y}");
+                    }
+                    // NaN anywhere is caught
+                    for at in [0, p.len() / 2, p.len() - 1] {
+                        let mut q = p.clone();
+                        q[at] = f32::NAN;
+                        // SAFETY: AVX2 checked above.
+                        assert!(!unsafe { avx2::jerk_sample(&q, j, &mut b, &mut cols, &mut m) }, "NaN at {at}, j={j} t={t}");
+                    }
                 }
             }
         }
