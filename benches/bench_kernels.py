@@ -1,6 +1,7 @@
 """Speed of the native kinematics and metric kernels vs torch / numpy / scipy.
 
 Run:  RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py [--quick]
+      RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py --metrics [--runs 5]
 
 Uses 2 threads on both sides (rayon pool and torch intra-op). Prints a
 markdown table (median of repeats, milliseconds). Shapes: B=256, T=128, J=22
@@ -124,16 +125,42 @@ def np_jerk_b(pos):
     return np.abs(np.diff(pos, n=3, axis=1)).sum(-1).max(-1)
 
 
-def np_jerk_c(pos):
-    # fewer temporaries: (d - a) + 3 (b - c), in place; xyz sum as strided adds
+def _d3_inplace(pos):
+    # fewer temporaries: (d - a) + 3 (b - c), in place
     d3 = pos[:, 3:] - pos[:, :-3]
     tmp = pos[:, 1:-2] - pos[:, 2:-1]
     tmp *= 3
     d3 += tmp
+    return d3
+
+
+def _l1_xyz(d3):
+    # |.| in place, xyz sum as two strided adds (a reduction over an axis of 3 is slow)
     np.abs(d3, out=d3)
     s = d3[..., 0] + d3[..., 1]
     s += d3[..., 2]
-    return s.max(-1)
+    return s
+
+
+def _max_joints(s):
+    # max over the (short, innermost) joint axis as J - 1 strided np.maximum
+    # passes: 2x faster than s.max(-1), whose inner loop is only J long
+    m = s[..., 0].copy()
+    for k in range(1, s.shape[-1]):
+        np.maximum(m, s[..., k], out=m)
+    return m
+
+
+def np_jerk_c(pos):
+    return _l1_xyz(_d3_inplace(pos)).max(-1)
+
+
+def np_jerk_d(pos):
+    return _max_joints(_l1_xyz(_d3_inplace(pos)))
+
+
+def np_jerk_e(pos):
+    return _max_joints(_l1_xyz(np.diff(pos, n=3, axis=1)))
 
 
 def np_skate(pos, feet=(10, 11), fps=20.0):
@@ -146,6 +173,25 @@ def np_skate(pos, feet=(10, 11), fps=20.0):
     return sk.any(-1).sum(1) / (pos.shape[1] - 1)
 
 
+def np_skate_b(pos, feet=(10, 11), fps=20.0):
+    # the feet gathered once into contiguous (B, F, xyz, T) lines: the time
+    # differences and the filter (axis=-1) then run over contiguous memory;
+    # the horizontal speed as sqrt(dx^2 + dz^2) (what linalg.norm computes)
+    fp = np.ascontiguousarray(np.take(pos, list(feet), axis=2).transpose(0, 2, 3, 1))
+    dx = fp[:, :, 0, 1:] - fp[:, :, 0, :-1]
+    dz = fp[:, :, 2, 1:] - fp[:, :, 2, :-1]
+    dx *= dx
+    dz *= dz
+    dx += dz
+    v = np.sqrt(dx, out=dx)
+    v *= fps
+    h = fp[:, :, 1]
+    contact = (h[..., :-1] < 0.05) & (h[..., 1:] < 0.05)
+    vbar = uniform_filter1d(v, 5, axis=-1, mode="constant")
+    sk = contact & (v > 0.5) & (vbar > 0.5)
+    return sk.any(1).sum(1) / (pos.shape[1] - 1)
+
+
 def np_kpe_a(pos, gt, kf):
     err = np.linalg.norm(pos[:, kf] - gt[:, kf], axis=-1).mean(-1)
     return err.mean(1)
@@ -154,6 +200,17 @@ def np_kpe_a(pos, gt, kf):
 def np_kpe_b(pos, gt, kf):
     d = pos[:, kf] - gt[:, kf]
     return np.sqrt(np.einsum("bkjc,bkjc->bkj", d, d)).mean((1, 2))
+
+
+def np_kpe_c(pos, gt, kf):
+    # np.take (faster than fancy indexing), then MPJPE's in-place strided form
+    d = np.take(pos, kf, axis=1)
+    d -= np.take(gt, kf, axis=1)
+    d *= d
+    s = d[..., 0] + d[..., 1]
+    s += d[..., 2]
+    np.sqrt(s, out=s)
+    return s.reshape(s.shape[0], -1).mean(1)
 
 
 def np_mpjpe_a(pos, gt):
@@ -192,12 +249,22 @@ def timeit_pair(f, g, repeat=15, warmup=2):
     return float(np.median(tf)) * 1e3, float(np.median(tg)) * 1e3
 
 
-def fastest(cands, repeat=7):
-    """The fastest of several equivalent numpy formulations: (name, f)."""
-    ts = [(timeit(f, repeat), name, f) for name, f in cands]
-    print("  numpy formulations: " + ", ".join(f"{name} {t:.3f} ms" for t, name, _ in ts))
-    t, name, f = min(ts, key=lambda x: x[0])
-    return name, f
+def fastest(cands, repeat=9):
+    """The fastest of several equivalent numpy formulations: (name, f). The
+    candidates are timed round-robin (one call of each per round), so load
+    changes on the shared machine hit all of them alike; median per candidate."""
+    for _, f in cands:
+        f()
+    ts: list = [[] for _ in cands]
+    for _ in range(repeat):
+        for k, (_, f) in enumerate(cands):
+            t0 = time.perf_counter()
+            f()
+            ts[k].append(time.perf_counter() - t0)
+    med = [float(np.median(x)) * 1e3 for x in ts]
+    print("  numpy formulations: " + ", ".join(f"{name} {t:.3f} ms" for t, (name, _) in zip(med, cands)))
+    k = int(np.argmin(med))
+    return cands[k]
 
 
 def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
@@ -206,22 +273,27 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
     pos[..., 1] = np.abs(pos[..., 1])
     gt = pos + rng.normal(scale=0.01, size=pos.shape).astype(np.float32)
     kf = np.array([0, 20, 45, 70, 100, 127])
-    for f in (np_jerk_a, np_jerk_b, np_jerk_c):
+    for f in (np_jerk_a, np_jerk_b, np_jerk_c, np_jerk_d, np_jerk_e):
         np.testing.assert_allclose(M.jerk(pos), f(pos), rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), np_skate(pos), atol=1e-6)
-    for f in (np_kpe_a, np_kpe_b):
+    for f in (np_skate, np_skate_b):
+        np.testing.assert_allclose(M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), f(pos), atol=1e-6)
+    for f in (np_kpe_a, np_kpe_b, np_kpe_c):
         np.testing.assert_allclose(M.keyframe_error(pos, gt, kf), f(pos, gt, kf), rtol=1e-5)
     for f in (np_mpjpe_a, np_mpjpe_b, np_mpjpe_c):
         np.testing.assert_allclose(M.mpjpe(pos, gt), f(pos, gt), rtol=1e-5)
     jk = fastest([("d3 formula", lambda: np_jerk_a(pos)), ("np.diff n=3", lambda: np_jerk_b(pos)),
-                  ("in-place d3, strided xyz sum", lambda: np_jerk_c(pos))])
-    kp = fastest([("linalg.norm", lambda: np_kpe_a(pos, gt, kf)), ("einsum", lambda: np_kpe_b(pos, gt, kf))])
+                  ("in-place d3, strided xyz sum", lambda: np_jerk_c(pos)),
+                  ("in-place d3, strided xyz sum, strided joint max", lambda: np_jerk_d(pos)),
+                  ("np.diff n=3, strided xyz sum, strided joint max", lambda: np_jerk_e(pos))])
+    sk = fastest([("fancy index, linalg.norm + scipy uniform_filter1d", lambda: np_skate(pos)),
+                  ("np.take, feet-major lines, sqrt + scipy uniform_filter1d", lambda: np_skate_b(pos))])
+    kp = fastest([("linalg.norm", lambda: np_kpe_a(pos, gt, kf)), ("einsum", lambda: np_kpe_b(pos, gt, kf)),
+                  ("np.take, in-place, strided xyz sum", lambda: np_kpe_c(pos, gt, kf))])
     mp = fastest([("linalg.norm", lambda: np_mpjpe_a(pos, gt)), ("einsum", lambda: np_mpjpe_b(pos, gt)),
                   ("in-place, strided xyz sum", lambda: np_mpjpe_c(pos, gt))])
     cases = [
         ("jerk", lambda: M.jerk(pos), jk),
-        ("foot skating (condmdi)", lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"),
-         ("+ scipy uniform_filter1d", lambda: np_skate(pos))),
+        ("foot skating (condmdi)", lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"), sk),
         ("keyframe error (K=6)", lambda: M.keyframe_error(pos, gt, kf), kp),
         ("MPJPE", lambda: M.mpjpe(pos, gt), mp),
     ]
@@ -250,16 +322,37 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="skip the sweep")
     ap.add_argument("--metrics", action="store_true", help="only the metric kernels")
+    ap.add_argument("--runs", type=int, default=1, help="with --metrics: repeat the whole comparison (formulation choice + timed pairs)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
           f"torch {torch.__version__}, numpy {np.__version__}")
+    print("load average (1, 5, 15 min) at start: %.2f %.2f %.2f" % os.getloadavg())
     bw = bandwidth_gbs()
     print(f"measured copy bandwidth (read+write, 64 MiB np.copyto): {bw:.1f} GB/s")
     rows: list = []
     if args.metrics:
-        bench_metrics(rows, bw=bw)
-        print_rows(rows)
+        for r in range(args.runs):
+            run_rows: list = []
+            bench_metrics(run_rows, bw=bw if r == 0 else None)
+            if args.runs > 1:
+                print(f"run {r + 1}/{args.runs}: " + ", ".join(f"{n.split(' f32')[0]} {b / t:.1f}x" for n, t, b, _ in run_rows)
+                      + " (load %.2f)" % os.getloadavg()[0])
+            rows.append(run_rows)
+        if args.runs == 1:
+            print_rows(rows[0])
+        else:
+            # per kernel: median native / baseline ms over the runs, and the range of the ratios
+            med_rows = []
+            for k in range(len(rows[0])):
+                name = rows[0][k][0]
+                base = " / ".join(dict.fromkeys(r[k][3] for r in rows))
+                tn = float(np.median([r[k][1] for r in rows]))
+                tb = float(np.median([r[k][2] for r in rows]))
+                ratios = [r[k][2] / r[k][1] for r in rows]
+                med_rows.append((f"{name} (median of {args.runs} runs; ratio {min(ratios):.1f}-{max(ratios):.1f}x)", tn, tb, base))
+            print_rows(med_rows)
+        print("load average (1, 5, 15 min) at end: %.2f %.2f %.2f" % os.getloadavg())
         return
     nat, floor, nbytes = bench_fk(256, 128, rows, bw, with_floor=True)
     bench_fk_bwd(256, 128, rows)
