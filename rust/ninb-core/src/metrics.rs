@@ -54,9 +54,12 @@ mod skate4;
 /// to ~30 us and the helper starts 40-100 us later on the 2-core VM, so it
 /// pays only for calls of ~0.1 ms or more.
 pub const PAR_MIN_VALUES: usize = 1 << 19;
-/// Smallest parallel task (values read times the cost weight): also the
-/// most a caller waits for a helper's last chunk (~5-10 us).
-pub const TASK_MIN_VALUES: usize = 1 << 15;
+/// Smallest parallel task (values read times the cost weight), ~20-40 us of
+/// work: also the most a caller waits for a helper's last chunk. Smaller
+/// tasks lost more to the shared task counter's cache line going back and
+/// forth between the cores than they gained in balance (MPJPE at B=256:
+/// 0.3-0.38 ms with 2^15-2^16, 0.23-0.34 ms with 2^17).
+pub const TASK_MIN_VALUES: usize = 1 << 17;
 
 /// The float types of the kernels (f32, f64): arithmetic + exact casts.
 pub trait Flt: Real + PartialOrd + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {

@@ -17,7 +17,7 @@
 //! time-slices with the caller: no gain, only switches. So a helper that
 //! finds itself on the caller's core (Linux x86_64: `rdtscp` reports the
 //! CPU) takes no chunk, and when the helpers of a call were late or on the
-//! caller's core, the next calls run serially for a while (1, 2, 4 ... 64
+//! caller's core, the next calls run serially for a while (1, 2, 4 ... 16
 //! calls), then try again.
 //!
 //! Soundness: helpers get the work closure through a lifetime-erased
@@ -180,7 +180,7 @@ struct Backoff;
 
 static SKIP: AtomicU32 = AtomicU32::new(0);
 static PENALTY: AtomicU32 = AtomicU32::new(0);
-const MAX_PENALTY: u32 = 64;
+const MAX_PENALTY: u32 = 16;
 
 impl Backoff {
     /// Whether this call should run serially (and counts it).
