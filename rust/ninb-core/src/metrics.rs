@@ -157,12 +157,20 @@ fn par_samples<G>(n: usize, values_per_sample: usize, cost: usize, task: G) -> b
 where
     G: Fn(usize, usize) -> bool + Sync,
 {
+    par_samples_sized(n, values_per_sample, cost, TASK_MIN_VALUES, task)
+}
+
+/// [`par_samples`] with tasks of about `task_values` (weighted) values.
+fn par_samples_sized<G>(n: usize, values_per_sample: usize, cost: usize, task_values: usize, task: G) -> bool
+where
+    G: Fn(usize, usize) -> bool + Sync,
+{
     let per = values_per_sample.max(1).saturating_mul(cost.max(1));
     let helpers = par::helpers_for(n.saturating_mul(per), PAR_MIN_VALUES);
     if helpers == 0 || n < 2 {
         return task(0, n);
     }
-    let per_task = (TASK_MIN_VALUES / per).max(1);
+    let per_task = (task_values / per).max(1);
     par::run_chunks(n.div_ceil(per_task), helpers, |i| task(i * per_task, ((i + 1) * per_task).min(n)))
 }
 
@@ -1371,7 +1379,9 @@ fn skate_groups<T: Flt>(
     let th = skate4::Thresholds::new(p);
     let groups = n.div_ceil(4);
     let ptr = OutPtr(out.as_mut_ptr());
-    par_samples(groups, 4 * t * feet.len() * 3, SKATE_COST, |lo, hi| {
+    // tasks of ~8 samples (~5 us): the helper joins 40-100 us into a
+    // ~0.15 ms call, so the last tasks must be small to split evenly
+    par_samples_sized(groups, 4 * t * feet.len() * 3, SKATE_COST, TASK_MIN_VALUES / 4, |lo, hi| {
         let mut sc = skate4::Scratch4::new(t, w);
         let mut one_sc: Option<SkateScratch> = None;
         let mut ok = true;
@@ -1381,20 +1391,22 @@ fn skate_groups<T: Flt>(
             let base: [usize; 4] = std::array::from_fn(|l| (s0 + l.min(lanes - 1)) * ss);
             // SAFETY: AVX2 checked by the caller; samples and feet in range (checked by foot_skating)
             let (r, fin) = unsafe {
+                macro_rules! go {
+                    ($t:ty, $x:expr) => {
+                        match (axes, p.avg_window.is_some()) {
+                            ([1, 2, 0], true) => skate4::skate4::<$t, 1, 2, 0, true>($x, base, t, fs, feet, p, &th, &mut sc),
+                            ([1, 2, 0], false) => skate4::skate4::<$t, 1, 2, 0, false>($x, base, t, fs, feet, p, &th, &mut sc),
+                            ([0, 2, 1], true) => skate4::skate4::<$t, 0, 2, 1, true>($x, base, t, fs, feet, p, &th, &mut sc),
+                            ([0, 2, 1], false) => skate4::skate4::<$t, 0, 2, 1, false>($x, base, t, fs, feet, p, &th, &mut sc),
+                            (_, true) => skate4::skate4::<$t, 0, 1, 2, true>($x, base, t, fs, feet, p, &th, &mut sc),
+                            (_, false) => skate4::skate4::<$t, 0, 1, 2, false>($x, base, t, fs, feet, p, &th, &mut sc),
+                        }
+                    };
+                }
                 if TypeId::of::<T>() == TypeId::of::<f32>() {
-                    let x = as_f32(pos);
-                    match axes {
-                        [1, 2, 0] => skate4::skate4::<f32, 1, 2, 0>(x, base, t, fs, feet, p, &th, &mut sc),
-                        [0, 2, 1] => skate4::skate4::<f32, 0, 2, 1>(x, base, t, fs, feet, p, &th, &mut sc),
-                        _ => skate4::skate4::<f32, 0, 1, 2>(x, base, t, fs, feet, p, &th, &mut sc),
-                    }
+                    go!(f32, as_f32(pos))
                 } else {
-                    let x = as_f64(pos);
-                    match axes {
-                        [1, 2, 0] => skate4::skate4::<f64, 1, 2, 0>(x, base, t, fs, feet, p, &th, &mut sc),
-                        [0, 2, 1] => skate4::skate4::<f64, 0, 2, 1>(x, base, t, fs, feet, p, &th, &mut sc),
-                        _ => skate4::skate4::<f64, 0, 1, 2>(x, base, t, fs, feet, p, &th, &mut sc),
-                    }
+                    go!(f64, as_f64(pos))
                 }
             };
             // SAFETY: groups of par_samples are disjoint, so are their samples

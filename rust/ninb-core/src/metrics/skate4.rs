@@ -171,7 +171,8 @@ impl Scratch4 {
 }
 
 /// Skating ratios of the four samples whose first values are at `base`
-/// (offsets into `pos`); returns the ratios and "the foot values were
+/// (offsets into `pos`; `A, B, H` the two horizontal axes and the up axis,
+/// `WINDOW` = `p.avg_window.is_some()`); returns the ratios and "the foot values were
 /// finite" (when false the caller redoes these samples one at a time: the
 /// check is a sum, which finite f64 input can also overflow).
 ///
@@ -185,7 +186,7 @@ impl Scratch4 {
 /// `< fs / 3`; the CPU must support AVX2.
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn skate4<T: Rows4, const A: usize, const B: usize, const H: usize>(
+pub(crate) unsafe fn skate4<T: Rows4, const A: usize, const B: usize, const H: usize, const WINDOW: bool>(
     pos: &[T],
     base: [usize; 4],
     t: usize,
@@ -196,7 +197,8 @@ pub(crate) unsafe fn skate4<T: Rows4, const A: usize, const B: usize, const H: u
     sc: &mut Scratch4,
 ) -> ([f64; 4], bool) {
     let m = t - 1;
-    let window = p.avg_window.is_some();
+    let window = WINDOW;
+    assert_eq!(WINDOW, p.avg_window.is_some());
     let w = p.avg_window.unwrap_or(1);
     let left = if window { w / 2 } else { 0 };
     let lag = w - 1 - left;
