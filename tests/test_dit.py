@@ -201,3 +201,13 @@ def test_training_step_reduces_loss() -> None:
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.8 * losses[0]
+
+
+def test_prepare_rejects_bad_condition_shapes(tiny: DiT) -> None:
+    _, _, feats, mask = _inputs(2, 40, seed=12)
+    with pytest.raises(ShapeError, match="key_feats"):
+        tiny.prepare(feats[:, :, 0], mask)
+    with pytest.raises(ShapeError, match="key_feats"):
+        tiny.prepare(feats[..., :-1], mask)
+    with pytest.raises(ShapeError, match="key_mask"):
+        tiny.prepare(feats, mask[:, :-1])

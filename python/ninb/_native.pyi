@@ -59,6 +59,9 @@ def foot_skating(
     """-> (B,) skating ratios, T >= 2."""
 def keyframe_error(pos: NDArray[np.floating], gt_pos: NDArray[np.floating], mask: NDArray[np.uint8]) -> NDArray[np.floating]:
     """mask (B, T) uint8 -> (B,)."""
+def keyframe_error_idx(pos: NDArray[np.floating], gt_pos: NDArray[np.floating], idx: NDArray[np.int64]) -> NDArray[np.floating]:
+    """int64 frame indices, (K,) shared by the batch or (B, K) per sample (duplicates count
+    once, range-checked) -> (B,); reads only the keyframe rows."""
 def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np.floating]:
     """-> (B,)."""
 

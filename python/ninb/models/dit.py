@@ -393,9 +393,9 @@ class DiT(nn.Module):
         """Bind a keyframe condition for sampling: the keyframe tokens' cross-attention keys and
         values of every block, and the condition-dropped rows' cross-attention output, computed
         once instead of at every step. Not differentiable with respect to the DiT's weights."""
-        cfg = self.config
-        B = key_feats.shape[0] if key_feats.dim() == 3 else -1
-        self._check(torch.empty(max(B, 0), cfg.latent_dim, device=key_feats.device), key_feats, key_mask)
+        if key_feats.dim() != 3:
+            raise ShapeError(f"key_feats must have shape (B, T, {self.config.key_feat_dim}), got {tuple(key_feats.shape)}")
+        self._check(key_feats.new_empty(key_feats.shape[0], self.config.latent_dim), key_feats, key_mask)
         with torch.no_grad():
             context, valid = self.keyframe_tokens(key_feats, key_mask.to(torch.bool))
             kv = [blk.cross.keys_values(context) for blk in self.blocks]
