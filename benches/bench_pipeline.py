@@ -20,7 +20,6 @@ import statistics
 import time
 from contextlib import contextmanager
 
-import numpy as np
 import torch
 
 

@@ -144,9 +144,6 @@ class _SkipLayer(nn.Module):
             y = pe_proj + z_proj
         return F.relu_(self.norm(y))
 
-    def project(self, pe: torch.Tensor, z: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        return self.w_t(pe), self.w_z(z).unsqueeze(1)
-
 
 class MotionVAENet(nn.Module):
     """Encoders and INR decoder; knows nothing of files, skeleton names or statistics."""
