@@ -32,10 +32,11 @@
 //! within 1e-6 / 2e-6 relative); the foot-skating ratios are the same
 //! bits.
 //!
-//! Threads: calls of at least [`PAR_MIN_VALUES`] (weighted) values split the
-//! samples into tasks of about [`TASK_MIN_VALUES`] values that the calling
-//! thread starts on at once and rayon helper threads share when they wake up
-//! (`par`: the caller never blocks on a sleeping pool).
+//! Threads: calls of at least [`PAR_MIN_VALUES`] (weighted) values, and
+//! smaller ones while the helper threads are awake, split the samples into
+//! tasks of about [`TASK_MIN_VALUES`] values (at least ~8 tasks) that the
+//! calling thread starts on at once and the helper threads share when they
+//! get to run (`par`: the caller never blocks on a sleeping pool).
 
 // Index loops mirror the math (frames, windows) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
@@ -50,9 +51,10 @@ mod par;
 mod skate4;
 
 /// Below this many values read (times the kernel's cost weight), a call runs
-/// on the calling thread only: waking a helper thread costs the caller up
-/// to ~30 us and the helper starts 40-100 us later on the 2-core VM, so it
-/// pays only for calls of ~0.1 ms or more.
+/// on the calling thread only unless the helpers are awake: waking a
+/// sleeping helper costs the caller up to ~30 us and the helper starts
+/// 40-100 us later on the 2-core VM, so it pays only for calls of ~0.1 ms
+/// or more.
 pub const PAR_MIN_VALUES: usize = 1 << 19;
 /// Smallest parallel task (values read times the cost weight), ~20-40 us of
 /// work: also the most a caller waits for a helper's last chunk. Smaller
@@ -170,6 +172,9 @@ where
     if helpers == 0 || n < 2 {
         return task(0, n);
     }
+    // small calls (awake helpers) still get ~8 tasks, for balance
+    let total = n.saturating_mul(per);
+    let task_values = task_values.min((total / 8).max(par::AWAKE_MIN_VALUES / 4));
     let per_task = (task_values / per).max(1);
     par::run_chunks(n.div_ceil(per_task), helpers, |i| task(i * per_task, ((i + 1) * per_task).min(n)))
 }

@@ -1,16 +1,26 @@
 //! Caller-participating parallel loop for the metric kernels.
 //!
-//! Why not plain rayon: a metric call is short (0.05-1 ms) and arrives after
-//! the pool has slept for milliseconds (the caller does other work between
-//! calls). A rayon parallel iterator started from a thread outside the pool
-//! makes the caller *block* until a sleeping worker wakes (measured on the
-//! 2-core VM: 40-100 us when the other core is idle, 2-4 ms when another
-//! process holds it), then waits again to be woken itself. Here the caller
-//! starts on the work at once and helpers (rayon jobs) join when they get to
-//! run, taking chunks from a shared counter; when the caller has run out of
-//! chunks it cancels helpers that have not started yet and waits only for
-//! those in the middle of a chunk. So a call is never slower than the serial
-//! loop by more than the cost of queueing the helper jobs and one chunk.
+//! Why not plain rayon: a metric call is short (0.02-1 ms) and arrives after
+//! the pool has slept (the caller does other work between calls). A rayon
+//! parallel iterator started from a thread outside the pool makes the
+//! caller *block* until a sleeping worker wakes (measured on the 2-core VM:
+//! 40-100 us when the other core is idle, 2-4 ms when another process holds
+//! it), then waits again to be woken itself; rayon's workers busy-wait only
+//! ~30-60 us before they sleep, shorter than the gap between two calls.
+//!
+//! Here the caller starts on the work at once and a small team of helper
+//! threads (the rayon pool size minus one, so `RAYON_NUM_THREADS` sets both)
+//! joins, taking chunks from a shared counter; when the caller has run out
+//! of chunks it closes the call to late helpers and waits only for those in
+//! the middle of a chunk. So a call is never slower than the serial loop by
+//! more than the cost of posting it and one chunk. After a job a helper
+//! busy-waits (`pause` loops, yielding now and then) for
+//! [`DEFAULT_SPINCOUNT`] spins, libgomp's default, or `NINB_SPINCOUNT`, and
+//! then sleeps on a condition variable: the calls of a scoring loop find it
+//! awake (it starts within a microsecond), a lone call wakes it (a syscall
+//! on the caller, and the helper 40-100 us late). Small calls use the team
+//! only while it is awake ([`helpers_for`]). One call owns the team at a
+//! time; a concurrent call (another Python thread) runs serially.
 //!
 //! Busy machine: when the other cores are taken (another process), a woken
 //! helper is queued behind it or lands on the caller's own core and
@@ -31,8 +41,8 @@
 //! a failed chunk and re-raised on the caller.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering::*};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering::*};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 
 /// Work: chunk index -> "all values finite".
 type Work<'a> = dyn Fn(usize) -> bool + Sync + 'a;
@@ -118,6 +128,141 @@ fn helper(sh: Arc<Shared>) {
     sh.active.fetch_sub(1, Release);
 }
 
+/// The helper threads of the metric loops: `size` threads that wait for a
+/// job (a [`Shared`] posted by [`run_chunks`]), first busy (`spins` spins
+/// after their last job, so that the calls of a scoring loop find them
+/// awake), then asleep on a condition variable.
+struct Team {
+    state: Mutex<Post>,
+    wake: Condvar,
+    /// `Post::epoch`, for the busy-waiting helpers (read without the lock).
+    epoch: AtomicU64,
+    /// Helpers asleep on `wake` (a call wakes them, at a syscall's cost).
+    sleeping: AtomicUsize,
+    /// A call owns the team (concurrent calls run serially instead).
+    busy: AtomicBool,
+    /// Helper threads that started.
+    size: AtomicUsize,
+    /// Busy-wait spins before a helper sleeps.
+    spins: u64,
+}
+
+/// The job posted to the team: `epoch` counts posts, `job` is the current
+/// one (`None` between calls).
+struct Post {
+    epoch: u64,
+    job: Option<Arc<Shared>>,
+}
+
+/// Busy-wait spins (`pause` loops) of an idle helper when `NINB_SPINCOUNT`
+/// is unset: libgomp's default `GOMP_SPINCOUNT` (about 7.5 ms on the 2-core
+/// VM; the Intel OpenMP runtime waits 200 ms).
+pub const DEFAULT_SPINCOUNT: u64 = 300_000;
+
+/// `NINB_SPINCOUNT` (a whole number; unset or unparsable: the default, and
+/// the Python package rejects an unparsable value when it is imported).
+fn spincount_from_env() -> u64 {
+    std::env::var("NINB_SPINCOUNT").ok().and_then(|v| v.trim().parse::<u64>().ok()).unwrap_or(DEFAULT_SPINCOUNT)
+}
+
+impl Team {
+    /// The process-wide team, `rayon::current_num_threads() - 1` helpers
+    /// (started on first use; a thread that fails to start is left out).
+    fn get() -> &'static Team {
+        static TEAM: OnceLock<&'static Team> = OnceLock::new();
+        TEAM.get_or_init(|| {
+            let want = rayon::current_num_threads().saturating_sub(1);
+            let team: &'static Team = Box::leak(Box::new(Team {
+                state: Mutex::new(Post { epoch: 0, job: None }),
+                wake: Condvar::new(),
+                epoch: AtomicU64::new(0),
+                sleeping: AtomicUsize::new(0),
+                busy: AtomicBool::new(false),
+                size: AtomicUsize::new(0),
+                spins: spincount_from_env(),
+            }));
+            let started = (0..want)
+                .filter(|k| std::thread::Builder::new().name(format!("ninb-metrics-{k}")).spawn(move || team.serve()).is_ok())
+                .count();
+            team.size.store(started, Release);
+            team
+        })
+    }
+
+    /// A helper's life: wait for the next post, help with it, repeat.
+    fn serve(&'static self) {
+        let mut seen = 0u64;
+        loop {
+            let job = self.next_job(&mut seen);
+            if let Some(sh) = job {
+                helper(sh);
+            }
+        }
+    }
+
+    /// Waits for a post newer than `seen` (busy for `spins` spins, then
+    /// asleep) and returns its job (`None`: the call already finished).
+    fn next_job(&self, seen: &mut u64) -> Option<Arc<Shared>> {
+        let mut k = 0u64;
+        while k < self.spins && self.epoch.load(Acquire) == *seen {
+            std::hint::spin_loop();
+            k += 1;
+            if k % 8192 == 0 {
+                // let a thread queued on this core (the caller, on a busy machine) run
+                std::thread::yield_now();
+            }
+        }
+        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        if st.epoch == *seen {
+            self.sleeping.fetch_add(1, SeqCst);
+            while st.epoch == *seen {
+                st = self.wake.wait(st).unwrap_or_else(|e| e.into_inner());
+            }
+            self.sleeping.fetch_sub(1, SeqCst);
+        }
+        *seen = st.epoch;
+        st.job.clone()
+    }
+
+    /// Posts `sh` (waking sleeping helpers); `false` when another call owns the team.
+    fn post(&self, sh: &Arc<Shared>) -> bool {
+        if self.size.load(Acquire) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
+            return false;
+        }
+        let sleepers = {
+            let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+            st.epoch += 1;
+            st.job = Some(Arc::clone(sh));
+            self.epoch.store(st.epoch, Release);
+            self.sleeping.load(SeqCst)
+        };
+        if sleepers > 0 {
+            self.wake.notify_all();
+        }
+        true
+    }
+
+    /// Takes the finished call's job back and frees the team.
+    fn retire(&self) {
+        self.state.lock().unwrap_or_else(|e| e.into_inner()).job = None;
+        self.busy.store(false, Release);
+    }
+
+    /// Whether every helper is busy-waiting (none asleep) right now.
+    fn awake(&self) -> bool {
+        self.size.load(Relaxed) > 0 && self.sleeping.load(Relaxed) == 0
+    }
+}
+
+/// Frees the team when the call ends (also on unwind, after [`Close`]).
+struct Retire(&'static Team);
+
+impl Drop for Retire {
+    fn drop(&mut self) {
+        self.0.retire();
+    }
+}
+
 /// Closes the loop to new helpers and waits for the joined ones (also on unwind).
 struct Close<'a>(&'a Shared);
 
@@ -137,10 +282,10 @@ impl Drop for Close<'_> {
     }
 }
 
-/// Runs `work(i)` for every chunk `i < n` on this thread plus up to
-/// `helpers` rayon jobs; returns whether every call returned true.
-/// `helpers == 0` (or `n < 2`) runs serially. Panics in any chunk are
-/// re-raised here (after every helper has left).
+/// Runs `work(i)` for every chunk `i < n` on this thread and the team's
+/// helpers; returns whether every call returned true. `helpers == 0` (or
+/// `n < 2`, or another call owning the team) runs serially. Panics in any
+/// chunk are re-raised here (after every helper has left).
 pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, work: F) -> bool {
     if helpers == 0 || n < 2 || Backoff::skip() {
         return (0..n).fold(true, |ok, i| work(i) & ok);
@@ -159,14 +304,16 @@ pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, 
         caller_cpu: current_cpu(),
         useful: AtomicUsize::new(0),
     });
+    let team = Team::get();
+    if !team.post(&sh) {
+        return (0..n).fold(true, |ok, i| work(i) & ok);
+    }
     let ok = {
+        // drop order: `_close` (no helper inside `work` any more), then `_retire`
+        let _retire = Retire(team);
         let _close = Close(&sh);
-        for _ in 0..helpers.min(n - 1) {
-            let s = Arc::clone(&sh);
-            rayon::spawn(move || helper(s));
-        }
         sh.drain(&work)
-    }; // `_close` dropped here: no helper is inside `work` any more
+    };
     Backoff::record(sh.useful.load(Relaxed) > 0);
     if sh.panicked.load(Relaxed) {
         panic!("a metric kernel panicked in a helper thread");
@@ -205,16 +352,27 @@ impl Backoff {
 }
 
 /// Helper count for a call reading about `values` values (weighted by the
-/// kernel's cost per value): 0 (serial) below `min_values`, where waking a
-/// helper costs more than it saves (a woken helper starts 40-100 us later
-/// on the 2-core VM), else the rayon pool size minus one, so that the caller
-/// and its helpers together use as many threads as the pool has.
+/// kernel's cost per value): the team's size (the rayon pool size minus
+/// one, so that the caller and its helpers use as many threads as the pool
+/// has) for calls of at least `min_values`, and for calls of at least
+/// [`AWAKE_MIN_VALUES`] while every helper is awake; else 0 (serial): waking
+/// a sleeping helper costs the caller up to ~30 us and the helper starts
+/// 40-100 us later on the 2-core VM.
 pub(crate) fn helpers_for(values: usize, min_values: usize) -> usize {
-    if values < min_values {
+    if values < AWAKE_MIN_VALUES {
         return 0;
     }
-    rayon::current_num_threads().saturating_sub(1)
+    let team = Team::get();
+    if values >= min_values || team.awake() {
+        team.size.load(Relaxed)
+    } else {
+        0
+    }
 }
+
+/// Smallest call that busy-waiting helpers share (~3-5 us of work: a post
+/// and the join cost ~1 us).
+pub(crate) const AWAKE_MIN_VALUES: usize = 1 << 15;
 
 #[cfg(test)]
 mod tests {
@@ -234,6 +392,55 @@ mod tests {
                 assert_eq!(ok, n <= 5, "n={n} h={h}");
             }
         }
+    }
+
+    #[test]
+    fn concurrent_callers_each_run_every_chunk_once() {
+        // one call owns the team, the others run serially: all must be exact
+        std::thread::scope(|sc| {
+            for t in 0..4u64 {
+                sc.spawn(move || {
+                    for round in 0..200u64 {
+                        let n = 2 + ((t * 7 + round) % 40) as usize;
+                        let hits: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
+                        assert!(run_chunks(n, 1, |i| {
+                            hits[i].fetch_add(1, Relaxed);
+                            true
+                        }));
+                        assert!(hits.iter().all(|x| x.load(Relaxed) == 1), "thread {t} round {round}");
+                    }
+                });
+            }
+        });
+    }
+
+    #[test]
+    fn helpers_join_awake_and_after_sleeping() {
+        let team = Team::get();
+        if team.size.load(Relaxed) == 0 {
+            return; // one-thread pool: nothing to join
+        }
+        let on_helper = |rounds: usize| {
+            (0..rounds).any(|_| {
+                let seen = AtomicBool::new(false);
+                run_chunks(32, 1, |_| {
+                    // busy, as a kernel is (a sleeping caller frees its core for the helper)
+                    let t0 = std::time::Instant::now();
+                    while t0.elapsed() < std::time::Duration::from_micros(200) {
+                        std::hint::spin_loop();
+                    }
+                    if std::thread::current().name().is_some_and(|n| n.starts_with("ninb-metrics-")) {
+                        seen.store(true, Relaxed);
+                    }
+                    true
+                });
+                seen.load(Relaxed)
+            })
+        };
+        // a 6 ms call leaves time for even a sleeping helper to wake and join
+        assert!(on_helper(20), "no chunk ran on a helper thread");
+        std::thread::sleep(std::time::Duration::from_millis(50)); // past the busy-wait: asleep
+        assert!(on_helper(20), "no chunk ran on a helper after it slept");
     }
 
     #[test]
