@@ -47,6 +47,7 @@ use crate::error::{CoreError, Result};
 use crate::rotation::Real;
 
 mod par;
+pub use par::{team_stats, DEFAULT_SPINCOUNT};
 #[cfg(target_arch = "x86_64")]
 mod skate4;
 

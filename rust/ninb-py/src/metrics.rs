@@ -258,7 +258,15 @@ fn mpjpe(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>) -> P
     }
 }
 
+/// `(posted, helped)`: metric calls posted to the helper threads since the
+/// process started, and how many of them a helper took part in.
+#[pyfunction]
+fn metric_team_stats() -> (u64, u64) {
+    km::team_stats()
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(metric_team_stats, m)?)?;
     m.add_function(wrap_pyfunction!(jerk, m)?)?;
     m.add_function(wrap_pyfunction!(foot_skating, m)?)?;
     m.add_function(wrap_pyfunction!(keyframe_error, m)?)?;

@@ -145,6 +145,20 @@ struct Team {
     size: AtomicUsize,
     /// Busy-wait spins before a helper sleeps.
     spins: u64,
+    /// The CPU of the latest call's caller ([`NO_CPU`]: unknown).
+    caller_cpu: AtomicU32,
+    /// Calls posted to the team, and those a helper took part in.
+    posted: AtomicU64,
+    helped: AtomicU64,
+}
+
+const NO_CPU: u32 = u32::MAX;
+
+/// Metric calls posted to the helper team, and how many of them a helper
+/// took part in (process-wide counters, for benchmarks).
+pub fn team_stats() -> (u64, u64) {
+    let t = Team::get();
+    (t.posted.load(Relaxed), t.helped.load(Relaxed))
 }
 
 /// The job posted to the team: `epoch` counts posts, `job` is the current
@@ -180,6 +194,9 @@ impl Team {
                 busy: AtomicBool::new(false),
                 size: AtomicUsize::new(0),
                 spins: spincount_from_env(),
+                caller_cpu: AtomicU32::new(NO_CPU),
+                posted: AtomicU64::new(0),
+                helped: AtomicU64::new(0),
             }));
             let started = (0..want)
                 .filter(|k| std::thread::Builder::new().name(format!("ninb-metrics-{k}")).spawn(move || team.serve()).is_ok())
@@ -203,13 +220,23 @@ impl Team {
     /// Waits for a post newer than `seen` (busy for `spins` spins, then
     /// asleep) and returns its job (`None`: the call already finished).
     fn next_job(&self, seen: &mut u64) -> Option<Arc<Shared>> {
+        // busy-waiting on the last caller's core would take turns with it: sleep instead
+        let on_callers_core = || {
+            let c = self.caller_cpu.load(Relaxed);
+            c != NO_CPU && current_cpu() == Some(c)
+        };
         let mut k = 0u64;
-        while k < self.spins && self.epoch.load(Acquire) == *seen {
-            std::hint::spin_loop();
-            k += 1;
-            if k % 8192 == 0 {
-                // let a thread queued on this core (the caller, on a busy machine) run
-                std::thread::yield_now();
+        if !on_callers_core() {
+            while k < self.spins && self.epoch.load(Acquire) == *seen {
+                std::hint::spin_loop();
+                k += 1;
+                if k % 8192 == 0 {
+                    if on_callers_core() {
+                        break;
+                    }
+                    // let a thread queued on this core run
+                    std::thread::yield_now();
+                }
             }
         }
         let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
@@ -229,6 +256,7 @@ impl Team {
         if self.size.load(Acquire) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
             return false;
         }
+        self.caller_cpu.store(sh.caller_cpu.unwrap_or(NO_CPU), Relaxed);
         let sleepers = {
             let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
             st.epoch += 1;
@@ -314,7 +342,10 @@ pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, 
         let _close = Close(&sh);
         sh.drain(&work)
     };
-    Backoff::record(sh.useful.load(Relaxed) > 0);
+    let helped = sh.useful.load(Relaxed) > 0;
+    team.posted.fetch_add(1, Relaxed);
+    team.helped.fetch_add(helped as u64, Relaxed);
+    Backoff::record(helped);
     if sh.panicked.load(Relaxed) {
         panic!("a metric kernel panicked in a helper thread");
     }
