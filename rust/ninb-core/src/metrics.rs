@@ -1379,7 +1379,6 @@ fn skate_groups<T: Flt>(
     out: &mut [T],
     one: &(dyn Fn(&mut T, &[T], &mut SkateScratch) -> bool + Sync),
 ) -> bool {
-    use std::any::TypeId;
     let ss = t * fs;
     let w = p.avg_window.unwrap_or(1);
     let th = skate4::Thresholds::new(p);
@@ -1388,49 +1387,71 @@ fn skate_groups<T: Flt>(
     // tasks of ~8 samples (~5 us): the helper joins 40-100 us into a
     // ~0.15 ms call, so the last tasks must be small to split evenly
     par_samples_sized(groups, 4 * t * feet.len() * 3, SKATE_COST, TASK_MIN_VALUES / 4, |lo, hi| {
-        let mut sc = skate4::Scratch4::new(t, w);
-        let mut one_sc: Option<SkateScratch> = None;
-        let mut ok = true;
-        for gi in lo..hi {
-            let s0 = gi * 4;
-            let lanes = (n - s0).min(4);
-            let base: [usize; 4] = std::array::from_fn(|l| (s0 + l.min(lanes - 1)) * ss);
-            // SAFETY: AVX2 checked by the caller; samples and feet in range (checked by foot_skating)
-            let (r, fin) = unsafe {
-                macro_rules! go {
-                    ($t:ty, $x:expr) => {
-                        match (axes, p.avg_window.is_some()) {
-                            ([1, 2, 0], true) => skate4::skate4::<$t, 1, 2, 0, true>($x, base, t, fs, feet, p, &th, &mut sc),
-                            ([1, 2, 0], false) => skate4::skate4::<$t, 1, 2, 0, false>($x, base, t, fs, feet, p, &th, &mut sc),
-                            ([0, 2, 1], true) => skate4::skate4::<$t, 0, 2, 1, true>($x, base, t, fs, feet, p, &th, &mut sc),
-                            ([0, 2, 1], false) => skate4::skate4::<$t, 0, 2, 1, false>($x, base, t, fs, feet, p, &th, &mut sc),
-                            (_, true) => skate4::skate4::<$t, 0, 1, 2, true>($x, base, t, fs, feet, p, &th, &mut sc),
-                            (_, false) => skate4::skate4::<$t, 0, 1, 2, false>($x, base, t, fs, feet, p, &th, &mut sc),
-                        }
-                    };
-                }
-                if TypeId::of::<T>() == TypeId::of::<f32>() {
-                    go!(f32, as_f32(pos))
-                } else {
-                    go!(f64, as_f64(pos))
-                }
-            };
-            // SAFETY: groups of par_samples are disjoint, so are their samples
-            let o = unsafe { ptr.slice(s0, lanes) };
-            if fin {
-                for (x, &v) in o.iter_mut().zip(&r) {
-                    *x = T::from_f64(v);
-                }
+        skate4::Scratch4::with(t, w, |sc| skate_group_range(pos, lo, hi, n, ss, t, fs, feet, axes, p, &th, sc, &ptr, one))
+    })
+}
+
+/// [`skate_groups`]' task: groups `lo..hi` of four samples.
+#[allow(clippy::too_many_arguments)]
+fn skate_group_range<T: Flt>(
+    pos: &[T],
+    lo: usize,
+    hi: usize,
+    n: usize,
+    ss: usize,
+    t: usize,
+    fs: usize,
+    feet: &[usize],
+    axes: [usize; 3],
+    p: &SkateParams,
+    th: &skate4::Thresholds,
+    sc: &mut skate4::Scratch4,
+    ptr: &OutPtr<T>,
+    one: &(dyn Fn(&mut T, &[T], &mut SkateScratch) -> bool + Sync),
+) -> bool {
+    use std::any::TypeId;
+    let w = p.avg_window.unwrap_or(1);
+    let mut one_sc: Option<SkateScratch> = None;
+    let mut ok = true;
+    for gi in lo..hi {
+        let s0 = gi * 4;
+        let lanes = (n - s0).min(4);
+        let base: [usize; 4] = std::array::from_fn(|l| (s0 + l.min(lanes - 1)) * ss);
+        // SAFETY: AVX2 checked by the caller; samples and feet in range (checked by foot_skating)
+        let (r, fin) = unsafe {
+            macro_rules! go {
+                ($t:ty, $x:expr) => {
+                    match (axes, p.avg_window.is_some()) {
+                        ([1, 2, 0], true) => skate4::skate4::<$t, 1, 2, 0, true>($x, base, t, fs, feet, p, th, sc),
+                        ([1, 2, 0], false) => skate4::skate4::<$t, 1, 2, 0, false>($x, base, t, fs, feet, p, th, sc),
+                        ([0, 2, 1], true) => skate4::skate4::<$t, 0, 2, 1, true>($x, base, t, fs, feet, p, th, sc),
+                        ([0, 2, 1], false) => skate4::skate4::<$t, 0, 2, 1, false>($x, base, t, fs, feet, p, th, sc),
+                        (_, true) => skate4::skate4::<$t, 0, 1, 2, true>($x, base, t, fs, feet, p, th, sc),
+                        (_, false) => skate4::skate4::<$t, 0, 1, 2, false>($x, base, t, fs, feet, p, th, sc),
+                    }
+                };
+            }
+            if TypeId::of::<T>() == TypeId::of::<f32>() {
+                go!(f32, as_f32(pos))
             } else {
-                let sc1 = one_sc.get_or_insert_with(|| SkateScratch::new(feet.len(), t, w));
-                for (l, x) in o.iter_mut().enumerate() {
-                    let s = (s0 + l) * ss;
-                    ok &= one(x, &pos[s..s + ss], sc1);
-                }
+                go!(f64, as_f64(pos))
+            }
+        };
+        // SAFETY: groups of par_samples are disjoint, so are their samples
+        let o = unsafe { ptr.slice(s0, lanes) };
+        if fin {
+            for (x, &v) in o.iter_mut().zip(&r) {
+                *x = T::from_f64(v);
+            }
+        } else {
+            let sc1 = one_sc.get_or_insert_with(|| SkateScratch::new(feet.len(), t, w));
+            for (l, x) in o.iter_mut().enumerate() {
+                let s = (s0 + l) * ss;
+                ok &= one(x, &pos[s..s + ss], sc1);
             }
         }
-        ok
-    })
+    }
+    ok
 }
 
 /// Foot-skating ratio per sample (`out` is `n`), needs `t >= 2`.
@@ -1702,9 +1723,11 @@ mod tests {
     fn skate_groups_match_the_per_sample_kernel() {
         // the four-sample AVX2 kernel vs skate_sample on every sample: same
         // ratios (bits), f32 and f64, every up axis, windows longer than the
-        // line, all / any, a last group with fewer than 4 samples
+        // line, all / any, a last group with fewer than 4 samples, 1 to 9
+        // feet (one pass per 4 feet: the later passes merge their flags)
         let (n, j) = (7usize, 5usize);
-        for t in [2usize, 3, 6, 40] {
+        let feet_lists: [&[usize]; 4] = [&[4, 1], &[2], &[0, 1, 2, 3, 4], &[4, 3, 2, 1, 0, 1, 2, 3, 4]];
+        for (t, feet) in [2usize, 3, 6, 40].into_iter().flat_map(|t| feet_lists.map(|f| (t, f))) {
             let p64: Vec<f64> = noise(n * t * j * 3, t as u64).iter().map(|x| x * 0.08).collect();
             let p32: Vec<f32> = p64.iter().map(|&v| v as f32).collect();
             for up in 0..3 {
@@ -1716,17 +1739,16 @@ mod tests {
                             1 => [0, 2, 1],
                             _ => [0, 1, 2],
                         };
-                        let feet = [4usize, 1];
                         let (mut a, mut b) = (vec![0.0f64; n], vec![0.0f32; n]);
-                        foot_skating(&p64, n, t, j, &feet, &sp, &mut a).unwrap();
-                        foot_skating(&p32, n, t, j, &feet, &sp, &mut b).unwrap();
+                        foot_skating(&p64, n, t, j, feet, &sp, &mut a).unwrap();
+                        foot_skating(&p32, n, t, j, feet, &sp, &mut b).unwrap();
                         let ss = t * j * 3;
                         let mut sc = SkateScratch::new(feet.len(), t, avg.unwrap_or(1));
                         for i in 0..n {
-                            let want = skate_sample(&p64[i * ss..(i + 1) * ss], t, j * 3, &feet, axes, &sp, &mut sc);
-                            assert_eq!(a[i], want, "f64 t={t} up={up} avg={avg:?} all={all} i={i}");
-                            let want = skate_sample(&p32[i * ss..(i + 1) * ss], t, j * 3, &feet, axes, &sp, &mut sc);
-                            assert_eq!(b[i], want as f32, "f32 t={t} up={up} avg={avg:?} all={all} i={i}");
+                            let want = skate_sample(&p64[i * ss..(i + 1) * ss], t, j * 3, feet, axes, &sp, &mut sc);
+                            assert_eq!(a[i], want, "f64 t={t} feet={feet:?} up={up} avg={avg:?} all={all} i={i}");
+                            let want = skate_sample(&p32[i * ss..(i + 1) * ss], t, j * 3, feet, axes, &sp, &mut sc);
+                            assert_eq!(b[i], want as f32, "f32 t={t} feet={feet:?} up={up} avg={avg:?} all={all} i={i}");
                         }
                     }
                 }

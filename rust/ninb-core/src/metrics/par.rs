@@ -102,13 +102,17 @@ fn current_cpu() -> Option<u32> {
 }
 
 fn helper(sh: Arc<Shared>) {
+    // on the caller's core, working would only take turns with the caller:
+    // yield (staying runnable, so that the scheduler moves one of the two to
+    // an idle core) until this thread runs elsewhere or the call is over
+    while sh.caller_cpu.is_some() && current_cpu() == sh.caller_cpu {
+        if sh.closed.load(Relaxed) {
+            return;
+        }
+        std::thread::yield_now();
+    }
     sh.active.fetch_add(1, SeqCst);
     if sh.closed.load(SeqCst) {
-        sh.active.fetch_sub(1, Release);
-        return;
-    }
-    if sh.caller_cpu.is_some() && current_cpu() == sh.caller_cpu {
-        // on the caller's core: running here only takes turns with the caller
         sh.active.fetch_sub(1, Release);
         return;
     }
@@ -220,23 +224,30 @@ impl Team {
     /// Waits for a post newer than `seen` (busy for `spins` spins, then
     /// asleep) and returns its job (`None`: the call already finished).
     fn next_job(&self, seen: &mut u64) -> Option<Arc<Shared>> {
-        // busy-waiting on the last caller's core would take turns with it: sleep instead
+        // on the last caller's core, busy-waiting would take turns with it:
+        // yield instead (staying runnable, so that the scheduler moves one of
+        // the two to an idle core; asleep, this thread would be woken there
+        // again)
         let on_callers_core = || {
             let c = self.caller_cpu.load(Relaxed);
             c != NO_CPU && current_cpu() == Some(c)
         };
         let mut k = 0u64;
-        if !on_callers_core() {
-            while k < self.spins && self.epoch.load(Acquire) == *seen {
-                std::hint::spin_loop();
-                k += 1;
-                if k % 8192 == 0 {
-                    if on_callers_core() {
-                        break;
-                    }
-                    // let a thread queued on this core run
-                    std::thread::yield_now();
-                }
+        let mut yielding = on_callers_core();
+        while k < self.spins && self.epoch.load(Acquire) == *seen {
+            k += 1;
+            if yielding {
+                std::thread::yield_now();
+                // a yield is ~100 spins' time or more
+                k += 99;
+                yielding = on_callers_core();
+                continue;
+            }
+            std::hint::spin_loop();
+            if k % 8192 == 0 {
+                yielding = on_callers_core();
+                // let a thread queued on this core run
+                std::thread::yield_now();
             }
         }
         let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
@@ -469,9 +480,10 @@ mod tests {
             })
         };
         // a 6 ms call leaves time for even a sleeping helper to wake and join
-        assert!(on_helper(20), "no chunk ran on a helper thread");
+        // retries: other tests may hold the team or the other core for a while
+        assert!(on_helper(200), "no chunk ran on a helper thread");
         std::thread::sleep(std::time::Duration::from_millis(50)); // past the busy-wait: asleep
-        assert!(on_helper(20), "no chunk ran on a helper after it slept");
+        assert!(on_helper(200), "no chunk ran on a helper after it slept");
     }
 
     #[test]

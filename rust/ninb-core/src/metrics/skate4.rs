@@ -153,8 +153,13 @@ pub(crate) fn threshold_near(pred: impl Fn(f64) -> bool, guess: f64) -> f64 {
     threshold(pred)
 }
 
-/// Per-worker scratch: the padded speed line, flags and the all/any
-/// accumulator of the feet, one f64x4 (four samples) per frame.
+/// Feet of one pass over the frames (more feet take several passes, whose
+/// flags are combined in the scratch accumulator).
+const PASS_FEET: usize = 4;
+
+/// Per-worker scratch, one f64x4 (four samples) per frame: the padded speed
+/// line and flags of each foot of a pass, and the all/any accumulator of
+/// the passes.
 pub(crate) struct Scratch4 {
     v: Vec<__m256d>,
     flags: Vec<__m256d>,
@@ -166,8 +171,47 @@ impl Scratch4 {
         let m = t - 1;
         // SAFETY: plain zero vectors (AVX is implied by the caller's AVX2 check)
         let z = unsafe { _mm256_setzero_pd() };
-        Scratch4 { v: vec![z; m + w - 1], flags: vec![z; m], acc: vec![z; m] }
+        Scratch4 { v: vec![z; PASS_FEET * (m + w - 1)], flags: vec![z; PASS_FEET * m], acc: vec![z; m] }
     }
+
+    /// Runs `f` with this thread's scratch for `t` frames and window `w`
+    /// (kept between calls: a task is ~5 us, and allocating and zeroing
+    /// ~37 KB per task cost the whole call ~10 %).
+    pub(crate) fn with<R>(t: usize, w: usize, f: impl FnOnce(&mut Scratch4) -> R) -> R {
+        thread_local! {
+            static KEPT: std::cell::RefCell<Option<Scratch4>> = const { std::cell::RefCell::new(None) };
+        }
+        KEPT.with(|k| {
+            let mut k = k.borrow_mut();
+            let m = t - 1;
+            let fits = k.as_ref().is_some_and(|s| s.v.len() == PASS_FEET * (m + w - 1) && s.acc.len() == m);
+            if !fits {
+                *k = Some(Scratch4::new(t, w));
+            }
+            f(k.as_mut().expect("just set"))
+        })
+    }
+}
+
+/// The values of one call that every pass needs.
+struct Ctx {
+    ptr_len: usize,
+    base: [usize; 4],
+    m: usize,
+    fs: usize,
+    w: usize,
+    left: usize,
+    lag: usize,
+    /// All-ones lanes: "all feet" (and), else zeros: "any foot" (or).
+    all: __m256d,
+    hthr: __m256d,
+    vthr: __m256d,
+    fps: __m256d,
+    q_fast: __m256d,
+    s_fast: __m256d,
+    /// Prefetch reach past the first foot's value (to the last foot's).
+    span: usize,
+    masked: bool,
 }
 
 /// Skating ratios of the four samples whose first values are at `base`
@@ -176,10 +220,11 @@ impl Scratch4 {
 /// finite" (when false the caller redoes these samples one at a time: the
 /// check is a sum, which finite f64 input can also overflow).
 ///
-/// One pass per foot over the frames: speed, contact and flags of frame
-/// `f`, and the window sum / all-any / count of frame `f - lag` (the window
-/// ends `lag = w - 1 - w / 2` frames after its centre), then the last `lag`
-/// frames against the zero padding.
+/// One pass over the frames per [`PASS_FEET`] feet (so a foot's row is
+/// loaded while the other feet's are in L1): speed, contact and flags of
+/// frame `f` for each foot, and the window sums / all-any of frame
+/// `f - lag` (the window ends `lag = w - 1 - w / 2` frames after its
+/// centre), then the last `lag` frames against the zero padding.
 ///
 /// # Safety
 /// Each sample `base[l]..base[l] + t * fs` must lie in `pos`, every foot
@@ -197,108 +242,182 @@ pub(crate) unsafe fn skate4<T: Rows4, const A: usize, const B: usize, const H: u
     sc: &mut Scratch4,
 ) -> ([f64; 4], bool) {
     let m = t - 1;
-    let window = WINDOW;
     assert_eq!(WINDOW, p.avg_window.is_some());
     let w = p.avg_window.unwrap_or(1);
-    let left = if window { w / 2 } else { 0 };
-    let lag = w - 1 - left;
-    assert!(base.iter().all(|&b| b + t * fs <= pos.len()) && feet.iter().all(|&f| f * 3 + 3 <= fs));
-    assert!(sc.v.len() == m + w - 1 && sc.flags.len() == m && sc.acc.len() == m && A < 3 && B < 3 && H < 3);
+    let left = if WINDOW { w / 2 } else { 0 };
+    assert!(!feet.is_empty() && base.iter().all(|&b| b + t * fs <= pos.len()) && feet.iter().all(|&f| f * 3 + 3 <= fs));
+    assert!(sc.v.len() == PASS_FEET * (m + w - 1) && sc.flags.len() == PASS_FEET * m && sc.acc.len() == m && A < 3 && B < 3 && H < 3);
+    let lo = feet.iter().copied().min().unwrap_or(0);
+    let hi = feet.iter().copied().max().unwrap_or(0);
+    let cx = Ctx {
+        ptr_len: pos.len(),
+        base,
+        m,
+        fs,
+        w,
+        left,
+        lag: w - 1 - left,
+        all: _mm256_castsi256_pd(_mm256_set1_epi64x(if p.all_feet { -1 } else { 0 })),
+        hthr: _mm256_set1_pd(p.height_threshold),
+        vthr: _mm256_set1_pd(p.velocity_threshold),
+        fps: _mm256_set1_pd(p.fps),
+        q_fast: _mm256_set1_pd(th.q_fast),
+        s_fast: _mm256_set1_pd(th.s_fast),
+        span: (hi - lo) * 3 + 2,
+        // 4-wide row loads read one value past the joint: mask only when that
+        // could pass the end of `pos` (the last rows of the array)
+        masked: base.iter().max().copied().unwrap_or(0) + (t - 1) * fs + hi * 3 + 4 > pos.len(),
+    };
     let ptr = pos.as_ptr();
-    let hthr = _mm256_set1_pd(p.height_threshold);
-    let vthr = _mm256_set1_pd(p.velocity_threshold);
-    let fps = _mm256_set1_pd(p.fps);
-    let q_fast = _mm256_set1_pd(th.q_fast);
-    let s_fast = _mm256_set1_pd(th.s_fast);
-    let zero = _mm256_setzero_pd();
-    let mut chk = zero;
-    let span = feet.iter().map(|&f| f * 3 + 2).max().unwrap_or(0).saturating_sub(feet[0] * 3);
-    // 4-wide row loads read one value past the joint: mask only when that
-    // could pass the end of `pos` (the last rows of the array)
-    let masked = base.iter().max().copied().unwrap_or(0) + (t - 1) * fs + feet.iter().max().copied().unwrap_or(0) * 3 + 4 > pos.len();
-    let (vline, flags, acc) = (sc.v.as_mut_ptr(), sc.flags.as_mut_ptr(), sc.acc.as_mut_ptr());
-    // zero padding of the speed line (the middle is written below)
-    for k in (0..left).chain(left + m..m + w - 1) {
-        *vline.add(k) = zero;
-    }
-    // all / any over the feet: acc starts at all-ones / zeros, then and / or
-    let all = _mm256_castsi256_pd(_mm256_set1_epi64x(if p.all_feet { -1 } else { 0 }));
-    for g in 0..m {
-        *acc.add(g) = all;
-    }
-    for &foot in feet {
-        // window sum s of frame g (scipy's running sum, as window_sums, in
-        // every lane), its flag, the all/any over the feet
-        let mut s = zero;
-        let mut emit = |g: usize| {
-            let mut sk = *flags.add(g);
-            if window {
-                if g == 0 {
-                    for q in 0..w {
-                        s = _mm256_add_pd(s, *vline.add(q));
-                    }
-                } else {
-                    s = _mm256_add_pd(s, _mm256_sub_pd(*vline.add(g + w - 1), *vline.add(g - 1)));
-                }
-                sk = _mm256_and_pd(sk, _mm256_cmp_pd::<_CMP_GE_OQ>(s, s_fast));
-            }
-            let a = acc.add(g);
-            *a = _mm256_blendv_pd(_mm256_or_pd(*a, sk), _mm256_and_pd(*a, sk), all);
-        };
-        let first = foot == feet[0];
-        let mut offs = base.map(|b| b + foot * 3);
-        let c = T::load4(ptr, &offs, masked);
-        let (mut a0, mut b0, h0) = (c[A], c[B], c[H]);
-        chk = _mm256_add_pd(chk, h0);
-        let mut low0 = _mm256_cmp_pd::<_CMP_LT_OQ>(h0, hthr);
-        for f in 0..m {
-            offs = offs.map(|o| o + fs);
-            if first {
-                // run ahead through the four samples (past a sample's end
-                // into the next one, which follows it in memory)
-                for &o in &offs {
-                    let q = ptr.wrapping_add(o + PREFETCH_FRAMES * fs);
-                    prefetch(q);
-                    prefetch(q.wrapping_add(span));
-                }
-            }
-            let c = T::load4(ptr, &offs, masked);
-            let (a1, b1, h1) = (c[A], c[B], c[H]);
-            // v = sqrt(dx * dx + dz * dz) * fps, as skate_sample
-            let dx = _mm256_sub_pd(a1, a0);
-            let dz = _mm256_sub_pd(b1, b0);
-            let q = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dz, dz));
-            let fast = if window {
-                let v = _mm256_mul_pd(_mm256_sqrt_pd(q), fps);
-                *vline.add(left + f) = v;
-                chk = _mm256_add_pd(chk, v);
-                _mm256_cmp_pd::<_CMP_GT_OQ>(v, vthr)
-            } else {
-                chk = _mm256_add_pd(chk, q);
-                _mm256_cmp_pd::<_CMP_GE_OQ>(q, q_fast)
-            };
-            chk = _mm256_add_pd(chk, h1);
-            let low1 = _mm256_cmp_pd::<_CMP_LT_OQ>(h1, hthr);
-            *flags.add(f) = _mm256_and_pd(_mm256_and_pd(low0, low1), fast);
-            if f >= lag {
-                emit(f - lag);
-            }
-            (a0, b0, low0) = (a1, b1, low1);
-        }
-        for g in m.saturating_sub(lag)..m {
-            emit(g);
-        }
-    }
-    // count: an all-ones lane is the integer -1
+    let single = feet.len() <= PASS_FEET;
     let mut cnt = _mm256_setzero_si256();
-    for g in 0..m {
-        cnt = _mm256_sub_epi64(cnt, _mm256_castpd_si256(*acc.add(g)));
+    let mut chk = _mm256_setzero_pd();
+    for (k, chunk) in feet.chunks(PASS_FEET).enumerate() {
+        let mode = if single { Mode::Count } else if k == 0 { Mode::Store } else { Mode::Merge };
+        let (c, h) = match chunk.len() {
+            1 => pass::<T, A, B, H, WINDOW, 1>(ptr, &cx, chunk, lo, mode, sc),
+            2 => pass::<T, A, B, H, WINDOW, 2>(ptr, &cx, chunk, lo, mode, sc),
+            3 => pass::<T, A, B, H, WINDOW, 3>(ptr, &cx, chunk, lo, mode, sc),
+            _ => pass::<T, A, B, H, WINDOW, 4>(ptr, &cx, chunk, lo, mode, sc),
+        };
+        cnt = _mm256_add_epi64(cnt, c);
+        chk = _mm256_add_pd(chk, h);
+    }
+    if !single {
+        // count: an all-ones lane is the integer -1
+        for g in 0..m {
+            cnt = _mm256_sub_epi64(cnt, _mm256_castpd_si256(sc.acc[g]));
+        }
     }
     let mut c = [0i64; 4];
     _mm256_storeu_si256(c.as_mut_ptr() as *mut __m256i, cnt);
     let mut cs = [0.0f64; 4];
     _mm256_storeu_pd(cs.as_mut_ptr(), chk);
     (c.map(|x| x as f64 / m as f64), cs.iter().all(|x| x.is_finite()))
+}
+
+/// What a pass does with its frames' all/any flags: count them (the only
+/// pass), store them in the accumulator (the first of several) or combine
+/// them with it.
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    Count,
+    Store,
+    Merge,
+}
+
+/// One pass over the frames for the `F` feet of `feet`; returns the count
+/// (negated, per lane; zero unless `Mode::Count`) and the finiteness sum.
+/// `lo` is the lowest foot of the call (the prefetch start).
+///
+/// # Safety
+/// As [`skate4`] after its checks; `feet.len() == F <= PASS_FEET`; the
+/// CPU must support AVX2 (enabled here too: the `emit` closure only gets
+/// the features of the function it is written in).
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn pass<T: Rows4, const A: usize, const B: usize, const H: usize, const WINDOW: bool, const F: usize>(
+    ptr: *const T,
+    cx: &Ctx,
+    feet: &[usize],
+    lo: usize,
+    mode: Mode,
+    sc: &mut Scratch4,
+) -> (__m256i, __m256d) {
+    let (m, fs, w, left, lag) = (cx.m, cx.fs, cx.w, cx.left, cx.lag);
+    assert!(feet.len() == F && F <= PASS_FEET && sc.acc.len() == m);
+    let _ = cx.ptr_len;
+    let vl = m + w - 1;
+    let (vline, flags, acc) = (sc.v.as_mut_ptr(), sc.flags.as_mut_ptr(), sc.acc.as_mut_ptr());
+    let zero = _mm256_setzero_pd();
+    let mut chk = zero;
+    let mut cnt = _mm256_setzero_si256();
+    // zero padding of each foot's speed line (the middle is written below)
+    for k in 0..F {
+        for q in (0..left).chain(left + m..vl) {
+            *vline.add(k * vl + q) = zero;
+        }
+    }
+    // window sums s of frame g (scipy's running sum, as window_sums, in
+    // every lane), the feet's flags, their all/any, then count / store / merge
+    let mut s = [zero; F];
+    let mut emit = |g: usize| {
+        let mut fl = cx.all;
+        for k in 0..F {
+            let v = vline.add(k * vl);
+            let mut sk = *flags.add(k * m + g);
+            if WINDOW {
+                if g == 0 {
+                    for q in 0..w {
+                        s[k] = _mm256_add_pd(s[k], *v.add(q));
+                    }
+                } else {
+                    s[k] = _mm256_add_pd(s[k], _mm256_sub_pd(*v.add(g + w - 1), *v.add(g - 1)));
+                }
+                sk = _mm256_and_pd(sk, _mm256_cmp_pd::<_CMP_GE_OQ>(s[k], cx.s_fast));
+            }
+            fl = _mm256_blendv_pd(_mm256_or_pd(fl, sk), _mm256_and_pd(fl, sk), cx.all);
+        }
+        match mode {
+            Mode::Count => cnt = _mm256_sub_epi64(cnt, _mm256_castpd_si256(fl)),
+            Mode::Store => *acc.add(g) = fl,
+            Mode::Merge => {
+                let a = acc.add(g);
+                *a = _mm256_blendv_pd(_mm256_or_pd(*a, fl), _mm256_and_pd(*a, fl), cx.all);
+            }
+        }
+    };
+    let mut offs = [[0usize; 4]; F];
+    let mut a0 = [zero; F];
+    let mut b0 = [zero; F];
+    let mut low0 = [zero; F];
+    for k in 0..F {
+        offs[k] = cx.base.map(|b| b + feet[k] * 3);
+        let c = T::load4(ptr, &offs[k], cx.masked);
+        (a0[k], b0[k]) = (c[A], c[B]);
+        chk = _mm256_add_pd(chk, c[H]);
+        low0[k] = _mm256_cmp_pd::<_CMP_LT_OQ>(c[H], cx.hthr);
+    }
+    let mut pre = cx.base.map(|b| b + lo * 3 + PREFETCH_FRAMES * fs);
+    for f in 0..m {
+        // run ahead through the four samples (past a sample's end into the
+        // next one, which follows it in memory)
+        for o in pre.iter_mut() {
+            *o += fs;
+            let q = ptr.wrapping_add(*o);
+            prefetch(q);
+            prefetch(q.wrapping_add(cx.span));
+        }
+        for k in 0..F {
+            offs[k] = offs[k].map(|o| o + fs);
+            let c = T::load4(ptr, &offs[k], cx.masked);
+            let (a1, b1, h1) = (c[A], c[B], c[H]);
+            // v = sqrt(dx * dx + dz * dz) * fps, as skate_sample
+            let dx = _mm256_sub_pd(a1, a0[k]);
+            let dz = _mm256_sub_pd(b1, b0[k]);
+            let q = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dz, dz));
+            let fast = if WINDOW {
+                let v = _mm256_mul_pd(_mm256_sqrt_pd(q), cx.fps);
+                *vline.add(k * vl + left + f) = v;
+                chk = _mm256_add_pd(chk, v);
+                _mm256_cmp_pd::<_CMP_GT_OQ>(v, cx.vthr)
+            } else {
+                chk = _mm256_add_pd(chk, q);
+                _mm256_cmp_pd::<_CMP_GE_OQ>(q, cx.q_fast)
+            };
+            chk = _mm256_add_pd(chk, h1);
+            let low1 = _mm256_cmp_pd::<_CMP_LT_OQ>(h1, cx.hthr);
+            *flags.add(k * m + f) = _mm256_and_pd(_mm256_and_pd(low0[k], low1), fast);
+            (a0[k], b0[k], low0[k]) = (a1, b1, low1);
+        }
+        if f >= lag {
+            emit(f - lag);
+        }
+    }
+    for g in m.saturating_sub(lag)..m {
+        emit(g);
+    }
+    (cnt, chk)
 }
 
 #[cfg(test)]
