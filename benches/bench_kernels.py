@@ -1,7 +1,7 @@
 """Speed of the native kinematics and metric kernels vs torch / numpy / scipy.
 
 Run:  RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py [--quick]
-      RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py --metrics [--runs 5]
+      RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py --metrics [--runs 5] [--sweep]
       (NINB_SPINCOUNT=0 for metric helper threads that sleep at once after each call)
 
 Uses 2 threads on both sides (rayon pool and torch intra-op). Prints a
@@ -274,7 +274,8 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
     pos = np.cumsum(rng.normal(scale=0.02, size=(b, t, j, 3)), axis=1).astype(np.float32)
     pos[..., 1] = np.abs(pos[..., 1])
     gt = pos + rng.normal(scale=0.01, size=pos.shape).astype(np.float32)
-    kf = np.array([0, 20, 45, 70, 100, 127])
+    # six keyframes; at T=128: 0, 20, 45, 70, 100, 127
+    kf = np.unique(np.round(np.array([0, 20, 45, 70, 100, 127]) / 127 * (t - 1)).astype(np.int64))
     for f in (np_jerk_a, np_jerk_b, np_jerk_c, np_jerk_d, np_jerk_e):
         np.testing.assert_allclose(M.jerk(pos), f(pos), rtol=1e-4, atol=1e-6)
     for f in (np_skate, np_skate_b):
@@ -317,6 +318,10 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
               + ", ".join(f"{k} {v / 1e6:.2f} MB -> {v / (bw * 1e9) * 1e3:.3f} ms" for k, v in fl.items()))
 
 
+#: (B, T) shapes of the scaling sweep, around B=256, T=128
+SWEEP = [(32, 128), (1024, 128), (256, 64), (256, 256)]
+
+
 def print_rows(rows):
     print()
     print("| kernel | native ms | baseline ms | speed-up | baseline |")
@@ -331,6 +336,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="skip the sweep")
     ap.add_argument("--metrics", action="store_true", help="only the metric kernels")
     ap.add_argument("--runs", type=int, default=1, help="with --metrics: repeat the whole comparison (formulation choice + timed pairs)")
+    ap.add_argument("--sweep", action="store_true", help="with --metrics: then one run at each sweep shape (B, T)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
@@ -361,6 +367,11 @@ def main():
                 ratios = [r[k][2] / r[k][1] for r in rows]
                 med_rows.append((f"{name} (median of {args.runs} runs; ratio {min(ratios):.1f}-{max(ratios):.1f}x)", tn, tb, base))
             print_rows(med_rows)
+        if args.sweep:
+            sweep_rows: list = []
+            for b, t in SWEEP:
+                bench_metrics(sweep_rows, b=b, t=t)
+            print_rows(sweep_rows)
         print("load average (1, 5, 15 min) at end: %.2f %.2f %.2f" % os.getloadavg())
         return
     nat, floor, nbytes = bench_fk(256, 128, rows, bw, with_floor=True)
@@ -368,9 +379,13 @@ def main():
     bench_slerp(rows)
     bench_metrics(rows, bw=bw)
     if not args.quick:
-        for b, t in [(32, 128), (1024, 128), (256, 64), (256, 256)]:
+        for b, t in SWEEP:
             bench_fk(b, t, rows, bw, repeat=5)
         bench_fk_bwd(32, 128, rows, repeat=5)
+        for b, t in SWEEP:
+            bench_slerp(rows, b=b, t=t)
+        for b, t in SWEEP:
+            bench_metrics(rows, b=b, t=t)
     print_rows(rows)
     print(f"FK memory-traffic floor at B=256 T=128 J=22 f32: {nbytes / 1e6:.1f} MB in+out / {bw:.1f} GB/s = "
           f"{floor:.2f} ms; measured {nat:.2f} ms = {floor / nat * 100:.0f}% of the floor")
