@@ -19,8 +19,9 @@
 //! then sleeps on a condition variable: the calls of a scoring loop find it
 //! awake (it starts within a microsecond), a lone call wakes it (a syscall
 //! on the caller, and the helper 40-100 us late). Small calls use the team
-//! only while it is awake ([`helpers_for`]). One call owns the team at a
-//! time; a concurrent call (another Python thread) runs serially.
+//! only while it is awake, and a burst of them wakes it ([`helpers_for`]).
+//! One call owns the team at a time; a concurrent call (another Python
+//! thread) runs serially.
 //!
 //! Busy machine: when the other cores are taken (another process), a woken
 //! helper is queued behind it or lands on the caller's own core and
@@ -154,6 +155,9 @@ struct Team {
     /// Calls posted to the team, and those a helper took part in.
     posted: AtomicU64,
     helped: AtomicU64,
+    /// Nanoseconds from `born` to the latest call that could use the team.
+    last_call: AtomicU64,
+    born: std::time::Instant,
 }
 
 const NO_CPU: u32 = u32::MAX;
@@ -201,6 +205,8 @@ impl Team {
                 caller_cpu: AtomicU32::new(NO_CPU),
                 posted: AtomicU64::new(0),
                 helped: AtomicU64::new(0),
+                last_call: AtomicU64::new(0),
+                born: std::time::Instant::now(),
             }));
             let started = (0..want)
                 .filter(|k| std::thread::Builder::new().name(format!("ninb-metrics-{k}")).spawn(move || team.serve()).is_ok())
@@ -279,6 +285,22 @@ impl Team {
             self.wake.notify_all();
         }
         true
+    }
+
+    /// Wakes sleeping helpers without a job (they busy-wait again), unless
+    /// a call owns the team.
+    fn nudge(&self) {
+        if self.sleeping.load(Relaxed) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
+            return;
+        }
+        {
+            let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+            st.epoch += 1;
+            st.job = None;
+            self.epoch.store(st.epoch, Release);
+        }
+        self.wake.notify_all();
+        self.busy.store(false, Release);
     }
 
     /// Takes the finished call's job back and frees the team.
@@ -400,21 +422,36 @@ impl Backoff {
 /// [`AWAKE_MIN_VALUES`] while every helper is awake; else 0 (serial): waking
 /// a sleeping helper costs the caller up to ~30 us and the helper starts
 /// 40-100 us later on the 2-core VM.
+///
+/// A small call that finds the helpers asleep runs serially; when it comes
+/// less than [`BURST_GAP_NS`] after the previous call (a scoring loop after
+/// a pause), it also wakes them for the calls that follow, so that a stream
+/// of small calls does not stay serial for good.
 pub(crate) fn helpers_for(values: usize, min_values: usize) -> usize {
     if values < AWAKE_MIN_VALUES {
         return 0;
     }
     let team = Team::get();
+    let now = team.born.elapsed().as_nanos() as u64;
+    let gap = now.saturating_sub(team.last_call.swap(now, Relaxed));
     if values >= min_values || team.awake() {
         team.size.load(Relaxed)
     } else {
+        if gap < BURST_GAP_NS {
+            team.nudge();
+        }
         0
     }
 }
 
-/// Smallest call that busy-waiting helpers share (~3-5 us of work: a post
+/// Smallest call that busy-waiting helpers share (~1.5-3 us of work: a post
 /// and the join cost ~1 us).
-pub(crate) const AWAKE_MIN_VALUES: usize = 1 << 15;
+pub(crate) const AWAKE_MIN_VALUES: usize = 1 << 14;
+
+/// Two calls closer than this (start to start) are a burst: a small call
+/// then wakes sleeping helpers (a wake-up costs the caller a syscall, a
+/// few microseconds, so it is not paid for calls that come one by one).
+const BURST_GAP_NS: u64 = 1_000_000;
 
 #[cfg(test)]
 mod tests {
@@ -484,6 +521,23 @@ mod tests {
         assert!(on_helper(200), "no chunk ran on a helper thread");
         std::thread::sleep(std::time::Duration::from_millis(50)); // past the busy-wait: asleep
         assert!(on_helper(200), "no chunk ran on a helper after it slept");
+    }
+
+    #[test]
+    fn a_burst_of_small_calls_wakes_sleeping_helpers() {
+        let team = Team::get();
+        if team.size.load(Relaxed) == 0 || team.spins > 10_000_000 {
+            return; // one-thread pool, or helpers that (almost) never sleep
+        }
+        // past the busy-wait window: asleep, so small calls run serially...
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        // ...until a burst of them has woken the helpers (retries: other tests
+        // may post calls that keep them busy or awake meanwhile)
+        let woke = (0..2000).any(|_| {
+            std::thread::sleep(std::time::Duration::from_micros(100));
+            helpers_for(AWAKE_MIN_VALUES, usize::MAX) > 0
+        });
+        assert!(woke, "small calls never found the helpers awake again");
     }
 
     #[test]
