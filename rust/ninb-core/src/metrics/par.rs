@@ -437,7 +437,8 @@ pub(crate) fn helpers_for(values: usize, min_values: usize) -> usize {
     if values >= min_values || team.awake() {
         team.size.load(Relaxed)
     } else {
-        if gap < BURST_GAP_NS {
+        // (helpers that do not busy-wait would only fall asleep again)
+        if gap < BURST_GAP_NS && team.spins > 0 {
             team.nudge();
         }
         0
