@@ -76,3 +76,32 @@ def test_small_calls_match_after_many_back_to_back_calls():
         np.testing.assert_array_equal(M.keyframe_error(pos, gt, kf), first)
     for b in range(0, 200, 37):
         np.testing.assert_array_equal(M.keyframe_error(pos[b:b + 1], gt[b:b + 1], kf), first[b:b + 1])
+
+
+def _child_metrics(q):
+    rng = np.random.default_rng(2)
+    pos = rng.normal(size=(256, 32, 22, 3)).astype(np.float32)
+    q.put([M.keyframe_error(pos, pos + 0.1, np.array([0, 31])).tolist(), M.jerk(pos).shape])
+
+
+def test_metrics_work_in_a_forked_child():
+    # the helper threads do not exist in a fork: the child's calls must still finish,
+    # on its own thread, with the right numbers
+    import multiprocessing as mp
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    rng = np.random.default_rng(2)
+    pos = rng.normal(size=(256, 32, 22, 3)).astype(np.float32)
+    want = M.keyframe_error(pos, pos + 0.1, np.array([0, 31]))
+    for _ in range(50):  # the parent's helpers are awake when it forks
+        M.jerk(pos)
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_child_metrics, args=(q,))
+    p.start()
+    got, shape = q.get(timeout=60)
+    p.join(timeout=60)
+    assert p.exitcode == 0
+    np.testing.assert_array_equal(np.array(got, dtype=np.float32), want)
+    assert tuple(shape) == (256, 29)
