@@ -81,12 +81,15 @@ def test_small_calls_match_after_many_back_to_back_calls():
 def _child_metrics(q):
     rng = np.random.default_rng(2)
     pos = rng.normal(size=(256, 32, 22, 3)).astype(np.float32)
-    q.put([M.keyframe_error(pos, pos + 0.1, np.array([0, 31])).tolist(), M.jerk(pos).shape])
+    from ninb import _native
+
+    out = [M.keyframe_error(pos, pos + 0.1, np.array([0, 31])).tolist(), M.jerk(pos).shape]
+    q.put(out + [_native.metric_team_stats()])
 
 
 def test_metrics_work_in_a_forked_child():
-    # the helper threads do not exist in a fork: the child's calls must still finish,
-    # on its own thread, with the right numbers
+    # the helper threads do not exist in a fork: the child's calls run on its own
+    # thread (never touching the parent's team) and must give the right numbers
     import multiprocessing as mp
 
     if "fork" not in mp.get_all_start_methods():
@@ -100,8 +103,11 @@ def test_metrics_work_in_a_forked_child():
     q = ctx.Queue()
     p = ctx.Process(target=_child_metrics, args=(q,))
     p.start()
-    got, shape = q.get(timeout=60)
+    got, shape, stats = q.get(timeout=60)
     p.join(timeout=60)
     assert p.exitcode == 0
     np.testing.assert_array_equal(np.array(got, dtype=np.float32), want)
     assert tuple(shape) == (256, 29)
+    from ninb import _native
+
+    assert tuple(stats) == _native.metric_team_stats()  # the child posted nothing

@@ -158,6 +158,8 @@ struct Team {
     /// Nanoseconds from `born` to the latest call that could use the team.
     last_call: AtomicU64,
     born: std::time::Instant,
+    /// The process that started the helpers.
+    pid: u32,
 }
 
 const NO_CPU: u32 = u32::MAX;
@@ -207,6 +209,7 @@ impl Team {
                 helped: AtomicU64::new(0),
                 last_call: AtomicU64::new(0),
                 born: std::time::Instant::now(),
+                pid: std::process::id(),
             }));
             let started = (0..want)
                 .filter(|k| std::thread::Builder::new().name(format!("ninb-metrics-{k}")).spawn(move || team.serve()).is_ok())
@@ -270,7 +273,7 @@ impl Team {
 
     /// Posts `sh` (waking sleeping helpers); `false` when another call owns the team.
     fn post(&self, sh: &Arc<Shared>) -> bool {
-        if self.size.load(Acquire) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
+        if !self.usable() || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
             return false;
         }
         self.caller_cpu.store(sh.caller_cpu.unwrap_or(NO_CPU), Relaxed);
@@ -290,7 +293,7 @@ impl Team {
     /// Wakes sleeping helpers without a job (they busy-wait again), unless
     /// a call owns the team.
     fn nudge(&self) {
-        if self.sleeping.load(Relaxed) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
+        if !self.usable() || self.sleeping.load(Relaxed) == 0 || self.busy.compare_exchange(false, true, Acquire, Relaxed).is_err() {
             return;
         }
         {
@@ -311,7 +314,14 @@ impl Team {
 
     /// Whether every helper is busy-waiting (none asleep) right now.
     fn awake(&self) -> bool {
-        self.size.load(Relaxed) > 0 && self.sleeping.load(Relaxed) == 0
+        self.usable() && self.sleeping.load(Relaxed) == 0
+    }
+
+    /// Helpers exist, and this is the process that started them: a forked
+    /// child has none (and its copy of the team's lock may be held by a
+    /// helper of the parent forever), so its calls run serially.
+    fn usable(&self) -> bool {
+        self.size.load(Acquire) > 0 && std::process::id() == self.pid
     }
 }
 
@@ -432,6 +442,9 @@ pub(crate) fn helpers_for(values: usize, min_values: usize) -> usize {
         return 0;
     }
     let team = Team::get();
+    if !team.usable() {
+        return 0;
+    }
     let now = team.born.elapsed().as_nanos() as u64;
     let gap = now.saturating_sub(team.last_call.swap(now, Relaxed));
     if values >= min_values || team.awake() {
