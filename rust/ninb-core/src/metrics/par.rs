@@ -160,6 +160,29 @@ struct Team {
     born: std::time::Instant,
     /// The process that started the helpers.
     pid: u32,
+    /// [`FORKED`] is kept up to date (the fork handler is installed).
+    atfork: bool,
+}
+
+/// Set in a forked child (by the `pthread_atfork` handler).
+static FORKED: AtomicBool = AtomicBool::new(false);
+
+#[cfg(unix)]
+extern "C" fn mark_forked() {
+    FORKED.store(true, Relaxed);
+}
+
+/// Installs the fork handler; `false` where there is none.
+fn watch_forks() -> bool {
+    #[cfg(unix)]
+    {
+        // SAFETY: registers a handler that only stores to an atomic (async-signal-safe)
+        unsafe { libc::pthread_atfork(None, None, Some(mark_forked)) == 0 }
+    }
+    #[cfg(not(unix))]
+    {
+        false
+    }
 }
 
 const NO_CPU: u32 = u32::MAX;
@@ -210,6 +233,7 @@ impl Team {
                 last_call: AtomicU64::new(0),
                 born: std::time::Instant::now(),
                 pid: std::process::id(),
+                atfork: watch_forks(),
             }));
             let started = (0..want)
                 .filter(|k| std::thread::Builder::new().name(format!("ninb-metrics-{k}")).spawn(move || team.serve()).is_ok())
@@ -319,9 +343,12 @@ impl Team {
 
     /// Helpers exist, and this is the process that started them: a forked
     /// child has none (and its copy of the team's lock may be held by a
-    /// helper of the parent forever), so its calls run serially.
+    /// helper of the parent forever), so its calls run serially. Known from
+    /// a `pthread_atfork` handler (a flag, no syscall per call), else from
+    /// the process id.
     fn usable(&self) -> bool {
-        self.size.load(Acquire) > 0 && std::process::id() == self.pid
+        self.size.load(Acquire) > 0
+            && if self.atfork { !FORKED.load(Relaxed) } else { std::process::id() == self.pid }
     }
 }
 
