@@ -27,9 +27,11 @@
 //! helper is queued behind it or lands on the caller's own core and
 //! time-slices with the caller: no gain, only switches. So a helper that
 //! finds itself on the caller's core (Linux x86_64: `rdtscp` reports the
-//! CPU) takes no chunk, and when the helpers of a call were late or on the
-//! caller's core, the next calls run serially for a while (1, 2, 4 ... 16
-//! calls), then try again.
+//! CPU) takes no chunk and yields (staying runnable, so that the scheduler
+//! moves it to an idle core), and when the helpers of a call were late or on
+//! the caller's core, the next calls run serially for a while (1, 2, 4 ...
+//! 16 calls), then try again. A forked child has no helpers: its calls run
+//! serially.
 //!
 //! Soundness: helpers get the work closure through a lifetime-erased
 //! pointer. A helper may only dereference it between a successful *join*
