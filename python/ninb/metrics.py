@@ -22,6 +22,13 @@ reads (foot skating reads only the foot joints, keyframe error only the
 keyframes). Wrong shapes raise
 :class:`ninb.errors.ShapeError` (naming the argument and expected shape);
 NaN/inf and bad values raise :class:`ninb.errors.NinbValueError`.
+
+Threads: the kernels release the GIL and split the batch between the calling
+thread and ``RAYON_NUM_THREADS - 1`` helper threads (default: all cores). After
+a call the helpers busy-wait ``NINB_SPINCOUNT`` spins (default 300,000, about
+7.5 ms on a 2-core AMD EPYC VM) so that the next call of a scoring loop finds
+them awake; ``NINB_SPINCOUNT=0`` lets them sleep at once. Results are the same
+bits whichever threads compute them.
 """
 
 from __future__ import annotations
