@@ -146,7 +146,7 @@ fn nonfinite(arg: &str) -> CoreError {
 
 fn all_finite<T: Flt>(d: &[T]) -> bool {
     let tasks = d.len().div_ceil(TASK_MIN_VALUES);
-    par::run_chunks(tasks, par::helpers_for(d.len(), PAR_MIN_VALUES), |i| {
+    par::run_chunks(tasks, par::use_team(d.len(), PAR_MIN_VALUES), |i| {
         d[i * TASK_MIN_VALUES..((i + 1) * TASK_MIN_VALUES).min(d.len())].iter().all(|v| v.is_finite())
     })
 }
@@ -169,15 +169,15 @@ where
     G: Fn(usize, usize) -> bool + Sync,
 {
     let per = values_per_sample.max(1).saturating_mul(cost.max(1));
-    let helpers = par::helpers_for(n.saturating_mul(per), PAR_MIN_VALUES);
-    if helpers == 0 || n < 2 {
+    let parallel = par::use_team(n.saturating_mul(per), PAR_MIN_VALUES);
+    if !parallel || n < 2 {
         return task(0, n);
     }
     // small calls (awake helpers) still get ~8 tasks, for balance
     let total = n.saturating_mul(per);
     let task_values = task_values.min((total / 8).max(par::AWAKE_MIN_VALUES / 4));
     let per_task = (task_values / per).max(1);
-    par::run_chunks(n.div_ceil(per_task), helpers, |i| task(i * per_task, ((i + 1) * per_task).min(n)))
+    par::run_chunks(n.div_ceil(per_task), parallel, |i| task(i * per_task, ((i + 1) * per_task).min(n)))
 }
 
 /// A raw output pointer shared by tasks that write disjoint ranges.
@@ -524,7 +524,7 @@ mod avx2 {
     /// [`super::kpe_range`] with the AVX2 row sums (one set of vector
     /// accumulators per sample, reduced once). Rows of 8..=39 joints run
     /// through a build with the group count fixed at compile time
-    /// ([`kpe_range_fixed`]: no group loop per key).
+    /// ([`Fixed`]: no group loop per key).
     ///
     /// # Safety
     /// The CPU must support AVX2.
@@ -537,73 +537,63 @@ mod avx2 {
         assert!(hi - lo <= o.len() && hi <= ks.samples() && p.len() >= ks.samples() * ss && g.len() == p.len());
         assert!(ks.max_key() * fs + fs <= ss);
         match (rows.groups, rows.tail) {
-            (1, None) => kpe_range_fixed::<1, false>(p, g, ks, lo, hi, ss, &rows, o),
-            (1, Some(_)) => kpe_range_fixed::<1, true>(p, g, ks, lo, hi, ss, &rows, o),
-            (2, None) => kpe_range_fixed::<2, false>(p, g, ks, lo, hi, ss, &rows, o),
-            (2, Some(_)) => kpe_range_fixed::<2, true>(p, g, ks, lo, hi, ss, &rows, o),
-            (3, None) => kpe_range_fixed::<3, false>(p, g, ks, lo, hi, ss, &rows, o),
-            (3, Some(_)) => kpe_range_fixed::<3, true>(p, g, ks, lo, hi, ss, &rows, o),
-            (4, None) => kpe_range_fixed::<4, false>(p, g, ks, lo, hi, ss, &rows, o),
-            (4, Some(_)) => kpe_range_fixed::<4, true>(p, g, ks, lo, hi, ss, &rows, o),
-            _ => kpe_range_rows(p, g, ks, lo, hi, ss, &rows, o),
+            (1, None) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<1, false>(rows)),
+            (1, Some(_)) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<1, true>(rows)),
+            (2, None) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<2, false>(rows)),
+            (2, Some(_)) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<2, true>(rows)),
+            (3, None) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<3, false>(rows)),
+            (3, Some(_)) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<3, true>(rows)),
+            (4, None) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<4, false>(rows)),
+            (4, Some(_)) => kpe_loop(p, g, ks, lo, hi, ss, fs, o, Fixed::<4, true>(rows)),
+            _ => kpe_loop(p, g, ks, lo, hi, ss, fs, o, rows),
         }
     }
 
-    /// Keyframe error with `G` full groups per row (and a masked tail group
-    /// when `TAIL`), unrolled; same sums as [`l2_row`] for these rows.
-    ///
-    /// # Safety
-    /// As [`kpe_range`] after its checks; `rows` has `G` groups and a tail
-    /// iff `TAIL`.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn kpe_range_fixed<const G: usize, const TAIL: bool>(
-        p: &[f32],
-        g: &[f32],
-        ks: &super::KeySet<'_>,
-        lo: usize,
-        hi: usize,
-        ss: usize,
-        rows: &Rows,
-        o: &mut [f32],
-    ) -> bool {
-        let fs = rows.len;
-        let keep = rows.tail.unwrap_or(_mm256_setzero_ps());
-        let mut pf = super::KeyPrefetch::new(ks, lo, hi);
-        let j = fs / 3;
-        let mut ok = true;
-        for i in lo..hi {
-            let mut acc = Acc::zero();
-            let keys = ks.of(i);
-            for &k in keys {
-                pf.ahead(p, g, ss, fs);
-                let off = i * ss + k as usize * fs;
-                let (pp, gp) = (p.as_ptr().add(off), g.as_ptr().add(off));
-                // G <= 4 groups: one f32 run (as l2_row with F32_RUN = 4)
-                let mut s = l2_group(pp, gp);
-                for q in 1..G {
-                    s = _mm256_add_ps(s, l2_group(pp.add(q * 24), gp.add(q * 24)));
-                }
-                if TAIL {
-                    s = _mm256_add_ps(s, _mm256_and_ps(l2_group(pp.add(fs - 24), gp.add(fs - 24)), keep));
-                }
-                acc.add(s);
+    /// Adds the per-joint `|p - g|_2` of one keyframe row to the accumulators.
+    trait RowSum: Copy {
+        /// # Safety
+        /// `p`, `g` must hold one row; the CPU must support AVX2.
+        unsafe fn add(self, p: *const f32, g: *const f32, acc: &mut Acc);
+    }
+
+    /// Any row layout: the group loop of [`l2_row`].
+    impl RowSum for Rows {
+        #[inline(always)]
+        unsafe fn add(self, p: *const f32, g: *const f32, acc: &mut Acc) {
+            l2_row(p, g, &self, acc);
+        }
+    }
+
+    /// Rows of `G <= 4` full groups (and a masked tail group when `TAIL`),
+    /// unrolled at compile time; the same sums as [`l2_row`] for these rows.
+    #[derive(Clone, Copy)]
+    struct Fixed<const G: usize, const TAIL: bool>(Rows);
+
+    impl<const G: usize, const TAIL: bool> RowSum for Fixed<G, TAIL> {
+        #[inline(always)]
+        unsafe fn add(self, p: *const f32, g: *const f32, acc: &mut Acc) {
+            let fs = self.0.len;
+            // G <= 4 groups: one f32 run (as l2_row with F32_RUN = 4)
+            let mut s = l2_group(p, g);
+            for q in 1..G {
+                s = _mm256_add_ps(s, l2_group(p.add(q * 24), g.add(q * 24)));
             }
-            let sum = acc.sum();
-            o[i - lo] = (sum / (keys.len() * j) as f64) as f32;
-            ok &= sum.is_finite();
+            if TAIL {
+                let keep = self.0.tail.unwrap_or(_mm256_setzero_ps());
+                s = _mm256_add_ps(s, _mm256_and_ps(l2_group(p.add(fs - 24), g.add(fs - 24)), keep));
+            }
+            acc.add(s);
         }
-        ok
     }
 
-    /// Keyframe error for any row layout (the group loop of [`l2_row`]).
+    /// Keyframe error of samples `lo..hi` (as [`super::kpe_range`]) with the
+    /// row sum `row`, rows prefetched [`super::KPE_AHEAD`] keys ahead.
     ///
     /// # Safety
-    /// As [`kpe_range`] after its checks.
+    /// As [`kpe_range`] after its checks; `row` fits rows of `fs` floats.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn kpe_range_rows(p: &[f32], g: &[f32], ks: &super::KeySet<'_>, lo: usize, hi: usize, ss: usize, rows: &Rows, o: &mut [f32]) -> bool {
-        let fs = rows.len;
+    unsafe fn kpe_loop<R: RowSum>(p: &[f32], g: &[f32], ks: &super::KeySet<'_>, lo: usize, hi: usize, ss: usize, fs: usize, o: &mut [f32], row: R) -> bool {
         let mut pf = super::KeyPrefetch::new(ks, lo, hi);
         let j = fs / 3;
         let mut ok = true;
@@ -614,7 +604,7 @@ mod avx2 {
                 pf.ahead(p, g, ss, fs);
                 // in bounds: asserted by the caller (sample i < n, key row inside the sample)
                 let off = i * ss + k as usize * fs;
-                l2_row(p.as_ptr().add(off), g.as_ptr().add(off), rows, &mut acc);
+                row.add(p.as_ptr().add(off), g.as_ptr().add(off), &mut acc);
             }
             let sum = acc.sum();
             o[i - lo] = (sum / (keys.len() * j) as f64) as f32;

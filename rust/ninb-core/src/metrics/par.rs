@@ -19,7 +19,7 @@
 //! then sleeps on a condition variable: the calls of a scoring loop find it
 //! awake (it starts within a microsecond), a lone call wakes it (a syscall
 //! on the caller, and the helper 40-100 us late). Small calls use the team
-//! only while it is awake, and a burst of them wakes it ([`helpers_for`]).
+//! only while it is awake, and a burst of them wakes it ([`use_team`]).
 //! One call owns the team at a time; a concurrent call (another Python
 //! thread) runs serially.
 //!
@@ -340,7 +340,7 @@ impl Team {
 
     /// Whether every helper is busy-waiting (none asleep) right now.
     fn awake(&self) -> bool {
-        self.usable() && self.sleeping.load(Relaxed) == 0
+        self.sleeping.load(Relaxed) == 0
     }
 
     /// Helpers exist, and this is the process that started them: a forked
@@ -383,11 +383,11 @@ impl Drop for Close<'_> {
 }
 
 /// Runs `work(i)` for every chunk `i < n` on this thread and the team's
-/// helpers; returns whether every call returned true. `helpers == 0` (or
+/// helpers; returns whether every call returned true. `!parallel` (or
 /// `n < 2`, or another call owning the team) runs serially. Panics in any
 /// chunk are re-raised here (after every helper has left).
-pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, helpers: usize, work: F) -> bool {
-    if helpers == 0 || n < 2 || Backoff::skip() {
+pub(crate) fn run_chunks<F: Fn(usize) -> bool + Sync>(n: usize, parallel: bool, work: F) -> bool {
+    if !parallel || n < 2 || Backoff::skip() {
         return (0..n).fold(true, |ok, i| work(i) & ok);
     }
     let wref: &Work<'_> = &work;
@@ -454,37 +454,36 @@ impl Backoff {
     }
 }
 
-/// Helper count for a call reading about `values` values (weighted by the
-/// kernel's cost per value): the team's size (the rayon pool size minus
-/// one, so that the caller and its helpers use as many threads as the pool
-/// has) for calls of at least `min_values`, and for calls of at least
-/// [`AWAKE_MIN_VALUES`] while every helper is awake; else 0 (serial): waking
-/// a sleeping helper costs the caller up to ~30 us and the helper starts
-/// 40-100 us later on the 2-core VM.
+/// Whether a call reading about `values` values (weighted by the kernel's
+/// cost per value) shares its work with the team: calls of at least
+/// `min_values`, and calls of at least [`AWAKE_MIN_VALUES`] while every
+/// helper is awake; else it runs serially (waking a sleeping helper costs
+/// the caller up to ~30 us and the helper starts 40-100 us later on the
+/// 2-core VM). The team has the rayon pool size minus one helpers, so that
+/// the caller and its helpers use as many threads as the pool has.
 ///
 /// A small call that finds the helpers asleep runs serially; when it comes
 /// less than [`BURST_GAP_NS`] after the previous call (a scoring loop after
 /// a pause), it also wakes them for the calls that follow, so that a stream
 /// of small calls does not stay serial for good.
-pub(crate) fn helpers_for(values: usize, min_values: usize) -> usize {
+pub(crate) fn use_team(values: usize, min_values: usize) -> bool {
     if values < AWAKE_MIN_VALUES {
-        return 0;
+        return false;
     }
     let team = Team::get();
     if !team.usable() {
-        return 0;
+        return false;
     }
     let now = team.born.elapsed().as_nanos() as u64;
     let gap = now.saturating_sub(team.last_call.swap(now, Relaxed));
     if values >= min_values || team.awake() {
-        team.size.load(Relaxed)
-    } else {
-        // (helpers that do not busy-wait would only fall asleep again)
-        if gap < BURST_GAP_NS && team.spins > 0 {
-            team.nudge();
-        }
-        0
+        return true;
     }
+    // (helpers that do not busy-wait would only fall asleep again)
+    if gap < BURST_GAP_NS && team.spins > 0 {
+        team.nudge();
+    }
+    false
 }
 
 /// Smallest call that busy-waiting helpers share (~1.5-3 us of work: a post
@@ -504,7 +503,7 @@ mod tests {
     #[test]
     fn every_chunk_runs_once() {
         for n in [0usize, 1, 2, 3, 17, 1000] {
-            for h in [0usize, 1, 3] {
+            for h in [false, true] {
                 let hits: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
                 let ok = run_chunks(n, h, |i| {
                     hits[i].fetch_add(1, Relaxed);
@@ -525,7 +524,7 @@ mod tests {
                     for round in 0..200u64 {
                         let n = 2 + ((t * 7 + round) % 40) as usize;
                         let hits: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
-                        assert!(run_chunks(n, 1, |i| {
+                        assert!(run_chunks(n, true, |i| {
                             hits[i].fetch_add(1, Relaxed);
                             true
                         }));
@@ -545,7 +544,7 @@ mod tests {
         let on_helper = |rounds: usize| {
             (0..rounds).any(|_| {
                 let seen = AtomicBool::new(false);
-                run_chunks(32, 1, |_| {
+                run_chunks(32, true, |_| {
                     // busy, as a kernel is (a sleeping caller frees its core for the helper)
                     let t0 = std::time::Instant::now();
                     while t0.elapsed() < std::time::Duration::from_micros(200) {
@@ -578,7 +577,7 @@ mod tests {
         // may post calls that keep them busy or awake meanwhile)
         let woke = (0..2000).any(|_| {
             std::thread::sleep(std::time::Duration::from_micros(100));
-            helpers_for(AWAKE_MIN_VALUES, usize::MAX) > 0
+            use_team(AWAKE_MIN_VALUES, usize::MAX)
         });
         assert!(woke, "small calls never found the helpers awake again");
     }
@@ -586,7 +585,7 @@ mod tests {
     #[test]
     fn helper_panic_is_reraised() {
         let r = std::panic::catch_unwind(|| {
-            run_chunks(64, 1, |i| {
+            run_chunks(64, true, |i| {
                 if i == 40 {
                     panic!("boom");
                 }
