@@ -175,8 +175,8 @@ impl Scratch4 {
     }
 
     /// Runs `f` with this thread's scratch for `t` frames and window `w`
-    /// (kept between calls: a task is ~5 us, and allocating and zeroing
-    /// ~37 KB per task cost the whole call ~10 %).
+    /// (kept between calls: a task is ~5 us, and a call of B=256 has 32
+    /// tasks that would each allocate and zero ~37 KB).
     pub(crate) fn with<R>(t: usize, w: usize, f: impl FnOnce(&mut Scratch4) -> R) -> R {
         thread_local! {
             static KEPT: std::cell::RefCell<Option<Scratch4>> = const { std::cell::RefCell::new(None) };
@@ -195,7 +195,6 @@ impl Scratch4 {
 
 /// The values of one call that every pass needs.
 struct Ctx {
-    ptr_len: usize,
     base: [usize; 4],
     m: usize,
     fs: usize,
@@ -250,7 +249,6 @@ pub(crate) unsafe fn skate4<T: Rows4, const A: usize, const B: usize, const H: u
     let lo = feet.iter().copied().min().unwrap_or(0);
     let hi = feet.iter().copied().max().unwrap_or(0);
     let cx = Ctx {
-        ptr_len: pos.len(),
         base,
         m,
         fs,
@@ -326,7 +324,6 @@ unsafe fn pass<T: Rows4, const A: usize, const B: usize, const H: usize, const W
 ) -> (__m256i, __m256d) {
     let (m, fs, w, left, lag) = (cx.m, cx.fs, cx.w, cx.left, cx.lag);
     assert!(feet.len() == F && F <= PASS_FEET && sc.acc.len() == m);
-    let _ = cx.ptr_len;
     let vl = m + w - 1;
     let (vline, flags, acc) = (sc.v.as_mut_ptr(), sc.flags.as_mut_ptr(), sc.acc.as_mut_ptr());
     let zero = _mm256_setzero_pd();
