@@ -26,7 +26,7 @@ import numpy as np
 
 from . import _native
 from .errors import NinbValueError, ShapeError
-from .rotations import FloatArray, _fmt, as_float_array, check_finite
+from ._checks import FloatArray, _fmt, as_float_array, check_finite
 
 __all__ = [
     "forward_kinematics",

@@ -30,9 +30,10 @@ from __future__ import annotations
 from typing import Any, Optional, Tuple
 
 import numpy as np
-from numpy.typing import NDArray
 
 from . import _native
+from ._checks import FloatArray, _fmt, as_float_array, check_finite
+from ._checks import check_trailing as _trailing
 from .errors import NinbValueError, ShapeError
 
 __all__ = [
@@ -54,48 +55,7 @@ __all__ = [
     "wxyz_to_xyzw",
 ]
 
-FloatArray = NDArray[np.floating[Any]]
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
-
-
-def _fmt(shape: Tuple[int, ...]) -> str:
-    return "(" + ", ".join(str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-
-
-def as_float_array(x: Any, name: str, dtype: Optional[np.dtype] = None) -> FloatArray:
-    """Converts ``x`` to a float32/float64 numpy array (shared input rule).
-
-    Torch tensors are detached and moved to the CPU; Python sequences become
-    float64; numpy arrays must already be float32/float64 unless ``dtype`` is
-    given (then they are cast to it).
-    """
-    if hasattr(x, "detach") and hasattr(x, "cpu"):
-        x = x.detach().cpu().numpy()
-    if not isinstance(x, np.ndarray):
-        try:
-            x = np.asarray(x, dtype=np.float64 if dtype is None else dtype)
-        except (TypeError, ValueError) as e:
-            raise ShapeError(f"{name}: expected a float array, got {type(x).__name__} ({e})") from None
-    if x.dtype not in (np.float32, np.float64):
-        if dtype is not None and np.issubdtype(x.dtype, np.number) and not np.issubdtype(x.dtype, np.complexfloating):
-            x = x.astype(dtype)
-        else:
-            raise ShapeError(f"{name}: expected dtype float32 or float64, got {x.dtype}")
-    elif dtype is not None and x.dtype != dtype:
-        x = x.astype(dtype)
-    return x
-
-
-def check_finite(x: np.ndarray, name: str) -> None:
-    """Raises :class:`NinbValueError` if ``x`` holds NaN or inf."""
-    if x.size and not np.isfinite(x).all():
-        raise NinbValueError(f"{name}: contains NaN or infinite values")
-
-
-def _trailing(x: np.ndarray, name: str, tail: Tuple[int, ...]) -> None:
-    if x.ndim < len(tail) or tuple(x.shape[x.ndim - len(tail):]) != tail:
-        want = "(..., " + ", ".join(str(t) for t in tail) + ")"
-        raise ShapeError(f"{name}: expected shape {want}, got {_fmt(x.shape)}")
 
 
 def _op(op: str, x: Any, name: str, tail: Tuple[int, ...], out_tail: Tuple[int, ...], order: Optional[str] = None) -> FloatArray:
