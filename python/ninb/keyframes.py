@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+import os
+from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -23,6 +24,10 @@ class Keyframes:
         local_rot: (K, J, 4) xyzw parent-relative rotations.
         root_pos: (K, 3) root positions (metres).
         fps: the frame rate ``frames`` refer to.
+        scale: file units -> metres, carried to outputs so saved BVH keeps the source units.
+        joint_mask: optional (K, J) bool, True where a key constrains a joint's rotation
+            (``None``: every joint of every key). Values where it is False are ignored.
+        root_mask: optional (K,) bool, True where a key constrains the root position.
     """
 
     skeleton: Skeleton
@@ -31,6 +36,8 @@ class Keyframes:
     root_pos: np.ndarray
     fps: float = 30.0
     scale: float = 1.0
+    joint_mask: Optional[np.ndarray] = None
+    root_mask: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         self.frames = np.asarray(self.frames)
@@ -60,7 +67,69 @@ class Keyframes:
         norms = np.linalg.norm(self.local_rot, axis=-1)
         if (norms < 1e-6).any():
             raise KeyframeError("local_rot: a keyframe holds a zero quaternion")
-        self.local_rot = self.local_rot / norms[..., None]
+        # only renormalise quaternions that need it, so a JSON round trip keeps every bit
+        off = np.abs(norms - 1.0) > 1e-12
+        if off.any():
+            fixed = self.local_rot.copy()  # never write into the caller's array
+            fixed[off] = fixed[off] / norms[off][..., None]
+            self.local_rot = fixed
+        self._check_masks(k, j)
+
+    def _check_masks(self, k: int, j: int) -> None:
+        if self.joint_mask is None and self.root_mask is None:
+            return
+        jm = np.ones((k, j), dtype=bool) if self.joint_mask is None else np.asarray(self.joint_mask)
+        rm = np.ones(k, dtype=bool) if self.root_mask is None else np.asarray(self.root_mask)
+        if jm.shape != (k, j) or jm.dtype != np.bool_:
+            raise KeyframeError(f"joint_mask: expected a ({k}, {j}) bool array, got {jm.dtype} {jm.shape}")
+        if rm.shape != (k,) or rm.dtype != np.bool_:
+            raise KeyframeError(f"root_mask: expected a ({k},) bool array, got {rm.dtype} {rm.shape}")
+        empty = ~(jm.any(axis=1) | rm)
+        if empty.any():
+            raise KeyframeError(f"joint_mask: the keys at frames {self.frames[empty].tolist()} constrain nothing")
+        self.joint_mask, self.root_mask = jm, rm
+
+    @property
+    def is_partial(self) -> bool:
+        """True when some key constrains only some joints or leaves the root position free."""
+        return bool((self.joint_mask is not None and not self.joint_mask.all())
+                    or (self.root_mask is not None and not self.root_mask.all()))
+
+    def require_full_body(self, what: str) -> None:
+        """Raise :class:`KeyframeError` if the keys are partial and ``what`` needs full-body keys."""
+        if self.is_partial:
+            bad = ~self.joint_mask.all(axis=1) | ~self.root_mask  # type: ignore[union-attr]
+            raise KeyframeError(
+                f"joint_mask: the keys at frames {self.frames[bad].tolist()} constrain only some joints or leave the "
+                f"root position free; {what} supports full-body keyframes only in this build"
+            )
+
+    @classmethod
+    def from_json(cls, source: Union[str, bytes, os.PathLike, Mapping[str, Any]],
+                  skeleton: Optional[Skeleton] = None) -> "Keyframes":
+        """Keys from a ``ninb-keyframes`` version-1 document (JSON text, a path, or a dict).
+
+        ``skeleton``: load onto this skeleton (names must match); otherwise the document's
+        ``skeleton`` must carry parents and offsets. Invalid documents raise
+        :class:`KeyframeError` naming the JSON path, e.g. ``$.keys[2].rotations.Hips``.
+        See ``ninb/schema/keyframes-v1.json``.
+        """
+        from .keyframes_json import keyframes_from_json
+
+        return keyframes_from_json(source, skeleton)
+
+    def to_json(self, rotation: str = "quaternion", length_unit: str = "m", indent: Optional[int] = None) -> str:
+        """The keys as a version-1 document; ``from_json(to_json())`` reproduces them exactly
+        (quaternions, metres). ``rotation="euler"`` writes degrees in each joint's channel order."""
+        from .keyframes_json import keyframes_to_json
+
+        return keyframes_to_json(self, rotation, length_unit, indent)
+
+    def to_dict(self, rotation: str = "quaternion", length_unit: str = "m") -> dict:
+        """Like :meth:`to_json`, as a parsed dict."""
+        from .keyframes_json import keyframes_to_dict
+
+        return keyframes_to_dict(self, rotation, length_unit)
 
     @classmethod
     def from_motion(cls, motion: Motion, frames: Sequence[int]) -> "Keyframes":
@@ -88,5 +157,8 @@ class Keyframes:
         return int(self.frames.shape[0])
 
     def as_motion(self) -> Motion:
-        """The keyframe poses as a K-frame Motion (frame timing dropped)."""
+        """The keyframe poses as a K-frame Motion (frame timing dropped).
+
+        Raises :class:`KeyframeError` for partial keys (their free joints hold no pose)."""
+        self.require_full_body("a Motion of the keyframe poses (and so InBetweener)")
         return Motion(self.skeleton, self.local_rot, self.root_pos, self.fps, self.scale)

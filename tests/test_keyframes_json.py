@@ -1,0 +1,127 @@
+"""Keyframes <-> JSON (schema ninb-keyframes v1): exact round trips, JSON-path errors, masks."""
+
+import copy
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import walk_motion  # noqa: E402
+
+import ninb  # noqa: E402
+from ninb.keyframes_json import schema  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def motion():
+    return walk_motion()
+
+
+@pytest.fixture(scope="module")
+def keys(motion):
+    return ninb.Keyframes.from_motion(motion, [0, 17, 40, 99])
+
+
+def _err(doc, skeleton=None) -> str:
+    with pytest.raises(ninb.KeyframeError) as e:
+        ninb.Keyframes.from_json(doc, skeleton=skeleton)
+    return str(e.value)
+
+
+def test_round_trip_is_exact(keys, tmp_path):
+    text = keys.to_json()
+    for src in (text, json.loads(text), text.encode(), tmp_path / "k.json"):
+        if isinstance(src, Path):
+            src.write_text(text)
+        back = ninb.Keyframes.from_json(src)
+        assert np.array_equal(back.frames, keys.frames)
+        assert np.array_equal(back.local_rot, keys.local_rot)
+        assert np.array_equal(back.root_pos, keys.root_pos)
+        assert back.fps == keys.fps and back.scale == keys.scale
+        assert back.skeleton.names == keys.skeleton.names
+        assert np.array_equal(back.skeleton.parents, keys.skeleton.parents)
+        assert np.array_equal(back.skeleton.offsets, keys.skeleton.offsets)
+        assert back.skeleton.channels == keys.skeleton.channels
+        assert back.to_json() == text
+
+
+def test_document_matches_shipped_schema(keys):
+    jsonschema = pytest.importorskip("jsonschema")
+    s = schema()
+    jsonschema.Draft7Validator.check_schema(s)
+    jsonschema.validate(json.loads(keys.to_json()), s)
+    jsonschema.validate(json.loads(keys.to_json(rotation="euler", length_unit="cm")), s)
+
+
+def test_euler_and_units(keys, motion):
+    back = ninb.Keyframes.from_json(keys.to_json(rotation="euler", length_unit="cm"), skeleton=motion.skeleton)
+    dots = np.abs((back.local_rot * keys.local_rot).sum(-1))
+    assert np.allclose(dots, 1.0, atol=1e-9)
+    assert np.allclose(back.root_pos, keys.root_pos, atol=1e-12)
+    doc = json.loads(keys.to_json(length_unit="mm"))
+    assert doc["keys"][0]["root_position"][1] == pytest.approx(1000 * keys.root_pos[0, 1])
+
+
+def test_errors_name_the_json_path(keys, motion):
+    good = json.loads(keys.to_json())
+    cases = [
+        (lambda d: d["keys"][2]["rotations"].__setitem__("Hips", [1, 2, 3]), "$.keys[2].rotations.Hips:"),
+        (lambda d: d["keys"][1]["rotations"].pop("Head"), "$.keys[1].rotations.Head:"),
+        (lambda d: d["keys"][1]["rotations"].__setitem__("Tail", [0, 0, 0, 1]), "$.keys[1].rotations.Tail:"),
+        (lambda d: d["keys"][1]["rotations"].__setitem__("Hips", [0, 0, 0, 0]), "$.keys[1].rotations.Hips:"),
+        (lambda d: d["keys"][0]["rotations"]["Spine"].__setitem__(1, "x"), "$.keys[0].rotations.Spine[1]:"),
+        (lambda d: d["keys"][3].__setitem__("frame", 5), "$.keys[3].frame:"),
+        (lambda d: d["keys"][3].__setitem__("frame", 2.5), "$.keys[3].frame:"),
+        (lambda d: d["keys"][3].__setitem__("frame", True), "$.keys[3].frame:"),
+        (lambda d: d["keys"][0].pop("root_position"), "$.keys[0].root_position:"),
+        (lambda d: d["keys"][0]["root_position"].__setitem__(0, float("nan")), "$.keys[0].root_position[0]:"),
+        (lambda d: d["keys"][0].__setitem__("joints", ["Hips", "Nope"]), "$.keys[0].joints[1]:"),
+        (lambda d: d["keys"][0].__setitem__("extra", 1), "$.keys[0].extra:"),
+        (lambda d: d.__setitem__("version", 2), "$.version:"),
+        (lambda d: d.__setitem__("format", "bvh"), "$.format:"),
+        (lambda d: d.__setitem__("fps", -1), "$.fps:"),
+        (lambda d: d.__setitem__("keys", []), "$.keys:"),
+        (lambda d: d["units"].__setitem__("length", "ft"), "$.units.length:"),
+        (lambda d: d["skeleton"]["parents"].__setitem__(3, 7), "$.skeleton.parents[3]:"),
+        (lambda d: d["skeleton"]["joints"].__setitem__(1, "Hips"), "$.skeleton.joints:"),
+        (lambda d: d["skeleton"].pop("offsets"), "$.skeleton.offsets:"),
+        (lambda d: d["skeleton"]["channels"][2].__setitem__(0, "Wrotation"), "$.skeleton.channels[2][0]:"),
+    ]
+    for mutate, where in cases:
+        d = copy.deepcopy(good)
+        mutate(d)
+        msg = _err(d)
+        assert msg.startswith(where), (where, msg)
+    d = copy.deepcopy(good)
+    d["skeleton"]["joints"] = d["skeleton"]["joints"][::-1]
+    assert _err(d, skeleton=motion.skeleton).startswith("$.skeleton.joints:")
+    assert _err("{not json").startswith("$: not valid JSON")
+    assert _err('{"fps": NaN}').startswith("$: NaN")
+    assert "cannot read" in _err("/nonexistent/keys.json")
+
+
+def test_masks_round_trip_and_inbetweener_refuses_them(keys, motion, tiny_pipe):
+    d = json.loads(keys.to_json())
+    d["keys"][1] = {"frame": 17, "joints": ["Hips", "Foot_L", "Foot_R"],
+                    "rotations": {n: d["keys"][1]["rotations"][n] for n in ("Hips", "Foot_L", "Foot_R")}}
+    k = ninb.Keyframes.from_json(d)
+    assert k.is_partial and k.joint_mask[1].sum() == 3 and not k.root_mask[1] and k.root_mask[0]
+    back = ninb.Keyframes.from_json(k.to_json())
+    assert np.array_equal(back.joint_mask, k.joint_mask) and np.array_equal(back.root_mask, k.root_mask)
+    assert back.to_json() == k.to_json()
+    assert _err({**d, "keys": [{**d["keys"][1], "rotations": {"Head": [0, 0, 0, 1]}}]}).startswith("$.keys[0].rotations.Head:")
+    with pytest.raises(ninb.KeyframeError, match="joint_mask"):
+        tiny_pipe.inbetween(ninb.Keyframes.from_json(d, skeleton=tiny_pipe.skeleton), length=100, steps=2)
+
+
+def test_from_poses_does_not_modify_callers_array(motion):
+    rot = motion.local_rot[:2].copy() * 2.0
+    before = rot.copy()
+    k = ninb.Keyframes.from_poses(motion.skeleton, [0, 5], rot, motion.root_pos[:2])
+    assert np.array_equal(rot, before) and np.allclose(np.linalg.norm(k.local_rot, axis=-1), 1.0)
+
+
+from model_fixtures import tiny_model_dir, tiny_pipe  # noqa: E402,F401  (session fixtures)
