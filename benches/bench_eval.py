@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _load_windows(data: Path, n: int, seed: int = 0):
-    from ninb.train.common import WindowDataset
+    from ninb.data.windows import WindowDataset
 
     if (data / "manifest.json").is_file():
         ds = WindowDataset(data, "test")

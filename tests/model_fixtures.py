@@ -39,8 +39,8 @@ from ninb.guidance import key_feature_dim  # noqa: E402
 from ninb.io.bvh import load_bvh  # noqa: E402
 from ninb.models import dit_from_preset  # noqa: E402
 from ninb.motion import Motion  # noqa: E402
-from ninb.train.ldm import save_dit  # noqa: E402
-from ninb.vae import MotionVAE  # noqa: E402
+from ninb.models.dit import save_dit  # noqa: E402
+from ninb.models.vae import MotionVAE  # noqa: E402
 
 WALK = fixture("dataset-2_walk_normal_003.bvh")
 SCALE = 0.01

@@ -18,7 +18,7 @@ from ninb.eval.protocol import METHODS, METRICS, PROTOCOLS, protocol_params, run
 from ninb.eval.report import render_report  # noqa: E402
 from ninb.eval.settings import SETTING_NAMES, keyframe_mask  # noqa: E402
 from ninb.models.evaluator import Evaluator, EvaluatorConfig  # noqa: E402
-from ninb.train.common import WindowDataset  # noqa: E402
+from ninb.data.windows import WindowDataset  # noqa: E402
 
 SMALL = {"n_windows": 6, "repeats": 2, "mm_conditions": 2, "mm_repeats": 3, "batch_size": 4, "steps": 3}
 
@@ -288,7 +288,7 @@ def test_protocol_on_a_tiny_real_model(setup, tmp_path):
     from ninb.guidance.conditioning import key_feature_dim
     from ninb.models.dit import dit_from_preset
     from ninb.pipeline import InBetweener
-    from ninb.vae import MotionVAE
+    from ninb.models.vae import MotionVAE
 
     root, data, ds, ev = setup
     torch.manual_seed(0)

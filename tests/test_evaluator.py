@@ -96,11 +96,11 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_from_pretrained_resolves_a_shipped_name(tmp_path, monkeypatch):
-    import ninb.vae
+    import ninb.models.hub
 
     m = _model(widths=[8, 8, 8, 8], embed_dim=8)
     m.save(tmp_path / "weights" / "tiny-model" / "evaluator")
-    monkeypatch.setattr(ninb.vae, "WEIGHTS_DIR", tmp_path / "weights")
+    monkeypatch.setattr(ninb.models.hub, "WEIGHTS_DIR", tmp_path / "weights")
     m2 = Evaluator.from_pretrained("tiny-model")
     assert m2.embed_dim == 8
     with pytest.raises(CheckpointError):

@@ -20,7 +20,7 @@ from ninb.data.prepare import PrepareConfig, _split_clips, feature_stats, parse_
 from ninb.errors import NinbError
 from ninb.io.bvh import load_bvh
 from ninb.motion import Motion, Skeleton
-from ninb.train.common import WindowDataset
+from ninb.data.windows import WindowDataset
 
 pytestmark = needs_data
 

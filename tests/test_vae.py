@@ -18,7 +18,7 @@ from ninb.io.bvh import load_bvh
 from ninb.models.vae import VAE_PRESETS, MotionVAENet, VAEConfig, time_encoding
 from ninb.ops.geometry import quat_to_matrix
 from ninb.train.vae import VAETrainConfig, _total, vae_losses
-from ninb.vae import MotionVAE
+from ninb.models.vae import MotionVAE
 
 pytestmark = needs_data
 
@@ -351,7 +351,7 @@ def _prepared(tmp_path, split):
 
 
 def test_train_vae_writes_resumable_checkpoints_with_latent_statistics(tmp_path):
-    from ninb.train.common import WindowDataset
+    from ninb.data.windows import WindowDataset
     from ninb.train.vae import train_vae
 
     data_dir = _prepared(tmp_path, (0.34, 0.33, 0.33))
@@ -435,7 +435,7 @@ def test_fused_skip_projections_train_every_layer(data):
 
 
 def test_positions_from_global_matches_chain_walk(data):
-    from ninb.models.vae import ancestor_matrix, positions_from_global
+    from ninb.ops.fk import ancestor_matrix, positions_from_global
     from ninb.ops.geometry import sixd_to_matrix
 
     g = torch.Generator().manual_seed(4)

@@ -50,7 +50,7 @@ __all__ = [
 _LAZY = {
     "load_bvh": ("ninb.io.bvh", "load_bvh"),
     "save_bvh": ("ninb.io.bvh", "save_bvh"),
-    "MotionVAE": ("ninb.vae", "MotionVAE"),
+    "MotionVAE": ("ninb.models.vae", "MotionVAE"),
     "InBetweener": ("ninb.pipeline", "InBetweener"),
     "Keyframes": ("ninb.keyframes", "Keyframes"),
 }

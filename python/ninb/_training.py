@@ -1,4 +1,6 @@
-"""Pieces shared by the training loops: datasets, logging, optimizer state on disk."""
+"""Pieces shared by the training loops of ``ninb.train`` and of the evaluator (``ninb.eval``), kept
+below both so that neither imports the other: logging, optimizer state on disk, the learning-rate
+schedule and the wall-clock budget."""
 
 from __future__ import annotations
 
@@ -7,48 +9,15 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict
 
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from ..errors import CheckpointError, NinbError
-from ..motion import Skeleton
+from .errors import CheckpointError
 
-__all__ = ["WindowDataset", "make_logger", "save_optimizer", "load_optimizer", "lr_at", "Timer"]
-
-
-class WindowDataset:
-    """One split of a prepared cache (``ninb data prepare``), held in memory."""
-
-    def __init__(self, data_dir: os.PathLike, split: str) -> None:
-        d = Path(data_dir)
-        man = d / "manifest.json"
-        if not man.is_file():
-            raise NinbError(f"--data: {d} has no manifest.json; run `ninb data prepare` first")
-        self.manifest = json.loads(man.read_text())
-        path = d / f"{split}.safetensors"
-        if not path.is_file():
-            raise NinbError(f"--data: {path} is missing")
-        arr = load_file(str(path))
-        self.local_rot = arr["local_rot"]
-        self.root_pos = arr["root_pos"]
-        self.content = arr["content"]
-        self.style = arr["style"]
-        self.valid = arr["valid"]
-        self.clip = arr["clip"]
-        self.mirrored = arr["mirrored"]
-        self.skeleton = Skeleton.from_dict(self.manifest["skeleton"])
-        st = load_file(str(d / "stats.safetensors"))
-        self.stats = {k: v.numpy() for k, v in st.items()}
-        self.split = split
-
-    def __len__(self) -> int:
-        return int(self.local_rot.shape[0])
-
-    def batch(self, idx: torch.Tensor):
-        return self.local_rot[idx], self.root_pos[idx]
+__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "Timer"]
 
 
 def make_logger(out_dir: Path, name: str) -> logging.Logger:

@@ -16,7 +16,27 @@ import numpy as np
 
 from .errors import NinbValueError, ShapeError
 
-__all__ = ["Skeleton", "Motion", "BvhNode"]
+__all__ = ["Skeleton", "Motion", "BvhNode", "FPS_TOLERANCE", "same_fps", "yaw_matrix", "inverse_transform"]
+
+#: BVH frame times are written rounded (0.0333333 s reads as 30.00003 fps): frame rates
+#: this close (relative) are the same rate, taken as is rather than resampled.
+FPS_TOLERANCE = 1e-3
+
+
+def same_fps(a: float, b: float) -> bool:
+    """Whether two frame rates are the same up to the rounding of BVH frame times."""
+    return abs(float(a) - float(b)) <= FPS_TOLERANCE * max(abs(float(a)), abs(float(b)))
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by ``yaw`` radians about +Y (column vectors)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def inverse_transform(yaw: float, shift: np.ndarray) -> Tuple[float, np.ndarray]:
+    """The (yaw, shift) that undoes :meth:`Motion.transformed` with ``(yaw, shift)``."""
+    return -yaw, -(yaw_matrix(-yaw) @ np.asarray(shift, dtype=np.float64))
 
 _SIDE_PATTERNS = [
     (re.compile(r"_L$"), "_R"),
@@ -399,8 +419,7 @@ class Motion:
 
         half = 0.5 * yaw
         q = np.array([0.0, np.sin(half), 0.0, np.cos(half)])
-        c, s = np.cos(yaw), np.sin(yaw)
-        rmat = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        rmat = yaw_matrix(yaw)
         out = self.copy()
         out.root_pos = self.root_pos @ rmat.T + np.asarray(shift, dtype=np.float64)
         out.local_rot[:, 0] = quat_mul(np.ascontiguousarray(np.broadcast_to(q, (self.n_frames, 4))), np.ascontiguousarray(self.local_rot[:, 0]))
@@ -411,9 +430,7 @@ class Motion:
         origin in x/z, facing +Z (heights unchanged)."""
         fwd = self.facing(frame)
         yaw = -float(np.arctan2(fwd[0], fwd[2]))
-        c, s = np.cos(yaw), np.sin(yaw)
-        rmat = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-        p = rmat @ self.root_pos[frame]
+        p = yaw_matrix(yaw) @ self.root_pos[frame]
         return yaw, np.array([-p[0], 0.0, -p[2]])
 
     def canonicalize(self, ground: bool = True, frame: int = 0) -> "Motion":

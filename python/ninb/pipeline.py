@@ -17,12 +17,14 @@ from typing import List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .keyframes import Keyframes
-from .motion import Motion
-from .vae import MotionVAE, inverse_transform, resolve_model_dir
+from .models.hub import resolve_model_dir
+from .models.vae import MotionVAE
+from .motion import Motion, inverse_transform
 
 __all__ = ["InBetweener"]
 
@@ -75,13 +77,14 @@ class InBetweener:
     @classmethod
     def from_pretrained(cls, name_or_dir: Union[str, os.PathLike]) -> "InBetweener":
         """Load ``"bandai-small"`` (shipped) or a model folder (``vae/``, ``dit/``, ``model.json``)."""
-        from .train.ldm import load_dit
+        from .models.dit import load_dit
 
         d = resolve_model_dir(name_or_dir)
         vae = MotionVAE.from_pretrained(d / "vae" if (d / "vae").is_dir() else d)
         if not (d / "dit").is_dir():
             raise CheckpointError(f"{d}: no dit/ folder (a model folder holds vae/ and dit/)")
-        dit, schedule, _ = load_dit(d / "dit")
+        dit, schedule_config, _ = load_dit(d / "dit")
+        schedule = NoiseSchedule.from_dict(schedule_config)
         card = {}
         if (d / "model.json").is_file():
             try:

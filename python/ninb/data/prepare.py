@@ -25,7 +25,7 @@ import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from ..errors import NinbError
 from ..io.bvh import motion_from_raw
-from ..motion import Motion, Skeleton
+from ..motion import Motion, Skeleton, same_fps
 from .representation import compute_features, global_features, local_features
 
 __all__ = ["PrepareConfig", "prepare_dataset", "parse_labels", "window_starts", "FORMAT_VERSION"]
@@ -191,7 +191,7 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
         if scale is None:  # centimetre files have bones tens of units long
             scale = 0.01 if np.median(np.linalg.norm(np.asarray(raw.offsets), axis=1)) > 2.0 else 1.0
         m = motion_from_raw(raw, scale=scale, name=names[i])
-        if abs(m.fps - cfg.fps) > 1e-3:
+        if not same_fps(m.fps, cfg.fps):
             m = m.resample(cfg.fps)
         if motions and m.skeleton.names != motions[0].skeleton.names:
             raise NinbError(f"{names[i]}: its skeleton differs from the first file's; one dataset holds one skeleton")

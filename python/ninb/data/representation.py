@@ -29,7 +29,8 @@ from typing import Dict, Sequence
 
 import torch
 
-from ..ops.geometry import fk_matrices, global_to_local, matrix_to_6d, sixd_to_matrix
+from ..ops.fk import fk_matrices
+from ..ops.geometry import global_to_local, matrix_to_6d, sixd_to_matrix
 
 __all__ = [
     "CONTACT_HEIGHT",
@@ -42,6 +43,7 @@ __all__ = [
     "local_features",
     "global_features",
     "to_motion_arrays",
+    "local_from_global",
 ]
 
 CONTACT_HEIGHT = 0.12  # metres, for ankle/toe joints of a grounded foot
@@ -122,12 +124,15 @@ def global_features(f: Dict[str, torch.Tensor]) -> torch.Tensor:
     return torch.cat([f["root_orient"], f["root_pos"], f["root_vel"]], dim=-1)
 
 
+def local_from_global(glob_mats: torch.Tensor, root_mats: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Root-relative global rotations (..., J, 3, 3) and root orientations (..., 3, 3) ->
+    parent-relative rotations (..., J, 3, 3) with the root's global rotation at joint 0."""
+    local = global_to_local(glob_mats, parents)
+    return torch.cat([root_mats.unsqueeze(-3), local[..., 1:, :, :]], dim=-3)
+
+
 def to_motion_arrays(rot6: torch.Tensor, root_orient: torch.Tensor, root_pos: torch.Tensor, parents: Sequence[int]):
     """Inverse: (root-relative global 6D (..., J, 6), root 6D (..., 6), root_pos (..., 3))
     -> (parent-relative rotation matrices (..., J, 3, 3) with the root's global rotation
     at joint 0, root_pos)."""
-    glob = sixd_to_matrix(rot6)
-    local = global_to_local(glob, parents)
-    root = sixd_to_matrix(root_orient)
-    local = torch.cat([root.unsqueeze(-3), local[..., 1:, :, :]], dim=-3)
-    return local, root_pos
+    return local_from_global(sixd_to_matrix(rot6), sixd_to_matrix(root_orient), parents), root_pos

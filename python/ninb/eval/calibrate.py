@@ -20,7 +20,7 @@ import torch
 from .. import metrics
 from ..kinematics import forward_kinematics
 from ..pipeline import InBetweener
-from ..train.common import WindowDataset
+from ..data.windows import WindowDataset
 
 __all__ = ["keyframe_masks", "score_method"]
 

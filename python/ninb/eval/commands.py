@@ -50,7 +50,7 @@ def _cmd_report(a: argparse.Namespace) -> int:
 
 
 def _cmd_train_evaluator(a: argparse.Namespace) -> int:
-    from ..train.evaluator import EvaluatorTrainConfig, train_evaluator
+    from .train_evaluator import EvaluatorTrainConfig, train_evaluator
 
     cfg = EvaluatorTrainConfig(minutes=a.minutes, max_epochs=a.max_epochs, batch=a.batch, lr=a.lr, seed=a.seed,
                                threads=a.threads)

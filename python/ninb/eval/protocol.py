@@ -70,7 +70,8 @@ import numpy as np
 import torch
 
 from ..errors import NinbError, NinbValueError
-from ..train.common import WindowDataset
+from ..data.windows import WindowDataset
+from ..motion import same_fps
 from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
 
@@ -223,7 +224,7 @@ def _check_data(pipe, ds: WindowDataset, data_dir, strict_normalisation: bool) -
         raise NinbError(f"--data: {data_dir} has skeleton {ds.skeleton.names[:4]}... ({ds.skeleton.n_joints} joints), "
                         f"the model {list(sk.names)[:4]}... ({len(sk.names)} joints); one skeleton per model")
     fps = float(getattr(pipe, "fps", 30.0))
-    if abs(fps - 30.0) > 1e-3:
+    if not same_fps(fps, 30.0):
         raise NinbError(f"model runs at {fps} fps; the protocol's windows are 30 fps")
     if not strict_normalisation:
         vae = getattr(pipe, "vae", None)

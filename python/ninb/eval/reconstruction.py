@@ -18,8 +18,8 @@ import torch
 
 from .. import metrics
 from ..ops.geometry import geodesic_angle, quat_to_matrix
-from ..train.common import WindowDataset
-from ..vae import MotionVAE
+from ..data.windows import WindowDataset
+from ..models.vae import MotionVAE
 
 __all__ = ["evaluate_reconstruction"]
 

@@ -23,9 +23,10 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import NinbError
-from ..eval.metrics import accuracy_topk
+from .._training import Timer, lr_at, make_logger
+from ..data.windows import WindowDataset
 from ..models.evaluator import Evaluator, EvaluatorConfig
-from .common import Timer, WindowDataset, lr_at, make_logger
+from .metrics import accuracy_topk
 
 __all__ = ["EvaluatorTrainConfig", "train_evaluator", "evaluate_accuracy", "augment"]
 

@@ -35,7 +35,9 @@ from ..checkpoint import load_checkpoint, load_state, save_checkpoint
 from ..data.representation import finite_velocity
 from ..errors import CheckpointError, ShapeError
 from ..motion import Skeleton
-from ..ops.geometry import fk_matrices, matrix_to_6d, quat_to_matrix
+from ..ops.fk import fk_matrices
+from ..ops.geometry import matrix_to_6d, quat_to_matrix
+from .hub import resolve_model_dir
 
 __all__ = ["EvaluatorConfig", "Evaluator", "evaluator_channels", "EVALUATOR_KIND"]
 
@@ -222,8 +224,6 @@ class Evaluator(nn.Module):
     @classmethod
     def from_pretrained(cls, name_or_dir: Union[str, os.PathLike]) -> "Evaluator":
         """Load a checkpoint folder, or a shipped model name (``weights/<name>/evaluator``)."""
-        from ..vae import resolve_model_dir
-
         d = resolve_model_dir(name_or_dir, "evaluator")
         doc, files = load_checkpoint(d, EVALUATOR_KIND)
         try:

@@ -1,40 +1,39 @@
-"""The motion INR VAE (NeMF-style): two convolutional encoders and an implicit decoder D(z, t).
+"""The motion INR VAE (NeMF-style): its config, presets, :class:`MotionVAE` and save/load.
 
-- The **local encoder** reads the 128-frame window of normalised joint features
-  (positions, velocities, 6D rotations, angular velocities; J*15 channels) and
-  gives z_l; the **global encoder** reads the root trajectory (orientation 6D,
-  translation, velocity; 12 channels) and gives z_g.
-- The **decoder** is an MLP over a positional encoding of continuous time t
-  (frame / 128 * 2 - 1, frequencies 2^k for k < 7, as NeMF) with the input
-  [PE(t), z_l] re-fed to every layer. The local layers output root-relative
-  global 6D joint rotations; the global layers also see z_g and output the root
-  orientation, the root translation and foot-contact logits.
+:class:`MotionVAE` binds the network (:mod:`ninb.models.vae_layers`: two convolutional
+encoders and an implicit decoder D(z, t)) to its skeleton, feature statistics and latent
+statistics, with Motion in and out.
 
 Root translation is decoded directly (not by NeMF's separate global-motion
 predictor): windows are canonicalised (frame 0 at the origin facing +Z), so the
 trajectory is a bounded smooth function of t that an INR fits well, keyframe
 losses on translation reach z without integrating velocities, and decoding at
 any t needs no cumulative sum.
-
-Skip inputs are applied as W_h h + W_t PE(t) + W_z z: the W_z z part is the same
-for every time of a window, so it is computed once per window, and a decode costs
-about hidden^2 multiply-adds per layer and time point.
 """
 
 from __future__ import annotations
 
-import functools
+import os
 from dataclasses import asdict, dataclass, field
-from typing import Dict, List, Optional, Sequence, Tuple
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
+import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
-from ..data.representation import GLOBAL_CHANNELS, LOCAL_CHANNELS_PER_JOINT
-from ..ops.geometry import sixd_to_matrix
+from ..checkpoint import load_checkpoint, load_state, save_checkpoint
+from ..data.representation import compute_features, global_features, local_features, local_from_global
+from ..errors import CheckpointError, KeyframeError, NinbValueError
+from ..motion import Motion, Skeleton, inverse_transform, same_fps
+from ..ops.fk import _chain_tables, positions_from_global  # noqa: F401  (_chain_tables: cache tests clear)
+from ..ops.geometry import matrix_to_quat, quat_to_matrix, sixd_to_matrix
+from .hub import resolve_model_dir
+from .vae_layers import MotionVAENet, time_encoding
 
-__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAENet", "time_encoding", "positions_from_global", "ancestor_matrix"]
+__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND"]
+
+VAE_KIND = "ninb.vae"
 
 
 @dataclass
@@ -83,213 +82,207 @@ VAE_PRESETS: Dict[str, dict] = {
 }
 
 
-def time_encoding(frames: torch.Tensor, window: int, bandwidth: int) -> torch.Tensor:
-    """Positional encoding of (fractional) frame indices: t = f / window * 2 - 1,
-    [sin(2^k t), cos(2^k t)] for k < bandwidth, interleaved -> (..., 2*bandwidth)."""
-    t = frames.to(torch.float32) / window * 2.0 - 1.0
-    freqs = 2.0 ** torch.arange(bandwidth, dtype=t.dtype, device=t.device)
-    ang = t.unsqueeze(-1) * freqs
-    return torch.stack([ang.sin(), ang.cos()], dim=-1).flatten(-2)
+class MotionVAE(nn.Module):
+    """The motion INR VAE with its skeleton, feature statistics and latent statistics.
 
+    ``encode`` takes canonical 128-frame windows and returns the posterior means;
+    ``decode`` evaluates D(z, t) at any frame times (fractional times super-sample).
+    """
 
-class _ConvEncoder(nn.Module):
-    """Four stride-2 residual conv levels over time (128 -> 8), then mu / logvar heads."""
-
-    def __init__(self, c_in: int, channels: Sequence[int], window: int, z: int) -> None:
+    def __init__(
+        self,
+        config: VAEConfig,
+        skeleton: Skeleton,
+        stats: Dict[str, np.ndarray],
+        fps: float = 30.0,
+        latent_mean: Optional[torch.Tensor] = None,
+        latent_std: Optional[torch.Tensor] = None,
+        file_scale: float = 1.0,
+    ) -> None:
         super().__init__()
-        levels = []
-        c = c_in
-        for c_out in channels:
-            levels.append(
-                nn.ModuleDict(
-                    {
-                        "down": nn.Conv1d(c, c_out, 4, 2, 1, padding_mode="reflect"),
-                        "conv": nn.Conv1d(c_out, c_out, 3, 1, 1, padding_mode="reflect"),
-                    }
-                )
-            )
-            c = c_out
-        self.levels = nn.ModuleList(levels)
-        t = window // (2 ** len(channels))
-        self.head = nn.Linear(c * t, 2 * z)
-        self.window = window
+        if config.n_joints != skeleton.n_joints:
+            raise CheckpointError(f"config: n_joints {config.n_joints} does not match the skeleton's {skeleton.n_joints}")
+        self.config = config
+        self.skeleton = skeleton
+        self.fps = float(fps)
+        self.file_scale = float(file_scale)  # source-file units -> metres, so saved BVH keep the data's units
+        self.net = MotionVAENet(config)
+        self.parents: List[int] = [int(p) for p in skeleton.parents]
+        self.feet: List[int] = skeleton.foot_joints()
+        self.register_buffer("offsets", torch.tensor(skeleton.offsets, dtype=torch.float32))
+        for k in ("local_mean", "local_std", "global_mean", "global_std"):
+            self.register_buffer(k, torch.as_tensor(np.asarray(stats[k]), dtype=torch.float32).reshape(-1))
+        d = config.latent_dim
+        self.register_buffer("latent_mean", torch.zeros(d) if latent_mean is None else latent_mean.float())
+        self.register_buffer("latent_std", torch.ones(d) if latent_std is None else latent_std.float())
 
-    def forward(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        # x: (B, T, C)
-        h = x.transpose(1, 2)
-        for lv in self.levels:
-            h = F.gelu(lv["down"](h))
-            h = h + F.gelu(lv["conv"](h))
-        mu, logvar = self.head(h.flatten(1)).chunk(2, dim=-1)
-        return mu, logvar.clamp(-20.0, 10.0)
+    @classmethod
+    def from_preset(cls, preset: str, skeleton: Skeleton, stats: Dict[str, np.ndarray], **overrides) -> "MotionVAE":
+        if preset not in VAE_PRESETS:
+            raise NinbValueError(f"preset: expected one of {sorted(VAE_PRESETS)}, got {preset!r}")
+        cfg = VAEConfig(n_joints=skeleton.n_joints, n_contacts=len(skeleton.foot_joints()), **{**VAE_PRESETS[preset], **overrides})
+        return cls(cfg, skeleton, stats)
 
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
 
-class _SkipLayer(nn.Module):
-    """Linear([h, PE(t), z]) -> LayerNorm -> ReLU, with the z part computed once per window."""
+    @property
+    def window(self) -> int:
+        return self.config.window
 
-    def __init__(self, h_in: int, pe_dim: int, z_dim: int, h_out: int) -> None:
-        super().__init__()
-        self.w_h = nn.Linear(h_in, h_out, bias=True) if h_in > 0 else None
-        self.w_t = nn.Linear(pe_dim, h_out, bias=False)
-        self.w_z = nn.Linear(z_dim, h_out, bias=h_in == 0)
-        self.norm = nn.LayerNorm(h_out)
+    # --- features ----------------------------------------------------------------
+    def features(self, local_mats: torch.Tensor, root_pos: torch.Tensor) -> Dict[str, torch.Tensor]:
+        return compute_features(local_mats, root_pos, self.offsets.to(local_mats.dtype), self.parents, self.feet, self.fps)
 
-    def forward(self, h: Optional[torch.Tensor], pe_proj: torch.Tensor, z_proj: torch.Tensor) -> torch.Tensor:
-        # h: (B, N, H) or None; pe_proj: (B or 1, N, H); z_proj: (B, 1, H)
-        if self.w_h is not None and h is not None:
-            y = self.w_h(h)
-            y += pe_proj  # in place: fewer (B, N, H) temporaries on the hot path
-            y += z_proj
-        else:
-            y = pe_proj + z_proj
-        return F.relu_(self.norm(y))
+    def normalized_inputs(self, feats: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+        lx = (local_features(feats) - self.local_mean) / self.local_std
+        gx = (global_features(feats) - self.global_mean) / self.global_std
+        return lx.float(), gx.float()
 
+    # --- encode ------------------------------------------------------------------
+    def encode_arrays(self, local_rot: torch.Tensor, root_pos: torch.Tensor, sample: bool = False,
+                      generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Canonical windows (B, 128, J, 4) xyzw + (B, 128, 3) -> latents (B, D) (means unless ``sample``)."""
+        return self.encode_mats(quat_to_matrix(local_rot), root_pos, sample, generator)
 
-class MotionVAENet(nn.Module):
-    """Encoders and INR decoder; knows nothing of files, skeleton names or statistics."""
+    def encode_mats(self, local_mats: torch.Tensor, root_pos: torch.Tensor, sample: bool = False,
+                    generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        lx, gx = self.normalized_inputs(self.features(local_mats, root_pos))
+        mu, logvar = self.net.encode(lx, gx)
+        if not sample:
+            return mu
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        return mu + eps * (0.5 * logvar).exp()
 
-    def __init__(self, cfg: VAEConfig) -> None:
-        super().__init__()
-        self.cfg = cfg
-        j = cfg.n_joints
-        self.local_encoder = _ConvEncoder(j * LOCAL_CHANNELS_PER_JOINT, cfg.enc_local_channels, cfg.window, cfg.z_local)
-        self.global_encoder = _ConvEncoder(GLOBAL_CHANNELS, cfg.enc_global_channels, cfg.window, cfg.z_global)
-        pe = 2 * cfg.bandwidth
-        h = cfg.hidden
-        self.local_layers = nn.ModuleList(
-            [_SkipLayer(0 if k == 0 else h, pe, cfg.z_local, h) for k in range(cfg.local_layers)]
-        )
-        self.global_layers = nn.ModuleList(
-            [_SkipLayer(h, pe, cfg.z_local + cfg.z_global, h) for _ in range(cfg.global_layers)]
-        )
-        self.local_head = nn.Linear(h, (j - 1) * 6)
-        self.global_head = nn.Linear(h, 6 + 3 + cfg.n_contacts)
-        # start near the identity rotation so early training is stable
-        with torch.no_grad():
-            ident = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-            self.local_head.weight.mul_(0.1)
-            self.local_head.bias.copy_(ident.repeat(j - 1))
-            self.global_head.weight.mul_(0.1)
-            self.global_head.bias.zero_()
-            self.global_head.bias[:6].copy_(ident)
+    @torch.no_grad()
+    def encode(self, motions: Union[Motion, Sequence[Motion]]) -> torch.Tensor:
+        """Encode 128-frame windows of this skeleton (each is canonicalised first) -> (B, D) means."""
+        ms = [motions] if isinstance(motions, Motion) else list(motions)
+        rots, roots = [], []
+        for m in ms:
+            m = self._check_motion(m)
+            if m.n_frames != self.window:
+                raise NinbValueError(f"motions: encode takes {self.window}-frame windows, got {m.n_frames}; use reconstruct() for other lengths")
+            c = m.canonicalize(ground=False)
+            rots.append(c.local_rot)
+            roots.append(c.root_pos)
+        q = torch.tensor(np.stack(rots), dtype=torch.float32)
+        r = torch.tensor(np.stack(roots), dtype=torch.float32)
+        return self.encode_arrays(q, r)
 
-    # --- encoder ---
-    def encode(self, local_x: torch.Tensor, global_x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Normalised features (B, T, J*15), (B, T, 12) -> (mu, logvar), each (B, z_l + z_g)."""
-        if local_x.shape[1] != self.cfg.window or global_x.shape[1] != self.cfg.window:
-            raise ValueError(f"encoder input: expected {self.cfg.window} frames, got {local_x.shape[1]}")
-        mu_l, lv_l = self.local_encoder(local_x)
-        mu_g, lv_g = self.global_encoder(global_x)
-        return torch.cat([mu_l, mu_g], -1), torch.cat([lv_l, lv_g], -1)
+    # --- decode ------------------------------------------------------------------
+    def decode(self, z: torch.Tensor, times: Optional[torch.Tensor] = None, full: bool = True) -> Dict[str, torch.Tensor]:
+        """D(z, t): latents (B, D) at frame times (N,) or (B, N) (default 0..127).
 
-    # --- decoder ---
-    def _skip_weights(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Every skip layer's PE(t) weights, and the z weights and biases of the local and of the
-        global layers, each stacked into one matrix so a decode makes three products instead of
-        two per layer. Cached while no weight changes and none needs a gradient (inference and
-        guidance, where the weights are frozen); rebuilt in the graph for training."""
-        layers = list(self.local_layers) + list(self.global_layers)
-        params = [p for l in layers for p in (l.w_t.weight, l.w_z.weight, l.w_z.bias) if p is not None]
-        grad = torch.is_grad_enabled() and any(p.requires_grad for p in params)
-        key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in params)
-        cached = self.__dict__.get("_skip_cache")
-        if not grad and cached is not None and cached[0] == key:
-            return cached[1]
-
-        def zb(group):
-            w = torch.cat([l.w_z.weight for l in group])
-            b = torch.cat([l.w_z.bias if l.w_z.bias is not None else l.w_z.weight.new_zeros(l.w_z.out_features)
-                           for l in group])
-            return w, b
-
-        def build():
-            w_zl, b_zl = zb(self.local_layers)
-            w_zg, b_zg = zb(self.global_layers)
-            return (torch.cat([l.w_t.weight for l in layers]), w_zl, b_zl, w_zg, b_zg)
-
-        if grad:
-            self.__dict__.pop("_skip_cache", None)
-            return build()
-        # built as ordinary tensors even under inference_mode, so a later autograd pass
-        # (guidance) can use the cache
-        with torch.inference_mode(False), torch.no_grad():
-            out = build()
-        self.__dict__["_skip_cache"] = (key, out)
+        Returns the network outputs plus ``glob_mats`` (B, N, J, 3, 3) root-relative global
+        rotations, ``root_mats`` (B, N, 3, 3) root orientations, ``rel_pos`` (B, N, J, 3)
+        root-relative positions and, unless ``full=False`` (what the keyframe losses need,
+        cheaper), ``local_mats`` (B, N, J, 3, 3) parent-relative rotations (joint 0 global)
+        and ``world_pos`` (B, N, J, 3).
+        """
+        if times is None:
+            times = torch.arange(self.window, dtype=torch.float32, device=z.device)
+        out = self.net.decode(z, times)
+        mats = sixd_to_matrix(torch.cat([out["rot6"], out["root_orient"].unsqueeze(2)], dim=2))
+        glob, root = mats[:, :, :-1], mats[:, :, -1]
+        rel = positions_from_global(out["rot6"], self.offsets.to(z.dtype), self.parents, mats=glob)
+        out.update(root_mats=root, glob_mats=glob, rel_pos=rel)
+        if full:
+            local = local_from_global(glob, root, self.parents)
+            world = (root.unsqueeze(2) @ rel.unsqueeze(-1)).squeeze(-1) + out["root_pos"].unsqueeze(2)
+            out.update(local_mats=local, world_pos=world)
         return out
 
-    def decode(self, z: torch.Tensor, frames: torch.Tensor) -> Dict[str, torch.Tensor]:
-        """Decode latents z (B, D) at frames (N,) shared by the batch or (B, N) per sample.
+    def decode_arrays(self, z: torch.Tensor, times: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Latents -> (local quaternions (B, N, J, 4), root positions (B, N, 3))."""
+        out = self.decode(z, times)
+        return matrix_to_quat(out["local_mats"]), out["root_pos"]
 
-        Returns ``rot6`` (B, N, J, 6) root-relative global rotations (joint 0 is the
-        identity), ``root_orient`` (B, N, 6), ``root_pos`` (B, N, 3), ``contacts``
-        (B, N, F) logits.
+    @torch.no_grad()
+    def decode_motions(self, z: torch.Tensor, times: Optional[torch.Tensor] = None, fps: Optional[float] = None) -> List[Motion]:
+        q, r = self.decode_arrays(z, times)
+        fps = fps or self.fps
+        return [Motion(self.skeleton, q[i].double().numpy(), r[i].double().numpy(), fps=fps, scale=self.file_scale, units="m")
+                for i in range(q.shape[0])]
+
+    # --- whole motions -------------------------------------------------------------
+    def _check_motion(self, m: Motion) -> Motion:
+        if m.skeleton.names != self.skeleton.names:
+            raise KeyframeError(
+                f"motion skeleton ({m.n_joints} joints: {', '.join(m.skeleton.names[:4])}...) does not match "
+                f"the model's ({self.skeleton.n_joints} joints: {', '.join(self.skeleton.names[:4])}...)"
+            )
+        if not same_fps(m.fps, self.fps):
+            m = m.resample(self.fps)
+        return m
+
+    @torch.no_grad()
+    def reconstruct(self, motion: Motion) -> Motion:
+        """Encode and decode a motion of any length >= 128 frames through 128-frame windows.
+
+        Windows start every 128 frames, the last one aligned to the end; each frame is
+        taken from the first window covering it. The result has the input's skeleton,
+        fps and placement.
         """
-        cfg = self.cfg
-        b = z.shape[0]
-        z_l = z[:, : cfg.z_local]
-        pe = time_encoding(frames, cfg.window, cfg.bandwidth).to(z.dtype)
-        if pe.dim() == 2:
-            pe = pe.unsqueeze(0)
-        w_t, w_zl, b_zl, w_zg, b_zg = self._skip_weights()
-        n_local = len(self.local_layers)
-        pe_p = (pe @ w_t.to(z.dtype).T).split(cfg.hidden, dim=-1)
-        zl_p = F.linear(z_l, w_zl.to(z.dtype), b_zl.to(z.dtype)).unsqueeze(1).split(cfg.hidden, dim=-1)
-        zg_p = F.linear(z, w_zg.to(z.dtype), b_zg.to(z.dtype)).unsqueeze(1).split(cfg.hidden, dim=-1)
-        h = None
-        for k, layer in enumerate(self.local_layers):
-            h = layer(h, pe_p[k], zl_p[k])
-        local = self.local_head(h)
-        n = local.shape[1]
-        ident = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0], dtype=z.dtype, device=z.device)
-        rot6 = torch.cat([ident.expand(b, n, 1, 6), local.reshape(b, n, cfg.n_joints - 1, 6)], dim=2)
-        g = h
-        for k, layer in enumerate(self.global_layers):
-            g = layer(g, pe_p[n_local + k], zg_p[k])
-        out = self.global_head(g)
-        return {
-            "rot6": rot6,
-            "root_orient": out[..., :6],
-            "root_pos": out[..., 6:9],
-            "contacts": out[..., 9:],
-        }
+        src_fps = motion.fps
+        m = self._check_motion(motion)
+        if m.n_frames < self.window:
+            raise NinbValueError(f"motion: reconstruct needs at least {self.window} frames at {self.fps:g} fps, got {m.n_frames}")
+        starts = list(range(0, m.n_frames - self.window + 1, self.window))
+        if starts[-1] != m.n_frames - self.window:
+            starts.append(m.n_frames - self.window)
+        rot = np.empty_like(m.local_rot)
+        root = np.empty_like(m.root_pos)
+        done = 0
+        for s in starts:
+            w = m.slice(s, s + self.window)
+            yaw, shift = w.canonical_transform()
+            c = w.transformed(yaw, shift)
+            z = self.encode_arrays(torch.tensor(c.local_rot[None], dtype=torch.float32),
+                                   torch.tensor(c.root_pos[None], dtype=torch.float32))
+            dec = self.decode_motions(z)[0]
+            back = w.with_arrays(dec.local_rot, dec.root_pos).transformed(*inverse_transform(yaw, shift))
+            rot[done : s + self.window] = back.local_rot[done - s :]
+            root[done : s + self.window] = back.root_pos[done - s :]
+            done = s + self.window
+        out = Motion(m.skeleton, rot, root, self.fps, motion.scale, motion.units, motion.name)
+        if not same_fps(src_fps, self.fps):
+            out = out.resample(src_fps)
+        else:
+            out.fps = float(src_fps)
+        out.skeleton = motion.skeleton
+        return out
 
-    def parameter_count(self) -> Dict[str, int]:
-        enc = sum(p.numel() for m in (self.local_encoder, self.global_encoder) for p in m.parameters())
-        total = sum(p.numel() for p in self.parameters())
-        return {"encoder": enc, "decoder": total - enc, "total": total}
+    # --- latent normalisation ------------------------------------------------------
+    def normalize_latent(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.latent_mean) / self.latent_std
 
+    def denormalize_latent(self, zn: torch.Tensor) -> torch.Tensor:
+        return zn * self.latent_std + self.latent_mean
 
-@functools.lru_cache(maxsize=64)
-def _chain_tables(parents: Tuple[int, ...]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(ancestor matrix, parent index with roots mapped to 0, root of each joint's chain);
-    ordinary tensors even when first asked for under inference_mode, since they are cached."""
-    with torch.inference_mode(False):
-        a = torch.zeros(len(parents), len(parents))
-        root_of = list(range(len(parents)))
-        for j, p in enumerate(parents):
-            if p >= 0:
-                a[j] = a[p]
-                a[j, j] = 1.0
-                root_of[j] = root_of[p]
-        return a, torch.tensor([max(p, 0) for p in parents]), torch.tensor(root_of)
+    # --- persistence ---------------------------------------------------------------
+    def save(self, directory: os.PathLike, meta: Optional[dict] = None) -> Path:
+        stats = {k: getattr(self, k) for k in ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std")}
+        net = {k: v for k, v in self.net.state_dict().items()}
+        return save_checkpoint(
+            directory, VAE_KIND, self.config.to_dict(), {"vae": net, "vae_stats": stats},
+            meta={"skeleton": self.skeleton.to_dict(), "fps": self.fps, "file_scale": self.file_scale, **(meta or {})},
+        )
 
-
-def ancestor_matrix(parents: Sequence[int]) -> torch.Tensor:
-    """(J, J) with A[j, k] = 1 when non-root joint k lies on the chain from the root to j
-    (j itself included): root-relative positions are ``offsets[root] + A @ bones``."""
-    return _chain_tables(tuple(int(p) for p in parents))[0].clone()
-
-
-def positions_from_global(rot6: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
-                          mats: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """Root-relative joint positions from root-relative global rotations: p_j = p_parent + G_parent o_j.
-
-    All bone vectors G_parent o_j come from one batched product and the sums along the chain
-    from one product with the ancestor matrix (no per-joint loop in the autograd graph).
-    ``mats`` may pass the rotation matrices of ``rot6`` if already computed.
-    """
-    g = sixd_to_matrix(rot6) if mats is None else mats
-    a, par, root_of = _chain_tables(tuple(int(p) for p in parents))
-    off = offsets.to(g.dtype)
-    bones = (g.index_select(-3, par.to(g.device)) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
-    return torch.matmul(a.to(dtype=g.dtype, device=g.device), bones) + off[root_of.to(g.device)]
+    @classmethod
+    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike]) -> "MotionVAE":
+        """Load a shipped model (``"bandai-small"``) or a checkpoint folder."""
+        d = resolve_model_dir(name_or_dir, "vae")
+        doc, files = load_checkpoint(d, VAE_KIND)
+        try:
+            cfg = VAEConfig.from_dict(doc["config"])
+            sk = Skeleton.from_dict(doc["meta"]["skeleton"])
+            st = files["vae_stats"]
+            model = cls(cfg, sk, {k: st[k].numpy() for k in ("local_mean", "local_std", "global_mean", "global_std")},
+                        fps=doc["meta"].get("fps", 30.0), file_scale=doc["meta"].get("file_scale", 1.0), latent_mean=st["latent_mean"], latent_std=st["latent_std"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"{d}: config or statistics incomplete ({e!r})") from None
+        load_state(model.net, files["vae"], str(d))
+        model.eval()
+        return model

@@ -1,68 +1,93 @@
-"""Forward kinematics for torch: a native autograd op and its pure-torch twin.
+"""Forward kinematics in torch: the one differentiable FK of ninb (the native one is
+:func:`ninb.kinematics.forward_kinematics`, on numpy arrays, for scoring and I/O).
 
-Both paths compute the same function (see :mod:`ninb.kinematics`)::
+The same function as the native kernel::
 
     L[j] = R(q[j])  with  R(q) = I + (2/|q|^2) K(q)   (= R(q/|q|), any q != 0)
     G[j] = G[p] L[j],   P[j] = P[p] + G[p] offset[j]   (root: G = L, P = root_pos + offset)
     Qg[j] = Qg[p] * q[j]/|q[j]|
 
 Quaternions are xyzw. The unnormalised formula makes the value equal to the
-unit-quaternion FK for unit input while the gradient w.r.t. the raw
-4-vector ``q`` stays well defined (it is orthogonal to ``q``), so the native
-backward and torch autograd agree and ``torch.autograd.gradcheck`` passes in
-float64 for both.
+unit-quaternion FK for unit input while the gradient w.r.t. the raw 4-vector ``q``
+stays well defined (orthogonal to ``q``).
 
-Gradients: :func:`fk` returns gradients for ``local_rot`` and ``root_pos``.
-``offsets`` and ``parents`` are constants on the native path (no gradient);
-when ``offsets`` requires grad, :func:`fk` falls back to :func:`fk_torch`,
-which differentiates offsets through autograd.
+Positions come from global rotations in one batched product: every bone vector
+``G[p] offset[j]`` at once, then the sums along each chain as one product with the
+ancestor matrix, so the autograd graph holds no per-joint chain of additions (the
+VAE decoder, the keyframe losses and the evaluator's features all run through it).
+Only the rotation chain ``G[j] = G[p] L[j]`` is sequential.
 
-NaN checks: the native path rejects NaN/inf input with
-:class:`ninb.errors.NinbValueError`; the pure-torch path does not check (that
-would force a device sync) and propagates NaN.
+Any device and dtype; differentiable in every tensor input (offsets included). No
+NaN check (it would force a device sync): NaN propagates.
 """
 
 from __future__ import annotations
 
-from typing import Any, Sequence, Tuple
+import functools
+from typing import Any, Optional, Sequence, Tuple
 
-import numpy as np
 import torch
-from torch.autograd.function import once_differentiable
 
-from .. import _native
 from ..errors import ShapeError
-from .geometry import quat_mul
+from .geometry import quat_mul, quat_to_matrix, sixd_to_matrix
 
-__all__ = ["fk", "fk_torch", "quat_to_matrix_unnormalized"]
+__all__ = ["fk", "fk_torch", "fk_matrices", "global_rotations", "positions_from_global", "ancestor_matrix"]
 
 
-def _parents_list(parents: Any) -> list:
+def _parents_list(parents: Any) -> Tuple[int, ...]:
     from ..kinematics import validate_parents
 
-    return validate_parents(parents).tolist()
+    return tuple(validate_parents(parents).tolist())
 
 
-def quat_to_matrix_unnormalized(q: torch.Tensor) -> torch.Tensor:
-    """(..., 4) xyzw -> (..., 3, 3) ``R(q/|q|)`` via ``I + (2/|q|^2) K(q)``."""
-    x, y, z, w = q.unbind(-1)
-    f = 2.0 / (q * q).sum(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    xw, yw, zw = x * w, y * w, z * w
-    rows = [
-        1.0 - f * (yy + zz), f * (xy - zw), f * (xz + yw),
-        f * (xy + zw), 1.0 - f * (xx + zz), f * (yz - xw),
-        f * (xz - yw), f * (yz + xw), 1.0 - f * (xx + yy),
-    ]
-    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
+@functools.lru_cache(maxsize=64)
+def _chain_tables(parents: Tuple[int, ...]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(ancestor matrix, parent index with roots mapped to 0, root of each joint's chain);
+    ordinary tensors even when first asked for under inference_mode, since they are cached."""
+    with torch.inference_mode(False):
+        a = torch.zeros(len(parents), len(parents))
+        root_of = list(range(len(parents)))
+        for j, p in enumerate(parents):
+            if p >= 0:
+                a[j] = a[p]
+                a[j, j] = 1.0
+                root_of[j] = root_of[p]
+        return a, torch.tensor([max(p, 0) for p in parents]), torch.tensor(root_of)
 
 
-def _check_shapes(local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: torch.Tensor, n_par: int) -> None:
-    if local_rot.dim() < 2 or local_rot.shape[-1] != 4:
-        raise ShapeError(f"local_rot: expected shape (..., J, 4), got {tuple(local_rot.shape)}")
-    j = local_rot.shape[-2]
-    lead = tuple(local_rot.shape[:-2])
+def ancestor_matrix(parents: Sequence[int]) -> torch.Tensor:
+    """(J, J) with A[j, k] = 1 when non-root joint k lies on the chain from the root to j
+    (j itself included): root-relative positions are ``offsets[root] + A @ bones``."""
+    return _chain_tables(tuple(int(p) for p in parents))[0].clone()
+
+
+def positions_from_global(rot6: Optional[torch.Tensor], offsets: torch.Tensor, parents: Sequence[int],
+                          mats: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Joint positions relative to the root's translation from global rotations:
+    ``p_j = p_parent + G_parent o_j``, ``p_root = o_root``.
+
+    ``rot6`` (..., J, 6) or ``mats`` (..., J, 3, 3) (the matrices of ``rot6`` if already
+    computed) -> (..., J, 3).
+    """
+    g = sixd_to_matrix(rot6) if mats is None else mats
+    a, par, root_of = _chain_tables(tuple(int(p) for p in parents))
+    off = offsets.to(g.dtype)
+    bones = (g.index_select(-3, par.to(g.device)) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
+    return torch.matmul(a.to(dtype=g.dtype, device=g.device), bones) + off[root_of.to(g.device)]
+
+
+def global_rotations(local_mats: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Parent-relative rotation matrices (..., J, 3, 3) -> global ones (roots keep theirs)."""
+    g: list = []
+    for j, p in enumerate(parents):
+        g.append(local_mats[..., j, :, :] if p < 0 else g[p] @ local_mats[..., j, :, :])
+    return torch.stack(g, dim=-3)
+
+
+def _check_shapes(local: torch.Tensor, tail: int, root_pos: torch.Tensor, offsets: torch.Tensor, n_par: int,
+                  name: str) -> None:
+    lead = tuple(local.shape[: local.dim() - tail - 1])
+    j = local.shape[local.dim() - tail - 1] if local.dim() > tail else 0
     if tuple(root_pos.shape) != lead + (3,):
         raise ShapeError(f"root_pos: expected shape {lead + (3,)}, got {tuple(root_pos.shape)}")
     if tuple(offsets.shape) != (j, 3):
@@ -71,10 +96,32 @@ def _check_shapes(local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: torc
         raise ShapeError(f"parents: expected shape ({j},), got ({n_par},)")
 
 
-def fk_torch(
-    local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: Any, parents: Sequence[int]
-) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Pure-torch FK (any device/dtype, differentiable in all tensor inputs).
+def fk_matrices(local_mats: torch.Tensor, root_pos: torch.Tensor, offsets: Any,
+                parents: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """FK on rotation matrices.
+
+    Args:
+        local_mats: (..., J, 3, 3) parent-relative rotations.
+        root_pos: (..., 3) root translation.
+        offsets: (J, 3) tensor or array (moved to ``local_mats``' device/dtype).
+        parents: (J,) ints, ``parents[j] < j``, ``-1`` for roots.
+
+    Returns:
+        ``(positions (..., J, 3), global matrices (..., J, 3, 3))``.
+    """
+    if local_mats.dim() < 3 or tuple(local_mats.shape[-2:]) != (3, 3):
+        raise ShapeError(f"local_mats: expected shape (..., J, 3, 3), got {tuple(local_mats.shape)}")
+    par = _parents_list(parents)
+    off = torch.as_tensor(offsets, dtype=local_mats.dtype, device=local_mats.device)
+    _check_shapes(local_mats, 2, root_pos, off, len(par), "local_mats")
+    glob = global_rotations(local_mats, par)
+    pos = positions_from_global(None, off, par, mats=glob) + root_pos.to(glob.dtype).unsqueeze(-2)
+    return pos, glob
+
+
+def fk(local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: Any,
+       parents: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """FK on quaternions.
 
     Args:
         local_rot: (..., J, 4) local quaternions (xyzw, need not be unit).
@@ -83,82 +130,21 @@ def fk_torch(
         parents: (J,) ints, ``parents[j] < j``, ``-1`` for roots.
 
     Returns:
-        ``(global_pos (..., J, 3), global_rot (..., J, 4))``.
+        ``(global_pos (..., J, 3), global_rot (..., J, 4))``, the global quaternions as the
+        chain product of the normalised local ones (the native kernel's sign).
     """
+    if local_rot.dim() < 2 or local_rot.shape[-1] != 4:
+        raise ShapeError(f"local_rot: expected shape (..., J, 4), got {tuple(local_rot.shape)}")
     par = _parents_list(parents)
     off = torch.as_tensor(offsets, dtype=local_rot.dtype, device=local_rot.device)
-    _check_shapes(local_rot, root_pos, off, len(par))
-    mats = quat_to_matrix_unnormalized(local_rot)
+    _check_shapes(local_rot, 1, root_pos, off, len(par), "local_rot")
+    pos, _ = fk_matrices(quat_to_matrix(local_rot), root_pos, off, par)
     qn = local_rot / local_rot.norm(dim=-1, keepdim=True)
-    g_mat: list = []
-    g_pos: list = []
     g_rot: list = []
     for j, p in enumerate(par):
-        if p < 0:
-            g_mat.append(mats[..., j, :, :])
-            g_pos.append(root_pos + off[j])
-            g_rot.append(qn[..., j, :])
-        else:
-            g_pos.append(g_pos[p] + torch.einsum("...ij,j->...i", g_mat[p], off[j]))
-            g_mat.append(g_mat[p] @ mats[..., j, :, :])
-            g_rot.append(quat_mul(g_rot[p], qn[..., j, :]))
-    return torch.stack(g_pos, dim=-2), torch.stack(g_rot, dim=-2)
+        g_rot.append(qn[..., j, :] if p < 0 else quat_mul(g_rot[p], qn[..., j, :]))
+    return pos, torch.stack(g_rot, dim=-2)
 
 
-class _NativeFK(torch.autograd.Function):
-    """Native FK forward and VJP (CPU float32/float64)."""
-
-    @staticmethod
-    def forward(ctx, local_rot, root_pos, offsets_np, parents_list):  # type: ignore[override]
-        lr = local_rot.detach().contiguous()
-        rp = root_pos.detach().to(lr.dtype).contiguous()
-        gp, gr = _native.fk_forward(lr.numpy(), rp.numpy(), offsets_np, parents_list)
-        ctx.save_for_backward(lr)
-        ctx.offsets_np = offsets_np
-        ctx.parents_list = parents_list
-        ctx.root_dtype = root_pos.dtype
-        return torch.from_numpy(gp), torch.from_numpy(gr)
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad_pos, grad_rot):  # type: ignore[override]
-        (lr,) = ctx.saved_tensors
-        if grad_pos is None:
-            grad_pos = lr.new_zeros(lr.shape[:-1] + (3,))
-        if grad_rot is None:
-            grad_rot = torch.zeros_like(lr)
-        gp = grad_pos.detach().to(lr.dtype).contiguous().numpy()
-        gr = grad_rot.detach().to(lr.dtype).contiguous().numpy()
-        glr, grp = _native.fk_backward(lr.numpy(), ctx.offsets_np, ctx.parents_list, gp, gr)
-        return torch.from_numpy(glr), torch.from_numpy(grp).to(ctx.root_dtype), None, None
-
-
-def fk(
-    local_rot: torch.Tensor, root_pos: torch.Tensor, offsets: Any, parents: Sequence[int]
-) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Differentiable FK: native for CPU float32/float64, else :func:`fk_torch`.
-
-    Same arguments and result as :func:`fk_torch`. On the native path the
-    output dtype is ``local_rot``'s, gradients flow to ``local_rot`` and
-    ``root_pos``; offsets are constants (see the module docstring).
-    """
-    off_t = offsets if isinstance(offsets, torch.Tensor) else None
-    native = (
-        isinstance(local_rot, torch.Tensor)
-        and isinstance(root_pos, torch.Tensor)
-        and local_rot.device.type == "cpu"
-        and root_pos.device.type == "cpu"
-        and local_rot.dtype in (torch.float32, torch.float64)
-        and root_pos.dtype in (torch.float32, torch.float64)
-        and not (off_t is not None and off_t.requires_grad)
-    )
-    if not native:
-        return fk_torch(local_rot, root_pos, offsets, parents)
-    par = _parents_list(parents)
-    if off_t is not None:
-        off_np = off_t.detach().cpu().to(torch.float64).numpy()
-    else:
-        off_np = np.asarray(offsets, dtype=np.float64)
-    _check_shapes(local_rot, root_pos, torch.from_numpy(np.ascontiguousarray(off_np)), len(par))
-    off_np = np.ascontiguousarray(off_np)
-    return _NativeFK.apply(local_rot, root_pos, off_np, par)
+#: The name this FK had while a native autograd twin existed; the same function.
+fk_torch = fk

@@ -22,7 +22,6 @@ __all__ = [
     "quat_mul",
     "quat_conj",
     "quat_rotate",
-    "fk_matrices",
     "global_to_local",
 ]
 
@@ -129,25 +128,6 @@ def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return v + w * t + torch.cross(u, t, dim=-1)
 
 
-def fk_matrices(
-    local_mats: torch.Tensor, root_pos: torch.Tensor, offsets: torch.Tensor, parents
-) -> "tuple[torch.Tensor, torch.Tensor]":
-    """Forward kinematics on rotation matrices (pure torch, differentiable).
-
-    local_mats (..., J, 3, 3), root_pos (..., 3), offsets (J, 3), parents (J,) with
-    parents[j] < j -> (positions (..., J, 3), global matrices (..., J, 3, 3)).
-    """
-    parents = [int(p) for p in parents]
-    g = [None] * len(parents)
-    p = [None] * len(parents)
-    for j, par in enumerate(parents):
-        if par < 0:
-            g[j] = local_mats[..., j, :, :]
-            p[j] = root_pos + offsets[j]
-        else:
-            g[j] = g[par] @ local_mats[..., j, :, :]
-            p[j] = p[par] + (g[par] @ offsets[j].unsqueeze(-1)).squeeze(-1)
-    return torch.stack(p, dim=-2), torch.stack(g, dim=-3)
 
 
 def global_to_local(glob_mats: torch.Tensor, parents) -> torch.Tensor:

@@ -28,16 +28,16 @@ from typing import Dict, Optional
 import torch
 from tqdm import tqdm
 
-from ..checkpoint import load_checkpoint, load_state, save_checkpoint
+from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
 from ..errors import CheckpointError
 from ..guidance.conditioning import batch_from_features, key_feature_dim, keyframe_loss, raw_key_features
-from ..models.dit import DiT, DiTConfig, dit_from_preset
+from ..models.dit import dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix
-from ..vae import MotionVAE
-from .common import Timer, WindowDataset, load_optimizer, lr_at, make_logger, save_optimizer
+from ..models.vae import MotionVAE
 
-__all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks", "save_dit", "load_dit"]
+__all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks"]
 
 
 @dataclass
@@ -91,24 +91,6 @@ def _precompute(vae: MotionVAE, ds: WindowDataset, batch: int = 256):
         mu, _ = vae.net.encode(lx, gx)
         zs.append(vae.normalize_latent(mu))
     return torch.cat(zs), torch.cat(feats)
-
-
-def save_dit(model: DiT, directory, schedule: NoiseSchedule, meta: Optional[dict] = None) -> Path:
-    return save_checkpoint(directory, "ninb.dit", {"dit": model.config.to_dict(), "schedule": schedule.to_dict()},
-                           {"dit": model.state_dict()}, meta=meta)
-
-
-def load_dit(directory):
-    doc, files = load_checkpoint(directory, "ninb.dit")
-    try:
-        cfg = DiTConfig.from_dict(doc["config"]["dit"])
-        schedule = NoiseSchedule.from_dict(doc["config"]["schedule"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{directory}: DiT config incomplete ({e!r})") from None
-    model = DiT(cfg)
-    load_state(model, files["dit"], str(directory))
-    model.eval()
-    return model, schedule, doc
 
 
 def _losses(dit, vae, schedule, z0, raw, cfg: LDMTrainConfig, gen) -> Dict[str, torch.Tensor]:

@@ -15,11 +15,10 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..errors import NinbError
-from .common import WindowDataset
+from ..data.windows import WindowDataset
 
 __all__ = ["package_model"]
 

@@ -17,16 +17,16 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, Optional
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
 from ..errors import CheckpointError, NinbError
-from ..models.vae import positions_from_global
+from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from ..data.windows import WindowDataset
+from ..models.vae import MotionVAE
+from ..ops.fk import positions_from_global
 from ..ops.geometry import geodesic_angle, quat_to_matrix, sixd_to_matrix
-from ..vae import MotionVAE
-from .common import Timer, WindowDataset, load_optimizer, lr_at, make_logger, save_optimizer
 
 __all__ = ["VAETrainConfig", "train_vae", "vae_losses", "evaluate_vae"]
 
