@@ -16,7 +16,8 @@ from numpy.typing import NDArray
 
 from .errors import NinbValueError, ShapeError
 
-__all__ = ["FloatArray", "_fmt", "as_float_array", "check_finite", "check_trailing", "check_shape"]
+__all__ = ["FloatArray", "_fmt", "as_float_array", "check_finite", "check_trailing", "check_shape",
+           "check_int", "check_float", "check_bool", "check_choice", "check_optional_int"]
 
 FloatArray = NDArray[np.floating[Any]]
 
@@ -78,3 +79,72 @@ def check_shape(x: Any, name: str, want: Tuple[Optional[int], ...]) -> None:
 
 
 # --- scalar option validators (helper H4b appends below this line) ---------------
+
+# Scalars arrive from user code, JSON and the CLI; Python and numpy coerce them too
+# eagerly (True is 1, 1.5 truncates to 1, "1.2" * x raises deep in torch, 2**70 wraps),
+# so every public option goes through one of these, which name the argument.
+
+_INT_TYPES = (int, np.integer)
+_REAL_TYPES = (int, float, np.integer, np.floating)
+
+
+def _range_text(lo: Any, hi: Any) -> str:
+    if lo is not None and hi is not None:
+        return f" in [{lo}, {hi}]"
+    if lo is not None:
+        return f" >= {lo}"
+    if hi is not None:
+        return f" <= {hi}"
+    return ""
+
+
+def check_int(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] = None,
+              error: type = NinbValueError) -> int:
+    """``value`` as a Python int: an int or numpy integer (never a bool, float or string)
+    in ``[lo, hi]``; else ``error`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, _INT_TYPES):
+        raise error(f"{name}: expected an integer{_range_text(lo, hi)}, got {type(value).__name__} {value!r}")
+    v = int(value)
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise error(f"{name}: expected an integer{_range_text(lo, hi)}, got {v}")
+    return v
+
+
+def check_float(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float] = None,
+                lo_open: bool = False, error: type = NinbValueError) -> float:
+    """``value`` as a finite Python float (an int, float or numpy number; never a bool or
+    string) in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``); else ``error`` naming ``name``."""
+    rng = _range_text(lo, hi)
+    if lo_open and lo is not None:
+        rng = f" > {lo}" if hi is None else f" in ({lo}, {hi}]"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL_TYPES):
+        raise error(f"{name}: expected a finite number{rng}, got {type(value).__name__} {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise error(f"{name}: expected a finite number{rng}, got {value!r} (too large)") from None
+    if not np.isfinite(v):
+        raise error(f"{name}: expected a finite number{rng}, got {v}")
+    if (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+        raise error(f"{name}: expected a finite number{rng}, got {v:g}")
+    return v
+
+
+def check_bool(value: Any, name: str, error: type = NinbValueError) -> bool:
+    """``value`` as a bool (True/False or a numpy bool only)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise error(f"{name}: expected True or False, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
+def check_choice(value: Any, name: str, choices: Sequence[str], error: type = NinbValueError) -> str:
+    """``value`` as one of the strings ``choices``."""
+    if not isinstance(value, str) or value not in choices:
+        raise error(f"{name}: expected one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value
+
+
+def check_optional_int(value: Any, name: str, lo: Optional[int] = None, hi: Optional[int] = None,
+                       error: type = NinbValueError) -> Optional[int]:
+    """``None`` or :func:`check_int`."""
+    return None if value is None else check_int(value, name, lo, hi, error)

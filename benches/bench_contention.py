@@ -1,0 +1,119 @@
+"""One default in-between (4 samples, 100 steps, ``img``) idle and beside one busy process,
+with ninb's thread policy off (torch's defaults) and on, in one run.
+
+    PYTHONPATH=python .venv/bin/python benches/bench_contention.py [--rounds 5] [--json out.json]
+
+Each policy runs in its own long-lived worker process (OpenMP reads its wait policy once,
+when torch loads, so the policy cannot be switched inside one process): ``NINB_THREADS=off``
+for "before", the default (``auto``) for "after". Rounds interleave the four cells
+(off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
+"loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
+Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
+load average seen before each call, and the ratios loaded/idle. The target (issue 18) is
+loaded <= 1.6x idle with the policy on, and idle with the policy on not slower than off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+WORKER = r"""
+import json, os, sys, time
+import ninb
+from ninb.demo import demo_keyframes
+from ninb.pipeline import InBetweener
+pipe = InBetweener.from_pretrained(sys.argv[1])
+keys = demo_keyframes(pipe)
+length = int(keys.frames.max()) + 1
+n, steps = int(sys.argv[2]), int(sys.argv[3])
+pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0)  # warm-up: caches, bf16 copy
+import torch
+from ninb import threads
+print(json.dumps({"ready": True, "policy": threads.describe(), "torch_threads": torch.get_num_threads()}), flush=True)
+for line in sys.stdin:
+    c0, t0 = os.times(), time.perf_counter()
+    pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0)
+    wall, c1 = time.perf_counter() - t0, os.times()
+    print(json.dumps({"wall": wall, "cpu": (c1.user + c1.system) - (c0.user + c0.system)}), flush=True)
+"""
+
+
+def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Popen:
+    env = dict(os.environ)
+    env.pop("OMP_WAIT_POLICY", None)
+    env.pop("GOMP_SPINCOUNT", None)
+    env.pop("OMP_NUM_THREADS", None)
+    if policy == "off":
+        env["NINB_THREADS"] = "off"
+    else:
+        env.pop("NINB_THREADS", None)
+    p = subprocess.Popen([sys.executable, "-c", WORKER, model, str(n), str(steps)], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True, env=env)
+    hello = json.loads(p.stdout.readline())
+    print(f"{policy}: {hello}", flush=True)
+    return p
+
+
+def timed_call(worker: subprocess.Popen, loaded: bool) -> dict:
+    hog = None
+    if loaded:
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        time.sleep(0.5)  # let it reach the run queue
+    load = os.getloadavg()[0]
+    try:
+        worker.stdin.write("go\n")
+        worker.stdin.flush()
+        out = json.loads(worker.stdout.readline())
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+    out["load1"] = load
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="bandai-small")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    workers = {p: start_worker(p, a.model, a.samples, a.steps) for p in ("off", "on")}
+    cells = {(p, c): [] for p in ("off", "on") for c in ("idle", "loaded")}
+    try:
+        for r in range(a.rounds):
+            for p in ("off", "on"):
+                for c in ("idle", "loaded"):
+                    res = timed_call(workers[p], c == "loaded")
+                    cells[(p, c)].append(res)
+                    print(f"round {r} {p:>3} {c:>6}: {res['wall']:6.2f} s wall, {res['cpu']:6.2f} s cpu, "
+                          f"load {res['load1']:.2f}", flush=True)
+    finally:
+        for w in workers.values():
+            w.stdin.close()
+            w.wait()
+    summary = {"cores": os.cpu_count(), "rounds": a.rounds, "samples": a.samples, "steps": a.steps}
+    for (p, c), rs in cells.items():
+        summary[f"{p}_{c}"] = {"wall_median": statistics.median(x["wall"] for x in rs),
+                               "cpu_median": statistics.median(x["cpu"] for x in rs),
+                               "walls": [round(x["wall"], 3) for x in rs],
+                               "load1": [round(x["load1"], 2) for x in rs]}
+    for p in ("off", "on"):
+        summary[f"{p}_loaded_over_idle"] = summary[f"{p}_loaded"]["wall_median"] / summary[f"{p}_idle"]["wall_median"]
+    summary["idle_on_over_off"] = summary["on_idle"]["wall_median"] / summary["off_idle"]["wall_median"]
+    print(json.dumps(summary, indent=1))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(summary, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""How many intra-op threads torch may use while ninb samples, and how idle ones wait.
+
+This is the one place that sets the thread policy (README, "Threads").
+
+Why: an in-between runs thousands of small operators (a few rows of latents through a
+small DiT and decoder). With torch's defaults, every operator is split over all cores and
+idle OpenMP workers spin (libgomp busy-waits ~300,000 iterations before sleeping). On a
+shared machine one competing busy process is enough to deschedule one worker; the others
+then spin at every operator's barrier until it runs again, and a 3 s call took 10 s.
+Small batches gain nothing from a second thread anyway, so the policy is:
+
+- **threads**: one intra-op thread per :data:`ROWS_PER_THREAD` batch rows (at least one,
+  at most the usable cores) while ninb samples; torch's own setting is restored after.
+  The count depends only on the batch size and the cores, never on the current load, so
+  the same call gives the same bits (float32 results depend on the thread count).
+- **waits**: ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP workers sleep at once). OpenMP reads
+  it once, when torch loads it, so :func:`apply_wait_policy` runs from ``import ninb``
+  before anything imports torch. If torch was imported first, or the variable (or
+  ``GOMP_SPINCOUNT``) is set already, the process keeps what it has (:func:`describe`
+  says which).
+
+Overrides: ``threads=`` on :class:`~ninb.pipeline.InBetweener` or per call (an integer),
+else the ``NINB_THREADS`` environment variable: ``auto`` (the policy above, default), a
+positive integer (that many threads for every call; waits stay passive), or ``off``
+(ninb touches neither torch's thread count nor the wait policy: torch's defaults).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Iterator, Optional, Union
+
+from .errors import NinbValueError
+
+__all__ = ["ROWS_PER_THREAD", "ENV", "apply_wait_policy", "usable_cores", "resolve", "choose_threads",
+           "sampling_threads", "describe"]
+
+#: batch rows per intra-op thread: below this, one thread is as fast as two here and is
+#: the only count a competing process cannot stall (see BENCHMARKS.md, "Contention").
+ROWS_PER_THREAD = 64
+#: the environment variable that overrides the policy.
+ENV = "NINB_THREADS"
+
+ThreadsArg = Union[None, int, str]
+
+_state = {"wait_policy": "not applied"}
+_lock = threading.Lock()
+_active = {"depth": 0, "saved": None}
+
+
+def _parse(value: ThreadsArg, name: str) -> Union[int, str]:
+    """``None``/"auto" -> "auto", "off" -> "off", a positive integer -> itself."""
+    if value is None:
+        return "auto"
+    if isinstance(value, str):
+        v = value.strip().lower()
+        if v in ("", "auto"):
+            return "auto"
+        if v == "off":
+            return "off"
+        if v.isdigit() and 1 <= int(v) <= 4096:
+            return int(v)
+        raise NinbValueError(f"{name}: expected 'auto', 'off' or a whole number of threads >= 1, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 4096:
+        raise NinbValueError(f"{name}: expected a whole number of threads in [1, 4096], 'auto' or 'off', got {value!r}")
+    return int(value)
+
+
+def env_setting() -> Union[int, str]:
+    """``NINB_THREADS`` parsed ("auto" when unset)."""
+    return _parse(os.environ.get(ENV), ENV)
+
+
+def apply_wait_policy() -> str:
+    """Ask OpenMP for passive waits unless the user chose otherwise; returns what happened.
+
+    Must run before torch (and its libgomp) load: ``import ninb`` calls it first thing.
+    """
+    try:
+        setting = env_setting()
+    except NinbValueError:
+        setting = "auto"  # reported when sampling starts, where an error can name the call
+    if setting == "off":
+        _state["wait_policy"] = "off (NINB_THREADS=off)"
+    elif "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        _state["wait_policy"] = "kept the user's OMP_WAIT_POLICY/GOMP_SPINCOUNT"
+    elif "torch" in sys.modules:
+        _state["wait_policy"] = "too late: torch was imported before ninb (OpenMP keeps its defaults)"
+    else:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        _state["wait_policy"] = "passive"
+    return _state["wait_policy"]
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity, else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def resolve(threads: ThreadsArg = None, default: ThreadsArg = None) -> Union[int, str]:
+    """The effective setting: ``threads`` (a call's argument), else ``default`` (the
+    InBetweener's), else ``NINB_THREADS``, else "auto"."""
+    for value, name in ((threads, "threads"), (default, "InBetweener.threads")):
+        if value is not None:
+            return _parse(value, name)
+    return env_setting()
+
+
+def choose_threads(rows: int, setting: Union[int, str] = "auto", cores: Optional[int] = None) -> Optional[int]:
+    """Intra-op threads for a batch of ``rows`` (``None``: leave torch alone)."""
+    if setting == "off":
+        return None
+    if isinstance(setting, int):
+        return setting
+    cores = usable_cores() if cores is None else cores
+    return max(1, min(cores, int(rows) // ROWS_PER_THREAD))
+
+
+@contextmanager
+def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg = None) -> Iterator[Optional[int]]:
+    """Run the block with the policy's thread count for ``rows``; restore torch's after.
+
+    torch's count is process-wide: calls from several Python threads at once share the
+    first one's count until the last one leaves.
+    """
+    n = choose_threads(rows, resolve(threads, default))
+    if n is None:
+        yield None
+        return
+    import torch
+
+    with _lock:
+        if _active["depth"] == 0:
+            _active["saved"] = torch.get_num_threads()
+            torch.set_num_threads(n)
+        _active["depth"] += 1
+        used = torch.get_num_threads()
+    try:
+        yield used
+    finally:
+        with _lock:
+            _active["depth"] -= 1
+            if _active["depth"] == 0:
+                torch.set_num_threads(_active["saved"])
+
+
+def describe() -> dict:
+    """The policy in force (for logs and run records)."""
+    try:
+        setting: Union[int, str] = env_setting()
+    except NinbValueError as e:
+        setting = f"invalid ({e})"
+    return {"setting": setting, "rows_per_thread": ROWS_PER_THREAD, "cores": usable_cores(),
+            "wait_policy": _state["wait_policy"], "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY")}
