@@ -27,6 +27,10 @@ def _check_spincount(value: "str | None") -> None:
 
 _check_spincount(os.environ.get("NINB_SPINCOUNT"))
 
+from . import threads as _threads  # noqa: E402
+
+_threads.apply_wait_policy()  # OpenMP reads its wait policy once, when torch loads it: before any torch import
+
 from .motion import Motion, Skeleton  # noqa: E402  (after the environment check)
 
 __version__ = "0.1.0"
