@@ -4,6 +4,7 @@ directory, the tiny model folder (and the shipped ``bandai-small`` default)."""
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import subprocess
@@ -60,9 +61,11 @@ def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_di
     assert r.returncode == 0, r.stderr
     bvhs = sorted(out.glob("*.bvh"))
     gifs = sorted(out.glob("*.gif"))
-    assert len(bvhs) == 2 and len(gifs) == 1, sorted(p.name for p in out.iterdir())
+    run = out / "run.json"
+    assert len(bvhs) == 2 and len(gifs) == 1 and run.is_file(), sorted(p.name for p in out.iterdir())
     printed = [Path(line.strip()) for line in r.stdout.splitlines() if line.strip()]
-    assert sorted(printed) == sorted(bvhs + gifs)
+    assert sorted(printed) == sorted(bvhs + gifs + [run])
+    assert sorted(out.parent.iterdir()) == [out]  # no staging folder or temporary file left beside it
     walk = walk_motion()
     for p in bvhs:
         m = _check_bvh(p, 41, walk)
@@ -70,19 +73,21 @@ def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_di
         np.testing.assert_allclose(m.global_positions()[[0, 20, 40]], walk.global_positions()[[0, 20, 40]], atol=1e-4)
     assert _gif_frames(gifs[0]) > 1
 
-    before = _digest(bvhs + gifs)
+    before = _digest(bvhs + gifs + [run])
     again = run_ninb(args, cwd=tmp_path)
     assert again.returncode == 2
     assert "ninb: error:" in again.stderr and "exists" in again.stderr
     assert "overwrite" in again.stderr
     assert "Traceback" not in again.stderr
-    assert _digest(bvhs + gifs) == before
-    assert sorted(out.iterdir()) == sorted(bvhs + gifs)
+    assert _digest(bvhs + gifs + [run]) == before
+    assert sorted(out.iterdir()) == sorted(bvhs + gifs + [run])
 
     from ninb.cli import main
 
     assert main([str(a) for a in args] + ["--overwrite", "--seed", "3"]) == 0
-    assert sorted(out.iterdir()) == sorted(bvhs + gifs)
+    assert sorted(out.iterdir()) == sorted(bvhs + gifs + [run])
+    assert json.loads(run.read_text())["seed"] == 3
+    assert sorted(out.parent.iterdir()) == [out]
 
 
 def test_inbetween_refuses_before_sampling_and_writes_nothing(tiny_model_dir, tmp_path, capsys, monkeypatch):
@@ -118,12 +123,13 @@ def test_inbetween_bad_keyframes_exit_2_with_a_message(tiny_model_dir, tmp_path,
     base = ["inbetween", str(src), "--samples", "1", "--method", "slerp", "--model", str(tiny_model_dir), "--quiet",
             "--out", str(tmp_path / "o")]
     cases = ((["--frames", "0,20,20"], "duplicated"), (["--frames", "0,9999"], "out of range"),
-             (["--frames", "0,x"], "comma-separated"), (["--frames", "0,20", "--length", "200"], "at most 128"),
-             (["--frames", "0,20", "--steps", "0"], "steps"))
+             (["--frames", "0,x"], "not a frame index"), (["--frames", "0,20", "--length", "200"], "at most 128"),
+             (["--frames", "0,20", "--steps", "0"], "--steps"))
     for extra, words in cases:
         assert main(base + extra) == 2, extra
         err = capsys.readouterr().err
-        assert err.startswith("ninb: error:") and words in err, (extra, err)
+        assert err.startswith("ninb") and "error:" in err and words in err, (extra, err)
+        assert "Traceback" not in err
     out = tmp_path / "o"
     assert not out.exists() or not any(out.iterdir())  # nothing written on an error
 
@@ -146,6 +152,9 @@ def _check_demo_folder(folder: Path, n_samples: int, pipe_skeleton_like: ninb.Mo
     for p in bvhs:
         _check_bvh(p, n_frames, pipe_skeleton_like)
     assert (folder / "preview.gif").is_file() and _gif_frames(folder / "preview.gif") > 1
+    doc = json.loads((folder / "run.json").read_text())
+    assert doc["command"] == "demo" and doc["seed"] == 0 and doc["n_samples"] == n_samples
+    assert set(doc["files"]) == {p.name for p in folder.iterdir()} - {"run.json"}
 
 
 def test_demo_from_a_clean_directory_never_overwrites(tiny_model_dir, tmp_path):

@@ -1,16 +1,31 @@
-"""The ``ninb`` command line: demo, inbetween, data, train, eval, report, bench."""
+"""The ``ninb`` command line: demo, inbetween, data prepare, train, eval, report.
+
+Each command registers itself through one function in :data:`COMMANDS`; only the command
+being run is built in full, so ``ninb --help`` imports neither torch nor the models.
+Option values are checked here (types, ranges, the ``--frames`` list, the ``--out``
+folder) before any model loads; API-level checks raise :class:`ninb.NinbError`, printed
+as one ``ninb: error:`` line with exit status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import os
+import re
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
 from .errors import NinbError
 
-__all__ = ["main", "default_data_dir"]
+__all__ = ["main", "build_parser", "default_data_dir", "frame_list", "COMMANDS", "DEFAULT_SEED"]
+
+DEFAULT_SEED = 0  # same command, same result; pass --seed for other samples (run.json records it)
+_FRAME_MAX = 10**7
+_FRAMES_HELP = ("keyframe indices into INPUT: increasing, comma-separated (0,40,80,127); a range a-b:s "
+                "stands for a, a+s, ... up to b (0-120:40 is 0,40,80,120), a-b for every frame from a to b")
 
 
 def default_data_dir() -> Path:
@@ -18,10 +33,138 @@ def default_data_dir() -> Path:
     return Path(os.environ.get("NINB_DATA", "../shared/data"))
 
 
+# --- option types (argparse names the option in the message) -----------------------------------
+_INT = re.compile(r"[0-9]{1,9}")
+
+
+def frame_list(text: str) -> List[int]:
+    """Parse ``--frames``: comma-separated frame indices or ranges ``a-b`` / ``a-b:s``.
+
+    Spaces around an entry are allowed; the result must be strictly increasing. Raises
+    :class:`argparse.ArgumentTypeError` naming the bad entry.
+    """
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected at least one keyframe index, e.g. 0,40,80,127")
+    out: List[int] = []
+    for k, raw in enumerate(text.split(",")):
+        tok = raw.strip()
+        if not tok:
+            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the indices as 0,40,80)")
+        out.extend(_frame_entry(tok))
+    for a, b in zip(out, out[1:]):
+        if b == a:
+            raise argparse.ArgumentTypeError(f"frame {a} is duplicated in {text!r}")
+        if b < a:
+            raise argparse.ArgumentTypeError(f"frames must increase: {b} comes after {a} in {text!r}")
+    return out
+
+
+def _frame_index(tok: str, whole: str) -> int:
+    if tok.startswith("-") or tok.startswith("+"):
+        raise argparse.ArgumentTypeError(f"{whole!r}: frame indices are whole numbers from 0 (no sign)")
+    if not _INT.fullmatch(tok):
+        if re.fullmatch(r"[0-9]+", tok):
+            raise argparse.ArgumentTypeError(f"{whole!r}: frame {tok[:12]}... is too large")
+        hint = " (separate keyframes with commas: 0,40)" if re.search(r"\s", tok) else ""
+        raise argparse.ArgumentTypeError(f"{whole!r} is not a frame index or range a-b:s{hint}")
+    v = int(tok)
+    if v >= _FRAME_MAX:
+        raise argparse.ArgumentTypeError(f"{whole!r}: frame {v} is too large (at most {_FRAME_MAX - 1})")
+    return v
+
+
+def _frame_entry(tok: str) -> List[int]:
+    m = re.fullmatch(r"([^-:]*)-([^-:]*)(?::(.*))?", tok)
+    if not m or tok.startswith("-"):
+        return [_frame_index(tok, tok)]
+    a, b = _frame_index(m.group(1), tok), _frame_index(m.group(2), tok)
+    s = _frame_index(m.group(3), tok) if m.group(3) is not None else 1
+    if s == 0:
+        raise argparse.ArgumentTypeError(f"{tok!r}: the step of a range must be at least 1")
+    if b <= a:
+        raise argparse.ArgumentTypeError(f"{tok!r}: a range a-b needs a < b")
+    return list(range(a, b + 1, s))
+
+
+def _int_in(lo: int, hi: Optional[int] = None) -> Callable[[str], int]:
+    """An argparse type: a decimal integer in [lo, hi]."""
+    def parse(text: str) -> int:
+        t = text.strip()
+        if not re.fullmatch(r"[+-]?[0-9]{1,18}", t):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+        v = int(t)
+        if v < lo or (hi is not None and v > hi):
+            want = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"expected an integer {want}, got {text!r}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def _float_in(lo: float = -math.inf, positive: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number (> 0 with ``positive``, else >= lo)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if (positive and v <= 0) or v < lo:
+            raise argparse.ArgumentTypeError(f"expected a number {'> 0' if positive else f'>= {lo:g}'}, got {text!r}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+_POS = _int_in(1)
+_SEED = _int_in(0, 2**63 - 1)
+
+# Shared options get the same check and help text in every command, also in the commands
+# that ninb.eval.commands registers (by dest; explicit help wins).
+_SHARED: Dict[str, Tuple[Optional[Callable[[str], Any]], str]] = {
+    "threads": (_POS, "torch intra-op threads"),
+    "batch": (_POS, "batch size"),
+    "max_steps": (_POS, "stop after this many optimiser steps (default: the time budget decides)"),
+    "max_epochs": (_POS, "stop after this many epochs (default: the time budget decides)"),
+    "minutes": (_float_in(positive=True), "wall-clock training budget in minutes"),
+    "lr": (_float_in(positive=True), "learning rate"),
+    "seed": (_SEED, "random seed"),
+    "quiet": (None, "no progress bars"),
+    "steps": (_POS, "sampling steps"),
+    "windows": (_POS, "override: number of windows"),
+    "repeats": (_POS, "override: repeats"),
+    "mm_conditions": (_POS, "override: multimodality conditions"),
+    "mm_repeats": (_POS, "override: samples per multimodality condition"),
+    "cfg": (_float_in(), "classifier-free guidance scale"),
+    "digits": (_int_in(0, 12), "decimal digits in the tables"),
+    "split": (None, "dataset split"),
+    "protocol": (None, "evaluation protocol (quick: minutes, paper: the paper's sizes)"),
+}
+
+
+# --- commands ------------------------------------------------------------------------------------
+def _check_out_folder(path: str, what: str = "--out") -> None:
+    """For commands that create their own folder: refuse a file or a path under a file early."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise NinbError(f"{what} {path}: is a file, not a folder")
+    q = p
+    while not q.exists() and q.parent != q:
+        q = q.parent
+    if q.exists() and not q.is_dir():
+        raise NinbError(f"{what} {path}: {q} is a file, so no folder can be created under it")
+    if q.exists() and not os.access(q, os.W_OK | os.X_OK):
+        raise NinbError(f"{what} {path}: cannot create files in {q} (permission denied)")
+
+
 def _cmd_data_prepare(a: argparse.Namespace) -> int:
     from .data.prepare import PrepareConfig, prepare_dataset
 
     src = Path(a.src) if a.src else default_data_dir() / "bandai" / "dataset-2.tar.xz"
+    if not src.exists():
+        raise NinbError(f"src {src}: not found")
+    _check_out_folder(a.out)
     cfg = PrepareConfig(stride=a.stride, eval_stride=a.eval_stride, min_frames=a.min_frames, mirror=not a.no_mirror,
                         seed=a.seed, scale=a.scale, all_test=a.all_test)
     man = prepare_dataset(src, a.out, cfg, progress=not a.quiet)
@@ -33,12 +176,16 @@ def _cmd_data_prepare(a: argparse.Namespace) -> int:
     return 0
 
 
+def _train_config(a: argparse.Namespace, cls: type) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: v for k, v in vars(a).items() if k in names})
+
+
 def _cmd_train_vae(a: argparse.Namespace) -> int:
     from .train.vae import VAETrainConfig, train_vae
 
-    cfg = VAETrainConfig(preset=a.preset, minutes=a.minutes, max_steps=a.max_steps, batch=a.batch, lr=a.lr,
-                         seed=a.seed, threads=a.threads)
-    m = train_vae(a.data, a.out, cfg, resume=a.resume, progress=not a.quiet)
+    _check_out_folder(a.out)
+    m = train_vae(a.data, a.out, _train_config(a, VAETrainConfig), resume=a.resume, progress=not a.quiet)
     print(f"best validation: position {100 * m['pos_l2']:.2f} cm, rotation {m['rot'] * 57.2958:.2f} deg, "
           f"translation {100 * m['trans_l2']:.2f} cm; checkpoint {Path(a.out) / 'best'}")
     return 0
@@ -47,162 +194,293 @@ def _cmd_train_vae(a: argparse.Namespace) -> int:
 def _cmd_train_ldm(a: argparse.Namespace) -> int:
     from .train.ldm import LDMTrainConfig, train_ldm
 
-    cfg = LDMTrainConfig(preset=a.preset, minutes=a.minutes, max_steps=a.max_steps, batch=a.batch, lr=a.lr,
-                         seed=a.seed, threads=a.threads)
-    train_ldm(a.data, a.vae, a.out, cfg, resume=a.resume, progress=not a.quiet)
+    _check_out_folder(a.out)
+    train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet)
     return 0
 
 
-def _parse_frames(text: str) -> List[int]:
-    try:
-        return [int(x) for x in text.replace(" ", "").split(",") if x != ""]
-    except ValueError:
-        raise NinbError(f"--frames: expected comma-separated integers such as 0,40,80,127, got {text!r}") from None
+def _options(a: argparse.Namespace) -> Dict[str, Any]:
+    return {k: v for k, v in sorted(vars(a).items()) if k != "fn" and not k.endswith("_command")}
 
 
-def _free_dir(base: Path) -> Path:
-    """``base`` if it does not exist yet, else ``base-1``, ``base-2``, ... (never reuse a folder)."""
-    if not base.exists():
-        return base
-    k = 1
-    while Path(f"{base}-{k}").exists():
-        k += 1
-    return Path(f"{base}-{k}")
+def _default_scale(pipe: Any) -> Optional[float]:
+    """The scale to load INPUT with when ``--scale`` is not given: the API's ``load_bvh``
+    default when that is None (the API then infers or checks the units), else the model's
+    data scale (``load_bvh``'s numeric default, 1.0, would misread the centimetre files the
+    shipped model was trained on)."""
+    import inspect
 
+    from .io.bvh import load_bvh
 
-def _write_samples(samples, out: Path, overwrite: bool, stem: str = "sample") -> List[Path]:
-    from .io.bvh import save_bvh
-
-    paths = []
-    for i, m in enumerate(samples):
-        p = out / f"{stem}_{i:02d}.bvh"
-        save_bvh(m, p, overwrite=overwrite)
-        paths.append(p)
-    return paths
+    api = inspect.signature(load_bvh).parameters["scale"].default
+    return None if api is None else float(pipe.vae.file_scale)
 
 
 def _cmd_inbetween(a: argparse.Namespace) -> int:
-    import numpy as np
+    from .outputs import OutputSet, input_record, model_record
 
-    from .io.bvh import load_bvh
-    from .keyframes import Keyframes
-    from .pipeline import InBetweener
-
-    src = Path(a.input)
-    pipe = InBetweener.from_pretrained(a.model)
-    scale = a.scale if a.scale is not None else pipe.vae.file_scale
-    motion = load_bvh(src, scale=scale)
-    frames = _parse_frames(a.frames)
-    keys = Keyframes.from_motion(motion, frames)
-    length = a.length if a.length is not None else int(max(frames)) + 1
-    out = Path(a.out)
-    stem = src.stem + "_" + a.method
-    targets = [out / f"{stem}_{i:02d}.bvh" for i in range(a.samples)]
-    if a.preview:
-        targets.append(out / f"{stem}_preview.gif")
-    existing = [str(p) for p in targets if p.exists()]
-    if existing and not a.overwrite:  # before sampling, and before writing anything
-        raise NinbError(f"{', '.join(existing)}: exists; pass --overwrite to replace")
-    samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
-                             cfg=a.cfg, seed=a.seed, progress=not a.quiet)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = _write_samples(samples, out, a.overwrite, stem=stem)
-    if a.preview:
+    # --out is checked, and its staging folder made, before torch and the model load
+    with OutputSet(a.out, overwrite=a.overwrite) as s:
+        src = Path(a.input)
+        if not src.is_file():
+            raise NinbError(f"input {a.input}: {'is a folder, not a BVH file' if src.is_dir() else 'not found'}")
+        from .io.bvh import load_bvh, save_bvh
+        from .keyframes import Keyframes
+        from .pipeline import InBetweener
         from .viz import render_gif
 
-        paths.append(render_gif(samples, targets[-1], key_frames=frames, overwrite=a.overwrite))
+        pipe = InBetweener.from_pretrained(a.model)
+        scale = a.scale if a.scale is not None else _default_scale(pipe)
+        motion = load_bvh(src) if scale is None else load_bvh(src, scale=scale)
+        keys = Keyframes.from_motion(motion, a.frames)
+        length = a.length if a.length is not None else a.frames[-1] + 1
+        stem = src.stem + "_" + a.method
+        samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
+                                 cfg=a.cfg, seed=a.seed, progress=not a.quiet)
+        for i, m in enumerate(samples):
+            s.write(f"{stem}_{i:02d}.bvh", lambda p, m=m: save_bvh(m, p))
+        if a.preview:
+            s.write(f"{stem}_preview.gif", lambda p: render_gif(samples, p, key_frames=a.frames))
+        record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
+                  **input_record(src), "fps": float(motion.fps), "scale": float(motion.scale), "length": length}
+        paths = s.commit(record)
     for p in paths:
         print(p)
     return 0
 
 
+def _free_dir(base: Path) -> Path:
+    """``base`` if it does not exist yet, else ``base-1``, ``base-2``, ... (never reuse a folder)."""
+    if not os.path.lexists(base):
+        return base
+    k = 1
+    while os.path.lexists(f"{base}-{k}"):
+        k += 1
+    return Path(f"{base}-{k}")
+
+
 def _cmd_demo(a: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    out = _free_dir(Path(a.out)) if a.out else _free_dir(Path("ninb-demo"))
+    out = _free_dir(Path(a.out) if a.out else Path("ninb-demo"))  # run_demo checks it before loading anything
     paths = run_demo(a.model, out, n_samples=a.samples, method=a.method, steps=a.steps, seed=a.seed,
-                     progress=not a.quiet)
+                     progress=not a.quiet, record={"options": _options(a)})
     print(f"ninb demo: wrote {len(paths)} files into {out.resolve()}")
     for p in paths:
         print(f"  {p}")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ninb", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+# --- registration ----------------------------------------------------------------------------------
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help that shows an option's default where it has a real one (not None or False)."""
 
+    def _get_help_string(self, action: argparse.Action) -> Optional[str]:
+        text = action.help or ""
+        d = action.default
+        if "%(default)" not in text and action.option_strings and not any(d is x for x in (None, False, argparse.SUPPRESS)):
+            text += " (default: %(default)s)"
+        return text
+
+
+def _methods() -> Sequence[str]:
     from .guidance.methods import METHODS
 
-    demo = sub.add_parser("demo", help="run the shipped model end to end on its built-in keyframes")
-    demo.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
-    demo.add_argument("--out", default=None, help="output folder (default: ./ninb-demo, never overwritten)")
-    demo.add_argument("--samples", type=int, default=4)
-    demo.add_argument("--method", default="img", choices=METHODS)
-    demo.add_argument("--steps", type=int, default=100)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--quiet", action="store_true")
-    demo.set_defaults(fn=_cmd_demo)
+    return METHODS
 
-    ib = sub.add_parser("inbetween", help="sample in-betweens through keyframes taken from a BVH file")
+
+def _add_demo(sub: Any) -> None:
+    d = sub.add_parser("demo", help=COMMANDS["demo"][0], description=COMMANDS["demo"][0])
+    d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
+    d.add_argument("--out", default=None, help="output folder (default: ./ninb-demo); an existing one is never "
+                                               "reused: -1, -2, ... is appended")
+    d.add_argument("--samples", type=_POS, default=4, help="number of in-betweens")
+    d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
+    d.add_argument("--steps", type=_POS, default=100, help="sampling steps")
+    d.add_argument("--seed", type=_SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(fn=_cmd_demo)
+
+
+def _add_inbetween(sub: Any) -> None:
+    h = COMMANDS["inbetween"][0]
+    ib = sub.add_parser("inbetween", help=h, description=h + ". Writes INPUT-stem_METHOD_NN.bvh (and the preview "
+                        "GIF) with run.json into the folder --out, all or nothing.")
     ib.add_argument("input", help="BVH file of the model's skeleton")
-    ib.add_argument("--frames", required=True, help="keyframe indices, e.g. 0,40,80,127")
-    ib.add_argument("--samples", type=int, default=4)
-    ib.add_argument("--method", default="img", choices=METHODS)
-    ib.add_argument("--out", required=True, help="output folder")
-    ib.add_argument("--model", default="bandai-small")
-    ib.add_argument("--length", type=int, default=None, help="output frames (default: last keyframe + 1)")
-    ib.add_argument("--steps", type=int, default=100)
-    ib.add_argument("--cfg", type=float, default=1.2)
-    ib.add_argument("--seed", type=int, default=None)
-    ib.add_argument("--scale", type=float, default=None, help="file units to metres (default: the model's data scale)")
+    ib.add_argument("--frames", required=True, type=frame_list, help=_FRAMES_HELP)
+    ib.add_argument("--samples", type=_POS, default=4, help="number of in-betweens")
+    ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
+    ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
+                                                 "with --overwrite")
+    ib.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
+    ib.add_argument("--length", type=_POS, default=None, help="output frames (default: last keyframe + 1)")
+    ib.add_argument("--steps", type=_POS, default=100, help="sampling steps")
+    ib.add_argument("--cfg", type=_float_in(), default=1.2, help="classifier-free guidance scale")
+    ib.add_argument("--seed", type=_SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
+    ib.add_argument("--scale", type=_float_in(positive=True), default=None,
+                    help="file units to metres, e.g. 0.01 for centimetres (default: the model's data scale)")
     ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
-    ib.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
     ib.add_argument("--quiet", action="store_true")
     ib.set_defaults(fn=_cmd_inbetween)
 
-    data = sub.add_parser("data", help="dataset tools").add_subparsers(dest="data_command", required=True)
+
+def _add_data(sub: Any) -> None:
+    data = sub.add_parser("data", help=COMMANDS["data"][0]).add_subparsers(dest="data_command", required=True,
+                                                                          metavar="{prepare}")
     prep = data.add_parser("prepare", help="window, split and normalise BVH clips into a training cache")
     prep.add_argument("src", nargs="?", help="folder, .tar.xz or .bvh (default: $NINB_DATA/bandai/dataset-2.tar.xz)")
     prep.add_argument("--out", required=True, help="output folder (must not hold a dataset already)")
-    prep.add_argument("--stride", type=int, default=32, help="window stride on the training split (frames)")
-    prep.add_argument("--eval-stride", type=int, default=64, help="window stride on val/test (frames)")
-    prep.add_argument("--min-frames", type=int, default=64, help="shorter clips are dropped; shorter than a window are padded")
+    prep.add_argument("--stride", type=_POS, default=32, help="window stride on the training split (frames)")
+    prep.add_argument("--eval-stride", type=_POS, default=64, help="window stride on val/test (frames)")
+    prep.add_argument("--min-frames", type=_POS, default=64,
+                      help="shorter clips are dropped; shorter than a window are padded")
     prep.add_argument("--no-mirror", action="store_true", help="do not add mirrored copies of training clips")
-    prep.add_argument("--seed", type=int, default=0, help="split seed")
-    prep.add_argument("--scale", type=float, default=None, help="length scale to metres (default: detect centimetres)")
+    prep.add_argument("--seed", type=_SEED, default=0, help="split seed")
+    prep.add_argument("--scale", type=_float_in(positive=True), default=None,
+                      help="length scale to metres (default: detect centimetres)")
     prep.add_argument("--all-test", action="store_true", help="put every clip in the test split (evaluation sets)")
     prep.add_argument("--quiet", action="store_true")
     prep.set_defaults(fn=_cmd_data_prepare)
 
-    train = sub.add_parser("train", help="training").add_subparsers(dest="train_command", required=True)
-    tv = train.add_parser("vae", help="train the motion INR VAE")
-    tl = train.add_parser("ldm", help="train the latent diffusion denoiser")
-    for t, presets in ((tv, ("small", "paper", "tiny")), (tl, ("small", "paper", "tiny"))):
-        t.add_argument("--data", required=True, help="prepared dataset folder")
-        t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
-        t.add_argument("--preset", default="small", choices=presets)
-        t.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget")
-        t.add_argument("--max-steps", type=int, default=None)
-        t.add_argument("--batch", type=int, default=64)
-        t.add_argument("--lr", type=float, default=1e-3)
-        t.add_argument("--seed", type=int, default=0)
-        t.add_argument("--threads", type=int, default=2)
-        t.add_argument("--resume", action="store_true", help="continue from OUT/last")
-        t.add_argument("--quiet", action="store_true")
-    tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
-    tv.set_defaults(fn=_cmd_train_vae)
-    tl.set_defaults(fn=_cmd_train_ldm)
 
-    from .eval import commands as eval_commands  # `eval`, `report`, `train evaluator`
+def _config_defaults(cls: type) -> Dict[str, Any]:
+    return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+
+
+def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
+    """The training options, their defaults read from the config dataclass ``cls``."""
+    d = _config_defaults(cls)
+    t.add_argument("--data", required=True, help="prepared dataset folder")
+    t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
+    t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
+    for opt in ("minutes", "max_steps", "batch", "lr", "seed", "threads"):
+        t.add_argument("--" + opt.replace("_", "-"), type=_SHARED[opt][0], default=d[opt], help=_SHARED[opt][1])
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last")
+    t.add_argument("--quiet", action="store_true")
+
+
+def _add_train(sub: Any) -> Any:
+    from .train.ldm import LDMTrainConfig
+    from .train.vae import VAETrainConfig
+
+    train = sub.add_parser("train", help=COMMANDS["train"][0]).add_subparsers(dest="train_command", required=True)
+    tv = train.add_parser("vae", help="train the motion INR VAE")
+    _add_train_options(tv, VAETrainConfig)
+    tv.set_defaults(fn=_cmd_train_vae)
+    tl = train.add_parser("ldm", help="train the latent diffusion denoiser")
+    _add_train_options(tl, LDMTrainConfig)
+    tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
+    tl.set_defaults(fn=_cmd_train_ldm)
+    return train
+
+
+def _add_eval_group(sub: Any, train: Any) -> None:
+    """``eval``, ``report`` and ``train evaluator`` (registered by ninb.eval.commands); the
+    evaluator's training defaults are taken from its config dataclass."""
+    from .eval import commands as eval_commands
 
     eval_commands.register(sub, train)
+    try:
+        from .eval.train_evaluator import EvaluatorTrainConfig
+    except ImportError:  # before the evaluator training moved into eval/
+        from .train.evaluator import EvaluatorTrainConfig  # type: ignore[no-redef]
+    ev = train.choices["evaluator"]
+    d = _config_defaults(EvaluatorTrainConfig)
+    ev.set_defaults(**{a.dest: d[a.dest] for a in ev._actions if a.dest in d})
+
+
+def _register_train(sub: Any) -> None:
+    train = _add_train(sub)
+    _add_eval_group(argparse.ArgumentParser().add_subparsers(), train)  # only `train evaluator` is kept
+
+
+def _register_eval(sub: Any) -> None:
+    _add_eval_group(sub, argparse.ArgumentParser().add_subparsers())  # `train evaluator` is built by `train`
+
+
+# name -> (one-line help, registration). A new command (e.g. `serve`) adds one entry; the
+# registration adds a subparser to `sub` and may import whatever it needs.
+COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
+    "demo": ("run the shipped model end to end on its built-in keyframes", _add_demo),
+    "inbetween": ("sample in-betweens through keyframes taken from a BVH file", _add_inbetween),
+    "data": ("dataset tools (prepare)", _add_data),
+    "train": ("training (vae, ldm, evaluator)", _register_train),
+    "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
+    "report": ("print Markdown tables of a results.json", _register_eval),
+    "serve": ("HTTP JSON service with a warm model (needs the ninb[serve] extra)", lambda sub: _register_serve(sub)),
+}
+
+
+# --- serve (owned by the serve helper: python/ninb/serve/) --------------------------------------
+def _register_serve(sub: Any) -> None:
+    """``ninb serve``; the module imports fastapi/uvicorn only when the command runs."""
+    from .serve.server import add_parser
+
+    add_parser(sub)
+# --- end serve -----------------------------------------------------------------------------------
+
+
+def _polish(p: argparse.ArgumentParser) -> None:
+    """Shared option checks and help texts, and defaults shown in help, in the whole tree."""
+    p.formatter_class = _HelpFormatter
+    for act in p._actions:
+        if isinstance(act, argparse._SubParsersAction):
+            for child in set(act.choices.values()):
+                _polish(child)
+            continue
+        shared = _SHARED.get(act.dest)
+        if shared is None:
+            continue
+        check, text = shared
+        if check is not None and act.type in (int, float):
+            act.type = check
+        if not act.help:
+            act.help = text
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line naming the option, and where the help is (no usage dump)."""
+
+    def error(self, message: str) -> "NoReturn":  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n(`{self.prog} --help` lists the options)\n")
+
+
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The parser; with ``command``, only that command's options are built (the others are
+    listed), else every command is built in full."""
+    from . import __version__
+
+    p = _Parser(prog="ninb", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"ninb {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (text, register) in COMMANDS.items():
+        if (command is None or name == command) and name not in sub.choices:
+            register(sub)
+    for name, (text, register) in COMMANDS.items():  # the others listed only (they build when run)
+        if name not in sub.choices:
+            sub.add_parser(name, help=text, add_help=False)
+    sub._choices_actions.sort(key=lambda act: list(COMMANDS).index(act.dest) if act.dest in COMMANDS else 99)
+    _polish(p)
     return p
 
 
+def _command_of(argv: Sequence[str]) -> Optional[str]:
+    for tok in argv:
+        if not tok.startswith("-"):
+            return tok if tok in COMMANDS else ""
+    return ""
+
+
 def main(argv: Optional[List[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command line; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        try:
+            args = build_parser(_command_of(argv)).parse_args(argv)
+        except SystemExit as e:  # argparse: --help, --version, or a usage error already printed
+            return int(e.code or 0) if not isinstance(e.code, str) else 2
         return int(args.fn(args) or 0)
     except NinbError as e:
         print(f"ninb: error: {e}", file=sys.stderr)
@@ -210,6 +488,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("ninb: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a filesystem error not tied to one option: still one line, no traceback
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"ninb: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

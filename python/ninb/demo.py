@@ -8,7 +8,7 @@ frames later, samples in-betweens, and writes BVH files and a preview GIF.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -21,6 +21,7 @@ __all__ = ["demo_keyframes", "run_demo"]
 
 
 def demo_keyframes(pipe: InBetweener) -> Keyframes:
+    """The model card's first two demo poses, the second moved ``offset`` (3 m) ahead."""
     demo = pipe.card.get("demo")
     if not demo or len(demo.get("poses", [])) < 2:
         raise CheckpointError(f"{pipe.directory}: model.json has no demo poses")
@@ -36,19 +37,26 @@ def demo_keyframes(pipe: InBetweener) -> Keyframes:
 
 
 def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: int = 100, seed: int = 0,
-             progress: bool = True) -> List[Path]:
-    pipe = InBetweener.from_pretrained(model)
-    keys = demo_keyframes(pipe)
-    length = int(keys.frames.max()) + 1
-    samples = pipe.inbetween(keys, length=length, n_samples=n_samples, method=method, steps=steps, seed=seed,
-                             progress=progress)
-    out.mkdir(parents=True, exist_ok=False)
-    from .io.bvh import save_bvh
+             progress: bool = True, record: Optional[Dict[str, Any]] = None) -> List[Path]:
+    """Sample the demo and write ``demo_<method>_NN.bvh``, ``preview.gif`` and ``run.json``
+    into the new folder ``out``, all or nothing (:class:`ninb.outputs.OutputSet`).
 
-    paths = []
-    for i, m in enumerate(samples):
-        p = out / f"demo_{method}_{i:02d}.bvh"
-        save_bvh(m, p)
-        paths.append(p)
-    paths.append(render_gif(samples, out / "preview.gif", key_frames=keys.frames.tolist()))
-    return paths
+    ``record`` adds entries to ``run.json`` (the CLI passes its options). Returns the paths
+    written, ``run.json`` last.
+    """
+    from .io.bvh import save_bvh
+    from .outputs import OutputSet, model_record
+
+    with OutputSet(out, overwrite=False) as s:  # checked (and staged) before loading or sampling anything
+        pipe = InBetweener.from_pretrained(model)
+        keys = demo_keyframes(pipe)
+        length = int(keys.frames.max()) + 1
+        samples = pipe.inbetween(keys, length=length, n_samples=n_samples, method=method, steps=steps, seed=seed,
+                                 progress=progress)
+        for i, m in enumerate(samples):
+            s.write(f"demo_{method}_{i:02d}.bvh", lambda p, m=m: save_bvh(m, p))
+        s.write("preview.gif", lambda p: render_gif(samples, p, key_frames=keys.frames.tolist()))
+        doc = {"command": "demo", "seed": seed, "n_samples": n_samples, "method": method, "steps": steps,
+               "length": length, "frames": keys.frames.tolist(), "fps": float(keys.fps), "scale": float(keys.scale),
+               **model_record(model, pipe.directory), **(record or {})}
+        return s.commit(doc)
