@@ -102,3 +102,57 @@ def test_load_state_reports_mismatches():
         load_state(net, {"weight": good["weight"]}, "here")
     with pytest.raises(CheckpointError, match="unexpected"):
         load_state(net, {**good, "extra": torch.zeros(1)}, "here")
+
+
+def _rewrite_files(d, files):
+    doc = json.loads((d / "config.json").read_text())
+    doc["files"] = files
+    (d / "config.json").write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize("files", [{}, None, [], "model.safetensors"])
+def test_the_files_map_is_required_and_non_empty(tmp_path, files):
+    """Without it nothing would be verified (an empty map used to skip every checksum)."""
+    d = _save(tmp_path)
+    _rewrite_files(d, files)
+    with pytest.raises(CheckpointError, match="files: expected a non-empty map"):
+        load_checkpoint(d, "test.kind")
+    doc = json.loads((d / "config.json").read_text())
+    del doc["files"]
+    (d / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match="files"):
+        load_checkpoint(d, "test.kind")
+
+
+@pytest.mark.parametrize("name", ["/etc/passwd", "../outside.safetensors", "sub/model.safetensors", "..", "",
+                                  "config.json", "C:\\x.safetensors"])
+def test_file_names_stay_inside_the_folder(tmp_path, name):
+    d = _save(tmp_path)
+    (tmp_path / "outside.safetensors").write_bytes((d / "model.safetensors").read_bytes())
+    _rewrite_files(d, {name: sha256_file(d / "model.safetensors")})
+    with pytest.raises(CheckpointError, match="files|outside"):
+        load_checkpoint(d, "test.kind")
+
+
+def test_a_symlink_out_of_the_folder_is_refused(tmp_path):
+    d = _save(tmp_path)
+    outside = tmp_path / "elsewhere.safetensors"
+    outside.write_bytes((d / "model.safetensors").read_bytes())
+    (d / "link.safetensors").symlink_to(outside)
+    _rewrite_files(d, {"link.safetensors": sha256_file(outside)})
+    with pytest.raises(CheckpointError, match="outside the checkpoint folder"):
+        load_checkpoint(d, "test.kind")
+
+
+@pytest.mark.parametrize("digest", [None, 12, "abc"])
+def test_a_malformed_digest_is_refused(tmp_path, digest):
+    d = _save(tmp_path)
+    _rewrite_files(d, {"model.safetensors": digest})
+    with pytest.raises(CheckpointError, match=r"files\['model.safetensors'\]"):
+        load_checkpoint(d, "test.kind")
+
+
+@pytest.mark.parametrize("tensors", [{}, {"../x": {"w": torch.zeros(1)}}, {"a/b": {"w": torch.zeros(1)}}])
+def test_saving_refuses_empty_or_nested_stems(tmp_path, tensors):
+    with pytest.raises(CheckpointError, match="tensors"):
+        save_checkpoint(tmp_path / "ck", "test.kind", {}, tensors)

@@ -52,6 +52,11 @@ def save_checkpoint(
     Files are written to temporaries and renamed, so a crash never leaves a half
     checkpoint behind the name.
     """
+    if not tensors:
+        raise CheckpointError(f"{directory}: tensors: a checkpoint needs at least one weights file")
+    for stem in tensors:
+        if not isinstance(stem, str) or not stem or Path(stem).name != stem or stem in (".", ".."):
+            raise CheckpointError(f"{directory}: tensors: {stem!r} is not a plain file stem")
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     files = {}
@@ -65,6 +70,24 @@ def save_checkpoint(
     doc = {"format_version": CHECKPOINT_VERSION, "kind": kind, "config": config, "files": files, "meta": meta or {}}
     _atomic_write_bytes(d / "config.json", json.dumps(doc, indent=1).encode())
     return d
+
+
+def _weights_path(d: Path, name: object, cfg_path: Path) -> Path:
+    """``d / name`` for a plain ``*.safetensors`` file name inside ``d`` (no folders, no
+    absolute paths, no ``..``, no symlink that leads out): config.json must never make
+    the loader read, hash and report on a file elsewhere."""
+    if not isinstance(name, str) or not name or name != Path(name).name or name in (".", "..") or "\\" in name:
+        raise CheckpointError(f"{cfg_path}: files: {name!r} is not a file name inside the checkpoint folder")
+    if not name.endswith(".safetensors"):
+        raise CheckpointError(f"{cfg_path}: files: {name!r} is not a .safetensors file")
+    path = d / name
+    try:
+        inside = path.resolve().parent == d.resolve()
+    except (OSError, RuntimeError):
+        inside = False
+    if not inside:
+        raise CheckpointError(f"{path}: leads outside the checkpoint folder (a symlink?)")
+    return path
 
 
 def load_checkpoint(directory: os.PathLike, kind: str) -> Tuple[dict, Dict[str, Dict[str, torch.Tensor]]]:
@@ -85,9 +108,15 @@ def load_checkpoint(directory: os.PathLike, kind: str) -> Tuple[dict, Dict[str, 
         raise CheckpointError(f"{cfg_path}: unsupported format_version {doc.get('format_version') if isinstance(doc, dict) else doc!r}")
     if doc.get("kind") != kind:
         raise CheckpointError(f"{cfg_path}: holds a {doc.get('kind')!r} checkpoint, expected {kind!r}")
+    files = doc.get("files")
+    if not isinstance(files, dict) or not files:
+        # without it nothing would be verified: a checkpoint always lists its weights
+        raise CheckpointError(f"{cfg_path}: files: expected a non-empty map of weights file -> SHA-256, got {files!r}")
     out = {}
-    for name, digest in (doc.get("files") or {}).items():
-        path = d / name
+    for name, digest in files.items():
+        path = _weights_path(d, name, cfg_path)
+        if not isinstance(digest, str) or len(digest) != 64:
+            raise CheckpointError(f"{cfg_path}: files[{name!r}]: expected a SHA-256 hex digest, got {digest!r}")
         if not path.is_file():
             raise CheckpointError(f"{path}: weights file missing")
         if sha256_file(path) != digest:
