@@ -1,7 +1,8 @@
 """BVH files <-> :class:`~ninb.motion.Motion`.
 
-The native parser (:mod:`ninb.io.raw`) reads channels as written; this module
-turns them into a Motion and back:
+Loading is one native call (``ninb._native.bvh_motion*``): the Rust core parses
+the file and builds the Motion's arrays (its semantics are documented in
+``rust/ninb-core/src/bvh/motion.rs``); this module only wraps them:
 
 - a joint's position channels, when present, *are* its translation (they
   override its OFFSET); for the root they become ``Motion.root_pos``;
@@ -11,24 +12,27 @@ turns them into a Motion and back:
   ``joint_Root`` above ``Hips``) is composed into the Motion's root rather than
   dropped, and written back as identity nodes on save;
 - Euler channels are intrinsic in the order written ("Zrotation Xrotation
-  Yrotation" is R = Rz Rx Ry), in degrees. Saving writes the principal branch
-  (middle angle in [-90, 90]) except where the loaded file used the other one
-  (``Motion.bvh_euler_alt``), so a round trip reproduces every channel.
+  Yrotation" is R = Rz Rx Ry), in degrees; quaternions are sign-continuous in
+  time. Saving writes the principal branch (middle angle in [-90, 90]) except
+  where the loaded file used the other one (``Motion.bvh_euler_alt``), so a
+  round trip reproduces every channel.
 """
 
 from __future__ import annotations
 
+import numbers
 import os
 from pathlib import Path
-from typing import List, Optional, Sequence, Union
+from typing import Any, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
-from ..errors import BvhError, NinbError
+from .. import _native
+from ..errors import NinbError, NinbValueError
 from ..motion import BvhNode, Motion, Skeleton
-from .raw import RawBvh, read_raw, read_raw_bytes, write_raw
+from .raw import RawBvh, write_raw
 
-__all__ = ["load_bvh", "load_bvh_bytes", "save_bvh", "motion_from_raw", "motion_to_raw"]
+__all__ = ["load_bvh", "load_bvh_bytes", "load_bvh_many", "save_bvh", "motion_from_raw", "motion_to_raw"]
 
 PathLike = Union[str, os.PathLike]
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -42,128 +46,37 @@ def _pos_channels(chans: Sequence[str]) -> List[tuple]:
     return [(k, _AXES[c[0].upper()]) for k, c in enumerate(chans) if c.lower().endswith("position")]
 
 
-def _euler_block_to_quat(block: np.ndarray, axes: str) -> np.ndarray:
-    """(T, n) degrees in intrinsic order ``axes`` (1 to 3 letters) -> (T, 4)."""
-    from ..rotations import axis_angle_to_quat, euler_to_quat, quat_mul
-
-    t = block.shape[0]
-    if len(axes) == 3 and len(set(axes)) == 3:
-        return euler_to_quat(np.ascontiguousarray(block), axes)
-    q = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (t, 1))
-    for k, ax in enumerate(axes):
-        aa = np.zeros((t, 3))
-        aa[:, _AXES[ax]] = np.radians(block[:, k])
-        q = quat_mul(q, axis_angle_to_quat(aa))
-    return q
-
-
-def _transform_chain(rots: List[np.ndarray], trans: List[np.ndarray]):
-    """Compose [T(p0) R0] [T(p1) R1] ... -> (translation (T,3), rotation (T,4))."""
-    from ..rotations import quat_mul, quat_to_matrix
-
-    p = trans[0].copy()
-    q = rots[0].copy()
-    for r, t in zip(rots[1:], trans[1:]):
-        p = p + np.einsum("tij,tj->ti", quat_to_matrix(np.ascontiguousarray(q)), t)
-        q = quat_mul(q, r)
-    return p, q
+def _wrap(d: Dict[str, Any], name: str) -> Motion:
+    """The Motion of a native ``bvh_motion*`` dict (arrays are used as they are)."""
+    sk = Skeleton(
+        names=d["names"],
+        parents=d["parents"],
+        offsets=d["offsets"],
+        end_sites=d["end_sites"],
+        channels=d["channels"],
+        bvh_prefix=[BvhNode(n, off, ch) for n, off, ch in d["prefix"]],
+        bvh_root_offset=d["root_offset"],
+    )
+    scale = d["scale"]
+    units = "m" if abs(scale - 1.0) > 1e-12 else "file"
+    return Motion(sk, d["local_rot"], d["root_pos"], fps=d["fps"], scale=scale, units=units, name=name,
+                  bvh_euler_alt=d["euler_alt"])
 
 
 def motion_from_raw(raw: RawBvh, scale: float = 1.0, path: Optional[str] = None, name: str = "") -> Motion:
-    """Build a Motion from parsed BVH channels; ``scale`` multiplies every length."""
-    where = path or name or "<bvh>"
-    if not (np.isfinite(scale) and scale > 0):
-        raise NinbError(f"scale: expected a positive number, got {scale}")
-    names, parents, chans = raw.names, np.asarray(raw.parents), raw.channels
-    n_nodes = len(names)
-    if (parents < 0).sum() != 1:
-        raise BvhError("Motion supports exactly one ROOT hierarchy", where, 0)
-    frames = np.asarray(raw.frames, dtype=np.float64)
-    t = frames.shape[0]
-    if t == 0:
-        raise BvhError("the file has no frames", where, 0)
-    starts = np.concatenate([[0], np.cumsum([len(c) for c in chans])])
-    children = [[k for k in range(n_nodes) if parents[k] == j] for j in range(n_nodes)]
+    """Build a Motion from parsed BVH channels; ``scale`` multiplies every length.
 
-    def node_trans(j: int) -> np.ndarray:
-        pc = _pos_channels(chans[j])
-        out = np.tile(np.asarray(raw.offsets[j], dtype=np.float64), (t, 1))
-        for k, ax in pc:
-            out[:, ax] = frames[:, starts[j] + k]
-        return out
-
-    def node_rot(j: int) -> np.ndarray:
-        rc = _rot_channels(chans[j])
-        if not rc:
-            return np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (t, 1))
-        block = frames[:, [starts[j] + k for k, _ in rc]]
-        return _euler_block_to_quat(block, "".join(a for _, a in rc))
-
-    def moves(j: int) -> bool:
-        pc = _pos_channels(chans[j])
-        if not pc:
-            return False
-        off = np.asarray(raw.offsets[j], dtype=np.float64)
-        vals = np.stack([frames[:, starts[j] + k] for k, _ in pc], 1)
-        ref = off[[ax for _, ax in pc]]
-        return bool(np.abs(vals - ref).max() > 1e-4 * max(1.0, np.abs(ref).max()))
-
-    # find the joint that carries the translation: descend single-child chains
-    root = 0
-    while len(children[root]) == 1 and _pos_channels(chans[children[root][0]]) and moves(children[root][0]):
-        root = children[root][0]
-    chain = []
-    j = root
-    while j >= 0:
-        chain.append(j)
-        j = int(parents[j])
-    chain = chain[::-1]  # BVH root ... translating joint
-
-    keep = [j for j in range(n_nodes) if j == root or _descends(j, root, parents)]
-    index = {j: k for k, j in enumerate(keep)}
-    for j in keep[1:]:
-        if moves(j):
-            raise BvhError(
-                f"joint {names[j]!r} has position channels that move; only the root may translate", where, 0
-            )
-    root_p, root_q = _transform_chain([node_rot(j) for j in chain], [node_trans(j) for j in chain])
-    local = np.empty((t, len(keep), 4))
-    local[:, 0] = root_q
-    offsets = np.zeros((len(keep), 3))
-    for j in keep[1:]:
-        local[:, index[j]] = node_rot(j)
-        pc = _pos_channels(chans[j])
-        offsets[index[j]] = node_trans(j)[0] if pc else np.asarray(raw.offsets[j], dtype=np.float64)
-    from ..rotations import quat_fix_continuity
-
-    local = quat_fix_continuity(np.ascontiguousarray(local), axis=0)
-    euler_alt = np.zeros((t, len(keep)), dtype=bool)
-    for j in keep:
-        rc = _rot_channels(chans[j])
-        if len(rc) == 3 and len({a for _, a in rc}) == 3:
-            mid = frames[:, starts[j] + rc[1][0]]
-            euler_alt[:, index[j]] = np.abs((mid + 180.0) % 360.0 - 180.0) > 90.0
-    sk = Skeleton(
-        names=[names[j] for j in keep],
-        parents=np.array([-1] + [index[int(parents[j])] for j in keep[1:]], dtype=np.int32),
-        offsets=offsets * scale,
-        end_sites=[None if raw.end_sites[j] is None else np.asarray(raw.end_sites[j]) * scale for j in keep],
-        channels=[list(chans[j]) for j in keep],
-        bvh_prefix=[BvhNode(names[j], np.asarray(raw.offsets[j], dtype=np.float64), list(chans[j])) for j in chain[:-1]],
-        bvh_root_offset=np.asarray(raw.offsets[root], dtype=np.float64),
-    )
-    fps = 1.0 / raw.frame_time if raw.frame_time > 0 else 30.0
-    units = "m" if abs(scale - 1.0) > 1e-12 else "file"
-    return Motion(sk, local, root_p * scale, fps=fps, scale=scale, units=units, name=name,
-                  bvh_euler_alt=euler_alt if euler_alt.any() else None)
+    Errors name ``path`` (or ``name``); they carry no line number, since ``raw``
+    no longer knows where its values were in a file.
+    """
+    return _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), path or name or "<bvh>"), name)
 
 
-def _descends(j: int, root: int, parents: np.ndarray) -> bool:
-    while j >= 0:
-        if j == root:
-            return True
-        j = int(parents[j])
-    return False
+def _scale(scale: float) -> float:
+    """A float for the native call, which rejects zero, negative and NaN scales."""
+    if not isinstance(scale, numbers.Real):
+        raise NinbValueError(f"scale: expected a positive number, got {scale!r}")
+    return float(scale)
 
 
 def motion_to_raw(motion: Motion) -> RawBvh:
@@ -242,16 +155,30 @@ def motion_to_raw(motion: Motion) -> RawBvh:
 
 def load_bvh(path: PathLike, scale: float = 1.0) -> Motion:
     """Read a BVH file into a :class:`Motion`; every length is multiplied by ``scale``
-    (use 0.01 for centimetre files such as the Bandai-Namco data)."""
+    (use 0.01 for centimetre files such as the Bandai-Namco data).
+
+    Raises :class:`~ninb.errors.BvhError` naming the file (and the line, where
+    the problem has one)."""
     p = os.fspath(path)
-    raw = read_raw(p)
-    return motion_from_raw(raw, scale=scale, path=p, name=Path(p).stem)
+    return _wrap(_native.bvh_motion(p, _scale(scale)), Path(p).stem)
 
 
 def load_bvh_bytes(data: bytes, name: str, scale: float = 1.0) -> Motion:
     """Like :func:`load_bvh` for in-memory file contents (a tar member, say)."""
-    raw = read_raw_bytes(data, name)
-    return motion_from_raw(raw, scale=scale, path=name, name=Path(name).stem)
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    return _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem)
+
+
+def load_bvh_many(paths: Sequence[PathLike], scale: float = 1.0, threads: Optional[int] = None) -> List[Motion]:
+    """:func:`load_bvh` for many files, parsed in parallel by native threads with
+    the GIL released: on ``threads`` threads, or on all cores (``RAYON_NUM_THREADS``)
+    when ``None``. Returns the Motions in input order; if any file fails, raises
+    the :class:`~ninb.errors.BvhError` of the first failing one in input order."""
+    ps = [os.fspath(p) for p in paths]
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise NinbValueError(f"threads: expected a positive int or None, got {threads!r}")
+    return [_wrap(d, Path(p).stem) for p, d in zip(ps, _native.bvh_motion_many(ps, _scale(scale), threads))]
 
 
 def save_bvh(motion: Motion, path: PathLike, overwrite: bool = False) -> None:

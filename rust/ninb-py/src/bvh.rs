@@ -1,9 +1,10 @@
-//! BVH bindings: raw reading/writing as plain dicts of lists and numpy arrays.
+//! BVH bindings: raw reading/writing and the arrays of a Motion, as plain
+//! dicts of lists and numpy arrays (`ninb.io` wraps them).
 
 use crate::errors::{shape_error, to_py_err, value_error};
-use ndarray::{Array1, Array2};
-use ninb_core::bvh::{self, Channel, RawBvh};
-use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2};
+use ndarray::{Array1, Array2, Array3};
+use ninb_core::bvh::{self, BvhMotion, Channel, RawBvh};
+use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyString};
 use std::path::Path;
@@ -201,7 +202,79 @@ fn format_bvh(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<String> {
     py.detach(|| bvh::format(&r)).map_err(|e| to_py_err(py, e))
 }
 
+fn channel_names(cs: &[Channel]) -> Vec<&'static str> {
+    cs.iter().map(|c| c.name()).collect()
+}
+
+/// The dict `ninb.io.bvh` turns into a Motion (arrays move, no copy).
+fn motion_dict<'py>(py: Python<'py>, m: BvhMotion) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let (t, j) = (m.n_frames, m.names.len());
+    let vec3 = |v: [f64; 3]| PyArray1::from_slice(py, &v);
+    let end_sites: Vec<Option<Bound<'py, PyArray1<f64>>>> = m.end_sites.iter().map(|e| e.map(vec3)).collect();
+    let prefix: Vec<(String, Bound<'py, PyArray1<f64>>, Vec<&'static str>)> =
+        m.prefix.into_iter().map(|n| (n.name, vec3(n.offset), channel_names(&n.channels))).collect();
+    let offsets: Vec<f64> = m.offsets.iter().flatten().copied().collect();
+    d.set_item("names", m.names)?;
+    d.set_item("parents", Array1::from_vec(m.parents).into_pyarray(py))?;
+    d.set_item("offsets", Array2::from_shape_vec((j, 3), offsets).expect("offsets shape").into_pyarray(py))?;
+    d.set_item("end_sites", end_sites)?;
+    d.set_item("channels", m.channels.iter().map(|c| channel_names(c)).collect::<Vec<_>>())?;
+    d.set_item("prefix", prefix)?;
+    d.set_item("root_offset", vec3(m.root_offset))?;
+    d.set_item("local_rot", Array3::from_shape_vec((t, j, 4), m.local_rot).expect("local_rot shape").into_pyarray(py))?;
+    d.set_item("root_pos", Array2::from_shape_vec((t, 3), m.root_pos).expect("root_pos shape").into_pyarray(py))?;
+    match m.euler_alt {
+        Some(a) => d.set_item("euler_alt", Array2::from_shape_vec((t, j), a).expect("euler_alt shape").into_pyarray(py))?,
+        None => d.set_item("euler_alt", py.None())?,
+    }
+    d.set_item("fps", m.fps)?;
+    d.set_item("scale", m.scale)?;
+    Ok(d)
+}
+
+/// bvh_motion(path, scale) -> dict: parse one file and build its Motion arrays.
+#[pyfunction]
+fn bvh_motion<'py>(py: Python<'py>, path: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
+    let m = py.detach(|| bvh::load_file(Path::new(path), scale)).map_err(|e| to_py_err(py, e))?;
+    motion_dict(py, m)
+}
+
+/// bvh_motion_bytes(data, name, scale) -> dict: the same for in-memory text.
+#[pyfunction]
+fn bvh_motion_bytes<'py>(py: Python<'py>, data: &[u8], name: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
+    let m = py.detach(|| bvh::load_bytes(data, name, scale)).map_err(|e| to_py_err(py, e))?;
+    motion_dict(py, m)
+}
+
+/// bvh_motion_many(paths, scale, threads=None) -> list[dict]: in parallel, GIL released.
+#[pyfunction]
+#[pyo3(signature = (paths, scale, threads = None))]
+fn bvh_motion_many<'py>(
+    py: Python<'py>,
+    paths: Vec<String>,
+    scale: f64,
+    threads: Option<usize>,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let ms = py.detach(|| bvh::load_many(&paths, scale, threads)).map_err(|e| to_py_err(py, e))?;
+    ms.into_iter().map(|m| motion_dict(py, m)).collect()
+}
+
+/// bvh_motion_from_raw(raw, scale, file) -> dict: the Motion arrays of a raw dict.
+#[pyfunction]
+fn bvh_motion_from_raw<'py>(py: Python<'py>, raw: &Bound<'py, PyAny>, scale: f64, file: &str) -> PyResult<Bound<'py, PyDict>> {
+    let r = from_dict(py, raw)?;
+    let m = py
+        .detach(|| r.validate(file).and_then(|_| bvh::build_motion(&r, scale, file, None)))
+        .map_err(|e| to_py_err(py, e))?;
+    motion_dict(py, m)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(bvh_motion, m)?)?;
+    m.add_function(wrap_pyfunction!(bvh_motion_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(bvh_motion_many, m)?)?;
+    m.add_function(wrap_pyfunction!(bvh_motion_from_raw, m)?)?;
     m.add_function(wrap_pyfunction!(read_bvh, m)?)?;
     m.add_function(wrap_pyfunction!(read_bvh_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(read_bvh_many, m)?)?;

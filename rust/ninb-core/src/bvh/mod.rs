@@ -8,6 +8,8 @@
 //! file and the 1-based line; the parser never panics and never returns a
 //! partial result.
 
+mod motion;
+mod number;
 mod parse;
 mod write;
 
@@ -15,7 +17,8 @@ use crate::error::{CoreError, Result};
 use rayon::prelude::*;
 use std::path::Path;
 
-pub use parse::parse;
+pub use motion::{build_motion, load_bytes, load_file, load_many, BvhMotion, PrefixNode};
+pub use parse::{parse, parse_with_lines, SourceLines};
 pub use write::{format, write_file};
 
 /// One channel of a BVH joint.
@@ -229,14 +232,18 @@ fn path_str(path: &Path) -> String {
 /// `CoreError::Bvh` with line 0.
 pub fn read_file(path: &Path) -> Result<RawBvh> {
     let file = path_str(path);
-    let io_err = |message: String| CoreError::Bvh { file: file.clone(), line: 0, message };
+    parse(&read_bytes(path, &file)?, &file)
+}
+
+/// The bytes of a file; `file` names it in errors (line 0).
+fn read_bytes(path: &Path, file: &str) -> Result<Vec<u8>> {
+    let io_err = |message: String| CoreError::Bvh { file: file.to_string(), line: 0, message };
     match std::fs::metadata(path) {
         Ok(m) if m.is_dir() => return Err(io_err("is a directory, not a BVH file".into())),
         Ok(_) => {}
         Err(e) => return Err(io_err(format!("cannot read file: {e}"))),
     }
-    let data = std::fs::read(path).map_err(|e| io_err(format!("cannot read file: {e}")))?;
-    parse(&data, &file)
+    std::fs::read(path).map_err(|e| io_err(format!("cannot read file: {e}")))
 }
 
 /// Reads many files in parallel (rayon). On failure returns the error of the

@@ -1,5 +1,6 @@
 //! Hand-written byte scanner for BVH text.
 
+use super::number::parse_f64;
 use super::{Channel, RawBvh};
 use crate::error::{CoreError, Result};
 
@@ -120,110 +121,6 @@ impl<'a> Lexer<'a> {
     }
 }
 
-const P10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-];
-
-#[cold]
-fn parse_f64_slow(s: &[u8]) -> Option<f64> {
-    // Only ASCII reaches here (the caller checked the syntax or we reject).
-    std::str::from_utf8(s).ok()?.parse::<f64>().ok()
-}
-
-/// Parses a decimal float (`-1.5`, `.5`, `3.`, `1e-05`, `+2E3`). Returns
-/// `None` when `s` is not a number; `Some(NaN/inf)` for `nan`/`inf`/overflow,
-/// which callers reject. Exact (correctly rounded): Clinger's fast path, else
-/// the standard library's parser.
-#[inline]
-pub(crate) fn parse_f64(s: &[u8]) -> Option<f64> {
-    let n = s.len();
-    let mut i = 0;
-    let mut neg = false;
-    if i < n && (s[i] == b'-' || s[i] == b'+') {
-        neg = s[i] == b'-';
-        i += 1;
-    }
-    let mut mant: u64 = 0;
-    let mut ndig = 0u32;
-    let mut exp: i64 = 0;
-    let mut any = false;
-    let mut slow = false;
-    while i < n && s[i].is_ascii_digit() {
-        any = true;
-        if ndig < 19 {
-            mant = mant * 10 + (s[i] - b'0') as u64;
-            if mant != 0 {
-                ndig += 1;
-            }
-        } else {
-            slow = true;
-        }
-        i += 1;
-    }
-    if i < n && s[i] == b'.' {
-        i += 1;
-        while i < n && s[i].is_ascii_digit() {
-            any = true;
-            if ndig < 19 {
-                mant = mant * 10 + (s[i] - b'0') as u64;
-                if mant != 0 {
-                    ndig += 1;
-                }
-                exp -= 1;
-            } else {
-                slow = true;
-            }
-            i += 1;
-        }
-    }
-    if !any {
-        // "nan", "inf", "infinity" parse to non-finite values: report them as such.
-        let v = parse_f64_slow(s)?;
-        return if v.is_finite() { None } else { Some(v) };
-    }
-    if i < n && (s[i] == b'e' || s[i] == b'E') {
-        i += 1;
-        let mut eneg = false;
-        if i < n && (s[i] == b'-' || s[i] == b'+') {
-            eneg = s[i] == b'-';
-            i += 1;
-        }
-        let mut e: i64 = 0;
-        let mut edig = false;
-        while i < n && s[i].is_ascii_digit() {
-            edig = true;
-            if e < 100_000 {
-                e = e * 10 + (s[i] - b'0') as i64;
-            }
-            i += 1;
-        }
-        if !edig {
-            return None;
-        }
-        exp += if eneg { -e } else { e };
-    }
-    if i != n {
-        return None;
-    }
-    if slow {
-        return parse_f64_slow(s);
-    }
-    let v = if mant == 0 {
-        0.0
-    } else if mant <= (1u64 << 53) && (-22..=22).contains(&exp) {
-        let m = mant as f64;
-        if exp < 0 {
-            m / P10[(-exp) as usize]
-        } else {
-            m * P10[exp as usize]
-        }
-    } else {
-        return parse_f64_slow(s);
-    };
-    Some(if neg { -v } else { v })
-}
-
 fn kw(tok: &[u8], word: &str) -> bool {
     tok.eq_ignore_ascii_case(word.as_bytes())
 }
@@ -242,8 +139,22 @@ struct Open {
     has_channels: bool,
 }
 
+/// Where things were in the text, for errors found after parsing (the
+/// Motion builder's): the line of each joint's ROOT/JOINT keyword and of
+/// `Frames:`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SourceLines {
+    pub joints: Vec<usize>,
+    pub frames: usize,
+}
+
 /// Parses BVH text. `file` names the source in errors.
 pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
+    parse_with_lines(data, file).map(|(raw, _)| raw)
+}
+
+/// [`parse`], also returning the [`SourceLines`].
+pub fn parse_with_lines(data: &[u8], file: &str) -> Result<(RawBvh, SourceLines)> {
     let bvh_err = |line: usize, message: String| CoreError::Bvh { file: file.to_string(), line, message };
     if data.is_empty() {
         return Err(bvh_err(1, "empty file: expected HIERARCHY".into()));
@@ -273,6 +184,7 @@ pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
     let mut channels: Vec<Vec<Channel>> = Vec::new();
     let mut end_sites: Vec<Option<[f64; 3]>> = Vec::new();
     let mut stack: Vec<Open> = Vec::new();
+    let mut joint_lines: Vec<usize> = Vec::new();
 
     // ---- hierarchy ----
     let motion_line;
@@ -346,6 +258,7 @@ pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
             let parent = stack.last().map_or(-1, |o| o.joint as i32);
             let j = names.len();
             names.push(name);
+            joint_lines.push(t.line);
             parents.push(parent);
             offsets.push([0.0; 3]);
             channels.push(Vec::new());
@@ -620,7 +533,8 @@ pub fn parse(data: &[u8], file: &str) -> Result<RawBvh> {
         ));
     }
     debug_assert_eq!(frames.len(), total);
-    Ok(RawBvh { names, parents, offsets, channels, end_sites, frame_time, n_frames, frames })
+    let lines = SourceLines { joints: joint_lines, frames: count_tok.line };
+    Ok((RawBvh { names, parents, offsets, channels, end_sites, frame_time, n_frames, frames }, lines))
 }
 
 fn describe(o: &Open, names: &[String]) -> String {

@@ -46,13 +46,13 @@ fn round_trip() {
 fn float_parser_exact() {
     for s in ["0", "-0.000000", "85.575900", "1.87007e-05", "1e22", "123456789012345678901234", "0.1", ".5", "5.", "+3", "2.2250738585072014e-308", "1E3", "-9.999999999999999e300"] {
         let want: f64 = s.parse().unwrap();
-        assert_eq!(parse::parse_f64(s.as_bytes()), Some(want), "{s}");
+        assert_eq!(number::parse_f64(s.as_bytes()), Some(want), "{s}");
     }
     for s in ["", "-", ".", "e5", "1e", "1.2.3", "abc", "1,5", "0x10", "--1"] {
-        assert_eq!(parse::parse_f64(s.as_bytes()), None, "{s}");
+        assert_eq!(number::parse_f64(s.as_bytes()), None, "{s}");
     }
     for s in ["nan", "inf", "-inf", "1e400", "infinity"] {
-        assert!(!parse::parse_f64(s.as_bytes()).unwrap().is_finite(), "{s}");
+        assert!(!number::parse_f64(s.as_bytes()).unwrap().is_finite(), "{s}");
     }
 }
 
