@@ -53,6 +53,7 @@ __all__ = [
 
 _LAZY = {
     "load_bvh": ("ninb.io.bvh", "load_bvh"),
+    "load_bvh_many": ("ninb.io.bvh", "load_bvh_many"),
     "save_bvh": ("ninb.io.bvh", "save_bvh"),
     "MotionVAE": ("ninb.models.vae", "MotionVAE"),
     "InBetweener": ("ninb.pipeline", "InBetweener"),
