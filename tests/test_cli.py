@@ -214,3 +214,96 @@ def test_demo_with_the_shipped_model(tmp_path):
     folder = _demo_folder(r)
     assert folder.parent == tmp_path.resolve()
     assert len(list(folder.glob("*.bvh"))) == 1 and _gif_frames(folder / "preview.gif") > 1
+
+
+# --- the parser, defaults and help ----------------------------------------------------------------
+@pytest.mark.parametrize("text, frames", [
+    ("0,40,80,127", [0, 40, 80, 127]), (" 0 , 40 ", [0, 40]), ("7", [7]), ("0-120:40", [0, 40, 80, 120]),
+    ("0-120:40,127", [0, 40, 80, 120, 127]), ("0-3", [0, 1, 2, 3]), ("0-10:4,11", [0, 4, 8, 11]),
+    ("0,5-7", [0, 5, 6, 7]), ("0009", [9]),
+])
+def test_frame_list_parses_lists_and_ranges(text, frames):
+    from ninb.cli import frame_list
+
+    assert frame_list(text) == frames
+
+
+def _subparsers(parser):
+    import argparse
+
+    for act in parser._actions:
+        if isinstance(act, argparse._SubParsersAction):
+            for name, child in act.choices.items():
+                yield name, child
+                for sub_name, grandchild in _subparsers(child):
+                    yield f"{name} {sub_name}", grandchild
+
+
+def test_cli_training_defaults_are_the_config_defaults():
+    """issue 16, item 7: `ninb train ldm` trained with the VAE's lr and minutes."""
+    import dataclasses
+
+    from ninb.cli import build_parser
+    from ninb.train.ldm import LDMTrainConfig
+    from ninb.train.vae import VAETrainConfig
+
+    try:
+        from ninb.eval.train_evaluator import EvaluatorTrainConfig
+    except ImportError:
+        from ninb.train.evaluator import EvaluatorTrainConfig
+
+    parsers = dict(_subparsers(build_parser()))
+    checked = 0
+    for name, cls in (("train vae", VAETrainConfig), ("train ldm", LDMTrainConfig),
+                      ("train evaluator", EvaluatorTrainConfig)):
+        fields = {f.name: f.default for f in dataclasses.fields(cls)}
+        for act in parsers[name]._actions:
+            if act.dest in fields:
+                assert act.default == fields[act.dest], (name, act.dest, act.default, fields[act.dest])
+                checked += 1
+        assert {"lr", "minutes", "batch", "seed", "threads"} <= {a.dest for a in parsers[name]._actions}
+    assert checked >= 17
+    assert parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v"]).lr == LDMTrainConfig.lr
+
+
+def test_every_option_has_help_and_no_command_is_missing():
+    from ninb.cli import COMMANDS, build_parser
+
+    p = build_parser()
+    parsers = dict(_subparsers(p))
+    assert set(COMMANDS) <= set(parsers) and "bench" not in parsers
+    import argparse
+
+    for name, sp in parsers.items():
+        for act in sp._actions:
+            if not isinstance(act, argparse._SubParsersAction):  # options and positionals
+                assert act.help, f"ninb {name}: {act.option_strings or act.dest} has no help text"
+
+
+def test_help_and_version_import_no_torch(tmp_path):
+    code = ("import sys, io, contextlib\nfrom ninb.cli import main\n"
+            "for argv in (['--help'], ['--version']):\n"
+            "    with contextlib.redirect_stdout(io.StringIO()) as f:\n"
+            "        assert main(argv) == 0\n"
+            "    print(f.getvalue().strip().splitlines()[0])\n"
+            "print('torch' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("usage: ninb") and lines[1] == f"ninb {ninb.__version__}" and lines[2] == "False"
+
+
+def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path):
+    from ninb.cli import DEFAULT_SEED, main
+
+    src = require_fixture(WALK)
+    out = tmp_path / "o"
+    assert main(["inbetween", str(src), "--frames", "0-20:10", "--samples", "1", "--method", "slerp",
+                 "--out", str(out), "--model", str(tiny_model_dir), "--quiet"]) == 0
+    doc = json.loads((out / "run.json").read_text())
+    assert doc["seed"] == DEFAULT_SEED == 0 and doc["ninb"] == ninb.__version__
+    assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["samples"] == 1 and doc["length"] == 21
+    assert doc["input"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert doc["model"]["folder"] == str(Path(tiny_model_dir).resolve()) and len(doc["model"]["sha256"]) == 64
+    assert doc["scale"] == SCALE and abs(doc["fps"] - 30.0) < 1e-3
+    assert set(doc["files"]) == {p.name for p in out.iterdir()} - {"run.json"}
