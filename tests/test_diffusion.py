@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ninb.diffusion import DDIMSampler, NoiseSchedule, ddim_differentiable, training_targets
+from ninb.diffusion import DDIMSampler, NoiseSchedule, SamplerHooks, ddim_differentiable, randn_rows, training_targets
 from ninb.errors import NinbValueError, ShapeError
 
 MU = torch.tensor([1.0, -0.5, 0.25], dtype=torch.float64)
@@ -120,10 +120,20 @@ def test_gaussian_data_model(mode: str, eta: float, steps: int) -> None:
     torch.testing.assert_close(z.std(0), torch.full((3,), SIG, dtype=torch.float64), atol=0.035, rtol=0)
 
 
+class Z0Hook(SamplerHooks):
+    """A ẑ0 hook from a function ``fn(i, t, t_prev, z_t, z0) -> z0``."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def z0(self, ctx, z_t, z0):
+        return self.fn(ctx.step_index, ctx.t, ctx.t_prev, z_t, z0)
+
+
 def _trajectory(sampler: DDIMSampler, seed: int, hook=None):
     g = torch.Generator().manual_seed(seed)
     return list(sampler.sample_loop_progressive(nonlinear_denoiser, (3, 4), generator=g,
-                                                dtype=torch.float64, hook=hook))
+                                                dtype=torch.float64, hooks=Z0Hook(hook) if hook else None))
 
 
 def test_ddim_eta1_full_equals_ddpm_step_for_step() -> None:
@@ -183,7 +193,7 @@ def test_hook_called_each_step_and_used() -> None:
             (g,) = torch.autograd.grad((z - target).pow(2).sum(), z)
         return (z - 0.5 * g).detach()  # a full step: z0' == target
 
-    states = list(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), hook=hook,
+    states = list(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook),
                                                   generator=torch.Generator().manual_seed(0)))
     ts = sampler.timesteps
     assert calls == [(i, ts[i], ts[i + 1] if i + 1 < len(ts) else -1) for i in range(20)]
@@ -204,14 +214,83 @@ def test_eps_from_unguided_differs_only_with_a_hook() -> None:
     def hook(i, t, t_prev, z_t, z0):
         return z0 + 0.3
 
-    a = g_.sample(nonlinear_denoiser, (2, 3), hook=hook, **kw)
-    b = u_.sample(nonlinear_denoiser, (2, 3), hook=hook, **kw)
+    a = g_.sample(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw)
+    b = u_.sample(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw)
     assert not torch.allclose(a, b)
     # one unguided DDIM step by hand
-    st = next(u_.sample_loop_progressive(nonlinear_denoiser, (2, 3), hook=hook, **kw))
+    st = next(u_.sample_loop_progressive(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw))
     ab, ab_prev = s.alpha_bar(st.t), s.alpha_bar(st.t_prev)
     eps = (z_T - math.sqrt(ab) * st.z0_raw) / math.sqrt(1 - ab)
     torch.testing.assert_close(st.z_prev, math.sqrt(ab_prev) * st.z0_hat + math.sqrt(1 - ab_prev) * eps)
+
+
+def test_step_returns_next_latent_and_prediction() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 8, eta=0.7)
+    g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    states = list(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), generator=g1))
+    z = randn_rows((2, 3), g2)
+    for i, st in enumerate(states):
+        z_prev, z0 = sampler.step(i, z, nonlinear_denoiser, generator=g2)
+        torch.testing.assert_close(z0, st.z0_hat)
+        torch.testing.assert_close(z_prev, st.z_prev)
+        z = z_prev
+
+
+def test_z_prev_hook_sees_the_update_and_replaces_it() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 10, eta=0.5)
+    seen = []
+
+    class Shift(SamplerHooks):
+        def z_prev(self, ctx, z_t, z0, z_prev):
+            seen.append((ctx.step_index, ctx.last, z_prev.clone()))
+            return z_prev + 1.0
+
+    states = list(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), hooks=Shift(),
+                                                  generator=torch.Generator().manual_seed(0)))
+    assert [i for i, _, _ in seen] == list(range(10)) and [last for _, last, _ in seen] == [False] * 9 + [True]
+    for (i, _, before), st in zip(seen, states):
+        torch.testing.assert_close(st.z_prev, before + 1.0)
+    for a, b in zip(states, states[1:]):
+        assert torch.equal(b.z_t, a.z_prev)  # the hooked latent is where the next step starts
+
+
+def test_denoiser_grad_hooks_get_the_denoiser_graph() -> None:
+    """What DPS needs: the gradient of a loss on ẑ0(z_t) with respect to z_t."""
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 4)
+    grads = []
+
+    class Grad(SamplerHooks):
+        denoiser_grad = True
+
+        def z_prev(self, ctx, z_t, z0, z_prev):
+            assert z_t.requires_grad and z0.requires_grad
+            with torch.enable_grad():
+                (g,) = torch.autograd.grad(z0.pow(2).sum(), z_t)
+            grads.append(g)
+            return z_prev - 0.1 * g
+
+    with torch.no_grad():  # the sampler turns autograd on for the denoiser itself
+        out = sampler.sample(nonlinear_denoiser, (2, 3), hooks=Grad(), generator=torch.Generator().manual_seed(0))
+    assert len(grads) == 4 and all(g.abs().sum() > 0 for g in grads) and not out.requires_grad
+
+
+def test_one_generator_per_row_makes_rows_independent_of_the_batch() -> None:
+    s = NoiseSchedule()
+    sampler = DDIMSampler(s, 10, eta=1.0)
+
+    def gens(seeds):
+        return [torch.Generator().manual_seed(k) for k in seeds]
+
+    four = sampler.sample(nonlinear_denoiser, (4, 3), generator=gens([10, 11, 12, 13]))
+    one = sampler.sample(nonlinear_denoiser, (1, 3), generator=gens([12]))
+    torch.testing.assert_close(one[0], four[2], rtol=0, atol=0)
+    swapped = sampler.sample(nonlinear_denoiser, (2, 3), generator=gens([13, 10]))
+    torch.testing.assert_close(swapped, four[[3, 0]], rtol=0, atol=0)
+    with pytest.raises(NinbValueError, match="one per row"):
+        sampler.sample(nonlinear_denoiser, (4, 3), generator=gens([1, 2]))
 
 
 def test_sampler_validation_and_explicit_timesteps() -> None:

@@ -182,7 +182,9 @@ def test_keyframe_loss_weights(vae):
 def test_guidance_config_round_trip():
     c = GuidanceConfig(geo_scale=0.3, inner_steps=4, loss_weights={"pos": 1.0, "trans": 2.0, "rot": 3.0, "ori": 4.0})
     assert GuidanceConfig.from_dict(c.to_dict()) == c
-    assert GuidanceConfig.from_dict({"geo_scale": 0.1, "bogus": 1}).geo_scale == 0.1
+    assert GuidanceConfig.from_dict({"geo_scale": 0.1}).geo_scale == 0.1
+    with pytest.raises(NinbValueError, match="unknown option 'bogus'"):  # one strict policy for every config
+        GuidanceConfig.from_dict({"geo_scale": 0.1, "bogus": 1})
     d = GuidanceConfig()
     assert (d.guide_frac, d.detach_inp, d.lo_steps, d.lo_lr, d.dno_steps, d.dno_ode_steps) == (0.3, True, 600, 0.1, 300, 10)
 

@@ -284,7 +284,7 @@ class _HelpFormatter(argparse.HelpFormatter):
 
 
 def _methods() -> Sequence[str]:
-    from .guidance.methods import METHODS
+    from .guidance.registry import METHODS
 
     return METHODS
 

@@ -33,6 +33,7 @@ __all__ = [
     "fk_backward",
     "slerp_reference",
     "slerp_reference_batched",
+    "slerp_reference_masked",
     "keyframe_weights",
     "validate_parents",
 ]
@@ -177,6 +178,51 @@ def slerp_reference_batched(key_frames: Any, key_rot: Any, key_root: Any, length
     if kt.shape != (b, k, 3):
         raise ShapeError(f"key_root: expected shape ({b}, {k}, 3), got {_fmt(kt.shape)}")
     return _native.slerp_reference(kf.tolist(), kr, kt, length)
+
+
+def slerp_reference_masked(key_rot: Any, key_root: Any, mask: Any) -> Tuple[FloatArray, FloatArray]:
+    """:func:`slerp_reference` for B windows whose keyframes are given by a mask.
+
+    Args:
+        key_rot: (B, T, J, 4) keyframe quaternions (values at non-keyframes are ignored).
+        key_root: (B, T, 3) keyframe root positions (cast to ``key_rot``'s dtype).
+        mask: (B, T) bool or 0/1, True at keyframes; every row needs one.
+
+    Returns:
+        ``(rot (B, T, J, 4), root (B, T, 3))``. The mask becomes frame lists here, once: rows
+        with the same number of keyframes go to the native kernel in one call (usually all
+        of them: one set of keyframes sampled n times).
+    """
+    kr = as_float_array(key_rot, "key_rot")
+    if kr.ndim != 4 or kr.shape[3] != 4:
+        raise ShapeError(f"key_rot: expected shape (B, T, J, 4), got {_fmt(kr.shape)}")
+    b, t = kr.shape[:2]
+    kt = as_float_array(key_root, "key_root", dtype=kr.dtype)
+    if kt.shape != (b, t, 3):
+        raise ShapeError(f"key_root: expected shape ({b}, {t}, 3), got {_fmt(kt.shape)}")
+    if hasattr(mask, "detach"):
+        mask = mask.detach().cpu().numpy()
+    m = np.asarray(mask)
+    if m.shape != (b, t):
+        raise ShapeError(f"mask: expected shape ({b}, {t}), got {_fmt(m.shape)}")
+    if m.dtype != np.bool_:
+        if not (np.issubdtype(m.dtype, np.integer) or np.issubdtype(m.dtype, np.floating)) or (
+                m.size and not np.isin(m, (0, 1)).all()):
+            raise NinbValueError("mask: values must be 0 or 1 (or bool)")
+        m = m.astype(bool)
+    counts = m.sum(1)
+    if b and (counts == 0).any():
+        raise NinbValueError(f"mask: every row needs a keyframe (rows {np.flatnonzero(counts == 0)[:5].tolist()} have none)")
+    rot = np.empty((b, t) + kr.shape[2:], kr.dtype)
+    root = np.empty((b, t, 3), kr.dtype)
+    for k in np.unique(counts):
+        rows = np.flatnonzero(counts == k)
+        frames = np.nonzero(m[rows])[1].reshape(len(rows), int(k))
+        take = rows[:, None]
+        r, p = _native.slerp_reference(frames.tolist(), np.ascontiguousarray(kr[take, frames]),
+                                       np.ascontiguousarray(kt[take, frames]), t)
+        rot[rows], root[rows] = r, p
+    return rot, root
 
 
 def keyframe_weights(mask: Any, window: int) -> FloatArray:

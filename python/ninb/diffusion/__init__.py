@@ -1,9 +1,13 @@
-"""Noise schedules and samplers (model-agnostic)."""
+"""Noise schedules and samplers (model-agnostic: they know nothing of architectures)."""
 
 from ninb.diffusion.sampler import (
     DDIMSampler,
+    Generators,
     SampleState,
+    SamplerHooks,
+    StepContext,
     ddim_differentiable,
+    randn_rows,
     training_targets,
 )
 from ninb.diffusion.schedule import SCHEDULE_KINDS, NoiseSchedule
@@ -12,7 +16,11 @@ __all__ = [
     "NoiseSchedule",
     "SCHEDULE_KINDS",
     "DDIMSampler",
+    "Generators",
     "SampleState",
+    "SamplerHooks",
+    "StepContext",
     "ddim_differentiable",
+    "randn_rows",
     "training_targets",
 ]

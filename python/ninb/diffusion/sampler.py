@@ -4,12 +4,18 @@ The denoiser is any callable ``denoise(z_t, t) -> z0_hat`` where ``t`` is a
 LongTensor of shape (B,); classifier-free guidance is expected to be folded in
 already (see :meth:`ninb.models.dit.DiT.denoiser`).
 
-A per-step *hook* ``hook(step_index, t, t_prev, z_t, z0_hat) -> z0_hat`` may
-replace the prediction before the update: this is where MPGD / IMG guidance
-(Algorithm 1 of the paper) plugs in. The denoiser is always called under
-``torch.no_grad()``; the hook runs in the caller's grad mode and receives a
-detached ``z0_hat``, so it may use ``torch.enable_grad()`` and autograd through
-a decoder freely.
+One step (:meth:`DDIMSampler.step`) returns ``(z_prev, z0_hat)``, with a hook on each
+(:class:`SamplerHooks`, as diffusers' and DiT's samplers expose both): ``z0`` may replace
+the prediction before the update (MPGD / IMG guidance, Algorithm 1 of the paper) and
+``z_prev`` may move the next latent after it (DPS). Guidance methods are hooks, not
+copies of the loop. The denoiser runs under ``torch.no_grad()`` unless the hooks ask for
+its graph (``denoiser_grad``: DPS differentiates through it); hooks run in the caller's
+grad mode, may use ``torch.enable_grad()`` and autograd through a decoder freely, and
+whatever they return is detached.
+
+Randomness: ``generator`` is one ``torch.Generator`` or a list with one per batch row.
+With a list, row k's initial noise and its noise at every step come from generator k
+only, so a sample does not depend on how many are drawn beside it.
 
 Update rules, for a respaced pair (t, t_prev) with ab = alphas_cumprod,
 ab_prev = ab[t_prev] (1 for t_prev = -1):
@@ -43,15 +49,53 @@ from ninb.errors import NinbValueError, ShapeError
 
 __all__ = [
     "Denoiser",
-    "Hook",
+    "Generators",
+    "SamplerHooks",
+    "StepContext",
     "SampleState",
+    "randn_rows",
     "DDIMSampler",
     "ddim_differentiable",
     "training_targets",
 ]
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-Hook = Callable[[int, int, int, torch.Tensor, torch.Tensor], torch.Tensor]
+Generators = Union[torch.Generator, Sequence[torch.Generator], None]
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """Where a hook is called: the step, its timesteps and the sampler (for its schedule)."""
+
+    step_index: int
+    t: int
+    t_prev: int
+    sampler: "DDIMSampler"
+
+    @property
+    def last(self) -> bool:
+        """True on the final step (whose ẑ0 is the output)."""
+        return self.t_prev < 0
+
+
+class SamplerHooks:
+    """The two hooks of a sampling step; the base class changes nothing.
+
+    Attributes:
+        denoiser_grad: run the denoiser with autograd on, from a ``z_t`` leaf that
+            requires grad, and pass its graph-carrying output to :meth:`z_prev`.
+    """
+
+    denoiser_grad: bool = False
+
+    def z0(self, ctx: StepContext, z_t: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
+        """The prediction to step towards (default: the denoiser's, ``z0``)."""
+        return z0
+
+    def z_prev(self, ctx: StepContext, z_t: torch.Tensor, z0: torch.Tensor, z_prev: torch.Tensor) -> torch.Tensor:
+        """The next latent (default: the update's, ``z_prev``). With ``denoiser_grad``,
+        ``z_t`` is the leaf the denoiser ran from and ``z0`` its raw output with the graph."""
+        return z_prev
 
 
 @dataclass
@@ -77,11 +121,23 @@ class SampleState:
     z_prev: torch.Tensor
 
 
-def _randn(shape: Sequence[int], generator: Optional[torch.Generator], device: torch.device,
-           dtype: torch.dtype) -> torch.Tensor:
-    """Standard normal noise drawn on the generator's device, then moved to ``device``."""
-    gen_device = generator.device if generator is not None else device
-    return torch.randn(tuple(shape), generator=generator, device=gen_device, dtype=dtype).to(device)
+def randn_rows(shape: Sequence[int], generator: Generators, device: Union[str, torch.device, None] = None,
+               dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Standard normal noise of ``shape`` (B, ...), drawn on the generator's device and moved
+    to ``device``; with a list of B generators, row k comes from generator k alone."""
+    shape = tuple(int(s) for s in shape)
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    if generator is None or isinstance(generator, torch.Generator):
+        gen_device = generator.device if generator is not None else device
+        return torch.randn(shape, generator=generator, device=gen_device, dtype=dtype).to(device)
+    gens = list(generator)
+    if not shape or len(gens) != shape[0] or not all(isinstance(g, torch.Generator) for g in gens):
+        raise NinbValueError(
+            f"generator: expected a torch.Generator or a list of {shape[0] if shape else '?'} (one per row), "
+            f"got {len(gens)} items"
+        )
+    rows = [torch.randn(shape[1:], generator=g, device=g.device, dtype=dtype).to(device) for g in gens]
+    return torch.stack(rows) if rows else torch.empty(shape, dtype=dtype, device=device)
 
 
 def _timesteps(schedule: NoiseSchedule, steps: Union[int, Sequence[int]]) -> List[int]:
@@ -181,16 +237,64 @@ class DDIMSampler:
             out = out + std * noise
         return out
 
+    def step(self, step_index: int, z_t: torch.Tensor, denoise: Denoiser, *, generator: Generators = None,
+             hooks: Optional[SamplerHooks] = None, differentiable: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+        """One step from ``z_t`` -> ``(z_prev, z0_hat)`` (see the module docstring).
+
+        Args:
+            step_index: index into :attr:`timesteps`.
+            z_t: the current latent (B, ...).
+            denoise: ``denoise(z_t, t) -> z0_hat`` with ``t`` a LongTensor (B,).
+            generator: the step's noise source (one generator or one per row).
+            hooks: the :class:`SamplerHooks` of a guidance method.
+            differentiable: keep the whole step in the caller's autograd graph (no
+                ``no_grad``, nothing detached): what noise optimisation (DNO) backpropagates.
+        """
+        st = self._step(step_index, z_t, denoise, generator, hooks, differentiable)
+        return st.z_prev, st.z0_hat
+
+    def _step(self, i: int, z: torch.Tensor, denoise: Denoiser, generator: Generators,
+              hooks: Optional[SamplerHooks], differentiable: bool) -> SampleState:
+        t, t_prev = self.timesteps[i], self.t_prev(i)
+        ctx = StepContext(i, t, t_prev, self)
+        t_vec = torch.full((z.shape[0],), t, device=z.device, dtype=torch.long)
+        grad = hooks is not None and hooks.denoiser_grad and not differentiable
+        z_in = z.detach().requires_grad_(True) if grad else z
+        if differentiable:
+            z0_out = denoise(z_in, t_vec)
+        else:
+            with torch.enable_grad() if grad else torch.no_grad():
+                z0_out = denoise(z_in, t_vec)
+        if z0_out.shape != z.shape:
+            raise ShapeError(f"denoiser returned shape {tuple(z0_out.shape)}, expected {tuple(z.shape)}")
+        z0_raw = z0_out if differentiable else z0_out.detach()
+        z0 = z0_raw
+        if hooks is not None:
+            z0 = hooks.z0(ctx, z, z0_raw)
+            if z0.shape != z.shape:
+                raise ShapeError(f"hook returned shape {tuple(z0.shape)}, expected {tuple(z.shape)}")
+            if not differentiable:
+                z0 = z0.detach()
+        noise = randn_rows(z.shape, generator, z.device, z.dtype) if self.noise_std(i) > 0 else None
+        z_prev = self.update(i, z if differentiable else z.detach(), z0, z0_raw, noise)
+        if hooks is not None:
+            z_prev = hooks.z_prev(ctx, z_in, z0_out, z_prev)
+            if z_prev.shape != z.shape:
+                raise ShapeError(f"hook returned shape {tuple(z_prev.shape)}, expected {tuple(z.shape)}")
+            if not differentiable:
+                z_prev = z_prev.detach()
+        return SampleState(i, t, t_prev, z, z0, z0_raw, z_prev)
+
     def sample_loop_progressive(
         self,
         denoise: Denoiser,
         shape: Sequence[int],
         *,
-        generator: Optional[torch.Generator] = None,
+        generator: Generators = None,
         device: Union[str, torch.device, None] = None,
         dtype: torch.dtype = torch.float32,
         z_T: Optional[torch.Tensor] = None,
-        hook: Optional[Hook] = None,
+        hooks: Optional[SamplerHooks] = None,
         progress: bool = False,
     ) -> Iterator[SampleState]:
         """Run the sampler, yielding a :class:`SampleState` after every step.
@@ -198,12 +302,13 @@ class DDIMSampler:
         Args:
             denoise: ``denoise(z_t, t) -> z0_hat`` with ``t`` a LongTensor (B,).
             shape: latent shape (B, D, ...).
-            generator: RNG for the initial noise and the per-step noise
-                (same seed -> identical trajectory). Its device may differ from ``device``.
+            generator: RNG for the initial noise and the per-step noise, one generator or
+                one per row (same seeds -> identical trajectory). Its device may differ
+                from ``device``.
             device: where the latents live (defaults to ``z_T``'s device, else CPU).
             dtype: latent dtype when ``z_T`` is not given.
             z_T: initial noise; drawn from ``generator`` if None.
-            hook: optional ``hook(step_index, t, t_prev, z_t, z0_hat) -> z0_hat``.
+            hooks: optional :class:`SamplerHooks` (guidance).
             progress: show a tqdm progress bar.
         """
         shape = tuple(int(s) for s in shape)
@@ -213,49 +318,33 @@ class DDIMSampler:
             device = torch.device(device) if device is not None else z_T.device
             z = z_T.to(device)
         else:
-            device = torch.device(device) if device is not None else torch.device("cpu")
-            z = _randn(shape, generator, device, dtype)
+            z = randn_rows(shape, generator, device, dtype)
         indices: Iterator[int] = iter(range(len(self.timesteps)))
         if progress:
             from tqdm.auto import tqdm
 
             indices = iter(tqdm(range(len(self.timesteps)), desc=f"{self.mode} sampling"))
         for i in indices:
-            t = self.timesteps[i]
-            t_prev = self.t_prev(i)
-            t_vec = torch.full((shape[0],), t, device=device, dtype=torch.long)
-            with torch.no_grad():
-                z0_raw = denoise(z, t_vec)
-            if z0_raw.shape != z.shape:
-                raise ShapeError(f"denoiser returned shape {tuple(z0_raw.shape)}, expected {tuple(z.shape)}")
-            z0_raw = z0_raw.detach()
-            z0 = z0_raw
-            if hook is not None:
-                z0 = hook(i, t, t_prev, z, z0_raw)
-                if z0.shape != z.shape:
-                    raise ShapeError(f"hook returned shape {tuple(z0.shape)}, expected {tuple(z.shape)}")
-                z0 = z0.detach()
-            noise = _randn(shape, generator, device, z.dtype) if self.noise_std(i) > 0 else None
-            z_prev = self.update(i, z, z0, z0_raw, noise)
-            yield SampleState(i, t, t_prev, z, z0, z0_raw, z_prev)
-            z = z_prev
+            state = self._step(i, z, denoise, generator, hooks, differentiable=False)
+            yield state
+            z = state.z_prev
 
     def sample(
         self,
         denoise: Denoiser,
         shape: Sequence[int],
         *,
-        generator: Optional[torch.Generator] = None,
+        generator: Generators = None,
         device: Union[str, torch.device, None] = None,
         dtype: torch.dtype = torch.float32,
         z_T: Optional[torch.Tensor] = None,
-        hook: Optional[Hook] = None,
+        hooks: Optional[SamplerHooks] = None,
         progress: bool = False,
     ) -> torch.Tensor:
         """Run the whole chain and return the final latent (see :meth:`sample_loop_progressive`)."""
         final: Optional[torch.Tensor] = None
         for state in self.sample_loop_progressive(denoise, shape, generator=generator, device=device,
-                                                  dtype=dtype, z_T=z_T, hook=hook, progress=progress):
+                                                  dtype=dtype, z_T=z_T, hooks=hooks, progress=progress):
             final = state.z_prev
         assert final is not None
         return final
@@ -285,17 +374,15 @@ def ddim_differentiable(
     schedule = schedule if schedule is not None else NoiseSchedule()
     sampler = DDIMSampler(schedule, steps, eta=0.0, mode="ddim")
     z = z_T
-    B = z_T.shape[0]
-    for i, t in enumerate(sampler.timesteps):
-        t_vec = torch.full((B,), t, device=z_T.device, dtype=torch.long)
+    for i in range(len(sampler)):
 
-        def step(z_in: torch.Tensor, i: int = i, t_vec: torch.Tensor = t_vec) -> torch.Tensor:
-            return sampler.update(i, z_in, denoise(z_in, t_vec))
+        def one(z_in: torch.Tensor, i: int = i) -> torch.Tensor:
+            return sampler.step(i, z_in, denoise, differentiable=True)[0]
 
         if use_checkpoint and torch.is_grad_enabled():
-            z = _checkpoint(step, z, use_reentrant=False)
+            z = _checkpoint(one, z, use_reentrant=False)
         else:
-            z = step(z)
+            z = one(z)
     return z
 
 
@@ -314,5 +401,5 @@ def training_targets(
     gen_device = generator.device if generator is not None else z0.device
     t = torch.randint(0, schedule.num_steps, (z0.shape[0],), generator=generator, device=gen_device)
     t = t.to(z0.device)
-    noise = _randn(z0.shape, generator, z0.device, z0.dtype)
+    noise = randn_rows(z0.shape, generator, z0.device, z0.dtype)
     return t, noise, schedule.q_sample(z0, t, noise)

@@ -22,11 +22,13 @@ from typing import Dict, List
 import numpy as np
 
 from ..errors import NinbValueError
+from ..guidance.registry import METHODS as REGISTERED_METHODS
 
 __all__ = ["Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS"]
 
 #: Methods of the protocol (``real`` = the ground-truth windows) and the metrics of results.json.
-METHODS: List[str] = ["real", "slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-slerp"]
+#: The protocol's rows: the real windows ("real", scored as they are) and every registered method.
+METHODS: List[str] = ["real", *REGISTERED_METHODS]
 METRICS: List[str] = ["fid", "diversity", "multimodality", "accuracy_top1", "accuracy_top3", "keyframe_error",
                       "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
 

@@ -66,6 +66,8 @@ class KeyframeBatch:
     feats: torch.Tensor = field(repr=False)  # (B, T, F) z-scored, zero at non-keyframes
     key_frames: torch.Tensor = field(repr=False)  # (B, K) frame indices, padded with 0
     key_valid: torch.Tensor = field(repr=False)  # (B, K) bool
+    ref_rot: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, J, 4) SLERP reference
+    ref_root: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, 3)
 
     @classmethod
     def build(cls, vae, local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor) -> "KeyframeBatch":
@@ -90,10 +92,11 @@ class KeyframeBatch:
             raise KeyframeError("keyframes contain NaN or inf")
         if bool((sel_r.norm(dim=-1) < 1e-6).any()):
             raise KeyframeError("keyframes contain a zero quaternion")
-        # fill non-keyframes with the nearest-neighbour-free SLERP reference so features are finite
+        # the SLERP reference, computed once per batch: it fills the non-keyframes (so the
+        # features are finite) and is what IMG, latent-opt and the slerp baseline read
         ref_r, ref_p = slerp_reference_torch(local_rot, root_pos, mask)
-        lr = torch.where(mask[..., None, None], local_rot, ref_r).float()
-        rp = torch.where(mask[..., None], root_pos, ref_p).float()
+        lr = torch.where(mask[..., None, None], local_rot, ref_r.to(local_rot.dtype)).float()
+        rp = torch.where(mask[..., None], root_pos, ref_p.to(root_pos.dtype)).float()
         f = vae.features(quat_to_matrix(lr), rp)
         raw = raw_key_features(f)
         feats = key_features_from_raw(vae, raw) * mask[..., None]
@@ -101,7 +104,7 @@ class KeyframeBatch:
         order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :k]
         valid = torch.arange(k)[None, :] < counts[:, None]
         frames = torch.where(valid, order, torch.zeros_like(order))
-        return cls(mask, lr, rp, raw, feats, frames, valid)
+        return cls(mask, lr, rp, raw, feats, frames, valid, ref_r.float(), ref_p.float())
 
     @property
     def batch(self) -> int:
@@ -133,8 +136,11 @@ class KeyframeBatch:
         }
 
     def slerp_reference(self) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The native SLERP reference motion (B, T, J, 4), (B, T, 3)."""
-        return slerp_reference_torch(self.local_rot, self.root_pos, self.mask)
+        """The native SLERP reference motion (B, T, J, 4), (B, T, 3) (computed by :meth:`build`)."""
+        if self.ref_rot is None or self.ref_root is None:
+            ref_r, ref_p = slerp_reference_torch(self.local_rot, self.root_pos, self.mask)
+            self.ref_rot, self.ref_root = ref_r.to(self.local_rot.dtype), ref_p.to(self.root_pos.dtype)
+        return self.ref_rot, self.ref_root
 
     def weights(self, window: int) -> torch.Tensor:
         """Gaussian keyframe weights (B, T) from the native kernel (1 at keyframes)."""
@@ -144,22 +150,14 @@ class KeyframeBatch:
 
 
 def slerp_reference_torch(local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor):
-    """Per sample, the native SLERP reference through that sample's keyframes."""
-    from ..kinematics import slerp_reference
+    """The native SLERP reference through each row's keyframes (mask (B, T)), as float64
+    tensors: :func:`ninb.kinematics.slerp_reference_masked` on torch tensors."""
+    from ..kinematics import slerp_reference_masked
 
-    b, t = mask.shape
-    rots, roots = [], []
-    lr = local_rot.detach().double().numpy()
-    rp = root_pos.detach().double().numpy()
-    m = mask.numpy()
-    for i in range(b):
-        kf = np.nonzero(m[i])[0].astype(np.int64)
-        if len(kf) == 0:
-            raise KeyframeError(f"sample {i}: no keyframes")
-        r, p = slerp_reference(kf, np.ascontiguousarray(lr[i, kf]), np.ascontiguousarray(rp[i, kf]), t)
-        rots.append(r)
-        roots.append(p)
-    return torch.from_numpy(np.stack(rots)).to(local_rot.dtype), torch.from_numpy(np.stack(roots)).to(root_pos.dtype)
+    if bool((mask.sum(1) == 0).any()):
+        raise KeyframeError("key_mask: every sample needs at least one keyframe")
+    rot, root = slerp_reference_masked(local_rot.detach().double(), root_pos.detach().double(), mask)
+    return torch.from_numpy(rot), torch.from_numpy(root)
 
 
 def _world(root_mats: torch.Tensor, rel_pos: torch.Tensor, root_pos: torch.Tensor) -> torch.Tensor:

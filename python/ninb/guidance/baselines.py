@@ -1,0 +1,74 @@
+"""The baselines: the SLERP reference itself, NeMF's latent optimisation, and DNO.
+
+- ``slerp``: the native SLERP reference motion through the keyframes.
+- ``latent-opt`` (NeMF): encode the SLERP reference, then Adam (lr ``lo_lr``, StepLR(200,
+  0.7)) on the latent for ``lo_steps`` iterations on the keyframe loss.
+- ``dno``: noise optimisation through a ``dno_ode_steps``-step deterministic DDIM (the
+  sampler's own step, kept differentiable), Adam lr ``dno_lr`` with warm-up and cosine
+  decay, ``dno_steps`` iterations, per-sample unit-norm gradients.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tqdm import tqdm
+
+from ..diffusion import ddim_differentiable, randn_rows
+from .conditioning import keyframe_loss
+from .methods import MethodRun
+from .steps import make_denoiser
+
+__all__ = ["run_slerp", "run_latent_opt", "run_dno"]
+
+
+def run_slerp(run: MethodRun):
+    r, p = run.kb.slerp_reference()
+    return r.float(), p.float()
+
+
+def run_latent_opt(run: MethodRun) -> torch.Tensor:
+    vae, kb, g = run.vae, run.kb, run.gcfg
+    ref_rot, ref_root = kb.slerp_reference()
+    targets = kb.targets(vae.skeleton.n_joints)
+    with torch.no_grad():
+        z0 = vae.normalize_latent(vae.encode_arrays(ref_rot.float(), ref_root.float()))
+    x = z0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=g.lo_lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=200, gamma=0.7)
+    with torch.enable_grad():
+        for _ in tqdm(range(g.lo_steps), disable=not run.progress, desc="latent-opt"):
+            loss = keyframe_loss(vae, vae.denormalize_latent(x), kb, g.loss_weights, targets)
+            opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            opt.step()
+            sched.step()
+    return x.detach()
+
+
+def run_dno(run: MethodRun) -> torch.Tensor:
+    vae, kb, g = run.vae, run.kb, run.gcfg
+    denoise = make_denoiser(run.dit, kb.feats, kb.mask, run.cfg_scale, g)
+    targets = kb.targets(vae.skeleton.n_joints)
+    z_T = randn_rows((kb.batch, vae.latent_dim), run.generator).requires_grad_(True)
+    opt = torch.optim.Adam([z_T], lr=g.dno_lr)
+    n = g.dno_steps
+    warm = max(1, n // 6)
+    with torch.enable_grad():
+        for it in tqdm(range(n), disable=not run.progress, desc="dno"):
+            if it < warm:
+                lr = g.dno_lr * (it + 1) / warm
+            else:
+                lr = g.dno_lr * 0.5 * (1 + math.cos(math.pi * (it - warm) / max(1, n - warm)))
+            for gp in opt.param_groups:
+                gp["lr"] = lr
+            z0 = ddim_differentiable(denoise, z_T, g.dno_ode_steps, run.schedule)
+            loss = keyframe_loss(vae, vae.denormalize_latent(z0), kb, g.loss_weights, targets)
+            opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            with torch.no_grad():
+                z_T.grad /= z_T.grad.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            opt.step()
+        with torch.no_grad():
+            return ddim_differentiable(denoise, z_T.detach(), g.dno_ode_steps, run.schedule)

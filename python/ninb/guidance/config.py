@@ -1,0 +1,59 @@
+"""The guidance hyper-parameters: one set for every method, each method reads its own."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+from .._config import StrictConfig, option
+from ..errors import NinbValueError
+
+__all__ = ["GuidanceConfig", "STEP_SCHEDULES", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS"]
+
+STEP_SCHEDULES = ("constant", "mpgd")
+DENOISER_PRECISIONS = ("auto", "bf16", "fp32")
+LOSS_TERMS = ("pos", "trans", "rot", "ori", "world")
+#: Cap on every iteration count (inner steps, DNO and latent-optimisation iterations): a
+#: typo such as ``lo_steps=6000000`` should fail at once, not run for a day.
+MAX_ITERATIONS = 100_000
+
+
+def _default_loss_weights() -> Dict[str, float]:
+    return {"pos": 10.0, "trans": 1.0, "rot": 1.0, "ori": 1.0, "world": 30.0}
+
+
+@dataclass
+class GuidanceConfig(StrictConfig):
+    """Guidance hyper-parameters (one set for all methods; each reads its own).
+
+    Defaults were chosen on the validation split of the Bandai data with
+    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 32 windows, 100 steps): see EVAL.md.
+    Unknown keys, wrong types, NaN and out-of-range values raise :class:`ninb.NinbValueError`
+    naming the field (see :mod:`ninb._config`).
+    """
+
+    eta: float = option(0.0, lo=0.0, doc="DDIM stochasticity")
+    geo_scale: float = option(0.5, lo=0.0, doc="λ of IMG's geometric step")
+    step_schedule: str = option("constant", choices=STEP_SCHEDULES)
+    manifold_scale: float = option(0.25, lo=0.0)
+    slerp_scale: float = option(0.9, lo=0.0)
+    max_step_rms: float = option(1.0, lo=0.0, lo_open=True)
+    window: int = option(9, lo=0, hi=10_000, doc="half-width of the keyframe weights, frames")
+    guide_frac: float = option(0.3, lo=0.0, hi=1.0)
+    inner_steps: int = option(5, lo=1, hi=MAX_ITERATIONS)
+    final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS)
+    detach_inp: bool = True
+    dps_scale: float = option(0.25, lo=0.0)
+    dno_steps: int = option(300, lo=1, hi=MAX_ITERATIONS)
+    dno_lr: float = option(5e-2, lo=0.0, lo_open=True)
+    dno_ode_steps: int = option(10, lo=1, hi=1000)
+    lo_steps: int = option(600, lo=1, hi=MAX_ITERATIONS)
+    lo_lr: float = option(0.1, lo=0.0, lo_open=True)
+    denoiser_precision: str = option("auto", choices=DENOISER_PRECISIONS)
+    loss_weights: Dict[str, float] = option(default_factory=_default_loss_weights, lo=0.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        unknown = sorted(set(self.loss_weights) - set(LOSS_TERMS))
+        if unknown:
+            raise NinbValueError(f"loss_weights: unknown terms {unknown}; expected {', '.join(LOSS_TERMS)}")
