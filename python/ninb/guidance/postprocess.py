@@ -1,0 +1,423 @@
+"""Post-processes for any method's output: exact keyframe hits and foot-contact cleanup.
+
+Both take a :class:`ninb.Motion` or a list of them and return new Motions of the
+same skeleton, fps, scale and units (inputs are never modified):
+
+* :func:`exact_hits` makes the keyed joints' local rotations and the root position
+  equal to the keyframes at the key frames (so every keyed pose is hit to float
+  precision) and spreads each correction over the neighbouring frames with the
+  project's Gaussian keyframe weights (:func:`ninb.kinematics.keyframe_weights`).
+* :func:`cleanup_feet` finds foot contacts with the calibrated thresholds of
+  :mod:`ninb.contacts`, pins each contact's foot on the ground and moves the leg
+  there with an analytic two-bone IK (hip-knee-ankle), blending in and out.
+
+Used by the pipeline as::
+
+    samples = exact_hits(samples, keys)                            # exact=True
+    samples = cleanup_feet(samples, calibration, keyframes=keys)   # cleanup="feet"
+
+(in this order: given the keys, the cleanup leaves the key frames' poses as they are,
+so the keys stay exact, while a correction made after the cleanup would move planted feet).
+"""
+
+from __future__ import annotations
+
+from typing import List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from ..contacts import FootCalibration, _runs, calibrate_feet, detect_contacts
+from ..errors import KeyframeError, NinbValueError
+from ..keyframes import Keyframes
+from ..kinematics import keyframe_weights
+from ..motion import Motion, Skeleton
+from ..rotations import axis_angle_to_quat, matrix_to_quat, quat_inverse, quat_mul, quat_to_axis_angle, quat_to_matrix
+
+__all__ = ["exact_hits", "cleanup_feet"]
+
+MotionOrList = Union[Motion, Sequence[Motion]]
+
+# the truncated Gaussian of keyframe_weights is exp(-4.5) at the window's edge and 0 one
+# frame later; shifting it down by that value removes the 1 % step there
+_EDGE = float(np.exp(-4.5))
+
+
+def _motions(motions: MotionOrList, name: str) -> Tuple[List[Motion], bool]:
+    single = isinstance(motions, Motion)
+    ms = [motions] if single else list(motions) if isinstance(motions, (list, tuple)) else None
+    if not ms or not all(isinstance(m, Motion) for m in ms):
+        raise NinbValueError(f"{name}: expected a ninb.Motion or a non-empty list of them, got {type(motions).__name__}")
+    for i, m in enumerate(ms):
+        where = name if single else f"{name}[{i}]"
+        if not (np.isfinite(m.local_rot).all() and np.isfinite(m.root_pos).all()):
+            raise NinbValueError(f"{where}: local_rot or root_pos contains NaN or inf")
+        if m.local_rot.shape != (m.root_pos.shape[0], m.skeleton.n_joints, 4):
+            raise NinbValueError(f"{where}: local_rot has shape {m.local_rot.shape}, expected "
+                                 f"({m.root_pos.shape[0]}, {m.skeleton.n_joints}, 4)")
+    return ms, single
+
+
+def _new(m: Motion, rot: np.ndarray, root: np.ndarray) -> Motion:
+    return Motion(m.skeleton, rot, root, m.fps, m.scale, m.units, m.name)
+
+
+def _check_frames(value: int, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise NinbValueError(f"{name}: expected an int >= 0 (frames), got {value!r}")
+    return int(value)
+
+
+def _envelope(frames: np.ndarray, length: int, window: int) -> np.ndarray:
+    """(T,) blend weight: 1 at the key frames, the Gaussian keyframe weight around them,
+    shifted to reach exactly 0 at the window's edge."""
+    mask = np.zeros(length, dtype=bool)
+    mask[frames] = True
+    w = keyframe_weights(mask, window)
+    if window == 0:
+        return w
+    return np.clip((w - _EDGE) / (1.0 - _EDGE), 0.0, 1.0)
+
+
+def _interp_keys(frames: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
+    """(T, D): the key values held before the first / after the last key and blended
+    between neighbouring keys with a smoothstep (zero slope at each key)."""
+    t = np.arange(length)
+    i = np.clip(np.searchsorted(frames, t, side="right") - 1, 0, len(frames) - 1)
+    j = np.minimum(i + 1, len(frames) - 1)
+    span = np.maximum(frames[j] - frames[i], 1)
+    u = np.clip((t - frames[i]) / span, 0.0, 1.0)
+    s = (u * u * (3.0 - 2.0 * u))[:, None]
+    return (1.0 - s) * values[i] + s * values[j]
+
+
+def _check_keys(keyframes: Keyframes, m: Motion, where: str) -> None:
+    if not isinstance(keyframes, Keyframes):
+        raise KeyframeError(f"keyframes: expected a ninb.Keyframes, got {type(keyframes).__name__}")
+    if keyframes.skeleton.names != m.skeleton.names or not keyframes.skeleton.same_as(m.skeleton):
+        raise KeyframeError(f"keyframes.skeleton: does not match the skeleton of {where}")
+    if abs(float(keyframes.fps) - float(m.fps)) > 1e-6 * max(1.0, float(m.fps)):
+        raise KeyframeError(f"keyframes.fps: {keyframes.fps:g} differs from {where}'s {m.fps:g} fps; "
+                            "resample one of them first")
+    bad = keyframes.frames[keyframes.frames >= m.n_frames]
+    if len(bad):
+        raise KeyframeError(f"keyframes.frames: {bad.tolist()} outside {where} of {m.n_frames} frames")
+
+
+def _masks(keyframes: Keyframes) -> Tuple[np.ndarray, np.ndarray]:
+    k, j = len(keyframes), keyframes.skeleton.n_joints
+    jm = np.ones((k, j), bool) if getattr(keyframes, "joint_mask", None) is None else np.asarray(keyframes.joint_mask, bool)
+    rm = np.ones(k, bool) if getattr(keyframes, "root_mask", None) is None else np.asarray(keyframes.root_mask, bool)
+    return jm, rm
+
+
+def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 15) -> MotionOrList:
+    """Makes the keyed joints hit their keyframes exactly, blending the correction in time.
+
+    At each key frame ``f_k`` the correction of joint ``j`` is the rotation
+    ``c = key_rot[k, j] * inverse(rot[f_k, j])`` (applied on the parent side) and the
+    root's is the offset ``key_root[k] - root[f_k]``. Between keys the corrections are
+    blended with a smoothstep (rotations in their axis-angle logarithm), held beyond
+    the first / last key, and scaled by the envelope ``w[t]`` of
+    :func:`ninb.kinematics.keyframe_weights` (1 at the keys, a Gaussian of half-width
+    ``window`` frames around them, reaching 0 at the window's edge): the rotation
+    correction at ``t`` is the slerp from identity toward it by ``w[t]``, the root
+    offset is scaled linearly. Frames farther than ``window`` from every key are left
+    bit-identical. Partial keys (``keyframes.joint_mask`` / ``root_mask``) correct only
+    what they constrain; a joint's global position is then exact where its ancestors
+    are keyed too.
+
+    Args:
+        motions: a Motion or a list of them (e.g. the samples of one request).
+        keyframes: the keys, of the same skeleton and fps, inside each motion.
+        window: half-width of the blend in frames (0: change only the key frames).
+
+    Returns:
+        New Motion(s), the same kind as ``motions``.
+
+    Raises:
+        KeyframeError: keys of another skeleton or fps, or frames outside a motion.
+        NinbValueError: a motion with NaN or inf, a bad ``window``.
+    """
+    ms, single = _motions(motions, "motions")
+    window = _check_frames(window, "window")
+    for i, m in enumerate(ms):
+        _check_keys(keyframes, m, "motions" if single else f"motions[{i}]")
+    jm, rm = _masks(keyframes)
+    frames = keyframes.frames.astype(np.int64)
+    out = []
+    for m in ms:
+        length = m.n_frames
+        rot = m.local_rot.copy()
+        root = m.root_pos.copy()
+        for j in range(m.n_joints):
+            ks = np.flatnonzero(jm[:, j])
+            if not len(ks):
+                continue
+            f = frames[ks]
+            c = quat_mul(keyframes.local_rot[ks, j], quat_inverse(m.local_rot[f, j]))
+            c = np.where(c[:, 3:4] < 0, -c, c)  # shortest path from the identity
+            field = _interp_keys(f, quat_to_axis_angle(c), length)
+            env = _envelope(f, length, window)
+            touched = env > 0
+            corr = axis_angle_to_quat(np.ascontiguousarray(field[touched] * env[touched, None]))
+            rot[touched, j] = quat_mul(corr, m.local_rot[touched, j])
+            rot[f, j] = keyframes.local_rot[ks, j]  # the key itself, not its round-off
+        ks = np.flatnonzero(rm)
+        if len(ks):
+            f = frames[ks]
+            field = _interp_keys(f, keyframes.root_pos[ks] - m.root_pos[f], length)
+            root = root + field * _envelope(f, length, window)[:, None]
+            root[f] = keyframes.root_pos[ks]
+        out.append(_new(m, rot, root))
+    return out[0] if single else out
+
+
+# --- foot cleanup ---------------------------------------------------------------------
+
+
+def _legs(skeleton: Skeleton, names: Sequence[str]) -> List[Tuple[int, int, int, List[int]]]:
+    """(hip, knee, ankle, calibrated joints of the foot) per leg: the ankle is a calibrated
+    joint whose parent is not calibrated, the foot holds it and its calibrated descendants."""
+    idx = [skeleton.names.index(n) for n in names]
+    par = skeleton.parents
+    legs = []
+    for a in idx:
+        if int(par[a]) in idx:
+            continue
+        knee = int(par[a])
+        hip = int(par[knee]) if knee >= 0 else -1
+        if knee < 0 or hip < 0:
+            raise NinbValueError(f"calibration: foot joint {skeleton.names[a]!r} needs two parent joints (hip, knee)")
+        foot = []
+        for f in idx:
+            g = f
+            while g >= 0 and g != a:
+                g = int(par[g])
+            if g == a:
+                foot.append(idx.index(f))
+        legs.append((hip, knee, a, foot))
+    return legs
+
+
+def _ramp(dist: np.ndarray, blend: int) -> np.ndarray:
+    """1 at distance 0 from a contact, falling smoothly to 0 at ``blend + 1`` frames."""
+    x = np.clip(dist / (blend + 1.0), 0.0, 1.0)
+    return 1.0 - x * x * (3.0 - 2.0 * x)
+
+
+def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations about unit ``axis`` (N, 3) by ``angle`` (N,)."""
+    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
+    k = np.zeros(axis.shape[:1] + (3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 0], k[:, 1, 2], k[:, 2, 0], k[:, 2, 1] = -z, y, z, -x, -y, x
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+
+
+def _align(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) minimal rotations taking directions ``u`` to ``v`` (N, 3)."""
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    axis = np.cross(u, v)
+    s = np.linalg.norm(axis, axis=-1)
+    angle = np.arctan2(s, np.sum(u * v, axis=-1))
+    safe = s > 1e-12
+    axis = np.where(safe[:, None], axis / np.where(safe, s, 1.0)[:, None], np.array([1.0, 0.0, 0.0]))
+    return _rodrigues(axis, np.where(safe, angle, 0.0))
+
+
+def _two_bone_ik(pos: np.ndarray, grot: np.ndarray, hip: int, knee: int, ankle: int, hip_parent: int,
+                 target: np.ndarray, bend_local: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """New local rotation matrices (N, 3, 3) of hip, knee and ankle that put the ankle at
+    ``target`` (N, 3) (clamped to the leg's reach) and keep the ankle's global rotation.
+
+    ``pos`` (N, J, 3), ``grot`` (N, J, 3, 3) global; ``bend_local`` (3,) is the knee's
+    bend axis in the thigh's frame, used where the leg is straight."""
+    pa, pb, pc = pos[:, hip], pos[:, knee], pos[:, ankle]
+    ga, gb, gc = grot[:, hip], grot[:, knee], grot[:, ankle]
+    lab = np.linalg.norm(pb - pa, axis=-1)
+    lbc = np.linalg.norm(pc - pb, axis=-1)
+    lat = np.clip(np.linalg.norm(target - pa, axis=-1), np.abs(lab - lbc) + 1e-6, (lab + lbc) * (1.0 - 1e-4))
+    w, u = pa - pb, pc - pb
+    cos0 = np.sum(w * u, axis=-1) / np.maximum(lab * lbc, 1e-12)
+    theta0 = np.arccos(np.clip(cos0, -1.0, 1.0))
+    theta1 = np.arccos(np.clip((lab**2 + lbc**2 - lat**2) / np.maximum(2 * lab * lbc, 1e-12), -1.0, 1.0))
+    n = np.cross(w, u)
+    nn = np.linalg.norm(n, axis=-1)
+    fallback = np.einsum("nij,j->ni", ga, bend_local)
+    n = np.where((nn > 1e-6 * np.maximum(lab * lbc, 1e-12))[:, None], n / np.maximum(nn, 1e-12)[:, None], fallback)
+    rk = _rodrigues(n, theta1 - theta0)
+    c1 = pb + np.einsum("nij,nj->ni", rk, u)
+    r2 = _align(c1 - pa, target - pa)
+    ga2 = r2 @ ga
+    gb2 = r2 @ rk @ gb
+    gp = grot[:, hip_parent] if hip_parent >= 0 else np.broadcast_to(np.eye(3), ga.shape)
+    tr = lambda a: np.swapaxes(a, -1, -2)  # noqa: E731
+    return tr(gp) @ ga2, tr(ga2) @ gb2, tr(gb2) @ gc
+
+
+def _bend_axis(pos: np.ndarray, grot: np.ndarray, hip: int, knee: int, ankle: int) -> np.ndarray:
+    """The knee's mean bend axis in the thigh's frame over the frames where the leg is bent."""
+    n = np.cross(pos[:, hip] - pos[:, knee], pos[:, ankle] - pos[:, knee])
+    nn = np.linalg.norm(n, axis=-1)
+    ok = nn > 0.05 * np.max(nn) if np.max(nn) > 0 else np.zeros_like(nn, bool)
+    if ok.any():
+        local = np.einsum("nji,nj->ni", grot[ok, hip], n[ok] / nn[ok, None]).mean(axis=0)
+        if np.linalg.norm(local) > 1e-6:
+            return local / np.linalg.norm(local)
+    bone = np.einsum("nji,nj->ni", grot[:, hip], pos[:, knee] - pos[:, hip]).mean(axis=0)
+    axis = np.cross(bone, [0.0, 0.0, 1.0] if abs(bone[2]) < 0.9 * np.linalg.norm(bone) else [1.0, 0.0, 0.0])
+    return axis / np.linalg.norm(axis)
+
+
+def _leash(p: np.ndarray, step: float) -> np.ndarray:
+    """The path (N, 3) that starts at ``p[0]`` and moves toward ``p`` by at most ``step``
+    per frame: it follows a foot that creeps slower than the leash and lags behind one that
+    slides faster."""
+    q = np.empty_like(p)
+    q[0] = p[0]
+    for t in range(1, len(p)):
+        d = p[t] - q[t - 1]
+        n = float(np.sqrt(d @ d))
+        q[t] = p[t] if n <= step else q[t - 1] + d * (step / n)
+    return q
+
+
+def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float,
+               pins: Optional[dict], window: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Horizontal correction (T, 3) and activation (T,) of one joint.
+
+    Inside a contact run the joint is moved onto its leashed path (:func:`_leash`, at most
+    ``step`` per frame), shifted so that the run's median correction is zero (or so that
+    the path passes through ``pins[frame]`` at each key in the run); outside, the
+    boundary corrections fade out over ``blend`` frames. Around keys outside a contact the
+    correction fades to 0 over ``window`` frames, so keyed poses stay as they are."""
+    t_all = np.arange(len(p))
+    d = np.zeros_like(p)
+    act = np.zeros(len(p))
+    for a, b in _runs(contact):
+        q = _leash(p[a : b + 1], step)
+        keyed = [f for f in pins if a <= f <= b] if pins else []
+        if keyed:  # through every keyed position, the shift blended between keys
+            kf = np.asarray(keyed) - a
+            q += _interp_keys(kf, np.stack([pins[f] for f in keyed]) - q[kf], len(q))
+        else:
+            q += np.median(p[a : b + 1] - q, axis=0)
+        d[a : b + 1] += q - p[a : b + 1]
+        act[a : b + 1] = 1.0
+        if blend:
+            for edge, side in ((a, t_all[max(0, a - blend) : a]), (b, t_all[b + 1 : b + 1 + blend])):
+                side = side[~contact[side]]
+                r = _ramp(np.abs(side - edge).astype(np.float64), blend)
+                d[side] += r[:, None] * (q[edge - a] - p[edge])
+                act[side] = np.maximum(act[side], r)
+    free_keys = [f for f in (pins or {}) if not contact[f]]
+    if free_keys:
+        mask = np.zeros(len(p), dtype=bool)
+        mask[free_keys] = True
+        d *= 1.0 - keyframe_weights(mask, window)[:, None]
+    return d, act
+
+
+def cleanup_feet(
+    motions: MotionOrList,
+    calibration: Optional[FootCalibration] = None,
+    keyframes: Optional[Keyframes] = None,
+    contact_speed: float = 1.0,
+    pin_speed: float = 0.1,
+    blend: int = 5,
+    min_frames: int = 3,
+    fill_gaps: int = 2,
+) -> MotionOrList:
+    """Removes foot sliding: pins each foot contact and moves the leg there by two-bone IK.
+
+    Contacts are detected with :func:`ninb.contacts.detect_contacts` (a foot joint within
+    ``calibration.margin`` of its rest height and slower than ``contact_speed``; runs
+    shorter than ``min_frames`` dropped, gaps up to ``fill_gaps`` closed). The speed
+    bound is loose on purpose: it only keeps a swinging foot that skims the floor from
+    being pinned, while a sliding foot (0.2-1 m/s) is exactly what must be caught. Each
+    contact run is pinned on a "leashed" path that follows a foot creeping slower than
+    ``pin_speed`` (real feet shuffle and pivot) and lags behind a faster one, centred on
+    the run (median correction 0). With ``keyframes`` a run holding a key is pinned
+    through the keyed pose's foot position, and near keys outside contacts the
+    correction fades to 0, so the key frames keep their poses (run :func:`exact_hits`
+    first: the keys then stay exact). The correction fades in and out over ``blend``
+    frames (smoothstep). Per leg, the corrections of its foot joints (ankle, toes) are averaged
+    by activation, the ankle is moved by it horizontally with an analytic two-bone IK
+    on hip, knee and ankle (clamped to the leg's reach), and the ankle keeps its global
+    rotation, so the whole foot translates rigidly. Heights and all other joints are
+    unchanged; frames without a correction are bit-identical.
+
+    Args:
+        motions: a Motion or a list of them.
+        calibration: foot rest heights (:func:`ninb.contacts.calibrate_feet` on real
+            clips of the skeleton); default: calibrated on ``motions`` themselves.
+        keyframes: optional keys the motions were generated from (same skeleton/fps).
+        contact_speed: horizontal speed (m/s) above which a grounded foot is swinging.
+        pin_speed: speed (m/s) a pinned foot may still creep at (0: rigid pins).
+        blend: frames over which corrections fade in and out.
+        min_frames, fill_gaps: contact run clean-up (frames).
+
+    Returns:
+        New Motion(s), the same kind as ``motions``.
+
+    Raises:
+        NinbValueError: NaN/inf in a motion, a calibration whose joints the skeleton
+            lacks, a skeleton without legs above the feet, bad numbers.
+        KeyframeError: keyframes of another skeleton or fps, or outside a motion.
+    """
+    ms, single = _motions(motions, "motions")
+    if calibration is not None and not isinstance(calibration, FootCalibration):
+        raise NinbValueError(f"calibration: expected a ninb.contacts.FootCalibration, got {type(calibration).__name__}")
+    if not (np.isfinite(contact_speed) and contact_speed > 0):
+        raise NinbValueError(f"contact_speed: expected a positive speed in m/s, got {contact_speed!r}")
+    if not (np.isfinite(pin_speed) and 0 <= pin_speed < contact_speed):
+        raise NinbValueError(f"pin_speed: expected a speed in m/s in [0, contact_speed), got {pin_speed!r}")
+    blend = _check_frames(blend, "blend")
+    skel_names = ms[0].skeleton.names
+    for i, m in enumerate(ms):
+        if m.skeleton.names != skel_names:
+            raise NinbValueError(f"motions[{i}]: skeleton differs from motions[0]'s")
+        if keyframes is not None:
+            _check_keys(keyframes, m, "motions" if single else f"motions[{i}]")
+    cal = calibration if calibration is not None else calibrate_feet(ms)
+    cal.joints(ms[0].skeleton)  # names every joint the skeleton lacks
+    legs = _legs(ms[0].skeleton, cal.names)
+    up = cal.up_axis
+    horiz = np.ones(3)
+    horiz[up] = 0.0
+    key_pos = None
+    if keyframes is not None:
+        key_pos = keyframes.as_motion().global_positions()
+    out = []
+    for m in ms:
+        pos, grot_q = m.fk()
+        grot = quat_to_matrix(np.ascontiguousarray(grot_q))
+        contact = detect_contacts(m, cal, velocity_threshold=contact_speed, min_frames=min_frames, fill_gaps=fill_gaps)
+        idx = cal.joints(m.skeleton)
+        rot = m.local_rot.copy()
+        for hip, knee, ankle, foot in legs:
+            num = np.zeros((m.n_frames, 3))
+            den = np.zeros(m.n_frames)
+            for k in foot:
+                pins = None
+                if key_pos is not None:
+                    pins = {int(f): key_pos[i, idx[k]] * horiz for i, f in enumerate(keyframes.frames)}  # type: ignore[union-attr]
+                p = pos[:, idx[k]] * horiz
+                d, act = _pin_field(p, contact[:, k], blend, pin_speed / m.fps, pins, blend)
+                num += act[:, None] * d
+                den += act
+            live = den > 0
+            if not live.any():
+                continue
+            delta = np.zeros((m.n_frames, 3))
+            delta[live] = num[live] / den[live, None]
+            bend = _bend_axis(pos, grot, hip, knee, ankle)
+            target = pos[live, ankle] + delta[live]
+            la, lb, lc = _two_bone_ik(pos[live], grot[live], hip, knee, ankle, int(m.skeleton.parents[hip]), target, bend)
+            for j, mat in ((hip, la), (knee, lb), (ankle, lc)):
+                q = matrix_to_quat(np.ascontiguousarray(mat))
+                old = m.local_rot[live, j]
+                rot[live, j] = np.where(np.sum(q * old, axis=-1, keepdims=True) < 0, -q, q)
+        out.append(_new(m, rot, m.root_pos.copy()))
+    return out[0] if single else out
