@@ -488,6 +488,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("ninb: interrupted", file=sys.stderr)
         return 130
+    except BaseException as e:
+        # Ctrl-C while native code calls back into Python (numpy's import, say) surfaces as the
+        # native layer's PanicException wrapping the KeyboardInterrupt: still an interruption
+        if type(e).__name__ == "PanicException" and "KeyboardInterrupt" in str(e):
+            print("ninb: interrupted", file=sys.stderr)
+            return 130
+        raise
     except OSError as e:  # a filesystem error not tied to one option: still one line, no traceback
         where = f"{e.filename}: " if e.filename else ""
         print(f"ninb: error: {where}{e.strerror or e}", file=sys.stderr)
