@@ -339,7 +339,7 @@ def skating_ratio(
     else:
         if fps is None or skeleton is None:
             raise NinbValueError("fps, skeleton: required when motions are given as a (B, T, J, 3) position array")
-        pos = as_float_array(motions, "motions", dtype=np.float64)
+        pos = as_float_array(motions, "motions", dtype=np.dtype(np.float64))
         if pos.ndim != 4 or pos.shape[3] != 3:
             raise ShapeError(f"motions: expected Motions or positions of shape (B, T, J, 3), got {pos.shape}")
         batches = [(pos, fps, skeleton)]

@@ -44,9 +44,10 @@ _EDGE = float(np.exp(-4.5))
 
 def _motions(motions: MotionOrList, name: str) -> Tuple[List[Motion], bool]:
     single = isinstance(motions, Motion)
-    ms = [motions] if single else list(motions) if isinstance(motions, (list, tuple)) else None
-    if not ms or not all(isinstance(m, Motion) for m in ms):
+    items: list = [motions] if single else list(motions) if isinstance(motions, (list, tuple)) else []
+    if not items or not all(isinstance(m, Motion) for m in items):
         raise NinbValueError(f"{name}: expected a ninb.Motion or a non-empty list of them, got {type(motions).__name__}")
+    ms: List[Motion] = items
     for i, m in enumerate(ms):
         where = name if single else f"{name}[{i}]"
         if not (np.isfinite(m.local_rot).all() and np.isfinite(m.root_pos).all()):
@@ -298,7 +299,7 @@ def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float,
     for a, b in _runs(contact):
         q = _leash(p[a : b + 1], step)
         keyed = [f for f in pins if a <= f <= b] if pins else []
-        if keyed:  # through every keyed position, the shift blended between keys
+        if keyed and pins:  # through every keyed position, the shift blended between keys
             kf = np.asarray(keyed) - a
             q += _interp_keys(kf, np.stack([pins[f] for f in keyed]) - q[kf], len(q))
         else:
