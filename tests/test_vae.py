@@ -95,7 +95,9 @@ def test_paper_preset_constructs_and_decodes(data):
 def test_presets_and_config():
     assert set(VAE_PRESETS) >= {"paper", "small", "tiny"}
     cfg = VAEConfig(**VAE_PRESETS["small"])
-    assert VAEConfig.from_dict({**cfg.to_dict(), "unknown_key": 1}) == cfg
+    assert VAEConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(NinbValueError, match="unknown option 'unknown_key'"):  # one strict policy (test_configs.py)
+        VAEConfig.from_dict({**cfg.to_dict(), "unknown_key": 1})
     with pytest.raises(NinbValueError, match="preset"):
         MotionVAE.from_preset("huge", None, {})  # type: ignore[arg-type]
 

@@ -25,7 +25,10 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Type, TypeVar
 from ._checks import check_bool, check_choice, check_float, check_int
 from .errors import NinbValueError
 
-__all__ = ["StrictConfig", "option"]
+__all__ = ["StrictConfig", "option", "SEED_MAX"]
+
+#: The largest seed a torch.Generator takes.
+SEED_MAX = 2**64 - 1
 
 C = TypeVar("C", bound="StrictConfig")
 
@@ -76,6 +79,10 @@ def _check(value: Any, tp: Any, name: str, spec: Mapping[str, Any]) -> Any:
         if not isinstance(value, str):
             raise NinbValueError(f"{name}: expected a string, got {type(value).__name__} {value!r}")
         return value
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise NinbValueError(f"{name}: expected {len(args)} values, got {type(value).__name__} {value!r}")
+        return tuple(_check(v, a, f"{name}[{i}]", spec) for i, (v, a) in enumerate(zip(value, args)))
     if origin in (list, typing.List, tuple, Sequence) or tp in (list, tuple):
         if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
             raise NinbValueError(f"{name}: expected a list, got {type(value).__name__} {value!r}")

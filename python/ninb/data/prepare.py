@@ -32,7 +32,8 @@ import torch
 from safetensors.numpy import save_file
 from tqdm import tqdm
 
-from ..errors import NinbError
+from .._config import SEED_MAX, StrictConfig, option
+from ..errors import NinbError, NinbValueError
 from ..io.bvh import motion_from_raw
 from ..motion import Motion, Skeleton, same_fps
 from .representation import compute_features, global_features, local_features
@@ -44,17 +45,24 @@ _LABEL_RE = re.compile(r"^(dataset-\d+)_(.+)_([A-Za-z]+)_(\d+)$")
 
 
 @dataclass
-class PrepareConfig:
-    window: int = 128
-    fps: float = 30.0
-    stride: int = 32
-    eval_stride: int = 64
-    min_frames: int = 64
+class PrepareConfig(StrictConfig):
+    """Options of ``ninb data prepare`` (checked on construction)."""
+
+    window: int = option(128, lo=1, hi=100_000)
+    fps: float = option(30.0, lo=0.0, lo_open=True, hi=10_000.0)
+    stride: int = option(32, lo=1, hi=1_000_000)
+    eval_stride: int = option(64, lo=1, hi=1_000_000)
+    min_frames: int = option(64, lo=1)
     mirror: bool = True
-    split: Tuple[float, float, float] = (0.8, 0.1, 0.1)
-    seed: int = 0
-    scale: Optional[float] = None  # None: centimetre files detected from the hips height
+    split: Tuple[float, float, float] = option((0.8, 0.1, 0.1), lo=0.0, hi=1.0)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
+    scale: Optional[float] = option(None, lo=0.0, lo_open=True)  # None: centimetre files detected from the hips height
     all_test: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if abs(sum(self.split) - 1.0) > 1e-6:
+            raise NinbValueError(f"split: the train/val/test fractions must sum to 1, got {list(self.split)}")
 
 
 def parse_labels(name: str) -> Tuple[str, str]:

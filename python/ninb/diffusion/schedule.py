@@ -14,12 +14,13 @@ cosine schedule of improved-diffusion (used by CondMDI) is available as
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Any, Dict, List, Mapping, Optional
+from dataclasses import dataclass, field
+from typing import List, Optional
 
 import numpy as np
 import torch
 
+from ninb._config import StrictConfig, option
 from ninb.errors import NinbValueError, ShapeError
 
 __all__ = ["NoiseSchedule", "SCHEDULE_KINDS"]
@@ -46,7 +47,7 @@ def _cosine_betas(num_steps: int, s: float, max_beta: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class NoiseSchedule:
+class NoiseSchedule(StrictConfig):
     """A discrete DDPM forward process q(z_t | z_0) = N(sqrt(ab_t) z_0, (1 - ab_t) I).
 
     Args:
@@ -62,12 +63,12 @@ class NoiseSchedule:
         sqrt_alphas_cumprod, sqrt_one_minus_alphas_cumprod.
     """
 
-    num_steps: int = 1000
-    kind: str = "linear"
-    beta_start: float = 1e-4
-    beta_end: float = 0.02
-    cosine_s: float = 0.008
-    max_beta: float = 0.999
+    num_steps: int = option(1000, lo=1, hi=100_000)
+    kind: str = option("linear", choices=SCHEDULE_KINDS)
+    beta_start: float = option(1e-4, lo=0.0, lo_open=True, hi=1.0)
+    beta_end: float = option(0.02, lo=0.0, lo_open=True, hi=1.0)
+    cosine_s: float = option(0.008, lo=0.0, hi=1.0)
+    max_beta: float = option(0.999, lo=0.0, lo_open=True, hi=1.0)
 
     betas: torch.Tensor = field(init=False, repr=False, compare=False)
     alphas: torch.Tensor = field(init=False, repr=False, compare=False)
@@ -77,8 +78,7 @@ class NoiseSchedule:
     sqrt_one_minus_alphas_cumprod: torch.Tensor = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if int(self.num_steps) != self.num_steps or self.num_steps < 1:
-            raise NinbValueError(f"num_steps must be a positive integer, got {self.num_steps!r}")
+        super().__post_init__()
         if self.kind == "linear":
             if not (0.0 < self.beta_start <= self.beta_end < 1.0):
                 raise NinbValueError(
@@ -105,24 +105,6 @@ class NoiseSchedule:
         }
         for name, arr in tables.items():
             object.__setattr__(self, name, torch.from_numpy(np.ascontiguousarray(arr)))
-
-    # ------------------------------------------------------------------ config
-    def to_dict(self) -> Dict[str, Any]:
-        """The constructor arguments as a JSON-serialisable dict."""
-        d = asdict(self)
-        for k in ("betas", "alphas", "alphas_cumprod", "alphas_cumprod_prev",
-                  "sqrt_alphas_cumprod", "sqrt_one_minus_alphas_cumprod"):
-            d.pop(k, None)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "NoiseSchedule":
-        """Inverse of :meth:`to_dict`; unknown keys raise :class:`NinbValueError`."""
-        allowed = {"num_steps", "kind", "beta_start", "beta_end", "cosine_s", "max_beta"}
-        unknown = set(d) - allowed
-        if unknown:
-            raise NinbValueError(f"unknown NoiseSchedule keys: {sorted(unknown)}")
-        return cls(**dict(d))
 
     # ------------------------------------------------------------------ lookup
     def alpha_bar(self, t: int) -> float:

@@ -70,6 +70,7 @@ import numpy as np
 import torch
 
 from ..errors import NinbError, NinbValueError
+from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
 from ..motion import same_fps
 from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
@@ -83,18 +84,20 @@ NOT_FOR_REAL = {"keyframe_error", "mpjpe", "multimodality"}
 
 
 @dataclass(frozen=True)
-class ProtocolParams:
+class ProtocolParams(StrictConfig):
+    """The sizes of one evaluation protocol (checked on construction)."""
+
     name: str
-    n_windows: Optional[int]  # None: every window of the split
-    repeats: int
-    steps: int
-    cfg: float = 1.2
-    mm_conditions: int = 8
-    mm_repeats: int = 4
-    mm_pairs: int = 10
-    diversity_pairs: int = 300
-    batch_size: int = 64
-    seed: int = 0
+    n_windows: Optional[int] = option(lo=1)  # None: every window of the split
+    repeats: int = option(lo=1, hi=100_000)
+    steps: int = option(lo=1, hi=100_000)
+    cfg: float = option(1.2, lo=0.0)
+    mm_conditions: int = option(8, lo=0)
+    mm_repeats: int = option(4, lo=0)
+    mm_pairs: int = option(10, lo=0)
+    diversity_pairs: int = option(300, lo=0)
+    batch_size: int = option(64, lo=1, hi=1_000_000)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
 
 
 PROTOCOLS: Dict[str, ProtocolParams] = {

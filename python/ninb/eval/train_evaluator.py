@@ -16,13 +16,14 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from ..errors import NinbError
+from .._config import SEED_MAX, StrictConfig, option
 from .._training import Timer, lr_at, make_logger
 from ..data.windows import WindowDataset
 from ..models.evaluator import Evaluator, EvaluatorConfig
@@ -32,22 +33,24 @@ __all__ = ["EvaluatorTrainConfig", "train_evaluator", "evaluate_accuracy", "augm
 
 
 @dataclass
-class EvaluatorTrainConfig:
-    minutes: float = 8.0
-    max_epochs: Optional[int] = None
-    max_steps: Optional[int] = None
-    batch: int = 64
-    lr: float = 2e-3
-    weight_decay: float = 1e-2
-    noise: float = 0.05
-    max_shift: int = 8
-    label_smoothing: float = 0.05
-    seed: int = 0
-    threads: int = 2
-    stats_windows: int = 4000
-    widths: Optional[list] = None
-    embed_dim: int = 256
-    dropout: float = 0.2
+class EvaluatorTrainConfig(StrictConfig):
+    """Options of ``ninb train evaluator`` (checked on construction; the CLI's defaults are these)."""
+
+    minutes: float = option(8.0, lo=0.0)
+    max_epochs: Optional[int] = option(None, lo=0)
+    max_steps: Optional[int] = option(None, lo=0)
+    batch: int = option(64, lo=1, hi=1_000_000)
+    lr: float = option(2e-3, lo=0.0, lo_open=True)
+    weight_decay: float = option(1e-2, lo=0.0)
+    noise: float = option(0.05, lo=0.0)
+    max_shift: int = option(8, lo=0, hi=100_000)
+    label_smoothing: float = option(0.05, lo=0.0, hi=0.99)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
+    threads: int = option(2, lo=1, hi=4096)
+    stats_windows: int = option(4000, lo=1)
+    widths: Optional[List[int]] = option(None, lo=1, hi=1_000_000)
+    embed_dim: int = option(256, lo=1, hi=1_000_000)
+    dropout: float = option(0.2, lo=0.0, hi=0.99)
 
 
 def augment(x: torch.Tensor, gen: torch.Generator, noise: float, max_shift: int) -> torch.Tensor:

@@ -29,14 +29,15 @@ from __future__ import annotations
 
 import copy
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Tuple, Union
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .._config import StrictConfig, option
 from ..checkpoint import load_checkpoint, load_state, save_checkpoint
 from ..errors import CheckpointError, NinbValueError, ShapeError
 from .dit_layers import DiTBlock, FinalLayer, TimestepEmbedder, attend, sinusoidal_table, timestep_embedding
@@ -48,7 +49,7 @@ DIT_KIND = "ninb.dit"
 
 
 @dataclass
-class DiTConfig:
+class DiTConfig(StrictConfig):
     """Hyper-parameters of :class:`DiT` (JSON-serialisable via ``to_dict``/``from_dict``).
 
     Args:
@@ -63,43 +64,27 @@ class DiTConfig:
         freq_dim: width of the sinusoidal timestep embedding.
     """
 
-    latent_dim: int
-    key_feat_dim: int
-    hidden: int = 512
-    n_tokens: int = 8
-    heads: int = 8
-    depth: int = 4
-    mlp_ratio: float = 4.0
-    max_frames: int = 128
-    freq_dim: int = 256
+    latent_dim: int = option(lo=1, hi=1_000_000)
+    key_feat_dim: int = option(lo=1, hi=1_000_000)
+    hidden: int = option(512, lo=1, hi=1_000_000)
+    n_tokens: int = option(8, lo=1, hi=100_000)
+    heads: int = option(8, lo=1, hi=10_000)
+    depth: int = option(4, lo=1, hi=1000)
+    mlp_ratio: float = option(4.0, lo=0.0, lo_open=True, hi=1000.0)
+    max_frames: int = option(128, lo=1, hi=1_000_000)
+    freq_dim: int = option(256, lo=1, hi=100_000)
 
     def __post_init__(self) -> None:
-        for name in ("latent_dim", "key_feat_dim", "hidden", "n_tokens", "heads", "depth", "max_frames", "freq_dim"):
-            v = getattr(self, name)
-            if int(v) != v or v < 1:
-                raise NinbValueError(f"DiTConfig.{name} must be a positive integer, got {v!r}")
+        super().__post_init__()
         if self.hidden % self.heads:
             raise NinbValueError(f"hidden ({self.hidden}) must be divisible by heads ({self.heads})")
         if self.n_tokens > self.latent_dim:
             raise NinbValueError("n_tokens must not exceed latent_dim")
-        if self.mlp_ratio <= 0:
-            raise NinbValueError("mlp_ratio must be > 0")
 
     @property
     def token_dim(self) -> int:
         """Values per latent token, ``ceil(latent_dim / n_tokens)``."""
         return -(-self.latent_dim // self.n_tokens)
-
-    def to_dict(self) -> Dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "DiTConfig":
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise NinbValueError(f"unknown DiTConfig keys: {sorted(unknown)}")
-        return cls(**dict(d))
 
 
 class DiT(nn.Module):

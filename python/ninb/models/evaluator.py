@@ -22,7 +22,7 @@ each for content and style.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
@@ -31,6 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .._config import StrictConfig, option
 from ..checkpoint import load_checkpoint, load_state, save_checkpoint
 from ..data.representation import finite_velocity
 from ..errors import CheckpointError, ShapeError
@@ -49,24 +50,19 @@ def evaluator_channels(n_joints: int) -> int:
 
 
 @dataclass
-class EvaluatorConfig:
-    n_joints: int
-    n_content: int
-    n_style: int
-    widths: List[int] = field(default_factory=lambda: [128, 128, 192, 256])
-    strides: List[int] = field(default_factory=lambda: [2, 1, 2, 2])
-    kernel: int = 5
-    embed_dim: int = 256
-    dropout: float = 0.2
-    window: int = 128
-    fps: float = 30.0
+class EvaluatorConfig(StrictConfig):
+    """Sizes of the evaluator (checked on construction; ``from_dict`` rejects unknown keys)."""
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "EvaluatorConfig":
-        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+    n_joints: int = option(lo=1, hi=10_000)
+    n_content: int = option(lo=1, hi=1_000_000)
+    n_style: int = option(lo=1, hi=1_000_000)
+    widths: List[int] = option(default_factory=lambda: [128, 128, 192, 256], lo=1, hi=1_000_000)
+    strides: List[int] = option(default_factory=lambda: [2, 1, 2, 2], lo=1, hi=64)
+    kernel: int = option(5, lo=1, hi=1000)
+    embed_dim: int = option(256, lo=1, hi=1_000_000)
+    dropout: float = option(0.2, lo=0.0, hi=0.99)
+    window: int = option(128, lo=1, hi=100_000)
+    fps: float = option(30.0, lo=0.0, lo_open=True, hi=10_000.0)
 
 
 class Evaluator(nn.Module):

@@ -14,7 +14,7 @@ any t needs no cumulative sum.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
@@ -22,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from .._config import StrictConfig, option
 from ..checkpoint import load_checkpoint, load_state, save_checkpoint
 from ..data.representation import compute_features, global_features, local_features, local_from_global
 from ..errors import CheckpointError, KeyframeError, NinbValueError
@@ -37,26 +38,20 @@ VAE_KIND = "ninb.vae"
 
 
 @dataclass
-class VAEConfig:
-    n_joints: int = 21
-    n_contacts: int = 4
-    window: int = 128
-    z_local: int = 256
-    z_global: int = 32
-    hidden: int = 320
-    local_layers: int = 5
-    global_layers: int = 2
-    enc_local_channels: List[int] = field(default_factory=lambda: [256, 256, 384, 384])
-    enc_global_channels: List[int] = field(default_factory=lambda: [64, 128, 128, 128])
-    bandwidth: int = 7
+class VAEConfig(StrictConfig):
+    """Sizes of the VAE (checked on construction; ``from_dict`` rejects unknown keys)."""
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "VAEConfig":
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
+    n_joints: int = option(21, lo=2, hi=10_000)
+    n_contacts: int = option(4, lo=0, hi=10_000)
+    window: int = option(128, lo=16, hi=100_000)
+    z_local: int = option(256, lo=1, hi=1_000_000)
+    z_global: int = option(32, lo=1, hi=1_000_000)
+    hidden: int = option(320, lo=1, hi=1_000_000)
+    local_layers: int = option(5, lo=1, hi=1000)
+    global_layers: int = option(2, lo=1, hi=1000)
+    enc_local_channels: List[int] = option(default_factory=lambda: [256, 256, 384, 384], lo=1, hi=1_000_000)
+    enc_global_channels: List[int] = option(default_factory=lambda: [64, 128, 128, 128], lo=1, hi=1_000_000)
+    bandwidth: int = option(7, lo=1, hi=64)
 
     @property
     def latent_dim(self) -> int:

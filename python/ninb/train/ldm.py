@@ -28,12 +28,13 @@ from typing import Dict, Optional
 import torch
 from tqdm import tqdm
 
+from .._config import SEED_MAX, StrictConfig, option
 from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
 from ..errors import CheckpointError
 from ..guidance.conditioning import batch_from_features, key_feature_dim, keyframe_loss, raw_key_features
-from ..models.dit import dit_from_preset, load_dit, save_dit
+from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix
 from ..models.vae import MotionVAE
 
@@ -41,23 +42,25 @@ __all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks"]
 
 
 @dataclass
-class LDMTrainConfig:
-    preset: str = "small"
-    batch: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 0.0
-    minutes: float = 45.0
-    max_steps: Optional[int] = None
-    p_drop: float = 0.1
-    p_bernoulli: float = 0.6
-    lambda_z: float = 1.0
-    lambda_geo: float = 0.1
-    geo_frames: int = 8
-    ema: float = 0.999
-    eval_every: int = 500
-    checkpoint_minutes: float = 3.0
-    seed: int = 0
-    threads: int = 2
+class LDMTrainConfig(StrictConfig):
+    """Options of ``ninb train ldm`` (checked on construction; the CLI's defaults are these)."""
+
+    preset: str = option("small", choices=tuple(DIT_PRESETS))
+    batch: int = option(64, lo=1, hi=1_000_000)
+    lr: float = option(3e-4, lo=0.0, lo_open=True)
+    weight_decay: float = option(0.0, lo=0.0)
+    minutes: float = option(45.0, lo=0.0)
+    max_steps: Optional[int] = option(None, lo=0)
+    p_drop: float = option(0.1, lo=0.0, hi=1.0)
+    p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
+    lambda_z: float = option(1.0, lo=0.0)
+    lambda_geo: float = option(0.1, lo=0.0)
+    geo_frames: int = option(8, lo=1, hi=100_000)
+    ema: float = option(0.999, lo=0.0, hi=1.0)
+    eval_every: int = option(500, lo=1)
+    checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
+    threads: int = option(2, lo=1, hi=4096)
 
 
 def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator) -> torch.Tensor:

@@ -23,8 +23,9 @@ from tqdm import tqdm
 
 from ..errors import CheckpointError, NinbError
 from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
-from ..models.vae import MotionVAE
+from ..models.vae import VAE_PRESETS, MotionVAE
 from ..ops.fk import positions_from_global
 from ..ops.geometry import geodesic_angle, quat_to_matrix, sixd_to_matrix
 
@@ -32,26 +33,28 @@ __all__ = ["VAETrainConfig", "train_vae", "vae_losses", "evaluate_vae"]
 
 
 @dataclass
-class VAETrainConfig:
-    preset: str = "small"
-    batch: int = 64
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    minutes: float = 60.0
-    max_steps: Optional[int] = None
-    time_points: int = 32
-    w_rot: float = 1.0
-    w_ori: float = 1.0
-    w_pos: float = 10.0
-    w_trans: float = 1.0
-    w_contact: float = 0.1
-    kl_weight: float = 1e-5
-    kl_warmup: float = 0.2
-    eval_every: int = 200
-    val_windows: int = 512
-    checkpoint_minutes: float = 3.0
-    seed: int = 0
-    threads: int = 2
+class VAETrainConfig(StrictConfig):
+    """Options of ``ninb train vae`` (checked on construction; the CLI's defaults are these)."""
+
+    preset: str = option("small", choices=tuple(VAE_PRESETS))
+    batch: int = option(64, lo=1, hi=1_000_000)
+    lr: float = option(1e-3, lo=0.0, lo_open=True)
+    weight_decay: float = option(1e-4, lo=0.0)
+    minutes: float = option(60.0, lo=0.0)
+    max_steps: Optional[int] = option(None, lo=0)
+    time_points: int = option(32, lo=1, hi=100_000)
+    w_rot: float = option(1.0, lo=0.0)
+    w_ori: float = option(1.0, lo=0.0)
+    w_pos: float = option(10.0, lo=0.0)
+    w_trans: float = option(1.0, lo=0.0)
+    w_contact: float = option(0.1, lo=0.0)
+    kl_weight: float = option(1e-5, lo=0.0)
+    kl_warmup: float = option(0.2, lo=0.0, hi=1.0)
+    eval_every: int = option(200, lo=1)
+    val_windows: int = option(512, lo=1)
+    checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
+    threads: int = option(2, lo=1, hi=4096)
 
 
 _CACHE_KEYS = ("lx", "gx", "rot6", "root_orient", "pos", "root_pos", "contacts")
