@@ -212,8 +212,7 @@ fn motion_dict<'py>(py: Python<'py>, m: BvhMotion) -> PyResult<Bound<'py, PyDict
     let (t, j) = (m.n_frames, m.names.len());
     let vec3 = |v: [f64; 3]| PyArray1::from_slice(py, &v);
     let end_sites: Vec<Option<Bound<'py, PyArray1<f64>>>> = m.end_sites.iter().map(|e| e.map(vec3)).collect();
-    let prefix: Vec<(String, Bound<'py, PyArray1<f64>>, Vec<&'static str>)> =
-        m.prefix.into_iter().map(|n| (n.name, vec3(n.offset), channel_names(&n.channels))).collect();
+    let prefix: Vec<_> = m.prefix.into_iter().map(|n| (n.name, vec3(n.offset), channel_names(&n.channels))).collect();
     let offsets: Vec<f64> = m.offsets.iter().flatten().copied().collect();
     d.set_item("names", m.names)?;
     d.set_item("parents", Array1::from_vec(m.parents).into_pyarray(py))?;

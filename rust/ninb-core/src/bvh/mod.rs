@@ -265,3 +265,5 @@ pub fn parse_many<N: AsRef<str> + Sync, B: AsRef<[u8]> + Sync>(items: &[(N, B)])
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod motion_tests;

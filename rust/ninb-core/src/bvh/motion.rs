@@ -262,12 +262,14 @@ fn check_scale(scale: f64) -> Result<()> {
 
 /// Parses BVH bytes and builds the Motion arrays; `file` names it in errors.
 pub fn load_bytes(data: &[u8], file: &str, scale: f64) -> Result<BvhMotion> {
+    check_scale(scale)?; // a bad argument before a bad file
     let (raw, lines) = parse_with_lines(data, file)?;
     build_motion(&raw, scale, file, Some(&lines))
 }
 
 /// Reads one file and builds the Motion arrays.
 pub fn load_file(path: &Path, scale: f64) -> Result<BvhMotion> {
+    check_scale(scale)?;
     let file = path_str(path);
     load_bytes(&read_bytes(path, &file)?, &file, scale)
 }
