@@ -172,10 +172,10 @@ def test_60fps_input_gives_60fps_output_of_the_requested_length(tiny_pipe, walk,
     m60 = walk.resample(60.0)
     keys = Keyframes.from_motion(m60, frames)
     for method in ("slerp", "none"):
-        ms = tiny_pipe.inbetween(keys, length=length, n_samples=2, method=method, steps=STEPS, seed=0)
+        ms = tiny_pipe.inbetween(keys, length=length, n_samples=2, method=method, steps=STEPS, seed=0, snap_keys=True)
         _check_motions(ms, keys, length, 2)
         assert ms[0].fps == 60.0
-    (s,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
+    (s,) = tiny_pipe.inbetween(keys, length=length, method="slerp", snap_keys=True)
     even = [f for f in frames if f % 2 == 0]  # on the model's 30 fps grid
     assert _kf_error([s], m60, even) < 1e-5
 
@@ -184,7 +184,7 @@ def test_60fps_input_gives_60fps_output_of_the_requested_length(tiny_pipe, walk,
 def test_24fps_input_gives_the_requested_length(tiny_pipe, walk, length):
     m24 = walk.resample(24.0)
     keys = Keyframes.from_motion(m24, [0, length - 1])
-    (m,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
+    (m,) = tiny_pipe.inbetween(keys, length=length, method="slerp", snap_keys=True)
     assert m.fps == 24.0 and m.n_frames == length
 
 
@@ -251,12 +251,17 @@ def test_card_guidance_defaults_are_used(tiny_model_dir, tmp_path, keys):
     d = tmp_path / "m"
     shutil.copytree(tiny_model_dir, d)
     card = json.loads((d / "model.json").read_text())
-    card["guidance"] = {"geo_scale": 0.7, "guide_frac": 0.5, "not_a_field": 1}
+    card["guidance"] = {"geo_scale": 0.7, "guide_frac": 0.5}
     (d / "model.json").write_text(json.dumps(card))
     pipe = InBetweener.from_pretrained(d)
     assert pipe.guidance.geo_scale == 0.7 and pipe.guidance.guide_frac == 0.5
     assert pipe.guidance.window == GuidanceConfig().window
     pipe.inbetween(keys, length=41, method="img", steps=STEPS, seed=0)
+    # one strict config policy: a misspelt field in the card is an error naming it, not dropped
+    card["guidance"]["not_a_field"] = 1
+    (d / "model.json").write_text(json.dumps(card))
+    with pytest.raises(CheckpointError, match="model.json: guidance.*not_a_field"):
+        InBetweener.from_pretrained(d)
 
 
 def test_missing_parts_raise_checkpoint_errors(tiny_model_dir, tmp_path):

@@ -4,6 +4,11 @@ A model folder holds ``vae/`` (a MotionVAE checkpoint), ``dit/`` (the denoiser),
 and ``model.json`` (defaults for guidance and the demo keyframes). Keyframes are
 placed on the model's canonical window (the first keyframe at the origin facing
 +Z), sampled there, and mapped back, so any placement in the world works.
+
+Every public call checks its arguments once, here (:mod:`ninb._checks`, the keyframes'
+skeleton, units and frame grid against the model), then samples in chunks of batch rows
+that fit :attr:`InBetweener.memory_budget`, each row with its own generator seeded from
+``(seed, set, sample)``, under the thread policy of :mod:`ninb.threads`.
 """
 
 from __future__ import annotations
@@ -11,12 +16,17 @@ from __future__ import annotations
 import json
 import math
 import os
+import secrets
+from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
 
+from . import threads as _threads
+from ._checks import check_bool, check_choice, check_float, check_int, check_optional_int
+from ._model_checks import check_card, check_skeleton, check_units
 from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch
@@ -24,9 +34,29 @@ from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
-from .motion import Motion, inverse_transform
+from .motion import Motion, inverse_transform, same_fps
 
-__all__ = ["InBetweener"]
+__all__ = ["InBetweener", "MAX_ROWS", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
+           "ROW_BLOCK", "row_generators"]
+
+#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
+#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
+MAX_ROWS = 4096
+#: cap on the baselines' optimisation iterations (``lo_steps``, ``dno_steps``; defaults 600, 300).
+MAX_ITERATIONS = 10_000
+#: cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
+MAX_INNER_STEPS = 1_000
+#: default working-memory budget of one call (bytes); rows are sampled in chunks that fit it.
+DEFAULT_MEMORY_BUDGET = 1 << 30
+#: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
+#: (the last block padded): CPU matrix kernels round differently for other batch sizes.
+ROW_BLOCK = 4
+_MAX_FPS = 10_000.0
+_MAX_SEED = 2**64 - 1
+# working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
+# over the base at 256 rows): 1.3-1.9 MB for the DDIM methods, ~0.9 MB more per DNO ODE step
+_ROW_BYTES = 2 << 20
+_DNO_ROW_BYTES_PER_ODE_STEP = 1 << 20
 
 
 def _model_length(length: int, scale: float) -> int:
@@ -34,8 +64,30 @@ def _model_length(length: int, scale: float) -> int:
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
 
 
-def _same_fps(a: float, b: float) -> bool:
-    return abs(a - b) <= 1e-3 * max(a, b)  # BVH frame times are printed with few digits
+def row_generators(seed: int, set_index: int, samples: Sequence[int]) -> List[torch.Generator]:
+    """One generator per batch row, seeded from ``(seed, set_index, sample)``.
+
+    Sample ``k`` of a set therefore draws the same noise whatever ``n_samples`` is, and
+    however the rows are chunked. The streams come from numpy's ``SeedSequence``, which
+    mixes the three numbers into independent 64-bit seeds.
+    """
+    out = []
+    for k in samples:
+        state = np.random.SeedSequence(int(seed), spawn_key=(int(set_index), int(k))).generate_state(2, np.uint32)
+        out.append(torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1])))
+    return out
+
+
+@dataclass(frozen=True)
+class _Options:
+    method: str
+    steps: int
+    cfg: float
+    seed: int
+    progress: bool
+    gcfg: GuidanceConfig
+    threads: Union[int, str]
+    batch_invariant: bool = False
 
 
 class InBetweener:
@@ -46,16 +98,26 @@ class InBetweener:
         pipe = ninb.InBetweener.from_pretrained("bandai-small")
         keys = ninb.Keyframes.from_motion(motion, frames=[0, 40, 80, 127])
         samples = pipe.inbetween(keys, length=128, n_samples=4, method="img", seed=0)
+
+    Attributes:
+        threads: intra-op threads while sampling (``None``: ``NINB_THREADS``, else the
+            policy of :mod:`ninb.threads`); a call's ``threads=`` wins.
+        memory_budget: bytes of working memory one call may use; larger requests are
+            sampled in chunks of rows (results do not depend on the chunking).
     """
 
     def __init__(self, vae: MotionVAE, dit, schedule, guidance: Optional[GuidanceConfig] = None,
-                 card: Optional[dict] = None, directory: Optional[Path] = None) -> None:
+                 card: Optional[dict] = None, directory: Optional[Path] = None,
+                 threads: Union[None, int, str] = None, memory_budget: int = DEFAULT_MEMORY_BUDGET) -> None:
         self.vae = vae.eval()
         self.dit = dit.eval() if dit is not None else None
         self.schedule = schedule
         self.guidance = guidance or GuidanceConfig()
         self.card = card or {}
         self.directory = directory
+        _threads.resolve(threads)  # reject a bad value now, not at the first call
+        self.threads = threads
+        self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
         for p in self.vae.parameters():
             p.requires_grad_(False)
         if self.dit is not None:
@@ -75,7 +137,7 @@ class InBetweener:
         return self.vae.window
 
     @classmethod
-    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike]) -> "InBetweener":
+    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike], threads: Union[None, int, str] = None) -> "InBetweener":
         """Load ``"bandai-small"`` (shipped) or a model folder (``vae/``, ``dit/``, ``model.json``)."""
         from .models.dit import load_dit
 
@@ -89,15 +151,77 @@ class InBetweener:
         if (d / "model.json").is_file():
             try:
                 card = json.loads((d / "model.json").read_text())
-            except json.JSONDecodeError as e:
+            except (json.JSONDecodeError, UnicodeDecodeError) as e:
                 raise CheckpointError(f"{d / 'model.json'}: not valid JSON ({e})") from None
-        guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
-        return cls(vae, dit, schedule, guidance, card, d)
+            check_card(card, d / "model.json", vae)
+        try:
+            guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
+        except (NinbValueError, TypeError, ValueError) as e:
+            raise CheckpointError(f"{d / 'model.json'}: guidance: {e}") from None
+        return cls(vae, dit, schedule, guidance, card, d, threads=threads)
+
+    # --- the one validation layer -----------------------------------------------------
+    def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
+                 batch_invariant: bool = False) -> _Options:
+        check_choice(method, "method", METHODS)
+        batch_invariant = check_bool(batch_invariant, "batch_invariant")
+        steps = check_int(steps, "steps", 1, self.schedule.num_steps)
+        cfg = check_float(cfg, "cfg", 0.0, 100.0)
+        seed = check_optional_int(seed, "seed", 0, _MAX_SEED)
+        progress = check_bool(progress, "progress")
+        setting = _threads.resolve(threads, self.threads)
+        unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
+        if unknown:
+            raise NinbValueError(f"unknown guidance options: {', '.join(sorted(unknown))} "
+                                 f"(see ninb.guidance.GuidanceConfig)")
+        for name, hi in (("lo_steps", MAX_ITERATIONS), ("dno_steps", MAX_ITERATIONS),
+                         ("dno_ode_steps", self.schedule.num_steps), ("inner_steps", MAX_INNER_STEPS),
+                         ("window", self.window)):
+            if name in method_kwargs:
+                check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
+        if method_kwargs.get("final_inner_steps") is not None:
+            check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
+        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **method_kwargs})
+        if seed is None:
+            seed = secrets.randbits(63)  # fresh per call; the global torch RNG stays untouched
+        return _Options(method, steps, cfg, seed, progress, gcfg, setting, batch_invariant)
+
+    def _check_keyframes(self, keyframes: Keyframes, length: int, snap_keys: bool, name: str) -> np.ndarray:
+        """Checks one keyframe set against the model; returns its frames on the model's grid."""
+        if not isinstance(keyframes, Keyframes):
+            raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
+        if hasattr(keyframes, "require_full_body"):
+            keyframes.require_full_body("InBetweener")
+        check_skeleton(keyframes.skeleton, self.skeleton, name)
+        fps = check_float(keyframes.fps, f"{name}.fps", 0.0, _MAX_FPS, lo_open=True, error=KeyframeError)
+        check_units(keyframes, self.skeleton, name)
+        scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
+        model_len = _model_length(length, scale)
+        if model_len > self.window:
+            raise KeyframeError(
+                f"length: {length} frames at {fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
+                f"at most {self.window} are supported for now")
+        frames = keyframes.frames
+        if frames.max() >= length:
+            raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
+        exact = frames * scale
+        on_grid = np.round(exact).astype(np.int64)
+        off = np.abs(exact - on_grid) > 1e-6
+        if off.any() and not snap_keys:
+            raise KeyframeError(
+                f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {self.fps:g} fps frames "
+                f"(at model frames {[round(float(x), 3) for x in exact[off]]}); move them to multiples of "
+                f"{fps / self.fps:g}, or pass snap_keys=True to place them on the nearest model frame "
+                f"(up to {0.5 / self.fps * 1000:.0f} ms away)")
+        if len(np.unique(on_grid)) != len(on_grid):
+            raise KeyframeError(f"{name}.frames: {frames.tolist()} collide after resampling to {self.fps:g} fps")
+        return on_grid
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
                        method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
-                       progress: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
+                       progress: bool = False, threads: Union[None, int, str] = None,
+                       batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
 
         Args:
@@ -106,34 +230,72 @@ class InBetweener:
             key_mask: (B, T) bool, True at keyframes (at least one per row).
             method: one of :data:`ninb.guidance.METHODS`.
             steps, cfg: sampler steps and classifier-free guidance scale.
-            seed: seeds the sampler's generator (same seed, same result).
+            seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
+                rows; ``None``: a fresh random seed).
+            threads: intra-op threads (see :mod:`ninb.threads`).
+            batch_invariant: sample in blocks of :data:`ROW_BLOCK` rows, so that row k's
+                bits do not depend on B (README, "Reproducibility"; slower for large B).
             method_kwargs: overrides of :class:`~ninb.guidance.GuidanceConfig` fields.
         Returns:
             (local rotations (B, T, J, 4), root positions (B, T, 3)).
         """
-        if method not in METHODS:
-            raise NinbValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-        if not (isinstance(steps, int) and 1 <= steps <= self.schedule.num_steps):
-            raise NinbValueError(f"steps: expected an integer in [1, {self.schedule.num_steps}], got {steps!r}")
-        if not np.isfinite(cfg):
-            raise NinbValueError(f"cfg: expected a finite scale, got {cfg}")
-        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **method_kwargs})
-        unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
-        if unknown:
-            raise NinbValueError(f"unknown guidance options: {', '.join(sorted(unknown))}")
+        opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
+        for x, nm in ((key_rot, "key_rot"), (key_root, "key_root"), (key_mask, "key_mask")):
+            if not isinstance(x, torch.Tensor):
+                raise KeyframeError(f"{nm}: expected a torch.Tensor, got {type(x).__name__}")
         if key_mask.dim() != 2:
             raise KeyframeError(f"key_mask: expected shape (B, T), got {tuple(key_mask.shape)}")
-        t = int(key_mask.shape[1])
+        b, t = (int(s) for s in key_mask.shape)
+        if not 1 <= b <= MAX_ROWS:
+            raise NinbValueError(f"key_mask: expected 1 to {MAX_ROWS} rows, got {b}")
         if t > self.window:
             raise KeyframeError(f"length: at most {self.window} frames for this model, got {t}")
+        rows = [(opts.seed, 0, k) for k in range(b)]
+        return self._sample_rows(key_rot, key_root, key_mask, t, rows, opts)
+
+    def _chunk_rows(self, gcfg: GuidanceConfig, method: str) -> int:
+        per_row = _ROW_BYTES + (_DNO_ROW_BYTES_PER_ODE_STEP * gcfg.dno_ode_steps if method == "dno" else 0)
+        return max(1, self.memory_budget // per_row)
+
+    def _runs(self, rows: Sequence[Tuple[int, int, int]], opts: _Options) -> List[List[int]]:
+        """Row indices of each sampler run: chunks under the memory budget, or with
+        ``batch_invariant`` blocks of :data:`ROW_BLOCK` rows that never mix two sets."""
+        if not opts.batch_invariant:
+            chunk = self._chunk_rows(opts.gcfg, opts.method)
+            return [list(range(lo, min(len(rows), lo + chunk))) for lo in range(0, len(rows), chunk)]
+        runs, start = [], 0
+        for i in range(1, len(rows) + 1):
+            if i == len(rows) or rows[i][:2] != rows[start][:2] or i - start == ROW_BLOCK:
+                runs.append(list(range(start, i)))
+                start = i
+        return runs
+
+    def _sample_rows(self, key_rot, key_root, key_mask, t: int, rows: Sequence[Tuple[int, int, int]],
+                     opts: _Options) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Rows (seed, set, sample), one sampler run per chunk, each row its own generator."""
+        qs, rs = [], []
         # Guidance differentiates through the decoder, which inference_mode forbids: leave it
         # (a caller's inference_mode block is a common pattern in serving code) and work on
         # ordinary copies of tensors created inside it.
         with torch.inference_mode(False):
             key_rot, key_root, key_mask = (x.clone() if x.is_inference() else x for x in (key_rot, key_root, key_mask))
-            return self._sample_windows(key_rot, key_root, key_mask, t, method, steps, cfg, seed, progress, gcfg)
+            for idx in self._runs(rows, opts):
+                gens = [row_generators(*rows[j][:2], [rows[j][2]])[0] for j in idx]
+                sel = list(idx)
+                if opts.batch_invariant and len(idx) < ROW_BLOCK:
+                    # pad with copies of the last row, drawing from streams no real sample uses
+                    pad = ROW_BLOCK - len(idx)
+                    sel += [idx[-1]] * pad
+                    seed, set_index, _ = rows[idx[-1]]
+                    gens += row_generators(seed, set_index, range(1 << 32, (1 << 32) + pad))
+                ix = torch.tensor(sel)
+                with _threads.sampling_threads(len(sel), opts.threads):
+                    q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, opts)
+                qs.append(q[: len(idx)])
+                rs.append(r[: len(idx)])
+        return torch.cat(qs), torch.cat(rs)
 
-    def _sample_windows(self, key_rot, key_root, key_mask, t, method, steps, cfg, seed, progress, gcfg):
+    def _sample_chunk(self, key_rot, key_root, key_mask, t, gens, opts: _Options):
         key_rot, key_root, key_mask = key_rot.float(), key_root.float(), key_mask.to(torch.bool)
         if t < self.window and key_rot.dim() == 4 and key_root.dim() == 3:
             # the model always works on its full window; the free tail holds no keyframes
@@ -142,69 +304,68 @@ class InBetweener:
             key_root = torch.cat([key_root, key_root[:, -1:].expand(-1, pad, -1)], 1)
             key_mask = torch.cat([key_mask, torch.zeros(key_mask.shape[0], pad, dtype=torch.bool)], 1)
         kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask)
-        gen = torch.Generator().manual_seed(int(seed) if seed is not None else int(torch.randint(0, 2**31 - 1, (1,))))
-        q, r = run_method(method, self.vae, self.dit, self.schedule, kb, steps=steps, cfg_scale=cfg,
-                          generator=gen, gcfg=gcfg, progress=progress)
+        q, r = run_method(opts.method, self.vae, self.dit, self.schedule, kb, steps=opts.steps, cfg_scale=opts.cfg,
+                          generator=gens, gcfg=opts.gcfg, progress=opts.progress)
         return q[:, :t], r[:, :t]
 
     # --- Motion in, Motion out -------------------------------------------------------
-    def _check_keyframes(self, keyframes: Keyframes, length: int) -> Keyframes:
-        if not isinstance(keyframes, Keyframes):
-            raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
-        if keyframes.skeleton.names != self.skeleton.names:
-            raise KeyframeError(
-                f"keyframes: skeleton of {keyframes.skeleton.n_joints} joints does not match the model's "
-                f"{self.skeleton.n_joints} ({', '.join(self.skeleton.names[:5])}, ...)"
-            )
-        if not isinstance(length, (int, np.integer)) or length < 1:
-            raise KeyframeError(f"length: expected a positive integer, got {length!r}")
-        scale = 1.0 if _same_fps(keyframes.fps, self.fps) else self.fps / keyframes.fps
-        model_len = _model_length(length, scale)
-        if model_len > self.window:
-            raise KeyframeError(
-                f"length: {length} frames at {keyframes.fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
-                f"at most {self.window} are supported for now"
-            )
-        if keyframes.frames.max() >= length:
-            raise KeyframeError(f"frames: {keyframes.frames[keyframes.frames >= length].tolist()} out of range for length {length}")
-        return keyframes
-
-    def _canonical_batch(self, keysets: Sequence[Keyframes], length: int):
-        rots, roots, masks, transforms, model_lens = [], [], [], [], []
-        for keys in keysets:
-            scale = 1.0 if _same_fps(keys.fps, self.fps) else self.fps / keys.fps
-            model_len = _model_length(length, scale)
-            frames = np.round(keys.frames * scale).astype(np.int64)
-            if len(np.unique(frames)) != len(frames):
-                raise KeyframeError(f"frames: {keys.frames.tolist()} collide after resampling to {self.fps:g} fps")
+    def _canonical_batch(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray]):
+        """Keyframe sets on the canonical window as float32 tensors (B, W, J, 4), (B, W, 3), (B, W)."""
+        b, j = len(keysets), self.skeleton.n_joints
+        rot = np.zeros((b, self.window, j, 4), dtype=np.float32)
+        rot[..., 3] = 1.0
+        root = np.zeros((b, self.window, 3), dtype=np.float32)
+        mask = np.zeros((b, self.window), dtype=bool)
+        transforms = []
+        for i, (keys, frames) in enumerate(zip(keysets, grids)):
             km = keys.as_motion()
             yaw, shift = km.canonical_transform(0)
             c = km.transformed(yaw, shift)
-            rot = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (self.window, self.skeleton.n_joints, 1))
-            root = np.zeros((self.window, 3))
-            mask = np.zeros(self.window, dtype=bool)
-            rot[frames], root[frames], mask[frames] = c.local_rot, c.root_pos, True
-            rots.append(rot)
-            roots.append(root)
-            masks.append(mask)
+            rot[i, frames], root[i, frames], mask[i, frames] = c.local_rot, c.root_pos, True
             transforms.append(inverse_transform(yaw, shift))
-            model_lens.append(model_len)
-        return (torch.tensor(np.stack(rots), dtype=torch.float32), torch.tensor(np.stack(roots), dtype=torch.float32),
-                torch.tensor(np.stack(masks)), transforms, max(model_lens))
+        return torch.from_numpy(rot), torch.from_numpy(root), torch.from_numpy(mask), transforms
 
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
                         method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
-                        progress: bool = False, **method_kwargs) -> List[List[Motion]]:
-        """Many keyframe sets at once -> per set, ``n_samples`` Motions."""
-        if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
-            raise NinbValueError(f"n_samples: expected a positive integer, got {n_samples!r}")
-        keysets = [self._check_keyframes(k, length) for k in keysets]
+                        progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
+                        batch_invariant: bool = False, seeds: Optional[Sequence[int]] = None,
+                        **method_kwargs) -> List[List[Motion]]:
+        """Many keyframe sets at once -> per set, ``n_samples`` Motions.
+
+        Sample ``s`` of set ``i`` draws from a generator seeded from ``(seed, i, s)``, so it
+        does not depend on ``n_samples``, the other sets or the chunking; ``seeds`` (one per
+        set, instead of ``seed``) seeds set ``i`` from ``(seeds[i], 0, s)``, the streams it
+        would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` makes the bits, not
+        only the noise, independent of the batch (see README, "Reproducibility"). Keys at a frame rate
+        other than the model's must fall on its frames (``snap_keys=True`` moves them to the
+        nearest one instead of raising).
+        """
+        opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
+        length = check_int(length, "length", 1, error=KeyframeError)
+        n_samples = check_int(n_samples, "n_samples", 1, MAX_ROWS)
+        snap_keys = check_bool(snap_keys, "snap_keys")
+        if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence):
+            raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
         if not keysets:
             raise KeyframeError("keysets: expected at least one set of keyframes")
-        rot, root, mask, transforms, model_len = self._canonical_batch(keysets, length)
-        rep = lambda x: x.repeat_interleave(n_samples, 0)
-        q, r = self.sample_windows(rep(rot)[:, :model_len], rep(root)[:, :model_len], rep(mask)[:, :model_len],
-                                   method=method, steps=steps, cfg=cfg, seed=seed, progress=progress, **method_kwargs)
+        if len(keysets) * n_samples > MAX_ROWS:
+            raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples is more than {MAX_ROWS} "
+                                 f"in-betweens per call; call again with another seed for more")
+        grids = [self._check_keyframes(k, length, snap_keys, "keyframes" if len(keysets) == 1 else f"keysets[{i}]")
+                 for i, k in enumerate(keysets)]
+        model_len = max(_model_length(length, 1.0 if same_fps(k.fps, self.fps) else self.fps / k.fps) for k in keysets)
+        rot, root, mask, transforms = self._canonical_batch(keysets, grids)
+        rep = lambda x: x.repeat_interleave(n_samples, 0)[:, :model_len]  # noqa: E731
+        if seeds is None:
+            rows = [(opts.seed, i, s) for i in range(len(keysets)) for s in range(n_samples)]
+        else:
+            if seed is not None:
+                raise NinbValueError("seeds: pass either seed or seeds (one per keyframe set), not both")
+            if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) != len(keysets):
+                raise NinbValueError(f"seeds: expected a list of {len(keysets)} seeds (one per keyframe set), got {seeds!r}")
+            sd = [check_int(x, f"seeds[{i}]", 0, _MAX_SEED) for i, x in enumerate(seeds)]
+            rows = [(sd[i], 0, s) for i in range(len(keysets)) for s in range(n_samples)]
+        q, r = self._sample_rows(rep(rot), rep(root), rep(mask), model_len, rows, opts)
         out: List[List[Motion]] = []
         for i, keys in enumerate(keysets):
             ms = []
@@ -212,7 +373,7 @@ class InBetweener:
                 k = i * n_samples + s
                 m = Motion(keys.skeleton, q[k].double().numpy(), r[k].double().numpy(), self.fps, keys.scale, "m")
                 m = m.transformed(*transforms[i])
-                if not _same_fps(keys.fps, self.fps):
+                if not same_fps(keys.fps, self.fps):
                     m = m.resample(keys.fps)
                 else:
                     m.fps = float(keys.fps)  # the input's own (printed) rate, not the model's
@@ -224,10 +385,14 @@ class InBetweener:
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
                   steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None, progress: bool = False,
+                  threads: Union[None, int, str] = None, snap_keys: bool = False, batch_invariant: bool = False,
                   **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
-        Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
+        Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions,
+        and sample ``k`` is the same for any ``n_samples`` (README, "Reproducibility").
         """
-        return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress,
-                                    **method_kwargs)[0]
+        if not isinstance(keyframes, Keyframes):
+            raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
+        return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
+                                    snap_keys, batch_invariant, **method_kwargs)[0]
