@@ -1,0 +1,116 @@
+"""Armature poses <-> ninb keyframes (parent-relative joint rotations, root position).
+
+An armature imported from BVH has its rest pose at the file's zero rotations, so a bone's
+armature-space rotation is ``G @ R_rest`` with ``G`` the joint's BVH global rotation. Reading
+takes ``G = pose_rot @ R_rest^-1`` for every joint of the model's skeleton and the local
+rotation ``G_parent^-1 @ G``; bones the model does not know (e.g. a BVH's ``joint_Root`` above
+``Hips``) are composed into the joints below them, as ninb does when it loads such a file.
+Writing inverts this bone by bone down the armature's own hierarchy.
+"""
+
+from mathutils import Matrix, Quaternion  # noqa: F401  (Blender's math module)
+
+
+def keyed_frames(action):
+    """Sorted integer frames holding a keyframe point in any F-curve of ``action``."""
+    frames = set()
+    for fc in action.fcurves:
+        for kp in fc.keyframe_points:
+            frames.add(int(round(kp.co[0])))
+    return sorted(frames)
+
+
+def read_pose(arm, joints, parents, to_metres=1.0):
+    """The armature's current pose as (rotations {joint: [x, y, z, w]}, root position [x, y, z] m)."""
+    glob = {}
+    for name in joints:
+        pb = arm.pose.bones.get(name)
+        if pb is None:
+            raise KeyError(name)
+        rest = pb.bone.matrix_local.to_3x3()
+        glob[name] = pb.matrix.to_3x3().normalized() @ rest.inverted()
+    rots = {}
+    for j, name in enumerate(joints):
+        p = parents[j]
+        local = glob[name] if p < 0 else glob[joints[p]].inverted() @ glob[name]
+        q = local.to_quaternion().normalized()
+        rots[name] = [q.x, q.y, q.z, q.w]
+    root = arm.pose.bones[joints[0]].head
+    return rots, [root.x * to_metres, root.y * to_metres, root.z * to_metres]
+
+
+def _fcurves(action, pb, length):
+    """F-curves for ``pb``'s location and rotation (in the bone's own rotation mode)."""
+    mode = pb.rotation_mode
+    kind = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}.get(mode, ("rotation_euler", 3))
+    base = 'pose.bones["%s"].' % pb.name.replace('"', '\\"')
+    out = {}
+    for prop, n in (("location", 3), kind):
+        curves = []
+        for i in range(n):
+            fc = action.fcurves.new(base + prop, index=i, action_group=pb.name)
+            fc.keyframe_points.add(length)
+            curves.append(fc)
+        out[prop] = curves
+    return out
+
+
+def write_action(arm, action, motion, joints, start_frame, from_metres=1.0):
+    """Key the frames of ``motion`` (a ninb-keyframes document keyed at every frame) into ``action``."""
+    keys = motion["keys"]
+    index = {n: i for i, n in enumerate(joints)}
+    parents = motion["skeleton"]["parents"]
+    bones = [pb for pb in arm.pose.bones]  # parents before children
+    curves = {pb.name: _fcurves(action, pb, len(keys)) for pb in bones}
+    prev = {}
+    for t, key in enumerate(keys):
+        frame = float(start_frame + key["frame"])
+        glob = {}
+        for j, name in enumerate(joints):
+            w = key["rotations"][name]
+            local = Quaternion((w[3], w[0], w[1], w[2])).to_matrix()
+            glob[name] = local if parents[j] < 0 else glob[joints[parents[j]]] @ local
+        pose = {}
+        for pb in bones:
+            rest = pb.bone.matrix_local
+            if pb.parent is None:
+                frame_m = rest.copy()
+            else:
+                frame_m = pose[pb.parent.name] @ pb.parent.bone.matrix_local.inverted() @ rest
+            if pb.name in index:
+                rot = glob[pb.name] @ rest.to_3x3()
+                if index[pb.name] == 0:
+                    head = [c * from_metres for c in key.get("root_position", [0.0, 0.0, 0.0])]
+                    target = Matrix.Translation(head) @ rot.to_4x4()
+                else:
+                    target = Matrix.Translation(frame_m.translation) @ rot.to_4x4()
+            else:
+                target = frame_m
+            pose[pb.name] = target
+            basis = frame_m.inverted() @ target
+            loc = basis.to_translation() if pb.name in index and index[pb.name] == 0 else (0.0, 0.0, 0.0)
+            q = basis.to_quaternion()
+            if pb.rotation_mode == "QUATERNION":
+                if pb.name in prev:
+                    q.make_compatible(prev[pb.name])
+                prev[pb.name] = q
+                rv = (q.w, q.x, q.y, q.z)
+            elif pb.rotation_mode == "AXIS_ANGLE":
+                axis, angle = q.to_axis_angle()
+                rv = (angle, axis.x, axis.y, axis.z)
+            else:
+                e = basis.to_euler(pb.rotation_mode, prev[pb.name]) if pb.name in prev else basis.to_euler(pb.rotation_mode)
+                prev[pb.name] = e
+                rv = (e.x, e.y, e.z)
+            c = curves[pb.name]
+            for i in range(3):
+                c["location"][i].keyframe_points[t].co = (frame, loc[i])
+            rot_curves = c.get("rotation_quaternion") or c.get("rotation_axis_angle") or c["rotation_euler"]
+            for i, fc in enumerate(rot_curves):
+                fc.keyframe_points[t].co = (frame, rv[i])
+    for group in curves.values():
+        for cl in group.values():
+            for fc in cl:
+                for kp in fc.keyframe_points:
+                    kp.interpolation = "LINEAR"
+                fc.update()

@@ -1,0 +1,77 @@
+"""Running the service under uvicorn, and the ``ninb serve`` subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+from typing import Any, Optional
+
+from ..errors import NinbError
+from .config import ServeConfig
+
+__all__ = ["run_server", "add_parser"]
+
+
+def _require_extra() -> None:
+    try:
+        import fastapi  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError as e:
+        raise NinbError(f"ninb serve needs the serve extra: pip install 'ninb[serve]' ({e.name} is missing)") from None
+
+
+def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -> int:
+    """Serve until SIGTERM or SIGINT; on either, stop accepting, finish in-flight requests, return 0."""
+    _require_extra()
+    import uvicorn
+
+    from .app import create_app
+
+    app = create_app(config, pipe)
+    server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
+                                           timeout_graceful_shutdown=int(config.request_timeout_s) + 5,
+                                           h11_max_incomplete_event_size=64 * 1024))
+    # uvicorn re-raises the signal it shut down for once it has restored the previous handler;
+    # a handler that does nothing makes a graceful SIGTERM end with exit status 0
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        server.run()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
+
+
+def _cmd_serve(a: argparse.Namespace) -> int:
+    key = a.api_key if a.api_key is not None else os.environ.get("NINB_API_KEY") or None
+    cfg = ServeConfig(model=a.model, host=a.host, port=a.port, api_key=key, max_frames=a.max_frames,
+                      max_samples=a.max_samples, max_steps=a.max_steps, default_steps=a.default_steps,
+                      max_body_bytes=a.max_body_bytes, max_queue=a.max_queue, request_timeout_s=a.request_timeout,
+                      batch_window_ms=a.batch_window_ms, max_batch_rows=a.max_batch_rows, threads=a.threads,
+                      bit_exact=a.bit_exact)
+    return run_server(cfg, log_level=a.log_level)
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``serve`` to the ``ninb`` subcommands (``sub`` is argparse's subparsers object)."""
+    d = ServeConfig()
+    p = sub.add_parser("serve", help="HTTP JSON service with a warm model (needs ninb[serve])")
+    p.add_argument("--model", default=d.model, help="shipped model name or model folder")
+    p.add_argument("--host", default=d.host, help="bind address (non-loopback needs an API key)")
+    p.add_argument("--port", type=int, default=d.port, help="TCP port (0: any free port)")
+    p.add_argument("--api-key", default=None, help="required from clients (default: $NINB_API_KEY)")
+    p.add_argument("--max-frames", type=int, default=d.max_frames, help="longest output a request may ask for")
+    p.add_argument("--max-samples", type=int, default=d.max_samples, help="most samples per request")
+    p.add_argument("--max-steps", type=int, default=d.max_steps, help="most sampler steps per request")
+    p.add_argument("--default-steps", type=int, default=d.default_steps, help="sampler steps when a request names none")
+    p.add_argument("--max-body-bytes", type=int, default=d.max_body_bytes, help="largest request body (413 above)")
+    p.add_argument("--max-queue", type=int, default=d.max_queue, help="most requests waiting (429 above)")
+    p.add_argument("--request-timeout", type=float, default=d.request_timeout_s, help="seconds a synchronous request may wait (then 429)")
+    p.add_argument("--batch-window-ms", type=float, default=d.batch_window_ms, help="how long the batcher waits for requests to merge")
+    p.add_argument("--max-batch-rows", type=int, default=d.max_batch_rows, help="most sample rows in one batched call")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
+    p.add_argument("--bit-exact", action="store_true",
+                   help="seeded answers identical to the bit whatever shares their batch (slower batches)")
+    p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"], help="uvicorn log level")
+    p.set_defaults(fn=_cmd_serve)
+    return p
