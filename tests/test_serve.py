@@ -407,7 +407,7 @@ def _send(client, case):
 def fuzz(client, body, n, seed=None):
     """``n`` requests: schema-generated ones (schemathesis, from /openapi.json) and mutations of
     a valid request; returns {status: count}. Raises on any 5xx or a 4xx without a typed body."""
-    import schemathesis
+    schemathesis = pytest.importorskip("schemathesis", reason="schema fuzzing needs schemathesis (pip install schemathesis)")
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
@@ -439,7 +439,10 @@ def fuzz(client, body, n, seed=None):
 
 
 def test_fuzzed_requests_never_5xx(client, body):
-    seen = fuzz(client, body, 100)
+    """~100 requests in CI; ``NINB_SERVE_FUZZ=1000 pytest tests/test_serve.py -k fuzz -s`` for the long run."""
+    n = int(os.environ.get("NINB_SERVE_FUZZ", "100"))
+    seen = fuzz(client, body, n)
+    print(f"\nfuzzed requests: {sum(seen.values())}, status counts {dict(sorted(seen.items()))}")
     assert seen.get(200, 0) > 0 and seen.get(422, 0) > 0, seen  # both valid and invalid inputs were reached
 
 
