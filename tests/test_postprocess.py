@@ -220,6 +220,8 @@ def test_cleanup_bad_input(wave, calibration):
         cleanup_feet(bad, calibration)
     with pytest.raises(NinbValueError, match="pin_speed"):
         cleanup_feet(wave, calibration, pin_speed=2.0)
+    with pytest.raises(NinbValueError, match="max_lag"):
+        cleanup_feet(wave, calibration, max_lag=0.0)
     with pytest.raises(NinbValueError, match="blend"):
         cleanup_feet(wave, calibration, blend=-2)
     keys = ninb.Keyframes.from_motion(wave, [0, 10])

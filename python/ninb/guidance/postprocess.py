@@ -111,7 +111,7 @@ def _masks(keyframes: Keyframes) -> Tuple[np.ndarray, np.ndarray]:
     return jm, rm
 
 
-def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 15) -> MotionOrList:
+def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 30) -> MotionOrList:
     """Makes the keyed joints hit their keyframes exactly, blending the correction in time.
 
     At each key frame ``f_k`` the correction of joint ``j`` is the rotation
@@ -271,20 +271,26 @@ def _bend_axis(pos: np.ndarray, grot: np.ndarray, hip: int, knee: int, ankle: in
     return axis / np.linalg.norm(axis)
 
 
-def _leash(p: np.ndarray, step: float) -> np.ndarray:
+def _leash(p: np.ndarray, step: float, lag: float) -> np.ndarray:
     """The path (N, 3) that starts at ``p[0]`` and moves toward ``p`` by at most ``step``
-    per frame: it follows a foot that creeps slower than the leash and lags behind one that
-    slides faster."""
+    per frame, but never more than ``lag`` behind it: it follows a foot that creeps slower
+    than the leash, lags behind one that slides faster, and follows (``lag`` behind) a
+    foot that travels too far for a contact."""
     q = np.empty_like(p)
     q[0] = p[0]
     for t in range(1, len(p)):
         d = p[t] - q[t - 1]
         n = float(np.sqrt(d @ d))
-        q[t] = p[t] if n <= step else q[t - 1] + d * (step / n)
+        if n <= step:
+            q[t] = p[t]
+        elif n - step <= lag:
+            q[t] = q[t - 1] + d * (step / n)
+        else:
+            q[t] = p[t] - d * (lag / n)
     return q
 
 
-def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float,
+def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float, lag: float,
                pins: Optional[dict], window: int) -> Tuple[np.ndarray, np.ndarray]:
     """Horizontal correction (T, 3) and activation (T,) of one joint.
 
@@ -297,7 +303,7 @@ def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float,
     d = np.zeros_like(p)
     act = np.zeros(len(p))
     for a, b in _runs(contact):
-        q = _leash(p[a : b + 1], step)
+        q = _leash(p[a : b + 1], step, lag)
         keyed = [f for f in pins if a <= f <= b] if pins else []
         if keyed and pins:  # through every keyed position, the shift blended between keys
             kf = np.asarray(keyed) - a
@@ -324,30 +330,34 @@ def cleanup_feet(
     motions: MotionOrList,
     calibration: Optional[FootCalibration] = None,
     keyframes: Optional[Keyframes] = None,
-    contact_speed: float = 1.0,
+    contact_speed: float = 1.5,
     pin_speed: float = 0.1,
+    max_lag: float = 0.2,
     blend: int = 5,
     min_frames: int = 3,
     fill_gaps: int = 2,
 ) -> MotionOrList:
     """Removes foot sliding: pins each foot contact and moves the leg there by two-bone IK.
 
-    Contacts are detected with :func:`ninb.contacts.detect_contacts` (a foot joint within
-    ``calibration.margin`` of its rest height and slower than ``contact_speed``; runs
+    Contacts come from :func:`ninb.contacts.detect_contacts`: a foot joint within
+    ``calibration.margin`` of its rest height and slower than ``contact_speed`` (runs
     shorter than ``min_frames`` dropped, gaps up to ``fill_gaps`` closed). The speed
     bound is loose on purpose: it only keeps a swinging foot that skims the floor from
-    being pinned, while a sliding foot (0.2-1 m/s) is exactly what must be caught. Each
-    contact run is pinned on a "leashed" path that follows a foot creeping slower than
-    ``pin_speed`` (real feet shuffle and pivot) and lags behind a faster one, centred on
-    the run (median correction 0). With ``keyframes`` a run holding a key is pinned
-    through the keyed pose's foot position, and near keys outside contacts the
-    correction fades to 0, so the key frames keep their poses (run :func:`exact_hits`
-    first: the keys then stay exact). The correction fades in and out over ``blend``
-    frames (smoothstep). Per leg, the corrections of its foot joints (ankle, toes) are averaged
-    by activation, the ankle is moved by it horizontally with an analytic two-bone IK
-    on hip, knee and ankle (clamped to the leg's reach), and the ankle keeps its global
-    rotation, so the whole foot translates rigidly. Heights and all other joints are
-    unchanged; frames without a correction are bit-identical.
+    being pinned, while a sliding foot (0.2-1.5 m/s) is what must be caught.
+
+    Each contact run is pinned on a "leashed" path: it follows a foot that creeps slower
+    than ``pin_speed`` (real feet shuffle and pivot), lags behind a faster one by at most
+    ``max_lag``, and is centred on the run (median correction 0). With ``keyframes``, a
+    run holding a key passes through the keyed pose's foot position and, near keys
+    outside contacts, the correction fades to 0, so the key frames keep their poses (run
+    :func:`exact_hits` first: the keys then stay exact). Corrections fade in and out
+    over ``blend`` frames (smoothstep).
+
+    Per leg, the corrections of its foot joints (ankle, toes) are averaged by activation;
+    the ankle is moved by that horizontal offset with an analytic two-bone IK on hip,
+    knee and ankle (clamped to the leg's reach) and keeps its global rotation, so the
+    foot translates rigidly. Heights of the feet, the root and every joint outside the
+    legs are unchanged; frames without a correction are bit-identical.
 
     Args:
         motions: a Motion or a list of them.
@@ -356,6 +366,9 @@ def cleanup_feet(
         keyframes: optional keys the motions were generated from (same skeleton/fps).
         contact_speed: horizontal speed (m/s) above which a grounded foot is swinging.
         pin_speed: speed (m/s) a pinned foot may still creep at (0: rigid pins).
+        max_lag: the farthest (metres) a pinned foot's path lags behind the foot before it
+            follows (a "contact" that travels farther is a shuffle or a step, not a slide);
+            ``float("inf")``: no limit.
         blend: frames over which corrections fade in and out.
         min_frames, fill_gaps: contact run clean-up (frames).
 
@@ -372,6 +385,8 @@ def cleanup_feet(
         raise NinbValueError(f"calibration: expected a ninb.contacts.FootCalibration, got {type(calibration).__name__}")
     if not (np.isfinite(contact_speed) and contact_speed > 0):
         raise NinbValueError(f"contact_speed: expected a positive speed in m/s, got {contact_speed!r}")
+    if not (max_lag > 0):
+        raise NinbValueError(f"max_lag: expected a positive distance in metres (inf: no limit), got {max_lag!r}")
     if not (np.isfinite(pin_speed) and 0 <= pin_speed < contact_speed):
         raise NinbValueError(f"pin_speed: expected a speed in m/s in [0, contact_speed), got {pin_speed!r}")
     blend = _check_frames(blend, "blend")
@@ -405,7 +420,7 @@ def cleanup_feet(
                 if key_pos is not None:
                     pins = {int(f): key_pos[i, idx[k]] * horiz for i, f in enumerate(keyframes.frames)}  # type: ignore[union-attr]
                 p = pos[:, idx[k]] * horiz
-                d, act = _pin_field(p, contact[:, k], blend, pin_speed / m.fps, pins, blend)
+                d, act = _pin_field(p, contact[:, k], blend, pin_speed / m.fps, max_lag, pins, blend)
                 num += act[:, None] * d
                 den += act
             live = den > 0
