@@ -108,10 +108,12 @@ impl Cols {
             return DQuat::from_euler(order, a, b, c);
         }
         self.rot.iter().fold(DQuat::IDENTITY, |q, &(k, axis)| {
-            let (s, c) = (0.5 * row[k].to_radians()).sin_cos();
-            let mut v = [0.0, 0.0, 0.0, c];
-            v[axis] = s;
-            q * DQuat::from_array(v)
+            let a = row[k].to_radians();
+            q * match axis {
+                0 => DQuat::from_rotation_x(a),
+                1 => DQuat::from_rotation_y(a),
+                _ => DQuat::from_rotation_z(a),
+            }
         })
     }
 
