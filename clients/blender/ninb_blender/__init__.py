@@ -20,6 +20,7 @@ from bpy.props import EnumProperty, IntProperty, StringProperty  # noqa: E402
 
 from . import client, rig  # noqa: E402
 
+AXES = ("X", "Y", "Z", "-X", "-Y", "-Z")
 METHODS = ("img", "img-geo", "img-slerp", "dps", "dno", "latent-opt", "slerp", "none")
 
 
@@ -56,6 +57,10 @@ class NINB_OT_generate(bpy.types.Operator):
     steps: IntProperty(name="Steps", default=50, min=1, max=1000)
     seed: IntProperty(name="Seed", default=-1, min=-1, description="-1: a new random seed")
     to_metres: bpy.props.FloatProperty(name="Scene units to metres", default=1.0, min=1e-6)
+    axis_forward: EnumProperty(name="BVH forward", items=[(a, a, "") for a in AXES], default="-Z",
+                               description="the Forward axis the armature was imported with (BVH importer default -Z)")
+    axis_up: EnumProperty(name="BVH up", items=[(a, a, "") for a in AXES], default="Y",
+                          description="the Up axis the armature was imported with (BVH importer default Y)")
 
     @classmethod
     def poll(cls, context):
@@ -88,6 +93,9 @@ class NINB_OT_generate(bpy.types.Operator):
             frames = rig.keyed_frames(action)
         if len(frames) < 1:
             raise ValueError("the action has no keyframes")
+        if self.axis_forward.strip("-") == self.axis_up.strip("-"):
+            raise ValueError("BVH forward and up must be different axes")
+        conv = rig.bvh_axes(self.axis_forward, self.axis_up)
         scene = context.scene
         start = frames[0]
         here = scene.frame_current
@@ -95,7 +103,7 @@ class NINB_OT_generate(bpy.types.Operator):
         try:
             for f in frames:
                 scene.frame_set(f)
-                rots, root = rig.read_pose(arm, joints, parents, self.to_metres)
+                rots, root = rig.read_pose(arm, joints, parents, conv, self.to_metres)
                 keys.append({"frame": f - start, "root_position": root, "rotations": rots})
         finally:
             scene.frame_set(here)
@@ -111,7 +119,7 @@ class NINB_OT_generate(bpy.types.Operator):
         for i, motion in enumerate(answer["motions"]):
             new = bpy.data.actions.new("%s_ninb_%s_%02d" % (action.name, self.method, i))
             new.use_fake_user = True
-            rig.write_action(arm, new, motion, joints, start, 1.0 / self.to_metres)
+            rig.write_action(arm, new, motion, joints, start, conv, 1.0 / self.to_metres)
             names.append(new.name)
         return names
 

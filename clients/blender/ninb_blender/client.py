@@ -1,6 +1,7 @@
 """A small HTTP client for ``ninb serve`` (standard library only: Blender ships no requests),
 and starting a local server when none is configured."""
 
+import atexit
 import json
 import os
 import shutil
@@ -79,8 +80,12 @@ def local_server(python, model):
     except OSError as e:
         raise ServiceError("cannot start %s (%s); set the add-on's Python to one with ninb[serve]" % (exe, e)) from None
     url = "http://127.0.0.1:%d" % port
-    wait_ready(url, proc=proc)
     _LOCAL.update(proc=proc, url=url)
+    try:
+        wait_ready(url, proc=proc)
+    except ServiceError:
+        stop_local_server()
+        raise
     return url
 
 
@@ -93,3 +98,6 @@ def stop_local_server():
         except subprocess.TimeoutExpired:
             proc.kill()
     _LOCAL.update(proc=None, url=None)
+
+
+atexit.register(stop_local_server)  # a server this add-on started ends with Blender

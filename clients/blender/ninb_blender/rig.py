@@ -6,9 +6,20 @@ takes ``G = pose_rot @ R_rest^-1`` for every joint of the model's skeleton and t
 rotation ``G_parent^-1 @ G``; bones the model does not know (e.g. a BVH's ``joint_Root`` above
 ``Hips``) are composed into the joints below them, as ninb does when it loads such a file.
 Writing inverts this bone by bone down the armature's own hierarchy.
+
+Blender's BVH importer bakes its axis conversion (BVH -Z forward / Y up to Blender's Y / Z)
+into the bones, so armature space is Z-up while ninb's models are trained Y-up: ``conv`` (the
+importer's ``axis_conversion``, BVH -> armature) maps between the two; every rotation is
+conjugated by it and positions are multiplied by it.
 """
 
-from mathutils import Matrix, Quaternion  # noqa: F401  (Blender's math module)
+from bpy_extras.io_utils import axis_conversion
+from mathutils import Matrix, Quaternion, Vector  # Blender's math module
+
+
+def bvh_axes(forward="-Z", up="Y"):
+    """BVH -> armature rotation of an armature imported with these axis settings (the importer's defaults)."""
+    return axis_conversion(from_forward=forward, from_up=up).to_3x3()
 
 
 def keyed_frames(action):
@@ -20,22 +31,24 @@ def keyed_frames(action):
     return sorted(frames)
 
 
-def read_pose(arm, joints, parents, to_metres=1.0):
-    """The armature's current pose as (rotations {joint: [x, y, z, w]}, root position [x, y, z] m)."""
+def read_pose(arm, joints, parents, conv, to_metres=1.0):
+    """The armature's current pose as (rotations {joint: [x, y, z, w]}, root position [x, y, z] m),
+    in the BVH axes that ``conv`` (BVH -> armature, 3x3) converts from."""
+    inv = conv.inverted()
     glob = {}
     for name in joints:
         pb = arm.pose.bones.get(name)
         if pb is None:
             raise KeyError(name)
         rest = pb.bone.matrix_local.to_3x3()
-        glob[name] = pb.matrix.to_3x3().normalized() @ rest.inverted()
+        glob[name] = inv @ (pb.matrix.to_3x3().normalized() @ rest.inverted()) @ conv
     rots = {}
     for j, name in enumerate(joints):
         p = parents[j]
         local = glob[name] if p < 0 else glob[joints[p]].inverted() @ glob[name]
         q = local.to_quaternion().normalized()
         rots[name] = [q.x, q.y, q.z, q.w]
-    root = arm.pose.bones[joints[0]].head
+    root = inv @ arm.pose.bones[joints[0]].head
     return rots, [root.x * to_metres, root.y * to_metres, root.z * to_metres]
 
 
@@ -55,8 +68,10 @@ def _fcurves(action, pb, length):
     return out
 
 
-def write_action(arm, action, motion, joints, start_frame, from_metres=1.0):
-    """Key the frames of ``motion`` (a ninb-keyframes document keyed at every frame) into ``action``."""
+def write_action(arm, action, motion, joints, start_frame, conv, from_metres=1.0):
+    """Key the frames of ``motion`` (a ninb-keyframes document keyed at every frame, BVH axes)
+    into ``action``; ``conv`` maps BVH axes to armature space."""
+    inv = conv.inverted()
     keys = motion["keys"]
     index = {n: i for i, n in enumerate(joints)}
     parents = motion["skeleton"]["parents"]
@@ -70,6 +85,7 @@ def write_action(arm, action, motion, joints, start_frame, from_metres=1.0):
             w = key["rotations"][name]
             local = Quaternion((w[3], w[0], w[1], w[2])).to_matrix()
             glob[name] = local if parents[j] < 0 else glob[joints[parents[j]]] @ local
+        glob = {n: conv @ g @ inv for n, g in glob.items()}
         pose = {}
         for pb in bones:
             rest = pb.bone.matrix_local
@@ -80,7 +96,7 @@ def write_action(arm, action, motion, joints, start_frame, from_metres=1.0):
             if pb.name in index:
                 rot = glob[pb.name] @ rest.to_3x3()
                 if index[pb.name] == 0:
-                    head = [c * from_metres for c in key.get("root_position", [0.0, 0.0, 0.0])]
+                    head = conv @ Vector([c * from_metres for c in key.get("root_position", [0.0, 0.0, 0.0])])
                     target = Matrix.Translation(head) @ rot.to_4x4()
                 else:
                     target = Matrix.Translation(frame_m.translation) @ rot.to_4x4()
