@@ -69,25 +69,32 @@ def _check_frames(value: int, name: str) -> int:
 
 
 def _envelope(frames: np.ndarray, length: int, window: int) -> np.ndarray:
-    """(T,) blend weight: 1 at the key frames, the Gaussian keyframe weight around them,
-    shifted to reach exactly 0 at the window's edge."""
-    mask = np.zeros(length, dtype=bool)
-    mask[frames] = True
-    w = keyframe_weights(mask, window)
+    """(T,) blend weight: 1 at the key frames, falling off around them.
+
+    Each key's Gaussian weight (:func:`ninb.kinematics.keyframe_weights` of that key
+    alone, shifted to reach exactly 0 at the window's edge) is combined as
+    ``1 - prod_k (1 - w_k)``: 1 at every key like the max over keys, but smooth where
+    two keys' windows overlap (the max has a kink half-way between them, and a kink
+    shows up as a jerk spike)."""
     if window == 0:
+        w = np.zeros(length)
+        w[frames] = 1.0
         return w
-    return np.clip((w - _EDGE) / (1.0 - _EDGE), 0.0, 1.0)
+    one_hot = np.zeros((len(frames), length), dtype=bool)
+    one_hot[np.arange(len(frames)), frames] = True
+    wk = np.clip((keyframe_weights(one_hot, window) - _EDGE) / (1.0 - _EDGE), 0.0, 1.0)
+    return 1.0 - np.prod(1.0 - wk, axis=0)
 
 
 def _interp_keys(frames: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
     """(T, D): the key values held before the first / after the last key and blended
-    between neighbouring keys with a smoothstep (zero slope at each key)."""
+    between neighbouring keys with a smootherstep (zero slope and curvature at each key)."""
     t = np.arange(length)
     i = np.clip(np.searchsorted(frames, t, side="right") - 1, 0, len(frames) - 1)
     j = np.minimum(i + 1, len(frames) - 1)
     span = np.maximum(frames[j] - frames[i], 1)
     u = np.clip((t - frames[i]) / span, 0.0, 1.0)
-    s = (u * u * (3.0 - 2.0 * u))[:, None]
+    s = (u * u * u * (u * (6.0 * u - 15.0) + 10.0))[:, None]  # smootherstep: C2, no jerk spike at keys
     return (1.0 - s) * values[i] + s * values[j]
 
 
@@ -111,16 +118,17 @@ def _masks(keyframes: Keyframes) -> Tuple[np.ndarray, np.ndarray]:
     return jm, rm
 
 
-def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 30) -> MotionOrList:
+def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 45) -> MotionOrList:
     """Makes the keyed joints hit their keyframes exactly, blending the correction in time.
 
     At each key frame ``f_k`` the correction of joint ``j`` is the rotation
     ``c = key_rot[k, j] * inverse(rot[f_k, j])`` (applied on the parent side) and the
     root's is the offset ``key_root[k] - root[f_k]``. Between keys the corrections are
-    blended with a smoothstep (rotations in their axis-angle logarithm), held beyond
-    the first / last key, and scaled by the envelope ``w[t]`` of
-    :func:`ninb.kinematics.keyframe_weights` (1 at the keys, a Gaussian of half-width
-    ``window`` frames around them, reaching 0 at the window's edge): the rotation
+    blended with a smootherstep (rotations in their axis-angle logarithm), held beyond
+    the first / last key, and scaled by an envelope ``w[t]`` built from the Gaussian
+    weights of :func:`ninb.kinematics.keyframe_weights` (1 at the keys, a Gaussian of
+    half-width ``window`` frames around each, reaching 0 at the window's edge, keys
+    combined as ``1 - prod(1 - w_k)``): the rotation
     correction at ``t`` is the slerp from identity toward it by ``w[t]``, the root
     offset is scaled linearly. Frames farther than ``window`` from every key are left
     bit-identical. Partial keys (``keyframes.joint_mask`` / ``root_mask``) correct only
@@ -332,7 +340,7 @@ def cleanup_feet(
     keyframes: Optional[Keyframes] = None,
     contact_speed: float = 1.5,
     pin_speed: float = 0.1,
-    max_lag: float = 0.2,
+    max_lag: float = float("inf"),
     blend: int = 5,
     min_frames: int = 3,
     fill_gaps: int = 2,
@@ -367,8 +375,10 @@ def cleanup_feet(
         contact_speed: horizontal speed (m/s) above which a grounded foot is swinging.
         pin_speed: speed (m/s) a pinned foot may still creep at (0: rigid pins).
         max_lag: the farthest (metres) a pinned foot's path lags behind the foot before it
-            follows (a "contact" that travels farther is a shuffle or a step, not a slide);
-            ``float("inf")``: no limit.
+            follows. The default (no limit) removes the most sliding from generated
+            motion; on real clips with long pivots or shuffles (dance, sword moves) a
+            limit such as 0.05 keeps the cleanup from dragging the foot (on the 16 Bandai
+            fixture clips the largest foot move falls from 34 to 6 cm).
         blend: frames over which corrections fade in and out.
         min_frames, fill_gaps: contact run clean-up (frames).
 
