@@ -224,3 +224,24 @@ def test_bad_input():
         contacts.detect_contacts(m, cal, velocity_threshold=0.0)
     with pytest.raises(ShapeError, match="rest_height"):
         contacts.FootCalibration(("Toes_L",), np.zeros(2))
+
+
+@needs_bandai
+def test_calibration_from_key_poses_matches_clips(real, calibration):
+    walk = [m for m in real if m.name == "dataset-2_walk_normal_003"][0]
+    keys = ninb.Keyframes.from_motion(walk, list(range(0, 128, 8)))
+    cal = contacts.calibrate_from_poses(keys.as_motion())
+    assert cal.names == calibration.names
+    np.testing.assert_allclose(cal.rest_height, calibration.rest_height, atol=0.002)
+    # with 5 keys the right foot happens to be off the floor in every one: its rest is too high
+    few = contacts.calibrate_from_poses(ninb.Keyframes.from_motion(walk, [0, 32, 64, 96, 127]).as_motion())
+    assert few.rest_height[3] > calibration.rest_height[3] + 0.005
+
+
+def test_calibration_from_poses_is_the_lowest_height():
+    sk = biped()
+    m = standing(sk, frames=3)
+    root = m.root_pos.copy()
+    root[:, 1] += [0.2, 0.03, 0.1]  # a jump, a pose 3 cm up, another
+    cal = contacts.calibrate_from_poses(Motion(sk, m.local_rot, root, 30.0))
+    np.testing.assert_allclose(cal.rest_height, np.array([0.05, 0.0, 0.05, 0.0]) + 0.03, atol=1e-9)

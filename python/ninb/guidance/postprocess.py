@@ -26,7 +26,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..contacts import FootCalibration, _runs, calibrate_feet, detect_contacts
+from ..contacts import FootCalibration, _runs, calibrate_feet, calibrate_from_poses, detect_contacts
 from ..errors import KeyframeError, NinbValueError
 from ..keyframes import Keyframes
 from ..kinematics import keyframe_weights
@@ -370,7 +370,10 @@ def cleanup_feet(
     Args:
         motions: a Motion or a list of them.
         calibration: foot rest heights (:func:`ninb.contacts.calibrate_feet` on real
-            clips of the skeleton); default: calibrated on ``motions`` themselves.
+            clips of the skeleton, the best choice); default: the lowest keyed height of
+            each foot joint when ``keyframes`` are given
+            (:func:`ninb.contacts.calibrate_from_poses`), else calibrated on ``motions``
+            themselves (generated feet hover or sink, so this is the weakest choice).
         keyframes: optional keys the motions were generated from (same skeleton/fps).
         contact_speed: horizontal speed (m/s) above which a grounded foot is swinging.
         pin_speed: speed (m/s) a pinned foot may still creep at (0: rigid pins).
@@ -406,7 +409,12 @@ def cleanup_feet(
             raise NinbValueError(f"motions[{i}]: skeleton differs from motions[0]'s")
         if keyframes is not None:
             _check_keys(keyframes, m, "motions" if single else f"motions[{i}]")
-    cal = calibration if calibration is not None else calibrate_feet(ms)
+    if calibration is not None:
+        cal = calibration
+    elif keyframes is not None:
+        cal = calibrate_from_poses(keyframes.as_motion())
+    else:
+        cal = calibrate_feet(ms)
     cal.joints(ms[0].skeleton)  # names every joint the skeleton lacks
     legs = _legs(ms[0].skeleton, cal.names)
     up = cal.up_axis
