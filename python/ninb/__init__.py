@@ -6,32 +6,15 @@ Light imports (errors, Motion, BVH I/O, kernels) load eagerly; the torch models
 
 from __future__ import annotations
 
-import os
-import re
 from typing import Any
 
 from .errors import BvhError, CheckpointError, KeyframeError, NinbError, NinbValueError, ShapeError
-
-
-def _check_spincount(value: "str | None") -> None:
-    """Rejects a malformed ``NINB_SPINCOUNT`` (the native helper threads would
-    silently fall back to the default)."""
-    if value is None:
-        return
-    if not re.fullmatch(r"\s*[0-9]+\s*", value) or int(value) >= 2**64:
-        raise NinbValueError(
-            f"NINB_SPINCOUNT: expected a whole number of busy-wait spins, 0 to 2**64-1 "
-            f"(0: idle metric helper threads sleep at once), got {value!r}"
-        )
-
-
-_check_spincount(os.environ.get("NINB_SPINCOUNT"))
 
 from . import threads as _threads  # noqa: E402
 
 _threads.apply_wait_policy()  # OpenMP reads its wait policy once, when torch loads it: before any torch import
 
-from .motion import Motion, Skeleton  # noqa: E402  (after the environment check)
+from .motion import Motion, Skeleton  # noqa: E402  (after the wait policy)
 
 __version__ = "0.1.0"
 

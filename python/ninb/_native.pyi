@@ -64,9 +64,6 @@ def keyframe_error_idx(pos: NDArray[np.floating], gt_pos: NDArray[np.floating], 
     once, range-checked) -> (B,); reads only the keyframe rows."""
 def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np.floating]:
     """-> (B,)."""
-def metric_team_stats() -> tuple[int, int]:
-    """(posted, helped): metric calls handed to the helper threads since the process started,
-    and how many of them a helper took part in."""
 
 # --- bvh ---
 # A raw BVH dict: {"names": list[str], "parents": int32 (J,), "offsets": float64 (J, 3),

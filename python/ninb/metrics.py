@@ -23,12 +23,12 @@ keyframes). Wrong shapes raise
 :class:`ninb.errors.ShapeError` (naming the argument and expected shape);
 NaN/inf and bad values raise :class:`ninb.errors.NinbValueError`.
 
-Threads: the kernels release the GIL and split the batch between the calling
-thread and ``RAYON_NUM_THREADS - 1`` helper threads (default: all cores). After
-a call the helpers busy-wait ``NINB_SPINCOUNT`` spins (default 300,000, about
-7.5 ms on a 2-core AMD EPYC VM) so that the next call of a scoring loop finds
-them awake; ``NINB_SPINCOUNT=0`` lets them sleep at once. Results are the same
-bits whichever threads compute them.
+Threads: calls that read at least 65,536 values release the GIL, and large
+ones split the batch over rayon's pool (``RAYON_NUM_THREADS``, default: all
+cores); smaller ones run on the calling thread. Every sample is computed the
+same way on any thread, so the numbers do not depend on the thread count.
+Arithmetic is float64 for both dtypes (float32 results are the float64 ones
+rounded once).
 """
 
 from __future__ import annotations

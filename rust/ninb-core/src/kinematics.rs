@@ -12,9 +12,12 @@
 // Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
 
-use crate::error::{CoreError, Result};
-use crate::rotation::{mat_mul, quat_conj, quat_mul, quat_normalize, quat_slerp, quat_to_mat, Mat3, Quat, Real};
+use glam::{DMat3, DQuat, DVec3};
 use rayon::prelude::*;
+
+use crate::error::{check_len, CoreError, Result};
+use crate::rotation::{matrix, quat_at, to_rows, unit, Real};
+use crate::threads;
 
 /// Checks `parents` (`-1` or `0 <= p < j`) and converts them to `Option`s.
 pub fn validate_parents(parents: &[i64]) -> Result<Vec<Option<usize>>> {
@@ -36,17 +39,8 @@ pub fn validate_parents(parents: &[i64]) -> Result<Vec<Option<usize>>> {
         .collect()
 }
 
-fn check_len(arg: &str, got: usize, want: usize, what: &str) -> Result<()> {
-    if got != want {
-        return Err(CoreError::Shape(arg.into(), format!("expected {want} values ({what}), got {got}")));
-    }
-    Ok(())
-}
-
-#[inline(always)]
-fn q4<T: Real>(s: &[T]) -> Quat {
-    [s[0].to_f64(), s[1].to_f64(), s[2].to_f64(), s[3].to_f64()]
-}
+/// Poses per rayon job of the FK loops (22 joints: ~10-50 us of work).
+const POSES_PER_JOB: usize = 8;
 
 /// Batched FK. `local_rot` is `n*J*4`, `root_pos` `n*3`, `offsets` `J*3`;
 /// writes `global_pos` (`n*J*3`) and `global_rot` (`n*J*4`).
@@ -69,36 +63,34 @@ pub fn fk_forward<T: Real>(
     if j == 0 || n == 0 {
         return Ok(());
     }
+    let offs: Vec<DVec3> = offsets.chunks_exact(3).map(DVec3::from_slice).collect();
     global_pos
         .par_chunks_mut(j * 3)
         .zip(global_rot.par_chunks_mut(j * 4))
         .zip(local_rot.par_chunks(j * 4).zip(root_pos.par_chunks(3)))
-        .with_min_len(8)
+        .with_min_len(threads::min_len(local_rot.len(), POSES_PER_JOB))
         .for_each_init(
-            || (vec![[0.0f64; 3]; j], vec![[0.0f64; 4]; j]),
+            || (vec![DVec3::ZERO; j], vec![DQuat::IDENTITY; j]),
             |(gp, gq), ((opos, orot), (lr, rp))| {
-                // Quaternion-only chain: G[p] off == rotate(Qg[p], off) for the
-                // unit Qg[p], so no matrices are needed in the forward pass.
-                let root = [rp[0].to_f64(), rp[1].to_f64(), rp[2].to_f64()];
+                // quaternions only: G[p] off is the unit Qg[p] applied to off
+                let root = DVec3::new(rp[0].to_f64(), rp[1].to_f64(), rp[2].to_f64());
                 for k in 0..j {
-                    let qn = quat_normalize(&q4(&lr[k * 4..]));
-                    let off = [offsets[k * 3], offsets[k * 3 + 1], offsets[k * 3 + 2]];
+                    let qn = unit(quat_at(&lr[k * 4..]));
                     match par[k] {
                         None => {
                             gq[k] = qn;
-                            gp[k] = [root[0] + off[0], root[1] + off[1], root[2] + off[2]];
+                            gp[k] = root + offs[k];
                         }
                         Some(p) => {
-                            let r = quat_rotate(&gq[p], &off);
-                            gp[k] = [gp[p][0] + r[0], gp[p][1] + r[1], gp[p][2] + r[2]];
-                            gq[k] = quat_mul(&gq[p], &qn);
+                            gp[k] = gp[p] + gq[p] * offs[k];
+                            gq[k] = gq[p] * qn;
                         }
                     }
-                    for c in 0..3 {
-                        opos[k * 3 + c] = T::from_f64(gp[k][c]);
+                    for (o, v) in opos[k * 3..k * 3 + 3].iter_mut().zip(gp[k].to_array()) {
+                        *o = T::from_f64(v);
                     }
-                    for c in 0..4 {
-                        orot[k * 4 + c] = T::from_f64(gq[k][c]);
+                    for (o, v) in orot[k * 4..k * 4 + 4].iter_mut().zip(gq[k].to_array()) {
+                        *o = T::from_f64(v);
                     }
                 }
             },
@@ -106,28 +98,15 @@ pub fn fk_forward<T: Real>(
     Ok(())
 }
 
-/// Rotates `v` by the unit quaternion `q`: `v + 2w (u x v) + 2 u x (u x v)`.
+/// `dR(q)/dq` contracted with the adjoint `a` (row-major 3x3), for the
+/// unnormalised formula `R = I + (2/s) K(q)`, `s = |q|^2` (equal to
+/// `R(q / |q|)`, so this is the derivative of [`matrix`]).
 #[inline(always)]
-fn quat_rotate(q: &Quat, v: &[f64; 3]) -> [f64; 3] {
-    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
-    let tx = 2.0 * (y * v[2] - z * v[1]);
-    let ty = 2.0 * (z * v[0] - x * v[2]);
-    let tz = 2.0 * (x * v[1] - y * v[0]);
-    [
-        v[0] + w * tx + (y * tz - z * ty),
-        v[1] + w * ty + (z * tx - x * tz),
-        v[2] + w * tz + (x * ty - y * tx),
-    ]
-}
-
-/// `dR(q)/dq` contracted with the adjoint `a` (3x3), for the unnormalised
-/// formula `R = I + (2/s) K(q)`, `s = |q|^2`.
-#[inline(always)]
-fn mat_vjp(q: &Quat, a: &Mat3) -> Quat {
-    let [x, y, z, w] = *q;
+fn mat_vjp(q: DQuat, a: &[f64; 9]) -> DQuat {
+    let [x, y, z, w] = q.to_array();
     let s = x * x + y * y + z * z + w * w;
     if s <= 0.0 {
-        return [0.0; 4];
+        return DQuat::from_xyzw(0.0, 0.0, 0.0, 0.0);
     }
     let k = [
         -(y * y + z * z),
@@ -147,12 +126,45 @@ fn mat_vjp(q: &Quat, a: &Mat3) -> Quat {
         [0.0, -z, y, z, 0.0, -x, -y, x, 0.0],
     ];
     let ak: f64 = (0..9).map(|i| a[i] * k[i]).sum();
-    let mut g = [0.0; 4];
-    for c in 0..4 {
+    let qa = q.to_array();
+    let g: [f64; 4] = std::array::from_fn(|c| {
         let adk: f64 = (0..9).map(|i| a[i] * dk[c][i]).sum();
-        g[c] = 2.0 / s * adk - 4.0 * q[c] / (s * s) * ak;
+        2.0 / s * adk - 4.0 * qa[c] / (s * s) * ak
+    });
+    DQuat::from_array(g)
+}
+
+/// Outer product `a b^T`.
+#[inline(always)]
+fn outer(a: DVec3, b: DVec3) -> DMat3 {
+    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
+/// Per-pose scratch of [`fk_backward`].
+struct BackScratch {
+    /// local matrices `R(q)`, global matrices, unit local and global quaternions
+    m: Vec<DMat3>,
+    gm: Vec<DMat3>,
+    qn: Vec<DQuat>,
+    gq: Vec<DQuat>,
+    /// adjoints of global positions, matrices and quaternions
+    ap: Vec<DVec3>,
+    ag: Vec<DMat3>,
+    aq: Vec<DQuat>,
+}
+
+impl BackScratch {
+    fn new(j: usize) -> Self {
+        BackScratch {
+            m: vec![DMat3::IDENTITY; j],
+            gm: vec![DMat3::IDENTITY; j],
+            qn: vec![DQuat::IDENTITY; j],
+            gq: vec![DQuat::IDENTITY; j],
+            ap: vec![DVec3::ZERO; j],
+            ag: vec![DMat3::ZERO; j],
+            aq: vec![DQuat::IDENTITY; j],
+        }
     }
-    g
 }
 
 /// Reverse mode of [`fk_forward`]: given the gradients of `global_pos` and
@@ -183,118 +195,62 @@ pub fn fk_backward<T: Real>(
     if n == 0 {
         return Ok(());
     }
-    struct Scratch {
-        m: Vec<Mat3>,
-        gm: Vec<Mat3>,
-        gq: Vec<Quat>,
-        qn: Vec<Quat>,
-        ap: Vec<[f64; 3]>,
-        ag: Vec<Mat3>,
-        aq: Vec<Quat>,
-    }
+    let offs: Vec<DVec3> = offsets.chunks_exact(3).map(DVec3::from_slice).collect();
     grad_local_rot
         .par_chunks_mut(j * 4)
         .zip(grad_root_pos.par_chunks_mut(3))
         .zip(local_rot.par_chunks(j * 4).zip(grad_pos.par_chunks(j * 3).zip(grad_rot.par_chunks(j * 4))))
-        .with_min_len(8)
+        .with_min_len(threads::min_len(local_rot.len() * 4, POSES_PER_JOB))
         .for_each_init(
-            || Scratch {
-                m: vec![[0.0; 9]; j],
-                gm: vec![[0.0; 9]; j],
-                gq: vec![[0.0; 4]; j],
-                qn: vec![[0.0; 4]; j],
-                ap: vec![[0.0; 3]; j],
-                ag: vec![[0.0; 9]; j],
-                aq: vec![[0.0; 4]; j],
-            },
+            || BackScratch::new(j),
             |s, ((glr, grp), (lr, (gp, gr)))| {
                 // forward recompute (rotations only; positions are not needed)
                 for k in 0..j {
-                    let q = q4(&lr[k * 4..]);
-                    s.m[k] = quat_to_mat(&q);
-                    s.qn[k] = quat_normalize(&q);
-                    match par[k] {
-                        None => {
-                            s.gm[k] = s.m[k];
-                            s.gq[k] = s.qn[k];
-                        }
-                        Some(p) => {
-                            s.gm[k] = mat_mul(&s.gm[p], &s.m[k]);
-                            s.gq[k] = quat_mul(&s.gq[p], &s.qn[k]);
-                        }
-                    }
-                    s.ap[k] = [gp[k * 3].to_f64(), gp[k * 3 + 1].to_f64(), gp[k * 3 + 2].to_f64()];
-                    s.aq[k] = q4(&gr[k * 4..]);
-                    s.ag[k] = [0.0; 9];
+                    let q = quat_at(&lr[k * 4..]);
+                    s.m[k] = matrix(q);
+                    s.qn[k] = unit(q);
+                    (s.gm[k], s.gq[k]) = match par[k] {
+                        None => (s.m[k], s.qn[k]),
+                        Some(p) => (s.gm[p] * s.m[k], s.gq[p] * s.qn[k]),
+                    };
+                    s.ap[k] = DVec3::new(gp[k * 3].to_f64(), gp[k * 3 + 1].to_f64(), gp[k * 3 + 2].to_f64());
+                    s.aq[k] = quat_at(&gr[k * 4..]);
+                    s.ag[k] = DMat3::ZERO;
                 }
-                let mut aroot = [0.0f64; 3];
+                let mut aroot = DVec3::ZERO;
                 for k in (0..j).rev() {
-                    let q = q4(&lr[k * 4..]);
-                    let off = [offsets[k * 3], offsets[k * 3 + 1], offsets[k * 3 + 2]];
-                    let ap = s.ap[k];
-                    let ag = s.ag[k];
-                    let aq = s.aq[k];
-                    let am: Mat3;
-                    let an: Quat;
-                    match par[k] {
+                    let (ap, ag, aq) = (s.ap[k], s.ag[k], s.aq[k]);
+                    // adjoints of this joint's local matrix and unit quaternion
+                    let (am, an) = match par[k] {
                         None => {
-                            for c in 0..3 {
-                                aroot[c] += ap[c];
-                            }
-                            am = ag;
-                            an = aq;
+                            aroot += ap;
+                            (ag, aq)
                         }
                         Some(p) => {
                             // P[k] = P[p] + G[p] off
-                            for c in 0..3 {
-                                s.ap[p][c] += ap[c];
-                            }
-                            for r in 0..3 {
-                                for c in 0..3 {
-                                    s.ag[p][r * 3 + c] += ap[r] * off[c];
-                                }
-                            }
-                            // G[k] = G[p] M[k]: aG[p] += aG[k] M^T ; aM = G[p]^T aG[k]
-                            let m = &s.m[k];
-                            let gpm = s.gm[p];
-                            let mut amm = [0.0; 9];
-                            for r in 0..3 {
-                                for c in 0..3 {
-                                    let mut acc = 0.0;
-                                    let mut acc2 = 0.0;
-                                    for t in 0..3 {
-                                        acc += ag[r * 3 + t] * m[c * 3 + t];
-                                        acc2 += gpm[t * 3 + r] * ag[t * 3 + c];
-                                    }
-                                    s.ag[p][r * 3 + c] += acc;
-                                    amm[r * 3 + c] = acc2;
-                                }
-                            }
-                            am = amm;
-                            // Qg[k] = Qg[p] * n[k]
-                            an = quat_mul(&quat_conj(&s.gq[p]), &aq);
-                            let up = quat_mul(&aq, &quat_conj(&s.qn[k]));
-                            for c in 0..4 {
-                                s.aq[p][c] += up[c];
-                            }
+                            s.ap[p] += ap;
+                            s.ag[p] += outer(ap, offs[k]);
+                            // G[k] = G[p] M[k]: aG[p] += aG[k] M^T, aM = G[p]^T aG[k]
+                            s.ag[p] += ag * s.m[k].transpose();
+                            // Qg[k] = Qg[p] * n[k]: aQg[p] += aQg[k] conj(n), an = conj(Qg[p]) aQg[k]
+                            s.aq[p] += aq * s.qn[k].conjugate();
+                            (s.gm[p].transpose() * ag, s.gq[p].conjugate() * aq)
                         }
-                    }
+                    };
                     // through n = q/|q| and M = R(q)
-                    let nq = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-                    let mut g = mat_vjp(&q, &am);
+                    let q = quat_at(&lr[k * 4..]);
+                    let nq = q.length();
+                    let mut g = mat_vjp(q, &to_rows(&am));
                     if nq > 0.0 {
-                        let n = &s.qn[k];
-                        let d = n[0] * an[0] + n[1] * an[1] + n[2] * an[2] + n[3] * an[3];
-                        for c in 0..4 {
-                            g[c] += (an[c] - n[c] * d) / nq;
-                        }
+                        let n = s.qn[k];
+                        g += (an - n * n.dot(an)) * (1.0 / nq);
                     }
-                    for c in 0..4 {
-                        glr[k * 4 + c] = T::from_f64(g[c]);
+                    for (o, v) in glr[k * 4..k * 4 + 4].iter_mut().zip(g.to_array()) {
+                        *o = T::from_f64(v);
                     }
                 }
-                for c in 0..3 {
-                    grp[c] = T::from_f64(aroot[c]);
+                for (o, v) in grp.iter_mut().zip(aroot.to_array()) {
+                    *o = T::from_f64(v);
                 }
             },
         );
@@ -349,6 +305,7 @@ pub fn slerp_reference<T: Real>(
     rot.par_chunks_mut(tj4.max(1))
         .zip(root.par_chunks_mut((length * 3).max(1)))
         .enumerate()
+        .with_min_len(threads::min_len(b * tj4, 1))
         .for_each(|(bi, (orot, oroot))| {
             let kf = &key_frames[bi * k..(bi + 1) * k];
             let kr = &key_rot[bi * k * j * 4..(bi + 1) * k * j * 4];
@@ -372,15 +329,15 @@ pub fn slerp_reference<T: Real>(
                     oroot[t * 3 + c] = T::from_f64(ra + u * (rb - ra));
                 }
                 for jj in 0..j {
-                    let qa = quat_normalize(&q4(&kr[(a * j + jj) * 4..]));
+                    let qa = unit(quat_at(&kr[(a * j + jj) * 4..]));
                     let q = if a == bb || u == 0.0 {
                         qa
                     } else {
-                        let qb = quat_normalize(&q4(&kr[(bb * j + jj) * 4..]));
-                        quat_slerp(&qa, &qb, u)
+                        // glam's slerp takes the shorter arc
+                        qa.slerp(unit(quat_at(&kr[(bb * j + jj) * 4..])), u)
                     };
-                    for c in 0..4 {
-                        orot[(t * j + jj) * 4 + c] = T::from_f64(q[c]);
+                    for (o, v) in orot[(t * j + jj) * 4..(t * j + jj) * 4 + 4].iter_mut().zip(q.to_array()) {
+                        *o = T::from_f64(v);
                     }
                 }
             }
@@ -403,7 +360,8 @@ pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut
     let table: Vec<f64> = (0..=window)
         .map(|d| if d == 0 { 1.0 } else { (-((d * d) as f64) / (2.0 * sigma * sigma)).exp() })
         .collect();
-    out.par_chunks_mut(t).zip(mask.par_chunks(t)).for_each(|(o, m)| {
+    let min_len = threads::min_len(mask.len(), (1 << 14) / t);
+    out.par_chunks_mut(t).zip(mask.par_chunks(t)).with_min_len(min_len).for_each(|(o, m)| {
         let big = usize::MAX / 2;
         let mut dist = vec![big; t];
         let mut last = big;
@@ -434,7 +392,6 @@ pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::quat_dot;
 
     fn lcg(seed: &mut u64) -> f64 {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -477,7 +434,7 @@ mod tests {
         let mut gr = vec![0.0; 8];
         fk_forward(&lr, &[0.0; 3], &off, &par, &mut gp, &mut gr).unwrap();
         assert!((gp[3]).abs() < 1e-12 && (gp[4] - 1.0).abs() < 1e-12);
-        assert!(quat_dot(&[gr[4], gr[5], gr[6], gr[7]], &[0.0, 0.0, h, h]) > 1.0 - 1e-12);
+        assert!(quat_at(&gr[4..]).dot(DQuat::from_xyzw(0.0, 0.0, h, h)) > 1.0 - 1e-12);
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! ninb-core: the pure-Rust kernels of ninb (no Python here).
+//! ninb-core: the pure-Rust kernels of ninb (Python only behind the `python`
+//! feature, for the error conversion of [`error`]).
 //!
 //! Conventions (shared with the Python API):
 //! - quaternions are `[x, y, z, w]`, unit length, acting on column vectors;
@@ -12,5 +13,6 @@ pub mod error;
 pub mod kinematics;
 pub mod metrics;
 pub mod rotation;
+pub mod threads;
 
 pub use error::CoreError;

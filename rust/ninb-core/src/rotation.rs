@@ -1,22 +1,26 @@
-//! Rotation kernels: quaternions, matrices, 6D, axis-angle, Euler angles.
+//! Rotation conversions on glam's `DQuat` / `DMat3` / `EulerRot`, plus what
+//! glam does not have: the 6D representation and the conventions below.
 //!
 //! Conventions (shared with `ninb.rotations`):
-//! - quaternions are `[x, y, z, w]` (scalar last) and unit length;
+//! - quaternions are `[x, y, z, w]` (scalar last, glam's order) and unit
+//!   length; a zero or non-finite quaternion normalises to the identity;
 //! - rotation matrices act on column vectors (`v' = R v`) and are stored
-//!   row-major, `[R00, R01, R02, R10, ..., R22]`;
+//!   row-major, `[R00, R01, R02, R10, ..., R22]` (glam stores columns);
 //! - the 6D representation is the FIRST TWO ROWS of the matrix, row-major
 //!   `[R00, R01, R02, R10, R11, R12]` (PyTorch3D / NeMF); 6D -> matrix runs
 //!   Gram-Schmidt on the two rows and takes their cross product as row 3;
 //! - Euler angles are in degrees, BVH sense: order `"ZXY"` means
-//!   `R = Rz(a0) * Rx(a1) * Ry(a2)` (intrinsic; scipy uppercase orders).
+//!   `R = Rz(a0) * Rx(a1) * Ry(a2)` (intrinsic; scipy's uppercase orders,
+//!   glam's `EulerRot::ZXY`).
 //!
-//! All arithmetic is `f64`; the batched entry points read and write any
-//! [`Real`] (`f32` or `f64`) and run in parallel with rayon.
-// Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
-#![allow(clippy::needless_range_loop)]
+//! All arithmetic is `f64`; the batched entry point [`rot_batch`] reads and
+//! writes any [`Real`] (`f32` or `f64`).
+
+use glam::{DMat3, DQuat, DVec3, DVec4, EulerRot};
+use rayon::prelude::*;
 
 use crate::error::{CoreError, Result};
-use rayon::prelude::*;
+use crate::threads;
 
 /// A floating-point element type the kernels accept (`f32`, `f64`).
 pub trait Real: Copy + Send + Sync + 'static {
@@ -44,289 +48,153 @@ impl Real for f64 {
     }
 }
 
+/// `[x, y, z, w]`.
 pub type Quat = [f64; 4];
+/// Row-major 3x3.
 pub type Mat3 = [f64; 9];
 pub type Vec3 = [f64; 3];
 
-pub const QUAT_IDENTITY: Quat = [0.0, 0.0, 0.0, 1.0];
-pub const MAT3_IDENTITY: Mat3 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-
-/// Hamilton product `a * b` (apply `b` first, then `a`).
+/// The quaternion in `s[..4]` (`[x, y, z, w]`), as f64.
 #[inline(always)]
-pub fn quat_mul(a: &Quat, b: &Quat) -> Quat {
-    let [ax, ay, az, aw] = *a;
-    let [bx, by, bz, bw] = *b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
+pub fn quat_at<T: Real>(s: &[T]) -> DQuat {
+    DQuat::from_xyzw(s[0].to_f64(), s[1].to_f64(), s[2].to_f64(), s[3].to_f64())
 }
 
+/// `q / |q|`; a zero or non-finite quaternion maps to the identity.
 #[inline(always)]
-pub fn quat_conj(q: &Quat) -> Quat {
-    [-q[0], -q[1], -q[2], q[3]]
+pub fn unit(q: DQuat) -> DQuat {
+    DVec4::from(q).try_normalize().map_or(DQuat::IDENTITY, DQuat::from_vec4)
 }
 
+/// Rotation matrix of a possibly unnormalised quaternion: `R(q / |q|)`.
 #[inline(always)]
-pub fn quat_dot(a: &Quat, b: &Quat) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+pub fn matrix(q: DQuat) -> DMat3 {
+    DMat3::from_quat(unit(q))
 }
 
-/// `q / |q|`; the zero quaternion maps to the identity.
-#[inline(always)]
-pub fn quat_normalize(q: &Quat) -> Quat {
-    let n = quat_dot(q, q).sqrt();
-    if n > 0.0 && n.is_finite() {
-        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
-    } else {
-        QUAT_IDENTITY
-    }
-}
-
-/// Inverse `conj(q) / |q|^2` (equals the conjugate for unit input).
-#[inline(always)]
-pub fn quat_inverse(q: &Quat) -> Quat {
-    let s = quat_dot(q, q);
-    if s > 0.0 {
-        [-q[0] / s, -q[1] / s, -q[2] / s, q[3] / s]
-    } else {
-        QUAT_IDENTITY
-    }
-}
-
-/// Rotation matrix of a possibly unnormalised quaternion: `R(q / |q|)`,
-/// written as `I + (2/|q|^2) K(q)` so it is smooth in `q` (the form the FK
-/// backward differentiates). The zero quaternion gives the identity.
-#[inline(always)]
-pub fn quat_to_mat(q: &Quat) -> Mat3 {
-    let [x, y, z, w] = *q;
-    let s = x * x + y * y + z * z + w * w;
-    if s <= 0.0 {
-        return MAT3_IDENTITY;
-    }
-    let f = 2.0 / s;
-    [
-        1.0 - f * (y * y + z * z),
-        f * (x * y - z * w),
-        f * (x * z + y * w),
-        f * (x * y + z * w),
-        1.0 - f * (x * x + z * z),
-        f * (y * z - x * w),
-        f * (x * z - y * w),
-        f * (y * z + x * w),
-        1.0 - f * (x * x + y * y),
-    ]
-}
-
-/// Unit quaternion of a rotation matrix (Shepperd's method), `w >= 0`.
-pub fn mat_to_quat(m: &Mat3) -> Quat {
-    let (m00, m01, m02) = (m[0], m[1], m[2]);
-    let (m10, m11, m12) = (m[3], m[4], m[5]);
-    let (m20, m21, m22) = (m[6], m[7], m[8]);
-    let tr = m00 + m11 + m22;
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
-    } else if m00 > m11 && m00 > m22 {
-        let s = (1.0 + m00 - m11 - m22).sqrt() * 2.0;
-        [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
-    } else if m11 > m22 {
-        let s = (1.0 + m11 - m00 - m22).sqrt() * 2.0;
-        [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
-    } else {
-        let s = (1.0 + m22 - m00 - m11).sqrt() * 2.0;
-        [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
-    };
-    let q = quat_normalize(&q);
-    if q[3] < 0.0 {
-        [-q[0], -q[1], -q[2], -q[3]]
+/// Unit quaternion of a rotation matrix, `w >= 0`.
+pub fn quat_of_matrix(m: &DMat3) -> DQuat {
+    let q = unit(DQuat::from_mat3(m));
+    if q.w < 0.0 {
+        -q
     } else {
         q
     }
 }
 
+/// A row-major 9-array as a glam matrix.
 #[inline(always)]
-pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut r = [0.0; 9];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[i * 3 + j] = a[i * 3] * b[j] + a[i * 3 + 1] * b[3 + j] + a[i * 3 + 2] * b[6 + j];
-        }
-    }
-    r
+pub fn from_rows(m: &Mat3) -> DMat3 {
+    DMat3::from_cols_array(m).transpose()
 }
 
+/// A glam matrix as a row-major 9-array.
 #[inline(always)]
-pub fn mat_vec(a: &Mat3, v: &Vec3) -> Vec3 {
-    [
-        a[0] * v[0] + a[1] * v[1] + a[2] * v[2],
-        a[3] * v[0] + a[4] * v[1] + a[5] * v[2],
-        a[6] * v[0] + a[7] * v[1] + a[8] * v[2],
-    ]
-}
-
-#[inline(always)]
-fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+pub fn to_rows(m: &DMat3) -> Mat3 {
+    m.transpose().to_cols_array()
 }
 
 /// 6D (first two rows) -> matrix by Gram-Schmidt; row 3 = row1 x row2.
-pub fn sixd_to_mat(d: &[f64; 6]) -> Mat3 {
-    let a1 = [d[0], d[1], d[2]];
-    let a2 = [d[3], d[4], d[5]];
-    let n1 = (a1[0] * a1[0] + a1[1] * a1[1] + a1[2] * a1[2]).sqrt();
-    if n1 <= 0.0 {
-        return MAT3_IDENTITY;
-    }
-    let b1 = [a1[0] / n1, a1[1] / n1, a1[2] / n1];
-    let p = b1[0] * a2[0] + b1[1] * a2[1] + b1[2] * a2[2];
-    let u = [a2[0] - p * b1[0], a2[1] - p * b1[1], a2[2] - p * b1[2]];
-    let n2 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-    if n2 <= 0.0 {
-        return MAT3_IDENTITY;
-    }
-    let b2 = [u[0] / n2, u[1] / n2, u[2] / n2];
-    let b3 = cross(&b1, &b2);
-    [b1[0], b1[1], b1[2], b2[0], b2[1], b2[2], b3[0], b3[1], b3[2]]
+/// Degenerate rows (zero or parallel) give the identity.
+pub fn sixd_to_matrix(d: &[f64; 6]) -> DMat3 {
+    let a1 = DVec3::new(d[0], d[1], d[2]);
+    let a2 = DVec3::new(d[3], d[4], d[5]);
+    let Some(b1) = a1.try_normalize() else {
+        return DMat3::IDENTITY;
+    };
+    let Some(b2) = (a2 - b1 * b1.dot(a2)).try_normalize() else {
+        return DMat3::IDENTITY;
+    };
+    // rows b1, b2, b3 are the columns of the transpose
+    DMat3::from_cols(b1, b2, b1.cross(b2)).transpose()
 }
 
 /// Axis-angle (rotation vector, radians) -> unit quaternion.
 pub fn axis_angle_to_quat(v: &Vec3) -> Quat {
-    let th = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    let half = 0.5 * th;
-    // sin(th/2)/th, with its Taylor series near 0.
-    let k = if th < 1e-6 { 0.5 - th * th / 48.0 } else { half.sin() / th };
-    [v[0] * k, v[1] * k, v[2] * k, half.cos()]
+    DQuat::from_scaled_axis(DVec3::from_array(*v)).to_array()
 }
 
 /// Unit quaternion -> rotation vector (radians), angle in `[0, pi]`.
 pub fn quat_to_axis_angle(q: &Quat) -> Vec3 {
-    let mut q = quat_normalize(q);
-    if q[3] < 0.0 {
-        q = [-q[0], -q[1], -q[2], -q[3]];
-    }
-    let s = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-    let th = 2.0 * s.atan2(q[3]);
-    let k = if s < 1e-8 { 2.0 / q[3].max(1e-300) } else { th / s };
-    [q[0] * k, q[1] * k, q[2] * k]
+    let q = unit(DQuat::from_array(*q));
+    let q = if q.w < 0.0 { -q } else { q };
+    let s = q.xyz().length();
+    // angle / sin(angle / 2); below 1e-8 its limit 2 / w (glam's
+    // `to_scaled_axis` returns zero there, losing the first-order term)
+    let k = if s < 1e-8 { 2.0 / q.w } else { 2.0 * s.atan2(q.w) / s };
+    (q.xyz() * k).to_array()
 }
 
-/// A validated Euler order: axis indices `[i, j, k]` (0 = X, 1 = Y, 2 = Z).
+/// A validated Euler order (one of glam's six intrinsic three-axis orders).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct EulerOrder(pub [usize; 3]);
+pub struct EulerOrder(pub EulerRot);
 
 impl EulerOrder {
-    /// Parses one of `XYZ XZY YXZ YZX ZXY ZYX` (case-insensitive).
+    /// Parses one of `XYZ XZY YXZ YZX ZXY ZYX` (case-insensitive); `arg`
+    /// names the argument in the error.
     pub fn parse(arg: &str, s: &str) -> Result<Self> {
-        let up = s.to_ascii_uppercase();
-        let mut ax = [0usize; 3];
-        let bytes = up.as_bytes();
-        let ok = bytes.len() == 3
-            && bytes.iter().enumerate().all(|(n, c)| match c {
-                b'X' => {
-                    ax[n] = 0;
-                    true
-                }
-                b'Y' => {
-                    ax[n] = 1;
-                    true
-                }
-                b'Z' => {
-                    ax[n] = 2;
-                    true
-                }
-                _ => false,
-            })
-            && ax[0] != ax[1]
-            && ax[1] != ax[2]
-            && ax[0] != ax[2];
-        if ok {
-            Ok(EulerOrder(ax))
-        } else {
-            Err(CoreError::Value(
-                arg.to_string(),
-                format!("expected one of XYZ XZY YXZ YZX ZXY ZYX, got {s:?}"),
-            ))
-        }
+        let axis = |c: u8| match c {
+            b'X' | b'x' => Some(0),
+            b'Y' | b'y' => Some(1),
+            b'Z' | b'z' => Some(2),
+            _ => None,
+        };
+        let axes = match s.as_bytes() {
+            &[a, b, c] => axis(a).zip(axis(b)).zip(axis(c)).map(|((a, b), c)| [a, b, c]),
+            _ => None,
+        };
+        axes.and_then(Self::from_axes).ok_or_else(|| {
+            CoreError::Value(arg.to_string(), format!("expected one of XYZ XZY YXZ YZX ZXY ZYX, got {s:?}"))
+        })
     }
-    /// +1 for an even permutation of XYZ, -1 for odd.
-    fn parity(&self) -> f64 {
-        let [i, j, _] = self.0;
-        if (j + 3 - i) % 3 == 1 {
-            1.0
-        } else {
-            -1.0
-        }
+
+    /// The order of rotations about axes `[i, j, k]` (0 = X, 1 = Y, 2 = Z),
+    /// `R = R_i R_j R_k`; `None` unless the three axes differ.
+    pub fn from_axes(axes: [usize; 3]) -> Option<Self> {
+        let rot = match axes {
+            [0, 1, 2] => EulerRot::XYZ,
+            [0, 2, 1] => EulerRot::XZY,
+            [1, 0, 2] => EulerRot::YXZ,
+            [1, 2, 0] => EulerRot::YZX,
+            [2, 0, 1] => EulerRot::ZXY,
+            [2, 1, 0] => EulerRot::ZYX,
+            _ => return None,
+        };
+        Some(EulerOrder(rot))
     }
 }
 
-#[inline(always)]
-fn axis_quat(axis: usize, rad: f64) -> Quat {
-    let (s, c) = (0.5 * rad).sin_cos();
-    let mut q = [0.0, 0.0, 0.0, c];
-    q[axis] = s;
-    q
-}
-
-/// Euler angles (degrees) -> quaternion: `q = q_i(a0) * q_j(a1) * q_k(a2)`.
+/// Euler angles (degrees) -> unit quaternion `q_i(a0) * q_j(a1) * q_k(a2)`.
 pub fn euler_to_quat(deg: &Vec3, order: EulerOrder) -> Quat {
-    let [i, j, k] = order.0;
-    let qa = axis_quat(i, deg[0].to_radians());
-    let qb = axis_quat(j, deg[1].to_radians());
-    let qc = axis_quat(k, deg[2].to_radians());
-    quat_mul(&quat_mul(&qa, &qb), &qc)
+    DQuat::from_euler(order.0, deg[0].to_radians(), deg[1].to_radians(), deg[2].to_radians()).to_array()
 }
 
-/// Quaternion -> Euler angles (degrees), middle angle in `[-90, 90]`. At
-/// gimbal lock the third angle is set to 0.
+/// Quaternion -> Euler angles (degrees), middle angle in `[-90, 90]`; at
+/// gimbal lock the third angle is 0.
 pub fn quat_to_euler(q: &Quat, order: EulerOrder) -> Vec3 {
-    let m = quat_to_mat(q);
-    let r = |a: usize, b: usize| m[a * 3 + b];
-    let [i, j, k] = order.0;
-    let s = order.parity();
-    let sb = (s * r(i, k)).clamp(-1.0, 1.0);
-    let b = sb.asin();
-    let (a, c);
-    if sb.abs() < 1.0 - 1e-12 {
-        a = (-s * r(j, k)).atan2(r(k, k));
-        c = (-s * r(i, j)).atan2(r(i, i));
-    } else {
-        // R = R_i(a) R_j(+-90deg) with c = 0.
-        a = (s * r(k, j)).atan2(r(j, j));
-        c = 0.0;
-    }
+    let (a, b, c) = unit(DQuat::from_array(*q)).to_euler(order.0);
     [a.to_degrees(), b.to_degrees(), c.to_degrees()]
 }
 
-/// Shortest-path spherical interpolation between unit quaternions.
-pub fn quat_slerp(a: &Quat, b: &Quat, u: f64) -> Quat {
-    let mut b = *b;
-    let mut d = quat_dot(a, &b);
-    if d < 0.0 {
-        b = [-b[0], -b[1], -b[2], -b[3]];
-        d = -d;
+/// Hamilton product `a * b` (apply `b` first, then `a`).
+pub fn quat_mul(a: &Quat, b: &Quat) -> Quat {
+    (DQuat::from_array(*a) * DQuat::from_array(*b)).to_array()
+}
+
+/// `q / |q|`, zero or non-finite -> identity (see [`unit`]).
+pub fn quat_normalize(q: &Quat) -> Quat {
+    unit(DQuat::from_array(*q)).to_array()
+}
+
+/// Inverse `conj(q) / |q|^2` (the conjugate for unit input); zero -> identity.
+pub fn quat_inverse(q: &Quat) -> Quat {
+    let q = DQuat::from_array(*q);
+    let s = q.length_squared();
+    if s > 0.0 {
+        (q.conjugate() / s).to_array()
+    } else {
+        DQuat::IDENTITY.to_array()
     }
-    if d > 0.9995 {
-        let q = [
-            a[0] + u * (b[0] - a[0]),
-            a[1] + u * (b[1] - a[1]),
-            a[2] + u * (b[2] - a[2]),
-            a[3] + u * (b[3] - a[3]),
-        ];
-        return quat_normalize(&q);
-    }
-    let th = d.min(1.0).acos();
-    let st = th.sin();
-    let wa = ((1.0 - u) * th).sin() / st;
-    let wb = (u * th).sin() / st;
-    [
-        wa * a[0] + wb * b[0],
-        wa * a[1] + wb * b[1],
-        wa * a[2] + wb * b[2],
-        wa * a[3] + wb * b[3],
-    ]
 }
 
 /// A batched rotation conversion, selected by name (see [`RotOp::parse`]).
@@ -365,6 +233,7 @@ impl RotOp {
             _ => return Err(CoreError::Value("op".into(), format!("unknown rotation op {name:?}"))),
         })
     }
+
     /// (input width, output width) per element.
     pub fn widths(&self) -> (usize, usize) {
         use RotOp::*;
@@ -381,33 +250,26 @@ impl RotOp {
         }
     }
 
+    /// One element: `x` holds the input width, `out` the output width.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
         use RotOp::*;
-        let q4 = |x: &[f64]| [x[0], x[1], x[2], x[3]];
-        let v3 = |x: &[f64]| [x[0], x[1], x[2]];
-        let m9 = |x: &[f64]| {
-            let mut m = [0.0; 9];
-            m.copy_from_slice(&x[..9]);
-            m
-        };
-        let d6 = |x: &[f64]| {
-            let mut m = [0.0; 6];
-            m.copy_from_slice(&x[..6]);
-            m
-        };
+        let q = || DQuat::from_slice(x);
+        let v3 = || [x[0], x[1], x[2]];
+        let m9 = || from_rows(&std::array::from_fn(|i| x[i]));
+        let d6 = || std::array::from_fn(|i| x[i]);
         match self {
-            QuatNormalize => out.copy_from_slice(&quat_normalize(&q4(x))),
-            QuatInverse => out.copy_from_slice(&quat_inverse(&q4(x))),
-            QuatToMatrix => out.copy_from_slice(&quat_to_mat(&q4(x))),
-            MatrixToQuat => out.copy_from_slice(&mat_to_quat(&m9(x))),
-            QuatTo6d => out.copy_from_slice(&quat_to_mat(&q4(x))[..6]),
-            SixdToQuat => out.copy_from_slice(&mat_to_quat(&sixd_to_mat(&d6(x)))),
+            QuatNormalize => out.copy_from_slice(&unit(q()).to_array()),
+            QuatInverse => out.copy_from_slice(&quat_inverse(&q().to_array())),
+            QuatToMatrix => out.copy_from_slice(&to_rows(&matrix(q()))),
+            MatrixToQuat => out.copy_from_slice(&quat_of_matrix(&m9()).to_array()),
+            QuatTo6d => out.copy_from_slice(&to_rows(&matrix(q()))[..6]),
+            SixdToQuat => out.copy_from_slice(&quat_of_matrix(&sixd_to_matrix(&d6())).to_array()),
             MatrixTo6d => out.copy_from_slice(&x[..6]),
-            SixdToMatrix => out.copy_from_slice(&sixd_to_mat(&d6(x))),
-            AxisAngleToQuat => out.copy_from_slice(&axis_angle_to_quat(&v3(x))),
-            QuatToAxisAngle => out.copy_from_slice(&quat_to_axis_angle(&q4(x))),
-            EulerToQuat(o) => out.copy_from_slice(&euler_to_quat(&v3(x), *o)),
-            QuatToEuler(o) => out.copy_from_slice(&quat_to_euler(&q4(x), *o)),
+            SixdToMatrix => out.copy_from_slice(&to_rows(&sixd_to_matrix(&d6()))),
+            AxisAngleToQuat => out.copy_from_slice(&axis_angle_to_quat(&v3())),
+            QuatToAxisAngle => out.copy_from_slice(&quat_to_axis_angle(&q().to_array())),
+            EulerToQuat(o) => out.copy_from_slice(&euler_to_quat(&v3(), *o)),
+            QuatToEuler(o) => out.copy_from_slice(&quat_to_euler(&q().to_array(), *o)),
         }
     }
 }
@@ -416,25 +278,26 @@ impl RotOp {
 /// writing `n * out_width` values into `out`.
 pub fn rot_batch<T: Real>(op: RotOp, input: &[T], out: &mut [T]) -> Result<()> {
     let (wi, wo) = op.widths();
-    if input.len() % wi != 0 || out.len() / wo != input.len() / wi || out.len() % wo != 0 {
+    if input.len() % wi != 0 || out.len() % wo != 0 || out.len() / wo != input.len() / wi {
         return Err(CoreError::Shape(
             "x".into(),
             format!("length {} is not a multiple of {wi} or does not match the output", input.len()),
         ));
     }
-    out.par_chunks_mut(wo * 64).zip(input.par_chunks(wi * 64)).for_each(|(o, i)| {
-        let mut xi = [0.0f64; 9];
-        let mut xo = [0.0f64; 9];
-        for (oc, ic) in o.chunks_exact_mut(wo).zip(i.chunks_exact(wi)) {
-            for (d, s) in xi.iter_mut().zip(ic) {
+    out.par_chunks_mut(wo)
+        .zip(input.par_chunks(wi))
+        .with_min_len(threads::min_len(input.len(), 256))
+        .for_each(|(o, i)| {
+            let mut xi = [0.0f64; 9];
+            let mut xo = [0.0f64; 9];
+            for (d, s) in xi.iter_mut().zip(i) {
                 *d = s.to_f64();
             }
             op.apply(&xi[..wi], &mut xo[..wo]);
-            for (d, s) in oc.iter_mut().zip(&xo[..wo]) {
+            for (d, s) in o.iter_mut().zip(&xo) {
                 *d = T::from_f64(*s);
             }
-        }
-    });
+        });
     Ok(())
 }
 
@@ -449,19 +312,22 @@ mod tests {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
     }
-    fn rand_quat(seed: &mut u64) -> Quat {
-        quat_normalize(&[lcg(seed), lcg(seed), lcg(seed), lcg(seed)])
+    fn rand_quat(seed: &mut u64) -> DQuat {
+        unit(DQuat::from_xyzw(lcg(seed), lcg(seed), lcg(seed), lcg(seed)))
+    }
+    fn axis_quat(axis: usize, rad: f64) -> Quat {
+        let (s, c) = (0.5 * rad).sin_cos();
+        let mut q = [0.0, 0.0, 0.0, c];
+        q[axis] = s;
+        q
     }
 
     #[test]
-    fn mul_matches_matrix_product() {
-        let mut s = 1;
-        for _ in 0..100 {
-            let a = rand_quat(&mut s);
-            let b = rand_quat(&mut s);
-            let m = mat_mul(&quat_to_mat(&a), &quat_to_mat(&b));
-            assert!(close(&quat_to_mat(&quat_mul(&a, &b)), &m, 1e-12));
-        }
+    fn row_major_matrix_acts_on_column_vectors() {
+        // 90 deg about z: x -> y; the stored rows are R's rows
+        let m = to_rows(&matrix(DQuat::from_array(axis_quat(2, std::f64::consts::FRAC_PI_2))));
+        assert!(close(&m, &[0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], 1e-15));
+        assert_eq!(to_rows(&from_rows(&m)), m);
     }
 
     #[test]
@@ -469,66 +335,68 @@ mod tests {
         let mut s = 2;
         for _ in 0..200 {
             let q = rand_quat(&mut s);
-            let q = if q[3] < 0.0 { [-q[0], -q[1], -q[2], -q[3]] } else { q };
-            let m = quat_to_mat(&q);
-            assert!(close(&mat_to_quat(&m), &q, 1e-10));
-            let mut d = [0.0; 6];
-            d.copy_from_slice(&m[..6]);
-            assert!(close(&sixd_to_mat(&d), &m, 1e-12));
+            let q = if q.w < 0.0 { -q } else { q };
+            let m = matrix(q);
+            assert!(close(&quat_of_matrix(&m).to_array(), &q.to_array(), 1e-10));
+            let r = to_rows(&m);
+            let d: [f64; 6] = std::array::from_fn(|i| r[i]);
+            assert!(close(&to_rows(&sixd_to_matrix(&d)), &r, 1e-12));
         }
+        // degenerate 6D rows give the identity
+        assert_eq!(sixd_to_matrix(&[0.0; 6]), DMat3::IDENTITY);
+        assert_eq!(sixd_to_matrix(&[1.0, 0.0, 0.0, 2.0, 0.0, 0.0]), DMat3::IDENTITY);
     }
 
     #[test]
-    fn unnormalised_matrix_is_r_of_normalised() {
-        let q = [0.3, -1.2, 0.5, 2.0];
-        assert!(close(&quat_to_mat(&q), &quat_to_mat(&quat_normalize(&q)), 1e-12));
+    fn unnormalised_and_degenerate_quaternions() {
+        let q = DQuat::from_xyzw(0.3, -1.2, 0.5, 2.0);
+        assert!(close(&matrix(q).to_cols_array(), &matrix(unit(q)).to_cols_array(), 1e-12));
+        assert_eq!(unit(DQuat::from_xyzw(0.0, 0.0, 0.0, 0.0)), DQuat::IDENTITY);
+        assert_eq!(unit(DQuat::from_xyzw(f64::NAN, 0.0, 0.0, 1.0)), DQuat::IDENTITY);
+        assert_eq!(quat_inverse(&[0.0; 4]), [0.0, 0.0, 0.0, 1.0]);
+        let inv = quat_inverse(&[0.0, 0.0, 0.0, 2.0]);
+        assert_eq!(inv, [0.0, 0.0, 0.0, 0.5]);
     }
 
     #[test]
     fn euler_known_values_and_roundtrip() {
-        // Rz(90): x axis -> y axis
-        let o = EulerOrder::parse("order", "ZXY").unwrap();
-        let q = euler_to_quat(&[90.0, 0.0, 0.0], o);
-        let v = mat_vec(&quat_to_mat(&q), &[1.0, 0.0, 0.0]);
-        assert!(close(&v, &[0.0, 1.0, 0.0], 1e-12));
+        // ZXY = Rz(a0) Rx(a1) Ry(a2): the product of the single-axis quaternions
         let mut s = 3;
-        for name in ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"] {
+        for (name, axes) in [("XYZ", [0, 1, 2]), ("XZY", [0, 2, 1]), ("YXZ", [1, 0, 2]), ("YZX", [1, 2, 0]), ("ZXY", [2, 0, 1]), ("ZYX", [2, 1, 0])] {
             let o = EulerOrder::parse("order", name).unwrap();
+            let deg: Vec3 = [40.0, -25.0, 70.0];
+            let want = quat_mul(&quat_mul(&axis_quat(axes[0], deg[0].to_radians()), &axis_quat(axes[1], deg[1].to_radians())), &axis_quat(axes[2], deg[2].to_radians()));
+            let got = euler_to_quat(&deg, o);
+            assert!(DQuat::from_array(got).dot(DQuat::from_array(want)).abs() > 1.0 - 1e-14, "{name}");
+            assert!(close(&quat_to_euler(&got, o), &deg, 1e-10), "{name}");
             for _ in 0..50 {
-                let q = rand_quat(&mut s);
-                let e = quat_to_euler(&q, o);
-                let q2 = euler_to_quat(&e, o);
-                assert!(quat_dot(&q, &q2).abs() > 1.0 - 1e-10, "{name}");
+                let q = rand_quat(&mut s).to_array();
+                let q2 = euler_to_quat(&quat_to_euler(&q, o), o);
+                assert!(DQuat::from_array(q).dot(DQuat::from_array(q2)).abs() > 1.0 - 1e-10, "{name}");
             }
-            // gimbal lock
+            // gimbal lock: the third angle is 0 and the rotation is kept
             let q = euler_to_quat(&[30.0, 90.0, 10.0], o);
-            let q2 = euler_to_quat(&quat_to_euler(&q, o), o);
-            assert!(quat_dot(&q, &q2).abs() > 1.0 - 1e-8, "gimbal {name}");
+            let e = quat_to_euler(&q, o);
+            assert_eq!(e[2], 0.0, "{name}");
+            assert!(DQuat::from_array(q).dot(DQuat::from_array(euler_to_quat(&e, o))).abs() > 1.0 - 1e-8, "gimbal {name}");
         }
-        assert!(EulerOrder::parse("order", "XXY").is_err());
+        assert!(EulerOrder::parse("order", "zxy").is_ok());
+        assert!(matches!(EulerOrder::parse("order", "XXY"), Err(CoreError::Value(a, _)) if a == "order"));
     }
 
     #[test]
     fn axis_angle_roundtrip() {
         let mut s = 4;
         for _ in 0..100 {
-            let q = rand_quat(&mut s);
+            let q = rand_quat(&mut s).to_array();
             let v = quat_to_axis_angle(&q);
-            assert!(quat_dot(&axis_angle_to_quat(&v), &q).abs() > 1.0 - 1e-12);
+            assert!(DVec3::from_array(v).length() <= std::f64::consts::PI + 1e-12);
+            assert!(DQuat::from_array(axis_angle_to_quat(&v)).dot(DQuat::from_array(q)).abs() > 1.0 - 1e-12);
         }
-        assert!(close(&axis_angle_to_quat(&[0.0; 3]), &QUAT_IDENTITY, 1e-15));
-    }
-
-    #[test]
-    fn slerp_endpoints_and_midpoint() {
-        let a = QUAT_IDENTITY;
-        let b = axis_quat(2, 1.0);
-        assert!(close(&quat_slerp(&a, &b, 0.0), &a, 1e-12));
-        assert!(close(&quat_slerp(&a, &b, 1.0), &b, 1e-12));
-        assert!(close(&quat_slerp(&a, &b, 0.5), &axis_quat(2, 0.5), 1e-12));
-        // shortest path: -b is the same rotation
-        let nb = [-b[0], -b[1], -b[2], -b[3]];
-        assert!(close(&quat_slerp(&a, &nb, 0.5), &axis_quat(2, 0.5), 1e-12));
+        assert_eq!(axis_angle_to_quat(&[0.0; 3]), [0.0, 0.0, 0.0, 1.0]);
+        // tiny angles keep their first-order term
+        let v = quat_to_axis_angle(&axis_angle_to_quat(&[1e-10, 0.0, 0.0]));
+        assert!((v[0] - 1e-10).abs() < 1e-24);
     }
 
     #[test]
@@ -538,5 +406,16 @@ mod tests {
         rot_batch(RotOp::QuatNormalize, &x, &mut out).unwrap();
         assert_eq!(out, vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]);
         assert!(rot_batch(RotOp::QuatNormalize, &x[..7], &mut out).is_err());
+        // a batch above the parallel threshold: every element as computed alone
+        let n = threads::PAR_MIN_VALUES;
+        let mut s = 9;
+        let q: Vec<f64> = (0..n * 4).map(|_| lcg(&mut s)).collect();
+        let mut m = vec![0.0; n * 6];
+        rot_batch(RotOp::QuatTo6d, &q, &mut m).unwrap();
+        for i in (0..n).step_by(997) {
+            let mut one = [0.0; 6];
+            rot_batch(RotOp::QuatTo6d, &q[i * 4..i * 4 + 4], &mut one).unwrap();
+            assert_eq!(&m[i * 6..i * 6 + 6], &one);
+        }
     }
 }

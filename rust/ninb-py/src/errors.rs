@@ -1,38 +1,24 @@
-//! Maps `CoreError` to the exception classes defined in `ninb/errors.py`,
-//! so there is one set of classes whether an error starts in Rust or Python.
+//! Errors raised from binding code. Core errors become the classes of
+//! `ninb/errors.py` through `From<CoreError> for PyErr` (in `ninb_core::error`,
+//! with `pyo3::import_exception!`), so there is one set of classes whether an
+//! error starts in Rust or Python. A panic is never caught here: pyo3 turns it
+//! into `pyo3_runtime.PanicException` at the function boundary, so it neither
+//! aborts the process nor poses as an input error.
 
 use ninb_core::CoreError;
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
 
-fn raise(py: Python<'_>, class: &str, args: Bound<'_, PyTuple>) -> PyErr {
-    match py
-        .import("ninb.errors")
-        .and_then(|m| m.getattr(class))
-        .and_then(|cls| cls.call1(args))
-    {
-        Ok(exc) => PyErr::from_value(exc),
-        Err(e) => e,
-    }
+/// A `ShapeError` naming the argument `arg`.
+pub fn shape_error(_py: Python<'_>, arg: &str, msg: impl Into<String>) -> PyErr {
+    CoreError::Shape(arg.to_string(), msg.into()).into()
 }
 
-pub fn to_py_err(py: Python<'_>, err: CoreError) -> PyErr {
-    match err {
-        CoreError::Shape(arg, msg) => raise(py, "ShapeError", PyTuple::new(py, [format!("{arg}: {msg}")]).unwrap()),
-        CoreError::Value(arg, msg) => raise(py, "NinbValueError", PyTuple::new(py, [format!("{arg}: {msg}")]).unwrap()),
-        CoreError::Bvh { file, line, message } => {
-            let args = (message, file, line).into_pyobject(py).unwrap();
-            raise(py, "BvhError", args)
-        }
-    }
+/// A `NinbValueError` naming the argument `arg`.
+pub fn value_error(_py: Python<'_>, arg: &str, msg: impl Into<String>) -> PyErr {
+    CoreError::Value(arg.to_string(), msg.into()).into()
 }
 
-/// Convenience: a `ShapeError` raised from binding code.
-pub fn shape_error(py: Python<'_>, arg: &str, msg: impl Into<String>) -> PyErr {
-    to_py_err(py, CoreError::Shape(arg.to_string(), msg.into()))
-}
-
-/// Convenience: a value error (`ninb.errors.NinbValueError`) raised from binding code.
-pub fn value_error(py: Python<'_>, arg: &str, msg: impl Into<String>) -> PyErr {
-    to_py_err(py, CoreError::Value(arg.to_string(), msg.into()))
+/// `PyErr::from(err)`, for `map_err` (kept for the call sites that pass `py`).
+pub fn to_py_err(_py: Python<'_>, err: CoreError) -> PyErr {
+    err.into()
 }

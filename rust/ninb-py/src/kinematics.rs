@@ -5,19 +5,17 @@
 //! Every array is copied into an owned C-ordered buffer (non-contiguous
 //! input is accepted and copied), checked for the expected shape, dtype
 //! (float32/float64, output dtype follows the first array argument) and for
-//! NaN/inf, then the GIL is released for the work. Panics are caught and
-//! reported as `ninb.errors.NinbError` subclasses, never crossing the FFI.
-
-use std::panic::{catch_unwind, AssertUnwindSafe};
+//! NaN/inf, then the GIL is released for the work. Core errors become
+//! `ninb.errors` classes; a panic becomes pyo3's `PanicException`.
 
 use ndarray::{ArrayD, IxDyn};
 use ninb_core::kinematics as k;
 use ninb_core::rotation::{rot_batch, Real, RotOp};
-use ninb_core::CoreError;
+use ninb_core::{threads, CoreError};
 use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::{shape_error, to_py_err, value_error};
+use crate::errors::{shape_error, value_error};
 
 /// The float dtype of an array argument.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -74,7 +72,8 @@ pub(crate) fn owned_f64(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> Py
 
 pub(crate) fn check_finite<T: Real>(arg: &str, data: &[T]) -> Result<(), CoreError> {
     use rayon::prelude::*;
-    if data.par_chunks(1 << 15).any(|c| c.iter().any(|v| !v.to_f64().is_finite())) {
+    let min_len = threads::min_len(data.len(), 1);
+    if data.par_chunks(1 << 15).with_min_len(min_len).any(|c| c.iter().any(|v| !v.to_f64().is_finite())) {
         return Err(CoreError::Value(arg.into(), "contains NaN or infinite values".into()));
     }
     Ok(())
@@ -89,14 +88,10 @@ pub(crate) fn fmt_shape(s: &[usize]) -> String {
     }
 }
 
-/// Releases the GIL, runs `f`, catches panics, maps errors.
+/// Releases the GIL, runs `f`, maps its error. A panic unwinds through
+/// `detach` (which takes the GIL back) to pyo3's function boundary.
 pub(crate) fn run<R: Send>(py: Python<'_>, f: impl FnOnce() -> Result<R, CoreError> + Send) -> PyResult<R> {
-    let r = py.detach(|| catch_unwind(AssertUnwindSafe(f)));
-    match r {
-        Ok(Ok(v)) => Ok(v),
-        Ok(Err(e)) => Err(to_py_err(py, e)),
-        Err(_) => Err(value_error(py, "internal", "a native kernel panicked (please report this bug)")),
-    }
+    py.detach(f).map_err(PyErr::from)
 }
 
 pub(crate) fn to_numpy<T: Element>(py: Python<'_>, data: Vec<T>, shape: &[usize]) -> PyResult<Py<PyAny>> {
@@ -129,7 +124,7 @@ fn rot_op_t<T: Real + Element>(py: Python<'_>, op: RotOp, x: &Bound<'_, PyAny>) 
 #[pyfunction]
 #[pyo3(signature = (op, x, order=None))]
 fn rot_op(py: Python<'_>, op: &str, x: &Bound<'_, PyAny>, order: Option<&str>) -> PyResult<Py<PyAny>> {
-    let op = RotOp::parse(op, order).map_err(|e| to_py_err(py, e))?;
+    let op = RotOp::parse(op, order)?;
     match dtype_of(py, "x", x)? {
         Dt::F32 => rot_op_t::<f32>(py, op, x),
         Dt::F64 => rot_op_t::<f64>(py, op, x),

@@ -6,7 +6,7 @@
 //! aligned arrays are read in place (anything else — strided views,
 //! Fortran order, misaligned buffers — is first copied into a C-ordered
 //! buffer). There is no separate NaN scan either: the kernels report NaN/inf
-//! in the data they read from the same pass (see `ninb_core::metrics`).
+//! in the data they read (see `ninb_core::metrics`).
 //!
 //! GIL: calls that read fewer than [`GIL_RELEASE_MIN`] values run with the
 //! GIL held (releasing and re-taking it costs more than the work); larger
@@ -26,6 +26,7 @@
 //! read plain floats (every bit pattern is a valid value).
 
 use ninb_core::metrics as km;
+use ninb_core::rotation::Real;
 use numpy::{Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
@@ -72,12 +73,7 @@ fn call<R: Send>(py: Python<'_>, values: usize, f: impl FnOnce() -> Result<R, ni
     if values >= GIL_RELEASE_MIN {
         run(py, f)
     } else {
-        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
-        match r {
-            Ok(Ok(v)) => Ok(v),
-            Ok(Err(e)) => Err(crate::errors::to_py_err(py, e)),
-            Err(_) => Err(value_error(py, "internal", "a native kernel panicked (please report this bug)")),
-        }
+        f().map_err(PyErr::from)
     }
 }
 
@@ -107,7 +103,7 @@ fn pair<'py, T: Element + Copy>(py: Python<'py>, pos: &Bound<'py, PyAny>, gt: &B
     Ok((p, g, b, t, j))
 }
 
-fn jerk_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn jerk_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
     if t < 4 {
         return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(p.shape()))));
@@ -130,7 +126,7 @@ fn jerk(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     }
 }
 
-fn skate_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<usize>, p: km::SkateParams) -> PyResult<Py<PyAny>> {
+fn skate_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<usize>, p: km::SkateParams) -> PyResult<Py<PyAny>> {
     let (x, b, t, j) = pos4::<T>(py, "pos", pos)?;
     if t < 2 {
         return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(x.shape()))));
@@ -166,7 +162,7 @@ fn foot_skating(
     }
 }
 
-fn kpe_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn kpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
     if mask.cast::<PyArrayDyn<u8>>().is_err() {
         return Err(shape_error(py, "key_frames", "expected a uint8 mask array"));
@@ -195,7 +191,7 @@ fn keyframe_error(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyA
     }
 }
 
-fn kpe_idx_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn kpe_idx_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
     if idx.cast::<PyArrayDyn<i64>>().is_err() {
         return Err(shape_error(py, "key_frames", "expected an int64 index array"));
@@ -208,17 +204,9 @@ fn kpe_idx_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &
             return Err(shape_error(py, "key_frames", format!("expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {}", fmt_shape(s))))
         }
     };
-    let (pd, gd, id) = (p.data(), g.data(), ix.data());
-    if shared {
-        // one list for the batch: sorted / de-duplicated / range-checked once, not per sample
-        let out = call(py, 2 * b * k * j * 3, move || {
-            let mut o = vec![T::from_f64(0.0); b];
-            km::keyframe_error_shared(pd, gd, id, b, t, j, &mut o)?;
-            Ok(o)
-        })?;
-        return to_numpy(py, out, &[b]);
-    }
-    let (keys, starts) = km::keys_from_indices(id, b, k, false, t).map_err(|e| crate::errors::to_py_err(py, e))?;
+    let (pd, gd) = (p.data(), g.data());
+    // range-checked, sorted and de-duplicated here; (K,) is repeated for every sample
+    let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t)?;
     let out = call(py, 2 * keys.len() * j * 3, move || {
         let mut o = vec![T::from_f64(0.0); b];
         km::keyframe_error_keys(pd, gd, &keys, &starts, b, t, j, &mut o)?;
@@ -238,7 +226,7 @@ fn keyframe_error_idx(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_,
     }
 }
 
-fn mpjpe_t<T: km::Flt + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
+fn mpjpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
     let (pd, gd) = (p.data(), g.data());
     let out = call(py, 2 * pd.len(), move || {
@@ -258,15 +246,7 @@ fn mpjpe(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>) -> P
     }
 }
 
-/// `(posted, helped)`: metric calls posted to the helper threads since the
-/// process started, and how many of them a helper took part in.
-#[pyfunction]
-fn metric_team_stats() -> (u64, u64) {
-    km::team_stats()
-}
-
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(metric_team_stats, m)?)?;
     m.add_function(wrap_pyfunction!(jerk, m)?)?;
     m.add_function(wrap_pyfunction!(foot_skating, m)?)?;
     m.add_function(wrap_pyfunction!(keyframe_error, m)?)?;
