@@ -118,6 +118,11 @@ def _masks(keyframes: Keyframes) -> Tuple[np.ndarray, np.ndarray]:
     return jm, rm
 
 
+def _key_poses(keyframes: Keyframes) -> Motion:
+    """The key poses as a K-frame Motion (partial keys too: masks are applied by the caller)."""
+    return Motion(keyframes.skeleton, keyframes.local_rot, keyframes.root_pos, keyframes.fps)
+
+
 def exact_hits(motions: MotionOrList, keyframes: Keyframes, window: int = 45) -> MotionOrList:
     """Makes the keyed joints hit their keyframes exactly, blending the correction in time.
 
@@ -246,7 +251,10 @@ def _two_bone_ik(pos: np.ndarray, grot: np.ndarray, hip: int, knee: int, ankle: 
     ga, gb, gc = grot[:, hip], grot[:, knee], grot[:, ankle]
     lab = np.linalg.norm(pb - pa, axis=-1)
     lbc = np.linalg.norm(pc - pb, axis=-1)
-    lat = np.clip(np.linalg.norm(target - pa, axis=-1), np.abs(lab - lbc) + 1e-6, (lab + lbc) * (1.0 - 1e-4))
+    # reach: short of a fully straight leg (its bend axis is undefined), but never shorter
+    # than the leg already is, so a zero offset leaves a straight leg as it is
+    reach = np.maximum((lab + lbc) * (1.0 - 1e-4), np.linalg.norm(pc - pa, axis=-1))
+    lat = np.clip(np.linalg.norm(target - pa, axis=-1), np.abs(lab - lbc) + 1e-6, reach)
     w, u = pa - pb, pc - pb
     cos0 = np.sum(w * u, axis=-1) / np.maximum(lab * lbc, 1e-12)
     theta0 = np.arccos(np.clip(cos0, -1.0, 1.0))
@@ -299,14 +307,13 @@ def _leash(p: np.ndarray, step: float, lag: float) -> np.ndarray:
 
 
 def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float, lag: float,
-               pins: Optional[dict], window: int) -> Tuple[np.ndarray, np.ndarray]:
+               pins: Optional[dict]) -> Tuple[np.ndarray, np.ndarray]:
     """Horizontal correction (T, 3) and activation (T,) of one joint.
 
     Inside a contact run the joint is moved onto its leashed path (:func:`_leash`, at most
     ``step`` per frame), shifted so that the run's median correction is zero (or so that
     the path passes through ``pins[frame]`` at each key in the run); outside, the
-    boundary corrections fade out over ``blend`` frames. Around keys outside a contact the
-    correction fades to 0 over ``window`` frames, so keyed poses stay as they are."""
+    boundary corrections fade out over ``blend`` frames."""
     t_all = np.arange(len(p))
     d = np.zeros_like(p)
     act = np.zeros(len(p))
@@ -326,11 +333,6 @@ def _pin_field(p: np.ndarray, contact: np.ndarray, blend: int, step: float, lag:
                 r = _ramp(np.abs(side - edge).astype(np.float64), blend)
                 d[side] += r[:, None] * (q[edge - a] - p[edge])
                 act[side] = np.maximum(act[side], r)
-    free_keys = [f for f in (pins or {}) if not contact[f]]
-    if free_keys:
-        mask = np.zeros(len(p), dtype=bool)
-        mask[free_keys] = True
-        d *= 1.0 - keyframe_weights(mask, window)[:, None]
     return d, act
 
 
@@ -356,7 +358,8 @@ def cleanup_feet(
     Each contact run is pinned on a "leashed" path: it follows a foot that creeps slower
     than ``pin_speed`` (real feet shuffle and pivot), lags behind a faster one by at most
     ``max_lag``, and is centred on the run (median correction 0). With ``keyframes``, a
-    run holding a key passes through the keyed pose's foot position and, near keys
+    run holding a key passes through the keyed pose's foot position (keys that fix the
+    foot: the root and every joint down to it keyed) and, near keys
     outside contacts, the correction fades to 0, so the key frames keep their poses (run
     :func:`exact_hits` first: the keys then stay exact). Corrections fade in and out
     over ``blend`` frames (smoothstep).
@@ -371,7 +374,7 @@ def cleanup_feet(
         motions: a Motion or a list of them.
         calibration: foot rest heights (:func:`ninb.contacts.calibrate_feet` on real
             clips of the skeleton, the best choice); default: the lowest keyed height of
-            each foot joint when ``keyframes`` are given
+            each foot joint when full-body ``keyframes`` are given
             (:func:`ninb.contacts.calibrate_from_poses`), else calibrated on ``motions``
             themselves (generated feet hover or sink, so this is the weakest choice).
         keyframes: optional keys the motions were generated from (same skeleton/fps).
@@ -411,8 +414,8 @@ def cleanup_feet(
             _check_keys(keyframes, m, "motions" if single else f"motions[{i}]")
     if calibration is not None:
         cal = calibration
-    elif keyframes is not None:
-        cal = calibrate_from_poses(keyframes.as_motion())
+    elif keyframes is not None and not getattr(keyframes, "is_partial", False):
+        cal = calibrate_from_poses(_key_poses(keyframes))
     else:
         cal = calibrate_feet(ms)
     cal.joints(ms[0].skeleton)  # names every joint the skeleton lacks
@@ -422,7 +425,16 @@ def cleanup_feet(
     horiz[up] = 0.0
     key_pos = None
     if keyframes is not None:
-        key_pos = keyframes.as_motion().global_positions()
+        key_pos = _key_poses(keyframes).global_positions()
+        jm, rm = _masks(keyframes)
+        par = ms[0].skeleton.parents
+
+        def fixes(k: int, joint: int) -> bool:  # does key k fix this joint's position?
+            while joint >= 0:
+                if not jm[k, joint]:
+                    return False
+                joint = int(par[joint])
+            return bool(rm[k])
     out = []
     for m in ms:
         pos, grot_q = m.fk()
@@ -436,9 +448,10 @@ def cleanup_feet(
             for k in foot:
                 pins = None
                 if key_pos is not None:
-                    pins = {int(f): key_pos[i, idx[k]] * horiz for i, f in enumerate(keyframes.frames)}  # type: ignore[union-attr]
+                    pins = {int(f): key_pos[i, idx[k]] * horiz for i, f in enumerate(keyframes.frames)  # type: ignore[union-attr]
+                            if fixes(i, idx[k])}
                 p = pos[:, idx[k]] * horiz
-                d, act = _pin_field(p, contact[:, k], blend, pin_speed / m.fps, max_lag, pins, blend)
+                d, act = _pin_field(p, contact[:, k], blend, pin_speed / m.fps, max_lag, pins)
                 num += act[:, None] * d
                 den += act
             live = den > 0
@@ -446,6 +459,19 @@ def cleanup_feet(
                 continue
             delta = np.zeros((m.n_frames, 3))
             delta[live] = num[live] / den[live, None]
+            if keyframes is not None:
+                # a key that sets this leg's rotations keeps them, unless it pins every foot
+                # joint of the leg in a contact (the correction is 0 there by construction)
+                guard = np.zeros(m.n_frames, dtype=bool)
+                for i, f in enumerate(keyframes.frames):
+                    if jm[i, [hip, knee, ankle]].any() and not all(
+                            fixes(i, idx[k]) and contact[f, k] for k in foot):
+                        guard[f] = True
+                if guard.any():
+                    delta *= 1.0 - keyframe_weights(guard, blend)[:, None]
+                    live = np.abs(delta).sum(axis=1) > 0
+                    if not live.any():
+                        continue
             bend = _bend_axis(pos, grot, hip, knee, ankle)
             target = pos[live, ankle] + delta[live]
             la, lb, lc = _two_bone_ik(pos[live], grot[live], hip, knee, ankle, int(m.skeleton.parents[hip]), target, bend)
