@@ -227,3 +227,18 @@ def test_cleanup_bad_input(wave, calibration):
     keys = ninb.Keyframes.from_motion(wave, [0, 10])
     with pytest.raises(KeyframeError, match="keyframes.frames"):
         cleanup_feet(wave.slice(0, 5), calibration, keyframes=keys)
+
+
+@needs_bandai
+def test_cleanup_keeps_keyed_leg_rotations(wave, calibration):
+    # keys that set only the legs' rotations (no root) fix no foot position: the cleanup must
+    # leave those frames' leg rotations as keyed and still remove the sliding elsewhere
+    slid = sway(wave)
+    legs = [wave.skeleton.index(n) for n in ("UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R", "LowerLeg_R", "Foot_R")]
+    mask = np.zeros((2, wave.n_joints), bool)
+    mask[:, legs] = True
+    keys = ninb.Keyframes(wave.skeleton, np.array([40, 120]), slid.local_rot[[40, 120]], slid.root_pos[[40, 120]],
+                          wave.fps, wave.scale, joint_mask=mask, root_mask=np.array([False, False]))
+    out = cleanup_feet(slid, calibration, keyframes=keys)
+    np.testing.assert_array_equal(out.local_rot[[40, 120]], slid.local_rot[[40, 120]])
+    assert contacts.skating_ratio(out, calibration)[0] < 0.1 * contacts.skating_ratio(slid, calibration)[0]
