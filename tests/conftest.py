@@ -1,13 +1,39 @@
-"""Shared pytest setup."""
+"""Shared pytest setup and the fixtures every test module may use without importing them.
+
+* ``one_thread`` (autouse, each test): one intra-op torch thread, since the suite's tensors
+  are tiny and extra threads only add contention on a small shared CPU;
+* ``tiny_model_dir`` / ``tiny_pipe`` (session): a tiny trained-shape model folder and its
+  ``InBetweener``, built once (see ``model_fixtures.py`` for how).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
+sys.path.insert(0, str(Path(__file__).parent))
 
-@pytest.fixture(autouse=True, scope="session")
-def _one_thread():
-    """The suite uses tiny tensors: intra-op threads only add contention on a small shared CPU."""
+
+@pytest.fixture(autouse=True)
+def one_thread():
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def tiny_model_dir(tmp_path_factory) -> Path:
+    from model_fixtures import tiny_model_dir_cached
+
+    return tiny_model_dir_cached(tmp_path_factory)
+
+
+@pytest.fixture(scope="session")
+def tiny_pipe(tiny_model_dir):
+    from model_fixtures import tiny_pipe_cached
+
+    return tiny_pipe_cached(tiny_model_dir)

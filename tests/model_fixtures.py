@@ -6,8 +6,8 @@ re-initialised randomly, so its predictions depend on the noise and the keyframe
 (a zero-initialised DiT would predict z0 = 0 for every input). ``model.json``
 carries demo poses taken from a fixture, as a shipped model card does.
 
-Use the session fixtures ``tiny_model_dir`` / ``tiny_pipe`` (import them into a
-test module); everything is built once per session into a temporary folder.
+The session fixtures ``tiny_model_dir`` / ``tiny_pipe`` live in ``conftest.py`` (every test
+module sees them without importing anything); this module holds the plain helpers they use.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Dict
 
 import numpy as np
-import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -51,15 +50,6 @@ import ninb as _ninb  # noqa: E402
 PYTHON_DIR = Path(_ninb.__file__).resolve().parent.parent
 
 _CACHE: Dict[str, object] = {}
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models: intra-op threads only add contention on the shared CPU."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def require_fixture(path: Path) -> Path:
@@ -105,22 +95,27 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
     return directory
 
 
-@pytest.fixture(scope="session")
-def tiny_model_dir(tmp_path_factory) -> Path:
+# settings that keep every method to a fraction of a second on the tiny model
+STEPS = 5
+FAST = dict(dno_steps=2, dno_ode_steps=2, lo_steps=3)
+
+
+def tiny_model_dir_cached(tmp_path_factory) -> Path:
+    """The session's tiny model folder (built on first use)."""
     if "dir" not in _CACHE:
         _CACHE["dir"] = build_tiny_model(tmp_path_factory.mktemp("tiny_model"))
     return _CACHE["dir"]  # type: ignore[return-value]
 
 
-@pytest.fixture(scope="session")
-def tiny_pipe(tiny_model_dir):
+def tiny_pipe_cached(model_dir: Path):
+    """The session's InBetweener over the tiny model."""
     from ninb.pipeline import InBetweener
 
     if "pipe" not in _CACHE:
-        _CACHE["pipe"] = InBetweener.from_pretrained(tiny_model_dir)
+        _CACHE["pipe"] = InBetweener.from_pretrained(model_dir)
     return _CACHE["pipe"]
 
 
-# settings that keep every method to a fraction of a second on the tiny model
-STEPS = 5
-FAST = dict(dno_steps=2, dno_ode_steps=2, lo_steps=3)
+# Test modules written before the fixtures moved import them from here; the names resolve to
+# the conftest fixtures (pytest imports conftest first, under this name).
+from conftest import one_thread as _one_thread, tiny_model_dir, tiny_pipe  # noqa: E402,F401

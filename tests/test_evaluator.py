@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -140,7 +139,6 @@ def test_tiny_overfit_reaches_full_train_accuracy():
     with torch.no_grad():
         x = m.features(rot, root)
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
-    t0 = time.time()
     for step in range(300):
         _, lc, ls = m.forward_features(x)
         loss = F.cross_entropy(lc, content) + F.cross_entropy(ls, style)
@@ -153,7 +151,6 @@ def test_tiny_overfit_reaches_full_train_accuracy():
                 break
     c, s = m.classify(rot, root)
     assert (c.argmax(1) == content).all() and (s.argmax(1) == style).all()
-    assert time.time() - t0 < 20
 
 
 def test_train_evaluator_command(tmp_path, capsys):

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, STEPS, _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import FAST, STEPS, walk_motion  # noqa: E402
 
 from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
 from ninb.guidance import METHODS, GuidanceConfig, KeyframeBatch, key_feature_dim, keyframe_loss, run_method  # noqa: E402

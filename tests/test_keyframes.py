@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import walk_motion  # noqa: E402
 
 from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
 from ninb.keyframes import Keyframes  # noqa: E402
@@ -165,7 +165,7 @@ def test_skeleton_mismatch_raises(tiny_pipe, walk):
     # fewer joints
     small = Skeleton(sk.names[:5], sk.parents[:5], sk.offsets[:5])
     k = Keyframes.from_poses(small, [0, 10], np.tile([0.0, 0.0, 0.0, 1.0], (2, 5, 1)), np.zeros((2, 3)))
-    with pytest.raises(KeyframeError, match="does not match"):
+    with pytest.raises(KeyframeError, match="5 joints.*21"):
         tiny_pipe.inbetween(k, length=20, method="slerp")
     # same count, a renamed joint
     names = list(sk.names)
@@ -173,7 +173,7 @@ def test_skeleton_mismatch_raises(tiny_pipe, walk):
     renamed = Skeleton(names, sk.parents, sk.offsets)
     rot, root = _poses(walk, [0, 10])
     k = Keyframes.from_poses(renamed, [0, 10], rot, root)
-    with pytest.raises(KeyframeError, match="does not match"):
+    with pytest.raises(KeyframeError, match="joint 3 is 'Neck_other'.*'Neck'"):
         tiny_pipe.inbetween(k, length=20, method="slerp")
 
 
@@ -203,5 +203,7 @@ def test_empty_batch_raises(tiny_pipe):
 def test_keyframes_colliding_after_resampling_raise(tiny_pipe, walk):
     m60 = walk.resample(60.0)
     keys = Keyframes.from_motion(m60, [0, 20, 21])
-    with pytest.raises(KeyframeError, match="collide"):
+    with pytest.raises(KeyframeError, match="fall between the model's 30 fps frames"):
         tiny_pipe.inbetween(keys, length=40, method="slerp")
+    with pytest.raises(KeyframeError, match="collide"):  # snapped onto the model's frames, 20 and 21 meet
+        tiny_pipe.inbetween(keys, length=40, method="slerp", snap_keys=True)

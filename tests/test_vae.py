@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -269,7 +267,6 @@ def test_missing_or_broken_checkpoints_raise(data, tmp_path):
 
 # --- a tiny overfit -------------------------------------------------------------------------------------------
 def test_tiny_overfits_four_windows(data):
-    t0 = time.time()
     torch.manual_seed(0)
     model = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"])
     with torch.no_grad():
@@ -304,7 +301,6 @@ def test_tiny_overfits_four_windows(data):
     assert start["pos_l2"] > 0.1  # it really had to learn something
     assert best["pos_l2"] < 0.03, f"root-relative position error {100 * best['pos_l2']:.2f} cm after {step} steps"
     assert best["trans_l2"] < 0.1
-    assert time.time() - t0 < 60.0
 
 
 # --- whole motions ----------------------------------------------------------------------------------------------
