@@ -13,7 +13,10 @@ times the same work :func:`ninb.eval.protocol.run_protocol` does per generated s
   (100 conditions x 10), top-1/top-3 accuracy;
 * keyframe error (Random K=5 masks), foot skating (both presets), peak jerk, AUJ and MPJPE.
 
-Prints a Markdown table (seconds per stage and total, motions per second).
+Prints a Markdown table (seconds per stage and total, motions per second) and the split of the
+metric stage over its calls (the four native kernels and the numpy means of peak jerk / AUJ).
+Run it with ``PYTHONPATH`` pointing at another checkout's ``python/`` to time that build with the
+same script (before/after comparisons in one session).
 """
 
 from __future__ import annotations
@@ -31,8 +34,16 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _window_dataset():
+    try:
+        from ninb.data.windows import WindowDataset
+    except ImportError:  # checkouts before the data/ layout
+        from ninb.train.common import WindowDataset
+    return WindowDataset
+
+
 def _load_windows(data: Path, n: int, seed: int = 0):
-    from ninb.data.windows import WindowDataset
+    WindowDataset = _window_dataset()
 
     if (data / "manifest.json").is_file():
         ds = WindowDataset(data, "test")
@@ -85,7 +96,7 @@ def main() -> int:
     os.environ.setdefault("RAYON_NUM_THREADS", str(a.threads))
 
     from ninb import metrics as M
-    from ninb.eval.metrics import accuracy_topk, diversity, fid, gaussian_stats, multimodality
+    from ninb.eval.scores import accuracy_topk, diversity, fid, gaussian_stats, multimodality
     from ninb.eval.protocol import window_positions
     from ninb.eval.settings import keyframe_mask
 
@@ -116,18 +127,24 @@ def main() -> int:
         accuracy_topk(sc["content_logits"], labels, 1)
         accuracy_topk(sc["content_logits"], labels, 3)
         t["FID + Diversity + MM + accuracy"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        M.keyframe_error(pos, gt_pos, mask)
-        M.foot_skating_ratio(pos, feet, 30.0, preset="paper")
-        M.foot_skating_ratio(pos, feet, 30.0, preset="condmdi")
-        M.peak_jerk(pos)
-        M.auj(pos, 0.01)
-        M.mpjpe(pos, gt_pos)
-        t["keyframe err + skating x2 + jerk + AUJ + MPJPE"] = time.perf_counter() - t0
+        calls = {
+            "keyframe error (native)": lambda: M.keyframe_error(pos, gt_pos, mask),
+            "foot skating, paper (native)": lambda: M.foot_skating_ratio(pos, feet, 30.0, preset="paper"),
+            "foot skating, condmdi (native)": lambda: M.foot_skating_ratio(pos, feet, 30.0, preset="condmdi"),
+            "peak jerk (native jerk + numpy mean)": lambda: M.peak_jerk(pos),
+            "AUJ (native jerk + numpy mean)": lambda: M.auj(pos, 0.01),
+            "MPJPE (native)": lambda: M.mpjpe(pos, gt_pos),
+        }
+        split = {}
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            split[name] = time.perf_counter() - t0
+        t["keyframe err + skating x2 + jerk + AUJ + MPJPE"] = sum(split.values())
         total = sum(t.values())
         if best is None or total < best[0]:
-            best = (total, t)
-    total, t = best
+            best = (total, t, split)
+    total, t, split = best
     print(f"{a.n} motions of 128 frames x {ds.skeleton.n_joints} joints from {source}; evaluator {ev_name}, "
           f"{ev.embed_dim}-D embedding; torch threads {a.threads}; {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} at the end")
@@ -137,6 +154,11 @@ def main() -> int:
     for k, v in t.items():
         print(f"| {k} | {v:.2f} |")
     print(f"| **total** | **{total:.2f}** ({a.n / total:,.0f} motions/s) |")
+    print()
+    print("| metric call | seconds |")
+    print("|---|---:|")
+    for k, v in split.items():
+        print(f"| {k} | {v:.3f} |")
     return 0
 
 

@@ -73,7 +73,7 @@ from ..errors import NinbError, NinbValueError
 from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
 from ..motion import same_fps
-from .metrics import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
+from .scores import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
 
 __all__ = ["skating_joints", "METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",

@@ -27,7 +27,7 @@ from .._config import SEED_MAX, StrictConfig, option
 from .._training import Timer, lr_at, make_logger
 from ..data.windows import WindowDataset
 from ..models.evaluator import Evaluator, EvaluatorConfig
-from .metrics import accuracy_topk
+from .scores import accuracy_topk
 
 __all__ = ["EvaluatorTrainConfig", "train_evaluator", "evaluate_accuracy", "augment"]
 

@@ -7,7 +7,7 @@ import pytest
 from scipy import linalg
 
 from ninb.errors import NinbValueError, ShapeError
-from ninb.eval.metrics import (accuracy_topk, ci95, diversity, fid, frechet_distance, gaussian_stats, mean_ci,
+from ninb.eval.scores import (accuracy_topk, ci95, diversity, fid, frechet_distance, gaussian_stats, mean_ci,
                                multimodality)
 
 
