@@ -96,7 +96,10 @@ def main() -> int:
     os.environ.setdefault("RAYON_NUM_THREADS", str(a.threads))
 
     from ninb import metrics as M
-    from ninb.eval.scores import accuracy_topk, diversity, fid, gaussian_stats, multimodality
+    try:
+        from ninb.eval.scores import accuracy_topk, diversity, fid, gaussian_stats, multimodality
+    except ImportError:  # checkouts before eval/metrics.py became eval/scores.py
+        from ninb.eval.metrics import accuracy_topk, diversity, fid, gaussian_stats, multimodality
     from ninb.eval.protocol import window_positions
     from ninb.eval.settings import keyframe_mask
 
