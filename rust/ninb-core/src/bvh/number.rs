@@ -7,87 +7,70 @@ const P10: [f64; 23] = [
 
 #[cold]
 fn parse_f64_slow(s: &[u8]) -> Option<f64> {
-    // Only ASCII reaches here (the caller checked the syntax or we reject).
+    // Rust's parser reads the same decimal syntax (correctly rounded), plus
+    // "nan"/"inf"/"infinity", which callers reject as non-finite.
     std::str::from_utf8(s).ok()?.parse::<f64>().ok()
 }
 
-/// Parses a decimal float (`-1.5`, `.5`, `3.`, `1e-05`, `+2E3`). Returns
-/// `None` when `s` is not a number; `Some(NaN/inf)` for `nan`/`inf`/overflow,
-/// which callers reject. Exact (correctly rounded): Clinger's fast path, else
-/// the standard library's parser.
-#[inline]
-pub(crate) fn parse_f64(s: &[u8]) -> Option<f64> {
+/// The decimal number at the start of `s` and its length in bytes, when it
+/// is exact in Clinger's fast path (at most 19 significant digits, a
+/// mantissa up to 2^53 and a power of ten within 1e+-22), as BVH writers'
+/// 6-digit values are. `None` means "not decided here", not "invalid".
+#[inline(always)]
+pub(crate) fn fast_prefix(s: &[u8]) -> Option<(f64, usize)> {
     let n = s.len();
-    let mut i = 0;
-    let mut neg = false;
-    if i < n && (s[i] == b'-' || s[i] == b'+') {
-        neg = s[i] == b'-';
-        i += 1;
-    }
+    let (neg, mut i) = match s.first() {
+        Some(b'-') => (true, 1),
+        Some(b'+') => (false, 1),
+        _ => (false, 0),
+    };
     let mut mant: u64 = 0;
     let mut ndig = 0u32;
     let mut exp: i64 = 0;
-    let mut any = false;
-    let mut slow = false;
+    let mut digits = 0usize;
     while i < n && s[i].is_ascii_digit() {
-        any = true;
-        if ndig < 19 {
-            mant = mant * 10 + (s[i] - b'0') as u64;
-            if mant != 0 {
-                ndig += 1;
-            }
-        } else {
-            slow = true;
+        if ndig >= 19 {
+            return None;
         }
+        mant = mant * 10 + (s[i] - b'0') as u64;
+        ndig += (mant != 0) as u32;
+        digits += 1;
         i += 1;
     }
     if i < n && s[i] == b'.' {
         i += 1;
         while i < n && s[i].is_ascii_digit() {
-            any = true;
-            if ndig < 19 {
-                mant = mant * 10 + (s[i] - b'0') as u64;
-                if mant != 0 {
-                    ndig += 1;
-                }
-                exp -= 1;
-            } else {
-                slow = true;
+            if ndig >= 19 {
+                return None;
             }
+            mant = mant * 10 + (s[i] - b'0') as u64;
+            ndig += (mant != 0) as u32;
+            digits += 1;
+            exp -= 1;
             i += 1;
         }
     }
-    if !any {
-        // "nan", "inf", "infinity" parse to non-finite values: report them as such.
-        let v = parse_f64_slow(s)?;
-        return if v.is_finite() { None } else { Some(v) };
+    if digits == 0 {
+        return None;
     }
-    if i < n && (s[i] == b'e' || s[i] == b'E') {
+    if i < n && (s[i] | 0x20) == b'e' {
         i += 1;
-        let mut eneg = false;
+        let eneg = i < n && s[i] == b'-';
         if i < n && (s[i] == b'-' || s[i] == b'+') {
-            eneg = s[i] == b'-';
             i += 1;
         }
+        let start = i;
         let mut e: i64 = 0;
-        let mut edig = false;
         while i < n && s[i].is_ascii_digit() {
-            edig = true;
             if e < 100_000 {
                 e = e * 10 + (s[i] - b'0') as i64;
             }
             i += 1;
         }
-        if !edig {
+        if i == start {
             return None;
         }
         exp += if eneg { -e } else { e };
-    }
-    if i != n {
-        return None;
-    }
-    if slow {
-        return parse_f64_slow(s);
     }
     let v = if mant == 0 {
         0.0
@@ -99,7 +82,19 @@ pub(crate) fn parse_f64(s: &[u8]) -> Option<f64> {
             m * P10[exp as usize]
         }
     } else {
-        return parse_f64_slow(s);
+        return None;
     };
-    Some(if neg { -v } else { v })
+    Some((if neg { -v } else { v }, i))
+}
+
+/// Parses a decimal float (`-1.5`, `.5`, `3.`, `1e-05`, `+2E3`). Returns
+/// `None` when `s` is not a number; `Some(NaN/inf)` for `nan`/`inf`/overflow,
+/// which callers reject. Exact (correctly rounded): [`fast_prefix`], else the
+/// standard library's parser.
+#[inline]
+pub(crate) fn parse_f64(s: &[u8]) -> Option<f64> {
+    match fast_prefix(s) {
+        Some((v, len)) if len == s.len() => Some(v),
+        _ => parse_f64_slow(s),
+    }
 }

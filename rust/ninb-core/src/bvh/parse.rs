@@ -1,6 +1,6 @@
 //! Hand-written byte scanner for BVH text.
 
-use super::number::parse_f64;
+use super::number::{fast_prefix, parse_f64};
 use super::{Channel, RawBvh};
 use crate::error::{CoreError, Result};
 
@@ -473,17 +473,26 @@ pub fn parse_with_lines(data: &[u8], file: &str) -> Result<(RawBvh, SourceLines)
             if p >= n || b[p] == b'\n' {
                 break;
             }
-            let st = p;
-            while p < n && !is_ws(b[p]) {
-                p += 1;
-            }
-            let tok = &b[st..p];
             if frames.len() - row_start >= n_ch {
                 return Err(bvh_err(
                     line,
                     format!("too many values in frame {}: expected {n_ch}", found + 1),
                 ));
             }
+            // the common case in one pass over the bytes; anything else goes
+            // through the token path below (and its error messages)
+            if let Some((v, len)) = fast_prefix(&b[p..]) {
+                if p + len == n || is_ws(b[p + len]) {
+                    frames.push(v);
+                    p += len;
+                    continue;
+                }
+            }
+            let st = p;
+            while p < n && !is_ws(b[p]) {
+                p += 1;
+            }
+            let tok = &b[st..p];
             match parse_f64(tok) {
                 Some(v) if v.is_finite() => frames.push(v),
                 Some(_) => {

@@ -57,6 +57,25 @@ fn float_parser_exact() {
 }
 
 #[test]
+fn float_parser_matches_std_on_random_values() {
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..200_000 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let v = f64::from_bits(x);
+        if !v.is_finite() {
+            continue;
+        }
+        let small = (x % 2_000_001) as f64 / 1000.0 - 1000.0;
+        for s in [format!("{v}"), format!("{v:e}"), format!("{small:.6}"), format!("{:e}", small / 1e7), format!("{small}")] {
+            let want: f64 = s.parse().unwrap();
+            assert_eq!(number::parse_f64(s.as_bytes()).map(f64::to_bits), Some(want.to_bits()), "{s}");
+        }
+    }
+}
+
+#[test]
 fn errors_have_lines() {
     let cases: Vec<(String, usize)> = vec![
         (String::new(), 1),
