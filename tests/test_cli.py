@@ -247,10 +247,7 @@ def test_cli_training_defaults_are_the_config_defaults():
     from ninb.train.ldm import LDMTrainConfig
     from ninb.train.vae import VAETrainConfig
 
-    try:
-        from ninb.eval.train_evaluator import EvaluatorTrainConfig
-    except ImportError:
-        from ninb.train.evaluator import EvaluatorTrainConfig
+    from ninb.eval.train_evaluator import EvaluatorTrainConfig
 
     parsers = dict(_subparsers(build_parser()))
     checked = 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import math
 import os
 import re
@@ -238,9 +239,9 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet)
         for i, m in enumerate(samples):
-            s.write(f"{stem}_{i:02d}.bvh", lambda p, m=m: save_bvh(m, p))
+            s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
-            s.write(f"{stem}_preview.gif", lambda p: render_gif(samples, p, key_frames=a.frames))
+            s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=a.frames))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
                   **input_record(src), "fps": float(motion.fps), "scale": float(motion.scale), "length": length}
         paths = s.commit(record)
@@ -355,7 +356,9 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
     t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
     t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
     for opt in ("minutes", "max_steps", "batch", "lr", "seed", "threads"):
-        t.add_argument("--" + opt.replace("_", "-"), type=_SHARED[opt][0], default=d[opt], help=_SHARED[opt][1])
+        check, text = _SHARED[opt]
+        assert check is not None
+        t.add_argument("--" + opt.replace("_", "-"), type=check, default=d[opt], help=text)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last")
     t.add_argument("--quiet", action="store_true")
 
@@ -381,10 +384,7 @@ def _add_eval_group(sub: Any, train: Any) -> None:
     from .eval import commands as eval_commands
 
     eval_commands.register(sub, train)
-    try:
-        from .eval.train_evaluator import EvaluatorTrainConfig
-    except ImportError:  # before the evaluator training moved into eval/
-        from .train.evaluator import EvaluatorTrainConfig  # type: ignore[no-redef]
+    from .eval.train_evaluator import EvaluatorTrainConfig
     ev = train.choices["evaluator"]
     d = _config_defaults(EvaluatorTrainConfig)
     ev.set_defaults(**{a.dest: d[a.dest] for a in ev._actions if a.dest in d})

@@ -7,6 +7,7 @@ frames later, samples in-betweens, and writes BVH files and a preview GIF.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
@@ -54,8 +55,8 @@ def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", ste
         samples = pipe.inbetween(keys, length=length, n_samples=n_samples, method=method, steps=steps, seed=seed,
                                  progress=progress)
         for i, m in enumerate(samples):
-            s.write(f"demo_{method}_{i:02d}.bvh", lambda p, m=m: save_bvh(m, p))
-        s.write("preview.gif", lambda p: render_gif(samples, p, key_frames=keys.frames.tolist()))
+            s.write(f"demo_{method}_{i:02d}.bvh", functools.partial(save_bvh, m))
+        s.write("preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
         doc = {"command": "demo", "seed": seed, "n_samples": n_samples, "method": method, "steps": steps,
                "length": length, "frames": keys.frames.tolist(), "fps": float(keys.fps), "scale": float(keys.scale),
                **model_record(model, pipe.directory), **(record or {})}

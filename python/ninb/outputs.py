@@ -57,10 +57,12 @@ def sha256_file(path: os.PathLike) -> str:
     return h.hexdigest()
 
 
-def model_record(name: object, folder: os.PathLike) -> Dict[str, Any]:
+def model_record(name: object, folder: "os.PathLike[str] | str | None") -> Dict[str, Any]:
     """``{"model": {name, folder, sha256}}`` for ``run.json``. The digest covers ``model.json``
     and every ``config.json`` under the folder; those hold the SHA-256 of each weight file
     (verified when the model loads), so it identifies the weights without rereading them."""
+    if folder is None:  # a pipeline built in memory
+        return {"model": {"name": str(name), "folder": None, "sha256": None}}
     d = Path(folder)
     h = hashlib.sha256()
     for q in sorted([d / "model.json"] + sorted(d.rglob("config.json"))):
@@ -179,7 +181,7 @@ def clean_stale(parent: os.PathLike) -> List[Path]:
     process is gone); one of this process that is not in use is stale (an earlier process
     had the same pid).
     """
-    removed = []
+    removed: List[Path] = []
     try:
         entries = list(Path(parent).iterdir())
     except OSError:
