@@ -42,11 +42,8 @@ Protocols (parameters are also written to ``config.params`` of the results):
 ``quick``  16 windows (a fixed seeded subset of the split), 2 repeats, 20 sampling steps, cfg 1.2,
            multimodality on 4 conditions x 2 samples: 48 generated windows per (setting, method),
            1,920 for all 5 settings x 8 generative methods; the optimisation baselines are cut
-           down (latent-opt ``lo_steps=50``; DNO ``dno_steps=5``, ``dno_ode_steps=4``).
-           Measured with the untrained ``small`` VAE + DiT presets (the shipped model's cost) on
-           the shared 2-core CPU at load ~5, seconds per setting: real 5, slerp 3, latent-opt 76,
-           dno 51, dps 80, none 23, img 41, img-geo 32, img-slerp 48 -- 363 s, so about 30 min
-           for the 5 settings.
+           down (latent-opt ``lo_steps=50``; DNO ``dno_steps=5``, ``dno_ode_steps=4``) so that
+           the whole table fits a 30-minute CPU budget (EVAL.md has the measured run).
 ========== ======================================================================================
 
 Results are written to ``out_path`` (JSON, atomically) after every finished (setting, method);
