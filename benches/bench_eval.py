@@ -13,7 +13,8 @@ times the same work :func:`ninb.eval.protocol.run_protocol` does per generated s
   (100 conditions x 10), top-1/top-3 accuracy;
 * keyframe error (Random K=5 masks), foot skating (both presets), peak jerk, AUJ and MPJPE.
 
-Prints a Markdown table (seconds per stage and total, motions per second) and the split of the
+Prints a Markdown table (seconds per stage and total, motions per second; also the CPU seconds of
+the process, all threads, which a busy machine disturbs less than wall time) and the split of the
 metric stage over its calls (the four native kernels and the numpy means of peak jerk / AUJ).
 Run it with ``PYTHONPATH`` pointing at another checkout's ``python/`` to time that build with the
 same script (before/after comparisons in one session).
@@ -97,9 +98,21 @@ def main() -> int:
 
     from ninb import metrics as M
     try:
-        from ninb.eval.scores import accuracy_topk, diversity, fid, gaussian_stats, multimodality
+        from ninb.eval.scores import (
+            accuracy_topk,
+            diversity,
+            fid,
+            gaussian_stats,
+            multimodality,
+        )
     except ImportError:  # checkouts before eval/metrics.py became eval/scores.py
-        from ninb.eval.metrics import accuracy_topk, diversity, fid, gaussian_stats, multimodality
+        from ninb.eval.metrics import (
+            accuracy_topk,
+            diversity,
+            fid,
+            gaussian_stats,
+            multimodality,
+        )
     from ninb.eval.protocol import window_positions
     from ninb.eval.settings import keyframe_mask
 
@@ -112,24 +125,29 @@ def main() -> int:
     gt_pos = gt_pos + np.float32(0.01)
     mask = keyframe_mask("random5", a.n, 128, seed=0)
 
-    best = None
-    for _ in range(a.repeat):
-        t = {}
-        t0 = time.perf_counter()
-        sc = ev.score(rot, root, batch=512)
-        t["evaluator (features + network)"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        pos = window_positions(rot, root, offsets, ds.skeleton.parents)
-        t["FK positions (native)"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        emb = sc["embedding"]
-        fid(emb, ref_stats)
-        diversity(emb, 300, seed=0)
-        c = min(100, a.n // 10)
-        multimodality(emb[: c * 10].reshape(c, 10, -1), 10, seed=0)
-        accuracy_topk(sc["content_logits"], labels, 1)
-        accuracy_topk(sc["content_logits"], labels, 3)
-        t["FID + Diversity + MM + accuracy"] = time.perf_counter() - t0
+    def timed(f):
+        """(wall seconds, CPU seconds of this process: all its threads)."""
+        w0, c0 = time.perf_counter(), time.process_time()
+        f()
+        return time.perf_counter() - w0, time.process_time() - c0
+
+    def one_pass():
+        """Seconds (wall, CPU) per stage, and per call of the metric stage."""
+        t, out = {}, {}
+        t["evaluator (features + network)"] = timed(lambda: out.update(sc=ev.score(rot, root, batch=512)))
+        t["FK positions (native)"] = timed(lambda: out.update(pos=window_positions(rot, root, offsets, ds.skeleton.parents)))
+        sc, pos = out["sc"], out["pos"]
+
+        def scores():
+            emb = sc["embedding"]
+            fid(emb, ref_stats)
+            diversity(emb, 300, seed=0)
+            c = min(100, a.n // 10)
+            multimodality(emb[: c * 10].reshape(c, 10, -1), 10, seed=0)
+            accuracy_topk(sc["content_logits"], labels, 1)
+            accuracy_topk(sc["content_logits"], labels, 3)
+
+        t["FID + Diversity + MM + accuracy"] = timed(scores)
         calls = {
             "keyframe error (native)": lambda: M.keyframe_error(pos, gt_pos, mask),
             "foot skating, paper (native)": lambda: M.foot_skating_ratio(pos, feet, 30.0, preset="paper"),
@@ -138,30 +156,27 @@ def main() -> int:
             "AUJ (native jerk + numpy mean)": lambda: M.auj(pos, 0.01),
             "MPJPE (native)": lambda: M.mpjpe(pos, gt_pos),
         }
-        split = {}
-        for name, call in calls.items():
-            t0 = time.perf_counter()
-            call()
-            split[name] = time.perf_counter() - t0
-        t["keyframe err + skating x2 + jerk + AUJ + MPJPE"] = sum(split.values())
-        total = sum(t.values())
-        if best is None or total < best[0]:
-            best = (total, t, split)
+        split = {name: timed(call) for name, call in calls.items()}
+        t["keyframe err + skating x2 + jerk + AUJ + MPJPE"] = tuple(sum(v[i] for v in split.values()) for i in (0, 1))
+        return sum(v[0] for v in t.values()), t, split
+
+    best = min((one_pass() for _ in range(a.repeat)), key=lambda r: r[0])
     total, t, split = best
+    cpu = sum(v[1] for v in t.values())
     print(f"{a.n} motions of 128 frames x {ds.skeleton.n_joints} joints from {source}; evaluator {ev_name}, "
           f"{ev.embed_dim}-D embedding; torch threads {a.threads}; {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} at the end")
+          f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} at the end; ninb from {Path(M.__file__).parent}")
     print()
-    print("| stage | seconds |")
-    print("|---|---:|")
-    for k, v in t.items():
-        print(f"| {k} | {v:.2f} |")
-    print(f"| **total** | **{total:.2f}** ({a.n / total:,.0f} motions/s) |")
+    print("| stage | seconds | CPU seconds |")
+    print("|---|---:|---:|")
+    for k, (w, c) in t.items():
+        print(f"| {k} | {w:.2f} | {c:.2f} |")
+    print(f"| **total** | **{total:.2f}** ({a.n / total:,.0f} motions/s) | {cpu:.2f} |")
     print()
-    print("| metric call | seconds |")
-    print("|---|---:|")
-    for k, v in split.items():
-        print(f"| {k} | {v:.3f} |")
+    print("| metric call | seconds | CPU seconds |")
+    print("|---|---:|---:|")
+    for k, (w, c) in split.items():
+        print(f"| {k} | {w:.3f} | {c:.3f} |")
     return 0
 
 

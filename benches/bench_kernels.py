@@ -2,7 +2,7 @@
 
 Run:  RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py [--quick]
       RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py --metrics [--runs 5] [--sweep]
-      (NINB_SPINCOUNT=0 for metric helper threads that sleep at once after each call)
+      PYTHONPATH=OTHER/python ... times another checkout's build with the same script
 
 Uses 2 threads on both sides (rayon pool and torch intra-op). Prints a
 markdown table (median of repeats, milliseconds). Shapes: B=256, T=128, J=22
@@ -18,13 +18,13 @@ os.environ.setdefault("RAYON_NUM_THREADS", "2")
 import argparse
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
-from ninb import _native
 from ninb import metrics as M
 from ninb.kinematics import forward_kinematics, slerp_reference_batched
 from ninb.ops import fk, fk_torch
@@ -300,15 +300,9 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
         ("keyframe error (K=6)", lambda: M.keyframe_error(pos, gt, kf), kp),
         ("MPJPE", lambda: M.mpjpe(pos, gt), mp),
     ]
-    joined = []
     for name, nat, (how, ref) in cases:
-        p0, h0 = _native.metric_team_stats()
         tn, tr = timeit_pair(nat, ref, repeat)
-        p1, h1 = _native.metric_team_stats()
-        joined.append(f"{name.split(' (')[0]} {h1 - h0}/{p1 - p0}")
         rows.append((f"{name} f32 B={b} T={t}", tn, tr, f"vectorised numpy ({how})"))
-    # calls handed to the helper threads, and those a helper took part in
-    print("  helper joined (calls helped / posted): " + ", ".join(joined))
     if bw:
         # memory-traffic floor: every byte the kernel must read, at the copy bandwidth
         fb = pos.nbytes
@@ -342,7 +336,7 @@ def main():
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
           f"torch {torch.__version__}, numpy {np.__version__}")
     print("load average (1, 5, 15 min) at start: %.2f %.2f %.2f" % os.getloadavg())
-    print(f"NINB_SPINCOUNT={os.environ.get('NINB_SPINCOUNT', 'unset')} (metric helper busy-wait spins; unset: 300000)")
+    print(f"ninb from {Path(M.__file__).parent}")
     bw = bandwidth_gbs()
     print(f"measured copy bandwidth (read+write, 64 MiB np.copyto): {bw:.1f} GB/s")
     rows: list = []

@@ -1,120 +1,36 @@
 //! Bindings of the rotation and kinematics kernels (`rot_op`, `fk_forward`,
-//! `fk_backward`, `slerp_reference`, `keyframe_weights`), plus the shared
-//! array helpers the metric bindings use.
+//! `fk_backward`, `slerp_reference`, `keyframe_weights`).
 //!
-//! Every array is copied into an owned C-ordered buffer (non-contiguous
-//! input is accepted and copied), checked for the expected shape, dtype
+//! The big inputs of `rot_op` and `fk_forward` are read in place when
+//! C-contiguous (see `arrays::In`); the others are copied into owned
+//! C-ordered buffers. Every array is checked for the expected shape, dtype
 //! (float32/float64, output dtype follows the first array argument) and for
 //! NaN/inf, then the GIL is released for the work. Core errors become
 //! `ninb.errors` classes; a panic becomes pyo3's `PanicException`.
 
-use ndarray::{ArrayD, IxDyn};
 use ninb_core::kinematics as k;
 use ninb_core::rotation::{rot_batch, Real, RotOp};
-use ninb_core::{threads, CoreError};
-use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use numpy::Element;
 use pyo3::prelude::*;
 
-use crate::errors::{shape_error, value_error};
-
-/// The float dtype of an array argument.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-pub(crate) enum Dt {
-    F32,
-    F64,
-}
-
-pub(crate) fn dtype_of(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Dt> {
-    if obj.cast::<PyArrayDyn<f64>>().is_ok() {
-        Ok(Dt::F64)
-    } else if obj.cast::<PyArrayDyn<f32>>().is_ok() {
-        Ok(Dt::F32)
-    } else {
-        let what = match obj.getattr("dtype") {
-            Ok(d) => format!("dtype {}", d.str().map(|s| s.to_string()).unwrap_or_default()),
-            Err(_) => format!("type {}", obj.get_type().name().map(|s| s.to_string()).unwrap_or_default()),
-        };
-        Err(shape_error(py, arg, format!("expected a float32 or float64 numpy array, got {what}")))
-    }
-}
-
-/// An owned, C-ordered copy of an array argument.
-pub(crate) struct Owned<T> {
-    pub data: Vec<T>,
-    pub shape: Vec<usize>,
-}
-
-pub(crate) fn owned<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<T>> {
-    let arr = obj
-        .cast::<PyArrayDyn<T>>()
-        .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
-    let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
-    let shape = ro.shape().to_vec();
-    // `as_slice` also accepts Fortran-contiguous arrays (memory order), so only take
-    // the fast path for C order; `iter()` walks logical (C) order for anything else.
-    let data = match ro.as_slice() {
-        Ok(s) if ro.is_c_contiguous() => s.to_vec(),
-        _ => ro.as_array().iter().copied().collect(),
-    };
-    Ok(Owned { data, shape })
-}
-
-/// Any float array as an owned `f64` copy (used for offsets).
-pub(crate) fn owned_f64(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<f64>> {
-    match dtype_of(py, arg, obj)? {
-        Dt::F64 => owned::<f64>(py, arg, obj),
-        Dt::F32 => {
-            let o = owned::<f32>(py, arg, obj)?;
-            Ok(Owned { data: o.data.iter().map(|&v| v as f64).collect(), shape: o.shape })
-        }
-    }
-}
-
-pub(crate) fn check_finite<T: Real>(arg: &str, data: &[T]) -> Result<(), CoreError> {
-    use rayon::prelude::*;
-    let min_len = threads::min_len(data.len(), 1);
-    if data.par_chunks(1 << 15).with_min_len(min_len).any(|c| c.iter().any(|v| !v.to_f64().is_finite())) {
-        return Err(CoreError::Value(arg.into(), "contains NaN or infinite values".into()));
-    }
-    Ok(())
-}
-
-pub(crate) fn fmt_shape(s: &[usize]) -> String {
-    let inner: Vec<String> = s.iter().map(|d| d.to_string()).collect();
-    if inner.len() == 1 {
-        format!("({},)", inner[0])
-    } else {
-        format!("({})", inner.join(", "))
-    }
-}
-
-/// Releases the GIL, runs `f`, maps its error. A panic unwinds through
-/// `detach` (which takes the GIL back) to pyo3's function boundary.
-pub(crate) fn run<R: Send>(py: Python<'_>, f: impl FnOnce() -> Result<R, CoreError> + Send) -> PyResult<R> {
-    py.detach(f).map_err(PyErr::from)
-}
-
-pub(crate) fn to_numpy<T: Element>(py: Python<'_>, data: Vec<T>, shape: &[usize]) -> PyResult<Py<PyAny>> {
-    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
-        .map_err(|e| value_error(py, "output", format!("internal shape error: {e}")))?;
-    Ok(a.into_pyarray(py).into_any().unbind())
-}
+use crate::arrays::{check_finite, dtype_of, fmt_shape, owned, owned_f64, run, to_numpy, Dt, In};
+use crate::errors::shape_error;
 
 // ---------------------------------------------------------------- rot_op
 
 fn rot_op_t<T: Real + Element>(py: Python<'_>, op: RotOp, x: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (wi, wo) = op.widths();
-    let x = owned::<T>(py, "x", x)?;
-    if x.shape.last() != Some(&wi) {
-        return Err(shape_error(py, "x", format!("expected shape (..., {wi}), got {}", fmt_shape(&x.shape))));
+    let x = In::<T>::new(py, "x", x)?;
+    if x.shape().last() != Some(&wi) {
+        return Err(shape_error(py, "x", format!("expected shape (..., {wi}), got {}", fmt_shape(x.shape()))));
     }
-    let mut shape = x.shape.clone();
+    let mut shape = x.shape().to_vec();
     *shape.last_mut().unwrap_or(&mut 0) = wo;
-    let n = x.data.len() / wi;
+    let data = x.data(); // borrowed from the guard `x`, which outlives the call
     let out = run(py, move || {
-        check_finite("x", &x.data)?;
-        let mut out = vec![T::from_f64(0.0); n * wo];
-        rot_batch(op, &x.data, &mut out)?;
+        check_finite("x", data)?;
+        let mut out = vec![T::from_f64(0.0); data.len() / wi * wo];
+        rot_batch(op, data, &mut out)?;
         Ok(out)
     })?;
     to_numpy(py, out, &shape)
@@ -169,18 +85,19 @@ fn fk_forward_t<T: Real + Element>(
     offsets: &Bound<'_, PyAny>,
     parents: Vec<i64>,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    let lr = owned::<T>(py, "local_rot", local_rot)?;
-    let rp = owned::<T>(py, "root_pos", root_pos)?;
+    let lr = In::<T>::new(py, "local_rot", local_rot)?;
+    let rp = In::<T>::new(py, "root_pos", root_pos)?;
     let off = owned_f64(py, "offsets", offsets)?;
-    let s = fk_shapes(py, &lr.shape, Some(&rp.shape), &off.shape, parents.len())?;
+    let s = fk_shapes(py, lr.shape(), Some(rp.shape()), &off.shape, parents.len())?;
     let (n, j) = (s.n, s.j);
+    let (lrd, rpd) = (lr.data(), rp.data()); // borrowed from the guards, which outlive the call
     let (gp, gr) = run(py, move || {
-        check_finite("local_rot", &lr.data)?;
-        check_finite("root_pos", &rp.data)?;
+        check_finite("local_rot", lrd)?;
+        check_finite("root_pos", rpd)?;
         check_finite("offsets", &off.data)?;
         let mut gp = vec![T::from_f64(0.0); n * j * 3];
         let mut gr = vec![T::from_f64(0.0); n * j * 4];
-        k::fk_forward(&lr.data, &rp.data, &off.data, &parents, &mut gp, &mut gr)?;
+        k::fk_forward(lrd, rpd, &off.data, &parents, &mut gp, &mut gr)?;
         Ok((gp, gr))
     })?;
     let mut sp = s.lead.clone();

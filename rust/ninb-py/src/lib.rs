@@ -4,6 +4,7 @@
 
 use pyo3::prelude::*;
 
+mod arrays;
 mod bvh;
 mod errors;
 mod kinematics;

@@ -2,70 +2,24 @@
 //! / `keyframe_error_idx`, `mpjpe`). Positions are (B, T, J, 3) float32/float64; outputs follow the
 //! input dtype.
 //!
-//! Unlike the kinematics bindings, the input is NOT copied: C-contiguous,
-//! aligned arrays are read in place (anything else — strided views,
-//! Fortran order, misaligned buffers — is first copied into a C-ordered
-//! buffer). There is no separate NaN scan either: the kernels report NaN/inf
-//! in the data they read (see `ninb_core::metrics`).
+//! C-contiguous, aligned arrays are read in place (see `arrays::In`). There
+//! is no separate NaN scan: the kernels report NaN/inf in the data they read
+//! (see `ninb_core::metrics`).
 //!
 //! GIL: calls that read fewer than [`GIL_RELEASE_MIN`] values run with the
 //! GIL held (releasing and re-taking it costs more than the work); larger
 //! ones release it for the kernel.
-//!
-//! Soundness of reading in place with the GIL released: the slice handed to
-//! the kernel is borrowed (by the type system) from a `PyReadonlyArray`
-//! guard that lives in the calling frame for the whole `py.detach` call, so
-//! (1) the guard's strong reference keeps the array object — and with it
-//! the buffer — alive; (2) the guard holds numpy's shared borrow flag, so no
-//! Rust code (ours or another extension built on the `numpy` crate) can take
-//! a `PyReadwriteArray` to the same memory until we return, and the array
-//! cannot be resized in place while we hold a reference to it. What a guard
-//! cannot stop is *Python* code in another thread writing to the same array
-//! while the GIL is released; that is the same contract numpy's own
-//! GIL-releasing loops have, and all the kernel does with the memory is
-//! read plain floats (every bit pattern is a valid value).
 
 use ninb_core::metrics as km;
 use ninb_core::rotation::Real;
-use numpy::{Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{Element, PyArrayDyn};
 use pyo3::prelude::*;
 
-use crate::errors::{shape_error, value_error};
-use crate::kinematics::{dtype_of, fmt_shape, run, to_numpy, Dt};
+use crate::arrays::{dtype_of, fmt_shape, run, to_numpy, Dt, In};
+use crate::errors::shape_error;
 
 /// Calls reading fewer values than this keep the GIL.
 pub(crate) const GIL_RELEASE_MIN: usize = 1 << 16;
-
-/// A borrowed numpy array: read in place, or copied when not C-contiguous.
-struct In<'py, T: Element> {
-    ro: PyReadonlyArrayDyn<'py, T>,
-    copy: Option<Vec<T>>,
-}
-
-impl<'py, T: Element + Copy> In<'py, T> {
-    fn new(py: Python<'py>, arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
-        let arr = obj
-            .cast::<PyArrayDyn<T>>()
-            .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
-        let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
-        // `as_slice` accepts Fortran order too: only C order is read in place
-        let in_place = ro.is_c_contiguous() && ro.as_slice().is_ok();
-        let copy = if in_place { None } else { Some(ro.as_array().iter().copied().collect()) };
-        Ok(In { ro, copy })
-    }
-
-    fn shape(&self) -> &[usize] {
-        self.ro.shape()
-    }
-
-    fn data(&self) -> &[T] {
-        match &self.copy {
-            Some(v) => v,
-            // checked in `new`
-            None => self.ro.as_slice().unwrap_or(&[]),
-        }
-    }
-}
 
 /// Runs the kernel with the GIL released when it reads at least
 /// `GIL_RELEASE_MIN` values, else on this thread with the GIL held.
