@@ -341,6 +341,32 @@ def test_api_key(tiny_pipe, tiny_model_dir, body):
         assert c.post("/v1/inbetween", json=body, headers={"X-API-Key": "s3cret"}).status_code == 200
 
 
+def test_health_waits_for_warm_model_and_request_timeout_is_429(tiny_pipe, tiny_model_dir, body):
+    gated = Gated(tiny_pipe)
+    gated.gate.clear()  # the warm-up sampling call waits here
+    app = create_app(ServeConfig(model=str(tiny_model_dir), **{**LIMITS, "request_timeout_s": 0.5}), pipe=gated)
+    with TestClient(app) as c:
+        try:
+            time.sleep(0.2)
+            r = c.get("/health")
+            assert r.status_code == 503 and r.json()["status"] == "loading"
+        finally:
+            gated.gate.set()
+        _wait_ready(c)
+        gated.gate.clear()
+        try:
+            c.post("/v1/jobs", json=body)  # holds the worker
+            time.sleep(0.2)
+            r = c.post("/v1/inbetween", json=body)
+            assert r.status_code == 429 and r.json()["field"] == "request_timeout_s"
+        finally:
+            gated.gate.set()
+        t = time.monotonic()
+        while app.state.engine.stats["dropped_rows"] < 1:  # the timed-out request left the queue
+            assert time.monotonic() - t < 30
+            time.sleep(0.05)
+
+
 # --- schema-driven fuzzing ------------------------------------------------------------------------
 def _mutations(body):
     """Valid requests with 0 to 3 leaves replaced by random JSON or removed, and random options."""
@@ -453,33 +479,45 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_sigterm_finishes_in_flight_requests_and_exits_0(tiny_model_dir, body):
+def _start_server(model_dir):
     import httpx
 
     port = _free_port()
     env = {**os.environ, "PYTHONPATH": str(PYTHON_DIR)}
-    proc = subprocess.Popen([sys.executable, "-m", "ninb.cli", "serve", "--model", str(tiny_model_dir), "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "ninb.cli", "serve", "--model", str(model_dir), "--port", str(port),
                              "--threads", "1", "--max-steps", "100", "--log-level", "warning"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    while True:
+        assert proc.poll() is None, proc.stdout.read().decode()
+        try:
+            if httpx.get(url + "/health", timeout=1).status_code == 200:
+                return proc, url
+        except httpx.TransportError:
+            pass
+        assert time.monotonic() - t0 < 120, "server did not become ready"
+        time.sleep(0.2)
+
+
+def test_disconnect_drops_rows_then_sigterm_finishes_in_flight_and_exits_0(tiny_model_dir, body):
+    import httpx
+
+    proc, url = _start_server(tiny_model_dir)
+    slow = {**body, "n_samples": 4, "steps": 100, "method": "dps"}  # long enough to be in flight
     try:
-        t0 = time.monotonic()
-        while True:
-            assert proc.poll() is None, proc.stdout.read().decode()
-            try:
-                if httpx.get(url + "/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() - t0 < 120, "server did not become ready"
-            time.sleep(0.2)
+        # a client that gives up while its request waits behind a slow one: its rows are dropped
+        held = threading.Thread(target=lambda: httpx.post(url + "/v1/inbetween", json=slow, timeout=120))
+        held.start()
+        time.sleep(0.3)
+        with pytest.raises(httpx.TimeoutException):
+            httpx.post(url + "/v1/inbetween", json={**body, "n_samples": 3}, timeout=0.3)
+        held.join(120)
+        stats = httpx.get(url + "/v1/model").json()["stats"]
+        assert stats["dropped_rows"] >= 3, stats
+
         results = []
-
-        def post():  # a request long enough to be in flight when the signal arrives
-            results.append(httpx.post(url + "/v1/inbetween", json={**body, "n_samples": 4, "steps": 100, "method": "dps"},
-                                      timeout=120))
-
-        t = threading.Thread(target=post)
+        t = threading.Thread(target=lambda: results.append(httpx.post(url + "/v1/inbetween", json=slow, timeout=120)))
         t.start()
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
@@ -495,3 +533,4 @@ def test_sigterm_finishes_in_flight_requests_and_exits_0(tiny_model_dir, body):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        proc.stdout.close()

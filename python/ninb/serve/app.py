@@ -122,9 +122,15 @@ class Service:
         return self._work(keys, req), out
 
     async def _from_form(self, request: Request) -> Tuple[Work, Dict[str, Any]]:
+        form = await request.form(max_files=1, max_fields=16, max_part_size=self.config.max_body_bytes)
+        try:
+            return await self._parse_form(form)
+        finally:
+            await form.close()  # the upload's spooled temporary file
+
+    async def _parse_form(self, form) -> Tuple[Work, Dict[str, Any]]:
         from ..io.bvh import load_bvh_bytes
 
-        form = await request.form(max_files=1, max_fields=16, max_part_size=self.config.max_body_bytes)
         upload = form.get("bvh")
         if upload is None or isinstance(upload, str):
             raise RequestError(422, "bvh", "expected a BVH file part named `bvh`")

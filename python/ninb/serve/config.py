@@ -29,6 +29,8 @@ class ServeConfig:
         max_jobs: most async jobs kept (finished ones are forgotten after ``job_ttl_s``).
         request_timeout_s: longest a synchronous request may wait for its answer.
         batch_window_ms: how long the batcher waits for requests that can share a batch.
+        max_wait_ms: while fewer requests have arrived than the last batch held, the batcher
+            waits up to this long (and at most a quarter of that batch's time) for them.
         max_batch_rows: most sample rows in one batched sampling call.
         threads: torch intra-op threads of the sampling worker (0: leave torch's default).
         bit_exact: a seeded request gives the same bits whatever shares its batch (the
@@ -50,6 +52,7 @@ class ServeConfig:
     job_ttl_s: float = 600.0
     request_timeout_s: float = 120.0
     batch_window_ms: float = 5.0
+    max_wait_ms: float = 50.0
     max_batch_rows: int = 64
     threads: int = 0
     bit_exact: bool = False
@@ -63,8 +66,9 @@ class ServeConfig:
         for name in ("job_ttl_s", "request_timeout_s"):
             if not getattr(self, name) > 0:
                 raise NinbValueError(f"{name}: expected a positive number of seconds, got {getattr(self, name)!r}")
-        if not 0 <= self.batch_window_ms <= 1000:
-            raise NinbValueError(f"batch_window_ms: expected 0 to 1000, got {self.batch_window_ms!r}")
+        for name in ("batch_window_ms", "max_wait_ms"):
+            if not 0 <= getattr(self, name) <= 1000:
+                raise NinbValueError(f"{name}: expected 0 to 1000 ms, got {getattr(self, name)!r}")
         if self.max_samples > self.max_batch_rows:
             raise NinbValueError("max_samples: may not exceed max_batch_rows (a request's rows share one batch)")
         if self.default_steps > self.max_steps:

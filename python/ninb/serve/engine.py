@@ -111,6 +111,7 @@ class Engine:
         self.batch_supports = {name: _accepts(pipe.inbetween_batch, name) for name in ("exact", "cleanup")}
         self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0}
         self._step_s: Optional[float] = None  # EMA of one sampler step of one batch
+        self._last_batch = (1, 0.0)  # (requests, seconds) of the last sampling call
 
     # --- lifecycle -------------------------------------------------------------------
     def start(self, warm: bool = True) -> None:
@@ -172,20 +173,26 @@ class Engine:
                 self._cond.wait(0.5)
             first = self._queue.popleft()
             batch, rows = [first], first.n_samples
-            deadline = time.monotonic() + self.config.batch_window_ms / 1000.0
-            seen = 0
-            while rows < self.config.max_batch_rows:
-                for w in list(self._queue)[seen:]:
-                    seen += 1
+            cap = self.config.max_batch_rows
+            t0 = time.monotonic()
+            short = t0 + self.config.batch_window_ms / 1000.0
+            # the clients of the last batch tend to come back together: while fewer of them have
+            # arrived, wait a little longer (a quarter of the last batch's time, capped)
+            long = t0 + min(self.config.max_wait_ms / 1000.0, 0.25 * self._last_batch[1])
+            expect = self._last_batch[0]
+            while rows < cap:
+                for w in list(self._queue):
+                    if rows >= cap:
+                        break
                     if w.state == "queued" and self._can_merge(first, w, rows):
                         self._queue.remove(w)
-                        seen -= 1
                         batch.append(w)
                         rows += w.n_samples
-                left = deadline - time.monotonic()
-                if left <= 0 or self._stopping:
+                until = short if len(batch) >= expect else max(short, long)
+                now = time.monotonic()
+                if now >= until or self._stopping:
                     break
-                self._cond.wait(left)
+                self._cond.wait(until - now)
         return batch
 
     # --- worker ----------------------------------------------------------------------
@@ -257,6 +264,7 @@ class Engine:
         elapsed = time.monotonic() - now
         step_s = elapsed / max(1, batch[0].steps)
         self._step_s = step_s if self._step_s is None else 0.7 * self._step_s + 0.3 * step_s
+        self._last_batch = (len(batch), elapsed)
         self.stats["batches"] += 1
         self.stats["merged_batches"] += len(batch) > 1
         self.stats["requests"] += len(batch)

@@ -47,7 +47,7 @@ def _cmd_serve(a: argparse.Namespace) -> int:
     cfg = ServeConfig(model=a.model, host=a.host, port=a.port, api_key=key, max_frames=a.max_frames,
                       max_samples=a.max_samples, max_steps=a.max_steps, default_steps=a.default_steps,
                       max_body_bytes=a.max_body_bytes, max_queue=a.max_queue, request_timeout_s=a.request_timeout,
-                      batch_window_ms=a.batch_window_ms, max_batch_rows=a.max_batch_rows, threads=a.threads,
+                      batch_window_ms=a.batch_window_ms, max_wait_ms=a.max_wait_ms, max_batch_rows=a.max_batch_rows, threads=a.threads,
                       bit_exact=a.bit_exact)
     return run_server(cfg, log_level=a.log_level)
 
@@ -68,6 +68,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-queue", type=int, default=d.max_queue, help="most requests waiting (429 above)")
     p.add_argument("--request-timeout", type=float, default=d.request_timeout_s, help="seconds a synchronous request may wait (then 429)")
     p.add_argument("--batch-window-ms", type=float, default=d.batch_window_ms, help="how long the batcher waits for requests to merge")
+    p.add_argument("--max-wait-ms", type=float, default=d.max_wait_ms,
+                   help="longer wait while fewer requests than the last batch held have arrived")
     p.add_argument("--max-batch-rows", type=int, default=d.max_batch_rows, help="most sample rows in one batched call")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0: torch's default)")
     p.add_argument("--bit-exact", action="store_true",
