@@ -105,6 +105,16 @@ def test_values_are_normalised():
         GuidanceConfig().replace(geo=0.1)
 
 
+def test_assignment_after_construction_is_checked():
+    g = GuidanceConfig()
+    with pytest.raises(NinbValueError, match="geo_scale"):
+        g.geo_scale = -5
+    g.geo_scale = 2
+    assert g.geo_scale == 2.0 and type(g.geo_scale) is float
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        NoiseSchedule().num_steps = 10  # frozen configs stay frozen
+
+
 def test_cross_field_checks_still_apply():
     with pytest.raises(NinbValueError, match="divisible by heads"):
         DiTConfig(latent_dim=64, key_feat_dim=10, hidden=30, heads=4)
