@@ -178,6 +178,7 @@ def test_bvh_upload_answers_bvh_in_the_files_units(client):
     ({"seed": -1}, 422, "seed"),
     ({"unknown": 1}, 422, "unknown"),
     ({"cleanup": "hands"}, 422, "cleanup"),
+    ({"keyframes": "/etc/passwd"}, 422, "keyframes"),  # a string is never taken as a path to open
 ])
 def test_bad_options_are_422_naming_the_field(client, body, change, status, field):
     r = client.post("/v1/inbetween", json={**body, **change})
