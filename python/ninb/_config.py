@@ -111,12 +111,11 @@ class StrictConfig:
             spec = f.metadata.get(_SPEC, {})
             value = _check(getattr(self, f.name), hints.get(f.name, Any), f.name, spec)
             object.__setattr__(self, f.name, value)  # also works on frozen configs
-        object.__setattr__(self, "_ninb_checked", True)
 
     def __setattr__(self, name: str, value: Any) -> None:
         # a field assigned after construction gets the same check (``cfg.geo_scale = -5`` raises);
         # a subclass's cross-field checks run in __post_init__ only, so prefer ``replace``
-        if self.__dict__.get("_ninb_checked"):
+        if name in self.__dict__:  # set before: a re-assignment, not the dataclass __init__ (checked after it)
             f = {f.name: f for f in dataclasses.fields(self)}.get(name)  # type: ignore[arg-type]
             if f is not None and f.init:
                 value = _check(value, _hints(type(self)).get(name, Any), name, f.metadata.get(_SPEC, {}))

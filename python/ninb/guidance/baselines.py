@@ -67,8 +67,10 @@ def run_dno(run: MethodRun) -> torch.Tensor:
             loss = keyframe_loss(vae, vae.denormalize_latent(z0), kb, g.loss_weights, targets)
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()
+            grad = z_T.grad
+            assert grad is not None  # the loss depends on z_T
             with torch.no_grad():
-                z_T.grad /= z_T.grad.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+                grad /= grad.norm(dim=-1, keepdim=True).clamp_min(1e-12)
             opt.step()
         with torch.no_grad():
             return ddim_differentiable(denoise, z_T.detach(), g.dno_ode_steps, run.schedule)

@@ -20,7 +20,7 @@ model. The baselines (``slerp``, ``latent-opt``, ``dno``) are in
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Any, Optional, Tuple
 
 import torch
 
@@ -37,8 +37,8 @@ __all__ = ["METHODS", "GuidanceConfig", "MethodRun", "run_method", "polyak_step"
 class MethodRun:
     """What a method implementation receives (one in-betweening batch)."""
 
-    vae: object
-    dit: object
+    vae: Any  # ninb.models.vae.MotionVAE (typed loosely: guidance sees only its interface)
+    dit: Any  # ninb.models.dit.DiT
     schedule: NoiseSchedule
     kb: KeyframeBatch
     steps: int

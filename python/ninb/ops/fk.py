@@ -69,7 +69,11 @@ def positions_from_global(rot6: Optional[torch.Tensor], offsets: torch.Tensor, p
     ``rot6`` (..., J, 6) or ``mats`` (..., J, 3, 3) (the matrices of ``rot6`` if already
     computed) -> (..., J, 3).
     """
-    g = sixd_to_matrix(rot6) if mats is None else mats
+    if mats is None:
+        if rot6 is None:
+            raise ShapeError("positions_from_global: pass rot6 or mats")
+        mats = sixd_to_matrix(rot6)
+    g = mats
     a, par, root_of = _chain_tables(tuple(int(p) for p in parents))
     off = offsets.to(g.dtype)
     bones = (g.index_select(-3, par.to(g.device)) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
