@@ -232,6 +232,18 @@ def test_sigint_during_the_move_is_held_until_it_is_done(tmp_path, monkeypatch):
     assert _names(tmp_path) == ["out"] and _names(target) == ["a.bvh", RUN_FILE]
 
 
+def test_deferred_interrupts_hold_ctrl_c_until_the_block_ends():
+    from ninb.outputs import deferred_interrupts
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("after the signal")  # still runs: the interrupt waits for the block's end
+    assert done == ["after the signal"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 # --- the preview GIF ------------------------------------------------------------------------------------
 def _motion(n_frames: int, fps: float):
     from ninb.motion import Motion, Skeleton

@@ -218,19 +218,20 @@ def _default_scale(pipe: Any) -> Optional[float]:
 
 
 def _cmd_inbetween(a: argparse.Namespace) -> int:
-    from .outputs import OutputSet, input_record, model_record
+    from .outputs import OutputSet, deferred_interrupts, input_record, model_record
 
     # --out is checked, and its staging folder made, before torch and the model load
     with OutputSet(a.out, overwrite=a.overwrite) as s:
         src = Path(a.input)
         if not src.is_file():
             raise NinbError(f"input {a.input}: {'is a folder, not a BVH file' if src.is_dir() else 'not found'}")
-        from .io.bvh import load_bvh, save_bvh
-        from .keyframes import Keyframes
-        from .pipeline import InBetweener
-        from .viz import render_gif
+        with deferred_interrupts():  # Ctrl-C takes effect once torch and the model are loaded
+            from .io.bvh import load_bvh, save_bvh
+            from .keyframes import Keyframes
+            from .pipeline import InBetweener
+            from .viz import render_gif
 
-        pipe = InBetweener.from_pretrained(a.model)
+            pipe = InBetweener.from_pretrained(a.model)
         scale = a.scale if a.scale is not None else _default_scale(pipe)
         motion = load_bvh(src) if scale is None else load_bvh(src, scale=scale)
         keys = Keyframes.from_motion(motion, a.frames)
@@ -261,7 +262,10 @@ def _free_dir(base: Path) -> Path:
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from .outputs import deferred_interrupts
+
+    with deferred_interrupts():  # importing the demo imports torch (see deferred_interrupts)
+        from .demo import run_demo
 
     out = _free_dir(Path(a.out) if a.out else Path("ninb-demo"))  # run_demo checks it before loading anything
     paths = run_demo(a.model, out, n_samples=a.samples, method=a.method, steps=a.steps, seed=a.seed,

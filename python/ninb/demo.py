@@ -46,10 +46,11 @@ def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", ste
     written, ``run.json`` last.
     """
     from .io.bvh import save_bvh
-    from .outputs import OutputSet, model_record
+    from .outputs import OutputSet, deferred_interrupts, model_record
 
     with OutputSet(out, overwrite=False) as s:  # checked (and staged) before loading or sampling anything
-        pipe = InBetweener.from_pretrained(model)
+        with deferred_interrupts():  # see ninb.outputs.deferred_interrupts
+            pipe = InBetweener.from_pretrained(model)
         keys = demo_keyframes(pipe)
         length = int(keys.frames.max()) + 1
         samples = pipe.inbetween(keys, length=length, n_samples=n_samples, method=method, steps=steps, seed=seed,

@@ -33,8 +33,8 @@ from typing import Any, Callable, Dict, Iterator, List, Optional, Set
 
 from .errors import NinbError, NinbValueError
 
-__all__ = ["OutputSet", "OutputError", "check_target", "clean_stale", "sha256_file", "model_record",
-           "input_record", "RUN_FILE", "PARTIAL_MARK"]
+__all__ = ["OutputSet", "OutputError", "check_target", "clean_stale", "deferred_interrupts", "sha256_file",
+           "model_record", "input_record", "RUN_FILE", "PARTIAL_MARK"]
 
 RUN_FILE = "run.json"
 PARTIAL_MARK = ".ninb-partial-"
@@ -202,9 +202,13 @@ def clean_stale(parent: os.PathLike) -> List[Path]:
 
 
 @contextmanager
-def _signals_deferred() -> Iterator[None]:
-    """Hold SIGINT/SIGTERM until the block is done (then deliver them), so a rename and its
-    cleanup are not cut in half. Only the main thread can install handlers; elsewhere a no-op."""
+def deferred_interrupts() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM until the block is done, then deliver them.
+
+    Used so that a rename and its cleanup are not cut in half, and by the CLI around imports
+    and model loading: a KeyboardInterrupt raised while torch's C++ code runs Python (module
+    initialisation, a destructor) can end in ``std::terminate`` (an abort, as good as
+    ``kill -9``). Only the main thread can install handlers; elsewhere this is a no-op."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -329,7 +333,7 @@ class OutputSet:
                 with open(self.staging / n, "rb") as f:
                     os.fsync(f.fileno())
             _fsync_dir(self.staging)
-            with _signals_deferred():
+            with deferred_interrupts():
                 self._move_into_place()
                 self.committed = True
                 self._discard()
@@ -370,6 +374,6 @@ class OutputSet:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if not self.committed:
-            with _signals_deferred():
+            with deferred_interrupts():
                 self._discard()
         self.staging = None
