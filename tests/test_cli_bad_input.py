@@ -122,6 +122,8 @@ CASES = [
     (["eval", "--data", "{tmp}", "--windows", "0"], ["--windows", ">= 1"]),
     (["eval", "--data", "{tmp}", "--split", "bogus"], ["--split", "bogus"]),
     (["report", "{tmp}/results.json", "--digits", "-1"], ["--digits"]),
+    (["report", "{tmp}/results.json"], ["results.json"]),
+    (["report", "{tmp}"], ["Is a directory"]),  # an OSError: one line, no traceback
     (["bench"], ["bench", "invalid choice"]),
     ([], ["COMMAND", "required"]),
     (["--frames", "0,1"], ["COMMAND"]),

@@ -15,7 +15,9 @@ import functools
 import math
 import os
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
@@ -478,8 +480,21 @@ def _command_of(argv: Sequence[str]) -> Optional[str]:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run the command line; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    """Run the command line; returns the exit status (0 ok, 2 bad input, 130 interrupted).
+
+    Run as the program (``argv`` None), a Ctrl-C after the command has finished is ignored:
+    Python restores the default SIGINT action while it shuts down, and the process would die
+    of the signal (exit -2, no message) after its outputs were complete."""
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    finally:
+        if as_program and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _main(argv: List[str]) -> int:
     try:
         try:
             args = build_parser(_command_of(argv)).parse_args(argv)
@@ -492,6 +507,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("ninb: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a filesystem error not tied to one option: still one line, no traceback
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"ninb: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
     except BaseException as e:
         # Ctrl-C while native code calls back into Python (numpy's import, say) surfaces as the
         # native layer's PanicException wrapping the KeyboardInterrupt: still an interruption
@@ -499,10 +518,6 @@ def main(argv: Optional[List[str]] = None) -> int:
             print("ninb: interrupted", file=sys.stderr)
             return 130
         raise
-    except OSError as e:  # a filesystem error not tied to one option: still one line, no traceback
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"ninb: error: {where}{e.strerror or e}", file=sys.stderr)
-        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
