@@ -1,9 +1,10 @@
 """Loopback load on ``ninb serve``: throughput and latency at 1, 4 and 16 clients vs one request
 at a time, RSS over 500 requests, and a SIGTERM during load.
 
-    python benches/bench_serve.py --model bandai-small --steps 10 --requests 48 --out results/bench_serve.json
+    python benches/bench_serve.py --model bandai-small --steps 10 --rounds 3 --out /tmp/bench_serve.json
 
-Every phase is capped in requests and in seconds (``--requests``, ``--seconds``). The server is a
+Every phase is capped in requests and in seconds (``--seq-requests``, ``--per-client``,
+``--rss-requests``, ``--seconds``); the levels alternate in ``--rounds`` rounds. The server is a
 subprocess (``python -m ninb.cli serve``) on a free loopback port; each client is a thread with its
 own HTTP connection. Requests carry no seed, so the server may batch them (seeded requests are
 merged only when the pipeline takes per-set seeds). Prints one Markdown table and writes JSON.
@@ -131,7 +132,7 @@ def _load(url: str, body: Dict[str, Any], clients: int, requests: int, seconds: 
 
     return {"clients": clients, "answered": len(lat), "codes": codes, "wall_s": wall,
             "throughput_rps": len(lat) / wall if wall else 0.0, "p50_s": pct(0.5), "p99_s": pct(0.99),
-            "mean_s": statistics.fmean(lat) if lat else None}
+            "mean_s": statistics.fmean(lat) if lat else None, "latencies": lat}
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -139,7 +140,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--model", default="bandai-small")
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--method", default="img")
-    ap.add_argument("--requests", type=int, default=48, help="requests per concurrency level")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of sequential, 1, 4 and 16 clients")
+    ap.add_argument("--seq-requests", type=int, default=6, help="requests one at a time per round")
+    ap.add_argument("--per-client", type=int, default=2, help="requests per client per level and round")
     ap.add_argument("--seconds", type=float, default=120.0, help="time cap per phase")
     ap.add_argument("--rss-requests", type=int, default=500)
     ap.add_argument("--rss-steps", type=int, default=2)
@@ -153,8 +156,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         info = httpx.get(srv.url + "/v1/model").json()
         body = _body(info, a.steps, a.method)
         _load(srv.url, body, 1, 3, a.seconds)  # warm the path
-        res["sequential"] = _load(srv.url, body, 1, max(8, a.requests // 4), a.seconds)
-        res["levels"] = [_load(srv.url, body, c, a.requests, a.seconds) for c in (1, 4, 16)]
+        # rounds alternate the levels so that load from other processes on a shared machine
+        # hits them alike; ratios are taken within a round, latencies pooled over rounds
+        res["rounds"] = []
+        for _ in range(a.rounds):
+            rnd = {"sequential": _load(srv.url, body, 1, a.seq_requests, a.seconds, fresh_connections=True)}
+            for c in (1, 4, 16):
+                rnd[str(c)] = _load(srv.url, body, c, max(c * a.per_client, a.seq_requests), a.seconds)
+            res["rounds"].append(rnd)
         res["batching"] = httpx.get(srv.url + "/v1/model").json()["stats"]
 
         cheap = {**body, "steps": a.rss_steps}
@@ -162,6 +171,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         before = _rss_kib(srv.proc.pid)
         r = _load(srv.url, cheap, 8, a.rss_requests, max(a.seconds, 600))
         after = _rss_kib(srv.proc.pid)
+        r.pop("latencies")
         res["rss"] = {"before_kib": before, "after_kib": after, "growth": (after - before) / before, "load": r}
     finally:
         res["exit_after_load"] = srv.stop()
@@ -178,15 +188,24 @@ def main(argv: Optional[List[str]] = None) -> int:
     lost = sum(v for k, v in out["codes"].items() if k.startswith("lost") or k.startswith("5"))
     res["sigterm"] = {"exit_code": rc, "codes": out["codes"], "lost": lost}
 
-    seq = res["sequential"]["throughput_rps"]
-    print(f"model {a.model}, method {a.method}, steps {a.steps}, {os.cpu_count()} CPUs, server torch threads {a.threads}")
-    print("| clients | answered | throughput (req/s) | vs sequential | p50 (s) | p99 (s) | p99/p50 |")
+    def pooled(level):
+        lat = sorted(x for rnd in res["rounds"] for x in rnd[level]["latencies"])
+        return lat[len(lat) // 2], lat[min(len(lat) - 1, int(round(0.99 * (len(lat) - 1))))], len(lat)
+
+    print(f"model {a.model}, method {a.method}, steps {a.steps}, {os.cpu_count()} CPUs, server torch threads {a.threads}, "
+          f"{a.rounds} rounds")
+    print("| clients | answered | throughput (req/s), per round | vs sequential, per round (median) | p50 (s) | p99 (s) | p99/p50 |")
     print("|---|---|---|---|---|---|---|")
-    s = res["sequential"]
-    print(f"| sequential | {s['answered']} | {seq:.2f} | 1.00x | {s['p50_s']:.3f} | {s['p99_s']:.3f} | {s['p99_s'] / s['p50_s']:.2f} |")
-    for lv in res["levels"]:
-        print(f"| {lv['clients']} | {lv['answered']} | {lv['throughput_rps']:.2f} | {lv['throughput_rps'] / seq:.2f}x | "
-              f"{lv['p50_s']:.3f} | {lv['p99_s']:.3f} | {lv['p99_s'] / lv['p50_s']:.2f} |")
+    summary = {}
+    for level in ("sequential", "1", "4", "16"):
+        thr = [rnd[level]["throughput_rps"] for rnd in res["rounds"]]
+        ratio = sorted(rnd[level]["throughput_rps"] / rnd["sequential"]["throughput_rps"] for rnd in res["rounds"])
+        p50, p99, n = pooled(level)
+        med = ratio[len(ratio) // 2]
+        summary[level] = {"throughput_rps": thr, "ratio_median": med, "p50_s": p50, "p99_s": p99, "answered": n}
+        print(f"| {level} | {n} | {', '.join(f'{x:.2f}' for x in thr)} | {', '.join(f'{x:.2f}' for x in ratio)} "
+              f"(**{med:.2f}x**) | {p50:.3f} | {p99:.3f} | {p99 / p50:.2f} |")
+    res["summary"] = summary
     rss = res["rss"]
     print(f"RSS before {rss['before_kib'] / 1024:.1f} MiB, after {rss['load']['answered']} requests "
           f"{rss['after_kib'] / 1024:.1f} MiB: {100 * rss['growth']:+.2f} % (codes {rss['load']['codes']})")

@@ -357,20 +357,25 @@ def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_un
         "end_sites": [None if e is None else to_unit(np.asarray(e, dtype=np.float64)).tolist() for e in sk.end_sites],
     }
     jm, rm = keys.joint_mask, keys.root_mask
+    # whole arrays converted at once (a motion answer keys every frame): one tolist, not one per joint
+    if rotation == "quaternion":
+        values = keys.local_rot.tolist()
+    else:
+        ang = np.stack([quat_to_euler(np.ascontiguousarray(keys.local_rot[:, j]), axes[j]) for j in range(sk.n_joints)], 1)
+        values = ang.tolist()
+    roots = to_unit(keys.root_pos).tolist()
+    frames = keys.frames.tolist()
+    names = list(sk.names)
     out_keys = []
     for i in range(len(keys)):
-        entry: Dict[str, Any] = {"frame": int(keys.frames[i])}
+        entry: Dict[str, Any] = {"frame": int(frames[i])}
         if rm is None or rm[i]:
-            entry["root_position"] = to_unit(keys.root_pos[i]).tolist()
-        if jm is not None:
-            entry["joints"] = [n for n, on in zip(sk.names, jm[i]) if on]
-        rots: Dict[str, List[float]] = {}
-        for j, name in enumerate(sk.names):
-            if jm is not None and not jm[i, j]:
-                continue
-            q = keys.local_rot[i, j]
-            rots[name] = q.tolist() if rotation == "quaternion" else quat_to_euler(q[None], axes[j])[0].tolist()
-        entry["rotations"] = rots
+            entry["root_position"] = roots[i]
+        if jm is None:
+            entry["rotations"] = dict(zip(names, values[i]))
+        else:
+            entry["joints"] = [n for n, on in zip(names, jm[i]) if on]
+            entry["rotations"] = {n: v for n, v, on in zip(names, values[i], jm[i]) if on}
         out_keys.append(entry)
     return {"format": FORMAT, "version": VERSION, "fps": float(keys.fps),
             "units": {"length": length_unit, "rotation": rotation}, "file_scale": float(keys.scale),

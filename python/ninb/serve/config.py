@@ -52,7 +52,7 @@ class ServeConfig:
     job_ttl_s: float = 600.0
     request_timeout_s: float = 120.0
     batch_window_ms: float = 5.0
-    max_wait_ms: float = 50.0
+    max_wait_ms: float = 250.0
     max_batch_rows: int = 64
     threads: int = 0
     bit_exact: bool = False
