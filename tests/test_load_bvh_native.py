@@ -4,6 +4,7 @@ against scipy's Euler conventions."""
 
 from __future__ import annotations
 
+import multiprocessing
 from pathlib import Path
 
 import numpy as np
@@ -225,6 +226,28 @@ def test_load_bvh_many_equals_load_bvh(threads):
         assert m.skeleton.same_as(one.skeleton, atol=0) and m.fps == one.fps and m.units == one.units
     assert ninb.load_bvh_many is load_bvh_many
     assert load_bvh_many([], scale=0.01) == []
+
+
+def _load_in_child(paths, queue) -> None:
+    queue.put([float(m.local_rot.sum()) for m in load_bvh_many(paths, scale=0.01)])
+
+
+@needs_data
+def test_load_bvh_many_in_a_forked_child():
+    # fork copies rayon's pool object but not its threads: a child that posted work
+    # there would wait forever (DataLoader workers fork)
+    paths = bandai_fixtures()[:4]
+    want = [float(m.local_rot.sum()) for m in load_bvh_many(paths, scale=0.01)]  # the pool is up
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_load_in_child, args=(paths, queue))
+    child.start()
+    child.join(120)
+    hung = child.is_alive()
+    if hung:
+        child.kill()
+    assert not hung and child.exitcode == 0
+    assert queue.get(timeout=5) == want
 
 
 @needs_data

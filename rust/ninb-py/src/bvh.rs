@@ -264,7 +264,7 @@ fn bvh_motion_many<'py>(
 fn bvh_motion_from_raw<'py>(py: Python<'py>, raw: &Bound<'py, PyAny>, scale: f64, file: &str) -> PyResult<Bound<'py, PyDict>> {
     let r = from_dict(py, raw)?;
     let m = py
-        .detach(|| r.validate(file).and_then(|_| bvh::build_motion(&r, scale, file, None)))
+        .detach(|| bvh::build_motion(&r, scale, file, None))
         .map_err(|e| to_py_err(py, e))?;
     motion_dict(py, m)
 }

@@ -246,10 +246,18 @@ fn read_bytes(path: &Path, file: &str) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| io_err(format!("cannot read file: {e}")))
 }
 
+/// Files per rayon job: one file is always worth a job (thousands of values),
+/// except in a forked child, where the loop stays on the calling thread
+/// (`crate::threads`: the pool's workers do not exist there).
+pub(crate) fn files_per_job() -> usize {
+    crate::threads::min_len(crate::threads::PAR_MIN_VALUES, 1)
+}
+
 /// Reads many files in parallel (rayon). On failure returns the error of the
 /// first failing file in input order.
 pub fn read_many<P: AsRef<Path> + Sync>(paths: &[P]) -> Result<Vec<RawBvh>> {
-    let results: Vec<Result<RawBvh>> = paths.par_iter().map(|p| read_file(p.as_ref())).collect();
+    let results: Vec<Result<RawBvh>> =
+        paths.par_iter().with_min_len(files_per_job()).map(|p| read_file(p.as_ref())).collect();
     results.into_iter().collect()
 }
 
@@ -258,6 +266,7 @@ pub fn read_many<P: AsRef<Path> + Sync>(paths: &[P]) -> Result<Vec<RawBvh>> {
 pub fn parse_many<N: AsRef<str> + Sync, B: AsRef<[u8]> + Sync>(items: &[(N, B)]) -> Result<Vec<RawBvh>> {
     let results: Vec<Result<RawBvh>> = items
         .par_iter()
+        .with_min_len(files_per_job())
         .map(|(n, b)| parse(b.as_ref(), n.as_ref()))
         .collect();
     results.into_iter().collect()

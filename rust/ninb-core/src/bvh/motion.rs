@@ -18,7 +18,7 @@
 //!   the prefix stay in file units (they are written back as read).
 
 use super::parse::{parse_with_lines, SourceLines};
-use super::{path_str, read_bytes, Channel, RawBvh};
+use super::{files_per_job, path_str, read_bytes, Channel, RawBvh};
 use crate::error::{CoreError, Result};
 use glam::{DQuat, DVec3, EulerRot};
 use rayon::prelude::*;
@@ -58,7 +58,7 @@ pub struct BvhMotion {
     /// non-principal branch (middle angle beyond +-90 degrees); `None` when no
     /// frame did.
     pub euler_alt: Option<Vec<bool>>,
-    /// `1 / frame_time`, or 30 when the frame time is not positive.
+    /// `1 / frame_time`.
     pub fps: f64,
     pub scale: f64,
 }
@@ -146,9 +146,13 @@ fn rows(raw: &RawBvh) -> impl Iterator<Item = &[f64]> {
 }
 
 /// Builds the Motion arrays of `raw`; `file` names it in errors and `lines`
-/// (from [`parse_with_lines`]) gives them line numbers.
+/// (from [`parse_with_lines`]) gives them line numbers. Without `lines`, `raw`
+/// did not come from the parser and is validated first.
 pub fn build_motion(raw: &RawBvh, scale: f64, file: &str, lines: Option<&SourceLines>) -> Result<BvhMotion> {
     check_scale(scale)?;
+    if lines.is_none() {
+        raw.validate(file)?;
+    }
     let line_of = |j: usize| lines.and_then(|l| l.joints.get(j).copied()).unwrap_or(0);
     let err = |line: usize, message: String| CoreError::Bvh { file: file.to_string(), line, message };
     let n = raw.n_joints();
@@ -233,7 +237,6 @@ pub fn build_motion(raw: &RawBvh, scale: f64, file: &str, lines: Option<&SourceL
             }
         }
     }
-    let fps = if raw.frame_time > 0.0 { 1.0 / raw.frame_time } else { 30.0 };
     Ok(BvhMotion {
         names: keep.iter().map(|&j| raw.names[j].clone()).collect(),
         parents: keep.iter().map(|&j| if j == root { -1 } else { index[raw.parents[j] as usize] as i32 }).collect(),
@@ -249,7 +252,7 @@ pub fn build_motion(raw: &RawBvh, scale: f64, file: &str, lines: Option<&SourceL
         local_rot,
         root_pos,
         euler_alt: if alt.contains(&true) { Some(alt) } else { None },
-        fps,
+        fps: 1.0 / raw.frame_time, // > 0: the parser and validate refuse anything else
         scale,
     })
 }
@@ -276,24 +279,26 @@ pub fn load_file(path: &Path, scale: f64) -> Result<BvhMotion> {
     load_bytes(&read_bytes(path, &file)?, &file, scale)
 }
 
-/// [`load_file`] for many files in parallel: on the rayon pool of the caller,
-/// or on a pool of `threads` threads. On failure, the error of the first
+/// [`load_file`] for many files in parallel: on rayon's global pool (serially
+/// in a forked child, see `crate::threads`), or on a new pool of `threads`
+/// threads. On failure, the error of the first
 /// failing file in input order.
 pub fn load_many<P: AsRef<Path> + Sync>(paths: &[P], scale: f64, threads: Option<usize>) -> Result<Vec<BvhMotion>> {
     check_scale(scale)?;
     // collected in full, then the first error in input order (rayon's own
     // Result collection would return whichever error it met first)
-    let run = || -> Result<Vec<BvhMotion>> {
-        let all: Vec<Result<BvhMotion>> = paths.par_iter().map(|p| load_file(p.as_ref(), scale)).collect();
+    let run = |per_job: usize| -> Result<Vec<BvhMotion>> {
+        let all: Vec<Result<BvhMotion>> =
+            paths.par_iter().with_min_len(per_job).map(|p| load_file(p.as_ref(), scale)).collect();
         all.into_iter().collect()
     };
     match threads {
-        None => run(),
+        None => run(files_per_job()),
         Some(0) => Err(CoreError::Value("threads".into(), "expected at least 1 (or None for the default)".into())),
         Some(k) => rayon::ThreadPoolBuilder::new()
             .num_threads(k)
             .build()
             .map_err(|e| CoreError::Value("threads".into(), format!("cannot start {k} threads: {e}")))?
-            .install(run),
+            .install(|| run(1)), // a pool of its own: safe in a forked child too
     }
 }

@@ -104,3 +104,17 @@ fn load_many_returns_the_first_error_in_input_order() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn every_truncation_is_an_error_or_a_motion() {
+    let six = "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation";
+    let text = bvh(six, six, &["5 0 0 0 0 90 0 10 0 0 0 0", "5 0 0 0 0 90 1 10 0 0 0 0"]);
+    for k in 0..text.len() {
+        let _ = load_bytes(&text.as_bytes()[..k], "cut.bvh", 1.0);
+    }
+    let mut raw = parse(text.as_bytes(), "a.bvh").unwrap();
+    raw.frames.pop(); // inconsistent with n_frames x channels: refused, not a panic
+    assert!(build_motion(&raw, 1.0, "a.bvh", None).is_err());
+    let empty = RawBvh { names: vec![], parents: vec![], offsets: vec![], channels: vec![], end_sites: vec![], frame_time: 0.1, n_frames: 0, frames: vec![] };
+    assert!(build_motion(&empty, 1.0, "e.bvh", None).is_err());
+}
