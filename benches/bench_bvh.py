@@ -16,8 +16,9 @@ passes, interleaved so that a busy moment of the shared machine hits every row):
   the time goes (parse -> ``RawBvh``, then the Motion built from it);
 - ``load_bvh_many``: all paths in one call on ``--threads`` threads;
 - the baseline, ``numpy_load`` below: hierarchy with a Python token loop, the
-  motion block with ``np.fromstring``, then Euler -> quaternions, the moving
-  ``joint_Root`` composed with Hips and sign continuity, all vectorised numpy.
+  motion block with ``np.loadtxt``, then Euler -> quaternions, the moving
+  ``joint_Root`` composed with Hips and sign continuity, all vectorised numpy
+  (checked against ``load_bvh`` on a sample of the pool before timing).
   Its parse alone (``numpy_parse``) is reported too.
 
 MB/s is pool bytes over wall seconds; "CPU" is the process CPU time of the pass
@@ -107,7 +108,9 @@ def numpy_parse(text: str):
     n_frames = int(lines[1].split(":")[1])
     frame_time = float(lines[2].split(":")[1])
     n_ch = sum(len(c) for c in channels)
-    frames = np.fromstring(lines[3], sep=" ").reshape(n_frames, n_ch)
+    # np.loadtxt over the lines: the fastest numpy reader of the motion block tried here
+    # (174 MB per CPU-second, against 120 for np.fromstring(sep=" ") and 96 for str.split + np.array)
+    frames = np.loadtxt(lines[3].splitlines(), dtype=np.float64, ndmin=2).reshape(n_frames, n_ch)
     return names, np.array(parents), np.array(offsets), channels, frame_time, frames
 
 
@@ -178,6 +181,13 @@ def main() -> None:
         p.read_bytes()
     s = args.scale
     has_many = hasattr(ninb, "load_bvh_many")
+    sample = paths[::25] + [p for p in paths if "dataset-1" in p]  # dataset-1 holds the moving joint_Roots
+    diff = 0.0
+    for p in sample:
+        m = ninb.load_bvh(p, scale=s)
+        q, r = numpy_load(Path(p).read_text(), s)
+        diff = max(diff, float(np.abs(m.local_rot - q).max()), float(np.abs(m.root_pos - r).max()))
+    assert diff < 1e-9, f"the baseline does not compute what load_bvh does (max diff {diff})"
 
     rows: Dict[str, Callable[[], object]] = {
         "load_bvh (1 thread)": lambda: [ninb.load_bvh(p, scale=s) for p in paths],
@@ -192,7 +202,8 @@ def main() -> None:
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}")
-    print(f"pool: {len(paths)} files, {total_mb:.1f} MB; {args.repeat} interleaved passes per row")
+    print(f"pool: {len(paths)} files, {total_mb:.1f} MB; {args.repeat} interleaved passes per row; "
+          f"baseline == load_bvh on {len(sample)} files (max diff {diff:.1e})")
     times: Dict[str, List[Tuple[float, float]]] = {k: [] for k in rows}
     loads = []
     for _ in range(args.repeat):
