@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -86,6 +87,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: no stray busy process
     workers = {p: start_worker(p, a.model, a.samples, a.steps) for p in ("off", "on")}
     cells = {(p, c): [] for p in ("off", "on") for c in ("idle", "loaded")}
     try:
@@ -99,7 +101,7 @@ def main() -> None:
     finally:
         for w in workers.values():
             w.stdin.close()
-            w.wait()
+            w.wait(timeout=600)
     summary = {"cores": os.cpu_count(), "rounds": a.rounds, "samples": a.samples, "steps": a.steps}
     for (p, c), rs in cells.items():
         summary[f"{p}_{c}"] = {"wall_median": statistics.median(x["wall"] for x in rs),

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import os
 import sys
-import threading
 from contextlib import contextmanager
 from typing import Iterator, Optional, Union
 
@@ -47,8 +46,6 @@ ENV = "NINB_THREADS"
 ThreadsArg = Union[None, int, str]
 
 _state = {"wait_policy": "not applied"}
-_lock = threading.Lock()
-_active = {"depth": 0, "saved": None}
 
 
 def _parse(value: ThreadsArg, name: str) -> Union[int, str]:
@@ -126,8 +123,9 @@ def choose_threads(rows: int, setting: Union[int, str] = "auto", cores: Optional
 def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg = None) -> Iterator[Optional[int]]:
     """Run the block with the policy's thread count for ``rows``; restore torch's after.
 
-    torch's count is process-wide: calls from several Python threads at once share the
-    first one's count until the last one leaves.
+    With torch's OpenMP backend the count belongs to the calling thread (each Python thread
+    that has run torch code keeps its own), so concurrent calls from several threads each
+    set and restore their own, without a lock.
     """
     n = choose_threads(rows, resolve(threads, default))
     if n is None:
@@ -135,19 +133,14 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
         return
     import torch
 
-    with _lock:
-        if _active["depth"] == 0:
-            _active["saved"] = torch.get_num_threads()
-            torch.set_num_threads(n)
-        _active["depth"] += 1
-        used = torch.get_num_threads()
+    saved = torch.get_num_threads()
+    if saved != n:
+        torch.set_num_threads(n)
     try:
-        yield used
+        yield n
     finally:
-        with _lock:
-            _active["depth"] -= 1
-            if _active["depth"] == 0:
-                torch.set_num_threads(_active["saved"])
+        if saved != n:
+            torch.set_num_threads(saved)
 
 
 def describe() -> dict:
