@@ -277,3 +277,96 @@ def test_missing_parts_raise_checkpoint_errors(tiny_model_dir, tmp_path):
         InBetweener.from_pretrained(d2)
     with pytest.raises(CheckpointError, match="neither a folder nor a shipped model"):
         InBetweener.from_pretrained("no-such-model-xyz")
+
+
+# --- reproducibility (README, "Reproducibility") -------------------------------------------------
+def _same(a, b):
+    return np.array_equal(a.local_rot, b.local_rot) and np.array_equal(a.root_pos, b.root_pos)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("method", ["img", "dps"])
+def test_batch_invariant_sample_k_is_bit_identical_for_any_n_samples(tiny_pipe, keys, method, precision):
+    kw = dict(length=41, method=method, steps=STEPS, seed=11, batch_invariant=True, denoiser_precision=precision, eta=0.5)
+    one = tiny_pipe.inbetween(keys, n_samples=1, **kw)
+    four = tiny_pipe.inbetween(keys, n_samples=4, **kw)
+    six = tiny_pipe.inbetween(keys, n_samples=6, **kw)
+    assert _same(one[0], four[0]) and _same(four[0], six[0])
+    assert all(_same(four[k], six[k]) for k in range(4))
+    assert not _same(six[0], six[5])
+
+
+def test_sample_k_draws_the_same_noise_for_any_n_samples(tiny_pipe, keys):
+    """Without batch_invariant the noise is the same; only float rounding of the batched
+    matrix kernels differs (the old shared generator gave a different sample)."""
+    kw = dict(length=41, method="img", steps=STEPS, seed=11)
+    one = tiny_pipe.inbetween(keys, n_samples=1, **kw)
+    four = tiny_pipe.inbetween(keys, n_samples=4, **kw)
+    np.testing.assert_allclose(one[0].root_pos, four[0].root_pos, atol=1e-4)
+    np.testing.assert_allclose(one[0].global_positions(), four[0].global_positions(), atol=1e-4)
+    assert np.abs(four[0].root_pos - four[1].root_pos).max() > 1e-3
+
+
+def test_same_thread_count_fp32_is_bit_identical(tiny_pipe, keys):
+    kw = dict(length=41, n_samples=3, method="img", steps=STEPS, seed=2, denoiser_precision="fp32")
+    a = tiny_pipe.inbetween(keys, threads=1, **kw)
+    b = tiny_pipe.inbetween(keys, **kw)  # the policy also picks one thread for 3 rows
+    assert all(_same(x, y) for x, y in zip(a, b))
+
+
+def test_seeds_per_set_match_the_set_alone(tiny_pipe, walk):
+    k1, k2 = Keyframes.from_motion(walk, [0, 40]), Keyframes.from_motion(walk, [5, 30, 45])
+    kw = dict(length=50, n_samples=2, method="img", steps=STEPS, batch_invariant=True)
+    both = tiny_pipe.inbetween_batch([k1, k2], seeds=[7, 9], **kw)
+    alone = tiny_pipe.inbetween(k2, seed=9, **kw)
+    assert all(_same(x, y) for x, y in zip(both[1], alone))
+    from ninb.errors import NinbValueError
+
+    with pytest.raises(NinbValueError, match="seeds"):
+        tiny_pipe.inbetween_batch([k1, k2], seed=1, seeds=[7, 9], **kw)
+    with pytest.raises(NinbValueError, match="seeds"):
+        tiny_pipe.inbetween_batch([k1, k2], seeds=[7], **kw)
+    with pytest.raises(NinbValueError, match=r"seeds\[1\]"):
+        tiny_pipe.inbetween_batch([k1, k2], seeds=[7, "x"], **kw)
+
+
+# --- bounds -------------------------------------------------------------------------------------
+def test_large_requests_run_in_chunks_under_the_memory_budget(tiny_model_dir, keys, monkeypatch):
+    import ninb.pipeline as pm
+
+    pipe = InBetweener.from_pretrained(tiny_model_dir)
+    pipe.memory_budget = 5 << 20  # 2 rows of the img estimate
+    calls = []
+    real = pm.run_method
+
+    def spy(method, vae, dit, schedule, kb, **k):
+        calls.append(kb.batch)
+        return real(method, vae, dit, schedule, kb, **k)
+
+    monkeypatch.setattr(pm, "run_method", spy)
+    kw = dict(length=41, n_samples=5, method="img", steps=STEPS, seed=4)
+    chunked = pipe.inbetween(keys, **kw)
+    assert calls == [2, 2, 1]
+    pipe.memory_budget = pm.DEFAULT_MEMORY_BUDGET
+    whole = pipe.inbetween(keys, **kw)
+    assert calls[3:] == [5]
+    for a, b in zip(chunked, whole):
+        np.testing.assert_allclose(a.global_positions(), b.global_positions(), atol=1e-4)
+    with pytest.raises(pm.NinbValueError, match=f"at most|{pm.MAX_ROWS}"):
+        pipe.inbetween(keys, length=41, n_samples=10000)
+
+
+def test_centimetre_keys_need_the_right_scale(tiny_pipe):
+    """A centimetre file loaded at the default scale 1 is refused with the scale to use;
+    loaded at that scale it runs."""
+    from model_fixtures import WALK
+
+    from ninb.errors import KeyframeError
+    from ninb.io.bvh import load_bvh
+
+    raw = load_bvh(WALK)
+    with pytest.raises(KeyframeError, match="scale=0.01"):
+        tiny_pipe.inbetween(Keyframes.from_motion(raw, [0, 40]), length=41, method="slerp")
+    ok = load_bvh(WALK, scale=0.01)
+    (m,) = tiny_pipe.inbetween(Keyframes.from_motion(ok, [0, 40]), length=41, method="slerp")
+    assert m.n_frames == 41
