@@ -55,8 +55,8 @@ def test_same_numbers_on_one_and_two_threads(tmp_path):
 def _inputs():
     rng = np.random.default_rng(2)
     pos = rng.normal(size=(512, 32, 22, 3)).astype(np.float32)
-    q = rng.normal(size=(4096, len(PARENTS), 4)).astype(np.float32)
-    root = rng.normal(size=(4096, 3)).astype(np.float32)
+    q = rng.normal(size=(16384, len(PARENTS), 4)).astype(np.float32)
+    root = rng.normal(size=(16384, 3)).astype(np.float32)
     off = rng.normal(size=(len(PARENTS), 3))
     return pos, q, root, off
 

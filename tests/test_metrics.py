@@ -213,8 +213,9 @@ def test_errors():
 
 
 def test_float32_agrees_with_float64_and_layouts():
-    """f32 fast path (f32 math, f64 sums) vs f64; strided / Fortran-order input
-    (copied, not read in place) gives the same numbers as C-ordered input."""
+    """float32 input (widened to float64 as it is read) vs float64; strided /
+    Fortran-order input (copied, not read in place) gives the same numbers as
+    C-ordered input."""
     rng = np.random.default_rng(11)
     pos = rand_motion(rng, 40, 20, 22)
     gt = pos + rng.normal(scale=0.01, size=pos.shape)
@@ -242,9 +243,9 @@ def test_float32_agrees_with_float64_and_layouts():
 @settings(max_examples=60, deadline=None)
 @given(b=st.integers(1, 3), t=st.integers(4, 60), j=st.integers(1, 30), seed=st.integers(0, 2**31 - 1))
 def test_float32_kernels_vs_float64_reference(b, t, j, seed):
-    """The float32 AVX2 bodies (frame blocks of the jerk, joint groups that
-    cross frames, overlapping last groups) against the float64 numpy
-    references on the same (float32-rounded) values."""
+    """float32 input against the float64 numpy references on the same
+    (float32-rounded) values, for joint counts below, at and past the kernels'
+    blocks of 8 joints (and their remainders)."""
     rng = np.random.default_rng(seed)
     p32 = rand_motion(rng, b, t, j).astype(np.float32)
     g32 = (p32 + rng.normal(scale=0.02, size=p32.shape)).astype(np.float32)
@@ -257,9 +258,9 @@ def test_float32_kernels_vs_float64_reference(b, t, j, seed):
 
 
 def test_nan_reported_on_big_and_small_inputs():
-    # large calls release the GIL and run on helper threads too, small ones do
+    # large calls release the GIL and split the batch over rayon's pool, small ones do
     # not: both report NaN (the big shape is above the kernels' parallel
-    # threshold of 2**19 values read, also for skating's one foot)
+    # threshold of 2**18 values read, also for skating's one foot)
     rng = np.random.default_rng(5)
     for b, t in ((2, 16), (1200, 32)):
         pos = rng.normal(size=(b, t, 22, 3)).astype(np.float32)

@@ -176,16 +176,6 @@ pub fn quat_to_euler(q: &Quat, order: EulerOrder) -> Vec3 {
     [a.to_degrees(), b.to_degrees(), c.to_degrees()]
 }
 
-/// Hamilton product `a * b` (apply `b` first, then `a`).
-pub fn quat_mul(a: &Quat, b: &Quat) -> Quat {
-    (DQuat::from_array(*a) * DQuat::from_array(*b)).to_array()
-}
-
-/// `q / |q|`, zero or non-finite -> identity (see [`unit`]).
-pub fn quat_normalize(q: &Quat) -> Quat {
-    unit(DQuat::from_array(*q)).to_array()
-}
-
 /// Inverse `conj(q) / |q|^2` (the conjugate for unit input); zero -> identity.
 pub fn quat_inverse(q: &Quat) -> Quat {
     let q = DQuat::from_array(*q);
@@ -365,9 +355,10 @@ mod tests {
         for (name, axes) in [("XYZ", [0, 1, 2]), ("XZY", [0, 2, 1]), ("YXZ", [1, 0, 2]), ("YZX", [1, 2, 0]), ("ZXY", [2, 0, 1]), ("ZYX", [2, 1, 0])] {
             let o = EulerOrder::parse("order", name).unwrap();
             let deg: Vec3 = [40.0, -25.0, 70.0];
-            let want = quat_mul(&quat_mul(&axis_quat(axes[0], deg[0].to_radians()), &axis_quat(axes[1], deg[1].to_radians())), &axis_quat(axes[2], deg[2].to_radians()));
+            let q = |k: usize| DQuat::from_array(axis_quat(axes[k], deg[k].to_radians()));
+            let want = q(0) * q(1) * q(2);
             let got = euler_to_quat(&deg, o);
-            assert!(DQuat::from_array(got).dot(DQuat::from_array(want)).abs() > 1.0 - 1e-14, "{name}");
+            assert!(DQuat::from_array(got).dot(want).abs() > 1.0 - 1e-14, "{name}");
             assert!(close(&quat_to_euler(&got, o), &deg, 1e-10), "{name}");
             for _ in 0..50 {
                 let q = rand_quat(&mut s).to_array();

@@ -14,8 +14,10 @@
 
 use std::sync::OnceLock;
 
-/// Calls reading fewer values than this run on the calling thread.
-pub const PAR_MIN_VALUES: usize = 1 << 16;
+/// Calls reading fewer values than this run on the calling thread: about
+/// 0.2-0.5 ms of work, so that the pool's wake-up (tens of microseconds, a
+/// scheduler time slice when the other cores are busy) stays small beside it.
+pub const PAR_MIN_VALUES: usize = 1 << 18;
 
 static POOL_OWNER: OnceLock<u32> = OnceLock::new();
 
