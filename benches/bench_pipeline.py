@@ -1,6 +1,6 @@
 """Speed of the VAE decoder and of in-betweening, with a time profile.
 
-    PYTHONPATH=python .venv/bin/python benches/bench_pipeline.py [--model bandai-small] [--threads 2]
+    PYTHONPATH=python .venv/bin/python benches/bench_pipeline.py [--model bandai-small] [--threads N]
 
 Measures, in one run on this machine:
 - decoding 256 windows x 128 frames with the shipped INR decoder vs the same
@@ -95,11 +95,13 @@ class Profile:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default="bandai-small")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="intra-op threads for every call (default: ninb's policy, see README 'Threads')")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None, help="also write the numbers here")
     a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+    if a.threads is not None:
+        torch.set_num_threads(a.threads)  # the decoder timings below run outside the pipeline
     from ninb.demo import demo_keyframes
     from ninb.pipeline import InBetweener
 
@@ -118,7 +120,8 @@ def main() -> None:
     length = int(keys.frames.max()) + 1
 
     def run(method, n):
-        return lambda: pipe.inbetween(keys, length=length, n_samples=n, method=method, steps=a.steps, seed=0)
+        return lambda: pipe.inbetween(keys, length=length, n_samples=n, method=method, steps=a.steps, seed=0,
+                                      threads=a.threads)
 
     res["img_1_s"] = _median_time(run("img", 1))
     res["img_32_s"] = _median_time(run("img", 32), repeat=1)
