@@ -2,8 +2,10 @@
 either no output set or a complete one (issue 18, item 5).
 
 For each signal (SIGINT, SIGKILL) the script starts the command ``--trials`` times and sends the
-signal after a delay drawn uniformly (seeded) from the duration of one uninterrupted run, so the
-moments fall in start-up, model loading, sampling, writing and the final move alike. After each
+signal after a delay drawn uniformly (seeded) from the duration of an uninterrupted run (the median
+of the latest ones: three before the trials, and every trial that finished before its signal, so
+the moments follow the machine's load), so they fall in start-up, model loading, sampling, writing
+and the final move alike. After each
 run the output folder must be absent, or hold exactly the N BVH files, the GIF and run.json, with
 the SHA-256 run.json lists and a GIF that decodes to the right number of frames. After SIGINT
 nothing else may be left beside it; after SIGKILL only a staging folder named
@@ -22,6 +24,7 @@ import random
 import re
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -114,14 +117,17 @@ def main() -> int:
     rng = random.Random(a.seed)
     work = Path(tempfile.mkdtemp(prefix="ninb-interrupt-"))
     try:
-        t0 = time.perf_counter()
-        r = subprocess.run(command(a, work / "ref"), env=env(), capture_output=True, text=True)
-        full = time.perf_counter() - t0
-        if r.returncode != 0 or check_set(work / "ref", a.samples, n_frames) != "complete":
-            print(r.stderr, file=sys.stderr)
-            raise SystemExit("the uninterrupted reference run failed")
-        print(f"one uninterrupted run: {full:.2f} s; {a.trials} interruptions per signal at "
-              f"{a.window[0]:g}-{a.window[1]:g} x that, seed {a.seed}")
+        durations = []  # uninterrupted runs; the moments scale with the median of the last five
+        for k in range(3):
+            t0 = time.perf_counter()
+            r = subprocess.run(command(a, work / f"ref{k}"), env=env(), capture_output=True, text=True)
+            durations.append(time.perf_counter() - t0)
+            if r.returncode != 0 or check_set(work / f"ref{k}", a.samples, n_frames) != "complete":
+                print(r.stderr, file=sys.stderr)
+                raise SystemExit("the uninterrupted reference run failed")
+        full = statistics.median(durations)
+        print(f"uninterrupted run: median {full:.2f} s of 3; {a.trials} interruptions per signal at "
+              f"{a.window[0]:g}-{a.window[1]:g} x the median of the latest uninterrupted runs, seed {a.seed}")
         failures = 0
         for sig in (signal.SIGINT, signal.SIGKILL):
             counts = {"none": 0, "complete": 0}
@@ -132,12 +138,15 @@ def main() -> int:
             stale_before: set = set()
             for k in range(a.trials):
                 out = parent / f"out{k:02d}"
-                moment = rng.uniform(a.window[0] * full, a.window[1] * full)
+                moment = rng.uniform(a.window[0], a.window[1]) * statistics.median(durations[-5:])
+                started = time.perf_counter()
                 p = subprocess.Popen(command(a, out), env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                      text=True, preexec_fn=_default_sigint)
                 time.sleep(moment)
                 p.send_signal(sig)
                 _, err = p.communicate()
+                if p.returncode == 0:  # it finished first: the machine got faster; track its speed
+                    durations.append(time.perf_counter() - started)
                 state = check_set(out, a.samples, n_frames)
                 left = sorted(q.name for q in parent.iterdir() if q.name.startswith("."))
                 stale_removed += len(stale_before - set(left))  # the run just made cleaned the earlier ones
