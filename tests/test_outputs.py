@@ -155,6 +155,15 @@ def test_a_folder_filled_meanwhile_is_kept_and_reported(tmp_path):
     assert _names(tmp_path) == ["out"] and _names(target) == ["theirs.txt"]
 
 
+def test_the_working_folder_is_never_the_target(tmp_path, monkeypatch):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    monkeypatch.chdir(empty)
+    for target in (".", str(empty), str(tmp_path)):
+        with pytest.raises(OutputError, match="working folder"):
+            check_target(target)
+
+
 def test_missing_parent_folders_are_created(tmp_path):
     with OutputSet(tmp_path / "a" / "b" / "out") as s:
         s.write("x.bvh", _write("X"))

@@ -134,6 +134,12 @@ def check_target(target: os.PathLike, overwrite: bool = False, what: str = "--ou
                           f"({len(os.fsencode(p.name))} bytes; at most {name_max - _SUFFIX_LEN})")
     if len(os.fsencode(str(p))) + _SUFFIX_LEN + 64 > path_max:
         raise OutputError(f"{what} {raw}: the path is too long ({len(os.fsencode(str(p)))} bytes)")
+    try:
+        cwd = Path(os.getcwd())
+    except OSError:
+        cwd = None
+    if cwd is not None and (p == cwd or p in cwd.parents):  # an empty one would be replaced under our feet
+        raise OutputError(f"{what} {raw}: is the working folder (or holds it); name a new folder")
     if p.is_symlink() and not p.exists():
         raise OutputError(f"{what} {raw}: is a broken symbolic link")
     if p.exists():
