@@ -142,7 +142,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--method", default="img")
     ap.add_argument("--rounds", type=int, default=3, help="rounds of sequential, 1, 4 and 16 clients")
     ap.add_argument("--seq-requests", type=int, default=6, help="requests one at a time per round")
-    ap.add_argument("--per-client", type=int, default=2, help="requests per client per level and round")
+    ap.add_argument("--per-client", type=int, default=3, help="requests per client per level and round")
     ap.add_argument("--seconds", type=float, default=120.0, help="time cap per phase")
     ap.add_argument("--rss-requests", type=int, default=500)
     ap.add_argument("--rss-steps", type=int, default=2)
@@ -194,17 +194,19 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     print(f"model {a.model}, method {a.method}, steps {a.steps}, {os.cpu_count()} CPUs, server torch threads {a.threads}, "
           f"{a.rounds} rounds")
-    print("| clients | answered | throughput (req/s), per round | vs sequential, per round (median) | p50 (s) | p99 (s) | p99/p50 |")
-    print("|---|---|---|---|---|---|---|")
+    print("| clients | answered | throughput (req/s), per round | vs sequential, per round (median) | vs 1 keep-alive client (median) | p50 (s) | p99 (s) | p99/p50 |")
+    print("|---|---|---|---|---|---|---|---|")
     summary = {}
     for level in ("sequential", "1", "4", "16"):
         thr = [rnd[level]["throughput_rps"] for rnd in res["rounds"]]
         ratio = sorted(rnd[level]["throughput_rps"] / rnd["sequential"]["throughput_rps"] for rnd in res["rounds"])
         p50, p99, n = pooled(level)
         med = ratio[len(ratio) // 2]
-        summary[level] = {"throughput_rps": thr, "ratio_median": med, "p50_s": p50, "p99_s": p99, "answered": n}
+        r1 = sorted(rnd[level]["throughput_rps"] / rnd["1"]["throughput_rps"] for rnd in res["rounds"])
+        summary[level] = {"throughput_rps": thr, "ratio_median": med, "ratio_vs_1_client_median": r1[len(r1) // 2],
+                          "p50_s": p50, "p99_s": p99, "answered": n}
         print(f"| {level} | {n} | {', '.join(f'{x:.2f}' for x in thr)} | {', '.join(f'{x:.2f}' for x in ratio)} "
-              f"(**{med:.2f}x**) | {p50:.3f} | {p99:.3f} | {p99 / p50:.2f} |")
+              f"(**{med:.2f}x**) | {r1[len(r1) // 2]:.2f}x | {p50:.3f} | {p99:.3f} | {p99 / p50:.2f} |")
     res["summary"] = summary
     rss = res["rss"]
     print(f"RSS before {rss['before_kib'] / 1024:.1f} MiB, after {rss['load']['answered']} requests "

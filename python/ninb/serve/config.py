@@ -29,8 +29,9 @@ class ServeConfig:
         max_jobs: most async jobs kept (finished ones are forgotten after ``job_ttl_s``).
         request_timeout_s: longest a synchronous request may wait for its answer.
         batch_window_ms: how long the batcher waits for requests that can share a batch.
-        max_wait_ms: while fewer requests have arrived than the last batch held, the batcher
-            waits up to this long (and at most a quarter of that batch's time) for them.
+        max_wait_ms: while fewer requests have arrived than the largest of the last four
+            batches held, the batcher waits up to this long (and at most a quarter of the last
+            batch's time) for them.
         max_batch_rows: most sample rows in one batched sampling call.
         threads: torch intra-op threads of the sampling worker (0: leave torch's default).
         bit_exact: a seeded request gives the same bits whatever shares its batch (the

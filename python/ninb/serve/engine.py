@@ -112,6 +112,7 @@ class Engine:
         self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0}
         self._step_s: Optional[float] = None  # EMA of one sampler step of one batch
         self._last_batch = (1, 0.0)  # (requests, seconds) of the last sampling call
+        self._recent: Deque[int] = collections.deque(maxlen=4)  # requests in the last few batches
 
     # --- lifecycle -------------------------------------------------------------------
     def start(self, warm: bool = True) -> None:
@@ -176,10 +177,12 @@ class Engine:
             cap = self.config.max_batch_rows
             t0 = time.monotonic()
             short = t0 + self.config.batch_window_ms / 1000.0
-            # the clients of the last batch tend to come back together: while fewer of them have
-            # arrived, wait a little longer (a quarter of the last batch's time, capped)
+            # the clients of recent batches tend to come back together: while fewer have arrived
+            # than the largest of the last few batches held, wait a little longer (a quarter of the
+            # last batch's time, capped). The largest, not the last: clients split over two
+            # alternating batches would otherwise never merge again.
             long = t0 + min(self.config.max_wait_ms / 1000.0, 0.25 * self._last_batch[1])
-            expect = self._last_batch[0]
+            expect = max(self._recent) if self._recent else 1
             while rows < cap:
                 for w in list(self._queue):
                     if rows >= cap:
@@ -265,6 +268,7 @@ class Engine:
         step_s = elapsed / max(1, batch[0].steps)
         self._step_s = step_s if self._step_s is None else 0.7 * self._step_s + 0.3 * step_s
         self._last_batch = (len(batch), elapsed)
+        self._recent.append(len(batch))
         self.stats["batches"] += 1
         self.stats["merged_batches"] += len(batch) > 1
         self.stats["requests"] += len(batch)
