@@ -2,7 +2,11 @@
 
 Run:  RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py [--quick]
       RAYON_NUM_THREADS=2 .venv/bin/python benches/bench_kernels.py --metrics [--runs 5] [--sweep]
+      RAYON_NUM_THREADS=1 .venv/bin/python benches/bench_kernels.py --cpu
       PYTHONPATH=OTHER/python ... times another checkout's build with the same script
+
+``--cpu`` prints the process CPU time of one call of each native kernel (best of repeats, B=256,
+T=128, J=22 float32): on a shared machine it moves much less with the load than wall time does.
 
 Uses 2 threads on both sides (rayon pool and torch intra-op). Prints a
 markdown table (median of repeats, milliseconds). Shapes: B=256, T=128, J=22
@@ -26,7 +30,8 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
 from ninb import metrics as M
-from ninb.kinematics import forward_kinematics, slerp_reference_batched
+from ninb.kinematics import fk_backward, forward_kinematics, slerp_reference_batched
+from ninb.rotations import quat_to_6d
 from ninb.ops import fk, fk_torch
 
 torch.set_num_threads(2)
@@ -312,6 +317,35 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
               + ", ".join(f"{k} {v / 1e6:.2f} MB -> {v / (bw * 1e9) * 1e3:.3f} ms" for k, v in fl.items()))
 
 
+def bench_cpu(b=256, t=128, j=22, repeat=7):
+    """CPU ms (this process, all threads) of one native call per kernel, best of `repeat`."""
+    q, root, off = fk_inputs(b, t, j)
+    rng = np.random.default_rng(4)
+    gp = rng.normal(size=(b, t, j, 3)).astype(np.float32)
+    gr = rng.normal(size=(b, t, j, 4)).astype(np.float32)
+    pos, _ = forward_kinematics(q, root, off, PARENTS)
+    gt = pos + np.float32(0.01)
+    kf = np.array([0, 20, 45, 70, 100, 127])
+    calls = {
+        "FK forward": lambda: forward_kinematics(q, root, off, PARENTS),
+        "FK backward": lambda: fk_backward(q, off, PARENTS, gp, gr),
+        "quat_to_6d": lambda: quat_to_6d(q),
+        "jerk": lambda: M.jerk(pos),
+        "foot skating (condmdi)": lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"),
+        "keyframe error (K=6)": lambda: M.keyframe_error(pos, gt, kf),
+        "MPJPE": lambda: M.mpjpe(pos, gt),
+    }
+    print(f"CPU ms per call, f32 B={b} T={t} J={j} (best of {repeat}):")
+    for name, f in calls.items():
+        f()
+        ts = []
+        for _ in range(repeat):
+            c0 = time.process_time()
+            f()
+            ts.append(time.process_time() - c0)
+        print(f"| {name} | {min(ts) * 1e3:.2f} |")
+
+
 #: (B, T) shapes of the scaling sweep, around B=256, T=128
 SWEEP = [(32, 128), (1024, 128), (256, 64), (256, 256)]
 
@@ -331,7 +365,13 @@ def main():
     ap.add_argument("--metrics", action="store_true", help="only the metric kernels")
     ap.add_argument("--runs", type=int, default=1, help="with --metrics: repeat the whole comparison (formulation choice + timed pairs)")
     ap.add_argument("--sweep", action="store_true", help="with --metrics: then one run at each sweep shape (B, T)")
+    ap.add_argument("--cpu", action="store_true", help="only the CPU time of each native kernel")
     args = ap.parse_args()
+    if args.cpu:
+        print(f"ninb from {Path(M.__file__).parent}; RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}; "
+              f"load average {os.getloadavg()[0]:.2f}")
+        bench_cpu()
+        return
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
           f"RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}, torch threads={torch.get_num_threads()}, "
           f"torch {torch.__version__}, numpy {np.__version__}")

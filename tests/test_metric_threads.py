@@ -24,11 +24,11 @@ SCRIPT = """
 import sys, numpy as np
 from ninb import metrics as M
 rng = np.random.default_rng(11)
-pos = np.cumsum(rng.normal(scale=0.02, size=(256, 96, 22, 3)), axis=1).astype(np.float32)
+pos = np.cumsum(rng.normal(scale=0.02, size=(768, 96, 22, 3)), axis=1).astype(np.float32)
 pos[..., 1] = np.abs(pos[..., 1])
 gt = pos + rng.normal(scale=0.01, size=pos.shape).astype(np.float32)
 out = [M.jerk(pos), M.foot_skating_ratio(pos, [10, 11], 30, preset="condmdi"),
-       M.keyframe_error(pos, gt, np.array([0, 17, 50, 95])), M.mpjpe(pos, gt)]
+       M.keyframe_error(pos, gt, np.arange(0, 96, 8)), M.mpjpe(pos, gt)]
 np.savez(sys.argv[1], *out)
 """
 
@@ -45,7 +45,7 @@ def _run(tmp_path: Path, threads: int) -> dict:
 
 
 def test_same_numbers_on_one_and_two_threads(tmp_path):
-    # 256 x 96 x 22 x 3 values: every kernel splits the batch over the pool on 2 threads
+    # 768 x 96 x 22 x 3 values (12 keyframes): every kernel splits the batch over the pool on 2 threads
     one, two = _run(tmp_path, 1), _run(tmp_path, 2)
     assert len(one) == 4
     for k in one:
@@ -55,8 +55,8 @@ def test_same_numbers_on_one_and_two_threads(tmp_path):
 def _inputs():
     rng = np.random.default_rng(2)
     pos = rng.normal(size=(512, 32, 22, 3)).astype(np.float32)
-    q = rng.normal(size=(16384, len(PARENTS), 4)).astype(np.float32)
-    root = rng.normal(size=(16384, 3)).astype(np.float32)
+    q = rng.normal(size=(65536, len(PARENTS), 4)).astype(np.float32)
+    root = rng.normal(size=(65536, 3)).astype(np.float32)
     off = rng.normal(size=(len(PARENTS), 3))
     return pos, q, root, off
 

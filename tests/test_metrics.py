@@ -260,9 +260,9 @@ def test_float32_kernels_vs_float64_reference(b, t, j, seed):
 def test_nan_reported_on_big_and_small_inputs():
     # large calls release the GIL and split the batch over rayon's pool, small ones do
     # not: both report NaN (the big shape is above the kernels' parallel
-    # threshold of 2**18 values read, also for skating's one foot)
+    # threshold of 2**20 values read, also for skating's one foot)
     rng = np.random.default_rng(5)
-    for b, t in ((2, 16), (1200, 32)):
+    for b, t in ((2, 16), (1200, 64)):
         pos = rng.normal(size=(b, t, 22, 3)).astype(np.float32)
         bad = pos.copy()
         bad[-1, -1, -1, -1] = np.inf

@@ -24,7 +24,7 @@ keyframes). Wrong shapes raise
 NaN/inf and bad values raise :class:`ninb.errors.NinbValueError`.
 
 Threads: calls that read at least 65,536 values release the GIL, and those
-that read at least 262,144 split the batch over rayon's pool (``RAYON_NUM_THREADS``, default: all
+that read at least 1,048,576 split the batch over rayon's pool (``RAYON_NUM_THREADS``, default: all
 cores); smaller ones run on the calling thread. Every sample is computed the
 same way on any thread, so the numbers do not depend on the thread count.
 Arithmetic is float64 for both dtypes (float32 results are the float64 ones

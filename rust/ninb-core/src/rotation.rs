@@ -398,7 +398,7 @@ mod tests {
         assert_eq!(out, vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]);
         assert!(rot_batch(RotOp::QuatNormalize, &x[..7], &mut out).is_err());
         // a batch above the parallel threshold: every element as computed alone
-        let n = threads::PAR_MIN_VALUES;
+        let n = threads::PAR_MIN_VALUES / 4;
         let mut s = 9;
         let q: Vec<f64> = (0..n * 4).map(|_| lcg(&mut s)).collect();
         let mut m = vec![0.0; n * 6];

@@ -15,9 +15,11 @@
 use std::sync::OnceLock;
 
 /// Calls reading fewer values than this run on the calling thread: about
-/// 0.2-0.5 ms of work, so that the pool's wake-up (tens of microseconds, a
-/// scheduler time slice when the other cores are busy) stays small beside it.
-pub const PAR_MIN_VALUES: usize = 1 << 18;
+/// 1 ms of work. On an idle machine the pool starts in tens of microseconds;
+/// when other processes keep the cores busy, the calling thread can wait a
+/// scheduler time slice (milliseconds) for a worker that holds part of the
+/// batch, which only a call of this size or more can absorb (BENCHMARKS.md).
+pub const PAR_MIN_VALUES: usize = 1 << 20;
 
 static POOL_OWNER: OnceLock<u32> = OnceLock::new();
 

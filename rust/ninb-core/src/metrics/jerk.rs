@@ -105,7 +105,8 @@ mod tests {
 
     #[test]
     fn float32_is_the_float64_kernel_rounded() {
-        let (n, t, j) = (300, 24, 22); // above the parallel threshold
+        let (n, t, j) = (800, 24, 22);
+        assert!(n * t * j * 3 >= crate::threads::PAR_MIN_VALUES);
         let p32 = to_f32(&noise(n * t * j * 3, 8));
         let (mut a, mut b) = (vec![0.0f64; n * (t - 3)], vec![0.0f32; n * (t - 3)]);
         jerk(&to_f64(&p32), n, t, j, &mut a).unwrap();

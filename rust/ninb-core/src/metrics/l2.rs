@@ -238,7 +238,8 @@ mod tests {
 
     #[test]
     fn float32_is_the_float64_kernel_rounded_and_threads_change_nothing() {
-        let (n, t, j) = (400, 32, 22); // above the parallel threshold
+        let (n, t, j) = (400, 32, 22);
+        assert!(2 * n * t * j * 3 >= crate::threads::PAR_MIN_VALUES); // MPJPE on the pool
         let p32 = to_f32(&noise(n * t * j * 3, 3));
         let g32 = to_f32(&noise(n * t * j * 3, 6));
         let (p64, g64) = (to_f64(&p32), to_f64(&g32));

@@ -203,6 +203,7 @@ mod tests {
         // a batch above the parallel threshold vs one sample at a time, f32 vs
         // the same values in f64; "all" / "any" do not depend on the feet's order
         let (n, t, j) = (600, 40, 5);
+        assert!(n * t * 3 * 16 >= crate::threads::PAR_MIN_VALUES); // 3 feet, weighted as in foot_skating
         let p32 = to_f32(&noise(n * t * j * 3, 5).iter().map(|x| x * 0.08).collect::<Vec<_>>());
         let p64: Vec<f64> = p32.iter().map(|&v| v as f64).collect();
         let ss = t * j * 3;
