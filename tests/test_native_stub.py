@@ -24,7 +24,9 @@ def test_native_stub_matches_the_module(tmp_path):
     import ninb
 
     src = str(Path(ninb.__file__).resolve().parents[1])  # the ninb under test, for both import and stub
-    env = {**os.environ, "PYTHONPATH": src, "MYPYPATH": src}
+    env = {**os.environ, "PYTHONPATH": src}
+    if Path(src).name not in ("site-packages", "dist-packages"):  # mypy refuses site-packages in MYPYPATH
+        env["MYPYPATH"] = src
     proc = subprocess.run(
         [sys.executable, "-m", "mypy.stubtest", "ninb._native", "--allowlist", str(ALLOWLIST)],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240,
