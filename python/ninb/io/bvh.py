@@ -172,8 +172,8 @@ def load_bvh_bytes(data: bytes, name: str, scale: float = 1.0) -> Motion:
 
 def load_bvh_many(paths: Sequence[PathLike], scale: float = 1.0, threads: Optional[int] = None) -> List[Motion]:
     """:func:`load_bvh` for many files, parsed in parallel by native threads with
-    the GIL released: on ``threads`` threads, or on all cores (``RAYON_NUM_THREADS``)
-    when ``None``. Returns the Motions in input order; if any file fails, raises
+    the GIL released: on ``threads`` threads (at most one per file), or on all cores
+    (``RAYON_NUM_THREADS``) when ``None``, one thread in a forked child. Returns the Motions in input order; if any file fails, raises
     the :class:`~ninb.errors.BvhError` of the first failing one in input order."""
     ps = [os.fspath(p) for p in paths]
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):

@@ -296,7 +296,7 @@ pub fn load_many<P: AsRef<Path> + Sync>(paths: &[P], scale: f64, threads: Option
         None => run(files_per_job()),
         Some(0) => Err(CoreError::Value("threads".into(), "expected at least 1 (or None for the default)".into())),
         Some(k) => rayon::ThreadPoolBuilder::new()
-            .num_threads(k)
+            .num_threads(k.min(paths.len().max(1))) // never more threads than files
             .build()
             .map_err(|e| CoreError::Value("threads".into(), format!("cannot start {k} threads: {e}")))?
             .install(|| run(1)), // a pool of its own: safe in a forked child too
