@@ -89,7 +89,12 @@ def motion_to_raw(motion: Motion) -> RawBvh:
     alt = motion.bvh_euler_alt
     if alt is not None and np.shape(alt) != (t, sk.n_joints):
         alt = None
-    names, parents, offsets, chans, ends, cols = [], [], [], [], [], []
+    names: List[str] = []
+    parents: List[int] = []
+    offsets: List[np.ndarray] = []
+    chans: List[List[str]] = []
+    ends: List[Optional[np.ndarray]] = []
+    cols: List[np.ndarray] = []
     prefix_shift = np.zeros(3)
     for k, node in enumerate(sk.bvh_prefix):
         names.append(node.name)
@@ -147,7 +152,7 @@ def motion_to_raw(motion: Motion) -> RawBvh:
         parents=np.asarray(parents, dtype=np.int32),
         offsets=np.asarray(offsets, dtype=np.float64).reshape(-1, 3),
         channels=chans,
-        end_sites=[None if e is None else tuple(float(x) for x in e) for e in ends],
+        end_sites=[None if e is None else (float(e[0]), float(e[1]), float(e[2])) for e in ends],
         frame_time=1.0 / motion.fps,
         frames=np.ascontiguousarray(frames),
     )

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _native
-from ..errors import BvhError
+from ..errors import BvhError, ShapeError
 
 __all__ = [
     "RawBvh",
@@ -36,6 +36,14 @@ EndSite = Optional[Tuple[float, float, float]]
 
 _POSITIONS = ("Xposition", "Yposition", "Zposition")
 _ROTATIONS = ("Xrotation", "Yrotation", "Zrotation")
+
+
+def _end_site(e: Optional[Sequence[float]]) -> EndSite:
+    if e is None:
+        return None
+    if len(e) != 3:
+        raise ShapeError(f"end_sites: expected None or (x, y, z), got {len(e)} values")
+    return (float(e[0]), float(e[1]), float(e[2]))
 
 
 @dataclass
@@ -69,7 +77,7 @@ class RawBvh:
             parents=np.asarray(d["parents"], dtype=np.int32),
             offsets=np.asarray(d["offsets"], dtype=np.float64),
             channels=[list(c) for c in d["channels"]],
-            end_sites=[None if e is None else tuple(float(v) for v in e) for e in d["end_sites"]],
+            end_sites=[_end_site(e) for e in d["end_sites"]],
             frame_time=float(d["frame_time"]),
             frames=np.asarray(d["frames"], dtype=np.float64),
         )
@@ -83,7 +91,7 @@ class RawBvh:
             "parents": np.asarray(self.parents, dtype=np.int32),
             "offsets": np.asarray(self.offsets, dtype=np.float64),
             "channels": [list(c) for c in self.channels],
-            "end_sites": [None if e is None else tuple(float(v) for v in e) for e in self.end_sites],
+            "end_sites": [_end_site(e) for e in self.end_sites],
             "frame_time": float(self.frame_time),
             "frames": frames,
         }
