@@ -73,7 +73,9 @@ def test_files_and_manifest(prepared):
         ["manifest.json", "stats.safetensors", "train.safetensors", "val.safetensors", "test.safetensors"]
     )
     assert json.loads((out / "manifest.json").read_text()) == man
-    assert man["format_version"] == 1 and man["config"]["window"] == 128
+    assert man["format_version"] == 2 and man["config"]["window"] == 128
+    assert man["sources"] == [{"path": str(prepared["src"]), "kind": "folder", "clips": 9, "sha256": None}]
+    assert all(c["source"] == 0 for c in man["clips"]) and man["label_lists"] is None
     assert len(man["clips"]) == 9
     for c in man["clips"]:
         data = (prepared["src"] / c["name"]).read_bytes()
@@ -90,7 +92,7 @@ def test_window_shapes_and_counts(prepared):
         n = a["content"].shape[0]
         assert a["local_rot"].shape == (n, 128, 21, 4) and a["local_rot"].dtype == np.float32
         assert a["root_pos"].shape == (n, 128, 3) and a["root_pos"].dtype == np.float32
-        for k in ("style", "clip", "start", "valid", "mirrored"):
+        for k in ("style", "clip", "start", "valid", "mirrored", "source"):
             assert a[k].shape == (n,)
         assert man["counts"][split]["windows"] == n
         assert man["counts"][split]["clips"] == sum(c["split"] == split for c in man["clips"])
@@ -287,6 +289,81 @@ def test_parse_labels():
     assert parse_labels("dataset-2_raise-up-both-hands_happy_012.bvh") == ("raise-up-both-hands", "happy")
     assert parse_labels("some/dir/dataset-1_kick_angry_003.bvh") == ("kick", "angry")
     assert parse_labels("cmu_01_01") == ("unknown", "unknown")
+    assert parse_labels("dataset-1_walk-right_not-confident_001.bvh") == ("walk-right", "not-confident")
+
+
+D1 = ["dataset-1_walk_normal_001.bvh", "dataset-1_bow_happy_001.bvh"]  # fixtures of dataset-1
+
+
+def _labels_dir(root: Path, extra_style: str = "") -> Path:
+    d = root / "cfg"
+    d.mkdir()
+    (d / "dataset-1_content_label.txt").write_text("dataset-1_walk\ndataset-1_bow\ndataset-1_kick\n")
+    (d / "dataset-1_style_label.txt").write_text("dataset-1_normal\ndataset-1_happy\ndataset-1_not-confident\n" + extra_style)
+    (d / "dataset-2_content_label.txt").write_text("dataset-2_walk\ndataset-2_run\ndataset-2_wave-right-hand\n")
+    (d / "dataset-2_style_label.txt").write_text("dataset-2_normal\ndataset-2_happy\n")
+    return d
+
+
+def test_several_sources_make_one_dataset_with_both_label_lists(tmp_path):
+    a, b = tmp_path / "d2", tmp_path / "d1.tar.xz"
+    a.mkdir()
+    for n in ("dataset-2_walk_normal_003.bvh", "dataset-2_run_normal_001.bvh", "dataset-2_wave-right-hand_normal_001.bvh"):
+        shutil.copy(fixture(n), a / n)
+    with tarfile.open(b, "w:xz") as tf:
+        for n in D1:
+            tf.add(fixture(n), arcname=f"data/{n}")
+        tf.add(fixture("dataset-1_walk_normal_001.bvh"), arcname="data/dataset-1_walk_not-confident_002.bvh")
+    _labels_dir(tmp_path)  # a cfg folder beside the sources is found by itself
+    cfg = PrepareConfig(split=(1.0, 0.0, 0.0), mirror=False)
+    man = prepare_dataset([a, b], tmp_path / "out", cfg, progress=False)
+    assert [s["path"] for s in man["sources"]] == [str(a), str(b)]
+    assert man["sources"][1]["sha256"] == hashlib.sha256(b.read_bytes()).hexdigest() and man["sources"][1]["clips"] == 3
+    # vocabularies: the union of both datasets' lists, prefixes stripped, shared labels merged
+    assert man["content_labels"] == ["bow", "kick", "run", "walk", "wave-right-hand"]
+    assert man["style_labels"] == ["happy", "normal", "not-confident"]
+    by = {c["name"]: c for c in man["clips"]}
+    assert by["dataset-1_walk_not-confident_002.bvh"]["style"] == "not-confident"
+    assert by["dataset-1_bow_happy_001.bvh"]["source"] == 1 and by["dataset-2_run_normal_001.bvh"]["source"] == 0
+    arr = arrays(tmp_path / "out", "train")
+    for i in range(len(arr["clip"])):
+        c = man["clips"][int(arr["clip"][i])]
+        assert arr["source"][i] == c["source"]
+        assert man["content_labels"][int(arr["content"][i])] == c["content"]
+    assert set(arr["source"].tolist()) == {0, 1}
+    # the same clip twice across sources is refused, naming both
+    with pytest.raises(NinbError, match="unique"):
+        prepare_dataset([a, _copy_dir(a, tmp_path / "again")], tmp_path / "o2", cfg, progress=False)
+
+
+def _copy_dir(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_label_outside_the_lists_is_refused_naming_the_file(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(fixture("dataset-1_walk_normal_001.bvh"), src / "dataset-1_walk_sleepy_001.bvh")
+    labels = _labels_dir(tmp_path)
+    with pytest.raises(NinbError, match="dataset-1_walk_sleepy_001.bvh: style 'sleepy'"):
+        prepare_dataset(src, tmp_path / "out", PrepareConfig(split=(1.0, 0.0, 0.0)), progress=False, labels=labels)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "dataset-1_style_label.txt").write_text("dataset-1_normal\nnormal\n")
+    with pytest.raises(NinbError, match="dataset-1_style_label.txt:2"):
+        prepare_dataset(src, tmp_path / "out", PrepareConfig(), progress=False, labels=bad)
+    with pytest.raises(NinbError, match="does not exist"):
+        prepare_dataset([src, tmp_path / "missing"], tmp_path / "out", PrepareConfig(), progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+def test_splits_are_stratified_per_dataset_and_content():
+    names = [f"dataset-{d}_walk_normal_{i:03d}" for d in (1, 2) for i in range(10)]
+    groups = [f"dataset-{d}/walk" for d in (1, 2) for _ in range(10)]
+    out = _split_clips(names, groups, PrepareConfig(split=(0.8, 0.1, 0.1)))
+    for d in (0, 1):
+        assert sorted(out[10 * d : 10 * d + 10]).count("test") == 1 and out[10 * d : 10 * d + 10].count("val") == 1
 
 
 @settings(max_examples=40, deadline=None)

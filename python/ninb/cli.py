@@ -164,13 +164,14 @@ def _check_out_folder(path: str, what: str = "--out") -> None:
 def _cmd_data_prepare(a: argparse.Namespace) -> int:
     from .data.prepare import PrepareConfig, prepare_dataset
 
-    src = Path(a.src) if a.src else default_data_dir() / "bandai" / "dataset-2.tar.xz"
-    if not src.exists():
-        raise NinbError(f"src {src}: not found")
+    srcs = [Path(s) for s in a.src] if a.src else [default_data_dir() / "bandai" / "dataset-2.tar.xz"]
+    for src in srcs:
+        if not src.exists():
+            raise NinbError(f"src {src}: not found")
     _check_out_folder(a.out)
     cfg = PrepareConfig(stride=a.stride, eval_stride=a.eval_stride, min_frames=a.min_frames, mirror=not a.no_mirror,
                         seed=a.seed, scale=a.scale, all_test=a.all_test)
-    man = prepare_dataset(src, a.out, cfg, progress=not a.quiet)
+    man = prepare_dataset(srcs, a.out, cfg, progress=not a.quiet, labels=a.labels)
     c = man["counts"]
     print(f"prepared {a.out} in {man['seconds']:.1f}s")
     for s in ("train", "val", "test"):
@@ -336,7 +337,10 @@ def _add_data(sub: Any) -> None:
     data = sub.add_parser("data", help=COMMANDS["data"][0]).add_subparsers(dest="data_command", required=True,
                                                                           metavar="{prepare}")
     prep = data.add_parser("prepare", help="window, split and normalise BVH clips into a training cache")
-    prep.add_argument("src", nargs="?", help="folder, .tar.xz or .bvh (default: $NINB_DATA/bandai/dataset-2.tar.xz)")
+    prep.add_argument("src", nargs="*", help="folders, .tar.xz or .bvh files, one dataset "
+                      "(default: $NINB_DATA/bandai/dataset-2.tar.xz)")
+    prep.add_argument("--labels", default=None, help="folder of dataset-N_{content,style}_label.txt lists "
+                      "(default: a cfg folder beside a source)")
     prep.add_argument("--out", required=True, help="output folder (must not hold a dataset already)")
     prep.add_argument("--stride", type=_POS, default=32, help="window stride on the training split (frames)")
     prep.add_argument("--eval-stride", type=_POS, default=64, help="window stride on val/test (frames)")

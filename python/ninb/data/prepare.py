@@ -4,15 +4,28 @@ Output folder:
 
 - ``train.safetensors``, ``val.safetensors``, ``test.safetensors``: per window
   ``local_rot`` (N, 128, J, 4) xyzw, ``root_pos`` (N, 128, 3) metres,
-  ``content``, ``style``, ``clip``, ``start``, ``valid`` (real frames), ``mirrored``;
+  ``content``, ``style``, ``clip``, ``start``, ``valid`` (real frames), ``mirrored``,
+  ``source`` (index into the manifest's ``sources``);
 - ``stats.safetensors``: mean / std of the encoder features over the training split;
-- ``manifest.json``: format version, parameters, skeleton, label vocabularies,
-  per clip its source name, SHA-256, split, frames and labels, counts per split.
+- ``manifest.json``: format version, parameters, the sources (path, kind, SHA-256 of archives),
+  skeleton, label vocabularies, per clip its file name, source, SHA-256, split, frames and
+  labels, counts per split.
 
-Windows are canonicalised (frame 0 root at the origin in x/z, facing +Z; heights kept).
+Several sources (folders, ``.tar.xz`` archives, ``.bvh`` files) make one dataset; clip names
+must be unique across them. Labels come from the file names
+(``dataset-N_{content}_{style}_{id}``); when label lists are found (``--labels DIR``, else a
+``cfg`` folder beside a source, holding ``dataset-N_content_label.txt`` and
+``dataset-N_style_label.txt``), the vocabularies are the union of the lists of every dataset
+present (prefix stripped: dataset-1's ``walk`` and dataset-2's ``walk`` are one label) and every
+clip's labels must be in its dataset's lists.
+
+Windows are stored in the placement of :func:`ninb.motion.placement_transform` at frame 0
+(root at the origin in x/z, facing +Z; heights kept); the trainers re-place each window at the
+first keyframe frame they draw, as ``inbetween`` does.
 Clips shorter than a window but at least ``min_frames`` long are padded to the window
-by holding their last pose (``valid`` records the real length); shorter ones are
-dropped and counted. Splits are by source file, stratified by content, seeded.
+by holding their last pose (``valid`` records the real length; the trainers mask the padded
+frames out of every loss); shorter ones are dropped and counted. Splits are by clip (source
+file), stratified by content, seeded and recorded per clip in the manifest.
 """
 
 from __future__ import annotations
@@ -25,7 +38,7 @@ import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -33,15 +46,20 @@ from safetensors.numpy import save_file
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
+from ..checkpoint import sha256_file as sha256_path
 from ..errors import NinbError, NinbValueError
 from ..io.bvh import motion_from_raw
 from ..motion import Motion, Skeleton, same_fps
 from .representation import compute_features, global_features, local_features
 
-__all__ = ["PrepareConfig", "prepare_dataset", "parse_labels", "window_starts", "FORMAT_VERSION"]
+__all__ = ["PrepareConfig", "prepare_dataset", "parse_labels", "window_starts", "load_label_lists", "FORMAT_VERSION"]
 
-FORMAT_VERSION = 1
-_LABEL_RE = re.compile(r"^(dataset-\d+)_(.+)_([A-Za-z]+)_(\d+)$")
+FORMAT_VERSION = 2
+# dataset-N_{content}_{style}_{id}: labels hold letters and hyphens (``not-confident``), no underscores
+_LABEL_RE = re.compile(r"^(dataset-\d+)_([A-Za-z][A-Za-z-]*)_([A-Za-z][A-Za-z-]*)_(\d+)$")
+_LIST_RE = re.compile(r"^(dataset-\d+)_(content|style)_label\.txt$")
+#: label lists per dataset: {"dataset-1": {"content": [...], "style": [...]}}
+LabelLists = Dict[str, Dict[str, List[str]]]
 
 
 @dataclass
@@ -66,11 +84,75 @@ class PrepareConfig(StrictConfig):
 
 
 def parse_labels(name: str) -> Tuple[str, str]:
-    """``dataset-2_walk-turn-left_normal_001`` -> (``walk-turn-left``, ``normal``)."""
+    """``dataset-2_walk-turn-left_normal_001`` -> (``walk-turn-left``, ``normal``);
+    (``unknown``, ``unknown``) for other names."""
     m = _LABEL_RE.match(Path(name).stem)
     if not m:
         return "unknown", "unknown"
     return m.group(2), m.group(3)
+
+
+def _dataset_of(name: str) -> Optional[str]:
+    m = _LABEL_RE.match(Path(name).stem)
+    return m.group(1) if m else None
+
+
+def load_label_lists(folder: os.PathLike) -> LabelLists:
+    """Read every ``dataset-N_{content,style}_label.txt`` in ``folder`` (one ``dataset-N_label``
+    per line) into {dataset: {"content": [...], "style": [...]}} with the prefix stripped."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise NinbError(f"--labels: {d} is not a folder")
+    out: LabelLists = {}
+    for p in sorted(d.iterdir()):
+        m = _LIST_RE.match(p.name)
+        if not m:
+            continue
+        ds, kind = m.group(1), m.group(2)
+        labels = []
+        for k, line in enumerate(p.read_text().splitlines(), 1):
+            line = line.strip()
+            if not line:
+                continue
+            if not line.startswith(ds + "_") or len(line) == len(ds) + 1:
+                raise NinbError(f"{p}:{k}: expected '{ds}_<label>', got {line!r}")
+            labels.append(line[len(ds) + 1 :])
+        out.setdefault(ds, {"content": [], "style": []})[kind] = labels
+    if not out:
+        raise NinbError(f"--labels: {d} holds no dataset-N_content_label.txt / dataset-N_style_label.txt files")
+    return out
+
+
+def _find_label_lists(sources: Sequence[Path]) -> Optional[LabelLists]:
+    """The ``cfg`` folders beside the sources (or inside a source folder), merged."""
+    merged: LabelLists = {}
+    for src in sources:
+        for cand in ((src / "cfg") if src.is_dir() else None, src.parent / "cfg"):
+            if cand is not None and cand.is_dir() and any(_LIST_RE.match(p.name) for p in cand.iterdir()):
+                for ds, lists in load_label_lists(cand).items():
+                    merged.setdefault(ds, lists)
+                break
+    return merged or None
+
+
+def _vocabularies(names: Sequence[str], labels: Sequence[Tuple[str, str]],
+                  lists: Optional[LabelLists]) -> Tuple[List[str], List[str]]:
+    """Sorted content and style vocabularies: the union of the lists of the datasets present
+    (each clip's labels checked against its dataset's lists), else the labels seen."""
+    if lists is None:
+        return sorted({c for c, _ in labels}), sorted({s for _, s in labels})
+    contents, styles = set(), set()
+    for name, (c, s) in zip(names, labels):
+        ds = _dataset_of(name)
+        if ds is None or ds not in lists:
+            raise NinbError(f"{name}: not a dataset-N_content_style_id name of a dataset with label lists "
+                            f"(lists for: {', '.join(sorted(lists))})")
+        for kind, value in (("content", c), ("style", s)):
+            if value not in lists[ds][kind]:
+                raise NinbError(f"{name}: {kind} {value!r} is not in {ds}_{kind}_label.txt")
+        contents.update(lists[ds]["content"])
+        styles.update(lists[ds]["style"])
+    return sorted(contents), sorted(styles)
 
 
 def _mirror_label(label: str, vocab: Sequence[str]) -> str:
@@ -102,6 +184,8 @@ def _iter_sources(src: Path) -> List[Tuple[str, bytes]]:
 
 
 def _split_clips(names: List[str], contents: List[str], cfg: PrepareConfig) -> List[str]:
+    """train / val / test per clip: within each group of ``contents`` (a content label, or a
+    dataset/content key), a seeded permutation of the names sorted."""
     if cfg.all_test:
         return ["test"] * len(names)
     rng = np.random.default_rng(cfg.seed)
@@ -165,33 +249,57 @@ def feature_stats(
     return out
 
 
-def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, progress: bool = True) -> dict:
-    """Build the cache; returns the manifest. Refuses to write into a non-empty folder
-    that holds a manifest already (nothing on disk is overwritten unasked)."""
+def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str]]], out: os.PathLike,
+                    cfg: PrepareConfig, progress: bool = True, labels: Optional[os.PathLike] = None) -> dict:
+    """Build the cache from one source or several; returns the manifest.
+
+    ``labels`` is a folder of label lists (default: a ``cfg`` folder beside a source, if any).
+    Refuses to write into a folder that holds a manifest already (nothing on disk is
+    overwritten unasked)."""
     from ..io.raw import read_raw_many_bytes
 
     t0 = time.time()
-    src, out = Path(src), Path(out)
-    if not src.exists():
-        raise NinbError(f"SRC: {src} does not exist")
+    sources = [Path(src)] if isinstance(src, (str, os.PathLike)) else [Path(s) for s in src]
+    out = Path(out)
+    if not sources:
+        raise NinbError("SRC: expected at least one source")
+    for s in sources:
+        if not s.exists():
+            raise NinbError(f"SRC: {s} does not exist")
+    if len({s.resolve() for s in sources}) != len(sources):
+        raise NinbError(f"SRC: a source is given twice ({', '.join(map(str, sources))})")
     if (out / "manifest.json").exists():
         raise NinbError(f"--out: {out} already holds a prepared dataset; choose another folder or delete it")
-    items = _iter_sources(src)
-    if not items:
-        raise NinbError(f"SRC: no .bvh files found in {src}")
+    items: List[Tuple[str, bytes]] = []
+    source_of: List[int] = []
+    sources_meta = []
+    for k, s in enumerate(sources):
+        got = _iter_sources(s)
+        if not got:
+            raise NinbError(f"SRC: no .bvh files found in {s}")
+        items += got
+        source_of += [k] * len(got)
+        sources_meta.append({"path": str(s), "kind": "folder" if s.is_dir() else "file", "clips": len(got),
+                             "sha256": None if s.is_dir() else sha256_path(s)})
     names = [Path(n).name for n, _ in items]
+    seen: Dict[str, int] = {}
+    for n, k in zip(names, source_of):
+        if n in seen:
+            raise NinbError(f"SRC: clip {n} is in {sources[seen[n]]} and in {sources[k]}; clip names must be unique")
+        seen[n] = k
     hashes = [hashlib.sha256(b).hexdigest() for _, b in items]
     raws = read_raw_many_bytes(items)
     del items
 
-    labels = [parse_labels(n) for n in names]
-    contents = [c for c, _ in labels]
-    styles = [s for _, s in labels]
-    content_vocab = sorted(set(contents))
-    style_vocab = sorted(set(styles))
-    splits = _split_clips(names, contents, cfg)
+    lists = load_label_lists(labels) if labels is not None else _find_label_lists(sources)
+    clip_labels = [parse_labels(n) for n in names]
+    contents = [c for c, _ in clip_labels]
+    styles = [s for _, s in clip_labels]
+    content_vocab, style_vocab = _vocabularies(names, clip_labels, lists)
+    # stratified by dataset and content, so every dataset keeps takes of each content in val/test
+    splits = _split_clips(names, [f"{_dataset_of(n) or ''}/{c}" for n, c in zip(names, contents)], cfg)
 
-    buckets: Dict[str, Dict[str, list]] = {s: {k: [] for k in ("local_rot", "root_pos", "content", "style", "clip", "start", "valid", "mirrored")} for s in ("train", "val", "test")}
+    buckets: Dict[str, Dict[str, list]] = {s: {k: [] for k in ("local_rot", "root_pos", "content", "style", "clip", "start", "valid", "mirrored", "source")} for s in ("train", "val", "test")}
     clips_meta, dropped = [], 0
     motions: List[Motion] = []
     for i, raw in enumerate(raws):
@@ -221,7 +329,7 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
         m = motions[i]
         ratio = canon_len / max(np.linalg.norm(m.skeleton.offsets, axis=1).sum(), 1e-9)
         m = Motion(skeleton, m.local_rot, m.root_pos * ratio, m.fps, m.scale, m.units, m.name)
-        meta = {"name": names[i], "sha256": hashes[i], "split": splits[i], "frames": m.n_frames,
+        meta = {"name": names[i], "source": source_of[i], "sha256": hashes[i], "split": splits[i], "frames": m.n_frames,
                 "content": contents[i], "style": styles[i], "windows": 0}
         clips_meta.append(meta)
         if m.n_frames < cfg.min_frames:
@@ -245,6 +353,7 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
             b["start"] += list(starts)
             b["valid"] += valid
             b["mirrored"] += [int(mirrored)] * len(starts)
+            b["source"] += [source_of[i]] * len(starts)
             meta["windows"] += len(starts)
     out.mkdir(parents=True, exist_ok=True)
     counts = {}
@@ -255,7 +364,7 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
             "local_rot": np.concatenate(b["local_rot"]) if b["local_rot"] else np.zeros((0, cfg.window, j, 4), np.float32),
             "root_pos": np.concatenate(b["root_pos"]) if b["root_pos"] else np.zeros((0, cfg.window, 3), np.float32),
         }
-        for k in ("content", "style", "clip", "start", "valid", "mirrored"):
+        for k in ("content", "style", "clip", "start", "valid", "mirrored", "source"):
             arr[k] = np.asarray(b[k], dtype=np.int64)
         arrays[split] = arr
         counts[split] = {
@@ -269,7 +378,9 @@ def prepare_dataset(src: os.PathLike, out: os.PathLike, cfg: PrepareConfig, prog
     save_file(stats, str(out / "stats.safetensors"))
     manifest = {
         "format_version": FORMAT_VERSION,
-        "source": str(src),
+        "source": str(sources[0]) if len(sources) == 1 else [str(s) for s in sources],
+        "sources": sources_meta,
+        "label_lists": lists,
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
         "skeleton": skeleton.to_dict(),
         "feet": skeleton.foot_joints(),
