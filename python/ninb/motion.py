@@ -16,7 +16,8 @@ import numpy as np
 from .errors import NinbValueError, ShapeError
 from .skeleton import BvhNode, Skeleton
 
-__all__ = ["Skeleton", "Motion", "BvhNode", "FPS_TOLERANCE", "same_fps", "yaw_matrix", "inverse_transform"]
+__all__ = ["Skeleton", "Motion", "BvhNode", "FPS_TOLERANCE", "same_fps", "yaw_matrix", "inverse_transform",
+           "placement_transform", "place_windows"]
 
 #: BVH frame times are written rounded (0.0333333 s reads as 30.00003 fps): frame rates
 #: this close (relative) are the same rate, taken as is rather than resampled.
@@ -37,6 +38,72 @@ def yaw_matrix(yaw: float) -> np.ndarray:
 def inverse_transform(yaw: float, shift: np.ndarray) -> Tuple[float, np.ndarray]:
     """The (yaw, shift) that undoes :meth:`Motion.transformed` with ``(yaw, shift)``."""
     return -yaw, -(yaw_matrix(-yaw) @ np.asarray(shift, dtype=np.float64))
+
+def placement_transform(hip_left: np.ndarray, hip_right: np.ndarray, root_pos: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """THE placement convention of ninb, shared by training, ``inbetween`` and evaluation.
+
+    A window is placed so that its placement frame (the first keyframe's frame, frame 0 when
+    nothing is keyed) has its root at the origin in x/z, facing +Z, heights unchanged. Facing is
+    the horizontal normal of the left-to-right hip axis at that frame.
+
+    Args:
+        hip_left, hip_right: (..., 3) world positions of the hip pair (:meth:`Skeleton.hip_pair`)
+            at the placement frame.
+        root_pos: (..., 3) the root's world position at that frame.
+    Returns:
+        ``(yaw (...), shift (..., 3))`` for :meth:`Motion.transformed` (rotate about +Y through
+        the origin by ``yaw``, then translate by ``shift``).
+    """
+    across = np.asarray(hip_left, dtype=np.float64) - np.asarray(hip_right, dtype=np.float64)
+    # forward = across x up, horizontal part: (-across_z, 0, across_x)
+    fx, fz = -across[..., 2], across[..., 0]
+    if (np.hypot(fx, fz) < 1e-9).any():
+        raise NinbValueError("placement: the hips are vertical at the placement frame; facing is undefined")
+    yaw = -np.arctan2(fx, fz)
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.asarray(root_pos, dtype=np.float64)
+    px = c * r[..., 0] + s * r[..., 2]
+    pz = -s * r[..., 0] + c * r[..., 2]
+    shift = np.stack([-px, np.zeros_like(px), -pz], axis=-1)
+    return yaw, shift
+
+
+def place_windows(local_rot: np.ndarray, root_pos: np.ndarray, frames: np.ndarray,
+                  skeleton: Skeleton) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Place a batch of windows with :func:`placement_transform` at a frame per window.
+
+    Args:
+        local_rot: (B, T, J, 4) xyzw, root_pos: (B, T, 3), in any placement.
+        frames: (B,) the placement frame of each window (its first keyframe's frame).
+    Returns:
+        ``(local_rot, root_pos, yaw (B,), shift (B, 3))``: the placed windows (only joint 0's
+        rotation and the root translation change) and the transform applied.
+    """
+    from .kinematics import forward_kinematics
+    from .rotations import quat_mul
+
+    lr = np.asarray(local_rot, dtype=np.float64)
+    rp = np.asarray(root_pos, dtype=np.float64)
+    f = np.asarray(frames, dtype=np.int64)
+    b, t = lr.shape[:2]
+    if f.shape != (b,) or (f < 0).any() or (f >= t).any():
+        raise NinbValueError(f"frames: expected {b} placement frames in [0, {t}), got {f.tolist()}")
+    ar = np.arange(b)
+    pos = forward_kinematics(np.ascontiguousarray(lr[ar, f]), np.ascontiguousarray(rp[ar, f]),
+                             np.ascontiguousarray(skeleton.offsets), skeleton.parents)[0]
+    left, right = skeleton.hip_pair()
+    yaw, shift = placement_transform(pos[:, left], pos[:, right], rp[ar, f])
+    c, s = np.cos(yaw), np.sin(yaw)
+    rmat = np.zeros((b, 3, 3))
+    rmat[:, 0, 0], rmat[:, 0, 2], rmat[:, 1, 1], rmat[:, 2, 0], rmat[:, 2, 2] = c, s, 1.0, -s, c
+    out_root = np.einsum("bij,btj->bti", rmat, rp) + shift[:, None, :]
+    half = 0.5 * yaw
+    q = np.zeros((b, t, 4))
+    q[..., 1], q[..., 3] = np.sin(half)[:, None], np.cos(half)[:, None]
+    out_rot = lr.copy()
+    out_rot[:, :, 0] = quat_mul(np.ascontiguousarray(q), np.ascontiguousarray(lr[:, :, 0]))
+    return out_rot, out_root, yaw, shift
+
 
 def quat_fix(q: np.ndarray) -> np.ndarray:
     """Sign continuity along the first axis (time)."""
@@ -274,11 +341,11 @@ class Motion:
 
     def canonical_transform(self, frame: int = 0) -> Tuple[float, np.ndarray]:
         """(yaw, shift) such that ``transformed(yaw, shift)`` puts ``frame``'s root at the
-        origin in x/z, facing +Z (heights unchanged)."""
-        fwd = self.facing(frame)
-        yaw = -float(np.arctan2(fwd[0], fwd[2]))
-        p = yaw_matrix(yaw) @ self.root_pos[frame]
-        return yaw, np.array([-p[0], 0.0, -p[2]])
+        origin in x/z, facing +Z (heights unchanged): :func:`placement_transform` at ``frame``."""
+        pos = self.slice(frame, frame + 1).global_positions()[0]
+        left, right = self.skeleton.hip_pair()
+        yaw, shift = placement_transform(pos[left], pos[right], self.root_pos[frame])
+        return float(yaw), shift
 
     def canonicalize(self, ground: bool = True, frame: int = 0) -> "Motion":
         """Move ``frame``'s root to the origin (x, z), facing +Z, and (if ``ground``)
