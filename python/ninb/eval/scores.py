@@ -14,6 +14,10 @@ These follow the HumanML3D / CondMDI evaluation code (``data_loaders/humanml/uti
   its repeats (distinct repeats when fewer than ``n_pairs`` are available), averaged over conditions.
 * :func:`accuracy_topk` -- the fraction of rows whose label is among the ``k`` largest logits.
 * :func:`ci95` -- ``1.96 * std / sqrt(R)`` over R repeats (``np.std``, ddof 0, as the reference).
+* :func:`kid` -- kernel inception distance (Bińkowski et al. 2018): the unbiased MMD² with the
+  polynomial kernel ``k(x, y) = (x·y / E + 1)^3``, averaged over ``n_subsets`` random subsets of
+  ``subset_size`` rows of each set, with its standard deviation over the subsets. Unlike FID it is
+  unbiased in the sample size, so sets of 64 and of 408 windows can be compared.
 
 All take numpy arrays (or torch tensors, converted) and return Python floats.
 """
@@ -28,8 +32,8 @@ from scipy import linalg
 
 from ..errors import NinbValueError, ShapeError
 
-__all__ = ["gaussian_stats", "frechet_distance", "fid", "diversity", "multimodality", "accuracy_topk", "ci95",
-           "mean_ci"]
+__all__ = ["gaussian_stats", "frechet_distance", "fid", "kid", "mmd2_unbiased", "diversity", "multimodality",
+           "accuracy_topk", "ci95", "mean_ci"]
 
 
 def _as_np(x, dtype=np.float64) -> np.ndarray:
@@ -80,6 +84,38 @@ def fid(feats_a, feats_b, eps: float = 1e-6) -> float:
     else:
         mu2, s2 = gaussian_stats(feats_b)
     return frechet_distance(mu1, s1, mu2, s2, eps)
+
+
+def _poly_kernel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a @ b.T / a.shape[1] + 1.0) ** 3
+
+
+def mmd2_unbiased(x, y) -> float:
+    """Unbiased MMD² between (m, E) and (n, E) features with the KID polynomial kernel."""
+    a, b = _as_np(x), _as_np(y)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or a.shape[0] < 2 or b.shape[0] < 2:
+        raise ShapeError(f"mmd2_unbiased: expected (m >= 2, E) and (n >= 2, E) features, got {a.shape}, {b.shape}")
+    m, n = a.shape[0], b.shape[0]
+    kxx, kyy, kxy = _poly_kernel(a, a), _poly_kernel(b, b), _poly_kernel(a, b)
+    return float((kxx.sum() - np.trace(kxx)) / (m * (m - 1)) + (kyy.sum() - np.trace(kyy)) / (n * (n - 1))
+                 - 2.0 * kxy.mean())
+
+
+def kid(feats_a, feats_b, n_subsets: int = 100, subset_size: int = 1000, seed: Optional[int] = 0) -> Tuple[float, float]:
+    """(mean, std) of the unbiased MMD² over ``n_subsets`` subsets of ``min(subset_size, N_a, N_b)``
+    rows drawn without replacement from each set."""
+    a, b = _as_np(feats_a), _as_np(feats_b)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
+        raise ShapeError(f"kid: expected (N, E) features of one width, got {a.shape}, {b.shape}")
+    if n_subsets < 1:
+        raise NinbValueError(f"kid: n_subsets must be >= 1, got {n_subsets}")
+    m = min(subset_size, a.shape[0], b.shape[0])
+    if m < 2:
+        raise NinbValueError(f"kid: need at least 2 rows in each set, got {a.shape[0]} and {b.shape[0]}")
+    rng = np.random.default_rng(seed)
+    v = [mmd2_unbiased(a[rng.choice(a.shape[0], m, replace=False)], b[rng.choice(b.shape[0], m, replace=False)])
+         for _ in range(n_subsets)]
+    return float(np.mean(v)), float(np.std(v))
 
 
 def _pairs(n: int, n_pairs: int, rng: np.random.Generator) -> Tuple[np.ndarray, np.ndarray]:
