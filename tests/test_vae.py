@@ -15,7 +15,7 @@ from ninb.errors import CheckpointError, KeyframeError, NinbValueError
 from ninb.io.bvh import load_bvh
 from ninb.models.vae import VAE_PRESETS, MotionVAENet, VAEConfig, time_encoding
 from ninb.ops.geometry import quat_to_matrix
-from ninb.train.vae import VAETrainConfig, _total, vae_losses
+from ninb.train.vae import VAETrainConfig, _crops, _placement_frames, _total, place_batch, vae_losses, window_cache
 from ninb.models.vae import MotionVAE
 
 pytestmark = needs_data
@@ -269,26 +269,26 @@ def test_missing_or_broken_checkpoints_raise(data, tmp_path):
 def test_tiny_overfits_four_windows(data):
     torch.manual_seed(0)
     model = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"])
-    with torch.no_grad():
-        f = model.features(quat_to_matrix(data["q"]), data["r"])
-        f["lx"], f["gx"] = model.normalized_inputs(f)
-        f = {k: f[k].float() for k in ("lx", "gx", "rot6", "root_orient", "pos", "root_pos", "contacts")}
-    cfg = VAETrainConfig(preset="tiny", time_points=32)
+    cache = window_cache(model, data["q"], data["r"])
+    cfg = VAETrainConfig(preset="tiny", crop=128)
     opt = torch.optim.Adam(model.net.parameters(), lr=3e-3)
     g = torch.Generator().manual_seed(0)
+    # evaluation at first keys late in the window (lead-ins of 40 and 90 frames) and at 0
+    fixed = place_batch(model, cache, torch.tensor([0, 40, 90, 0]))
 
     def error() -> dict:
         model.eval()
         with torch.no_grad():
-            e = vae_losses(model, f, cfg, None, g, sample=False)
+            e = vae_losses(model, fixed, cfg, None, g, sample=False)
         model.train()
         return {k: float(v) for k, v in e.items()}
 
     start = error()
     model.train()
     best = start
-    for step in range(1, 401):
-        frames = torch.argsort(torch.rand(4, 128, generator=g), dim=1)[:, : cfg.time_points]
+    for step in range(1, 1001):
+        f = place_batch(model, cache, _placement_frames(cache, cfg, g))
+        frames = _crops(f["valid"], 128, cfg.crop, g)
         loss = _total(vae_losses(model, f, cfg, frames, g, sample=False), cfg, 0.0)
         opt.zero_grad()
         loss.backward()
@@ -296,11 +296,111 @@ def test_tiny_overfits_four_windows(data):
         opt.step()
         if step % 50 == 0:
             best = error()
-            if best["pos_l2"] < 0.02 and best["trans_l2"] < 0.05:
+            if best["pos_l2"] < 0.02 and best["trans_l2"] < 0.1:
                 break
     assert start["pos_l2"] > 0.1  # it really had to learn something
     assert best["pos_l2"] < 0.03, f"root-relative position error {100 * best['pos_l2']:.2f} cm after {step} steps"
-    assert best["trans_l2"] < 0.1
+    assert best["trans_l2"] < 0.15, f"root translation error {100 * best['trans_l2']:.2f} cm after {step} steps"
+
+
+def test_padded_frames_contribute_nothing_to_any_loss(data):
+    torch.manual_seed(0)
+    model = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"]).eval()
+    valid = torch.tensor([128, 68, 100, 3])
+    cache = place_batch(model, window_cache(model, data["q"], data["r"], valid), torch.tensor([0, 30, 99, 2]))
+    cfg = VAETrainConfig(preset="tiny")
+    g = torch.Generator().manual_seed(0)
+    frames = torch.arange(128).expand(4, -1)
+    torch.set_grad_enabled(False)
+    try:
+        _check_padding(model, cache, cfg, frames, valid, g)
+    finally:
+        torch.set_grad_enabled(True)
+
+
+def _check_padding(model, cache, cfg, frames, valid, g):
+    base = vae_losses(model, cache, cfg, frames, g, sample=False)
+    pad = torch.arange(128)[None, :] >= valid[:, None]  # (B, T)
+    changed = dict(cache)
+    for k in ("rot6", "pos", "contacts", "root_orient", "root_pos"):
+        noise = torch.randn_like(cache[k]) * 5.0
+        w = pad.reshape(*pad.shape, *([1] * (cache[k].dim() - 2)))
+        changed[k] = torch.where(w, cache[k] + noise, cache[k])
+    changed["contacts"] = changed["contacts"].clamp(0, 1)
+    got = vae_losses(model, changed, cfg, frames, g, sample=False)
+    for k in base:
+        if k != "kl":
+            assert float(got[k]) == pytest.approx(float(base[k]), rel=1e-6, abs=1e-9), k
+    # and a real frame does count, in every term (the test can fail)
+    real = dict(cache)
+    for k in ("rot6", "pos", "contacts", "root_orient", "root_pos"):
+        x = cache[k].clone()
+        x[1, 20:30] += 0.3 * torch.randn_like(x[1, 20:30])
+        real[k] = x.clamp(0, 1) if k == "contacts" else x
+    moved = vae_losses(model, real, cfg, frames, g, sample=False)
+    for k in ("rot", "ori", "pos", "trans", "contact", "vel", "acc", "root_vel", "root_acc"):
+        assert float(moved[k]) != pytest.approx(float(base[k]), rel=1e-6), k
+
+
+def _jerk_growth(model: MotionVAE, z: torch.Tensor) -> float:
+    """How the third difference of D(z, t) / dt^3 grows from dt = 1/4 to 1/16 frame: about 1
+    for a smooth decoder, about (4)^2 = 16 for one with kinks (C0 only) between the samples."""
+    def peak(dt: float) -> float:
+        t = torch.arange(20.0, 60.0, dt)
+        with torch.no_grad():
+            x = model.net.decode(z, t)["root_pos"]
+        d3 = x[:, 3:] - 3 * x[:, 2:-1] + 3 * x[:, 1:-2] - x[:, :-3]
+        return float(d3.abs().amax() / dt**3)
+    return peak(1 / 16) / peak(1 / 4)
+
+
+def test_v2_decoder_is_smooth_in_time_and_v1_is_not(data):
+    torch.manual_seed(0)
+    z = torch.randn(4, 32)
+    smooth = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"])
+    relu = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"], activation="relu")
+    relu.net.load_state_dict(smooth.net.state_dict())
+    assert smooth.config.activation == "silu" and smooth.config.placement == "first_key"
+    assert _jerk_growth(smooth, z) < 2.0
+    assert _jerk_growth(relu, z) > 4.0
+
+
+def test_shipped_v1_checkpoint_loads_as_format_1():
+    v1 = MotionVAE.from_pretrained("bandai-small")
+    assert v1.config.activation == "relu" and v1.config.placement == "frame0"
+    doc = json.loads((ninb.models.hub.WEIGHTS_DIR / "bandai-small" / "vae" / "config.json").read_text())
+    assert "vae_format" not in doc["meta"] and "activation" not in doc["config"]
+
+
+def test_v2_round_trip_and_unknown_formats(data, tmp_path):
+    model = tiny(data)
+    model.save(tmp_path / "v2")
+    doc = json.loads((tmp_path / "v2" / "config.json").read_text())
+    assert doc["meta"]["vae_format"] == 2 and doc["config"]["activation"] == "silu"
+    back = MotionVAE.from_pretrained(tmp_path / "v2")
+    assert back.config == model.config
+    z = torch.randn(2, model.latent_dim)
+    with torch.no_grad():
+        torch.testing.assert_close(back.decode(z)["world_pos"], model.decode(z)["world_pos"])
+    # a v1-architecture model saved again keeps its ReLU decoder, now recorded explicitly
+    v1 = MotionVAE.from_pretrained("bandai-small")
+    v1.save(tmp_path / "v1again")
+    assert MotionVAE.from_pretrained(tmp_path / "v1again").config.activation == "relu"
+    for fmt, msg in ((3, "newer ninb"), ("2", "vae_format"), (0, "vae_format")):
+        d = tmp_path / f"fmt{fmt}"
+        model.save(d)
+        doc = json.loads((d / "config.json").read_text())
+        doc["meta"]["vae_format"] = fmt
+        (d / "config.json").write_text(json.dumps(doc))
+        with pytest.raises(CheckpointError, match=msg):
+            MotionVAE.from_pretrained(d)
+    d = tmp_path / "mixed"
+    model.save(d)
+    doc = json.loads((d / "config.json").read_text())
+    del doc["meta"]["vae_format"]
+    (d / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match="not a format-1 field"):
+        MotionVAE.from_pretrained(d)
 
 
 # --- whole motions ----------------------------------------------------------------------------------------------
@@ -354,7 +454,7 @@ def test_train_vae_writes_resumable_checkpoints_with_latent_statistics(tmp_path)
 
     data_dir = _prepared(tmp_path, (0.34, 0.33, 0.33))
     out = tmp_path / "run"
-    cfg = VAETrainConfig(preset="tiny", max_steps=4, eval_every=2, batch=8, time_points=16, threads=1, minutes=5.0)
+    cfg = VAETrainConfig(preset="tiny", max_steps=4, eval_every=2, batch=8, crop=32, threads=1, minutes=5.0)
     metrics = train_vae(data_dir, out, cfg, progress=False)
     assert {"total", "pos_l2", "rot"} <= set(metrics) and np.isfinite(metrics["total"])
     for p in ("best/config.json", "best/vae.safetensors", "last/config.json", "last/optimizer.safetensors",
@@ -362,12 +462,27 @@ def test_train_vae_writes_resumable_checkpoints_with_latent_statistics(tmp_path)
         assert (out / p).is_file(), p
     best = MotionVAE.from_pretrained(out / "best")
     assert best.file_scale == 0.01 and best.config.z_local == VAE_PRESETS["tiny"]["z_local"]
-    # latent statistics: per-dimension mean / std of the encoder means over the training split
+    # latent statistics: per-dimension mean / std of the encoder means over the training split,
+    # each window placed at a first key drawn as in training (seeded)
+    from ninb.train.vae import latent_statistics, placed_global_stats, precompute
+
     train = WindowDataset(data_dir, "train")
+    cache = precompute(best, train)
+    g = torch.Generator().manual_seed(cfg.seed)
+    frames = _placement_frames(cache, cfg, g)
+    assert (frames > 0).any(), "no window was placed at a later first key"
+    f = place_batch(best, cache, frames)
     with torch.no_grad():
-        z = best.encode_arrays(train.local_rot, train.root_pos)
+        z = best.net.encode(f["lx"], f["gx"])[0]
     torch.testing.assert_close(best.latent_mean, z.mean(0), atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(best.latent_std, z.std(0).clamp_min(1e-4), atol=1e-5, rtol=1e-4)
+    # the global feature statistics describe that placement too, not frame 0's
+    st = placed_global_stats(best, cache, cfg, cfg.seed)
+    torch.testing.assert_close(best.global_mean, st["global_mean"])
+    assert not torch.allclose(best.global_std, torch.as_tensor(train.stats["global_std"]), rtol=1e-3)
+    before = best.latent_mean.clone()
+    latent_statistics(best, cache, cfg, cfg.seed)
+    torch.testing.assert_close(best.latent_mean, before)
     doc = json.loads((out / "best" / "config.json").read_text())
     assert doc["meta"]["step"] == 4 and doc["meta"]["params"]["total"] > 0
     # a non-empty --out needs --resume; resuming continues the step count

@@ -5,10 +5,16 @@ encoders and an implicit decoder D(z, t)) to its skeleton, feature statistics an
 statistics, with Motion in and out.
 
 Root translation is decoded directly (not by NeMF's separate global-motion
-predictor): windows are canonicalised (frame 0 at the origin facing +Z), so the
+predictor): windows are placed (:func:`ninb.motion.placement_transform`: format 1 at
+frame 0, format 2 at the first keyframe, any frame, with a free lead-in before it), so the
 trajectory is a bounded smooth function of t that an INR fits well, keyframe
 losses on translation reach z without integrating velocities, and decoding at
 any t needs no cumulative sum.
+
+Checkpoint formats (``meta.vae_format``): 1 (no field; the shipped v1 weights) is a ReLU
+decoder trained at frame-0 placement; 2 adds ``activation`` and ``placement`` to the config
+and is what :meth:`MotionVAE.save` writes. A newer format raises
+:class:`~ninb.errors.CheckpointError` naming it.
 """
 
 from __future__ import annotations
@@ -32,9 +38,11 @@ from ..ops.geometry import matrix_to_quat, quat_to_matrix, sixd_to_matrix
 from .hub import resolve_model_dir
 from .vae_layers import MotionVAENet, time_encoding
 
-__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND"]
+__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND", "VAE_FORMAT"]
 
 VAE_KIND = "ninb.vae"
+#: the checkpoint format :meth:`MotionVAE.save` writes (see the module docstring)
+VAE_FORMAT = 2
 
 
 @dataclass
@@ -52,6 +60,9 @@ class VAEConfig(StrictConfig):
     enc_local_channels: List[int] = option(default_factory=lambda: [256, 256, 384, 384], lo=1, hi=1_000_000)
     enc_global_channels: List[int] = option(default_factory=lambda: [64, 128, 128, 128], lo=1, hi=1_000_000)
     bandwidth: int = option(7, lo=1, hi=64)
+    activation: str = option("silu", choices=("relu", "silu"))
+    # what the training windows were placed at: "frame0" (format 1) or "first_key" (format 2)
+    placement: str = option("first_key", choices=("frame0", "first_key"))
 
     @property
     def latent_dim(self) -> int:
@@ -262,7 +273,8 @@ class MotionVAE(nn.Module):
         net = {k: v for k, v in self.net.state_dict().items()}
         return save_checkpoint(
             directory, VAE_KIND, self.config.to_dict(), {"vae": net, "vae_stats": stats},
-            meta={"skeleton": self.skeleton.to_dict(), "fps": self.fps, "file_scale": self.file_scale, **(meta or {})},
+            meta={"skeleton": self.skeleton.to_dict(), "fps": self.fps, "file_scale": self.file_scale, **(meta or {}),
+                  "vae_format": VAE_FORMAT},
         )
 
     @classmethod
@@ -271,7 +283,7 @@ class MotionVAE(nn.Module):
         d = resolve_model_dir(name_or_dir, "vae")
         doc, files = load_checkpoint(d, VAE_KIND)
         try:
-            cfg = VAEConfig.from_dict(doc["config"])
+            cfg = VAEConfig.from_dict(_config_of_format(doc, d))
             sk = Skeleton.from_dict(doc["meta"]["skeleton"])
             st = files["vae_stats"]
             model = cls(cfg, sk, {k: st[k].numpy() for k in ("local_mean", "local_std", "global_mean", "global_std")},
@@ -281,3 +293,22 @@ class MotionVAE(nn.Module):
         load_state(model.net, files["vae"], str(d))
         model.eval()
         return model
+
+
+def _config_of_format(doc: dict, where: Path) -> dict:
+    """The VAEConfig fields of a checkpoint document of any supported format."""
+    meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
+    fmt = meta.get("vae_format", 1)
+    if isinstance(fmt, bool) or not isinstance(fmt, int) or not 1 <= fmt <= VAE_FORMAT:
+        raise CheckpointError(f"{where / 'config.json'}: meta.vae_format: {fmt!r} is not a VAE format this ninb "
+                              f"reads (1 to {VAE_FORMAT}); a newer ninb wrote it")
+    cfg = doc["config"]
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"{where / 'config.json'}: config: expected an object, got {type(cfg).__name__}")
+    if fmt == 1:
+        for key in ("activation", "placement"):
+            if key in cfg:
+                raise CheckpointError(f"{where / 'config.json'}: config.{key}: not a format-1 field "
+                                      f"(meta.vae_format is missing or 1)")
+        cfg = {**cfg, "activation": "relu", "placement": "frame0"}
+    return cfg

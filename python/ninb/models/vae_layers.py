@@ -10,6 +10,13 @@
   global 6D joint rotations; the global layers also see z_g and output the root
   orientation, the root translation and foot-contact logits.
 
+The decoder's activation is a config choice: ``relu`` (format 1, the shipped v1 weights) is
+piecewise linear in t, so each unit that crosses zero puts a kink into the decoded curves (a
+jerk spike); ``silu`` (format 2, the default) is smooth, so D(z, t) is smooth in t and its
+velocity and acceleration, which the v2 losses supervise, are continuous. The encoding's top
+frequency, 2^(bandwidth-1) rad per unit of t, is 4.8 Hz at bandwidth 7 on a 128-frame window at
+30 fps; 2.5 % of the real joint-position power lies above it, so the bandwidth stays.
+
 Skip inputs are applied as W_h h + W_t PE(t) + W_z z: the W_z z part is the same
 for every time of a window, so it is computed once per window, and a decode costs
 about hidden^2 multiply-adds per layer and time point.
@@ -75,11 +82,15 @@ class _ConvEncoder(nn.Module):
         return mu, logvar.clamp(-20.0, 10.0)
 
 
-class _SkipLayer(nn.Module):
-    """Linear([h, PE(t), z]) -> LayerNorm -> ReLU, with the z part computed once per window."""
+_ACTIVATIONS = {"relu": F.relu_, "silu": F.silu}
 
-    def __init__(self, h_in: int, pe_dim: int, z_dim: int, h_out: int) -> None:
+
+class _SkipLayer(nn.Module):
+    """Linear([h, PE(t), z]) -> LayerNorm -> activation, with the z part computed once per window."""
+
+    def __init__(self, h_in: int, pe_dim: int, z_dim: int, h_out: int, activation: str = "relu") -> None:
         super().__init__()
+        self.act = _ACTIVATIONS[activation]
         self.w_h = nn.Linear(h_in, h_out, bias=True) if h_in > 0 else None
         self.w_t = nn.Linear(pe_dim, h_out, bias=False)
         self.w_z = nn.Linear(z_dim, h_out, bias=h_in == 0)
@@ -93,7 +104,7 @@ class _SkipLayer(nn.Module):
             y += z_proj
         else:
             y = pe_proj + z_proj
-        return F.relu_(self.norm(y))
+        return self.act(self.norm(y))
 
 
 class MotionVAENet(nn.Module):
@@ -108,10 +119,10 @@ class MotionVAENet(nn.Module):
         pe = 2 * cfg.bandwidth
         h = cfg.hidden
         self.local_layers = nn.ModuleList(
-            [_SkipLayer(0 if k == 0 else h, pe, cfg.z_local, h) for k in range(cfg.local_layers)]
+            [_SkipLayer(0 if k == 0 else h, pe, cfg.z_local, h, cfg.activation) for k in range(cfg.local_layers)]
         )
         self.global_layers = nn.ModuleList(
-            [_SkipLayer(h, pe, cfg.z_local + cfg.z_global, h) for _ in range(cfg.global_layers)]
+            [_SkipLayer(h, pe, cfg.z_local + cfg.z_global, h, cfg.activation) for _ in range(cfg.global_layers)]
         )
         self.local_head = nn.Linear(h, (j - 1) * 6)
         self.global_head = nn.Linear(h, 6 + 3 + cfg.n_contacts)

@@ -1,12 +1,27 @@
-"""``ninb train vae``: NeMF-style training of the motion INR VAE.
+"""``ninb train vae``: NeMF-style training of the motion INR VAE (checkpoint format 2).
 
-Loss per window (decoded at ``time_points`` random frames per window, an INR's
-advantage): geodesic error of root-relative global joint rotations (w_rot) and of
-the root orientation (w_ori), L1 of root-relative joint positions in metres
-(w_pos = 10, NeMF), L1 of the root translation (w_trans), BCE of foot contacts,
-and a KL term whose weight ramps linearly from 0 over the first ``kl_warmup`` of
-training. Validation decodes all 128 frames; the best-on-validation checkpoint
-is kept in ``OUT/best``, the latest (with optimizer state) in ``OUT/last``.
+Each step draws keyframe masks as the sampler meets them (:func:`ninb.data.placing.draw_key_masks`)
+and places every window at its first keyframe (:func:`ninb.data.placing.place_globals`, the
+convention of ``inbetween``), so the VAE represents any first-key frame, the free lead-in before
+it, windows far from the origin and any facing. Root-relative features do not depend on the
+placement and are computed once (:func:`precompute`); the root channels are re-placed per step.
+
+The decoder is evaluated on a contiguous crop of ``crop`` frames per window (the whole window
+when ``crop`` >= the window), so velocity and acceleration terms apply. Loss per window, every
+term averaged over real frames only (padded tails, ``valid``, weigh nothing):
+
+- geodesic error of root-relative global joint rotations (w_rot) and of the root orientation
+  (w_ori); L1 of root-relative joint positions in metres (w_pos = 10, NeMF) and of the root
+  translation (w_trans); BCE of foot contacts (w_contact);
+- L1 of the per-frame first and second differences of the joint positions (w_vel, w_acc, in
+  metres per frame and per frame squared) and of the root translation (w_root_vel, w_root_acc):
+  the decoded motion must move like the data, so the decoder adds no wobble of its own;
+- a KL term whose weight ramps linearly from 0 over the first ``kl_warmup`` of training.
+
+Validation decodes whole windows at a fixed draw of placements; the best-on-validation
+checkpoint is kept in ``OUT/best``, the latest (with optimizer state) in ``OUT/last``. At the
+end the latent statistics (mean / std of the encoder means, placed as in training) are
+computed from the kept weights and stored in ``OUT/best`` for the diffusion model.
 """
 
 from __future__ import annotations
@@ -24,12 +39,14 @@ from tqdm import tqdm
 from ..errors import CheckpointError, NinbError
 from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
 from .._config import SEED_MAX, StrictConfig, option
+from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
 from ..models.vae import VAE_PRESETS, MotionVAE
 from ..ops.fk import positions_from_global
 from ..ops.geometry import geodesic_angle, quat_to_matrix, sixd_to_matrix
 
-__all__ = ["VAETrainConfig", "train_vae", "vae_losses", "evaluate_vae"]
+__all__ = ["VAETrainConfig", "train_vae", "vae_losses", "evaluate_vae", "precompute", "window_cache", "place_batch",
+           "latent_statistics", "placed_global_stats"]
 
 
 @dataclass
@@ -37,19 +54,27 @@ class VAETrainConfig(StrictConfig):
     """Options of ``ninb train vae`` (checked on construction; the CLI's defaults are these)."""
 
     preset: str = option("small", choices=tuple(VAE_PRESETS))
-    batch: int = option(64, lo=1, hi=1_000_000)
+    batch: int = option(32, lo=1, hi=1_000_000)
     lr: float = option(1e-3, lo=0.0, lo_open=True)
     weight_decay: float = option(1e-4, lo=0.0)
     minutes: float = option(60.0, lo=0.0)
     max_steps: Optional[int] = option(None, lo=0)
-    time_points: int = option(32, lo=1, hi=100_000)
+    crop: int = option(64, lo=3, hi=100_000)
     w_rot: float = option(1.0, lo=0.0)
     w_ori: float = option(1.0, lo=0.0)
     w_pos: float = option(10.0, lo=0.0)
     w_trans: float = option(1.0, lo=0.0)
     w_contact: float = option(0.1, lo=0.0)
+    w_vel: float = option(10.0, lo=0.0)
+    w_acc: float = option(10.0, lo=0.0)
+    w_root_vel: float = option(1.0, lo=0.0)
+    w_root_acc: float = option(1.0, lo=0.0)
     kl_weight: float = option(1e-5, lo=0.0)
     kl_warmup: float = option(0.2, lo=0.0, hi=1.0)
+    placement: str = option("first_key", choices=("first_key", "frame0"))
+    p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
+    p_late: float = option(0.35, lo=0.0, hi=1.0)
+    max_lead: int = option(96, lo=1, hi=100_000)
     eval_every: int = option(200, lo=1)
     val_windows: int = option(512, lo=1)
     checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
@@ -57,33 +82,82 @@ class VAETrainConfig(StrictConfig):
     threads: int = option(2, lo=1, hi=4096)
 
 
-_CACHE_KEYS = ("lx", "gx", "rot6", "root_orient", "pos", "root_pos", "contacts")
+# placement-independent inputs and targets, plus what re-placing the root needs
+_CACHE_KEYS = ("lx", "rot6", "pos", "contacts", "root_orient", "root_pos", "hips", "valid")
+
+
+@torch.no_grad()
+def window_cache(model: MotionVAE, local_rot: torch.Tensor, root_pos: torch.Tensor,
+                 valid: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+    """What does not depend on the placement, for windows (B, T, J, 4) + (B, T, 3) of any
+    placement: the normalised local encoder input, the root-relative targets, the root channels
+    and the hip pair's root-relative positions (to re-place per step, :func:`place_batch`), and
+    ``valid`` (B,) real frames (default: all)."""
+    f = model.features(quat_to_matrix(local_rot), root_pos)
+    f["lx"], _ = model.normalized_inputs(f)
+    f["hips"] = f["pos"][:, :, list(model.skeleton.hip_pair())]
+    out = {k: f[k].float() for k in _CACHE_KEYS if k != "valid"}
+    out["valid"] = (torch.full((local_rot.shape[0],), local_rot.shape[1]) if valid is None else valid).long()
+    return out
 
 
 @torch.no_grad()
 def precompute(model: MotionVAE, ds: WindowDataset, batch: int = 256) -> Dict[str, torch.Tensor]:
-    """Encoder inputs and loss targets of every window, computed once (features are
-    deterministic, so recomputing them each step would only cost time)."""
+    """:func:`window_cache` of every window of ``ds``."""
     parts: Dict[str, list] = {k: [] for k in _CACHE_KEYS}
     for i in range(0, len(ds), batch):
-        q, r = ds.batch(torch.arange(i, min(i + batch, len(ds))))
-        f = model.features(quat_to_matrix(q), r)
-        f["lx"], f["gx"] = model.normalized_inputs(f)
-        for k in _CACHE_KEYS:
-            parts[k].append(f[k].float())
+        sel = torch.arange(i, min(i + batch, len(ds)))
+        q, r = ds.batch(sel)
+        for k, v in window_cache(model, q, r, ds.valid[sel]).items():
+            parts[k].append(v)
     return {k: torch.cat(v) for k, v in parts.items()}
+
+
+def place_batch(model: MotionVAE, f: Dict[str, torch.Tensor], frames: torch.Tensor) -> Dict[str, torch.Tensor]:
+    """Windows of :func:`precompute` placed at ``frames`` (B,): adds the normalised global
+    encoder input ``gx`` and the placed targets ``root_orient`` / ``root_pos``."""
+    mats, pos = place_globals(sixd_to_matrix(f["root_orient"]), f["root_pos"], f["hips"], frames)
+    g = placed_global_features(mats, pos, model.fps)
+    out = dict(f)
+    out["gx"] = ((g - model.global_mean) / model.global_std).float()
+    out["root_orient"], out["root_pos"] = g[..., :6], pos
+    return out
+
+
+def _placement_frames(f: Dict[str, torch.Tensor], cfg: VAETrainConfig, gen: torch.Generator) -> torch.Tensor:
+    b, t = f["lx"].shape[:2]
+    if cfg.placement == "frame0":
+        return torch.zeros(b, dtype=torch.long)
+    return first_key_frames(draw_key_masks(b, t, gen, cfg.p_bernoulli, cfg.p_late, cfg.max_lead, f["valid"]))
+
+
+def _crops(valid: torch.Tensor, t: int, crop: int, gen: torch.Generator) -> torch.Tensor:
+    """(B, N) contiguous frame indices: a crop of ``crop`` frames starting in the real frames
+    where it fits (whole window for crop >= t)."""
+    n = min(crop, t)
+    room = (valid.long().clamp(n, t) - n + 1).float()
+    start = (torch.rand(valid.shape[0], generator=gen) * room).long()
+    return start[:, None] + torch.arange(n)[None, :]
+
+
+def _masked_mean(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """Mean of x (B, N, ...) over the frames where m (B, N) is 1 (and all trailing dims)."""
+    w = m.reshape(*m.shape, *([1] * (x.dim() - 2))).expand_as(x)
+    return (x * w).sum() / w.sum().clamp_min(1.0)
 
 
 def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig,
                frames: Optional[torch.Tensor], generator: torch.Generator, sample: bool = True) -> Dict[str, torch.Tensor]:
-    """All loss terms for a batch of precomputed windows (see :func:`precompute`);
-    ``frames`` (B, N) are the decoded times, or None for all frames."""
+    """All loss terms for a batch of placed windows (:func:`place_batch`); ``frames`` (B, N) are
+    the decoded times, contiguous and increasing (differences are taken along N), or None for
+    all frames. Frames at or past a window's ``valid`` count contribute nothing."""
     mu, logvar = model.net.encode(f["lx"], f["gx"])
     z = mu + torch.randn(mu.shape, generator=generator) * (0.5 * logvar).exp() if sample else mu
     b, t = f["lx"].shape[:2]
     if frames is None:
         frames = torch.arange(t).expand(b, -1)
     out = model.net.decode(z, frames.float())
+    m = (frames < f["valid"][:, None]).float()
 
     def gather(x: torch.Tensor) -> torch.Tensor:
         idx = frames.reshape(b, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
@@ -95,17 +169,31 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
     p_glob = sixd_to_matrix(out["rot6"])
     p_root = sixd_to_matrix(out["root_orient"])
     p_pos = positions_from_global(out["rot6"], model.offsets, model.parents)
+    p_trans = out["root_pos"]
+    m1 = m[:, 1:] * m[:, :-1]
+    m2 = m1[:, 1:] * m1[:, :-1]
+
+    def d1(x: torch.Tensor) -> torch.Tensor:
+        return x[:, 1:] - x[:, :-1]
+
+    def d2(x: torch.Tensor) -> torch.Tensor:
+        return x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
+
     kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
     return {
-        "rot": geodesic_angle(p_glob[:, :, 1:], g_glob[:, :, 1:]).mean(),
-        "ori": geodesic_angle(p_root, g_root).mean(),
-        "pos": (p_pos - g_pos).abs().mean(),
-        "trans": (out["root_pos"] - g_trans).abs().mean(),
-        "contact": F.binary_cross_entropy_with_logits(out["contacts"], g_con),
+        "rot": _masked_mean(geodesic_angle(p_glob[:, :, 1:], g_glob[:, :, 1:]), m),
+        "ori": _masked_mean(geodesic_angle(p_root, g_root), m),
+        "pos": _masked_mean((p_pos - g_pos).abs(), m),
+        "trans": _masked_mean((p_trans - g_trans).abs(), m),
+        "contact": _masked_mean(F.binary_cross_entropy_with_logits(out["contacts"], g_con, reduction="none"), m),
+        "vel": _masked_mean((d1(p_pos) - d1(g_pos)).abs(), m1),
+        "acc": _masked_mean((d2(p_pos) - d2(g_pos)).abs(), m2),
+        "root_vel": _masked_mean((d1(p_trans) - d1(g_trans)).abs(), m1),
+        "root_acc": _masked_mean((d2(p_trans) - d2(g_trans)).abs(), m2),
         "kl": kl,
-        # metric-style errors for logs: mean L2 in metres
-        "pos_l2": (p_pos - g_pos).norm(dim=-1).mean().detach(),
-        "trans_l2": (out["root_pos"] - g_trans).norm(dim=-1).mean().detach(),
+        # metric-style errors for logs: mean L2 in metres over real frames
+        "pos_l2": _masked_mean((p_pos - g_pos).norm(dim=-1), m).detach(),
+        "trans_l2": _masked_mean((p_trans - g_trans).norm(dim=-1), m).detach(),
     }
 
 
@@ -115,12 +203,14 @@ def _take(cache: Dict[str, torch.Tensor], idx: torch.Tensor) -> Dict[str, torch.
 
 def _total(l: Dict[str, torch.Tensor], cfg: VAETrainConfig, kl_w: float) -> torch.Tensor:
     return (cfg.w_rot * l["rot"] + cfg.w_ori * l["ori"] + cfg.w_pos * l["pos"] + cfg.w_trans * l["trans"]
-            + cfg.w_contact * l["contact"] + kl_w * l["kl"])
+            + cfg.w_contact * l["contact"] + cfg.w_vel * l["vel"] + cfg.w_acc * l["acc"]
+            + cfg.w_root_vel * l["root_vel"] + cfg.w_root_acc * l["root_acc"] + kl_w * l["kl"])
 
 
 @torch.no_grad()
 def evaluate_vae(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig, limit: Optional[int] = None) -> Dict[str, float]:
-    """Deterministic validation on precomputed windows: encode means, decode all frames."""
+    """Deterministic validation on precomputed windows: a fixed draw of placements, encoder
+    means, all frames decoded, padded frames masked."""
     model.eval()
     total = cache["lx"].shape[0]
     n = total if limit is None else min(limit, total)
@@ -129,7 +219,9 @@ def evaluate_vae(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrain
     sums: Dict[str, float] = {}
     for i in range(0, n, 128):
         sel = idx[i : i + 128]
-        l = vae_losses(model, _take(cache, sel), cfg, None, g, sample=False)
+        f = _take(cache, sel)
+        f = place_batch(model, f, _placement_frames(f, cfg, g))
+        l = vae_losses(model, f, cfg, None, g, sample=False)
         l["total"] = _total(l, cfg, 0.0)
         for k, v in l.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(sel)
@@ -138,13 +230,42 @@ def evaluate_vae(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrain
 
 
 @torch.no_grad()
-def latent_statistics(model: MotionVAE, ds: WindowDataset) -> None:
-    """Per-dimension mean / std of the encoder means over ``ds``, stored in the model."""
+def placed_global_stats(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig,
+                        seed: int = 0) -> Dict[str, torch.Tensor]:
+    """Mean / std (std 0 -> 1) of the global encoder channels over real frames of the windows
+    placed as in training (one seeded draw per window): the prepared statistics describe
+    frame-0 placement only."""
+    g = torch.Generator().manual_seed(seed)
+    s = torch.zeros(12, dtype=torch.float64)
+    s2 = torch.zeros(12, dtype=torch.float64)
+    n = 0.0
+    for i in range(0, cache["lx"].shape[0], 256):
+        f = _take(cache, torch.arange(i, min(i + 256, cache["lx"].shape[0])))
+        mats, pos = place_globals(sixd_to_matrix(f["root_orient"]), f["root_pos"], f["hips"], _placement_frames(f, cfg, g))
+        x = placed_global_features(mats, pos, model.fps).double()
+        m = (torch.arange(x.shape[1])[None, :] < f["valid"][:, None]).double()[..., None]
+        s += (x * m).sum((0, 1))
+        s2 += (x * x * m).sum((0, 1))
+        n += float(m.sum())
+    if n == 0:
+        raise NinbError("no training frames: cannot compute normalisation statistics")
+    mean = s / n
+    std = (s2 / n - mean**2).clamp_min(0).sqrt()
+    std = torch.where(std < 1e-6, torch.ones_like(std), std)
+    return {"global_mean": mean.float(), "global_std": std.float()}
+
+
+@torch.no_grad()
+def latent_statistics(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig, seed: int = 0) -> None:
+    """Per-dimension mean / std of the encoder means over the windows of ``cache``
+    (:func:`precompute`), placed as in training (one seeded draw per window), stored in the model."""
     model.eval()
+    g = torch.Generator().manual_seed(seed)
     zs = []
-    for i in range(0, len(ds), 256):
-        q, r = ds.batch(torch.arange(i, min(i + 256, len(ds))))
-        zs.append(model.encode_arrays(q, r))
+    for i in range(0, cache["lx"].shape[0], 256):
+        f = _take(cache, torch.arange(i, min(i + 256, cache["lx"].shape[0])))
+        f = place_batch(model, f, _placement_frames(f, cfg, g))
+        zs.append(model.net.encode(f["lx"], f["gx"])[0])
     z = torch.cat(zs)
     model.latent_mean.copy_(z.mean(0))
     model.latent_std.copy_(z.std(0).clamp_min(1e-4))
@@ -165,11 +286,12 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     log = make_logger(out, "vae")
     torch.manual_seed(cfg.seed)
     file_scale = float(train.manifest.get("file_scale", 1.0))
-    model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats)
+    model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement)
     model.file_scale = file_scale
     opt = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
+    last: Optional[MotionVAE] = None
     if resume and (out / "last" / "config.json").is_file():
         last = MotionVAE.from_pretrained(out / "last")
         model.net.load_state_dict(last.net.state_dict())
@@ -182,6 +304,12 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     log.info(f"params {params}; train windows {len(train)}, val windows {len(val)}")
     t_pre = time.time()
     train_cache, val_cache = precompute(model, train), precompute(model, val)
+    if not (resume and step > 0):  # a resumed run keeps the statistics its weights were trained with
+        for k, v in placed_global_stats(model, train_cache, cfg, cfg.seed).items():
+            getattr(model, k).copy_(v)
+    else:
+        for k in ("global_mean", "global_std"):
+            getattr(model, k).copy_(getattr(last, k))
     log.info(f"precomputed features in {time.time() - t_pre:.0f}s")
     budget = cfg.minutes * 60.0
     timer = Timer(offset)
@@ -202,8 +330,8 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
             gp["lr"] = lr_at(frac, cfg.lr)
         idx = torch.randint(0, len(train), (cfg.batch,), generator=gen)
         batch = _take(train_cache, idx)
-        t_len = batch["lx"].shape[1]
-        frames = torch.argsort(torch.rand(cfg.batch, t_len, generator=gen), dim=1)[:, : cfg.time_points]
+        batch = place_batch(model, batch, _placement_frames(batch, cfg, gen))
+        frames = _crops(batch["valid"], batch["lx"].shape[1], cfg.crop, gen)
         l = vae_losses(model, batch, cfg, frames, gen)
         kl_w = cfg.kl_weight * min(1.0, frac / max(cfg.kl_warmup, 1e-9))
         loss = _total(l, cfg, kl_w)
@@ -236,7 +364,7 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     # latent statistics for the diffusion model, from the kept (best) weights
     final = MotionVAE.from_pretrained(out / "best")
     final.file_scale = file_scale
-    latent_statistics(final, train)
+    latent_statistics(final, train_cache, cfg, cfg.seed)
     final.save(out / "best", meta={"step": step, "val": best_metrics, "params": params,
                                    "train_seconds": timer.elapsed, "train_config": asdict(cfg)})
     log.info(f"done: step {step}, {timer.elapsed:.0f}s, best val {best_metrics}")
