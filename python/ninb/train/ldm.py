@@ -4,10 +4,16 @@ The VAE is frozen. Targets are the VAE's posterior means of the training windows
 z-scored with the latent statistics stored in the VAE checkpoint. Per step:
 
 - t ~ U{0..999} on the DDPM schedule (linear betas 1e-4 -> 0.02, 1000 steps);
-- keyframes per sample: with probability ``p_bernoulli`` independent Bernoulli
-  draws per frame with p ~ U[0.005, 0.2] (at least one keyframe), otherwise a
-  start/end pattern of K ~ U{1..10} consecutive frames split between the start
-  and the end; the whole condition is dropped with probability 0.1 (CFG);
+- keyframes per sample drawn as the sampler meets them (:func:`ninb.data.placing.draw_key_masks`):
+  with probability ``p_bernoulli`` independent Bernoulli draws per frame with p ~ U[0.005, 0.2],
+  otherwise a start/end pattern of K ~ U{1..10} keys split between the start and the end; with
+  probability ``p_late`` the first 1 to ``max_lead`` frames are left free (a late first key); keys
+  only on real frames; the whole condition is dropped with probability 0.1 (CFG);
+- each window is placed at its first keyframe (:func:`ninb.data.placing.place_globals`, the
+  convention ``inbetween`` uses), and z0 is the VAE's posterior mean of the placed window: the
+  local latent does not depend on the placement and is computed once, the global one per step
+  (the global encoder is small). Dropped conditions keep the placement of their drawn keys, as
+  the unconditional branch of CFG sees the same placement as the conditional one;
 - loss = λ_z ||z0 - DM(z_t, t)||^2 + λ_geo (10 L_pos + L_trans + L_rot + L_ori), the
   geometric terms computed on D(ẑ0) at up to ``geo_frames`` random keyframes (L1 for positions and
   translation in metres, geodesic radians for rotations); dropped samples get no
@@ -30,15 +36,16 @@ from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
 from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
 from ..errors import CheckpointError
-from ..guidance.conditioning import batch_from_features, key_feature_dim, keyframe_loss, raw_key_features
+from ..guidance.conditioning import batch_from_features, key_feature_dim, keyframe_loss
 from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
-from ..ops.geometry import quat_to_matrix
+from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
 
-__all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks"]
+__all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks", "precompute_latents", "placed_batch"]
 
 
 @dataclass
@@ -53,6 +60,9 @@ class LDMTrainConfig(StrictConfig):
     max_steps: Optional[int] = option(None, lo=0)
     p_drop: float = option(0.1, lo=0.0, hi=1.0)
     p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
+    p_late: float = option(0.35, lo=0.0, hi=1.0)
+    max_lead: int = option(96, lo=1, hi=100_000)
+    placement: str = option("first_key", choices=("first_key", "frame0"))
     lambda_z: float = option(1.0, lo=0.0)
     lambda_geo: float = option(0.1, lo=0.0)
     geo_frames: int = option(8, lo=1, hi=100_000)
@@ -63,42 +73,57 @@ class LDMTrainConfig(StrictConfig):
     threads: int = option(2, lo=1, hi=4096)
 
 
-def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator) -> torch.Tensor:
+def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator,
+                          valid: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Keyframe masks (B, T) bool as described in the module docstring."""
-    mask = torch.zeros(b, t, dtype=torch.bool)
-    use_bern = torch.rand(b, generator=gen) < cfg.p_bernoulli
-    p = 0.005 + 0.195 * torch.rand(b, 1, generator=gen)
-    bern = torch.rand(b, t, generator=gen) < p
-    k = torch.randint(1, 11, (b,), generator=gen)
-    ar = torch.arange(t)[None, :]
-    first = (k + 1) // 2
-    last = k // 2
-    se = (ar < first[:, None]) | (ar >= t - last[:, None])
-    mask = torch.where(use_bern[:, None], bern, se)
-    empty = ~mask.any(1)
-    if bool(empty.any()):
-        idx = torch.randint(0, t, (int(empty.sum()),), generator=gen)
-        mask[torch.nonzero(empty).flatten(), idx] = True
-    return mask
+    return draw_key_masks(b, t, gen, cfg.p_bernoulli, cfg.p_late, cfg.max_lead, valid)
 
 
 @torch.no_grad()
-def _precompute(vae: MotionVAE, ds: WindowDataset, batch: int = 256):
-    zs, feats = [], []
+def precompute_latents(vae: MotionVAE, ds: WindowDataset, batch: int = 256) -> Dict[str, torch.Tensor]:
+    """Per window what does not depend on the placement: the local latent means ``mu_l``, the
+    root-relative key features ``pos`` (T, 3J) and ``rot6`` (T, 6J), and the root channels,
+    hip positions and ``valid`` counts to place the window per step (:func:`placed_batch`)."""
+    hips = list(vae.skeleton.hip_pair())
+    parts: Dict[str, list] = {k: [] for k in ("mu_l", "pos", "rot6", "root_orient", "root_pos", "hips", "valid")}
     for i in range(0, len(ds), batch):
-        q, r = ds.batch(torch.arange(i, min(i + batch, len(ds))))
-        mats = quat_to_matrix(q)
-        f = vae.features(mats, r)
-        feats.append(raw_key_features(f).float())
-        lx, gx = vae.normalized_inputs(f)
-        mu, _ = vae.net.encode(lx, gx)
-        zs.append(vae.normalize_latent(mu))
-    return torch.cat(zs), torch.cat(feats)
+        sel = torch.arange(i, min(i + batch, len(ds)))
+        q, r = ds.batch(sel)
+        f = vae.features(quat_to_matrix(q), r)
+        lx, _ = vae.normalized_inputs(f)
+        b, t = q.shape[:2]
+        parts["mu_l"].append(vae.net.local_encoder(lx)[0])
+        parts["pos"].append(f["pos"].reshape(b, t, -1).float())
+        parts["rot6"].append(f["rot6"].reshape(b, t, -1).float())
+        parts["root_orient"].append(f["root_orient"].float())
+        parts["root_pos"].append(f["root_pos"].float())
+        parts["hips"].append(f["pos"][:, :, hips].float())
+        parts["valid"].append(ds.valid[sel].long())
+    return {k: torch.cat(v) for k, v in parts.items()}
 
 
-def _losses(dit, vae, schedule, z0, raw, cfg: LDMTrainConfig, gen) -> Dict[str, torch.Tensor]:
-    b, t_len = raw.shape[:2]
-    mask = sample_training_masks(b, t_len, cfg, gen)
+def placed_batch(vae: MotionVAE, c: Dict[str, torch.Tensor], frames: torch.Tensor):
+    """Windows of :func:`precompute_latents` placed at ``frames`` (B,) -> (normalised z0 (B, D),
+    raw key features (B, T, 9J+9) as :func:`ninb.guidance.conditioning.raw_key_features`)."""
+    mats, pos = place_globals(sixd_to_matrix(c["root_orient"]), c["root_pos"], c["hips"], frames)
+    g = placed_global_features(mats, pos, vae.fps)
+    gx = ((g - vae.global_mean) / vae.global_std).float()
+    with torch.no_grad():
+        mu_g = vae.net.global_encoder(gx)[0]
+    z0 = vae.normalize_latent(torch.cat([c["mu_l"], mu_g], -1))
+    raw = torch.cat([c["pos"], c["rot6"], g[..., :6], pos], dim=-1)
+    return z0, raw
+
+
+def _take(c: Dict[str, torch.Tensor], idx: torch.Tensor) -> Dict[str, torch.Tensor]:
+    return {k: v[idx] for k, v in c.items()}
+
+
+def _losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConfig, gen) -> Dict[str, torch.Tensor]:
+    b, t_len = c["pos"].shape[:2]
+    mask = sample_training_masks(b, t_len, cfg, gen, c["valid"])
+    frames = first_key_frames(mask) if cfg.placement == "first_key" else torch.zeros(b, dtype=torch.long)
+    z0, raw = placed_batch(vae, c, frames)
     drop = torch.rand(b, generator=gen) < cfg.p_drop
     kb = batch_from_features(raw, mask, vae)
     t = torch.randint(0, schedule.num_steps, (b,), generator=gen)
@@ -126,6 +151,9 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
     for p in vae.parameters():
         p.requires_grad_(False)
     vae.eval()
+    if vae.config.placement != cfg.placement:
+        log.info(f"warning: the VAE was trained at {vae.config.placement} placement, the DiT is trained at "
+                 f"{cfg.placement}; its latents of such windows are out of the VAE's training distribution")
     train, val = WindowDataset(data_dir, "train"), WindowDataset(data_dir, "val")
     if not train.skeleton.same_as(vae.skeleton):
         raise CheckpointError(f"--vae: its skeleton does not match the dataset's ({data_dir})")
@@ -149,10 +177,10 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
         log.info(f"resumed at step {step}")
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
     t0 = time.time()
-    z_train, f_train = _precompute(vae, train)
-    z_val, f_val = _precompute(vae, val)
+    c_train, c_val = precompute_latents(vae, train), precompute_latents(vae, val)
+    n_train, n_val = len(c_train["valid"]), len(c_val["valid"])
     n_params = sum(p.numel() for p in dit.parameters())
-    log.info(f"DiT params {n_params}; latents {tuple(z_train.shape)}; precompute {time.time() - t0:.0f}s")
+    log.info(f"DiT params {n_params}; windows {n_train} train, {n_val} val; precompute {time.time() - t0:.0f}s")
     budget = cfg.minutes * 60
     timer = Timer(offset)
     last_ckpt = time.time()
@@ -162,10 +190,11 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
         g = torch.Generator().manual_seed(1)
         tot, n = 0.0, 0
         with torch.no_grad():
-            for i in range(0, len(z_val), 128):
-                l = _losses(model, vae, schedule, z_val[i : i + 128], f_val[i : i + 128], cfg, g)
-                tot += float(l["total"]) * len(z_val[i : i + 128])
-                n += len(z_val[i : i + 128])
+            for i in range(0, n_val, 128):
+                sel = torch.arange(i, min(i + 128, n_val))
+                l = _losses(model, vae, schedule, _take(c_val, sel), cfg, g)
+                tot += float(l["total"]) * len(sel)
+                n += len(sel)
         return tot / max(n, 1)
 
     def save_last() -> None:
@@ -180,8 +209,8 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
             break
         for gp in opt.param_groups:
             gp["lr"] = lr_at(frac, cfg.lr)
-        idx = torch.randint(0, len(z_train), (cfg.batch,), generator=gen)
-        l = _losses(dit, vae, schedule, z_train[idx], f_train[idx], cfg, gen)
+        idx = torch.randint(0, n_train, (cfg.batch,), generator=gen)
+        l = _losses(dit, vae, schedule, _take(c_train, idx), cfg, gen)
         opt.zero_grad(set_to_none=True)
         l["total"].backward()
         torch.nn.utils.clip_grad_norm_(dit.parameters(), 1.0)

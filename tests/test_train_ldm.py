@@ -1,0 +1,80 @@
+"""``ninb train ldm`` on a tiny model: latents of windows placed at their first key, the same
+placement as ``inbetween``, and a resumable run end to end."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from data_paths import fixture, needs_data
+from ninb.data.prepare import PrepareConfig, prepare_dataset
+from ninb.data.windows import WindowDataset
+from ninb.errors import CheckpointError
+from ninb.guidance.conditioning import raw_key_features
+from ninb.models.dit import load_dit
+from ninb.models.vae import MotionVAE
+from ninb.motion import place_windows
+from ninb.ops.geometry import quat_to_matrix
+from ninb.train.ldm import LDMTrainConfig, placed_batch, precompute_latents, sample_training_masks, train_ldm
+from ninb.train.vae import VAETrainConfig, train_vae
+
+pytestmark = needs_data
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("ldm")
+    src = root / "src"
+    src.mkdir()
+    for f in ("dataset-2_walk_normal_003.bvh", "dataset-2_wave-left-hand_normal_002.bvh"):
+        content = f.split("_")[1]
+        for k, s in enumerate(("normal", "happy", "angry")):
+            shutil.copy(fixture(f), src / f"dataset-2_{content}_{s}_{k:03d}.bvh")
+    shutil.copy(fixture("dataset-2_run_normal_001.bvh"), src / "dataset-2_run_normal_001.bvh")  # padded tail
+    prepare_dataset(src, root / "data", PrepareConfig(split=(0.34, 0.33, 0.33)), progress=False)
+    train_vae(root / "data", root / "vae", VAETrainConfig(preset="tiny", max_steps=3, eval_every=2, batch=8, crop=32,
+                                                           threads=1), progress=False)
+    return root
+
+
+def test_latents_are_those_of_the_window_placed_at_its_first_key(run):
+    vae = MotionVAE.from_pretrained(run / "vae" / "best")
+    ds = WindowDataset(run / "data", "train")
+    c = precompute_latents(vae, ds)
+    g = torch.Generator().manual_seed(3)
+    mask = sample_training_masks(len(ds), 128, LDMTrainConfig(), g, c["valid"])
+    frames = torch.argmax(mask.int(), dim=1)
+    assert (frames >= 32).any() and (frames == 0).any()
+    z0, raw = placed_batch(vae, c, frames)
+    # the full path: place the stored windows with the one convention, then encode them whole
+    rot, root, _, _ = place_windows(ds.local_rot.double().numpy(), ds.root_pos.double().numpy(), frames.numpy(),
+                                    ds.skeleton)
+    q, r = torch.from_numpy(rot).float(), torch.from_numpy(root).float()
+    with torch.no_grad():
+        want = vae.normalize_latent(vae.encode_arrays(q, r))
+        want_raw = raw_key_features(vae.features(quat_to_matrix(q), r))
+    torch.testing.assert_close(z0, want, atol=2e-4, rtol=1e-4)
+    torch.testing.assert_close(raw, want_raw.float(), atol=2e-4, rtol=1e-4)
+    ar = torch.arange(len(ds))
+    assert raw[ar, frames][:, -3:][:, [0, 2]].abs().max() < 1e-4  # first key's root at the origin
+
+
+def test_train_ldm_runs_and_resumes(run):
+    out = run / "ldm"
+    cfg = LDMTrainConfig(preset="tiny", max_steps=3, eval_every=2, batch=8, threads=1)
+    res = train_ldm(run / "data", run / "vae" / "best", out, cfg, progress=False)
+    assert np.isfinite(res["val"]) and res["steps"] == 3
+    for p in ("best/config.json", "last/config.json", "last_ema/config.json", "last/optimizer.safetensors", "train.log"):
+        assert (out / p).is_file(), p
+    dit, _, _ = load_dit(out / "best")
+    assert dit.config.latent_dim == MotionVAE.from_pretrained(run / "vae" / "best").latent_dim
+    with pytest.raises(CheckpointError, match="resume"):
+        train_ldm(run / "data", run / "vae" / "best", out, cfg, progress=False)
+    train_ldm(run / "data", run / "vae" / "best", out, LDMTrainConfig(**{**cfg.__dict__, "max_steps": 5}),
+              resume=True, progress=False)
+    assert json.loads((out / "last" / "config.json").read_text())["meta"]["step"] == 5
