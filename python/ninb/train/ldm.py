@@ -220,7 +220,7 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
                 pe.lerp_(pm, 1.0 - cfg.ema)
         step += 1
         if step % 50 == 0:
-            log.info(f"step {step} " + " ".join(f"{k} {float(v):.5f}" for k, v in l.items()))
+            log.info(f"step {step} " + " ".join(f"{k} {float(v.detach()):.5f}" for k, v in l.items()))
             bar.n = int(timer.elapsed)
             bar.set_postfix(loss=f"{float(l['total']):.4f}")
             bar.refresh()

@@ -345,7 +345,7 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
             bar.set_postfix(loss=f"{float(loss.detach()):.4f}", pos_cm=f"{100 * float(l['pos_l2']):.2f}")
             bar.refresh()
         if step % 50 == 0:
-            log.info(f"step {step} loss {float(loss):.5f} " + " ".join(f"{k} {float(v):.5f}" for k, v in l.items()))
+            log.info(f"step {step} loss {float(loss.detach()):.5f} " + " ".join(f"{k} {float(v.detach()):.5f}" for k, v in l.items()))
         if step % cfg.eval_every == 0:
             m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
             log.info(f"val step {step}: " + " ".join(f"{k} {v:.5f}" for k, v in m.items()))
