@@ -64,7 +64,9 @@ def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Pope
 def timed_call(worker: subprocess.Popen, loaded: bool) -> dict:
     hog = None
     if loaded:
-        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        # its own session: with the kernel's autogroups (Linux default) a process of another
+        # session competes as another program would, not inside this benchmark's CPU share
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
         time.sleep(0.5)  # let it reach the run queue
     load = os.getloadavg()[0]
     try:
