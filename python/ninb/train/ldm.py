@@ -56,7 +56,7 @@ class LDMTrainConfig(StrictConfig):
     batch: int = option(64, lo=1, hi=1_000_000)
     lr: float = option(3e-4, lo=0.0, lo_open=True)
     weight_decay: float = option(0.0, lo=0.0)
-    minutes: float = option(45.0, lo=0.0)
+    minutes: float = option(60.0, lo=0.0)
     max_steps: Optional[int] = option(None, lo=0)
     p_drop: float = option(0.1, lo=0.0, hi=1.0)
     p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
@@ -222,7 +222,7 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
         if step % 50 == 0:
             log.info(f"step {step} " + " ".join(f"{k} {float(v.detach()):.5f}" for k, v in l.items()))
             bar.n = int(timer.elapsed)
-            bar.set_postfix(loss=f"{float(l['total']):.4f}")
+            bar.set_postfix(loss=f"{float(l['total'].detach()):.4f}")
             bar.refresh()
         if step % cfg.eval_every == 0:
             v = evaluate(ema)
