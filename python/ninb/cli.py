@@ -2,8 +2,8 @@
 
 Each command registers itself through one function in :data:`COMMANDS`; only the command
 being run is built in full, so ``ninb --help`` imports neither torch nor the models.
-Option values are checked here (types, ranges, the ``--frames`` list, the ``--out``
-folder) before any model loads; API-level checks raise :class:`ninb.NinbError`, printed
+Option values are checked by :mod:`ninb.cli_args` (types, ranges, the ``--frames`` list,
+the ``--out`` folder) before any model loads; API-level checks raise :class:`ninb.NinbError`, printed
 as one ``ninb: error:`` line with exit status 2.
 """
 
@@ -12,23 +12,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import math
 import os
-import re
 import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
+from .cli_args import FRAMES_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list
 from .errors import NinbError
 
 __all__ = ["main", "build_parser", "default_data_dir", "frame_list", "COMMANDS", "DEFAULT_SEED"]
 
 DEFAULT_SEED = 0  # same command, same result; pass --seed for other samples (run.json records it)
-_FRAME_MAX = 10**7
-_FRAMES_HELP = ("keyframe indices into INPUT: increasing, comma-separated (0,40,80,127); a range a-b:s "
-                "stands for a, a+s, ... up to b (0-120:40 is 0,40,80,120), a-b for every frame from a to b")
 
 
 def default_data_dir() -> Path:
@@ -36,131 +32,7 @@ def default_data_dir() -> Path:
     return Path(os.environ.get("NINB_DATA", "../shared/data"))
 
 
-# --- option types (argparse names the option in the message) -----------------------------------
-_INT = re.compile(r"[0-9]{1,9}")
-
-
-def frame_list(text: str) -> List[int]:
-    """Parse ``--frames``: comma-separated frame indices or ranges ``a-b`` / ``a-b:s``.
-
-    Spaces around an entry are allowed; the result must be strictly increasing. Raises
-    :class:`argparse.ArgumentTypeError` naming the bad entry.
-    """
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected at least one keyframe index, e.g. 0,40,80,127")
-    out: List[int] = []
-    for k, raw in enumerate(text.split(",")):
-        tok = raw.strip()
-        if not tok:
-            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the indices as 0,40,80)")
-        out.extend(_frame_entry(tok))
-    for a, b in zip(out, out[1:]):
-        if b == a:
-            raise argparse.ArgumentTypeError(f"frame {a} is duplicated in {text!r}")
-        if b < a:
-            raise argparse.ArgumentTypeError(f"frames must increase: {b} comes after {a} in {text!r}")
-    return out
-
-
-def _frame_index(tok: str, whole: str) -> int:
-    if tok.startswith("-") or tok.startswith("+"):
-        raise argparse.ArgumentTypeError(f"{whole!r}: frame indices are whole numbers from 0 (no sign)")
-    if not _INT.fullmatch(tok):
-        if re.fullmatch(r"[0-9]+", tok):
-            raise argparse.ArgumentTypeError(f"{whole!r}: frame {tok[:12]}... is too large")
-        hint = " (separate keyframes with commas: 0,40)" if re.search(r"\s", tok) else ""
-        raise argparse.ArgumentTypeError(f"{whole!r} is not a frame index or range a-b:s{hint}")
-    v = int(tok)
-    if v >= _FRAME_MAX:
-        raise argparse.ArgumentTypeError(f"{whole!r}: frame {v} is too large (at most {_FRAME_MAX - 1})")
-    return v
-
-
-def _frame_entry(tok: str) -> List[int]:
-    m = re.fullmatch(r"([^-:]*)-([^-:]*)(?::(.*))?", tok)
-    if not m or tok.startswith("-"):
-        return [_frame_index(tok, tok)]
-    a, b = _frame_index(m.group(1), tok), _frame_index(m.group(2), tok)
-    s = _frame_index(m.group(3), tok) if m.group(3) is not None else 1
-    if s == 0:
-        raise argparse.ArgumentTypeError(f"{tok!r}: the step of a range must be at least 1")
-    if b <= a:
-        raise argparse.ArgumentTypeError(f"{tok!r}: a range a-b needs a < b")
-    return list(range(a, b + 1, s))
-
-
-def _int_in(lo: int, hi: Optional[int] = None) -> Callable[[str], int]:
-    """An argparse type: a decimal integer in [lo, hi]."""
-    def parse(text: str) -> int:
-        t = text.strip()
-        if not re.fullmatch(r"[+-]?[0-9]{1,18}", t):
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
-        v = int(t)
-        if v < lo or (hi is not None and v > hi):
-            want = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-            raise argparse.ArgumentTypeError(f"expected an integer {want}, got {text!r}")
-        return v
-    parse.__name__ = "integer"
-    return parse
-
-
-def _float_in(lo: float = -math.inf, positive: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite number (> 0 with ``positive``, else >= lo)."""
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        if (positive and v <= 0) or v < lo:
-            raise argparse.ArgumentTypeError(f"expected a number {'> 0' if positive else f'>= {lo:g}'}, got {text!r}")
-        return v
-    parse.__name__ = "number"
-    return parse
-
-
-_POS = _int_in(1)
-_SEED = _int_in(0, 2**63 - 1)
-
-# Shared options get the same check and help text in every command, also in the commands
-# that ninb.eval.commands registers (by dest; explicit help wins).
-_SHARED: Dict[str, Tuple[Optional[Callable[[str], Any]], str]] = {
-    "threads": (_POS, "torch intra-op threads"),
-    "batch": (_POS, "batch size"),
-    "max_steps": (_POS, "stop after this many optimiser steps (default: the time budget decides)"),
-    "max_epochs": (_POS, "stop after this many epochs (default: the time budget decides)"),
-    "minutes": (_float_in(positive=True), "wall-clock training budget in minutes"),
-    "lr": (_float_in(positive=True), "learning rate"),
-    "seed": (_SEED, "random seed"),
-    "quiet": (None, "no progress bars"),
-    "steps": (_POS, "sampling steps"),
-    "windows": (_POS, "override: number of windows"),
-    "repeats": (_POS, "override: repeats"),
-    "mm_conditions": (_POS, "override: multimodality conditions"),
-    "mm_repeats": (_POS, "override: samples per multimodality condition"),
-    "cfg": (_float_in(), "classifier-free guidance scale"),
-    "digits": (_int_in(0, 12), "decimal digits in the tables"),
-    "split": (None, "dataset split"),
-    "protocol": (None, "evaluation protocol (quick: minutes, paper: the paper's sizes)"),
-}
-
-
 # --- commands ------------------------------------------------------------------------------------
-def _check_out_folder(path: str, what: str = "--out") -> None:
-    """For commands that create their own folder: refuse a file or a path under a file early."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise NinbError(f"{what} {path}: is a file, not a folder")
-    q = p
-    while not q.exists() and q.parent != q:
-        q = q.parent
-    if q.exists() and not q.is_dir():
-        raise NinbError(f"{what} {path}: {q} is a file, so no folder can be created under it")
-    if q.exists() and not os.access(q, os.W_OK | os.X_OK):
-        raise NinbError(f"{what} {path}: cannot create files in {q} (permission denied)")
-
-
 def _cmd_data_prepare(a: argparse.Namespace) -> int:
     from .data.prepare import PrepareConfig, prepare_dataset
 
@@ -168,7 +40,7 @@ def _cmd_data_prepare(a: argparse.Namespace) -> int:
     for src in srcs:
         if not src.exists():
             raise NinbError(f"src {src}: not found")
-    _check_out_folder(a.out)
+    check_out_folder(a.out)
     cfg = PrepareConfig(stride=a.stride, eval_stride=a.eval_stride, min_frames=a.min_frames, mirror=not a.no_mirror,
                         seed=a.seed, scale=a.scale, all_test=a.all_test)
     man = prepare_dataset(srcs, a.out, cfg, progress=not a.quiet, labels=a.labels)
@@ -188,7 +60,7 @@ def _train_config(a: argparse.Namespace, cls: type) -> Any:
 def _cmd_train_vae(a: argparse.Namespace) -> int:
     from .train.vae import VAETrainConfig, train_vae
 
-    _check_out_folder(a.out)
+    check_out_folder(a.out)
     m = train_vae(a.data, a.out, _train_config(a, VAETrainConfig), resume=a.resume, progress=not a.quiet)
     print(f"best validation: position {100 * m['pos_l2']:.2f} cm, rotation {m['rot'] * 57.2958:.2f} deg, "
           f"translation {100 * m['trans_l2']:.2f} cm; checkpoint {Path(a.out) / 'best'}")
@@ -198,7 +70,7 @@ def _cmd_train_vae(a: argparse.Namespace) -> int:
 def _cmd_train_ldm(a: argparse.Namespace) -> int:
     from .train.ldm import LDMTrainConfig, train_ldm
 
-    _check_out_folder(a.out)
+    check_out_folder(a.out)
     train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet)
     return 0
 
@@ -302,10 +174,10 @@ def _add_demo(sub: Any) -> None:
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
     d.add_argument("--out", default=None, help="output folder (default: ./ninb-demo); an existing one is never "
                                                "reused: -1, -2, ... is appended")
-    d.add_argument("--samples", type=_POS, default=4, help="number of in-betweens")
+    d.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
     d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
-    d.add_argument("--steps", type=_POS, default=100, help="sampling steps")
-    d.add_argument("--seed", type=_SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
+    d.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_cmd_demo)
 
@@ -315,17 +187,17 @@ def _add_inbetween(sub: Any) -> None:
     ib = sub.add_parser("inbetween", help=h, description=h + ". Writes INPUT-stem_METHOD_NN.bvh (and the preview "
                         "GIF) with run.json into the folder --out, all or nothing.")
     ib.add_argument("input", help="BVH file of the model's skeleton")
-    ib.add_argument("--frames", required=True, type=frame_list, help=_FRAMES_HELP)
-    ib.add_argument("--samples", type=_POS, default=4, help="number of in-betweens")
+    ib.add_argument("--frames", required=True, type=frame_list, help=FRAMES_HELP)
+    ib.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
     ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
                                                  "with --overwrite")
     ib.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
-    ib.add_argument("--length", type=_POS, default=None, help="output frames (default: last keyframe + 1)")
-    ib.add_argument("--steps", type=_POS, default=100, help="sampling steps")
-    ib.add_argument("--cfg", type=_float_in(), default=1.2, help="classifier-free guidance scale")
-    ib.add_argument("--seed", type=_SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
-    ib.add_argument("--scale", type=_float_in(positive=True), default=None,
+    ib.add_argument("--length", type=POS, default=None, help="output frames (default: last keyframe + 1)")
+    ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    ib.add_argument("--cfg", type=float_in(), default=1.2, help="classifier-free guidance scale")
+    ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
+    ib.add_argument("--scale", type=float_in(positive=True), default=None,
                     help="file units to metres, e.g. 0.01 for centimetres (default: the model's data scale)")
     ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
@@ -342,13 +214,13 @@ def _add_data(sub: Any) -> None:
     prep.add_argument("--labels", default=None, help="folder of dataset-N_{content,style}_label.txt lists "
                       "(default: a cfg folder beside a source)")
     prep.add_argument("--out", required=True, help="output folder (must not hold a dataset already)")
-    prep.add_argument("--stride", type=_POS, default=32, help="window stride on the training split (frames)")
-    prep.add_argument("--eval-stride", type=_POS, default=64, help="window stride on val/test (frames)")
-    prep.add_argument("--min-frames", type=_POS, default=64,
+    prep.add_argument("--stride", type=POS, default=32, help="window stride on the training split (frames)")
+    prep.add_argument("--eval-stride", type=POS, default=64, help="window stride on val/test (frames)")
+    prep.add_argument("--min-frames", type=POS, default=64,
                       help="shorter clips are dropped; shorter than a window are padded")
     prep.add_argument("--no-mirror", action="store_true", help="do not add mirrored copies of training clips")
-    prep.add_argument("--seed", type=_SEED, default=0, help="split seed")
-    prep.add_argument("--scale", type=_float_in(positive=True), default=None,
+    prep.add_argument("--seed", type=SEED, default=0, help="split seed")
+    prep.add_argument("--scale", type=float_in(positive=True), default=None,
                       help="length scale to metres (default: detect centimetres)")
     prep.add_argument("--all-test", action="store_true", help="put every clip in the test split (evaluation sets)")
     prep.add_argument("--quiet", action="store_true")
@@ -366,7 +238,7 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
     t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
     t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
     for opt in ("minutes", "max_steps", "batch", "lr", "seed", "threads"):
-        check, text = _SHARED[opt]
+        check, text = SHARED[opt]
         assert check is not None
         t.add_argument("--" + opt.replace("_", "-"), type=check, default=d[opt], help=text)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last")
@@ -439,7 +311,7 @@ def _polish(p: argparse.ArgumentParser) -> None:
             for child in set(act.choices.values()):
                 _polish(child)
             continue
-        shared = _SHARED.get(act.dest)
+        shared = SHARED.get(act.dest)
         if shared is None:
             continue
         check, text = shared

@@ -1,0 +1,148 @@
+"""Option types and checks of the ``ninb`` command line (argparse names the option in each message).
+
+``frame_list`` parses ``--frames``; ``int_in``/``float_in`` build range-checked number types;
+:data:`SHARED` gives options that several commands share one check and one help text;
+``check_out_folder`` refuses an unusable ``--out`` before any model loads. Kept apart from
+:mod:`ninb.cli` (the commands) so each module has one job; importing it costs no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+from .errors import NinbError
+
+__all__ = ["FRAMES_HELP", "POS", "SEED", "SHARED", "check_out_folder", "float_in", "frame_list", "int_in"]
+
+_FRAME_MAX = 10**7
+FRAMES_HELP = ("keyframe indices into INPUT: increasing, comma-separated (0,40,80,127); a range a-b:s "
+               "stands for a, a+s, ... up to b (0-120:40 is 0,40,80,120), a-b for every frame from a to b")
+
+
+# --- option types (argparse names the option in the message) -----------------------------------
+_INT = re.compile(r"[0-9]{1,9}")
+
+
+def frame_list(text: str) -> List[int]:
+    """Parse ``--frames``: comma-separated frame indices or ranges ``a-b`` / ``a-b:s``.
+
+    Spaces around an entry are allowed; the result must be strictly increasing. Raises
+    :class:`argparse.ArgumentTypeError` naming the bad entry.
+    """
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected at least one keyframe index, e.g. 0,40,80,127")
+    out: List[int] = []
+    for k, raw in enumerate(text.split(",")):
+        tok = raw.strip()
+        if not tok:
+            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the indices as 0,40,80)")
+        out.extend(_frame_entry(tok))
+    for a, b in zip(out, out[1:]):
+        if b == a:
+            raise argparse.ArgumentTypeError(f"frame {a} is duplicated in {text!r}")
+        if b < a:
+            raise argparse.ArgumentTypeError(f"frames must increase: {b} comes after {a} in {text!r}")
+    return out
+
+
+def _frame_index(tok: str, whole: str) -> int:
+    if tok.startswith("-") or tok.startswith("+"):
+        raise argparse.ArgumentTypeError(f"{whole!r}: frame indices are whole numbers from 0 (no sign)")
+    if not _INT.fullmatch(tok):
+        if re.fullmatch(r"[0-9]+", tok):
+            raise argparse.ArgumentTypeError(f"{whole!r}: frame {tok[:12]}... is too large")
+        hint = " (separate keyframes with commas: 0,40)" if re.search(r"\s", tok) else ""
+        raise argparse.ArgumentTypeError(f"{whole!r} is not a frame index or range a-b:s{hint}")
+    v = int(tok)
+    if v >= _FRAME_MAX:
+        raise argparse.ArgumentTypeError(f"{whole!r}: frame {v} is too large (at most {_FRAME_MAX - 1})")
+    return v
+
+
+def _frame_entry(tok: str) -> List[int]:
+    m = re.fullmatch(r"([^-:]*)-([^-:]*)(?::(.*))?", tok)
+    if not m or tok.startswith("-"):
+        return [_frame_index(tok, tok)]
+    a, b = _frame_index(m.group(1), tok), _frame_index(m.group(2), tok)
+    s = _frame_index(m.group(3), tok) if m.group(3) is not None else 1
+    if s == 0:
+        raise argparse.ArgumentTypeError(f"{tok!r}: the step of a range must be at least 1")
+    if b <= a:
+        raise argparse.ArgumentTypeError(f"{tok!r}: a range a-b needs a < b")
+    return list(range(a, b + 1, s))
+
+
+def int_in(lo: int, hi: Optional[int] = None) -> Callable[[str], int]:
+    """An argparse type: a decimal integer in [lo, hi]."""
+    def parse(text: str) -> int:
+        t = text.strip()
+        if not re.fullmatch(r"[+-]?[0-9]{1,18}", t):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+        v = int(t)
+        if v < lo or (hi is not None and v > hi):
+            want = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"expected an integer {want}, got {text!r}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def float_in(lo: float = -math.inf, positive: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number (> 0 with ``positive``, else >= lo)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if (positive and v <= 0) or v < lo:
+            raise argparse.ArgumentTypeError(f"expected a number {'> 0' if positive else f'>= {lo:g}'}, got {text!r}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+POS = int_in(1)
+SEED = int_in(0, 2**63 - 1)
+
+# Shared options get the same check and help text in every command, also in the commands
+# that ninb.eval.commands registers (by dest; explicit help wins).
+SHARED: Dict[str, Tuple[Optional[Callable[[str], Any]], str]] = {
+    "threads": (POS, "torch intra-op threads"),
+    "batch": (POS, "batch size"),
+    "max_steps": (POS, "stop after this many optimiser steps (default: the time budget decides)"),
+    "max_epochs": (POS, "stop after this many epochs (default: the time budget decides)"),
+    "minutes": (float_in(positive=True), "wall-clock training budget in minutes"),
+    "lr": (float_in(positive=True), "learning rate"),
+    "seed": (SEED, "random seed"),
+    "quiet": (None, "no progress bars"),
+    "steps": (POS, "sampling steps"),
+    "windows": (POS, "override: number of windows"),
+    "repeats": (POS, "override: repeats"),
+    "mm_conditions": (POS, "override: multimodality conditions"),
+    "mm_repeats": (POS, "override: samples per multimodality condition"),
+    "cfg": (float_in(), "classifier-free guidance scale"),
+    "digits": (int_in(0, 12), "decimal digits in the tables"),
+    "split": (None, "dataset split"),
+    "protocol": (None, "evaluation protocol (quick: minutes, paper: the paper's sizes)"),
+}
+
+
+def check_out_folder(path: str, what: str = "--out") -> None:
+    """For commands that create their own folder: refuse a file or a path under a file early."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise NinbError(f"{what} {path}: is a file, not a folder")
+    q = p
+    while not q.exists() and q.parent != q:
+        q = q.parent
+    if q.exists() and not q.is_dir():
+        raise NinbError(f"{what} {path}: {q} is a file, so no folder can be created under it")
+    if q.exists() and not os.access(q, os.W_OK | os.X_OK):
+        raise NinbError(f"{what} {path}: cannot create files in {q} (permission denied)")
