@@ -77,7 +77,7 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
     sk = m.skeleton
     rot, root = _windows(m)
     stats = feature_stats(rot, root, sk, 30.0)
-    vae = MotionVAE.from_preset("tiny", sk, stats)
+    vae = MotionVAE.from_preset("tiny", sk, stats, activation="relu")  # random-init SiLU varies too little with z for the seed tests
     vae.file_scale = SCALE
     vae.save(directory / "vae")
 
