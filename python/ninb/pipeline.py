@@ -288,7 +288,8 @@ class InBetweener:
                     sel += [idx[-1]] * pad
                     seed, set_index, _ = rows[idx[-1]]
                     gens += row_generators(seed, set_index, range(1 << 32, (1 << 32) + pad))
-                ix = torch.tensor(sel)
+                contiguous = sel == list(range(sel[0], sel[-1] + 1))
+                ix = slice(sel[0], sel[-1] + 1) if contiguous else torch.tensor(sel)  # a slice copies nothing
                 with _threads.sampling_threads(len(sel), opts.threads):
                     q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, opts)
                 qs.append(q[: len(idx)])
