@@ -41,7 +41,9 @@ class GuidanceConfig(StrictConfig):
     window: int = option(9, lo=0, hi=10_000, doc="half-width of the keyframe weights, frames")
     guide_frac: float = option(0.3, lo=0.0, hi=1.0)
     inner_steps: int = option(5, lo=1, hi=MAX_ITERATIONS)
-    final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS)
+    final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS,
+                                              doc="IMG methods: final_inner_steps - inner_steps refinement steps (refine.py)")
+    refine_steps: int = option(0, lo=0, hi=MAX_ITERATIONS, doc="keyframe refinement after any method (refine.py)")
     detach_inp: bool = True
     dps_scale: float = option(0.25, lo=0.0)
     dno_steps: int = option(300, lo=1, hi=MAX_ITERATIONS)

@@ -1,9 +1,9 @@
 """IMG (the paper's Algorithm 1) and its ablations as a ẑ0 hook of the sampler.
 
 - ``img-geo``: the geometric term only: ``ẑ0' = ẑ0 - λ ∇_{ẑ0} L_geo(D(ẑ0))``.
-- ``img-slerp``: a reference term only: a per-frame blend (weights ``w``) of the current
-  decoded motion towards the SLERP reference, ``ẑ0' = ẑ0 - γ_s ∇_{ẑ0} ||D(ẑ0) - ref||`` in
-  motion space (no re-encoding).
+- ``img-slerp``: the geometric term plus, instead of the manifold term, a reference term in
+  motion space: a per-frame blend (weights ``w``) of the current decoded motion towards the
+  SLERP reference, ``- γ_s ∇_{ẑ0} ||D(ẑ0) - ref||`` (no re-encoding).
 - ``img``: the geometric term plus the manifold term ``γ ∇ ||ẑ0 - ẑ_inp||²`` with
   ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached by default), w the native Gaussian
   keyframe weights, SLERP(y) the native reference motion.
@@ -11,7 +11,9 @@
 The hook acts during the last ``guide_frac`` of the steps. ``λ_i = geo_scale``
 (``step_schedule="constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), applied as a
 damped Polyak step (:func:`~ninb.guidance.steps.polyak_step`); ``inner_steps`` repeats the
-geometric step (``final_inner_steps``, when set, at the last step, whose ẑ0' is the output).
+geometric step. The three differ in one term only and take the same number of geometric steps
+(issue 11); a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of
+the hook.
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ class IMGHooks(SamplerHooks):
             return z0
         vae, g = self.vae, self.g
         lam = self._lambda(ctx.t_prev)
+        slerp_step = None
         if self.method == "img-slerp":
             q_ref, root_ref = self._reference(z0)
             ref_mats = quat_to_matrix(q_ref)
@@ -73,7 +76,7 @@ class IMGHooks(SamplerHooks):
                 loss = (geodesic_angle(dec["local_mats"], ref_mats).mean((-1, -2))
                         + (dec["root_pos"] - root_ref).abs().mean((-1, -2)))
                 (grad,) = torch.autograd.grad(loss.sum(), x)
-            return (z0 - polyak_step(grad, loss.detach(), g.slerp_scale, g.max_step_rms)).detach()
+            slerp_step = polyak_step(grad, loss.detach(), g.slerp_scale, g.max_step_rms)
         if self.method == "img":
             q_ref, root_ref = self._reference(z0)
             with torch.set_grad_enabled(not g.detach_inp):
@@ -90,8 +93,9 @@ class IMGHooks(SamplerHooks):
         new = z0 - polyak_step(grad, loss, lam, g.max_step_rms)
         if self.method == "img":
             new = new - g.manifold_scale * man_grad
-        inner = g.final_inner_steps if (ctx.last and g.final_inner_steps is not None) else g.inner_steps
-        for _ in range(max(0, inner - 1)):
+        elif slerp_step is not None:
+            new = new - slerp_step
+        for _ in range(max(0, g.inner_steps - 1)):
             grad, loss = geo_grad(vae, new, self.kb, self.targets, g.loss_weights)
             new = new - polyak_step(grad, loss, lam, g.max_step_rms)
         self.last_loss = loss

@@ -12,7 +12,8 @@ Gradient steps are damped Polyak steps ``λ_i · L / |∇L|² · ∇L``
 (:func:`~ninb.guidance.steps.polyak_step`): the step that would zero the loss under its
 linearisation, times ``λ_i``, capped in RMS per latent dimension by ``max_step_rms``. This
 keeps one setting valid across models and loss units instead of a raw learning rate per
-model. The baselines (``slerp``, ``latent-opt``, ``dno``) are in
+model. After any method, ``refine_steps`` keyframe-fitting steps may follow
+(:mod:`ninb.guidance.refine`, a named post-process, off by default). The baselines (``slerp``, ``latent-opt``, ``dno``) are in
 :mod:`ninb.guidance.baselines`. Names map to implementations in
 :mod:`ninb.guidance.registry`, the one list of methods.
 """
@@ -27,6 +28,7 @@ import torch
 from ..diffusion import DDIMSampler, Generators, NoiseSchedule
 from .conditioning import KeyframeBatch
 from .config import GuidanceConfig
+from .refine import refine_count, refine_latent
 from .registry import METHODS, check_method, get_method
 from .steps import make_denoiser, polyak_step
 
@@ -88,8 +90,14 @@ def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch
                     generator if generator is not None else torch.Generator().manual_seed(0),
                     gcfg or GuidanceConfig(), progress, method)
     out = impl(run)
+    n_refine = refine_count(method, run.gcfg)
     if isinstance(out, tuple):
-        return out
+        if n_refine == 0:
+            return out
+        with torch.no_grad():
+            out = vae.normalize_latent(vae.encode_arrays(out[0].float(), out[1].float()))
+    if n_refine:
+        out = refine_latent(vae, out, kb, run.gcfg, n_refine)
     with torch.no_grad():
         q, r = vae.decode_arrays(vae.denormalize_latent(out), torch.arange(kb.length, dtype=torch.float32))
     return q, r

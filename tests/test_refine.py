@@ -1,0 +1,46 @@
+"""The keyframe refinement post-process (guidance/refine.py): named, off by default, any method,
+and what IMG's final_inner_steps now stands for."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import STEPS, walk_motion  # noqa: E402
+
+from ninb.errors import NinbValueError  # noqa: E402
+from ninb.guidance import GuidanceConfig  # noqa: E402
+from ninb.guidance.refine import refine_count  # noqa: E402
+from ninb.keyframes import Keyframes  # noqa: E402
+
+
+def _kf(ms, ref, frames):
+    g = ref.global_positions()[frames]
+    return float(np.mean([np.linalg.norm(m.global_positions()[frames] - g, axis=-1).mean() for m in ms]))
+
+
+def test_refine_count_rules():
+    g = GuidanceConfig()
+    assert refine_count("none", g) == 0 and refine_count("dps", g) == 0
+    assert refine_count("img", g) == g.final_inner_steps - g.inner_steps  # the shipped default, as before
+    assert refine_count("img", GuidanceConfig(final_inner_steps=None)) == 0
+    assert refine_count("dps", GuidanceConfig(refine_steps=7)) == 7
+    assert refine_count("img", GuidanceConfig(refine_steps=7)) == 7
+    with pytest.raises(NinbValueError, match="refine_steps"):
+        GuidanceConfig(refine_steps=-1)
+
+
+@pytest.mark.parametrize("method", ["none", "dps", "slerp"])
+def test_refinement_lowers_keyframe_error_of_any_method(tiny_pipe, method):
+    walk = walk_motion()
+    frames = [0, 20, 40]
+    keys = Keyframes.from_motion(walk, frames)
+    kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method=method)
+    # slerp hits the keys exactly; refined, it starts from its (tiny-VAE) encoding, so compare 1 vs 20 steps
+    base = _kf(tiny_pipe.inbetween(keys, **({"refine_steps": 1} if method == "slerp" else {}), **kw), walk, frames)
+    refined = _kf(tiny_pipe.inbetween(keys, refine_steps=20, **kw), walk, frames)
+    assert refined < base - 0.02, (base, refined)
