@@ -20,6 +20,7 @@
 use super::parse::{parse_with_lines, SourceLines};
 use super::{files_per_job, path_str, read_bytes, Channel, RawBvh};
 use crate::error::{CoreError, Result};
+use crate::rotation::EulerOrder;
 use glam::{DQuat, DVec3, EulerRot};
 use rayon::prelude::*;
 use std::path::Path;
@@ -71,18 +72,6 @@ struct Cols {
     euler: Option<EulerRot>,
 }
 
-fn euler_rot(axes: [usize; 3]) -> Option<EulerRot> {
-    Some(match axes {
-        [0, 1, 2] => EulerRot::XYZ,
-        [0, 2, 1] => EulerRot::XZY,
-        [1, 0, 2] => EulerRot::YXZ,
-        [1, 2, 0] => EulerRot::YZX,
-        [2, 0, 1] => EulerRot::ZXY,
-        [2, 1, 0] => EulerRot::ZYX,
-        _ => return None,
-    })
-}
-
 impl Cols {
     fn new(start: usize, chans: &[Channel]) -> Cols {
         let mut pos = Vec::new();
@@ -95,7 +84,7 @@ impl Cols {
             }
         }
         let euler = match rot[..] {
-            [(_, a), (_, b), (_, c)] => euler_rot([a, b, c]),
+            [(_, a), (_, b), (_, c)] => EulerOrder::from_axes([a, b, c]).map(|o| o.0),
             _ => None,
         };
         Cols { pos, rot, euler }
