@@ -30,9 +30,9 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
 from ninb import metrics as M
-from ninb.kinematics import fk_backward, forward_kinematics, slerp_reference_batched
+from ninb.kinematics import forward_kinematics, slerp_reference_batched
 from ninb.rotations import quat_to_6d
-from ninb.ops import fk, fk_torch
+from ninb.ops import fk_torch
 
 torch.set_num_threads(2)
 
@@ -79,24 +79,6 @@ def bench_fk(b, t, rows, bw, with_floor=False, repeat=7):
         floor = nbytes / (bw * 1e9) * 1e3
         return nat, floor, nbytes
     return nat, None, None
-
-
-def bench_fk_bwd(b, t, rows, repeat=5):
-    q, root, off = fk_inputs(b, t)
-    rng = np.random.default_rng(1)
-    wp = torch.from_numpy(rng.normal(size=(b, t, 22, 3)).astype(np.float32))
-    wr = torch.from_numpy(rng.normal(size=(b, t, 22, 4)).astype(np.float32))
-    offt = torch.from_numpy(off).float()
-
-    def run(f):
-        lr = torch.from_numpy(q).requires_grad_()
-        rp = torch.from_numpy(root).requires_grad_()
-        p, r = f(lr, rp, offt, PARENTS)
-        ((p * wp).sum() + (r * wr).sum()).backward()
-
-    nat = timeit(lambda: run(fk), repeat)
-    tor = timeit(lambda: run(fk_torch), repeat)
-    rows.append((f"FK forward+backward f32 B={b} T={t}", nat, tor, "torch autograd of fk_torch"))
 
 
 def bench_slerp(rows, b=256, t=128, j=22, k=8, scipy_sets=8):
@@ -320,15 +302,11 @@ def bench_metrics(rows, b=256, t=128, j=22, bw=None, repeat=15):
 def bench_cpu(b=256, t=128, j=22, repeat=7):
     """CPU ms (this process, all threads) of one native call per kernel, best of `repeat`."""
     q, root, off = fk_inputs(b, t, j)
-    rng = np.random.default_rng(4)
-    gp = rng.normal(size=(b, t, j, 3)).astype(np.float32)
-    gr = rng.normal(size=(b, t, j, 4)).astype(np.float32)
     pos, _ = forward_kinematics(q, root, off, PARENTS)
     gt = pos + np.float32(0.01)
     kf = np.array([0, 20, 45, 70, 100, 127])
     calls = {
         "FK forward": lambda: forward_kinematics(q, root, off, PARENTS),
-        "FK backward": lambda: fk_backward(q, off, PARENTS, gp, gr),
         "quat_to_6d": lambda: quat_to_6d(q),
         "jerk": lambda: M.jerk(pos),
         "foot skating (condmdi)": lambda: M.foot_skating_ratio(pos, [10, 11], 20, preset="condmdi"),
@@ -409,13 +387,11 @@ def main():
         print("load average (1, 5, 15 min) at end: %.2f %.2f %.2f" % os.getloadavg())
         return
     nat, floor, nbytes = bench_fk(256, 128, rows, bw, with_floor=True)
-    bench_fk_bwd(256, 128, rows)
     bench_slerp(rows)
     bench_metrics(rows, bw=bw)
     if not args.quick:
         for b, t in SWEEP:
             bench_fk(b, t, rows, bw, repeat=5)
-        bench_fk_bwd(32, 128, rows, repeat=5)
         for b, t in SWEEP:
             bench_slerp(rows, b=b, t=t)
         for b, t in SWEEP:

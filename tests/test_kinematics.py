@@ -10,7 +10,6 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ninb.errors import NinbValueError, ShapeError
 from ninb.kinematics import (
-    fk_backward,
     forward_kinematics,
     keyframe_weights,
     slerp_reference,
@@ -89,31 +88,6 @@ def test_fk_simple_chain_known_values():
     q = np.array([[0, 0, s, s], [0, 0, s, s], [0, 0, 0, 1.0]])  # 90 deg z at root and joint 1
     pos, _ = forward_kinematics(q, np.array([0.0, 0, 5]), offsets, parents)
     np.testing.assert_allclose(pos, [[0, 0, 5], [0, 1, 5], [-1, 1, 5]], atol=1e-12)
-
-
-def test_fk_backward_finite_differences():
-    rng = np.random.default_rng(3)
-    parents, offsets = random_skeleton(rng, 7)
-    q = rng.normal(size=(2, 7, 4))
-    root = rng.normal(size=(2, 3))
-    wp, wr = rng.normal(size=(2, 7, 3)), rng.normal(size=(2, 7, 4))
-
-    def loss(q, root):
-        p, r = forward_kinematics(q, root, offsets, parents)
-        return np.sum(p * wp) + np.sum(r * wr)
-
-    gq, groot = fk_backward(q, offsets, parents, wp, wr)
-    h = 1e-6
-    for idx in [(0, 0, 0), (1, 3, 2), (0, 6, 3), (1, 5, 1)]:
-        d = np.zeros_like(q)
-        d[idx] = h
-        fd = (loss(q + d, root) - loss(q - d, root)) / (2 * h)
-        assert abs(fd - gq[idx]) < 1e-6
-    for idx in [(0, 0), (1, 2)]:
-        d = np.zeros_like(root)
-        d[idx] = h
-        fd = (loss(q, root + d) - loss(q, root - d)) / (2 * h)
-        assert abs(fd - groot[idx]) < 1e-6
 
 
 def test_fk_errors():

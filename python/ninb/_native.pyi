@@ -25,14 +25,6 @@ def fk_forward(
 ) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
     """local_rot (..., J, 4) f, root_pos (..., 3) same f, offsets (J, 3) f, parents (J,)
     -> (global_pos (..., J, 3), global_rot (..., J, 4))."""
-def fk_backward(
-    local_rot: NDArray[np.floating],
-    offsets: NDArray[np.floating],
-    parents: Sequence[int],
-    grad_pos: NDArray[np.floating],
-    grad_rot: NDArray[np.floating],
-) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
-    """-> (grad_local_rot (..., J, 4), grad_root_pos (..., 3)); offsets get no gradient."""
 def slerp_reference(
     key_frames: Sequence[Sequence[int]], key_rot: NDArray[np.floating], key_root: NDArray[np.floating], length: int
 ) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:

@@ -8,7 +8,8 @@ With ``L[j] = R(q[j] / |q[j]|)``::
     root (p == -1): G[j] = L[j],  P[j] = root_pos + offset[j]
 
 The global rotation is returned as the unit quaternion
-``Qg[j] = Qg[p] * (q[j] / |q[j]|)``.
+``Qg[j] = Qg[p] * (q[j] / |q[j]|)``. This FK is not differentiable: gradients
+go through the torch FK, :func:`ninb.ops.fk_torch`.
 
 All functions run natively with the GIL released (rayon over the flattened
 batch). Input rules: float32/float64 numpy arrays (output dtype follows the
@@ -30,7 +31,6 @@ from ._checks import FloatArray, _fmt, as_float_array, check_finite
 
 __all__ = [
     "forward_kinematics",
-    "fk_backward",
     "slerp_reference",
     "slerp_reference_batched",
     "slerp_reference_masked",
@@ -87,30 +87,6 @@ def forward_kinematics(local_rot: Any, root_pos: Any, offsets: Any, parents: Any
         raise ShapeError(f"offsets: expected shape ({j}, 3), got {_fmt(off.shape)}")
     par = validate_parents(parents, j)
     return _native.fk_forward(lr, rp, off, par.tolist())
-
-
-def fk_backward(
-    local_rot: Any, offsets: Any, parents: Any, grad_pos: Any, grad_rot: Any
-) -> Tuple[FloatArray, FloatArray]:
-    """Vector-Jacobian product of :func:`forward_kinematics`.
-
-    Given ``grad_pos`` (..., J, 3) and ``grad_rot`` (..., J, 4), returns
-    ``(grad_local_rot (..., J, 4), grad_root_pos (..., 3))``. ``local_rot`` is
-    differentiated as raw 4-vectors through ``R(q / |q|)`` (so the gradient is
-    orthogonal to ``q``). Offsets are constants: no gradient is computed for
-    them (use :func:`ninb.ops.fk_torch` if you need one).
-    """
-    lr = as_float_array(local_rot, "local_rot")
-    if lr.ndim < 2 or lr.shape[-1] != 4:
-        raise ShapeError(f"local_rot: expected shape (..., J, 4), got {_fmt(lr.shape)}")
-    j = lr.shape[-2]
-    gp = as_float_array(grad_pos, "grad_pos", dtype=lr.dtype)
-    gr = as_float_array(grad_rot, "grad_rot", dtype=lr.dtype)
-    off = as_float_array(offsets, "offsets", dtype=np.float64)
-    if off.shape != (j, 3):
-        raise ShapeError(f"offsets: expected shape ({j}, 3), got {_fmt(off.shape)}")
-    par = validate_parents(parents, j)
-    return _native.fk_backward(lr, off, par.tolist(), gp, gr)
 
 
 def _key_frames(key_frames: Any) -> np.ndarray:

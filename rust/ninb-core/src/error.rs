@@ -1,7 +1,6 @@
-//! The one error type of the core. With the `python` feature (the binding
-//! crate turns it on) it converts into the matching `ninb.errors` exception;
-//! the conversion lives here because Rust allows `From<CoreError> for PyErr`
-//! only in the crate that defines one of the two types.
+//! The one error type of the core. The core has no Python dependency: the
+//! binding crate wraps it in its own `NativeError` and maps that to the
+//! matching `ninb.errors` exception.
 
 use thiserror::Error;
 
@@ -26,25 +25,4 @@ pub fn check_len(arg: &str, got: usize, want: usize, what: &str) -> Result<()> {
         return Err(CoreError::Shape(arg.into(), format!("expected {want} values ({what}), got {got}")));
     }
     Ok(())
-}
-
-#[cfg(feature = "python")]
-mod python {
-    use super::CoreError;
-    use pyo3::PyErr;
-
-    // The classes of `python/ninb/errors.py`, imported when first raised.
-    pyo3::import_exception!(ninb.errors, ShapeError);
-    pyo3::import_exception!(ninb.errors, NinbValueError);
-    pyo3::import_exception!(ninb.errors, BvhError);
-
-    impl From<CoreError> for PyErr {
-        fn from(err: CoreError) -> PyErr {
-            match err {
-                CoreError::Shape(arg, msg) => ShapeError::new_err(format!("{arg}: {msg}")),
-                CoreError::Value(arg, msg) => NinbValueError::new_err(format!("{arg}: {msg}")),
-                CoreError::Bvh { file, line, message } => BvhError::new_err((message, file, line)),
-            }
-        }
-    }
 }

@@ -1,5 +1,5 @@
-//! Forward kinematics (forward and reverse mode), the SLERP reference motion
-//! and the Gaussian keyframe weights.
+//! Forward kinematics, the SLERP reference motion and the Gaussian keyframe
+//! weights. (The differentiable FK is the torch one in `ninb/ops/fk.py`.)
 //!
 //! FK conventions: parents are topologically ordered (`parents[j] < j`, `-1`
 //! for roots). With `L[j] = R(q[j])` (the unnormalised-quaternion matrix,
@@ -12,11 +12,11 @@
 // Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DQuat, DVec3};
 use rayon::prelude::*;
 
 use crate::error::{check_len, CoreError, Result};
-use crate::rotation::{matrix, quat_at, to_rows, unit, Real};
+use crate::rotation::{quat_at, unit, Real};
 use crate::threads;
 
 /// Checks `parents` (`-1` or `0 <= p < j`) and converts them to `Option`s.
@@ -92,165 +92,6 @@ pub fn fk_forward<T: Real>(
                     for (o, v) in orot[k * 4..k * 4 + 4].iter_mut().zip(gq[k].to_array()) {
                         *o = T::from_f64(v);
                     }
-                }
-            },
-        );
-    Ok(())
-}
-
-/// `dR(q)/dq` contracted with the adjoint `a` (row-major 3x3), for the
-/// unnormalised formula `R = I + (2/s) K(q)`, `s = |q|^2` (equal to
-/// `R(q / |q|)`, so this is the derivative of [`matrix`]).
-#[inline(always)]
-fn mat_vjp(q: DQuat, a: &[f64; 9]) -> DQuat {
-    let [x, y, z, w] = q.to_array();
-    let s = x * x + y * y + z * z + w * w;
-    if s <= 0.0 {
-        return DQuat::from_xyzw(0.0, 0.0, 0.0, 0.0);
-    }
-    let k = [
-        -(y * y + z * z),
-        x * y - z * w,
-        x * z + y * w,
-        x * y + z * w,
-        -(x * x + z * z),
-        y * z - x * w,
-        x * z - y * w,
-        y * z + x * w,
-        -(x * x + y * y),
-    ];
-    let dk: [[f64; 9]; 4] = [
-        [0.0, y, z, y, -2.0 * x, -w, z, w, -2.0 * x],
-        [-2.0 * y, x, w, x, 0.0, z, -w, z, -2.0 * y],
-        [-2.0 * z, -w, x, w, -2.0 * z, y, x, y, 0.0],
-        [0.0, -z, y, z, 0.0, -x, -y, x, 0.0],
-    ];
-    let ak: f64 = (0..9).map(|i| a[i] * k[i]).sum();
-    let qa = q.to_array();
-    let g: [f64; 4] = std::array::from_fn(|c| {
-        let adk: f64 = (0..9).map(|i| a[i] * dk[c][i]).sum();
-        2.0 / s * adk - 4.0 * qa[c] / (s * s) * ak
-    });
-    DQuat::from_array(g)
-}
-
-/// Outer product `a b^T`.
-#[inline(always)]
-fn outer(a: DVec3, b: DVec3) -> DMat3 {
-    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
-}
-
-/// Per-pose scratch of [`fk_backward`].
-struct BackScratch {
-    /// local matrices `R(q)`, global matrices, unit local and global quaternions
-    m: Vec<DMat3>,
-    gm: Vec<DMat3>,
-    qn: Vec<DQuat>,
-    gq: Vec<DQuat>,
-    /// adjoints of global positions, matrices and quaternions
-    ap: Vec<DVec3>,
-    ag: Vec<DMat3>,
-    aq: Vec<DQuat>,
-}
-
-impl BackScratch {
-    fn new(j: usize) -> Self {
-        BackScratch {
-            m: vec![DMat3::IDENTITY; j],
-            gm: vec![DMat3::IDENTITY; j],
-            qn: vec![DQuat::IDENTITY; j],
-            gq: vec![DQuat::IDENTITY; j],
-            ap: vec![DVec3::ZERO; j],
-            ag: vec![DMat3::ZERO; j],
-            aq: vec![DQuat::IDENTITY; j],
-        }
-    }
-}
-
-/// Reverse mode of [`fk_forward`]: given the gradients of `global_pos` and
-/// `global_rot`, writes the gradients w.r.t. `local_rot` (raw 4-vectors) and
-/// `root_pos`. Offsets are treated as constants (no gradient).
-#[allow(clippy::too_many_arguments)]
-pub fn fk_backward<T: Real>(
-    local_rot: &[T],
-    offsets: &[f64],
-    parents: &[i64],
-    grad_pos: &[T],
-    grad_rot: &[T],
-    grad_local_rot: &mut [T],
-    grad_root_pos: &mut [T],
-) -> Result<()> {
-    let par = validate_parents(parents)?;
-    let j = par.len();
-    check_len("offsets", offsets.len(), j * 3, "(J, 3)")?;
-    let n = grad_root_pos.len() / 3;
-    check_len("local_rot", local_rot.len(), n * j * 4, "(..., J, 4)")?;
-    check_len("grad_pos", grad_pos.len(), n * j * 3, "(..., J, 3)")?;
-    check_len("grad_rot", grad_rot.len(), n * j * 4, "(..., J, 4)")?;
-    check_len("grad_local_rot", grad_local_rot.len(), n * j * 4, "(..., J, 4)")?;
-    if j == 0 {
-        grad_root_pos.iter_mut().for_each(|v| *v = T::from_f64(0.0));
-        return Ok(());
-    }
-    if n == 0 {
-        return Ok(());
-    }
-    let offs: Vec<DVec3> = offsets.chunks_exact(3).map(DVec3::from_slice).collect();
-    grad_local_rot
-        .par_chunks_mut(j * 4)
-        .zip(grad_root_pos.par_chunks_mut(3))
-        .zip(local_rot.par_chunks(j * 4).zip(grad_pos.par_chunks(j * 3).zip(grad_rot.par_chunks(j * 4))))
-        .with_min_len(threads::min_len(local_rot.len() * 4, POSES_PER_JOB))
-        .for_each_init(
-            || BackScratch::new(j),
-            |s, ((glr, grp), (lr, (gp, gr)))| {
-                // forward recompute (rotations only; positions are not needed)
-                for k in 0..j {
-                    let q = quat_at(&lr[k * 4..]);
-                    s.m[k] = matrix(q);
-                    s.qn[k] = unit(q);
-                    (s.gm[k], s.gq[k]) = match par[k] {
-                        None => (s.m[k], s.qn[k]),
-                        Some(p) => (s.gm[p] * s.m[k], s.gq[p] * s.qn[k]),
-                    };
-                    s.ap[k] = DVec3::new(gp[k * 3].to_f64(), gp[k * 3 + 1].to_f64(), gp[k * 3 + 2].to_f64());
-                    s.aq[k] = quat_at(&gr[k * 4..]);
-                    s.ag[k] = DMat3::ZERO;
-                }
-                let mut aroot = DVec3::ZERO;
-                for k in (0..j).rev() {
-                    let (ap, ag, aq) = (s.ap[k], s.ag[k], s.aq[k]);
-                    // adjoints of this joint's local matrix and unit quaternion
-                    let (am, an) = match par[k] {
-                        None => {
-                            aroot += ap;
-                            (ag, aq)
-                        }
-                        Some(p) => {
-                            // P[k] = P[p] + G[p] off
-                            s.ap[p] += ap;
-                            s.ag[p] += outer(ap, offs[k]);
-                            // G[k] = G[p] M[k]: aG[p] += aG[k] M^T, aM = G[p]^T aG[k]
-                            s.ag[p] += ag * s.m[k].transpose();
-                            // Qg[k] = Qg[p] * n[k]: aQg[p] += aQg[k] conj(n), an = conj(Qg[p]) aQg[k]
-                            s.aq[p] += aq * s.qn[k].conjugate();
-                            (s.gm[p].transpose() * ag, s.gq[p].conjugate() * aq)
-                        }
-                    };
-                    // through n = q/|q| and M = R(q)
-                    let q = quat_at(&lr[k * 4..]);
-                    let nq = q.length();
-                    let mut g = mat_vjp(q, &to_rows(&am));
-                    if nq > 0.0 {
-                        let n = s.qn[k];
-                        g += (an - n * n.dot(an)) * (1.0 / nq);
-                    }
-                    for (o, v) in glr[k * 4..k * 4 + 4].iter_mut().zip(g.to_array()) {
-                        *o = T::from_f64(v);
-                    }
-                }
-                for (o, v) in grp.iter_mut().zip(aroot.to_array()) {
-                    *o = T::from_f64(v);
                 }
             },
         );
@@ -393,11 +234,6 @@ pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut
 mod tests {
     use super::*;
 
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
-    }
-
     fn chain() -> (Vec<i64>, Vec<f64>) {
         (vec![-1, 0, 1, 1, -1], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 2.0])
     }
@@ -435,44 +271,6 @@ mod tests {
         fk_forward(&lr, &[0.0; 3], &off, &par, &mut gp, &mut gr).unwrap();
         assert!((gp[3]).abs() < 1e-12 && (gp[4] - 1.0).abs() < 1e-12);
         assert!(quat_at(&gr[4..]).dot(DQuat::from_xyzw(0.0, 0.0, h, h)) > 1.0 - 1e-12);
-    }
-
-    #[test]
-    fn fk_backward_matches_finite_differences() {
-        let (par, off) = chain();
-        let j = par.len();
-        let n = 3;
-        let mut s = 7u64;
-        let lr: Vec<f64> = (0..n * j * 4).map(|_| lcg(&mut s)).collect();
-        let root: Vec<f64> = (0..n * 3).map(|_| lcg(&mut s)).collect();
-        let wp: Vec<f64> = (0..n * j * 3).map(|_| lcg(&mut s)).collect();
-        let wr: Vec<f64> = (0..n * j * 4).map(|_| lcg(&mut s)).collect();
-        let loss = |lr: &[f64], root: &[f64]| {
-            let mut gp = vec![0.0; n * j * 3];
-            let mut gr = vec![0.0; n * j * 4];
-            fk_forward(lr, root, &off, &par, &mut gp, &mut gr).unwrap();
-            gp.iter().zip(&wp).map(|(a, b)| a * b).sum::<f64>() + gr.iter().zip(&wr).map(|(a, b)| a * b).sum::<f64>()
-        };
-        let mut glr = vec![0.0; n * j * 4];
-        let mut grp = vec![0.0; n * 3];
-        fk_backward(&lr, &off, &par, &wp, &wr, &mut glr, &mut grp).unwrap();
-        let h = 1e-6;
-        for i in 0..lr.len() {
-            let mut a = lr.clone();
-            a[i] += h;
-            let mut b = lr.clone();
-            b[i] -= h;
-            let fd = (loss(&a, &root) - loss(&b, &root)) / (2.0 * h);
-            assert!((fd - glr[i]).abs() < 1e-6, "local_rot[{i}]: fd {fd} vs {}", glr[i]);
-        }
-        for i in 0..root.len() {
-            let mut a = root.clone();
-            a[i] += h;
-            let mut b = root.clone();
-            b[i] -= h;
-            let fd = (loss(&lr, &a) - loss(&lr, &b)) / (2.0 * h);
-            assert!((fd - grp[i]).abs() < 1e-6);
-        }
     }
 
     #[test]

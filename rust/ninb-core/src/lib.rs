@@ -1,5 +1,5 @@
-//! ninb-core: the pure-Rust kernels of ninb (Python only behind the `python`
-//! feature, for the error conversion of [`error`]).
+//! ninb-core: the pure-Rust kernels of ninb. No Python here: `ninb-py` maps
+//! [`CoreError`] to the `ninb.errors` classes.
 //!
 //! Conventions (shared with the Python API):
 //! - quaternions are `[x, y, z, w]`, unit length, acting on column vectors;

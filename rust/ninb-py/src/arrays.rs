@@ -21,7 +21,7 @@ use ninb_core::{threads, CoreError};
 use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::{shape_error, value_error};
+use crate::errors::{shape_error, value_error, NativeError};
 
 /// The float dtype of an array argument.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -30,7 +30,7 @@ pub(crate) enum Dt {
     F64,
 }
 
-pub(crate) fn dtype_of(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Dt> {
+pub(crate) fn dtype_of(arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Dt> {
     if obj.cast::<PyArrayDyn<f64>>().is_ok() {
         Ok(Dt::F64)
     } else if obj.cast::<PyArrayDyn<f32>>().is_ok() {
@@ -40,7 +40,7 @@ pub(crate) fn dtype_of(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyR
             Ok(d) => format!("dtype {}", d.str().map(|s| s.to_string()).unwrap_or_default()),
             Err(_) => format!("type {}", obj.get_type().name().map(|s| s.to_string()).unwrap_or_default()),
         };
-        Err(shape_error(py, arg, format!("expected a float32 or float64 numpy array, got {what}")))
+        Err(shape_error(arg, format!("expected a float32 or float64 numpy array, got {what}")))
     }
 }
 
@@ -50,11 +50,11 @@ pub(crate) struct Owned<T> {
     pub shape: Vec<usize>,
 }
 
-pub(crate) fn owned<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<T>> {
+pub(crate) fn owned<T: Element + Copy>(arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<T>> {
     let arr = obj
         .cast::<PyArrayDyn<T>>()
-        .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
-    let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
+        .map_err(|_| shape_error(arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
+    let ro = arr.try_readonly().map_err(|e| value_error(arg, format!("cannot borrow array: {e}")))?;
     let shape = ro.shape().to_vec();
     // `as_slice` also accepts Fortran-contiguous arrays (memory order), so only take
     // the fast path for C order; `iter()` walks logical (C) order for anything else.
@@ -66,11 +66,11 @@ pub(crate) fn owned<T: Element + Copy>(py: Python<'_>, arg: &str, obj: &Bound<'_
 }
 
 /// Any float array as an owned `f64` copy (used for offsets).
-pub(crate) fn owned_f64(py: Python<'_>, arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<f64>> {
-    match dtype_of(py, arg, obj)? {
-        Dt::F64 => owned::<f64>(py, arg, obj),
+pub(crate) fn owned_f64(arg: &str, obj: &Bound<'_, PyAny>) -> PyResult<Owned<f64>> {
+    match dtype_of(arg, obj)? {
+        Dt::F64 => owned::<f64>(arg, obj),
         Dt::F32 => {
-            let o = owned::<f32>(py, arg, obj)?;
+            let o = owned::<f32>(arg, obj)?;
             Ok(Owned { data: o.data.iter().map(|&v| v as f64).collect(), shape: o.shape })
         }
     }
@@ -97,12 +97,12 @@ pub(crate) fn fmt_shape(s: &[usize]) -> String {
 /// Releases the GIL, runs `f`, maps its error. A panic unwinds through
 /// `detach` (which takes the GIL back) to pyo3's function boundary.
 pub(crate) fn run<R: Send>(py: Python<'_>, f: impl FnOnce() -> Result<R, CoreError> + Send) -> PyResult<R> {
-    py.detach(f).map_err(PyErr::from)
+    Ok(py.detach(f).map_err(NativeError::from)?)
 }
 
 pub(crate) fn to_numpy<T: Element>(py: Python<'_>, data: Vec<T>, shape: &[usize]) -> PyResult<Py<PyAny>> {
     let a = ArrayD::from_shape_vec(IxDyn(shape), data)
-        .map_err(|e| value_error(py, "output", format!("internal shape error: {e}")))?;
+        .map_err(|e| value_error("output", format!("internal shape error: {e}")))?;
     Ok(a.into_pyarray(py).into_any().unbind())
 }
 
@@ -113,11 +113,11 @@ pub(crate) struct In<'py, T: Element> {
 }
 
 impl<'py, T: Element + Copy> In<'py, T> {
-    pub(crate) fn new(py: Python<'py>, arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+    pub(crate) fn new(arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
         let arr = obj
             .cast::<PyArrayDyn<T>>()
-            .map_err(|_| shape_error(py, arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
-        let ro = arr.try_readonly().map_err(|e| value_error(py, arg, format!("cannot borrow array: {e}")))?;
+            .map_err(|_| shape_error(arg, "dtype must match the other float arguments (all float32 or all float64)"))?;
+        let ro = arr.try_readonly().map_err(|e| value_error(arg, format!("cannot borrow array: {e}")))?;
         // `as_slice` accepts Fortran order too: only C order is read in place
         let in_place = ro.is_c_contiguous() && ro.as_slice().is_ok();
         let copy = if in_place { None } else { Some(ro.as_array().iter().copied().collect()) };

@@ -1,7 +1,7 @@
 //! BVH bindings: raw reading/writing and the arrays of a Motion, as plain
 //! dicts of lists and numpy arrays (`ninb.io` wraps them).
 
-use crate::errors::{shape_error, to_py_err, value_error};
+use crate::errors::{shape_error, value_error, NativeError};
 use ndarray::{Array1, Array2, Array3};
 use ninb_core::bvh::{self, BvhMotion, Channel, RawBvh};
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2};
@@ -37,7 +37,7 @@ fn to_dict<'py>(py: Python<'py>, raw: RawBvh) -> PyResult<Bound<'py, PyDict>> {
 fn get<'py>(raw: &Bound<'py, PyAny>, key: &str) -> PyResult<Bound<'py, PyAny>> {
     match raw.get_item(key) {
         Ok(v) => Ok(v),
-        Err(_) => Err(value_error(raw.py(), "raw", format!("missing key '{key}'"))),
+        Err(_) => Err(value_error("raw", format!("missing key '{key}'"))),
     }
 }
 
@@ -52,42 +52,42 @@ fn as_array<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, dtype: &str) -> PyRes
 fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
     let names: Vec<String> = get(raw, "names")?
         .extract()
-        .map_err(|_| value_error(py, "raw['names']", "must be a list of str"))?;
+        .map_err(|_| value_error("raw['names']", "must be a list of str"))?;
     let j = names.len();
 
     let parents_obj = as_array(py, &get(raw, "parents")?, "int64")
-        .map_err(|e| value_error(py, "raw['parents']", format!("must be integers: {e}")))?;
+        .map_err(|e| value_error("raw['parents']", format!("must be integers: {e}")))?;
     let parents_arr: PyReadonlyArray1<i64> = parents_obj
         .extract()
-        .map_err(|_| shape_error(py, "raw['parents']", format!("must have shape ({j},)")))?;
+        .map_err(|_| shape_error("raw['parents']", format!("must have shape ({j},)")))?;
     let parents_view = parents_arr.as_array();
     if parents_view.len() != j {
-        return Err(shape_error(py, "raw['parents']", format!("has {} entries, expected ({j},)", parents_view.len())));
+        return Err(shape_error("raw['parents']", format!("has {} entries, expected ({j},)", parents_view.len())));
     }
     let mut parents = Vec::with_capacity(j);
     for (i, &p) in parents_view.iter().enumerate() {
         if p < -1 || p >= j as i64 {
-            return Err(value_error(py, "raw['parents']", format!("parents[{i}] = {p} is out of range")));
+            return Err(value_error("raw['parents']", format!("parents[{i}] = {p} is out of range")));
         }
         parents.push(p as i32);
     }
 
     let off_obj = as_array(py, &get(raw, "offsets")?, "float64")
-        .map_err(|e| value_error(py, "raw['offsets']", format!("must be numbers: {e}")))?;
+        .map_err(|e| value_error("raw['offsets']", format!("must be numbers: {e}")))?;
     let off_arr: PyReadonlyArray2<f64> = off_obj
         .extract()
-        .map_err(|_| shape_error(py, "raw['offsets']", format!("must have shape ({j}, 3)")))?;
+        .map_err(|_| shape_error("raw['offsets']", format!("must have shape ({j}, 3)")))?;
     let ov = off_arr.as_array();
     if ov.shape() != [j, 3] {
-        return Err(shape_error(py, "raw['offsets']", format!("has shape {:?}, expected ({j}, 3)", ov.shape())));
+        return Err(shape_error("raw['offsets']", format!("has shape {:?}, expected ({j}, 3)", ov.shape())));
     }
     let offsets: Vec<[f64; 3]> = ov.outer_iter().map(|r| [r[0], r[1], r[2]]).collect();
 
     let ch_names: Vec<Vec<String>> = get(raw, "channels")?
         .extract()
-        .map_err(|_| value_error(py, "raw['channels']", "must be a list of lists of channel names"))?;
+        .map_err(|_| value_error("raw['channels']", "must be a list of lists of channel names"))?;
     if ch_names.len() != j {
-        return Err(shape_error(py, "raw['channels']", format!("has {} entries, expected {j}", ch_names.len())));
+        return Err(shape_error("raw['channels']", format!("has {} entries, expected {j}", ch_names.len())));
     }
     let mut channels = Vec::with_capacity(j);
     for (i, list) in ch_names.iter().enumerate() {
@@ -97,7 +97,6 @@ fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
                 Some(c) => cs.push(c),
                 None => {
                     return Err(value_error(
-                        py,
                         "raw['channels']",
                         format!("joint {i}: unknown channel {n:?} (expected Xposition..Zrotation)"),
                     ))
@@ -110,9 +109,9 @@ fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
     let es_obj = get(raw, "end_sites")?;
     let es: Vec<Option<Vec<f64>>> = es_obj
         .extract()
-        .map_err(|_| value_error(py, "raw['end_sites']", "must be a list of None or (x, y, z)"))?;
+        .map_err(|_| value_error("raw['end_sites']", "must be a list of None or (x, y, z)"))?;
     if es.len() != j {
-        return Err(shape_error(py, "raw['end_sites']", format!("has {} entries, expected {j}", es.len())));
+        return Err(shape_error("raw['end_sites']", format!("has {} entries, expected {j}", es.len())));
     }
     let mut end_sites = Vec::with_capacity(j);
     for (i, e) in es.into_iter().enumerate() {
@@ -120,25 +119,24 @@ fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
             None => None,
             Some(v) if v.len() == 3 => Some([v[0], v[1], v[2]]),
             Some(v) => {
-                return Err(shape_error(py, "raw['end_sites']", format!("entry {i} has {} values, expected 3", v.len())))
+                return Err(shape_error("raw['end_sites']", format!("entry {i} has {} values, expected 3", v.len())))
             }
         });
     }
 
     let frame_time: f64 = get(raw, "frame_time")?
         .extract()
-        .map_err(|_| value_error(py, "raw['frame_time']", "must be a float"))?;
+        .map_err(|_| value_error("raw['frame_time']", "must be a float"))?;
 
     let c: usize = channels.iter().map(Vec::len).sum();
     let fr_obj = as_array(py, &get(raw, "frames")?, "float64")
-        .map_err(|e| value_error(py, "raw['frames']", format!("must be numbers: {e}")))?;
+        .map_err(|e| value_error("raw['frames']", format!("must be numbers: {e}")))?;
     let fr_arr: PyReadonlyArray2<f64> = fr_obj
         .extract()
-        .map_err(|_| shape_error(py, "raw['frames']", format!("must be 2-D with shape (T, {c})")))?;
+        .map_err(|_| shape_error("raw['frames']", format!("must be 2-D with shape (T, {c})")))?;
     let fv = fr_arr.as_array();
     if fv.shape()[1] != c {
         return Err(shape_error(
-            py,
             "raw['frames']",
             format!("has shape {:?}, expected (T, {c}) for the {c} channels listed", fv.shape()),
         ));
@@ -152,21 +150,21 @@ fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
 #[pyfunction]
 fn read_bvh<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>> {
     let p = path.to_string();
-    let raw = py.detach(|| bvh::read_file(Path::new(&p))).map_err(|e| to_py_err(py, e))?;
+    let raw = py.detach(|| bvh::read_file(Path::new(&p))).map_err(NativeError::from)?;
     to_dict(py, raw)
 }
 
 /// read_bvh_bytes(data, name) -> dict: parse BVH bytes (e.g. a tar member); `name` is used in errors.
 #[pyfunction]
 fn read_bvh_bytes<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<Bound<'py, PyDict>> {
-    let raw = py.detach(|| bvh::parse(data, name)).map_err(|e| to_py_err(py, e))?;
+    let raw = py.detach(|| bvh::parse(data, name)).map_err(NativeError::from)?;
     to_dict(py, raw)
 }
 
 /// read_bvh_many(paths) -> list[dict]: parse files in parallel with the GIL released.
 #[pyfunction]
 fn read_bvh_many<'py>(py: Python<'py>, paths: Vec<String>) -> PyResult<Vec<Bound<'py, PyDict>>> {
-    let raws = py.detach(|| bvh::read_many(&paths)).map_err(|e| to_py_err(py, e))?;
+    let raws = py.detach(|| bvh::read_many(&paths)).map_err(NativeError::from)?;
     raws.into_iter().map(|r| to_dict(py, r)).collect()
 }
 
@@ -182,7 +180,7 @@ fn read_bvh_many_bytes<'py>(
     }
     let pairs: Vec<(&str, &[u8])> =
         owned_names.iter().zip(&items).map(|(n, (_, b))| (n.as_str(), b.as_bytes())).collect();
-    let raws = py.detach(|| bvh::parse_many(&pairs)).map_err(|e| to_py_err(py, e))?;
+    let raws = py.detach(|| bvh::parse_many(&pairs)).map_err(NativeError::from)?;
     raws.into_iter().map(|r| to_dict(py, r)).collect()
 }
 
@@ -192,14 +190,14 @@ fn read_bvh_many_bytes<'py>(
 fn write_bvh(py: Python<'_>, path: &str, raw: &Bound<'_, PyAny>, overwrite: bool) -> PyResult<()> {
     let r = from_dict(py, raw)?;
     let p = path.to_string();
-    py.detach(|| bvh::write_file(&r, Path::new(&p), overwrite)).map_err(|e| to_py_err(py, e))
+    Ok(py.detach(|| bvh::write_file(&r, Path::new(&p), overwrite)).map_err(NativeError::from)?)
 }
 
 /// format_bvh(raw) -> str: the BVH text `write_bvh` would write.
 #[pyfunction]
 fn format_bvh(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<String> {
     let r = from_dict(py, raw)?;
-    py.detach(|| bvh::format(&r)).map_err(|e| to_py_err(py, e))
+    Ok(py.detach(|| bvh::format(&r)).map_err(NativeError::from)?)
 }
 
 fn channel_names(cs: &[Channel]) -> Vec<&'static str> {
@@ -235,14 +233,14 @@ fn motion_dict<'py>(py: Python<'py>, m: BvhMotion) -> PyResult<Bound<'py, PyDict
 /// bvh_motion(path, scale) -> dict: parse one file and build its Motion arrays.
 #[pyfunction]
 fn bvh_motion<'py>(py: Python<'py>, path: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
-    let m = py.detach(|| bvh::load_file(Path::new(path), scale)).map_err(|e| to_py_err(py, e))?;
+    let m = py.detach(|| bvh::load_file(Path::new(path), scale)).map_err(NativeError::from)?;
     motion_dict(py, m)
 }
 
 /// bvh_motion_bytes(data, name, scale) -> dict: the same for in-memory text.
 #[pyfunction]
 fn bvh_motion_bytes<'py>(py: Python<'py>, data: &[u8], name: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
-    let m = py.detach(|| bvh::load_bytes(data, name, scale)).map_err(|e| to_py_err(py, e))?;
+    let m = py.detach(|| bvh::load_bytes(data, name, scale)).map_err(NativeError::from)?;
     motion_dict(py, m)
 }
 
@@ -255,7 +253,7 @@ fn bvh_motion_many<'py>(
     scale: f64,
     threads: Option<usize>,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
-    let ms = py.detach(|| bvh::load_many(&paths, scale, threads)).map_err(|e| to_py_err(py, e))?;
+    let ms = py.detach(|| bvh::load_many(&paths, scale, threads)).map_err(NativeError::from)?;
     ms.into_iter().map(|m| motion_dict(py, m)).collect()
 }
 
@@ -265,7 +263,7 @@ fn bvh_motion_from_raw<'py>(py: Python<'py>, raw: &Bound<'py, PyAny>, scale: f64
     let r = from_dict(py, raw)?;
     let m = py
         .detach(|| bvh::build_motion(&r, scale, file, None))
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(NativeError::from)?;
     motion_dict(py, m)
 }
 

@@ -1,5 +1,5 @@
 //! Bindings of the rotation and kinematics kernels (`rot_op`, `fk_forward`,
-//! `fk_backward`, `slerp_reference`, `keyframe_weights`).
+//! `slerp_reference`, `keyframe_weights`).
 //!
 //! The big inputs of `rot_op` and `fk_forward` are read in place when
 //! C-contiguous (see `arrays::In`); the others are copied into owned
@@ -14,15 +14,15 @@ use numpy::Element;
 use pyo3::prelude::*;
 
 use crate::arrays::{check_finite, dtype_of, fmt_shape, owned, owned_f64, run, to_numpy, Dt, In};
-use crate::errors::shape_error;
+use crate::errors::{shape_error, NativeError};
 
 // ---------------------------------------------------------------- rot_op
 
 fn rot_op_t<T: Real + Element>(py: Python<'_>, op: RotOp, x: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (wi, wo) = op.widths();
-    let x = In::<T>::new(py, "x", x)?;
+    let x = In::<T>::new("x", x)?;
     if x.shape().last() != Some(&wi) {
-        return Err(shape_error(py, "x", format!("expected shape (..., {wi}), got {}", fmt_shape(x.shape()))));
+        return Err(shape_error("x", format!("expected shape (..., {wi}), got {}", fmt_shape(x.shape()))));
     }
     let mut shape = x.shape().to_vec();
     *shape.last_mut().unwrap_or(&mut 0) = wo;
@@ -40,8 +40,8 @@ fn rot_op_t<T: Real + Element>(py: Python<'_>, op: RotOp, x: &Bound<'_, PyAny>) 
 #[pyfunction]
 #[pyo3(signature = (op, x, order=None))]
 fn rot_op(py: Python<'_>, op: &str, x: &Bound<'_, PyAny>, order: Option<&str>) -> PyResult<Py<PyAny>> {
-    let op = RotOp::parse(op, order)?;
-    match dtype_of(py, "x", x)? {
+    let op = RotOp::parse(op, order).map_err(NativeError::from)?;
+    match dtype_of("x", x)? {
         Dt::F32 => rot_op_t::<f32>(py, op, x),
         Dt::F64 => rot_op_t::<f64>(py, op, x),
     }
@@ -55,24 +55,22 @@ struct FkShapes {
     n: usize,
 }
 
-fn fk_shapes(py: Python<'_>, lr: &[usize], root: Option<&[usize]>, offs: &[usize], j_par: usize) -> PyResult<FkShapes> {
+fn fk_shapes(lr: &[usize], root: &[usize], offs: &[usize], j_par: usize) -> PyResult<FkShapes> {
     if lr.len() < 2 || lr[lr.len() - 1] != 4 {
-        return Err(shape_error(py, "local_rot", format!("expected shape (..., J, 4), got {}", fmt_shape(lr))));
+        return Err(shape_error("local_rot", format!("expected shape (..., J, 4), got {}", fmt_shape(lr))));
     }
     let j = lr[lr.len() - 2];
     let lead = lr[..lr.len() - 2].to_vec();
     if j != j_par {
-        return Err(shape_error(py, "parents", format!("expected shape ({j},) to match local_rot's J, got ({j_par},)")));
+        return Err(shape_error("parents", format!("expected shape ({j},) to match local_rot's J, got ({j_par},)")));
     }
     if offs != [j, 3] {
-        return Err(shape_error(py, "offsets", format!("expected shape ({j}, 3), got {}", fmt_shape(offs))));
+        return Err(shape_error("offsets", format!("expected shape ({j}, 3), got {}", fmt_shape(offs))));
     }
-    if let Some(root) = root {
-        let mut want = lead.clone();
-        want.push(3);
-        if root != want.as_slice() {
-            return Err(shape_error(py, "root_pos", format!("expected shape {}, got {}", fmt_shape(&want), fmt_shape(root))));
-        }
+    let mut want = lead.clone();
+    want.push(3);
+    if root != want.as_slice() {
+        return Err(shape_error("root_pos", format!("expected shape {}, got {}", fmt_shape(&want), fmt_shape(root))));
     }
     let n = lead.iter().product();
     Ok(FkShapes { lead, j, n })
@@ -85,10 +83,10 @@ fn fk_forward_t<T: Real + Element>(
     offsets: &Bound<'_, PyAny>,
     parents: Vec<i64>,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    let lr = In::<T>::new(py, "local_rot", local_rot)?;
-    let rp = In::<T>::new(py, "root_pos", root_pos)?;
-    let off = owned_f64(py, "offsets", offsets)?;
-    let s = fk_shapes(py, lr.shape(), Some(rp.shape()), &off.shape, parents.len())?;
+    let lr = In::<T>::new("local_rot", local_rot)?;
+    let rp = In::<T>::new("root_pos", root_pos)?;
+    let off = owned_f64("offsets", offsets)?;
+    let s = fk_shapes(lr.shape(), rp.shape(), &off.shape, parents.len())?;
     let (n, j) = (s.n, s.j);
     let (lrd, rpd) = (lr.data(), rp.data()); // borrowed from the guards, which outlive the call
     let (gp, gr) = run(py, move || {
@@ -117,62 +115,9 @@ fn fk_forward(
     offsets: &Bound<'_, PyAny>,
     parents: Vec<i64>,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    match dtype_of(py, "local_rot", local_rot)? {
+    match dtype_of("local_rot", local_rot)? {
         Dt::F32 => fk_forward_t::<f32>(py, local_rot, root_pos, offsets, parents),
         Dt::F64 => fk_forward_t::<f64>(py, local_rot, root_pos, offsets, parents),
-    }
-}
-
-fn fk_backward_t<T: Real + Element>(
-    py: Python<'_>,
-    local_rot: &Bound<'_, PyAny>,
-    offsets: &Bound<'_, PyAny>,
-    parents: Vec<i64>,
-    grad_pos: &Bound<'_, PyAny>,
-    grad_rot: &Bound<'_, PyAny>,
-) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    let lr = owned::<T>(py, "local_rot", local_rot)?;
-    let gp = owned::<T>(py, "grad_pos", grad_pos)?;
-    let gr = owned::<T>(py, "grad_rot", grad_rot)?;
-    let off = owned_f64(py, "offsets", offsets)?;
-    let s = fk_shapes(py, &lr.shape, None, &off.shape, parents.len())?;
-    let (n, j) = (s.n, s.j);
-    let mut sp = s.lead.clone();
-    sp.extend([j, 3]);
-    if gp.shape != sp {
-        return Err(shape_error(py, "grad_pos", format!("expected shape {}, got {}", fmt_shape(&sp), fmt_shape(&gp.shape))));
-    }
-    if gr.shape != lr.shape {
-        return Err(shape_error(py, "grad_rot", format!("expected shape {}, got {}", fmt_shape(&lr.shape), fmt_shape(&gr.shape))));
-    }
-    let (glr, grp) = run(py, move || {
-        check_finite("local_rot", &lr.data)?;
-        check_finite("offsets", &off.data)?;
-        check_finite("grad_pos", &gp.data)?;
-        check_finite("grad_rot", &gr.data)?;
-        let mut glr = vec![T::from_f64(0.0); n * j * 4];
-        let mut grp = vec![T::from_f64(0.0); n * 3];
-        k::fk_backward(&lr.data, &off.data, &parents, &gp.data, &gr.data, &mut glr, &mut grp)?;
-        Ok((glr, grp))
-    })?;
-    let mut sroot = s.lead;
-    sroot.push(3);
-    Ok((to_numpy(py, glr, &lr.shape)?, to_numpy(py, grp, &sroot)?))
-}
-
-/// VJP of FK: -> (grad_local_rot (..., J, 4), grad_root_pos (..., 3)).
-#[pyfunction]
-fn fk_backward(
-    py: Python<'_>,
-    local_rot: &Bound<'_, PyAny>,
-    offsets: &Bound<'_, PyAny>,
-    parents: Vec<i64>,
-    grad_pos: &Bound<'_, PyAny>,
-    grad_rot: &Bound<'_, PyAny>,
-) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    match dtype_of(py, "local_rot", local_rot)? {
-        Dt::F32 => fk_backward_t::<f32>(py, local_rot, offsets, parents, grad_pos, grad_rot),
-        Dt::F64 => fk_backward_t::<f64>(py, local_rot, offsets, parents, grad_pos, grad_rot),
     }
 }
 
@@ -185,19 +130,19 @@ fn slerp_t<T: Real + Element>(
     key_root: &Bound<'_, PyAny>,
     length: usize,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    let kr = owned::<T>(py, "key_rot", key_rot)?;
-    let kt = owned::<T>(py, "key_root", key_root)?;
+    let kr = owned::<T>("key_rot", key_rot)?;
+    let kt = owned::<T>("key_root", key_root)?;
     let b = key_frames.len();
     let kk = key_frames.first().map(|r| r.len()).unwrap_or(0);
     if key_frames.iter().any(|r| r.len() != kk) {
-        return Err(shape_error(py, "key_frames", "expected shape (B, K): every row needs the same K"));
+        return Err(shape_error("key_frames", "expected shape (B, K): every row needs the same K"));
     }
     if kr.shape.len() != 4 || kr.shape[0] != b || kr.shape[1] != kk || kr.shape[3] != 4 {
-        return Err(shape_error(py, "key_rot", format!("expected shape ({b}, {kk}, J, 4), got {}", fmt_shape(&kr.shape))));
+        return Err(shape_error("key_rot", format!("expected shape ({b}, {kk}, J, 4), got {}", fmt_shape(&kr.shape))));
     }
     let j = kr.shape[2];
     if kt.shape != [b, kk, 3] {
-        return Err(shape_error(py, "key_root", format!("expected shape ({b}, {kk}, 3), got {}", fmt_shape(&kt.shape))));
+        return Err(shape_error("key_root", format!("expected shape ({b}, {kk}, 3), got {}", fmt_shape(&kt.shape))));
     }
     let frames: Vec<i64> = key_frames.into_iter().flatten().collect();
     let (rot, root) = run(py, move || {
@@ -221,7 +166,7 @@ fn slerp_reference(
     key_root: &Bound<'_, PyAny>,
     length: usize,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
-    match dtype_of(py, "key_rot", key_rot)? {
+    match dtype_of("key_rot", key_rot)? {
         Dt::F32 => slerp_t::<f32>(py, key_frames, key_rot, key_root, length),
         Dt::F64 => slerp_t::<f64>(py, key_frames, key_rot, key_root, length),
     }
@@ -234,8 +179,8 @@ fn slerp_reference(
 #[pyfunction]
 #[pyo3(signature = (mask, window, float32=false))]
 fn keyframe_weights(py: Python<'_>, mask: &Bound<'_, PyAny>, window: usize, float32: bool) -> PyResult<Py<PyAny>> {
-    let m = owned::<u8>(py, "mask", mask).map_err(|_| shape_error(py, "mask", "expected a uint8 numpy array"))?;
-    let t = *m.shape.last().ok_or_else(|| shape_error(py, "mask", "expected shape (..., T), got ()"))?;
+    let m = owned::<u8>("mask", mask).map_err(|_| shape_error("mask", "expected a uint8 numpy array"))?;
+    let t = *m.shape.last().ok_or_else(|| shape_error("mask", "expected shape (..., T), got ()"))?;
     let shape = m.shape.clone();
     if float32 {
         let out = run(py, move || {
@@ -257,7 +202,6 @@ fn keyframe_weights(py: Python<'_>, mask: &Bound<'_, PyAny>, window: usize, floa
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rot_op, m)?)?;
     m.add_function(wrap_pyfunction!(fk_forward, m)?)?;
-    m.add_function(wrap_pyfunction!(fk_backward, m)?)?;
     m.add_function(wrap_pyfunction!(slerp_reference, m)?)?;
     m.add_function(wrap_pyfunction!(keyframe_weights, m)?)?;
     Ok(())

@@ -16,7 +16,7 @@ use numpy::{Element, PyArrayDyn};
 use pyo3::prelude::*;
 
 use crate::arrays::{dtype_of, fmt_shape, run, to_numpy, Dt, In};
-use crate::errors::shape_error;
+use crate::errors::{shape_error, NativeError};
 
 /// Calls reading fewer values than this keep the GIL.
 pub(crate) const GIL_RELEASE_MIN: usize = 1 << 16;
@@ -27,15 +27,15 @@ fn call<R: Send>(py: Python<'_>, values: usize, f: impl FnOnce() -> Result<R, ni
     if values >= GIL_RELEASE_MIN {
         run(py, f)
     } else {
-        f().map_err(PyErr::from)
+        Ok(f().map_err(NativeError::from)?)
     }
 }
 
-fn pos4<'py, T: Element + Copy>(py: Python<'py>, arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<(In<'py, T>, usize, usize, usize)> {
-    let p = In::<T>::new(py, arg, obj)?;
+fn pos4<'py, T: Element + Copy>(arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<(In<'py, T>, usize, usize, usize)> {
+    let p = In::<T>::new(arg, obj)?;
     let s = p.shape();
     if s.len() != 4 || s[3] != 3 {
-        return Err(shape_error(py, arg, format!("expected shape (B, T, J, 3), got {}", fmt_shape(s))));
+        return Err(shape_error(arg, format!("expected shape (B, T, J, 3), got {}", fmt_shape(s))));
     }
     let (b, t, j) = (s[0], s[1], s[2]);
     Ok((p, b, t, j))
@@ -44,12 +44,11 @@ fn pos4<'py, T: Element + Copy>(py: Python<'py>, arg: &str, obj: &Bound<'py, PyA
 /// (pos, gt_pos, B, T, J)
 type Pair<'py, T> = (In<'py, T>, In<'py, T>, usize, usize, usize);
 
-fn pair<'py, T: Element + Copy>(py: Python<'py>, pos: &Bound<'py, PyAny>, gt: &Bound<'py, PyAny>) -> PyResult<Pair<'py, T>> {
-    let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
-    let g = In::<T>::new(py, "gt_pos", gt)?;
+fn pair<'py, T: Element + Copy>(pos: &Bound<'py, PyAny>, gt: &Bound<'py, PyAny>) -> PyResult<Pair<'py, T>> {
+    let (p, b, t, j) = pos4::<T>("pos", pos)?;
+    let g = In::<T>::new("gt_pos", gt)?;
     if g.shape() != p.shape() {
         return Err(shape_error(
-            py,
             "gt_pos",
             format!("expected shape {} (same as pos), got {}", fmt_shape(p.shape()), fmt_shape(g.shape())),
         ));
@@ -58,9 +57,9 @@ fn pair<'py, T: Element + Copy>(py: Python<'py>, pos: &Bound<'py, PyAny>, gt: &B
 }
 
 fn jerk_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    let (p, b, t, j) = pos4::<T>(py, "pos", pos)?;
+    let (p, b, t, j) = pos4::<T>("pos", pos)?;
     if t < 4 {
-        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(p.shape()))));
+        return Err(shape_error("pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(p.shape()))));
     }
     let data = p.data(); // borrowed from the guard `p`, which outlives the call
     let out = call(py, data.len(), move || {
@@ -74,16 +73,16 @@ fn jerk_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult
 /// Per-frame jerk (B, T-3) of positions (B, T, J, 3).
 #[pyfunction]
 fn jerk(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    match dtype_of(py, "pos", pos)? {
+    match dtype_of("pos", pos)? {
         Dt::F32 => jerk_t::<f32>(py, pos),
         Dt::F64 => jerk_t::<f64>(py, pos),
     }
 }
 
 fn skate_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<usize>, p: km::SkateParams) -> PyResult<Py<PyAny>> {
-    let (x, b, t, j) = pos4::<T>(py, "pos", pos)?;
+    let (x, b, t, j) = pos4::<T>("pos", pos)?;
     if t < 2 {
-        return Err(shape_error(py, "pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(x.shape()))));
+        return Err(shape_error("pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(x.shape()))));
     }
     let data = x.data();
     let out = call(py, b * t * feet.len() * 3, move || {
@@ -110,20 +109,20 @@ fn foot_skating(
     up_axis: usize,
 ) -> PyResult<Py<PyAny>> {
     let p = km::SkateParams { fps, height_threshold, velocity_threshold, all_feet, avg_window, up_axis };
-    match dtype_of(py, "pos", pos)? {
+    match dtype_of("pos", pos)? {
         Dt::F32 => skate_t::<f32>(py, pos, feet, p),
         Dt::F64 => skate_t::<f64>(py, pos, feet, p),
     }
 }
 
 fn kpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
+    let (p, g, b, t, j) = pair::<T>(pos, gt)?;
     if mask.cast::<PyArrayDyn<u8>>().is_err() {
-        return Err(shape_error(py, "key_frames", "expected a uint8 mask array"));
+        return Err(shape_error("key_frames", "expected a uint8 mask array"));
     }
-    let m = In::<u8>::new(py, "key_frames", mask)?;
+    let m = In::<u8>::new("key_frames", mask)?;
     if m.shape() != [b, t] {
-        return Err(shape_error(py, "key_frames", format!("expected a mask of shape ({b}, {t}), got {}", fmt_shape(m.shape()))));
+        return Err(shape_error("key_frames", format!("expected a mask of shape ({b}, {t}), got {}", fmt_shape(m.shape()))));
     }
     let (pd, gd, md) = (p.data(), g.data(), m.data());
     let keys = md.iter().filter(|&&k| k != 0).count();
@@ -139,28 +138,28 @@ fn kpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'
 /// the keyframes of `pos` / `gt_pos` are read.
 #[pyfunction]
 fn keyframe_error(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>, mask: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    match dtype_of(py, "pos", pos)? {
+    match dtype_of("pos", pos)? {
         Dt::F32 => kpe_t::<f32>(py, pos, gt_pos, mask),
         Dt::F64 => kpe_t::<f64>(py, pos, gt_pos, mask),
     }
 }
 
 fn kpe_idx_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
+    let (p, g, b, t, j) = pair::<T>(pos, gt)?;
     if idx.cast::<PyArrayDyn<i64>>().is_err() {
-        return Err(shape_error(py, "key_frames", "expected an int64 index array"));
+        return Err(shape_error("key_frames", "expected an int64 index array"));
     }
-    let ix = In::<i64>::new(py, "key_frames", idx)?;
+    let ix = In::<i64>::new("key_frames", idx)?;
     let (k, shared) = match ix.shape() {
         [k] => (*k, true),
         [bb, k] if *bb == b => (*k, false),
         s => {
-            return Err(shape_error(py, "key_frames", format!("expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {}", fmt_shape(s))))
+            return Err(shape_error("key_frames", format!("expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {}", fmt_shape(s))))
         }
     };
     let (pd, gd) = (p.data(), g.data());
     // range-checked, sorted and de-duplicated here; (K,) is repeated for every sample
-    let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t)?;
+    let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t).map_err(NativeError::from)?;
     let out = call(py, 2 * keys.len() * j * 3, move || {
         let mut o = vec![T::from_f64(0.0); b];
         km::keyframe_error_keys(pd, gd, &keys, &starts, b, t, j, &mut o)?;
@@ -174,14 +173,14 @@ fn kpe_idx_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bou
 /// here). Only the keyframes of `pos` / `gt_pos` are read.
 #[pyfunction]
 fn keyframe_error_idx(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>, idx: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    match dtype_of(py, "pos", pos)? {
+    match dtype_of("pos", pos)? {
         Dt::F32 => kpe_idx_t::<f32>(py, pos, gt_pos, idx),
         Dt::F64 => kpe_idx_t::<f64>(py, pos, gt_pos, idx),
     }
 }
 
 fn mpjpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    let (p, g, b, t, j) = pair::<T>(py, pos, gt)?;
+    let (p, g, b, t, j) = pair::<T>(pos, gt)?;
     let (pd, gd) = (p.data(), g.data());
     let out = call(py, 2 * pd.len(), move || {
         let mut o = vec![T::from_f64(0.0); b];
@@ -194,7 +193,7 @@ fn mpjpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound
 /// MPJPE per sample (B,).
 #[pyfunction]
 fn mpjpe(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-    match dtype_of(py, "pos", pos)? {
+    match dtype_of("pos", pos)? {
         Dt::F32 => mpjpe_t::<f32>(py, pos, gt_pos),
         Dt::F64 => mpjpe_t::<f64>(py, pos, gt_pos),
     }
