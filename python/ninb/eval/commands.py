@@ -1,7 +1,8 @@
 """CLI commands of the evaluation layer (registered by ``ninb.cli``):
 
-* ``ninb eval --model NAME_OR_DIR --data DIR [--split test] [--protocol quick|paper] --out results.json
-  [--settings ...] [--methods ...] [--evaluator NAME_OR_DIR] [--no-resume]``
+* ``ninb eval --model NAME_OR_DIR --data DIR [--split test] [--protocol quick|paper|standard] --out results.json
+  [--settings ...] [--methods ...] [--evaluator NAME_OR_DIR] [--no-resume] [--shard I/N]``
+* ``ninb eval merge A.json B.json ... --out results.json`` (the standard protocol's shards -> table)
 * ``ninb report results.json [--out FILE]``
 * ``ninb train evaluator --data DIR --out DIR [--minutes M] [--seed S]``
 """
@@ -14,8 +15,68 @@ import time
 from pathlib import Path
 
 
+def _cmd_merge(a: argparse.Namespace) -> int:
+    from ..errors import NinbValueError
+    from .merge import merge_shards
+    from .report import render_report
+
+    if not a.inputs:
+        raise NinbValueError("ninb eval merge: expected shard files (A.json B.json ...)")
+    if a.out == "results.json" and any(Path(x).resolve() == Path(a.out).resolve() for x in a.inputs):
+        raise NinbValueError("--out: would overwrite a shard file; name another --out")
+    doc = merge_shards(a.inputs, a.out, allow_partial=a.partial)
+    print(render_report(doc))
+    print(f"wrote {a.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_standard(a: argparse.Namespace) -> int:
+    import torch
+
+    from ..models.evaluator import Evaluator
+    from ..models.hub import resolve_model_dir
+    from ..pipeline import InBetweener
+    from .merge import merge_shards
+    from .report import render_report
+    from .standard import run_standard
+    from .tasks import parse_shard
+
+    shard = parse_shard(a.shard)
+    torch.set_num_threads(max(1, a.threads))
+    t0 = time.time()
+    pipe = InBetweener.from_pretrained(a.model, threads=a.threads)
+    ev_dir = resolve_model_dir(a.evaluator or a.model, "evaluator")
+    evaluator = Evaluator.from_pretrained(ev_dir)
+    overrides = {"n_windows": a.windows, "repeats": a.repeats, "steps": a.steps, "mm_conditions": a.mm_conditions,
+                 "mm_samples": a.mm_repeats, "cfg": a.cfg, "seed": a.seed}
+    log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    doc = run_standard(pipe, evaluator, ev_dir, a.data, a.out, split=a.split, settings=a.settings, methods=a.methods,
+                       variants=a.variants or ("paper", "refine"), shard=shard,
+                       params={k: v for k, v in overrides.items() if v is not None}, resume=not a.no_resume,
+                       model_name=str(a.model), log=log, max_tasks=a.max_tasks)
+    done, total = len(doc["tasks"]), doc["config"]["tasks_in_shard"]
+    print(f"shard {shard[0]}/{shard[1]}: {done} of {total} tasks in {a.out} ({(time.time() - t0) / 60:.1f} min)",
+          file=sys.stderr)
+    if shard == (1, 1) and done == total:
+        res = Path(a.out).with_suffix(".results.json")
+        print(render_report(merge_shards([a.out], res)))
+        print(f"wrote {res}", file=sys.stderr)
+    return 0
+
+
 def _cmd_eval(a: argparse.Namespace) -> int:
     import torch
+
+    if a.action == "merge":
+        return _cmd_merge(a)
+    if a.inputs:
+        raise SystemExit(f"ninb eval: unexpected arguments {a.inputs} (only `ninb eval merge` takes files)")
+    if not a.data:
+        raise SystemExit("ninb eval: error: the following arguments are required: --data")
+    if a.protocol == "standard":
+        return _cmd_standard(a)
+    if a.shard is not None:
+        raise SystemExit("ninb eval: --shard applies to --protocol standard only")
 
     from ..models.evaluator import Evaluator
     from ..pipeline import InBetweener
@@ -34,6 +95,9 @@ def _cmd_eval(a: argparse.Namespace) -> int:
                        params={k: v for k, v in overrides.items() if v is not None}, model_name=str(a.model),
                        evaluator_name=str(a.evaluator or a.model), log=log)
     print(render_report(doc))
+    if a.protocol == "quick":
+        print("note: quick is a smoke test; its FID and multimodality are not comparable (use --protocol standard)",
+              file=sys.stderr)
     print(f"wrote {a.out} in {(time.time() - t0) / 60:.1f} min", file=sys.stderr)
     return 0
 
@@ -70,10 +134,19 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     from .settings import METHODS, SETTING_NAMES
 
     e = sub.add_parser("eval", help="run the evaluation protocol (settings x methods) and write results.json")
+    e.add_argument("action", nargs="?", choices=("merge",), default=None,
+                   help="merge: join the standard protocol's shard files (given after it) into --out")
+    e.add_argument("inputs", nargs="*", help="shard files for `ninb eval merge`")
+    e.add_argument("--shard", default=None, help="standard protocol: run the I-th of N shards of its tasks (I/N)")
+    e.add_argument("--variants", nargs="+", choices=("paper", "refine"), default=None,
+                   help="standard protocol: rows without (paper) and with the keyframe refinement (default: both)")
+    e.add_argument("--max-tasks", type=int, default=None, help="standard protocol: stop after this many new tasks")
+    e.add_argument("--partial", action="store_true", help="merge: allow missing tasks (their cells are left out)")
     e.add_argument("--model", default="bandai-small", help="shipped model name or checkpoint folder")
-    e.add_argument("--data", required=True, help="prepared dataset folder (`ninb data prepare`, --all-test for new sets)")
+    e.add_argument("--data", default=None, help="prepared dataset folder (`ninb data prepare`, --all-test for new sets)")
     e.add_argument("--split", default="test", choices=("train", "val", "test"))
-    e.add_argument("--protocol", default="quick", choices=("quick", "paper"))
+    e.add_argument("--protocol", default="quick", choices=("quick", "paper", "standard"),
+                   help="quick: a smoke test (minutes, FID/MM not comparable); standard: issue 11's protocol")
     e.add_argument("--out", default="results.json", help="results file (partial results are saved and resumed)")
     e.add_argument("--settings", nargs="+", choices=SETTING_NAMES, default=None, help="default: all")
     e.add_argument("--methods", nargs="+", choices=METHODS, default=None, help="default: all")

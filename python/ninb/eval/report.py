@@ -27,13 +27,17 @@ METRIC_TITLES: Dict[str, str] = {
     "fid": "FID↓", "accuracy_top1": "Top-1↑", "accuracy_top3": "Top-3↑", "diversity": "Diversity→",
     "multimodality": "MModality↑", "keyframe_error": "Keyframe err (m)↓", "foot_skating_paper": "Skate (paper)↓",
     "foot_skating_condmdi": "Skate (CondMDI)↓", "peak_jerk": "Peak jerk→", "auj": "AUJ↓", "mpjpe": "MPJPE (m)↓",
+    "kid": "KID↓", "kid_std": "KID std", "skate_paper": "Skate cal. (paper)↓", "skate_condmdi": "Skate cal. (CondMDI)↓",
+    "mean_jerk": "Mean jerk→", "jerk_ratio_real": "Jerk/real→1", "spread_ratio": "Spread→1",
 }
-COLUMNS: List[str] = ["fid", "accuracy_top1", "accuracy_top3", "diversity", "multimodality", "keyframe_error",
-                      "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
+COLUMNS: List[str] = ["fid", "kid", "kid_std", "accuracy_top1", "accuracy_top3", "diversity", "multimodality", "keyframe_error",
+                      "foot_skating_paper", "foot_skating_condmdi", "skate_paper", "skate_condmdi", "peak_jerk", "auj",
+                      "mean_jerk", "jerk_ratio_real", "spread_ratio", "mpjpe"]
 RULES: Dict[str, str] = {
     "fid": "min", "keyframe_error": "min", "foot_skating_paper": "min", "foot_skating_condmdi": "min",
     "auj": "min", "mpjpe": "min", "accuracy_top1": "max", "accuracy_top3": "max", "multimodality": "max",
-    "diversity": "real", "peak_jerk": "real",
+    "diversity": "real", "peak_jerk": "real", "kid": "min", "skate_paper": "min", "skate_condmdi": "min",
+    "mean_jerk": "real", "jerk_ratio_real": "one", "spread_ratio": "one", "kid_std": "none",
 }
 _FALLBACK = {"diversity": "max", "peak_jerk": "min"}
 METHOD_TITLES = {"real": "Real", "slerp": "SLERP", "latent-opt": "Latent-opt (NeMF)", "dno": "DNO", "dps": "DPS",
@@ -58,7 +62,11 @@ def load_results(path: os.PathLike) -> dict:
 
 def _rank(values: Dict[str, float], rule: str, real: Optional[float]) -> Dict[str, int]:
     """method -> 1 (best) or 2 (second) for a column."""
-    if rule == "real":
+    if rule == "none":
+        return {}
+    if rule == "one":
+        key = {m: abs(v - 1.0) for m, v in values.items()}
+    elif rule == "real":
         if real is None or not math.isfinite(real):
             return {}
         key = {m: abs(v - real) for m, v in values.items()}
@@ -93,7 +101,21 @@ def render_report(doc: dict, digits: int = 3) -> str:
     cfg = doc.get("config", {})
     lines: List[str] = ["# Evaluation results", ""]
     p = cfg.get("params", {})
-    if cfg:
+    if cfg.get("protocol") == "standard":
+        lines.append(f"Protocol `standard` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
+                     f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {p.get('cfg')}, "
+                     f"{p.get('precision')}; keyframes posed as a user poses them (world space through "
+                     f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
+                     f"{p.get('mm_conditions')} conditions x {p.get('mm_samples')} samples; rows `+refine` add "
+                     f"{p.get('refine_steps')} keyframe-refinement steps after sampling. "
+                     f"{cfg.get('subset_windows_note', '')}.")
+        if cfg.get("missing_tasks"):
+            lines.append(f"\n**Partial**: {len(cfg['missing_tasks'])} tasks missing; their cells are absent.")
+        lines.append("")
+    elif cfg:
+        if cfg.get("protocol") == "quick":
+            lines += ["**Smoke test only: the `quick` protocol's FID and multimodality are not comparable "
+                      "(16 windows against a 256-D Gaussian; 4 conditions x 2 samples). Use `--protocol standard`.**", ""]
         lines.append(f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: "
                      f"{cfg.get('windows_evaluated')} of {cfg.get('windows_in_split')} windows, "
                      f"{p.get('repeats')} repeats, {p.get('steps')} steps, cfg {p.get('cfg')}, multimodality "
@@ -135,7 +157,9 @@ def render_report(doc: dict, digits: int = 3) -> str:
                 t = _fmt(rows[m][c], digits)
                 r = ranks[c].get(m)
                 cells.append(f"**{t}**" if r == 1 else f"_{t}_" if r == 2 else t)
-            lines.append(f"| {METHOD_TITLES.get(m, m)} | " + " | ".join(cells) + " |")
+            base, plus, _ = m.partition("+")
+            title = METHOD_TITLES.get(m) or (f"{METHOD_TITLES.get(base, base)} +{_}" if plus else m)
+            lines.append(f"| {title} | " + " | ".join(cells) + " |")
         lines += ["", RULE_TEXT, ""]
     t = cfg.get("last_run_seconds")
     if t is not None:

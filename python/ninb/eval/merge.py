@@ -1,0 +1,164 @@
+"""``ninb eval merge A.json B.json ... --out results.json``: the standard protocol's table from its shards.
+
+Per (setting, row, repeat) the per-window records of every window chunk are joined, then scored
+as one set; each metric is reported as mean and ``1.96 std / sqrt(R)`` over the repeats:
+
+===================== ==================================================================================
+``fid``               Fréchet distance of the embeddings to the training split's Gaussian (reference file)
+``kid``, ``kid_std``  unbiased KID against the shipped training sample; ``kid_std`` its std over subsets
+``diversity``         mean distance of ``diversity_pairs`` random pairs of embeddings
+``accuracy_top1/3``   evaluator content accuracy against the window's label
+``keyframe_error``    metres, world space, mean over keys of the mean joint error
+``mpjpe``             metres, over valid (non-padded) frames
+``skate_paper/condmdi`` calibrated foot skating (:func:`ninb.contacts.skating_ratio`, valid frames)
+``mean_jerk``         m/frame^3, mean per-frame jerk over valid frames
+``jerk_ratio_real``   ``mean_jerk`` / the real test windows' (the ``real`` row of the same merge)
+``auj``, ``peak_jerk`` FlowMDM's, on the valid-frame mean jerk curve, AUJ against the training reference jerk
+``multimodality``     ``mm_conditions`` x ``mm_samples``, 10 pairs per condition
+``spread_ratio``      mean pairwise distance between the samples of a condition / their mean distance to
+                      the ground truth (global positions, valid non-keyframe frames); ~1 calibrated,
+                      below 0.5 over-confident
+===================== ==================================================================================
+
+AUJ's and the jerk ratio's reading: AUJ sums ``|mean jerk curve - reference|`` over frames, so
+it measures a difference from real smoothness in either direction; whether a method is jerkier
+or smoother than real is what ``jerk_ratio_real`` says (> 1: jerkier).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ..errors import NinbError
+from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality
+from .tasks import StandardParams, build_tasks, cell_name
+
+__all__ = ["merge_shards", "aggregate_cell"]
+
+
+def _load(paths: Sequence[os.PathLike]) -> List[dict]:
+    docs = []
+    for p in paths:
+        try:
+            d = json.loads(Path(p).read_text())
+        except FileNotFoundError:
+            raise NinbError(f"{p}: no such shard file") from None
+        except json.JSONDecodeError as e:
+            raise NinbError(f"{p}: not valid JSON ({e})") from None
+        if not isinstance(d, dict) or d.get("format") != "ninb.eval.standard/1":
+            raise NinbError(f"{p}: not a shard of the standard protocol (`ninb eval --protocol standard`)")
+        d["_path"] = str(p)
+        docs.append(d)
+    if not docs:
+        raise NinbError("merge: no shard files given")
+    fps = {d["config"]["fingerprint"] for d in docs}
+    if len(fps) != 1:
+        raise NinbError(f"merge: the shards come from different runs (fingerprints {sorted(fps)})")
+    return docs
+
+
+def _jerk_curve(jerk: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Mean jerk per frame over the windows whose 4-frame stencil is real at that frame."""
+    m = np.arange(jerk.shape[1])[None, :] + 3 < valid[:, None]
+    cnt = m.sum(0)
+    return np.where(cnt > 0, (jerk * m).sum(0) / np.maximum(cnt, 1), np.nan)
+
+
+def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.ndarray]], ref, labels: np.ndarray,
+                   p: StandardParams, real_jerk: Optional[float], seed: int) -> Dict[str, float]:
+    """Scores of one (setting, row, repeat) from its window records (and its ``mm`` record)."""
+    cat = {k: np.concatenate([r[k] for r in recs]) for k in recs[0]}
+    emb, win = cat["embedding"], cat["windows"]
+    out: Dict[str, float] = {"fid": fid(emb, (ref.mean, ref.cov))}
+    out["kid"], out["kid_std"] = kid(emb, ref.kid_sample, p.kid_subsets, p.kid_subset_size, seed=seed)
+    out["diversity"] = diversity(emb, p.diversity_pairs, seed=seed)
+    lab = labels[win]
+    if (lab >= 0).any():
+        out["accuracy_top1"] = accuracy_topk(cat["content_logits"][lab >= 0], lab[lab >= 0], 1)
+        out["accuracy_top3"] = accuracy_topk(cat["content_logits"][lab >= 0], lab[lab >= 0], 3)
+    for k in ("keyframe_error", "mpjpe", "skate_paper", "skate_condmdi"):
+        out[k] = float(np.mean(cat[k]))
+    jm = np.arange(cat["jerk"].shape[1])[None, :] + 3 < cat["valid"][:, None]
+    out["mean_jerk"] = float(cat["jerk"][jm].mean())
+    if real_jerk:
+        out["jerk_ratio_real"] = out["mean_jerk"] / real_jerk
+    curve = _jerk_curve(cat["jerk"], cat["valid"])
+    curve = curve[np.isfinite(curve)]
+    out["peak_jerk"] = float(curve.max())
+    out["auj"] = float(np.abs(curve - ref.reference_jerk).sum())
+    if mm is not None:
+        c = len(mm["windows"])
+        e = mm["embedding"].reshape(c, p.mm_samples, -1)
+        out["multimodality"] = multimodality(e, 10, seed=seed)
+        out["spread_ratio"] = float(mm["pair_dist"].mean() / max(mm["gt_dist"].mean(), 1e-12))
+    return out
+
+
+def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] = None, allow_partial: bool = False) -> dict:
+    """The results document (``{"settings": {S: {ROW: {METRIC: {mean, ci95}}}}, "config": ...}``)."""
+    from ..data.windows import WindowDataset
+    from ..models.evaluator import Evaluator
+    from .protocol import _label_map
+    from .reference import load_reference
+
+    docs = _load(paths)
+    cfg = docs[0]["config"]
+    p = StandardParams.from_dict(cfg["params"])
+    tasks = build_tasks(cfg["settings"], cfg["methods"], cfg["windows"], p, cfg["variants"])
+    files, seconds = {}, {}
+    for d in docs:
+        base = Path(f"{d['_path']}.d")
+        for tid, info in d["tasks"].items():
+            files[tid] = base / info["file"]
+            seconds[tid] = info["seconds"]
+    missing = [t.id for t in tasks if t.id not in files or not files[t.id].is_file()]
+    if missing and not allow_partial:
+        raise NinbError(f"merge: {len(missing)} of {len(tasks)} tasks have no result (first: {missing[:3]}); "
+                        "run the missing shards, or pass --partial for a table of the finished cells")
+    ref = load_reference(cfg["evaluator"])
+    ev = Evaluator.from_pretrained(cfg["evaluator"])
+    ds = WindowDataset(cfg["data"], cfg["split"])
+    labels = _label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[: cfg["windows"]])
+    groups: Dict[tuple, Dict[str, list]] = {}
+    for t in tasks:
+        g = groups.setdefault((t.setting, t.cell, t.repeat), {"w": [], "mm": [], "ids": []})
+        g["ids"].append(t.id)
+        if t.id in files and files[t.id].is_file():
+            with np.load(files[t.id]) as z:
+                g["mm" if t.part == "mm" else "w"].append({k: z[k] for k in z.files})
+        else:
+            g["incomplete"] = True
+    real_jerk: Dict[str, float] = {}
+    results: Dict[str, Dict[str, Dict[str, list]]] = {}
+    order = sorted(groups, key=lambda k: (k[1] != "real",))  # real first: its jerk is the others' reference
+    for key in order:
+        s, cell, r = key
+        g = groups[key]
+        if g.get("incomplete") or not g["w"]:
+            continue
+        sc = aggregate_cell(g["w"], g["mm"][0] if g["mm"] else None, ref, labels, p, real_jerk.get(s),
+                            seed=p.seed + r)
+        if cell == "real":
+            real_jerk[s] = sc["mean_jerk"]
+            for k in ("keyframe_error", "mpjpe"):  # the ground truth has no keys and no error
+                sc.pop(k, None)
+        for k, v in sc.items():
+            results.setdefault(s, {}).setdefault(cell, {}).setdefault(k, []).append(v)
+    doc = {"settings": {s: {c: {k: mean_ci(v) for k, v in ms.items()} for c, ms in rows.items()}
+                        for s, rows in results.items()},
+           "config": {**{k: v for k, v in cfg.items() if k not in ("shard", "tasks_in_shard", "host")},
+                      "shards": [d["_path"] for d in docs], "hosts": sorted({d["config"].get("host", "") for d in docs}),
+                      "missing_tasks": missing, "task_seconds": seconds,
+                      "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows "
+                                             "(FID is biased upward at that size; compare their KID)",
+                      "windows_evaluated": cfg["windows"], "repeats": p.repeats}}
+    if out_path is not None:
+        tmp = Path(out_path).with_name(f".{Path(out_path).name}.tmp")
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, out_path)
+    return doc

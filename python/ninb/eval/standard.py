@@ -1,0 +1,238 @@
+"""The ``standard`` evaluation protocol (issue 11): numbers that mean what they say.
+
+* every window of the split (408 test windows of the Bandai cache); R = 3 repeats; 100 DDIM steps,
+  cfg 1.2, fp32 denoiser;
+* keyframes posed the user's way: each condition is the ground-truth window as a world-space
+  :class:`ninb.Keyframes` (the window's poses at the setting's key frames) run through
+  :meth:`ninb.InBetweener.inbetween_batch`, which canonicalises at the **first key** and maps the
+  result back; every metric is computed on the returned world-space motion;
+* every method at its published budget (DNO 300 iterations through a 10-step ODE, latent-opt
+  600 Adam steps; these two on a seeded subset of ``subset_windows`` windows, stated in the
+  results), each twice: ``paper`` (no refinement; IMG's ``final_inner_steps`` off) and
+  ``refine`` (the same ``refine_steps`` keyframe refinement, :mod:`ninb.guidance.refine`);
+* scores against the **training split** (:mod:`ninb.eval.reference`): FID and KID of the
+  evaluator embeddings; calibrated foot skating (:mod:`ninb.contacts`); jerk over valid
+  (non-padded) frames only; multimodality on ``mm_conditions`` x ``mm_samples``; the
+  sample-spread ratio.
+
+Work is split into tasks (:mod:`ninb.eval.tasks`); this module runs a shard of them and writes
+per-window records, :mod:`ninb.eval.merge` turns the records of all shards into the table.
+A shard's output is ``OUT.json`` (parameters, fingerprint, finished tasks with their seconds)
+and ``OUT.json.d/`` (one ``.npz`` of per-window records per task). Both are written after every
+task, so an interrupted shard resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from ..errors import NinbError, NinbValueError
+from .reference import ReferenceStats, load_reference
+from .settings import METHODS, SETTING_NAMES, get_setting
+from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, repeat_mask, shard_tasks,
+                    window_seeds)
+
+__all__ = ["run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
+
+FORMAT = "ninb.eval.standard/1"
+
+
+def task_kwargs(method: str, variant: str, p: StandardParams) -> dict:
+    """``inbetween_batch`` guidance overrides of one (method, variant): published budgets, the
+    refinement on or off for every method alike, fp32."""
+    kw = {"final_inner_steps": None, "refine_steps": p.refine_steps if variant == "refine" else 0,
+          "denoiser_precision": p.precision}
+    if method == "dno":
+        kw.update(dno_steps=p.dno_steps, dno_ode_steps=p.dno_ode_steps)
+    if method == "latent-opt":
+        kw["lo_steps"] = p.lo_steps
+    return kw
+
+
+def build_conditions(local_rot: np.ndarray, root_pos: np.ndarray, mask: np.ndarray, skeleton, fps: float = 30.0):
+    """World-space keyframe sets of ground-truth windows: (B, T, J, 4), (B, T, 3), (B, T) mask ->
+    one :class:`ninb.Keyframes` per window (its poses at the masked frames)."""
+    from ..keyframes import Keyframes
+
+    out = []
+    for i in range(mask.shape[0]):
+        f = np.flatnonzero(mask[i])
+        out.append(Keyframes(skeleton, f, np.asarray(local_rot[i, f], np.float64), np.asarray(root_pos[i, f], np.float64),
+                             fps))
+    return out
+
+
+def _sample(pipe, keysets, n_samples: int, method: str, variant: str, p: StandardParams, seeds: List[int],
+            frames: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Samples of each keyframe set as arrays (B * n_samples, T, J, 4), (B * n_samples, T, 3), set-major."""
+    out = pipe.inbetween_batch(keysets, length=frames, n_samples=n_samples, method=method, steps=p.steps, cfg=p.cfg,
+                               seeds=seeds, **task_kwargs(method, variant, p))
+    q = np.stack([m.local_rot for ms in out for m in ms]).astype(np.float32)
+    r = np.stack([m.root_pos for ms in out for m in ms]).astype(np.float32)
+    return q, r
+
+
+def score_windows(evaluator, ref: ReferenceStats, skeleton, rot, root, gt_pos, mask, valid) -> Dict[str, np.ndarray]:
+    """Per-window records of generated windows against their ground truth (positions (B, T, J, 3))."""
+    from .. import metrics as M
+    from ..contacts import skating_ratio
+    from .protocol import window_positions
+
+    sc = evaluator.score(torch.from_numpy(rot), torch.from_numpy(root))
+    offsets = torch.tensor(skeleton.offsets, dtype=torch.float32)
+    pos = window_positions(rot, root, offsets, skeleton.parents).astype(np.float64)
+    b, t = mask.shape
+    rec = {"embedding": sc["embedding"].astype(np.float32), "content_logits": sc["content_logits"].astype(np.float32),
+           "jerk": np.asarray(M.jerk(pos), np.float32), "valid": np.asarray(valid, np.int64)}
+    vframe = np.arange(t)[None, :] < np.asarray(valid)[:, None]
+    err = np.linalg.norm(pos - gt_pos, axis=-1).mean(-1)  # (B, T)
+    rec["mpjpe"] = (err * vframe).sum(1) / vframe.sum(1)
+    rec["keyframe_error"] = (err * mask).sum(1) / np.maximum(mask.sum(1), 1)
+    for pre in ("paper", "condmdi"):
+        rec[f"skate_{pre}"] = np.array([skating_ratio(pos[i:i + 1, :int(valid[i])], ref.calibration, preset=pre,
+                                                      fps=30.0, skeleton=skeleton)[0] for i in range(b)])
+    return rec
+
+
+def spread_records(pos: np.ndarray, gt_pos: np.ndarray, mask: np.ndarray, valid: np.ndarray, s: int):
+    """Per condition: mean pairwise joint distance between its ``s`` samples and mean distance of
+    the samples to the ground truth, over valid non-keyframe frames (global positions).
+    ``pos`` (C * s, T, J, 3) set-major, ``gt_pos`` (C, T, J, 3)."""
+    c, t = mask.shape
+    p = pos.reshape(c, s, t, -1, 3)
+    free = (~mask) & (np.arange(t)[None, :] < valid[:, None])  # (C, T)
+    w = free / np.maximum(free.sum(1, keepdims=True), 1)
+    pair, to_gt = np.zeros(c), np.zeros(c)
+    iu = np.triu_indices(s, 1)
+    for k in range(c):
+        d = np.linalg.norm(p[k][:, None] - p[k][None, :], axis=-1).mean(-1)  # (s, s, T)
+        pair[k] = (d[iu] * w[k]).sum(-1).mean()
+        to_gt[k] = (np.linalg.norm(p[k] - gt_pos[k][None], axis=-1).mean(-1) * w[k]).sum(-1).mean()
+    return pair, to_gt
+
+
+def _fingerprint(p: StandardParams, split: str, n: int, ref_sha: str, model: str, settings, methods, variants) -> str:
+    doc = {"params": asdict(p), "split": split, "n": n, "ref": ref_sha, "model": model, "settings": list(settings),
+           "methods": list(methods), "variants": list(variants)}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def task_file(out_path: Path, task: Task) -> Path:
+    return Path(f"{out_path}.d") / (task.id.replace("/", "__") + ".npz")
+
+
+def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathLike, out_path: os.PathLike,
+                 split: str = "test", settings: Optional[Sequence[str]] = None, methods: Optional[Sequence[str]] = None,
+                 variants: Sequence[str] = VARIANTS, shard: Tuple[int, int] = (1, 1), params: Optional[dict] = None,
+                 resume: bool = True, model_name: str = "", log: Optional[Callable[[str], None]] = None,
+                 max_tasks: Optional[int] = None) -> dict:
+    """Run this shard's tasks of the standard protocol; returns the shard document (also at ``out_path``).
+
+    ``max_tasks`` stops after that many new tasks (timing runs); the shard resumes later.
+    """
+    from ..data.windows import WindowDataset
+    from ..checkpoint import sha256_file
+    from .protocol import _check_data, window_positions
+    from .reference import REFERENCE_FILE
+
+    say = log or (lambda msg: None)
+    p = StandardParams.from_dict(params or {})
+    settings = list(settings or SETTING_NAMES)
+    methods = list(methods or METHODS)
+    for s in settings:
+        get_setting(s)
+    bad = [m for m in methods if m not in METHODS] + [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise NinbValueError(f"--methods/--variants: unknown {bad} (methods: {', '.join(METHODS)}; variants: "
+                             f"{', '.join(VARIANTS)})")
+    ref = load_reference(evaluator_dir)
+    ds = WindowDataset(data_dir, split)
+    _check_data(pipe, ds, data_dir, True)
+    n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
+    frames = int(ds.local_rot.shape[1])
+    sk = ds.skeleton
+    tasks = build_tasks(settings, methods, n, p, variants)
+    mine = shard_tasks(tasks, shard)
+    fp = _fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
+                      variants)
+    out_path = Path(out_path)
+    doc = None
+    if resume and out_path.is_file():
+        try:
+            doc = json.loads(out_path.read_text())
+        except json.JSONDecodeError as e:
+            raise NinbError(f"--out: {out_path} is not valid JSON ({e}); delete it or pass --no-resume") from None
+        if doc.get("config", {}).get("fingerprint") != fp or doc.get("config", {}).get("shard") != list(shard):
+            raise NinbError(f"--out: {out_path} holds another protocol run or shard; choose another --out or pass "
+                            "--no-resume to overwrite it")
+    if doc is None:
+        doc = {"format": FORMAT, "config": {
+            "protocol": "standard", "params": asdict(p), "split": split, "data": str(data_dir), "model": model_name,
+            "evaluator": str(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
+            "settings": settings, "methods": methods, "variants": list(variants), "shard": list(shard),
+            "tasks_total": len(tasks), "tasks_in_shard": len(mine), "fingerprint": fp, "host": platform.node(),
+            "torch_threads": torch.get_num_threads()}, "tasks": {}}
+    done = doc["tasks"]
+    _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
+
+    gt_rot_all = ds.local_rot[:n].numpy()
+    gt_root_all = ds.root_pos[:n].numpy()
+    valid_all = ds.valid[:n].numpy()
+    offsets = torch.tensor(sk.offsets, dtype=torch.float32)
+    gt_pos_all = window_positions(gt_rot_all, gt_root_all, offsets, sk.parents).astype(np.float64)
+    masks: Dict[Tuple[str, int], np.ndarray] = {}
+    new = 0
+    for task in mine:
+        if task.id in done and task_file(out_path, task).is_file():
+            continue
+        if max_tasks is not None and new >= max_tasks:
+            break
+        t0 = time.time()
+        key = (task.setting, task.repeat)
+        if key not in masks:
+            masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p)
+        idx = chunk_windows(task, n, p)
+        mask = masks[key][idx]
+        valid = valid_all[idx]
+        rec: Dict[str, np.ndarray] = {"windows": idx.astype(np.int64), "mask": mask}
+        if task.part == "mm":
+            keys = build_conditions(gt_rot_all[idx], gt_root_all[idx], mask, sk)
+            q, r = _sample(pipe, keys, p.mm_samples, task.method, task.variant, p,
+                           window_seeds(idx, task.setting, task.repeat, p, mm=True), frames)
+            rec["embedding"] = evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)
+            pos = window_positions(q, r, offsets, sk.parents).astype(np.float64)
+            rec["pair_dist"], rec["gt_dist"] = spread_records(pos, gt_pos_all[idx], mask, valid, p.mm_samples)
+        else:
+            if task.method == "real":
+                q, r = gt_rot_all[idx].astype(np.float32), gt_root_all[idx].astype(np.float32)
+            else:
+                keys = build_conditions(gt_rot_all[idx], gt_root_all[idx], mask, sk)
+                q, r = _sample(pipe, keys, 1, task.method, task.variant, p,
+                               window_seeds(idx, task.setting, task.repeat, p), frames)
+            rec.update(score_windows(evaluator, ref, sk, q, r, gt_pos_all[idx], mask, valid))
+        f = task_file(out_path, task)
+        _atomic(f, lambda t: np.savez(open(t, "wb"), **rec))
+        sec = round(time.time() - t0, 2)
+        done[task.id] = {"seconds": sec, "windows": int(len(idx)), "samples": int(len(idx) * (p.mm_samples if task.part == "mm" else 1)),
+                         "file": f.name}
+        _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
+        new += 1
+        say(f"{task.id}: {len(idx)} windows in {sec:.1f} s ({len(done)}/{len(mine)} tasks of this shard)")
+    return doc

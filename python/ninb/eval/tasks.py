@@ -1,0 +1,152 @@
+"""The task units of the ``standard`` protocol: what one worker computes, independent of the others.
+
+A task is ``(setting, method, variant, repeat, part)``:
+
+* ``variant`` ``paper`` (no refinement, as in the paper) or ``refine`` (the same
+  :mod:`ninb.guidance.refine` post-process for every method, ``refine_steps`` steps);
+* ``part`` ``w<k>``: the k-th chunk of ``chunk`` windows of the method's window set, or ``mm``:
+  the multimodality and sample-spread conditions (the first ``mm_conditions`` windows of the
+  set, ``mm_samples`` samples each).
+
+A task's inputs are fixed by the protocol parameters and its key alone (masks and seeds are
+derived from the window index, setting and repeat, never from the chunking or the shard), so
+tasks can run in any order, in any process (``--shard I/N`` takes every N-th task; a Ray engine
+can map the same list), and their per-window records merge into the same table
+(:mod:`ninb.eval.merge`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .._config import SEED_MAX, StrictConfig, option
+from ..errors import NinbValueError
+from .settings import SETTING_NAMES
+
+__all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
+           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name"]
+
+VARIANTS = ("paper", "refine")
+#: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
+SUBSET_METHODS = ("dno", "latent-opt")
+DETERMINISTIC = ("real", "slerp")
+
+
+@dataclass(frozen=True)
+class StandardParams(StrictConfig):
+    """The sizes of the ``standard`` protocol (issue 11)."""
+
+    n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
+    repeats: int = option(3, lo=1, hi=1000)
+    steps: int = option(100, lo=1, hi=100_000)
+    cfg: float = option(1.2, lo=0.0)
+    mm_conditions: int = option(32, lo=0)
+    mm_samples: int = option(4, lo=2, hi=64)
+    subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
+    chunk: int = option(64, lo=1, hi=4096)
+    refine_steps: int = option(40, lo=1, hi=100_000)
+    dno_steps: int = option(300, lo=1, hi=100_000)
+    dno_ode_steps: int = option(10, lo=1, hi=1000)
+    lo_steps: int = option(600, lo=1, hi=100_000)
+    precision: str = option("fp32", choices=("fp32", "bf16", "auto"))
+    diversity_pairs: int = option(300, lo=2)
+    kid_subsets: int = option(100, lo=1)
+    kid_subset_size: int = option(1000, lo=2)
+    seed: int = option(0, lo=0, hi=SEED_MAX)
+
+
+@dataclass(frozen=True)
+class Task:
+    setting: str
+    method: str
+    variant: str
+    repeat: int
+    part: str  # "w<k>" or "mm"
+
+    @property
+    def id(self) -> str:
+        return f"{self.setting}/{self.method}/{self.variant}/r{self.repeat}/{self.part}"
+
+    @property
+    def cell(self) -> str:
+        return cell_name(self.method, self.variant)
+
+
+def cell_name(method: str, variant: str) -> str:
+    """The results table's row name: ``img`` (paper) or ``img+refine``."""
+    return method if variant == "paper" else f"{method}+refine"
+
+
+def method_windows(method: str, n: int, p: StandardParams) -> np.ndarray:
+    """Window indices (sorted) a method is scored on: all ``n``, or the seeded subset."""
+    if method in SUBSET_METHODS and p.subset_windows < n:
+        return np.sort(np.random.default_rng(p.seed + 77).choice(n, p.subset_windows, replace=False))
+    return np.arange(n)
+
+
+def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p: StandardParams) -> np.ndarray:
+    """(n, frames) keyframe mask of every window for one (setting, repeat): the same for every method."""
+    return setting_mask(n, frames, seed=p.seed + 100_003 * repeat + 1_009 * SETTING_NAMES.index(setting))
+
+
+def window_seeds(idx: Sequence[int], setting: str, repeat: int, p: StandardParams, mm: bool = False) -> List[int]:
+    """One sampling seed per window (``inbetween_batch(seeds=...)``): the same for every method
+    (common random numbers), independent of the chunk or shard the window is in."""
+    base = p.seed + 1_000_003 * (repeat + 1) + 10_007 * SETTING_NAMES.index(setting) + (500_000_000 if mm else 0)
+    return [int(base + 7 * int(i)) for i in idx]
+
+
+def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: StandardParams,
+                variants: Sequence[str] = VARIANTS) -> List[Task]:
+    """Every task of the protocol, in a fixed order."""
+    out: List[Task] = []
+    for s in settings:
+        for m in methods:
+            for v in variants:
+                if m == "real" and v != "paper":
+                    continue  # the real windows are not refined
+                for r in range(1 if m == "real" else p.repeats):
+                    k = len(method_windows(m, n, p))
+                    out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // p.chunk))]
+                    if m not in DETERMINISTIC and p.mm_conditions > 0:
+                        out.append(Task(s, m, v, r, "mm"))
+    return out
+
+
+def chunk_windows(task: Task, n: int, p: StandardParams) -> np.ndarray:
+    """The window indices of a task."""
+    w = method_windows(task.method, n, p)
+    if task.part == "mm":
+        return w[: min(p.mm_conditions, len(w))]
+    c = int(task.part[1:])
+    return w[c * p.chunk:(c + 1) * p.chunk]
+
+
+def parse_shard(text: Optional[str]) -> Tuple[int, int]:
+    """``"I/N"`` (1 <= I <= N) -> (I, N); None -> (1, 1)."""
+    if text is None:
+        return 1, 1
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise NinbValueError(f"--shard: expected I/N such as 2/4, got {text!r}") from None
+    if not 1 <= i <= n:
+        raise NinbValueError(f"--shard: expected 1 <= I <= N, got {text!r}")
+    return i, n
+
+
+def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int]) -> List[Task]:
+    """Every N-th task from the I-th (so shards get similar mixes of cheap and costly tasks)."""
+    i, n = shard
+    return list(tasks[i - 1::n])
+
+
+def task_costs(tasks: Sequence[Task]) -> Dict[str, int]:
+    """Number of tasks per method (for progress and the run-time estimate)."""
+    out: Dict[str, int] = {}
+    for t in tasks:
+        out[t.method] = out.get(t.method, 0) + 1
+    return out

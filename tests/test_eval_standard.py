@@ -1,0 +1,213 @@
+"""The standard protocol (issue 11): FID/KID behave as their closed forms say, skating follows the
+rest height, padded frames are masked, conditions go through inbetween_batch's canonicalisation,
+tasks shard into a partition whose seeds do not depend on the shard."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import STEPS, walk_motion  # noqa: E402
+
+from ninb.contacts import FootCalibration, skating_ratio  # noqa: E402
+from ninb.errors import NinbValueError  # noqa: E402
+from ninb.eval.merge import _jerk_curve  # noqa: E402
+from ninb.eval.reference import load_reference, valid_jerk_mean  # noqa: E402
+from ninb.eval.scores import fid, kid  # noqa: E402
+from ninb.eval.standard import _sample, build_conditions, score_windows, spread_records  # noqa: E402
+from ninb.eval.tasks import StandardParams, build_tasks, chunk_windows, parse_shard, shard_tasks, window_seeds  # noqa: E402
+from ninb.models.hub import resolve_model_dir  # noqa: E402
+
+
+# --- FID / KID -----------------------------------------------------------------------------------
+def test_fid_matches_the_closed_form_of_two_gaussians():
+    rng = np.random.default_rng(0)
+    mu, s1, s2 = np.array([1.0, -2.0, 0.5]), np.array([1.0, 2.0, 0.5]), np.array([0.5, 1.0, 1.5])
+    a = rng.normal(size=(40_000, 3)) * s1
+    b = mu + rng.normal(size=(40_000, 3)) * s2
+    want = float(mu @ mu + ((s1 - s2) ** 2).sum())  # diagonal covariances: |mu|^2 + sum (s1 - s2)^2
+    assert fid(a, b) == pytest.approx(want, rel=0.03)
+
+
+def test_real_vs_real_fid_is_biased_by_the_sample_size_and_kid_is_not():
+    rng = np.random.default_rng(1)
+    e = 16
+    ref = rng.normal(size=(4000, e))
+    stats = (np.zeros(e), np.eye(e))
+    f = {n: np.mean([fid(rng.normal(size=(n, e)), stats) for _ in range(10)]) for n in (32, 512)}
+    k = {n: np.mean([kid(rng.normal(size=(n, e)), ref, 10, 1000, seed=i)[0] for i in range(10)]) for n in (32, 512)}
+    assert f[32] > 4 * f[512] > 0  # FID of same-distribution sets falls with N
+    # KID is unbiased: ~0 for the same distribution at either size (its scale: a 0.5-sigma shift)
+    shifted = kid(rng.normal(size=(512, e)) + 0.5, ref, 10, 1000)[0]
+    assert abs(k[32]) < 0.1 * shifted and abs(k[512]) < 0.1 * shifted
+
+
+def test_kid_rejects_bad_input():
+    with pytest.raises(NinbValueError, match="n_subsets"):
+        kid(np.zeros((4, 2)), np.zeros((4, 2)), n_subsets=0)
+    with pytest.raises(NinbValueError, match="at least 2"):
+        kid(np.zeros((1, 2)), np.zeros((4, 2)))
+
+
+# --- shipped reference statistics and calibrated metrics ------------------------------------------
+@pytest.fixture(scope="module")
+def ref():
+    return load_reference(resolve_model_dir("bandai-small", "evaluator"))
+
+
+def test_shipped_reference_is_the_training_split(ref):
+    assert ref.meta["split"] == "train" and ref.meta["windows"] > 1000
+    assert ref.mean.shape == (256,) and ref.cov.shape == (256, 256) and ref.kid_sample.shape[1] == 256
+    toes = [ref.calibration.names.index(n) for n in ref.calibration.distal]
+    assert np.allclose(ref.calibration.rest_height[toes], 0.0425, atol=0.003)  # toes rest ~4.25 cm up
+
+
+def _sliding_toes(skeleton, height: float, speed: float = 1.0, t: int = 40) -> np.ndarray:
+    pos = np.zeros((1, t, skeleton.n_joints, 3))
+    pos[..., 1] = 1.0
+    for n in ("Toes_L", "Toes_R"):
+        j = skeleton.names.index(n)
+        pos[0, :, j, 1] = height
+        pos[0, :, j, 0] = np.arange(t) * speed / 30.0
+    return pos
+
+
+def test_skating_thresholds_follow_the_rest_height(ref):
+    from ninb.motion import Skeleton
+    from ninb.models.evaluator import Evaluator
+
+    sk = Evaluator.from_pretrained(resolve_model_dir("bandai-small", "evaluator")).skeleton
+    assert isinstance(sk, Skeleton)
+    cal = ref.calibration
+    rest = float(cal.rest_height[cal.names.index("Toes_L")])
+    kw = dict(preset="paper", fps=30.0, skeleton=sk)
+    assert skating_ratio(_sliding_toes(sk, rest + 0.01), cal, **kw)[0] > 0.9  # 1 cm above rest: grounded, sliding
+    assert skating_ratio(_sliding_toes(sk, rest + 0.05), cal, **kw)[0] == 0.0  # 5 cm above rest: in the air
+    raised = FootCalibration(cal.names, cal.rest_height + 0.10, cal.margin, cal.up_axis, cal.distal)
+    assert skating_ratio(_sliding_toes(sk, rest + 0.11), raised, **kw)[0] > 0.9  # the threshold moved with it
+    assert skating_ratio(_sliding_toes(sk, rest + 0.01, speed=0.0), cal, **kw)[0] == 0.0  # planted, not sliding
+
+
+def test_padded_frames_are_masked(ref, tiny_pipe):
+    """Frames past ``valid`` change neither jerk, MPJPE, skating nor the jerk curve."""
+    rng = np.random.default_rng(0)
+    sk = tiny_pipe.skeleton
+    m = walk_motion().slice(0, 64)
+    rot = np.repeat(m.local_rot[None].astype(np.float32), 2, 0)
+    root = np.repeat(m.root_pos[None].astype(np.float32), 2, 0)
+    from ninb.eval.protocol import window_positions
+
+    gt = window_positions(rot, root, torch.tensor(sk.offsets, dtype=torch.float32), sk.parents).astype(np.float64)
+    mask = np.zeros((2, 64), bool)
+    mask[:, [0, 30]] = True
+    valid = np.array([40, 40])
+    a = score_windows(tiny_pipe_evaluator(sk), ref, sk, rot, root, gt, mask, valid)
+    rot2, root2 = rot.copy(), root.copy()
+    root2[:, 40:] += rng.normal(size=(2, 24, 3)).astype(np.float32)  # garbage in the padded tail
+    b = score_windows(tiny_pipe_evaluator(sk), ref, sk, rot2, root2, gt, mask, valid)
+    for k in ("mpjpe", "keyframe_error", "skate_paper", "skate_condmdi"):
+        np.testing.assert_allclose(a[k], b[k], atol=1e-9, err_msg=k)
+    np.testing.assert_allclose(_jerk_curve(a["jerk"], valid)[:37], _jerk_curve(b["jerk"], valid)[:37], atol=1e-6)
+    assert np.isnan(_jerk_curve(a["jerk"], valid)[37:]).all()
+    s1, c1 = valid_jerk_mean(gt, valid)
+    assert c1 == 2 * 37 and s1 > 0
+
+
+_EVAL = {}
+
+
+def tiny_pipe_evaluator(sk):
+    """An untrained evaluator of the tiny model's skeleton (the masking test needs only its shapes)."""
+    from ninb.models.evaluator import Evaluator, EvaluatorConfig
+
+    if "e" not in _EVAL:
+        torch.manual_seed(0)
+        _EVAL["e"] = Evaluator(EvaluatorConfig(n_joints=sk.n_joints, n_content=2, n_style=2, widths=[8], strides=[2], embed_dim=4,
+                                               window=64), sk).eval()
+    return _EVAL["e"]
+
+
+def test_spread_ratio_is_one_for_samples_as_spread_as_their_error():
+    rng = np.random.default_rng(0)
+    c, s, t = 3, 4, 10
+    gt = np.zeros((c, t, 2, 3))
+    pos = rng.normal(size=(c * s, t, 2, 3)) * 0.1
+    mask = np.zeros((c, t), bool)
+    mask[:, 0] = True
+    pair, to_gt = spread_records(pos, gt, mask, np.full(c, t), s)
+    # two iid samples are sqrt(2) further apart than either is from the mean (= gt here)
+    assert pair.mean() / to_gt.mean() == pytest.approx(np.sqrt(2), rel=0.1)
+    collapsed = np.repeat(pos[::s], s, 0)
+    pair, to_gt = spread_records(collapsed, gt, mask, np.full(c, t), s)
+    assert pair.mean() == 0.0 and to_gt.mean() > 0  # over-confident: spread ratio 0
+
+
+# --- conditions posed the user's way ---------------------------------------------------------------
+def _windows(n=3, t=128):
+    walk = walk_motion()
+    starts = [0, 40, 90][:n]
+    rot = np.stack([walk.slice(s, s + t).canonicalize().local_rot for s in starts]).astype(np.float32)
+    root = np.stack([walk.slice(s, s + t).canonicalize().root_pos for s in starts]).astype(np.float32)
+    mask = np.zeros((n, t), bool)
+    for i, fr in enumerate(([60, 80, 100], [5, 64, 127], [0, 127])[:n]):
+        mask[i, fr] = True
+    return rot, root, mask
+
+
+def test_conditions_go_through_inbetween_batch_canonicalisation(tiny_pipe):
+    rot, root, mask = _windows()
+    keys = build_conditions(rot, root, mask, tiny_pipe.skeleton)
+    grids = [np.flatnonzero(m) for m in mask]
+    crot, croot, cmask, _ = tiny_pipe._canonical_batch(keys, grids)
+    for i, k in enumerate(keys):
+        first = int(grids[i][0])
+        assert np.allclose(croot[i, first, [0, 2]].numpy(), 0.0, atol=1e-5)  # first key at the origin
+        want = k.as_motion().transformed(*k.as_motion().canonical_transform(0))
+        np.testing.assert_allclose(croot[i, grids[i]].numpy(), want.root_pos, atol=1e-5)
+        np.testing.assert_allclose(np.abs(crot[i, grids[i]].numpy()), np.abs(want.local_rot), atol=1e-5)
+        assert bool(cmask[i, grids[i]].all()) and int(cmask[i].sum()) == len(grids[i])
+    # the old frame-0 placement told the model where frame 0 was: window 0's first key (frame 60) is away
+    assert np.linalg.norm(root[0, 60, [0, 2]]) > 0.3
+
+
+def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
+    rot, root, mask = _windows(2)
+    p = StandardParams(steps=STEPS, refine_steps=2)
+    keys = build_conditions(rot, root, mask, tiny_pipe.skeleton)
+    seeds = window_seeds([4, 9], "random5", 0, p)
+    q, r = _sample(tiny_pipe, keys, 1, "img", "refine", p, seeds, 128)
+    ms = tiny_pipe.inbetween_batch(keys, length=128, method="img", steps=STEPS, seeds=seeds, final_inner_steps=None,
+                                   refine_steps=2, denoiser_precision="fp32")
+    np.testing.assert_array_equal(q[1], ms[1][0].local_rot.astype(np.float32))
+    np.testing.assert_array_equal(r[0], ms[0][0].root_pos.astype(np.float32))
+    # world-space outputs pass near the world-space keys (not the canonical ones)
+    assert np.linalg.norm(r[0, 80, [0, 2]] - root[0, 80, [0, 2]]) < np.linalg.norm(root[0, 80, [0, 2]]) + 0.5
+
+
+# --- tasks and shards ------------------------------------------------------------------------------
+def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
+    p = StandardParams(repeats=2, chunk=5, subset_windows=7, mm_conditions=3)
+    tasks = build_tasks(["random5", "startend2"], ["real", "slerp", "dno", "img"], 23, p)
+    ids = [t.id for t in tasks]
+    assert len(set(ids)) == len(ids)
+    shards = [shard_tasks(tasks, (i, 3)) for i in (1, 2, 3)]
+    assert sorted(t.id for s in shards for t in s) == sorted(ids)
+    dno = sorted({int(w) for t in tasks if t.method == "dno" and t.part != "mm" for w in chunk_windows(t, 23, p)})
+    assert len(dno) == 7  # the stated subset
+    img = np.concatenate([chunk_windows(t, 23, p) for t in tasks
+                          if (t.method, t.variant, t.repeat, t.setting) == ("img", "paper", 0, "random5") and t.part != "mm"])
+    assert img.tolist() == list(range(23))
+    assert window_seeds([3, 4], "random5", 0, p) == window_seeds([0, 1, 2, 3, 4], "random5", 0, p)[3:]
+    assert not any(t.method == "real" and t.variant == "refine" for t in tasks)
+    assert not any(t.part == "mm" and t.method in ("real", "slerp") for t in tasks)
+
+
+@pytest.mark.parametrize("bad", ["0/2", "3/2", "1-2", "a/b"])
+def test_bad_shard_is_refused(bad):
+    with pytest.raises(NinbValueError, match="--shard"):
+        parse_shard(bad)
