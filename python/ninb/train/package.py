@@ -40,6 +40,12 @@ def _demo_poses(ds: WindowDataset) -> list:
     return poses
 
 
+def _datasets(manifest: dict) -> str:
+    """``dataset-1 and dataset-2`` from the clip names of a prepared cache."""
+    names = sorted({c["name"].split("_", 1)[0] for c in manifest.get("clips", []) if c["name"].startswith("dataset-")})
+    return " and ".join(names) or "clips"
+
+
 def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False) -> Path:
     out = Path(out)
     ours = [out / "vae", out / "dit", out / "model.json"]
@@ -60,7 +66,7 @@ def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None,
     ds = WindowDataset(data_dir, "train")
     card = {
         "name": out.name,
-        "data": "Bandai-Namco-Research-Motiondataset dataset-2 (Kobayashi et al. 2023, arXiv 2306.08861), "
+        "data": f"Bandai-Namco-Research-Motiondataset {_datasets(ds.manifest)} (Kobayashi et al. 2023, arXiv 2306.08861), "
                 "training split of `ninb data prepare`; weights under CC BY-NC 4.0 (non-commercial)",
         "licence": "CC BY-NC 4.0",
         "fps": 30,
