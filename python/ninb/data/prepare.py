@@ -273,20 +273,20 @@ def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str
     items: List[Tuple[str, bytes]] = []
     source_of: List[int] = []
     sources_meta = []
-    for k, s in enumerate(sources):
-        got = _iter_sources(s)
+    for si, sp in enumerate(sources):
+        got = _iter_sources(sp)
         if not got:
-            raise NinbError(f"SRC: no .bvh files found in {s}")
+            raise NinbError(f"SRC: no .bvh files found in {sp}")
         items += got
-        source_of += [k] * len(got)
-        sources_meta.append({"path": str(s), "kind": "folder" if s.is_dir() else "file", "clips": len(got),
-                             "sha256": None if s.is_dir() else sha256_path(s)})
+        source_of += [si] * len(got)
+        sources_meta.append({"path": str(sp), "kind": "folder" if sp.is_dir() else "file", "clips": len(got),
+                             "sha256": None if sp.is_dir() else sha256_path(sp)})
     names = [Path(n).name for n, _ in items]
     seen: Dict[str, int] = {}
-    for n, k in zip(names, source_of):
+    for n, si in zip(names, source_of):
         if n in seen:
-            raise NinbError(f"SRC: clip {n} is in {sources[seen[n]]} and in {sources[k]}; clip names must be unique")
-        seen[n] = k
+            raise NinbError(f"SRC: clip {n} is in {sources[seen[n]]} and in {sources[si]}; clip names must be unique")
+        seen[n] = si
     hashes = [hashlib.sha256(b).hexdigest() for _, b in items]
     raws = read_raw_many_bytes(items)
     del items

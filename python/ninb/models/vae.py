@@ -297,7 +297,8 @@ class MotionVAE(nn.Module):
 
 def _config_of_format(doc: dict, where: Path) -> dict:
     """The VAEConfig fields of a checkpoint document of any supported format."""
-    meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
+    raw_meta = doc.get("meta")
+    meta: dict = raw_meta if isinstance(raw_meta, dict) else {}
     fmt = meta.get("vae_format", 1)
     if isinstance(fmt, bool) or not isinstance(fmt, int) or not 1 <= fmt <= VAE_FORMAT:
         raise CheckpointError(f"{where / 'config.json'}: meta.vae_format: {fmt!r} is not a VAE format this ninb "
