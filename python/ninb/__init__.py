@@ -1,12 +1,15 @@
 """ninb: generative motion in-betweening by latent diffusion over a motion implicit neural representation.
 
-Light imports (errors, Motion, BVH I/O, kernels) load eagerly; the torch models
-(``MotionVAE``, ``InBetweener``, ``Keyframes``) load on first use.
+Only the errors and the thread policy load eagerly; everything else (``Motion`` and
+``Skeleton`` with numpy, BVH I/O, the torch models ``MotionVAE``, ``InBetweener``,
+``Keyframes``) loads on first use. So the ``ninb`` command's entry point (``ninb.cli``) is
+running, with its Ctrl-C handling, before numpy starts to load: a Ctrl-C during the first
+half second exits with ``ninb: interrupted`` instead of a traceback from the import.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import BvhError, CheckpointError, KeyframeError, NinbError, NinbValueError, ShapeError
 
@@ -14,7 +17,9 @@ from . import threads as _threads  # noqa: E402
 
 _threads.apply_wait_policy()  # OpenMP reads its wait policy once, when torch loads it: before any torch import
 
-from .motion import Motion, Skeleton  # noqa: E402  (after the wait policy)
+if TYPE_CHECKING:  # type checkers see the classes; at run time they load on first use
+    from .motion import Motion
+    from .skeleton import Skeleton
 
 __version__ = "0.1.0"
 
@@ -35,6 +40,8 @@ __all__ = [
 ]
 
 _LAZY = {
+    "Motion": ("ninb.motion", "Motion"),
+    "Skeleton": ("ninb.skeleton", "Skeleton"),
     "load_bvh": ("ninb.io.bvh", "load_bvh"),
     "load_bvh_many": ("ninb.io.bvh", "load_bvh_many"),
     "save_bvh": ("ninb.io.bvh", "save_bvh"),
