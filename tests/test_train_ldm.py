@@ -78,3 +78,20 @@ def test_train_ldm_runs_and_resumes(run):
     train_ldm(run / "data", run / "vae" / "best", out, LDMTrainConfig(**{**cfg.__dict__, "max_steps": 5}),
               resume=True, progress=False)
     assert json.loads((out / "last" / "config.json").read_text())["meta"]["step"] == 5
+
+
+def test_check_vae_reports_each_placement(run):
+    from ninb.errors import NinbError
+    from ninb.train.check_vae import _high_share, check_reconstruction
+
+    vae = MotionVAE.from_pretrained(run / "vae" / "best")
+    ds = WindowDataset(run / "data", "train")
+    rows = check_reconstruction(vae, ds, frames=(0, 90), windows=4)
+    assert [r["frame"] for r in rows] == [0, 90] and all(r["windows"] == 4 for r in rows)
+    assert all(np.isfinite([r["mpjpe_cm"], r["jerk_ratio"], r["high_share"]]).all() for r in rows)
+    with pytest.raises(NinbError, match="outside"):
+        check_reconstruction(vae, ds, frames=(128,), windows=2)
+    # the spectral share: a 1 Hz error has none of its jerk power above 4 Hz, a 10 Hz one all
+    t = np.arange(128)[None, :, None, None] / 30.0
+    assert _high_share(np.sin(2 * np.pi * 1.0 * t) * np.ones((1, 1, 2, 3)), 30.0) < 0.05
+    assert _high_share(np.sin(2 * np.pi * 10.0 * t) * np.ones((1, 1, 2, 3)), 30.0) > 0.95
