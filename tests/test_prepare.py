@@ -358,12 +358,30 @@ def test_a_label_outside_the_lists_is_refused_naming_the_file(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_splits_are_stratified_per_dataset_and_content():
-    names = [f"dataset-{d}_walk_normal_{i:03d}" for d in (1, 2) for i in range(10)]
-    groups = [f"dataset-{d}/walk" for d in (1, 2) for _ in range(10)]
-    out = _split_clips(names, groups, PrepareConfig(split=(0.8, 0.1, 0.1)))
-    for d in (0, 1):
-        assert sorted(out[10 * d : 10 * d + 10]).count("test") == 1 and out[10 * d : 10 * d + 10].count("val") == 1
+def test_splits_are_stratified_per_dataset_and_content_and_independent_of_other_sources():
+    d1 = [f"dataset-1_walk_normal_{i:03d}" for i in range(10)] + [f"dataset-1_bow_normal_{i:03d}" for i in range(10)]
+    d2 = [f"dataset-2_walk_normal_{i:03d}" for i in range(30)] + [f"dataset-2_run_happy_{i:03d}" for i in range(20)]
+    cfg = PrepareConfig(split=(0.8, 0.1, 0.1))
+    names = d1 + d2
+    both = _split_clips(names, [parse_labels(n)[0] for n in names], cfg)
+    alone = _split_clips(d2, [parse_labels(n)[0] for n in d2], cfg)
+    assert both[len(d1):] == alone  # dataset-2's split does not change when dataset-1 joins
+    for lo, hi in ((0, 10), (10, 20)):
+        assert both[lo:hi].count("test") == 1 and both[lo:hi].count("val") == 1
+
+
+def test_dataset_2_split_is_the_format_1_split():
+    """The v1 cache's split of dataset-2 (one generator over its contents, sorted) is kept."""
+    names = [f"dataset-2_{c}_normal_{i:03d}" for c in ("walk", "run", "wave-left-hand") for i in range(17)]
+    contents = [parse_labels(n)[0] for n in names]
+    rng = np.random.default_rng(0)
+    want = [""] * len(names)
+    for c in sorted(set(contents)):
+        idx = sorted((i for i in range(len(names)) if contents[i] == c), key=lambda i: names[i])
+        idx = [idx[k] for k in rng.permutation(len(idx))]
+        for k, i in enumerate(idx):
+            want[i] = "test" if k < 2 else "val" if k < 4 else "train"
+    assert _split_clips(names, contents, PrepareConfig(split=(0.8, 0.1, 0.1))) == want
 
 
 @settings(max_examples=40, deadline=None)

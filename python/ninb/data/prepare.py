@@ -184,19 +184,26 @@ def _iter_sources(src: Path) -> List[Tuple[str, bytes]]:
 
 
 def _split_clips(names: List[str], contents: List[str], cfg: PrepareConfig) -> List[str]:
-    """train / val / test per clip: within each group of ``contents`` (a content label, or a
-    dataset/content key), a seeded permutation of the names sorted."""
+    """train / val / test per clip, stratified by dataset (the ``dataset-N`` name prefix) and
+    content: within each content of a dataset, a seeded permutation of the sorted names.
+
+    Each dataset draws from its own generator seeded with ``cfg.seed``, so its split does not
+    depend on which other sources are prepared with it: dataset-2's split alone and beside
+    dataset-1 is the same (and the same as format 1's, so a v1 model's training clips stay out
+    of the test split)."""
     if cfg.all_test:
         return ["test"] * len(names)
-    rng = np.random.default_rng(cfg.seed)
     out = [""] * len(names)
-    for c in sorted(set(contents)):
-        idx = sorted((i for i in range(len(names)) if contents[i] == c), key=lambda i: names[i])
-        idx = [idx[k] for k in rng.permutation(len(idx))]
-        n_val = int(round(cfg.split[1] * len(idx)))
-        n_test = int(round(cfg.split[2] * len(idx)))
-        for k, i in enumerate(idx):
-            out[i] = "test" if k < n_test else "val" if k < n_test + n_val else "train"
+    datasets = [_dataset_of(n) or "" for n in names]
+    for d in sorted(set(datasets)):
+        rng = np.random.default_rng(cfg.seed)
+        for c in sorted({contents[i] for i in range(len(names)) if datasets[i] == d}):
+            idx = sorted((i for i in range(len(names)) if datasets[i] == d and contents[i] == c), key=lambda i: names[i])
+            idx = [idx[k] for k in rng.permutation(len(idx))]
+            n_val = int(round(cfg.split[1] * len(idx)))
+            n_test = int(round(cfg.split[2] * len(idx)))
+            for k, i in enumerate(idx):
+                out[i] = "test" if k < n_test else "val" if k < n_test + n_val else "train"
     return out
 
 
@@ -296,8 +303,7 @@ def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str
     contents = [c for c, _ in clip_labels]
     styles = [s for _, s in clip_labels]
     content_vocab, style_vocab = _vocabularies(names, clip_labels, lists)
-    # stratified by dataset and content, so every dataset keeps takes of each content in val/test
-    splits = _split_clips(names, [f"{_dataset_of(n) or ''}/{c}" for n, c in zip(names, contents)], cfg)
+    splits = _split_clips(names, contents, cfg)
 
     buckets: Dict[str, Dict[str, list]] = {s: {k: [] for k in ("local_rot", "root_pos", "content", "style", "clip", "start", "valid", "mirrored", "source")} for s in ("train", "val", "test")}
     clips_meta, dropped = [], 0
