@@ -40,15 +40,20 @@ torch.set_num_threads(2)
 PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19]
 
 
-def timeit(f, repeat=7, warmup=2):
+def times(f, repeat=7, warmup=2, clock=time.perf_counter):
+    """Seconds of `repeat` calls of f on `clock`, after `warmup` untimed calls."""
     for _ in range(warmup):
         f()
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         f()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)) * 1e3
+        ts.append(clock() - t0)
+    return ts
+
+
+def timeit(f, repeat=7, warmup=2):
+    return float(np.median(times(f, repeat, warmup))) * 1e3
 
 
 def bandwidth_gbs():
@@ -315,13 +320,7 @@ def bench_cpu(b=256, t=128, j=22, repeat=7):
     }
     print(f"CPU ms per call, f32 B={b} T={t} J={j} (best of {repeat}):")
     for name, f in calls.items():
-        f()
-        ts = []
-        for _ in range(repeat):
-            c0 = time.process_time()
-            f()
-            ts.append(time.process_time() - c0)
-        print(f"| {name} | {min(ts) * 1e3:.2f} |")
+        print(f"| {name} | {min(times(f, repeat, warmup=1, clock=time.process_time)) * 1e3:.2f} |")
 
 
 #: (B, T) shapes of the scaling sweep, around B=256, T=128

@@ -13,6 +13,7 @@ from ninb.motion import Motion, Skeleton
 from ninb.rotations import axis_angle_to_quat, quat_mul
 
 from data_paths import BANDAI_FIXTURES
+from test_contacts import sway  # the synthetic sliding the contact tests use
 
 WALK = BANDAI_FIXTURES / "dataset-2_walk_normal_003.bvh"
 WAVE = BANDAI_FIXTURES / "dataset-2_wave-both-hands_normal_001.bvh"
@@ -138,14 +139,6 @@ def test_exact_hits_bad_input(walk):
 
 
 # --- foot cleanup --------------------------------------------------------------------
-
-
-def sway(m: Motion, amplitude: float = 0.04, hz: float = 1.5) -> Motion:
-    t = np.arange(m.n_frames) / m.fps
-    root = m.root_pos.copy()
-    root[:, 0] += amplitude * np.sin(2 * np.pi * hz * t)
-    root[:, 2] += 0.5 * amplitude * np.sin(2 * np.pi * hz * t + 1.0)
-    return Motion(m.skeleton, m.local_rot.copy(), root, m.fps, m.scale, m.units, m.name)
 
 
 @needs_bandai

@@ -92,4 +92,16 @@ mod test_util {
     pub fn to_f64(x: &[f32]) -> Vec<f64> {
         x.iter().map(|&v| v as f64).collect()
     }
+
+    /// Calls `check` with copies of `p` holding NaN or inf at the first, an
+    /// inner and the last value (the places a chunked scan could miss).
+    pub fn with_bad_values(p: &[f64], inner: usize, mut check: impl FnMut(&[f64])) {
+        for at in [0, inner, p.len() - 1] {
+            for bad in [f64::NAN, f64::INFINITY] {
+                let mut q = p.to_vec();
+                q[at] = bad;
+                check(&q);
+            }
+        }
+    }
 }

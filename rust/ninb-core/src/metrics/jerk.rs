@@ -73,7 +73,7 @@ fn jerk_sample<T: Real>(p: &[T], fs: usize, out: &mut [T], d3: &mut [f64]) -> bo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::test_util::{noise, to_f32, to_f64};
+    use crate::metrics::test_util::{noise, to_f32, to_f64, with_bad_values};
 
     #[test]
     fn jerk_of_cubic_is_constant() {
@@ -125,16 +125,12 @@ mod tests {
     fn nan_is_an_error_overflow_is_not() {
         let (n, t, j) = (2, 6, 9);
         let p = noise(n * t * j * 3, 1);
-        for at in [0, 7 * 3 + 1, p.len() - 1] {
-            for bad in [f64::NAN, f64::INFINITY] {
-                let mut q = p.clone();
-                q[at] = bad;
-                let mut o = vec![0.0; n * (t - 3)];
-                assert!(matches!(jerk(&q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
-                let mut o32 = vec![0.0f32; n * (t - 3)];
-                assert!(matches!(jerk(&to_f32(&q), n, t, j, &mut o32), Err(CoreError::Value(a, _)) if a == "pos"));
-            }
-        }
+        with_bad_values(&p, 7 * 3 + 1, |q| {
+            let mut o = vec![0.0; n * (t - 3)];
+            assert!(matches!(jerk(q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
+            let mut o32 = vec![0.0f32; n * (t - 3)];
+            assert!(matches!(jerk(&to_f32(q), n, t, j, &mut o32), Err(CoreError::Value(a, _)) if a == "pos"));
+        });
         // finite f32 values whose jerk (2.4e39) does not fit f32: inf, no error
         let p: Vec<f32> = [3e38f32, 0.0, 0.0, -3e38, 0.0, 0.0, 3e38, 0.0, 0.0, -3e38, 0.0, 0.0].to_vec();
         let mut o = vec![0.0f32; 1];

@@ -186,7 +186,7 @@ pub fn keyframe_error_keys<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::test_util::{noise, to_f32, to_f64};
+    use crate::metrics::test_util::{noise, to_f32, to_f64, with_bad_values};
 
     #[test]
     fn keyframe_error_and_mpjpe_known_values() {
@@ -267,17 +267,13 @@ mod tests {
     fn nan_is_reported_with_the_argument_name() {
         let (n, t, j) = (2, 6, 9);
         let p = noise(n * t * j * 3, 1);
-        for at in [0, 7 * 3 + 1, p.len() - 1] {
-            for bad in [f64::NAN, f64::INFINITY] {
-                let mut q = p.clone();
-                q[at] = bad;
-                let mut o = vec![0.0; n];
-                assert!(matches!(mpjpe(&p, &q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
-                assert!(matches!(mpjpe(&q, &p, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
-                let all = vec![1u8; n * t];
-                assert!(matches!(keyframe_error(&p, &q, &all, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
-            }
-        }
+        with_bad_values(&p, 7 * 3 + 1, |q| {
+            let mut o = vec![0.0; n];
+            assert!(matches!(mpjpe(&p, q, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
+            assert!(matches!(mpjpe(q, &p, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "pos"));
+            let all = vec![1u8; n * t];
+            assert!(matches!(keyframe_error(&p, q, &all, n, t, j, &mut o), Err(CoreError::Value(a, _)) if a == "gt_pos"));
+        });
         // keyframe error reads only keyframes: NaN in frame 1 of sample 0 is not read
         let mut q = p.clone();
         q[j * 3] = f64::NAN;
