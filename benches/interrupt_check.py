@@ -47,7 +47,7 @@ def _ninb() -> list:
 
 
 def command(args: argparse.Namespace, out: Path) -> list:
-    return [*_ninb(), "inbetween", str(args.input), "--frames", args.frames, "--samples",
+    return [*_ninb(), "inbetween", str(args.input), "--scale", "0.01", "--frames", args.frames, "--samples",
             str(args.samples), "--steps", str(args.steps), "--method", args.method, "--model", args.model,
             "--out", str(out), "--preview", "--quiet"]
 

@@ -55,7 +55,7 @@ def _check_bvh(path: Path, n_frames: int, like: ninb.Motion):
 def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_dir, tmp_path):
     src = require_fixture(WALK)
     out = tmp_path / "out"
-    args = ["inbetween", src, "--frames", "0,20,40", "--samples", "2", "--method", "slerp", "--out", out,
+    args = ["inbetween", src, "--scale", str(SCALE), "--frames", "0,20,40", "--samples", "2", "--method", "slerp", "--out", out,
             "--model", tiny_model_dir, "--preview", "--quiet"]
     r = run_ninb(args, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -98,7 +98,7 @@ def test_inbetween_refuses_before_sampling_and_writes_nothing(tiny_model_dir, tm
 
     src = require_fixture(WALK)
     out = tmp_path / "out"
-    args = ["inbetween", str(src), "--frames", "0,10", "--samples", "2", "--method", "slerp", "--out", str(out),
+    args = ["inbetween", str(src), "--scale", str(SCALE), "--frames", "0,10", "--samples", "2", "--method", "slerp", "--out", str(out),
             "--model", str(tiny_model_dir), "--preview", "--quiet"]
     assert main(args) == 0
     first, second, gif = sorted(out.glob("*_00.bvh")) + sorted(out.glob("*_01.bvh")) + sorted(out.glob("*.gif"))
@@ -120,7 +120,7 @@ def test_inbetween_bad_keyframes_exit_2_with_a_message(tiny_model_dir, tmp_path,
     from ninb.cli import main
 
     src = require_fixture(WALK)
-    base = ["inbetween", str(src), "--samples", "1", "--method", "slerp", "--model", str(tiny_model_dir), "--quiet",
+    base = ["inbetween", str(src), "--scale", str(SCALE), "--samples", "1", "--method", "slerp", "--model", str(tiny_model_dir), "--quiet",
             "--out", str(tmp_path / "o")]
     cases = ((["--frames", "0,20,20"], "duplicated"), (["--frames", "0,9999"], "out of range"),
              (["--frames", "0,x"], "not a frame index"), (["--frames", "0,20", "--length", "200"], "at most 128"),
@@ -295,7 +295,7 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
 
     src = require_fixture(WALK)
     out = tmp_path / "o"
-    assert main(["inbetween", str(src), "--frames", "0-20:10", "--samples", "1", "--method", "slerp",
+    assert main(["inbetween", str(src), "--scale", str(SCALE), "--frames", "0-20:10", "--samples", "1", "--method", "slerp",
                  "--out", str(out), "--model", str(tiny_model_dir), "--quiet"]) == 0
     doc = json.loads((out / "run.json").read_text())
     assert doc["seed"] == DEFAULT_SEED == 0 and doc["ninb"] == ninb.__version__
@@ -304,3 +304,20 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
     assert doc["model"]["folder"] == str(Path(tiny_model_dir).resolve()) and len(doc["model"]["sha256"]) == 64
     assert doc["scale"] == SCALE and abs(doc["fps"] - 30.0) < 1e-3
     assert set(doc["files"]) == {p.name for p in out.iterdir()} - {"run.json"}
+
+
+def test_inbetween_without_scale_reads_metres_and_names_the_scale_to_use(tiny_model_dir, tmp_path, capsys):
+    """``--scale`` defaults to ``ninb.load_bvh``'s default (file units are metres), one default for
+    API and CLI; a centimetre file is refused before sampling with the scale that fits."""
+    from ninb.cli import main
+    from ninb.io.bvh import DEFAULT_SCALE, load_bvh
+    import inspect
+
+    assert inspect.signature(load_bvh).parameters["scale"].default == DEFAULT_SCALE == 1.0
+    src = require_fixture(WALK)
+    out = tmp_path / "o"
+    assert main(["inbetween", str(src), "--frames", "0,20", "--samples", "1", "--method", "slerp",
+                 "--model", str(tiny_model_dir), "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "scale" in err and "0.01" in err and "Traceback" not in err
+    assert not out.exists()

@@ -25,7 +25,7 @@ LONGISH = "b" * 240  # a valid name, too long to stage beside (the staging name 
 
 def _ib(*extra: str) -> list:
     """``ninb inbetween WALK --out {out}`` plus ``extra`` (``{out}`` and ``{tmp}`` are filled in)."""
-    return ["inbetween", "{walk}", "--out", "{out}", "--method", "slerp", "--samples", "1", "--quiet", *extra]
+    return ["inbetween", "{walk}", "--scale", "0.01", "--out", "{out}", "--method", "slerp", "--samples", "1", "--quiet", *extra]
 
 
 # (argv, words the message must hold). {tmp}: a fresh folder; {out}: {tmp}/out (absent); {file}: a file in {tmp}

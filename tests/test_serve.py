@@ -151,7 +151,7 @@ def test_bvh_upload_answers_bvh_in_the_files_units(client):
     from ninb.io.bvh import load_bvh, load_bvh_bytes
 
     data = WALK.read_bytes()
-    r = client.post("/v1/inbetween", files={"bvh": ("walk.bvh", data)}, data={"frames": "0,20,50", "n_samples": "2"})
+    r = client.post("/v1/inbetween", files={"bvh": ("walk.bvh", data)}, data={"frames": "0,20,50", "n_samples": "2", "scale": "0.01"})
     assert r.status_code == 200, r.text
     texts = r.json()["bvh"]
     assert len(texts) == 2

@@ -79,19 +79,6 @@ def _options(a: argparse.Namespace) -> Dict[str, Any]:
     return {k: v for k, v in sorted(vars(a).items()) if k != "fn" and not k.endswith("_command")}
 
 
-def _default_scale(pipe: Any) -> Optional[float]:
-    """The scale to load INPUT with when ``--scale`` is not given: the API's ``load_bvh``
-    default when that is None (the API then infers or checks the units), else the model's
-    data scale (``load_bvh``'s numeric default, 1.0, would misread the centimetre files the
-    shipped model was trained on)."""
-    import inspect
-
-    from .io.bvh import load_bvh
-
-    api = inspect.signature(load_bvh).parameters["scale"].default
-    return None if api is None else float(pipe.vae.file_scale)
-
-
 def _cmd_inbetween(a: argparse.Namespace) -> int:
     from .outputs import OutputSet, deferred_interrupts, input_record, model_record
 
@@ -107,8 +94,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             from .viz import render_gif
 
             pipe = InBetweener.from_pretrained(a.model)
-        scale = a.scale if a.scale is not None else _default_scale(pipe)
-        motion = load_bvh(src) if scale is None else load_bvh(src, scale=scale)
+        motion = load_bvh(src, scale=a.scale)
         keys = Keyframes.from_motion(motion, a.frames)
         length = a.length if a.length is not None else a.frames[-1] + 1
         stem = src.stem + "_" + a.method
@@ -183,6 +169,8 @@ def _add_demo(sub: Any) -> None:
 
 
 def _add_inbetween(sub: Any) -> None:
+    from .io.bvh import DEFAULT_SCALE
+
     h = COMMANDS["inbetween"][0]
     ib = sub.add_parser("inbetween", help=h, description=h + ". Writes INPUT-stem_METHOD_NN.bvh (and the preview "
                         "GIF) with run.json into the folder --out, all or nothing.")
@@ -197,8 +185,9 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
     ib.add_argument("--cfg", type=float_in(), default=1.2, help="classifier-free guidance scale")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
-    ib.add_argument("--scale", type=float_in(positive=True), default=None,
-                    help="file units to metres, e.g. 0.01 for centimetres (default: the model's data scale)")
+    ib.add_argument("--scale", type=float_in(positive=True), default=DEFAULT_SCALE,
+                    help=f"file units to metres, e.g. 0.01 for centimetres (default {DEFAULT_SCALE}, as "
+                         "ninb.load_bvh; a file in other units is refused with the scale to use)")
     ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
     ib.add_argument("--quiet", action="store_true")

@@ -38,6 +38,11 @@ PathLike = Union[str, os.PathLike]
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
+#: The one default of every loader and of the CLI's --scale: file units are read as metres.
+#: Nothing is guessed here (the loader has no model to compare with); InBetweener checks the
+#: bone lengths against its skeleton and names the scale to use when they disagree.
+DEFAULT_SCALE = 1.0
+
 def _rot_channels(chans: Sequence[str]) -> List[tuple]:
     return [(k, c[0].upper()) for k, c in enumerate(chans) if c.lower().endswith("rotation")]
 
@@ -63,7 +68,7 @@ def _wrap(d: Dict[str, Any], name: str) -> Motion:
                   bvh_euler_alt=d["euler_alt"])
 
 
-def motion_from_raw(raw: RawBvh, scale: float = 1.0, path: Optional[str] = None, name: str = "") -> Motion:
+def motion_from_raw(raw: RawBvh, scale: float = DEFAULT_SCALE, path: Optional[str] = None, name: str = "") -> Motion:
     """Build a Motion from parsed BVH channels; ``scale`` multiplies every length.
 
     Errors name ``path`` (or ``name``); they carry no line number, since ``raw``
@@ -158,7 +163,7 @@ def motion_to_raw(motion: Motion) -> RawBvh:
     )
 
 
-def load_bvh(path: PathLike, scale: float = 1.0) -> Motion:
+def load_bvh(path: PathLike, scale: float = DEFAULT_SCALE) -> Motion:
     """Read a BVH file into a :class:`Motion`; every length is multiplied by ``scale``
     (use 0.01 for centimetre files such as the Bandai-Namco data).
 
@@ -168,14 +173,14 @@ def load_bvh(path: PathLike, scale: float = 1.0) -> Motion:
     return _wrap(_native.bvh_motion(p, _scale(scale)), Path(p).stem)
 
 
-def load_bvh_bytes(data: bytes, name: str, scale: float = 1.0) -> Motion:
+def load_bvh_bytes(data: bytes, name: str, scale: float = DEFAULT_SCALE) -> Motion:
     """Like :func:`load_bvh` for in-memory file contents (a tar member, say)."""
     if not isinstance(data, bytes):
         data = bytes(data)
     return _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem)
 
 
-def load_bvh_many(paths: Sequence[PathLike], scale: float = 1.0, threads: Optional[int] = None) -> List[Motion]:
+def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threads: Optional[int] = None) -> List[Motion]:
     """:func:`load_bvh` for many files, parsed in parallel by native threads with
     the GIL released: on ``threads`` threads (at most one per file), or on all cores
     (``RAYON_NUM_THREADS``) when ``None``, one thread in a forked child. Returns the Motions in input order; if any file fails, raises

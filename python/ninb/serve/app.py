@@ -129,7 +129,7 @@ class Service:
             await form.close()  # the upload's spooled temporary file
 
     async def _parse_form(self, form) -> Tuple[Work, Dict[str, Any]]:
-        from ..io.bvh import load_bvh_bytes
+        from ..io.bvh import DEFAULT_SCALE, load_bvh_bytes
 
         upload = form.get("bvh")
         if upload is None or isinstance(upload, str):
@@ -147,7 +147,7 @@ class Service:
             raise RequestError(422, "frames", f"expected comma-separated integers, got {frames_text[:80]!r}") from None
         if len(frames) > self.config.max_frames:
             raise RequestError(422, "frames", f"{len(frames)} keyframes; at most max_frames={self.config.max_frames}")
-        scale = self.engine.pipe.vae.file_scale
+        scale = DEFAULT_SCALE  # as ninb.load_bvh and the CLI; the units check names the scale to use
         if isinstance(form.get("scale"), str):
             try:
                 scale = float(form["scale"])
