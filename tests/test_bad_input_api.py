@@ -246,3 +246,27 @@ def test_bad_model_card(tiny_model_dir, tmp_path, change, text):
         InBetweener.from_pretrained(d)
     assert "model.json" in str(e.value) and text in str(e.value), str(e.value)
 
+
+
+# --- keyframe values at the edges of their types ------------------------------------------------
+@pytest.mark.parametrize("frames", [[0, 2**63], [0, 2**70], [0, 1e300], [0, 10_000_001]])
+def test_huge_frame_index_is_named_not_wrapped_negative(keys, frames):
+    k = Keyframes(frames=[0, 1], local_rot=keys.local_rot[:2], root_pos=keys.root_pos[:2], skeleton=keys.skeleton, fps=keys.fps)
+    with pytest.raises(KeyframeError) as e:
+        Keyframes(frames=frames, local_rot=k.local_rot, root_pos=k.root_pos, skeleton=k.skeleton, fps=k.fps)
+    msg = str(e.value)
+    assert msg.startswith("frames:") and "negative" not in msg
+
+
+def test_string_frames_are_a_keyframe_error(keys):
+    with pytest.raises(KeyframeError, match="^frames: expected integer"):
+        Keyframes(frames=["0", "1"], local_rot=keys.local_rot[:2], root_pos=keys.root_pos[:2], skeleton=keys.skeleton, fps=keys.fps)
+
+
+def test_huge_quaternion_is_normalised_not_zeroed(keys):
+    rot = keys.local_rot[:2].copy()
+    rot[1, 3] = rot[1, 3] * 1e300 / np.linalg.norm(rot[1, 3])
+    k = Keyframes(frames=[0, 1], local_rot=rot, root_pos=keys.root_pos[:2], skeleton=keys.skeleton, fps=keys.fps)
+    np.testing.assert_allclose(np.linalg.norm(k.local_rot, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(k.local_rot[1, 3], keys.local_rot[1, 3] / np.linalg.norm(keys.local_rot[1, 3]), atol=1e-12)
+    assert np.isfinite(rot).all() and np.abs(rot[1, 3]).max() > 1e299  # the caller's array is untouched

@@ -14,6 +14,9 @@ from .motion import Motion, Skeleton
 __all__ = ["Keyframes"]
 
 
+#: The largest frame index a keyframe may carry (a 2,048-frame request is far below it).
+MAX_FRAME = 10_000_000
+
 @dataclass
 class Keyframes:
     """K poses of a skeleton at frames ``frames`` (0-indexed, strictly increasing).
@@ -47,6 +50,10 @@ class Keyframes:
         j = self.skeleton.n_joints
         if self.frames.ndim != 1 or k < 1:
             raise KeyframeError(f"frames: expected a non-empty 1-D list of frame indices, got shape {self.frames.shape}")
+        if self.frames.dtype == object or self.frames.dtype.kind not in "iuf":
+            raise KeyframeError(f"frames: expected integer frame indices, got {self.frames.tolist()!r:.200}")
+        if (np.abs(self.frames) > MAX_FRAME).any():  # before the int64 cast, which would wrap 2**63 negative
+            raise KeyframeError(f"frames: a frame index is beyond {MAX_FRAME:,} (got {self.frames.tolist()!r:.200})")
         if not np.issubdtype(self.frames.dtype, np.integer):
             if not np.all(np.isfinite(self.frames)) or not np.all(self.frames == np.round(self.frames)):
                 raise KeyframeError(f"frames: expected integer frame indices, got {self.frames.tolist()}")
@@ -64,6 +71,11 @@ class Keyframes:
             raise KeyframeError(f"root_pos: expected shape ({k}, 3), got {self.root_pos.shape}")
         if not (np.isfinite(self.local_rot).all() and np.isfinite(self.root_pos).all()):
             raise KeyframeError("keyframes contain NaN or inf")
+        # scaled by the largest component first: the norm of a 1e300 quaternion overflows to inf
+        # and dividing by it would turn a valid rotation into a zero one
+        big = np.abs(self.local_rot).max(axis=-1, keepdims=True)
+        if (big > 1e100).any():
+            self.local_rot = self.local_rot / np.where(big > 1e100, big, 1.0)
         norms = np.linalg.norm(self.local_rot, axis=-1)
         if (norms < 1e-6).any():
             raise KeyframeError("local_rot: a keyframe holds a zero quaternion")
