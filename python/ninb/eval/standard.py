@@ -204,7 +204,7 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
             continue
         if max_tasks is not None and new >= max_tasks:
             break
-        t0 = time.time()
+        t0, c0 = time.time(), time.process_time()
         key = (task.setting, task.repeat)
         if key not in masks:
             masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p)
@@ -230,7 +230,8 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
         f = task_file(out_path, task)
         _atomic(f, lambda t: np.savez(open(t, "wb"), **rec))
         sec = round(time.time() - t0, 2)
-        done[task.id] = {"seconds": sec, "windows": int(len(idx)), "samples": int(len(idx) * (p.mm_samples if task.part == "mm" else 1)),
+        done[task.id] = {"seconds": sec, "cpu_seconds": round(time.process_time() - c0, 2),
+                         "load1": round(os.getloadavg()[0], 2), "windows": int(len(idx)), "samples": int(len(idx) * (p.mm_samples if task.part == "mm" else 1)),
                          "file": f.name}
         _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
         new += 1

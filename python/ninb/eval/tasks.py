@@ -27,7 +27,7 @@ from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
 __all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
-           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name"]
+           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs"]
 
 VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
