@@ -12,6 +12,23 @@ fn parse_f64_slow(s: &[u8]) -> Option<f64> {
     std::str::from_utf8(s).ok()?.parse::<f64>().ok()
 }
 
+/// Appends the digits at `s[i..]` to `mant` (`ndig` counts the significant
+/// ones): the index after them and how many there were, or `None` past 19
+/// significant digits (the fast path's limit).
+#[inline(always)]
+fn digit_run(s: &[u8], mut i: usize, mant: &mut u64, ndig: &mut u32) -> Option<(usize, usize)> {
+    let start = i;
+    while i < s.len() && s[i].is_ascii_digit() {
+        if *ndig >= 19 {
+            return None;
+        }
+        *mant = *mant * 10 + (s[i] - b'0') as u64;
+        *ndig += (*mant != 0) as u32;
+        i += 1;
+    }
+    Some((i, i - start))
+}
+
 /// The decimal number at the start of `s` and its length in bytes, when it
 /// is exact in Clinger's fast path (at most 19 significant digits, a
 /// mantissa up to 2^53 and a power of ten within 1e+-22), as BVH writers'
@@ -27,28 +44,13 @@ pub(crate) fn fast_prefix(s: &[u8]) -> Option<(f64, usize)> {
     let mut mant: u64 = 0;
     let mut ndig = 0u32;
     let mut exp: i64 = 0;
-    let mut digits = 0usize;
-    while i < n && s[i].is_ascii_digit() {
-        if ndig >= 19 {
-            return None;
-        }
-        mant = mant * 10 + (s[i] - b'0') as u64;
-        ndig += (mant != 0) as u32;
-        digits += 1;
-        i += 1;
-    }
+    let (end, mut digits) = digit_run(s, i, &mut mant, &mut ndig)?;
+    i = end;
     if i < n && s[i] == b'.' {
-        i += 1;
-        while i < n && s[i].is_ascii_digit() {
-            if ndig >= 19 {
-                return None;
-            }
-            mant = mant * 10 + (s[i] - b'0') as u64;
-            ndig += (mant != 0) as u32;
-            digits += 1;
-            exp -= 1;
-            i += 1;
-        }
+        let (end, frac) = digit_run(s, i + 1, &mut mant, &mut ndig)?;
+        i = end;
+        digits += frac;
+        exp = -(frac as i64);
     }
     if digits == 0 {
         return None;
