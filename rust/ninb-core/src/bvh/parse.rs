@@ -241,11 +241,14 @@ pub fn parse_with_lines(data: &[u8], file: &str) -> Result<(RawBvh, SourceLines)
             if name.is_empty() || name == b"{" {
                 return Err(lx.err(t.line, format!("expected a joint name after {kwname}")));
             }
-            if name.contains(&b'{') || name.contains(&b'}') {
-                return Err(lx.err(t.line, format!("invalid joint name {} (contains a brace)", show(name))));
-            }
             // Valid UTF-8 was checked for the whole file.
+            let shown = show(name);
             let name = String::from_utf8_lossy(name).into_owned();
+            // the rule of RawBvh::validate (a lone CR inside a name passed here before, so
+            // load_bvh accepted files whose Motion could not be saved: found by the fuzzer)
+            if name.chars().any(|c| c.is_control() || c == '{' || c == '}') {
+                return Err(lx.err(t.line, format!("invalid joint name {shown} (contains a control character or brace)")));
+            }
             if !inline_brace {
                 let b = lx.expect_tok("'{'")?;
                 if lx.text(b) != b"{" {

@@ -91,6 +91,8 @@ fn errors_have_lines() {
         (SMALL[..SMALL.find("MOTION").unwrap()].replacen("}\n", "", 1).to_string(), 14),
         (SMALL.replace(" 8 9\n", " 8\n"), 19),
         (SMALL.replace(" 8 9\n", " 8 9 10\n"), 19),
+        // a lone CR inside a name (RawBvh::validate refuses it, so the parser must too)
+        (SMALL.replace("JOINT Spine", "JOINT Sp\rine"), 6),
     ];
     for (i, (text, want)) in cases.into_iter().enumerate() {
         let e = parse(text.as_bytes(), "bad.bvh").expect_err(&format!("case {i} should fail"));
