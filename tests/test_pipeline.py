@@ -370,3 +370,22 @@ def test_centimetre_keys_need_the_right_scale(tiny_pipe):
     ok = load_bvh(WALK, scale=0.01)
     (m,) = tiny_pipe.inbetween(Keyframes.from_motion(ok, [0, 40]), length=41, method="slerp")
     assert m.n_frames == 41
+
+
+def test_exact_post_process_hits_the_keys_and_cleanup_keeps_them(tiny_pipe, keys, walk):
+    """``exact=True`` and ``cleanup="feet"`` are post-processes of any method's output."""
+    plain = tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0)
+    hit = tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, exact=True)
+    both = tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, exact=True,
+                               cleanup="feet")
+    f = list(keys.frames)
+    target = walk.global_positions()[f]
+    err = lambda ms: max(np.abs(m.global_positions()[f] - target).max() for m in ms)  # noqa: E731
+    assert err(plain) > 1e-3  # the tiny model alone misses them, so the test can fail
+    assert err(hit) < 1e-3 and err(both) < 1e-3
+    from ninb.errors import NinbValueError
+
+    with pytest.raises(NinbValueError, match="^cleanup"):
+        tiny_pipe.inbetween(keys, length=41, cleanup="hands")
+    with pytest.raises(NinbValueError, match="exact"):
+        tiny_pipe.inbetween(keys, length=41, exact="yes")

@@ -201,42 +201,13 @@ def test_bad_keyframes_name_the_json_path(client, body):
     assert r.status_code == 422 and "joint_mask" in r.json()["detail"]  # partial keys: refused, not ignored
 
 
-def test_exact_and_cleanup_forwarded_or_refused(client, body, served):
+def test_exact_and_cleanup_are_served(client, body, served):
+    """The pipeline takes both post-processes in its batched call, so merged requests keep them."""
     engine = served[2]
+    assert engine.supports == {"exact": True, "cleanup": True} and all(engine.batch_supports.values())
     for name, value in (("exact", True), ("cleanup", "feet")):
         r = client.post("/v1/inbetween", json={**body, name: value})
-        if engine.supports[name]:
-            assert r.status_code == 200, r.text
-        else:
-            assert r.status_code == 422 and r.json()["field"] == name and "not supported" in r.json()["detail"]
-
-
-class WithPostprocess(Gated):
-    """The real pipeline behind an ``inbetween`` that takes ``exact``/``cleanup`` (as pipeline.py
-    will): checks that the server forwards them to the one-set call, and only there."""
-
-    def __init__(self, pipe):
-        super().__init__(pipe)
-        self.received = []
-
-    def inbetween(self, keyframes, length=128, n_samples=1, method="img", steps=100, cfg=1.2, seed=None,
-                  exact=False, cleanup=None):
-        self.received.append((exact, cleanup))
-        return self._pipe.inbetween(keyframes, length=length, n_samples=n_samples, method=method, steps=steps,
-                                    cfg=cfg, seed=seed)
-
-
-def test_exact_and_cleanup_forwarded_when_the_pipeline_takes_them(tiny_pipe, tiny_model_dir, body):
-    pipe = WithPostprocess(tiny_pipe)
-    app = create_app(ServeConfig(model=str(tiny_model_dir), **LIMITS), pipe=pipe)
-    with TestClient(app) as c:
-        _wait_ready(c)
-        assert c.get("/v1/model").json()["supports"]["exact"] is True
-        r = c.post("/v1/inbetween", json={**body, "exact": True, "cleanup": "feet", "n_samples": 2})
-        assert r.status_code == 200 and len(r.json()["motions"]) == 2
-        assert pipe.received == [(True, "feet")]
-        assert c.post("/v1/inbetween", json=body).status_code == 200
-        assert pipe.received == [(True, "feet")]  # plain requests keep the batched path
+        assert r.status_code == 200, r.text
 
 
 def test_body_and_content_type_limits(client, body):

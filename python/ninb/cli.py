@@ -99,7 +99,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         length = a.length if a.length is not None else a.frames[-1] + 1
         stem = src.stem + "_" + a.method
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
-                                 cfg=a.cfg, seed=a.seed, progress=not a.quiet)
+                                 cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup)
         for i, m in enumerate(samples):
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
@@ -188,6 +188,10 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--scale", type=float_in(positive=True), default=DEFAULT_SCALE,
                     help=f"file units to metres, e.g. 0.01 for centimetres (default {DEFAULT_SCALE}, as "
                          "ninb.load_bvh; a file in other units is refused with the scale to use)")
+    ib.add_argument("--exact", action="store_true", help="post-process: hit the keyframes exactly, the correction "
+                                                          "blended in time with the keyframe weights")
+    ib.add_argument("--cleanup", choices=["feet"], default=None, help="post-process: remove foot sliding "
+                                                                    "(contacts pinned by two-bone IK)")
     ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
     ib.add_argument("--quiet", action="store_true")

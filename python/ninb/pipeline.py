@@ -31,6 +31,7 @@ from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch
 from .guidance.methods import METHODS, GuidanceConfig, run_method
+from .guidance.postprocess import cleanup_feet, exact_hits
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
@@ -330,6 +331,7 @@ class InBetweener:
                         method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: bool = False, seeds: Optional[Sequence[int]] = None,
+                        exact: bool = False, cleanup: Optional[str] = None,
                         **method_kwargs) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
 
@@ -339,8 +341,13 @@ class InBetweener:
         would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` makes the bits, not
         only the noise, independent of the batch (see README, "Reproducibility"). Keys at a frame rate
         other than the model's must fall on its frames (``snap_keys=True`` moves them to the
-        nearest one instead of raising).
+        nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
+        sets the keyed joints exactly (blended in time with the keyframe weights), then
+        ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
         """
+        exact = check_bool(exact, "exact")
+        if cleanup is not None and cleanup != "feet":
+            raise NinbValueError(f"cleanup: expected None or 'feet', got {cleanup!r}")
         opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
         length = check_int(length, "length", 1, error=KeyframeError)
         n_samples = check_int(n_samples, "n_samples", 1, MAX_ROWS)
@@ -381,19 +388,25 @@ class InBetweener:
                 m = m.slice(0, min(length, m.n_frames))
                 m.name = f"inbetween_{i:03d}_{s:02d}"
                 ms.append(m)
+            if exact:
+                ms = exact_hits(ms, keys)
+            if cleanup == "feet":
+                ms = cleanup_feet(ms, keyframes=keys)
             out.append(ms)
         return out
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
                   steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False, batch_invariant: bool = False,
-                  **method_kwargs) -> List[Motion]:
+                  exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
-        Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions,
-        and sample ``k`` is the same for any ``n_samples`` (README, "Reproducibility").
+        Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
+        Sample ``k`` draws the same noise for any ``n_samples``, and is bit-identical across
+        ``n_samples`` with ``batch_invariant=True`` (README, "Reproducibility"). ``exact`` and
+        ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
         """
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
-                                    snap_keys, batch_invariant, **method_kwargs)[0]
+                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
