@@ -45,9 +45,15 @@ def test_training_inbetween_and_protocol_place_a_window_the_same_way(tiny_pipe, 
     frames = np.asarray(keys)
     # inbetween: keys taken from the world-space window (a protocol condition is built the same way)
     rot, root, mask, _ = tiny_pipe._canonical_batch([Keyframes.from_motion(w, frames)], [frames])
-    # a protocol-style condition: the keys of the same clip at another placement in the world
+    # the evaluation protocol's condition (ninb.eval.standard.build_conditions) of the same clip,
+    # at another placement in the world
+    from ninb.eval.standard import build_conditions
+
     w2 = _world_window(60, yaw + 0.7, np.asarray(shift) + np.array([3.0, 0.0, 5.0]))
-    rot2, root2, _, _ = tiny_pipe._canonical_batch([Keyframes.from_motion(w2, frames)], [frames])
+    key_mask = np.zeros((1, 128), dtype=bool)
+    key_mask[0, frames] = True
+    cond = build_conditions(w2.local_rot[None], w2.root_pos[None], key_mask, w2.skeleton)
+    rot2, root2, _, _ = tiny_pipe._canonical_batch(cond, [frames])
     # training: frame-0 cache window re-placed at the first keyframe drawn from the mask
     first = first_key_frames(mask)
     assert int(first[0]) == keys[0]
