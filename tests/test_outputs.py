@@ -34,6 +34,17 @@ def _dead_pid() -> int:
 
 
 # --- the set writer ---------------------------------------------------------------------------------
+
+@pytest.fixture(autouse=True)
+def _sigint_raises_keyboard_interrupt():
+    """Python keeps SIGINT ignored when its parent ignored it (a job started with ``&`` or
+    nohup from a script), and then no Ctrl-C test can see a KeyboardInterrupt; install
+    Python's own handler for each test and put back whatever was there."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 def test_commit_moves_the_whole_set_into_place(tmp_path):
     target = tmp_path / "out"
     with OutputSet(target) as s:
