@@ -82,7 +82,7 @@ def forward_kinematics(local_rot: Any, root_pos: Any, offsets: Any, parents: Any
     rp = as_float_array(root_pos, "root_pos", dtype=lr.dtype)
     if rp.shape != lead + (3,):
         raise ShapeError(f"root_pos: expected shape {_fmt(lead + (3,))}, got {_fmt(rp.shape)}")
-    off = as_float_array(offsets, "offsets", dtype=np.float64)
+    off = as_float_array(offsets, "offsets", dtype=np.dtype(np.float64))
     if off.shape != (j, 3):
         raise ShapeError(f"offsets: expected shape ({j}, 3), got {_fmt(off.shape)}")
     par = validate_parents(parents, j)
