@@ -18,19 +18,12 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from ._files import sha256_file
 from .errors import CheckpointError
 
 __all__ = ["save_checkpoint", "load_checkpoint", "CHECKPOINT_VERSION", "sha256_file"]
 
 CHECKPOINT_VERSION = 1
-
-
-def sha256_file(path: os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:

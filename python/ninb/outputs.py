@@ -31,6 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Dict, Iterator, List, Optional, Set
 
+from ._files import sha256_file
 from .errors import NinbError, NinbValueError
 
 __all__ = ["OutputSet", "OutputError", "check_target", "clean_stale", "deferred_interrupts", "sha256_file",
@@ -46,15 +47,6 @@ _ACTIVE_LOCK = threading.Lock()
 
 class OutputError(NinbValueError):
     """An output path cannot hold the output set (a file, not writable, exists, too long)."""
-
-
-def sha256_file(path: os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def model_record(name: object, folder: "os.PathLike[str] | str | None") -> Dict[str, Any]:
