@@ -7,7 +7,6 @@ which is verified on load.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
