@@ -39,8 +39,8 @@ import torch
 from ..errors import NinbError, NinbValueError
 from .reference import ReferenceStats, load_reference
 from .settings import METHODS, SETTING_NAMES, get_setting
-from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, repeat_mask, shard_tasks,
-                    window_seeds)
+from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk, repeat_mask,
+                    shard_tasks, window_seeds)
 
 __all__ = ["run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
 
@@ -75,8 +75,13 @@ def build_conditions(local_rot: np.ndarray, root_pos: np.ndarray, mask: np.ndarr
 def _sample(pipe, keysets, n_samples: int, method: str, variant: str, p: StandardParams, seeds: List[int],
             frames: int) -> Tuple[np.ndarray, np.ndarray]:
     """Samples of each keyframe set as arrays (B * n_samples, T, J, 4), (B * n_samples, T, 3), set-major."""
-    out = pipe.inbetween_batch(keysets, length=frames, n_samples=n_samples, method=method, steps=p.steps, cfg=p.cfg,
-                               seeds=seeds, **task_kwargs(method, variant, p))
+    # sets per call: a method's chunk of samples (each set's noise comes from its own seed, so the
+    # grouping does not change the samples)
+    g = max(1, method_chunk(method, p) // n_samples)
+    out = []
+    for i in range(0, len(keysets), g):
+        out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
+                                    cfg=p.cfg, seeds=seeds[i:i + g], **task_kwargs(method, variant, p))
     q = np.stack([m.local_rot for ms in out for m in ms]).astype(np.float32)
     r = np.stack([m.root_pos for ms in out for m in ms]).astype(np.float32)
     return q, r

@@ -27,7 +27,7 @@ from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
 __all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
-           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs"]
+           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs", "method_chunk"]
 
 VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
@@ -47,6 +47,7 @@ class StandardParams(StrictConfig):
     mm_samples: int = option(4, lo=2, hi=64)
     subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
     chunk: int = option(64, lo=1, hi=4096)
+    dno_chunk: int = option(8, lo=1, hi=4096)  # DNO's CPU cost per sample rises with the batch (3x at 64)
     refine_steps: int = option(40, lo=1, hi=100_000)
     dno_steps: int = option(300, lo=1, hi=100_000)
     dno_ode_steps: int = option(10, lo=1, hi=1000)
@@ -80,6 +81,11 @@ def cell_name(method: str, variant: str) -> str:
     return method if variant == "paper" else f"{method}+refine"
 
 
+def method_chunk(method: str, p: StandardParams) -> int:
+    """Windows per task (and samples per sampler call) of a method."""
+    return min(p.chunk, p.dno_chunk) if method == "dno" else p.chunk
+
+
 def method_windows(method: str, n: int, p: StandardParams) -> np.ndarray:
     """Window indices (sorted) a method is scored on: all ``n``, or the seeded subset."""
     if method in SUBSET_METHODS and p.subset_windows < n:
@@ -110,7 +116,7 @@ def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: Stan
                     continue  # the real windows are not refined
                 for r in range(1 if m == "real" else p.repeats):
                     k = len(method_windows(m, n, p))
-                    out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // p.chunk))]
+                    out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // method_chunk(m, p)))]
                     if m not in DETERMINISTIC and p.mm_conditions > 0:
                         out.append(Task(s, m, v, r, "mm"))
     return out
@@ -121,8 +127,8 @@ def chunk_windows(task: Task, n: int, p: StandardParams) -> np.ndarray:
     w = method_windows(task.method, n, p)
     if task.part == "mm":
         return w[: min(p.mm_conditions, len(w))]
-    c = int(task.part[1:])
-    return w[c * p.chunk:(c + 1) * p.chunk]
+    c, k = int(task.part[1:]), method_chunk(task.method, p)
+    return w[c * k:(c + 1) * k]
 
 
 def parse_shard(text: Optional[str]) -> Tuple[int, int]:
