@@ -123,7 +123,8 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
     ref = load_reference(cfg["evaluator"])
     ev = Evaluator.from_pretrained(cfg["evaluator"])
     ds = WindowDataset(cfg["data"], cfg["split"])
-    labels = _label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[: cfg["windows"]])
+    sel = np.asarray(cfg.get("window_indices", list(range(cfg["windows"]))), dtype=np.int64)
+    labels = _label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[sel])
     groups: Dict[tuple, Dict[str, list]] = {}
     for t in tasks:
         g = groups.setdefault((t.setting, t.cell, t.repeat), {"w": [], "mm": [], "ids": []})

@@ -42,9 +42,17 @@ from .settings import METHODS, SETTING_NAMES, get_setting
 from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk, repeat_mask,
                     shard_tasks, window_seeds)
 
-__all__ = ["run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
+__all__ = ["split_windows", "run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
 
 FORMAT = "ninb.eval.standard/1"
+
+
+def split_windows(n_split: int, n: int, p: StandardParams) -> np.ndarray:
+    """Indices into the split of the evaluated windows: all, or a seeded subset of ``n`` (sorted);
+    task window indices are positions in this list."""
+    if n >= n_split:
+        return np.arange(n_split)
+    return np.sort(np.random.default_rng(p.seed).choice(n_split, n, replace=False))
 
 
 def task_kwargs(method: str, variant: str, p: StandardParams) -> dict:
@@ -191,15 +199,17 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
         doc = {"format": FORMAT, "config": {
             "protocol": "standard", "params": asdict(p), "split": split, "data": str(data_dir), "model": model_name,
             "evaluator": str(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
+            "window_indices": split_windows(len(ds), n, p).tolist(),
             "settings": settings, "methods": methods, "variants": list(variants), "shard": list(shard),
             "tasks_total": len(tasks), "tasks_in_shard": len(mine), "fingerprint": fp, "host": platform.node(),
             "torch_threads": torch.get_num_threads()}, "tasks": {}}
     done = doc["tasks"]
     _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
 
-    gt_rot_all = ds.local_rot[:n].numpy()
-    gt_root_all = ds.root_pos[:n].numpy()
-    valid_all = ds.valid[:n].numpy()
+    sel = torch.from_numpy(split_windows(len(ds), n, p))
+    gt_rot_all = ds.local_rot[sel].numpy()
+    gt_root_all = ds.root_pos[sel].numpy()
+    valid_all = ds.valid[sel].numpy()
     offsets = torch.tensor(sk.offsets, dtype=torch.float32)
     gt_pos_all = window_positions(gt_rot_all, gt_root_all, offsets, sk.parents).astype(np.float64)
     masks: Dict[Tuple[str, int], np.ndarray] = {}
