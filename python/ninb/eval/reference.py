@@ -33,7 +33,8 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ..checkpoint import _atomic_write_bytes, load_checkpoint, sha256_file
+from .._files import sha256_file
+from ..checkpoint import _atomic_write_bytes, load_checkpoint
 from ..contacts import FootCalibration, calibrate_feet
 from ..errors import CheckpointError, NinbError
 

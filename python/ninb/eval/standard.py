@@ -161,7 +161,7 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     ``max_tasks`` stops after that many new tasks (timing runs); the shard resumes later.
     """
     from ..data.windows import WindowDataset
-    from ..checkpoint import sha256_file
+    from .._files import sha256_file
     from .protocol import _check_data, window_positions
     from .reference import REFERENCE_FILE
 
