@@ -71,12 +71,24 @@ def _blender(tmp_path, zip_path, server, *extra):
 def test_keyed_poses_come_back_within_2cm(tmp_path, addon_zip, server):
     """SLERP in-betweens pass through the keys exactly, so this measures the add-on's pose
     conversion both ways (Blender bones <-> ninb joint rotations, axes, root, actions)."""
-    rep = _blender(tmp_path, addon_zip, server, "--method", "slerp", "--samples", "2")
+    rep = _blender(tmp_path, addon_zip, server, "--method", "slerp", "--samples", "2", "--no-exact")
     assert rep["operator"] == ["FINISHED"]
     assert len(rep["actions"]) == 2
     for name, a in rep["actions"].items():
         assert a["frame_range"] == [1.0, 61.0], name
         assert a["max_error_m"] < 0.02, (name, a)
+
+
+def test_model_samples_hit_the_keyed_poses_with_exact_keys(tmp_path, addon_zip, server):
+    """A model's samples miss keys by its own error (the tiny model's by far more than 2 cm);
+    the add-on's default "Hit keys exactly" brings every keyed pose within 2 cm."""
+    for sub in ("loose", "exact"):
+        (tmp_path / sub).mkdir()
+    loose = _blender(tmp_path / "loose", addon_zip, server, "--method", "img", "--samples", "1", "--no-exact")
+    exact = _blender(tmp_path / "exact", addon_zip, server, "--method", "img", "--samples", "1")
+    assert loose["operator"] == exact["operator"] == ["FINISHED"]
+    assert max(a["max_error_m"] for a in loose["actions"].values()) > 0.02  # the check can fail
+    assert all(a["max_error_m"] < 0.02 for a in exact["actions"].values()), exact["actions"]
 
 
 def test_model_method_and_local_server(tmp_path, addon_zip, tiny_model_dir):

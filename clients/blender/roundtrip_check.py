@@ -45,6 +45,7 @@ def main():
     ap.add_argument("--method", default="slerp")
     ap.add_argument("--samples", type=int, default=2)
     ap.add_argument("--steps", type=int, default=2)
+    ap.add_argument("--no-exact", action="store_true", help="leave the exact-keys post-process off")
     a = ap.parse_args(sys.argv[sys.argv.index("--") + 1:])
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -86,7 +87,8 @@ def main():
         ref[f] = _joints(arm, names)
 
     before = set(bpy.data.actions.keys())
-    res = bpy.ops.ninb.generate_inbetweens(n_samples=a.samples, method=a.method, steps=a.steps, seed=0)
+    res = bpy.ops.ninb.generate_inbetweens(n_samples=a.samples, method=a.method, steps=a.steps, seed=0,
+                                           exact=not a.no_exact)
     new = sorted(set(bpy.data.actions.keys()) - before)
     report = {"operator": sorted(res), "actions": {}, "frames": frames, "src_action": src.name}
     for name in new:

@@ -56,6 +56,8 @@ class NINB_OT_generate(bpy.types.Operator):
     method: EnumProperty(name="Method", items=[(m, m, "") for m in METHODS], default="img")
     steps: IntProperty(name="Steps", default=50, min=1, max=1000)
     seed: IntProperty(name="Seed", default=-1, min=-1, description="-1: a new random seed")
+    exact: bpy.props.BoolProperty(name="Hit keys exactly", default=True,
+                                  description="post-process the samples so the keyed poses are met exactly")
     to_metres: bpy.props.FloatProperty(name="Scene units to metres", default=1.0, min=1e-6)
     axis_forward: EnumProperty(name="BVH forward", items=[(a, a, "") for a in AXES], default="-Z",
                                description="the Forward axis the armature was imported with (BVH importer default -Z)")
@@ -111,7 +113,7 @@ class NINB_OT_generate(bpy.types.Operator):
         doc = {"format": "ninb-keyframes", "version": 1, "fps": fps, "units": {"length": "m", "rotation": "quaternion"},
                "skeleton": {"joints": joints, "parents": parents}, "keys": keys}
         body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method, "steps": self.steps,
-                "length": frames[-1] - start + 1, "format": "json"}
+                "length": frames[-1] - start + 1, "format": "json", "exact": bool(self.exact)}
         if self.seed >= 0:
             body["seed"] = self.seed
         answer = client.post(url, "/v1/inbetween", body, prefs.api_key)
