@@ -321,3 +321,23 @@ def test_skating_joints_are_the_distal_foot_joints():
     parents = [-1, 0, 1, 2, 0, 4, 5]
     assert skating_joints(parents, [2, 3, 5, 6]) == [3, 6]
     assert skating_joints(parents, [2, 5]) == [2, 5]
+
+
+def test_resume_results_reads_only_a_matching_run(tmp_path):
+    """The one resume check of both protocols: no file, a broken file, another run, this run."""
+    import json as _json
+
+    from ninb.errors import NinbError as _NinbError
+    from ninb.eval.report import resume_results
+
+    out = tmp_path / "r.json"
+    assert resume_results(out, {"fingerprint": "a"}, "another run") is None
+    out.write_text("{broken")
+    with pytest.raises(_NinbError, match="not valid JSON"):
+        resume_results(out, {"fingerprint": "a"}, "another run")
+    out.write_text(_json.dumps({"config": {"fingerprint": "b", "shard": [1, 2]}, "tasks": {"t": 1}}))
+    with pytest.raises(_NinbError, match="holds another run.*--no-resume"):
+        resume_results(out, {"fingerprint": "a"}, "another run")
+    with pytest.raises(_NinbError, match="holds another run"):
+        resume_results(out, {"fingerprint": "b", "shard": [2, 2]}, "another run")
+    assert resume_results(out, {"fingerprint": "b", "shard": [1, 2]}, "another run")["tasks"] == {"t": 1}

@@ -71,6 +71,7 @@ from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
 from ..motion import same_fps
 from .scores import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
+from .report import resume_results
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
 
 __all__ = ["skating_joints", "METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
@@ -296,15 +297,9 @@ def run_protocol(
     fingerprint = _fingerprint(p, split, idx, len(ds), method_kwargs)
     out_path = Path(out_path)
 
-    doc = None
-    if resume and out_path.is_file():
-        try:
-            doc = json.loads(out_path.read_text())
-        except json.JSONDecodeError as e:
-            raise NinbError(f"--out: {out_path} is not valid JSON ({e}); delete it or pass --no-resume") from None
-        if doc.get("config", {}).get("fingerprint") != fingerprint:
-            raise NinbError(f"--out: {out_path} holds results of other protocol parameters or data; "
-                            "choose another --out or pass --no-resume to overwrite it")
+    doc = resume_results(out_path, {"fingerprint": fingerprint},
+                         "results of other protocol parameters or data") if resume else None
+    if doc is not None:
         say(f"resuming {out_path}: {sum(len(v) for v in doc.get('settings', {}).values())} entries done")
 
     man = ds.manifest

@@ -60,6 +60,24 @@ def load_results(path: os.PathLike) -> dict:
     return doc
 
 
+def resume_results(out_path: os.PathLike, expect: Dict[str, object], mismatch: str) -> Optional[dict]:
+    """The results file a protocol run resumes, or None when there is none yet. ``expect`` maps
+    ``config`` keys to the values this run has; a file written by another run raises
+    :class:`NinbError` saying ``mismatch``, so partial results are never mixed."""
+    path = os.fspath(out_path)
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except json.JSONDecodeError as e:
+        raise NinbError(f"--out: {path} is not valid JSON ({e}); delete it or pass --no-resume") from None
+    config = doc.get("config", {}) if isinstance(doc, dict) else {}
+    if any(config.get(k) != v for k, v in expect.items()):
+        raise NinbError(f"--out: {path} holds {mismatch}; choose another --out or pass --no-resume to overwrite it")
+    return doc
+
+
 def _rank(values: Dict[str, float], rule: str, real: Optional[float]) -> Dict[str, int]:
     """method -> 1 (best) or 2 (second) for a column."""
     if rule == "none":

@@ -38,6 +38,7 @@ import torch
 
 from ..errors import NinbError, NinbValueError
 from .reference import ReferenceStats, load_reference
+from .report import resume_results
 from .settings import METHODS, SETTING_NAMES, get_setting
 from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk, repeat_mask,
                     shard_tasks, window_seeds)
@@ -186,15 +187,8 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     fp = _fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
                       variants)
     out_path = Path(out_path)
-    doc = None
-    if resume and out_path.is_file():
-        try:
-            doc = json.loads(out_path.read_text())
-        except json.JSONDecodeError as e:
-            raise NinbError(f"--out: {out_path} is not valid JSON ({e}); delete it or pass --no-resume") from None
-        if doc.get("config", {}).get("fingerprint") != fp or doc.get("config", {}).get("shard") != list(shard):
-            raise NinbError(f"--out: {out_path} holds another protocol run or shard; choose another --out or pass "
-                            "--no-resume to overwrite it")
+    doc = resume_results(out_path, {"fingerprint": fp, "shard": list(shard)},
+                         "another protocol run or shard") if resume else None
     if doc is None:
         doc = {"format": FORMAT, "config": {
             "protocol": "standard", "params": asdict(p), "split": split, "data": str(data_dir), "model": model_name,
