@@ -1,6 +1,6 @@
 """Pieces shared by the training loops of ``ninb.train`` and of the evaluator (``ninb.eval``), kept
 below both so that neither imports the other: logging, optimizer state on disk, the learning-rate
-schedule and the wall-clock budget."""
+schedule, the training progress and the wall-clock budget."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 import torch
@@ -17,10 +17,17 @@ from safetensors.torch import load_file, save_file
 
 from .errors import CheckpointError
 
-__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "Timer"]
+__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "Timer"]
 
 
-def make_logger(out_dir: Path, name: str) -> logging.Logger:
+def make_logger(out_dir: Path, name: str, write: bool = True) -> logging.Logger:
+    """The run's logger, writing ``out_dir/train.log``; with ``write=False`` (every rank of a
+    distributed run but 0) one that drops its messages and creates nothing."""
+    if not write:
+        quiet = logging.getLogger(f"ninb.train.{name}.{out_dir}.replica")
+        quiet.propagate = False
+        quiet.setLevel(logging.CRITICAL)
+        return quiet
     out_dir.mkdir(parents=True, exist_ok=True)
     log = logging.getLogger(f"ninb.train.{name}.{out_dir}")
     log.setLevel(logging.INFO)
@@ -36,7 +43,7 @@ def save_optimizer(opt: torch.optim.Optimizer, path: Path, extra: dict) -> None:
     tensors: Dict[str, torch.Tensor] = {}
     for pid, st in sd["state"].items():
         for k, v in st.items():
-            tensors[f"{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+            tensors[f"{pid}.{k}"] = v.detach().cpu() if torch.is_tensor(v) else torch.tensor(v)
     tmp = path.with_suffix(".tmp")
     save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
     os.replace(tmp, path)
@@ -65,6 +72,17 @@ def lr_at(frac: float, base: float, warmup: float = 0.02, floor: float = 0.02) -
         return base * max(frac / warmup, 0.01)
     f = min(1.0, (frac - warmup) / max(1e-9, 1 - warmup))
     return base * (floor + (1 - floor) * 0.5 * (1 + np.cos(np.pi * f)))
+
+
+def progress_fraction(step: int, max_steps: Optional[int], elapsed: float, budget: float) -> float:
+    """How far training is, 0 to 1 (and past 1 when over): the nearer of the two limits, the
+    wall-clock budget (seconds) and, when given, ``max_steps``. With a step limit well inside
+    the budget, the schedule is a function of the step alone, so a run's learning rates do not
+    depend on how fast the machine is (nor on the number of processes)."""
+    frac = elapsed / budget if budget > 0 else 1.0
+    if max_steps:
+        frac = max(frac, step / max_steps)
+    return frac
 
 
 class Timer:

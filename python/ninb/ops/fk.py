@@ -74,10 +74,18 @@ def positions_from_global(rot6: Optional[torch.Tensor], offsets: torch.Tensor, p
             raise ShapeError("positions_from_global: pass rot6 or mats")
         mats = sixd_to_matrix(rot6)
     g = mats
-    a, par, root_of = _chain_tables(tuple(int(p) for p in parents))
+    a, par, root_of = _device_tables(tuple(int(p) for p in parents), g.device, g.dtype)
     off = offsets.to(g.dtype)
-    bones = (g.index_select(-3, par.to(g.device)) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
-    return torch.matmul(a.to(dtype=g.dtype, device=g.device), bones) + off[root_of.to(g.device)]
+    bones = (g.index_select(-3, par) @ off.unsqueeze(-1)).squeeze(-1)  # (..., J, 3)
+    return torch.matmul(a, bones) + off[root_of]
+
+
+@functools.lru_cache(maxsize=64)
+def _device_tables(parents: Tuple[int, ...], device: torch.device, dtype: torch.dtype):
+    """:func:`_chain_tables` on ``device`` in ``dtype``, cached: no host upload per call on a GPU."""
+    a, par, root_of = _chain_tables(parents)
+    with torch.inference_mode(False):
+        return a.to(dtype=dtype, device=device), par.to(device), root_of.to(device)
 
 
 def global_rotations(local_mats: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:

@@ -20,6 +20,13 @@ z-scored with the latent statistics stored in the VAE checkpoint. Per step:
   geometric term. λ_z = 1, λ_geo = 0.1 by default.
 
 An EMA of the weights (β = 0.999) is what gets saved.
+
+Several processes (``torchrun``, :mod:`ninb.distributed`) split each step's global batch of
+``batch x processes`` windows: every rank draws the whole batch's windows, masks, timesteps
+and noise and keeps its rows, the geometric term is normalised by the global count of kept
+conditions, and the DDP-averaged gradients equal those of one process with the whole batch.
+The EMA follows the synchronised weights, so it is the same on every rank. The latents are
+cached on the CPU; each step's batch moves to ``device``.
 """
 
 from __future__ import annotations
@@ -35,7 +42,9 @@ import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from .._training import Timer, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from ..device import DeviceArg
+from ..distributed import Ranks, session
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
@@ -45,7 +54,7 @@ from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
 
-__all__ = ["LDMTrainConfig", "train_ldm", "sample_training_masks", "precompute_latents", "placed_batch"]
+__all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch"]
 
 
 @dataclass
@@ -71,6 +80,7 @@ class LDMTrainConfig(StrictConfig):
     checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
     seed: int = option(0, lo=0, hi=SEED_MAX)
     threads: int = option(2, lo=1, hi=4096)
+    log_every: int = option(50, lo=1)
 
 
 def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator,
@@ -85,10 +95,12 @@ def precompute_latents(vae: MotionVAE, ds: WindowDataset, batch: int = 256) -> D
     root-relative key features ``pos`` (T, 3J) and ``rot6`` (T, 6J), and the root channels,
     hip positions and ``valid`` counts to place the window per step (:func:`placed_batch`)."""
     hips = list(vae.skeleton.hip_pair())
+    dev = vae.offsets.device
     parts: Dict[str, list] = {k: [] for k in ("mu_l", "pos", "rot6", "root_orient", "root_pos", "hips", "valid")}
     for i in range(0, len(ds), batch):
         sel = torch.arange(i, min(i + batch, len(ds)))
         q, r = ds.batch(sel)
+        q, r = q.to(dev), r.to(dev)
         f = vae.features(quat_to_matrix(q), r)
         lx, _ = vae.normalized_inputs(f)
         b, t = q.shape[:2]
@@ -99,19 +111,22 @@ def precompute_latents(vae: MotionVAE, ds: WindowDataset, batch: int = 256) -> D
         parts["root_pos"].append(f["root_pos"].float())
         parts["hips"].append(f["pos"][:, :, hips].float())
         parts["valid"].append(ds.valid[sel].long())
-    return {k: torch.cat(v) for k, v in parts.items()}
+    return {k: torch.cat(v).cpu() for k, v in parts.items()}
 
 
 def placed_batch(vae: MotionVAE, c: Dict[str, torch.Tensor], frames: torch.Tensor):
-    """Windows of :func:`precompute_latents` placed at ``frames`` (B,) -> (normalised z0 (B, D),
-    raw key features (B, T, 9J+9) as :func:`ninb.guidance.conditioning.raw_key_features`)."""
+    """Windows of :func:`precompute_latents` (CPU) placed at ``frames`` (B,) -> (normalised z0
+    (B, D), raw key features (B, T, 9J+9) as :func:`ninb.guidance.conditioning.raw_key_features`),
+    on the VAE's device (the placement itself runs on the CPU)."""
     mats, pos = place_globals(sixd_to_matrix(c["root_orient"]), c["root_pos"], c["hips"], frames)
     g = placed_global_features(mats, pos, vae.fps)
+    dev = vae.global_mean.device
+    g, pos = g.to(dev), pos.to(dev)
     gx = ((g - vae.global_mean) / vae.global_std).float()
     with torch.no_grad():
         mu_g = vae.net.global_encoder(gx)[0]
-    z0 = vae.normalize_latent(torch.cat([c["mu_l"], mu_g], -1))
-    raw = torch.cat([c["pos"], c["rot6"], g[..., :6], pos], dim=-1)
+    z0 = vae.normalize_latent(torch.cat([c["mu_l"].to(dev), mu_g], -1))
+    raw = torch.cat([c["pos"].to(dev), c["rot6"].to(dev), g[..., :6], pos], dim=-1)
     return z0, raw
 
 
@@ -119,47 +134,72 @@ def _take(c: Dict[str, torch.Tensor], idx: torch.Tensor) -> Dict[str, torch.Tens
     return {k: v[idx] for k, v in c.items()}
 
 
-def _losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConfig, gen) -> Dict[str, torch.Tensor]:
+def ldm_losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConfig, gen,
+            ranks: Optional[Ranks] = None) -> Dict[str, torch.Tensor]:
+    """The loss terms ``z``, ``geo`` and ``total`` of one training step: this rank's rows of the
+    global batch ``c`` (windows of :func:`precompute_latents`, on the CPU), on the VAE's device.
+    Every random draw is made for the whole batch, in one fixed order, and the terms are scaled
+    so that their mean over the ranks is the loss of the whole batch."""
+    ranks = ranks or Ranks()
     b, t_len = c["pos"].shape[:2]
     mask = sample_training_masks(b, t_len, cfg, gen, c["valid"])
     frames = first_key_frames(mask) if cfg.placement == "first_key" else torch.zeros(b, dtype=torch.long)
-    z0, raw = placed_batch(vae, c, frames)
     drop = torch.rand(b, generator=gen) < cfg.p_drop
-    kb = batch_from_features(raw, mask, vae)
     t = torch.randint(0, schedule.num_steps, (b,), generator=gen)
-    noise = torch.randn(z0.shape, generator=gen)
+    noise = torch.randn((b, vae.latent_dim), generator=gen)
+    score = torch.where(mask, torch.rand(b, t_len, generator=gen), torch.full((b, t_len), -1.0))
+    n_keep = float((~drop).sum().clamp_min(1))
+    rows = ranks.rows(b // ranks.world)
+    dev = vae.global_mean.device
+    mine = {k: v[rows] for k, v in c.items()}
+    mask, drop, t, noise, score = (x[rows].to(dev) for x in (mask, drop, t, noise, score))
+    z0, raw = placed_batch(vae, mine, frames[rows])
+    kb = batch_from_features(raw, mask, vae)
     z_t = schedule.q_sample(z0, t, noise)
     pred = dit(z_t, t, kb.feats, mask, drop_cond=drop)
     l_z = ((pred - z0) ** 2).mean()
     # the geometric loss decodes at most `geo_frames` random keyframes per sample (unbiased, cheaper)
-    score = torch.where(mask, torch.rand(b, t_len, generator=gen), torch.full((b, t_len), -1.0))
     top = score.topk(min(cfg.geo_frames, t_len), dim=1)
     loss_mask = torch.zeros_like(mask).scatter_(1, top.indices, top.values >= 0)
     geo = keyframe_loss(vae, vae.denormalize_latent(pred), batch_from_features(raw, loss_mask, vae))
     keep = (~drop).float()
-    l_geo = (geo * keep).sum() / keep.sum().clamp_min(1.0)
+    # the mean over the kept conditions of the whole batch, once the ranks' terms are averaged
+    l_geo = (geo * keep).sum() / (n_keep / ranks.world)
     return {"z": l_z, "geo": l_geo, "total": cfg.lambda_z * l_z + cfg.lambda_geo * l_geo}
 
 
-def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = False, progress: bool = True) -> Dict[str, float]:
+def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = False, progress: bool = True,
+              device: DeviceArg = "auto") -> Dict[str, float]:
+    """Train the denoiser on the frozen VAE ``vae_dir``; returns the best validation loss, the
+    steps, seconds and parameter count (on every rank of a distributed run).
+
+    ``device``: see :func:`ninb.device.resolve_device`; under torchrun, each process joins the
+    process group (:func:`ninb.distributed.session`) and takes ``cfg.batch`` windows of each step."""
+    with session(device) as ranks:
+        return _train_ldm(data_dir, vae_dir, out_dir, cfg, resume, progress, ranks)
+
+
+def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, progress: bool,
+               ranks: Ranks) -> Dict[str, float]:
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not resume:
         raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
-    log = make_logger(out, "ldm")
     vae = MotionVAE.from_pretrained(vae_dir)
-    for p in vae.parameters():
-        p.requires_grad_(False)
-    vae.eval()
-    if vae.config.placement != cfg.placement:
-        log.info(f"warning: the VAE was trained at {vae.config.placement} placement, the DiT is trained at "
-                 f"{cfg.placement}; its latents of such windows are out of the VAE's training distribution")
     train, val = WindowDataset(data_dir, "train"), WindowDataset(data_dir, "val")
     if not train.skeleton.same_as(vae.skeleton):
         raise CheckpointError(f"--vae: its skeleton does not match the dataset's ({data_dir})")
+    ranks.barrier()  # every rank has checked --out before rank 0 writes into it
+    log = make_logger(out, "ldm", write=ranks.main)
+    for p in vae.parameters():
+        p.requires_grad_(False)
+    vae.eval().to(ranks.device)
+    if vae.config.placement != cfg.placement:
+        log.info(f"warning: the VAE was trained at {vae.config.placement} placement, the DiT is trained at "
+                 f"{cfg.placement}; its latents of such windows are out of the VAE's training distribution")
     torch.manual_seed(cfg.seed)
     schedule = NoiseSchedule()
-    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_feature_dim(vae.skeleton.n_joints))
+    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_feature_dim(vae.skeleton.n_joints)).to(ranks.device)
     ema = copy.deepcopy(dit).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -175,24 +215,27 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
         step, offset, best = meta["step"], meta["elapsed"], meta["best"]
         gen.manual_seed(cfg.seed + step)
         log.info(f"resumed at step {step}")
-    (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    if ranks.main:
+        (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
     t0 = time.time()
     c_train, c_val = precompute_latents(vae, train), precompute_latents(vae, val)
     n_train, n_val = len(c_train["valid"]), len(c_val["valid"])
     n_params = sum(p.numel() for p in dit.parameters())
-    log.info(f"DiT params {n_params}; windows {n_train} train, {n_val} val; precompute {time.time() - t0:.0f}s")
+    log.info(f"DiT params {n_params}; windows {n_train} train, {n_val} val; precompute {time.time() - t0:.0f}s; "
+             f"{ranks.world} process(es) x batch {cfg.batch} on {ranks.device}")
     budget = cfg.minutes * 60
     timer = Timer(offset)
     last_ckpt = time.time()
-    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc="train ldm", initial=int(offset))
+    bar = tqdm(total=int(budget), disable=not (progress and ranks.main), unit="s", desc="train ldm", initial=int(offset))
+    model = ranks.wrap(dit)
 
-    def evaluate(model) -> float:
+    def evaluate(net) -> float:
         g = torch.Generator().manual_seed(1)
         tot, n = 0.0, 0
         with torch.no_grad():
             for i in range(0, n_val, 128):
                 sel = torch.arange(i, min(i + 128, n_val))
-                l = _losses(model, vae, schedule, _take(c_val, sel), cfg, g)
+                l = ldm_losses(net, vae, schedule, _take(c_val, sel), cfg, g)
                 tot += float(l["total"]) * len(sel)
                 n += len(sel)
         return tot / max(n, 1)
@@ -204,13 +247,14 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
 
     dit.train()
     while True:
-        frac = timer.elapsed / budget
+        frac = ranks.agree(progress_fraction(step, cfg.max_steps, timer.elapsed, budget))
         if frac >= 1.0 or (cfg.max_steps is not None and step >= cfg.max_steps):
             break
+        lr = lr_at(min(frac, 1.0), cfg.lr)
         for gp in opt.param_groups:
-            gp["lr"] = lr_at(frac, cfg.lr)
-        idx = torch.randint(0, n_train, (cfg.batch,), generator=gen)
-        l = _losses(dit, vae, schedule, _take(c_train, idx), cfg, gen)
+            gp["lr"] = lr
+        idx = torch.randint(0, n_train, (cfg.batch * ranks.world,), generator=gen)
+        l = ldm_losses(model, vae, schedule, _take(c_train, idx), cfg, gen, ranks)
         opt.zero_grad(set_to_none=True)
         l["total"].backward()
         torch.nn.utils.clip_grad_norm_(dit.parameters(), 1.0)
@@ -219,25 +263,34 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
             for pe, pm in zip(ema.parameters(), dit.parameters()):
                 pe.lerp_(pm, 1.0 - cfg.ema)
         step += 1
-        if step % 50 == 0:
-            log.info(f"step {step} " + " ".join(f"{k} {float(v.detach()):.5f}" for k, v in l.items()))
-            bar.n = int(timer.elapsed)
-            bar.set_postfix(loss=f"{float(l['total'].detach()):.4f}")
-            bar.refresh()
-        if step % cfg.eval_every == 0:
+        if step % cfg.log_every == 0 or (progress and step % 50 == 0):
+            names = list(l)
+            vals = ranks.mean(torch.stack([l[k].detach() for k in names]).double()).tolist()
+            if step % cfg.log_every == 0:
+                log.info(f"step {step} lr {lr:.4g} " + " ".join(f"{k} {v:.7g}" for k, v in zip(names, vals)))
+            if progress and ranks.main and step % 50 == 0:
+                bar.n = int(timer.elapsed)
+                bar.set_postfix(loss=f"{vals[names.index('total')]:.4f}")
+                bar.refresh()
+        if ranks.main and step % cfg.eval_every == 0:
             v = evaluate(ema)
             log.info(f"val step {step}: {v:.5f}")
             if v < best:
                 best = v
                 save_dit(ema, out / "best", schedule, {"step": step, "val": v})
-        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
+        if ranks.main and time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
             save_last()
             last_ckpt = time.time()
     bar.close()
-    v = evaluate(ema)
-    if v < best or not (out / "best" / "config.json").is_file():
-        best = v
-        save_dit(ema, out / "best", schedule, {"step": step, "val": v})
-    save_last()
+    if ranks.main:
+        v = evaluate(ema)
+        if v < best or not (out / "best" / "config.json").is_file():
+            best = v
+            save_dit(ema, out / "best", schedule, {"step": step, "val": v})
+        save_last()
+    best = ranks.share(best)
+    spread = ranks.spread(dit.parameters()), ranks.spread(ema.parameters())
+    log.info(f"replicas: {ranks.world} process(es), weights differ by at most {spread[0]:.3g}, ema by {spread[1]:.3g}")
     log.info(f"done: step {step}, {timer.elapsed:.0f}s, best val {best:.5f}, params {n_params}")
+    ranks.barrier()
     return {"val": best, "steps": step, "seconds": timer.elapsed, "params": n_params}

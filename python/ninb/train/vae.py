@@ -22,6 +22,13 @@ Validation decodes whole windows at a fixed draw of placements; the best-on-vali
 checkpoint is kept in ``OUT/best``, the latest (with optimizer state) in ``OUT/last``. At the
 end the latent statistics (mean / std of the encoder means, placed as in training) are
 computed from the kept weights and stored in ``OUT/best`` for the diffusion model.
+
+Several processes (``torchrun``, :mod:`ninb.distributed`) split each step's global batch of
+``batch x processes`` windows; the windows' features are cached on the CPU and each step's
+batch moves to ``device``. The latent statistics are sums over every rank's share of the
+windows. Each loss term is a mean over the rank's real frames, so the ranks' average equals the
+whole batch's mean when every rank decodes as many real frames (every crop inside the real
+frames: windows of at least ``crop`` frames), else up to the padded frames' share.
 """
 
 from __future__ import annotations
@@ -36,8 +43,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from ..device import DeviceArg
+from ..distributed import LossModule, Ranks, session
 from ..errors import CheckpointError, NinbError
-from .._training import Timer, load_optimizer, lr_at, make_logger, save_optimizer
+from .._training import Timer, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from .._config import SEED_MAX, StrictConfig, option
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
@@ -80,6 +89,7 @@ class VAETrainConfig(StrictConfig):
     checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
     seed: int = option(0, lo=0, hi=SEED_MAX)
     threads: int = option(2, lo=1, hi=4096)
+    log_every: int = option(50, lo=1)
 
 
 # placement-independent inputs and targets, plus what re-placing the root needs
@@ -93,11 +103,12 @@ def window_cache(model: MotionVAE, local_rot: torch.Tensor, root_pos: torch.Tens
     placement: the normalised local encoder input, the root-relative targets, the root channels
     and the hip pair's root-relative positions (to re-place per step, :func:`place_batch`), and
     ``valid`` (B,) real frames (default: all)."""
-    f = model.features(quat_to_matrix(local_rot), root_pos)
+    dev = model.offsets.device
+    f = model.features(quat_to_matrix(local_rot.to(dev)), root_pos.to(dev))
     f["lx"], _ = model.normalized_inputs(f)
     f["hips"] = f["pos"][:, :, list(model.skeleton.hip_pair())]
-    out = {k: f[k].float() for k in _CACHE_KEYS if k != "valid"}
-    out["valid"] = (torch.full((local_rot.shape[0],), local_rot.shape[1]) if valid is None else valid).long()
+    out = {k: f[k].float().cpu() for k in _CACHE_KEYS if k != "valid"}
+    out["valid"] = (torch.full((local_rot.shape[0],), local_rot.shape[1]) if valid is None else valid).long().cpu()
     return out
 
 
@@ -114,11 +125,14 @@ def precompute(model: MotionVAE, ds: WindowDataset, batch: int = 256) -> Dict[st
 
 
 def place_batch(model: MotionVAE, f: Dict[str, torch.Tensor], frames: torch.Tensor) -> Dict[str, torch.Tensor]:
-    """Windows of :func:`precompute` placed at ``frames`` (B,): adds the normalised global
-    encoder input ``gx`` and the placed targets ``root_orient`` / ``root_pos``."""
+    """Windows of :func:`precompute` (CPU) placed at ``frames`` (B,): adds the normalised global
+    encoder input ``gx`` and the placed targets ``root_orient`` / ``root_pos``; the result is on
+    the model's device (the placement itself runs on the CPU)."""
     mats, pos = place_globals(sixd_to_matrix(f["root_orient"]), f["root_pos"], f["hips"], frames)
     g = placed_global_features(mats, pos, model.fps)
-    out = dict(f)
+    dev = model.global_mean.device
+    out = {k: v.to(dev) for k, v in f.items()}
+    g, pos = g.to(dev), pos.to(dev)
     out["gx"] = ((g - model.global_mean) / model.global_std).float()
     out["root_orient"], out["root_pos"] = g[..., :6], pos
     return out
@@ -147,15 +161,23 @@ def _masked_mean(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
 
 
 def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig,
-               frames: Optional[torch.Tensor], generator: torch.Generator, sample: bool = True) -> Dict[str, torch.Tensor]:
+               frames: Optional[torch.Tensor], generator: torch.Generator, sample: bool = True,
+               noise: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
     """All loss terms for a batch of placed windows (:func:`place_batch`); ``frames`` (B, N) are
     the decoded times, contiguous and increasing (differences are taken along N), or None for
-    all frames. Frames at or past a window's ``valid`` count contribute nothing."""
+    all frames. Frames at or past a window's ``valid`` count contribute nothing. With
+    ``sample``, the latent is drawn with ``noise`` (B, D) standard normal (default: drawn from
+    ``generator``)."""
     mu, logvar = model.net.encode(f["lx"], f["gx"])
-    z = mu + torch.randn(mu.shape, generator=generator) * (0.5 * logvar).exp() if sample else mu
+    if sample:
+        eps = torch.randn(mu.shape, generator=generator) if noise is None else noise
+        z = mu + eps.to(mu.device) * (0.5 * logvar).exp()
+    else:
+        z = mu
     b, t = f["lx"].shape[:2]
     if frames is None:
-        frames = torch.arange(t).expand(b, -1)
+        frames = torch.arange(t, device=mu.device).expand(b, -1)
+    frames = frames.to(mu.device)
     out = model.net.decode(z, frames.float())
     m = (frames < f["valid"][:, None]).float()
 
@@ -256,23 +278,50 @@ def placed_global_stats(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: V
 
 
 @torch.no_grad()
-def latent_statistics(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig, seed: int = 0) -> None:
-    """Per-dimension mean / std of the encoder means over the windows of ``cache``
-    (:func:`precompute`), placed as in training (one seeded draw per window), stored in the model."""
+def latent_statistics(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAETrainConfig, seed: int = 0,
+                      ranks: Optional[Ranks] = None) -> None:
+    """Per-dimension mean / (unbiased) std of the encoder means over the windows of ``cache``
+    (:func:`precompute`), placed as in training (one seeded draw per window), stored in the model.
+
+    Distributed (``ranks``), every rank draws the placements of all windows and encodes every
+    ``world``-th one; float64 sums over the ranks give the statistics of all windows."""
+    ranks = ranks or Ranks()
     model.eval()
     g = torch.Generator().manual_seed(seed)
-    zs = []
-    for i in range(0, cache["lx"].shape[0], 256):
-        f = _take(cache, torch.arange(i, min(i + 256, cache["lx"].shape[0])))
-        f = place_batch(model, f, _placement_frames(f, cfg, g))
-        zs.append(model.net.encode(f["lx"], f["gx"])[0])
-    z = torch.cat(zs)
-    model.latent_mean.copy_(z.mean(0))
-    model.latent_std.copy_(z.std(0).clamp_min(1e-4))
+    n_all = cache["lx"].shape[0]
+    dev = model.latent_mean.device
+    d = model.latent_dim
+    acc = torch.zeros(2 * d + 1, dtype=torch.float64, device=dev)  # sum, sum of squares, count
+    for i in range(0, n_all, 256):
+        f = _take(cache, torch.arange(i, min(i + 256, n_all)))
+        frames = _placement_frames(f, cfg, g)
+        mine = torch.arange(ranks.rank, frames.shape[0], ranks.world)
+        if len(mine) == 0:
+            continue
+        f = place_batch(model, _take(f, mine), frames[mine])
+        z = model.net.encode(f["lx"], f["gx"])[0].double()
+        acc += torch.cat([z.sum(0), (z * z).sum(0), z.new_tensor([z.shape[0]])])
+    acc = ranks.sum(acc)
+    n = float(acc[-1])
+    if n < 2:
+        raise NinbError(f"latent statistics need at least 2 training windows, got {int(n)}")
+    mean = acc[:d] / n
+    var = ((acc[d : 2 * d] - n * mean**2) / (n - 1)).clamp_min(0)
+    model.latent_mean.copy_(mean.float())
+    model.latent_std.copy_(var.sqrt().float().clamp_min(1e-4))
 
 
-def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, progress: bool = True) -> Dict[str, float]:
-    """Train the VAE; returns the best validation metrics."""
+def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, progress: bool = True,
+              device: DeviceArg = "auto") -> Dict[str, float]:
+    """Train the VAE; returns the best validation metrics (on every rank of a distributed run).
+
+    ``device``: see :func:`ninb.device.resolve_device`; under torchrun, each process joins the
+    process group (:func:`ninb.distributed.session`) and takes ``cfg.batch`` windows of each step."""
+    with session(device) as ranks:
+        return _train_vae(data_dir, out_dir, cfg, resume, progress, ranks)
+
+
+def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: bool, ranks: Ranks) -> Dict[str, float]:
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not resume:
@@ -283,11 +332,13 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
         if len(ds) == 0:  # checked before anything is written to --out
             raise NinbError(f"--data: the {ds.split} split of {data_dir} has no windows; prepare it with a "
                             "non-zero fraction for that split (or more clips)")
-    log = make_logger(out, "vae")
+    ranks.barrier()  # every rank has checked --out before rank 0 writes into it
+    log = make_logger(out, "vae", write=ranks.main)
     torch.manual_seed(cfg.seed)
     file_scale = float(train.manifest.get("file_scale", 1.0))
     model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement)
     model.file_scale = file_scale
+    model.to(ranks.device)
     opt = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -299,9 +350,11 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
         step, offset, best = meta["step"], meta["elapsed"], meta["best"]
         gen.manual_seed(cfg.seed + step)
         log.info(f"resumed at step {step}, {offset:.0f}s elapsed, best {best:.4f}")
-    (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    if ranks.main:
+        (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
     params = model.net.parameter_count()
-    log.info(f"params {params}; train windows {len(train)}, val windows {len(val)}")
+    log.info(f"params {params}; train windows {len(train)}, val windows {len(val)}; "
+             f"{ranks.world} process(es) x batch {cfg.batch} on {ranks.device}")
     t_pre = time.time()
     train_cache, val_cache = precompute(model, train), precompute(model, val)
     if not (resume and step > 0):  # a resumed run keeps the statistics its weights were trained with
@@ -315,24 +368,30 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     timer = Timer(offset)
     last_ckpt = time.time()
     model.train()
-    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc="train vae", initial=int(offset))
+    loss_of = ranks.wrap(LossModule(model, vae_losses))
+    bar = tqdm(total=int(budget), disable=not (progress and ranks.main), unit="s", desc="train vae", initial=int(offset))
     best_metrics: Dict[str, float] = {}
+    rows, n_rows = ranks.rows(cfg.batch), cfg.batch * ranks.world
 
     def save_last() -> None:
         model.save(out / "last", meta={"step": step})
         save_optimizer(opt, out / "last" / "optimizer.safetensors", {"step": step, "elapsed": timer.elapsed, "best": best})
 
     while True:
-        frac = timer.elapsed / budget
+        frac = ranks.agree(progress_fraction(step, cfg.max_steps, timer.elapsed, budget))
         if frac >= 1.0 or (cfg.max_steps is not None and step >= cfg.max_steps):
             break
+        lr = lr_at(min(frac, 1.0), cfg.lr)
         for gp in opt.param_groups:
-            gp["lr"] = lr_at(frac, cfg.lr)
-        idx = torch.randint(0, len(train), (cfg.batch,), generator=gen)
+            gp["lr"] = lr
+        # the global batch's windows and random draws, in the order one process draws them
+        idx = torch.randint(0, len(train), (n_rows,), generator=gen)
         batch = _take(train_cache, idx)
-        batch = place_batch(model, batch, _placement_frames(batch, cfg, gen))
+        first = _placement_frames(batch, cfg, gen)
         frames = _crops(batch["valid"], batch["lx"].shape[1], cfg.crop, gen)
-        l = vae_losses(model, batch, cfg, frames, gen)
+        eps = torch.randn((n_rows, model.latent_dim), generator=gen)
+        mine = place_batch(model, _take(batch, rows), first[rows])
+        l = loss_of(mine, cfg, frames[rows], gen, True, eps[rows])
         kl_w = cfg.kl_weight * min(1.0, frac / max(cfg.kl_warmup, 1e-9))
         loss = _total(l, cfg, kl_w)
         opt.zero_grad(set_to_none=True)
@@ -340,32 +399,42 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
         torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)
         opt.step()
         step += 1
-        if step % 20 == 0:
-            bar.n = int(timer.elapsed)
-            bar.set_postfix(loss=f"{float(loss.detach()):.4f}", pos_cm=f"{100 * float(l['pos_l2']):.2f}")
-            bar.refresh()
-        if step % 50 == 0:
-            log.info(f"step {step} loss {float(loss.detach()):.5f} " + " ".join(f"{k} {float(v.detach()):.5f}" for k, v in l.items()))
-        if step % cfg.eval_every == 0:
+        if step % cfg.log_every == 0 or (progress and step % 20 == 0):
+            names = list(l)
+            vals = ranks.mean(torch.stack([loss.detach()] + [l[k].detach() for k in names]).double()).tolist()
+            if step % cfg.log_every == 0:
+                log.info(f"step {step} loss {vals[0]:.7g} lr {lr:.4g} " + " ".join(f"{k} {v:.5g}" for k, v in zip(names, vals[1:])))
+            if progress and ranks.main and step % 20 == 0:
+                bar.n = int(timer.elapsed)
+                bar.set_postfix(loss=f"{vals[0]:.4f}", pos_cm=f"{100 * vals[1 + names.index('pos_l2')]:.2f}")
+                bar.refresh()
+        if ranks.main and step % cfg.eval_every == 0:
             m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
             log.info(f"val step {step}: " + " ".join(f"{k} {v:.5f}" for k, v in m.items()))
             if m["total"] < best:
                 best, best_metrics = m["total"], m
                 model.save(out / "best", meta={"step": step, "val": m})
-        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
+        if ranks.main and time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
             save_last()
             last_ckpt = time.time()
     bar.close()
-    m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
-    if m["total"] < best or not (out / "best" / "config.json").is_file():
-        best, best_metrics = m["total"], m
-        model.save(out / "best", meta={"step": step, "val": m})
-    save_last()
+    if ranks.main:
+        m = evaluate_vae(model, val_cache, cfg, cfg.val_windows)
+        if m["total"] < best or not (out / "best" / "config.json").is_file():
+            best, best_metrics = m["total"], m
+            model.save(out / "best", meta={"step": step, "val": m})
+        save_last()
+    ranks.barrier()  # OUT/best is written
+    best_metrics = ranks.share(best_metrics)
+    log.info(f"replicas: {ranks.world} process(es), weights differ by at most {ranks.spread(model.net.parameters()):.3g}")
     # latent statistics for the diffusion model, from the kept (best) weights
-    final = MotionVAE.from_pretrained(out / "best")
+    final = MotionVAE.from_pretrained(out / "best").to(ranks.device)
     final.file_scale = file_scale
-    latent_statistics(final, train_cache, cfg, cfg.seed)
-    final.save(out / "best", meta={"step": step, "val": best_metrics, "params": params,
-                                   "train_seconds": timer.elapsed, "train_config": asdict(cfg)})
+    latent_statistics(final, train_cache, cfg, cfg.seed, ranks)
+    if ranks.main:
+        final.save(out / "best", meta={"step": step, "val": best_metrics, "params": params,
+                                       "train_seconds": timer.elapsed, "train_config": asdict(cfg),
+                                       "processes": ranks.world})
     log.info(f"done: step {step}, {timer.elapsed:.0f}s, best val {best_metrics}")
+    ranks.barrier()
     return best_metrics
