@@ -85,7 +85,7 @@ CALL_CASES = [
     ("length-zero", dict(length=0), KeyframeError, "length"),
     ("length-bool", dict(length=True), KeyframeError, "length"),
     ("length-float", dict(length=41.0), KeyframeError, "length"),
-    ("length-over-window", dict(length=129), KeyframeError, "length"),
+    ("length-over-limit", dict(length=4097), KeyframeError, "length"),
     ("length-before-last-key", dict(length=30), KeyframeError, "frames"),
     ("lo_steps-huge", dict(method="latent-opt", lo_steps=10**6), NinbValueError, "lo_steps"),
     ("lo_steps-float", dict(method="latent-opt", lo_steps=3.5), NinbValueError, "lo_steps"),

@@ -123,7 +123,7 @@ def test_inbetween_bad_keyframes_exit_2_with_a_message(tiny_model_dir, tmp_path,
     base = ["inbetween", str(src), "--scale", str(SCALE), "--samples", "1", "--method", "slerp", "--model", str(tiny_model_dir), "--quiet",
             "--out", str(tmp_path / "o")]
     cases = ((["--frames", "0,20,20"], "duplicated"), (["--frames", "0,9999"], "out of range"),
-             (["--frames", "0,x"], "not a frame index"), (["--frames", "0,20", "--length", "200"], "at most 128"),
+             (["--frames", "0,x"], "not a frame index"), (["--frames", "0,20", "--length", "5000"], "at most 4096"),
              (["--frames", "0,20", "--steps", "0"], "--steps"))
     for extra, words in cases:
         assert main(base + extra) == 2, extra

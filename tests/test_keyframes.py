@@ -134,12 +134,10 @@ def test_wrong_keyframe_count_is_rejected(walk):
 
 
 # --- through the pipeline ---------------------------------------------------------------------
-def test_length_above_the_window_raises(tiny_pipe, walk):
+def test_length_above_the_limit_raises(tiny_pipe, walk):
     keys = Keyframes.from_motion(walk, [0, 20])
-    with pytest.raises(KeyframeError, match=r"at most 128"):
-        tiny_pipe.inbetween(keys, length=129, method="slerp")
-    with pytest.raises(KeyframeError, match=r"at most 128"):
-        tiny_pipe.inbetween(Keyframes.from_motion(walk, [0, 200]), length=201, method="slerp")
+    with pytest.raises(KeyframeError, match=r"length: .*at most 4096"):
+        tiny_pipe.inbetween(keys, length=4097, method="slerp")
 
 
 def test_keyframes_beyond_the_length_raise(tiny_pipe, walk):
