@@ -17,11 +17,16 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from .errors import NinbError
 
-__all__ = ["FRAMES_HELP", "POS", "SEED", "SHARED", "check_out_folder", "float_in", "frame_list", "int_in"]
+__all__ = ["FRAMES_HELP", "JOINTS_HELP", "POS", "SEED", "SHARED", "check_out_folder", "float_in", "frame_list",
+           "int_in", "joint_list"]
 
 _FRAME_MAX = 10**7
 FRAMES_HELP = ("keyframe indices into INPUT: increasing, comma-separated (0,40,80,127); a range a-b:s "
                "stands for a, a+s, ... up to b (0-120:40 is 0,40,80,120), a-b for every frame from a to b")
+
+
+JOINTS_HELP = ("key only these joints: comma-separated names (Hips,Foot_L,Foot_R); each key then constrains their "
+               "global positions, and naming the root joint (Hips) also its position and facing")
 
 
 # --- option types (argparse names the option in the message) -----------------------------------
@@ -47,6 +52,26 @@ def frame_list(text: str) -> List[int]:
             raise argparse.ArgumentTypeError(f"frame {a} is duplicated in {text!r}")
         if b < a:
             raise argparse.ArgumentTypeError(f"frames must increase: {b} comes after {a} in {text!r}")
+    return out
+
+
+def joint_list(text: str) -> List[str]:
+    """Parse ``--joints``: comma-separated joint names (checked against the skeleton later).
+
+    Raises :class:`argparse.ArgumentTypeError` for an empty entry, a name with spaces or a
+    duplicate."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected at least one joint name, e.g. Hips,Foot_L,Foot_R")
+    out: List[str] = []
+    for k, raw in enumerate(text.split(",")):
+        tok = raw.strip()
+        if not tok:
+            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the names as Hips,Foot_L)")
+        if re.search(r"\s", tok):
+            raise argparse.ArgumentTypeError(f"{tok!r} is not a joint name (separate names with commas: Hips,Foot_L)")
+        if tok in out:
+            raise argparse.ArgumentTypeError(f"joint {tok!r} is listed twice in {text!r}")
+        out.append(tok)
     return out
 
 

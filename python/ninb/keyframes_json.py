@@ -1,17 +1,28 @@
-"""Keyframes as JSON (schema ``ninb-keyframes`` version 1), without third-party validators.
+"""Keyframes as JSON (schema ``ninb-keyframes``, versions 2 and 1), without third-party validators.
 
-The schema is shipped as ``ninb/schema/keyframes-v1.json`` (see :func:`schema`); this module
-checks documents by hand so that the core install needs no validation library, and every
-error is a :class:`~ninb.errors.KeyframeError` whose message starts with the JSON path of the
-bad field, e.g. ``$.keys[2].rotations.Hips: expected 4 numbers (x, y, z, w), got 3``.
+The schema is shipped as ``ninb/schema/keyframes-v2.json`` (see :func:`schema`; it also
+describes version 1, which this module still reads); documents are checked by hand so that the
+core install needs no validation library, and every error is a
+:class:`~ninb.errors.KeyframeError` whose message starts with the JSON path of the bad field,
+e.g. ``$.keys[2].rotations.Hips: expected 4 numbers (x, y, z, w), got 3``.
 
 A document::
 
-    {"format": "ninb-keyframes", "version": 1, "fps": 30,
+    {"format": "ninb-keyframes", "version": 2, "fps": 30,
      "units": {"length": "m", "rotation": "quaternion"},
      "skeleton": {"joints": ["Hips", ...], "parents": [-1, 0, ...], "offsets": [[0, 0, 0], ...]},
      "keys": [{"frame": 0, "root_position": [0, 0.9, 0], "rotations": {"Hips": [0, 0, 0, 1], ...}},
-              {"frame": 40, "joints": ["Hips", "LeftFoot"], "rotations": {...}}]}
+              {"frame": 40, "root_position": [0.1, 0.9, 1.6], "facing": 10.0,
+               "positions": {"Foot_L": [0.2, 0.08, 1.5], "Foot_R": [0.0, 0.1, 1.8]}},
+              {"frame": 90, "root_ground": [0.3, 3.1]}]}
+
+A key with ``rotations`` is a **full-body key** (every joint's local rotation and
+``root_position``). A key without is **partial** and constrains, in the world frame, any of:
+``positions`` (global positions of the named joints, the root excepted), ``root_position``
+(x, y, z) or ``root_ground`` (x, z only, a waypoint on the ground), and ``facing`` (the root's
+heading in degrees about +Y: 0 faces +Z, 90 faces +X). Version 1 has full-body keys only
+(its ``joints`` masks of rotations are refused: no sampler honoured them);
+:func:`keyframes_to_dict` writes version 1 when every key is full-body, else version 2.
 """
 
 from __future__ import annotations
@@ -22,7 +33,7 @@ import os
 import re
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -32,15 +43,19 @@ if TYPE_CHECKING:  # pragma: no cover
     from .keyframes import Keyframes
     from .motion import Skeleton
 
-__all__ = ["FORMAT", "VERSION", "LENGTH_UNITS", "schema", "keyframes_from_json", "keyframes_to_dict",
+__all__ = ["FORMAT", "VERSION", "READ_VERSIONS", "LENGTH_UNITS", "schema", "keyframes_from_json", "keyframes_to_dict",
            "keyframes_to_json", "parse_document"]
 
 FORMAT = "ninb-keyframes"
-VERSION = 1
+VERSION = 2
+#: versions :func:`keyframes_from_json` reads
+READ_VERSIONS = (1, 2)
 LENGTH_UNITS: Dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 ROTATIONS = ("quaternion", "euler")
 _TOP = {"format", "version", "fps", "units", "file_scale", "skeleton", "keys"}
-_KEY = {"frame", "root_position", "rotations", "joints"}
+_KEY_V1 = {"frame", "root_position", "rotations", "joints"}
+_KEY_V2 = {"frame", "root_position", "rotations", "root_ground", "positions", "facing"}
+_PARTIAL_FIELDS = ("positions", "root_position", "root_ground", "facing")
 _SKEL = {"joints", "parents", "offsets", "channels", "end_sites"}
 _CHANNELS = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"}
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -48,8 +63,8 @@ MAX_FRAME = 2**31 - 1
 
 
 def schema() -> Dict[str, Any]:
-    """The JSON Schema (draft-07) of version 1, as shipped in the package."""
-    text = resources.files("ninb").joinpath("schema/keyframes-v1.json").read_text(encoding="utf-8")
+    """The JSON Schema (draft-07) of version 2 (it accepts version-1 documents too), as shipped."""
+    text = resources.files("ninb").joinpath("schema/keyframes-v2.json").read_text(encoding="utf-8")
     return json.loads(text)
 
 
@@ -222,7 +237,7 @@ def _skeleton(doc: Mapping[str, Any], skeleton: "Optional[Skeleton]", unit: floa
 
 def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]],
                         skeleton: "Optional[Skeleton]" = None, path: str = "$") -> "Keyframes":
-    """Parse and validate a version-1 document into :class:`~ninb.keyframes.Keyframes`.
+    """Parse and validate a version-2 or version-1 document into :class:`~ninb.keyframes.Keyframes`.
 
     Args:
         source: JSON text, a file path, or a parsed dict.
@@ -232,8 +247,8 @@ def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]
     Raises:
         KeyframeError: naming the JSON path of the first bad field.
     """
-    from .keyframes import Keyframes
-    from .rotations import euler_to_quat
+    from .keyframes import Keyframes, heading_rotation
+    from .kinematics import forward_kinematics
 
     doc = _obj(parse_document(source), path)
     _unknown(doc, _TOP, path)
@@ -242,8 +257,10 @@ def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]
             raise _fail(f"{path}.{field}", "required field missing")
     if doc["format"] != FORMAT:
         raise _fail(f"{path}.format", f"expected {FORMAT!r}, got {_kind(doc['format'])}")
-    if isinstance(doc["version"], bool) or doc["version"] != VERSION:
-        raise _fail(f"{path}.version", f"this build reads version {VERSION}, got {_kind(doc['version'])}")
+    if isinstance(doc["version"], bool) or doc["version"] not in READ_VERSIONS:
+        raise _fail(f"{path}.version", f"this build reads versions {', '.join(map(str, READ_VERSIONS))}, "
+                                       f"got {_kind(doc['version'])}")
+    version = int(doc["version"])
     fps = _num(doc["fps"], f"{path}.fps")
     if not 0 < fps <= 1000:
         raise _fail(f"{path}.fps", f"expected a frame rate in (0, 1000], got {fps:g}")
@@ -270,71 +287,119 @@ def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]
     root = np.zeros((k, 3))
     jmask = np.ones((k, nj), dtype=bool)
     rmask = np.ones(k, dtype=bool)
+    ground = np.zeros(k, dtype=bool)
+    given_pos: Dict[Tuple[int, int], np.ndarray] = {}
+    given_facing: Dict[int, float] = {}
     partial = False
     for i, key in enumerate(keys):
         kp = f"{path}.keys[{i}]"
         key = _obj(key, kp)
-        _unknown(key, _KEY, kp)
-        for field in ("frame", "rotations"):
-            if field not in key:
-                raise _fail(f"{kp}.{field}", "required field missing")
+        _unknown(key, _KEY_V1 if version == 1 else _KEY_V2, kp)
+        if "frame" not in key:
+            raise _fail(f"{kp}.frame", "required field missing")
         frames[i] = _int(key["frame"], f"{kp}.frame", 0, MAX_FRAME)
         if i and frames[i] <= frames[i - 1]:
             raise _fail(f"{kp}.frame", f"keys must be in increasing frame order; frame {frames[i]} follows {frames[i - 1]}")
-        wanted = set(sk.names)
-        if "joints" in key:
+        if version == 1 and "joints" in key:
             jp = f"{kp}.joints"
             names = [_str(n, f"{jp}[{c}]") for c, n in enumerate(_list(key["joints"], jp, min_n=1))]
             for c, n in enumerate(names):
                 if n not in index:
                     raise _fail(f"{jp}[{c}]", f"joint {n!r} is not in the skeleton")
-            if len(set(names)) != len(names):
-                raise _fail(jp, "a joint is listed twice")
-            wanted = set(names)
-            jmask[i] = [n in wanted for n in sk.names]
-            partial = True
+            raise _fail(jp, "version 1's rotation-only keys (a joint_mask of rotations) are not read by this build "
+                            "(no sampler honoured them); write a version-2 partial key: `positions`, "
+                            "`root_position` or `root_ground`, `facing`")
+        if "rotations" not in key and version == 1:
+            raise _fail(f"{kp}.rotations", "required field missing")
+        if "rotations" in key:
+            for field in ("positions", "root_ground", "facing"):
+                if field in key:
+                    raise _fail(f"{kp}.{field}", "a full-body key (with `rotations`) constrains its whole pose; "
+                                                 "partial constraints go in a key without `rotations`")
+            if "root_position" not in key:
+                raise _fail(f"{kp}.root_position", "required field missing (a full-body key gives its root position)")
+            root[i] = np.array(_vec(key["root_position"], f"{kp}.root_position", 3, "x, y, z")) * unit
+            _read_rotations(key["rotations"], f"{kp}.rotations", sk, index, axes, rot_kind, rot[i])
+            continue
+        # a partial key (version 2)
+        partial = True
+        if not any(f in key for f in _PARTIAL_FIELDS):
+            raise _fail(kp, "constrains nothing: give `rotations` (a full-body key) or any of "
+                            "positions, root_position, root_ground, facing")
+        jmask[i] = False
+        if "root_position" in key and "root_ground" in key:
+            raise _fail(f"{kp}.root_ground", "give root_position (x, y, z) or root_ground (x, z), not both")
         if "root_position" in key:
             root[i] = np.array(_vec(key["root_position"], f"{kp}.root_position", 3, "x, y, z")) * unit
-        elif "joints" in key:
-            rmask[i] = False
+        elif "root_ground" in key:
+            x, z = _vec(key["root_ground"], f"{kp}.root_ground", 2, "x, z on the ground")
+            root[i] = np.array([x, 0.0, z]) * unit
+            ground[i] = True
         else:
-            raise _fail(f"{kp}.root_position", "required field missing (only keys with a `joints` mask may leave it out)")
-        rp = f"{kp}.rotations"
-        rots = _obj(key["rotations"], rp)
-        for name in rots:
-            if name not in index:
-                raise _fail(_key(rp, name), "joint is not in the skeleton")
-            if name not in wanted:
-                raise _fail(_key(rp, name), "joint is not in this key's `joints` mask")
-        for name in sk.names:
-            if name not in wanted:
-                continue
-            np_ = _key(rp, name)
-            if name not in rots:
-                raise _fail(np_, "required: a rotation for every joint the key constrains")
-            j = index[name]
-            if rot_kind == "quaternion":
-                q = np.array(_vec(rots[name], np_, 4, "quaternion x, y, z, w"))
-                n = float(np.linalg.norm(q))
-                if n < 1e-6:
-                    raise _fail(np_, "a zero quaternion is not a rotation")
-                rot[i, j] = q
-            else:
-                ax = axes[j]
-                if len(ax) != 3 or len(set(ax)) != 3:
-                    raise _fail(np_, f"joint {name!r} has rotation channels {ax or 'none'}; Euler keys need three distinct axes (use quaternions)")
-                ang = _vec(rots[name], np_, 3, f"degrees about {', '.join(ax)} in channel order")
-                rot[i, j] = euler_to_quat(np.array([ang]), ax)[0]
-    if partial:
-        constrained = jmask.any(axis=1) | rmask
-        if not constrained.all():  # pragma: no cover  (a mask lists at least one joint)
-            raise _fail(f"{path}.keys[{int(np.argmin(constrained))}]", "constrains nothing")
-    return Keyframes(sk, frames, rot, root, fps, scale,
-                     joint_mask=jmask if partial else None, root_mask=rmask if partial else None)
+            rmask[i] = False
+        if "facing" in key:
+            given_facing[i] = math.radians(_num(key["facing"], f"{kp}.facing"))
+            jmask[i, 0] = True
+            rot[i, 0] = heading_rotation(sk, np.array([given_facing[i]]))[0]
+        if "positions" in key:
+            pp = f"{kp}.positions"
+            pos = _obj(key["positions"], pp)
+            if not pos and not (rmask[i] or jmask[i, 0]):
+                raise _fail(pp, "names no joint, and the key constrains nothing else")
+            for name, v in pos.items():
+                if name not in index:
+                    raise _fail(_key(pp, name), "joint is not in the skeleton")
+                if index[name] == 0:
+                    raise _fail(_key(pp, name), "the root's position is `root_position` (or `root_ground`)")
+                given_pos[(i, index[name])] = np.array(_vec(v, _key(pp, name), 3, "x, y, z")) * unit
+                jmask[i, index[name]] = True
+    if not partial:
+        return Keyframes(sk, frames, rot, root, fps, scale)
+    positions = forward_kinematics(rot, root, np.ascontiguousarray(sk.offsets), sk.parents)[0]
+    for (i, j), v in given_pos.items():
+        positions[i, j] = v
+    facing = None
+    if given_facing:
+        from .keyframes import _headings
+
+        facing = _headings(sk, rot, root)
+        for i, v in given_facing.items():
+            facing[i] = v
+    return Keyframes(sk, frames, rot, root, fps, scale, joint_mask=jmask, root_mask=rmask, ground_only=ground,
+                     positions=positions, facing=facing)
+
+
+def _read_rotations(value: Any, rp: str, sk: "Skeleton", index: Mapping[str, int], axes: Sequence[str], rot_kind: str,
+                    out: np.ndarray) -> None:
+    """A full-body key's ``rotations`` (every joint) into ``out`` (J, 4)."""
+    from .rotations import euler_to_quat
+
+    rots = _obj(value, rp)
+    for name in rots:
+        if name not in index:
+            raise _fail(_key(rp, name), "joint is not in the skeleton")
+    for name in sk.names:
+        np_ = _key(rp, name)
+        if name not in rots:
+            raise _fail(np_, "required: a rotation for every joint of a full-body key")
+        j = index[name]
+        if rot_kind == "quaternion":
+            q = np.array(_vec(rots[name], np_, 4, "quaternion x, y, z, w"))
+            if float(np.linalg.norm(q)) < 1e-6:
+                raise _fail(np_, "a zero quaternion is not a rotation")
+            out[j] = q
+        else:
+            ax = axes[j]
+            if len(ax) != 3 or len(set(ax)) != 3:
+                raise _fail(np_, f"joint {name!r} has rotation channels {ax or 'none'}; Euler keys need three distinct axes (use quaternions)")
+            ang = _vec(rots[name], np_, 3, f"degrees about {', '.join(ax)} in channel order")
+            out[j] = euler_to_quat(np.array([ang]), ax)[0]
 
 
 def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_unit: str = "m") -> Dict[str, Any]:
-    """The version-1 document of ``keys`` (plain dicts, lists and floats)."""
+    """The document of ``keys`` (plain dicts, lists and floats): version 1 when every key is
+    full-body, else version 2 (partial keys as ``positions`` / ``root_position`` /
+    ``root_ground`` / ``facing``)."""
     if rotation not in ROTATIONS:
         raise KeyframeError(f"rotation: expected one of {', '.join(ROTATIONS)}, got {rotation!r}")
     if length_unit not in LENGTH_UNITS:
@@ -345,7 +410,8 @@ def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_un
     to_unit = (lambda a: a) if unit == 1.0 else (lambda a: a / unit)
     sk = keys.skeleton
     axes = [_euler_axes(ch) for ch in sk.channels]
-    if rotation == "euler":
+    full = keys.full_keys
+    if rotation == "euler" and full.any():
         bad = [n for n, a in zip(sk.names, axes) if len(a) != 3 or len(set(a)) != 3]
         if bad:
             raise KeyframeError(f"rotation: joint {bad[0]!r} has no three distinct rotation channels; write quaternions")
@@ -356,7 +422,6 @@ def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_un
         "channels": [list(c) for c in sk.channels],
         "end_sites": [None if e is None else to_unit(np.asarray(e, dtype=np.float64)).tolist() for e in sk.end_sites],
     }
-    jm, rm = keys.joint_mask, keys.root_mask
     # whole arrays converted at once (a motion answer keys every frame): one tolist, not one per joint
     if rotation == "quaternion":
         values = keys.local_rot.tolist()
@@ -366,18 +431,30 @@ def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_un
     roots = to_unit(keys.root_pos).tolist()
     frames = keys.frames.tolist()
     names = list(sk.names)
+    partial = keys.is_partial
+    if partial:
+        assert keys.joint_mask is not None and keys.root_mask is not None and keys.ground_only is not None
+        jm, rm, go = keys.joint_mask, keys.root_mask, keys.ground_only
+        pos = to_unit(keys.positions).tolist()
+        facing = np.asarray(keys.facing)
     out_keys = []
     for i in range(len(keys)):
         entry: Dict[str, Any] = {"frame": int(frames[i])}
-        if rm is None or rm[i]:
+        if full[i]:
             entry["root_position"] = roots[i]
-        if jm is None:
             entry["rotations"] = dict(zip(names, values[i]))
         else:
-            entry["joints"] = [n for n, on in zip(names, jm[i]) if on]
-            entry["rotations"] = {n: v for n, v, on in zip(names, values[i], jm[i]) if on}
+            if rm[i] and go[i]:
+                entry["root_ground"] = [roots[i][0], roots[i][2]]
+            elif rm[i]:
+                entry["root_position"] = roots[i]
+            if jm[i, 0]:
+                entry["facing"] = math.degrees(float(facing[i]))
+            named = {n: pos[i][j] for j, n in enumerate(names) if j and jm[i, j]}
+            if named:
+                entry["positions"] = named
         out_keys.append(entry)
-    return {"format": FORMAT, "version": VERSION, "fps": float(keys.fps),
+    return {"format": FORMAT, "version": VERSION if partial else 1, "fps": float(keys.fps),
             "units": {"length": length_unit, "rotation": rotation}, "file_scale": float(keys.scale),
             "skeleton": skel, "keys": out_keys}
 

@@ -11,7 +11,8 @@ default). Definitions follow the reference code (research-anchors.md §2):
   the third forward difference (no dt division, units m/frame^3), L1 over xyz,
   max over joints -> (B, T-3); peak jerk and AUJ use the batch-mean curve.
 * :func:`keyframe_error` -- CondMDI: mean over joints of the L2 error at each
-  keyframe, mean over the sample's keyframes -> (B,).
+  keyframe, mean over the sample's keyframes -> (B,); with ``joint_mask`` over the
+  constrained joints only (partial keys; numpy float64).
 * :func:`mpjpe` -- mean per-joint L2 error over all frames -> (B,).
 * :func:`l2p`, :func:`l2q`, :func:`npss` -- LAFAN1 ``benchmarks.py``.
 
@@ -215,17 +216,74 @@ def _keyframe_native(p: np.ndarray, g: np.ndarray, key_frames: Any) -> FloatArra
     return _native.keyframe_error_idx(p, g, kf.astype(np.int64, copy=False))
 
 
-def keyframe_error(pos: Any, gt_pos: Any, key_frames: Any) -> FloatArray:
+def keyframe_error(pos: Any, gt_pos: Any, key_frames: Any, joint_mask: Any = None) -> FloatArray:
     """Keyframe error per sample (B,), in the unit of ``pos`` (metres).
 
     Mean over joints of ``|pos - gt_pos|_2`` at each keyframe, then the mean
     over that sample's keyframes. ``key_frames`` is (K,) indices shared by the
     batch, (B, K) per-sample indices, or a (B, T) bool mask. Duplicate
     indices count once. Every sample needs at least one keyframe.
+
+    ``joint_mask`` (partial keys: the **constrained-joint error**): bool, (B, T, J) with a
+    (B, T) mask, (B, K, J) or (K, J) with indices (a duplicated index takes the union of its
+    rows); the mean at each keyframe is then over its masked joints only, and keyframes with
+    none are left out. Computed in float64 numpy (the native kernel has no masks).
     """
     p, g = _pair(pos, gt_pos)
+    if joint_mask is not None:
+        return _keyframe_masked(p, g, key_frames, joint_mask)
     # the kernel reads (and NaN-checks) only the keyframes, in place
     return _keyframe_native(p, g, key_frames)
+
+
+def _keyframe_masked(p: np.ndarray, g: np.ndarray, key_frames: Any, joint_mask: Any) -> FloatArray:
+    b, t, j = p.shape[:3]
+    if hasattr(key_frames, "detach"):
+        key_frames = key_frames.detach().cpu().numpy()
+    if hasattr(joint_mask, "detach"):
+        joint_mask = joint_mask.detach().cpu().numpy()
+    kf = np.asarray(key_frames)
+    jm = np.asarray(joint_mask)
+    if jm.dtype != np.bool_:
+        raise ShapeError(f"joint_mask: expected a bool array, got dtype {jm.dtype}")
+    per = np.zeros((b, t, j), dtype=bool)  # per (sample, frame): the joints constrained there
+    if kf.dtype == np.bool_:
+        if kf.shape != (b, t):
+            raise ShapeError(f"key_frames: expected a bool mask of shape ({b}, {t}), got {_fmt(kf.shape)}")
+        if jm.shape != (b, t, j):
+            raise ShapeError(f"joint_mask: expected shape ({b}, {t}, {j}) with a (B, T) key_frames mask, got {_fmt(jm.shape)}")
+        per = jm & kf[..., None]
+    else:
+        if kf.size and kf.dtype.kind not in "iu":
+            raise ShapeError(f"key_frames: expected integer indices (K,) / (B, K) or a bool mask (B, T), got dtype {kf.dtype}")
+        if kf.ndim == 1:
+            kf = np.broadcast_to(kf, (b, kf.shape[0]))
+        if kf.ndim != 2 or kf.shape[0] != b:
+            raise ShapeError(f"key_frames: expected shape (K,), ({b}, K) or a bool mask ({b}, {t}), got {_fmt(kf.shape)}")
+        k = kf.shape[1]
+        if jm.shape == (k, j):
+            jm = np.broadcast_to(jm, (b, k, j))
+        if jm.shape != (b, k, j):
+            raise ShapeError(f"joint_mask: expected shape ({k}, {j}) or ({b}, {k}, {j}) with (K,) / (B, K) key_frames, "
+                             f"got {_fmt(jm.shape)}")
+        if kf.size and (kf.min() < 0 or kf.max() >= t):
+            raise NinbValueError(f"key_frames: indices must be in [0, {t}), got range [{kf.min()}, {kf.max()}]")
+        for i in range(b):
+            np.logical_or.at(per[i], kf[i], jm[i])
+    frame_on = np.asarray(per.any(axis=-1))
+    empty = ~frame_on.any(axis=1)
+    if empty.any():
+        bad = np.flatnonzero(empty)[:5].tolist()
+        raise NinbValueError(f"joint_mask: every sample needs a keyframe with a constrained joint (samples {bad} have none)")
+    sel = p[frame_on].astype(np.float64), g[frame_on].astype(np.float64)
+    check_finite(sel[0], "pos")
+    check_finite(sel[1], "gt_pos")
+    d = np.zeros((b, t, j))
+    d[frame_on] = np.sqrt(((sel[0] - sel[1]) ** 2).sum(-1))
+    n_j = per.sum(-1)
+    at_key = (d * per).sum(-1) / np.maximum(n_j, 1)  # (B, T) mean over the constrained joints
+    out = (at_key * frame_on).sum(1) / frame_on.sum(1)
+    return out.astype(p.dtype)
 
 
 def mpjpe(pos: Any, gt_pos: Any) -> FloatArray:

@@ -12,6 +12,23 @@ ignored). From it come
   matrices, root orientation, root translation) used by training and guidance;
 - the SLERP reference motion (native kernel) and the Gaussian keyframe weights
   (native kernel) that IMG blends with the decoded motion.
+
+**Partial keys** (:mod:`ninb.keyframes`: some joints' global positions, the root position or
+only its ground x/z, the facing) arrive as a *constraint tensor* in place of the (B, T) mask:
+(B, T, 4J + 4) float, built by :func:`pack_partial` (layout there). Then
+
+- the DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): v1's DiT was
+  trained on full-body keys only, and a token with most features zeroed is far outside what it
+  saw (EVAL.md, "Partial keys and root paths", measures both); a row with no full-body key is
+  sampled unconditionally and guidance alone meets its constraints;
+- the keyframe loss of a partial key is the mean world-space L2 error of what it constrains
+  (each constrained joint, and the root over its constrained axes), weighted
+  ``w_pos + w_world``, plus ``w_ori`` times the heading error (chord of the unit forward
+  vectors, ~radians) when it keys the facing; full-body keys keep the loss above;
+- IMG's reference motion (:meth:`KeyframeBatch.blend`) blends rotations towards the SLERP
+  through the full-body keys only, and shifts the decoded root onto the root constraints
+  (per axis, the offsets at the keys interpolated linearly and weighted by the Gaussian
+  keyframe weights of that axis' keys).
 """
 
 from __future__ import annotations
@@ -25,7 +42,62 @@ import torch
 from ..errors import KeyframeError
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 
-__all__ = ["KeyframeBatch", "key_feature_dim", "key_features_from_raw", "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch"]
+__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "key_feature_dim", "key_features_from_raw",
+           "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
+           "unpack_partial", "partial_channels"]
+
+#: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens) or
+#: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
+#: units, i.e. the training mean, and only the constrained root axes kept)
+PARTIAL_TOKENS = "drop"
+_TOKEN_MODES = ("drop", "zero")
+
+
+def partial_channels(n_joints: int) -> int:
+    """Channels of the constraint tensor of :func:`pack_partial`: 4J + 4."""
+    return 4 * n_joints + 4
+
+
+def pack_partial(joint_mask: torch.Tensor, root_axes: torch.Tensor, positions: torch.Tensor,
+                 facing: torch.Tensor) -> torch.Tensor:
+    """The constraint tensor (B, T, 4J + 4) float32 of per-frame partial keys.
+
+    Layout along the last axis: ``[0, J)`` joint mask (1 where a key constrains joint j's
+    global position; at the root joint 0: the facing), ``[J, J+3)`` the root axes x, y, z it
+    constrains, ``[J+3, 4J+3)`` the target positions (J, 3) flattened, ``4J+3`` the target
+    heading (radians about +Y, 0 faces +Z). A frame with every mask channel set is a full-body
+    key (its pose in ``key_rot`` / ``key_root`` is the target); one with none is no key.
+    """
+    b, t, j = joint_mask.shape
+    return torch.cat([joint_mask.float(), root_axes.float(), positions.float().reshape(b, t, 3 * j),
+                      facing.float().reshape(b, t, 1)], dim=-1)
+
+
+def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
+    """:func:`pack_partial`'s tensor -> ``joints`` (B, T, J) bool, ``root_axes`` (B, T, 3) bool,
+    ``positions`` (B, T, J, 3), ``facing`` (B, T)."""
+    j = n_joints
+    b, t = x.shape[:2]
+    return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
+            "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
+
+
+@dataclass
+class PartialTargets:
+    """Partial-key targets gathered at each row's keys (B, K, ...) (see the module docstring)."""
+
+    full: torch.Tensor  # (B, K) bool: full-body keys (the pose targets of targets() apply)
+    joints: torch.Tensor  # (B, K, J) bool: global positions constrained (never the root joint)
+    facing_on: torch.Tensor  # (B, K) bool
+    root_axes: torch.Tensor  # (B, K, 3) bool
+    positions: torch.Tensor  # (B, K, J, 3)
+    root: torch.Tensor  # (B, K, 3)
+    facing: torch.Tensor  # (B, K) radians
+    hips: Tuple[int, int]  # the skeleton's (left, right) hip pair, for the heading
+    # per frame, for IMG's reference
+    frame_full: torch.Tensor = field(repr=False)  # (B, T) bool
+    frame_axes: torch.Tensor = field(repr=False)  # (B, T, 3) bool
+    frame_root: torch.Tensor = field(repr=False)  # (B, T, 3)
 
 
 def key_feature_dim(n_joints: int) -> int:
@@ -68,10 +140,16 @@ class KeyframeBatch:
     key_valid: torch.Tensor = field(repr=False)  # (B, K) bool
     ref_rot: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, J, 4) SLERP reference
     ref_root: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, 3)
+    partial: Optional[PartialTargets] = field(default=None, repr=False)  # partial keys (else None)
 
     @classmethod
-    def build(cls, vae, local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor) -> "KeyframeBatch":
-        """Validate and derive everything from keyframe poses and a mask."""
+    def build(cls, vae, local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor,
+              partial_tokens: Optional[str] = None) -> "KeyframeBatch":
+        """Validate and derive everything from keyframe poses and a mask: (B, T) bool for
+        full-body keys, or the constraint tensor of :func:`pack_partial` (B, T, 4J + 4).
+        ``partial_tokens``: what the DiT sees of partial keys (default :data:`PARTIAL_TOKENS`)."""
+        if mask.dim() == 3:
+            return cls._build_partial(vae, local_rot, root_pos, mask, partial_tokens or PARTIAL_TOKENS)
         if mask.dim() != 2:
             raise KeyframeError(f"key_mask: expected shape (B, T), got {tuple(mask.shape)}")
         b, t = mask.shape
@@ -102,9 +180,134 @@ class KeyframeBatch:
         feats = key_features_from_raw(vae, raw) * mask[..., None]
         k = int(counts.max())
         order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :k]
-        valid = torch.arange(k)[None, :] < counts[:, None]
+        valid = torch.arange(k, device=mask.device)[None, :] < counts[:, None]
         frames = torch.where(valid, order, torch.zeros_like(order))
         return cls(mask, lr, rp, raw, feats, frames, valid, ref_r.float(), ref_p.float())
+
+    @classmethod
+    def _build_partial(cls, vae, local_rot: torch.Tensor, root_pos: torch.Tensor, cons: torch.Tensor,
+                       tokens: str) -> "KeyframeBatch":
+        if tokens not in _TOKEN_MODES:
+            raise KeyframeError(f"partial_tokens: expected one of {', '.join(_TOKEN_MODES)}, got {tokens!r}")
+        j = vae.skeleton.n_joints
+        b, t = cons.shape[:2]
+        if cons.shape[2] != partial_channels(j):
+            raise KeyframeError(f"key_mask: a constraint tensor of a {j}-joint skeleton has {partial_channels(j)} "
+                                f"channels (pack_partial), got shape {tuple(cons.shape)}")
+        if tuple(local_rot.shape) != (b, t, j, 4):
+            raise KeyframeError(f"key_rot: expected shape ({b}, {t}, {j}, 4) for the model's {j}-joint skeleton, got {tuple(local_rot.shape)}")
+        if tuple(root_pos.shape) != (b, t, 3):
+            raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
+        if t > vae.window:
+            raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
+        u = unpack_partial(cons.float(), j)
+        jm, axes = u["joints"], u["root_axes"]
+        keyed = jm.any(-1) | axes.any(-1)
+        full = jm.all(-1) & axes.all(-1)
+        counts = keyed.sum(1)
+        if bool((counts == 0).any()):
+            raise KeyframeError(f"key_mask: every sample needs at least one keyframe (samples {torch.nonzero(counts == 0).flatten().tolist()[:5]} have none)")
+        pos_on = jm.clone()
+        pos_on[..., 0] = False
+        pos_on &= ~full[..., None]
+        face_on = jm[..., 0] & ~full
+        checks = [local_rot[full], root_pos[full], root_pos[axes.any(-1)], u["positions"][pos_on], u["facing"][face_on]]
+        if not all(bool(torch.isfinite(c).all()) for c in checks):
+            raise KeyframeError("keyframes contain NaN or inf")
+        if bool((local_rot[full].norm(dim=-1) < 1e-6).any()):
+            raise KeyframeError("keyframes contain a zero quaternion")
+        # poses: the full-body keys, the SLERP through them elsewhere (rows without any: the
+        # identity and the keys' roots, only the features of constrained frames are read)
+        ref_r = torch.zeros(b, t, j, 4, dtype=torch.float64, device=local_rot.device)
+        ref_r[..., 3] = 1.0
+        ref_p = root_pos.detach().double().clone()
+        rows = torch.nonzero(full.any(1)).flatten()
+        if len(rows):
+            r, p_ = slerp_reference_torch(local_rot[rows], root_pos[rows], full[rows])
+            ref_r[rows], ref_p[rows] = r, p_
+        lr = torch.where(full[..., None, None], local_rot, ref_r.to(local_rot.dtype)).float()
+        rp = torch.where(full[..., None] | axes, root_pos, ref_p.to(root_pos.dtype)).float()
+        raw = raw_key_features(vae.features(quat_to_matrix(lr), rp))
+        z = key_features_from_raw(vae, raw)
+        if tokens == "drop":
+            dit_mask = full
+            feats = z * full[..., None]
+        else:
+            dit_mask = keyed
+            keep = torch.zeros_like(z, dtype=torch.bool)
+            keep[full] = True
+            keep[..., 9 * j + 6:9 * j + 9] |= axes  # the root position channels of constrained axes
+            feats = z * (keep & keyed[..., None])
+        k = int(counts.max())
+        order = torch.argsort((~keyed).to(torch.int8), dim=1, stable=True)[:, :k]
+        valid = torch.arange(k, device=keyed.device)[None, :] < counts[:, None]
+        frames = torch.where(valid, order, torch.zeros_like(order))
+
+        def g(x: torch.Tensor) -> torch.Tensor:
+            idx = frames.reshape(b, k, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+            return torch.gather(x, 1, idx)
+
+        vk = valid
+        pt = PartialTargets(full=g(full) & vk, joints=g(pos_on) & vk[..., None], facing_on=g(face_on) & vk,
+                            root_axes=g(axes & ~full[..., None]) & vk[..., None],
+                            positions=torch.nan_to_num(g(u["positions"])).float(),
+                            root=g(root_pos.float()), facing=torch.nan_to_num(g(u["facing"])).float(),
+                            hips=vae.skeleton.hip_pair(), frame_full=full, frame_axes=axes, frame_root=root_pos.float())
+        return cls(dit_mask, lr, rp, raw, feats, frames, valid, ref_r.float(), ref_p.float(), pt)
+
+    @property
+    def pose_mask(self) -> torch.Tensor:
+        """(B, T) bool: frames whose whole pose is a target (the full-body keys)."""
+        return self.mask if self.partial is None else self.partial.frame_full
+
+    def blend(self, q: torch.Tensor, root: torch.Tensor, window: int) -> Tuple[torch.Tensor, torch.Tensor]:
+        """IMG's reference motion from a decoded one (quaternions (B, T, J, 4), root (B, T, 3)):
+        rotations nlerped towards the SLERP reference with the keyframe weights of the
+        full-body keys; the root moved onto the root constraints (see the module docstring;
+        for full-body keys only, the blend towards the SLERP reference's root)."""
+        from .steps import nlerp_quats
+
+        ref_rot, ref_root = self.slerp_reference()
+        w = self.weights(window)
+        q_out = nlerp_quats(q, ref_rot, w)
+        if self.partial is None:
+            return q_out, (1 - w[..., None]) * root + w[..., None] * ref_root
+        interp, wa = self._root_fields(window)
+        axes = self.partial.frame_axes.to(root.dtype)
+        off = (self.partial.frame_root.to(root.dtype) - root) * axes  # (B, T, 3), 0 away from keys
+        field_ = torch.einsum("bats,bsa->bta", interp.to(root.dtype), off)
+        return q_out, root + wa.to(root.dtype) * field_
+
+    def _root_fields(self, window: int) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Per (row, axis): the (T, T) matrix interpolating values at that axis' keyed frames
+        linearly (held before the first / after the last), and the (B, T, 3) keyframe weights."""
+        assert self.partial is not None
+        cache = self.__dict__.setdefault("_root_cache", {})
+        if window in cache:
+            return cache[window]
+        from ..kinematics import keyframe_weights
+
+        axes = self.partial.frame_axes.cpu().numpy()  # (B, T, 3); read once per batch (cached)
+        b, t = axes.shape[:2]
+        mat = np.zeros((b, 3, t, t), dtype=np.float32)
+        grid = np.arange(t)
+        for i in range(b):
+            for a in range(3):
+                f = np.flatnonzero(axes[i, :, a])
+                if not len(f):
+                    continue
+                hi = np.clip(np.searchsorted(f, grid, side="left"), 0, len(f) - 1)
+                lo = np.clip(hi - 1, 0, len(f) - 1)
+                lo = np.where(f[hi] == grid, hi, lo)
+                span = np.maximum(f[hi] - f[lo], 1)
+                u = np.clip((grid - f[lo]) / span, 0.0, 1.0)
+                np.add.at(mat[i, a], (grid, f[lo]), 1.0 - u)
+                np.add.at(mat[i, a], (grid, f[hi]), u)
+        wa = keyframe_weights(np.ascontiguousarray(axes.transpose(0, 2, 1)), window).transpose(0, 2, 1)
+        dev = self.partial.frame_axes.device
+        out = (torch.from_numpy(mat).to(dev), torch.from_numpy(np.ascontiguousarray(wa)).float().to(dev))
+        cache[window] = out
+        return out
 
     @property
     def batch(self) -> int:
@@ -143,19 +346,29 @@ class KeyframeBatch:
         return self.ref_rot, self.ref_root
 
     def weights(self, window: int) -> torch.Tensor:
-        """Gaussian keyframe weights (B, T) from the native kernel (1 at keyframes)."""
+        """Gaussian keyframe weights (B, T) (1 at keyframes): the native kernel on the CPU, its
+        torch equivalent (:mod:`ninb.ops.reference`) on the mask's device elsewhere."""
+        if self.mask.device.type != "cpu":
+            from ..ops.reference import keyframe_weights as weights_on_device
+
+            return weights_on_device(self.pose_mask, window).float()
         from ..kinematics import keyframe_weights
 
-        return torch.from_numpy(np.ascontiguousarray(keyframe_weights(self.mask.numpy(), window))).float()
+        return torch.from_numpy(np.ascontiguousarray(keyframe_weights(self.pose_mask.numpy(), window))).float()
 
 
 def slerp_reference_torch(local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor):
     """The native SLERP reference through each row's keyframes (mask (B, T)), as float64
-    tensors: :func:`ninb.kinematics.slerp_reference_masked` on torch tensors."""
+    tensors: :func:`ninb.kinematics.slerp_reference_masked` on torch tensors on the CPU, its
+    torch equivalent (:mod:`ninb.ops.reference`) on their own device elsewhere."""
     from ..kinematics import slerp_reference_masked
 
     if bool((mask.sum(1) == 0).any()):
         raise KeyframeError("key_mask: every sample needs at least one keyframe")
+    if local_rot.device.type != "cpu":
+        from ..ops.reference import slerp_reference_masked as reference_on_device
+
+        return reference_on_device(local_rot, root_pos, mask.to(local_rot.device))
     rot, root = slerp_reference_masked(local_rot.detach().double(), root_pos.detach().double(), mask)
     return torch.from_numpy(rot), torch.from_numpy(root)
 
@@ -188,12 +401,34 @@ def keyframe_loss(vae, z: torch.Tensor, kb: KeyframeBatch, weights: Optional[Dic
     l_rot = geodesic_angle(out["glob_mats"][:, :, 1:], tg["glob_mats"][:, :, 1:]).mean(-1)
     l_ori = geodesic_angle(out["root_mats"], tg["root_mats"])
     per = w["pos"] * l_pos + w["trans"] * l_trans + w["rot"] * l_rot + w["ori"] * l_ori
-    if w["world"]:
-        world = _world(out["root_mats"], out["rel_pos"], out["root_pos"])
+    world = _world(out["root_mats"], out["rel_pos"], out["root_pos"]) if w["world"] or kb.partial is not None else None
+    if world is not None and w["world"]:
         want = tg["world_pos"] if "world_pos" in tg else _world(tg["root_mats"], tg["rel_pos"], tg["root_pos"])
         # eps inside the root keeps the gradient finite where a joint sits exactly on its target
         per = per + w["world"] * ((world - want).pow(2).sum(-1) + 1e-12).sqrt().mean(-1)
+    if kb.partial is not None and world is not None:
+        per = torch.where(kb.partial.full, per, _partial_loss(world, out["root_pos"], kb.partial, w))
     return (per * valid).sum(1) / n
+
+
+def _partial_loss(world: torch.Tensor, root: torch.Tensor, pt: PartialTargets, w: Dict[str, float]) -> torch.Tensor:
+    """(B, K) loss of partial keys (see the module docstring): the mean L2 world-space error over
+    the constrained joints and the root (its constrained axes counted as one point), times
+    ``w_pos + w_world``, plus ``w_ori`` times the heading error."""
+    dt = world.dtype
+    d = ((world - pt.positions.to(dt)).pow(2).sum(-1) + 1e-12).sqrt()  # (B, K, J)
+    axes = pt.root_axes.to(dt)
+    d_root = (((root - pt.root.to(dt)) * axes).pow(2).sum(-1) + 1e-12).sqrt()  # (B, K)
+    has_root = pt.root_axes.any(-1).to(dt)
+    count = pt.joints.to(dt).sum(-1) + has_root
+    l_pos = ((d * pt.joints.to(dt)).sum(-1) + d_root * has_root) / count.clamp_min(1.0)
+    left, right = pt.hips
+    across = world[:, :, left] - world[:, :, right]
+    fwd = torch.stack([-across[..., 2], across[..., 0]], -1)
+    fwd = fwd / (fwd.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()
+    want = torch.stack([torch.sin(pt.facing), torch.cos(pt.facing)], -1).to(dt)
+    l_face = ((fwd - want).pow(2).sum(-1) + 1e-12).sqrt() * pt.facing_on.to(dt)
+    return (w["pos"] + w["world"]) * l_pos + w["ori"] * l_face
 
 
 def batch_from_features(raw_feats: torch.Tensor, mask: torch.Tensor, vae) -> KeyframeBatch:
@@ -203,7 +438,7 @@ def batch_from_features(raw_feats: torch.Tensor, mask: torch.Tensor, vae) -> Key
     counts = mask.sum(1)
     k = max(1, int(counts.max()))
     order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :k]
-    valid = torch.arange(k)[None, :] < counts[:, None]
+    valid = torch.arange(k, device=mask.device)[None, :] < counts[:, None]
     frames = torch.where(valid, order, torch.zeros_like(order))
     feats = key_features_from_raw(vae, raw_feats) * mask[..., None]
     empty = torch.empty(0)

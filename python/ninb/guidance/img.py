@@ -6,7 +6,9 @@
   SLERP reference, ``- γ_s ∇_{ẑ0} ||D(ẑ0) - ref||`` (no re-encoding).
 - ``img``: the geometric term plus the manifold term ``γ ∇ ||ẑ0 - ẑ_inp||²`` with
   ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached by default), w the native Gaussian
-  keyframe weights, SLERP(y) the native reference motion.
+  keyframe weights, SLERP(y) the native reference motion. With partial keys the blend is
+  :meth:`~ninb.guidance.conditioning.KeyframeBatch.blend` (SLERP through the full-body keys,
+  the root shifted onto the root constraints), and the geometric term is their masked loss.
 
 The hook acts during the last ``guide_frac`` of the steps. ``λ_i = geo_scale``
 (``step_schedule="constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), applied as a
@@ -53,6 +55,8 @@ class IMGHooks(SamplerHooks):
         return self.g.geo_scale
 
     def _blend(self, dec) -> tuple:
+        if self.kb.partial is not None:  # partial keys: the root shifted onto its constraints too
+            return self.kb.blend(matrix_to_quat(dec["local_mats"]), dec["root_pos"], self.g.window)
         q = nlerp_quats(matrix_to_quat(dec["local_mats"]), self.ref_rot, self.w)
         root = (1 - self.w[..., None]) * dec["root_pos"] + self.w[..., None] * self.ref_root
         return q, root

@@ -55,7 +55,7 @@ def _sample(run: MethodRun, hooks_for) -> torch.Tensor:
     sampler = DDIMSampler(run.schedule, run.steps, eta=run.gcfg.eta)
     denoise = make_denoiser(run.dit, run.kb.feats, run.kb.mask, run.cfg_scale, run.gcfg)
     return sampler.sample(denoise, (run.kb.batch, run.vae.latent_dim), generator=run.generator,
-                          hooks=hooks_for(sampler), progress=run.progress)
+                          device=run.kb.feats.device, hooks=hooks_for(sampler), progress=run.progress)
 
 
 def run_cfg(run: MethodRun) -> torch.Tensor:
@@ -76,6 +76,10 @@ def run_dps(run: MethodRun) -> torch.Tensor:
     return _sample(run, lambda sampler: DPSHooks(run.vae, run.kb, run.gcfg))
 
 
+def _default_generator(device: torch.device) -> torch.Generator:
+    return torch.Generator(device=device if device.type == "cuda" else "cpu").manual_seed(0)
+
+
 def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch, steps: int = 100,
                cfg_scale: float = 1.2, generator: Generators = None,
                gcfg: Optional[GuidanceConfig] = None, progress: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -83,11 +87,12 @@ def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch
     on the canonical window (T = the batch's length).
 
     ``generator`` is one ``torch.Generator`` or a list of one per batch row (row k's noise
-    then comes from generator k alone); None means a generator seeded with 0.
+    then comes from generator k alone); None means a generator seeded with 0 (on the batch's
+    device when that is a CUDA GPU). Everything runs on the device of ``kb``, the VAE and the DiT.
     """
     impl = get_method(check_method(method))
     run = MethodRun(vae, dit, schedule, kb, steps, cfg_scale,
-                    generator if generator is not None else torch.Generator().manual_seed(0),
+                    generator if generator is not None else _default_generator(kb.feats.device),
                     gcfg or GuidanceConfig(), progress, method)
     out = impl(run)
     n_refine = refine_count(method, run.gcfg)
@@ -99,5 +104,6 @@ def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch
     if n_refine:
         out = refine_latent(vae, out, kb, run.gcfg, n_refine)
     with torch.no_grad():
-        q, r = vae.decode_arrays(vae.denormalize_latent(out), torch.arange(kb.length, dtype=torch.float32))
+        q, r = vae.decode_arrays(vae.denormalize_latent(out),
+                                 torch.arange(kb.length, dtype=torch.float32, device=out.device))
     return q, r

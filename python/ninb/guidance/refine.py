@@ -13,6 +13,13 @@ refinement applies to every method.
 thing: it stands for ``final_inner_steps - inner_steps`` refinement steps after an IMG method
 (the last sampling step's own ``inner_steps`` plus these give the ``final_inner_steps`` fitting
 steps it always meant); ``refine_steps`` > 0 takes precedence over it.
+
+**Partial keys** get at least :data:`PARTIAL_REFINE_STEPS` steps of that implicit IMG refinement
+(not of an explicit ``refine_steps``, which is used as given): v1's DiT was trained on
+full-body keys only and does not pull the sample onto joint-position or root constraints, so
+the fitting falls to guidance, and 35 steps leave a heavy tail of windows several centimetres
+off (EVAL.md, "Partial keys and root paths": constrained-joint error 3.7 cm with 35 steps, 1.5
+cm with 200, on 8 test windows). The steps decode only the key frames, so they cost little.
 """
 
 from __future__ import annotations
@@ -23,7 +30,10 @@ from .conditioning import KeyframeBatch
 from .config import GuidanceConfig
 from .steps import geo_grad, polyak_step
 
-__all__ = ["refine_count", "refine_latent"]
+__all__ = ["refine_count", "refine_latent", "PARTIAL_REFINE_STEPS"]
+
+#: the least implicit (``final_inner_steps``) refinement of the IMG methods for partial keys
+PARTIAL_REFINE_STEPS = 200
 
 _IMG = ("img", "img-geo", "img-slerp")
 
@@ -38,7 +48,12 @@ def refine_count(method: str, gcfg: GuidanceConfig) -> int:
 
 
 def refine_latent(vae, zn: torch.Tensor, kb: KeyframeBatch, gcfg: GuidanceConfig, steps: int) -> torch.Tensor:
-    """``steps`` keyframe-fitting steps on z-scored latents (B, D); returns new latents (detached)."""
+    """``steps`` keyframe-fitting steps on z-scored latents (B, D); returns new latents (detached).
+
+    With partial keys and no explicit ``gcfg.refine_steps`` (the count then comes from the IMG
+    methods' ``final_inner_steps``), at least :data:`PARTIAL_REFINE_STEPS` steps."""
+    if kb.partial is not None and gcfg.refine_steps == 0 and steps > 0:
+        steps = max(steps, PARTIAL_REFINE_STEPS)
     targets = kb.targets(vae.skeleton.n_joints)
     z = zn.detach()
     for _ in range(steps):

@@ -3,7 +3,7 @@ Polyak step, the keyframe-loss gradient and the decode of a whole window."""
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -22,8 +22,13 @@ def _bf16_native() -> bool:
 
 
 def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float,
-                  gcfg: GuidanceConfig, device: str = "cpu") -> Callable:
+                  gcfg: GuidanceConfig, device: Optional[str] = None) -> Callable:
     """``denoise(z_t, t) -> ẑ0`` (float32 in and out) for a keyframe condition, with CFG.
+
+    ``t`` is the sampler's (B,) timestep vector, one value for the whole batch (the samplers
+    build it with ``torch.full``): only ``t[0]`` is passed on, so the DiT embeds it once without
+    checking on the host that the entries agree (a device sync per step on a GPU).
+    ``device`` (default: ``feats``' device type) decides what ``"auto"`` precision means.
 
     The denoiser runs in bfloat16 when asked (``denoiser_precision="bf16"``) or, with
     ``"auto"``, when the CPU has native BF16 dot products (AVX512-BF16): a cached bfloat16
@@ -32,12 +37,18 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     float32; gradients still flow to ``z_t`` (DPS, DNO).
     """
     p = gcfg.denoiser_precision
+    device = device or feats.device.type
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):
-        return dit.denoiser(feats, mask, cfg_scale)
+        full = dit.denoiser(feats, mask, cfg_scale)
+
+        def run_fp32(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return full(z_t, t[0] if t.dim() == 1 else t)
+
+        return run_fp32
     inner = dit.cast_copy(torch.bfloat16).denoiser(feats.to(torch.bfloat16), mask, cfg_scale)
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        return inner(z_t.to(torch.bfloat16), t).float()
+        return inner(z_t.to(torch.bfloat16), t[0] if t.dim() == 1 else t).float()
 
     return run
 
@@ -52,7 +63,7 @@ def nlerp_quats(q0: torch.Tensor, q1: torch.Tensor, w: torch.Tensor) -> torch.Te
 
 def decode_full(vae, zn: torch.Tensor, t: int) -> Dict[str, torch.Tensor]:
     """Decode z-scored latents at frames 0..t-1."""
-    return vae.decode(vae.denormalize_latent(zn), torch.arange(t, dtype=torch.float32))
+    return vae.decode(vae.denormalize_latent(zn), torch.arange(t, dtype=torch.float32, device=zn.device))
 
 
 def polyak_step(grad: torch.Tensor, loss: torch.Tensor, scale: float, max_rms: float) -> torch.Tensor:

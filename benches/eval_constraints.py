@@ -1,0 +1,297 @@
+"""Partial keys, root paths and waypoints on real test clips, through the public API (issue 13).
+
+    PYTHONPATH=python nice -n 10 .venv/bin/python benches/eval_constraints.py [--windows 24]
+        [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 2]
+        [--data ../shared/data] [--sections partial,path,waypoints] [--tokens drop|zero]
+        [--path-methods img[,none]] [--waypoint-methods img[,none]] [--reference]
+        [--out runs/eval_constraints.json]
+
+Windows: 128-frame windows (start every 64 frames, as the evaluation split) of the dataset-2
+clips that ``ninb data prepare``'s deterministic split (seed 0) puts in **test** (never seen in
+training by ``bandai-small``), a seeded subset; the clips are streamed from
+``dataset-2.tar.xz`` once and cached under ``cache/eval_constraints/``. Keys are posed the
+user's way: world-space keys of the real window (``ninb.Keyframes.from_motion`` with
+``joints=`` / ``ninb.Keyframes.root_path``), sampled by ``InBetweener.inbetween_batch`` (one
+sample per window, seeds ``seed + window index``, 100 DDIM steps, fp32, the shipped guidance).
+
+Sections (each prints its own table):
+
+* ``partial``: Random K=5 frames (the protocol's mask, seed 0), keys on Hips (position and
+  facing) and both feet only. Constrained-joint error (:func:`ninb.metrics.keyframe_error` with
+  ``joint_mask``: mean L2 over Hips, Foot_L, Foot_R at the keys) for ``img`` and ``none``, and
+  for ``img`` with ``exact=True`` (with its jerk change); full-body keys on the same frames for
+  reference.
+* ``path``: the window's dense root path (128 frames, x, y, z) as the only condition: mean root
+  error along the path for ``img`` (and ``none``); plausibility as FID / KID of the evaluator
+  (``bandai-small``'s, against its training-split reference) of ``--fid-windows`` windows,
+  beside unconstrained IMG's (``img`` with full-body Random K=5 keys, the usual task, on the
+  same windows and seeds) and the real-vs-real floor (the real windows themselves). Windows are
+  placed at frame 0 (as the reference) before they are embedded.
+* ``waypoints``: ground x/z of the root at Random K=5 frames (``root_path`` with (K, 2)
+  positions): horizontal error at the waypoints for ``img``.
+
+``--tokens`` selects what v1's DiT sees of partial keys (``ninb.guidance.conditioning.PARTIAL_TOKENS``,
+the ablation behind its default: ``drop`` = only full-body keys become tokens, ``zero`` = every
+constrained frame, unconstrained features zeroed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tarfile
+import time
+from pathlib import Path
+from typing import Dict, List, Tuple
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+FEET = ("Hips", "Foot_L", "Foot_R")
+
+
+# --- data ---------------------------------------------------------------------------------------
+def test_clips(data: Path, cache: Path) -> List[Path]:
+    """The dataset-2 clips of the prepare split's test part (seed 0), cached as BVH files."""
+    from ninb.data.prepare import PrepareConfig, _split_clips, parse_labels
+
+    done = cache / "test_clips.json"
+    if done.is_file():
+        return [cache / n for n in json.loads(done.read_text())]
+    tar = data / "bandai" / "dataset-2.tar.xz"
+    with tarfile.open(tar, "r|*") as tf:
+        names = sorted(Path(m.name).name for m in tf if m.isfile() and m.name.lower().endswith(".bvh"))
+    split = _split_clips(names, [parse_labels(n)[0] for n in names], PrepareConfig())
+    want = {n for n, s in zip(names, split) if s == "test"}
+    cache.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(tar, "r|*") as tf:
+        for m in tf:
+            n = Path(m.name).name
+            if m.isfile() and n in want:
+                f = tf.extractfile(m)
+                assert f is not None
+                (cache / n).write_bytes(f.read())
+    done.write_text(json.dumps(sorted(want)))
+    return [cache / n for n in sorted(want)]
+
+
+def windows(paths: List[Path], n: int, seed: int):
+    """A seeded subset of ``n`` 128-frame windows (world placement of their clip)."""
+    from ninb.data.prepare import window_starts
+    from ninb.io.bvh import load_bvh
+
+    motions = {}
+    cands: List[Tuple[Path, int]] = []
+    for p in paths:
+        m = load_bvh(p, scale=0.01)
+        if m.n_frames >= 128:
+            motions[p] = m
+            cands += [(p, s) for s in window_starts(m.n_frames, 128, 64)]
+    pick = np.sort(np.random.default_rng(seed).choice(len(cands), min(n, len(cands)), replace=False))
+    out = [motions[cands[i][0]].slice(cands[i][1], cands[i][1] + 128) for i in pick]
+    for i, w in zip(pick, out):
+        w.name = f"{cands[i][0].stem}@{cands[i][1]}"
+    return out, len(cands), len(motions)
+
+
+# --- scoring ------------------------------------------------------------------------------------
+def positions(ms) -> np.ndarray:
+    return np.stack([m.global_positions() for m in ms])
+
+
+def embed(evaluator, ms) -> np.ndarray:
+    placed = [m.canonicalize(ground=False, frame=0) for m in ms]
+    q = torch.tensor(np.stack([m.local_rot for m in placed]), dtype=torch.float32)
+    r = torch.tensor(np.stack([m.root_pos for m in placed]), dtype=torch.float32)
+    return evaluator.score(q, r)["embedding"].astype(np.float64)
+
+
+def plausibility(evaluator, ref, ms) -> Dict[str, float]:
+    from ninb.eval.scores import fid, kid
+
+    e = embed(evaluator, ms)
+    k, ks = kid(e, ref.kid_sample, n_subsets=100, subset_size=len(e), seed=0)
+    return {"fid": fid(e, (ref.mean, ref.cov)), "kid": k, "kid_std": ks, "n": len(e)}
+
+
+def mean_jerk(ms) -> float:
+    from ninb.metrics import jerk
+
+    return float(np.asarray(jerk(positions(ms))).mean())
+
+
+def row(name: str, **cols) -> None:
+    print(f"| {name} | " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in cols.values()) + " |",
+          flush=True)
+
+
+# --- sections -----------------------------------------------------------------------------------
+def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
+    import ninb
+    from ninb.metrics import keyframe_error
+
+    sk = pipe.skeleton
+    idx = [sk.index(n) for n in FEET]
+    gt = positions(ws)
+    jm = np.zeros(gt.shape[:3], dtype=bool)
+    jm[:, :, idx] = True
+    keysets = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk), joints=list(FEET)) for w, mk in zip(ws, masks)]
+    res: Dict[str, dict] = {}
+    print("\n| Hips + feet keys, Random K=5 | constrained-joint error (cm) | per-window max (cm) | mean jerk | s |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for method in ("img", "none"):
+        t0 = time.time()
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds,
+                                                   denoiser_precision="fp32")]
+        dt = time.time() - t0
+        e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
+        res[method] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs), "seconds": dt}
+        row(f"`{method}`", err=100 * e.mean(), mx=100 * e.max(), j=res[method]["jerk"], s=round(dt))
+        if method == "img":
+            from ninb.guidance.postprocess import exact_hits
+
+            t0 = time.time()
+            ex = [exact_hits(o, k) for o, k in zip(outs, keysets)]
+            dt = time.time() - t0
+            e2 = keyframe_error(positions(ex), gt, masks, joint_mask=jm)
+            res["img+exact"] = {"error_m": float(e2.mean()), "max_m": float(e2.max()), "jerk": mean_jerk(ex),
+                                "jerk_increase": mean_jerk(ex) / res["img"]["jerk"] - 1.0, "seconds": dt}
+            row("`img`, `exact=True`", err=100 * e2.mean(), mx=100 * e2.max(), j=res["img+exact"]["jerk"], s=round(dt, 1))
+    if reference:
+        full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
+        t0 = time.time()
+        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32")]
+        e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
+        res["img_full_body_keys"] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs),
+                                     "seconds": time.time() - t0}
+        row("`img`, full-body keys (reference)", err=100 * e.mean(), mx=100 * e.max(),
+            j=res["img_full_body_keys"]["jerk"], s=round(time.time() - t0))
+    print(f"(real windows' mean jerk {mean_jerk(ws):.4g}; `exact=True` jerk change "
+          f"{100 * res['img+exact']['jerk_increase']:+.1f} %)")
+    return res
+
+
+def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict:
+    import ninb
+
+    sk = pipe.skeleton
+    gt_root = np.stack([w.root_pos for w in ws])
+    keysets = [ninb.Keyframes.root_path(sk, w.root_pos, fps=w.fps) for w in ws]
+    res: Dict[str, dict] = {}
+    print("\n| dense root path only | mean root error (cm) | per-window max (cm) | FID | KID (x1e3) | s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    real = plausibility(evaluator, ref, ws)
+    res["real"] = real
+    row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=1e3 * real["kid"], s="–")
+    for method in methods:
+        t0 = time.time()
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32")]
+        dt = time.time() - t0
+        err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
+        pl = plausibility(evaluator, ref, outs)
+        res[method] = {"root_error_m": float(err.mean()), "max_m": float(err.max()), **pl, "seconds": dt}
+        row(f"`{method}` on the path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"], kid=1e3 * pl["kid"],
+            s=round(dt))
+    full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
+    t0 = time.time()
+    outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32")]
+    err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
+    pl = plausibility(evaluator, ref, outs)
+    res["img_unconstrained"] = {"root_error_m": float(err.mean()), **pl, "seconds": time.time() - t0}
+    row("`img`, full-body Random K=5 keys, no path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"],
+        kid=1e3 * pl["kid"], s=round(time.time() - t0))
+    print(f"(FID ratio path/unconstrained {res['img']['fid'] / pl['fid']:.2f}, KID ratio "
+          f"{res['img']['kid'] / max(pl['kid'], 1e-12):.2f}; {len(ws)} windows each; KID std over 100 subsets: "
+          f"real {1e3 * real['kid_std']:.2g}, path {1e3 * res['img']['kid_std']:.2g}, unconstrained {1e3 * pl['kid_std']:.2g})")
+    return res
+
+
+def section_waypoints(pipe, ws, masks, seeds, steps, methods) -> dict:
+    import ninb
+
+    sk = pipe.skeleton
+    keysets, gts = [], []
+    for w, mk in zip(ws, masks):
+        f = np.flatnonzero(mk)
+        keysets.append(ninb.Keyframes.root_path(sk, w.root_pos[f][:, [0, 2]], fps=w.fps, frames=f))
+        gts.append(w.root_pos[f][:, [0, 2]])
+    res: Dict[str, dict] = {}
+    print("\n| ground waypoints, Random K=5 | horizontal error at the waypoints (cm) | per-window max (cm) | s |")
+    print("| --- | ---: | ---: | ---: |")
+    for method in methods:
+        t0 = time.time()
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32")]
+        dt = time.time() - t0
+        err = np.array([np.linalg.norm(o.root_pos[k.frames][:, [0, 2]] - g, axis=-1).mean()
+                        for o, k, g in zip(outs, keysets, gts)])
+        res[method] = {"error_m": float(err.mean()), "max_m": float(err.max()), "seconds": dt}
+        row(f"`{method}`", err=100 * err.mean(), mx=100 * err.max(), s=round(dt))
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default=os.environ.get("NINB_DATA", str(ROOT.parent / "shared" / "data")))
+    p.add_argument("--model", default="bandai-small")
+    p.add_argument("--windows", type=int, default=24, help="windows of the partial-key and waypoint sections")
+    p.add_argument("--fid-windows", type=int, default=24, help="windows of the root-path section (FID/KID)")
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--sections", default="partial,path,waypoints")
+    p.add_argument("--waypoint-windows", type=int, default=None, help="windows of the waypoint section (default --windows)")
+    p.add_argument("--path-methods", default="img", help="methods on the root path (comma-separated; img is needed "
+                   "for the FID ratio)")
+    p.add_argument("--waypoint-methods", default="img")
+    p.add_argument("--reference", action="store_true", help="partial section: also img with full-body keys")
+    p.add_argument("--tokens", choices=("drop", "zero"), default=None, help="ablation: the DiT's view of partial keys")
+    p.add_argument("--out", default=str(ROOT / "runs" / "eval_constraints.json"))
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    import ninb
+    from ninb.eval.reference import load_reference
+    from ninb.eval.settings import get_setting
+    from ninb.guidance import conditioning
+    from ninb.models.evaluator import Evaluator
+    from ninb.models.hub import resolve_model_dir
+
+    if a.tokens:
+        conditioning.PARTIAL_TOKENS = a.tokens
+    t_all = time.time()
+    clips = test_clips(Path(a.data), ROOT / "cache" / "eval_constraints")
+    pipe = ninb.InBetweener.from_pretrained(a.model, threads=a.threads)
+    sections = a.sections.split(",")
+    n_max = max(a.windows if set(sections) & {"partial", "waypoints"} else 0, a.fid_windows if "path" in sections else 0)
+    ws_all, n_cands, n_clips = windows(clips, n_max, a.seed)
+    masks_all = get_setting("random5").mask(len(ws_all), 128, seed=0)
+    seeds_all = [a.seed + i for i in range(len(ws_all))]
+    print(f"{a.model}: {len(clips)} test clips of dataset-2 ({n_clips} of >= 128 frames, {n_cands} windows); "
+          f"{len(ws_all)} windows drawn (seed {a.seed}); {a.steps} steps, fp32, seeds {a.seed}+window; "
+          f"DiT view of partial keys: {conditioning.PARTIAL_TOKENS}", flush=True)
+    out: Dict[str, object] = {"model": a.model, "steps": a.steps, "seed": a.seed, "tokens": conditioning.PARTIAL_TOKENS,
+                              "windows": [w.name for w in ws_all], "command": " ".join(sys.argv)}
+    n = min(a.windows, len(ws_all))
+    if "partial" in sections:
+        out["partial"] = section_partial(pipe, ws_all[:n], masks_all[:n], seeds_all[:n], a.steps, a.reference)
+    if "path" in sections:
+        ev_dir = resolve_model_dir(a.model) / "evaluator"
+        evaluator, ref = Evaluator.from_pretrained(ev_dir), load_reference(ev_dir)
+        m = min(a.fid_windows, len(ws_all))
+        out["path"] = section_path(pipe, ws_all[:m], masks_all[:m], seeds_all[:m], a.steps, evaluator, ref,
+                                   a.path_methods.split(","))
+    if "waypoints" in sections:
+        nw = min(a.waypoint_windows or n, len(ws_all))
+        out["waypoints"] = section_waypoints(pipe, ws_all[:nw], masks_all[:nw], seeds_all[:nw], a.steps,
+                                             a.waypoint_methods.split(","))
+    out["seconds"] = time.time() - t_all
+    print(f"\ntotal {out['seconds']:.0f} s")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
