@@ -1,7 +1,8 @@
 """CLI commands of the evaluation layer (registered by ``ninb.cli``):
 
 * ``ninb eval --model NAME_OR_DIR --data DIR [--split test] [--protocol quick|paper|standard] --out results.json
-  [--settings ...] [--methods ...] [--evaluator NAME_OR_DIR] [--no-resume] [--shard I/N]``
+  [--settings ...] [--methods ...] [--evaluator NAME_OR_DIR] [--no-resume] [--shard I/N]
+  [--engine local|ray [--address ADDR] [--workers N]]`` (``ray``: :mod:`ninb.eval.engines`)
 * ``ninb eval merge A.json B.json ... --out results.json`` (the standard protocol's shards -> table)
 * ``ninb report results.json [--out FILE]``
 * ``ninb train evaluator --data DIR --out DIR [--minutes M] [--seed S]``
@@ -13,6 +14,8 @@ import argparse
 import sys
 import time
 from pathlib import Path
+
+from ..device import DEVICE_HELP, device_option
 
 
 def _cmd_merge(a: argparse.Namespace) -> int:
@@ -30,6 +33,19 @@ def _cmd_merge(a: argparse.Namespace) -> int:
     return 0
 
 
+def _ray_engine(a: argparse.Namespace, evaluator, pipe_threads):
+    """``--engine ray``: the engine whose workers load ``--model`` and ``evaluator`` as this process
+    did (None for ``--engine local``)."""
+    if a.engine != "ray":
+        return None
+    from .engines import ModelSource, RayEngine
+
+    log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    dev = _device(a)  # a worker sees its one reserved GPU as cuda
+    models = ModelSource.of(a.model, evaluator, a.threads, pipe_threads, "cuda" if dev.type == "cuda" else dev.type)
+    return RayEngine(models, address=a.address, workers=a.workers, log=log)
+
+
 def _cmd_standard(a: argparse.Namespace) -> int:
     import torch
 
@@ -44,16 +60,17 @@ def _cmd_standard(a: argparse.Namespace) -> int:
     shard = parse_shard(a.shard)
     torch.set_num_threads(max(1, a.threads))
     t0 = time.time()
-    pipe = InBetweener.from_pretrained(a.model, threads=a.threads)
+    pipe = InBetweener.from_pretrained(a.model, threads=a.threads, device=_device(a))
     ev_dir = resolve_model_dir(a.evaluator or a.model, "evaluator")
     evaluator = Evaluator.from_pretrained(ev_dir)
+    engine = _ray_engine(a, ev_dir, a.threads)
     overrides = {"n_windows": a.windows, "repeats": a.repeats, "steps": a.steps, "mm_conditions": a.mm_conditions,
                  "mm_samples": a.mm_repeats, "cfg": a.cfg, "seed": a.seed}
     log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     doc = run_standard(pipe, evaluator, ev_dir, a.data, a.out, split=a.split, settings=a.settings, methods=a.methods,
                        variants=a.variants or ("paper", "refine"), shard=shard,
                        params={k: v for k, v in overrides.items() if v is not None}, resume=not a.no_resume,
-                       model_name=str(a.model), log=log, max_tasks=a.max_tasks)
+                       model_name=str(a.model), log=log, max_tasks=a.max_tasks, engine=engine)
     done, total = len(doc["tasks"]), doc["config"]["tasks_in_shard"]
     print(f"shard {shard[0]}/{shard[1]}: {done} of {total} tasks in {a.out} ({(time.time() - t0) / 60:.1f} min)",
           file=sys.stderr)
@@ -73,6 +90,12 @@ def _cmd_eval(a: argparse.Namespace) -> int:
         raise SystemExit(f"ninb eval: unexpected arguments {a.inputs} (only `ninb eval merge` takes files)")
     if not a.data:
         raise SystemExit("ninb eval: error: the following arguments are required: --data")
+    if a.engine == "ray":
+        from .engines import import_ray
+
+        import_ray()  # before any model loads: without Ray, say how to install it
+    elif a.address is not None or a.workers is not None:
+        raise SystemExit("ninb eval: --address and --workers apply to --engine ray only")
     if a.protocol == "standard":
         return _cmd_standard(a)
     if a.shard is not None:
@@ -85,15 +108,16 @@ def _cmd_eval(a: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, a.threads))
     t0 = time.time()
-    pipe = InBetweener.from_pretrained(a.model)
+    pipe = InBetweener.from_pretrained(a.model, device=_device(a))
     evaluator = Evaluator.from_pretrained(a.evaluator or a.model)
+    engine = _ray_engine(a, a.evaluator or a.model, None)
     overrides = {"n_windows": a.windows, "repeats": a.repeats, "steps": a.steps, "batch_size": a.batch,
                  "mm_conditions": a.mm_conditions, "mm_repeats": a.mm_repeats, "cfg": a.cfg, "seed": a.seed}
     log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     doc = run_protocol(pipe, evaluator, a.data, split=a.split, protocol=a.protocol, settings=a.settings,
                        methods=a.methods, out_path=a.out, resume=not a.no_resume, progress=not a.quiet,
                        params={k: v for k, v in overrides.items() if v is not None}, model_name=str(a.model),
-                       evaluator_name=str(a.evaluator or a.model), log=log)
+                       evaluator_name=str(a.evaluator or a.model), log=log, engine=engine)
     print(render_report(doc))
     if a.protocol == "quick":
         print("note: quick is a smoke test; its FID and multimodality are not comparable (use --protocol standard)",
@@ -113,12 +137,23 @@ def _cmd_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def _device(a: argparse.Namespace):
+    """``--device``, checked to exist here (a typed error naming the option, before any model loads)."""
+    from ..device import resolve_device
+
+    return resolve_device(a.device, "--device")
+
+
 def _cmd_train_evaluator(a: argparse.Namespace) -> int:
+    from ..distributed import is_main_process
     from .train_evaluator import EvaluatorTrainConfig, train_evaluator
 
-    cfg = EvaluatorTrainConfig(minutes=a.minutes, max_epochs=a.max_epochs, batch=a.batch, lr=a.lr, seed=a.seed,
-                               threads=a.threads)
-    m = train_evaluator(a.data, a.out, cfg, progress=not a.quiet)
+    cfg = EvaluatorTrainConfig(minutes=a.minutes, max_epochs=a.max_epochs, max_steps=a.max_steps, batch=a.batch,
+                               lr=a.lr, seed=a.seed, threads=a.threads, dropout=a.dropout)
+    device = _device(a)
+    m = train_evaluator(a.data, a.out, cfg, progress=not a.quiet, device=device)
+    if not is_main_process():  # under torchrun every rank returns the same metrics: one prints them
+        return 0
     for split in ("val", "test"):
         r = m.get(split)
         if r:
@@ -131,6 +166,7 @@ def _cmd_train_evaluator(a: argparse.Namespace) -> int:
 
 def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersAction") -> None:
     """Add ``eval``, ``report`` and ``train evaluator`` to the parsers."""
+    from .engines import ENGINES
     from .settings import METHODS, SETTING_NAMES
 
     e = sub.add_parser("eval", help="run the evaluation protocol (settings x methods) and write results.json")
@@ -161,6 +197,15 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     e.add_argument("--cfg", type=float, default=None, help="override: classifier-free guidance scale")
     e.add_argument("--seed", type=int, default=None, help="override: protocol seed")
     e.add_argument("--threads", type=int, default=2)
+    e.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP + " (the sampling; scoring stays on cpu)")
+    e.add_argument("--engine", default="local", choices=ENGINES,
+                   help="local: this process; ray: the protocol's tasks on a Ray cluster, one model load per "
+                        "worker, failed tasks retried (pip install 'ninb[ray]')")
+    e.add_argument("--address", default=None,
+                   help="ray: the cluster to join (auto: the one `ray start` runs here; default: RAY_ADDRESS, "
+                        "else a new local cluster)")
+    e.add_argument("--workers", type=int, default=None,
+                   help="ray: number of workers (default: the cluster's CPUs / --threads)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(fn=_cmd_eval)
 
@@ -175,9 +220,13 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     t.add_argument("--out", required=True, help="run folder (best/, metrics.json, train.log)")
     t.add_argument("--minutes", type=float, default=8.0, help="wall-clock budget")
     t.add_argument("--max-epochs", type=int, default=None)
+    t.add_argument("--max-steps", type=int, default=None)
+    t.add_argument("--dropout", type=float, default=0.2, help="dropout before the heads")
     t.add_argument("--batch", type=int, default=64)
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--device", type=device_option, default="auto",
+                   help=DEVICE_HELP + "; under torchrun one GPU per local rank (nccl), or gloo on cpu")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train_evaluator)

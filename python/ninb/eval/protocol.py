@@ -46,9 +46,15 @@ Protocols (parameters are also written to ``config.params`` of the results):
            the whole table fits a 30-minute CPU budget (EVAL.md has the measured run).
 ========== ======================================================================================
 
-Results are written to ``out_path`` (JSON, atomically) after every finished (setting, method);
-with ``resume`` the finished entries of an existing file made with the same parameters are kept
-and skipped. The file's shape is fixed:
+The work is split into tasks (:func:`protocol_tasks`): per (setting, method, repeat) one per
+batch of windows and one for the multimodality samples. Their inputs depend only on the
+parameters and the task's key, so an engine (:mod:`ninb.eval.engines`: this process, or Ray
+workers) may run them in any order and place. A finished task's per-window records go to
+``OUT.d/<task>.npz`` (listed in ``config.pending_tasks``); once every task of a (setting, method)
+is done its entry is computed from them, written to ``out_path`` (JSON, atomically) and the
+task files are removed; ``config.timings`` holds the sum of its tasks' seconds. With ``resume``
+the finished entries and tasks of an existing file made with the same parameters are kept and
+skipped. The file's shape is fixed:
 ``{"settings": {SETTING: {METHOD: {METRIC: {"mean": x, "ci95": y}}}}, "config": {...}}``.
 """
 
@@ -71,8 +77,10 @@ from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
 from ..motion import same_fps
 from .scores import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
+from .engines import LocalEngine
 from .report import resume_results
 from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
+from .tasks import Task
 
 __all__ = ["skating_joints", "METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
            "window_positions", "reference_jerk"]
@@ -218,6 +226,134 @@ def _score(evaluator, rot, root, offsets, parents, batch: int = 512):
     return s, window_positions(rot, root, offsets, parents)
 
 
+def protocol_tasks(cells: Sequence[tuple], n: int, p: ProtocolParams) -> List[Task]:
+    """The tasks of the (setting, method) ``cells`` of a ``quick``/``paper`` run, in the order the
+    local engine runs them: per repeat, one task per batch of ``batch_size`` windows (``w<c>``,
+    sampled with seed ``sample_seed + c`` as one ``sample_windows`` call) and, for the generative
+    methods, one for the multimodality samples (``mm``). The variant is always ``paper`` (this
+    protocol has no refinement rows)."""
+    chunks = -(-n // p.batch_size)
+    out: List[Task] = []
+    for s, m in cells:
+        for r in range(p.repeats):
+            out += [Task(s, m, "paper", r, f"w{c}") for c in range(chunks)]
+            if m not in DETERMINISTIC and min(p.mm_conditions, n) > 0:
+                out.append(Task(s, m, "paper", r, "mm"))
+    return out
+
+
+def _seeds(p: ProtocolParams, setting: str, repeat: int):
+    """(mask seed, sample seed) of a (setting, repeat): the same for every method."""
+    s_index = SETTING_NAMES.index(setting)
+    return p.seed + 100_003 * repeat + 1_009 * s_index, p.seed + 10_007 * repeat + 101 * s_index + 1
+
+
+@dataclass
+class ProtocolTaskSpec:
+    """What a worker needs besides the models to run tasks of a ``quick``/``paper`` run (picklable:
+    :mod:`ninb.eval.engines` ships it to Ray workers)."""
+
+    p: ProtocolParams
+    method_kwargs: Dict[str, dict]
+    gt_rot: np.ndarray  # (n, T, J, 4) float32, the evaluated windows
+    gt_root: np.ndarray  # (n, T, 3) float32
+    offsets: np.ndarray  # (J, 3) float32
+    parents: np.ndarray
+    feet: List[int]
+    fps: float
+
+    def build(self, pipe, evaluator) -> "_ProtocolRunner":
+        return _ProtocolRunner(self, pipe, evaluator)
+
+
+class _ProtocolRunner:
+    """Runs one task: sample its windows (or the multimodality tiles), score them, and return the
+    per-window records the cell's table is aggregated from (:func:`_cell_entry`)."""
+
+    def __init__(self, spec: ProtocolTaskSpec, pipe, evaluator) -> None:
+        self.spec, self.pipe, self.evaluator = spec, pipe, evaluator
+        self.gt_rot, self.gt_root = torch.from_numpy(spec.gt_rot), torch.from_numpy(spec.gt_root)
+        self.offsets = torch.from_numpy(spec.offsets)
+        self.gt_pos = window_positions(self.gt_rot, self.gt_root, self.offsets, spec.parents)
+        self._masks: Dict[tuple, np.ndarray] = {}
+
+    def mask(self, setting: str, repeat: int) -> np.ndarray:
+        if (setting, repeat) not in self._masks:
+            n, frames = self.gt_rot.shape[:2]
+            self._masks[setting, repeat] = get_setting(setting).mask(n, frames, seed=_seeds(self.spec.p, setting, repeat)[0])
+        return self._masks[setting, repeat]
+
+    def __call__(self, task: Task) -> Dict[str, np.ndarray]:
+        from .. import metrics as M
+
+        sp, p, m = self.spec, self.spec.p, task.method
+        mask = self.mask(task.setting, task.repeat)
+        sample_seed = _seeds(p, task.setting, task.repeat)[1]
+        kw = dict(sp.method_kwargs.get(m, {}))
+        if task.part == "mm":
+            # the first n_mm windows with this repeat's keyframes, mm_repeats noise draws each
+            n_mm = min(p.mm_conditions, self.gt_rot.shape[0])
+            tile = torch.arange(n_mm).repeat(p.mm_repeats)  # (reps * n_mm,), repeat-major
+            mrot, mroot = _sample(self.pipe, self.gt_rot[tile], self.gt_root[tile], mask[tile.numpy()], m, p,
+                                  sample_seed + 500_000, kw)
+            return {"embedding": self.evaluator.score(mrot, mroot)["embedding"]}
+        c = int(task.part[1:])
+        sl = slice(c * p.batch_size, (c + 1) * p.batch_size)
+        if m == "real":
+            rot, root = self.gt_rot[sl], self.gt_root[sl]
+        else:
+            rot, root = _sample(self.pipe, self.gt_rot[sl], self.gt_root[sl], mask[sl], m, p, sample_seed + c, kw)
+        sc, pos = _score(self.evaluator, rot, root, self.offsets, sp.parents)
+        rec = {"embedding": sc["embedding"], "content_logits": sc["content_logits"],
+               "skate_paper": M.foot_skating_ratio(pos, sp.feet, sp.fps, preset="paper"),
+               "skate_condmdi": M.foot_skating_ratio(pos, sp.feet, sp.fps, preset="condmdi"), "jerk": M.jerk(pos)}
+        if m != "real":
+            rec["keyframe_error"] = M.keyframe_error(pos, self.gt_pos[sl], mask[sl])
+            rec["mpjpe"] = M.mpjpe(pos, self.gt_pos[sl])
+        return rec
+
+
+def _cell_entry(method: str, recs: Dict[str, Dict[str, np.ndarray]], p: ProtocolParams, n: int, ref_stats,
+                labels: np.ndarray, ref_jerk: float) -> Dict[str, dict]:
+    """A (setting, method) cell's metrics from its tasks' records (keyed ``r<repeat>/<part>``):
+    per repeat the window records are joined and scored as one set, then mean and ci95 over the
+    repeats. Peak jerk and AUJ are :func:`ninb.metrics.peak_jerk` / :func:`~ninb.metrics.auj` on
+    the joined per-window jerk."""
+    vals: Dict[str, List[float]] = {k: [] for k in METRICS}
+    chunks = -(-n // p.batch_size)
+    n_mm = min(p.mm_conditions, n)
+    for r in range(p.repeats):
+        parts = [recs[f"r{r}/w{c}"] for c in range(chunks)]
+        cat = {k: np.concatenate([x[k] for x in parts]) for k in parts[0]}
+        emb = cat["embedding"]
+        vals["fid"].append(fid(emb, ref_stats))
+        vals["diversity"].append(diversity(emb, p.diversity_pairs, seed=p.seed + r))
+        if (labels >= 0).any():
+            vals["accuracy_top1"].append(_accuracy(cat["content_logits"], labels, 1))
+            vals["accuracy_top3"].append(_accuracy(cat["content_logits"], labels, 3))
+        vals["foot_skating_paper"].append(float(np.mean(cat["skate_paper"])))
+        vals["foot_skating_condmdi"].append(float(np.mean(cat["skate_condmdi"])))
+        curve = cat["jerk"].mean(axis=0)
+        vals["peak_jerk"].append(float(curve.max()))
+        vals["auj"].append(float(np.abs(curve.astype(np.float64) - np.float64(ref_jerk)).sum()))
+        if method != "real":
+            vals["keyframe_error"].append(float(np.mean(cat["keyframe_error"])))
+            vals["mpjpe"].append(float(np.mean(cat["mpjpe"])))
+        if method not in DETERMINISTIC and n_mm > 0:
+            e = recs[f"r{r}/mm"]["embedding"].reshape(p.mm_repeats, n_mm, -1).transpose(1, 0, 2)
+            vals["multimodality"].append(multimodality(e, p.mm_pairs, seed=p.seed + r))
+    return {k: mean_ci(v) for k, v in vals.items() if v}
+
+
+def _ordered(table: Dict[str, Dict[str, dict]], settings: Sequence[str], methods: Sequence[str]) -> Dict[str, Dict[str, dict]]:
+    """The results table with settings and methods in the requested order (then any others, as
+    they were), whatever order an engine finished the cells in."""
+    def order(keys, want):
+        return sorted(keys, key=lambda k: (want.index(k) if k in want else len(want), list(keys).index(k)))
+
+    return {s: {m: table[s][m] for m in order(table[s], list(methods))} for s in order(table, list(settings))}
+
+
 def _check_data(pipe, ds: WindowDataset, data_dir, strict_normalisation: bool) -> None:
     sk = getattr(pipe, "skeleton", None)
     if sk is not None and (list(sk.names) != list(ds.skeleton.names)
@@ -255,6 +391,7 @@ def run_protocol(
     model_name: Optional[str] = None,
     evaluator_name: Optional[str] = None,
     log: Optional[Callable[[str], None]] = None,
+    engine=None,
 ) -> dict:
     """Run the protocol and return the results document (also written to ``out_path``).
 
@@ -264,10 +401,9 @@ def run_protocol(
     With ``data_override_normalisation_from_model=False`` the data's statistics must in addition
     equal the model's VAE statistics (a check that the data comes from the model's training pool).
     ``params`` overrides fields of the protocol's :class:`ProtocolParams`; ``method_kwargs`` maps a
-    method to extra keyword arguments of ``sample_windows``.
+    method to extra keyword arguments of ``sample_windows``. ``engine`` runs the tasks
+    (:mod:`ninb.eval.engines`; default: this process, with ``pipe`` and ``evaluator``).
     """
-    from .. import metrics as M
-
     t_all = time.time()
     p = protocol_params(protocol, params)
     settings = list(settings or SETTING_NAMES)
@@ -336,61 +472,68 @@ def run_protocol(
     if todo and ref_stats is None:
         ref_stats = gaussian_stats(evaluator.score(ds.local_rot, ds.root_pos)["embedding"])
 
-    gt_rot = ds.local_rot[torch.from_numpy(idx)].float()
-    gt_root = ds.root_pos[torch.from_numpy(idx)].float()
-    gt_pos = window_positions(gt_rot, gt_root, offsets, parents)
     labels = all_content[idx]  # by name in the evaluator's vocabulary; -1 = unknown to it
-    n_mm = min(p.mm_conditions, n)
+    spec = ProtocolTaskSpec(p, method_kwargs, ds.local_rot[torch.from_numpy(idx)].float().numpy(),
+                            ds.root_pos[torch.from_numpy(idx)].float().numpy(), offsets.numpy(), np.asarray(parents),
+                            list(feet), fps)
+    # finished tasks of unfinished cells: config.pending_tasks (id -> seconds, file in OUT.d/); a
+    # cell's task files are removed once its entry is in the table
+    store = Path(f"{out_path}.d")
+    pending: Dict[str, dict] = cfgd.setdefault("pending_tasks", {})
+    cells = {cell: protocol_tasks([cell], n, p) for cell in todo}
+    left = {cell: {t.id for t in ts if not (t.id in pending and (store / pending[t.id]["file"]).is_file())}
+            for cell, ts in cells.items()}
+    runs = [t for cell in todo for t in cells[cell] if t.id in left[cell]]
+    engine = engine if engine is not None else LocalEngine(pipe, evaluator)
+    cfgd["engine"] = engine.name
+
+    def finish(cell) -> None:
+        s, m = cell
+        recs = {}
+        for t in cells[cell]:
+            with np.load(store / pending[t.id]["file"]) as z:
+                recs[f"r{t.repeat}/{t.part}"] = {k: z[k] for k in z.files}
+        entry = _cell_entry(m, recs, p, n, ref_stats, labels, ref_jerk)
+        doc["settings"].setdefault(s, {})[m] = entry
+        doc["settings"] = _ordered(doc["settings"], settings, methods)
+        cfgd["timings"].setdefault(s, {})[m] = round(sum(pending[t.id]["seconds"] for t in cells[cell]), 2)
+        files = [store / pending.pop(t.id)["file"] for t in cells[cell]]
+        _atomic_json(out_path, doc)
+        for f in files:
+            f.unlink(missing_ok=True)
+        say(f"{s} {m}: " + ", ".join(f"{k} {v['mean']:.4g}" for k, v in entry.items()))
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo) * p.repeats, desc="eval", unit="run", disable=not progress)
+    bar = tqdm(total=len(runs), desc="eval", unit="task", disable=not progress)
+
+    def on_result(task: Task, rec: Dict[str, np.ndarray], info: dict) -> None:
+        f = store / (task.id.replace("/", "__") + ".npz")
+        store.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_name(f".{f.name}.tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **rec)
+        os.replace(tmp, f)
+        pending[task.id] = {**info, "file": f.name}
+        _atomic_json(out_path, doc)
+        bar.set_postfix_str(task.id)
+        bar.update(1)
+        cell = (task.setting, task.method)
+        left[cell].discard(task.id)
+        if not left[cell]:
+            finish(cell)
+
     try:
-        for s, m in todo:
-            st = get_setting(s)
-            s_index = SETTING_NAMES.index(s)
-            t0 = time.time()
-            vals: Dict[str, List[float]] = {k: [] for k in METRICS}
-            kw = dict(method_kwargs.get(m, {}))
-            for r in range(p.repeats):
-                bar.set_postfix_str(f"{s} {m} repeat {r + 1}/{p.repeats}")
-                mask_seed = p.seed + 100_003 * r + 1_009 * s_index
-                mask = st.mask(n, frames, seed=mask_seed)
-                sample_seed = p.seed + 10_007 * r + 101 * s_index + 1
-                if m == "real":
-                    rot, root = gt_rot, gt_root
-                else:
-                    rot, root = _sample(pipe, gt_rot, gt_root, mask, m, p, sample_seed, kw)
-                sc, pos = _score(evaluator, rot, root, offsets, parents)
-                emb = sc["embedding"]
-                vals["fid"].append(fid(emb, ref_stats))
-                vals["diversity"].append(diversity(emb, p.diversity_pairs, seed=p.seed + r))
-                if (labels >= 0).any():
-                    vals["accuracy_top1"].append(_accuracy(sc["content_logits"], labels, 1))
-                    vals["accuracy_top3"].append(_accuracy(sc["content_logits"], labels, 3))
-                vals["foot_skating_paper"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="paper"))))
-                vals["foot_skating_condmdi"].append(float(np.mean(M.foot_skating_ratio(pos, feet, fps, preset="condmdi"))))
-                vals["peak_jerk"].append(M.peak_jerk(pos))
-                vals["auj"].append(M.auj(pos, ref_jerk))
-                if m != "real":
-                    vals["keyframe_error"].append(float(np.mean(M.keyframe_error(pos, gt_pos, mask))))
-                    vals["mpjpe"].append(float(np.mean(M.mpjpe(pos, gt_pos))))
-                if m not in DETERMINISTIC and n_mm > 0:
-                    # the first n_mm windows with this repeat's keyframes, mm_repeats noise draws each
-                    reps = p.mm_repeats
-                    tile = torch.arange(n_mm).repeat(reps)  # (reps * n_mm,), repeat-major
-                    mrot, mroot = _sample(pipe, gt_rot[tile], gt_root[tile], mask[tile.numpy()], m, p,
-                                          sample_seed + 500_000, kw)
-                    e = evaluator.score(mrot, mroot)["embedding"].reshape(reps, n_mm, -1).transpose(1, 0, 2)
-                    vals["multimodality"].append(multimodality(e, p.mm_pairs, seed=p.seed + r))
-                bar.update(1)
-            entry = {k: mean_ci(v) for k, v in vals.items() if v}
-            doc["settings"].setdefault(s, {})[m] = entry
-            cfgd["timings"].setdefault(s, {})[m] = round(time.time() - t0, 2)
-            _atomic_json(out_path, doc)
-            say(f"{s} {m}: " + ", ".join(f"{k} {v['mean']:.4g}" for k, v in entry.items()))
+        for cell in todo:  # cells whose every task had finished before (a run stopped just before its table)
+            if not left[cell]:
+                finish(cell)
+        engine.run(spec, runs, on_result, workdir=store)
     finally:
         bar.close()
+    if not pending:
+        cfgd.pop("pending_tasks", None)
+        if store.is_dir() and not any(store.iterdir()):
+            store.rmdir()
     cfgd["last_run_seconds"] = round(time.time() - t_all, 2)
     _atomic_json(out_path, doc)
     return doc

@@ -1,0 +1,225 @@
+"""`ninb eval --engine ray` (issue 15): on a local 2-CPU Ray cluster the quick and standard
+protocols give the local engine's results for the same seeds; a task that fails once (it raises,
+or its worker process dies as on a pre-empted node) is retried and the run completes; with no
+retries the failure is reported by task id and a re-run resumes from the finished task files;
+without Ray the command says how to install it.
+
+The Ray tests share one module-scoped cluster (``ray.init(num_cpus=2)``, a few seconds to start)
+and skip when Ray is not installed; the install-hint test runs either way."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from eval_fixtures import CONTENT, STYLE, make_dataset, skeleton  # noqa: E402
+
+from ninb.errors import NinbError  # noqa: E402
+from ninb.eval.engines import FAIL_ONCE_ENV, ModelSource, RayEngine  # noqa: E402
+from ninb.eval.protocol import run_protocol  # noqa: E402
+
+HAVE_RAY = importlib.util.find_spec("ray") is not None
+needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="Ray is not installed (pip install 'ninb[ray]')")
+
+QUICK = ["--protocol", "quick", "--settings", "random5", "--methods", "real", "slerp", "img", "none",
+         "--windows", "6", "--batch", "4", "--repeats", "2", "--steps", "2", "--mm-conditions", "2",
+         "--mm-repeats", "2", "--threads", "1", "--quiet"]
+QUICK_PARAMS = {"n_windows": 6, "batch_size": 4, "repeats": 2, "steps": 2, "mm_conditions": 2, "mm_repeats": 2}
+STANDARD = ["--protocol", "standard", "--settings", "random5", "--methods", "real", "slerp", "img",
+            "--variants", "paper", "--windows", "6", "--repeats", "1", "--steps", "2", "--mm-conditions", "2",
+            "--mm-repeats", "2", "--threads", "1", "--quiet"]
+
+
+def build_model(root: Path) -> Path:
+    """A tiny model folder (vae/, dit/, evaluator/ with reference statistics) on the synthetic
+    skeleton of ``eval_fixtures``, loadable by name in any process (what a Ray worker does)."""
+    from ninb.data.windows import WindowDataset
+    from ninb.diffusion import NoiseSchedule
+    from ninb.eval.reference import build_reference
+    from ninb.guidance import key_feature_dim
+    from ninb.models import dit_from_preset
+    from ninb.models.dit import save_dit
+    from ninb.models.evaluator import Evaluator, EvaluatorConfig
+    from ninb.models.vae import MotionVAE
+
+    data = make_dataset(root / "data", n_train=8, n_val=3, n_test=8)
+    train = WindowDataset(data, "train")
+    model = root / "model"
+    torch.manual_seed(0)
+    vae = MotionVAE.from_preset("tiny", train.skeleton, train.stats, activation="relu")
+    vae.save(model / "vae")
+    dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(train.skeleton.n_joints))
+    with torch.no_grad():  # a zero-initialised adaLN would predict z0 = 0 whatever the noise and keys
+        for lin in [b.adaLN_modulation[-1] for b in dit.blocks] + [dit.final.adaLN_modulation[-1], dit.final.linear]:
+            torch.nn.init.normal_(lin.weight, std=0.05)
+            torch.nn.init.normal_(lin.bias, std=0.05)
+    save_dit(dit, model / "dit", NoiseSchedule())
+    ev = Evaluator(EvaluatorConfig(n_joints=7, n_content=3, n_style=2, widths=[16, 16, 16, 16], embed_dim=16),
+                   skeleton(), content_labels=CONTENT, style_labels=STYLE)
+    ev.fit_normalisation(train.local_rot, train.root_pos)
+    ev.save(model / "evaluator")
+    build_reference(model / "evaluator", data, split="train", kid_size=8, log=lambda *a: None)
+    return model
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ray_eval")
+    return root, build_model(root), root / "data"
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def _eval(args, capsys) -> None:
+    from ninb.cli import main
+
+    rc = main(["eval", *args])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+
+
+@pytest.fixture(scope="module")
+def local_quick(setup):
+    """The quick protocol's results from the local engine (the reference of the Ray runs)."""
+    from ninb.cli import main
+
+    root, model, data = setup
+    out = root / "local-quick.json"
+    assert main(["eval", "--model", str(model), "--data", str(data), "--out", str(out), *QUICK]) == 0
+    return json.loads(out.read_text())
+
+
+def _loaded(model: Path):
+    """The driver's models, loaded as a worker loads them."""
+    return ModelSource.of(model, model, threads=1).load()
+
+
+@needs_ray
+def test_ray_quick_gives_the_local_results(setup, cluster, local_quick, tmp_path, capsys):
+    root, model, data = setup
+    out = tmp_path / "ray-quick.json"
+    _eval(["--model", str(model), "--data", str(data), "--out", str(out), *QUICK, "--engine", "ray", "--workers", "1"],
+          capsys)  # one worker here (the other tests run two)
+    doc = json.loads(out.read_text())
+    assert doc["config"]["engine"] == "ray" and local_quick["config"]["engine"] == "local"
+    assert doc["settings"] == local_quick["settings"]  # every metric, bit for bit (and the order, below)
+    assert list(doc["settings"]) == ["random5"]
+    assert list(doc["settings"]["random5"]) == ["real", "slerp", "img", "none"]
+    assert "pending_tasks" not in doc["config"] and not Path(f"{out}.d").exists()  # task files merged, removed
+    img, none = doc["settings"]["random5"]["img"], doc["settings"]["random5"]["none"]
+    assert img["mpjpe"]["mean"] != none["mpjpe"]["mean"]  # the tiny model's samples depend on the method
+
+
+@pytest.fixture(scope="module")
+def engine(setup, cluster):
+    """One Ray engine for the API tests: its two workers load the models once for all of them."""
+    with RayEngine(ModelSource.of(setup[1], setup[1], threads=1), retries=2) as e:
+        yield e
+
+
+@needs_ray
+def test_ray_standard_gives_the_local_records_and_table(setup, engine, tmp_path):
+    from ninb.eval.merge import merge_shards
+    from ninb.eval.standard import run_standard
+
+    root, model, data = setup
+    pipe, ev = _loaded(model)
+    kw = dict(settings=["random5"], methods=["real", "slerp", "img"], variants=("paper",),
+              params={"n_windows": 6, "repeats": 1, "steps": 2, "mm_conditions": 2, "mm_samples": 2, "chunk": 4})
+    docs = {name: run_standard(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", engine=eng, **kw)
+            for name, eng in (("local", None), ("ray", engine))}
+    a, b = docs["local"], docs["ray"]
+    assert sorted(a["tasks"]) == sorted(b["tasks"]) and len(a["tasks"]) == 7  # 2 chunks each, and img's mm
+    assert b["config"]["engine"] == "ray" and "worker" in b["tasks"]["random5/img/paper/r0/mm"]
+    for tid, info in a["tasks"].items():
+        with np.load(tmp_path / "local.json.d" / info["file"]) as za, \
+                np.load(tmp_path / "ray.json.d" / b["tasks"][tid]["file"]) as zb:
+            assert za.files == zb.files
+            for k in za.files:
+                np.testing.assert_array_equal(za[k], zb[k], err_msg=f"{tid} {k}")
+    ra, rb = (merge_shards([tmp_path / f"{name}.json"]) for name in ("local", "ray"))
+    assert ra["settings"] == rb["settings"] and set(ra["settings"]["random5"]) == {"real", "slerp", "img"}
+
+
+class Counting:
+    """An engine that records which tasks it was given, then runs them with ``inner``."""
+
+    name = "ray"
+
+    def __init__(self, inner) -> None:
+        self.inner, self.ran = inner, []
+
+    def run(self, spec, tasks, on_result, workdir=None) -> None:
+        self.ran += [t.id for t in tasks]
+        self.inner.run(spec, tasks, on_result, workdir)
+
+
+@needs_ray
+def test_a_task_that_fails_once_is_retried(setup, engine, local_quick, tmp_path, monkeypatch):
+    """One task raises on its first attempt, another kills its worker process (a pre-empted
+    node): Ray retries both (the killed worker is restarted, its models reloaded)."""
+    root, model, data = setup
+    raised, killed = "random5/img/paper/r0/w1", "random5/none/paper/r1/mm"
+    monkeypatch.setenv(FAIL_ONCE_ENV, f"raise:{raised},exit:{killed}")
+    pipe, ev = _loaded(model)
+    out = tmp_path / "r.json"
+    doc = run_protocol(pipe, ev, data, protocol="quick", settings=["random5"],
+                       methods=["real", "slerp", "img", "none"], out_path=out, progress=False, params=QUICK_PARAMS,
+                       engine=engine)
+    assert len(set(engine.worker_ids)) == 3  # the two workers of the 2-CPU cluster, and the restarted one
+    markers = sorted(p.name for p in (Path(f"{out}.d") / ".fail-once").iterdir())
+    assert markers == sorted(t.replace("/", "__") for t in (raised, killed))  # both first attempts failed
+    assert doc["settings"] == local_quick["settings"]
+
+
+@needs_ray
+def test_failed_task_is_reported_and_a_rerun_resumes(setup, engine, local_quick, tmp_path, monkeypatch):
+    root, model, data = setup
+    bad = "random5/img/paper/r1/w0"
+    kw = dict(protocol="quick", settings=["random5"], methods=["real", "slerp", "img", "none"],
+              progress=False, params=QUICK_PARAMS, out_path=tmp_path / "r.json")
+    pipe, ev = _loaded(model)
+    monkeypatch.setenv(FAIL_ONCE_ENV, f"raise:{bad}")
+    monkeypatch.setattr(engine, "retries", 0)
+    with pytest.raises(NinbError, match=f"1 of 20 tasks failed after 0 retries.*{bad}.*InjectedFailure.*resume"):
+        run_protocol(pipe, ev, data, engine=engine, **kw)
+    part = json.loads((tmp_path / "r.json").read_text())
+    cell = [t for t in part["config"]["pending_tasks"] if t.startswith("random5/img/")]
+    assert len(cell) == 5 and bad not in cell  # the failed cell's other tasks are saved
+    assert list(part["settings"]["random5"]) == ["real", "slerp", "none"]  # the finished cells
+    monkeypatch.delenv(FAIL_ONCE_ENV)
+    counting = Counting(engine)
+    doc = run_protocol(pipe, ev, data, engine=counting, **kw)
+    assert counting.ran == [bad]  # only the failed task runs again
+    assert doc["settings"] == local_quick["settings"]
+
+
+def test_engine_ray_without_ray_says_how_to_install(setup, tmp_path, monkeypatch, capsys):
+    from ninb.cli import main
+    from ninb.errors import NinbValueError
+    from ninb.eval.engines import parse_fail_once
+
+    root, model, data = setup
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, as when it is not installed
+    rc = main(["eval", "--model", str(model), "--data", str(data), "--out", str(tmp_path / "r.json"), *QUICK,
+               "--engine", "ray"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "pip install 'ninb[ray]'" in err and "Traceback" not in err
+    assert not (tmp_path / "r.json").exists()  # refused before any work
+    assert parse_fail_once("raise:a/b, exit:c") == {"a/b": "raise", "c": "exit"}
+    with pytest.raises(NinbValueError, match=FAIL_ONCE_ENV):
+        parse_fail_once("crash:a/b")
