@@ -2,10 +2,13 @@
 with ninb's thread policy off (torch's defaults) and on, in one run.
 
     PYTHONPATH=python .venv/bin/python benches/bench_contention.py [--rounds 5] [--json out.json]
+        [--policies torch,on]
 
 Each policy runs in its own long-lived worker process (OpenMP reads its wait policy once,
-when torch loads, so the policy cannot be switched inside one process): ``NINB_THREADS=off``
-for "before", the default (``auto``) for "after". Rounds interleave the four cells
+when torch loads, so the policy cannot be switched inside one process): ``torch`` is the
+previous default path, torch's own threads and waits (``NINB_THREADS=off``) on one 4-row run
+(``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` with today's default 2-row blocks
+run in turn; ``on`` is the default (``auto``: 2-row blocks side by side, one thread each). Rounds interleave the four cells
 (off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
 "loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
 Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
@@ -33,13 +36,14 @@ pipe = InBetweener.from_pretrained(sys.argv[1])
 keys = demo_keyframes(pipe)
 length = int(keys.frames.max()) + 1
 n, steps = int(sys.argv[2]), int(sys.argv[3])
-pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0)  # warm-up: caches, bf16 copy
+kw = {} if os.environ.get("BENCH_BATCH_INVARIANT") is None else {"batch_invariant": os.environ["BENCH_BATCH_INVARIANT"] == "1"}
+pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0, **kw)  # warm-up: caches, bf16 copy
 import torch
 from ninb import threads
 print(json.dumps({"ready": True, "policy": threads.describe(), "torch_threads": torch.get_num_threads()}), flush=True)
 for line in sys.stdin:
     c0, t0 = os.times(), time.perf_counter()
-    pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0)
+    pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0, **kw)
     wall, c1 = time.perf_counter() - t0, os.times()
     print(json.dumps({"wall": wall, "cpu": (c1.user + c1.system) - (c0.user + c0.system)}), flush=True)
 """
@@ -50,10 +54,13 @@ def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Pope
     env.pop("OMP_WAIT_POLICY", None)
     env.pop("GOMP_SPINCOUNT", None)
     env.pop("OMP_NUM_THREADS", None)
-    if policy == "off":
+    env.pop("BENCH_BATCH_INVARIANT", None)
+    if policy in ("off", "torch"):
         env["NINB_THREADS"] = "off"
     else:
         env.pop("NINB_THREADS", None)
+    if policy == "torch":
+        env["BENCH_BATCH_INVARIANT"] = "0"
     p = subprocess.Popen([sys.executable, "-c", WORKER, model, str(n), str(steps)], stdin=subprocess.PIPE,
                          stdout=subprocess.PIPE, text=True, env=env)
     hello = json.loads(p.stdout.readline())
@@ -88,14 +95,21 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, on (the last is the subject)")
+    ap.add_argument("--idle-only", default="", help="comma list of policies timed idle only (torch's loaded cell "
+                    "is the known spinning collapse, minutes per call)")
     a = ap.parse_args()
+    ap_idle = [p for p in (a.idle_only or "").split(",") if p]
+    policies = a.policies.split(",")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: no stray busy process
-    workers = {p: start_worker(p, a.model, a.samples, a.steps) for p in ("off", "on")}
-    cells = {(p, c): [] for p in ("off", "on") for c in ("idle", "loaded")}
+    workers = {p: start_worker(p, a.model, a.samples, a.steps) for p in policies}
+    cells = {(p, c): [] for p in policies for c in ("idle", "loaded") if not (c == "loaded" and p in ap_idle)}
     try:
         for r in range(a.rounds):
-            for p in ("off", "on"):
+            for p in policies:
                 for c in ("idle", "loaded"):
+                    if (p, c) not in cells:
+                        continue
                     res = timed_call(workers[p], c == "loaded")
                     cells[(p, c)].append(res)
                     print(f"round {r} {p:>3} {c:>6}: {res['wall']:6.2f} s wall, {res['cpu']:6.2f} s cpu, "
@@ -110,9 +124,11 @@ def main() -> None:
                                "cpu_median": statistics.median(x["cpu"] for x in rs),
                                "walls": [round(x["wall"], 3) for x in rs],
                                "load1": [round(x["load1"], 2) for x in rs]}
-    for p in ("off", "on"):
+    for p in (p for p in policies if (p, "loaded") in cells):
         summary[f"{p}_loaded_over_idle"] = summary[f"{p}_loaded"]["wall_median"] / summary[f"{p}_idle"]["wall_median"]
-    summary["idle_on_over_off"] = summary["on_idle"]["wall_median"] / summary["off_idle"]["wall_median"]
+    for p in policies[:-1]:
+        summary[f"idle_{policies[-1]}_over_{p}"] = (summary[f"{policies[-1]}_idle"]["wall_median"]
+                                                   / summary[f"{p}_idle"]["wall_median"])
     print(json.dumps(summary, indent=1))
     if a.json:
         with open(a.json, "w") as f:

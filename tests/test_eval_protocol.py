@@ -255,7 +255,7 @@ def test_eval_command_with_a_stand_in_pipeline(setup, tmp_path, monkeypatch, cap
 
     class Stub:
         @staticmethod
-        def from_pretrained(name):
+        def from_pretrained(name, device="cpu"):
             loaded["name"] = name
             return FakeInBetweener(ds.local_rot, ds.root_pos)
 

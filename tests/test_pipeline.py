@@ -188,14 +188,15 @@ def test_24fps_input_gives_the_requested_length(tiny_pipe, walk, length):
     assert m.fps == 24.0 and m.n_frames == length
 
 
-def test_60fps_window_limit_is_in_model_frames(tiny_pipe, walk):
+def test_60fps_length_limit_is_in_model_frames(tiny_pipe, walk):
     from ninb.errors import KeyframeError
+    from ninb.pipeline import MAX_LENGTH
 
     m60 = walk.resample(60.0)
     keys = Keyframes.from_motion(m60, [0, 100])
     tiny_pipe.inbetween(keys, length=255, method="slerp")  # 254 / 2 + 1 = 128 model frames
-    with pytest.raises(KeyframeError, match="at most 128"):
-        tiny_pipe.inbetween(keys, length=258, method="slerp")
+    with pytest.raises(KeyframeError, match=f"at most {MAX_LENGTH}"):
+        tiny_pipe.inbetween(keys, length=2 * MAX_LENGTH + 1, method="slerp")  # MAX_LENGTH + 1 model frames
 
 
 # --- batch form ---------------------------------------------------------------------------------
@@ -296,10 +297,36 @@ def test_batch_invariant_sample_k_is_bit_identical_for_any_n_samples(tiny_pipe, 
     assert not _same(six[0], six[5])
 
 
+def test_default_options_give_sample_0_bit_identical_for_1_and_4_samples(tiny_pipe, keys):
+    """README, "Reproducibility": same seed, same options, sample 0 the same bits for any n_samples."""
+    kw = dict(length=41, method="img", steps=STEPS, seed=5)
+    one, four = tiny_pipe.inbetween(keys, n_samples=1, **kw), tiny_pipe.inbetween(keys, n_samples=4, **kw)
+    assert _same(one[0], four[0])
+    assert not _same(four[0], four[1])
+
+
+def test_blocks_side_by_side_give_the_bits_of_blocks_in_turn(tiny_pipe, keys, monkeypatch):
+    """The default policy runs the 2-row blocks on one Python thread per core; one thread
+    running them in turn (threads=1) gives the same bits, and so does a single-core machine."""
+    import ninb.threads as th
+
+    kw = dict(length=41, n_samples=5, method="img", steps=STEPS, seed=8)
+    used = []
+    real = th.run_parallel
+    monkeypatch.setattr(th, "run_parallel", lambda tasks, workers: used.append(workers) or real(tasks, workers))
+    monkeypatch.setattr(th, "usable_cores", lambda: 2)
+    side = tiny_pipe.inbetween(keys, **kw)
+    turn = tiny_pipe.inbetween(keys, threads=1, **kw)
+    monkeypatch.setattr(th, "usable_cores", lambda: 1)
+    single = tiny_pipe.inbetween(keys, **kw)
+    assert used == [2, 1, 1]
+    assert all(_same(a, b) and _same(a, c) for a, b, c in zip(side, turn, single))
+
+
 def test_sample_k_draws_the_same_noise_for_any_n_samples(tiny_pipe, keys):
     """Without batch_invariant the noise is the same; only float rounding of the batched
     matrix kernels differs (the old shared generator gave a different sample)."""
-    kw = dict(length=41, method="img", steps=STEPS, seed=11)
+    kw = dict(length=41, method="img", steps=STEPS, seed=11, batch_invariant=False)
     one = tiny_pipe.inbetween(keys, n_samples=1, **kw)
     four = tiny_pipe.inbetween(keys, n_samples=4, **kw)
     np.testing.assert_allclose(one[0].root_pos, four[0].root_pos, atol=1e-4)
@@ -344,7 +371,7 @@ def test_large_requests_run_in_chunks_under_the_memory_budget(tiny_model_dir, ke
         return real(method, vae, dit, schedule, kb, **k)
 
     monkeypatch.setattr(pm, "run_method", spy)
-    kw = dict(length=41, n_samples=5, method="img", steps=STEPS, seed=4)
+    kw = dict(length=41, n_samples=5, method="img", steps=STEPS, seed=4, batch_invariant=False)
     chunked = pipe.inbetween(keys, **kw)
     assert calls == [2, 2, 1]
     pipe.memory_budget = pm.DEFAULT_MEMORY_BUDGET

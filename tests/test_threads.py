@@ -132,3 +132,43 @@ def test_import_ninb_asks_for_passive_waits_before_torch():
     assert _fresh(code, NINB_THREADS="off").startswith("None off")
     late = "import torch, ninb, os; print(os.environ.get('OMP_WAIT_POLICY'), ninb.threads.describe()['wait_policy'])"
     assert _fresh(late).startswith("None too late")
+
+
+def test_parallel_workers_only_under_auto():
+    assert threads.parallel_workers(3, "auto", cores=2) == 2
+    assert threads.parallel_workers(1, "auto", cores=8) == 1
+    assert threads.parallel_workers(5, "auto", cores=8) == 5
+    assert threads.parallel_workers(4, 2, cores=8) == 1
+    assert threads.parallel_workers(4, "off", cores=8) == 1
+
+
+def test_run_parallel_keeps_order_uses_other_threads_and_reraises():
+    import threading
+    import time
+
+    names = []
+
+    def task(i):
+        def run():
+            names.append(threading.current_thread().name)
+            time.sleep(0.02 * (5 - i))  # later tasks finish first
+            return i * i
+        return run
+
+    assert threads.run_parallel([task(i) for i in range(5)], 2) == [0, 1, 4, 9, 16]
+    assert len(set(names)) == 2
+    started = []
+
+    def boom():
+        raise RuntimeError("task 1 failed")
+
+    def slow(i):
+        def run():
+            started.append(i)
+            time.sleep(0.05)
+            return i
+        return run
+
+    with pytest.raises(RuntimeError, match="task 1 failed"):
+        threads.run_parallel([slow(0), boom] + [slow(i) for i in range(2, 8)], 2)
+    assert len(started) < 7  # the failure stopped the rest from starting

@@ -13,10 +13,12 @@ that fit :attr:`InBetweener.memory_budget`, each row with its own generator seed
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import secrets
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple, Union
@@ -27,6 +29,8 @@ import torch
 from . import threads as _threads
 from ._checks import check_bool, check_choice, check_float, check_int, check_optional_int
 from ._model_checks import check_card, check_skeleton, check_units
+from .chaining import MAX_LENGTH, WindowJob, chain
+from .device import DeviceArg, resolve_device
 from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch
@@ -37,7 +41,7 @@ from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
 from .motion import Motion, inverse_transform, same_fps
 
-__all__ = ["InBetweener", "MAX_ROWS", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
+__all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "ROW_BLOCK", "row_generators"]
 
 #: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
@@ -51,7 +55,8 @@ MAX_INNER_STEPS = 1_000
 DEFAULT_MEMORY_BUDGET = 1 << 30
 #: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
 #: (the last block padded): CPU matrix kernels round differently for other batch sizes.
-ROW_BLOCK = 4
+#: Two rows: a default 4-sample call is two blocks, one per core (BENCHMARKS.md, "Contention").
+ROW_BLOCK = 2
 _MAX_FPS = 10_000.0
 _MAX_SEED = 2**64 - 1
 # working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
@@ -65,18 +70,26 @@ def _model_length(length: int, scale: float) -> int:
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
 
 
-def row_generators(seed: int, set_index: int, samples: Sequence[int]) -> List[torch.Generator]:
+def row_generators(seed: int, set_index: int, samples: Sequence[int],
+                   device: Union[str, torch.device, None] = None) -> List[torch.Generator]:
     """One generator per batch row, seeded from ``(seed, set_index, sample)``.
 
     Sample ``k`` of a set therefore draws the same noise whatever ``n_samples`` is, and
     however the rows are chunked. The streams come from numpy's ``SeedSequence``, which
-    mixes the three numbers into independent 64-bit seeds.
+    mixes the three numbers into independent 64-bit seeds. ``device`` (default CPU) is where
+    the generators draw: a CUDA generator's stream differs from a CPU one's for the same seed.
     """
     out = []
     for k in samples:
         state = np.random.SeedSequence(int(seed), spawn_key=(int(set_index), int(k))).generate_state(2, np.uint32)
-        out.append(torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1])))
+        out.append(torch.Generator(device=device or "cpu").manual_seed(int(state[0]) << 32 | int(state[1])))
     return out
+
+
+def _generator_device(device: torch.device) -> torch.device:
+    """Where a pipeline on ``device`` draws its noise: the GPU itself for CUDA (no host copy per
+    step), else the CPU."""
+    return device if device.type == "cuda" else torch.device("cpu")
 
 
 @dataclass(frozen=True)
@@ -105,13 +118,20 @@ class InBetweener:
             policy of :mod:`ninb.threads`); a call's ``threads=`` wins.
         memory_budget: bytes of working memory one call may use; larger requests are
             sampled in chunks of rows (results do not depend on the chunking).
+        device: the :class:`torch.device` the models sample on (``device=`` of
+            :meth:`from_pretrained`; constructed directly, the VAE's unless given). Keyframes
+            and results stay on the caller's device; on the CPU the native kernels run, elsewhere
+            their torch equivalents (:mod:`ninb.device`).
     """
 
     def __init__(self, vae: MotionVAE, dit, schedule, guidance: Optional[GuidanceConfig] = None,
                  card: Optional[dict] = None, directory: Optional[Path] = None,
-                 threads: Union[None, int, str] = None, memory_budget: int = DEFAULT_MEMORY_BUDGET) -> None:
-        self.vae = vae.eval()
-        self.dit = dit.eval() if dit is not None else None
+                 threads: Union[None, int, str] = None, memory_budget: int = DEFAULT_MEMORY_BUDGET,
+                 device: DeviceArg = None) -> None:
+        # default: where the VAE's weights are
+        self.device = resolve_device(device) if device is not None else vae.offsets.device
+        self.vae = vae.eval().to(self.device)
+        self.dit = dit.eval().to(self.device) if dit is not None else None
         self.schedule = schedule
         self.guidance = guidance or GuidanceConfig()
         self.card = card or {}
@@ -138,10 +158,17 @@ class InBetweener:
         return self.vae.window
 
     @classmethod
-    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike], threads: Union[None, int, str] = None) -> "InBetweener":
-        """Load ``"bandai-small"`` (shipped) or a model folder (``vae/``, ``dit/``, ``model.json``)."""
+    def from_pretrained(cls, name_or_dir: Union[str, os.PathLike], threads: Union[None, int, str] = None,
+                        device: DeviceArg = "cpu") -> "InBetweener":
+        """Load ``"bandai-small"`` (shipped) or a model folder (``vae/``, ``dit/``, ``model.json``).
+
+        ``device``: where the model samples (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"mps"`` or
+        ``"auto"``; checked before anything loads, :func:`ninb.device.resolve_device`). Inputs and
+        outputs stay where the caller has them; the same seed gives the same samples on the same
+        kind of device (CPU and CUDA random streams differ)."""
         from .models.dit import load_dit
 
+        resolve_device(device)
         d = resolve_model_dir(name_or_dir)
         vae = MotionVAE.from_pretrained(d / "vae" if (d / "vae").is_dir() else d)
         if not (d / "dit").is_dir():
@@ -159,7 +186,7 @@ class InBetweener:
             guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
         except (NinbValueError, TypeError, ValueError) as e:
             raise CheckpointError(f"{d / 'model.json'}: guidance: {e}") from None
-        return cls(vae, dit, schedule, guidance, card, d, threads=threads)
+        return cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
 
     # --- the one validation layer -----------------------------------------------------
     def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
@@ -191,17 +218,15 @@ class InBetweener:
         """Checks one keyframe set against the model; returns its frames on the model's grid."""
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
-        if hasattr(keyframes, "require_full_body"):
-            keyframes.require_full_body("InBetweener")
         check_skeleton(keyframes.skeleton, self.skeleton, name)
         fps = check_float(keyframes.fps, f"{name}.fps", 0.0, _MAX_FPS, lo_open=True, error=KeyframeError)
         check_units(keyframes, self.skeleton, name)
         scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
         model_len = _model_length(length, scale)
-        if model_len > self.window:
+        if model_len > MAX_LENGTH:
             raise KeyframeError(
                 f"length: {length} frames at {fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
-                f"at most {self.window} are supported for now")
+                f"at most {MAX_LENGTH} are supported (join longer shots from several requests)")
         frames = keyframes.frames
         if frames.max() >= length:
             raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
@@ -228,7 +253,9 @@ class InBetweener:
         Args:
             key_rot: (B, T, J, 4) keyframe local rotations (values at non-keyframes ignored).
             key_root: (B, T, 3) keyframe root positions.
-            key_mask: (B, T) bool, True at keyframes (at least one per row).
+            key_mask: (B, T) bool, True at (full-body) keyframes (at least one per row); or for
+                partial keys the constraint tensor (B, T, 4J + 4) of
+                :func:`ninb.guidance.conditioning.pack_partial`.
             method: one of :data:`ninb.guidance.METHODS`.
             steps, cfg: sampler steps and classifier-free guidance scale.
             seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
@@ -244,9 +271,9 @@ class InBetweener:
         for x, nm in ((key_rot, "key_rot"), (key_root, "key_root"), (key_mask, "key_mask")):
             if not isinstance(x, torch.Tensor):
                 raise KeyframeError(f"{nm}: expected a torch.Tensor, got {type(x).__name__}")
-        if key_mask.dim() != 2:
-            raise KeyframeError(f"key_mask: expected shape (B, T), got {tuple(key_mask.shape)}")
-        b, t = (int(s) for s in key_mask.shape)
+        if key_mask.dim() not in (2, 3):
+            raise KeyframeError(f"key_mask: expected shape (B, T) or a (B, T, C) constraint tensor, got {tuple(key_mask.shape)}")
+        b, t = (int(s) for s in key_mask.shape[:2])
         if not 1 <= b <= MAX_ROWS:
             raise NinbValueError(f"key_mask: expected 1 to {MAX_ROWS} rows, got {b}")
         if t > self.window:
@@ -280,7 +307,10 @@ class InBetweener:
         # ordinary copies of tensors created inside it.
         with torch.inference_mode(False):
             key_rot, key_root, key_mask = (x.clone() if x.is_inference() else x for x in (key_rot, key_root, key_mask))
-            for idx in self._runs(rows, opts):
+            runs = self._runs(rows, opts)
+            workers = _threads.parallel_workers(len(runs), opts.threads) if opts.batch_invariant else 1
+
+            def job(n: int, idx: List[int]):
                 gens = [row_generators(*rows[j][:2], [rows[j][2]])[0] for j in idx]
                 sel = list(idx)
                 if opts.batch_invariant and len(idx) < ROW_BLOCK:
@@ -291,28 +321,46 @@ class InBetweener:
                     gens += row_generators(seed, set_index, range(1 << 32, (1 << 32) + pad))
                 contiguous = sel == list(range(sel[0], sel[-1] + 1))
                 ix = slice(sel[0], sel[-1] + 1) if contiguous else torch.tensor(sel)  # a slice copies nothing
-                with _threads.sampling_threads(len(sel), opts.threads):
-                    q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, opts)
-                qs.append(q[: len(idx)])
-                rs.append(r[: len(idx)])
+                # blocks side by side: one progress bar per wave of workers, not one per block
+                o = opts if n % workers == 0 or not opts.progress else dataclasses.replace(opts, progress=False)
+                with torch.inference_mode(False), _threads.sampling_threads(len(sel), opts.threads):
+                    q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, o)
+                return q[: len(idx)], r[: len(idx)]
+
+            jobs = [lambda n=n, idx=idx: job(n, idx) for n, idx in enumerate(runs)]
+            # torch's MKL thread count is process-wide: hold one thread for the whole parallel section
+            outer = _threads.sampling_threads(ROW_BLOCK, opts.threads) if workers > 1 else nullcontext()
+            with outer:
+                for q, r in _threads.run_parallel(jobs, workers):
+                    qs.append(q)
+                    rs.append(r)
         return torch.cat(qs), torch.cat(rs)
 
     def _sample_chunk(self, key_rot, key_root, key_mask, t, gens, opts: _Options):
-        key_rot, key_root, key_mask = key_rot.float(), key_root.float(), key_mask.to(torch.bool)
+        home, dev = key_rot.device, self.device  # results go back where the keyframes came from
+        key_rot, key_root = key_rot.to(dev, torch.float32), key_root.to(dev, torch.float32)
+        key_mask = key_mask.to(dev, torch.bool if key_mask.dim() == 2 else torch.float32)  # 3-D: pack_partial's
+        gen_dev = _generator_device(dev)
+        gens = [g if g.device == gen_dev else torch.Generator(device=gen_dev).manual_seed(g.initial_seed())
+                for g in gens]
         if t < self.window and key_rot.dim() == 4 and key_root.dim() == 3:
             # the model always works on its full window; the free tail holds no keyframes
             pad = self.window - t
             key_rot = torch.cat([key_rot, key_rot[:, -1:].expand(-1, pad, -1, -1)], 1)
             key_root = torch.cat([key_root, key_root[:, -1:].expand(-1, pad, -1)], 1)
-            key_mask = torch.cat([key_mask, torch.zeros(key_mask.shape[0], pad, dtype=torch.bool)], 1)
+            key_mask = torch.cat([key_mask, key_mask.new_zeros((key_mask.shape[0], pad) + tuple(key_mask.shape[2:]))], 1)
         kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask)
         q, r = run_method(opts.method, self.vae, self.dit, self.schedule, kb, steps=opts.steps, cfg_scale=opts.cfg,
                           generator=gens, gcfg=opts.gcfg, progress=opts.progress)
-        return q[:, :t], r[:, :t]
+        return q[:, :t].to(home), r[:, :t].to(home)
 
     # --- Motion in, Motion out -------------------------------------------------------
     def _canonical_batch(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray]):
-        """Keyframe sets on the canonical window as float32 tensors (B, W, J, 4), (B, W, 3), (B, W)."""
+        """Keyframe sets on the canonical window as float32 tensors (B, W, J, 4), (B, W, 3), (B, W)
+        (with any partial set, the mask is the constraint tensor (B, W, 4J + 4) of
+        :func:`ninb.guidance.conditioning.pack_partial`)."""
+        if any(k.is_partial for k in keysets):
+            return self._canonical_partial(keysets, grids)
         b, j = len(keysets), self.skeleton.n_joints
         rot = np.zeros((b, self.window, j, 4), dtype=np.float32)
         rot[..., 3] = 1.0
@@ -327,10 +375,73 @@ class InBetweener:
             transforms.append(inverse_transform(yaw, shift))
         return torch.from_numpy(rot), torch.from_numpy(root), torch.from_numpy(mask), transforms
 
+    def _canonical_partial(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray]):
+        """:meth:`_canonical_batch` for sets of which some are partial (:meth:`Keyframes.canonical_transform`)."""
+        from .guidance.conditioning import pack_partial
+
+        b, j, w = len(keysets), self.skeleton.n_joints, self.window
+        rot = np.zeros((b, w, j, 4), dtype=np.float32)
+        rot[..., 3] = 1.0
+        root = np.zeros((b, w, 3), dtype=np.float32)
+        jm = np.zeros((b, w, j), dtype=bool)
+        axes = np.zeros((b, w, 3), dtype=bool)
+        pos = np.zeros((b, w, j, 3), dtype=np.float32)
+        facing = np.zeros((b, w), dtype=np.float32)
+        transforms = []
+        for i, (keys, frames) in enumerate(zip(keysets, grids)):
+            yaw, shift = keys.canonical_transform()
+            c = keys.transformed(yaw, shift)
+            rot[i, frames], root[i, frames] = c.local_rot, c.root_pos
+            if c.joint_mask is None:
+                jm[i, frames], axes[i, frames] = True, True
+            else:
+                jm[i, frames], axes[i, frames] = c.joint_mask, c.root_axes()
+                pos[i, frames], facing[i, frames] = c.positions, np.nan_to_num(c.facing)
+            transforms.append(inverse_transform(yaw, shift))
+        cons = pack_partial(*(torch.from_numpy(x) for x in (jm, axes, pos, facing)))
+        return torch.from_numpy(rot), torch.from_numpy(root), cons, transforms
+
+    def _chained(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray], model_len: int, n_samples: int,
+                 rows: Sequence[Tuple[int, int, int]], opts: _Options) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Rows longer than the window, by :func:`ninb.chaining.chain`: window ``w`` of row
+        ``(seed, set, sample)`` draws from the generator of ``(seed, set + w * 2**32, sample)``.
+        With ``batch_invariant`` each row's windows of a pass are one sampler run of their own,
+        whose batch depends on that row's keys alone (so the bits do not depend on the call)."""
+        on_grid = [dataclasses.replace(k, frames=g, fps=self.fps) for k, g in zip(keysets, grids)]
+        run_opts = dataclasses.replace(opts, batch_invariant=False)
+
+        def sample(jobs: Sequence[WindowJob]) -> List[Tuple[np.ndarray, np.ndarray]]:
+            keys = [j.keys for j in jobs]
+            rot, root, mask, transforms = self._canonical_batch(keys, [k.frames for k in keys])
+            window_rows = [(rows[j.row][0], rows[j.row][1] + (j.window << 32), rows[j.row][2]) for j in jobs]
+            q, r = self._sample_rows(rot, root, mask, self.window, window_rows, run_opts)
+            out = [Motion(k.skeleton, q[i].double().numpy(), r[i].double().numpy(), self.fps).transformed(*transforms[i])
+                   for i, k in enumerate(keys)]
+            return [(m.local_rot, m.root_pos) for m in out]
+
+        if not opts.batch_invariant:
+            q, r = chain([on_grid[i // n_samples] for i in range(len(rows))], model_len, self.window, sample)
+            return torch.from_numpy(q), torch.from_numpy(r)
+
+        # batch-invariant: each row is chained on its own (its batches depend on its keys alone),
+        # the rows side by side on the free cores like the blocks of a short request
+        def one_row(i: int) -> Tuple[np.ndarray, np.ndarray]:
+            def sample_row(jobs: Sequence[WindowJob]) -> List[Tuple[np.ndarray, np.ndarray]]:
+                return sample([dataclasses.replace(j, row=i) for j in jobs])
+
+            return chain([on_grid[i // n_samples]], model_len, self.window, sample_row)
+
+        workers = _threads.parallel_workers(len(rows), opts.threads)
+        outer = _threads.sampling_threads(ROW_BLOCK, opts.threads) if workers > 1 else nullcontext()
+        with outer:
+            parts = _threads.run_parallel([lambda i=i: one_row(i) for i in range(len(rows))], workers)
+        return (torch.from_numpy(np.concatenate([p[0] for p in parts])),
+                torch.from_numpy(np.concatenate([p[1] for p in parts])))
+
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
                         method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
-                        batch_invariant: bool = False, seeds: Optional[Sequence[int]] = None,
+                        batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None,
                         **method_kwargs) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
@@ -338,13 +449,18 @@ class InBetweener:
         Sample ``s`` of set ``i`` draws from a generator seeded from ``(seed, i, s)``, so it
         does not depend on ``n_samples``, the other sets or the chunking; ``seeds`` (one per
         set, instead of ``seed``) seeds set ``i`` from ``(seeds[i], 0, s)``, the streams it
-        would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` makes the bits, not
-        only the noise, independent of the batch (see README, "Reproducibility"). Keys at a frame rate
+        would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` (the default on the CPU)
+        also makes the bits independent of the batch: rows are sampled in blocks of :data:`ROW_BLOCK`,
+        side by side on the free cores (README, "Reproducibility"); ``False`` (the default on a GPU,
+        where small blocks waste the device) samples large chunks, which is faster for hundreds of
+        rows (evaluation) but rounds differently for other batch sizes. Keys at a frame rate
         other than the model's must fall on its frames (``snap_keys=True`` moves them to the
         nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
         """
+        if batch_invariant is None:
+            batch_invariant = self.device.type == "cpu"
         exact = check_bool(exact, "exact")
         if cleanup is not None and cleanup != "feet":
             raise NinbValueError(f"cleanup: expected None or 'feet', got {cleanup!r}")
@@ -362,8 +478,9 @@ class InBetweener:
         grids = [self._check_keyframes(k, length, snap_keys, "keyframes" if len(keysets) == 1 else f"keysets[{i}]")
                  for i, k in enumerate(keysets)]
         model_len = max(_model_length(length, 1.0 if same_fps(k.fps, self.fps) else self.fps / k.fps) for k in keysets)
-        rot, root, mask, transforms = self._canonical_batch(keysets, grids)
-        rep = lambda x: x.repeat_interleave(n_samples, 0)[:, :model_len]  # noqa: E731
+        if len(keysets) * n_samples * model_len > MAX_ROWS * self.window:
+            raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples x {model_len} frames is more "
+                                 f"than {MAX_ROWS * self.window:,} output frames per call; ask for fewer samples")
         if seeds is None:
             rows = [(opts.seed, i, s) for i in range(len(keysets)) for s in range(n_samples)]
         else:
@@ -373,7 +490,13 @@ class InBetweener:
                 raise NinbValueError(f"seeds: expected a list of {len(keysets)} seeds (one per keyframe set), got {seeds!r}")
             sd = [check_int(x, f"seeds[{i}]", 0, _MAX_SEED) for i, x in enumerate(seeds)]
             rows = [(sd[i], 0, s) for i in range(len(keysets)) for s in range(n_samples)]
-        q, r = self._sample_rows(rep(rot), rep(root), rep(mask), model_len, rows, opts)
+        if model_len > self.window:  # chained windows, already in each set's world frame
+            q, r = self._chained(keysets, grids, model_len, n_samples, rows, opts)
+            transforms = [(0.0, np.zeros(3))] * len(keysets)
+        else:
+            rot, root, mask, transforms = self._canonical_batch(keysets, grids)
+            rep = lambda x: x.repeat_interleave(n_samples, 0)[:, :model_len]  # noqa: E731
+            q, r = self._sample_rows(rep(rot), rep(root), rep(mask), model_len, rows, opts)
         out: List[List[Motion]] = []
         for i, keys in enumerate(keysets):
             ms = []
@@ -397,13 +520,14 @@ class InBetweener:
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
                   steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None, progress: bool = False,
-                  threads: Union[None, int, str] = None, snap_keys: bool = False, batch_invariant: bool = False,
+                  threads: Union[None, int, str] = None, snap_keys: bool = False,
+                  batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
-        Sample ``k`` draws the same noise for any ``n_samples``, and is bit-identical across
-        ``n_samples`` with ``batch_invariant=True`` (README, "Reproducibility"). ``exact`` and
+        Sample ``k`` is bit-identical for any ``n_samples`` (``batch_invariant``, on by default;
+        README, "Reproducibility"). ``exact`` and
         ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
         """
         if not isinstance(keyframes, Keyframes):

@@ -13,6 +13,10 @@ Small batches gain nothing from a second thread anyway, so the policy is:
   at most the usable cores) while ninb samples; torch's own setting is restored after.
   The count depends only on the batch size and the cores, never on the current load, so
   the same call gives the same bits (float32 results depend on the thread count).
+- **blocks side by side**: a batch-invariant call (the default of ``inbetween``) is a list of
+  small fixed-size blocks of rows; :func:`run_parallel` runs them on one Python thread per
+  usable core, each with one intra-op thread, so a 4-sample call uses both cores when they are
+  free without any cross-core barrier (torch releases the GIL inside its operators).
 - **waits**: ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP workers sleep at once). OpenMP reads
   it once, when torch loads it, so :func:`apply_wait_policy` runs from ``import ninb``
   before anything imports torch. If torch was imported first, or the variable (or
@@ -29,13 +33,16 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 from contextlib import contextmanager
-from typing import Iterator, Optional, Union
+from typing import Callable, Iterator, List, Optional, Sequence, TypeVar, Union
 
 from .errors import NinbValueError
 
 __all__ = ["ROWS_PER_THREAD", "ENV", "apply_wait_policy", "usable_cores", "resolve", "choose_threads",
-           "sampling_threads", "describe"]
+           "sampling_threads", "parallel_workers", "run_parallel", "describe"]
+
+T = TypeVar("T")
 
 #: batch rows per intra-op thread: below this, one thread is as fast as two here and is
 #: the only count a competing process cannot stall (see BENCHMARKS.md, "Contention").
@@ -141,6 +148,65 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
     finally:
         if saved != n:
             torch.set_num_threads(saved)
+
+
+def parallel_workers(runs: int, setting: Union[int, str] = "auto", cores: Optional[int] = None) -> int:
+    """Python worker threads for ``runs`` independent small sampler runs (blocks of rows).
+
+    Under "auto" the blocks run side by side, one intra-op thread each, one worker per usable
+    core: no OpenMP barrier spans two cores, so a competing process slows only the worker it
+    displaces (its fair share), and a block's bits do not depend on the load or the core count.
+    An explicit count or "off" runs the blocks one after another with that intra-op setting.
+    """
+    if setting != "auto":
+        return 1
+    cores = usable_cores() if cores is None else cores
+    return max(1, min(cores, int(runs)))
+
+
+def run_parallel(tasks: Sequence[Callable[[], T]], workers: int) -> List[T]:
+    """Results of ``tasks`` in order, computed by ``workers`` threads (the caller is one of them).
+
+    Tasks are taken in order as workers free up. The first exception (a task's, or Ctrl-C in the
+    calling thread) stops the others from starting new tasks and is raised here; the helpers are
+    daemon threads, so an interrupted call returns at once and never keeps the process alive.
+    """
+    n = len(tasks)
+    if workers <= 1 or n <= 1:
+        return [t() for t in tasks]
+    results: List[Optional[T]] = [None] * n
+    errors: List[BaseException] = []
+    stop = threading.Event()
+    lock = threading.Lock()
+    cursor = [0]
+
+    def work() -> None:
+        while not stop.is_set():
+            with lock:
+                i = cursor[0]
+                cursor[0] += 1
+            if i >= n:
+                return
+            try:
+                results[i] = tasks[i]()
+            except BaseException as e:  # noqa: BLE001  (re-raised in the calling thread)
+                errors.append(e)
+                stop.set()
+                return
+
+    helpers = [threading.Thread(target=work, name=f"ninb-sampler-{k}", daemon=True) for k in range(min(workers, n) - 1)]
+    for h in helpers:
+        h.start()
+    try:
+        work()
+        for h in helpers:
+            h.join()
+    except BaseException:
+        stop.set()
+        raise
+    if errors:
+        raise errors[0]
+    return results  # type: ignore[return-value]
 
 
 def describe() -> dict:

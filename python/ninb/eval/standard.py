@@ -15,8 +15,9 @@
   (non-padded) frames only; multimodality on ``mm_conditions`` x ``mm_samples``; the
   sample-spread ratio.
 
-Work is split into tasks (:mod:`ninb.eval.tasks`); this module runs a shard of them and writes
-per-window records, :mod:`ninb.eval.merge` turns the records of all shards into the table.
+Work is split into tasks (:mod:`ninb.eval.tasks`); this module runs a shard of them (through an
+engine, :mod:`ninb.eval.engines`: this process or Ray workers) and writes per-window records,
+:mod:`ninb.eval.merge` turns the records of all shards into the table.
 A shard's output is ``OUT.json`` (parameters, fingerprint, finished tasks with their seconds)
 and ``OUT.json.d/`` (one ``.npz`` of per-window records per task). Both are written after every
 task, so an interrupted shard resumes where it stopped.
@@ -28,8 +29,7 @@ import hashlib
 import json
 import os
 import platform
-import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -38,6 +38,7 @@ import torch
 
 from ..errors import NinbError, NinbValueError
 from .reference import ReferenceStats, load_reference
+from .engines import LocalEngine
 from .report import resume_results
 from .settings import METHODS, SETTING_NAMES, get_setting
 from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk, repeat_mask,
@@ -90,7 +91,8 @@ def _sample(pipe, keysets, n_samples: int, method: str, variant: str, p: Standar
     out = []
     for i in range(0, len(keysets), g):
         out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
-                                    cfg=p.cfg, seeds=seeds[i:i + g], **task_kwargs(method, variant, p))
+                                    cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False,
+                                    **task_kwargs(method, variant, p))
     q = np.stack([m.local_rot for ms in out for m in ms]).astype(np.float32)
     r = np.stack([m.root_pos for ms in out for m in ms]).astype(np.float32)
     return q, r
@@ -148,22 +150,88 @@ def _atomic(path: Path, write: Callable[[Path], None]) -> None:
     os.replace(tmp, path)
 
 
+def _save_npz(path: Path, rec: Dict[str, np.ndarray]) -> None:
+    with open(path, "wb") as f:  # a file object: np.savez would add ".npz" to a temporary name
+        np.savez(f, **rec)
+
+
 def task_file(out_path: Path, task: Task) -> Path:
     return Path(f"{out_path}.d") / (task.id.replace("/", "__") + ".npz")
+
+
+@dataclass
+class StandardTaskSpec:
+    """What a worker needs besides the models to run standard-protocol tasks (picklable:
+    :mod:`ninb.eval.engines` ships it to Ray workers)."""
+
+    p: StandardParams
+    n: int
+    skeleton: object
+    ref: ReferenceStats
+    gt_rot: np.ndarray  # (n, T, J, 4) the evaluated windows
+    gt_root: np.ndarray  # (n, T, 3)
+    valid: np.ndarray  # (n,)
+
+    def build(self, pipe, evaluator) -> "_StandardRunner":
+        return _StandardRunner(self, pipe, evaluator)
+
+
+class _StandardRunner:
+    """Runs one task: its windows' conditions through ``inbetween_batch``, scored against the
+    ground truth; returns the task's per-window records (what ``OUT.json.d/<task>.npz`` holds)."""
+
+    def __init__(self, spec: StandardTaskSpec, pipe, evaluator) -> None:
+        from .protocol import window_positions
+
+        self.spec, self.pipe, self.evaluator = spec, pipe, evaluator
+        sk = spec.skeleton
+        self.offsets = torch.tensor(sk.offsets, dtype=torch.float32)
+        self.gt_pos = window_positions(spec.gt_rot, spec.gt_root, self.offsets, sk.parents).astype(np.float64)
+        self._masks: Dict[Tuple[str, int], np.ndarray] = {}
+
+    def __call__(self, task: Task) -> Dict[str, np.ndarray]:
+        from .protocol import window_positions
+
+        sp, p, sk, n, frames = self.spec, self.spec.p, self.spec.skeleton, self.spec.n, int(self.spec.gt_rot.shape[1])
+        key = (task.setting, task.repeat)
+        if key not in self._masks:
+            self._masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p)
+        idx = chunk_windows(task, n, p)
+        mask = self._masks[key][idx]
+        valid = sp.valid[idx]
+        rec: Dict[str, np.ndarray] = {"windows": idx.astype(np.int64), "mask": mask}
+        if task.part == "mm":
+            keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
+            q, r = _sample(self.pipe, keys, p.mm_samples, task.method, task.variant, p,
+                           window_seeds(idx, task.setting, task.repeat, p, mm=True), frames)
+            rec["embedding"] = self.evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)
+            pos = window_positions(q, r, self.offsets, sk.parents).astype(np.float64)
+            rec["pair_dist"], rec["gt_dist"] = spread_records(pos, self.gt_pos[idx], mask, valid, p.mm_samples)
+        else:
+            if task.method == "real":
+                q, r = sp.gt_rot[idx].astype(np.float32), sp.gt_root[idx].astype(np.float32)
+            else:
+                keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
+                q, r = _sample(self.pipe, keys, 1, task.method, task.variant, p,
+                               window_seeds(idx, task.setting, task.repeat, p), frames)
+            rec.update(score_windows(self.evaluator, sp.ref, sk, q, r, self.gt_pos[idx], mask, valid))
+        return rec
 
 
 def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathLike, out_path: os.PathLike,
                  split: str = "test", settings: Optional[Sequence[str]] = None, methods: Optional[Sequence[str]] = None,
                  variants: Sequence[str] = VARIANTS, shard: Tuple[int, int] = (1, 1), params: Optional[dict] = None,
                  resume: bool = True, model_name: str = "", log: Optional[Callable[[str], None]] = None,
-                 max_tasks: Optional[int] = None) -> dict:
+                 max_tasks: Optional[int] = None, engine=None) -> dict:
     """Run this shard's tasks of the standard protocol; returns the shard document (also at ``out_path``).
 
     ``max_tasks`` stops after that many new tasks (timing runs); the shard resumes later.
+    ``engine`` runs the tasks (:mod:`ninb.eval.engines`; default: this process, with ``pipe``
+    and ``evaluator``).
     """
     from ..data.windows import WindowDataset
     from .._files import sha256_file
-    from .protocol import _check_data, window_positions
+    from .protocol import _check_data
     from .reference import REFERENCE_FILE
 
     say = log or (lambda msg: None)
@@ -180,7 +248,6 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     ds = WindowDataset(data_dir, split)
     _check_data(pipe, ds, data_dir, True)
     n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
-    frames = int(ds.local_rot.shape[1])
     sk = ds.skeleton
     tasks = build_tasks(settings, methods, n, p, variants)
     mine = shard_tasks(tasks, shard)
@@ -201,48 +268,24 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
 
     sel = torch.from_numpy(split_windows(len(ds), n, p))
-    gt_rot_all = ds.local_rot[sel].numpy()
-    gt_root_all = ds.root_pos[sel].numpy()
-    valid_all = ds.valid[sel].numpy()
-    offsets = torch.tensor(sk.offsets, dtype=torch.float32)
-    gt_pos_all = window_positions(gt_rot_all, gt_root_all, offsets, sk.parents).astype(np.float64)
-    masks: Dict[Tuple[str, int], np.ndarray] = {}
-    new = 0
-    for task in mine:
-        if task.id in done and task_file(out_path, task).is_file():
-            continue
-        if max_tasks is not None and new >= max_tasks:
-            break
-        t0, c0 = time.time(), time.process_time()
-        key = (task.setting, task.repeat)
-        if key not in masks:
-            masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p)
-        idx = chunk_windows(task, n, p)
-        mask = masks[key][idx]
-        valid = valid_all[idx]
-        rec: Dict[str, np.ndarray] = {"windows": idx.astype(np.int64), "mask": mask}
-        if task.part == "mm":
-            keys = build_conditions(gt_rot_all[idx], gt_root_all[idx], mask, sk)
-            q, r = _sample(pipe, keys, p.mm_samples, task.method, task.variant, p,
-                           window_seeds(idx, task.setting, task.repeat, p, mm=True), frames)
-            rec["embedding"] = evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)
-            pos = window_positions(q, r, offsets, sk.parents).astype(np.float64)
-            rec["pair_dist"], rec["gt_dist"] = spread_records(pos, gt_pos_all[idx], mask, valid, p.mm_samples)
-        else:
-            if task.method == "real":
-                q, r = gt_rot_all[idx].astype(np.float32), gt_root_all[idx].astype(np.float32)
-            else:
-                keys = build_conditions(gt_rot_all[idx], gt_root_all[idx], mask, sk)
-                q, r = _sample(pipe, keys, 1, task.method, task.variant, p,
-                               window_seeds(idx, task.setting, task.repeat, p), frames)
-            rec.update(score_windows(evaluator, ref, sk, q, r, gt_pos_all[idx], mask, valid))
+    spec = StandardTaskSpec(p, n, sk, ref, ds.local_rot[sel].numpy(), ds.root_pos[sel].numpy(), ds.valid[sel].numpy())
+    todo = [t for t in mine if not (t.id in done and task_file(out_path, t).is_file())]
+    if max_tasks is not None:
+        todo = todo[:max_tasks]
+    engine = engine if engine is not None else LocalEngine(pipe, evaluator)
+    doc["config"]["engine"] = engine.name
+
+    def on_result(task: Task, rec: Dict[str, np.ndarray], info: dict) -> None:
         f = task_file(out_path, task)
-        _atomic(f, lambda t: np.savez(open(t, "wb"), **rec))
-        sec = round(time.time() - t0, 2)
-        done[task.id] = {"seconds": sec, "cpu_seconds": round(time.process_time() - c0, 2),
-                         "load1": round(os.getloadavg()[0], 2), "windows": int(len(idx)), "samples": int(len(idx) * (p.mm_samples if task.part == "mm" else 1)),
+        _atomic(f, lambda t: _save_npz(t, rec))
+        n_idx = len(rec["windows"])
+        done[task.id] = {"seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"], "load1": info["load1"],
+                         "windows": int(n_idx), "samples": int(n_idx * (p.mm_samples if task.part == "mm" else 1)),
                          "file": f.name}
+        if engine.name != "local":
+            done[task.id]["worker"] = info["worker"]
         _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
-        new += 1
-        say(f"{task.id}: {len(idx)} windows in {sec:.1f} s ({len(done)}/{len(mine)} tasks of this shard)")
+        say(f"{task.id}: {n_idx} windows in {info['seconds']:.1f} s ({len(done)}/{len(mine)} tasks of this shard)")
+
+    engine.run(spec, todo, on_result, workdir=Path(f"{out_path}.d"))
     return doc

@@ -227,8 +227,8 @@ class Engine:
         first = batch[0]
         kw: Dict[str, Any] = {name: getattr(first, name) for name in ("exact", "cleanup") if getattr(first, name)}
         common = dict(length=first.length, method=first.method, steps=first.steps, cfg=first.cfg, **kw)
-        if self.config.bit_exact and self.supports_invariant:
-            common["batch_invariant"] = True
+        if self.supports_invariant:  # batched requests share large chunks unless bit-exact is asked for
+            common["batch_invariant"] = bool(self.config.bit_exact)
         if kw and not all(self.batch_supports[k] for k in kw):  # post-processes only on the one-set call
             return [self.pipe.inbetween(first.keys, n_samples=first.n_samples, seed=first.seed, **common)]
         if len(batch) == 1:
