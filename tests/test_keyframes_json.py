@@ -1,4 +1,5 @@
-"""Keyframes <-> JSON (schema ninb-keyframes v1): exact round trips, JSON-path errors, masks."""
+"""Keyframes <-> JSON (schema ninb-keyframes v1, read and written for full-body keys; v2 in
+test_partial_keys.py): exact round trips, JSON-path errors, masks."""
 
 import copy
 import json
@@ -80,7 +81,7 @@ def test_errors_name_the_json_path(keys, motion):
         (lambda d: d["keys"][0]["root_position"].__setitem__(0, float("nan")), "$.keys[0].root_position[0]:"),
         (lambda d: d["keys"][0].__setitem__("joints", ["Hips", "Nope"]), "$.keys[0].joints[1]:"),
         (lambda d: d["keys"][0].__setitem__("extra", 1), "$.keys[0].extra:"),
-        (lambda d: d.__setitem__("version", 2), "$.version:"),
+        (lambda d: d.__setitem__("version", 3), "$.version:"),
         (lambda d: d.__setitem__("format", "bvh"), "$.format:"),
         (lambda d: d.__setitem__("fps", -1), "$.fps:"),
         (lambda d: d.__setitem__("keys", []), "$.keys:"),
@@ -103,18 +104,23 @@ def test_errors_name_the_json_path(keys, motion):
     assert "cannot read" in _err("/nonexistent/keys.json")
 
 
-def test_masks_round_trip_and_inbetweener_refuses_them(keys, motion, tiny_pipe):
+def test_v1_rotation_masks_are_refused_and_v2_partial_keys_are_sampled(keys, motion, tiny_pipe):
+    # version 1's `joints` masked rotations, which no sampler honoured: refused, naming the path
     d = json.loads(keys.to_json())
+    assert d["version"] == 1  # full-body keys are still written as version 1
     d["keys"][1] = {"frame": 17, "joints": ["Hips", "Foot_L", "Foot_R"],
                     "rotations": {n: d["keys"][1]["rotations"][n] for n in ("Hips", "Foot_L", "Foot_R")}}
-    k = ninb.Keyframes.from_json(d)
-    assert k.is_partial and k.joint_mask[1].sum() == 3 and not k.root_mask[1] and k.root_mask[0]
-    back = ninb.Keyframes.from_json(k.to_json())
-    assert np.array_equal(back.joint_mask, k.joint_mask) and np.array_equal(back.root_mask, k.root_mask)
-    assert back.to_json() == k.to_json()
-    assert _err({**d, "keys": [{**d["keys"][1], "rotations": {"Head": [0, 0, 0, 1]}}]}).startswith("$.keys[0].rotations.Head:")
-    with pytest.raises(ninb.KeyframeError, match="joint_mask"):
-        tiny_pipe.inbetween(ninb.Keyframes.from_json(d, skeleton=tiny_pipe.skeleton), length=100, steps=2)
+    msg = _err(d)
+    assert msg.startswith("$.keys[1].joints:") and "joint_mask" in msg and "version-2" in msg
+    # version 2: the same joints as world positions (partial keys), round trip and sampling
+    part = ninb.Keyframes.from_motion(motion, [0, 17, 40, 99], joints=["Hips", "Foot_L", "Foot_R"])
+    doc = json.loads(part.to_json())
+    assert doc["version"] == 2 and set(doc["keys"][1]) == {"frame", "root_position", "facing", "positions"}
+    back = ninb.Keyframes.from_json(doc)
+    assert back.is_partial and np.array_equal(back.joint_mask, part.joint_mask)
+    assert back.to_json() == part.to_json()
+    out = tiny_pipe.inbetween(ninb.Keyframes.from_json(doc, skeleton=tiny_pipe.skeleton), length=100, steps=2, refine_steps=2)
+    assert out[0].n_frames == 100
 
 
 def test_from_poses_does_not_modify_callers_array(motion):

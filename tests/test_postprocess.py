@@ -102,17 +102,20 @@ def test_exact_hits_lists_and_inputs_kept(walk):
 
 @needs_bandai
 def test_exact_hits_partial_keys(walk):
+    # a partial key constrains a joint's global position (issue 13): LowerArm_L's position is
+    # met by bending the joints above it; the joints below it and the other limbs stay as they were
     gen = perturb(walk)
-    j = walk.skeleton.index("LowerArm_L")
+    sk = walk.skeleton
+    j = sk.index("LowerArm_L")
     mask = np.zeros((2, walk.n_joints), bool)
     mask[:, j] = True
     keys = ninb.Keyframes(walk.skeleton, np.array([20, 60]), walk.local_rot[[20, 60]], walk.root_pos[[20, 60]],
                           walk.fps, walk.scale, joint_mask=mask, root_mask=np.array([False, False]))
     out = exact_hits(gen, keys)
-    np.testing.assert_allclose(out.local_rot[[20, 60], j], walk.local_rot[[20, 60], j], atol=1e-12)
-    others = [k for k in range(walk.n_joints) if k != j]
+    np.testing.assert_allclose(out.global_positions()[[20, 60], j], walk.global_positions()[[20, 60], j], atol=1e-6)
+    chain = {0, sk.index("Spine"), sk.index("Chest"), sk.index("Shoulder_L"), sk.index("UpperArm_L")}
+    others = [k for k in range(walk.n_joints) if k not in chain]
     np.testing.assert_array_equal(out.local_rot[:, others], gen.local_rot[:, others])
-    np.testing.assert_array_equal(out.root_pos, gen.root_pos)
 
 
 @needs_bandai

@@ -19,7 +19,8 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
-from .cli_args import FRAMES_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list
+from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list, joint_list
+from .device import DEVICE_HELP, device_option
 from .errors import NinbError
 
 __all__ = ["main", "build_parser", "default_data_dir", "frame_list", "COMMANDS", "DEFAULT_SEED"]
@@ -58,20 +59,28 @@ def _train_config(a: argparse.Namespace, cls: type) -> Any:
 
 
 def _cmd_train_vae(a: argparse.Namespace) -> int:
+    from .device import resolve_device
+    from .distributed import is_main_process
     from .train.vae import VAETrainConfig, train_vae
 
     check_out_folder(a.out)
-    m = train_vae(a.data, a.out, _train_config(a, VAETrainConfig), resume=a.resume, progress=not a.quiet)
-    print(f"best validation: position {100 * m['pos_l2']:.2f} cm, rotation {m['rot'] * 57.2958:.2f} deg, "
-          f"translation {100 * m['trans_l2']:.2f} cm; checkpoint {Path(a.out) / 'best'}")
+    resolve_device(a.device, "--device")
+    m = train_vae(a.data, a.out, _train_config(a, VAETrainConfig), resume=a.resume, progress=not a.quiet,
+                  device=a.device)
+    if is_main_process():  # under torchrun every rank returns the same metrics: one prints them
+        print(f"best validation: position {100 * m['pos_l2']:.2f} cm, rotation {m['rot'] * 57.2958:.2f} deg, "
+              f"translation {100 * m['trans_l2']:.2f} cm; checkpoint {Path(a.out) / 'best'}")
     return 0
 
 
 def _cmd_train_ldm(a: argparse.Namespace) -> int:
+    from .device import resolve_device
     from .train.ldm import LDMTrainConfig, train_ldm
 
     check_out_folder(a.out)
-    train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet)
+    resolve_device(a.device, "--device")
+    train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet,
+              device=a.device)
     return 0
 
 
@@ -79,33 +88,73 @@ def _options(a: argparse.Namespace) -> Dict[str, Any]:
     return {k: v for k, v in sorted(vars(a).items()) if k != "fn" and not k.endswith("_command")}
 
 
+def _inbetween_source(a: argparse.Namespace) -> Path:
+    """The file the keys come from (INPUT with --frames, or --keys), checked before anything loads."""
+    if a.keys is None:
+        if a.input is None:
+            raise NinbError("input: required (a BVH file to take the keyframes from), unless --keys gives them as JSON")
+        if a.frames is None:
+            raise NinbError("--frames: required with an input BVH (or give the keyframes as JSON with --keys)")
+        src, what = Path(a.input), f"input {a.input}"
+    else:
+        for given, name in ((a.input, "input"), (a.frames, "--frames"), (a.joints, "--joints")):
+            if given is not None:
+                raise NinbError(f"{name}: not used with --keys (the keys file gives the frames and what each key "
+                                "constrains); give either INPUT --frames [--joints] or --keys")
+        src, what = Path(a.keys), f"--keys {a.keys}"
+    if not src.is_file():
+        raise NinbError(f"{what}: {'is a folder, not a file' if src.is_dir() else 'not found'}")
+    return src
+
+
+def _inbetween_keys(a: argparse.Namespace, src: Path, pipe: Any) -> Tuple[Any, dict]:
+    """The keyframes of ``ninb inbetween`` and their ``run.json`` record: a BVH file's poses at
+    --frames (only --joints' positions with it), or a keys document on the model's skeleton."""
+    from .errors import KeyframeError
+    from .io.bvh import load_bvh
+    from .keyframes import Keyframes as keyframes
+    from .outputs import input_record
+
+    if a.keys is not None:
+        try:
+            keys = keyframes.from_json(src, skeleton=pipe.skeleton)
+        except KeyframeError as e:
+            raise NinbError(f"--keys {a.keys}: {e}") from None
+        return keys, {"keys": input_record(src)["input"]}
+    keys = keyframes.from_motion(load_bvh(src, scale=a.scale), a.frames)
+    if a.joints is not None:
+        try:
+            keys = keys.constrain(a.joints)
+        except KeyframeError as e:
+            raise NinbError(f"--joints: {str(e).split(': ', 1)[-1]}") from None
+    return keys, input_record(src)
+
+
 def _cmd_inbetween(a: argparse.Namespace) -> int:
-    from .outputs import OutputSet, deferred_interrupts, input_record, model_record
+    from .outputs import OutputSet, deferred_interrupts, model_record
 
     # --out is checked, and its staging folder made, before torch and the model load
+    src = _inbetween_source(a)
     with OutputSet(a.out, overwrite=a.overwrite) as s:
-        src = Path(a.input)
-        if not src.is_file():
-            raise NinbError(f"input {a.input}: {'is a folder, not a BVH file' if src.is_dir() else 'not found'}")
         with deferred_interrupts():  # Ctrl-C takes effect once torch and the model are loaded
-            from .io.bvh import load_bvh, save_bvh
-            from .keyframes import Keyframes
+            from .io.bvh import save_bvh
+            from .keyframes import Keyframes  # noqa: F401  (imported here, under deferred interrupts, with torch)
+            from .device import resolve_device
             from .pipeline import InBetweener
             from .viz import render_gif
 
-            pipe = InBetweener.from_pretrained(a.model)
-        motion = load_bvh(src, scale=a.scale)
-        keys = Keyframes.from_motion(motion, a.frames)
-        length = a.length if a.length is not None else a.frames[-1] + 1
+            pipe = InBetweener.from_pretrained(a.model, device=resolve_device(a.device, "--device"))
+        keys, extra = _inbetween_keys(a, src, pipe)
+        length = a.length if a.length is not None else int(keys.frames[-1]) + 1
         stem = src.stem + "_" + a.method
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup)
         for i, m in enumerate(samples):
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
-            s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=a.frames))
+            s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
-                  **input_record(src), "fps": float(motion.fps), "scale": float(motion.scale), "length": length}
+                  **extra, "fps": float(keys.fps), "scale": float(keys.scale), "length": length}
         paths = s.commit(record)
     for p in paths:
         print(p)
@@ -174,14 +223,20 @@ def _add_inbetween(sub: Any) -> None:
     h = COMMANDS["inbetween"][0]
     ib = sub.add_parser("inbetween", help=h, description=h + ". Writes INPUT-stem_METHOD_NN.bvh (and the preview "
                         "GIF) with run.json into the folder --out, all or nothing.")
-    ib.add_argument("input", help="BVH file of the model's skeleton")
-    ib.add_argument("--frames", required=True, type=frame_list, help=FRAMES_HELP)
+    ib.add_argument("input", nargs="?", default=None, help="BVH file of the model's skeleton (not with --keys)")
+    ib.add_argument("--frames", type=frame_list, default=None, help=FRAMES_HELP + " (required with INPUT)")
+    ib.add_argument("--joints", type=joint_list, default=None, help=JOINTS_HELP)
+    ib.add_argument("--keys", default=None, help="keyframes as a ninb-keyframes JSON document (versions 1 and 2: "
+                    "full-body keys, joint positions, root paths, waypoints, facing) instead of INPUT and --frames; "
+                    "loaded onto the model's skeleton")
     ib.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
     ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
                                                  "with --overwrite")
     ib.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
-    ib.add_argument("--length", type=POS, default=None, help="output frames (default: last keyframe + 1)")
+    ib.add_argument("--length", type=POS, default=None,
+                    help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
+                         "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
     ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
     ib.add_argument("--cfg", type=float_in(), default=1.2, help="classifier-free guidance scale")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
@@ -194,6 +249,7 @@ def _add_inbetween(sub: Any) -> None:
                                                                     "(contacts pinned by two-bone IK)")
     ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
+    ib.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP)
     ib.add_argument("--quiet", action="store_true")
     ib.set_defaults(fn=_cmd_inbetween)
 
@@ -235,6 +291,9 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
         assert check is not None
         t.add_argument("--" + opt.replace("_", "-"), type=check, default=d[opt], help=text)
     t.add_argument("--resume", action="store_true", help="continue from OUT/last")
+    t.add_argument("--device", type=device_option, default="auto",
+                   help=DEVICE_HELP + "; under torchrun one GPU per local rank (nccl), or gloo on cpu")
+    t.add_argument("--log-every", type=POS, default=d["log_every"], help="log the loss every this many steps")
     t.add_argument("--quiet", action="store_true")
 
 
