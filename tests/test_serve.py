@@ -310,7 +310,9 @@ def test_jobs_progress_cancel_and_dropped_rows(served, body):
     gated.gate.clear()
     try:
         first = c.post("/v1/jobs", json={**body, "steps": 1}).json()["id"]
-        time.sleep(0.2)
+        deadline = time.monotonic() + 30  # the worker picks it up and waits at the gate (slow on a busy machine)
+        while c.get(f"/v1/jobs/{first}").json()["status"] != "running" and time.monotonic() < deadline:
+            time.sleep(0.05)
         ids = [c.post("/v1/jobs", json={**body, "n_samples": 2}).json()["id"] for _ in range(3)]
         st = c.get(f"/v1/jobs/{ids[0]}").json()
         assert st["status"] == "queued" and st["progress"] == 0.0
