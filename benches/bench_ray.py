@@ -19,8 +19,13 @@ results file) with
 Every run's metrics are checked to be identical to the first local run's. Prints one row per run
 (with the 1-minute load average before it: the machine may be shared) and the median per config
 with its ratio to the local median, for wall-clock and for the CPU seconds of the whole process
-tree (this process, the Ray daemons and workers, and the workers they reaped, from ``/proc``),
-which other load on a shared machine disturbs far less than the wall-clock.
+tree (this process, the Ray daemons and workers, from ``/proc``). The tree's CPU is split into
+the tasks' own CPU (each task's ``process_time``, measured where it ran) and the rest: the
+driver's share (reference statistics, aggregation, files) and, for Ray, the workers' start and
+model loads, serialisation, scheduling and Ray's daemons. On a shared machine the same work
+costs more or less CPU as the contention changes (a 20 % spread between repeats here), so the
+*rest* of a Ray run minus the *rest* of a local run is the estimate of Ray's cost that the
+contention disturbs least.
 """
 
 from __future__ import annotations
@@ -58,6 +63,21 @@ def tree_cpu() -> float:
     return sum(info[p][1] for p in tree if p in info) / os.sysconf("SC_CLK_TCK")
 
 
+class TaskClock:
+    """An engine around ``inner`` that sums the CPU seconds its tasks report."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name, self.task_cpu, self.tasks = inner, inner.name, 0.0, 0
+
+    def run(self, spec, tasks, on_result, workdir=None) -> None:
+        def counted(task, rec, info) -> None:
+            self.task_cpu += info["cpu_seconds"]
+            self.tasks += 1
+            on_result(task, rec, info)
+
+        self.inner.run(spec, tasks, counted, workdir)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default=str(ROOT / "cache" / "bandai"), help="prepared dataset folder")
@@ -74,7 +94,7 @@ def main(argv=None) -> int:
     import ray
     import torch
 
-    from ninb.eval.engines import ModelSource, RayEngine
+    from ninb.eval.engines import LocalEngine, ModelSource, RayEngine
     from ninb.eval.protocol import run_protocol
 
     out = Path(a.out or tempfile.mkdtemp(prefix="bench_ray_"))
@@ -92,8 +112,10 @@ def main(argv=None) -> int:
     reference = None
     times = {c: [] for c in a.configs}
     cpu = {c: [] for c in a.configs}
-    print("\n| repeat | config | wall s | CPU s (process tree) | load1 before | cells | identical to local |")
-    print("|---:|---|---:|---:|---:|---:|---|")
+    rest = {c: [] for c in a.configs}
+    print("\n| repeat | config | wall s | CPU s (process tree) | of it: tasks | rest | tasks | load1 before | "
+          "identical to local |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---|")
     for rep in range(a.repeats):
         for cfg in a.configs:
             path = out / f"{cfg}-{rep}.json"
@@ -101,15 +123,16 @@ def main(argv=None) -> int:
             load1 = os.getloadavg()[0]
             c0, t0 = tree_cpu(), time.time()
             if cfg == "local":
-                engine = None
+                clock = TaskClock(LocalEngine(pipe, evaluator))
                 doc = run_protocol(pipe, evaluator, a.data, protocol="quick", settings=a.settings, methods=a.methods,
-                                   out_path=path, resume=False, progress=False, model_name=a.model)
+                                   out_path=path, resume=False, progress=False, model_name=a.model, engine=clock)
                 wall, used = time.time() - t0, tree_cpu() - c0
             else:
                 with RayEngine(src, workers=1 if cfg == "ray1" else 2) as engine:
+                    clock = TaskClock(engine)
                     doc = run_protocol(pipe, evaluator, a.data, protocol="quick", settings=a.settings,
                                        methods=a.methods, out_path=path, resume=False, progress=False,
-                                       model_name=a.model, engine=engine)
+                                       model_name=a.model, engine=clock)
                     # read while the workers live: the raylet reaps them without adding their CPU to its own
                     wall, used = time.time() - t0, tree_cpu() - c0
                 pids = [int(w.rsplit(":", 1)[1]) for w in engine.worker_ids]
@@ -119,22 +142,24 @@ def main(argv=None) -> int:
                     time.sleep(0.1)
             times[cfg].append(wall)
             cpu[cfg].append(used)
+            rest[cfg].append(used - clock.task_cpu)
             if reference is None and cfg == "local":
                 reference = doc["settings"]
             same = "-" if reference is None else ("yes" if doc["settings"] == reference else "**NO**")
-            cells = sum(len(rows) for rows in doc["settings"].values())
-            print(f"| {rep} | {cfg} | {wall:.1f} | {used:.1f} | {load1:.2f} | {cells} | {same} |", flush=True)
+            print(f"| {rep} | {cfg} | {wall:.1f} | {used:.1f} | {clock.task_cpu:.1f} | {used - clock.task_cpu:.1f} | "
+                  f"{clock.tasks} | {load1:.2f} | {same} |", flush=True)
             if same == "**NO**":
                 print(f"metrics differ from the local run: {path}", file=sys.stderr)
                 return 1
     ray.shutdown()
-    print("\n| config | median wall s | wall / local | median CPU s | CPU / local |")
-    print("|---|---:|---:|---:|---:|")
-    bw = statistics.median(times["local"]) if "local" in times else float("nan")
-    bc = statistics.median(cpu["local"]) if "local" in cpu else float("nan")
+    print("\n| config | median wall s | wall / local | median CPU s | CPU / local | median rest s | "
+          "rest - local's rest, % of local CPU |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    med = {k: {c: statistics.median(v[c]) for c in a.configs} for k, v in (("w", times), ("c", cpu), ("r", rest))}
+    bw, bc, br = (med[k].get("local", float("nan")) for k in ("w", "c", "r"))
     for cfg in a.configs:
-        w, c = statistics.median(times[cfg]), statistics.median(cpu[cfg])
-        print(f"| {cfg} | {w:.1f} | {w / bw:.3f} | {c:.1f} | {c / bc:.3f} |")
+        w, c, r = med["w"][cfg], med["c"][cfg], med["r"][cfg]
+        print(f"| {cfg} | {w:.1f} | {w / bw:.3f} | {c:.1f} | {c / bc:.3f} | {r:.1f} | {100 * (r - br) / bc:+.1f} % |")
     print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

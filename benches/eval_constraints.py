@@ -1,7 +1,7 @@
 """Partial keys, root paths and waypoints on real test clips, through the public API (issue 13).
 
     PYTHONPATH=python nice -n 10 .venv/bin/python benches/eval_constraints.py [--windows 24]
-        [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 2]
+        [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 1]
         [--data ../shared/data] [--sections partial,path,waypoints] [--tokens drop|zero]
         [--path-methods img[,none]] [--waypoint-methods img[,none]] [--reference]
         [--out runs/eval_constraints.json]
@@ -12,7 +12,8 @@ training by ``bandai-small``), a seeded subset; the clips are streamed from
 ``dataset-2.tar.xz`` once and cached under ``cache/eval_constraints/``. Keys are posed the
 user's way: world-space keys of the real window (``ninb.Keyframes.from_motion`` with
 ``joints=`` / ``ninb.Keyframes.root_path``), sampled by ``InBetweener.inbetween_batch`` (one
-sample per window, seeds ``seed + window index``, 100 DDIM steps, fp32, the shipped guidance).
+sample per window, seeds ``seed + window index``, 100 DDIM steps, fp32, the shipped guidance;
+``batch_invariant=False`` as the evaluation protocol: one sampler run for all windows).
 
 Sections (each prints its own table):
 
@@ -145,7 +146,7 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
     for method in ("img", "none"):
         t0 = time.time()
         outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds,
-                                                   denoiser_precision="fp32")]
+                                                   denoiser_precision="fp32", batch_invariant=False)]
         dt = time.time() - t0
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         res[method] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs), "seconds": dt}
@@ -163,7 +164,7 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
     if reference:
         full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32")]
+        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         res["img_full_body_keys"] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs),
                                      "seconds": time.time() - t0}
@@ -188,7 +189,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=1e3 * real["kid"], s="–")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32")]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
         dt = time.time() - t0
         err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
         pl = plausibility(evaluator, ref, outs)
@@ -197,7 +198,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
             s=round(dt))
     full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
     t0 = time.time()
-    outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32")]
+    outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
     err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
     pl = plausibility(evaluator, ref, outs)
     res["img_unconstrained"] = {"root_error_m": float(err.mean()), **pl, "seconds": time.time() - t0}
@@ -223,7 +224,7 @@ def section_waypoints(pipe, ws, masks, seeds, steps, methods) -> dict:
     print("| --- | ---: | ---: | ---: |")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32")]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
         dt = time.time() - t0
         err = np.array([np.linalg.norm(o.root_pos[k.frames][:, [0, 2]] - g, axis=-1).mean()
                         for o, k, g in zip(outs, keysets, gts)])
@@ -240,7 +241,7 @@ def main(argv=None) -> int:
     p.add_argument("--fid-windows", type=int, default=24, help="windows of the root-path section (FID/KID)")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--sections", default="partial,path,waypoints")
     p.add_argument("--waypoint-windows", type=int, default=None, help="windows of the waypoint section (default --windows)")
     p.add_argument("--path-methods", default="img", help="methods on the root path (comma-separated; img is needed "

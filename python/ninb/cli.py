@@ -221,8 +221,8 @@ def _add_inbetween(sub: Any) -> None:
     from .io.bvh import DEFAULT_SCALE
 
     h = COMMANDS["inbetween"][0]
-    ib = sub.add_parser("inbetween", help=h, description=h + ". Writes INPUT-stem_METHOD_NN.bvh (and the preview "
-                        "GIF) with run.json into the folder --out, all or nothing.")
+    ib = sub.add_parser("inbetween", help=h, description=h + ". Writes STEM_METHOD_NN.bvh (STEM: INPUT's or the "
+                        "--keys file's; and the preview GIF) with run.json into the folder --out, all or nothing.")
     ib.add_argument("input", nargs="?", default=None, help="BVH file of the model's skeleton (not with --keys)")
     ib.add_argument("--frames", type=frame_list, default=None, help=FRAMES_HELP + " (required with INPUT)")
     ib.add_argument("--joints", type=joint_list, default=None, help=JOINTS_HELP)
@@ -337,7 +337,7 @@ def _register_eval(sub: Any) -> None:
 # registration adds a subparser to `sub` and may import whatever it needs.
 COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "demo": ("run the shipped model end to end on its built-in keyframes", _add_demo),
-    "inbetween": ("sample in-betweens through keyframes taken from a BVH file", _add_inbetween),
+    "inbetween": ("sample in-betweens through keyframes taken from a BVH file or a keys JSON document", _add_inbetween),
     "data": ("dataset tools (prepare)", _add_data),
     "train": ("training (vae, ldm, evaluator)", _register_train),
     "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
