@@ -52,6 +52,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 FEET = ("Hips", "Foot_L", "Foot_R")
+#: guidance overrides of the constrained runs (``--set``; the unconstrained baseline keeps the shipped ones)
+GUIDE: Dict[str, object] = {}
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -130,7 +132,7 @@ def row(name: str, **cols) -> None:
 
 
 # --- sections -----------------------------------------------------------------------------------
-def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
+def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, ref) -> dict:
     import ninb
     from ninb.metrics import keyframe_error
 
@@ -141,16 +143,18 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
     jm[:, :, idx] = True
     keysets = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk), joints=list(FEET)) for w, mk in zip(ws, masks)]
     res: Dict[str, dict] = {}
-    print("\n| Hips + feet keys, Random K=5 | constrained-joint error (cm) | per-window max (cm) | mean jerk | s |")
-    print("| --- | ---: | ---: | ---: | ---: |")
+    print("\n| Hips + feet keys, Random K=5 | constrained-joint error (cm) | per-window max (cm) | mean jerk | FID | s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for method in ("img", "none"):
         t0 = time.time()
         outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds,
-                                                   denoiser_precision="fp32", batch_invariant=False)]
+                                                   denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
         dt = time.time() - t0
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
-        res[method] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs), "seconds": dt}
-        row(f"`{method}`", err=100 * e.mean(), mx=100 * e.max(), j=res[method]["jerk"], s=round(dt))
+        pl = plausibility(evaluator, ref, outs)
+        res[method] = {"error_m": float(e.mean()), "max_m": float(e.max()), "median_m": float(np.median(e)),
+                       "per_window_m": e.tolist(), "jerk": mean_jerk(outs), **pl, "seconds": dt}
+        row(f"`{method}`", err=100 * e.mean(), mx=100 * e.max(), j=res[method]["jerk"], fid=pl["fid"], s=round(dt))
         if method == "img":
             from ninb.guidance.postprocess import exact_hits
 
@@ -160,7 +164,8 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
             e2 = keyframe_error(positions(ex), gt, masks, joint_mask=jm)
             res["img+exact"] = {"error_m": float(e2.mean()), "max_m": float(e2.max()), "jerk": mean_jerk(ex),
                                 "jerk_increase": mean_jerk(ex) / res["img"]["jerk"] - 1.0, "seconds": dt}
-            row("`img`, `exact=True`", err=100 * e2.mean(), mx=100 * e2.max(), j=res["img+exact"]["jerk"], s=round(dt, 1))
+            row("`img`, `exact=True`", err=100 * e2.mean(), mx=100 * e2.max(), j=res["img+exact"]["jerk"], fid="–",
+                s=round(dt, 1))
     if reference:
         full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
         t0 = time.time()
@@ -169,7 +174,7 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool) -> dict:
         res["img_full_body_keys"] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs),
                                      "seconds": time.time() - t0}
         row("`img`, full-body keys (reference)", err=100 * e.mean(), mx=100 * e.max(),
-            j=res["img_full_body_keys"]["jerk"], s=round(time.time() - t0))
+            j=res["img_full_body_keys"]["jerk"], fid="–", s=round(time.time() - t0))
     print(f"(real windows' mean jerk {mean_jerk(ws):.4g}; `exact=True` jerk change "
           f"{100 * res['img+exact']['jerk_increase']:+.1f} %)")
     return res
@@ -189,7 +194,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=1e3 * real["kid"], s="–")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
         dt = time.time() - t0
         err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
         pl = plausibility(evaluator, ref, outs)
@@ -210,7 +215,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     return res
 
 
-def section_waypoints(pipe, ws, masks, seeds, steps, methods) -> dict:
+def section_waypoints(pipe, ws, masks, seeds, steps, methods, evaluator, ref) -> dict:
     import ninb
 
     sk = pipe.skeleton
@@ -220,16 +225,17 @@ def section_waypoints(pipe, ws, masks, seeds, steps, methods) -> dict:
         keysets.append(ninb.Keyframes.root_path(sk, w.root_pos[f][:, [0, 2]], fps=w.fps, frames=f))
         gts.append(w.root_pos[f][:, [0, 2]])
     res: Dict[str, dict] = {}
-    print("\n| ground waypoints, Random K=5 | horizontal error at the waypoints (cm) | per-window max (cm) | s |")
-    print("| --- | ---: | ---: | ---: |")
+    print("\n| ground waypoints, Random K=5 | horizontal error at the waypoints (cm) | per-window max (cm) | FID | s |")
+    print("| --- | ---: | ---: | ---: | ---: |")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
         dt = time.time() - t0
         err = np.array([np.linalg.norm(o.root_pos[k.frames][:, [0, 2]] - g, axis=-1).mean()
                         for o, k, g in zip(outs, keysets, gts)])
-        res[method] = {"error_m": float(err.mean()), "max_m": float(err.max()), "seconds": dt}
-        row(f"`{method}`", err=100 * err.mean(), mx=100 * err.max(), s=round(dt))
+        pl = plausibility(evaluator, ref, outs)
+        res[method] = {"error_m": float(err.mean()), "max_m": float(err.max()), **pl, "seconds": dt}
+        row(f"`{method}`", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"], s=round(dt))
     return res
 
 
@@ -248,7 +254,9 @@ def main(argv=None) -> int:
                    "for the FID ratio)")
     p.add_argument("--waypoint-methods", default="img")
     p.add_argument("--reference", action="store_true", help="partial section: also img with full-body keys")
-    p.add_argument("--tokens", choices=("drop", "zero"), default=None, help="ablation: the DiT's view of partial keys")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a GuidanceConfig override for the constrained runs, e.g. geo_scale=0.8")
+    p.add_argument("--tokens", choices=("drop", "zero", "sparse"), default=None, help="ablation: the DiT's view of partial keys")
     p.add_argument("--out", default=str(ROOT / "runs" / "eval_constraints.json"))
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -261,6 +269,9 @@ def main(argv=None) -> int:
 
     if a.tokens:
         conditioning.PARTIAL_TOKENS = a.tokens
+    for item in a.set:
+        name, _, value = item.partition("=")
+        GUIDE[name] = json.loads(value)
     t_all = time.time()
     clips = test_clips(Path(a.data), ROOT / "cache" / "eval_constraints")
     pipe = ninb.InBetweener.from_pretrained(a.model, threads=a.threads)
@@ -272,21 +283,28 @@ def main(argv=None) -> int:
     print(f"{a.model}: {len(clips)} test clips of dataset-2 ({n_clips} of >= 128 frames, {n_cands} windows); "
           f"{len(ws_all)} windows drawn (seed {a.seed}); {a.steps} steps, fp32, seeds {a.seed}+window; "
           f"DiT view of partial keys: {conditioning.PARTIAL_TOKENS}", flush=True)
+    print(f"guidance overrides of the constrained runs: {GUIDE or 'none'}")
     out: Dict[str, object] = {"model": a.model, "steps": a.steps, "seed": a.seed, "tokens": conditioning.PARTIAL_TOKENS,
+                              "guidance_overrides": dict(GUIDE),
                               "windows": [w.name for w in ws_all], "command": " ".join(sys.argv)}
     n = min(a.windows, len(ws_all))
+    ev_dir = resolve_model_dir(a.model) / "evaluator"
+    evaluator, ref = Evaluator.from_pretrained(ev_dir), load_reference(ev_dir)
     if "partial" in sections:
-        out["partial"] = section_partial(pipe, ws_all[:n], masks_all[:n], seeds_all[:n], a.steps, a.reference)
+        out["partial"] = section_partial(pipe, ws_all[:n], masks_all[:n], seeds_all[:n], a.steps, a.reference,
+                                         evaluator, ref)
+        real = plausibility(evaluator, ref, ws_all[:n])
+        print(f"(real windows' FID {real['fid']:.4g}, the floor at {n} windows)")
     if "path" in sections:
-        ev_dir = resolve_model_dir(a.model) / "evaluator"
-        evaluator, ref = Evaluator.from_pretrained(ev_dir), load_reference(ev_dir)
         m = min(a.fid_windows, len(ws_all))
         out["path"] = section_path(pipe, ws_all[:m], masks_all[:m], seeds_all[:m], a.steps, evaluator, ref,
                                    a.path_methods.split(","))
     if "waypoints" in sections:
         nw = min(a.waypoint_windows or n, len(ws_all))
         out["waypoints"] = section_waypoints(pipe, ws_all[:nw], masks_all[:nw], seeds_all[:nw], a.steps,
-                                             a.waypoint_methods.split(","))
+                                             a.waypoint_methods.split(","), evaluator, ref)
+        real = plausibility(evaluator, ref, ws_all[:nw])
+        print(f"(real windows' FID {real['fid']:.4g}, the floor at {nw} windows)")
     out["seconds"] = time.time() - t_all
     print(f"\ntotal {out['seconds']:.0f} s")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

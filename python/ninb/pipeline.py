@@ -396,7 +396,7 @@ class InBetweener:
                 jm[i, frames], axes[i, frames] = True, True
             else:
                 jm[i, frames], axes[i, frames] = c.joint_mask, c.root_axes()
-                pos[i, frames], facing[i, frames] = c.positions, np.nan_to_num(c.facing)
+                pos[i, frames], facing[i, frames] = c.positions, np.nan_to_num(np.asarray(c.facing))
             transforms.append(inverse_transform(yaw, shift))
         cons = pack_partial(*(torch.from_numpy(x) for x in (jm, axes, pos, facing)))
         return torch.from_numpy(rot), torch.from_numpy(root), cons, transforms

@@ -19,12 +19,16 @@ only its ground x/z, the facing) arrive as a *constraint tensor* in place of the
 
 - the DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): v1's DiT was
   trained on full-body keys only, and a token with most features zeroed is far outside what it
-  saw (EVAL.md, "Partial keys and root paths", measures both); a row with no full-body key is
-  sampled unconditionally and guidance alone meets its constraints;
+  saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (EVAL.md,
+  "Partial keys and root paths"); a row with no full-body key is sampled unconditionally and
+  guidance alone meets its constraints;
 - the keyframe loss of a partial key is the mean world-space L2 error of what it constrains
   (each constrained joint, and the root over its constrained axes), weighted
   ``w_pos + w_world``, plus ``w_ori`` times the heading error (chord of the unit forward
   vectors, ~radians) when it keys the facing; full-body keys keep the loss above;
+- IMG's and the refinement's geometric step is :data:`PARTIAL_GEO_FACTOR` times larger for a
+  batch with partial keys, and the IMG methods' implicit refinement is at least
+  :data:`ninb.guidance.refine.PARTIAL_REFINE_STEPS` steps;
 - IMG's reference motion (:meth:`KeyframeBatch.blend`) blends rotations towards the SLERP
   through the full-body keys only, and shifts the decoded root onto the root constraints
   (per axis, the offsets at the keys interpolated linearly and weighted by the Gaussian
@@ -42,15 +46,23 @@ import torch
 from ..errors import KeyframeError
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 
-__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "key_feature_dim", "key_features_from_raw",
+__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
            "unpack_partial", "partial_channels"]
 
-#: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens) or
+#: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens),
 #: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
-#: units, i.e. the training mean, and only the constrained root axes kept)
+#: units, i.e. the training mean, and only the constrained root axes kept) or ``"sparse"``
+#: (``"zero"`` for at most :data:`PARTIAL_TOKEN_CAP` partial keys per row, evenly spread over
+#: them: the DiT was trained with up to ~25 keys per window, never a token on every frame)
 PARTIAL_TOKENS = "drop"
-_TOKEN_MODES = ("drop", "zero")
+#: partial-key tokens per row in ``"sparse"`` mode
+PARTIAL_TOKEN_CAP = 16
+#: partial keys take the geometric (IMG and refinement) step this many times larger: with no
+#: DiT token pulling towards them the geometric term does all of the fitting (0.5 -> 0.8 for the
+#: shipped model; EVAL.md, "Partial keys and root paths", measures both)
+PARTIAL_GEO_FACTOR = 1.6
+_TOKEN_MODES = ("drop", "zero", "sparse")
 
 
 def partial_channels(n_joints: int) -> int:
@@ -233,11 +245,18 @@ class KeyframeBatch:
             dit_mask = full
             feats = z * full[..., None]
         else:
-            dit_mask = keyed
+            dit_mask = keyed.clone()
+            if tokens == "sparse":
+                part = keyed & ~full
+                for i in torch.nonzero(part.sum(1) > PARTIAL_TOKEN_CAP).flatten().tolist():
+                    f = torch.nonzero(part[i]).flatten()
+                    keep = f[torch.linspace(0, len(f) - 1, PARTIAL_TOKEN_CAP).round().long()]
+                    dit_mask[i, f] = False
+                    dit_mask[i, keep] = True
             keep = torch.zeros_like(z, dtype=torch.bool)
             keep[full] = True
             keep[..., 9 * j + 6:9 * j + 9] |= axes  # the root position channels of constrained axes
-            feats = z * (keep & keyed[..., None])
+            feats = z * (keep & dit_mask[..., None])
         k = int(counts.max())
         order = torch.argsort((~keyed).to(torch.int8), dim=1, stable=True)[:, :k]
         valid = torch.arange(k, device=keyed.device)[None, :] < counts[:, None]

@@ -8,7 +8,8 @@
   ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached by default), w the native Gaussian
   keyframe weights, SLERP(y) the native reference motion. With partial keys the blend is
   :meth:`~ninb.guidance.conditioning.KeyframeBatch.blend` (SLERP through the full-body keys,
-  the root shifted onto the root constraints), and the geometric term is their masked loss.
+  the root shifted onto the root constraints), the geometric term is their masked loss and its
+  step is :data:`~ninb.guidance.conditioning.PARTIAL_GEO_FACTOR` times larger.
 
 The hook acts during the last ``guide_frac`` of the steps. ``λ_i = geo_scale``
 (``step_schedule="constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), applied as a
@@ -27,7 +28,7 @@ import torch
 
 from ..diffusion import DDIMSampler, SamplerHooks, StepContext
 from ..ops.geometry import geodesic_angle, matrix_to_quat, quat_to_matrix
-from .conditioning import KeyframeBatch
+from .conditioning import PARTIAL_GEO_FACTOR, KeyframeBatch
 from .config import GuidanceConfig
 from .steps import decode_full, geo_grad, nlerp_quats, polyak_step
 
@@ -50,9 +51,10 @@ class IMGHooks(SamplerHooks):
         self.last_loss: Optional[torch.Tensor] = None
 
     def _lambda(self, t_prev: int) -> float:
+        scale = self.g.geo_scale * (PARTIAL_GEO_FACTOR if self.kb.partial is not None else 1.0)
         if self.g.step_schedule == "mpgd":
-            return self.g.geo_scale / math.sqrt(self.sampler.schedule.alpha_bar(t_prev))
-        return self.g.geo_scale
+            return scale / math.sqrt(self.sampler.schedule.alpha_bar(t_prev))
+        return scale
 
     def _blend(self, dec) -> tuple:
         if self.kb.partial is not None:  # partial keys: the root shifted onto its constraints too

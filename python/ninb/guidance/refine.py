@@ -19,14 +19,15 @@ steps it always meant); ``refine_steps`` > 0 takes precedence over it.
 full-body keys only and does not pull the sample onto joint-position or root constraints, so
 the fitting falls to guidance, and 35 steps leave a heavy tail of windows several centimetres
 off (EVAL.md, "Partial keys and root paths": constrained-joint error 3.7 cm with 35 steps, 1.5
-cm with 200, on 8 test windows). The steps decode only the key frames, so they cost little.
+cm with 200, on 8 test windows). The steps decode only the key frames, so they cost little. Their
+step, like IMG's, is ``PARTIAL_GEO_FACTOR`` times larger for partial keys.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .conditioning import KeyframeBatch
+from .conditioning import PARTIAL_GEO_FACTOR, KeyframeBatch
 from .config import GuidanceConfig
 from .steps import geo_grad, polyak_step
 
@@ -50,13 +51,17 @@ def refine_count(method: str, gcfg: GuidanceConfig) -> int:
 def refine_latent(vae, zn: torch.Tensor, kb: KeyframeBatch, gcfg: GuidanceConfig, steps: int) -> torch.Tensor:
     """``steps`` keyframe-fitting steps on z-scored latents (B, D); returns new latents (detached).
 
-    With partial keys and no explicit ``gcfg.refine_steps`` (the count then comes from the IMG
-    methods' ``final_inner_steps``), at least :data:`PARTIAL_REFINE_STEPS` steps."""
-    if kb.partial is not None and gcfg.refine_steps == 0 and steps > 0:
-        steps = max(steps, PARTIAL_REFINE_STEPS)
+    With partial keys the step is :data:`~ninb.guidance.conditioning.PARTIAL_GEO_FACTOR` times
+    larger and, with no explicit ``gcfg.refine_steps`` (the count then comes from the IMG
+    methods' ``final_inner_steps``), there are at least :data:`PARTIAL_REFINE_STEPS` steps."""
+    scale = gcfg.geo_scale
+    if kb.partial is not None:
+        scale *= PARTIAL_GEO_FACTOR
+        if gcfg.refine_steps == 0 and steps > 0:
+            steps = max(steps, PARTIAL_REFINE_STEPS)
     targets = kb.targets(vae.skeleton.n_joints)
     z = zn.detach()
     for _ in range(steps):
         grad, loss = geo_grad(vae, z, kb, targets, gcfg.loss_weights)
-        z = (z - polyak_step(grad, loss, gcfg.geo_scale, gcfg.max_step_rms)).detach()
+        z = (z - polyak_step(grad, loss, scale, gcfg.max_step_rms)).detach()
     return z
