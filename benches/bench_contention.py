@@ -27,6 +27,9 @@ import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_report import emit  # noqa: E402
+
 WORKER = r"""
 import json, os, sys, time
 import ninb
@@ -129,10 +132,7 @@ def main() -> None:
     for p in policies[:-1]:
         summary[f"idle_{policies[-1]}_over_{p}"] = (summary[f"{policies[-1]}_idle"]["wall_median"]
                                                    / summary[f"{p}_idle"]["wall_median"])
-    print(json.dumps(summary, indent=1))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(summary, f, indent=1)
+    emit(summary, a.json)
 
 
 if __name__ == "__main__":

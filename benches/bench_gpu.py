@@ -26,6 +26,8 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import sys
+import os
 import platform
 import statistics
 import time
@@ -33,6 +35,9 @@ from typing import Callable, Dict, List
 
 import ninb  # noqa: F401  (first: it sets the OpenMP wait policy before torch loads, see ninb.threads)
 import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_report import emit  # noqa: E402
 
 PAPER_TABLE8_S = {"gpu": "RTX 4090", "batch": 32, "keyframes": 5, "none_32_s": 6.96, "img100_32_s": 18.63,
                   "img300_32_s": 36.73, "img1000_32_s": 97.61}
@@ -125,7 +130,7 @@ def bench_training(pipe, device, batch: int, steps: int, windows: int = 256) -> 
     from ninb.diffusion import NoiseSchedule
     from ninb.guidance import key_feature_dim
     from ninb.models.dit import DiT
-    from ninb.train.ldm import LDMTrainConfig, ldm_losses, precompute_latents
+    from ninb.train.ldm import LDMTrainConfig, ldm_losses, optimizer_step, precompute_latents
 
     vae = copy.deepcopy(pipe.vae)
     g = torch.Generator().manual_seed(0)
@@ -144,13 +149,7 @@ def bench_training(pipe, device, batch: int, steps: int, windows: int = 256) -> 
     def step():
         idx = torch.randint(0, windows, (batch,), generator=g)
         l = ldm_losses(dit, vae, schedule, {k: v[idx] for k, v in cache.items()}, cfg, g)
-        opt.zero_grad(set_to_none=True)
-        l["total"].backward()
-        torch.nn.utils.clip_grad_norm_(dit.parameters(), 1.0)
-        opt.step()
-        with torch.no_grad():
-            for pe, pm in zip(ema.parameters(), dit.parameters()):
-                pe.lerp_(pm, 1.0 - cfg.ema)
+        optimizer_step(dit, ema, opt, l["total"], cfg.ema)
 
     ts = _timed(lambda: [step() for _ in range(steps)], device, 1, warmup=0 if steps < 2 else 1)
     per = ts[0] / steps
@@ -194,10 +193,7 @@ def main() -> None:
         res["target_img_32_le_2s"] = {"measured_s": img32["median"], "met": img32["median"] <= 2.0,
                                       "applies": device.type == "cuda"}
     res["paper_table8"] = PAPER_TABLE8_S
-    print(json.dumps(res, indent=1))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+    emit(res, a.json)
 
 
 if __name__ == "__main__":

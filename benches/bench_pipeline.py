@@ -16,11 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import os
 import statistics
 import time
 from contextlib import contextmanager
 
 import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_report import emit  # noqa: E402
 
 
 def _median_time(fn, repeat: int = 3) -> float:
@@ -137,10 +142,7 @@ def main() -> None:
         total = time.perf_counter() - t
         res[f"profile_{method}_32"] = {**{k: round(v, 3) for k, v in prof.t.items()}, "total": round(total, 3),
                                       "other": round(total - sum(prof.t.values()), 3)}
-    print(json.dumps(res, indent=1))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+    emit(res, a.json)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,23 @@ def require_fixture(path: Path) -> Path:
     return path
 
 
+def smooth_miss(m: Motion, deg: float = 3.0, root: float = 0.02, seed: int = 0) -> Motion:
+    """A real clip with smooth low-frequency errors (``deg`` degrees per joint, ``root`` metres of
+    root), the way a sampled in-between misses its keys."""
+    from ninb.rotations import axis_angle_to_quat, quat_mul
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(m.n_frames)[:, None] / m.n_frames
+    aa = np.zeros((m.n_frames, m.n_joints, 3))
+    off = np.zeros((m.n_frames, 3))
+    for k in (1, 2, 3):
+        amp = rng.normal(0, np.deg2rad(deg) / k, (m.n_joints, 3))  # drawn before the phase, as always
+        aa += amp * np.sin(2 * np.pi * k * t[..., None] + rng.uniform(0, 6.3, (m.n_joints, 3)))
+        off += rng.normal(0, root / k, 3) * np.sin(2 * np.pi * k * t + rng.uniform(0, 6.3, 3))
+    return Motion(m.skeleton, quat_mul(axis_angle_to_quat(aa), m.local_rot), m.root_pos + off, m.fps, m.scale,
+                  m.units, m.name)
+
+
 def walk_motion() -> Motion:
     if "walk" not in _CACHE:
         _CACHE["walk"] = load_bvh(require_fixture(WALK), scale=SCALE)

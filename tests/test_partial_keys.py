@@ -17,7 +17,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, walk_motion  # noqa: E402
+from model_fixtures import FAST, smooth_miss, walk_motion  # noqa: E402
 
 import ninb  # noqa: E402
 from ninb.errors import KeyframeError, NinbValueError, ShapeError  # noqa: E402
@@ -290,18 +290,7 @@ def test_the_masked_loss_fits_what_a_latent_can_reach(tiny_pipe):
 
 
 def _missed(m: ninb.Motion, deg: float = 6.0, root: float = 0.05, seed: int = 0) -> ninb.Motion:
-    """A real clip with smooth errors (a few degrees per joint, centimetres of root), the way a
-    sampled in-between misses its keys."""
-    from ninb.rotations import axis_angle_to_quat, quat_mul
-
-    rng = np.random.default_rng(seed)
-    t = np.arange(m.n_frames)[:, None] / m.n_frames
-    aa = np.zeros((m.n_frames, m.n_joints, 3))
-    off = np.zeros((m.n_frames, 3))
-    for k in (1, 2, 3):
-        aa += rng.normal(0, np.deg2rad(deg) / k, (m.n_joints, 3)) * np.sin(2 * np.pi * k * t[..., None] + rng.uniform(0, 6.3, (m.n_joints, 3)))
-        off += rng.normal(0, root / k, 3) * np.sin(2 * np.pi * k * t + rng.uniform(0, 6.3, 3))
-    return ninb.Motion(m.skeleton, quat_mul(axis_angle_to_quat(aa), m.local_rot), m.root_pos + off, m.fps, m.scale)
+    return smooth_miss(m, deg, root, seed)
 
 
 def test_exact_makes_only_the_constrained_joints_match(walk):

@@ -10,9 +10,9 @@ from ninb import contacts, metrics
 from ninb.errors import KeyframeError, NinbValueError
 from ninb.guidance.postprocess import cleanup_feet, exact_hits
 from ninb.motion import Motion, Skeleton
-from ninb.rotations import axis_angle_to_quat, quat_mul
 
 from data_paths import BANDAI_FIXTURES
+from model_fixtures import smooth_miss
 from test_contacts import sway  # the synthetic sliding the contact tests use
 
 WALK = BANDAI_FIXTURES / "dataset-2_walk_normal_003.bvh"
@@ -36,18 +36,7 @@ def calibration():
     return contacts.calibrate_feet([ninb.load_bvh(p, scale=0.01) for p in sorted(BANDAI_FIXTURES.glob("*.bvh"))])
 
 
-def perturb(m: Motion, deg: float = 3.0, root: float = 0.02, seed: int = 0) -> Motion:
-    """A real clip with smooth low-frequency errors (a few degrees per joint, 2 cm of root),
-    the way a sampled in-between misses its keys."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(m.n_frames)[:, None] / m.n_frames
-    aa = np.zeros((m.n_frames, m.n_joints, 3))
-    off = np.zeros((m.n_frames, 3))
-    for k in (1, 2, 3):
-        aa += rng.normal(0, np.deg2rad(deg) / k, (m.n_joints, 3)) * np.sin(2 * np.pi * k * t[..., None] + rng.uniform(0, 6.3, (m.n_joints, 3)))
-        off += rng.normal(0, root / k, 3) * np.sin(2 * np.pi * k * t + rng.uniform(0, 6.3, 3))
-    rot = quat_mul(axis_angle_to_quat(aa), m.local_rot)
-    return Motion(m.skeleton, rot, m.root_pos + off, m.fps, m.scale, m.units, m.name)
+perturb = smooth_miss
 
 
 def mean_jerk(m: Motion) -> float:

@@ -33,19 +33,27 @@ JOINTS_HELP = ("key only these joints: comma-separated names (Hips,Foot_L,Foot_R
 _INT = re.compile(r"[0-9]{1,9}")
 
 
+def _entries(text: str, what: str, example: str, short: str) -> List[str]:
+    """The stripped comma-separated entries of ``text``; an empty list or entry is an error."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"expected at least one {what}, e.g. {example}")
+    out = []
+    for k, raw in enumerate(text.split(",")):
+        tok = raw.strip()
+        if not tok:
+            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write them as {short})")
+        out.append(tok)
+    return out
+
+
 def frame_list(text: str) -> List[int]:
     """Parse ``--frames``: comma-separated frame indices or ranges ``a-b`` / ``a-b:s``.
 
     Spaces around an entry are allowed; the result must be strictly increasing. Raises
     :class:`argparse.ArgumentTypeError` naming the bad entry.
     """
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected at least one keyframe index, e.g. 0,40,80,127")
     out: List[int] = []
-    for k, raw in enumerate(text.split(",")):
-        tok = raw.strip()
-        if not tok:
-            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the indices as 0,40,80)")
+    for tok in _entries(text, "keyframe index", "0,40,80,127", "0,40,80"):
         out.extend(_frame_entry(tok))
     for a, b in zip(out, out[1:]):
         if b == a:
@@ -60,13 +68,8 @@ def joint_list(text: str) -> List[str]:
 
     Raises :class:`argparse.ArgumentTypeError` for an empty entry, a name with spaces or a
     duplicate."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected at least one joint name, e.g. Hips,Foot_L,Foot_R")
     out: List[str] = []
-    for k, raw in enumerate(text.split(",")):
-        tok = raw.strip()
-        if not tok:
-            raise argparse.ArgumentTypeError(f"entry {k + 1} of {text!r} is empty (write the names as Hips,Foot_L)")
+    for tok in _entries(text, "joint name", "Hips,Foot_L,Foot_R", "Hips,Foot_L"):
         if re.search(r"\s", tok):
             raise argparse.ArgumentTypeError(f"{tok!r} is not a joint name (separate names with commas: Hips,Foot_L)")
         if tok in out:

@@ -65,6 +65,18 @@ PARTIAL_GEO_FACTOR = 1.6
 _TOKEN_MODES = ("drop", "zero", "sparse")
 
 
+def _check_key_shapes(vae, local_rot: torch.Tensor, root_pos: torch.Tensor, b: int, t: int) -> None:
+    """Keyframe poses (B, T, J, 4) and roots (B, T, 3) of the model's skeleton, T within its window."""
+    j = vae.skeleton.n_joints
+    if tuple(local_rot.shape) != (b, t, j, 4):
+        raise KeyframeError(f"key_rot: expected shape ({b}, {t}, {j}, 4) for the model's {j}-joint skeleton, "
+                            f"got {tuple(local_rot.shape)}")
+    if tuple(root_pos.shape) != (b, t, 3):
+        raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
+    if t > vae.window:
+        raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
+
+
 def partial_channels(n_joints: int) -> int:
     """Channels of the constraint tensor of :func:`pack_partial`: 4J + 4."""
     return 4 * n_joints + 4
@@ -166,12 +178,7 @@ class KeyframeBatch:
             raise KeyframeError(f"key_mask: expected shape (B, T), got {tuple(mask.shape)}")
         b, t = mask.shape
         j = vae.skeleton.n_joints
-        if tuple(local_rot.shape) != (b, t, j, 4):
-            raise KeyframeError(f"key_rot: expected shape ({b}, {t}, {j}, 4) for the model's {j}-joint skeleton, got {tuple(local_rot.shape)}")
-        if tuple(root_pos.shape) != (b, t, 3):
-            raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
-        if t > vae.window:
-            raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
+        _check_key_shapes(vae, local_rot, root_pos, b, t)
         mask = mask.to(torch.bool)
         counts = mask.sum(1)
         if bool((counts == 0).any()):
@@ -206,12 +213,7 @@ class KeyframeBatch:
         if cons.shape[2] != partial_channels(j):
             raise KeyframeError(f"key_mask: a constraint tensor of a {j}-joint skeleton has {partial_channels(j)} "
                                 f"channels (pack_partial), got shape {tuple(cons.shape)}")
-        if tuple(local_rot.shape) != (b, t, j, 4):
-            raise KeyframeError(f"key_rot: expected shape ({b}, {t}, {j}, 4) for the model's {j}-joint skeleton, got {tuple(local_rot.shape)}")
-        if tuple(root_pos.shape) != (b, t, 3):
-            raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
-        if t > vae.window:
-            raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
+        _check_key_shapes(vae, local_rot, root_pos, b, t)
         u = unpack_partial(cons.float(), j)
         jm, axes = u["joints"], u["root_axes"]
         keyed = jm.any(-1) | axes.any(-1)

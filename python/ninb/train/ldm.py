@@ -54,7 +54,7 @@ from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
 
-__all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch"]
+__all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
 
 
 @dataclass
@@ -82,6 +82,16 @@ class LDMTrainConfig(StrictConfig):
     threads: int = option(2, lo=1, hi=4096)
     log_every: int = option(50, lo=1)
 
+
+def optimizer_step(dit, ema, opt, loss, ema_decay: float) -> None:
+    """One DiT update: backward, clip the gradient norm at 1, step, then move the EMA copy."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(dit.parameters(), 1.0)
+    opt.step()
+    with torch.no_grad():
+        for pe, pm in zip(ema.parameters(), dit.parameters()):
+            pe.lerp_(pm, 1.0 - ema_decay)
 
 def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator,
                           valid: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -255,13 +265,7 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
             gp["lr"] = lr
         idx = torch.randint(0, n_train, (cfg.batch * ranks.world,), generator=gen)
         l = ldm_losses(model, vae, schedule, _take(c_train, idx), cfg, gen, ranks)
-        opt.zero_grad(set_to_none=True)
-        l["total"].backward()
-        torch.nn.utils.clip_grad_norm_(dit.parameters(), 1.0)
-        opt.step()
-        with torch.no_grad():
-            for pe, pm in zip(ema.parameters(), dit.parameters()):
-                pe.lerp_(pm, 1.0 - cfg.ema)
+        optimizer_step(dit, ema, opt, l["total"], cfg.ema)
         step += 1
         if step % cfg.log_every == 0 or (progress and step % 50 == 0):
             names = list(l)
