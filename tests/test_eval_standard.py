@@ -19,8 +19,9 @@ from ninb.errors import NinbValueError  # noqa: E402
 from ninb.eval.merge import _jerk_curve  # noqa: E402
 from ninb.eval.reference import load_reference, valid_jerk_mean  # noqa: E402
 from ninb.eval.scores import fid, kid  # noqa: E402
-from ninb.eval.standard import _sample, build_conditions, score_windows, spread_records  # noqa: E402
-from ninb.eval.tasks import StandardParams, build_tasks, chunk_windows, parse_shard, shard_tasks, window_seeds  # noqa: E402
+from ninb.eval.standard import _arrays, _refine, _sample, build_conditions, score_windows, spread_records  # noqa: E402
+from ninb.eval.tasks import (StandardParams, build_tasks, chunk_windows, parse_shard, sampling_task,  # noqa: E402
+                             sampling_tasks, shard_tasks, window_seeds)
 from ninb.models.hub import resolve_model_dir  # noqa: E402
 
 
@@ -180,11 +181,17 @@ def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
     p = StandardParams(steps=STEPS, refine_steps=2)
     keys = build_conditions(rot, root, mask, tiny_pipe.skeleton)
     seeds = window_seeds([4, 9], "random5", 0, p)
-    q, r = _sample(tiny_pipe, keys, 1, "img", "refine", p, seeds, 128)
+    outs = _sample(tiny_pipe, keys, 1, "img", p, seeds, 128)
+    q, r = _arrays(outs)
     ms = tiny_pipe.inbetween_batch(keys, length=128, method="img", steps=STEPS, seeds=seeds, final_inner_steps=None,
-                                   refine_steps=2, denoiser_precision="fp32")
+                                   refine_steps=0, denoiser_precision="fp32")
     np.testing.assert_array_equal(q[1], ms[1][0].local_rot.astype(np.float32))
     np.testing.assert_array_equal(r[0], ms[0][0].root_pos.astype(np.float32))
+    # the refine rows are the public post-process of these very samples
+    ref = _refine(tiny_pipe, keys, outs, p)
+    direct = tiny_pipe.refine_batch(keys, ms, steps=2)
+    np.testing.assert_array_equal(ref[1][0].root_pos, direct[1][0].root_pos)
+    assert not np.array_equal(ref[1][0].root_pos, outs[1][0].root_pos)
     # world-space outputs pass near the world-space keys (not the canonical ones)
     assert np.linalg.norm(r[0, 80, [0, 2]] - root[0, 80, [0, 2]]) < np.linalg.norm(root[0, 80, [0, 2]]) + 0.5
 
@@ -205,6 +212,12 @@ def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
     assert window_seeds([3, 4], "random5", 0, p) == window_seeds([0, 1, 2, 3, 4], "random5", 0, p)[3:]
     assert not any(t.method == "real" and t.variant == "refine" for t in tasks)
     assert not any(t.part == "mm" and t.method in ("real", "slerp") for t in tasks)
+    # DNO: dno_repeats repeats, no multimodality by default
+    assert {t.repeat for t in tasks if t.method == "dno"} == {0} and not any(t.method == "dno" and t.part == "mm" for t in tasks)
+    # a shard samples each paper task once; its refine sibling is scored from the same samples
+    runs = sampling_tasks(tasks)
+    assert all(t.variant == "paper" for t in runs) and len(runs) == sum(t.variant == "paper" for t in tasks)
+    assert {sampling_task(t).id for t in tasks} == {t.id for t in runs}
 
 
 @pytest.mark.parametrize("bad", ["0/2", "3/2", "1-2", "a/b"])

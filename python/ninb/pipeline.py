@@ -534,3 +534,85 @@ class InBetweener:
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
                                     snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
+
+    # --- keyframe refinement as a post-process ------------------------------------------
+    def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 40,
+                     threads: Union[None, int, str] = None, **method_kwargs) -> List[List[Motion]]:
+        """Keyframe refinement of any motions, as a post-process: per keyframe set, its motions
+        refined towards its keys.
+
+        Each motion is placed as :meth:`inbetween_batch` places its set (canonical at the first
+        key), encoded by the VAE, given ``steps`` keyframe-fitting steps on its latent
+        (:func:`ninb.guidance.refine.refine_latent`, the guidance settings of the model and
+        ``method_kwargs``) and decoded back into the set's world frame. It applies to the output
+        of any method (or to real motion) alike, so comparisons can give every method the same
+        refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
+        at most one window long, on the model's skeleton.
+        """
+        from .guidance.refine import refine_latent
+
+        opts = self._options("img", 1, 1.2, 0, False, threads, method_kwargs)
+        steps = check_int(steps, "steps", 0, MAX_ITERATIONS)
+        if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence) or not keysets:
+            raise KeyframeError("keysets: expected a non-empty list of ninb.Keyframes")
+        if isinstance(samples, (str, bytes)) or not isinstance(samples, Sequence) or len(samples) != len(keysets):
+            raise NinbValueError(f"samples: expected one list of Motions per keyframe set ({len(keysets)})")
+        grids, rows = [], []
+        for i, (keys, ms) in enumerate(zip(keysets, samples)):
+            name = "keyframes" if len(keysets) == 1 else f"keysets[{i}]"
+            if isinstance(ms, Motion) or not isinstance(ms, Sequence):
+                raise NinbValueError(f"samples[{i}]: expected a list of ninb.Motion, got {type(ms).__name__}")
+            for k, m in enumerate(ms):
+                where = f"samples[{i}][{k}]"
+                if not isinstance(m, Motion):
+                    raise NinbValueError(f"{where}: expected ninb.Motion, got {type(m).__name__}")
+                check_skeleton(m.skeleton, self.skeleton, where)
+                if not same_fps(m.fps, self.fps) or not same_fps(keys.fps, self.fps):
+                    raise NinbValueError(f"{where}: refinement works at the model's {self.fps:g} fps "
+                                         f"(motion {m.fps:g}, keys {keys.fps:g}); resample first")
+                if not 1 <= m.n_frames <= self.window:
+                    raise NinbValueError(f"{where}: {m.n_frames} frames; refinement takes 1 to {self.window}")
+                rows.append((i, m))
+            grids.append(self._check_keyframes(keys, max([m.n_frames for m in ms], default=1), False, name))
+        rot, root, mask, inverse = self._canonical_batch(keysets, grids)
+        partial = any(k.is_partial for k in keysets)
+        forward = [k.canonical_transform() if partial else k.as_motion().canonical_transform(0) for k in keysets]
+        w, dev = self.window, self.device
+        out_q, out_r = [], []
+        with _threads.sampling_threads(len(rows), opts.threads, self.threads):
+            for s in range(0, len(rows), 64):
+                part = rows[s:s + 64]
+                sets = torch.tensor([i for i, _ in part])
+                mq = np.zeros((len(part), w, self.skeleton.n_joints, 4), np.float32)
+                mr = np.zeros((len(part), w, 3), np.float32)
+                for k, (i, m) in enumerate(part):
+                    c = m.transformed(*forward[i])
+                    t = c.n_frames
+                    mq[k, :t], mr[k, :t] = c.local_rot, c.root_pos
+                    mq[k, t:], mr[k, t:] = c.local_rot[-1], c.root_pos[-1]  # a held tail, as short requests
+                kb = KeyframeBatch.build(self.vae, rot[sets].to(dev), root[sets].to(dev),
+                                         mask[sets].to(dev, torch.float32 if mask.dim() == 3 else torch.bool))
+                with torch.no_grad():
+                    z = self.vae.normalize_latent(self.vae.encode_arrays(torch.from_numpy(mq).to(dev),
+                                                                         torch.from_numpy(mr).to(dev)))
+                z = refine_latent(self.vae, z, kb, opts.gcfg, steps)
+                with torch.no_grad():
+                    q, r = self.vae.decode_arrays(self.vae.denormalize_latent(z),
+                                                  torch.arange(w, dtype=torch.float32, device=dev))
+                out_q.append(q.cpu())
+                out_r.append(r.cpu())
+        q, r = torch.cat(out_q).double().numpy(), torch.cat(out_r).double().numpy()
+        out: List[List[Motion]] = [[] for _ in keysets]
+        for k, (i, m) in enumerate(rows):
+            keys = keysets[i]
+            res = Motion(keys.skeleton, q[k], r[k], self.fps, keys.scale, m.name).transformed(*inverse[i])
+            res.fps = float(keys.fps)
+            out[i].append(res.slice(0, m.n_frames))
+        return out
+
+    def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 40,
+               threads: Union[None, int, str] = None, **method_kwargs) -> List[Motion]:
+        """:meth:`refine_batch` for one keyframe set: ``motions`` refined towards ``keyframes``."""
+        if not isinstance(keyframes, Keyframes):
+            raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
+        return self.refine_batch([keyframes], [motions], steps, threads, **method_kwargs)[0]

@@ -124,9 +124,11 @@ def render_report(doc: dict, digits: int = 3) -> str:
                      f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {p.get('cfg')}, "
                      f"{p.get('precision')}; keyframes posed as a user poses them (world space through "
                      f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
-                     f"{p.get('mm_conditions')} conditions x {p.get('mm_samples')} samples; rows `+refine` add "
-                     f"{p.get('refine_steps')} keyframe-refinement steps after sampling. "
-                     f"{cfg.get('subset_windows_note', '')}.")
+                     f"{p.get('mm_conditions')} conditions x {p.get('mm_samples')} samples; rows `+refine` are the "
+                     f"same samples after {p.get('refine_steps')} keyframe-refinement steps (`InBetweener.refine_batch`, "
+                     f"a post-process: VAE encode, refine the latent, decode). {cfg.get('subset_windows_note', '')}; "
+                     f"DNO on {p.get('dno_repeats', p.get('repeats'))} repeat(s), multimodality on "
+                     f"{p.get('dno_mm_conditions', p.get('mm_conditions'))} conditions.")
         if cfg.get("missing_tasks"):
             lines.append(f"\n**Partial**: {len(cfg['missing_tasks'])} tasks missing; their cells are absent.")
         lines.append("")

@@ -8,8 +8,10 @@
   result back; every metric is computed on the returned world-space motion;
 * every method at its published budget (DNO 300 iterations through a 10-step ODE, latent-opt
   600 Adam steps; these two on a seeded subset of ``subset_windows`` windows, stated in the
-  results), each twice: ``paper`` (no refinement; IMG's ``final_inner_steps`` off) and
-  ``refine`` (the same ``refine_steps`` keyframe refinement, :mod:`ninb.guidance.refine`);
+  results; DNO also on ``dno_repeats`` repeats and without multimodality), each twice:
+  ``paper`` (no refinement; IMG's ``final_inner_steps`` off) and ``refine`` (the same samples
+  after the same ``refine_steps`` keyframe-refinement post-process,
+  :meth:`ninb.InBetweener.refine_batch`: like for like, and no second sampling pass);
 * scores against the **training split** (:mod:`ninb.eval.reference`): FID and KID of the
   evaluator embeddings; calibrated foot skating (:mod:`ninb.contacts`); jerk over valid
   (non-padded) frames only; multimodality on ``mm_conditions`` x ``mm_samples``; the
@@ -41,8 +43,8 @@ from .reference import ReferenceStats, load_reference
 from .engines import LocalEngine
 from .report import resume_results
 from .settings import METHODS, SETTING_NAMES, get_setting
-from .tasks import (VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk, repeat_mask,
-                    shard_tasks, window_seeds)
+from .tasks import (STANDARD_SETTINGS, VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk,
+                    repeat_mask, sampling_task, sampling_tasks, shard_tasks, window_seeds)
 
 __all__ = ["split_windows", "run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
 
@@ -57,11 +59,10 @@ def split_windows(n_split: int, n: int, p: StandardParams) -> np.ndarray:
     return np.sort(np.random.default_rng(p.seed).choice(n_split, n, replace=False))
 
 
-def task_kwargs(method: str, variant: str, p: StandardParams) -> dict:
-    """``inbetween_batch`` guidance overrides of one (method, variant): published budgets, the
-    refinement on or off for every method alike, fp32."""
-    kw = {"final_inner_steps": None, "refine_steps": p.refine_steps if variant == "refine" else 0,
-          "denoiser_precision": p.precision}
+def task_kwargs(method: str, p: StandardParams) -> dict:
+    """``inbetween_batch`` guidance overrides of a method: published budgets, no refinement inside
+    sampling (the refine rows refine these samples afterwards), fp32."""
+    kw = {"final_inner_steps": None, "refine_steps": 0, "denoiser_precision": p.precision}
     if method == "dno":
         kw.update(dno_steps=p.dno_steps, dno_ode_steps=p.dno_ode_steps)
     if method == "latent-opt":
@@ -82,9 +83,8 @@ def build_conditions(local_rot: np.ndarray, root_pos: np.ndarray, mask: np.ndarr
     return out
 
 
-def _sample(pipe, keysets, n_samples: int, method: str, variant: str, p: StandardParams, seeds: List[int],
-            frames: int) -> Tuple[np.ndarray, np.ndarray]:
-    """Samples of each keyframe set as arrays (B * n_samples, T, J, 4), (B * n_samples, T, 3), set-major."""
+def _sample(pipe, keysets, n_samples: int, method: str, p: StandardParams, seeds: List[int], frames: int) -> list:
+    """``n_samples`` Motions per keyframe set (``inbetween_batch``'s lists)."""
     # sets per call: a method's chunk of samples (each set's noise comes from its own seed, so the
     # grouping does not change the samples)
     g = max(1, method_chunk(method, p) // n_samples)
@@ -92,10 +92,28 @@ def _sample(pipe, keysets, n_samples: int, method: str, variant: str, p: Standar
     for i in range(0, len(keysets), g):
         out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
                                     cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False,
-                                    **task_kwargs(method, variant, p))
-    q = np.stack([m.local_rot for ms in out for m in ms]).astype(np.float32)
-    r = np.stack([m.root_pos for ms in out for m in ms]).astype(np.float32)
+                                    **task_kwargs(method, p))
+    return out
+
+
+def _refine(pipe, keysets, outs: list, p: StandardParams) -> list:
+    """The refine rows' post-process on ``outs`` (the paper samples), in chunks."""
+    g = max(1, p.chunk // max(1, len(outs[0])))
+    res = []
+    for i in range(0, len(keysets), g):
+        res += pipe.refine_batch(keysets[i:i + g], outs[i:i + g], steps=p.refine_steps)
+    return res
+
+
+def _arrays(outs: list) -> Tuple[np.ndarray, np.ndarray]:
+    """Motions per set -> arrays (B * n_samples, T, J, 4), (B * n_samples, T, 3), set-major."""
+    q = np.stack([m.local_rot for ms in outs for m in ms]).astype(np.float32)
+    r = np.stack([m.root_pos for ms in outs for m in ms]).astype(np.float32)
     return q, r
+
+
+#: prefix of the refine sibling's records in a paper task's result (split off by ``run_standard``)
+REFINE_PREFIX = "refine:"
 
 
 def score_windows(evaluator, ref: ReferenceStats, skeleton, rot, root, gt_pos, mask, valid) -> Dict[str, np.ndarray]:
@@ -171,6 +189,7 @@ class StandardTaskSpec:
     gt_rot: np.ndarray  # (n, T, J, 4) the evaluated windows
     gt_root: np.ndarray  # (n, T, 3)
     valid: np.ndarray  # (n,)
+    refine: bool = True  # also score the refine sibling of each paper task
 
     def build(self, pipe, evaluator) -> "_StandardRunner":
         return _StandardRunner(self, pipe, evaluator)
@@ -190,6 +209,8 @@ class _StandardRunner:
         self._masks: Dict[Tuple[str, int], np.ndarray] = {}
 
     def __call__(self, task: Task) -> Dict[str, np.ndarray]:
+        """Records of a paper task; with ``spec.refine`` also its refine sibling's, prefixed
+        :data:`REFINE_PREFIX`, scored on the same samples after the refinement."""
         from .protocol import window_positions
 
         sp, p, sk, n, frames = self.spec, self.spec.p, self.spec.skeleton, self.spec.n, int(self.spec.gt_rot.shape[1])
@@ -199,22 +220,25 @@ class _StandardRunner:
         idx = chunk_windows(task, n, p)
         mask = self._masks[key][idx]
         valid = sp.valid[idx]
-        rec: Dict[str, np.ndarray] = {"windows": idx.astype(np.int64), "mask": mask}
-        if task.part == "mm":
-            keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
-            q, r = _sample(self.pipe, keys, p.mm_samples, task.method, task.variant, p,
-                           window_seeds(idx, task.setting, task.repeat, p, mm=True), frames)
-            rec["embedding"] = self.evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)
-            pos = window_positions(q, r, self.offsets, sk.parents).astype(np.float64)
-            rec["pair_dist"], rec["gt_dist"] = spread_records(pos, self.gt_pos[idx], mask, valid, p.mm_samples)
-        else:
-            if task.method == "real":
-                q, r = sp.gt_rot[idx].astype(np.float32), sp.gt_root[idx].astype(np.float32)
+        base: Dict[str, np.ndarray] = {"windows": idx.astype(np.int64), "mask": mask}
+        if task.method == "real":
+            q, r = sp.gt_rot[idx].astype(np.float32), sp.gt_root[idx].astype(np.float32)
+            return {**base, **score_windows(self.evaluator, sp.ref, sk, q, r, self.gt_pos[idx], mask, valid)}
+        keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
+        mm = task.part == "mm"
+        s = p.mm_samples if mm else 1
+        outs = _sample(self.pipe, keys, s, task.method, p, window_seeds(idx, task.setting, task.repeat, p, mm=mm), frames)
+        variants = [("", outs)] + ([(REFINE_PREFIX, _refine(self.pipe, keys, outs, p))] if sp.refine else [])
+        rec: Dict[str, np.ndarray] = {}
+        for prefix, o in variants:
+            q, r = _arrays(o)
+            if mm:
+                part = {"embedding": self.evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)}
+                pos = window_positions(q, r, self.offsets, sk.parents).astype(np.float64)
+                part["pair_dist"], part["gt_dist"] = spread_records(pos, self.gt_pos[idx], mask, valid, s)
             else:
-                keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
-                q, r = _sample(self.pipe, keys, 1, task.method, task.variant, p,
-                               window_seeds(idx, task.setting, task.repeat, p), frames)
-            rec.update(score_windows(self.evaluator, sp.ref, sk, q, r, self.gt_pos[idx], mask, valid))
+                part = score_windows(self.evaluator, sp.ref, sk, q, r, self.gt_pos[idx], mask, valid)
+            rec.update({prefix + k: v for k, v in {**base, **part}.items()})
         return rec
 
 
@@ -236,7 +260,7 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
 
     say = log or (lambda msg: None)
     p = StandardParams.from_dict(params or {})
-    settings = list(settings or SETTING_NAMES)
+    settings = list(settings or STANDARD_SETTINGS)
     methods = list(methods or METHODS)
     for s in settings:
         get_setting(s)
@@ -250,7 +274,11 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
     sk = ds.skeleton
     tasks = build_tasks(settings, methods, n, p, variants)
-    mine = shard_tasks(tasks, shard)
+    mine = shard_tasks(sampling_tasks(tasks), shard)
+    wanted: Dict[str, List[Task]] = {}  # sampling task id -> the tasks recorded from it
+    for t in tasks:
+        wanted.setdefault(sampling_task(t).id, []).append(t)
+    n_records = sum(len(wanted[t.id]) for t in mine)
     fp = _fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
                       variants)
     out_path = Path(out_path)
@@ -262,30 +290,36 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
             "evaluator": str(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
             "window_indices": split_windows(len(ds), n, p).tolist(),
             "settings": settings, "methods": methods, "variants": list(variants), "shard": list(shard),
-            "tasks_total": len(tasks), "tasks_in_shard": len(mine), "fingerprint": fp, "host": platform.node(),
+            "tasks_total": len(tasks), "tasks_in_shard": n_records,
+            "sampling_runs_in_shard": len(mine), "fingerprint": fp, "host": platform.node(),
             "torch_threads": torch.get_num_threads()}, "tasks": {}}
     done = doc["tasks"]
     _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
 
     sel = torch.from_numpy(split_windows(len(ds), n, p))
-    spec = StandardTaskSpec(p, n, sk, ref, ds.local_rot[sel].numpy(), ds.root_pos[sel].numpy(), ds.valid[sel].numpy())
-    todo = [t for t in mine if not (t.id in done and task_file(out_path, t).is_file())]
+    spec = StandardTaskSpec(p, n, sk, ref, ds.local_rot[sel].numpy(), ds.root_pos[sel].numpy(), ds.valid[sel].numpy(),
+                            refine="refine" in variants)
+    todo = [t for t in mine if not all(x.id in done and task_file(out_path, x).is_file() for x in wanted[t.id])]
     if max_tasks is not None:
         todo = todo[:max_tasks]
     engine = engine if engine is not None else LocalEngine(pipe, evaluator)
     doc["config"]["engine"] = engine.name
 
     def on_result(task: Task, rec: Dict[str, np.ndarray], info: dict) -> None:
-        f = task_file(out_path, task)
-        _atomic(f, lambda t: _save_npz(t, rec))
-        n_idx = len(rec["windows"])
-        done[task.id] = {"seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"], "load1": info["load1"],
-                         "windows": int(n_idx), "samples": int(n_idx * (p.mm_samples if task.part == "mm" else 1)),
-                         "file": f.name}
-        if engine.name != "local":
-            done[task.id]["worker"] = info["worker"]
+        parts = {"paper": {k: v for k, v in rec.items() if not k.startswith(REFINE_PREFIX)},
+                 "refine": {k[len(REFINE_PREFIX):]: v for k, v in rec.items() if k.startswith(REFINE_PREFIX)}}
+        for t in wanted[task.id]:  # the paper task and/or its refine sibling, as requested
+            f = task_file(out_path, t)
+            _atomic(f, lambda tmp: _save_npz(tmp, parts[t.variant]))
+            n_idx = len(parts[t.variant]["windows"])
+            done[t.id] = {"seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"], "load1": info["load1"],
+                          "windows": int(n_idx), "samples": int(n_idx * (p.mm_samples if t.part == "mm" else 1)),
+                          "file": f.name, "sampled_by": task.id}
+            if engine.name != "local":
+                done[t.id]["worker"] = info["worker"]
         _atomic(out_path, lambda t: t.write_text(json.dumps(doc, indent=1)))
-        say(f"{task.id}: {n_idx} windows in {info['seconds']:.1f} s ({len(done)}/{len(mine)} tasks of this shard)")
+        say(f"{task.id}: {len(rec['windows'])} windows in {info['seconds']:.1f} s "
+            f"({len(done)}/{n_records} task records of this shard)")
 
     engine.run(spec, todo, on_result, workdir=Path(f"{out_path}.d"))
     return doc

@@ -2,8 +2,10 @@
 
 A task is ``(setting, method, variant, repeat, part)``:
 
-* ``variant`` ``paper`` (no refinement, as in the paper) or ``refine`` (the same
-  :mod:`ninb.guidance.refine` post-process for every method, ``refine_steps`` steps);
+* ``variant`` ``paper`` (no refinement, as in the paper) or ``refine`` (the same keyframe
+  refinement post-process, :meth:`ninb.InBetweener.refine_batch` with ``refine_steps`` steps,
+  applied to **the very samples of the paper task**: a refine task is computed with its paper
+  sibling, :func:`sampling_task`, so the two rows differ in the post-process only);
 * ``part`` ``w<k>``: the k-th chunk of ``chunk`` windows of the method's window set, or ``mm``:
   the multimodality and sample-spread conditions (the first ``mm_conditions`` windows of the
   set, ``mm_samples`` samples each).
@@ -27,12 +29,17 @@ from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
 __all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
-           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs", "method_chunk"]
+           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs", "method_chunk",
+           "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS"]
 
 VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
 SUBSET_METHODS = ("dno", "latent-opt")
 DETERMINISTIC = ("real", "slerp")
+#: the settings the standard protocol runs by default (the others with ``--settings``): one sparse
+#: random and one transition setting, the pair the findings of issue 11 were measured on; all five
+#: settings take about 2.5x as long
+STANDARD_SETTINGS = ("random5", "startend2")
 
 
 @dataclass(frozen=True)
@@ -48,8 +55,10 @@ class StandardParams(StrictConfig):
     subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
     chunk: int = option(64, lo=1, hi=4096)
     dno_chunk: int = option(8, lo=1, hi=4096)  # DNO's CPU cost per sample rises with the batch (3x at 64)
-    refine_steps: int = option(40, lo=1, hi=100_000)
+    refine_steps: int = option(100, lo=1, hi=100_000)  # the post-process on the paper samples
     dno_steps: int = option(300, lo=1, hi=100_000)
+    dno_repeats: int = option(1, lo=1, hi=1000)  # DNO's published budget costs ~40x IMG per sample
+    dno_mm_conditions: int = option(0, lo=0)  # DNO's multimodality conditions (0: not measured)
     dno_ode_steps: int = option(10, lo=1, hi=1000)
     lo_steps: int = option(600, lo=1, hi=100_000)
     precision: str = option("fp32", choices=("fp32", "bf16", "auto"))
@@ -86,6 +95,19 @@ def method_chunk(method: str, p: StandardParams) -> int:
     return min(p.chunk, p.dno_chunk) if method == "dno" else p.chunk
 
 
+def method_repeats(method: str, p: StandardParams) -> int:
+    """Repeats of a method: DNO ``min(repeats, dno_repeats)``, the real windows 1, others ``repeats``."""
+    if method == "real":
+        return 1
+    return min(p.repeats, p.dno_repeats) if method == "dno" else p.repeats
+
+
+def method_mm_conditions(method: str, p: StandardParams) -> int:
+    if method in DETERMINISTIC:
+        return 0
+    return min(p.mm_conditions, p.dno_mm_conditions) if method == "dno" else p.mm_conditions
+
+
 def method_windows(method: str, n: int, p: StandardParams) -> np.ndarray:
     """Window indices (sorted) a method is scored on: all ``n``, or the seeded subset."""
     if method in SUBSET_METHODS and p.subset_windows < n:
@@ -114,10 +136,10 @@ def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: Stan
             for v in variants:
                 if m == "real" and v != "paper":
                     continue  # the real windows are not refined
-                for r in range(1 if m == "real" else p.repeats):
+                for r in range(method_repeats(m, p)):
                     k = len(method_windows(m, n, p))
                     out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // method_chunk(m, p)))]
-                    if m not in DETERMINISTIC and p.mm_conditions > 0:
+                    if method_mm_conditions(m, p) > 0:
                         out.append(Task(s, m, v, r, "mm"))
     return out
 
@@ -126,9 +148,25 @@ def chunk_windows(task: Task, n: int, p: StandardParams) -> np.ndarray:
     """The window indices of a task."""
     w = method_windows(task.method, n, p)
     if task.part == "mm":
-        return w[: min(p.mm_conditions, len(w))]
+        return w[: min(method_mm_conditions(task.method, p), len(w))]
     c, k = int(task.part[1:]), method_chunk(task.method, p)
     return w[c * k:(c + 1) * k]
+
+
+def sampling_task(task: Task) -> Task:
+    """The task whose samples ``task`` is scored on: itself, or a refine task's paper sibling."""
+    return task if task.variant == "paper" else Task(task.setting, task.method, "paper", task.repeat, task.part)
+
+
+def sampling_tasks(tasks: Sequence[Task]) -> List[Task]:
+    """The distinct sampling tasks of ``tasks`` in order (what a shard runs)."""
+    seen, out = set(), []
+    for t in tasks:
+        s = sampling_task(t)
+        if s.id not in seen:
+            seen.add(s.id)
+            out.append(s)
+    return out
 
 
 def parse_shard(text: Optional[str]) -> Tuple[int, int]:

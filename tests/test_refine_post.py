@@ -1,0 +1,102 @@
+"""``InBetweener.refine``: keyframe refinement as a post-process on any method's output."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import walk_motion  # noqa: E402
+
+import ninb  # noqa: E402
+from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
+from ninb.metrics import keyframe_error  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return walk_motion().slice(0, 128)
+
+
+def _key_error(motions, walk, frames) -> np.ndarray:
+    mask = np.zeros((len(motions), walk.n_frames), bool)
+    mask[:, frames] = True
+    pos = np.stack([m.global_positions() for m in motions])
+    return keyframe_error(pos, np.repeat(walk.global_positions()[None], len(motions), 0), mask)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return ninb.InBetweener.from_pretrained("bandai-small", threads=1)
+
+
+@pytest.mark.parametrize("method", ["none", "slerp"])
+def test_refine_lowers_keyframe_error_of_any_methods_output_in_the_world_frame(shipped, walk, method):
+    # the walk is far from the origin and turned: refinement must place the motions as inbetween does
+    moved = walk.transformed(1.1, np.array([3.0, 0.0, -2.0]))
+    frames = [10, 50, 90, 127]
+    keys = ninb.Keyframes.from_motion(moved, frames)
+    out = shipped.inbetween(keys, length=128, n_samples=2, method=method, steps=4, seed=0)
+    # SLERP hits its keys: move them, so that there is something to refine
+    if method == "slerp":
+        keys = ninb.Keyframes.from_motion(moved.transformed(0.0, np.array([0.2, 0.0, 0.1])), frames)
+    target = moved if method == "none" else moved.transformed(0.0, np.array([0.2, 0.0, 0.1]))
+    before = _key_error(out, target, frames)
+    refined = shipped.refine(keys, out, steps=100)
+    after = _key_error(refined, target, frames)
+    assert len(refined) == 2 and refined[0].n_frames == 128 and refined[0].fps == moved.fps
+    assert (after < 0.5 * before).all() and (after < 0.12).all(), (before, after)
+    # zero steps is the VAE round trip alone: the motion stays where it was, in the keys' world frame
+    rt = shipped.refine(keys, out, steps=0)
+    assert np.abs(rt[0].root_pos - out[0].root_pos).mean() < 0.15
+
+
+def test_refine_batch_keeps_sets_apart(tiny_pipe, walk):
+    full = ninb.Keyframes.from_motion(walk, [0, 64, 127])
+    other = ninb.Keyframes.from_motion(walk.transformed(2.0, np.array([1.0, 0.0, 1.0])), [5, 70])
+    outs = tiny_pipe.inbetween_batch([full, other], length=128, n_samples=2, method="none", steps=3, seed=1)
+    res = tiny_pipe.refine_batch([full, other], outs, steps=20)
+    assert [len(r) for r in res] == [2, 2]
+    alone = tiny_pipe.refine(other, outs[1], steps=20)
+    np.testing.assert_allclose(res[1][1].root_pos, alone[1].root_pos, atol=1e-4)
+
+
+def test_refine_fits_partial_keys_on_what_they_constrain(shipped, walk):
+    feet = ["Hips", "Foot_L", "Foot_R"]
+    frames = [20, 60, 100]
+    keys = ninb.Keyframes.from_motion(walk, frames, joints=feet)
+    out = shipped.inbetween(keys, length=128, n_samples=1, method="none", steps=4, seed=2)
+    jm = np.zeros((1, 128, walk.skeleton.n_joints), bool)
+    jm[:, :, [walk.skeleton.index(j) for j in feet]] = True
+    mask = np.zeros((1, 128), bool)
+    mask[:, frames] = True
+    gt = walk.global_positions()[None]
+    err = lambda ms: keyframe_error(np.stack([m.global_positions() for m in ms]), gt, mask, joint_mask=jm)  # noqa: E731
+    assert err(shipped.refine(keys, out, steps=100))[0] < 0.5 * err(out)[0]
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda p, k, m: p.refine(k, m, steps=-1), "steps"),
+    (lambda p, k, m: p.refine(k, m, steps="3"), "steps"),
+    (lambda p, k, m: p.refine(k, [m[0].slice(0, 10).resample(60.0)]), "fps"),
+    (lambda p, k, m: p.refine_batch([k], m), "samples\\[0\\]"),
+    (lambda p, k, m: p.refine_batch([k, k], [m]), "one list"),
+    (lambda p, k, m: p.refine(k, ["not a motion"]), "samples\\[0\\]\\[0\\]"),
+    (lambda p, k, m: p.refine(k, m, geo_scale=-1.0), "geo_scale"),
+])
+def test_refine_rejects_bad_input_by_name(tiny_pipe, walk, call, words):
+    keys = ninb.Keyframes.from_motion(walk, [0, 127])
+    motions = [walk.copy()]
+    with pytest.raises((NinbValueError, KeyframeError), match=words):
+        call(tiny_pipe, keys, motions)
+
+
+def test_refine_rejects_motion_longer_than_a_window(tiny_pipe):
+    long = walk_motion()
+    assert long.n_frames > 128
+    keys = ninb.Keyframes.from_motion(long, [0, 100])
+    with pytest.raises(NinbValueError, match="frames"):
+        tiny_pipe.refine(keys, [long])
