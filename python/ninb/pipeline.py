@@ -55,8 +55,10 @@ MAX_INNER_STEPS = 1_000
 DEFAULT_MEMORY_BUDGET = 1 << 30
 #: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
 #: (the last block padded): CPU matrix kernels round differently for other batch sizes.
-#: Two rows: a default 4-sample call is two blocks, one per core (BENCHMARKS.md, "Contention").
-ROW_BLOCK = 2
+#: Four rows: a 4-sample call (the demo's) is one block on one core, which a competing process
+#: cannot slow beyond its core; two 2-row blocks side by side were no faster idle and 1.3-1.7x
+#: slower beside a busy process, and cost 1.8x the CPU (BENCHMARKS.md, "Contention").
+ROW_BLOCK = 4
 _MAX_FPS = 10_000.0
 _MAX_SEED = 2**64 - 1
 # working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
