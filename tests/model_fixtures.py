@@ -106,6 +106,21 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
             torch.nn.init.normal_(lin.bias, std=0.05)
     save_dit(dit, directory / "dit", NoiseSchedule())
 
+    # the motion-space baselines, untrained but with the walk's feature statistics and outputs
+    # that vary with their inputs (zero-initialised output layers would return the mean)
+    from ninb.models.frames import frame_features, frame_model_from_preset, save_frame_model
+
+    x = frame_features(torch.as_tensor(rot, dtype=torch.float32), torch.as_tensor(root, dtype=torch.float32))
+    for kind in ("condmdi", "tst"):
+        fm = frame_model_from_preset(kind, "tiny", sk.n_joints, 128)
+        with torch.no_grad():
+            fm.feat_mean.copy_(x.reshape(-1, x.shape[-1]).mean(0))
+            fm.feat_std.copy_(x.reshape(-1, x.shape[-1]).std(0).clamp_min(1e-2))
+            for mod in fm.modules():
+                if isinstance(mod, torch.nn.Linear) and mod.out_features == x.shape[-1]:
+                    torch.nn.init.normal_(mod.weight, std=0.02)
+        save_frame_model(fm, directory / kind, schedule=NoiseSchedule().to_dict() if kind == "condmdi" else None)
+
     poses = [{"local_rot": m.local_rot[f].tolist(), "root_pos": m.root_pos[f].tolist()} for f in (0, 60)]
     card = {"name": "tiny-test", "demo": {"poses": poses, "frames": [0, 40], "offset": [0.0, 0.0, 2.0]}}
     (directory / "model.json").write_text(json.dumps(card))

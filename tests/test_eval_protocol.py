@@ -15,6 +15,8 @@ from eval_fixtures import CONTENT, STYLE, FakeInBetweener, make_dataset, skeleto
 
 from ninb.errors import NinbError, NinbValueError  # noqa: E402
 from ninb.eval.protocol import METHODS, METRICS, PROTOCOLS, protocol_params, run_protocol  # noqa: E402
+
+NO_FRAMES = [m for m in METHODS if m not in ("condmdi", "tst")]  # pipelines built without a model folder
 from ninb.eval.report import render_report  # noqa: E402
 from ninb.eval.settings import SETTING_NAMES, keyframe_mask  # noqa: E402
 from ninb.models.evaluator import Evaluator, EvaluatorConfig  # noqa: E402
@@ -145,7 +147,8 @@ def test_protocol_default_runs_all_settings_and_methods(setup, tmp_path):
     pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
     doc = run_protocol(pipe, ev, data, out_path=tmp_path / "r.json", progress=False,
                        params={**SMALL, "repeats": 1, "mm_conditions": 0})
-    _check_shape(doc, SETTING_NAMES, METHODS)
+    # a pipeline without condmdi/tst checkpoints runs every other method
+    _check_shape(doc, SETTING_NAMES, [m for m in METHODS if m not in ("condmdi", "tst")])
     assert doc["config"]["method_kwargs"]["dno"] == {"dno_steps": 5, "dno_ode_steps": 4}  # quick cut-downs
     # repeats=1 -> ci95 0; no multimodality when mm_conditions=0
     assert all(c["ci95"] == 0 for s in doc["settings"].values() for m in s.values() for c in m.values())
@@ -296,11 +299,11 @@ def test_protocol_on_a_tiny_real_model(setup, tmp_path):
     dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(ds.skeleton.n_joints))
     pipe = InBetweener(vae, dit, NoiseSchedule())
     kw = {"latent-opt": {"lo_steps": 2}, "dno": {"dno_steps": 2, "dno_ode_steps": 2}, "dps": {"dps_scale": 0.01}}
-    doc = run_protocol(pipe, ev, data, settings=["random5"], methods=METHODS, out_path=tmp_path / "r.json",
+    doc = run_protocol(pipe, ev, data, settings=["random5"], methods=NO_FRAMES, out_path=tmp_path / "r.json",
                        progress=False, params={"n_windows": 3, "repeats": 1, "steps": 2, "mm_conditions": 2,
                                                "mm_repeats": 2, "batch_size": 4},
                        method_kwargs=kw, data_override_normalisation_from_model=False)
-    _check_shape(doc, ["random5"], METHODS)
+    _check_shape(doc, ["random5"], NO_FRAMES)
     res = doc["settings"]["random5"]
     assert set(res["img"]) == set(METRICS) and set(res["dno"]) == set(METRICS)
     assert doc["config"]["method_kwargs"] == kw

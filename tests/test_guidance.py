@@ -202,7 +202,7 @@ def test_run_method_shapes(tiny_pipe, method):
     kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
     gcfg = GuidanceConfig(**FAST)
     q, r = run_method(method, tiny_pipe.vae, tiny_pipe.dit, tiny_pipe.schedule, kb, steps=STEPS,
-                      generator=torch.Generator().manual_seed(0), gcfg=gcfg)
+                      generator=torch.Generator().manual_seed(0), gcfg=gcfg, frame_models=tiny_pipe.frame_model)
     assert q.shape == (2, T, tiny_pipe.skeleton.n_joints, 4) and r.shape == (2, T, 3)
     assert q.dtype == torch.float32 and torch.isfinite(q).all() and torch.isfinite(r).all()
 

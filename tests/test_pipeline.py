@@ -22,7 +22,7 @@ from ninb.motion import Motion  # noqa: E402
 from ninb.pipeline import InBetweener  # noqa: E402
 
 FRAMES = [0, 20, 40]
-STOCHASTIC = ["none", "dps", "img-geo", "img-slerp", "img", "dno"]
+STOCHASTIC = ["none", "dps", "img-geo", "img-slerp", "img", "dno", "condmdi"]
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def _kf_error(ms, ref, frames):
 
 
 def test_methods_are_the_documented_ones():
-    assert set(METHODS) == {"slerp", "latent-opt", "dno", "dps", "none", "img", "img-geo", "img-slerp"}
+    assert set(METHODS) == {"slerp", "latent-opt", "dno", "condmdi", "tst", "dps", "none", "img", "img-geo", "img-slerp"}
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -84,6 +84,19 @@ def _cmd_train_ldm(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_frames(a: argparse.Namespace) -> int:
+    from .train.frames import FrameTrainConfig, train_frame_model
+
+    check_out_folder(a.out)
+    if a.device not in ("auto", "cpu"):
+        raise SystemExit(f"ninb train {a.train_command}: --device {a.device}: the motion-space baselines train on the CPU")
+    m = train_frame_model(a.train_command, a.data, a.out, _train_config(a, FrameTrainConfig), resume=a.resume,
+                          progress=not a.quiet)
+    print(f"best validation loss {m['val_loss']:.4f} after {m['steps']} steps ({m['seconds'] / 60:.1f} min); "
+          f"checkpoint {Path(a.out) / 'best'} (copy it to the model folder as {a.train_command}/)")
+    return 0
+
+
 def _options(a: argparse.Namespace) -> Dict[str, Any]:
     return {k: v for k, v in sorted(vars(a).items()) if k != "fn" and not k.endswith("_command")}
 
@@ -309,6 +322,13 @@ def _add_train(sub: Any) -> Any:
     _add_train_options(tl, LDMTrainConfig)
     tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
     tl.set_defaults(fn=_cmd_train_ldm)
+    from .train.frames import FrameTrainConfig
+
+    for kind, text in (("condmdi", "train the CondMDI baseline (motion-space diffusion over frames)"),
+                       ("tst", "train the two-stage transformer baseline (TST)")):
+        tf = train.add_parser(kind, help=text)
+        _add_train_options(tf, FrameTrainConfig)
+        tf.set_defaults(fn=_cmd_train_frames)
     return train
 
 

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import secrets
+import threading
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,6 +147,36 @@ class InBetweener:
         if self.dit is not None:
             for p in self.dit.parameters():
                 p.requires_grad_(False)
+        self._frame_models: dict = {}
+        self._frame_lock = threading.Lock()
+
+    def has_frame_model(self, kind: str) -> bool:
+        """Whether the model folder holds a ``kind`` ("condmdi" or "tst") checkpoint."""
+        return kind in self._frame_models or (self.directory is not None
+                                              and (Path(self.directory) / kind / "config.json").is_file())
+
+    def frame_model(self, kind: str):
+        """The motion-space baseline ``kind`` ("condmdi" or "tst") of this model folder, loaded
+        on first use from ``<folder>/<kind>/`` (a :class:`~ninb.errors.CheckpointError` naming
+        the folder when it has none, or the skeleton differs)."""
+        from .models.frames import load_frame_model
+
+        with self._frame_lock:
+            if kind not in self._frame_models:
+                d = None if self.directory is None else Path(self.directory) / kind
+                if d is None or not (d / "config.json").is_file():
+                    raise CheckpointError(f"method {kind}: the model folder {self.directory} has no {kind}/ checkpoint "
+                                          f"(train one: ninb train {kind} --data ... --out ...; EVAL.md, issue 17)")
+                model, doc = load_frame_model(d, kind)
+                if model.config.n_joints != self.skeleton.n_joints or model.config.window != self.window:
+                    raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
+                                          f"does not fit this {self.skeleton.n_joints}-joint, {self.window}-frame model")
+                if kind == "condmdi":
+                    model.schedule = NoiseSchedule.from_dict(doc["config"].get("schedule", {}))
+                for q in model.parameters():
+                    q.requires_grad_(False)
+                self._frame_models[kind] = model.to(self.device)
+            return self._frame_models[kind]
 
     @property
     def skeleton(self):
@@ -353,6 +384,7 @@ class InBetweener:
             key_mask = torch.cat([key_mask, key_mask.new_zeros((key_mask.shape[0], pad) + tuple(key_mask.shape[2:]))], 1)
         kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask)
         q, r = run_method(opts.method, self.vae, self.dit, self.schedule, kb, steps=opts.steps, cfg_scale=opts.cfg,
+                          frame_models=self.frame_model,
                           generator=gens, gcfg=opts.gcfg, progress=opts.progress)
         return q[:, :t].to(home), r[:, :t].to(home)
 

@@ -79,7 +79,7 @@ from ..motion import same_fps
 from .scores import accuracy_topk, diversity, fid, gaussian_stats, mean_ci, multimodality
 from .engines import LocalEngine
 from .report import resume_results
-from .settings import METHODS, METRICS, SETTING_NAMES, get_setting
+from .settings import METHODS, default_methods, METRICS, SETTING_NAMES, get_setting
 from .tasks import Task
 
 __all__ = ["skating_joints", "METHODS", "METRICS", "ProtocolParams", "PROTOCOLS", "PROTOCOL_METHOD_KWARGS", "protocol_params", "run_protocol",
@@ -407,7 +407,7 @@ def run_protocol(
     t_all = time.time()
     p = protocol_params(protocol, params)
     settings = list(settings or SETTING_NAMES)
-    methods = list(methods or METHODS)
+    methods = list(methods or default_methods(pipe))
     for s in settings:
         get_setting(s)
     bad = [m for m in methods if m not in METHODS]

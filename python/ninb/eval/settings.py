@@ -22,13 +22,20 @@ from typing import Dict, List
 import numpy as np
 
 from ..errors import NinbValueError
-from ..guidance.registry import METHODS as REGISTERED_METHODS
+from ..guidance.registry import FRAME_METHODS, METHODS as REGISTERED_METHODS
 
-__all__ = ["Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS"]
+__all__ = ["Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS", "default_methods"]
 
 #: Methods of the protocol (``real`` = the ground-truth windows) and the metrics of results.json.
 #: The protocol's rows: the real windows ("real", scored as they are) and every registered method.
 METHODS: List[str] = ["real", *REGISTERED_METHODS]
+def default_methods(pipe) -> List[str]:
+    """The rows a protocol runs when none are named: every method, the motion-space baselines
+    (``condmdi``, ``tst``) only where the pipeline's model folder holds their checkpoints."""
+    have = getattr(pipe, "has_frame_model", None)
+    return [m for m in METHODS if m not in FRAME_METHODS or (have is not None and have(m))]
+
+
 METRICS: List[str] = ["fid", "diversity", "multimodality", "accuracy_top1", "accuracy_top3", "keyframe_error",
                       "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
 

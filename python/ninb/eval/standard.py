@@ -42,7 +42,7 @@ from ..errors import NinbError, NinbValueError
 from .reference import ReferenceStats, load_reference
 from .engines import LocalEngine
 from .report import resume_results
-from .settings import METHODS, SETTING_NAMES, get_setting
+from .settings import METHODS, default_methods, SETTING_NAMES, get_setting
 from .tasks import (STANDARD_SETTINGS, VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk,
                     repeat_mask, sampling_task, sampling_tasks, shard_tasks, window_seeds)
 
@@ -261,7 +261,7 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     say = log or (lambda msg: None)
     p = StandardParams.from_dict(params or {})
     settings = list(settings or STANDARD_SETTINGS)
-    methods = list(methods or METHODS)
+    methods = list(methods or default_methods(pipe))
     for s in settings:
         get_setting(s)
     bad = [m for m in methods if m not in METHODS] + [v for v in variants if v not in VARIANTS]

@@ -46,6 +46,7 @@ class GuidanceConfig(StrictConfig):
     refine_steps: int = option(0, lo=0, hi=MAX_ITERATIONS, doc="keyframe refinement after any method (refine.py)")
     detach_inp: bool = True
     dps_scale: float = option(0.25, lo=0.0)
+    recon_scale: float = option(0.25, lo=0.0, doc="condmdi: the damped step of its reconstruction guidance")
     dno_steps: int = option(300, lo=1, hi=MAX_ITERATIONS)
     dno_lr: float = option(5e-2, lo=0.0, lo_open=True)
     dno_ode_steps: int = option(10, lo=1, hi=1000)

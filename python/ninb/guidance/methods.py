@@ -49,6 +49,8 @@ class MethodRun:
     gcfg: GuidanceConfig
     progress: bool
     method: str
+    #: ``kind -> model`` loader of the motion-space baselines (:mod:`ninb.guidance.frames`), or None
+    frame_models: Any = None
 
 
 def _sample(run: MethodRun, hooks_for) -> torch.Tensor:
@@ -82,7 +84,8 @@ def _default_generator(device: torch.device) -> torch.Generator:
 
 def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch, steps: int = 100,
                cfg_scale: float = 1.2, generator: Generators = None,
-               gcfg: Optional[GuidanceConfig] = None, progress: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+               gcfg: Optional[GuidanceConfig] = None, progress: bool = False,
+               frame_models: Any = None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Run ``method`` on a keyframe batch -> (local rotations (B, T, J, 4), root positions (B, T, 3))
     on the canonical window (T = the batch's length).
 
@@ -93,7 +96,7 @@ def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch
     impl = get_method(check_method(method))
     run = MethodRun(vae, dit, schedule, kb, steps, cfg_scale,
                     generator if generator is not None else _default_generator(kb.feats.device),
-                    gcfg or GuidanceConfig(), progress, method)
+                    gcfg or GuidanceConfig(), progress, method, frame_models)
     out = impl(run)
     n_refine = refine_count(method, run.gcfg)
     if isinstance(out, tuple):

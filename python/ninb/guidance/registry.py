@@ -17,13 +17,15 @@ from typing import Any, Callable, Dict, Tuple
 
 from ..errors import NinbValueError
 
-__all__ = ["METHODS", "DIFFUSION_METHODS", "get_method", "check_method"]
+__all__ = ["METHODS", "DIFFUSION_METHODS", "FRAME_METHODS", "get_method", "check_method"]
 
 # name -> (module, function). Order: baselines first, then the diffusion methods.
 _ENTRIES: Dict[str, Tuple[str, str]] = {
     "slerp": ("ninb.guidance.baselines", "run_slerp"),
     "latent-opt": ("ninb.guidance.baselines", "run_latent_opt"),
     "dno": ("ninb.guidance.baselines", "run_dno"),
+    "condmdi": ("ninb.guidance.frames", "run_condmdi"),
+    "tst": ("ninb.guidance.frames", "run_tst"),
     "dps": ("ninb.guidance.methods", "run_dps"),
     "none": ("ninb.guidance.methods", "run_cfg"),
     "img": ("ninb.guidance.methods", "run_img"),
@@ -35,6 +37,8 @@ _ENTRIES: Dict[str, Tuple[str, str]] = {
 METHODS: Tuple[str, ...] = tuple(_ENTRIES)
 #: The methods that sample the diffusion model (they read ``steps`` and ``cfg``).
 DIFFUSION_METHODS: Tuple[str, ...] = ("dno", "dps", "none", "img", "img-geo", "img-slerp")
+#: The motion-space baselines: their own models, in the model folder's ``condmdi/`` and ``tst/``.
+FRAME_METHODS: Tuple[str, ...] = ("condmdi", "tst")
 
 _loaded: Dict[str, Callable[..., Any]] = {}
 

@@ -192,6 +192,9 @@ class Service:
             keys.require_full_body("this build's sampler")
         except KeyframeError as e:
             raise RequestError(422, "keyframes.keys", str(e)) from None
+        has = getattr(pipe, "has_frame_model", None)
+        if o.method in ("condmdi", "tst") and (has is None or not has(o.method)):
+            raise RequestError(422, "method", f"{o.method}: this server's model has no {o.method} checkpoint")
         return Work(keys, length, o.n_samples, o.method, steps, o.cfg, o.seed, o.exact, o.cleanup)
 
     # --- answers ---------------------------------------------------------------------
@@ -326,7 +329,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
         return {"name": p.card.get("name", str(config.model)), "fps": float(p.fps), "window": int(p.window),
                 "skeleton": {"joints": list(sk.names), "parents": [int(x) for x in sk.parents],
                              "offsets": sk.offsets.tolist(), "channels": [list(c) for c in sk.channels]},
-                "file_scale": float(p.vae.file_scale), "methods": list(METHODS),
+                "file_scale": float(p.vae.file_scale),
+                "methods": [m for m in METHODS if m not in ("condmdi", "tst") or getattr(p, "has_frame_model", lambda _: False)(m)],
                 "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
                 "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
                              "per_request_seeds_in_batches": s.engine.supports_seeds,
