@@ -61,7 +61,13 @@ def test_startend_masks():
     assert np.array_equal(m8, keyframe_mask("startend8", 4, 128, seed=1))
     with pytest.raises(NinbValueError):
         keyframe_mask("random3", 1)
-    assert SETTING_NAMES == ["random1", "random5", "random20", "startend2", "startend8"]
+    assert SETTING_NAMES == ["random1", "random5", "random20", "startend2", "startend8", "late5"]
+
+
+def test_late_setting_leaves_the_start_free():
+    m = keyframe_mask("late5", 50, 128, seed=3)
+    assert (m.sum(1) == 5).all() and not m[:, :32].any() and m[:, 32:].any(0).sum() > 40
+    assert np.array_equal(m, keyframe_mask("late5", 50, 128, seed=3))
 
 
 def test_protocol_parameters():

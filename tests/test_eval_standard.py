@@ -224,3 +224,21 @@ def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
 def test_bad_shard_is_refused(bad):
     with pytest.raises(NinbValueError, match="--shard"):
         parse_shard(bad)
+
+
+def test_locomotion_keyframe_error_is_the_mean_over_that_subset(ref):
+    from ninb.eval.merge import aggregate_cell
+
+    rng = np.random.default_rng(0)
+    n, t = 12, 128
+    rec = {"windows": np.arange(n), "embedding": rng.normal(size=(n, 256)).astype(np.float32),
+           "content_logits": rng.normal(size=(n, 5)).astype(np.float32), "jerk": rng.random((n, t - 3)),
+           "valid": np.full(n, t), "keyframe_error": np.arange(n, dtype=float), "mpjpe": np.ones(n),
+           "skate_paper": np.zeros(n), "skate_condmdi": np.zeros(n)}
+    loco = np.zeros(n, bool)
+    loco[[1, 4, 9]] = True
+    p = StandardParams(kid_subsets=2, kid_subset_size=8, diversity_pairs=4)
+    out = aggregate_cell([rec], None, ref, np.full(n, -1), p, None, seed=0, locomotion=loco)
+    assert out["keyframe_error_locomotion"] == pytest.approx((1 + 4 + 9) / 3)
+    assert out["keyframe_error"] == pytest.approx(np.arange(n).mean())
+    assert "keyframe_error_locomotion" not in aggregate_cell([rec], None, ref, np.full(n, -1), p, None, seed=0)

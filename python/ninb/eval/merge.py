@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import NinbError
 from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality
+from .settings import LOCOMOTION
 from .tasks import StandardParams, build_tasks, cell_name
 
 __all__ = ["merge_shards", "aggregate_cell"]
@@ -70,8 +71,10 @@ def _jerk_curve(jerk: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.ndarray]], ref, labels: np.ndarray,
-                   p: StandardParams, real_jerk: Optional[float], seed: int) -> Dict[str, float]:
-    """Scores of one (setting, row, repeat) from its window records (and its ``mm`` record)."""
+                   p: StandardParams, real_jerk: Optional[float], seed: int,
+                   locomotion: Optional[np.ndarray] = None) -> Dict[str, float]:
+    """Scores of one (setting, row, repeat) from its window records (and its ``mm`` record);
+    ``locomotion`` (bool per evaluated window) adds the keyframe error of that subset."""
     cat = {k: np.concatenate([r[k] for r in recs]) for k in recs[0]}
     emb, win = cat["embedding"], cat["windows"]
     out: Dict[str, float] = {"fid": fid(emb, (ref.mean, ref.cov))}
@@ -83,6 +86,8 @@ def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.
         out["accuracy_top3"] = accuracy_topk(cat["content_logits"][lab >= 0], lab[lab >= 0], 3)
     for k in ("keyframe_error", "mpjpe", "skate_paper", "skate_condmdi"):
         out[k] = float(np.mean(cat[k]))
+    if locomotion is not None and locomotion[win].any():
+        out["keyframe_error_locomotion"] = float(np.mean(cat["keyframe_error"][locomotion[win]]))
     jm = np.arange(cat["jerk"].shape[1])[None, :] + 3 < cat["valid"][:, None]
     out["mean_jerk"] = float(cat["jerk"][jm].mean())
     if real_jerk:
@@ -125,6 +130,9 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
     ds = WindowDataset(cfg["data"], cfg["split"])
     sel = np.asarray(cfg.get("window_indices", list(range(cfg["windows"]))), dtype=np.int64)
     labels = _label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[sel])
+    names = list(ds.manifest.get("content_labels", []))
+    content = ds.content.numpy()[sel]
+    locomotion = np.array([0 <= c < len(names) and any(w in names[c] for w in LOCOMOTION) for c in content])
     groups: Dict[tuple, Dict[str, list]] = {}
     for t in tasks:
         g = groups.setdefault((t.setting, t.cell, t.repeat), {"w": [], "mm": [], "ids": []})
@@ -143,10 +151,10 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
         if g.get("incomplete") or not g["w"]:
             continue
         sc = aggregate_cell(g["w"], g["mm"][0] if g["mm"] else None, ref, labels, p, real_jerk.get(s),
-                            seed=p.seed + r)
+                            seed=p.seed + r, locomotion=locomotion)
         if cell == "real":
             real_jerk[s] = sc["mean_jerk"]
-            for k in ("keyframe_error", "mpjpe"):  # the ground truth has no keys and no error
+            for k in ("keyframe_error", "mpjpe", "keyframe_error_locomotion"):  # the ground truth has no error
                 sc.pop(k, None)
         for k, v in sc.items():
             results.setdefault(s, {}).setdefault(cell, {}).setdefault(k, []).append(v)

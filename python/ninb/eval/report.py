@@ -29,19 +29,22 @@ METRIC_TITLES: Dict[str, str] = {
     "foot_skating_condmdi": "Skate (CondMDI)↓", "peak_jerk": "Peak jerk→", "auj": "AUJ↓", "mpjpe": "MPJPE (m)↓",
     "kid": "KID↓", "kid_std": "KID std", "skate_paper": "Skate cal. (paper)↓", "skate_condmdi": "Skate cal. (CondMDI)↓",
     "mean_jerk": "Mean jerk→", "jerk_ratio_real": "Jerk/real→1", "spread_ratio": "Spread→1",
+    "keyframe_error_locomotion": "Key err loco (m)↓",
 }
 COLUMNS: List[str] = ["fid", "kid", "kid_std", "accuracy_top1", "accuracy_top3", "diversity", "multimodality", "keyframe_error",
-                      "foot_skating_paper", "foot_skating_condmdi", "skate_paper", "skate_condmdi", "peak_jerk", "auj",
+                      "keyframe_error_locomotion", "foot_skating_paper", "foot_skating_condmdi", "skate_paper", "skate_condmdi", "peak_jerk", "auj",
                       "mean_jerk", "jerk_ratio_real", "spread_ratio", "mpjpe"]
 RULES: Dict[str, str] = {
     "fid": "min", "keyframe_error": "min", "foot_skating_paper": "min", "foot_skating_condmdi": "min",
     "auj": "min", "mpjpe": "min", "accuracy_top1": "max", "accuracy_top3": "max", "multimodality": "max",
     "diversity": "real", "peak_jerk": "real", "kid": "min", "skate_paper": "min", "skate_condmdi": "min",
     "mean_jerk": "real", "jerk_ratio_real": "one", "spread_ratio": "one", "kid_std": "none",
+    "keyframe_error_locomotion": "min",
 }
 _FALLBACK = {"diversity": "max", "peak_jerk": "min"}
 METHOD_TITLES = {"real": "Real", "slerp": "SLERP", "latent-opt": "Latent-opt (NeMF)", "dno": "DNO", "dps": "DPS",
-                 "none": "Ours w/o IMG", "img": "Ours (IMG)", "img-geo": "Ours (IMG-geo)", "img-slerp": "Ours (IMG-slerp)"}
+                 "none": "Ours w/o IMG", "img": "Ours (IMG)", "img-geo": "Ours (IMG-geo)", "img-slerp": "Ours (IMG-slerp)",
+                 "condmdi": "CondMDI", "tst": "TST"}
 RULE_TEXT = ("Best **bold**, second best _italic_, among the non-Real rows: lowest for FID, keyframe error, "
              "foot skating, AUJ and MPJPE; highest for Top-1/Top-3 content accuracy and multimodality; closest "
              "to Real for Diversity and Peak jerk (→). Cells: mean ± 1.96·std/√R over R repeats.")

@@ -8,6 +8,9 @@ random5    5 distinct random frames (sorted)
 random20   20 distinct random frames (sorted)
 startend2  frames 0 and T-1 (K/2 first and K/2 last frames)
 startend8  frames 0..3 and T-4..T-1
+late5      5 distinct random frames among 32..T-1: the start left free, as users often leave
+           it (issue 12's first-key-late target; its locomotion rows are the
+           ``keyframe_error_locomotion`` column)
 ========== ============================================================================
 
 Random masks are drawn per window from ``numpy.random.default_rng(seed)``, so a
@@ -24,7 +27,7 @@ import numpy as np
 from ..errors import NinbValueError
 from ..guidance.registry import FRAME_METHODS, METHODS as REGISTERED_METHODS
 
-__all__ = ["Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS", "default_methods"]
+__all__ = ["LOCOMOTION", "Setting", "SETTINGS", "SETTING_NAMES", "get_setting", "keyframe_mask", "METHODS", "METRICS", "default_methods"]
 
 #: Methods of the protocol (``real`` = the ground-truth windows) and the metrics of results.json.
 #: The protocol's rows: the real windows ("real", scored as they are) and every registered method.
@@ -36,6 +39,10 @@ def default_methods(pipe) -> List[str]:
     return [m for m in METHODS if m not in FRAME_METHODS or (have is not None and have(m))]
 
 
+#: contents whose windows make the locomotion subset (``keyframe_error_locomotion``): a content
+#: name containing any of these
+LOCOMOTION = ("walk", "run", "dash", "turn")
+
 METRICS: List[str] = ["fid", "diversity", "multimodality", "accuracy_top1", "accuracy_top3", "keyframe_error",
                       "foot_skating_paper", "foot_skating_condmdi", "peak_jerk", "auj", "mpjpe"]
 
@@ -46,10 +53,11 @@ class Setting:
     kind: str  # "random" or "startend"
     k: int
     title: str
+    lead: int = 0  # random keys only on frames >= lead (the start left free, as users often do)
 
     def mask(self, batch: int, frames: int = 128, seed: int = 0) -> np.ndarray:
         """(batch, frames) bool keyframe mask."""
-        if self.k > frames or (self.kind == "startend" and self.k % 2):
+        if self.k > frames - self.lead or (self.kind == "startend" and self.k % 2):
             raise NinbValueError(f"setting {self.name}: K={self.k} does not fit {frames} frames")
         m = np.zeros((batch, frames), dtype=bool)
         if self.kind == "startend":
@@ -59,7 +67,7 @@ class Setting:
             return m
         rng = np.random.default_rng(seed)
         for b in range(batch):
-            m[b, np.sort(rng.choice(frames, self.k, replace=False))] = True
+            m[b, self.lead + np.sort(rng.choice(frames - self.lead, self.k, replace=False))] = True
         return m
 
 
@@ -71,6 +79,8 @@ SETTINGS: Dict[str, Setting] = {
         Setting("random20", "random", 20, "Random K=20"),
         Setting("startend2", "startend", 2, "Start/End K=2"),
         Setting("startend8", "startend", 8, "Start/End K=8"),
+        # last, so that the seeds of the others (derived from their index) stay as they were
+        Setting("late5", "random", 5, "Random K=5, first key at frame >= 32", lead=32),
     )
 }
 SETTING_NAMES: List[str] = list(SETTINGS)
