@@ -139,7 +139,7 @@ def bench_training(pipe, device, batch: int, steps: int, windows: int = 256) -> 
         q, r = vae.decode_arrays(z)
     cache = precompute_latents(vae, _Windows(q.cpu(), r.cpu()))
     dit = DiT(copy.deepcopy(pipe.dit.config)).to(device)
-    assert dit.config.key_feat_dim == key_feature_dim(vae.skeleton.n_joints)
+    assert dit.config.key_feat_dim in (key_feature_dim(vae.skeleton.n_joints), 2 * key_feature_dim(vae.skeleton.n_joints))
     ema = copy.deepcopy(dit).eval().requires_grad_(False)
     opt = torch.optim.AdamW(dit.parameters(), lr=3e-4)
     cfg = LDMTrainConfig(batch=batch)

@@ -460,3 +460,47 @@ def test_json_v2_errors_name_the_path(walk):
         msg = _err(d)
         assert msg.startswith(where), (where, msg)
     assert "joint_mask" in _err({**copy.deepcopy(full), "keys": [{**full["keys"][0], "joints": ["Hips"]}]})
+
+
+# --- a DiT trained with partial keys (channel-masked tokens, train.ldm key_masks) -----------------
+def test_partial_training_tokens_keep_the_root_channels_of_partial_rows(tiny_pipe):
+    from ninb.guidance.conditioning import key_feature_dim
+    from ninb.train.ldm import partial_training_tokens
+
+    vae, j = tiny_pipe.vae, tiny_pipe.skeleton.n_joints
+    f = key_feature_dim(j)
+    b, t = 3, 128
+    raw = torch.randn(b, t, f)
+    mask = torch.zeros(b, t, dtype=torch.bool)
+    mask[:, [0, 50, 100]] = True
+    part, dense = torch.tensor([False, True, True]), torch.tensor([False, False, True])
+    valid = torch.tensor([128, 128, 90])
+    feats, frames = partial_training_tokens(raw * 0, raw, mask, part, dense, valid, vae)
+    keep = feats[..., f:] > 0
+    assert feats.shape == (b, t, 2 * f)
+    assert keep[0, mask[0]].all() and not keep[0, ~mask[0]].any()  # full-body keys: every channel
+    root = torch.zeros(f, dtype=torch.bool)
+    root[9 * j + 6:] = True
+    assert (keep[1, mask[1]] == root).all() and torch.equal(frames[1], mask[1])  # sparse root keys
+    assert torch.equal(frames[2], torch.arange(t) < 90) and (keep[2, :90] == root).all()  # dense path, real frames
+    assert bool((feats[..., :f][~keep] == 0).all())  # unconstrained channels carry nothing
+
+
+def test_a_channel_mask_dit_sees_root_path_tokens_and_v1_does_not(tiny_pipe, walk):
+    from ninb.guidance.conditioning import key_feature_dim, reads_channel_masks, token_features
+    from ninb.models.dit import dit_from_preset
+
+    j = tiny_pipe.skeleton.n_joints
+    masked = dit_from_preset("tiny", tiny_pipe.vae.latent_dim, 2 * key_feature_dim(j))
+    assert reads_channel_masks(masked, j) and not reads_channel_masks(tiny_pipe.dit, j)
+    path = ninb.Keyframes.root_path(walk.skeleton, walk.root_pos)
+    rot, root, cons, _ = tiny_pipe._canonical_batch([path], [np.arange(128)])
+    zero = KeyframeBatch.build(tiny_pipe.vae, rot, root, cons, partial_tokens="zero")
+    assert int(zero.mask.sum()) == 128  # every frame of the path is a token
+    tok = token_features(zero.feats, zero.mask, zero.feat_keep, True)
+    assert tok.shape[-1] == 2 * key_feature_dim(j)
+    assert set(torch.nonzero(tok[0, :, key_feature_dim(j):].sum(0)).flatten().tolist()) == \
+        {9 * j + 6 + a for a in range(3)}  # the mask half: the root position channels only
+    pipe = ninb.InBetweener(tiny_pipe.vae, masked, tiny_pipe.schedule)
+    out = pipe.inbetween(path, length=128, method="img", steps=3, seed=0)[0]
+    assert np.isfinite(out.root_pos).all()

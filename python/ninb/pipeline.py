@@ -34,7 +34,7 @@ from .chaining import MAX_LENGTH, WindowJob, chain
 from .device import DeviceArg, resolve_device
 from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
-from .guidance.conditioning import KeyframeBatch
+from .guidance.conditioning import KeyframeBatch, reads_channel_masks
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.postprocess import cleanup_feet, exact_hits
 from .keyframes import Keyframes
@@ -382,7 +382,9 @@ class InBetweener:
             key_rot = torch.cat([key_rot, key_rot[:, -1:].expand(-1, pad, -1, -1)], 1)
             key_root = torch.cat([key_root, key_root[:, -1:].expand(-1, pad, -1)], 1)
             key_mask = torch.cat([key_mask, key_mask.new_zeros((key_mask.shape[0], pad) + tuple(key_mask.shape[2:]))], 1)
-        kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask)
+        # a DiT trained with partial keys (channel-masked tokens) sees them; v1's sees the full-body keys only
+        tokens = "zero" if reads_channel_masks(self.dit, self.skeleton.n_joints) else None
+        kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask, partial_tokens=tokens)
         q, r = run_method(opts.method, self.vae, self.dit, self.schedule, kb, steps=opts.steps, cfg_scale=opts.cfg,
                           frame_models=self.frame_model,
                           generator=gens, gcfg=opts.gcfg, progress=opts.progress)

@@ -17,7 +17,10 @@ ignored). From it come
 only its ground x/z, the facing) arrive as a *constraint tensor* in place of the (B, T) mask:
 (B, T, 4J + 4) float, built by :func:`pack_partial` (layout there). Then
 
-- the DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): v1's DiT was
+- a DiT trained with partial keys (v2: ``key_feat_dim`` 2F, :func:`reads_channel_masks`) sees every
+  constrained frame as a token whose features carry a channel mask beside them
+  (:func:`token_features`, :attr:`KeyframeBatch.feat_keep`: the root position channels of partial
+  keys); v1's DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): it was
   trained on full-body keys only, and a token with most features zeroed is far outside what it
   saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (EVAL.md,
   "Partial keys and root paths"); a row with no full-body key is sampled unconditionally and
@@ -48,7 +51,7 @@ from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
-           "unpack_partial", "partial_channels"]
+           "unpack_partial", "partial_channels", "token_features", "reads_channel_masks"]
 
 #: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens),
 #: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
@@ -165,6 +168,8 @@ class KeyframeBatch:
     ref_rot: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, J, 4) SLERP reference
     ref_root: Optional[torch.Tensor] = field(default=None, repr=False)  # (B, T, 3)
     partial: Optional[PartialTargets] = field(default=None, repr=False)  # partial keys (else None)
+    #: (B, T, F) bool: the feature channels the DiT's tokens carry (None: every channel of a key frame)
+    feat_keep: Optional[torch.Tensor] = field(default=None, repr=False)
 
     @classmethod
     def build(cls, vae, local_rot: torch.Tensor, root_pos: torch.Tensor, mask: torch.Tensor,
@@ -246,6 +251,7 @@ class KeyframeBatch:
         if tokens == "drop":
             dit_mask = full
             feats = z * full[..., None]
+            token_keep = full[..., None].expand_as(z)
         else:
             dit_mask = keyed.clone()
             if tokens == "sparse":
@@ -258,7 +264,8 @@ class KeyframeBatch:
             keep = torch.zeros_like(z, dtype=torch.bool)
             keep[full] = True
             keep[..., 9 * j + 6:9 * j + 9] |= axes  # the root position channels of constrained axes
-            feats = z * (keep & dit_mask[..., None])
+            token_keep = keep & dit_mask[..., None]
+            feats = z * token_keep
         k = int(counts.max())
         order = torch.argsort((~keyed).to(torch.int8), dim=1, stable=True)[:, :k]
         valid = torch.arange(k, device=keyed.device)[None, :] < counts[:, None]
@@ -274,7 +281,7 @@ class KeyframeBatch:
                             positions=torch.nan_to_num(g(u["positions"])).float(),
                             root=g(root_pos.float()), facing=torch.nan_to_num(g(u["facing"])).float(),
                             hips=vae.skeleton.hip_pair(), frame_full=full, frame_axes=axes, frame_root=root_pos.float())
-        return cls(dit_mask, lr, rp, raw, feats, frames, valid, ref_r.float(), ref_p.float(), pt)
+        return cls(dit_mask, lr, rp, raw, feats, frames, valid, ref_r.float(), ref_p.float(), pt, token_keep)
 
     @property
     def pose_mask(self) -> torch.Tensor:
@@ -450,6 +457,22 @@ def _partial_loss(world: torch.Tensor, root: torch.Tensor, pt: PartialTargets, w
     want = torch.stack([torch.sin(pt.facing), torch.cos(pt.facing)], -1).to(dt)
     l_face = ((fwd - want).pow(2).sum(-1) + 1e-12).sqrt() * pt.facing_on.to(dt)
     return (w["pos"] + w["world"]) * l_pos + w["ori"] * l_face
+
+
+def token_features(feats: torch.Tensor, mask: torch.Tensor, keep: Optional[torch.Tensor], with_masks: bool) -> torch.Tensor:
+    """What the DiT's keyframe tokens read: the z-scored features (B, T, F), and for a DiT that
+    reads channel masks (``key_feat_dim == 2F``, :func:`reads_channel_masks`) the channel mask
+    beside them (``keep``, or every channel of the ``mask`` frames), so that a zero feature and an
+    unconstrained one differ."""
+    if not with_masks:
+        return feats
+    k = mask[..., None].expand_as(feats) if keep is None else keep
+    return torch.cat([feats, k.to(feats.dtype)], dim=-1)
+
+
+def reads_channel_masks(dit, n_joints: int) -> bool:
+    """Whether ``dit`` takes channel-masked keyframe tokens (trained with partial keys, v2)."""
+    return dit is not None and int(dit.config.key_feat_dim) == 2 * key_feature_dim(n_joints)
 
 
 def batch_from_features(raw_feats: torch.Tensor, mask: torch.Tensor, vae) -> KeyframeBatch:

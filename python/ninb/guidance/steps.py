@@ -22,13 +22,15 @@ def _bf16_native() -> bool:
 
 
 def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float,
-                  gcfg: GuidanceConfig, device: Optional[str] = None) -> Callable:
+                  gcfg: GuidanceConfig, device: Optional[str] = None, keep: Optional[torch.Tensor] = None) -> Callable:
     """``denoise(z_t, t) -> ẑ0`` (float32 in and out) for a keyframe condition, with CFG.
 
     ``t`` is the sampler's (B,) timestep vector, one value for the whole batch (the samplers
     build it with ``torch.full``): only ``t[0]`` is passed on, so the DiT embeds it once without
     checking on the host that the entries agree (a device sync per step on a GPU).
     ``device`` (default: ``feats``' device type) decides what ``"auto"`` precision means.
+    A DiT that reads channel masks gets ``keep`` (:attr:`KeyframeBatch.feat_keep`) beside the
+    features (:func:`~ninb.guidance.conditioning.token_features`).
 
     The denoiser runs in bfloat16 when asked (``denoiser_precision="bf16"``) or, with
     ``"auto"``, when the CPU has native BF16 dot products (AVX512-BF16): a cached bfloat16
@@ -36,6 +38,9 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     the speeds); ẑ0 moves by about 1 % relative. The VAE and every guidance gradient stay
     float32; gradients still flow to ``z_t`` (DPS, DNO).
     """
+    from .conditioning import token_features
+
+    feats = token_features(feats, mask, keep, int(dit.config.key_feat_dim) == 2 * feats.shape[-1])
     p = gcfg.denoiser_precision
     device = device or feats.device.type
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):

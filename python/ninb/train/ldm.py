@@ -36,7 +36,7 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import torch
 from tqdm import tqdm
@@ -49,7 +49,7 @@ from ..data.placing import draw_key_masks, first_key_frames, place_globals, plac
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
 from ..errors import CheckpointError
-from ..guidance.conditioning import batch_from_features, key_feature_dim, keyframe_loss
+from ..guidance.conditioning import batch_from_features, key_feature_dim, key_features_from_raw, keyframe_loss
 from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
@@ -75,6 +75,12 @@ class LDMTrainConfig(StrictConfig):
     lambda_z: float = option(1.0, lo=0.0)
     lambda_geo: float = option(0.1, lo=0.0)
     geo_frames: int = option(8, lo=1, hi=100_000)
+    # partial keys (issue 13): tokens carry a channel mask beside the features (the DiT's key input
+    # is 2F wide); a share of the rows is keyed on the root position only, at its drawn keys or on
+    # every real frame (a dense root path); those rows get the latent loss only
+    key_masks: bool = True
+    p_partial: float = option(0.25, lo=0.0, hi=1.0)
+    p_dense_path: float = option(0.5, lo=0.0, hi=1.0)
     ema: float = option(0.999, lo=0.0, hi=1.0)
     eval_every: int = option(500, lo=1)
     checkpoint_minutes: float = option(3.0, lo=0.0, lo_open=True)
@@ -144,6 +150,24 @@ def _take(c: Dict[str, torch.Tensor], idx: torch.Tensor) -> Dict[str, torch.Tens
     return {k: v[idx] for k, v in c.items()}
 
 
+def partial_training_tokens(feats: torch.Tensor, raw: torch.Tensor, mask: torch.Tensor, part: torch.Tensor,
+                            dense: torch.Tensor, valid: torch.Tensor, vae) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Channel-masked token inputs (B, T, 2F) and their frame mask (B, T) of one step: full-body
+    keys at ``mask`` for most rows; for ``part`` rows only the root position channels, at the
+    drawn keys or (``dense``) on every real frame, as ``inbetween`` builds a root path."""
+    j = vae.skeleton.n_joints
+    b, t, f = feats.shape
+    real = torch.arange(t, device=mask.device)[None, :] < valid[:, None]
+    frames = torch.where((part & dense)[:, None], real, mask)
+    keep = torch.zeros(b, t, f, dtype=torch.bool, device=feats.device)
+    keep[~part] = mask[~part][..., None].expand(-1, -1, f)
+    root = torch.zeros(f, dtype=torch.bool, device=feats.device)
+    root[9 * j + 6:9 * j + 9] = True
+    keep[part] = frames[part][..., None] & root
+    z = key_features_from_raw(vae, raw)
+    return torch.cat([z * keep, keep.to(z.dtype)], dim=-1), frames
+
+
 def ldm_losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConfig, gen,
             ranks: Optional[Ranks] = None) -> Dict[str, torch.Tensor]:
     """The loss terms ``z``, ``geo`` and ``total`` of one training step: this rank's rows of the
@@ -158,21 +182,28 @@ def ldm_losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConf
     t = torch.randint(0, schedule.num_steps, (b,), generator=gen)
     noise = torch.randn((b, vae.latent_dim), generator=gen)
     score = torch.where(mask, torch.rand(b, t_len, generator=gen), torch.full((b, t_len), -1.0))
-    n_keep = float((~drop).sum().clamp_min(1))
+    # drawn after the draws above, so that a run without key masks draws exactly what it did before
+    part = torch.rand(b, generator=gen) < cfg.p_partial if cfg.key_masks else torch.zeros(b, dtype=torch.bool)
+    dense = (torch.rand(b, generator=gen) < cfg.p_dense_path) if cfg.key_masks else torch.zeros(b, dtype=torch.bool)
+    n_keep = float(((~drop) & ~part).sum().clamp_min(1))
     rows = ranks.rows(b // ranks.world)
     dev = vae.global_mean.device
     mine = {k: v[rows] for k, v in c.items()}
-    mask, drop, t, noise, score = (x[rows].to(dev) for x in (mask, drop, t, noise, score))
+    mask, drop, t, noise, score, part, dense = (x[rows].to(dev) for x in (mask, drop, t, noise, score, part, dense))
     z0, raw = placed_batch(vae, mine, frames[rows])
     kb = batch_from_features(raw, mask, vae)
     z_t = schedule.q_sample(z0, t, noise)
-    pred = dit(z_t, t, kb.feats, mask, drop_cond=drop)
+    if cfg.key_masks:
+        feats, tok_mask = partial_training_tokens(kb.feats, raw, mask, part, dense, mine["valid"].to(dev), vae)
+        pred = dit(z_t, t, feats, tok_mask, drop_cond=drop)
+    else:
+        pred = dit(z_t, t, kb.feats, mask, drop_cond=drop)
     l_z = ((pred - z0) ** 2).mean()
     # the geometric loss decodes at most `geo_frames` random keyframes per sample (unbiased, cheaper)
     top = score.topk(min(cfg.geo_frames, t_len), dim=1)
     loss_mask = torch.zeros_like(mask).scatter_(1, top.indices, top.values >= 0)
     geo = keyframe_loss(vae, vae.denormalize_latent(pred), batch_from_features(raw, loss_mask, vae))
-    keep = (~drop).float()
+    keep = ((~drop) & ~part).float()
     # the mean over the kept conditions of the whole batch, once the ranks' terms are averaged
     l_geo = (geo * keep).sum() / (n_keep / ranks.world)
     return {"z": l_z, "geo": l_geo, "total": cfg.lambda_z * l_z + cfg.lambda_geo * l_geo}
@@ -209,7 +240,8 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
                  f"{cfg.placement}; its latents of such windows are out of the VAE's training distribution")
     torch.manual_seed(cfg.seed)
     schedule = NoiseSchedule()
-    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_feature_dim(vae.skeleton.n_joints)).to(ranks.device)
+    key_dim = key_feature_dim(vae.skeleton.n_joints) * (2 if cfg.key_masks else 1)  # + channel masks
+    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_dim).to(ranks.device)
     ema = copy.deepcopy(dit).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
