@@ -572,7 +572,7 @@ class InBetweener:
                                     snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
 
     # --- keyframe refinement as a post-process ------------------------------------------
-    def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 40,
+    def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 100,
                      threads: Union[None, int, str] = None, **method_kwargs) -> List[List[Motion]]:
         """Keyframe refinement of any motions, as a post-process: per keyframe set, its motions
         refined towards its keys.
@@ -583,7 +583,8 @@ class InBetweener:
         ``method_kwargs``) and decoded back into the set's world frame. It applies to the output
         of any method (or to real motion) alike, so comparisons can give every method the same
         refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
-        at most one window long, on the model's skeleton.
+        at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
+        latent, 40 occasionally overshot before converging (EVAL.md, standard protocol).
         """
         from .guidance.refine import refine_latent
 
@@ -646,7 +647,7 @@ class InBetweener:
             out[i].append(res.slice(0, m.n_frames))
         return out
 
-    def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 40,
+    def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 100,
                threads: Union[None, int, str] = None, **method_kwargs) -> List[Motion]:
         """:meth:`refine_batch` for one keyframe set: ``motions`` refined towards ``keyframes``."""
         if not isinstance(keyframes, Keyframes):
