@@ -37,6 +37,14 @@ def _loc(loc) -> str:
     return ".".join(parts) if parts else "body"
 
 
+
+def _runnable_methods(pipe) -> list:
+    """The methods this server's model can run: the motion-space baselines only where its folder
+    holds their checkpoints (the evaluation's rule, :func:`ninb.eval.settings.default_methods`)."""
+    from ..eval.settings import default_methods
+
+    return [m for m in default_methods(pipe) if m != "real"]
+
 class _Limits:
     """Pure ASGI middleware: body size cap (413) and API key (401), before any route reads the body."""
 
@@ -192,8 +200,7 @@ class Service:
             keys.require_full_body("this build's sampler")
         except KeyframeError as e:
             raise RequestError(422, "keyframes.keys", str(e)) from None
-        has = getattr(pipe, "has_frame_model", None)
-        if o.method in ("condmdi", "tst") and (has is None or not has(o.method)):
+        if o.method not in _runnable_methods(pipe):
             raise RequestError(422, "method", f"{o.method}: this server's model has no {o.method} checkpoint")
         return Work(keys, length, o.n_samples, o.method, steps, o.cfg, o.seed, o.exact, o.cleanup)
 
@@ -324,13 +331,11 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
         """Skeleton, fps, window, methods, limits and the options this build supports."""
         s = svc()
         p, sk = s.engine.pipe, s.engine.pipe.skeleton
-        from ..guidance.methods import METHODS
-
         return {"name": p.card.get("name", str(config.model)), "fps": float(p.fps), "window": int(p.window),
                 "skeleton": {"joints": list(sk.names), "parents": [int(x) for x in sk.parents],
                              "offsets": sk.offsets.tolist(), "channels": [list(c) for c in sk.channels]},
                 "file_scale": float(p.vae.file_scale),
-                "methods": [m for m in METHODS if m not in ("condmdi", "tst") or getattr(p, "has_frame_model", lambda _: False)(m)],
+                "methods": _runnable_methods(p),
                 "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
                 "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
                              "per_request_seeds_in_batches": s.engine.supports_seeds,
