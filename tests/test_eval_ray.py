@@ -19,7 +19,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from eval_fixtures import CONTENT, STYLE, make_dataset, skeleton  # noqa: E402
+from eval_fixtures import build_model  # noqa: E402
 
 from ninb.errors import NinbError  # noqa: E402
 from ninb.eval.engines import FAIL_ONCE_ENV, ModelSource, RayEngine  # noqa: E402
@@ -35,38 +35,6 @@ QUICK_PARAMS = {"n_windows": 6, "batch_size": 4, "repeats": 2, "steps": 2, "mm_c
 STANDARD = ["--protocol", "standard", "--settings", "random5", "--methods", "real", "slerp", "img",
             "--variants", "paper", "--windows", "6", "--repeats", "1", "--steps", "2", "--mm-conditions", "2",
             "--mm-repeats", "2", "--threads", "1", "--quiet"]
-
-
-def build_model(root: Path) -> Path:
-    """A tiny model folder (vae/, dit/, evaluator/ with reference statistics) on the synthetic
-    skeleton of ``eval_fixtures``, loadable by name in any process (what a Ray worker does)."""
-    from ninb.data.windows import WindowDataset
-    from ninb.diffusion import NoiseSchedule
-    from ninb.eval.reference import build_reference
-    from ninb.guidance import key_feature_dim
-    from ninb.models import dit_from_preset
-    from ninb.models.dit import save_dit
-    from ninb.models.evaluator import Evaluator, EvaluatorConfig
-    from ninb.models.vae import MotionVAE
-
-    data = make_dataset(root / "data", n_train=8, n_val=3, n_test=8)
-    train = WindowDataset(data, "train")
-    model = root / "model"
-    torch.manual_seed(0)
-    vae = MotionVAE.from_preset("tiny", train.skeleton, train.stats, activation="relu")
-    vae.save(model / "vae")
-    dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(train.skeleton.n_joints))
-    with torch.no_grad():  # a zero-initialised adaLN would predict z0 = 0 whatever the noise and keys
-        for lin in [b.adaLN_modulation[-1] for b in dit.blocks] + [dit.final.adaLN_modulation[-1], dit.final.linear]:
-            torch.nn.init.normal_(lin.weight, std=0.05)
-            torch.nn.init.normal_(lin.bias, std=0.05)
-    save_dit(dit, model / "dit", NoiseSchedule())
-    ev = Evaluator(EvaluatorConfig(n_joints=7, n_content=3, n_style=2, widths=[16, 16, 16, 16], embed_dim=16),
-                   skeleton(), content_labels=CONTENT, style_labels=STYLE)
-    ev.fit_normalisation(train.local_rot, train.root_pos)
-    ev.save(model / "evaluator")
-    build_reference(model / "evaluator", data, split="train", kid_size=8, log=lambda *a: None)
-    return model
 
 
 @pytest.fixture(scope="module")

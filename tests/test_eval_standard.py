@@ -242,3 +242,43 @@ def test_locomotion_keyframe_error_is_the_mean_over_that_subset(ref):
     assert out["keyframe_error_locomotion"] == pytest.approx((1 + 4 + 9) / 3)
     assert out["keyframe_error"] == pytest.approx(np.arange(n).mean())
     assert "keyframe_error_locomotion" not in aggregate_cell([rec], None, ref, np.full(n, -1), p, None, seed=0)
+
+
+# --- merging runs ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory):
+    from eval_fixtures import build_model
+    from ninb.eval.engines import ModelSource
+
+    root = tmp_path_factory.mktemp("merge_runs")
+    model = build_model(root)
+    return model, root / "data", ModelSource.of(model, model, threads=1).load()
+
+
+MERGE_KW = dict(variants=("paper",), params={"n_windows": 5, "repeats": 1, "steps": 2, "mm_conditions": 2,
+                                             "mm_samples": 2, "chunk": 3})
+
+
+def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, tmp_path):
+    """A baseline added later (a second run, other methods, same conditions) gives the rows it
+    would have given in one run; a run that differs in anything but its methods is refused."""
+    from ninb.errors import NinbError
+    from ninb.eval.merge import merge_shards
+    from ninb.eval.standard import run_standard
+
+    model, data, (pipe, ev) = small_model
+
+    def run(name, methods, settings=("random5",)):
+        run_standard(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", settings=list(settings),
+                     methods=methods, **MERGE_KW)
+        return tmp_path / f"{name}.json"
+
+    one = merge_shards([run("all", ["real", "slerp", "none"])])["settings"]["random5"]
+    first, later = run("first", ["real", "slerp"]), run("later", ["slerp", "none"])
+    both = merge_shards([first, later])
+    assert list(both["settings"]["random5"]) == ["real", "slerp", "none"]
+    assert both["settings"]["random5"] == one  # the same seeds and conditions, so the same scores
+    assert both["config"]["methods"] == ["real", "slerp", "none"] and len(both["config"]["fingerprints"]) == 2
+    with pytest.raises(NinbError, match="differ in more than their methods"):
+        merge_shards([first, run("other", ["none"], settings=("startend2",))])

@@ -1,5 +1,9 @@
 """``ninb eval merge A.json B.json ... --out results.json``: the standard protocol's table from its shards.
 
+Shards of several runs merge into one table when the runs differ in their methods only (the same
+parameters, split, windows, settings, variants, model and evaluator reference): a baseline trained
+later is added as a second run on the same conditions and seeds.
+
 Per (setting, row, repeat) the per-window records of every window chunk are joined, then scored
 as one set; each metric is reported as mean and ``1.96 std / sqrt(R)`` over the repeats:
 
@@ -57,10 +61,35 @@ def _load(paths: Sequence[os.PathLike]) -> List[dict]:
         docs.append(d)
     if not docs:
         raise NinbError("merge: no shard files given")
-    fps = {d["config"]["fingerprint"] for d in docs}
-    if len(fps) != 1:
-        raise NinbError(f"merge: the shards come from different runs (fingerprints {sorted(fps)})")
+    bases = {json.dumps(_comparable(d["config"]), sort_keys=True) for d in docs}
+    if len(bases) != 1:
+        fps = sorted({d["config"]["fingerprint"] for d in docs})
+        raise NinbError(f"merge: the shards come from runs that differ in more than their methods "
+                        f"(fingerprints {fps}): parameters, split, windows, settings, variants, model and "
+                        "evaluator reference must match")
     return docs
+
+
+#: what runs must share to be merged into one table; they may differ in their ``methods`` only
+#: (a later run can add rows, e.g. a newly trained baseline, on the same conditions and seeds)
+COMPARABLE = ("params", "split", "windows", "window_indices", "settings", "variants", "model", "reference")
+
+
+def _comparable(cfg: dict) -> dict:
+    return {k: cfg.get(k) for k in COMPARABLE}
+
+
+def _runs_tasks(docs: List[dict], p: StandardParams) -> List:
+    """The tasks of every run among ``docs`` (each run's fingerprint once), in run order, each task once."""
+    seen, out, runs = set(), [], {}
+    for d in docs:
+        runs.setdefault(d["config"]["fingerprint"], d["config"])
+    for cfg in runs.values():
+        for t in build_tasks(cfg["settings"], cfg["methods"], cfg["windows"], p, cfg["variants"]):
+            if t.id not in seen:
+                seen.add(t.id)
+                out.append(t)
+    return out
 
 
 def _jerk_curve(jerk: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -114,13 +143,14 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
     docs = _load(paths)
     cfg = docs[0]["config"]
     p = StandardParams.from_dict(cfg["params"])
-    tasks = build_tasks(cfg["settings"], cfg["methods"], cfg["windows"], p, cfg["variants"])
+    tasks = _runs_tasks(docs, p)
     files, seconds = {}, {}
     for d in docs:
         base = Path(f"{d['_path']}.d")
         for tid, info in d["tasks"].items():
-            files[tid] = base / info["file"]
-            seconds[tid] = info["seconds"]
+            if tid not in files:  # a task in two runs (e.g. ``real``) is scored once, from the first
+                files[tid] = base / info["file"]
+                seconds[tid] = info["seconds"]
     missing = [t.id for t in tasks if t.id not in files or not files[t.id].is_file()]
     if missing and not allow_partial:
         raise NinbError(f"merge: {len(missing)} of {len(tasks)} tasks have no result (first: {missing[:3]}); "
@@ -161,6 +191,8 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
     doc = {"settings": {s: {c: {k: mean_ci(v) for k, v in ms.items()} for c, ms in rows.items()}
                         for s, rows in results.items()},
            "config": {**{k: v for k, v in cfg.items() if k not in ("shard", "tasks_in_shard", "host")},
+                      "methods": list(dict.fromkeys(m for d in docs for m in d["config"]["methods"])),
+                      "fingerprints": sorted({d["config"]["fingerprint"] for d in docs}),
                       "shards": [d["_path"] for d in docs], "hosts": sorted({d["config"].get("host", "") for d in docs}),
                       "missing_tasks": missing, "task_seconds": seconds,
                       "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows "
