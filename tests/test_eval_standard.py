@@ -256,22 +256,22 @@ def small_model(tmp_path_factory):
     return model, root / "data", ModelSource.of(model, model, threads=1).load()
 
 
-MERGE_KW = dict(variants=("paper",), params={"n_windows": 5, "repeats": 1, "steps": 2, "mm_conditions": 2,
-                                             "mm_samples": 2, "chunk": 3})
+MERGE_PARAMS = {"n_windows": 5, "repeats": 1, "steps": 2, "mm_conditions": 2, "mm_samples": 2, "chunk": 3}
 
 
 def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, tmp_path):
     """A baseline added later (a second run, other methods, same conditions) gives the rows it
-    would have given in one run; a run that differs in anything but its methods is refused."""
+    would have given in one run, and may run fewer or more repeats; a run that differs in
+    anything else is refused."""
     from ninb.errors import NinbError
     from ninb.eval.merge import merge_shards
     from ninb.eval.standard import run_standard
 
     model, data, (pipe, ev) = small_model
 
-    def run(name, methods, settings=("random5",)):
+    def run(name, methods, settings=("random5",), **params):
         run_standard(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", settings=list(settings),
-                     methods=methods, **MERGE_KW)
+                     methods=methods, variants=("paper",), params={**MERGE_PARAMS, **params})
         return tmp_path / f"{name}.json"
 
     one = merge_shards([run("all", ["real", "slerp", "none"])])["settings"]["random5"]
@@ -280,5 +280,13 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
     assert list(both["settings"]["random5"]) == ["real", "slerp", "none"]
     assert both["settings"]["random5"] == one  # the same seeds and conditions, so the same scores
     assert both["config"]["methods"] == ["real", "slerp", "none"] and len(both["config"]["fingerprints"]) == 2
+    assert both["repeats"]["random5"] == {"real": 1, "slerp": 1, "none": 1}
+    twice = merge_shards([first, run("twice", ["none"], repeats=2)])  # a costly row may run fewer repeats
+    assert twice["repeats"]["random5"]["none"] == 2 and twice["repeats"]["random5"]["slerp"] == 1
+    from ninb.eval.report import render_report
+    table = render_report(twice)
+    assert "| Method | R |" in table and "| 2 |" in table  # the table says each row's repeats
     with pytest.raises(NinbError, match="differ in more than their methods"):
         merge_shards([first, run("other", ["none"], settings=("startend2",))])
+    with pytest.raises(NinbError, match="differ in more than their methods"):
+        merge_shards([first, run("steps", ["none"], steps=3)])

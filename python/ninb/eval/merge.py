@@ -1,7 +1,7 @@
 """``ninb eval merge A.json B.json ... --out results.json``: the standard protocol's table from its shards.
 
-Shards of several runs merge into one table when the runs differ in their methods only (the same
-parameters, split, windows, settings, variants, model and evaluator reference): a baseline trained
+Shards of several runs merge into one table when the runs differ in their methods and repeats only (the same
+other parameters, split, windows, settings, variants, model and evaluator reference): a baseline trained
 later is added as a second run on the same conditions and seeds.
 
 Per (setting, row, repeat) the per-window records of every window chunk are joined, then scored
@@ -64,27 +64,31 @@ def _load(paths: Sequence[os.PathLike]) -> List[dict]:
     bases = {json.dumps(_comparable(d["config"]), sort_keys=True) for d in docs}
     if len(bases) != 1:
         fps = sorted({d["config"]["fingerprint"] for d in docs})
-        raise NinbError(f"merge: the shards come from runs that differ in more than their methods "
-                        f"(fingerprints {fps}): parameters, split, windows, settings, variants, model and "
+        raise NinbError(f"merge: the shards come from runs that differ in more than their methods and repeats "
+                        f"(fingerprints {fps}): parameters other than the repeats, split, windows, settings, variants, model and "
                         "evaluator reference must match")
     return docs
 
 
-#: what runs must share to be merged into one table; they may differ in their ``methods`` only
-#: (a later run can add rows, e.g. a newly trained baseline, on the same conditions and seeds)
+#: what runs must share to be merged into one table; they may differ in their ``methods`` and
+#: ``repeats`` only (a later run can add rows, e.g. a newly trained baseline, on the same
+#: conditions and seeds: repeat r has the same keyframe masks and sampling seeds in every run)
 COMPARABLE = ("params", "split", "windows", "window_indices", "settings", "variants", "model", "reference")
 
 
 def _comparable(cfg: dict) -> dict:
-    return {k: cfg.get(k) for k in COMPARABLE}
+    out = {k: cfg.get(k) for k in COMPARABLE}
+    out["params"] = {k: v for k, v in (cfg.get("params") or {}).items() if k != "repeats"}
+    return out
 
 
-def _runs_tasks(docs: List[dict], p: StandardParams) -> List:
+def _runs_tasks(docs: List[dict]) -> List:
     """The tasks of every run among ``docs`` (each run's fingerprint once), in run order, each task once."""
     seen, out, runs = set(), [], {}
     for d in docs:
         runs.setdefault(d["config"]["fingerprint"], d["config"])
     for cfg in runs.values():
+        p = StandardParams.from_dict(cfg["params"])
         for t in build_tasks(cfg["settings"], cfg["methods"], cfg["windows"], p, cfg["variants"]):
             if t.id not in seen:
                 seen.add(t.id)
@@ -143,7 +147,7 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
     docs = _load(paths)
     cfg = docs[0]["config"]
     p = StandardParams.from_dict(cfg["params"])
-    tasks = _runs_tasks(docs, p)
+    tasks = _runs_tasks(docs)
     files, seconds = {}, {}
     for d in docs:
         base = Path(f"{d['_path']}.d")
@@ -190,6 +194,7 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
             results.setdefault(s, {}).setdefault(cell, {}).setdefault(k, []).append(v)
     doc = {"settings": {s: {c: {k: mean_ci(v) for k, v in ms.items()} for c, ms in rows.items()}
                         for s, rows in results.items()},
+           "repeats": {s: {c: len(ms["fid"]) for c, ms in rows.items()} for s, rows in results.items()},
            "config": {**{k: v for k, v in cfg.items() if k not in ("shard", "tasks_in_shard", "host")},
                       "methods": list(dict.fromkeys(m for d in docs for m in d["config"]["methods"])),
                       "fingerprints": sorted({d["config"]["fingerprint"] for d in docs}),
@@ -197,7 +202,8 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
                       "missing_tasks": missing, "task_seconds": seconds,
                       "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows "
                                              "(FID is biased upward at that size; compare their KID)",
-                      "windows_evaluated": cfg["windows"], "repeats": p.repeats}}
+                      "windows_evaluated": cfg["windows"],
+                      "repeats": max(StandardParams.from_dict(d["config"]["params"]).repeats for d in docs)}}
     if out_path is not None:
         tmp = Path(out_path).with_name(f".{Path(out_path).name}.tmp")
         tmp.write_text(json.dumps(doc, indent=1))

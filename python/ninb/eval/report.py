@@ -161,8 +161,9 @@ def render_report(doc: dict, digits: int = 3) -> str:
         cols += [c for m in methods for c in rows[m] if c not in cols]
         title = SETTINGS[s].title if s in SETTINGS else s
         lines += [f"## {title} (`{s}`)", ""]
-        lines.append("| Method | " + " | ".join(METRIC_TITLES.get(c, c) for c in cols) + " |")
-        lines.append("|---|" + "---:|" * len(cols))
+        reps = doc.get("repeats", {}).get(s)  # the standard protocol's repeats per row (R of the ± column)
+        lines.append("| Method | " + ("R | " if reps else "") + " | ".join(METRIC_TITLES.get(c, c) for c in cols) + " |")
+        lines.append("|---|" + ("---:|" if reps else "") + "---:|" * len(cols))
         ranks: Dict[str, Dict[str, int]] = {}
         for c in cols:
             vals = {m: rows[m][c]["mean"] for m in methods if m != "real" and c in rows[m]}
@@ -182,7 +183,7 @@ def render_report(doc: dict, digits: int = 3) -> str:
                 cells.append(f"**{t}**" if r == 1 else f"_{t}_" if r == 2 else t)
             base, plus, _ = m.partition("+")
             title = METHOD_TITLES.get(m) or (f"{METHOD_TITLES.get(base, base)} +{_}" if plus else m)
-            lines.append(f"| {title} | " + " | ".join(cells) + " |")
+            lines.append(f"| {title} | " + (f"{reps.get(m, '-')} | " if reps else "") + " | ".join(cells) + " |")
         lines += ["", RULE_TEXT, ""]
     t = cfg.get("last_run_seconds")
     if t is not None:
