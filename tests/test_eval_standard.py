@@ -48,6 +48,21 @@ def test_real_vs_real_fid_is_biased_by_the_sample_size_and_kid_is_not():
     assert abs(k[32]) < 0.1 * shifted and abs(k[512]) < 0.1 * shifted
 
 
+def test_kid_subset_sums_match_mmd_of_each_subset(monkeypatch):
+    """The indicator-vector kernel sums give each subset's own unbiased MMD² (the slow path)."""
+    from ninb.eval import scores
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(50, 8)), rng.normal(size=(70, 8)) + 0.3
+    fast = kid(a, b, n_subsets=7, subset_size=20, seed=5)
+    picks = np.random.default_rng(5)
+    draws = [(picks.choice(50, 20, replace=False), picks.choice(70, 20, replace=False)) for _ in range(7)]
+    each = [scores.mmd2_unbiased(a[i], b[j]) for i, j in draws]
+    np.testing.assert_allclose(fast, (np.mean(each), np.std(each)), rtol=1e-10)
+    monkeypatch.setattr(scores, "KERNEL_CACHE_ENTRIES", 0)  # too large for the full kernels
+    np.testing.assert_allclose(kid(a, b, n_subsets=7, subset_size=20, seed=5), fast, rtol=1e-10)
+
+
 def test_kid_rejects_bad_input():
     with pytest.raises(NinbValueError, match="n_subsets"):
         kid(np.zeros((4, 2)), np.zeros((4, 2)), n_subsets=0)

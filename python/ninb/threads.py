@@ -23,6 +23,11 @@ Small batches gain nothing from a second thread anyway, so the policy is:
   ``GOMP_SPINCOUNT``) is set already, the process keeps what it has (:func:`describe`
   says which).
 
+- **numpy's BLAS** (OpenBLAS in numpy/scipy wheels) keeps its own pool of spinning threads; the
+  evaluation's matrix work (FID's eigendecompositions, KID's kernels on at most a few thousand rows)
+  runs under :func:`blas_threads` (``threadpoolctl``) with one thread: under one competing process a
+  256 x 256 eigendecomposition took 2.4 s with OpenBLAS's two threads and 0.05 s with one.
+
 Overrides: ``threads=`` on :class:`~ninb.pipeline.InBetweener` or per call (an integer),
 else the ``NINB_THREADS`` environment variable: ``auto`` (the policy above, default), a
 positive integer (that many threads for every call; waits stay passive), or ``off``
@@ -39,7 +44,7 @@ from typing import Callable, Iterator, List, Optional, Sequence, TypeVar, Union
 
 from .errors import NinbValueError
 
-__all__ = ["ROWS_PER_THREAD", "ENV", "apply_wait_policy", "usable_cores", "resolve", "choose_threads",
+__all__ = ["ROWS_PER_THREAD", "ENV", "blas_threads", "apply_wait_policy", "usable_cores", "resolve", "choose_threads",
            "sampling_threads", "parallel_workers", "run_parallel", "describe"]
 
 T = TypeVar("T")
@@ -207,6 +212,22 @@ def run_parallel(tasks: Sequence[Callable[[], T]], workers: int) -> List[T]:
     if errors:
         raise errors[0]
     return results  # type: ignore[return-value]
+
+
+@contextmanager
+def blas_threads(n: int = 1) -> Iterator[None]:
+    """Limit numpy/scipy's BLAS pools to ``n`` threads inside the block (unless ``NINB_THREADS=off``)."""
+    from threadpoolctl import threadpool_limits
+
+    try:
+        off = env_setting() == "off"
+    except NinbValueError:
+        off = False
+    if off:
+        yield
+        return
+    with threadpool_limits(limits=n, user_api="blas"):
+        yield
 
 
 def describe() -> dict:

@@ -39,6 +39,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from ..errors import NinbError
+from ..threads import blas_threads
 from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality
 from .settings import LOCOMOTION
 from .tasks import StandardParams, build_tasks, cell_name
@@ -139,6 +140,11 @@ def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.
 
 def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] = None, allow_partial: bool = False) -> dict:
     """The results document (``{"settings": {S: {ROW: {METRIC: {mean, ci95}}}}, "config": ...}``)."""
+    with blas_threads(1):  # small matrices: a second BLAS thread only spins when the machine is shared
+        return _merge(paths, out_path, allow_partial)
+
+
+def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_partial: bool) -> dict:
     from ..data.windows import WindowDataset
     from ..models.evaluator import Evaluator
     from .protocol import _label_map

@@ -3,10 +3,12 @@
 These follow the HumanML3D / CondMDI evaluation code (``data_loaders/humanml/utils/metrics.py``):
 
 * :func:`fid` -- Fréchet distance between Gaussian fits ``N(mu_a, S_a)`` and ``N(mu_b, S_b)``
-  (``np.cov(rowvar=False)``): ``|mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^{1/2})``, with
-  ``scipy.linalg.sqrtm``; when the product's square root is not finite (singular covariances) the
-  diagonals get ``eps`` jitter and it is recomputed (also when scipy warns that the product is
-  singular, as it is whenever a set has fewer samples than dimensions); the real part is kept.
+  (``np.cov(rowvar=False)``): ``|mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^{1/2})``; the trace of
+  the square root is computed as the sum of the square roots of the eigenvalues of the symmetric
+  ``S_a^{1/2} S_b S_a^{1/2}`` (the reference's ``scipy.linalg.sqrtm`` gives the same trace to rounding
+  but needs jitter when a set has fewer samples than dimensions, and is several times slower).
+* :func:`kid` -- unbiased MMD² with the polynomial kernel ``(x.y / E + 1)^3``, mean and std over
+  random subsets (Bińkowski et al.).
 * :func:`diversity` -- mean L2 distance over ``n_pairs`` random pairs; both index sets are drawn
   without replacement as in the reference when the set holds at least ``n_pairs`` items, otherwise
   with replacement and ``a != b`` (a pair of an item with itself would bias it towards zero).
@@ -24,11 +26,9 @@ All take numpy arrays (or torch tensors, converted) and return Python floats.
 
 from __future__ import annotations
 
-import warnings
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
-from scipy import linalg
 
 from ..errors import NinbValueError, ShapeError
 
@@ -58,18 +58,14 @@ def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma
     if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (mu1.shape[0],) * 2:
         raise ShapeError(f"frechet_distance: mismatched shapes {mu1.shape}, {s1.shape}, {mu2.shape}, {s2.shape}")
     diff = mu1 - mu2
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", linalg.LinAlgWarning)
-        covmean = linalg.sqrtm(s1 @ s2)
-    singular = any(issubclass(w.category, linalg.LinAlgWarning) for w in caught)
-    if singular or not np.isfinite(covmean).all():
-        off = np.eye(s1.shape[0]) * eps
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", linalg.LinAlgWarning)
-            covmean = linalg.sqrtm((s1 + off) @ (s2 + off))
-    if np.iscomplexobj(covmean):
-        covmean = covmean.real
-    d = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * np.trace(covmean))
+    # tr sqrt(s1 s2) = sum of sqrt(eigenvalues of s1^1/2 s2 s1^1/2), a symmetric PSD matrix: exact for
+    # covariances, a few times faster than a general matrix square root, and singular (N < E) sets
+    # need no regularising offset (``eps`` is kept for the signature)
+    w, v = np.linalg.eigh((s1 + s1.T) / 2.0)
+    r1 = (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
+    inner = np.linalg.eigvalsh(r1 @ ((s2 + s2.T) / 2.0) @ r1)
+    tr_covmean = float(np.sqrt(np.clip(inner, 0.0, None)).sum())
+    d = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * tr_covmean)
     return max(d, 0.0)  # rounding can leave identical sets at -1e-12
 
 
@@ -95,10 +91,7 @@ def mmd2_unbiased(x, y) -> float:
     a, b = _as_np(x), _as_np(y)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or a.shape[0] < 2 or b.shape[0] < 2:
         raise ShapeError(f"mmd2_unbiased: expected (m >= 2, E) and (n >= 2, E) features, got {a.shape}, {b.shape}")
-    m, n = a.shape[0], b.shape[0]
-    kxx, kyy, kxy = _poly_kernel(a, a), _poly_kernel(b, b), _poly_kernel(a, b)
-    return float((kxx.sum() - np.trace(kxx)) / (m * (m - 1)) + (kyy.sum() - np.trace(kyy)) / (n * (n - 1))
-                 - 2.0 * kxy.mean())
+    return _mmd2_from_kernels(_poly_kernel(a, a), _poly_kernel(b, b), _poly_kernel(a, b))
 
 
 def kid(feats_a, feats_b, n_subsets: int = 100, subset_size: int = 1000, seed: Optional[int] = 0) -> Tuple[float, float]:
@@ -113,9 +106,41 @@ def kid(feats_a, feats_b, n_subsets: int = 100, subset_size: int = 1000, seed: O
     if m < 2:
         raise NinbValueError(f"kid: need at least 2 rows in each set, got {a.shape[0]} and {b.shape[0]}")
     rng = np.random.default_rng(seed)
-    v = [mmd2_unbiased(a[rng.choice(a.shape[0], m, replace=False)], b[rng.choice(b.shape[0], m, replace=False)])
-         for _ in range(n_subsets)]
+    draws = [(rng.choice(a.shape[0], m, replace=False), rng.choice(b.shape[0], m, replace=False))
+             for _ in range(n_subsets)]
+    na, nb = a.shape[0], b.shape[0]
+    if na * na + nb * nb + na * nb > KERNEL_CACHE_ENTRIES:
+        v = [mmd2_unbiased(a[i], b[j]) for i, j in draws]
+    else:
+        v = _mmd2_subsets(a, b, draws, m)
     return float(np.mean(v)), float(np.std(v))
+
+
+def _mmd2_subsets(a: np.ndarray, b: np.ndarray, draws, m: int) -> np.ndarray:
+    """The unbiased MMD² of every subset pair at once: each subset is a 0/1 indicator column, so its
+    kernel sums are ``u^T K u`` of the full kernels, computed once (the same sums as
+    :func:`mmd2_unbiased` on the subsets, a few times faster)."""
+    ua = np.zeros((a.shape[0], len(draws)))
+    ub = np.zeros((b.shape[0], len(draws)))
+    for s, (i, j) in enumerate(draws):
+        ua[i, s] = 1.0
+        ub[j, s] = 1.0
+
+    def within(k: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return ((u * (k @ u)).sum(0) - np.diag(k) @ u) / (m * (m - 1))
+
+    kab = _poly_kernel(a, b)
+    return within(_poly_kernel(a, a), ua) + within(_poly_kernel(b, b), ub) - 2.0 * (ua * (kab @ ub)).sum(0) / (m * m)
+
+
+#: ``kid`` computes the three full kernel matrices once when they hold at most this many entries (~400 MB)
+KERNEL_CACHE_ENTRIES = 50_000_000
+
+
+def _mmd2_from_kernels(kxx: np.ndarray, kyy: np.ndarray, kxy: np.ndarray) -> float:
+    m, n = kxx.shape[0], kyy.shape[0]
+    return float((kxx.sum() - np.trace(kxx)) / (m * (m - 1)) + (kyy.sum() - np.trace(kyy)) / (n * (n - 1))
+                 - 2.0 * kxy.mean())
 
 
 def _pairs(n: int, n_pairs: int, rng: np.random.Generator) -> Tuple[np.ndarray, np.ndarray]:
