@@ -88,6 +88,40 @@ def test_checkpoint_round_trip_and_wrong_kind(tmp_path):
         frame_model_from_preset("tst", "huge", 5, 16)
 
 
+def test_shipping_stores_half_weights_and_float32_statistics(tiny_model_dir, tmp_path):
+    """``python -m ninb.train.package --condmdi/--tst``: the weights as float16, the feature
+    statistics exact; the shipped model loads and predicts as the run did (to float16 rounding);
+    an existing one is kept unless --overwrite; a folder without a model is refused."""
+    from safetensors import safe_open
+
+    from ninb.train.package import main as package_main
+
+    run = tmp_path / "run"
+    m = frame_model_from_preset("tst", "tiny", 5, 16)
+    with torch.no_grad():
+        m.feat_mean.copy_(torch.linspace(-1.0, 1.0, m.n_features) + 1e-4)
+        m.feat_std.copy_(torch.linspace(0.3, 2.0, m.n_features))
+        for w in m.parameters():  # a trained-like model (the zero-initialised output layers predict nothing)
+            w.add_(0.1 * torch.randn_like(w))
+    save_frame_model(m, run)
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    assert package_main(["--tst", str(run), "--out", str(d)]) == 2  # tst/ is there already
+    assert package_main(["--tst", str(run), "--out", str(d), "--overwrite"]) == 0
+    shipped, _ = load_frame_model(d / "tst", "tst")
+    assert torch.equal(shipped.feat_mean, m.feat_mean) and torch.equal(shipped.feat_std, m.feat_std)
+    files = list((d / "tst").glob("*.safetensors"))
+    with safe_open(str(files[0]), "pt") as f:
+        dtypes = {k: f.get_tensor(k).dtype for k in f.keys()}
+    assert dtypes["feat_mean"] == torch.float32 and torch.float16 in dtypes.values()
+    x, mask = torch.randn(2, 16, m.n_features), torch.zeros(2, 16, dtype=torch.bool)
+    mask[:, [0, 15]] = True
+    with torch.no_grad():
+        a, b = m(x, x, mask)[1], shipped(x, x, mask)[1]
+    assert 0 < (a - b).abs().max() < 2e-2 * a.abs().max()  # float16 rounding, no more
+    assert package_main(["--tst", str(run), "--out", str(tmp_path / "empty")]) == 2  # no model.json
+
+
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("kind", ["condmdi", "tst"])
 def test_training_lowers_the_loss_and_resumes(kind, tmp_path):

@@ -2,6 +2,8 @@
 
     python -m ninb.train.package --vae runs/vae_small/best --dit runs/ldm_small/best \\
         --data cache/bandai --out python/ninb/weights/bandai-small [--guidance guidance.json]
+    # the motion-space baselines (issue 17), into an existing folder
+    python -m ninb.train.package --condmdi runs/condmdi/best --tst runs/tst/best --out python/ninb/weights/bandai-small
 
 ``model.json`` is the model card: data source and licence, the guidance defaults,
 and two representative poses of the training split for ``ninb demo`` (the first
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 from pathlib import Path
 
 
@@ -20,7 +23,7 @@ from ..checkpoint import load_checkpoint, save_checkpoint
 from ..errors import NinbError
 from ..data.windows import WindowDataset
 
-__all__ = ["package_model"]
+__all__ = ["package_model", "add_frame_models"]
 
 
 def _demo_poses(ds: WindowDataset) -> list:
@@ -46,6 +49,42 @@ def _datasets(manifest: dict) -> str:
     return " and ".join(names) or "clips"
 
 
+#: tensors that stay float32 when a checkpoint ships: normalisation statistics
+_STATS_SUFFIXES = ("_stats",)
+_STATS_KEYS = ("feat_mean", "feat_std")
+
+
+def _ship(src, dst: Path, kind: str) -> None:
+    """Copy a checkpoint with its network weights as float16 (half the size; loading casts back
+    to float32); statistics stay float32."""
+    doc, files = load_checkpoint(src, kind)
+    tensors = {stem: {k: (v.half() if v.is_floating_point() and not stem.endswith(_STATS_SUFFIXES)
+                          and not k.endswith(_STATS_KEYS) else v)
+                      for k, v in sd.items()} for stem, sd in files.items()}
+    save_checkpoint(dst, kind, doc["config"], tensors, meta={**doc.get("meta", {}), "stored_dtype": "float16"})
+
+
+def add_frame_models(out, runs: dict, overwrite: bool = False) -> Path:
+    """Ship trained motion-space baselines (``{"condmdi": run_dir, "tst": run_dir}``) into the model
+    folder ``out`` (which must hold a model already), as ``out/condmdi``, ``out/tst``."""
+    from ..models.frames import FRAME_KINDS
+
+    out = Path(out)
+    if not (out / "model.json").is_file():
+        raise NinbError(f"--out: {out} holds no model (model.json); package the VAE and DiT first")
+    unknown = [k for k in runs if k not in FRAME_KINDS]
+    if unknown:
+        raise NinbError(f"unknown frame model(s) {unknown} (known: {', '.join(FRAME_KINDS)})")
+    present = [str(out / k) for k in runs if (out / k).exists()]
+    if present and not overwrite:
+        raise NinbError(f"--out: {', '.join(present)} exist; pass --overwrite to replace them")
+    for k, src in runs.items():
+        if (out / k).exists():
+            shutil.rmtree(out / k)
+        _ship(src, out / k, FRAME_KINDS[k])
+    return out
+
+
 def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False) -> Path:
     out = Path(out)
     ours = [out / "vae", out / "dit", out / "model.json"]
@@ -56,13 +95,7 @@ def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None,
         shutil.rmtree(p) if p.is_dir() else p.unlink()
     out.mkdir(parents=True, exist_ok=True)
     for src, name, kind in ((vae_dir, "vae", "ninb.vae"), (dit_dir, "dit", "ninb.dit")):
-        doc, files = load_checkpoint(src, kind)
-        # network weights ship as float16 (half the size; loading casts back to float32),
-        # statistics stay float32
-        tensors = {stem: {k: (v.half() if v.is_floating_point() and not stem.endswith("_stats") else v)
-                          for k, v in sd.items()} for stem, sd in files.items()}
-        save_checkpoint(out / name, kind, doc["config"], tensors,
-                        meta={**doc.get("meta", {}), "stored_dtype": "float16"})
+        _ship(src, out / name, kind)
     ds = WindowDataset(data_dir, "train")
     card = {
         "name": out.name,
@@ -80,15 +113,31 @@ def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None,
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vae", required=True)
-    p.add_argument("--dit", required=True)
-    p.add_argument("--data", required=True)
+    p.add_argument("--vae", help="VAE run checkpoint (with --dit and --data)")
+    p.add_argument("--dit", help="DiT run checkpoint")
+    p.add_argument("--data", help="the prepared dataset the model was trained on (model card, demo poses)")
+    p.add_argument("--condmdi", help="a trained condmdi checkpoint to ship as OUT/condmdi")
+    p.add_argument("--tst", help="a trained tst checkpoint to ship as OUT/tst")
     p.add_argument("--out", required=True)
     p.add_argument("--guidance", default=None, help="JSON file of GuidanceConfig defaults")
     p.add_argument("--overwrite", action="store_true")
     a = p.parse_args(argv)
-    g = json.loads(Path(a.guidance).read_text()) if a.guidance else None
-    print(package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite))
+    core = [a.vae, a.dit, a.data]
+    frames = {k: v for k, v in (("condmdi", a.condmdi), ("tst", a.tst)) if v}
+    if any(core) and not all(core):
+        p.error("--vae, --dit and --data go together")
+    if not any(core) and not frames:
+        p.error("nothing to package: give --vae/--dit/--data and/or --condmdi/--tst")
+    try:
+        if all(core):
+            g = json.loads(Path(a.guidance).read_text()) if a.guidance else None
+            package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite)
+        if frames:
+            add_frame_models(a.out, frames, a.overwrite)
+    except NinbError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(a.out)
     return 0
 
 
