@@ -21,7 +21,7 @@ from ninb.eval.reference import load_reference, valid_jerk_mean  # noqa: E402
 from ninb.eval.scores import fid, kid  # noqa: E402
 from ninb.eval.standard import _arrays, _refine, _sample, build_conditions, score_windows, spread_records  # noqa: E402
 from ninb.eval.tasks import (StandardParams, build_tasks, chunk_windows, parse_shard, sampling_task,  # noqa: E402
-                             sampling_tasks, shard_tasks, window_seeds)
+                             sampling_tasks, shard_tasks, task_cost, window_seeds)
 from ninb.models.hub import resolve_model_dir  # noqa: E402
 
 
@@ -219,6 +219,10 @@ def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
     assert len(set(ids)) == len(ids)
     shards = [shard_tasks(tasks, (i, 3)) for i in (1, 2, 3)]
     assert sorted(t.id for s in shards for t in s) == sorted(ids)
+    balanced = [shard_tasks(tasks, (i, 3), 23, p) for i in (1, 2, 3)]  # by estimated cost
+    assert sorted(t.id for s in balanced for t in s) == sorted(ids)
+    loads = [sum(task_cost(t, 23, p) for t in s) for s in balanced]
+    assert max(loads) - min(loads) <= max(task_cost(t, 23, p) for t in tasks)  # within one task of even
     dno = sorted({int(w) for t in tasks if t.method == "dno" and t.part != "mm" for w in chunk_windows(t, 23, p)})
     assert len(dno) == 7  # the stated subset
     img = np.concatenate([chunk_windows(t, 23, p) for t in tasks

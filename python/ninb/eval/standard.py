@@ -274,7 +274,7 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     n = len(ds) if p.n_windows is None else min(p.n_windows, len(ds))
     sk = ds.skeleton
     tasks = build_tasks(settings, methods, n, p, variants)
-    mine = shard_tasks(sampling_tasks(tasks), shard)
+    mine = shard_tasks(sampling_tasks(tasks), shard, n, p)  # balanced by estimated cost
     wanted: Dict[str, List[Task]] = {}  # sampling task id -> the tasks recorded from it
     for t in tasks:
         wanted.setdefault(sampling_task(t).id, []).append(t)

@@ -30,7 +30,7 @@ from .settings import SETTING_NAMES
 
 __all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
            "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs", "method_chunk",
-           "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS"]
+           "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
 
 VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
@@ -182,10 +182,35 @@ def parse_shard(text: Optional[str]) -> Tuple[int, int]:
     return i, n
 
 
-def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int]) -> List[Task]:
-    """Every N-th task from the I-th (so shards get similar mixes of cheap and costly tasks)."""
-    i, n = shard
-    return list(tasks[i - 1::n])
+#: CPU seconds per sample (with its ``+refine`` row) measured in the first full standard run
+#: (EVAL.md, "Run time"); only their ratios matter: they balance the shards
+COST_PER_SAMPLE: Dict[str, float] = {"real": 0.003, "slerp": 0.10, "latent-opt": 0.50, "dno": 33.3, "dps": 0.78,
+                                     "none": 0.41, "img": 0.93, "img-geo": 0.51, "img-slerp": 1.25,
+                                     "condmdi": 2.47, "tst": 0.11}
+
+
+def task_cost(task: Task, n: int, p: StandardParams) -> float:
+    """Estimated CPU seconds of a task: its samples times its method's cost per sample."""
+    samples = len(chunk_windows(task, n, p)) * (p.mm_samples if task.part == "mm" else 1)
+    return samples * COST_PER_SAMPLE.get(task.method, 1.0)
+
+
+def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int], n: Optional[int] = None,
+                p: Optional[StandardParams] = None) -> List[Task]:
+    """The I-th of N shards, in task order. Given the window count ``n`` and the parameters, the
+    shards are balanced by estimated cost (longest tasks first, each to the least-loaded shard;
+    deterministic, so every shard process computes the same partition); otherwise every N-th
+    task from the I-th."""
+    i, k = shard
+    if n is None or p is None or k == 1:
+        return list(tasks[i - 1::k])
+    costs = [task_cost(t, n, p) for t in tasks]
+    load, owner = [0.0] * k, [0] * len(tasks)
+    for j in sorted(range(len(tasks)), key=lambda j: (-costs[j], j)):
+        s = min(range(k), key=lambda s: (load[s], s))
+        owner[j] = s
+        load[s] += costs[j]
+    return [t for j, t in enumerate(tasks) if owner[j] == i - 1]
 
 
 def task_costs(tasks: Sequence[Task]) -> Dict[str, int]:
