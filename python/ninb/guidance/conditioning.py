@@ -51,7 +51,7 @@ from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
-           "unpack_partial", "partial_channels", "token_features", "reads_channel_masks"]
+           "unpack_partial", "partial_channels", "token_features", "reads_channel_masks", "root_position_channels"]
 
 #: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens),
 #: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
@@ -129,6 +129,12 @@ class PartialTargets:
 
 def key_feature_dim(n_joints: int) -> int:
     return 9 * n_joints + 9
+
+
+def root_position_channels(n_joints: int) -> slice:
+    """The root position's three channels in a key feature vector (raw or z-scored): after the J
+    root-relative positions (3J), the J 6D rotations (6J) and the root orientation (6)."""
+    return slice(9 * n_joints + 6, 9 * n_joints + 9)
 
 
 def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -263,7 +269,7 @@ class KeyframeBatch:
                     dit_mask[i, keep] = True
             keep = torch.zeros_like(z, dtype=torch.bool)
             keep[full] = True
-            keep[..., 9 * j + 6:9 * j + 9] |= axes  # the root position channels of constrained axes
+            keep[..., root_position_channels(j)] |= axes  # the root position channels of constrained axes
             token_keep = keep & dit_mask[..., None]
             feats = z * token_keep
         k = int(counts.max())
@@ -357,7 +363,7 @@ class KeyframeBatch:
         pos = raw[..., : 3 * j].reshape(b, k, j, 3)
         rot6 = raw[..., 3 * j : 9 * j].reshape(b, k, j, 6)
         root_mats = sixd_to_matrix(raw[..., 9 * j : 9 * j + 6])
-        root_pos = raw[..., 9 * j + 6 : 9 * j + 9]
+        root_pos = raw[..., root_position_channels(j)]
         return {
             "rel_pos": pos,
             "glob_mats": sixd_to_matrix(rot6),

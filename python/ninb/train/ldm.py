@@ -49,7 +49,8 @@ from ..data.placing import draw_key_masks, first_key_frames, place_globals, plac
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
 from ..errors import CheckpointError
-from ..guidance.conditioning import batch_from_features, key_feature_dim, key_features_from_raw, keyframe_loss
+from ..guidance.conditioning import (batch_from_features, key_feature_dim, key_features_from_raw, keyframe_loss,
+                                     root_position_channels)
 from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
@@ -162,7 +163,7 @@ def partial_training_tokens(feats: torch.Tensor, raw: torch.Tensor, mask: torch.
     keep = torch.zeros(b, t, f, dtype=torch.bool, device=feats.device)
     keep[~part] = mask[~part][..., None].expand(-1, -1, f)
     root = torch.zeros(f, dtype=torch.bool, device=feats.device)
-    root[9 * j + 6:9 * j + 9] = True
+    root[root_position_channels(j)] = True
     keep[part] = frames[part][..., None] & root
     z = key_features_from_raw(vae, raw)
     return torch.cat([z * keep, keep.to(z.dtype)], dim=-1), frames
