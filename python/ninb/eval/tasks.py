@@ -29,7 +29,7 @@ from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
 __all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
-           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "task_costs", "method_chunk",
+           "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "method_chunk",
            "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
 
 VARIANTS = ("paper", "refine")
@@ -211,11 +211,3 @@ def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int], n: Optional[int] 
         owner[j] = s
         load[s] += costs[j]
     return [t for j, t in enumerate(tasks) if owner[j] == i - 1]
-
-
-def task_costs(tasks: Sequence[Task]) -> Dict[str, int]:
-    """Number of tasks per method (for progress and the run-time estimate)."""
-    out: Dict[str, int] = {}
-    for t in tasks:
-        out[t.method] = out.get(t.method, 0) + 1
-    return out
