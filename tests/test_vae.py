@@ -365,11 +365,20 @@ def test_v2_decoder_is_smooth_in_time_and_v1_is_not(data):
     assert _jerk_growth(relu, z) > 4.0
 
 
-def test_shipped_v1_checkpoint_loads_as_format_1():
-    v1 = MotionVAE.from_pretrained("bandai-small")
+def _format_1_checkpoint(data, d):
+    """A checkpoint as ninb 0.x wrote the v1 weights: a ReLU decoder at frame-0 placement, and neither
+    ``meta.vae_format`` nor the ``activation`` / ``placement`` config fields."""
+    torch.manual_seed(0)
+    MotionVAE.from_preset("tiny", data["skeleton"], data["stats"], activation="relu", placement="frame0").save(d)
+    doc = json.loads((d / "config.json").read_text())
+    del doc["meta"]["vae_format"], doc["config"]["activation"], doc["config"]["placement"]
+    (d / "config.json").write_text(json.dumps(doc))
+    return d
+
+
+def test_v1_checkpoint_loads_as_format_1(data, tmp_path):
+    v1 = MotionVAE.from_pretrained(_format_1_checkpoint(data, tmp_path / "v1"))
     assert v1.config.activation == "relu" and v1.config.placement == "frame0"
-    doc = json.loads((ninb.models.hub.WEIGHTS_DIR / "bandai-small" / "vae" / "config.json").read_text())
-    assert "vae_format" not in doc["meta"] and "activation" not in doc["config"]
 
 
 def test_v2_round_trip_and_unknown_formats(data, tmp_path):
@@ -383,7 +392,7 @@ def test_v2_round_trip_and_unknown_formats(data, tmp_path):
     with torch.no_grad():
         torch.testing.assert_close(back.decode(z)["world_pos"], model.decode(z)["world_pos"])
     # a v1-architecture model saved again keeps its ReLU decoder, now recorded explicitly
-    v1 = MotionVAE.from_pretrained("bandai-small")
+    v1 = MotionVAE.from_pretrained(_format_1_checkpoint(data, tmp_path / "v1"))
     v1.save(tmp_path / "v1again")
     assert MotionVAE.from_pretrained(tmp_path / "v1again").config.activation == "relu"
     for fmt, msg in ((3, "newer ninb"), ("2", "vae_format"), (0, "vae_format")):
