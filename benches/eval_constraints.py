@@ -2,8 +2,8 @@
 
     PYTHONPATH=python nice -n 10 .venv/bin/python benches/eval_constraints.py [--windows 24]
         [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 1]
-        [--data ../shared/data] [--sections partial,path,waypoints] [--tokens drop|zero]
-        [--path-methods img[,none]] [--waypoint-methods img[,none]] [--reference]
+        [--data ../shared/data] [--sections partial,path,waypoints,feet] [--tokens drop|zero]
+        [--path-methods img[,none]] [--waypoint-methods img[,none]] [--feet-methods img,slerp] [--reference]
         [--out runs/eval_constraints.json]
 
 Windows: 128-frame windows (start every 64 frames, as the evaluation split) of the dataset-2
@@ -30,6 +30,10 @@ Sections (each prints its own table):
   placed at frame 0 (as the reference) before they are embedded.
 * ``waypoints``: ground x/z of the root at Random K=5 frames (``root_path`` with (K, 2)
   positions): horizontal error at the waypoints for ``img``.
+* ``feet``: full-body Random K=5 keys, each of ``--feet-methods`` run twice through
+  ``inbetween_batch`` (same seeds), without and with ``cleanup="feet"``: foot-skating ratio
+  (:func:`ninb.contacts.skating_ratio`, both presets, the evaluator's calibrated thresholds as in
+  the standard protocol) beside the real windows', keyframe error and mean jerk before and after.
 
 ``--tokens`` selects what v1's DiT sees of partial keys (``ninb.guidance.conditioning.PARTIAL_TOKENS``,
 the ablation behind its default: ``drop`` = only full-body keys become tokens, ``zero`` = every
@@ -239,6 +243,40 @@ def section_waypoints(pipe, ws, masks, seeds, steps, methods, evaluator, ref) ->
     return res
 
 
+def section_feet(pipe, ws, masks, seeds, steps, methods, ref) -> dict:
+    import ninb
+    from ninb.contacts import skating_ratio
+    from ninb.metrics import keyframe_error
+
+    gt = positions(ws)
+    keysets = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
+
+    def skate(ms) -> Dict[str, float]:
+        return {pre: float(skating_ratio(ms, ref.calibration, preset=pre).mean()) for pre in ("paper", "condmdi")}
+
+    real = skate(ws)
+    res: Dict[str, dict] = {"real": {"skate": real, "jerk": mean_jerk(ws)}}
+    print("\n| full-body keys, Random K=5 | skating (paper) | skating (condmdi) | keyframe error (cm) | mean jerk | s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    row("real windows", sp=real["paper"], sc=real["condmdi"], err="–", j=res["real"]["jerk"], s="–")
+    for method in methods:
+        for clean in (None, "feet"):
+            t0 = time.time()
+            outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32",
+                                                       batch_invariant=False, cleanup=clean)]
+            dt = time.time() - t0
+            sk = skate(outs)
+            e = keyframe_error(positions(outs), gt, masks)
+            name = method + ("+cleanup" if clean else "")
+            res[name] = {"skate": sk, "skate_gap_to_real": {k: sk[k] - real[k] for k in sk},
+                         "key_error_m": float(e.mean()), "jerk": mean_jerk(outs), "seconds": dt}
+            row(f"`{method}`" + (', `cleanup="feet"`' if clean else ""), sp=sk["paper"], sc=sk["condmdi"],
+                err=100 * e.mean(), j=res[name]["jerk"], s=round(dt))
+    print(f"({len(ws)} windows; calibration: rest heights {np.round(ref.calibration.rest_height, 4).tolist()} m, "
+          f"margin {ref.calibration.margin} m)")
+    return res
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=os.environ.get("NINB_DATA", str(ROOT.parent / "shared" / "data")))
@@ -248,11 +286,12 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--sections", default="partial,path,waypoints")
+    p.add_argument("--sections", default="partial,path,waypoints,feet")
     p.add_argument("--waypoint-windows", type=int, default=None, help="windows of the waypoint section (default --windows)")
     p.add_argument("--path-methods", default="img", help="methods on the root path (comma-separated; img is needed "
                    "for the FID ratio)")
     p.add_argument("--waypoint-methods", default="img")
+    p.add_argument("--feet-methods", default="img,slerp", help="methods of the feet section (comma-separated)")
     p.add_argument("--reference", action="store_true", help="partial section: also img with full-body keys")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a GuidanceConfig override for the constrained runs, e.g. geo_scale=0.8")
@@ -276,7 +315,7 @@ def main(argv=None) -> int:
     clips = test_clips(Path(a.data), ROOT / "cache" / "eval_constraints")
     pipe = ninb.InBetweener.from_pretrained(a.model, threads=a.threads)
     sections = a.sections.split(",")
-    n_max = max(a.windows if set(sections) & {"partial", "waypoints"} else 0, a.fid_windows if "path" in sections else 0)
+    n_max = max(a.windows if set(sections) & {"partial", "waypoints", "feet"} else 0, a.fid_windows if "path" in sections else 0)
     ws_all, n_cands, n_clips = windows(clips, n_max, a.seed)
     masks_all = get_setting("random5").mask(len(ws_all), 128, seed=0)
     seeds_all = [a.seed + i for i in range(len(ws_all))]
@@ -305,6 +344,8 @@ def main(argv=None) -> int:
                                              a.waypoint_methods.split(","), evaluator, ref)
         real = plausibility(evaluator, ref, ws_all[:nw])
         print(f"(real windows' FID {real['fid']:.4g}, the floor at {nw} windows)")
+    if "feet" in sections:
+        out["feet"] = section_feet(pipe, ws_all[:n], masks_all[:n], seeds_all[:n], a.steps, a.feet_methods.split(","), ref)
     out["seconds"] = time.time() - t_all
     print(f"\ntotal {out['seconds']:.0f} s")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
