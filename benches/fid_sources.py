@@ -12,7 +12,7 @@ seeded subset of ``--n`` (the size of a protocol run, so the floor matches that 
   samples could score at best;
 * the real windows smoothed in time by a Gaussian of sigma 1, 2, 3 frames (quaternions
   hemisphere-aligned, filtered, renormalised; root positions filtered), with their mean jerk over
-  the real one's — what over-smoothing alone costs.
+  the real one's (valid frames only, as the protocol) — what over-smoothing alone costs.
 """
 
 from __future__ import annotations
@@ -26,10 +26,9 @@ import torch
 def main(argv=None) -> int:
     from scipy.ndimage import gaussian_filter1d
 
-    from ninb import metrics as M
     from ninb.data.windows import WindowDataset
     from ninb.eval.protocol import window_positions
-    from ninb.eval.reference import load_reference
+    from ninb.eval.reference import load_reference, valid_jerk_mean
     from ninb.eval.scores import fid
     from ninb.models.evaluator import Evaluator
     from ninb.models.hub import resolve_model_dir
@@ -53,9 +52,13 @@ def main(argv=None) -> int:
     sk = ds.skeleton
     offsets = torch.tensor(sk.offsets, dtype=torch.float32)
 
+    valid = ds.valid.numpy()
+
     def jerk(q, r) -> float:
+        """Mean jerk over valid (non-padded) frames, as the standard protocol takes it."""
         pos = window_positions(np.asarray(q, np.float32), np.asarray(r, np.float32), offsets, sk.parents)
-        return float(np.mean(M.jerk(pos.astype(np.float64))))
+        total, count = valid_jerk_mean(pos.astype(np.float64), valid)
+        return total / max(count, 1)
 
     def row(name, q, r, jerk_ratio=None) -> None:
         e = ev.score(torch.as_tensor(q, dtype=torch.float32), torch.as_tensor(r, dtype=torch.float32))["embedding"]
