@@ -95,3 +95,28 @@ def test_check_vae_reports_each_placement(run):
     t = np.arange(128)[None, :, None, None] / 30.0
     assert _high_share(np.sin(2 * np.pi * 1.0 * t) * np.ones((1, 1, 2, 3)), 30.0) < 0.05
     assert _high_share(np.sin(2 * np.pi * 10.0 * t) * np.ones((1, 1, 2, 3)), 30.0) > 0.95
+
+
+def test_train_ldm_starts_from_init_weights(run):
+    """``--init``: a new run starts from a kept DiT's weights (fresh optimiser and schedule); a DiT of
+    another shape is refused by name."""
+    from ninb.models.dit import dit_from_preset, save_dit
+    from ninb.diffusion import NoiseSchedule
+
+    first = run / "ldm_first"
+    cfg = LDMTrainConfig(preset="tiny", max_steps=2, eval_every=2, batch=8, threads=1, ema=0.5)
+    train_ldm(run / "data", run / "vae" / "best", first, cfg, progress=False)
+    kept, _, _ = load_dit(first / "best")
+    # another seed (another fresh initialisation) and ema=1.0, which keeps the EMA at its starting
+    # weights: the second run's best is the kept DiT only if --init was loaded
+    cfg = LDMTrainConfig(**{**cfg.__dict__, "ema": 1.0, "seed": 1})
+    second = run / "ldm_second"
+    train_ldm(run / "data", run / "vae" / "best", second, cfg, progress=False, init=first / "best")
+    ema, _, _ = load_dit(second / "best")
+    for (name, a), b in zip(kept.state_dict().items(), ema.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert json.loads((second / "train_config.json").read_text())["init"] == str(first / "best")
+    other = dit_from_preset("tiny", kept.config.latent_dim, kept.config.key_feat_dim, depth=3)
+    save_dit(other, run / "other_dit", NoiseSchedule())
+    with pytest.raises(CheckpointError, match="--init.*depth 3"):
+        train_ldm(run / "data", run / "vae" / "best", run / "ldm_third", cfg, progress=False, init=run / "other_dit")

@@ -80,7 +80,7 @@ def _cmd_train_ldm(a: argparse.Namespace) -> int:
     check_out_folder(a.out)
     resolve_device(a.device, "--device")
     train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet,
-              device=a.device)
+              device=a.device, init=a.init)
     return 0
 
 
@@ -321,6 +321,8 @@ def _add_train(sub: Any) -> Any:
     tl = train.add_parser("ldm", help="train the latent diffusion denoiser")
     _add_train_options(tl, LDMTrainConfig)
     tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
+    tl.add_argument("--init", default=None, help="start from this DiT checkpoint's weights (a run's best/ or a "
+                                                  "model folder's dit/), with a fresh optimiser and schedule")
     tl.set_defaults(fn=_cmd_train_ldm)
     from .train.frames import FrameTrainConfig
 

@@ -211,18 +211,32 @@ def ldm_losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConf
 
 
 def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = False, progress: bool = True,
-              device: DeviceArg = "auto") -> Dict[str, float]:
+              device: DeviceArg = "auto", init=None) -> Dict[str, float]:
     """Train the denoiser on the frozen VAE ``vae_dir``; returns the best validation loss, the
     steps, seconds and parameter count (on every rank of a distributed run).
 
+    ``init``: a DiT checkpoint (a run's ``best``, or a model folder's ``dit``) whose weights start
+    the denoiser and its EMA, with a fresh optimiser and learning-rate schedule: training goes on
+    from a kept model when its run folder is gone. Its shape must be the preset's for this VAE.
     ``device``: see :func:`ninb.device.resolve_device`; under torchrun, each process joins the
     process group (:func:`ninb.distributed.session`) and takes ``cfg.batch`` windows of each step."""
     with session(device) as ranks:
-        return _train_ldm(data_dir, vae_dir, out_dir, cfg, resume, progress, ranks)
+        return _train_ldm(data_dir, vae_dir, out_dir, cfg, resume, progress, ranks, init)
+
+
+def _initial_weights(dit, init) -> None:
+    """Load ``init``'s weights into ``dit`` (CheckpointError naming ``--init`` when they do not fit)."""
+    src, _, _ = load_dit(init)
+    if src.config.to_dict() != dit.config.to_dict():
+        mine, theirs = dit.config.to_dict(), src.config.to_dict()
+        diff = ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))
+                         if mine.get(k) != theirs.get(k))
+        raise CheckpointError(f"--init: {init} is a different DiT: {diff}")
+    dit.load_state_dict(src.state_dict())
 
 
 def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, progress: bool,
-               ranks: Ranks) -> Dict[str, float]:
+               ranks: Ranks, init=None) -> Dict[str, float]:
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not resume:
@@ -243,13 +257,16 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
     schedule = NoiseSchedule()
     key_dim = key_feature_dim(vae.skeleton.n_joints) * (2 if cfg.key_masks else 1)  # + channel masks
     dit = dit_from_preset(cfg.preset, vae.latent_dim, key_dim).to(ranks.device)
+    resuming = resume and (out / "last" / "config.json").is_file()
+    if init is not None and not resuming:
+        _initial_weights(dit, init)
     ema = copy.deepcopy(dit).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
     opt = torch.optim.AdamW(dit.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
-    if resume and (out / "last" / "config.json").is_file():
+    if resuming:
         m, _, _ = load_dit(out / "last")
         dit.load_state_dict(m.state_dict())
         e, _, _ = load_dit(out / "last_ema")
@@ -258,8 +275,11 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
         step, offset, best = meta["step"], meta["elapsed"], meta["best"]
         gen.manual_seed(cfg.seed + step)
         log.info(f"resumed at step {step}")
+    elif init is not None:
+        log.info(f"started from the weights of {init}")
     if ranks.main:
-        (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+        (out / "train_config.json").write_text(json.dumps({**asdict(cfg), "init": None if init is None else str(init)},
+                                                          indent=1))
     t0 = time.time()
     c_train, c_val = precompute_latents(vae, train), precompute_latents(vae, val)
     n_train, n_val = len(c_train["valid"]), len(c_val["valid"])
