@@ -120,3 +120,4 @@ def test_train_ldm_starts_from_init_weights(run):
     save_dit(other, run / "other_dit", NoiseSchedule())
     with pytest.raises(CheckpointError, match="--init.*depth 3"):
         train_ldm(run / "data", run / "vae" / "best", run / "ldm_third", cfg, progress=False, init=run / "other_dit")
+    assert not (run / "ldm_third").exists() or not any((run / "ldm_third").iterdir())  # nothing written

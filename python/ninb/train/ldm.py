@@ -227,8 +227,8 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
 def _initial_weights(dit, init) -> None:
     """Load ``init``'s weights into ``dit`` (CheckpointError naming ``--init`` when they do not fit)."""
     src, _, _ = load_dit(init)
-    if src.config.to_dict() != dit.config.to_dict():
-        mine, theirs = dit.config.to_dict(), src.config.to_dict()
+    mine, theirs = dit.config.to_dict(), src.config.to_dict()
+    if mine != theirs:
         diff = ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))
                          if mine.get(k) != theirs.get(k))
         raise CheckpointError(f"--init: {init} is a different DiT: {diff}")
@@ -245,6 +245,12 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
     train, val = WindowDataset(data_dir, "train"), WindowDataset(data_dir, "val")
     if not train.skeleton.same_as(vae.skeleton):
         raise CheckpointError(f"--vae: its skeleton does not match the dataset's ({data_dir})")
+    torch.manual_seed(cfg.seed)
+    key_dim = key_feature_dim(vae.skeleton.n_joints) * (2 if cfg.key_masks else 1)  # + channel masks
+    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_dim).to(ranks.device)
+    resuming = resume and (out / "last" / "config.json").is_file()
+    if init is not None and not resuming:
+        _initial_weights(dit, init)  # before anything is written into --out
     ranks.barrier()  # every rank has checked --out before rank 0 writes into it
     log = make_logger(out, "ldm", write=ranks.main)
     for p in vae.parameters():
@@ -253,13 +259,7 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
     if vae.config.placement != cfg.placement:
         log.info(f"warning: the VAE was trained at {vae.config.placement} placement, the DiT is trained at "
                  f"{cfg.placement}; its latents of such windows are out of the VAE's training distribution")
-    torch.manual_seed(cfg.seed)
     schedule = NoiseSchedule()
-    key_dim = key_feature_dim(vae.skeleton.n_joints) * (2 if cfg.key_masks else 1)  # + channel masks
-    dit = dit_from_preset(cfg.preset, vae.latent_dim, key_dim).to(ranks.device)
-    resuming = resume and (out / "last" / "config.json").is_file()
-    if init is not None and not resuming:
-        _initial_weights(dit, init)
     ema = copy.deepcopy(dit).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
