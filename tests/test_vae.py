@@ -510,6 +510,40 @@ def test_train_vae_writes_resumable_checkpoints_with_latent_statistics(tmp_path)
     assert json.loads((out / "last" / "config.json").read_text())["meta"]["step"] == 6
 
 
+def test_train_vae_decoder_only_keeps_encoder_and_latent_statistics(tmp_path):
+    """``--init DIR --decoder-only``: the decoder trains, while the encoder, its input statistics
+    and the latent statistics stay the kept VAE's (a DiT trained on its latents still fits); a
+    resumed decoder-only run keeps them too; ``--decoder-only`` without ``--init`` is refused."""
+    from ninb.errors import NinbError
+    from ninb.train.vae import encoder_parameters, train_vae
+
+    data_dir = _prepared(tmp_path, (0.34, 0.33, 0.33))
+    base = VAETrainConfig(preset="tiny", max_steps=3, eval_every=100, batch=8, crop=32, threads=1, minutes=5.0)
+    train_vae(data_dir, tmp_path / "first", base, progress=False)
+    kept = MotionVAE.from_pretrained(tmp_path / "first" / "best")
+    cfg = VAETrainConfig(**{**base.__dict__, "decoder_only": True, "lr": 1e-2, "seed": 3})
+    train_vae(data_dir, tmp_path / "dec", cfg, progress=False, init=tmp_path / "first" / "best")
+    new = MotionVAE.from_pretrained(tmp_path / "dec" / "best")
+    a, b = kept.state_dict(), new.state_dict()
+    enc = {n for n, p in kept.named_parameters() if any(p is q for q in encoder_parameters(kept))}
+    assert enc and all(torch.equal(a[k], b[k]) for k in enc)
+    stats = ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std")
+    assert all(torch.equal(a[k], b[k]) for k in stats)
+    changed = [k for k in a if k not in enc and k not in stats and not torch.equal(a[k], b[k])]
+    assert any(k.startswith("net.local_layers") for k in changed), changed
+    train_vae(data_dir, tmp_path / "dec", VAETrainConfig(**{**cfg.__dict__, "max_steps": 5}), resume=True,
+              progress=False, init=tmp_path / "first" / "best")
+    again = MotionVAE.from_pretrained(tmp_path / "dec" / "best").state_dict()
+    assert all(torch.equal(a[k], again[k]) for k in (*enc, *stats))
+    with pytest.raises(NinbError, match="--decoder-only needs --init"):
+        train_vae(data_dir, tmp_path / "nope", cfg, progress=False)
+    # a VAE of another shape is refused naming --init, before anything is written
+    with pytest.raises(CheckpointError, match="--init.*different VAE"):
+        train_vae(data_dir, tmp_path / "other", VAETrainConfig(**{**cfg.__dict__, "preset": "small"}), progress=False,
+                  init=tmp_path / "first" / "best")
+    assert not (tmp_path / "other").exists() or not any((tmp_path / "other").iterdir())
+
+
 def test_train_vae_refuses_an_empty_validation_split(tmp_path):
     from ninb.errors import NinbError
     from ninb.train.vae import train_vae

@@ -19,7 +19,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
-from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list, joint_list
+from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list, int_in, joint_list
 from .device import DEVICE_HELP, device_option
 from .errors import NinbError
 
@@ -66,7 +66,7 @@ def _cmd_train_vae(a: argparse.Namespace) -> int:
     check_out_folder(a.out)
     resolve_device(a.device, "--device")
     m = train_vae(a.data, a.out, _train_config(a, VAETrainConfig), resume=a.resume, progress=not a.quiet,
-                  device=a.device)
+                  device=a.device, init=a.init)
     if is_main_process():  # under torchrun every rank returns the same metrics: one prints them
         print(f"best validation: position {100 * m['pos_l2']:.2f} cm, rotation {m['rot'] * 57.2958:.2f} deg, "
               f"translation {100 * m['trans_l2']:.2f} cm; checkpoint {Path(a.out) / 'best'}")
@@ -317,6 +317,17 @@ def _add_train(sub: Any) -> Any:
     train = sub.add_parser("train", help=COMMANDS["train"][0]).add_subparsers(dest="train_command", required=True)
     tv = train.add_parser("vae", help="train the motion INR VAE")
     _add_train_options(tv, VAETrainConfig)
+    dv = _config_defaults(VAETrainConfig)
+    tv.add_argument("--init", default=None, help="start from this VAE checkpoint's weights and statistics (a run's "
+                                                  "best/ or a model folder's vae/), with a fresh optimiser and schedule")
+    tv.add_argument("--decoder-only", action="store_true",
+                    help="with --init: train the decoder only; the encoder and the latent statistics stay --init's, "
+                         "so a DiT trained on its latents still fits")
+    tv.add_argument("--crop", type=int_in(3), default=dv["crop"], help="contiguous frames decoded per window and step")
+    for name, text in (("w_rot", "root-relative joint rotations (geodesic, rad)"), ("w_pos", "joint positions (L1, m)"), ("w_vel", "joint velocities (L1, m/frame)"),
+                       ("w_acc", "joint accelerations (L1, m/frame^2)")):
+        tv.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dv[name],
+                        help=f"loss weight of the {text}")
     tv.set_defaults(fn=_cmd_train_vae)
     tl = train.add_parser("ldm", help="train the latent diffusion denoiser")
     _add_train_options(tl, LDMTrainConfig)

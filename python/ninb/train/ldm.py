@@ -48,7 +48,7 @@ from ..distributed import Ranks, session
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
-from ..errors import CheckpointError
+from ..errors import CheckpointError, NinbError
 from ..guidance.conditioning import (batch_from_features, key_feature_dim, key_features_from_raw, keyframe_loss,
                                      root_position_channels)
 from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
@@ -226,7 +226,10 @@ def train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool = Fa
 
 def _initial_weights(dit, init) -> None:
     """Load ``init``'s weights into ``dit`` (CheckpointError naming ``--init`` when they do not fit)."""
-    src, _, _ = load_dit(init)
+    try:
+        src, _, _ = load_dit(init)
+    except NinbError as e:
+        raise CheckpointError(f"--init: {e}") from None
     mine, theirs = dit.config.to_dict(), src.config.to_dict()
     if mine != theirs:
         diff = ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))

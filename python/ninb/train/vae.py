@@ -80,6 +80,9 @@ class VAETrainConfig(StrictConfig):
     w_root_acc: float = option(1.0, lo=0.0)
     kl_weight: float = option(1e-5, lo=0.0)
     kl_warmup: float = option(0.2, lo=0.0, hi=1.0)
+    # with ``init``: train the decoder only. The encoder, its input statistics and the latent
+    # statistics stay those of ``init``, so the latents a DiT was trained on keep their meaning
+    decoder_only: bool = False
     placement: str = option("first_key", choices=("first_key", "frame0"))
     p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
     p_late: float = option(0.35, lo=0.0, hi=1.0)
@@ -312,16 +315,46 @@ def latent_statistics(model: MotionVAE, cache: Dict[str, torch.Tensor], cfg: VAE
 
 
 def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, progress: bool = True,
-              device: DeviceArg = "auto") -> Dict[str, float]:
+              device: DeviceArg = "auto", init=None) -> Dict[str, float]:
     """Train the VAE; returns the best validation metrics (on every rank of a distributed run).
 
+    ``init``: a VAE checkpoint (a run's ``best`` or a model folder's ``vae``) whose weights and
+    statistics start the run, with a fresh optimiser and schedule; its architecture must be the
+    preset's. With ``cfg.decoder_only`` only the decoder is trained and the encoder, the input
+    and latent statistics stay ``init``'s: the latents keep their meaning, so a DiT trained on
+    ``init``'s latents samples for the new decoder unchanged.
     ``device``: see :func:`ninb.device.resolve_device`; under torchrun, each process joins the
     process group (:func:`ninb.distributed.session`) and takes ``cfg.batch`` windows of each step."""
+    if cfg.decoder_only and init is None:
+        raise NinbError("--decoder-only needs --init: it trains the decoder of a kept VAE")
     with session(device) as ranks:
-        return _train_vae(data_dir, out_dir, cfg, resume, progress, ranks)
+        return _train_vae(data_dir, out_dir, cfg, resume, progress, ranks, init)
 
 
-def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: bool, ranks: Ranks) -> Dict[str, float]:
+def _initial_vae(init, cfg: VAETrainConfig, train: WindowDataset) -> MotionVAE:
+    """The ``init`` checkpoint, checked against the preset and the dataset (CheckpointError naming ``--init``)."""
+    try:
+        model = MotionVAE.from_pretrained(init)
+    except NinbError as e:
+        raise CheckpointError(f"--init: {e}") from None
+    want = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement).config.to_dict()
+    have = model.config.to_dict()
+    if have != want:
+        diff = ", ".join(f"{k} {have.get(k)} (here {want.get(k)})" for k in sorted(set(have) | set(want))
+                         if have.get(k) != want.get(k))
+        raise CheckpointError(f"--init: {init} is a different VAE: {diff}")
+    if not train.skeleton.same_as(model.skeleton):
+        raise CheckpointError(f"--init: {init} has another skeleton than the dataset's")
+    return model
+
+
+def encoder_parameters(model: MotionVAE) -> list:
+    """The parameters :meth:`MotionVAENet.encode` reads (frozen by ``decoder_only``)."""
+    return list(model.net.local_encoder.parameters()) + list(model.net.global_encoder.parameters())
+
+
+def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: bool, ranks: Ranks,
+               init=None) -> Dict[str, float]:
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not resume:
@@ -332,20 +365,32 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
         if len(ds) == 0:  # checked before anything is written to --out
             raise NinbError(f"--data: the {ds.split} split of {data_dir} has no windows; prepare it with a "
                             "non-zero fraction for that split (or more clips)")
+    resuming = resume and (out / "last" / "config.json").is_file()
+    start = _initial_vae(init, cfg, train) if init is not None and not resuming else None  # before writing --out
     ranks.barrier()  # every rank has checked --out before rank 0 writes into it
     log = make_logger(out, "vae", write=ranks.main)
     torch.manual_seed(cfg.seed)
     file_scale = float(train.manifest.get("file_scale", 1.0))
     model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement)
+    if start is not None:
+        model.load_state_dict(start.state_dict())  # weights and every statistic buffer
+        log.info(f"started from {init}" + (" (decoder only)" if cfg.decoder_only else ""))
     model.file_scale = file_scale
     model.to(ranks.device)
-    opt = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.decoder_only:
+        for p in encoder_parameters(model):
+            p.requires_grad_(False)
+    opt = torch.optim.AdamW([p for p in model.net.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
     last: Optional[MotionVAE] = None
     if resume and (out / "last" / "config.json").is_file():
         last = MotionVAE.from_pretrained(out / "last")
         model.net.load_state_dict(last.net.state_dict())
+        # every statistic its weights were trained with (a decoder-only run keeps its latent ones)
+        for k in ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std"):
+            getattr(model, k).copy_(getattr(last, k))
         meta = load_optimizer(opt, out / "last" / "optimizer.safetensors")
         step, offset, best = meta["step"], meta["elapsed"], meta["best"]
         gen.manual_seed(cfg.seed + step)
@@ -357,12 +402,9 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
              f"{ranks.world} process(es) x batch {cfg.batch} on {ranks.device}")
     t_pre = time.time()
     train_cache, val_cache = precompute(model, train), precompute(model, val)
-    if not (resume and step > 0):  # a resumed run keeps the statistics its weights were trained with
+    if start is None and not (resume and step > 0):  # kept weights keep the statistics they were trained with
         for k, v in placed_global_stats(model, train_cache, cfg, cfg.seed).items():
             getattr(model, k).copy_(v)
-    else:
-        for k in ("global_mean", "global_std"):
-            getattr(model, k).copy_(getattr(last, k))
     log.info(f"precomputed features in {time.time() - t_pre:.0f}s")
     budget = cfg.minutes * 60.0
     timer = Timer(offset)
@@ -430,7 +472,8 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
     # latent statistics for the diffusion model, from the kept (best) weights
     final = MotionVAE.from_pretrained(out / "best").to(ranks.device)
     final.file_scale = file_scale
-    latent_statistics(final, train_cache, cfg, cfg.seed, ranks)
+    if not cfg.decoder_only:  # a frozen encoder keeps its latent statistics (and the DiT's z-scores)
+        latent_statistics(final, train_cache, cfg, cfg.seed, ranks)
     if ranks.main:
         final.save(out / "best", meta={"step": step, "val": best_metrics, "params": params,
                                        "train_seconds": timer.elapsed, "train_config": asdict(cfg),
