@@ -5,6 +5,12 @@ the real window: mean global joint position error (cm), parent-relative joint
 rotation error of the non-root joints (degrees, geodesic), root translation error
 (cm), and the foot-skating ratio (both presets) and AUJ of the reconstructions
 next to those of the real windows (AUJ reference: the real windows' mean jerk).
+
+With an ``evaluator`` (a folder with reference statistics, :mod:`ninb.eval.reference`), also the
+FID and KID of the reconstructions and, beside them, of the real windows themselves (the floor:
+the same windows scored unchanged) against the training split's reference, and both windows'
+mean jerk over valid frames relative to the reference's: how far the decoder alone sits from the
+data, the level no sampler on this VAE can go below.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import numpy as np
 import torch
 
 from .. import metrics
-from ..ops.geometry import geodesic_angle, quat_to_matrix
+from ..ops.geometry import geodesic_angle, matrix_to_quat, quat_to_matrix
 from ..data.windows import WindowDataset
 from ..models.vae import MotionVAE
 
@@ -25,15 +31,19 @@ __all__ = ["evaluate_reconstruction"]
 
 
 @torch.no_grad()
-def evaluate_reconstruction(vae: MotionVAE, data_dir, split: str = "test", batch: int = 128) -> Dict[str, float]:
+def evaluate_reconstruction(vae: MotionVAE, data_dir, split: str = "test", batch: int = 128,
+                            evaluator=None) -> Dict[str, float]:
     ds = WindowDataset(data_dir, split)
     t0 = time.time()
-    real_pos, rec_pos = [], []
+    real_pos, rec_pos, rec_rot, rec_root = [], [], [], []
     rot_err, trans_err = [], []
     for i in range(0, len(ds), batch):
         q, r = ds.batch(torch.arange(i, min(i + batch, len(ds))))
         z = vae.encode_arrays(q, r)
         out = vae.decode(z)
+        if evaluator is not None:
+            rec_rot.append(matrix_to_quat(out["local_mats"]).float())
+            rec_root.append(out["root_pos"].float())
         rec_pos.append(out["world_pos"].double().numpy())
         mats = quat_to_matrix(q)
         real_world = vae.features(mats, r)["world_pos"]
@@ -60,9 +70,30 @@ def evaluate_reconstruction(vae: MotionVAE, data_dir, split: str = "test", batch
         "peak_jerk_real": float(metrics.peak_jerk(real)),
         "peak_jerk_rec": float(metrics.peak_jerk(rec)),
         "reference_jerk": ref_jerk,
-        "seconds": time.time() - t0,
     }
+    if evaluator is not None:
+        res.update(_scores(evaluator, ds, torch.cat(rec_rot), torch.cat(rec_root), real, rec))
+    res["seconds"] = time.time() - t0
     return res
+
+
+def _scores(evaluator_dir, ds: WindowDataset, rot: torch.Tensor, root: torch.Tensor, real: np.ndarray,
+            rec: np.ndarray) -> Dict[str, float]:
+    from ..models.evaluator import Evaluator
+    from .reference import load_reference, valid_jerk_mean
+    from .scores import fid, kid
+    from .tasks import StandardParams
+
+    ev, ref, p = Evaluator.from_pretrained(evaluator_dir), load_reference(evaluator_dir), StandardParams()
+    valid = ds.valid.numpy()
+    out: Dict[str, float] = {}
+    for name, (q, r, pos) in (("real", (ds.local_rot.float(), ds.root_pos.float(), real)), ("rec", (rot, root, rec))):
+        emb = ev.score(q, r)["embedding"].astype(np.float64)
+        out[f"fid_{name}"] = fid(emb, (ref.mean, ref.cov))
+        out[f"kid_{name}"], out[f"kid_std_{name}"] = kid(emb, ref.kid_sample, p.kid_subsets, p.kid_subset_size, seed=p.seed)
+        s, c = valid_jerk_mean(pos, valid)
+        out[f"jerk_ratio_{name}"] = s / max(c, 1) / ref.reference_jerk
+    return out
 
 
 def main(argv=None) -> int:  # python -m ninb.eval.reconstruction MODEL DATA [SPLIT]
@@ -72,10 +103,12 @@ def main(argv=None) -> int:  # python -m ninb.eval.reconstruction MODEL DATA [SP
     p.add_argument("model", help="VAE checkpoint folder or shipped model name")
     p.add_argument("data", help="prepared dataset folder")
     p.add_argument("--split", default="test")
+    p.add_argument("--evaluator", default=None, help="evaluator folder with reference statistics: adds FID/KID")
+    p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
-    torch.set_num_threads(2)
+    torch.set_num_threads(a.threads)
     vae = MotionVAE.from_pretrained(a.model)
-    print(json.dumps(evaluate_reconstruction(vae, a.data, a.split), indent=1))
+    print(json.dumps(evaluate_reconstruction(vae, a.data, a.split, evaluator=a.evaluator), indent=1))
     return 0
 
 
