@@ -17,7 +17,8 @@ from safetensors.torch import load_file, save_file
 
 from .errors import CheckpointError
 
-__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "Timer"]
+__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "Timer",
+           "config_difference"]
 
 
 def make_logger(out_dir: Path, name: str, write: bool = True) -> logging.Logger:
@@ -94,3 +95,10 @@ class Timer:
     @property
     def elapsed(self) -> float:
         return time.time() - self.t0
+
+
+def config_difference(theirs: dict, mine: dict) -> str:
+    """``"key theirs (here mine), ..."`` for every key where two model configs differ ("" if none):
+    what an ``--init`` checkpoint's error names."""
+    return ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))
+                     if mine.get(k) != theirs.get(k))

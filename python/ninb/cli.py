@@ -324,8 +324,8 @@ def _add_train(sub: Any) -> Any:
                     help="with --init: train the decoder only; the encoder and the latent statistics stay --init's, "
                          "so a DiT trained on its latents still fits")
     tv.add_argument("--crop", type=int_in(3), default=dv["crop"], help="contiguous frames decoded per window and step")
-    for name, text in (("w_rot", "root-relative joint rotations (geodesic, rad)"), ("w_pos", "joint positions (L1, m)"), ("w_vel", "joint velocities (L1, m/frame)"),
-                       ("w_acc", "joint accelerations (L1, m/frame^2)")):
+    for name, text in (("w_rot", "root-relative joint rotations (geodesic, rad)"), ("w_pos", "joint positions (L1, m)"),
+                       ("w_vel", "joint velocities (L1, m/frame)"), ("w_acc", "joint accelerations (L1, m/frame^2)")):
         tv.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dv[name],
                         help=f"loss weight of the {text}")
     tv.set_defaults(fn=_cmd_train_vae)

@@ -42,7 +42,7 @@ import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, config_difference, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from ..device import DeviceArg
 from ..distributed import Ranks, session
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
@@ -230,10 +230,8 @@ def _initial_weights(dit, init) -> None:
         src, _, _ = load_dit(init)
     except NinbError as e:
         raise CheckpointError(f"--init: {e}") from None
-    mine, theirs = dit.config.to_dict(), src.config.to_dict()
-    if mine != theirs:
-        diff = ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))
-                         if mine.get(k) != theirs.get(k))
+    diff = config_difference(src.config.to_dict(), dit.config.to_dict())
+    if diff:
         raise CheckpointError(f"--init: {init} is a different DiT: {diff}")
     dit.load_state_dict(src.state_dict())
 

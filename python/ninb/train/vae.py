@@ -46,7 +46,7 @@ from tqdm import tqdm
 from ..device import DeviceArg
 from ..distributed import LossModule, Ranks, session
 from ..errors import CheckpointError, NinbError
-from .._training import Timer, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, config_difference, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from .._config import SEED_MAX, StrictConfig, option
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
@@ -338,10 +338,8 @@ def _initial_vae(init, cfg: VAETrainConfig, train: WindowDataset) -> MotionVAE:
     except NinbError as e:
         raise CheckpointError(f"--init: {e}") from None
     want = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement).config.to_dict()
-    have = model.config.to_dict()
-    if have != want:
-        diff = ", ".join(f"{k} {have.get(k)} (here {want.get(k)})" for k in sorted(set(have) | set(want))
-                         if have.get(k) != want.get(k))
+    diff = config_difference(model.config.to_dict(), want)
+    if diff:
         raise CheckpointError(f"--init: {init} is a different VAE: {diff}")
     if not train.skeleton.same_as(model.skeleton):
         raise CheckpointError(f"--init: {init} has another skeleton than the dataset's")
@@ -385,7 +383,7 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
     last: Optional[MotionVAE] = None
-    if resume and (out / "last" / "config.json").is_file():
+    if resuming:
         last = MotionVAE.from_pretrained(out / "last")
         model.net.load_state_dict(last.net.state_dict())
         # every statistic its weights were trained with (a decoder-only run keeps its latent ones)
