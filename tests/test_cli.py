@@ -261,6 +261,12 @@ def test_cli_training_defaults_are_the_config_defaults():
         assert {"lr", "minutes", "batch", "seed", "threads"} <= {a.dest for a in parsers[name]._actions}
     assert checked >= 17
     assert parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v"]).lr == LDMTrainConfig.lr
+    from ninb.cli import _train_config
+
+    a = parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v", "--p-bernoulli", "0.35",
+                                         "--max-startend-keys", "8", "--p-late", "0.2", "--p-partial", "0.1"])
+    cfg = _train_config(a, LDMTrainConfig)
+    assert (cfg.p_bernoulli, cfg.max_startend_keys, cfg.p_late, cfg.p_partial) == (0.35, 8, 0.2, 0.1)
 
 
 def test_every_option_has_help_and_no_command_is_missing():

@@ -124,6 +124,20 @@ def test_key_masks_leave_late_starts_and_respect_padded_tails():
     assert (first_key_frames(m0) == 0).float().mean() > 0.35
 
 
+def test_max_startend_keys_bounds_the_start_end_rows_and_keeps_the_default_draws():
+    g = lambda: torch.Generator().manual_seed(3)
+    # with no Bernoulli rows and no late starts every row is a start/end block of 1..max keys
+    m = draw_key_masks(3000, 128, g(), p_bernoulli=0.0, p_late=0.0, max_startend_keys=2)
+    k = m.sum(1)
+    assert set(k.tolist()) == {1, 2}
+    assert m[:, 0].all() and (m[k == 2, 127]).all()
+    # the default is 10: the same generator gives the same masks as before the option existed
+    assert torch.equal(draw_key_masks(500, 128, g()), draw_key_masks(500, 128, g(), max_startend_keys=10))
+    assert set(draw_key_masks(3000, 128, g(), p_bernoulli=0.0, p_late=0.0).sum(1).tolist()) == set(range(1, 11))
+    with pytest.raises(ValueError, match="max_startend_keys"):
+        draw_key_masks(4, 128, g(), max_startend_keys=0)
+
+
 def test_placed_global_features_match_the_representation():
     from ninb.data.representation import compute_features, global_features
 

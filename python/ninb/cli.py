@@ -334,6 +334,13 @@ def _add_train(sub: Any) -> Any:
     tl.add_argument("--vae", required=True, help="VAE checkpoint folder or shipped model name")
     tl.add_argument("--init", default=None, help="start from this DiT checkpoint's weights (a run's best/ or a "
                                                   "model folder's dit/), with a fresh optimiser and schedule")
+    dl = _config_defaults(LDMTrainConfig)
+    for name, text in (("p_bernoulli", "share of rows keyed by per-frame Bernoulli draws (the rest: start/end keys)"),
+                       ("p_late", "share of rows whose first key comes late (a free lead-in)"),
+                       ("p_partial", "share of rows keyed on the root position only")):
+        tl.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dl[name], help=text)
+    tl.add_argument("--max-startend-keys", type=int_in(1), default=dl["max_startend_keys"],
+                    help="start/end rows hold 1 to this many keys (fewer: more training on weak conditions)")
     tl.set_defaults(fn=_cmd_train_ldm)
     from .train.frames import FrameTrainConfig
 

@@ -27,11 +27,12 @@ __all__ = ["draw_key_masks", "first_key_frames", "place_globals", "placed_global
 
 
 def draw_key_masks(b: int, t: int, gen: torch.Generator, p_bernoulli: float = 0.6, p_late: float = 0.35,
-                   max_lead: int = 96, valid: Optional[torch.Tensor] = None) -> torch.Tensor:
+                   max_lead: int = 96, valid: Optional[torch.Tensor] = None,
+                   max_startend_keys: int = 10) -> torch.Tensor:
     """Keyframe masks (B, T) bool, drawn as the sampler will meet them.
 
     With probability ``p_bernoulli`` independent per-frame keys with p ~ U[0.005, 0.2], else a
-    start/end pattern of K ~ U{1..10} keys split between the start and the end. With
+    start/end pattern of K ~ U{1..max_startend_keys} keys split between the start and the end. With
     probability ``p_late`` the first ``L ~ U{1..max_lead}`` frames are left free (a start block
     then begins at L): the first key comes late, as when a user leaves the start open. Keys
     fall only on real frames (``valid`` (B,) real frame counts; padded tails hold none); every
@@ -42,7 +43,9 @@ def draw_key_masks(b: int, t: int, gen: torch.Generator, p_bernoulli: float = 0.
     use_bern = torch.rand(b, generator=gen) < p_bernoulli
     p = 0.005 + 0.195 * torch.rand(b, 1, generator=gen)
     bern = torch.rand(b, t, generator=gen) < p
-    k = torch.randint(1, 11, (b,), generator=gen)
+    if max_startend_keys < 1:
+        raise ValueError(f"max_startend_keys: expected >= 1, got {max_startend_keys}")
+    k = torch.randint(1, max_startend_keys + 1, (b,), generator=gen)
     late = torch.rand(b, generator=gen) < p_late
     lead = torch.randint(1, max(2, max_lead + 1), (b,), generator=gen)
     lead = torch.where(late, torch.minimum(lead, n_real - 1).clamp_min(0), torch.zeros_like(lead))

@@ -6,7 +6,7 @@ z-scored with the latent statistics stored in the VAE checkpoint. Per step:
 - t ~ U{0..999} on the DDPM schedule (linear betas 1e-4 -> 0.02, 1000 steps);
 - keyframes per sample drawn as the sampler meets them (:func:`ninb.data.placing.draw_key_masks`):
   with probability ``p_bernoulli`` independent Bernoulli draws per frame with p ~ U[0.005, 0.2],
-  otherwise a start/end pattern of K ~ U{1..10} keys split between the start and the end; with
+  otherwise a start/end pattern of K ~ U{1..``max_startend_keys``} (default 10) keys split between the start and the end; with
   probability ``p_late`` the first 1 to ``max_lead`` frames are left free (a late first key); keys
   only on real frames; the whole condition is dropped with probability 0.1 (CFG);
 - each window is placed at its first keyframe (:func:`ninb.data.placing.place_globals`, the
@@ -72,6 +72,9 @@ class LDMTrainConfig(StrictConfig):
     p_bernoulli: float = option(0.6, lo=0.0, hi=1.0)
     p_late: float = option(0.35, lo=0.0, hi=1.0)
     max_lead: int = option(96, lo=1, hi=100_000)
+    # the start/end masks hold K ~ U{1..max_startend_keys} keys: a smaller maximum trains more
+    # often on the weak conditions (one or two keys) that leave the content to the model
+    max_startend_keys: int = option(10, lo=1, hi=100_000)
     placement: str = option("first_key", choices=("first_key", "frame0"))
     lambda_z: float = option(1.0, lo=0.0)
     lambda_geo: float = option(0.1, lo=0.0)
@@ -103,7 +106,7 @@ def optimizer_step(dit, ema, opt, loss, ema_decay: float) -> None:
 def sample_training_masks(b: int, t: int, cfg: LDMTrainConfig, gen: torch.Generator,
                           valid: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Keyframe masks (B, T) bool as described in the module docstring."""
-    return draw_key_masks(b, t, gen, cfg.p_bernoulli, cfg.p_late, cfg.max_lead, valid)
+    return draw_key_masks(b, t, gen, cfg.p_bernoulli, cfg.p_late, cfg.max_lead, valid, cfg.max_startend_keys)
 
 
 @torch.no_grad()
