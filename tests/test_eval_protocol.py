@@ -64,6 +64,29 @@ def test_startend_masks():
     assert SETTING_NAMES == ["random1", "random5", "random20", "startend2", "startend8", "late5"]
 
 
+def test_keys_fall_on_the_real_frames_of_padded_windows():
+    """A window cut from a short clip ends in a padded tail (its last frame repeated): the end keys
+    are the clip's last frames and random keys are drawn among its frames only."""
+    from ninb.eval.settings import get_setting
+
+    valid = np.array([128, 70, 64, 100, 128])
+    se = get_setting("startend8").mask(5, 128, seed=0, valid=valid)
+    for b, v in enumerate(valid):
+        assert np.flatnonzero(se[b]).tolist() == [0, 1, 2, 3, v - 4, v - 3, v - 2, v - 1]
+    for name in ("random1", "random5", "random20", "late5"):
+        m = get_setting(name).mask(5, 128, seed=3, valid=valid)
+        assert (m.sum(1) == get_setting(name).k).all()
+        assert not (m & (np.arange(128)[None] >= valid[:, None])).any(), name
+    # full windows: the masks of before (same seed, same draws)
+    full = np.full(50, 128)
+    for name in SETTING_NAMES:
+        assert np.array_equal(get_setting(name).mask(50, 128, seed=3, valid=full), keyframe_mask(name, 50, 128, seed=3))
+    with pytest.raises(NinbValueError, match="late5.*window"):
+        get_setting("late5").mask(2, 128, seed=0, valid=np.array([128, 36]))  # 4 real frames after the lead
+    with pytest.raises(NinbValueError, match="valid"):
+        get_setting("random5").mask(2, 128, seed=0, valid=np.array([128, 129]))
+
+
 def test_late_setting_leaves_the_start_free():
     m = keyframe_mask("late5", 50, 128, seed=3)
     assert (m.sum(1) == 5).all() and not m[:, :32].any() and m[:, 32:].any(0).sum() > 40

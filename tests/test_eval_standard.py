@@ -134,6 +134,19 @@ def test_padded_frames_are_masked(ref, tiny_pipe):
     assert c1 == 2 * 37 and s1 > 0
 
 
+def test_pad_tails_repeats_the_last_real_frame_as_the_data_does():
+    from ninb.eval.standard import pad_tails
+
+    rng = np.random.default_rng(0)
+    rot, root = rng.normal(size=(3, 10, 2, 4)), rng.normal(size=(3, 10, 3))
+    q, r = pad_tails(rot, root, np.array([10, 4, 1]))
+    np.testing.assert_array_equal(q[0], rot[0])  # a full window is untouched
+    np.testing.assert_array_equal(q[1, :4], rot[1, :4])
+    assert (q[1, 4:] == rot[1, 3]).all() and (r[1, 4:] == root[1, 3]).all()
+    assert (r[2] == root[2, 0]).all()
+    assert not np.array_equal(rot[1, 4:], q[1, 4:])  # the input is not changed in place
+
+
 _EVAL = {}
 
 
@@ -309,3 +322,42 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
         merge_shards([first, run("other", ["none"], settings=("startend2",))])
     with pytest.raises(NinbError, match="differ in more than their methods"):
         merge_shards([first, run("steps", ["none"], steps=3)])
+
+
+def test_padded_test_windows_get_keys_on_real_frames_only(small_model, tmp_path):
+    """Through ``run_standard``: the Start/End end keys of a window cut from a short clip are its
+    last real frames (not the repeated pose of its padded tail); ``keys_on_real_frames=False``
+    gives the frame-127 keys of before."""
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    from ninb.eval.standard import run_standard, split_windows
+
+    model, data, (pipe, ev) = small_model
+    padded = tmp_path / "data"
+    shutil.copytree(data, padded)
+    arr = load_file(str(padded / "test.safetensors"))
+    valid = arr["valid"].clone()
+    sel = split_windows(len(valid), MERGE_PARAMS["n_windows"], StandardParams())
+    valid[sel[1]], valid[sel[3]] = 70, 90
+    for b in (sel[1], sel[3]):  # as `ninb data prepare` pads a short clip
+        for k in ("local_rot", "root_pos"):
+            arr[k][b, int(valid[b]):] = arr[k][b, int(valid[b]) - 1]
+    arr["valid"] = valid
+    save_file(arr, str(padded / "test.safetensors"))
+
+    def masks(name, **params):
+        out = tmp_path / f"{name}.json"
+        run_standard(pipe, ev, model / "evaluator", padded, out, settings=["startend2"], methods=["slerp"],
+                     variants=("paper",), params={**MERGE_PARAMS, **params})
+        recs = [np.load(f) for f in sorted((tmp_path / f"{name}.json.d").glob("*__w*.npz"))]
+        return np.concatenate([r["windows"] for r in recs]), np.concatenate([r["mask"] for r in recs])
+
+    idx, m = masks("real_frames")
+    v = valid.numpy()[sel][idx]  # task window indices are positions in the evaluated subset
+    assert sorted(set(v.tolist())) == [70, 90, 128]
+    assert (m.sum(1) == 2).all() and m[:, 0].all()
+    assert all(m[i, v[i] - 1] for i in range(len(idx))) and not (m & (np.arange(128)[None] >= v[:, None])).any()
+    idx0, m0 = masks("frame127", keys_on_real_frames=False)
+    assert m0[:, 127].all()

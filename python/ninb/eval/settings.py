@@ -20,7 +20,7 @@ Random masks are drawn per window from ``numpy.random.default_rng(seed)``, so a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
@@ -55,19 +55,33 @@ class Setting:
     title: str
     lead: int = 0  # random keys only on frames >= lead (the start left free, as users often do)
 
-    def mask(self, batch: int, frames: int = 128, seed: int = 0) -> np.ndarray:
-        """(batch, frames) bool keyframe mask."""
+    def mask(self, batch: int, frames: int = 128, seed: int = 0, valid: Optional[np.ndarray] = None) -> np.ndarray:
+        """(batch, frames) bool keyframe mask.
+
+        ``valid``: (batch,) real frame counts of windows whose tails are padded (a clip shorter than
+        the window, its last frame repeated). Keys then fall on real frames only: a Start/End
+        setting's end keys are the clip's last frames, random keys are drawn among its frames; a
+        user never keys a pose the capture does not hold. Without it every frame is real.
+        """
         if self.k > frames - self.lead or (self.kind == "startend" and self.k % 2):
             raise NinbValueError(f"setting {self.name}: K={self.k} does not fit {frames} frames")
+        real = np.full(batch, frames, dtype=np.int64) if valid is None else np.asarray(valid, dtype=np.int64)
+        if real.shape != (batch,) or (real > frames).any():
+            raise NinbValueError(f"setting {self.name}: valid must hold {batch} frame counts <= {frames}")
+        short = real < self.k + self.lead
+        if short.any():
+            raise NinbValueError(f"setting {self.name}: K={self.k} keys do not fit window(s) "
+                                 f"{np.flatnonzero(short)[:5].tolist()} of {real[short][:5].tolist()} real frames")
         m = np.zeros((batch, frames), dtype=bool)
         if self.kind == "startend":
             h = self.k // 2
             m[:, :h] = True
-            m[:, frames - h:] = True
+            for b in range(batch):
+                m[b, real[b] - h:real[b]] = True
             return m
         rng = np.random.default_rng(seed)
         for b in range(batch):
-            m[b, self.lead + np.sort(rng.choice(frames - self.lead, self.k, replace=False))] = True
+            m[b, self.lead + np.sort(rng.choice(int(real[b]) - self.lead, self.k, replace=False))] = True
         return m
 
 

@@ -46,7 +46,7 @@ from .settings import METHODS, default_methods, SETTING_NAMES, get_setting
 from .tasks import (STANDARD_SETTINGS, VARIANTS, StandardParams, Task, build_tasks, chunk_windows, method_chunk,
                     repeat_mask, sampling_task, sampling_tasks, shard_tasks, window_seeds)
 
-__all__ = ["split_windows", "run_standard", "build_conditions", "task_kwargs", "score_windows", "FORMAT"]
+__all__ = ["split_windows", "run_standard", "build_conditions", "task_kwargs", "score_windows", "pad_tails", "FORMAT"]
 
 FORMAT = "ninb.eval.standard/1"
 
@@ -110,6 +110,18 @@ def _arrays(outs: list) -> Tuple[np.ndarray, np.ndarray]:
     q = np.stack([m.local_rot for ms in outs for m in ms]).astype(np.float32)
     r = np.stack([m.root_pos for ms in outs for m in ms]).astype(np.float32)
     return q, r
+
+
+def pad_tails(rot: np.ndarray, root: np.ndarray, valid: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Windows (B, T, ...) with every frame from ``valid[b]`` on replaced by frame ``valid[b] - 1``:
+    the padding ``ninb data prepare`` gives a clip shorter than the window, so that a method's
+    motion past the clip's end is scored as the real window and the FID reference hold it."""
+    rot, root = rot.copy(), root.copy()
+    for b, v in enumerate(np.asarray(valid, dtype=np.int64)):
+        if 0 < v < rot.shape[1]:
+            rot[b, v:] = rot[b, v - 1]
+            root[b, v:] = root[b, v - 1]
+    return rot, root
 
 
 #: prefix of the refine sibling's records in a paper task's result (split off by ``run_standard``)
@@ -216,7 +228,8 @@ class _StandardRunner:
         sp, p, sk, n, frames = self.spec, self.spec.p, self.spec.skeleton, self.spec.n, int(self.spec.gt_rot.shape[1])
         key = (task.setting, task.repeat)
         if key not in self._masks:
-            self._masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p)
+            self._masks[key] = repeat_mask(get_setting(task.setting).mask, n, frames, task.setting, task.repeat, p,
+                                           valid=sp.valid)
         idx = chunk_windows(task, n, p)
         mask = self._masks[key][idx]
         valid = sp.valid[idx]
@@ -232,6 +245,8 @@ class _StandardRunner:
         rec: Dict[str, np.ndarray] = {}
         for prefix, o in variants:
             q, r = _arrays(o)
+            if p.keys_on_real_frames:
+                q, r = pad_tails(q, r, np.repeat(valid, s))
             if mm:
                 part = {"embedding": self.evaluator.score(torch.from_numpy(q), torch.from_numpy(r))["embedding"].astype(np.float32)}
                 pos = window_positions(q, r, self.offsets, sk.parents).astype(np.float64)

@@ -66,6 +66,10 @@ class StandardParams(StrictConfig):
     kid_subsets: int = option(100, lo=1)
     kid_subset_size: int = option(1000, lo=2)
     seed: int = option(0, lo=0, hi=SEED_MAX)
+    # windows cut from clips shorter than the window end in a padded tail (the last frame repeated):
+    # keys only on the clip's real frames, and every method's output past the clip's end padded the
+    # same way before it is scored (what the real windows and the FID reference hold there)
+    keys_on_real_frames: bool = True
 
 
 @dataclass(frozen=True)
@@ -115,9 +119,14 @@ def method_windows(method: str, n: int, p: StandardParams) -> np.ndarray:
     return np.arange(n)
 
 
-def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p: StandardParams) -> np.ndarray:
-    """(n, frames) keyframe mask of every window for one (setting, repeat): the same for every method."""
-    return setting_mask(n, frames, seed=p.seed + 100_003 * repeat + 1_009 * SETTING_NAMES.index(setting))
+def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p: StandardParams,
+                valid: Optional[np.ndarray] = None) -> np.ndarray:
+    """(n, frames) keyframe mask of every window for one (setting, repeat): the same for every method.
+    ``valid`` (n,) real frame counts: with ``p.keys_on_real_frames`` no key falls in a padded tail."""
+    seed = p.seed + 100_003 * repeat + 1_009 * SETTING_NAMES.index(setting)
+    if p.keys_on_real_frames and valid is not None:
+        return setting_mask(n, frames, seed=seed, valid=valid)
+    return setting_mask(n, frames, seed=seed)
 
 
 def window_seeds(idx: Sequence[int], setting: str, repeat: int, p: StandardParams, mm: bool = False) -> List[int]:
