@@ -6,6 +6,11 @@
   :class:`ninb.Keyframes` (the window's poses at the setting's key frames) run through
   :meth:`ninb.InBetweener.inbetween_batch`, which canonicalises at the **first key** and maps the
   result back; every metric is computed on the returned world-space motion;
+* keys only on a clip's real frames (``keys_on_real_frames``): a window cut from a clip shorter
+  than 128 frames ends in a padded tail (the clip's last frame repeated, as ``ninb data prepare``
+  stores it); its Start/End end keys are the clip's last frames, its random keys are drawn among its
+  frames, and every method's output past the clip's end is padded the same way before scoring
+  (:func:`pad_tails`), as the real window and the FID reference hold it there;
 * every method at its published budget (DNO 300 iterations through a 10-step ODE, latent-opt
   600 Adam steps; these two on a seeded subset of ``subset_windows`` windows, stated in the
   results; DNO also on ``dno_repeats`` repeats and without multimodality), each twice:
