@@ -376,13 +376,13 @@ def _format_1_checkpoint(data, d):
     return d
 
 
-def test_shipped_v1_checkpoint_loads_as_format_1():
-    """The shipped default is still v1 (EVAL.md, "Model v2": v2 is not shipped yet); when it is, this
-    test changes with the weights, and the synthesized format-1 checkpoint below keeps v1 tested."""
-    v1 = MotionVAE.from_pretrained("bandai-small")
-    assert v1.config.activation == "relu" and v1.config.placement == "frame0"
+def test_shipped_checkpoint_is_v2():
+    """The shipped default is v2 (EVAL.md, "Model v2 shipped"): a SiLU decoder at first-key placement,
+    recorded as VAE format 2; v1's format stays tested through the synthesized checkpoint below."""
+    v2 = MotionVAE.from_pretrained("bandai-small")
+    assert v2.config.activation == "silu" and v2.config.placement == "first_key"
     doc = json.loads((ninb.models.hub.WEIGHTS_DIR / "bandai-small" / "vae" / "config.json").read_text())
-    assert "vae_format" not in doc["meta"] and "activation" not in doc["config"]
+    assert doc["meta"]["vae_format"] == 2 and doc["config"]["activation"] == "silu"
 
 
 def test_v1_checkpoint_loads_as_format_1(data, tmp_path):
