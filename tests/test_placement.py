@@ -134,7 +134,9 @@ def test_max_startend_keys_bounds_the_start_end_rows_and_keeps_the_default_draws
     # the default is 10: the same generator gives the same masks as before the option existed
     assert torch.equal(draw_key_masks(500, 128, g()), draw_key_masks(500, 128, g(), max_startend_keys=10))
     assert set(draw_key_masks(3000, 128, g(), p_bernoulli=0.0, p_late=0.0).sum(1).tolist()) == set(range(1, 11))
-    with pytest.raises(ValueError, match="max_startend_keys"):
+    from ninb.errors import NinbValueError
+
+    with pytest.raises(NinbValueError, match="max_startend_keys"):
         draw_key_masks(4, 128, g(), max_startend_keys=0)
 
 

@@ -19,6 +19,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 import torch
 
+from ..errors import NinbValueError
 from ..motion import placement_transform, yaw_matrix
 from ..ops.geometry import matrix_to_6d
 from .representation import finite_velocity
@@ -44,7 +45,7 @@ def draw_key_masks(b: int, t: int, gen: torch.Generator, p_bernoulli: float = 0.
     p = 0.005 + 0.195 * torch.rand(b, 1, generator=gen)
     bern = torch.rand(b, t, generator=gen) < p
     if max_startend_keys < 1:
-        raise ValueError(f"max_startend_keys: expected >= 1, got {max_startend_keys}")
+        raise NinbValueError(f"max_startend_keys: expected >= 1, got {max_startend_keys}")
     k = torch.randint(1, max_startend_keys + 1, (b,), generator=gen)
     late = torch.rand(b, generator=gen) < p_late
     lead = torch.randint(1, max(2, max_lead + 1), (b,), generator=gen)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import NinbError, NinbValueError
 from .reference import load_reference
-from .scores import _poly_kernel, fid
+from .scores import _mmd2_from_kernels, _poly_kernel, fid
 
 __all__ = ["row_embeddings", "paired_difference"]
 
@@ -56,16 +56,12 @@ def paired_difference(emb_a: np.ndarray, emb_b: np.ndarray, ref, draws: int = 20
     rng = np.random.default_rng(seed)
     r = np.asarray(ref.kid_sample, dtype=np.float64)
     krr = _poly_kernel(r, r)
-    k_ref = (krr.sum() - np.trace(krr)) / (len(r) * (len(r) - 1))  # the reference's term, the same in every draw
-    kern = {}
-    for name, e in (("a", emb_a), ("b", emb_b)):  # each row's kernels once; a half is an index into them
-        kern[name] = (_poly_kernel(e, e), _poly_kernel(e, r).mean(1))
+    # each row's kernels once; a half is an index into them
+    kern = {name: (_poly_kernel(e, e), _poly_kernel(e, r)) for name, e in (("a", emb_a), ("b", emb_b))}
 
     def kid_of(name: str, idx: np.ndarray) -> float:
         kxx, kxr = kern[name]
-        sub = kxx[np.ix_(idx, idx)]
-        m = len(idx)
-        return float((sub.sum() - np.trace(sub)) / (m * (m - 1)) + k_ref - 2.0 * kxr[idx].mean())
+        return _mmd2_from_kernels(kxx[np.ix_(idx, idx)], krr, kxr[idx])
 
     everything = np.arange(n)
     kid_a, kid_b = kid_of("a", everything), kid_of("b", everything)
