@@ -7,8 +7,10 @@ with ninb's thread policy off (torch's defaults) and on, in one run.
 Each policy runs in its own long-lived worker process (OpenMP reads its wait policy once,
 when torch loads, so the policy cannot be switched inside one process): ``torch`` is the
 previous default path, torch's own threads and waits (``NINB_THREADS=off``) on one 4-row run
-(``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` with today's default 2-row blocks
-run in turn; ``on`` is the default (``auto``: 2-row blocks side by side, one thread each). Rounds interleave the four cells
+(``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on today's 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
+thread per block, passive waits: the default of sessions 6-12); ``on`` is the default
+(``auto``: a block that runs alone takes a second thread while no other process wants the
+cores, :func:`ninb.threads.retune`). Rounds interleave the four cells
 (off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
 "loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
 Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
@@ -60,6 +62,8 @@ def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Pope
     env.pop("BENCH_BATCH_INVARIANT", None)
     if policy in ("off", "torch"):
         env["NINB_THREADS"] = "off"
+    elif policy == "one":
+        env["NINB_THREADS"] = "1"
     else:
         env.pop("NINB_THREADS", None)
     if policy == "torch":
@@ -98,7 +102,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, on (the last is the subject)")
+    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on (the last is the subject)")
     ap.add_argument("--idle-only", default="", help="comma list of policies timed idle only (torch's loaded cell "
                     "is the known spinning collapse, minutes per call)")
     a = ap.parse_args()
@@ -132,6 +136,11 @@ def main() -> None:
     for p in policies[:-1]:
         summary[f"idle_{policies[-1]}_over_{p}"] = (summary[f"{policies[-1]}_idle"]["wall_median"]
                                                    / summary[f"{p}_idle"]["wall_median"])
+        # the same ratio round by round (cells of a round run back to back, so drifting
+        # background load cancels): its median and range
+        per = sorted(x["wall"] / y["wall"] for x, y in zip(cells[(policies[-1], "idle")], cells[(p, "idle")]))
+        summary[f"idle_{policies[-1]}_over_{p}_per_round"] = {"median": statistics.median(per),
+                                                              "min": per[0], "max": per[-1]}
     emit(summary, a.json)
 
 

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="folder for the results files (default: a temporary one)")
     a = ap.parse_args(argv)
 
-    import ninb  # noqa: F401  first: it sets OpenMP's passive waits before torch loads, as in `ninb eval` and the workers
+    import ninb  # noqa: F401  first: it sets OpenMP's waits before torch loads, as in `ninb eval` and the workers
     import ray
     import torch
 

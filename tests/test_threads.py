@@ -1,5 +1,6 @@
 """The thread policy (ninb.threads): which count it picks, the overrides, that it restores
-torch's setting, and that ``import ninb`` asks OpenMP for passive waits before torch loads.
+torch's setting, that ``import ninb`` sets OpenMP's waits before torch loads, and the
+load-following count of a block alone (with a stand-in probe, and the real probe on /proc).
 Selection only: the speed it buys is measured in benches/bench_contention.py."""
 
 from __future__ import annotations
@@ -93,8 +94,9 @@ def test_each_python_thread_sets_and_restores_its_own_count():
     assert seen == {"inside": 1, "after": 2}
 
 
-def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch):
-    """The count seen inside the sampler is the policy's, the instance's or the call's."""
+def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch, fake_load):
+    """The count seen inside the sampler is the policy's (one block alone: two threads on free
+    cores, one beside a busy process), the instance's or the call's."""
     keys = Keyframes.from_motion(walk_motion(), [0, 40])
     seen = []
     real = pipeline_mod.run_method
@@ -104,16 +106,20 @@ def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(pipeline_mod, "run_method", spy)
-    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
     torch.set_num_threads(2)
+    fake_load(1, [1.0] * 100)
     tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0)
+    fake_load(0, [0.0] * 100)
+    tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0)
+    assert seen == [1, 2]
+    seen.clear()
     tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, threads=2)
     monkeypatch.setenv("NINB_THREADS", "2")
     tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0)
     monkeypatch.setenv("NINB_THREADS", "off")
     torch.set_num_threads(1)
     tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0)
-    assert seen == [1, 2, 2, 1]
+    assert seen == [2, 2, 1]
     assert torch.get_num_threads() == 1
 
 
@@ -125,9 +131,15 @@ def _fresh(code: str, **env) -> str:
                           check=True).stdout.strip()
 
 
-def test_import_ninb_asks_for_passive_waits_before_torch():
+def test_import_ninb_sets_the_waits_before_torch():
+    code = ("import ninb, os; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'), "
+            "ninb.threads.describe()['wait_policy'])")
+    if threads.LoadProbe.available():  # short spins: the load probe keeps a block on one thread under load
+        assert _fresh(code).startswith(f"None {threads.SPIN_COUNT} short spins")
+    else:
+        assert _fresh(code) == "PASSIVE None passive"
+    assert _fresh(code, NINB_THREADS="2") == "PASSIVE None passive"  # an explicit count: passive waits
     code = "import ninb, os; print(os.environ.get('OMP_WAIT_POLICY'), ninb.threads.describe()['wait_policy'])"
-    assert _fresh(code) == "PASSIVE passive"
     assert _fresh(code, OMP_WAIT_POLICY="ACTIVE").startswith("ACTIVE kept")
     assert _fresh(code, NINB_THREADS="off").startswith("None off")
     late = "import torch, ninb, os; print(os.environ.get('OMP_WAIT_POLICY'), ninb.threads.describe()['wait_policy'])"
@@ -172,3 +184,132 @@ def test_run_parallel_keeps_order_uses_other_threads_and_reraises():
     with pytest.raises(RuntimeError, match="task 1 failed"):
         threads.run_parallel([slow(0), boom] + [slow(i) for i in range(2, 8)], 2)
     assert len(started) < 7  # the failure stopped the rest from starting
+
+
+# --- the load-following count (a block alone: one or two threads) -----------------------------
+class _FakeProbe:
+    """Stands in for LoadProbe: other processes' load, one value per reading."""
+
+    loads: list = []
+    cpus = frozenset({0, 1})
+
+    def __init__(self):
+        self.readings = list(type(self).loads)
+
+    @staticmethod
+    def available():
+        return True
+
+    def seconds_since(self):
+        return 1.0  # every retune re-reads
+
+    def other_cores(self):
+        return self.readings.pop(0) if self.readings else 0.0
+
+
+@pytest.fixture
+def fake_load(monkeypatch):
+    monkeypatch.setattr(threads, "LoadProbe", _FakeProbe)
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+
+    def set_load(now: int, later):
+        monkeypatch.setattr(threads, "runnable_others", lambda: now)
+        _FakeProbe.loads = list(later)
+
+    return set_load
+
+
+def test_a_block_alone_takes_two_threads_only_while_the_cores_are_free(fake_load):
+    torch.set_num_threads(1)
+    fake_load(0, [0.0, 0.9, 1.0, 0.1, 0.5])
+    with threads.sampling_threads(4, "auto", alone=True) as n:
+        seen = [n, torch.get_num_threads()] + [threads.retune() for _ in range(5)]
+        assert torch.get_num_threads() == seen[-1]
+    assert seen == [2, 2, 2, 1, 1, 2, 1]
+    assert torch.get_num_threads() == 1 and threads.retune() is None  # restored, not adaptive outside
+    fake_load(1, [])  # a competing process runnable when the call starts: begin with one
+    with threads.sampling_threads(4, "auto", alone=True) as n:
+        assert n == 1
+
+
+@pytest.mark.parametrize("kw, why", [
+    (dict(threads=1), "an explicit count"),
+    (dict(threads="off"), "off"),
+    (dict(alone=False), "a block beside others"),
+])
+def test_only_auto_blocks_alone_follow_the_load(fake_load, kw, why):
+    torch.set_num_threads(1)
+    fake_load(0, [0.0] * 3)
+    with threads.sampling_threads(4, kw.get("threads", "auto"), alone=kw.get("alone", True)) as n:
+        assert threads.retune() is None, why
+        assert n in (None, 1)
+
+
+def test_passive_waits_keep_a_block_on_one_thread(fake_load, monkeypatch):
+    monkeypatch.setenv("OMP_WAIT_POLICY", "passive")
+    fake_load(0, [0.0])
+    with threads.sampling_threads(4, "auto", alone=True) as n:
+        assert n == 1 and threads.retune() is None
+
+
+def test_two_sampling_calls_of_one_process_take_one_thread_each(fake_load):
+    fake_load(0, [0.0] * 4)
+    inside, release = threading.Barrier(2), threading.Event()
+    seen = {}
+
+    def other_call():
+        with threads.sampling_threads(4, "auto", alone=True):
+            inside.wait()
+            release.wait()
+
+    t = threading.Thread(target=other_call)
+    t.start()
+    inside.wait()
+    with threads.sampling_threads(4, "auto", alone=True) as n:
+        seen["start"], seen["retune"] = n, threads.retune()
+    release.set()
+    t.join()
+    assert seen == {"start": 1, "retune": 1}
+
+
+def test_one_and_two_threads_give_the_same_bits(tiny_pipe):
+    """What the load-following count rests on (README, "Reproducibility"): a 4-row block gives
+    the same bits on one and on two intra-op threads, for every method that runs the DiT."""
+    import numpy as np
+
+    keys = Keyframes.from_motion(walk_motion(), [0, 20, 40])
+    for method in ("img", "none", "dps", "latent-opt"):
+        kw = dict(length=41, n_samples=4, method=method, steps=STEPS, seed=3)
+        one, two = tiny_pipe.inbetween(keys, threads=1, **kw), tiny_pipe.inbetween(keys, threads=2, **kw)
+        for a, b in zip(one, two):
+            assert np.array_equal(a.local_rot, b.local_rot) and np.array_equal(a.root_pos, b.root_pos), method
+
+
+def test_the_load_probe_sees_another_process_and_not_this_one():
+    """A child's busy loop counts as other load; this process's own busy loop does not."""
+    import time
+
+    if not threads.LoadProbe.available():
+        pytest.skip("the load probe reads /proc (Linux)")
+
+    def measure(work) -> float:
+        probe = threads.LoadProbe()
+        work()
+        return probe.other_cores()
+
+    def spin_here():
+        t = time.monotonic()
+        while time.monotonic() - t < 0.6:
+            pass
+
+    child = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        theirs = measure(lambda: time.sleep(0.6))
+    finally:
+        child.kill()
+        child.wait()
+    ours = measure(spin_here)
+    assert theirs > 0.6, theirs
+    assert theirs - ours > 0.5, (theirs, ours)

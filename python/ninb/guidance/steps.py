@@ -8,6 +8,7 @@ from typing import Callable, Dict, Optional, Tuple
 import torch
 import torch.nn.functional as F
 
+from ..threads import retune
 from .conditioning import KeyframeBatch, keyframe_loss
 from .config import GuidanceConfig
 
@@ -30,7 +31,8 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     checking on the host that the entries agree (a device sync per step on a GPU).
     ``device`` (default: ``feats``' device type) decides what ``"auto"`` precision means.
     A DiT that reads channel masks gets ``keep`` (:attr:`KeyframeBatch.feat_keep`) beside the
-    features (:func:`~ninb.guidance.conditioning.token_features`).
+    features (:func:`~ninb.guidance.conditioning.token_features`). Each call first lets the
+    thread policy follow the load (:func:`ninb.threads.retune`).
 
     The denoiser runs in bfloat16 when asked (``denoiser_precision="bf16"``) or, with
     ``"auto"``, when the CPU has native BF16 dot products (AVX512-BF16): a cached bfloat16
@@ -47,12 +49,14 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
         full = dit.denoiser(feats, mask, cfg_scale)
 
         def run_fp32(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            retune()
             return full(z_t, t[0] if t.dim() == 1 else t)
 
         return run_fp32
     inner = dit.cast_copy(torch.bfloat16).denoiser(feats.to(torch.bfloat16), mask, cfg_scale)
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        retune()
         return inner(z_t.to(torch.bfloat16), t[0] if t.dim() == 1 else t).float()
 
     return run
