@@ -191,11 +191,11 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     gt_root = np.stack([w.root_pos for w in ws])
     keysets = [ninb.Keyframes.root_path(sk, w.root_pos, fps=w.fps) for w in ws]
     res: Dict[str, dict] = {}
-    print("\n| dense root path only | mean root error (cm) | per-window max (cm) | FID | KID (x1e3) | s |")
+    print("\n| dense root path only | mean root error (cm) | per-window max (cm) | FID | KID | s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     real = plausibility(evaluator, ref, ws)
     res["real"] = real
-    row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=1e3 * real["kid"], s="–")
+    row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=real["kid"], s="–")
     for method in methods:
         t0 = time.time()
         outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
@@ -203,7 +203,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
         err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
         pl = plausibility(evaluator, ref, outs)
         res[method] = {"root_error_m": float(err.mean()), "max_m": float(err.max()), **pl, "seconds": dt}
-        row(f"`{method}` on the path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"], kid=1e3 * pl["kid"],
+        row(f"`{method}` on the path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"], kid=pl["kid"],
             s=round(dt))
     full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
     t0 = time.time()
@@ -212,10 +212,11 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     pl = plausibility(evaluator, ref, outs)
     res["img_unconstrained"] = {"root_error_m": float(err.mean()), **pl, "seconds": time.time() - t0}
     row("`img`, full-body Random K=5 keys, no path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"],
-        kid=1e3 * pl["kid"], s=round(time.time() - t0))
+        kid=pl["kid"], s=round(time.time() - t0))
     print(f"(FID ratio path/unconstrained {res['img']['fid'] / pl['fid']:.2f}, KID ratio "
           f"{res['img']['kid'] / max(pl['kid'], 1e-12):.2f}; {len(ws)} windows each; KID std over 100 subsets: "
-          f"real {1e3 * real['kid_std']:.2g}, path {1e3 * res['img']['kid_std']:.2g}, unconstrained {1e3 * pl['kid_std']:.2g})")
+          f"real {real['kid_std']:.3g}, path {res['img']['kid_std']:.3g}, unconstrained {pl['kid_std']:.3g}; "
+          f"KID is the unbiased MMD² as in the standard protocol, not scaled)")
     return res
 
 
@@ -319,11 +320,15 @@ def main(argv=None) -> int:
     ws_all, n_cands, n_clips = windows(clips, n_max, a.seed)
     masks_all = get_setting("random5").mask(len(ws_all), 128, seed=0)
     seeds_all = [a.seed + i for i in range(len(ws_all))]
+    # what the DiT sees of partial keys: a DiT trained with channel masks (v2) reads every
+    # constrained frame as a masked token, whatever PARTIAL_TOKENS says (the pipeline's rule)
+    tokens = ("zero (channel-masked tokens: the DiT reads masks)"
+              if conditioning.reads_channel_masks(pipe.dit, pipe.skeleton.n_joints) else conditioning.PARTIAL_TOKENS)
     print(f"{a.model}: {len(clips)} test clips of dataset-2 ({n_clips} of >= 128 frames, {n_cands} windows); "
           f"{len(ws_all)} windows drawn (seed {a.seed}); {a.steps} steps, fp32, seeds {a.seed}+window; "
-          f"DiT view of partial keys: {conditioning.PARTIAL_TOKENS}", flush=True)
+          f"DiT view of partial keys: {tokens}", flush=True)
     print(f"guidance overrides of the constrained runs: {GUIDE or 'none'}")
-    out: Dict[str, object] = {"model": a.model, "steps": a.steps, "seed": a.seed, "tokens": conditioning.PARTIAL_TOKENS,
+    out: Dict[str, object] = {"model": a.model, "steps": a.steps, "seed": a.seed, "tokens": tokens,
                               "guidance_overrides": dict(GUIDE),
                               "windows": [w.name for w in ws_all], "command": " ".join(sys.argv)}
     n = min(a.windows, len(ws_all))
