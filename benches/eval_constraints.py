@@ -49,7 +49,7 @@ import sys
 import tarfile
 import time
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -116,10 +116,16 @@ def embed(evaluator, ms) -> np.ndarray:
     return evaluator.score(q, r)["embedding"].astype(np.float64)
 
 
-def plausibility(evaluator, ref, ms) -> Dict[str, float]:
+#: the evaluator's embeddings of the last section's sets, by name (for the paired comparison)
+EMBEDDINGS: Dict[str, np.ndarray] = {}
+
+
+def plausibility(evaluator, ref, ms, name: Optional[str] = None) -> Dict[str, float]:
     from ninb.eval.scores import fid, kid
 
     e = embed(evaluator, ms)
+    if name:
+        EMBEDDINGS[name] = e
     k, ks = kid(e, ref.kid_sample, n_subsets=100, subset_size=len(e), seed=0)
     return {"fid": fid(e, (ref.mean, ref.cov)), "kid": k, "kid_std": ks, "n": len(e)}
 
@@ -193,7 +199,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     res: Dict[str, dict] = {}
     print("\n| dense root path only | mean root error (cm) | per-window max (cm) | FID | KID | s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    real = plausibility(evaluator, ref, ws)
+    real = plausibility(evaluator, ref, ws, "real")
     res["real"] = real
     row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=real["kid"], s="–")
     for method in methods:
@@ -201,7 +207,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
         outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
         dt = time.time() - t0
         err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
-        pl = plausibility(evaluator, ref, outs)
+        pl = plausibility(evaluator, ref, outs, f"path_{method}")
         res[method] = {"root_error_m": float(err.mean()), "max_m": float(err.max()), **pl, "seconds": dt}
         row(f"`{method}` on the path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"], kid=pl["kid"],
             s=round(dt))
@@ -209,14 +215,26 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     t0 = time.time()
     outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
     err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
-    pl = plausibility(evaluator, ref, outs)
+    pl = plausibility(evaluator, ref, outs, "unconstrained")
     res["img_unconstrained"] = {"root_error_m": float(err.mean()), **pl, "seconds": time.time() - t0}
     row("`img`, full-body Random K=5 keys, no path", err=100 * err.mean(), mx=100 * err.max(), fid=pl["fid"],
         kid=pl["kid"], s=round(time.time() - t0))
     print(f"(FID ratio path/unconstrained {res['img']['fid'] / pl['fid']:.2f}, KID ratio "
-          f"{res['img']['kid'] / max(pl['kid'], 1e-12):.2f}; {len(ws)} windows each; KID std over 100 subsets: "
+          f"{res['img']['kid'] / pl['kid'] if pl['kid'] > 0 else float('nan'):.2f}; {len(ws)} windows each; KID std over 100 subsets: "
           f"real {real['kid_std']:.3g}, path {res['img']['kid_std']:.3g}, unconstrained {pl['kid_std']:.3g}; "
           f"KID is the unbiased MMD² as in the standard protocol, not scaled)")
+    # window-paired: the path's sample and the unconstrained one share windows and seeds, so their
+    # KID/FID difference has a range over paired random halves (ninb.eval.paired), and the real
+    # windows against the unconstrained sample say how far the floor is
+    from ninb.eval.paired import paired_difference
+
+    for a_name, b_name in (("unconstrained", "path_img"), ("real", "unconstrained"), ("real", "path_img")):
+        d = paired_difference(EMBEDDINGS[a_name], EMBEDDINGS[b_name], ref, draws=200, seed=0)
+        res[f"paired_{b_name}_vs_{a_name}"] = d
+        print(f"(paired, {b_name} - {a_name}, KID vs the whole reference sample: {d['kid_b']:.3g} - {d['kid_a']:.3g} = "
+              f"{d['kid_diff']:+.3g} [{d['kid_diff_lo']:+.3g}, {d['kid_diff_hi']:+.3g}] over 200 paired halves; "
+              f"ratio {d['kid_b'] / d['kid_a'] if d['kid_a'] > 0 else float('nan'):.2f}; FID {d['fid_diff']:+.1f} "
+              f"[{d['fid_diff_lo']:+.1f}, {d['fid_diff_hi']:+.1f}])")
     return res
 
 
