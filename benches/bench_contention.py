@@ -8,9 +8,9 @@ Each policy runs in its own long-lived worker process (OpenMP reads its wait pol
 when torch loads, so the policy cannot be switched inside one process): ``torch`` is the
 previous default path, torch's own threads and waits (``NINB_THREADS=off``) on one 4-row run
 (``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on today's 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
-thread per block, passive waits: the default of sessions 6-12); ``on`` is the default
-(``auto``: a block that runs alone takes a second thread while no other process wants the
-cores, :func:`ninb.threads.retune`). Rounds interleave the four cells
+thread per block, passive waits: the same threads, waits and bits as the default); ``on`` is the
+default (``auto``); ``adaptive`` is ``NINB_THREADS=adaptive`` (a block that runs alone takes a
+second thread while no other process wants the cores, :func:`ninb.threads.retune`). Rounds interleave the four cells
 (off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
 "loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
 Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
@@ -64,6 +64,8 @@ def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Pope
         env["NINB_THREADS"] = "off"
     elif policy == "one":
         env["NINB_THREADS"] = "1"
+    elif policy == "adaptive":
+        env["NINB_THREADS"] = "adaptive"
     else:
         env.pop("NINB_THREADS", None)
     if policy == "torch":
@@ -102,7 +104,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on (the last is the subject)")
+    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on, adaptive (the last is the subject)")
     ap.add_argument("--idle-only", default="", help="comma list of policies timed idle only (torch's loaded cell "
                     "is the known spinning collapse, minutes per call)")
     a = ap.parse_args()

@@ -10,22 +10,26 @@ then spin at every operator's barrier until it runs again, and a 3 s call took 1
 The policy:
 
 - **threads**: one intra-op thread per :data:`ROWS_PER_THREAD` batch rows (at least one,
-  at most the usable cores) while ninb samples; torch's own setting is restored after. Where
-  that count is two, it follows the load as a block alone does.
-- **a block alone follows the load**: a batch-invariant call (the default of ``inbetween``) is
-  a list of small fixed-size blocks of rows. A block that runs by itself (one 4-sample call)
-  takes a second intra-op thread while the other processes leave the cores free, and drops to
-  one as soon as one of them wants a core: :class:`LoadProbe` reads, every
-  :data:`PROBE_SECONDS` of sampling, how busy the process's cores were with other work, and
-  :func:`retune` (called by the denoiser each step) moves the count. One and two threads give
-  the same bits, so the load moves the speed, never the result (three or more would not).
+  at most the usable cores) while ninb samples; torch's own setting is restored after. Under
+  ``adaptive``, where that count is two, it follows the load as a block alone does.
+- **one thread per block, whatever the load** (the default, ``auto``): a batch-invariant call
+  (the default of ``inbetween``) is a list of small fixed-size blocks of rows, each sampled on
+  one intra-op thread. The count depends only on the batch size and the cores, never on the
+  load, so the same call gives the same bits on a busy and an idle machine (float32 GEMMs round
+  differently on one and two threads for some shapes: an ``addmm`` of 6 rows does).
+- **``adaptive``** (opt-in: ``NINB_THREADS=adaptive`` before ``import ninb``, or ``threads=``):
+  a block that runs by itself takes a second intra-op thread while the other processes leave the
+  cores free and drops to one as soon as one of them wants a core: :class:`LoadProbe` reads,
+  every :data:`PROBE_SECONDS` of sampling, how busy the process's cores were with other work,
+  and :func:`retune` (called by the denoiser each step) moves the count. Idle latency of two
+  spinning threads, fairness of one under load; the price is that the bits may follow the load.
 - **blocks side by side**: several blocks run on one Python thread per usable core
   (:func:`run_parallel`), one intra-op thread each: no OpenMP barrier spans two cores, so a
   competing process slows only the worker it displaces (its fair share).
-- **waits**: where the probe works (Linux), short spins (``GOMP_SPINCOUNT`` = :data:`SPIN_COUNT`,
-  libgomp's default is 300,000): a worker spins briefly for the next operator and then sleeps,
-  so two threads pay off on an idle machine without burning a core for long under load.
-  Elsewhere, or with an explicit ``NINB_THREADS=N``, passive waits (``OMP_WAIT_POLICY=PASSIVE``).
+- **waits**: passive (``OMP_WAIT_POLICY=PASSIVE``: idle workers sleep at once); under
+  ``NINB_THREADS=adaptive`` where the probe works (Linux), short spins (``GOMP_SPINCOUNT`` =
+  :data:`SPIN_COUNT`, libgomp's default is 300,000): a worker spins briefly for the next
+  operator and then sleeps, so two threads pay off on an idle machine.
   OpenMP reads these once, when torch loads it, so :func:`apply_wait_policy` runs from
   ``import ninb`` before anything imports torch. If torch was imported first, or either
   variable is set already, the process keeps what it has (:func:`describe` says which).
@@ -35,10 +39,11 @@ The policy:
   runs under :func:`blas_threads` (``threadpoolctl``) with one thread: under one competing process a
   256 x 256 eigendecomposition took 2.4 s with OpenBLAS's two threads and 0.05 s with one.
 
-Overrides: ``threads=`` on :class:`~ninb.pipeline.InBetweener` or per call (an integer),
-else the ``NINB_THREADS`` environment variable: ``auto`` (the policy above, default), a
-positive integer (that many threads for every call; waits stay passive), or ``off``
-(ninb touches neither torch's thread count nor the wait policy: torch's defaults).
+Overrides: ``threads=`` on :class:`~ninb.pipeline.InBetweener` or per call (an integer or
+"adaptive"), else the ``NINB_THREADS`` environment variable: ``auto`` (the policy above,
+default), ``adaptive`` (above), a positive integer (that many threads for every call; waits
+stay passive), or ``off`` (ninb touches neither torch's thread count nor the wait policy:
+torch's defaults).
 """
 
 from __future__ import annotations
@@ -78,20 +83,20 @@ _state = {"wait_policy": "not applied"}
 
 
 def _parse(value: ThreadsArg, name: str) -> Union[int, str]:
-    """``None``/"auto" -> "auto", "off" -> "off", a positive integer -> itself."""
+    """``None``/"auto" -> "auto", "adaptive", "off", a positive integer -> itself."""
     if value is None:
         return "auto"
     if isinstance(value, str):
         v = value.strip().lower()
         if v in ("", "auto"):
             return "auto"
-        if v == "off":
-            return "off"
+        if v in ("off", "adaptive"):
+            return v
         if v.isdigit() and 1 <= int(v) <= 4096:
             return int(v)
-        raise NinbValueError(f"{name}: expected 'auto', 'off' or a whole number of threads >= 1, got {value!r}")
+        raise NinbValueError(f"{name}: expected 'auto', 'adaptive', 'off' or a whole number of threads >= 1, got {value!r}")
     if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 4096:
-        raise NinbValueError(f"{name}: expected a whole number of threads in [1, 4096], 'auto' or 'off', got {value!r}")
+        raise NinbValueError(f"{name}: expected a whole number of threads in [1, 4096], 'auto', 'adaptive' or 'off', got {value!r}")
     return int(value)
 
 
@@ -103,10 +108,10 @@ def env_setting() -> Union[int, str]:
 def apply_wait_policy() -> str:
     """Set how idle OpenMP workers wait, unless the user chose; returns what happened.
 
-    Where the load probe works (Linux): short spins (``GOMP_SPINCOUNT`` =
-    :data:`SPIN_COUNT`), so that a second thread is worth having on an idle machine, while the
-    probe keeps a sampling call on one thread whenever another process wants a core. Elsewhere,
-    or under an explicit ``NINB_THREADS=N``: passive waits (workers sleep at once).
+    Passive waits (``OMP_WAIT_POLICY=PASSIVE``: idle workers sleep at once), except under
+    ``NINB_THREADS=adaptive`` where the load probe works (Linux): short spins
+    (``GOMP_SPINCOUNT`` = :data:`SPIN_COUNT`), so that a second thread pays off on an idle
+    machine while the probe keeps a call on one thread whenever another process wants a core.
     Must run before torch (and its libgomp) load: ``import ninb`` calls it first thing.
     """
     try:
@@ -119,7 +124,7 @@ def apply_wait_policy() -> str:
         _state["wait_policy"] = "kept the user's OMP_WAIT_POLICY/GOMP_SPINCOUNT"
     elif "torch" in sys.modules:
         _state["wait_policy"] = "too late: torch was imported before ninb (OpenMP keeps its defaults)"
-    elif setting == "auto" and LoadProbe.available():
+    elif setting == "adaptive" and LoadProbe.available():
         os.environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
         _state["wait_policy"] = f"short spins (GOMP_SPINCOUNT={SPIN_COUNT}), load probe on"
     else:
@@ -263,14 +268,13 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
                      alone: bool = False) -> Iterator[Optional[int]]:
     """Run the block with the policy's thread count for ``rows``; restore torch's after.
 
-    Under "auto" the count is :func:`choose_threads`' for ``rows``, and a block that runs by
-    itself (``alone``: one batch-invariant block at a time) may take :data:`BLOCK_THREADS`.
-    Where that count is two, it follows the load (:func:`retune`): two threads while no other
+    The count is :func:`choose_threads`' for ``rows``. Under "adaptive" a block that runs by
+    itself (``alone``: one batch-invariant block at a time) may take :data:`BLOCK_THREADS`, and
+    where the count is two it follows the load (:func:`retune`): two threads while no other
     process wants a core, one whenever one does or while another sampling call of this process
-    runs. One and two threads give the same bits (measured; tests/test_threads.py), so the load
-    never changes a result. Without the load probe (not Linux) or with passive waits a block
-    keeps one thread; counts above two stay fixed; an explicit count is used as it is.
-    Yields the starting count (None: torch left alone).
+    runs. Without the load probe (not Linux) or with passive waits such a block keeps one
+    thread; counts above two stay fixed; an explicit count is used as it is. Yields the
+    starting count (None: torch left alone).
 
     With torch's OpenMP backend the count belongs to the calling thread (each Python thread
     that has run torch code keeps its own), so concurrent calls from several threads each
@@ -284,16 +288,15 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
     import torch
 
     ceiling = n
-    if setting == "auto" and alone and _waits_spin():
+    if setting == "adaptive" and alone and _waits_spin():
         ceiling = max(n, min(usable_cores(), BLOCK_THREADS))
     with _active_lock:
         _active[0] += 1
     outer = getattr(_local, "adaptive", None)
     state = None
     try:
-        # only between one and two threads: the counts that give the same bits (3 or more
-        # split float32 reductions differently), so the load never changes a result
-        if setting == "auto" and ceiling == BLOCK_THREADS == 2 and LoadProbe.available():
+        # only between one and two threads: a second thread is what a small block can use
+        if setting == "adaptive" and ceiling == BLOCK_THREADS == 2 and LoadProbe.available():
             probe = LoadProbe()
             others = runnable_others()
             state = _Adaptive(probe, ceiling, 1)
@@ -316,12 +319,12 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
 def parallel_workers(runs: int, setting: Union[int, str] = "auto", cores: Optional[int] = None) -> int:
     """Python worker threads for ``runs`` independent small sampler runs (blocks of rows).
 
-    Under "auto" the blocks run side by side, one intra-op thread each, one worker per usable
+    Under "auto" (and "adaptive") the blocks run side by side, one intra-op thread each, one worker per usable
     core: no OpenMP barrier spans two cores, so a competing process slows only the worker it
     displaces (its fair share), and a block's bits do not depend on the load or the core count.
     An explicit count or "off" runs the blocks one after another with that intra-op setting.
     """
-    if setting != "auto":
+    if setting not in ("auto", "adaptive"):
         return 1
     cores = usable_cores() if cores is None else cores
     return max(1, min(cores, int(runs)))
