@@ -51,6 +51,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 from contextlib import contextmanager
 from typing import Callable, Iterator, List, Optional, Sequence, TypeVar, Union
 
@@ -143,10 +144,7 @@ class LoadProbe:
     """
 
     def __init__(self) -> None:
-        try:
-            self.cpus = frozenset(os.sched_getaffinity(0))
-        except (AttributeError, OSError):
-            self.cpus = frozenset(range(os.cpu_count() or 1))
+        self.cpus = _affinity()
         self.tick = float(os.sysconf("SC_CLK_TCK"))
         self.last = self._read()
 
@@ -155,8 +153,6 @@ class LoadProbe:
         return sys.platform.startswith("linux") and os.access("/proc/stat", os.R_OK) and os.access("/proc/self/stat", os.R_OK)
 
     def _read(self):
-        import time
-
         busy = 0
         with open("/proc/stat", "rb") as f:
             for line in f:
@@ -172,8 +168,6 @@ class LoadProbe:
         return time.monotonic(), busy, own
 
     def seconds_since(self) -> float:
-        import time
-
         return time.monotonic() - self.last[0]
 
     def other_cores(self) -> float:
@@ -194,12 +188,17 @@ def runnable_others() -> Optional[int]:
         return None
 
 
+def _affinity() -> frozenset:
+    """The CPUs this process may run on (its affinity, else all of the machine's)."""
+    try:
+        return frozenset(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return frozenset(range(os.cpu_count() or 1))
+
+
 def usable_cores() -> int:
     """Cores this process may run on (its CPU affinity, else the machine's count)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+    return max(1, len(_affinity()))
 
 
 def resolve(threads: ThreadsArg = None, default: ThreadsArg = None) -> Union[int, str]:
@@ -296,7 +295,7 @@ def sampling_threads(rows: int, threads: ThreadsArg = None, default: ThreadsArg 
     state = None
     try:
         # only between one and two threads: a second thread is what a small block can use
-        if setting == "adaptive" and ceiling == BLOCK_THREADS == 2 and LoadProbe.available():
+        if setting == "adaptive" and ceiling == 2 and LoadProbe.available():
             probe = LoadProbe()
             others = runnable_others()
             state = _Adaptive(probe, ceiling, 1)
