@@ -305,7 +305,8 @@ def _labels_dir(root: Path, extra_style: str = "") -> Path:
     return d
 
 
-def test_several_sources_make_one_dataset_with_both_label_lists(tmp_path):
+def _two_sources(tmp_path):
+    """A dataset-2 folder and a dataset-1 archive beside a label folder -> (folder, archive)."""
     a, b = tmp_path / "d2", tmp_path / "d1.tar.xz"
     a.mkdir()
     for n in ("dataset-2_walk_normal_003.bvh", "dataset-2_run_normal_001.bvh", "dataset-2_wave-right-hand_normal_001.bvh"):
@@ -315,6 +316,11 @@ def test_several_sources_make_one_dataset_with_both_label_lists(tmp_path):
             tf.add(fixture(n), arcname=f"data/{n}")
         tf.add(fixture("dataset-1_walk_normal_001.bvh"), arcname="data/dataset-1_walk_not-confident_002.bvh")
     _labels_dir(tmp_path)  # a cfg folder beside the sources is found by itself
+    return a, b
+
+
+def test_several_sources_make_one_dataset_with_both_label_lists(tmp_path):
+    a, b = _two_sources(tmp_path)
     cfg = PrepareConfig(split=(1.0, 0.0, 0.0), mirror=False)
     man = prepare_dataset([a, b], tmp_path / "out", cfg, progress=False)
     assert [s["path"] for s in man["sources"]] == [str(a), str(b)]
@@ -334,6 +340,30 @@ def test_several_sources_make_one_dataset_with_both_label_lists(tmp_path):
     # the same clip twice across sources is refused, naming both
     with pytest.raises(NinbError, match="unique"):
         prepare_dataset([a, _copy_dir(a, tmp_path / "again")], tmp_path / "o2", cfg, progress=False)
+
+
+def test_training_draws_weigh_each_source_as_asked(tmp_path):
+    from ninb._training import draw_windows
+
+    a, b = _two_sources(tmp_path)
+    prepare_dataset([a, b], tmp_path / "out", PrepareConfig(split=(1.0, 0.0, 0.0), mirror=False), progress=False)
+    ds = WindowDataset(tmp_path / "out", "train")
+    src = ds.sources()
+    assert ds.source_names == [str(a), str(b)]
+    assert src.tolist() == [ds.manifest["clips"][int(c)]["source"] for c in ds.clip]  # the arrays and the manifest agree
+    w = ds.window_weights([1.0, 5.0])
+    assert w.tolist() == [5.0 if s == 1 else 1.0 for s in src.tolist()]
+    # no weights: the uniform draws every earlier run made, bit for bit
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    assert torch.equal(draw_windows(64, len(ds), g1), torch.randint(0, len(ds), (64,), generator=g2))
+    # weighted: the second source's share follows its weight (windows of each source x factor)
+    n0, n1 = int((src == 0).sum()), int((src == 1).sum())
+    idx = draw_windows(20000, len(ds), torch.Generator().manual_seed(0), w)
+    share = float((src[idx] == 1).float().mean())
+    assert abs(share - 5 * n1 / (n0 + 5 * n1)) < 0.02
+    assert float((src[draw_windows(20000, len(ds), torch.Generator().manual_seed(0)), ] == 1).float().mean()) < share - 0.1
+    with pytest.raises(NinbError, match=r"--source-weights: 3 factor\(s\) for the 2 source"):
+        ds.window_weights([1.0, 2.0, 3.0])
 
 
 def _copy_dir(src: Path, dst: Path) -> Path:

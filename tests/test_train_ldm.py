@@ -121,3 +121,16 @@ def test_train_ldm_starts_from_init_weights(run):
     with pytest.raises(CheckpointError, match="--init.*depth 3"):
         train_ldm(run / "data", run / "vae" / "best", run / "ldm_third", cfg, progress=False, init=run / "other_dit")
     assert not (run / "ldm_third").exists() or not any((run / "ldm_third").iterdir())  # nothing written
+
+
+def test_training_with_source_weights_runs_and_checks_their_count(run):
+    """Both trainers take one drawing weight per source (here one) and refuse a wrong count before writing."""
+    from ninb.errors import NinbError
+
+    cfg = LDMTrainConfig(preset="tiny", max_steps=2, eval_every=2, batch=8, threads=1, source_weights=[3.0])
+    res = train_ldm(run / "data", run / "vae" / "best", run / "ldm_w", cfg, progress=False)
+    assert res["steps"] == 2 and json.loads((run / "ldm_w" / "train_config.json").read_text())["source_weights"] == [3.0]
+    with pytest.raises(NinbError, match="--source-weights: 2 factor"):
+        train_vae(run / "data", run / "vae_w", VAETrainConfig(preset="tiny", max_steps=1, batch=8, crop=32, threads=1,
+                                                              source_weights=[1.0, 2.0]), progress=False)
+    assert not (run / "vae_w").exists()

@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 from .errors import CheckpointError
 
 __all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "Timer",
-           "config_difference"]
+           "config_difference", "draw_windows"]
 
 
 def make_logger(out_dir: Path, name: str, write: bool = True) -> logging.Logger:
@@ -65,6 +65,16 @@ def load_optimizer(opt: torch.optim.Optimizer, path: Path) -> dict:
         state.setdefault(int(pid), {})[k] = v
     opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
     return meta
+
+
+def draw_windows(n_rows: int, n_windows: int, gen: torch.Generator,
+                 weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Indices of ``n_rows`` training windows for one step, drawn with replacement: uniformly
+    (``weights`` None: the draws of every run before per-source weights existed), else in
+    proportion to ``weights`` (N,)."""
+    if weights is None:
+        return torch.randint(0, n_windows, (n_rows,), generator=gen)
+    return torch.multinomial(weights, n_rows, replacement=True, generator=gen)
 
 
 def lr_at(frac: float, base: float, warmup: float = 0.02, floor: float = 0.02) -> float:

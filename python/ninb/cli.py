@@ -53,6 +53,17 @@ def _cmd_data_prepare(a: argparse.Namespace) -> int:
     return 0
 
 
+def _weight_list(text: str) -> List[float]:
+    """``--source-weights``: comma-separated positive numbers."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive numbers, got {text!r}") from None
+    if not vals or any(not (v > 0 and v < float("inf")) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive, finite numbers, got {text!r}")
+    return vals
+
+
 def _train_config(a: argparse.Namespace, cls: type) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     return cls(**{k: v for k, v in vars(a).items() if k in names})
@@ -307,6 +318,10 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
     t.add_argument("--device", type=device_option, default="auto",
                    help=DEVICE_HELP + "; under torchrun one GPU per local rank (nccl), or gloo on cpu")
     t.add_argument("--log-every", type=POS, default=d["log_every"], help="log the loss every this many steps")
+    if "source_weights" in d:
+        t.add_argument("--source-weights", type=_weight_list, default=None, metavar="W1,W2,...",
+                       help="drawing weight of each source of the prepared data, in the order `ninb data prepare` was "
+                            "given them (e.g. 1,4: the second source's windows drawn 4x as often); default: all alike")
     t.add_argument("--quiet", action="store_true")
 
 

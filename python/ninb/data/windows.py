@@ -35,6 +35,7 @@ class WindowDataset:
         self.valid = arr["valid"]
         self.clip = arr["clip"]
         self.mirrored = arr["mirrored"]
+        self._source = arr.get("source")  # absent from caches written before several sources
         self.skeleton = Skeleton.from_dict(self.manifest["skeleton"])
         st = load_file(str(d / "stats.safetensors"))
         self.stats = {k: v.numpy() for k, v in st.items()}
@@ -42,6 +43,27 @@ class WindowDataset:
 
     def __len__(self) -> int:
         return int(self.local_rot.shape[0])
+
+    @property
+    def source_names(self) -> list:
+        """The sources ``ninb data prepare`` read, in the order it was given them (manifest ``sources``)."""
+        return [s["path"] for s in self.manifest.get("sources", [])] or list(self.manifest.get("source", []))
+
+    def sources(self) -> torch.Tensor:
+        """(N,) int64: each window's source, an index into :attr:`source_names`."""
+        if self._source is not None:
+            return self._source.long()
+        per_clip = torch.tensor([int(c.get("source", 0)) for c in self.manifest["clips"]], dtype=torch.long)
+        return per_clip[self.clip.long()]
+
+    def window_weights(self, source_weights) -> torch.Tensor:
+        """(N,) float64 drawing weights of the windows: source ``i``'s windows weigh
+        ``source_weights[i]`` each (one positive factor per source, :attr:`source_names`' order)."""
+        names = self.source_names
+        if len(source_weights) != max(1, len(names)):
+            raise NinbError(f"--source-weights: {len(source_weights)} factor(s) for the {max(1, len(names))} "
+                            f"source(s) of this prepared data ({', '.join(names) or 'one source'}); give one per source")
+        return torch.tensor([float(w) for w in source_weights], dtype=torch.float64)[self.sources()]
 
     def batch(self, idx: torch.Tensor):
         return self.local_rot[idx], self.root_pos[idx]

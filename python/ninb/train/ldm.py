@@ -36,13 +36,13 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, config_difference, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, config_difference, draw_windows, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from ..device import DeviceArg
 from ..distributed import Ranks, session
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
@@ -91,6 +91,10 @@ class LDMTrainConfig(StrictConfig):
     seed: int = option(0, lo=0, hi=SEED_MAX)
     threads: int = option(2, lo=1, hi=4096)
     log_every: int = option(50, lo=1)
+    # one drawing weight per source of the prepared data (its manifest's order); None: every
+    # window alike. A small source (dataset-1's 111 clips beside dataset-2's 2,613) is otherwise
+    # 6 % of the draws
+    source_weights: Optional[List[float]] = option(None, lo=0.0, lo_open=True)
 
 
 def optimizer_step(dit, ema, opt, loss, ema_decay: float) -> None:
@@ -247,6 +251,7 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
         raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
     vae = MotionVAE.from_pretrained(vae_dir)
     train, val = WindowDataset(data_dir, "train"), WindowDataset(data_dir, "val")
+    weights = None if cfg.source_weights is None else train.window_weights(cfg.source_weights)
     if not train.skeleton.same_as(vae.skeleton):
         raise CheckpointError(f"--vae: its skeleton does not match the dataset's ({data_dir})")
     torch.manual_seed(cfg.seed)
@@ -320,7 +325,7 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
         lr = lr_at(min(frac, 1.0), cfg.lr)
         for gp in opt.param_groups:
             gp["lr"] = lr
-        idx = torch.randint(0, n_train, (cfg.batch * ranks.world,), generator=gen)
+        idx = draw_windows(cfg.batch * ranks.world, n_train, gen, weights)
         l = ldm_losses(model, vae, schedule, _take(c_train, idx), cfg, gen, ranks)
         optimizer_step(dit, ema, opt, l["total"], cfg.ema)
         step += 1

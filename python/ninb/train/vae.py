@@ -37,7 +37,7 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 import torch
 import torch.nn.functional as F
@@ -46,7 +46,7 @@ from tqdm import tqdm
 from ..device import DeviceArg
 from ..distributed import LossModule, Ranks, session
 from ..errors import CheckpointError, NinbError
-from .._training import Timer, config_difference, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, config_difference, draw_windows, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from .._config import SEED_MAX, StrictConfig, option
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ..data.windows import WindowDataset
@@ -93,6 +93,10 @@ class VAETrainConfig(StrictConfig):
     seed: int = option(0, lo=0, hi=SEED_MAX)
     threads: int = option(2, lo=1, hi=4096)
     log_every: int = option(50, lo=1)
+    # one drawing weight per source of the prepared data (its manifest's order); None: every
+    # window alike. A small source (dataset-1's 111 clips beside dataset-2's 2,613) is otherwise
+    # 6 % of the draws
+    source_weights: Optional[List[float]] = option(None, lo=0.0, lo_open=True)
 
 
 # placement-independent inputs and targets, plus what re-placing the root needs
@@ -359,6 +363,7 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
         raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
     train = WindowDataset(data_dir, "train")
     val = WindowDataset(data_dir, "val")
+    weights = None if cfg.source_weights is None else train.window_weights(cfg.source_weights)
     for ds in (train, val):
         if len(ds) == 0:  # checked before anything is written to --out
             raise NinbError(f"--data: the {ds.split} split of {data_dir} has no windows; prepare it with a "
@@ -425,7 +430,7 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
         for gp in opt.param_groups:
             gp["lr"] = lr
         # the global batch's windows and random draws, in the order one process draws them
-        idx = torch.randint(0, len(train), (n_rows,), generator=gen)
+        idx = draw_windows(n_rows, len(train), gen, weights)
         batch = _take(train_cache, idx)
         first = _placement_frames(batch, cfg, gen)
         frames = _crops(batch["valid"], batch["lx"].shape[1], cfg.crop, gen)
