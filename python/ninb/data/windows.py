@@ -35,7 +35,6 @@ class WindowDataset:
         self.valid = arr["valid"]
         self.clip = arr["clip"]
         self.mirrored = arr["mirrored"]
-        self._source = arr.get("source")  # absent from caches written before several sources
         self.skeleton = Skeleton.from_dict(self.manifest["skeleton"])
         st = load_file(str(d / "stats.safetensors"))
         self.stats = {k: v.numpy() for k, v in st.items()}
@@ -51,8 +50,6 @@ class WindowDataset:
 
     def sources(self) -> torch.Tensor:
         """(N,) int64: each window's source, an index into :attr:`source_names`."""
-        if self._source is not None:
-            return self._source.long()
         per_clip = torch.tensor([int(c.get("source", 0)) for c in self.manifest["clips"]], dtype=torch.long)
         return per_clip[self.clip.long()]
 
