@@ -264,9 +264,10 @@ def test_cli_training_defaults_are_the_config_defaults():
     from ninb.cli import _train_config
 
     a = parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v", "--p-bernoulli", "0.35",
-                                         "--max-startend-keys", "8", "--p-late", "0.2", "--p-partial", "0.1"])
+                                         "--max-startend-keys", "8", "--p-late", "0.2", "--p-partial", "0.1",
+                                         "--lambda-geo", "0.3"])
     cfg = _train_config(a, LDMTrainConfig)
-    assert (cfg.p_bernoulli, cfg.max_startend_keys, cfg.p_late, cfg.p_partial) == (0.35, 8, 0.2, 0.1)
+    assert (cfg.p_bernoulli, cfg.max_startend_keys, cfg.p_late, cfg.p_partial, cfg.lambda_geo) == (0.35, 8, 0.2, 0.1, 0.3)
 
 
 def test_every_option_has_help_and_no_command_is_missing():

@@ -352,7 +352,9 @@ def _add_train(sub: Any) -> Any:
     dl = _config_defaults(LDMTrainConfig)
     for name, text in (("p_bernoulli", "share of rows keyed by per-frame Bernoulli draws (the rest: start/end keys)"),
                        ("p_late", "share of rows whose first key comes late (a free lead-in)"),
-                       ("p_partial", "share of rows keyed on the root position only")):
+                       ("p_partial", "share of rows keyed on the root position only"),
+                       ("lambda_geo", "weight of the keyframe (geometric) loss on the decoded prediction, "
+                                      "beside the latent loss's 1")):
         tl.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dl[name], help=text)
     tl.add_argument("--max-startend-keys", type=int_in(1), default=dl["max_startend_keys"],
                     help="start/end rows hold 1 to this many keys (fewer: more training on weak conditions)")
