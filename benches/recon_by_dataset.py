@@ -20,26 +20,19 @@ import torch
 
 
 def reconstruction_by_dataset(vae, ds, frames, windows=None, batch: int = 64) -> dict:
-    from ninb.kinematics import forward_kinematics
-    from ninb.motion import place_windows
+    from ninb.train.check_vae import placed_reconstruction
 
     clips = ds.manifest["clips"]
     dataset = np.array([clips[int(i)]["name"].split("_", 1)[0] for i in ds.clip])
     full = np.flatnonzero(ds.valid.numpy() >= vae.window)
     if windows is not None:
         full = np.sort(np.random.default_rng(0).permutation(full)[:windows])
-    sk, out = vae.skeleton, {}
+    out = {}
     for f in frames:
         errs = []
         for lo in range(0, len(full), batch):
             idx = full[lo:lo + batch]
-            rot, root, _, _ = place_windows(ds.local_rot[idx].double().numpy(), ds.root_pos[idx].double().numpy(),
-                                            np.full(len(idx), int(f)), sk)
-            with torch.no_grad():
-                z = vae.encode_arrays(torch.from_numpy(rot).float(), torch.from_numpy(root).float())
-                q, r = vae.decode_arrays(z)
-            real = forward_kinematics(rot, root, sk.offsets, sk.parents)[0]
-            rec = forward_kinematics(q.double().numpy(), r.double().numpy(), sk.offsets, sk.parents)[0]
+            real, rec = placed_reconstruction(vae, ds.local_rot[idx].double().numpy(), ds.root_pos[idx].double().numpy(), int(f))
             errs.append(100 * np.linalg.norm(rec - real, axis=-1).mean(axis=(1, 2)))
         e, d = np.concatenate(errs), dataset[full]
         row = {k: {"windows": int((d == k).sum()), "mpjpe_cm": round(float(e[d == k].mean()), 2)} for k in sorted(set(d))}

@@ -26,7 +26,7 @@ from ..metrics import jerk
 from ..models.vae import MotionVAE
 from ..motion import place_windows
 
-__all__ = ["check_reconstruction"]
+__all__ = ["check_reconstruction", "placed_reconstruction"]
 
 
 def _high_share(err: np.ndarray, fps: float, cut: float = 4.0) -> float:
@@ -44,6 +44,19 @@ def _high_share(err: np.ndarray, fps: float, cut: float = 4.0) -> float:
 
 
 @torch.no_grad()
+def placed_reconstruction(vae: MotionVAE, q: np.ndarray, r: np.ndarray, frame: int):
+    """Windows ``q`` (B, T, J, 4), ``r`` (B, T, 3) placed at ``frame`` (the training and ``inbetween``
+    convention), encoded and decoded: (real, reconstructed) world joint positions, (B, T, J, 3) float64."""
+    sk = vae.skeleton
+    rot, root, _, _ = place_windows(q, r, np.full(len(q), int(frame)), sk)
+    z = vae.encode_arrays(torch.from_numpy(rot).float(), torch.from_numpy(root).float())
+    qq, rr = vae.decode_arrays(z)
+    real = forward_kinematics(rot, root, sk.offsets, sk.parents)[0]
+    rec = forward_kinematics(qq.double().numpy(), rr.double().numpy(), sk.offsets, sk.parents)[0]
+    return real, rec
+
+
+@torch.no_grad()
 def check_reconstruction(vae: MotionVAE, ds: WindowDataset, frames: Sequence[int] = (0, 32, 69, 100),
                          windows: int = 96, seed: int = 0) -> List[Dict[str, float]]:
     """One row per placement frame: ``frame``, ``mpjpe_cm``, ``jerk_ratio``, ``high_share``."""
@@ -53,16 +66,11 @@ def check_reconstruction(vae: MotionVAE, ds: WindowDataset, frames: Sequence[int
     idx = np.random.default_rng(seed).permutation(full)[:windows]
     q = ds.local_rot[idx].double().numpy()
     r = ds.root_pos[idx].double().numpy()
-    sk = vae.skeleton
     rows = []
     for f in frames:
         if not 0 <= int(f) < vae.window:
             raise NinbError(f"--frames: {f} is outside the {vae.window}-frame window")
-        rot, root, _, _ = place_windows(q, r, np.full(len(idx), int(f)), sk)
-        z = vae.encode_arrays(torch.from_numpy(rot).float(), torch.from_numpy(root).float())
-        qq, rr = vae.decode_arrays(z)
-        real = forward_kinematics(rot, root, sk.offsets, sk.parents)[0]
-        rec = forward_kinematics(qq.double().numpy(), rr.double().numpy(), sk.offsets, sk.parents)[0]
+        real, rec = placed_reconstruction(vae, q, r, int(f))
         rows.append({"frame": int(f), "windows": len(idx),
                      "mpjpe_cm": float(100 * np.linalg.norm(rec - real, axis=-1).mean()),
                      "jerk_ratio": float(jerk(rec).mean() / max(float(jerk(real).mean()), 1e-12)),
