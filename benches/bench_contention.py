@@ -10,7 +10,11 @@ previous default path, torch's own threads and waits (``NINB_THREADS=off``) on o
 (``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on today's 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
 thread per block, passive waits: the same threads, waits and bits as the default); ``on`` is the
 default (``auto``); ``adaptive`` is ``NINB_THREADS=adaptive`` (a block that runs alone takes a
-second thread while no other process wants the cores, :func:`ninb.threads.retune`). Rounds interleave the four cells
+second thread while no other process wants the cores, :func:`ninb.threads.retune`); ``before`` is the
+code as issue 18 found it, an older ninb installed elsewhere (``--before PATH``: ``pip install --no-deps
+--target PATH`` of its wheel) with its own shipped model and defaults (torch's threads and waits: it had no
+thread policy). A policy may name the model it runs, ``POLICY:MODEL`` (``on:runs/v1model`` is today's default
+on the v1 weights, which ``before`` ships, so the two differ in the code only). Rounds interleave the cells
 (off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
 "loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
 Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
@@ -44,8 +48,12 @@ n, steps = int(sys.argv[2]), int(sys.argv[3])
 kw = {} if os.environ.get("BENCH_BATCH_INVARIANT") is None else {"batch_invariant": os.environ["BENCH_BATCH_INVARIANT"] == "1"}
 pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0, **kw)  # warm-up: caches, bf16 copy
 import torch
-from ninb import threads
-print(json.dumps({"ready": True, "policy": threads.describe(), "torch_threads": torch.get_num_threads()}), flush=True)
+try:
+    from ninb import threads
+    policy = threads.describe()
+except ImportError:  # an older ninb (``before``) had no thread policy
+    policy = "none (torch's defaults)"
+print(json.dumps({"ready": True, "ninb": ninb.__file__, "policy": policy, "torch_threads": torch.get_num_threads()}), flush=True)
 for line in sys.stdin:
     c0, t0 = os.times(), time.perf_counter()
     pipe.inbetween(keys, length=length, n_samples=n, steps=steps, seed=0, **kw)
@@ -54,13 +62,21 @@ for line in sys.stdin:
 """
 
 
-def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Popen:
+def start_worker(spec: str, model: str, n: int, steps: int, before: str = "") -> subprocess.Popen:
+    policy, _, own_model = spec.partition(":")
+    model = own_model or model
     env = dict(os.environ)
     env.pop("OMP_WAIT_POLICY", None)
     env.pop("GOMP_SPINCOUNT", None)
     env.pop("OMP_NUM_THREADS", None)
     env.pop("BENCH_BATCH_INVARIANT", None)
-    if policy in ("off", "torch"):
+    if policy == "before":
+        if not before:
+            raise SystemExit("policy 'before' needs --before PATH (an older ninb installed with pip --target)")
+        env["PYTHONPATH"] = os.path.abspath(before)
+        env.pop("NINB_THREADS", None)
+        model = own_model or "bandai-small"  # the model that version shipped
+    elif policy in ("off", "torch"):
         env["NINB_THREADS"] = "off"
     elif policy == "one":
         env["NINB_THREADS"] = "1"
@@ -73,7 +89,7 @@ def start_worker(policy: str, model: str, n: int, steps: int) -> subprocess.Pope
     p = subprocess.Popen([sys.executable, "-c", WORKER, model, str(n), str(steps)], stdin=subprocess.PIPE,
                          stdout=subprocess.PIPE, text=True, env=env)
     hello = json.loads(p.stdout.readline())
-    print(f"{policy}: {hello}", flush=True)
+    print(f"{spec}: {hello}", flush=True)
     return p
 
 
@@ -104,14 +120,16 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on, adaptive (the last is the subject)")
+    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on, adaptive, before, each "
+                    "optionally POLICY:MODEL (the last is the subject)")
+    ap.add_argument("--before", default="", help="policy 'before': the folder an older ninb is installed in (pip --target)")
     ap.add_argument("--idle-only", default="", help="comma list of policies timed idle only (torch's loaded cell "
                     "is the known spinning collapse, minutes per call)")
     a = ap.parse_args()
     ap_idle = [p for p in (a.idle_only or "").split(",") if p]
     policies = a.policies.split(",")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: no stray busy process
-    workers = {p: start_worker(p, a.model, a.samples, a.steps) for p in policies}
+    workers = {p: start_worker(p, a.model, a.samples, a.steps, a.before) for p in policies}
     cells = {(p, c): [] for p in policies for c in ("idle", "loaded") if not (c == "loaded" and p in ap_idle)}
     try:
         for r in range(a.rounds):
@@ -127,7 +145,8 @@ def main() -> None:
         for w in workers.values():
             w.stdin.close()
             w.wait(timeout=600)
-    summary = {"cores": os.cpu_count(), "rounds": a.rounds, "samples": a.samples, "steps": a.steps}
+    summary = {"cores": os.cpu_count(), "rounds": a.rounds, "samples": a.samples, "steps": a.steps, "model": a.model,
+               "before": a.before or None}
     for (p, c), rs in cells.items():
         summary[f"{p}_{c}"] = {"wall_median": statistics.median(x["wall"] for x in rs),
                                "cpu_median": statistics.median(x["cpu"] for x in rs),
