@@ -8,7 +8,7 @@ from scipy import linalg
 
 from ninb.errors import NinbValueError, ShapeError
 from ninb.eval.scores import (accuracy_topk, ci95, diversity, fid, frechet_distance, gaussian_stats, mean_ci,
-                               multimodality)
+                               multimodality, percentile_interval, ratio_of_means_draws)
 
 
 def test_fid_identical_sets_is_zero():
@@ -113,3 +113,41 @@ def test_ci95():
     assert mean_ci(v) == {"mean": 2.5, "ci95": pytest.approx(1.96 * np.sqrt(1.25) / 2)}
     with pytest.raises(NinbValueError):
         ci95([])
+
+
+def test_ratio_of_means_draws_against_a_direct_bootstrap():
+    """Each draw is the ratio of means of one resample of the items; equal per-item ratios give a
+    degenerate interval; the same (n, draws, seed) resample the same items, so paired differences
+    of two runs on the same conditions vanish when the runs agree."""
+    rng = np.random.default_rng(3)
+    num, den = rng.uniform(1, 2, 16), rng.uniform(2, 3, 16)
+    got = ratio_of_means_draws(num, den, draws=50, seed=7)
+    idx = np.random.default_rng(7).integers(0, 16, size=(50, 16))
+    want = np.array([num[i].mean() / den[i].mean() for i in idx])
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    lo, hi = percentile_interval(got)
+    assert lo < num.mean() / den.mean() < hi
+    flat = ratio_of_means_draws(np.full(16, 0.7), np.ones(16), draws=100)
+    assert percentile_interval(flat) == pytest.approx((0.7, 0.7))
+    same = ratio_of_means_draws(num, den, draws=50, seed=7) - got
+    assert np.all(same == 0.0)
+    # fewer conditions, a wider interval (the spread ratio on 16 vs 256 conditions)
+    few = np.subtract(*reversed(percentile_interval(ratio_of_means_draws(num[:8], den[:8], seed=1))))
+    many_n, many_d = rng.uniform(1, 2, 256), rng.uniform(2, 3, 256)
+    many = np.subtract(*reversed(percentile_interval(ratio_of_means_draws(many_n, many_d, seed=1))))
+    assert many < few
+
+
+def test_bootstrap_helpers_refuse_bad_input():
+    with pytest.raises(ShapeError, match="one non-empty length"):
+        ratio_of_means_draws(np.ones(3), np.ones(4))
+    with pytest.raises(ShapeError):
+        ratio_of_means_draws(np.ones(0), np.ones(0))
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(NinbValueError, match="draws"):
+            ratio_of_means_draws(np.ones(3), np.ones(3), draws=bad)
+    with pytest.raises(NinbValueError, match="no values"):
+        percentile_interval([])
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(NinbValueError, match="level"):
+            percentile_interval([1.0, 2.0], level=bad)

@@ -311,6 +311,8 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
     both = merge_shards([first, later])
     assert list(both["settings"]["random5"]) == ["real", "slerp", "none"]
     assert both["settings"]["random5"] == one  # the same seeds and conditions, so the same scores
+    cell = one["none"]  # the spread ratio comes with its bootstrap interval over the conditions
+    assert cell["spread_ratio_lo"]["mean"] <= cell["spread_ratio"]["mean"] <= cell["spread_ratio_hi"]["mean"]
     assert both["config"]["methods"] == ["real", "slerp", "none"] and len(both["config"]["fingerprints"]) == 2
     assert both["repeats"]["random5"] == {"real": 1, "slerp": 1, "none": 1}
     twice = merge_shards([first, run("twice", ["none"], repeats=2)])  # a costly row may run fewer repeats

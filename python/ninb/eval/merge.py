@@ -22,6 +22,8 @@ as one set; each metric is reported as mean and ``1.96 std / sqrt(R)`` over the 
 ``spread_ratio``      mean pairwise distance between the samples of a condition / their mean distance to
                       the ground truth (global positions, valid non-keyframe frames); ~1 calibrated,
                       below 0.5 over-confident
+``spread_ratio_lo/hi`` its 95 % bootstrap interval over the conditions (2,000 draws): with 16-32
+                      conditions it is about ±0.1 wide, so a spread target closer than that is not decided
 ===================== ==================================================================================
 
 AUJ's and the jerk ratio's reading: AUJ sums ``|mean jerk curve - reference|`` over frames, so
@@ -40,7 +42,7 @@ import numpy as np
 
 from ..errors import NinbError
 from ..threads import blas_threads
-from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality
+from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality, percentile_interval, ratio_of_means_draws
 from .settings import LOCOMOTION
 from .tasks import StandardParams, build_tasks, cell_name
 
@@ -135,6 +137,8 @@ def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.
         e = mm["embedding"].reshape(c, p.mm_samples, -1)
         out["multimodality"] = multimodality(e, 10, seed=seed)
         out["spread_ratio"] = float(mm["pair_dist"].mean() / max(mm["gt_dist"].mean(), 1e-12))
+        out["spread_ratio_lo"], out["spread_ratio_hi"] = percentile_interval(
+            ratio_of_means_draws(mm["pair_dist"], mm["gt_dist"], draws=2000, seed=seed))
     return out
 
 

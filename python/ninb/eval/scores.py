@@ -16,6 +16,9 @@ These follow the HumanML3D / CondMDI evaluation code (``data_loaders/humanml/uti
   its repeats (distinct repeats when fewer than ``n_pairs`` are available), averaged over conditions.
 * :func:`accuracy_topk` -- the fraction of rows whose label is among the ``k`` largest logits.
 * :func:`ci95` -- ``1.96 * std / sqrt(R)`` over R repeats (``np.std``, ddof 0, as the reference).
+* :func:`ratio_of_means_draws` -- bootstrap draws of ``mean(num) / mean(den)`` over paired items (the
+  spread ratio's conditions); the same ``(n, draws, seed)`` resample the same items, so two runs on the
+  same conditions give a paired difference draw by draw.
 * :func:`kid` -- kernel inception distance (Bińkowski et al. 2018): the unbiased MMD² with the
   polynomial kernel ``k(x, y) = (x·y / E + 1)^3``, averaged over ``n_subsets`` random subsets of
   ``subset_size`` rows of each set, with its standard deviation over the subsets. Unlike FID it is
@@ -33,7 +36,7 @@ import numpy as np
 from ..errors import NinbValueError, ShapeError
 
 __all__ = ["gaussian_stats", "frechet_distance", "fid", "kid", "mmd2_unbiased", "diversity", "multimodality",
-           "accuracy_topk", "ci95", "mean_ci"]
+           "accuracy_topk", "ci95", "mean_ci", "ratio_of_means_draws", "percentile_interval"]
 
 
 def _as_np(x, dtype=np.float64) -> np.ndarray:
@@ -202,3 +205,30 @@ def mean_ci(values: Sequence[float]) -> dict:
     """``{"mean": ..., "ci95": ...}`` of repeated measurements (the results.json cell)."""
     v = _as_np(values).reshape(-1)
     return {"mean": float(v.mean()), "ci95": ci95(v)}
+
+
+def ratio_of_means_draws(num, den, draws: int = 2000, seed: int = 0) -> np.ndarray:
+    """``draws`` bootstrap values of ``mean(num[i]) / mean(den[i])``, items ``i`` resampled with replacement.
+
+    ``num`` and ``den`` are per-item values of one length (for the spread ratio: per condition, the mean
+    pairwise distance of its samples and their mean distance to the ground truth). The resampled items
+    depend only on ``(len(num), draws, seed)``.
+    """
+    a, b = _as_np(num).reshape(-1), _as_np(den).reshape(-1)
+    if a.size == 0 or a.shape != b.shape:
+        raise ShapeError(f"ratio_of_means_draws: num {a.shape} and den {b.shape} must be one non-empty length")
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise NinbValueError(f"ratio_of_means_draws: draws must be a whole number >= 1, got {draws!r}")
+    idx = np.random.default_rng(seed).integers(0, a.size, size=(draws, a.size))
+    return a[idx].mean(axis=1) / np.maximum(b[idx].mean(axis=1), 1e-12)
+
+
+def percentile_interval(values, level: float = 0.95) -> Tuple[float, float]:
+    """The central ``level`` interval of bootstrap ``values`` (percentiles)."""
+    v = _as_np(values).reshape(-1)
+    if v.size == 0:
+        raise NinbValueError("percentile_interval: no values")
+    if not 0.0 < level < 1.0:
+        raise NinbValueError(f"percentile_interval: level must be in (0, 1), got {level!r}")
+    tail = 50.0 * (1.0 - level)
+    return float(np.percentile(v, tail)), float(np.percentile(v, 100.0 - tail))
