@@ -66,6 +66,26 @@ def test_euler_and_units(keys, motion):
     assert doc["keys"][0]["root_position"][1] == pytest.approx(1000 * keys.root_pos[0, 1])
 
 
+@pytest.mark.parametrize("big", [1.34e154, 1e300])
+def test_huge_json_quaternion_is_normalised_without_overflow(keys, big):
+    """A quaternion component past ~1e154 overflows a plain norm (the HTTP fuzzer found one at 1.34e154):
+    the key reads as the same rotation, no warning; tiny and zero ones are still refused by path."""
+    import warnings
+
+    doc = json.loads(keys.to_json())
+    name = keys.skeleton.names[3]
+    q = np.array(doc["keys"][1]["rotations"][name], dtype=np.float64)
+    doc["keys"][1]["rotations"][name] = [float(x) for x in q / np.abs(q).max() * big]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = ninb.Keyframes.from_json(doc)
+    want = q / np.linalg.norm(q)
+    got = back.local_rot[1, 3]
+    assert np.isfinite(got).all() and abs(abs(float(got @ want)) - 1.0) < 1e-12
+    doc["keys"][1]["rotations"][name] = [1e-9, 0.0, -1e-9, 0.0]
+    assert f"rotations.{name}" in _err(copy.deepcopy(doc)) and "zero quaternion" in _err(doc)
+
+
 def test_errors_name_the_json_path(keys, motion):
     good = json.loads(keys.to_json())
     cases = [

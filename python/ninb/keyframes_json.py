@@ -385,7 +385,8 @@ def _read_rotations(value: Any, rp: str, sk: "Skeleton", index: Mapping[str, int
         j = index[name]
         if rot_kind == "quaternion":
             q = np.array(_vec(rots[name], np_, 4, "quaternion x, y, z, w"))
-            if float(np.linalg.norm(q)) < 1e-6:
+            big = float(np.abs(q).max())  # scaled first: a plain norm overflows from about 1e154
+            if big == 0.0 or big * float(np.linalg.norm(q / big)) < 1e-6:
                 raise _fail(np_, "a zero quaternion is not a rotation")
             out[j] = q
         else:
