@@ -155,3 +155,18 @@ def test_errors():
         R.euler_to_quat(np.array([np.inf, 0, 0]), "XYZ")
     with pytest.raises(ShapeError, match="b: expected"):
         R.quat_mul(np.zeros(4), np.zeros(3))
+
+
+def test_quat_length_is_the_plain_norm_and_does_not_overflow():
+    """Ordinary rows give ``np.linalg.norm`` bit for bit; rows past 1e154 (whose squares overflow) give
+    the length ``math.hypot`` gives (which scales internally)."""
+    import math
+
+    from ninb.rotations import quat_length
+
+    q = np.random.default_rng(4).normal(size=(6, 3, 4))
+    assert np.array_equal(quat_length(q), np.linalg.norm(q, axis=-1))
+    huge = np.array([[1.34e154, 0.03, 0.67, 0.73], [1e300, -1e300, 3e299, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    want = [math.hypot(*row) for row in huge]
+    np.testing.assert_allclose(quat_length(huge), want, rtol=1e-15)
+    assert np.isfinite(quat_length(huge)).all() and quat_length(np.zeros((0, 4))).shape == (0,)

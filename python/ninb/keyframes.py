@@ -31,6 +31,7 @@ import numpy as np
 
 from .errors import KeyframeError
 from .motion import Motion, Skeleton
+from .rotations import quat_length
 
 __all__ = ["Keyframes", "MAX_FRAME", "heading_rotation"]
 
@@ -150,12 +151,8 @@ class Keyframes:
             raise KeyframeError(f"root_pos: expected shape ({k}, 3), got {self.root_pos.shape}")
         if not (np.isfinite(self.local_rot).all() and np.isfinite(self.root_pos).all()):
             raise KeyframeError("keyframes contain NaN or inf")
-        # scaled by the largest component first: the norm of a 1e300 quaternion overflows to inf
-        # and dividing by it would turn a valid rotation into a zero one
-        big = np.abs(self.local_rot).max(axis=-1, keepdims=True)
-        if (big > 1e100).any():
-            self.local_rot = self.local_rot / np.where(big > 1e100, big, 1.0)
-        norms = np.linalg.norm(self.local_rot, axis=-1)
+        # a plain norm of a 1e300 quaternion is inf, and dividing by it would zero a valid rotation
+        norms = quat_length(self.local_rot)
         if (norms < 1e-6).any():
             raise KeyframeError("local_rot: a keyframe holds a zero quaternion")
         # only renormalise quaternions that need it, so a JSON round trip keeps every bit

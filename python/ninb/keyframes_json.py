@@ -372,7 +372,7 @@ def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]
 def _read_rotations(value: Any, rp: str, sk: "Skeleton", index: Mapping[str, int], axes: Sequence[str], rot_kind: str,
                     out: np.ndarray) -> None:
     """A full-body key's ``rotations`` (every joint) into ``out`` (J, 4)."""
-    from .rotations import euler_to_quat
+    from .rotations import euler_to_quat, quat_length
 
     rots = _obj(value, rp)
     for name in rots:
@@ -385,8 +385,7 @@ def _read_rotations(value: Any, rp: str, sk: "Skeleton", index: Mapping[str, int
         j = index[name]
         if rot_kind == "quaternion":
             q = np.array(_vec(rots[name], np_, 4, "quaternion x, y, z, w"))
-            big = float(np.abs(q).max())  # scaled first: a plain norm overflows from about 1e154
-            if big == 0.0 or big * float(np.linalg.norm(q / big)) < 1e-6:
+            if float(quat_length(q)) < 1e-6:
                 raise _fail(np_, "a zero quaternion is not a rotation")
             out[j] = q
         else:

@@ -39,6 +39,7 @@ from .errors import NinbValueError, ShapeError
 __all__ = [
     "quat_mul",
     "quat_normalize",
+    "quat_length",
     "quat_inverse",
     "quat_to_matrix",
     "matrix_to_quat",
@@ -102,6 +103,16 @@ def quat_mul(a: Any, b: Any) -> FloatArray:
 def quat_normalize(q: Any) -> FloatArray:
     """``q / |q|`` for (..., 4) quaternions (zero -> identity)."""
     return _op("quat_normalize", q, "q", (4,), (4,))
+
+
+def quat_length(q: Any) -> FloatArray:
+    """``|q|`` over the last axis without overflow: a plain norm squares the components and is inf from
+    about 1e154, so rows past 1e100 are scaled by their largest component first (other rows: the plain
+    norm, bit for bit)."""
+    x = np.asarray(q, dtype=np.float64)
+    big = np.abs(x).max(axis=-1, keepdims=True) if x.size else np.zeros(x.shape[:-1] + (1,))
+    huge = big > 1e100
+    return np.linalg.norm(np.where(huge, x / np.where(huge, big, 1.0), x), axis=-1) * np.where(huge, big, 1.0)[..., 0]
 
 
 def quat_inverse(q: Any) -> FloatArray:
