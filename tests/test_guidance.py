@@ -316,3 +316,37 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     assert same == pytest.approx(one, rel=1e-6)
     # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
     assert more < one - 0.03, (more, one)
+
+
+def test_cfg_frac_guides_only_below_its_noise_level(tiny_pipe):
+    from ninb.guidance.methods import make_denoiser
+
+    rot, root, mask = _window_batch([[0, 40, 127]])
+    kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
+    dit = tiny_pipe.dit
+    n = tiny_pipe.schedule.num_steps
+    z = torch.randn(1, tiny_pipe.vae.latent_dim, generator=torch.Generator().manual_seed(0))
+    g = GuidanceConfig(denoiser_precision="fp32", cfg_frac=0.5)
+    with torch.no_grad():
+        interval = make_denoiser(dit, kb.feats, kb.mask, 1.2, g, num_timesteps=n)
+        for t, scale in ((n - 1, 1.0), (n // 2, 1.0), (n // 2 - 1, 1.2), (0, 1.2)):
+            tt = torch.full((1,), t)
+            want = dit.forward_cfg(z, tt, kb.feats, kb.mask, scale)
+            torch.testing.assert_close(interval(z, tt), want, rtol=1e-5, atol=1e-6)
+        assert float((dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.2)
+                      - dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.0)).abs().max()) > 0
+    with pytest.raises(ValueError, match="num_timesteps"):
+        make_denoiser(dit, kb.feats, kb.mask, 1.2, g)
+    with pytest.raises(NinbValueError, match="cfg_frac"):
+        GuidanceConfig(cfg_frac=1.5)
+
+
+def test_cfg_frac_zero_samples_as_cfg_one(tiny_pipe):
+    walk = walk_motion()
+    keys = Keyframes.from_motion(walk, [0, 20, 40])
+    kw = dict(length=41, method="none", steps=STEPS, seed=3)
+    a = tiny_pipe.inbetween(keys, cfg=1.0, **kw)[0].local_rot
+    b = tiny_pipe.inbetween(keys, cfg=1.2, cfg_frac=0.0, **kw)[0].local_rot
+    c = tiny_pipe.inbetween(keys, cfg=1.2, **kw)[0].local_rot
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-6

@@ -40,6 +40,9 @@ class GuidanceConfig(StrictConfig):
     max_step_rms: float = option(1.0, lo=0.0, lo_open=True)
     window: int = option(9, lo=0, hi=10_000, doc="half-width of the keyframe weights, frames")
     guide_frac: float = option(0.3, lo=0.0, hi=1.0)
+    cfg_frac: float = option(1.0, lo=0.0, hi=1.0,
+                             doc="classifier-free guidance only below this share of the noise levels "
+                                 "(timesteps t < cfg_frac * T); 1: at every step")
     inner_steps: int = option(5, lo=1, hi=MAX_ITERATIONS)
     final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS,
                                               doc="IMG methods: final_inner_steps - inner_steps refinement steps (refine.py)")

@@ -23,7 +23,8 @@ def _bf16_native() -> bool:
 
 
 def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float,
-                  gcfg: GuidanceConfig, device: Optional[str] = None, keep: Optional[torch.Tensor] = None) -> Callable:
+                  gcfg: GuidanceConfig, device: Optional[str] = None, keep: Optional[torch.Tensor] = None,
+                  num_timesteps: Optional[int] = None) -> Callable:
     """``denoise(z_t, t) -> ẑ0`` (float32 in and out) for a keyframe condition, with CFG.
 
     ``t`` is the sampler's (B,) timestep vector, one value for the whole batch (the samplers
@@ -39,25 +40,35 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     copy of the DiT (autocast would re-cast the weights at every call; BENCHMARKS.md has
     the speeds); ẑ0 moves by about 1 % relative. The VAE and every guidance gradient stay
     float32; gradients still flow to ``z_t`` (DPS, DNO).
+
+    With ``gcfg.cfg_frac < 1`` (and the schedule's ``num_timesteps``), steps at noise levels
+    ``t >= cfg_frac * num_timesteps`` run the conditional branch alone (scale 1): guidance at
+    high noise narrows the modes a sample can reach, at low noise it sharpens the keyframes.
     """
     from .conditioning import token_features
 
     feats = token_features(feats, mask, keep, int(dit.config.key_feat_dim) == 2 * feats.shape[-1])
     p = gcfg.denoiser_precision
     device = device or feats.device.type
+    interval = cfg_scale != 1.0 and gcfg.cfg_frac < 1.0
+    if interval and num_timesteps is None:
+        raise ValueError("make_denoiser: cfg_frac < 1 needs num_timesteps")
+    cut = gcfg.cfg_frac * num_timesteps if interval else None
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):
-        full = dit.denoiser(feats, mask, cfg_scale)
-
-        def run_fp32(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            retune()
-            return full(z_t, t[0] if t.dim() == 1 else t)
-
-        return run_fp32
-    inner = dit.cast_copy(torch.bfloat16).denoiser(feats.to(torch.bfloat16), mask, cfg_scale)
+        net, cast = dit, None
+    else:
+        net, cast = dit.cast_copy(torch.bfloat16), torch.bfloat16
+        feats = feats.to(torch.bfloat16)
+    guided = net.denoiser(feats, mask, cfg_scale)
+    plain = net.denoiser(feats, mask, 1.0) if interval else guided
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         retune()
-        return inner(z_t.to(torch.bfloat16), t[0] if t.dim() == 1 else t).float()
+        t0 = t[0] if t.dim() == 1 else t
+        inner = plain if interval and float(t0.max()) >= cut else guided
+        if cast is None:
+            return inner(z_t, t0)
+        return inner(z_t.to(cast), t0).float()
 
     return run
 
