@@ -8,6 +8,7 @@ from typing import Callable, Dict, Optional, Tuple
 import torch
 import torch.nn.functional as F
 
+from ..errors import NinbValueError
 from ..threads import retune
 from .conditioning import KeyframeBatch, keyframe_loss
 from .config import GuidanceConfig
@@ -42,8 +43,9 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     float32; gradients still flow to ``z_t`` (DPS, DNO).
 
     With ``gcfg.cfg_frac < 1`` (and the schedule's ``num_timesteps``), steps at noise levels
-    ``t >= cfg_frac * num_timesteps`` run the conditional branch alone (scale 1): guidance at
-    high noise narrows the modes a sample can reach, at low noise it sharpens the keyframes.
+    ``t >= cfg_frac * num_timesteps`` run the conditional branch alone (scale 1): the "guidance
+    interval" of image diffusion, where guidance at high noise narrows the modes a sample can
+    reach (on the Bandai model it did not widen the spread: EVAL.md, seventeenth session).
     """
     from .conditioning import token_features
 
@@ -52,23 +54,22 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     device = device or feats.device.type
     interval = cfg_scale != 1.0 and gcfg.cfg_frac < 1.0
     if interval and num_timesteps is None:
-        raise ValueError("make_denoiser: cfg_frac < 1 needs num_timesteps")
+        raise NinbValueError("make_denoiser: cfg_frac < 1 needs num_timesteps")
     cut = gcfg.cfg_frac * num_timesteps if interval else None
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):
         net, cast = dit, None
     else:
         net, cast = dit.cast_copy(torch.bfloat16), torch.bfloat16
         feats = feats.to(torch.bfloat16)
-    guided = net.denoiser(feats, mask, cfg_scale)
-    plain = net.denoiser(feats, mask, 1.0) if interval else guided
+    cond = net.prepare(feats, mask)
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         retune()
         t0 = t[0] if t.dim() == 1 else t
-        inner = plain if interval and float(t0.max()) >= cut else guided
+        scale = 1.0 if interval and float(t0.max()) >= cut else cfg_scale
         if cast is None:
-            return inner(z_t, t0)
-        return inner(z_t.to(cast), t0).float()
+            return net.forward_prepared(z_t, t0, cond, scale)
+        return net.forward_prepared(z_t.to(cast), t0, cond, scale).float()
 
     return run
 
