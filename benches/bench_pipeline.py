@@ -39,7 +39,11 @@ def _median_time(fn, repeat: int = 3) -> float:
 
 
 def naive_decode(net, z: torch.Tensor, frames: torch.Tensor):
-    """The same decoder evaluated as written in NeMF: concatenate inputs per point."""
+    """The same decoder evaluated as written in NeMF: concatenate inputs per point.
+
+    Uses each layer's own activation (``relu`` in v1, ``silu`` in v2), so the result must match
+    the shipped decoder to float rounding; the benchmark reports the largest difference.
+    """
     from ninb.models.vae import time_encoding
 
     cfg = net.cfg
@@ -52,12 +56,12 @@ def naive_decode(net, z: torch.Tensor, frames: torch.Tensor):
         parts = [pe, zl] if h is None else [h, pe, zl]
         w = torch.cat(([layer.w_h.weight] if h is not None else []) + [layer.w_t.weight, layer.w_z.weight], 1)
         bias = (layer.w_h.bias if h is not None else 0) + (layer.w_z.bias if layer.w_z.bias is not None else 0)
-        h = torch.relu(layer.norm(torch.cat(parts, -1) @ w.T + bias))
+        h = layer.act(layer.norm(torch.cat(parts, -1) @ w.T + bias))
     local = net.local_head(h)
     g = h
     for layer in net.global_layers:
         w = torch.cat([layer.w_h.weight, layer.w_t.weight, layer.w_z.weight], 1)
-        g = torch.relu(layer.norm(torch.cat([g, pe, za], -1) @ w.T + layer.w_h.bias))
+        g = layer.act(layer.norm(torch.cat([g, pe, za], -1) @ w.T + layer.w_h.bias))
     return local, net.global_head(g)
 
 
