@@ -124,7 +124,12 @@ def main() -> None:
         res["decode_256_naive_s"] = _median_time(lambda: naive_decode(vae.net, z, frames))
         ref = vae.net.decode(z[:4], frames)
         loc, glo = naive_decode(vae.net, z[:4], frames)
-        res["naive_max_abs_diff"] = float((ref["rot6"][:, :, 1:].reshape(4, 128, -1) - loc).abs().max())
+        res["naive_max_abs_diff"] = max(
+            float((ref["rot6"][:, :, 1:].reshape(4, 128, -1) - loc).abs().max()),
+            float((torch.cat([ref["root_orient"], ref["root_pos"], ref["contacts"]], -1) - glo).abs().max()))
+    if res["naive_max_abs_diff"] > 1e-3:  # the naive timing is only a baseline if it computes the same function
+        raise SystemExit(f"naive decoder differs from the shipped one by {res['naive_max_abs_diff']:.3g}; "
+                         "naive_decode no longer mirrors MotionVAENet.decode")
     keys = demo_keyframes(pipe)
     length = int(keys.frames.max()) + 1
 
