@@ -64,6 +64,9 @@ def test_euler_and_units(keys, motion):
     assert np.allclose(back.root_pos, keys.root_pos, atol=1e-12)
     doc = json.loads(keys.to_json(length_unit="mm"))
     assert doc["keys"][0]["root_position"][1] == pytest.approx(1000 * keys.root_pos[0, 1])
+    for bad in ({"length_unit": ["m"]}, {"rotation": ["euler"]}):
+        with pytest.raises(ninb.KeyframeError, match=next(iter(bad))):
+            keys.to_json(**bad)
 
 
 @pytest.mark.parametrize("big", [1.34e154, 1e300])
@@ -110,6 +113,11 @@ def test_errors_name_the_json_path(keys, motion):
         (lambda d: d["skeleton"]["joints"].__setitem__(1, "Hips"), "$.skeleton.joints:"),
         (lambda d: d["skeleton"].pop("offsets"), "$.skeleton.offsets:"),
         (lambda d: d["skeleton"]["channels"][2].__setitem__(0, "Wrotation"), "$.skeleton.channels[2][0]:"),
+        # a list or object where a name is expected: a typed error, not TypeError from `in` on a dict/set
+        (lambda d: d["units"].__setitem__("length", ["m"]), "$.units.length:"),
+        (lambda d: d["units"].__setitem__("rotation", {"q": 1}), "$.units.rotation:"),
+        (lambda d: d["skeleton"]["channels"][2].__setitem__(0, ["Xrotation"]), "$.skeleton.channels[2][0]:"),
+        (lambda d: d.__setitem__("version", [1]), "$.version:"),
     ]
     for mutate, where in cases:
         d = copy.deepcopy(good)

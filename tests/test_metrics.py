@@ -200,6 +200,8 @@ def test_errors():
         M.foot_skating_ratio(pos, [3], 20)
     with pytest.raises(NinbValueError, match="preset"):
         M.foot_skating_ratio(pos, [0], 20, preset="nope")
+    with pytest.raises(NinbValueError, match="preset"):  # unhashable: a typed error, not TypeError
+        M.foot_skating_ratio(pos, [0], 20, preset=["paper"])
     with pytest.raises(NinbValueError, match="overrides"):
         M.foot_skating_ratio(pos, [0], 20, threshold=1)
     with pytest.raises(NinbValueError, match="mode"):

@@ -346,7 +346,7 @@ def skating_ratio(
     """
     from . import metrics
 
-    if preset not in CONTACT_PRESETS:
+    if not isinstance(preset, str) or preset not in CONTACT_PRESETS:
         raise NinbValueError(f"preset: expected one of {sorted(CONTACT_PRESETS)}, got {preset!r}")
     unknown = set(overrides) - set(CONTACT_PRESETS[preset])
     if unknown:

@@ -120,7 +120,7 @@ def foot_skating_ratio(
     Returns:
         (B,) ratios in [0, 1] (dtype of ``pos``). Average them yourself.
     """
-    if preset not in SKATING_PRESETS:
+    if not isinstance(preset, str) or preset not in SKATING_PRESETS:
         raise NinbValueError(f"preset: expected one of {sorted(SKATING_PRESETS)}, got {preset!r}")
     if overrides:
         unknown = set(overrides) - set(SKATING_PRESETS[preset])
