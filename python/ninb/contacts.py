@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ._checks import FloatArray, as_float_array, check_finite
+from ._checks import FloatArray, as_float_array, check_choice, check_finite
 from .errors import NinbValueError, ShapeError
 from .motion import Motion, Skeleton
 
@@ -346,8 +346,7 @@ def skating_ratio(
     """
     from . import metrics
 
-    if not isinstance(preset, str) or preset not in CONTACT_PRESETS:
-        raise NinbValueError(f"preset: expected one of {sorted(CONTACT_PRESETS)}, got {preset!r}")
+    check_choice(preset, "preset", sorted(CONTACT_PRESETS))
     unknown = set(overrides) - set(CONTACT_PRESETS[preset])
     if unknown:
         raise NinbValueError(f"overrides: unknown parameter(s) {sorted(unknown)}")

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Optional, Sequence, 
 
 import numpy as np
 
+from ._checks import check_choice
 from .errors import KeyframeError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -58,12 +59,6 @@ _KEY_V2 = {"frame", "root_position", "rotations", "root_ground", "positions", "f
 _PARTIAL_FIELDS = ("positions", "root_position", "root_ground", "facing")
 _SKEL = {"joints", "parents", "offsets", "channels", "end_sites"}
 _CHANNELS = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"}
-
-
-def _is_choice(value: Any, options) -> bool:
-    """``value`` is one of the string ``options`` (a list or object given for a name is not: ``in``
-    on a dict or set would raise TypeError on an unhashable value instead of a typed error)."""
-    return isinstance(value, str) and value in options
 
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -230,8 +225,7 @@ def _skeleton(doc: Mapping[str, Any], skeleton: "Optional[Skeleton]", unit: floa
             cp = f"{sp}.channels[{i}]"
             ch = _list(ch, cp)
             for c, name in enumerate(ch):
-                if not _is_choice(name, _CHANNELS):
-                    raise _fail(f"{cp}[{c}]", f"expected one of {', '.join(sorted(_CHANNELS))}, got {_kind(name)}")
+                check_choice(name, f"{cp}[{c}]", sorted(_CHANNELS), error=KeyframeError)
             if len(set(ch)) != len(ch):
                 raise _fail(cp, "a channel is listed twice")
             channels.append(list(ch))
@@ -275,11 +269,9 @@ def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]
     units = _obj(doc.get("units", {}), f"{path}.units")
     _unknown(units, {"length", "rotation"}, f"{path}.units")
     lu = units.get("length", "m")
-    if not _is_choice(lu, LENGTH_UNITS):
-        raise _fail(f"{path}.units.length", f"expected one of {', '.join(LENGTH_UNITS)}, got {_kind(lu)}")
+    check_choice(lu, f"{path}.units.length", tuple(LENGTH_UNITS), error=KeyframeError)
     rot_kind = units.get("rotation", "quaternion")
-    if not _is_choice(rot_kind, ROTATIONS):
-        raise _fail(f"{path}.units.rotation", f"expected one of {', '.join(ROTATIONS)}, got {_kind(rot_kind)}")
+    check_choice(rot_kind, f"{path}.units.rotation", ROTATIONS, error=KeyframeError)
     unit = LENGTH_UNITS[lu]
     scale = _num(doc.get("file_scale", 1.0), f"{path}.file_scale")
     if scale <= 0:
@@ -408,10 +400,8 @@ def keyframes_to_dict(keys: "Keyframes", rotation: str = "quaternion", length_un
     """The document of ``keys`` (plain dicts, lists and floats): version 1 when every key is
     full-body, else version 2 (partial keys as ``positions`` / ``root_position`` /
     ``root_ground`` / ``facing``)."""
-    if not _is_choice(rotation, ROTATIONS):
-        raise KeyframeError(f"rotation: expected one of {', '.join(ROTATIONS)}, got {rotation!r}")
-    if not _is_choice(length_unit, LENGTH_UNITS):
-        raise KeyframeError(f"length_unit: expected one of {', '.join(LENGTH_UNITS)}, got {length_unit!r}")
+    check_choice(rotation, "rotation", ROTATIONS, error=KeyframeError)
+    check_choice(length_unit, "length_unit", tuple(LENGTH_UNITS), error=KeyframeError)
     from .rotations import quat_to_euler
 
     unit = LENGTH_UNITS[length_unit]

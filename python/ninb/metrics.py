@@ -40,6 +40,7 @@ from typing import Any, Dict, Optional, Sequence, Union
 import numpy as np
 
 from . import _native
+from ._checks import check_choice
 from .errors import NinbValueError, ShapeError
 from .rotations import FloatArray, _fmt, as_float_array, check_finite, quat_fix_continuity
 
@@ -120,8 +121,7 @@ def foot_skating_ratio(
     Returns:
         (B,) ratios in [0, 1] (dtype of ``pos``). Average them yourself.
     """
-    if not isinstance(preset, str) or preset not in SKATING_PRESETS:
-        raise NinbValueError(f"preset: expected one of {sorted(SKATING_PRESETS)}, got {preset!r}")
+    check_choice(preset, "preset", sorted(SKATING_PRESETS))
     if overrides:
         unknown = set(overrides) - set(SKATING_PRESETS[preset])
         if unknown:
