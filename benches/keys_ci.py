@@ -1,0 +1,84 @@
+"""The standard protocol's mean keyframe error with a bootstrap interval over its windows, and the
+window-paired difference between two runs on the same windows.
+
+    PYTHONPATH=python .venv/bin/python benches/keys_ci.py RUN.json.d [OTHER.json.d] --setting S \\
+        [--method img] [--method-b img] [--variant paper] [--variant-b refine]
+
+A model's keyframe error moves with its sampling noise as much as with its weights: the same weights
+on another CPU (other rounding, so other samples after 100 chaotic steps) moved the validation mean
+by up to 0.14 cm (EVAL.md, nineteenth session). The interval resamples the windows (2,000 draws,
+95 %); with a second run (the same windows, masks and seeds) the difference's interval resamples the
+same windows in both, so it says whether a change moved the keys beyond that noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ninb.eval.scores import percentile_interval
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_report import emit  # noqa: E402
+
+
+def load(run: str, setting: str, method: str, variant: str) -> dict:
+    """Per-window keyframe error (cm) of one row (repeat 0), ordered by window."""
+    files = sorted(Path(run).glob(f"{setting}__{method}__{variant}__r0__w*.npz"))
+    if not files:
+        raise SystemExit(f"{run}: no {setting}__{method}__{variant}__r0__w*.npz records")
+    w, k = [], []
+    for f in files:
+        with np.load(f) as d:
+            w.append(d["windows"])
+            k.append(d["keyframe_error"].astype(np.float64) * 100.0)
+    windows, keys = np.concatenate(w), np.concatenate(k)
+    order = np.argsort(windows, kind="stable")
+    return {"windows": windows[order], "keys": keys[order]}
+
+
+def mean_draws(values: np.ndarray, draws: int, seed: int) -> np.ndarray:
+    """``draws`` bootstrap means of ``values`` (items resampled with replacement; the resampled
+    items depend only on ``(len(values), draws, seed)``)."""
+    idx = np.random.default_rng(seed).integers(0, values.size, size=(draws, values.size))
+    return values[idx].mean(axis=1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="one or two standard-protocol shard folders (RUN.json.d)")
+    ap.add_argument("--setting", required=True)
+    ap.add_argument("--method", default="img")
+    ap.add_argument("--method-b", default=None, help="the second run's method (default: --method)")
+    ap.add_argument("--variant", default="paper", choices=("paper", "refine"))
+    ap.add_argument("--variant-b", default=None, choices=("paper", "refine"), help="the second run's (default: --variant)")
+    ap.add_argument("--draws", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    if len(a.runs) > 2:
+        ap.error("one or two runs")
+    if a.draws < 1:
+        ap.error("--draws: at least 1")
+    specs = [(a.method, a.variant), (a.method_b or a.method, a.variant_b or a.variant)]
+    rows = [load(r, a.setting, *spec) for r, spec in zip(a.runs, specs)]
+    if len(rows) == 2 and not np.array_equal(rows[0]["windows"], rows[1]["windows"]):
+        raise SystemExit("the two runs did not score the same windows")
+    out: dict = {"setting": a.setting, "windows": int(rows[0]["windows"].size), "draws": a.draws}
+    boots = []
+    for run, r, (method, variant) in zip(a.runs, rows, specs):
+        b = mean_draws(r["keys"], a.draws, a.seed)  # same seed: the same windows in both runs
+        boots.append(b)
+        out[f"{run} {method} {variant}"] = {"keys_cm": float(r["keys"].mean()), "ci95": list(percentile_interval(b))}
+    if len(rows) == 2:
+        d = rows[1]["keys"] - rows[0]["keys"]
+        out["difference"] = {"value_cm": float(d.mean()), "ci95": list(percentile_interval(boots[1] - boots[0]))}
+    emit(out, a.json)
+
+
+if __name__ == "__main__":
+    main()
