@@ -13,7 +13,6 @@ same windows in both, so it says whether a change moved the keys beyond that noi
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -23,7 +22,7 @@ import numpy as np
 from ninb.eval.scores import percentile_interval
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_report import emit  # noqa: E402
+from bench_report import emit, parse_run_pair, run_pair_parser  # noqa: E402
 
 
 def load(run: str, setting: str, method: str, variant: str) -> dict:
@@ -49,21 +48,11 @@ def mean_draws(values: np.ndarray, draws: int, seed: int) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="one or two standard-protocol shard folders (RUN.json.d)")
-    ap.add_argument("--setting", required=True)
-    ap.add_argument("--method", default="img")
+    ap = run_pair_parser(__doc__.splitlines()[0])
     ap.add_argument("--method-b", default=None, help="the second run's method (default: --method)")
     ap.add_argument("--variant", default="paper", choices=("paper", "refine"))
     ap.add_argument("--variant-b", default=None, choices=("paper", "refine"), help="the second run's (default: --variant)")
-    ap.add_argument("--draws", type=int, default=2000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args()
-    if len(a.runs) > 2:
-        ap.error("one or two runs")
-    if a.draws < 1:
-        ap.error("--draws: at least 1")
+    a = parse_run_pair(ap)
     specs = [(a.method, a.variant), (a.method_b or a.method, a.variant_b or a.variant)]
     rows = [load(r, a.setting, *spec) for r, spec in zip(a.runs, specs)]
     if len(rows) == 2 and not np.array_equal(rows[0]["windows"], rows[1]["windows"]):

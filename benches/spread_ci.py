@@ -12,7 +12,6 @@ conditions in both, so it measures what the change did rather than which conditi
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 from ninb.eval.scores import percentile_interval, ratio_of_means_draws
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_report import emit  # noqa: E402
+from bench_report import emit, parse_run_pair, run_pair_parser  # noqa: E402
 
 
 def load(run: str, setting: str, method: str) -> dict:
@@ -34,16 +33,7 @@ def load(run: str, setting: str, method: str) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="one or two standard-protocol shard folders (RUN.json.d)")
-    ap.add_argument("--setting", required=True)
-    ap.add_argument("--method", default="img")
-    ap.add_argument("--draws", type=int, default=2000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args()
-    if len(a.runs) > 2:
-        ap.error("one or two runs")
+    a = parse_run_pair(run_pair_parser(__doc__.splitlines()[0]))
     rows = [load(r, a.setting, a.method) for r in a.runs]
     c = len(rows[0]["pair"])
     if len(rows) == 2 and not np.array_equal(rows[0]["windows"], rows[1]["windows"]):
