@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ninb.eval.scores import percentile_interval
+from ninb.eval.scores import percentile_interval, ratio_of_means_draws
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_report import emit, parse_run_pair, run_pair_parser  # noqa: E402
@@ -40,13 +40,6 @@ def load(run: str, setting: str, method: str, variant: str) -> dict:
     return {"windows": windows[order], "keys": keys[order]}
 
 
-def mean_draws(values: np.ndarray, draws: int, seed: int) -> np.ndarray:
-    """``draws`` bootstrap means of ``values`` (items resampled with replacement; the resampled
-    items depend only on ``(len(values), draws, seed)``)."""
-    idx = np.random.default_rng(seed).integers(0, values.size, size=(draws, values.size))
-    return values[idx].mean(axis=1)
-
-
 def main() -> None:
     ap = run_pair_parser(__doc__.splitlines()[0])
     ap.add_argument("--method-b", default=None, help="the second run's method (default: --method)")
@@ -60,7 +53,8 @@ def main() -> None:
     out: dict = {"setting": a.setting, "windows": int(rows[0]["windows"].size), "draws": a.draws}
     boots = []
     for run, r, (method, variant) in zip(a.runs, rows, specs):
-        b = mean_draws(r["keys"], a.draws, a.seed)  # same seed: the same windows in both runs
+        # a mean is a ratio of means over a denominator of ones; same seed: the same windows in both runs
+        b = ratio_of_means_draws(r["keys"], np.ones_like(r["keys"]), draws=a.draws, seed=a.seed)
         boots.append(b)
         out[f"{run} {method} {variant}"] = {"keys_cm": float(r["keys"].mean()), "ci95": list(percentile_interval(b))}
     if len(rows) == 2:

@@ -13,8 +13,8 @@ import torch
 from data_paths import fixture, needs_data
 from ninb.data.prepare import PrepareConfig, prepare_dataset
 from ninb.data.windows import WindowDataset
-from ninb.errors import CheckpointError
-from ninb.guidance.conditioning import raw_key_features
+from ninb.errors import CheckpointError, NinbValueError
+from ninb.guidance.conditioning import key_feature_dim, raw_key_features
 from ninb.models.dit import load_dit
 from ninb.models.vae import MotionVAE
 from ninb.motion import place_windows
@@ -149,7 +149,7 @@ def test_signal_geo_weighting_scales_each_rows_geometric_term_by_its_noise_level
     vae = MotionVAE.from_pretrained(run / "vae" / "best")
     c = precompute_latents(vae, WindowDataset(run / "data", "train"))
     torch.manual_seed(0)
-    dit = dit_from_preset("tiny", vae.latent_dim, 2 * raw_key_features_dim(vae)).eval()
+    dit = dit_from_preset("tiny", vae.latent_dim, 2 * key_feature_dim(vae.skeleton.n_joints)).eval()
     base = LDMTrainConfig(preset="tiny", p_drop=0.0, p_partial=0.0)
     signal = LDMTrainConfig(**{**base.__dict__, "geo_weighting": "signal"})
 
@@ -164,11 +164,5 @@ def test_signal_geo_weighting_scales_each_rows_geometric_term_by_its_noise_level
     torch.testing.assert_close(s["z"], u["z"])
     torch.testing.assert_close(f["geo"], 0.25 * u["geo"])
     assert 0.0 < float(s["geo"]) < float(u["geo"])
-    with pytest.raises(Exception, match="geo_weighting"):
+    with pytest.raises(NinbValueError, match="geo_weighting"):
         LDMTrainConfig(geo_weighting="snr")
-
-
-def raw_key_features_dim(vae) -> int:
-    from ninb.guidance.conditioning import key_feature_dim
-
-    return key_feature_dim(vae.skeleton.n_joints)

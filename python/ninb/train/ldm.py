@@ -57,7 +57,10 @@ from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
 
-__all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
+__all__ = ["GEO_WEIGHTINGS", "LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
+
+#: how each row's geometric term is weighted by its noise level (``LDMTrainConfig.geo_weighting``)
+GEO_WEIGHTINGS = ("uniform", "signal")
 
 
 @dataclass
@@ -83,7 +86,7 @@ class LDMTrainConfig(StrictConfig):
     # how each row's geometric term is weighted by its noise level: "uniform" (1 at every t) or
     # "signal" (sqrt(ab_t), the share of z0 in z_t): at high noise the key-hitting pull biases the
     # prediction away from the posterior mean and makes it ignore z_t, which narrows the samples
-    geo_weighting: str = option("uniform", choices=("uniform", "signal"))
+    geo_weighting: str = option("uniform", choices=GEO_WEIGHTINGS)
     geo_frames: int = option(8, lo=1, hi=100_000)
     # partial keys (issue 13): tokens carry a channel mask beside the features (the DiT's key input
     # is 2F wide); a share of the rows is keyed on the root position only, at its drawn keys or on
