@@ -506,7 +506,9 @@ def test_disconnect_drops_rows_then_sigterm_finishes_in_flight_and_exits_0(tiny_
     import httpx
 
     proc, url = _start_server(tiny_model_dir)
-    slow = {**body, "n_samples": 4, "steps": 100, "method": "dps"}  # long enough to be in flight
+    # in flight while the second client gives up 0.6 s later: 4 rows x 100 DPS steps took 0.87 s
+    # on an AVX512 host, too close (the test failed there once); 16 rows take about four times as long
+    slow = {**body, "n_samples": 16, "steps": 100, "method": "dps"}
     try:
         # a client that gives up while its request waits behind a slow one: its rows are dropped
         held = threading.Thread(target=lambda: httpx.post(url + "/v1/inbetween", json=slow, timeout=120))
@@ -527,7 +529,7 @@ def test_disconnect_drops_rows_then_sigterm_finishes_in_flight_and_exits_0(tiny_
         rc = proc.wait(60)
         out = proc.stdout.read().decode()
         assert results and results[0].status_code == 200, (results, out)
-        assert len(results[0].json()["motions"]) == 4
+        assert len(results[0].json()["motions"]) == slow["n_samples"]
         assert rc == 0, out
         with pytest.raises(httpx.TransportError):
             httpx.get(url + "/health", timeout=1)
