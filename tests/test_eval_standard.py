@@ -315,11 +315,20 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
     assert cell["spread_ratio_lo"]["mean"] <= cell["spread_ratio"]["mean"] <= cell["spread_ratio_hi"]["mean"]
     assert both["config"]["methods"] == ["real", "slerp", "none"] and len(both["config"]["fingerprints"]) == 2
     assert both["repeats"]["random5"] == {"real": 1, "slerp": 1, "none": 1}
+    # no protocol cfg: each method sampled at the model's scale, recorded per method and in the table
+    assert both["config"]["cfg_by_method"] == {"slerp": pipe.default_cfg("slerp"), "none": pipe.default_cfg("none")}
     twice = merge_shards([first, run("twice", ["none"], repeats=2)])  # a costly row may run fewer repeats
     assert twice["repeats"]["random5"]["none"] == 2 and twice["repeats"]["random5"]["slerp"] == 1
     from ninb.eval.report import render_report
     table = render_report(twice)
     assert "| Method | R |" in table and "| 2 |" in table  # the table says each row's repeats
+    assert f"cfg the model's per method (slerp {pipe.default_cfg('slerp'):g}, none" in table
+    with pytest.raises(NinbError, match="method none sampled at cfg"):  # the card's scale changed between runs
+        pipe.cfg_defaults["none"] = 0.5
+        try:
+            merge_shards([later, run("rescaled", ["none"])])
+        finally:
+            del pipe.cfg_defaults["none"]
     with pytest.raises(NinbError, match="differ in more than their methods"):
         merge_shards([first, run("other", ["none"], settings=("startend2",))])
     with pytest.raises(NinbError, match="differ in more than their methods"):

@@ -19,7 +19,7 @@ from ninb.errors import CheckpointError  # noqa: E402
 from ninb.guidance import METHODS, GuidanceConfig  # noqa: E402
 from ninb.keyframes import Keyframes  # noqa: E402
 from ninb.motion import Motion  # noqa: E402
-from ninb.pipeline import InBetweener  # noqa: E402
+from ninb.pipeline import DEFAULT_CFG, InBetweener  # noqa: E402
 
 FRAMES = [0, 20, 40]
 STOCHASTIC = ["none", "dps", "img-geo", "img-slerp", "img", "dno", "condmdi"]
@@ -263,6 +263,21 @@ def test_card_guidance_defaults_are_used(tiny_model_dir, tmp_path, keys):
     (d / "model.json").write_text(json.dumps(card))
     with pytest.raises(CheckpointError, match="model.json: guidance.*not_a_field"):
         InBetweener.from_pretrained(d)
+
+
+def test_card_cfg_is_each_methods_scale_when_a_call_gives_none(tiny_model_dir, tmp_path, keys):
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    card = json.loads((d / "model.json").read_text())
+    card["cfg"] = {"img": 0.5}
+    (d / "model.json").write_text(json.dumps(card))
+    pipe = InBetweener.from_pretrained(d)
+    assert pipe.default_cfg("img") == 0.5 and pipe.default_cfg("none") == DEFAULT_CFG == 1.2
+    run = lambda method, cfg: pipe.inbetween(keys, length=41, method=method, steps=STEPS, seed=3, cfg=cfg)[0]  # noqa: E731
+    assert _same(run("img", None), run("img", 0.5))
+    assert not _same(run("img", None), run("img", DEFAULT_CFG))
+    assert _same(run("none", None), run("none", DEFAULT_CFG))
+    assert not _same(run("none", None), run("none", 0.5))
 
 
 def test_missing_parts_raise_checkpoint_errors(tiny_model_dir, tmp_path):

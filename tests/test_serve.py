@@ -25,6 +25,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 import ninb  # noqa: E402
 from ninb.errors import NinbValueError  # noqa: E402
+from ninb.pipeline import DEFAULT_CFG  # noqa: E402
 from ninb.serve import ServeConfig, create_app  # noqa: E402
 from ninb.serve.schemas import InbetweenRequest, Options  # noqa: E402
 
@@ -124,6 +125,7 @@ def test_health_and_model(client, tiny_pipe):
     assert m["fps"] == tiny_pipe.fps and m["window"] == tiny_pipe.window
     assert m["limits"]["max_samples"] == LIMITS["max_samples"] and m["limits"]["max_body_bytes"] == LIMITS["max_body_bytes"]
     assert "img" in m["methods"] and "api_key" not in m["limits"]
+    assert m["default_cfg"] == {k: tiny_pipe.default_cfg(k) for k in m["methods"]}
     assert client.get("/v1/schema/keyframes").json()["title"].startswith("ninb keyframes")
     spec = client.get("/openapi.json").json()
     assert "multipart/form-data" in spec["paths"]["/v1/inbetween"]["post"]["requestBody"]["content"]
@@ -140,6 +142,10 @@ def test_inbetween_json_answer_keeps_skeleton_units_fps(client, body, keys):
     # the same seed gives the same motions; units and rotation form follow the request
     again = client.post("/v1/inbetween", json={**body, "n_samples": 2, "length": 70, "seed": 3}).json()["motions"]
     assert again == docs
+    # no cfg in the request: the model's scale for the method, and the answer says which
+    assert r.json()["cfg"] == DEFAULT_CFG
+    other = client.post("/v1/inbetween", json={**body, "n_samples": 2, "length": 70, "seed": 3, "cfg": 0.5}).json()
+    assert other["cfg"] == 0.5 and other["motions"] != docs
     cm = json.loads(keys.to_json(rotation="euler", length_unit="cm"))
     d = client.post("/v1/inbetween", json={**body, "keyframes": cm, "seed": 3, "length": 70}).json()["motions"][0]
     assert d["units"] == {"length": "cm", "rotation": "euler"}

@@ -171,6 +171,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         keys, extra = _inbetween_keys(a, src, pipe)
         length = a.length if a.length is not None else int(keys.frames[-1]) + 1
         stem = src.stem + "_" + a.method
+        if a.cfg is None:
+            a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup)
         for i, m in enumerate(samples):
@@ -262,7 +264,8 @@ def _add_inbetween(sub: Any) -> None:
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
     ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
-    ib.add_argument("--cfg", type=float_in(), default=1.2, help="classifier-free guidance scale")
+    ib.add_argument("--cfg", type=float_in(), default=None,
+                    help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     ib.add_argument("--scale", type=float_in(positive=True), default=DEFAULT_SCALE,
                     help=f"file units to metres, e.g. 0.01 for centimetres (default {DEFAULT_SCALE}, as "

@@ -1,7 +1,8 @@
 """``InBetweener``: VAE + DiT + sampler + guidance, from a shipped model or a folder.
 
 A model folder holds ``vae/`` (a MotionVAE checkpoint), ``dit/`` (the denoiser),
-and ``model.json`` (defaults for guidance and the demo keyframes). Keyframes are
+and ``model.json`` (defaults for guidance, each method's classifier-free guidance scale
+and the demo keyframes). Keyframes are
 placed on the model's canonical window (the first keyframe at the origin facing
 +Z), sampled there, and mapped back, so any placement in the world works.
 
@@ -43,7 +44,7 @@ from .models.vae import MotionVAE
 from .motion import Motion, inverse_transform, same_fps
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
-           "ROW_BLOCK", "row_generators"]
+           "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
 #: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
 #: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
@@ -60,6 +61,9 @@ DEFAULT_MEMORY_BUDGET = 1 << 30
 #: cannot slow beyond its core; two 2-row blocks side by side were no faster idle and 1.3-1.7x
 #: slower beside a busy process, and cost 1.8x the CPU (BENCHMARKS.md, "Contention").
 ROW_BLOCK = 4
+#: classifier-free guidance scale of a method the model card's ``cfg`` does not name
+DEFAULT_CFG = 1.2
+_MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
 _MAX_SEED = 2**64 - 1
 # working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
@@ -71,6 +75,22 @@ _DNO_ROW_BYTES_PER_ODE_STEP = 1 << 20
 def _model_length(length: int, scale: float) -> int:
     """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
+
+
+def _cfg_defaults(value, where: str) -> dict:
+    """The model card's ``cfg`` (``{method: scale}``, each method's classifier-free guidance scale
+    when a call gives none), checked; a :class:`CheckpointError` naming ``where`` and the field."""
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{where}: cfg: expected an object {{method: scale}}, got {type(value).__name__}")
+    out = {}
+    for method, scale in value.items():
+        if method not in METHODS:
+            raise CheckpointError(f"{where}: cfg.{method}: unknown method; expected one of {', '.join(METHODS)}")
+        try:
+            out[method] = check_float(scale, f"cfg.{method}", 0.0, _MAX_CFG, error=CheckpointError)
+        except CheckpointError as e:
+            raise CheckpointError(f"{where}: {e}") from None
+    return out
 
 
 def row_generators(seed: int, set_index: int, samples: Sequence[int],
@@ -139,6 +159,8 @@ class InBetweener:
         self.guidance = guidance or GuidanceConfig()
         self.card = card or {}
         self.directory = directory
+        where = str(Path(directory) / "model.json") if directory is not None else "card"
+        self.cfg_defaults = _cfg_defaults(self.card.get("cfg", {}), where)
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
@@ -177,6 +199,13 @@ class InBetweener:
                     q.requires_grad_(False)
                 self._frame_models[kind] = model.to(self.device)
             return self._frame_models[kind]
+
+    def default_cfg(self, method: str) -> float:
+        """The classifier-free guidance scale ``method`` samples with when a call passes
+        ``cfg=None`` (the default): the model card's ``cfg[method]``, chosen on validation
+        (``bandai-small``: IMG 0.8, EVAL.md), else :data:`DEFAULT_CFG`."""
+        check_choice(method, "method", METHODS)
+        return self.cfg_defaults.get(method, DEFAULT_CFG)
 
     @property
     def skeleton(self):
@@ -227,7 +256,7 @@ class InBetweener:
         check_choice(method, "method", METHODS)
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
-        cfg = check_float(cfg, "cfg", 0.0, 100.0)
+        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
         seed = check_optional_int(seed, "seed", 0, _MAX_SEED)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
@@ -278,7 +307,7 @@ class InBetweener:
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
-                       method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
+                       method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
                        progress: bool = False, threads: Union[None, int, str] = None,
                        batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
@@ -290,7 +319,8 @@ class InBetweener:
                 partial keys the constraint tensor (B, T, 4J + 4) of
                 :func:`ninb.guidance.conditioning.pack_partial`.
             method: one of :data:`ninb.guidance.METHODS`.
-            steps, cfg: sampler steps and classifier-free guidance scale.
+            steps, cfg: sampler steps and classifier-free guidance scale (``None``: the
+                model's for the method, :meth:`default_cfg`).
             seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
@@ -475,7 +505,7 @@ class InBetweener:
                 torch.from_numpy(np.concatenate([p[1] for p in parts])))
 
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
-                        method: str = "img", steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None,
+                        method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None,
@@ -494,6 +524,7 @@ class InBetweener:
         nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
+        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
@@ -555,7 +586,7 @@ class InBetweener:
         return out
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
-                  steps: int = 100, cfg: float = 1.2, seed: Optional[int] = None, progress: bool = False,
+                  steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:

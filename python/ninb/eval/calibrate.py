@@ -13,6 +13,7 @@ import argparse
 import itertools
 import json
 import time
+from typing import Optional
 
 import numpy as np
 import torch
@@ -40,7 +41,7 @@ def keyframe_masks(n: int, t: int, setting: str, seed: int) -> torch.Tensor:
 
 
 def score_method(pipe: InBetweener, ds: WindowDataset, idx: np.ndarray, setting: str, method: str, steps: int,
-                 seed: int = 0, cfg: float = 1.2, **kw) -> dict:
+                 seed: int = 0, cfg: Optional[float] = None, **kw) -> dict:
     q, r = ds.batch(torch.from_numpy(idx))
     mask = keyframe_masks(len(idx), q.shape[1], setting, seed)
     t0 = time.time()
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="none,img-geo,img,dps")
     p.add_argument("--settings", default="random5,startend2")
     p.add_argument("--split", default="val", help="val for choosing settings; test only to report the chosen ones")
-    p.add_argument("--cfg", type=float, default=1.2)
+    p.add_argument("--cfg", type=float, default=None, help="default: the model's for the method")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     pipe = InBetweener.from_pretrained(a.model)

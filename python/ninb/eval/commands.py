@@ -194,7 +194,9 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     e.add_argument("--batch", type=int, default=None, help="override: sampling batch size")
     e.add_argument("--mm-conditions", type=int, default=None, help="override: multimodality conditions")
     e.add_argument("--mm-repeats", type=int, default=None, help="override: samples per multimodality condition")
-    e.add_argument("--cfg", type=float, default=None, help="override: classifier-free guidance scale")
+    e.add_argument("--cfg", type=float, default=None,
+                   help="override: one classifier-free guidance scale for every method (default: standard: each "
+                        "method at the model's scale, InBetweener.default_cfg; quick/paper: 1.2)")
     e.add_argument("--seed", type=int, default=None, help="override: protocol seed")
     e.add_argument("--threads", type=int, default=2)
     e.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP + " (the sampling; scoring stays on cpu)")

@@ -70,7 +70,18 @@ def _load(paths: Sequence[os.PathLike]) -> List[dict]:
         raise NinbError(f"merge: the shards come from runs that differ in more than their methods and repeats "
                         f"(fingerprints {fps}): parameters other than the repeats, split, windows, settings, variants, model and "
                         "evaluator reference must match")
+    scales: Dict[str, float] = {}
+    for d in docs:  # a method in two runs must have sampled at one scale (the model card may have changed)
+        for m, v in (d["config"].get("cfg_by_method") or {}).items():
+            if scales.setdefault(m, v) != v:
+                raise NinbError(f"merge: method {m} sampled at cfg {scales[m]:g} in one run and {v:g} in another "
+                                f"({d['_path']}); the runs differ in more than their methods")
     return docs
+
+
+def _cfg_by_method(docs: List[dict]) -> Dict[str, float]:
+    """Each method's classifier-free guidance scale over the runs (:func:`_load` checked they agree)."""
+    return {m: v for d in docs for m, v in (d["config"].get("cfg_by_method") or {}).items()}
 
 
 #: what runs must share to be merged into one table; they may differ in their ``methods`` and
@@ -207,6 +218,7 @@ def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_
            "repeats": {s: {c: len(ms["fid"]) for c, ms in rows.items()} for s, rows in results.items()},
            "config": {**{k: v for k, v in cfg.items() if k not in ("shard", "tasks_in_shard", "host")},
                       "methods": list(dict.fromkeys(m for d in docs for m in d["config"]["methods"])),
+                      "cfg_by_method": _cfg_by_method(docs),
                       "fingerprints": sorted({d["config"]["fingerprint"] for d in docs}),
                       "shards": [d["_path"] for d in docs], "hosts": sorted({d["config"].get("host", "") for d in docs}),
                       "missing_tasks": missing, "task_seconds": seconds,

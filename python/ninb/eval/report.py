@@ -117,6 +117,14 @@ def _fmt(cell: dict, digits: int = 3) -> str:
     return f"{m:.{digits}f} ± {c:.{digits}f}"
 
 
+def _cfg_text(params: dict, config: dict) -> str:
+    """The protocol's one scale, or each method's (``cfg_by_method``) when it left them to the model."""
+    if params.get("cfg") is not None:
+        return f"{params['cfg']:g}"
+    by = config.get("cfg_by_method") or {}
+    return "the model's per method (" + ", ".join(f"{m} {v:g}" for m, v in by.items()) + ")" if by else "the model's"
+
+
 def render_report(doc: dict, digits: int = 3) -> str:
     """The Markdown report of a results document."""
     cfg = doc.get("config", {})
@@ -124,7 +132,7 @@ def render_report(doc: dict, digits: int = 3) -> str:
     p = cfg.get("params", {})
     if cfg.get("protocol") == "standard":
         lines.append(f"Protocol `standard` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
-                     f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {p.get('cfg')}, "
+                     f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {_cfg_text(p, cfg)}, "
                      f"{p.get('precision')}; keyframes posed as a user poses them (world space through "
                      f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
                      f"{p.get('mm_conditions')} conditions x {p.get('mm_samples')} samples; rows `+refine` are the "

@@ -172,9 +172,10 @@ def spread_records(pos: np.ndarray, gt_pos: np.ndarray, mask: np.ndarray, valid:
     return pair, to_gt
 
 
-def _fingerprint(p: StandardParams, split: str, n: int, ref_sha: str, model: str, settings, methods, variants) -> str:
+def _fingerprint(p: StandardParams, split: str, n: int, ref_sha: str, model: str, settings, methods, variants,
+                 cfg_by_method: Dict[str, float]) -> str:
     doc = {"params": asdict(p), "split": split, "n": n, "ref": ref_sha, "model": model, "settings": list(settings),
-           "methods": list(methods), "variants": list(variants)}
+           "methods": list(methods), "variants": list(variants), "cfg_by_method": cfg_by_method}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -299,8 +300,10 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     for t in tasks:
         wanted.setdefault(sampling_task(t).id, []).append(t)
     n_records = sum(len(wanted[t.id]) for t in mine)
+    # the scale each method samples with: the protocol's cfg, else the model's for the method
+    cfg_by_method = {m: (p.cfg if p.cfg is not None else pipe.default_cfg(m)) for m in methods if m != "real"}
     fp = _fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
-                      variants)
+                      variants, cfg_by_method)
     out_path = Path(out_path)
     doc = resume_results(out_path, {"fingerprint": fp, "shard": list(shard)},
                          "another protocol run or shard") if resume else None
@@ -309,7 +312,8 @@ def run_standard(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
             "protocol": "standard", "params": asdict(p), "split": split, "data": str(data_dir), "model": model_name,
             "evaluator": str(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
             "window_indices": split_windows(len(ds), n, p).tolist(),
-            "settings": settings, "methods": methods, "variants": list(variants), "shard": list(shard),
+            "settings": settings, "methods": methods, "variants": list(variants), "cfg_by_method": cfg_by_method,
+            "shard": list(shard),
             "tasks_total": len(tasks), "tasks_in_shard": n_records,
             "sampling_runs_in_shard": len(mine), "fingerprint": fp, "host": platform.node(),
             "torch_threads": torch.get_num_threads()}, "tasks": {}}

@@ -49,7 +49,7 @@ class StandardParams(StrictConfig):
     n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
     repeats: int = option(3, lo=1, hi=1000)
     steps: int = option(100, lo=1, hi=100_000)
-    cfg: float = option(1.2, lo=0.0)
+    cfg: Optional[float] = option(None, lo=0.0)  # None: each method at the model's scale (InBetweener.default_cfg)
     mm_conditions: int = option(32, lo=0)
     mm_samples: int = option(4, lo=2, hi=64)
     subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)

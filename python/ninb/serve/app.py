@@ -202,11 +202,12 @@ class Service:
             raise RequestError(422, "keyframes.keys", str(e)) from None
         if o.method not in _runnable_methods(pipe):
             raise RequestError(422, "method", f"{o.method}: this server's model has no {o.method} checkpoint")
-        return Work(keys, length, o.n_samples, o.method, steps, o.cfg, o.seed, o.exact, o.cleanup)
+        scale = o.cfg if o.cfg is not None else pipe.default_cfg(o.method)
+        return Work(keys, length, o.n_samples, o.method, steps, scale, o.seed, o.exact, o.cleanup)
 
     # --- answers ---------------------------------------------------------------------
     def answer(self, work: Work, motions, out: Dict[str, Any]) -> Dict[str, Any]:
-        res: Dict[str, Any] = {"method": work.method, "steps": work.steps, "seed": work.seed,
+        res: Dict[str, Any] = {"method": work.method, "steps": work.steps, "cfg": float(work.cfg), "seed": work.seed,
                                "batched_with": work.batched_with}
         if out["format"] == "bvh":
             from ..io.bvh import motion_to_raw
@@ -336,6 +337,7 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
                              "offsets": sk.offsets.tolist(), "channels": [list(c) for c in sk.channels]},
                 "file_scale": float(p.vae.file_scale),
                 "methods": _runnable_methods(p),
+                "default_cfg": {m: p.default_cfg(m) for m in _runnable_methods(p)},
                 "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
                 "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
                              "per_request_seeds_in_batches": s.engine.supports_seeds,

@@ -33,7 +33,8 @@ class Options(BaseModel):
     n_samples: int = Field(1, ge=1, le=2**31 - 1, description="motions to sample")
     method: Method = Field("img", description="sampling / guidance method")
     steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps)")
-    cfg: float = Field(1.2, ge=-100.0, le=100.0, allow_inf_nan=False, description="classifier-free guidance scale")
+    cfg: Optional[float] = Field(None, ge=-100.0, le=100.0, allow_inf_nan=False,
+                                 description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
     seed: Optional[int] = Field(None, ge=0, le=2**63 - 1, description="same seed, same motions")
     exact: bool = Field(False, description="post-process: make constrained joints hit their keys")
     cleanup: Optional[Literal["feet"]] = Field(None, description="post-process: remove foot sliding")
@@ -54,6 +55,7 @@ class InbetweenAnswer(BaseModel):
     bvh: Optional[List[str]] = Field(None, description="BVH texts, one per sample")
     method: str
     steps: int
+    cfg: float = Field(description="the classifier-free guidance scale sampled with")
     seed: Optional[int]
     batched_with: int = Field(description="requests sampled in the same batch, this one included")
 

@@ -1,12 +1,12 @@
 """Assemble a model folder (``vae/``, ``dit/``, ``model.json``) from trained runs.
 
     python -m ninb.train.package --vae runs/vae_small/best --dit runs/ldm_small/best \\
-        --data cache/bandai --out python/ninb/weights/bandai-small [--guidance guidance.json]
+        --data cache/bandai --out python/ninb/weights/bandai-small [--guidance guidance.json] [--cfg img=0.8]
     # the motion-space baselines (issue 17), into an existing folder
     python -m ninb.train.package --condmdi runs/condmdi/best --tst runs/tst/best --out python/ninb/weights/bandai-small
 
 ``model.json`` is the model card: data source and licence, the guidance defaults,
-and two representative poses of the training split for ``ninb demo`` (the first
+each ``--cfg`` method's classifier-free guidance scale (``InBetweener.default_cfg``), and two representative poses of the training split for ``ninb demo`` (the first
 frames of two walking windows, in canonical placement).
 """
 
@@ -22,8 +22,9 @@ from pathlib import Path
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..errors import NinbError
 from ..data.windows import WindowDataset
+from ..guidance.registry import METHODS
 
-__all__ = ["package_model", "add_frame_models"]
+__all__ = ["package_model", "add_frame_models", "parse_cfg"]
 
 
 def _demo_poses(ds: WindowDataset) -> list:
@@ -85,7 +86,24 @@ def add_frame_models(out, runs: dict, overwrite: bool = False) -> Path:
     return out
 
 
-def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False) -> Path:
+def parse_cfg(items) -> dict:
+    """``["img=0.8", ...]`` -> ``{"img": 0.8}``; a :class:`NinbError` naming a bad item."""
+    out = {}
+    for item in items or ():
+        method, sep, value = item.partition("=")
+        try:
+            scale = float(value)
+        except ValueError:
+            scale = float("nan")
+        if not sep or method not in METHODS or not 0.0 <= scale <= 100.0:
+            raise NinbError(f"--cfg {item}: expected METHOD=SCALE with a method of {', '.join(METHODS)} "
+                            f"and a scale from 0 to 100")
+        out[method] = scale
+    return out
+
+
+def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None, overwrite: bool = False,
+                  cfg: dict | None = None) -> Path:
     out = Path(out)
     ours = [out / "vae", out / "dit", out / "model.json"]
     present = [p for p in ours if p.exists()]
@@ -105,6 +123,7 @@ def package_model(vae_dir, dit_dir, data_dir, out, guidance: dict | None = None,
         "fps": 30,
         "window": 128,
         "guidance": guidance or {},
+        **({"cfg": dict(cfg)} if cfg else {}),
         "demo": {"poses": _demo_poses(ds), "frames": [0, 100], "offset": [0.0, 0.0, 3.0]},
     }
     (out / "model.json").write_text(json.dumps(card, indent=1))
@@ -120,6 +139,8 @@ def main(argv=None) -> int:
     p.add_argument("--tst", help="a trained tst checkpoint to ship as OUT/tst")
     p.add_argument("--out", required=True)
     p.add_argument("--guidance", default=None, help="JSON file of GuidanceConfig defaults")
+    p.add_argument("--cfg", action="append", metavar="METHOD=SCALE",
+                   help="a method's classifier-free guidance scale when a call gives none (repeatable; others 1.2)")
     p.add_argument("--overwrite", action="store_true")
     a = p.parse_args(argv)
     core = [a.vae, a.dit, a.data]
@@ -131,7 +152,7 @@ def main(argv=None) -> int:
     try:
         if all(core):
             g = json.loads(Path(a.guidance).read_text()) if a.guidance else None
-            package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite)
+            package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite, parse_cfg(a.cfg))
         if frames:
             add_frame_models(a.out, frames, a.overwrite)
     except NinbError as e:
