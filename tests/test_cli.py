@@ -154,6 +154,7 @@ def _check_demo_folder(folder: Path, n_samples: int, pipe_skeleton_like: ninb.Mo
     assert (folder / "preview.gif").is_file() and _gif_frames(folder / "preview.gif") > 1
     doc = json.loads((folder / "run.json").read_text())
     assert doc["command"] == "demo" and doc["seed"] == 0 and doc["n_samples"] == n_samples
+    assert isinstance(doc["cfg"], float)  # the scale it sampled at (the model card's for the method)
     assert set(doc["files"]) == {p.name for p in folder.iterdir()} - {"run.json"}
 
 
@@ -307,6 +308,7 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
     doc = json.loads((out / "run.json").read_text())
     assert doc["seed"] == DEFAULT_SEED == 0 and doc["ninb"] == ninb.__version__
     assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["samples"] == 1 and doc["length"] == 21
+    assert doc["options"]["cfg"] == 1.2  # no --cfg: the model's scale for the method, recorded as sampled
     assert doc["input"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
     assert doc["model"]["folder"] == str(Path(tiny_model_dir).resolve()) and len(doc["model"]["sha256"]) == 64
     assert doc["scale"] == SCALE and abs(doc["fps"] - 30.0) < 1e-3
