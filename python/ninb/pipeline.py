@@ -203,7 +203,7 @@ class InBetweener:
     def default_cfg(self, method: str) -> float:
         """The classifier-free guidance scale ``method`` samples with when a call passes
         ``cfg=None`` (the default): the model card's ``cfg[method]``, chosen on validation
-        (``bandai-small``: IMG 0.8, EVAL.md), else :data:`DEFAULT_CFG`."""
+        (EVAL.md), else :data:`DEFAULT_CFG`."""
         check_choice(method, "method", METHODS)
         return self.cfg_defaults.get(method, DEFAULT_CFG)
 
