@@ -59,6 +59,7 @@ def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", ste
             s.write(f"demo_{method}_{i:02d}.bvh", functools.partial(save_bvh, m))
         s.write("preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
         doc = {"command": "demo", "seed": seed, "n_samples": n_samples, "method": method, "steps": steps,
-               "cfg": pipe.default_cfg(method), "length": length, "frames": keys.frames.tolist(), "fps": float(keys.fps), "scale": float(keys.scale),
+               "cfg": pipe.default_cfg(method), "length": length, "frames": keys.frames.tolist(), "fps": float(keys.fps),
+               "scale": float(keys.scale),
                **model_record(model, pipe.directory), **(record or {})}
         return s.commit(doc)

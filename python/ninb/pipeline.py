@@ -77,7 +77,7 @@ def _model_length(length: int, scale: float) -> int:
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
 
 
-def _cfg_defaults(value, where: str) -> dict:
+def check_cfg_defaults(value, where: str) -> dict:
     """The model card's ``cfg`` (``{method: scale}``, each method's classifier-free guidance scale
     when a call gives none), checked; a :class:`CheckpointError` naming ``where`` and the field."""
     if not isinstance(value, dict):
@@ -160,7 +160,7 @@ class InBetweener:
         self.card = card or {}
         self.directory = directory
         where = str(Path(directory) / "model.json") if directory is not None else "card"
-        self.cfg_defaults = _cfg_defaults(self.card.get("cfg", {}), where)
+        self.cfg_defaults = check_cfg_defaults(self.card.get("cfg", {}), where)
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)

@@ -6,8 +6,9 @@
     python -m ninb.train.package --condmdi runs/condmdi/best --tst runs/tst/best --out python/ninb/weights/bandai-small
 
 ``model.json`` is the model card: data source and licence, the guidance defaults,
-each ``--cfg`` method's classifier-free guidance scale (``InBetweener.default_cfg``), and two representative poses of the training split for ``ninb demo`` (the first
-frames of two walking windows, in canonical placement).
+each ``--cfg`` method's classifier-free guidance scale (``InBetweener.default_cfg``), and
+two representative poses of the training split for ``ninb demo`` (the first frames of two
+walking windows, in canonical placement).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..errors import NinbError
 from ..data.windows import WindowDataset
-from ..guidance.registry import METHODS
+from ..pipeline import check_cfg_defaults
 
 __all__ = ["package_model", "add_frame_models", "parse_cfg"]
 
@@ -94,11 +95,11 @@ def parse_cfg(items) -> dict:
         try:
             scale = float(value)
         except ValueError:
-            scale = float("nan")
-        if not sep or method not in METHODS or not 0.0 <= scale <= 100.0:
-            raise NinbError(f"--cfg {item}: expected METHOD=SCALE with a method of {', '.join(METHODS)} "
-                            f"and a scale from 0 to 100")
-        out[method] = scale
+            raise NinbError(f"--cfg {item}: expected METHOD=SCALE with a number for SCALE") from None
+        try:
+            out.update(check_cfg_defaults({method: scale}, "--cfg"))  # the model card's own rule
+        except NinbError as e:
+            raise NinbError(f"--cfg {item}: {str(e).split(': ', 1)[-1]}") from None
     return out
 
 
