@@ -405,7 +405,33 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
     "report": ("print Markdown tables of a results.json", _register_eval),
     "serve": ("HTTP JSON service with a warm model (needs the ninb[serve] extra)", lambda sub: _register_serve(sub)),
+    "export": ("export a model for runtimes without Python (onnx: the graphs ninb-rt runs)", lambda sub: _add_export(sub)),
 }
+
+
+def _cmd_export_onnx(a: argparse.Namespace) -> int:
+    from .pipeline import InBetweener
+
+    pipe = InBetweener.from_pretrained(a.model)
+    print(pipe.export_onnx(a.out, steps=a.steps, cfg=a.cfg, opset=a.opset, overwrite=a.overwrite))
+    return 0
+
+
+def _add_export(sub: Any) -> None:
+    ex = sub.add_parser("export", help=COMMANDS["export"][0]).add_subparsers(dest="export_command", required=True)
+    h = ("write the DiT step and the VAE decoder as ONNX with a manifest (sampler, CFG scale, skeleton, "
+         "normalisation, checksums) for rust/ninb-runtime (docs/runtime.md)")
+    o = ex.add_parser("onnx", help=h, description=h)
+    o.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
+    o.add_argument("--out", required=True, help="export folder (must be empty or new unless --overwrite)")
+    o.add_argument("--steps", type=POS, default=None, help="DDIM steps the runtime takes by default "
+                                                            "(default: the model's default sampler's)")
+    o.add_argument("--cfg", type=float_in(0.0), default=None,
+                   help="classifier-free guidance scale (default: the model card's for method none)")
+    o.add_argument("--opset", type=int, choices=(15, 17), default=17,
+                   help="ONNX opset: 17 (onnxruntime, tract, Unreal NNE) or 15 (Unity's inference engine)")
+    o.add_argument("--overwrite", action="store_true", help="replace an export already in --out")
+    o.set_defaults(fn=_cmd_export_onnx)
 
 
 # --- serve (owned by the serve helper: python/ninb/serve/) --------------------------------------

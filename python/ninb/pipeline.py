@@ -678,6 +678,16 @@ class InBetweener:
             out[i].append(res.slice(0, m.n_frames))
         return out
 
+    def export_onnx(self, out_dir: Union[str, os.PathLike], steps: Optional[int] = None, cfg: Optional[float] = None,
+                    opset: int = 17, overwrite: bool = False) -> Path:
+        """Write this model as ONNX for runtimes without Python (``rust/ninb-runtime``, docs/runtime.md):
+        the CFG denoiser step, the decoder and ``manifest.json`` (:func:`ninb.export.export_onnx`).
+        ``steps`` defaults to the model's default sampler's, ``cfg`` to its scale for method
+        ``none``; ``opset`` 17 or 15 (Unity). Returns the manifest's path."""
+        from .export import export_onnx
+
+        return export_onnx(self, out_dir, steps=steps, cfg=cfg, opset=opset, overwrite=overwrite)
+
     def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 100,
                threads: Union[None, int, str] = None, **method_kwargs) -> List[Motion]:
         """:meth:`refine_batch` for one keyframe set: ``motions`` refined towards ``keyframes``."""

@@ -49,7 +49,7 @@ import torch
 from ..errors import KeyframeError
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 
-__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
+__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw", "key_feature_stats",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
            "unpack_partial", "partial_channels", "token_features", "reads_channel_masks", "root_position_channels"]
 
@@ -144,6 +144,11 @@ def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
     mean = torch.cat([lm[:, 0:3].reshape(-1), lm[:, 6:12].reshape(-1), vae.global_mean[:9]])
     std = torch.cat([ls[:, 0:3].reshape(-1), ls[:, 6:12].reshape(-1), vae.global_std[:9]])
     return mean.to(dtype), std.to(dtype)
+
+
+def key_feature_stats(vae, dtype: torch.dtype = torch.float32) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The (mean, std) (F,) that z-score the key features (slices of the VAE's feature statistics)."""
+    return _feature_slices(vae, dtype)
 
 
 def key_features_from_raw(vae, raw: torch.Tensor) -> torch.Tensor:
