@@ -105,7 +105,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default="bandai-small")
     ap.add_argument("--threads", type=int, default=None,
-                    help="intra-op threads for every call (default: ninb's policy, see README 'Threads')")
+                    help="intra-op threads for every call (default: ninb's policy, see docs/reproducibility.md)")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None, help="also write the numbers here")
     a = ap.parse_args()

@@ -6,7 +6,7 @@ window-paired difference between two runs on the same windows.
 
 A model's keyframe error moves with its sampling noise as much as with its weights: the same weights
 on another CPU (other rounding, so other samples after 100 chaotic steps) moved the validation mean
-by up to 0.14 cm (EVAL.md, nineteenth session). The interval resamples the windows (2,000 draws,
+by up to 0.14 cm (EVAL.md, "Known limits"). The interval resamples the windows (2,000 draws,
 95 %); with a second run (the same windows, masks and seeds) the difference's interval resamples the
 same windows in both, so it says whether a change moved the keys beyond that noise.
 """

@@ -1,5 +1,5 @@
 """Which results change with torch's intra-op thread count (1 against 2): the evidence behind the
-default thread policy (README, "Threads" and "Reproducibility").
+default thread policy (docs/reproducibility.md).
 
     PYTHONPATH=python .venv/bin/python benches/thread_bits.py gemm [--json F]
     PYTHONPATH=python .venv/bin/python benches/thread_bits.py requests BVH [--long] [--steps 6] [--json F]

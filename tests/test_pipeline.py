@@ -295,7 +295,7 @@ def test_missing_parts_raise_checkpoint_errors(tiny_model_dir, tmp_path):
         InBetweener.from_pretrained("no-such-model-xyz")
 
 
-# --- reproducibility (README, "Reproducibility") -------------------------------------------------
+# --- reproducibility (docs/reproducibility.md) ---------------------------------------------------
 def _same(a, b):
     return np.array_equal(a.local_rot, b.local_rot) and np.array_equal(a.root_pos, b.root_pos)
 
@@ -313,7 +313,7 @@ def test_batch_invariant_sample_k_is_bit_identical_for_any_n_samples(tiny_pipe, 
 
 
 def test_default_options_give_sample_0_bit_identical_for_1_and_4_samples(tiny_pipe, keys):
-    """README, "Reproducibility": same seed, same options, sample 0 the same bits for any n_samples."""
+    """docs/reproducibility.md: same seed, same options, sample 0 the same bits for any n_samples."""
     kw = dict(length=41, method="img", steps=STEPS, seed=5)
     one, four = tiny_pipe.inbetween(keys, n_samples=1, **kw), tiny_pipe.inbetween(keys, n_samples=4, **kw)
     assert _same(one[0], four[0])

@@ -276,7 +276,7 @@ def test_two_sampling_calls_of_one_process_take_one_thread_each(fake_load):
 
 
 def test_the_default_gives_the_same_bits_busy_or_idle(tiny_pipe, fake_load):
-    """README, "Reproducibility": under the default policy the load never moves the thread
+    """docs/reproducibility.md: under the default policy the load never moves the thread
     count, so a call gives the same bits beside a busy process and on free cores, also for a
     long (chained) request, whose 6-row GEMMs round differently on two threads."""
     import numpy as np

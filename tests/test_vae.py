@@ -377,7 +377,7 @@ def _format_1_checkpoint(data, d):
 
 
 def test_shipped_checkpoint_is_v2():
-    """The shipped default is v2 (EVAL.md, "Model v2 shipped"): a SiLU decoder at first-key placement,
+    """The shipped default is v2 (EVAL.md): a SiLU decoder at first-key placement,
     recorded as VAE format 2; v1's format stays tested through the synthesized checkpoint below."""
     v2 = MotionVAE.from_pretrained("bandai-small")
     assert v2.config.activation == "silu" and v2.config.placement == "first_key"

@@ -78,7 +78,7 @@ def check_shape(x: Any, name: str, want: Tuple[Optional[int], ...]) -> None:
         raise ShapeError(f"{name}: expected shape {spec}, got {_fmt(shape)}")
 
 
-# --- scalar option validators (helper H4b appends below this line) ---------------
+# --- scalar option validators --------------------------------------------------
 
 # Scalars arrive from user code, JSON and the CLI; Python and numpy coerce them too
 # eagerly (True is 1, 1.5 truncates to 1, "1.2" * x raises deep in torch, 2**70 wraps),

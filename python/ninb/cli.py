@@ -408,7 +408,7 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
 }
 
 
-# --- serve (owned by the serve helper: python/ninb/serve/) --------------------------------------
+# --- serve (python/ninb/serve/) ---------------------------------------------------------------
 def _register_serve(sub: Any) -> None:
     """``ninb serve``; the module imports fastapi/uvicorn only when the command runs."""
     from .serve.server import add_parser

@@ -188,7 +188,7 @@ class InBetweener:
                 d = None if self.directory is None else Path(self.directory) / kind
                 if d is None or not (d / "config.json").is_file():
                     raise CheckpointError(f"method {kind}: the model folder {self.directory} has no {kind}/ checkpoint "
-                                          f"(train one: ninb train {kind} --data ... --out ...; EVAL.md, issue 17)")
+                                          f"(train one: ninb train {kind} --data ... --out ...; docs/training.md)")
                 model, doc = load_frame_model(d, kind)
                 if model.config.n_joints != self.skeleton.n_joints or model.config.window != self.window:
                     raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
@@ -325,7 +325,7 @@ class InBetweener:
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
             batch_invariant: sample in blocks of :data:`ROW_BLOCK` rows, so that row k's
-                bits do not depend on B (README, "Reproducibility"; slower for large B).
+                bits do not depend on B (docs/reproducibility.md; slower for large B).
             method_kwargs: overrides of :class:`~ninb.guidance.GuidanceConfig` fields.
         Returns:
             (local rotations (B, T, J, 4), root positions (B, T, 3)).
@@ -517,7 +517,7 @@ class InBetweener:
         set, instead of ``seed``) seeds set ``i`` from ``(seeds[i], 0, s)``, the streams it
         would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` (the default on the CPU)
         also makes the bits independent of the batch: rows are sampled in blocks of :data:`ROW_BLOCK`,
-        side by side on the free cores (README, "Reproducibility"); ``False`` (the default on a GPU,
+        side by side on the free cores (docs/reproducibility.md); ``False`` (the default on a GPU,
         where small blocks waste the device) samples large chunks, which is faster for hundreds of
         rows (evaluation) but rounds differently for other batch sizes. Keys at a frame rate
         other than the model's must fall on its frames (``snap_keys=True`` moves them to the
@@ -594,7 +594,7 @@ class InBetweener:
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
         Sample ``k`` is bit-identical for any ``n_samples`` (``batch_invariant``, on by default;
-        README, "Reproducibility"). ``exact`` and
+        docs/reproducibility.md). ``exact`` and
         ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
         """
         if not isinstance(keyframes, Keyframes):

@@ -1,6 +1,6 @@
 """How many intra-op threads torch may use while ninb samples, and how idle ones wait.
 
-This is the one place that sets the thread policy (README, "Threads").
+This is the one place that sets the thread policy (docs/reproducibility.md, "Threads").
 
 Why: an in-between runs thousands of small operators (a few rows of latents through a
 small DiT and decoder). With torch's defaults, every operator is split over all cores and

@@ -182,7 +182,7 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     e.add_argument("--data", default=None, help="prepared dataset folder (`ninb data prepare`, --all-test for new sets)")
     e.add_argument("--split", default="test", choices=("train", "val", "test"))
     e.add_argument("--protocol", default="quick", choices=("quick", "paper", "standard"),
-                   help="quick: a smoke test (minutes, FID/MM not comparable); standard: issue 11's protocol")
+                   help="quick: a smoke test (minutes, FID/MM not comparable); standard: the full protocol of EVAL.md")
     e.add_argument("--out", default="results.json", help="results file (partial results are saved and resumed)")
     e.add_argument("--settings", nargs="+", choices=SETTING_NAMES, default=None, help="default: all")
     e.add_argument("--methods", nargs="+", choices=METHODS, default=None, help="default: all")

@@ -1,4 +1,4 @@
-"""Reproduce issue 11's findings 1, 4, 5, 6 and 8 on a prepared cache (EVAL.md quotes the output).
+"""Measure the pitfalls the standard protocol guards against (docs/evaluation.md, 1, 4, 5, 6, 8).
 
     python -m ninb.eval.findings --data cache/bandai [--fixtures ../shared/data/bandai/fixtures]
 
@@ -6,7 +6,7 @@
    training reference of the standard protocol) and KID's, which does not fall with N;
 4. foot skating of real windows and of synthetically sliding ones, fixed 5 cm against calibrated;
 5. padded windows and what they do to the mean jerk;
-6. where the old protocol put the first keyframe (frame-0 canonical) against ``inbetween_batch``;
+6. where frame-0-canonical windows put the first keyframe, against ``inbetween_batch``;
 8. the fixture clips' split in the dataset-2 manifest.
 """
 

@@ -43,7 +43,7 @@ Protocols (parameters are also written to ``config.params`` of the results):
            multimodality on 4 conditions x 2 samples: 48 generated windows per (setting, method),
            1,920 for all 5 settings x 8 generative methods; the optimisation baselines are cut
            down (latent-opt ``lo_steps=50``; DNO ``dno_steps=5``, ``dno_ode_steps=4``) so that
-           the whole table fits a 30-minute CPU budget (EVAL.md has the measured run).
+           the whole table fits a 30-minute CPU budget (docs/evaluation.md).
 ========== ======================================================================================
 
 The work is split into tasks (:func:`protocol_tasks`): per (setting, method, repeat) one per

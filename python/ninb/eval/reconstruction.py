@@ -1,4 +1,4 @@
-"""VAE reconstruction quality on a prepared split (issue 4's report).
+"""VAE reconstruction quality on a prepared split.
 
 For every window: encode (posterior mean), decode all 128 frames, and compare with
 the real window: mean global joint position error (cm), parent-relative joint

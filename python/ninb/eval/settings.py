@@ -9,7 +9,7 @@ random20   20 distinct random frames (sorted)
 startend2  frames 0 and T-1 (K/2 first and K/2 last frames)
 startend8  frames 0..3 and T-4..T-1
 late5      5 distinct random frames among 32..T-1: the start left free, as users often leave
-           it (issue 12's first-key-late target; its locomotion rows are the
+           it (the first-key-late setting; its locomotion rows are the
            ``keyframe_error_locomotion`` column)
 ========== ============================================================================
 

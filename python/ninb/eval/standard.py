@@ -1,4 +1,4 @@
-"""The ``standard`` evaluation protocol (issue 11): numbers that mean what they say.
+"""The ``standard`` evaluation protocol (EVAL.md): numbers that mean what they say.
 
 * every window of the split (408 test windows of the Bandai cache); R = 3 repeats; 100 DDIM steps,
   cfg 1.2, fp32 denoiser;

@@ -37,14 +37,14 @@ VARIANTS = ("paper", "refine")
 SUBSET_METHODS = ("dno", "latent-opt")
 DETERMINISTIC = ("real", "slerp")
 #: the settings the standard protocol runs by default (the others with ``--settings``): one sparse
-#: random and one transition setting, the pair the findings of issue 11 were measured on; all five
+#: random and one transition setting (the paper's Tables 1 and 2); all five
 #: settings take about 2.5x as long
 STANDARD_SETTINGS = ("random5", "startend2")
 
 
 @dataclass(frozen=True)
 class StandardParams(StrictConfig):
-    """The sizes of the ``standard`` protocol (issue 11)."""
+    """The sizes of the ``standard`` protocol."""
 
     n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
     repeats: int = option(3, lo=1, hi=1000)
@@ -191,7 +191,7 @@ def parse_shard(text: Optional[str]) -> Tuple[int, int]:
     return i, n
 
 
-#: CPU seconds per sample (with its ``+refine`` row) measured in the first full standard run
+#: CPU seconds per sample (with its ``+refine`` row) measured in a full standard run
 #: (EVAL.md, "Run time"); only their ratios matter: they balance the shards
 COST_PER_SAMPLE: Dict[str, float] = {"real": 0.003, "slerp": 0.10, "latent-opt": 0.50, "dno": 33.3, "dps": 0.78,
                                      "none": 0.41, "img": 0.93, "img-geo": 0.51, "img-slerp": 1.25,

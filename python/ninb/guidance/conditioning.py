@@ -22,8 +22,8 @@ only its ground x/z, the facing) arrive as a *constraint tensor* in place of the
   (:func:`token_features`, :attr:`KeyframeBatch.feat_keep`: the root position channels of partial
   keys); v1's DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): it was
   trained on full-body keys only, and a token with most features zeroed is far outside what it
-  saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (an earlier
-  session's measurement; EVAL.md, "Constraints"); a row with no full-body key is sampled unconditionally and
+  saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (measured
+  on v1's DiT); a row with no full-body key is sampled unconditionally and
   guidance alone meets its constraints;
 - the keyframe loss of a partial key is the mean world-space L2 error of what it constrains
   (each constrained joint, and the root over its constrained axes), weighted
@@ -63,7 +63,7 @@ PARTIAL_TOKENS = "drop"
 PARTIAL_TOKEN_CAP = 16
 #: partial keys take the geometric (IMG and refinement) step this many times larger: with no
 #: DiT token pulling towards them the geometric term does all of the fitting (0.5 -> 0.8 for the
-#: shipped model; EVAL.md, "Constraints", measures it)
+#: v1 model; EVAL.md, "Constraints", has what it gives v2)
 PARTIAL_GEO_FACTOR = 1.6
 _TOKEN_MODES = ("drop", "zero", "sparse")
 

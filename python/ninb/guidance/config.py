@@ -27,7 +27,7 @@ class GuidanceConfig(StrictConfig):
     """Guidance hyper-parameters (one set for all methods; each reads its own).
 
     Defaults were chosen on the validation split of the Bandai data with
-    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 32 windows, 100 steps): see EVAL.md.
+    ``python -m ninb.eval.calibrate`` (Random K=5 and Start/End K=2, 32 windows, 100 steps); model cards override them.
     Unknown keys, wrong types, NaN and out-of-range values raise :class:`ninb.NinbValueError`
     naming the field (see :mod:`ninb._config`).
     """

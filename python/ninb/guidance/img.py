@@ -15,7 +15,7 @@ The hook acts during the last ``guide_frac`` of the steps. ``λ_i = geo_scale``
 (``step_schedule="constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), applied as a
 damped Polyak step (:func:`~ninb.guidance.steps.polyak_step`); ``inner_steps`` repeats the
 geometric step. The three differ in one term only and take the same number of geometric steps
-(issue 11); a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of
+(so ablations compare like for like); a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of
 the hook.
 """
 

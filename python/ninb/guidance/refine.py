@@ -18,8 +18,8 @@ steps it always meant); ``refine_steps`` > 0 takes precedence over it.
 (not of an explicit ``refine_steps``, which is used as given): v1's DiT was trained on
 full-body keys only and does not pull the sample onto joint-position or root constraints, so
 the fitting falls to guidance, and 35 steps leave a heavy tail of windows several centimetres
-off (an earlier session on 8 test windows: constrained-joint error 3.7 cm with 35 steps, 1.5
-cm with 200; EVAL.md, "Constraints", has the 128-window figures). The steps decode only the
+off (on 8 test windows: constrained-joint error 3.7 cm with 35 steps, 1.5
+cm with 200; EVAL.md, "Constraints", has the shipped model's figures). The steps decode only the
 key frames, so they cost little. Their
 step, like IMG's, is ``PARTIAL_GEO_FACTOR`` times larger for partial keys.
 """

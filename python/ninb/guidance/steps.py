@@ -45,7 +45,7 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     With ``gcfg.cfg_frac < 1`` (and the schedule's ``num_timesteps``), steps at noise levels
     ``t >= cfg_frac * num_timesteps`` run the conditional branch alone (scale 1): the "guidance
     interval" of image diffusion, where guidance at high noise narrows the modes a sample can
-    reach (on the Bandai model it did not widen the spread: EVAL.md, seventeenth session).
+    reach (on ``bandai-small`` it did not widen the Start/End spread, measured on 64 validation conditions).
     """
     from .conditioning import token_features
 

@@ -75,7 +75,7 @@ VAE_PRESETS: Dict[str, dict] = {
         z_local=1024, z_global=256, hidden=1024, local_layers=8, global_layers=3,
         enc_local_channels=[512, 512, 1024, 1024], enc_global_channels=[128, 256, 512, 512],
     ),
-    # sized to train on a 2-core CPU within the hour budget (EVAL.md has the run)
+    # sized to train on a 2-core CPU within the hour budget (docs/training.md has the runs)
     "small": dict(
         z_local=256, z_global=32, hidden=320, local_layers=5, global_layers=2,
         enc_local_channels=[96, 192, 256, 320], enc_global_channels=[64, 128, 128, 128],

@@ -88,7 +88,7 @@ class LDMTrainConfig(StrictConfig):
     # prediction away from the posterior mean and makes it ignore z_t, which narrows the samples
     geo_weighting: str = option("uniform", choices=GEO_WEIGHTINGS)
     geo_frames: int = option(8, lo=1, hi=100_000)
-    # partial keys (issue 13): tokens carry a channel mask beside the features (the DiT's key input
+    # partial keys: tokens carry a channel mask beside the features (the DiT's key input
     # is 2F wide); a share of the rows is keyed on the root position only, at its drawn keys or on
     # every real frame (a dense root path); those rows get the latent loss only
     key_masks: bool = True

@@ -2,7 +2,7 @@
 
     python -m ninb.train.package --vae runs/vae_small/best --dit runs/ldm_small/best \\
         --data cache/bandai --out python/ninb/weights/bandai-small [--guidance guidance.json] [--cfg img=0.8]
-    # the motion-space baselines (issue 17), into an existing folder
+    # the motion-space baselines (condmdi, tst), into an existing folder
     python -m ninb.train.package --condmdi runs/condmdi/best --tst runs/tst/best --out python/ninb/weights/bandai-small
 
 ``model.json`` is the model card: data source and licence, the guidance defaults,
