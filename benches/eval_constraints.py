@@ -1,4 +1,4 @@
-"""Partial keys, root paths and waypoints on real test clips, through the public API (issue 13).
+"""Partial keys, root paths and waypoints on real test clips, through the public API.
 
     PYTHONPATH=python nice -n 10 .venv/bin/python benches/eval_constraints.py [--windows 24]
         [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 1]
