@@ -615,7 +615,7 @@ class InBetweener:
         of any method (or to real motion) alike, so comparisons can give every method the same
         refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
         at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
-        latent, 40 occasionally overshot before converging (EVAL.md, standard protocol).
+        latent, 40 occasionally overshot before converging (docs/evaluation.md).
         """
         from .guidance.refine import refine_latent
 

@@ -192,7 +192,7 @@ def parse_shard(text: Optional[str]) -> Tuple[int, int]:
 
 
 #: CPU seconds per sample (with its ``+refine`` row) measured in a full standard run
-#: (EVAL.md, "Run time"); only their ratios matter: they balance the shards
+#: (docs/evaluation.md, "Run time"); only their ratios matter: they balance the shards
 COST_PER_SAMPLE: Dict[str, float] = {"real": 0.003, "slerp": 0.10, "latent-opt": 0.50, "dno": 33.3, "dps": 0.78,
                                      "none": 0.41, "img": 0.93, "img-geo": 0.51, "img-slerp": 1.25,
                                      "condmdi": 2.47, "tst": 0.11}
