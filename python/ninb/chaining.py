@@ -52,7 +52,7 @@ MAX_LENGTH = 4096
 #: frames each seam zone shares between two windows (keyed in the later one, cross-faded).
 OVERLAP = 16
 #: seam-zone frames (evenly spread: 0, 5, 10, 15) given to the later window as keys; with all
-#: 16 the request's own keys weigh less in its guidance loss (EVAL.md, "Constraints", long row).
+#: 16 the request's own keys weigh less in its guidance loss (benches/bench_long.py --part quality).
 CONTEXT = 4
 
 
