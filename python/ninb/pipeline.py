@@ -38,6 +38,7 @@ from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.postprocess import cleanup_feet, exact_hits
+from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
@@ -504,11 +505,18 @@ class InBetweener:
         return (torch.from_numpy(np.concatenate([p[0] for p in parts])),
                 torch.from_numpy(np.concatenate([p[1] for p in parts])))
 
+    def _reference_pose(self) -> np.ndarray:
+        """The model's typical pose (mean 6D rotations of its features), for keys on other rigs."""
+        if getattr(self, "_reference", None) is None:
+            feats = self.vae.local_mean.detach().cpu().double().numpy().reshape(self.skeleton.n_joints, 15)
+            self._reference = reference_pose(feats[:, 6:12], self.skeleton.parents)
+        return self._reference
+
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
                         method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
-                        exact: bool = False, cleanup: Optional[str] = None,
+                        exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
                         **method_kwargs) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
 
@@ -525,6 +533,9 @@ class InBetweener:
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
         ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        Keys on another humanoid rig are retargeted onto the model's skeleton and the outputs back
+        onto theirs (``rig``: ``"auto"`` detects the joint map, or a preset name, a
+        :class:`ninb.JointMap`, a map file; ``None`` takes the model's skeleton only; docs/rigs.md).
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
@@ -539,6 +550,7 @@ class InBetweener:
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
         if not keysets:
             raise KeyframeError("keysets: expected at least one set of keyframes")
+        keysets, rigs = adapt_keysets(keysets, self.skeleton, rig, self._reference_pose())
         if len(keysets) * n_samples > MAX_ROWS:
             raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples is more than {MAX_ROWS} "
                                  f"in-betweens per call; call again with another seed for more")
@@ -578,6 +590,8 @@ class InBetweener:
                 m = m.slice(0, min(length, m.n_frames))
                 m.name = f"inbetween_{i:03d}_{s:02d}"
                 ms.append(m)
+            if rigs[i] is not None:  # back onto the keys' own rig, whose keys the post-processes meet
+                ms, keys = rigs[i].back(ms), rigs[i].keys
             if exact:
                 ms = exact_hits(ms, keys)
             if cleanup == "feet":
@@ -589,18 +603,21 @@ class InBetweener:
                   steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
-                  exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:
+                  exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
+                  **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
         Sample ``k`` is bit-identical for any ``n_samples`` (``batch_invariant``, on by default;
         README, "Reproducibility"). ``exact`` and
-        ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
+        ``cleanup`` are the post-processes of :meth:`inbetween_batch`; ``rig`` takes keys on
+        another humanoid rig (:meth:`inbetween_batch`).
         """
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
-                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
+                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, rig=rig,
+                                    **method_kwargs)[0]
 
     # --- keyframe refinement as a post-process ------------------------------------------
     def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 100,
