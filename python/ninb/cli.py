@@ -138,20 +138,27 @@ def _inbetween_keys(a: argparse.Namespace, src: Path, pipe: Any) -> Tuple[Any, d
     from .io.bvh import load_bvh
     from .keyframes import Keyframes as keyframes
     from .outputs import input_record
+    from .rig.commands import load_rig_motion, own_skeleton
 
+    rig = None if a.rig == "none" else a.rig
     if a.keys is not None:
-        try:
-            keys = keyframes.from_json(src, skeleton=pipe.skeleton)
+        try:  # a document with a skeleton of its own is on that rig; else on the model's
+            keys = keyframes.from_json(src, skeleton=None if rig is not None and own_skeleton(src, pipe.skeleton)
+                                       else pipe.skeleton)
         except KeyframeError as e:
             raise NinbError(f"--keys {a.keys}: {e}") from None
         return keys, {"keys": input_record(src)["input"]}
-    keys = keyframes.from_motion(load_bvh(src, scale=a.scale), a.frames)
+    motion, rig_record = load_rig_motion(src, a.scale, rig, pipe.skeleton)
+    if rig_record.get("inferred"):
+        print(f"ninb: units: {rig_record['unit']} ({rig_record['metres_per_unit']:g} m), inferred from the rig's "
+              f"height ({rig_record['height_m']:.2f} m); --scale overrides", file=sys.stderr)
+    keys = keyframes.from_motion(motion, a.frames)
     if a.joints is not None:
         try:
             keys = keys.constrain(a.joints)
         except KeyframeError as e:
             raise NinbError(f"--joints: {str(e).split(': ', 1)[-1]}") from None
-    return keys, input_record(src)
+    return keys, {**input_record(src), **({"rig": rig_record} if rig_record else {})}
 
 
 def _cmd_inbetween(a: argparse.Namespace) -> int:
@@ -174,7 +181,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         if a.cfg is None:
             a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
-                                 cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup)
+                                 cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup,
+                                 rig=None if a.rig == "none" else a.rig)
         for i, m in enumerate(samples):
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
@@ -244,12 +252,12 @@ def _add_demo(sub: Any) -> None:
 
 
 def _add_inbetween(sub: Any) -> None:
-    from .io.bvh import DEFAULT_SCALE
+    from .rig.commands import RIG_HELP, rig_option
 
     h = COMMANDS["inbetween"][0]
     ib = sub.add_parser("inbetween", help=h, description=h + ". Writes STEM_METHOD_NN.bvh (STEM: INPUT's or the "
                         "--keys file's; and the preview GIF) with run.json into the folder --out, all or nothing.")
-    ib.add_argument("input", nargs="?", default=None, help="BVH file of the model's skeleton (not with --keys)")
+    ib.add_argument("input", nargs="?", default=None, help="BVH file of any humanoid rig (not with --keys)")
     ib.add_argument("--frames", type=frame_list, default=None, help=FRAMES_HELP + " (required with INPUT)")
     ib.add_argument("--joints", type=joint_list, default=None, help=JOINTS_HELP)
     ib.add_argument("--keys", default=None, help="keyframes as a ninb-keyframes JSON document (versions 1 and 2: "
@@ -267,9 +275,11 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--cfg", type=float_in(), default=None,
                     help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
-    ib.add_argument("--scale", type=float_in(positive=True), default=DEFAULT_SCALE,
-                    help=f"file units to metres, e.g. 0.01 for centimetres (default {DEFAULT_SCALE}, as "
-                         "ninb.load_bvh; a file in other units is refused with the scale to use)")
+    ib.add_argument("--scale", type=float_in(positive=True), default=None,
+                    help="file units to metres, e.g. 0.01 for centimetres (default: inferred from the rig's height, "
+                         "printed and recorded in run.json)")
+    ib.add_argument("--rig", type=rig_option, default="auto", help=RIG_HELP + "; none: the model's skeleton only "
+                    "(default: auto; keys on another rig are retargeted onto the model and the outputs back)")
     ib.add_argument("--exact", action="store_true", help="post-process: hit the keyframes exactly, the correction "
                                                           "blended in time with the keyframe weights")
     ib.add_argument("--cleanup", choices=["feet"], default=None, help="post-process: remove foot sliding "
@@ -404,8 +414,15 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "train": ("training (vae, ldm, evaluator)", _register_train),
     "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
     "report": ("print Markdown tables of a results.json", _register_eval),
+    "rig": ("humanoid rigs: detect a joint map, retarget between rigs", lambda sub: _register_rig(sub)),
     "serve": ("HTTP JSON service with a warm model (needs the ninb[serve] extra)", lambda sub: _register_serve(sub)),
 }
+
+
+def _register_rig(sub: Any) -> None:
+    from .rig.commands import add_parser
+
+    add_parser(sub)
 
 
 # --- serve (owned by the serve helper: python/ninb/serve/) --------------------------------------

@@ -42,7 +42,7 @@ from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
-from .motion import Motion, inverse_transform, same_fps
+from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
@@ -295,7 +295,9 @@ class InBetweener:
             raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
         exact = frames * scale
         on_grid = np.round(exact).astype(np.int64)
-        off = np.abs(exact - on_grid) > 1e-6
+        # a BVH frame time is written rounded (1/120 s as 0.0083333): rates within FPS_TOLERANCE
+        # of each other are one grid, so a key that close to a model frame (at most 0.01 frame) is on it
+        off = np.abs(exact - on_grid) > np.clip(FPS_TOLERANCE * exact, 1e-6, 0.01)
         if off.any() and not snap_keys:
             raise KeyframeError(
                 f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {self.fps:g} fps frames "
