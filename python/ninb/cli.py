@@ -165,6 +165,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             from .keyframes import Keyframes  # noqa: F401  (imported here, under deferred interrupts, with torch)
             from .device import resolve_device
             from .pipeline import InBetweener
+            from .view import write_motions_page
             from .viz import render_gif
 
             pipe = InBetweener.from_pretrained(a.model, device=resolve_device(a.device, "--device"))
@@ -179,6 +180,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
             s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
+            s.write(f"{stem}_preview.html", functools.partial(write_motions_page, samples, keys=keys, title=f"ninb: {stem}"))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
                   **extra, "fps": float(keys.fps), "scale": float(keys.scale), "length": length}
         paths = s.commit(record)
@@ -274,7 +276,7 @@ def _add_inbetween(sub: Any) -> None:
                                                           "blended in time with the keyframe weights")
     ib.add_argument("--cleanup", choices=["feet"], default=None, help="post-process: remove foot sliding "
                                                                     "(contacts pinned by two-bone IK)")
-    ib.add_argument("--preview", action="store_true", help="also write a stick-figure GIF")
+    ib.add_argument("--preview", action="store_true", help="also write a preview GIF (and MP4 where ffmpeg is installed) and a 3-D HTML page")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
     ib.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP)
     ib.add_argument("--quiet", action="store_true")
@@ -405,7 +407,14 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
     "report": ("print Markdown tables of a results.json", _register_eval),
     "serve": ("HTTP JSON service with a warm model (needs the ninb[serve] extra)", lambda sub: _register_serve(sub)),
+    "view": ("a 3-D HTML page of BVH files or of a folder ninb wrote (works offline)", lambda sub: _register_view(sub)),
 }
+
+
+def _register_view(sub: Any) -> None:
+    from .view_command import add_parser  # ninb.view_command: the page itself is ninb.view
+
+    add_parser(sub)
 
 
 # --- serve (owned by the serve helper: python/ninb/serve/) --------------------------------------

@@ -25,7 +25,7 @@ from .schemas import ErrorBody, InbetweenAnswer, InbetweenRequest, JobStatus, Op
 
 __all__ = ["create_app"]
 
-_EXEMPT = ("/health",)  # probes work without the key
+_EXEMPT = ("/health", "/")  # probes work without the key, and the page (its API calls send the key)
 
 
 def _error(status: int, field: str, detail: str, headers: Optional[Dict[str, str]] = None) -> JSONResponse:
@@ -316,6 +316,15 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
     async def _http_error(request: Request, e: StarletteHTTPException):
         detail = str(e.detail)
         return _error(e.status_code, detail.split(":", 1)[0] if ":" in detail else "request", detail)
+
+    @app.get("/", include_in_schema=False)
+    async def page():
+        """The web page: upload a BVH, key it, in-between, view, download (ninb.view)."""
+        from fastapi.responses import HTMLResponse
+
+        from ..view import service_page
+
+        return HTMLResponse(service_page())
 
     @app.get("/health", responses={503: {"model": ErrorBody}})
     async def health():
