@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from .errors import NinbValueError, ShapeError
 
 __all__ = ["FloatArray", "_fmt", "as_float_array", "check_finite", "check_trailing", "check_shape",
-           "check_int", "check_float", "check_bool", "check_choice", "check_optional_int"]
+           "check_int", "check_float", "check_bool", "check_choice", "check_optional_int", "check_seed", "SEED_MAX",
+           "UNITS_TOLERANCE", "log_bone_ratio", "exp_text"]
 
 FloatArray = NDArray[np.floating[Any]]
 
@@ -148,3 +149,47 @@ def check_optional_int(value: Any, name: str, lo: Optional[int] = None, hi: Opti
                        error: type = NinbValueError) -> Optional[int]:
     """``None`` or :func:`check_int`."""
     return None if value is None else check_int(value, name, lo, hi, error)
+
+
+#: Seeds are integers in [0, SEED_MAX]: what a torch.Generator and numpy's SeedSequence take.
+#: The API, the CLI and ``ninb serve`` all check a seed with :func:`check_seed`.
+SEED_MAX = 2**64 - 1
+
+
+def check_seed(value: Any, name: str = "seed", error: type = NinbValueError) -> Optional[int]:
+    """``None`` (a fresh random seed) or an integer in [0, :data:`SEED_MAX`]; never a bool,
+    float or string."""
+    return check_optional_int(value, name, 0, SEED_MAX, error)
+
+
+#: bone lengths may differ from a model's by this factor (people differ) before the keys are
+#: taken to be in other units
+UNITS_TOLERANCE = 1.5
+
+
+def _log_lengths(offsets: np.ndarray) -> np.ndarray:
+    """log |offset| per row, exact for any finite values (no overflow of the squares)."""
+    a = np.abs(np.asarray(offsets, dtype=np.float64))
+    m = a.max(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.linalg.norm(np.where(m[:, None] > 0, a / np.where(m > 0, m, 1.0)[:, None], 0.0), axis=-1)
+        return np.log(m) + np.log(np.where(m > 0, unit, 1.0))
+
+
+def log_bone_ratio(offsets: np.ndarray, reference: np.ndarray) -> Optional[float]:
+    """The median over bones (joints 1.., those with a reference length) of
+    ``log(|offset| / |reference offset|)``: 0 for the same units, ``log(100)`` for centimetres
+    read as metres; ``-inf`` when the bones have no length. ``None`` when no reference bone
+    has a length. Computed in logs, so any finite offsets work."""
+    mine = _log_lengths(np.asarray(reference)[1:])
+    use = mine > np.log(1e-6)
+    if not use.any():
+        return None
+    return float(np.median(_log_lengths(np.asarray(offsets)[1:])[use] - mine[use]))
+
+
+def exp_text(log_value: float) -> str:
+    """``exp(log_value)`` as ``%.3g`` text, also beyond float range (``1e+400``)."""
+    if -700 < log_value < 700:
+        return f"{np.exp(log_value):.3g}"
+    return f"1e{log_value / np.log(10):+.0f}"

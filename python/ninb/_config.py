@@ -22,13 +22,10 @@ import types
 import typing
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Type, TypeVar
 
-from ._checks import check_bool, check_choice, check_float, check_int
+from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int
 from .errors import NinbValueError
 
 __all__ = ["StrictConfig", "option", "SEED_MAX"]
-
-#: The largest seed a torch.Generator takes.
-SEED_MAX = 2**64 - 1
 
 C = TypeVar("C", bound="StrictConfig")
 

@@ -16,14 +16,11 @@ import math
 
 import numpy as np
 
-from ._checks import check_float, check_int
+from ._checks import UNITS_TOLERANCE, check_float, check_int, exp_text, log_bone_ratio
 from .errors import CheckpointError, KeyframeError
 
 __all__ = ["check_card", "check_skeleton", "check_units", "UNITS_TOLERANCE"]
 
-#: bone lengths may differ from the model's by this factor (people differ) before the
-#: keyframes are taken to be in other units.
-UNITS_TOLERANCE = 1.5
 _UNIT_NAMES = ((1.0, "metres"), (0.01, "centimetres"), (0.001, "millimetres"), (0.0254, "inches"),
                (0.3048, "feet"), (0.1, "decimetres"))
 
@@ -120,19 +117,18 @@ def check_skeleton(sk, mine, name: str) -> None:  # sk, mine: ninb.Skeleton
 
 def check_units(keys, model_skeleton, name: str) -> None:
     """Bone lengths against the model's: a centimetre file loaded at scale 1 is 100x; the
-    error suggests the ``scale`` that fits."""
-    mine = np.linalg.norm(model_skeleton.offsets[1:], axis=-1)
-    theirs = np.linalg.norm(keys.skeleton.offsets[1:], axis=-1)
-    use = mine > 1e-6
-    if not use.any():
+    error suggests the ``scale`` that fits (any finite scale: the ratio is taken in logs)."""
+    lr = log_bone_ratio(keys.skeleton.offsets, model_skeleton.offsets)
+    if lr is None or abs(lr) <= math.log(UNITS_TOLERANCE):
         return
-    ratio = float(np.median(theirs[use] / mine[use]))
-    if 1.0 / UNITS_TOLERANCE <= ratio <= UNITS_TOLERANCE:
-        return
-    if not ratio > 0:
-        raise KeyframeError(f"{name}: the skeleton's bones have zero length (the model's are {np.median(mine[use]):.3g} m)")
-    want = float(keys.scale) / ratio
-    unit = min(_UNIT_NAMES, key=lambda u: abs(math.log(u[0] / want)))
-    hint = (f"the file looks like {unit[1]}: load it with scale={unit[0]:g} (CLI: --scale {unit[0]:g})"
-            if abs(math.log(unit[0] / want)) < math.log(1.25) else f"load it with scale={want:.3g}")
-    raise KeyframeError(f"{name}: bone lengths are {ratio:.3g}x the model's (loaded with scale={keys.scale:g}); {hint}")
+    if lr == -math.inf:
+        mine = np.linalg.norm(model_skeleton.offsets[1:], axis=-1)
+        raise KeyframeError(f"{name}: the skeleton's bones have zero length (the model's are {np.median(mine[mine > 1e-6]):.3g} m)")
+    scale = float(keys.scale)
+    hint = "load it with the scale that gives metres"
+    if scale > 0 and math.isfinite(scale):
+        log_want = math.log(scale) - lr
+        unit = min(_UNIT_NAMES, key=lambda u: abs(math.log(u[0]) - log_want))
+        hint = (f"the file looks like {unit[1]}: load it with scale={unit[0]:g} (CLI: --scale {unit[0]:g})"
+                if abs(math.log(unit[0]) - log_want) < math.log(1.25) else f"load it with scale={exp_text(log_want)}")
+    raise KeyframeError(f"{name}: bone lengths are {exp_text(lr)}x the model's (loaded with scale={scale:g}); {hint}")

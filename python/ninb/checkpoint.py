@@ -117,7 +117,16 @@ def load_checkpoint(directory: os.PathLike, kind: str) -> Tuple[dict, Dict[str, 
             out[Path(name).stem] = load_file(str(path))
         except (SafetensorError, OSError, ValueError) as e:
             raise CheckpointError(f"{path}: unreadable safetensors ({e})") from None
+        _check_finite(out[Path(name).stem], path)
     return doc, out
+
+
+def _check_finite(state: Dict[str, torch.Tensor], path: Path) -> None:
+    """Weights with NaN or inf sample NaN: refused at load, naming the file and the tensor
+    (the checksum only says the file is the one that was written)."""
+    for key, t in state.items():
+        if t.is_floating_point() and t.numel() and not bool(torch.isfinite(t).all()):
+            raise CheckpointError(f"{path}: tensor {key!r} holds NaN or infinite values")
 
 
 def load_state(module: torch.nn.Module, state: Dict[str, torch.Tensor], where: str) -> None:

@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import functools
 import os
+import re
 import signal
 import sys
 import threading
@@ -436,7 +437,15 @@ def _polish(p: argparse.ArgumentParser) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    """Usage errors as one line naming the option, and where the help is (no usage dump)."""
+    """Usage errors as one line naming the option, and where the help is (no usage dump).
+
+    A value that starts with a minus and a digit (``--frames -1,30``, ``--cfg -0.5``) is taken
+    as the option's value, so its own check explains what is wrong with it (argparse's rule
+    takes only plain negative numbers, and then says "expected one argument")."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-[0-9.]")
 
     def error(self, message: str) -> "NoReturn":  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n(`{self.prog} --help` lists the options)\n")

@@ -15,7 +15,8 @@ import re
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from .errors import NinbError
+from ._checks import SEED_MAX, check_seed
+from .errors import NinbError, NinbValueError
 
 __all__ = ["FRAMES_HELP", "JOINTS_HELP", "POS", "SEED", "SHARED", "check_out_folder", "float_in", "frame_list",
            "int_in", "joint_list"]
@@ -136,8 +137,23 @@ def float_in(lo: float = -math.inf, positive: bool = False) -> Callable[[str], f
     return parse
 
 
+def _seed(text: str) -> int:
+    """``--seed``: the API's rule (:func:`ninb._checks.check_seed`), an integer in [0, 2**64)."""
+    t = text.strip()
+    if not re.fullmatch(r"[0-9]{1,20}", t):
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, {SEED_MAX}], got {text!r}")
+    try:
+        seed = check_seed(int(t))
+    except NinbValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("seed: ")) from None
+    assert seed is not None
+    return seed
+
+
+_seed.__name__ = "integer"
+
 POS = int_in(1)
-SEED = int_in(0, 2**63 - 1)
+SEED = _seed
 
 # Shared options get the same check and help text in every command, also in the commands
 # that ninb.eval.commands registers (by dest; explicit help wins).

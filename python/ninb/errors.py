@@ -15,6 +15,7 @@ __all__ = [
     "BvhError",
     "KeyframeError",
     "CheckpointError",
+    "SamplingCancelled",
 ]
 
 
@@ -60,3 +61,19 @@ class KeyframeError(NinbError, ValueError):
 
 class CheckpointError(NinbError):
     """A checkpoint is missing, corrupted, or does not match its config."""
+
+
+class SamplingCancelled(NinbError):
+    """A sampling call stopped before it finished: it ran over the time budget its caller set,
+    or its caller cancelled it (:mod:`ninb.cancellation`).
+
+    Attributes:
+        reason: ``"time"`` (over the budget) or ``"stopped"`` (cancelled).
+    """
+
+    def __init__(self, message: str, reason: str = "time") -> None:
+        self.reason = reason
+        super().__init__(message)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.reason))

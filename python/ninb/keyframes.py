@@ -371,8 +371,14 @@ class Keyframes:
         ``root`` / ``facing`` partial keys of those poses (see :meth:`constrain`), e.g.
         ``from_motion(m, [0, 40], joints=["Hips", "Foot_L", "Foot_R"])`` keys the hips (position
         and facing) and the feet's positions."""
-        f = np.asarray(list(frames))
-        if f.ndim != 1 or len(f) == 0:
+        try:
+            f = np.asarray(list(frames))
+        except (TypeError, ValueError):
+            raise KeyframeError(f"frames: expected a list of frame indices, got {type(frames).__name__}") from None
+        if f.ndim != 1:
+            raise KeyframeError(f"frames: expected a flat list of frame indices (0, 40, 80), got {f.tolist()!r:.80} "
+                                f"of shape {f.shape}")
+        if len(f) == 0:
             raise KeyframeError("frames: expected at least one frame index")
         if not np.issubdtype(f.dtype, np.integer):
             raise KeyframeError(f"frames: expected integer frame indices, got {list(frames)}")

@@ -37,15 +37,15 @@ from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Optional, Sequence, 
 
 import numpy as np
 
-from ._checks import check_choice
+from ._checks import UNITS_TOLERANCE, check_choice, exp_text, log_bone_ratio
 from .errors import KeyframeError
 
 if TYPE_CHECKING:  # pragma: no cover
     from .keyframes import Keyframes
     from .motion import Skeleton
 
-__all__ = ["FORMAT", "VERSION", "READ_VERSIONS", "LENGTH_UNITS", "schema", "keyframes_from_json", "keyframes_to_dict",
-           "keyframes_to_json", "parse_document"]
+__all__ = ["FORMAT", "VERSION", "READ_VERSIONS", "LENGTH_UNITS", "MAX_INT_DIGITS", "JsonTextError", "schema",
+           "keyframes_from_json", "keyframes_to_dict", "keyframes_to_json", "load_json", "parse_document"]
 
 FORMAT = "ninb-keyframes"
 VERSION = 2
@@ -148,8 +148,40 @@ def _unknown(d: Mapping[str, Any], allowed: set, path: str) -> None:
         raise _fail(_key(path, str(extra[0])), f"unknown field (allowed: {', '.join(sorted(allowed))})")
 
 
+#: the most digits a JSON integer may have (a seed of 2**64 has 20); Python refuses more than
+#: 4,300 with a bare ValueError, and no field of ninb needs a tenth of that
+MAX_INT_DIGITS = 40
+
+
+class JsonTextError(KeyframeError):
+    """JSON text that does not parse: not UTF-8, invalid JSON, a non-finite constant, an
+    integer of more than :data:`MAX_INT_DIGITS` digits, or nesting too deep."""
+
+
 def _reject_constant(name: str) -> Any:
-    raise KeyframeError(f"$: {name} is not a JSON number")
+    raise JsonTextError(f"$: {name} is not a JSON number")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise JsonTextError(f"$: an integer of {len(text.lstrip('-')):,} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
+
+
+def load_json(data: Union[str, bytes]) -> Any:
+    """JSON text (``bytes`` must be UTF-8) with bounded numbers: NaN, Infinity and integers of
+    more than :data:`MAX_INT_DIGITS` digits are refused. Raises :class:`JsonTextError`."""
+    if isinstance(data, (bytes, bytearray)):
+        try:
+            data = bytes(data).decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise JsonTextError(f"$: not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start})") from None
+    try:
+        return json.loads(data, parse_constant=_reject_constant, parse_int=_bounded_int)
+    except json.JSONDecodeError as e:
+        raise JsonTextError(f"$: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except RecursionError:
+        raise JsonTextError("$: JSON nested too deeply") from None
 
 
 def parse_document(source: Union[str, bytes, os.PathLike, Mapping[str, Any]]) -> Mapping[str, Any]:
@@ -160,23 +192,22 @@ def parse_document(source: Union[str, bytes, os.PathLike, Mapping[str, Any]]) ->
     if isinstance(source, Mapping):
         return source
     if isinstance(source, (bytes, bytearray)):
-        text = bytes(source).decode("utf-8", errors="strict")
-    elif isinstance(source, str) and source.lstrip().startswith("{"):
-        text = source
-    elif isinstance(source, (str, os.PathLike)):
+        return load_json(bytes(source))
+    if isinstance(source, str) and source.lstrip().startswith("{"):
+        return load_json(source)
+    if isinstance(source, str) and not source.strip():
+        raise KeyframeError("$: empty string: expected JSON text (starting with '{') or the path of a keyframes file")
+    if isinstance(source, (str, os.PathLike)):
         p = Path(source)
         try:
-            text = p.read_text(encoding="utf-8")
+            data = p.read_bytes()
         except OSError as e:
             raise KeyframeError(f"{p}: cannot read keyframes file ({e.strerror or e})") from None
-    else:
-        raise KeyframeError(f"$: expected JSON text, a path or a dict, got {type(source).__name__}")
-    try:
-        return json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as e:
-        raise KeyframeError(f"$: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
-    except RecursionError:
-        raise KeyframeError("$: JSON nested too deeply") from None
+        try:
+            return load_json(data)
+        except JsonTextError as e:
+            raise KeyframeError(f"{p}: {str(e).removeprefix('$: ')}") from None
+    raise KeyframeError(f"$: expected JSON text, a path or a dict, got {type(source).__name__}")
 
 
 def _euler_axes(channels: Sequence[str]) -> str:
@@ -213,6 +244,9 @@ def _skeleton(doc: Mapping[str, Any], skeleton: "Optional[Skeleton]", unit: floa
                         f"({', '.join(skeleton.names[:4])}, ...); {detail.strip() or 'order differs'}")
         if parents is not None and parents != [int(p) for p in skeleton.parents]:
             raise _fail(f"{sp}.parents", "do not match the skeleton's parents")
+        if "offsets" in sk:
+            offsets = [_vec(o, f"{sp}.offsets[{i}]", 3, "x, y, z") for i, o in enumerate(_list(sk["offsets"], f"{sp}.offsets", n=j))]
+            _check_length_unit(np.array(offsets, dtype=np.float64), unit, skeleton, path)
         return skeleton
     if parents is None:
         raise _fail(f"{sp}.parents", "required when no skeleton is given to load the keys onto")
@@ -235,6 +269,25 @@ def _skeleton(doc: Mapping[str, Any], skeleton: "Optional[Skeleton]", unit: floa
             end_sites.append(None if e is None else np.array(_vec(e, f"{sp}.end_sites[{i}]", 3, "x, y, z")) * unit)
     off = np.array(offsets, dtype=np.float64) * unit
     return Skeleton(names, np.array(parents), off, end_sites, channels)
+
+
+def _check_length_unit(offsets: np.ndarray, unit: float, skeleton: "Skeleton", path: str) -> None:
+    """The document's ``units.length`` against the skeleton it is loaded onto: its offsets, read
+    in that unit, must have the skeleton's bone lengths (within :data:`UNITS_TOLERANCE`), as
+    :func:`ninb._model_checks.check_units` asks of a :class:`Keyframes`' skeleton."""
+    lr = log_bone_ratio(offsets * unit, skeleton.offsets)
+    if lr is None or abs(lr) <= math.log(UNITS_TOLERANCE):
+        return
+    given = next(k for k, v in LENGTH_UNITS.items() if v == unit)
+    if lr == -math.inf:
+        raise _fail(f"{path}.skeleton.offsets", "the bones have zero length")
+    fit = min(LENGTH_UNITS, key=lambda k: abs(math.log(LENGTH_UNITS[k]) - (math.log(unit) - lr)))
+    if abs(math.log(LENGTH_UNITS[fit]) - (math.log(unit) - lr)) < math.log(1.25):
+        hint = f"the values look like {fit!r}: set units.length to {fit!r}"
+    else:
+        hint = "it does not look like the same skeleton in any length unit"
+    raise _fail(f"{path}.units.length", f"read in {given!r}, skeleton.offsets give bones {exp_text(lr)}x the "
+                                        f"skeleton's the keys are loaded onto; {hint}")
 
 
 def keyframes_from_json(source: Union[str, bytes, os.PathLike, Mapping[str, Any]],

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import check_bool, check_choice, check_float, check_int, check_optional_int
+from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
 from ._model_checks import check_card, check_skeleton, check_units
 from .chaining import MAX_LENGTH, WindowJob, chain
 from .device import DeviceArg, resolve_device
@@ -37,6 +37,7 @@ from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
 from .guidance.methods import METHODS, GuidanceConfig, run_method
+from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
@@ -65,7 +66,14 @@ ROW_BLOCK = 4
 DEFAULT_CFG = 1.2
 _MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
-_MAX_SEED = 2**64 - 1
+_MIN_FPS = 1e-3
+_MAX_SEED = SEED_MAX
+#: keys (root positions, joint targets) further than this from the origin, in metres, are
+#: refused before sampling: float32 sampling of such distances overflows into NaN
+MAX_POSITION = 1e5
+#: the methods whose ``steps`` is their count of optimisation iterations, and the guidance
+#: option that overrides it
+_ITERATION_OPTIONS = {"dno": "dno_steps", "latent-opt": "lo_steps"}
 # working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
 # over the base at 256 rows): 1.3-1.9 MB for the DDIM methods, ~0.9 MB more per DNO ODE step
 _ROW_BYTES = 2 << 20
@@ -75,6 +83,29 @@ _DNO_ROW_BYTES_PER_ODE_STEP = 1 << 20
 def _model_length(length: int, scale: float) -> int:
     """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
+
+
+def _schedule(config, where: Path) -> NoiseSchedule:
+    """The noise schedule of a checkpoint's ``config.schedule``; a bad value is a
+    :class:`CheckpointError` naming ``where``."""
+    try:
+        return NoiseSchedule.from_dict(config)
+    except (NinbValueError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{where}: config.schedule: {e}") from None
+
+
+def _check_positions(keys: Keyframes, name: str) -> None:
+    """Root positions and joint targets within :data:`MAX_POSITION` metres of the origin."""
+    parts = [("root_pos", keys.root_pos[keys.root_mask] if keys.root_mask is not None else keys.root_pos)]
+    if keys.joint_mask is not None and keys.positions is not None:
+        used = keys.joint_mask & ~keys.full_keys[:, None]
+        used[:, 0] = False
+        parts.append(("positions", keys.positions[used]))
+    for what, values in parts:
+        far = np.abs(values) > MAX_POSITION
+        if far.any():
+            raise KeyframeError(f"{name}.{what}: {float(values[far][0]):.3g} m is beyond {MAX_POSITION:g} m from the "
+                                "origin (a unit mix-up? positions are in metres)")
 
 
 def check_cfg_defaults(value, where: str) -> dict:
@@ -194,7 +225,7 @@ class InBetweener:
                     raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
                                           f"does not fit this {self.skeleton.n_joints}-joint, {self.window}-frame model")
                 if kind == "condmdi":
-                    model.schedule = NoiseSchedule.from_dict(doc["config"].get("schedule", {}))
+                    model.schedule = _schedule(doc["config"].get("schedule", {}), d / "config.json")
                 for q in model.parameters():
                     q.requires_grad_(False)
                 self._frame_models[kind] = model.to(self.device)
@@ -236,7 +267,7 @@ class InBetweener:
         if not (d / "dit").is_dir():
             raise CheckpointError(f"{d}: no dit/ folder (a model folder holds vae/ and dit/)")
         dit, schedule_config, _ = load_dit(d / "dit")
-        schedule = NoiseSchedule.from_dict(schedule_config)
+        schedule = _schedule(schedule_config, d / "dit" / "config.json")
         card = {}
         if (d / "model.json").is_file():
             try:
@@ -248,7 +279,11 @@ class InBetweener:
             guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
         except (NinbValueError, TypeError, ValueError) as e:
             raise CheckpointError(f"{d / 'model.json'}: guidance: {e}") from None
-        return cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
+        pipe = cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
+        for kind in FRAME_METHODS:  # checked now (checksums, finite weights, fit), not at first use
+            if pipe.has_frame_model(kind):
+                pipe.frame_model(kind)
+        return pipe
 
     # --- the one validation layer -----------------------------------------------------
     def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
@@ -257,7 +292,7 @@ class InBetweener:
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
         cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
-        seed = check_optional_int(seed, "seed", 0, _MAX_SEED)
+        seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
         unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
@@ -271,7 +306,11 @@ class InBetweener:
                 check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
         if method_kwargs.get("final_inner_steps") is not None:
             check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
-        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **method_kwargs})
+        given = {**self.guidance.to_dict(), **method_kwargs}
+        iterations = _ITERATION_OPTIONS.get(method)
+        if iterations is not None and iterations not in method_kwargs and iterations not in self.card.get("guidance", {}):
+            given[iterations] = steps  # `steps` bounds the work of every method, the optimisers' too
+        gcfg = GuidanceConfig.from_dict(given)
         if seed is None:
             seed = secrets.randbits(63)  # fresh per call; the global torch RNG stays untouched
         return _Options(method, steps, cfg, seed, progress, gcfg, setting, batch_invariant)
@@ -281,14 +320,15 @@ class InBetweener:
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
         check_skeleton(keyframes.skeleton, self.skeleton, name)
-        fps = check_float(keyframes.fps, f"{name}.fps", 0.0, _MAX_FPS, lo_open=True, error=KeyframeError)
+        fps = check_float(keyframes.fps, f"{name}.fps", _MIN_FPS, _MAX_FPS, error=KeyframeError)
         check_units(keyframes, self.skeleton, name)
+        _check_positions(keyframes, name)
         scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
-        model_len = _model_length(length, scale)
-        if model_len > MAX_LENGTH:
+        if (length - 1) * scale > MAX_LENGTH:
             raise KeyframeError(
-                f"length: {length} frames at {fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
-                f"at most {MAX_LENGTH} are supported (join longer shots from several requests)")
+                f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
+                f"{self.fps:g} fps; at most {MAX_LENGTH} are supported (join longer shots from several requests)")
+        model_len = _model_length(length, scale)
         frames = keyframes.frames
         if frames.max() >= length:
             raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")

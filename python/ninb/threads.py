@@ -48,6 +48,7 @@ torch's defaults).
 
 from __future__ import annotations
 
+import contextvars
 import os
 import sys
 import threading
@@ -359,7 +360,9 @@ def run_parallel(tasks: Sequence[Callable[[], T]], workers: int) -> List[T]:
                 stop.set()
                 return
 
-    helpers = [threading.Thread(target=work, name=f"ninb-sampler-{k}", daemon=True) for k in range(min(workers, n) - 1)]
+    # each helper runs in its own copy of the caller's context (a time budget follows the call)
+    helpers = [threading.Thread(target=contextvars.copy_context().run, args=(work,), name=f"ninb-sampler-{k}", daemon=True)
+               for k in range(min(workers, n) - 1)]
     for h in helpers:
         h.start()
     try:

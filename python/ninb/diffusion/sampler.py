@@ -44,6 +44,7 @@ from typing import Callable, Iterator, List, Optional, Sequence, Tuple, Union
 import torch
 from torch.utils.checkpoint import checkpoint as _checkpoint
 
+from ninb import cancellation
 from ninb.diffusion.noise import Generators, randn_rows
 from ninb.diffusion.schedule import NoiseSchedule
 from ninb.errors import NinbValueError, ShapeError
@@ -304,6 +305,7 @@ class DDIMSampler:
 
             indices = iter(tqdm(range(len(self.timesteps)), desc=f"{self.mode} sampling"))
         for i in indices:
+            cancellation.check()
             state = self._step(i, z, denoise, generator, hooks, differentiable=False)
             yield state
             z = state.z_prev
@@ -357,6 +359,8 @@ def ddim_differentiable(
 
         def one(z_in: torch.Tensor, i: int = i) -> torch.Tensor:
             return sampler.step(i, z_in, denoise, differentiable=True)[0]
+
+        cancellation.check()
 
         if use_checkpoint and torch.is_grad_enabled():
             z = _checkpoint(one, z, use_reentrant=False)

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from typing import Tuple
 
+from .. import cancellation
 from ..diffusion import ddim_differentiable, randn_rows
 from ..errors import KeyframeError
 from ..ops.geometry import matrix_to_quat
@@ -56,6 +57,7 @@ def run_latent_opt(run: MethodRun) -> torch.Tensor:
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=200, gamma=0.7)
     with torch.enable_grad():
         for _ in tqdm(range(g.lo_steps), disable=not run.progress, desc="latent-opt"):
+            cancellation.check()
             loss = keyframe_loss(vae, vae.denormalize_latent(x), kb, g.loss_weights, targets)
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()
@@ -75,6 +77,7 @@ def run_dno(run: MethodRun) -> torch.Tensor:
     warm = max(1, n // 6)
     with torch.enable_grad():
         for it in tqdm(range(n), disable=not run.progress, desc="dno"):
+            cancellation.check()
             if it < warm:
                 lr = g.dno_lr * (it + 1) / warm
             else:

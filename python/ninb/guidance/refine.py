@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import torch
 
+from .. import cancellation
 from .conditioning import PARTIAL_GEO_FACTOR, KeyframeBatch
 from .config import GuidanceConfig
 from .steps import geo_grad, polyak_step
@@ -63,6 +64,7 @@ def refine_latent(vae, zn: torch.Tensor, kb: KeyframeBatch, gcfg: GuidanceConfig
     targets = kb.targets(vae.skeleton.n_joints)
     z = zn.detach()
     for _ in range(steps):
+        cancellation.check()
         grad, loss = geo_grad(vae, z, kb, targets, gcfg.loss_weights)
         z = (z - polyak_step(grad, loss, scale, gcfg.max_step_rms)).detach()
     return z

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import hmac
-import json
 import time
 from contextlib import asynccontextmanager
 from typing import Any, Dict, List, Optional, Tuple
@@ -15,10 +14,12 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.formparsers import MultiPartException
+from starlette.requests import ClientDisconnect
 
 from ..errors import BvhError, KeyframeError, NinbError
 from ..keyframes import Keyframes
-from ..keyframes_json import keyframes_from_json, keyframes_to_dict
+from ..keyframes_json import JsonTextError, keyframes_from_json, keyframes_to_dict, load_json
 from .config import ServeConfig
 from .engine import Engine, RequestError, Work
 from .schemas import ErrorBody, InbetweenAnswer, InbetweenRequest, JobStatus, Options, keyframes_doc_schema
@@ -35,6 +36,24 @@ def _error(status: int, field: str, detail: str, headers: Optional[Dict[str, str
 def _loc(loc) -> str:
     parts = [str(p) for p in loc if p not in ("body",)]
     return ".".join(parts) if parts else "body"
+
+
+def _invalid(e: ValidationError) -> "RequestError":
+    """A 422 naming the first invalid field, in the words of the check that refused it."""
+    first = e.errors()[0]
+    field = _loc(first["loc"])
+    msg = str(first["msg"]).removeprefix("Value error, ").removeprefix(f"{field}: ")
+    return RequestError(422, field, msg)
+
+
+def _form_value(text: str):
+    """A form field's value as the JSON body would give it: ``4`` a number, ``true`` a bool,
+    ``null`` None, anything else the string itself (then checked as strictly as JSON is)."""
+    try:
+        v = load_json(text)
+    except JsonTextError:
+        return text
+    return v if v is None or isinstance(v, (bool, int, float)) else text
 
 
 
@@ -74,21 +93,26 @@ class _Limits:
             if n > cap:
                 return await _error(413, "body", f"{n} bytes; at most max_body_bytes={cap}")(scope, receive, send)
         seen = 0
+        body_done = False
+        deadline = time.monotonic() + self.config.read_timeout_s
 
         async def limited():
-            nonlocal seen
-            msg = await receive()
+            nonlocal seen, body_done
+            if body_done:  # the app polls for a disconnect: no deadline on that
+                return await receive()
+            try:
+                msg = await asyncio.wait_for(receive(), max(0.0, deadline - time.monotonic()))
+            except asyncio.TimeoutError:
+                raise StarletteHTTPException(408, f"body: not received within read_timeout_s="
+                                                  f"{self.config.read_timeout_s:g} s") from None
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > cap:
                     raise StarletteHTTPException(413, f"body: more than max_body_bytes={cap} bytes")
+                body_done = not msg.get("more_body", False)
             return msg
 
         return await self.app(scope, limited, send)
-
-
-def _reject_constant(name: str):
-    raise RequestError(422, "body", f"{name} is not a JSON number")
 
 
 class Service:
@@ -101,24 +125,26 @@ class Service:
     # --- request -> Work -------------------------------------------------------------
     async def parse(self, request: Request) -> Tuple[Work, Dict[str, Any]]:
         ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-        if ctype == "application/json":
-            return self._from_json(await request.body())
-        if ctype == "multipart/form-data":
-            return await self._from_form(request)
+        try:
+            if ctype == "application/json":
+                return self._from_json(await request.body())
+            if ctype == "multipart/form-data":
+                return await self._from_form(request)
+        except ClientDisconnect:
+            raise RequestError(499, "request", "client disconnected before its body arrived") from None
+        except MultiPartException as e:
+            raise RequestError(422, "body", f"not a valid multipart form ({e.message})") from None
         raise RequestError(415, "content-type", f"expected application/json or multipart/form-data, got {ctype or 'none'!r}")
 
     def _from_json(self, body: bytes) -> Tuple[Work, Dict[str, Any]]:
         try:
-            doc = json.loads(body, parse_constant=_reject_constant)
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise RequestError(422, "body", f"not valid JSON ({e})") from None
-        except RecursionError:
-            raise RequestError(422, "body", "JSON nested too deeply") from None
+            doc = load_json(body)
+        except JsonTextError as e:
+            raise RequestError(422, "body", str(e).removeprefix("$: ")) from None
         try:
             req = InbetweenRequest.model_validate(doc)
         except ValidationError as e:
-            first = e.errors()[0]
-            raise RequestError(422, _loc(first["loc"]), first["msg"]) from None
+            raise _invalid(e) from None
         try:
             keys = keyframes_from_json(req.keyframes, skeleton=self.engine.pipe.skeleton, path="$.keyframes")
         except KeyframeError as e:
@@ -142,7 +168,7 @@ class Service:
         upload = form.get("bvh")
         if upload is None or isinstance(upload, str):
             raise RequestError(422, "bvh", "expected a BVH file part named `bvh`")
-        fields = {k: v for k, v in form.items() if k not in ("bvh", "frames", "scale") and isinstance(v, str)}
+        fields = {k: _form_value(v) for k, v in form.items() if k not in ("bvh", "frames", "scale") and isinstance(v, str)}
         files = [k for k, v in form.items() if not isinstance(v, str) and k != "bvh"]
         if files:
             raise RequestError(422, files[0], "unexpected file part (only `bvh`)")
@@ -166,8 +192,7 @@ class Service:
         try:
             opts = Options.model_validate(fields)
         except ValidationError as e:
-            first = e.errors()[0]
-            raise RequestError(422, _loc(first["loc"]), first["msg"]) from None
+            raise _invalid(e) from None
         data = await upload.read()
         try:
             motion = load_bvh_bytes(data, "upload.bvh", scale=scale)  # parsed in memory; no path is opened
@@ -290,7 +315,9 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
             for w, _ in svc.jobs.values():  # nobody can fetch a job's answer after exit
                 if w.state == "queued":
                     w.cancel()
-            await asyncio.to_thread(engine.stop)
+            # in-flight requests had shutdown_timeout_s (uvicorn's graceful wait); queued ones get a
+            # second, then sampling stops at its next step
+            await asyncio.to_thread(engine.stop, 1.0)
 
     app = FastAPI(title="ninb serve", version="1", lifespan=lifespan,
                   description="Generative motion in-betweening over HTTP. Keyframes use the ninb-keyframes v1 schema.")

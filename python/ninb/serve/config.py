@@ -28,6 +28,12 @@ class ServeConfig:
         max_queue: most requests waiting to be sampled (sync and jobs together).
         max_jobs: most async jobs kept (finished ones are forgotten after ``job_ttl_s``).
         request_timeout_s: longest a synchronous request may wait for its answer.
+        time_budget_s: longest one sampling call (a batch) may run; past it the call stops at its
+            next step and its requests fail with a 422 naming ``time_budget_s``.
+        read_timeout_s: a request's head, and then its body, must arrive within this long (else
+            the connection is closed, or a 408 answers).
+        shutdown_timeout_s: on SIGTERM, in-flight requests get this long to finish; then
+            sampling stops at its next step and the process exits.
         batch_window_ms: how long the batcher waits for requests that can share a batch.
         max_wait_ms: while fewer requests have arrived than the largest of the last four
             batches held, the batcher waits up to this long (and at most a quarter of the last
@@ -52,6 +58,9 @@ class ServeConfig:
     max_jobs: int = 256
     job_ttl_s: float = 600.0
     request_timeout_s: float = 120.0
+    time_budget_s: float = 60.0
+    read_timeout_s: float = 10.0
+    shutdown_timeout_s: float = 6.0
     batch_window_ms: float = 5.0
     max_wait_ms: float = 250.0
     max_batch_rows: int = 64
@@ -64,8 +73,9 @@ class ServeConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise NinbValueError(f"{name}: expected a positive integer, got {v!r}")
-        for name in ("job_ttl_s", "request_timeout_s"):
-            if not getattr(self, name) > 0:
+        for name in ("job_ttl_s", "request_timeout_s", "time_budget_s", "read_timeout_s", "shutdown_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e6:
                 raise NinbValueError(f"{name}: expected a positive number of seconds, got {getattr(self, name)!r}")
         for name in ("batch_window_ms", "max_wait_ms"):
             if not 0 <= getattr(self, name) <= 1000:

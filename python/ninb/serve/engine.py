@@ -7,7 +7,8 @@ must give the same motions whatever else is in the batch: it is merged with othe
 the pipeline takes one seed per keyframe set (an ``inbetween_batch(..., seeds=[...])``
 parameter, set ``i`` sampled as if alone with ``seeds[i]``); otherwise it runs alone, and
 seedless requests are merged (one set per sample row, so any ``n_samples`` mix). A cancelled request's rows are dropped before its batch
-starts; a batch already running finishes and the cancelled rows' motions are discarded.
+starts; a batch whose requests are all cancelled stops at its next sampler step, and any batch
+stops once it has run for ``time_budget_s`` (:mod:`ninb.cancellation`), failing its requests.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from typing import Any, Deque, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from ..errors import NinbError
+from .. import cancellation
+from ..errors import NinbError, SamplingCancelled
 from ..keyframes import Keyframes
 from .config import ServeConfig
 
@@ -101,6 +103,7 @@ class Engine:
         self._queue: Deque[Work] = collections.deque()
         self._cond = threading.Condition()
         self._stopping = False
+        self._abort = False  # set when shutdown may wait no longer: the running batch stops at its next step
         self._thread: Optional[threading.Thread] = None
         self.ready = threading.Event()
         self.warm_error: Optional[str] = None
@@ -109,7 +112,8 @@ class Engine:
         self.supports_invariant = _accepts(pipe.inbetween_batch, "batch_invariant")
         self.supports = {name: _accepts(pipe.inbetween, name) for name in ("exact", "cleanup")}
         self.batch_supports = {name: _accepts(pipe.inbetween_batch, name) for name in ("exact", "cleanup")}
-        self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0}
+        self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0,
+                      "longest_batch_s": 0.0}
         self._step_s: Optional[float] = None  # EMA of one sampler step of one batch
         self._last_batch = (1, 0.0)  # (requests, seconds) of the last sampling call
         self._recent: Deque[int] = collections.deque(maxlen=4)  # requests in the last few batches
@@ -120,12 +124,21 @@ class Engine:
         self._thread.start()
 
     def stop(self, timeout: Optional[float] = None) -> None:
-        """Finish the running batch and whatever is queued, then end the worker."""
+        """Finish the running batch and whatever is queued, then end the worker; after ``timeout``
+        seconds the queued requests are cancelled and the running batch stops at its next step."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout)
+        if self._thread is None:
+            return
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            with self._cond:
+                self._abort = True
+                while self._queue:
+                    self._queue.popleft().cancel()
+                self._cond.notify_all()
+            self._thread.join(10.0)
 
     def _warm(self) -> None:
         import torch
@@ -167,6 +180,8 @@ class Engine:
             while True:
                 while self._queue and self._queue[0].state == "cancelled":
                     self.stats["dropped_rows"] += self._queue.popleft().n_samples
+                if self._abort:
+                    return None
                 if self._queue:
                     break
                 if self._stopping:
@@ -245,6 +260,12 @@ class Engine:
             k += w.n_samples
         return per_work
 
+    def _bounded_call(self, batch: List[Work]) -> List[List[Any]]:
+        """:meth:`_call` within the time budget, stopped early once every request of it is cancelled."""
+        with cancellation.budget(self.config.time_budget_s,
+                                 stop=lambda: self._abort or all(w.state == "cancelled" for w in batch)):
+            return self._call(batch)
+
     def _sample(self, batch: List[Work]) -> None:
         now = time.monotonic()
         for w in batch:
@@ -253,15 +274,15 @@ class Engine:
                 w.expected_s = self._step_s * w.steps if self._step_s else None
         errors: List[Optional[BaseException]] = [None] * len(batch)
         try:
-            results = self._call(batch)
+            results = self._bounded_call(batch)
         except Exception as e:  # noqa: BLE001  (the worker must survive; requests get a typed answer)
             results = [None] * len(batch)
-            if len(batch) == 1:
-                errors = [e]
+            if len(batch) == 1 or isinstance(e, SamplingCancelled):  # over the budget: alone it would be too
+                errors = [e] * len(batch)
             else:  # one request's bad keys must not fail the others: run them one by one
                 for i, w in enumerate(batch):
                     try:
-                        results[i] = self._call([w])[0]
+                        results[i] = self._bounded_call([w])[0]
                     except Exception as e2:  # noqa: BLE001
                         errors[i] = e2
         elapsed = time.monotonic() - now
@@ -270,6 +291,7 @@ class Engine:
         self._last_batch = (len(batch), elapsed)
         self._recent.append(len(batch))
         self.stats["batches"] += 1
+        self.stats["longest_batch_s"] = round(max(self.stats["longest_batch_s"], elapsed), 3)
         self.stats["merged_batches"] += len(batch) > 1
         self.stats["requests"] += len(batch)
         self.stats["rows"] += sum(w.n_samples for w in batch)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Any, Dict, List, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSchema
 from typing_extensions import Annotated
 
+from .._checks import SEED_MAX, check_seed
 from ..guidance.methods import METHODS
 from ..keyframes_json import schema as keyframes_schema
 
@@ -24,10 +25,17 @@ def keyframes_doc_schema() -> Dict[str, Any]:
 Method = Literal[METHODS]  # type: ignore[valid-type]
 
 
-class Options(BaseModel):
-    """Sampling options; caps (samples, steps, frames) are the server's limits in ``/v1/model``."""
+#: a seed, checked by the rule the API and the CLI use (ninb._checks.check_seed)
+Seed = Annotated[Optional[Annotated[int, Field(ge=0, le=SEED_MAX)]], BeforeValidator(check_seed)]
 
-    model_config = ConfigDict(extra="forbid")
+
+class Options(BaseModel):
+    """Sampling options; caps (samples, steps, frames) are the server's limits in ``/v1/model``.
+
+    Strict: a value of another JSON type is refused, never converted (``"4"`` is not 4, ``true``
+    is not 1, ``"yes"`` is not true), as :class:`ninb.InBetweener` refuses it."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     length: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="output frames at the keys' fps (default: last key + 1)")
     n_samples: int = Field(1, ge=1, le=2**31 - 1, description="motions to sample")
@@ -35,7 +43,7 @@ class Options(BaseModel):
     steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps)")
     cfg: Optional[float] = Field(None, ge=-100.0, le=100.0, allow_inf_nan=False,
                                  description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
-    seed: Optional[int] = Field(None, ge=0, le=2**63 - 1, description="same seed, same motions")
+    seed: Seed = Field(None, description="same seed, same motions; an integer in [0, 2**64)")
     exact: bool = Field(False, description="post-process: make constrained joints hit their keys")
     cleanup: Optional[Literal["feet"]] = Field(None, description="post-process: remove foot sliding")
     format: Optional[Literal["json", "bvh"]] = Field(None, description="answer as ninb-keyframes documents or BVH text (default: json for JSON keys, bvh for a BVH upload)")

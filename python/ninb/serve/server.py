@@ -21,8 +21,44 @@ def _require_extra() -> None:
         raise NinbError(f"ninb serve needs the serve extra: pip install 'ninb[serve]' ({e.name} is missing)") from None
 
 
+def _timed_protocol(seconds: float) -> type:
+    """uvicorn's h11 protocol, closing a connection whose request head (request line and headers)
+    has not arrived ``seconds`` after the connection opened or its last answer was sent (the
+    body's own deadline is the app's, :class:`ninb.serve.app._Limits`)."""
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    class HeadTimeoutProtocol(H11Protocol):
+        _head_timer = None
+
+        def _arm(self) -> None:
+            if self._head_timer is not None:
+                self._head_timer.cancel()
+            self._head_timer = self.loop.call_later(seconds, self._head_expired, self.cycle)
+
+        def _head_expired(self, cycle_then: Any) -> None:
+            # no new request began since the timer was armed: its head is still incomplete
+            if self.cycle is cycle_then and not self.transport.is_closing():
+                self.transport.close()
+
+        def connection_made(self, transport: Any) -> None:  # type: ignore[override]
+            super().connection_made(transport)
+            self._arm()
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            self._arm()
+
+        def connection_lost(self, exc: Any) -> None:
+            if self._head_timer is not None:
+                self._head_timer.cancel()
+            super().connection_lost(exc)
+
+    return HeadTimeoutProtocol
+
+
 def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -> int:
-    """Serve until SIGTERM or SIGINT; on either, stop accepting, finish in-flight requests, return 0."""
+    """Serve until SIGTERM or SIGINT; on either, stop accepting, give in-flight requests
+    ``shutdown_timeout_s`` to finish, stop sampling, return 0."""
     _require_extra()
     import uvicorn
 
@@ -30,7 +66,8 @@ def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -
 
     app = create_app(config, pipe)
     server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
-                                           timeout_graceful_shutdown=int(config.request_timeout_s) + 5,
+                                           http=_timed_protocol(config.read_timeout_s),
+                                           timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
                                            h11_max_incomplete_event_size=64 * 1024))
     # uvicorn re-raises the signal it shut down for once it has restored the previous handler;
     # a handler that does nothing makes a graceful SIGTERM end with exit status 0
@@ -47,6 +84,7 @@ def _cmd_serve(a: argparse.Namespace) -> int:
     cfg = ServeConfig(model=a.model, host=a.host, port=a.port, api_key=key, max_frames=a.max_frames,
                       max_samples=a.max_samples, max_steps=a.max_steps, default_steps=a.default_steps,
                       max_body_bytes=a.max_body_bytes, max_queue=a.max_queue, request_timeout_s=a.request_timeout,
+                      time_budget_s=a.time_budget, read_timeout_s=a.read_timeout, shutdown_timeout_s=a.shutdown_timeout,
                       batch_window_ms=a.batch_window_ms, max_wait_ms=a.max_wait_ms, max_batch_rows=a.max_batch_rows, threads=a.threads,
                       bit_exact=a.bit_exact)
     return run_server(cfg, log_level=a.log_level)
@@ -67,6 +105,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-body-bytes", type=int, default=d.max_body_bytes, help="largest request body (413 above)")
     p.add_argument("--max-queue", type=int, default=d.max_queue, help="most requests waiting (429 above)")
     p.add_argument("--request-timeout", type=float, default=d.request_timeout_s, help="seconds a synchronous request may wait (then 429)")
+    p.add_argument("--time-budget", type=float, default=d.time_budget_s,
+                   help="seconds one sampling call may run (its requests then fail with a 422)")
+    p.add_argument("--read-timeout", type=float, default=d.read_timeout_s,
+                   help="seconds a request's head, then its body, may take to arrive")
+    p.add_argument("--shutdown-timeout", type=float, default=d.shutdown_timeout_s,
+                   help="on SIGTERM, seconds in-flight requests get to finish")
     p.add_argument("--batch-window-ms", type=float, default=d.batch_window_ms, help="how long the batcher waits for requests to merge")
     p.add_argument("--max-wait-ms", type=float, default=d.max_wait_ms,
                    help="longer wait while fewer requests than the last batch held have arrived")

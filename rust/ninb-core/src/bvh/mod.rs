@@ -141,7 +141,11 @@ impl RawBvh {
                 return err(format!("{what} has {n} entries but names has {j}"));
             }
         }
+        let mut seen: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
         for (i, name) in self.names.iter().enumerate() {
+            if let Some(k) = seen.insert(name.as_str(), i) {
+                return err(format!("joints {k} and {i} are both named {name:?} (joint names must be unique)"));
+            }
             if name.is_empty() {
                 return err(format!("joint {i} has an empty name"));
             }

@@ -185,6 +185,9 @@ pub fn parse_with_lines(data: &[u8], file: &str) -> Result<(RawBvh, SourceLines)
     let mut end_sites: Vec<Option<[f64; 3]>> = Vec::new();
     let mut stack: Vec<Open> = Vec::new();
     let mut joint_lines: Vec<usize> = Vec::new();
+    // joint name -> index: a second joint of the same name would be unreachable by name
+    // (Skeleton.index finds the first) and written twice on save
+    let mut seen: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
 
     // ---- hierarchy ----
     let motion_line;
@@ -249,6 +252,13 @@ pub fn parse_with_lines(data: &[u8], file: &str) -> Result<(RawBvh, SourceLines)
             if name.chars().any(|c| c.is_control() || c == '{' || c == '}') {
                 return Err(lx.err(t.line, format!("invalid joint name {shown} (contains a control character or brace)")));
             }
+            if let Some(&k) = seen.get(&name) {
+                return Err(lx.err(
+                    t.line,
+                    format!("joint name {shown} is used twice (first by the joint at line {})", joint_lines[k]),
+                ));
+            }
+            seen.insert(name.clone(), names.len());
             if !inline_brace {
                 let b = lx.expect_tok("'{'")?;
                 if lx.text(b) != b"{" {

@@ -93,6 +93,8 @@ fn errors_have_lines() {
         (SMALL.replace(" 8 9\n", " 8 9 10\n"), 19),
         // a lone CR inside a name (RawBvh::validate refuses it, so the parser must too)
         (SMALL.replace("JOINT Spine", "JOINT Sp\rine"), 6),
+        // a second joint named like the first: refused at its own JOINT line
+        (SMALL.replace("JOINT Spine", "JOINT Hips"), 6),
     ];
     for (i, (text, want)) in cases.into_iter().enumerate() {
         let e = parse(text.as_bytes(), "bad.bvh").expect_err(&format!("case {i} should fail"));
@@ -188,4 +190,16 @@ fn real_files_parse_and_round_trip() {
             assert_eq!(r.end_sites.iter().filter(|e| **e == Some([0.0; 3])).count(), 5);
         }
     }
+}
+
+#[test]
+fn duplicate_joint_names_are_refused_naming_both_lines() {
+    let e = parse(SMALL.replace("JOINT Spine", "JOINT Hips").as_bytes(), "dup.bvh").unwrap_err();
+    let (line, msg) = line_of(e);
+    assert_eq!(line, 6);
+    assert!(msg.contains("Hips") && msg.contains("line 2"), "{msg}");
+    let mut raw = parse(SMALL.as_bytes(), "s.bvh").unwrap();
+    raw.names[1] = "Hips".into();
+    let msg = format!("{:?}", raw.validate("raw").unwrap_err());
+    assert!(msg.contains("both named"), "{msg}");
 }

@@ -1,0 +1,214 @@
+"""`ninb serve` under hostile requests: strict option types, bounded numbers, keys documents in
+the wrong units, a per-batch time budget, read timeouts on slow clients, a bounded SIGTERM, and
+/health answering while the largest request the limits allow is sampled."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
+pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import PYTHON_DIR, walk_motion  # noqa: E402
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+import ninb  # noqa: E402
+from ninb.serve import ServeConfig, create_app  # noqa: E402
+
+LIMITS = dict(max_steps=1000, default_steps=2, max_samples=4, max_frames=128, max_queue=6, batch_window_ms=5.0,
+              request_timeout_s=60.0, time_budget_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def body():
+    keys = ninb.Keyframes.from_motion(walk_motion(), [0, 30, 60])
+    return {"keyframes": keys.to_dict(), "n_samples": 1, "steps": 2}
+
+
+@pytest.fixture(scope="module")
+def client(tiny_pipe, tiny_model_dir):
+    app = create_app(ServeConfig(model=str(tiny_model_dir), **LIMITS), pipe=tiny_pipe)
+    with TestClient(app) as c:
+        t = time.monotonic()
+        while c.get("/health").status_code != 200:
+            assert time.monotonic() - t < 60
+            time.sleep(0.05)
+        yield c
+
+
+def _refused(r, status, field, *words):
+    assert r.status_code == status, r.text
+    e = r.json()
+    assert e["status"] == status and e["field"] == field, e
+    for w in words:
+        assert w in e["detail"], (w, e)
+    return e
+
+
+@pytest.mark.parametrize("change, field", [({"seed": True}, "seed"), ({"n_samples": "4"}, "n_samples"),
+                                           ({"exact": "yes"}, "exact"), ({"steps": 2.0}, "steps"),
+                                           ({"seed": 2**64}, "seed"), ({"seed": "7"}, "seed")])
+def test_options_are_strict_not_coerced(client, body, change, field):
+    _refused(client.post("/v1/inbetween", json={**body, **change}), 422, field)
+
+
+def test_seed_range_is_the_apis(client, body):
+    top = {**body, "seed": 2**64 - 1, "method": "slerp"}
+    r = client.post("/v1/inbetween", json=top)
+    assert r.status_code == 200 and r.json()["seed"] == 2**64 - 1, r.text
+    _refused(client.post("/v1/inbetween", json={**top, "seed": 2**64}), 422, "seed",
+             "expected an integer in [0, 18446744073709551615]")
+
+
+def test_form_fields_are_checked_as_strictly_as_json(client, body):
+    from ninb.io.bvh import save_bvh
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "w.bvh"
+        save_bvh(walk_motion().slice(0, 61), p)
+        data = p.read_bytes()
+    ok = client.post("/v1/inbetween", files={"bvh": ("w.bvh", data)},
+                     data={"frames": "0,30,60", "scale": "0.01", "n_samples": "2", "steps": "2", "seed": "5", "exact": "false"})
+    assert ok.status_code == 200 and len(ok.json()["bvh"]) == 2, ok.text
+    _refused(client.post("/v1/inbetween", files={"bvh": ("w.bvh", data)}, data={"frames": "0,30", "scale": "0.01", "exact": "yes"}),
+             422, "exact")
+
+
+def test_huge_integers_and_wrong_units_are_422(client, body):
+    text = json.dumps(body).replace('"steps": 2', '"steps": ' + "7" * 4400)
+    _refused(client.post("/v1/inbetween", content=text, headers={"content-type": "application/json"}), 422, "body",
+             "4,400 digits")
+    doc = json.loads(json.dumps(body))
+    doc["keyframes"]["units"]["length"] = "cm"  # metre values labelled centimetres
+    _refused(client.post("/v1/inbetween", json=doc), 422, "$.keyframes.units.length", "look like 'm'")
+
+
+def test_time_budget_frees_the_sampler(client, body, tiny_pipe):
+    """DNO at max_steps runs over the 1 s budget: a typed 422 soon after, and the next request is served."""
+    keys = ninb.Keyframes.from_json(body["keyframes"], skeleton=tiny_pipe.skeleton)
+    tiny_pipe.inbetween(keys, length=61, method="dno", steps=1)  # a process's first backward pass takes seconds
+    t = time.monotonic()
+    r = client.post("/v1/inbetween", json={**body, "method": "dno", "steps": 1000, "n_samples": 4})
+    took = time.monotonic() - t
+    _refused(r, 422, "time_budget_s", "budget of 1 s")
+    assert took < 5.0, took
+    assert client.post("/v1/inbetween", json=body).status_code == 200
+    stats = client.get("/v1/model").json()["stats"]
+    assert 1.0 <= stats["longest_batch_s"] < 3.0, stats
+
+
+# --- a real server process ---------------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _server(model_dir, *extra):
+    import httpx
+
+    port = _free_port()
+    env = {**os.environ, "PYTHONPATH": str(PYTHON_DIR)}
+    proc = subprocess.Popen([sys.executable, "-m", "ninb.cli", "serve", "--model", str(model_dir), "--port", str(port),
+                             "--threads", "1", "--log-level", "info", *extra], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    while True:
+        assert proc.poll() is None, proc.stdout.read().decode()
+        try:
+            if httpx.get(url + "/health", timeout=1).status_code == 200:
+                return proc, port, url
+        except httpx.TransportError:
+            pass
+        assert time.monotonic() - t0 < 120, "server did not become ready"
+        time.sleep(0.2)
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    proc.stdout.close()
+
+
+def test_slow_clients_time_out_and_sigterm_exits_within_10s(tiny_model_dir):
+    proc, port, url = _server(tiny_model_dir, "--read-timeout", "1.5")
+    try:
+        short_body = socket.create_connection(("127.0.0.1", port))
+        short_body.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                           b"Content-Length: 100\r\n\r\n" + b"{" * 50)
+        half_head = socket.create_connection(("127.0.0.1", port))
+        half_head.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-")
+        t = time.monotonic()
+        short_body.settimeout(10)
+        answer = b""
+        while b"}" not in answer.partition(b"\r\n\r\n")[2]:
+            part = short_body.recv(4096)
+            if not part:
+                break
+            answer += part
+        assert answer.startswith(b"HTTP/1.1 408") and b'"field":"body"' in answer, answer
+        half_head.settimeout(10)
+        assert half_head.recv(4096) == b""  # closed by the server
+        assert time.monotonic() - t < 4.0
+        short_body.close()
+        half_head.close()
+
+        # SIGTERM with a slow client connected (and one that never finishes its head)
+        slow = socket.create_connection(("127.0.0.1", port))
+        slow.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
+        stuck = socket.create_connection(("127.0.0.1", port))
+        stuck.sendall(b"GET /health HTTP/1.1\r\n")
+        time.sleep(0.2)
+        t = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(15)
+        took = time.monotonic() - t
+        out = proc.stdout.read().decode()
+        assert rc == 0 and took < 10.0, (rc, took, out)
+        assert "Traceback" not in out and "ClientDisconnect" not in out, out
+        slow.close()
+        stuck.close()
+    finally:
+        _stop(proc)
+
+
+def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
+    import httpx
+
+    proc, port, url = _server(tiny_model_dir, "--max-samples", "16", "--max-steps", "1000", "--time-budget", "8")
+    try:
+        big = {**body, "method": "dps", "steps": 1000, "n_samples": 16, "length": 128}
+        res = []
+        th = threading.Thread(target=lambda: res.append(httpx.post(url + "/v1/inbetween", json=big, timeout=60)))
+        th.start()
+        time.sleep(1.0)
+        worst = 0.0
+        while th.is_alive():
+            t = time.monotonic()
+            assert httpx.get(url + "/health", timeout=5).status_code == 200
+            worst = max(worst, time.monotonic() - t)
+            time.sleep(0.2)
+        th.join()
+        assert worst < 1.0, worst
+        assert res and res[0].status_code in (200, 422), res[0].text
+        stats = httpx.get(url + "/v1/model").json()["stats"]
+        assert stats["longest_batch_s"] < 8.0 + 1.0, stats
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15)
+        _stop(proc)
