@@ -20,6 +20,7 @@ import copy
 import hashlib
 import inspect
 import json
+import math
 import os
 import warnings
 from pathlib import Path
@@ -34,7 +35,7 @@ from ..guidance.conditioning import key_feature_dim, key_feature_stats
 from .graphs import Decoder, DiTStep
 
 __all__ = ["FORMAT", "VERSION", "OPSETS", "DEFAULT_OPSET", "METHOD", "EXACT_WINDOW", "export_onnx",
-           "build_manifest", "default_steps"]
+           "build_manifest", "default_steps", "sampler_guidance"]
 
 FORMAT = "ninb-onnx-export"
 VERSION = 1
@@ -46,23 +47,38 @@ DEFAULT_OPSET = 17
 METHOD = "none"
 #: half-width in frames of the ``exact`` post-process's blend (``ninb.guidance.exact.exact_hits``)
 EXACT_WINDOW = 45
+#: the step count of a pipeline that names no default sampler
+REFERENCE_STEPS = 100
 DIT_FILE = "dit_step.onnx"
 DECODER_FILE = "decoder.onnx"
 MANIFEST_FILE = "manifest.json"
 
 
 def default_steps(pipe: Any) -> int:
-    """The step count ``pipe`` samples with by default: the model card's ``sampler.steps`` (or
-    ``steps``), else the ``steps`` default of :meth:`InBetweener.inbetween`."""
+    """The step count ``pipe`` samples with by default: its ``default_steps`` (the model card's
+    default sampler, :mod:`ninb.sampling`) where the pipeline has one, else the card's
+    ``sampler.steps``, else the ``steps`` default of :meth:`InBetweener.inbetween`."""
+    steps = getattr(pipe, "default_steps", None)
+    if isinstance(steps, int):
+        return steps
     card = getattr(pipe, "card", None) or {}
     sampler = card.get("sampler") if isinstance(card.get("sampler"), dict) else {}
-    for value in (sampler.get("steps"), card.get("steps")):
-        if value is not None:
-            return int(value)
+    if sampler.get("steps") is not None:
+        return int(sampler["steps"])
     default = inspect.signature(type(pipe).inbetween).parameters["steps"].default
     if not isinstance(default, int):
-        raise NinbValueError("steps: the model card names no default step count; pass steps=")
+        return REFERENCE_STEPS
     return default
+
+
+def sampler_guidance(pipe: Any, steps: int) -> Any:
+    """The :class:`~ninb.guidance.GuidanceConfig` a call with ``steps`` steps samples with: the
+    card's guidance and, where the pipeline has a default sampler, its settings at its steps."""
+    sampler = getattr(pipe, "sampler", None)
+    overrides = sampler.overrides(steps) if hasattr(sampler, "overrides") else {}
+    if not overrides:
+        return pipe.guidance
+    return type(pipe.guidance).from_dict({**pipe.guidance.to_dict(), **overrides})
 
 
 def _sha256(path: Path) -> str:
@@ -82,7 +98,10 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
     graph's role to its SHA-256."""
     vae, sk = pipe.vae, pipe.skeleton
     j = sk.n_joints
-    sampler = DDIMSampler(pipe.schedule, steps, eta=pipe.guidance.eta)
+    gcfg = sampler_guidance(pipe, steps)
+    sampler = DDIMSampler(pipe.schedule, steps, eta=gcfg.eta)
+    # the guidance interval (GuidanceConfig.cfg_frac): steps at t >= cfg_frac * T run at scale 1
+    cut = gcfg.cfg_frac * pipe.schedule.num_steps if gcfg.cfg_frac < 1.0 else math.inf
     mean, std = key_feature_stats(vae, torch.float64)
     skel = sk.to_dict()
     skel["hip_pair"] = list(sk.hip_pair())
@@ -100,8 +119,10 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
         "file_scale": float(vae.file_scale),
         "method": METHOD,
         "sampler": {"kind": "ddim", "steps": len(sampler), "eta": float(sampler.eta),
+                    "default_steps": default_steps(pipe),
                     "timesteps": [int(t) for t in sampler.timesteps],
-                    "alpha_bar": [pipe.schedule.alpha_bar(int(t)) for t in sampler.timesteps]},
+                    "alpha_bar": [pipe.schedule.alpha_bar(int(t)) for t in sampler.timesteps],
+                    "guided": [bool(t < cut) for t in sampler.timesteps]},
         "schedule": pipe.schedule.to_dict(),
         "cfg": float(cfg),
         "exact_window": EXACT_WINDOW,

@@ -20,7 +20,7 @@ from ..guidance.conditioning import KeyframeBatch, reads_channel_masks
 from ..guidance.steps import make_denoiser
 from ..keyframes import Keyframes
 from ..motion import Motion
-from .onnx_export import METHOD, default_steps
+from .onnx_export import METHOD, default_steps, sampler_guidance
 
 __all__ = ["reference_inbetween"]
 
@@ -49,7 +49,7 @@ def reference_inbetween(pipe: Any, keyframes: Keyframes, noise: np.ndarray, leng
     rep = lambda x: x.repeat_interleave(n, 0)  # noqa: E731
     tokens = "zero" if reads_channel_masks(pipe.dit, pipe.skeleton.n_joints) else None
     kb = KeyframeBatch.build(pipe.vae, rep(rot), rep(root), rep(mask), partial_tokens=tokens)
-    gcfg = dataclasses.replace(pipe.guidance, denoiser_precision="fp32")
+    gcfg = dataclasses.replace(sampler_guidance(pipe, steps), denoiser_precision="fp32")
     sampler = DDIMSampler(pipe.schedule, steps, eta=gcfg.eta)
     with torch.no_grad():
         denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, cfg, gcfg, keep=kb.feat_keep,
@@ -58,6 +58,6 @@ def reference_inbetween(pipe: Any, keyframes: Keyframes, noise: np.ndarray, leng
         q, r = pipe.vae.decode_arrays(pipe.vae.denormalize_latent(z), torch.arange(pipe.window, dtype=torch.float32))
     out = []
     for i in range(n):
-        m = Motion(keyframes.skeleton, q[i].double().numpy(), r[i].double().numpy(), pipe.fps, keyframes.scale, "m")
+        m = Motion(keyframes.skeleton, q[i].double().numpy(), r[i].double().numpy(), keyframes.fps, keyframes.scale, "m")
         out.append(m.transformed(*transforms[0]).slice(0, length))
     return out

@@ -141,18 +141,25 @@ pub unsafe extern "C" fn ninb_rt_free(rt: *mut NinbRt) {
     }
 }
 
-/// The model's window (frames), joints and frame rate.
+/// The model's window (frames), joints, latent size (the length of `NinbRtOptions.noise`) and
+/// frame rate.
 ///
 /// # Safety
 /// `rt` is a loaded runtime or null; the out pointers are writable or null.
 #[no_mangle]
-pub unsafe extern "C" fn ninb_rt_model_info(rt: *const NinbRt, window: *mut u32, n_joints: *mut u32, fps: *mut f64) -> i32 {
+pub unsafe extern "C" fn ninb_rt_model_info(
+    rt: *const NinbRt,
+    window: *mut u32,
+    n_joints: *mut u32,
+    latent_dim: *mut u32,
+    fps: *mut f64,
+) -> i32 {
     guard(|| {
         let m = runtime(rt)?.manifest();
-        if window.is_null() || n_joints.is_null() || fps.is_null() {
-            return Err(RuntimeError::Argument("window, n_joints, fps: null pointer".into()));
+        if window.is_null() || n_joints.is_null() || latent_dim.is_null() || fps.is_null() {
+            return Err(RuntimeError::Argument("window, n_joints, latent_dim, fps: null pointer".into()));
         }
-        (*window, *n_joints, *fps) = (m.window as u32, m.n_joints as u32, m.fps);
+        (*window, *n_joints, *latent_dim, *fps) = (m.window as u32, m.n_joints as u32, m.latent_dim as u32, m.fps);
         Ok(())
     })
 }

@@ -1,13 +1,14 @@
 """Writes the runtime's test fixture: a tiny random-weight model's ONNX export and the torch
 samples the runtime must reproduce.
 
-    python rust/ninb-runtime/tests/data/make_fixture.py   # from the repository root
+    PYTHONPATH=python:tests python rust/ninb-runtime/tests/data/make_fixture.py   # from the repository root
 
 Writes into ``rust/ninb-runtime/tests/data/``:
 
 * ``tiny/``: the export (``ninb.export.export_onnx``) of a tiny model on the Bandai skeleton
-  (the test suite's ``tests/model_fixtures.build_tiny_model``, with a DiT that reads channel-masked
-  tokens like ``bandai-small``'s), sampling with :data:`STEPS` DDIM steps;
+  (the test suite's ``tests/model_fixtures.build_tiny_model``, with a narrower DiT, :data:`DIT`,
+  that reads channel-masked tokens like ``bandai-small``'s), sampling with :data:`STEPS` DDIM
+  steps at CFG :data:`CFG`;
 * ``keys.json``: four full-body keys of the Bandai walk fixture (centimetre file scale);
 * ``noise.f32``: the initial latent (little-endian float32);
 * ``expected_positions.f64`` / ``expected_exact_positions.f64``: the torch samples' world joint
@@ -21,30 +22,29 @@ tests need neither Python nor the data.
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from model_fixtures import build_tiny_model, walk_motion
+
+import ninb
+from ninb.diffusion import NoiseSchedule
+from ninb.export.reference import reference_inbetween
+from ninb.guidance import key_feature_dim
+from ninb.guidance.exact import exact_hits
+from ninb.keyframes_json import keyframes_to_json
+from ninb.kinematics import forward_kinematics
+from ninb.models import dit_from_preset
+from ninb.models.dit import save_dit
+
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[3]
-sys.path.insert(0, str(REPO / "tests"))
-
-from model_fixtures import build_tiny_model, walk_motion  # noqa: E402
-
-import ninb  # noqa: E402
-from ninb.diffusion import NoiseSchedule  # noqa: E402
-from ninb.export.reference import reference_inbetween  # noqa: E402
-from ninb.guidance import key_feature_dim  # noqa: E402
-from ninb.guidance.exact import exact_hits  # noqa: E402
-from ninb.keyframes_json import keyframes_to_json  # noqa: E402
-from ninb.kinematics import forward_kinematics  # noqa: E402
-from ninb.models import dit_from_preset  # noqa: E402
-from ninb.models.dit import save_dit  # noqa: E402
-
 STEPS = 10
+CFG = 1.5
+#: the fixture's DiT: the tiny preset, narrower, so that the export stays a few hundred kB
+DIT = dict(hidden=32, n_tokens=4, heads=2, depth=2)
 FRAMES = [0, 40, 80, 120]
 SEED = 7
 
@@ -61,7 +61,7 @@ def main() -> None:
         shutil.rmtree(d / "tst")
         pipe = ninb.InBetweener.from_pretrained(d)
         j = pipe.skeleton.n_joints
-        dit = dit_from_preset("tiny", pipe.vae.latent_dim, 2 * key_feature_dim(j))
+        dit = dit_from_preset("tiny", pipe.vae.latent_dim, 2 * key_feature_dim(j), **DIT)
         with torch.no_grad():
             layers = [blk.adaLN_modulation[-1] for blk in dit.blocks] + [dit.final.adaLN_modulation[-1], dit.final.linear]
             for lin in layers:
@@ -70,12 +70,12 @@ def main() -> None:
         save_dit(dit, d / "dit", NoiseSchedule())
         pipe = ninb.InBetweener.from_pretrained(d)
         out = HERE / "tiny"
-        pipe.export_onnx(out, steps=STEPS, overwrite=True)
+        pipe.export_onnx(out, steps=STEPS, cfg=CFG, overwrite=True)
     keys = ninb.Keyframes.from_motion(walk_motion(), FRAMES)
     (HERE / "keys.json").write_text(keyframes_to_json(keys, indent=1) + "\n")
     noise = np.random.default_rng(SEED).standard_normal((1, pipe.vae.latent_dim)).astype("<f4")
     noise.tofile(HERE / "noise.f32")
-    m = reference_inbetween(pipe, keys, noise)[0]
+    m = reference_inbetween(pipe, keys, noise, steps=STEPS, cfg=CFG)[0]
     positions(m).astype("<f8").tofile(HERE / "expected_positions.f64")
     positions(exact_hits(m, keys)).astype("<f8").tofile(HERE / "expected_exact_positions.f64")
     print("wrote", HERE)
