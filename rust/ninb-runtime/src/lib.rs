@@ -138,7 +138,12 @@ impl Runtime {
             Some(n) => n.clone(),
             None => rng.vector(m.latent_dim),
         };
-        sampler::ddim(&m.sampler, &mut z, |z_t, t| self.model.denoise(z_t, t, &feats, &mask, cfg), |n| rng.vector(n))?;
+        sampler::ddim(
+            &m.sampler,
+            &mut z,
+            |z_t, t, guided| self.model.denoise(z_t, t, &feats, &mask, if guided { cfg } else { 1.0 }),
+            |n| rng.vector(n),
+        )?;
         let (mats, root) = self.model.decode(&z)?;
         let back = place.inverse();
         let mut out = Motion { fps: m.fps, local_rot: Vec::with_capacity(length * j), root_pos: Vec::with_capacity(length), file_scale: keys.file_scale };

@@ -15,8 +15,13 @@ pub struct Sampler {
     pub kind: String,
     pub steps: usize,
     pub eta: f64,
+    /// The step count of the model's default sampler (what `ninb inbetween` takes with no `--steps`).
+    pub default_steps: usize,
     pub timesteps: Vec<i64>,
     pub alpha_bar: Vec<f64>,
+    /// Per step: classifier-free guidance at the export's scale (else scale 1, the conditional
+    /// branch alone: the guidance interval, `GuidanceConfig.cfg_frac`).
+    pub guided: Vec<bool>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -134,8 +139,10 @@ impl Manifest {
             return Err("key_features.std: expected positive numbers".into());
         }
         let s = &self.sampler;
-        if s.kind != "ddim" || s.steps == 0 || s.timesteps.len() != s.steps || s.alpha_bar.len() != s.steps {
-            return Err(format!("sampler: expected kind \"ddim\" with {} timesteps and alpha_bar values", s.steps));
+        if s.kind != "ddim" || s.steps == 0 || s.timesteps.len() != s.steps || s.alpha_bar.len() != s.steps
+            || s.guided.len() != s.steps
+        {
+            return Err(format!("sampler: expected kind \"ddim\" with {} timesteps, alpha_bar and guided values", s.steps));
         }
         if s.alpha_bar.iter().any(|a| !(*a > 0.0 && *a < 1.0)) || !(s.eta >= 0.0 && s.eta.is_finite()) {
             return Err("sampler: alpha_bar must lie in (0, 1) and eta be >= 0".into());

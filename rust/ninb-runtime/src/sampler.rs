@@ -4,18 +4,18 @@
 use crate::error::Result;
 use crate::manifest::Sampler;
 
-/// Runs the sampler from `z` (the initial noise, replaced by the final latent). `denoise(z_t, t)`
-/// returns the guided z0 prediction; `noise()` gives fresh standard normal noise for a
+/// Runs the sampler from `z` (the initial noise, replaced by the final latent). `denoise(z_t, t,
+/// guided)` returns the z0 prediction at timestep `t`, guided or not (`Sampler::guided`); `noise()` gives fresh standard normal noise for a
 /// stochastic step (eta > 0).
 pub fn ddim(
     s: &Sampler,
     z: &mut [f32],
-    mut denoise: impl FnMut(&[f32], f32) -> Result<Vec<f32>>,
+    mut denoise: impl FnMut(&[f32], f32, bool) -> Result<Vec<f32>>,
     mut noise: impl FnMut(usize) -> Vec<f32>,
 ) -> Result<()> {
     let n = s.timesteps.len();
     for i in 0..n {
-        let z0 = denoise(z, s.timesteps[i] as f32)?;
+        let z0 = denoise(z, s.timesteps[i] as f32, s.guided[i])?;
         if i + 1 == n {
             z.copy_from_slice(&z0);
             break;

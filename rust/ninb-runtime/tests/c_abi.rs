@@ -1,0 +1,58 @@
+//! The C ABI from C: `tests/c/abi_check.c` compiled against cbindgen's header and the cdylib,
+//! then run on the fixture export (a good request and every refusal of the contract).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+#[test]
+fn c_program_runs_against_the_cdylib() {
+    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let data = here.join("tests/data");
+    // the cdylib lies beside the binary cargo built for the tests
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_ninb-rt")).parent().unwrap().to_path_buf();
+    let lib = bin_dir.join(format!("{}ninb_runtime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
+    assert!(lib.exists(), "no cdylib at {}", lib.display());
+    let work: PathBuf = std::env::temp_dir().join(format!("ninb-rt-c-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(work.join("truncated")).unwrap();
+    std::fs::create_dir_all(work.join("out")).unwrap();
+    for f in ["manifest.json", "dit_step.onnx", "decoder.onnx"] {
+        let bytes = std::fs::read(data.join("tiny").join(f)).unwrap();
+        let keep = if f == "decoder.onnx" { bytes.len() - 100 } else { bytes.len() };
+        std::fs::write(work.join("truncated").join(f), &bytes[..keep]).unwrap();
+    }
+    let keys = std::fs::read_to_string(data.join("keys.json")).unwrap();
+    std::fs::write(work.join("other.json"), keys.replace("\"Hips\"", "\"Pelvis\"")).unwrap();
+
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let exe = work.join("abi_check");
+    let status = Command::new(&cc)
+        .arg(here.join("tests/c/abi_check.c"))
+        .arg("-std=c99")
+        .arg("-Wall")
+        .arg("-Werror")
+        .arg("-I")
+        .arg(env!("OUT_DIR"))
+        .arg(&lib)
+        .arg(format!("-Wl,-rpath,{}", bin_dir.display()))
+        .arg("-lm")
+        .arg("-o")
+        .arg(&exe)
+        .status()
+        .unwrap_or_else(|e| panic!("{cc}: {e} (the C ABI test needs a C compiler)"));
+    assert!(status.success(), "compiling abi_check.c failed");
+    let out = Command::new(&exe)
+        .arg(data.join("tiny"))
+        .arg(work.join("truncated"))
+        .arg(data.join("keys.json"))
+        .arg(work.join("other.json"))
+        .arg(work.join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "abi_check failed:\n{stderr}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("all checks passed"));
+    assert!(work.join("out/good.bvh").exists());
+    assert!(!work.join("out/refused.bvh").exists());
+    let _ = std::fs::remove_dir_all(&work);
+}
