@@ -123,7 +123,9 @@ def main() -> None:
     ap.add_argument("--model", default="bandai-small")
     ap.add_argument("--data", default=None, help="prepared dataset folder (validation windows as keys)")
     ap.add_argument("--target-dir", default=os.environ.get("CARGO_TARGET_DIR", "target"),
-                    help="cargo's target folder holding release/ninb-rt and release/libninb_runtime.so")
+                    help="cargo's target folder holding PROFILE/ninb-rt and PROFILE/libninb_runtime.so")
+    ap.add_argument("--profile", default="release", choices=("release", "debug"),
+                    help="cargo profile folder of the build (debug: `cargo build`, dependencies at opt-level 2)")
     ap.add_argument("--out", default="runs/bench-runtime", help="folder for the export, the noise and the BVH")
     ap.add_argument("--conditions", type=int, default=8)
     ap.add_argument("--rounds", type=int, default=3)
@@ -137,11 +139,11 @@ def main() -> None:
     from ninb.export.reference import reference_inbetween
     from ninb.keyframes_json import keyframes_to_json
 
-    release = Path(a.target_dir) / "release"
-    binary, lib = release / "ninb-rt", release / "libninb_runtime.so"
+    build = Path(a.target_dir) / a.profile
+    binary, lib = build / "ninb-rt", build / "libninb_runtime.so"
     for p in (binary, lib):
         if not p.is_file():
-            ap.error(f"{p}: not built (cargo build --release -p ninb-runtime)")
+            ap.error(f"{p}: not built (cargo build {'--release ' if a.profile == 'release' else ''}-p ninb-runtime)")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     pipe = ninb.InBetweener.from_pretrained(a.model)
@@ -191,7 +193,7 @@ def main() -> None:
     sizes = {"ninb_rt_binary": _mb(binary), "cdylib": _mb(lib), "export": _mb(export)}
     summary = {
         "host": {"cpus": os.cpu_count(), "torch_threads": default_threads, "load": os.getloadavg()},
-        "model": a.model, "steps": steps, "cfg": cfg, "conditions": len(keysets), "rounds": a.rounds,
+        "model": a.model, "profile": a.profile, "steps": steps, "cfg": cfg, "conditions": len(keysets), "rounds": a.rounds,
         "export_seconds": round(t_export, 2),
         "parity": {"max_joint_position_diff_m": max(errs), "per_condition": errs, "target_m": 1e-3,
                    "met": max(errs) <= 1e-3},

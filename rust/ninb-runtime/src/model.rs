@@ -30,12 +30,12 @@ fn tensor(shape: &[usize], data: &[f32]) -> Result<TValue> {
 
 fn values(out: &TValue, want: usize, what: &str) -> Result<Vec<f32>> {
     let v = out
-        .as_slice::<f32>()
+        .to_plain_array_view::<f32>()
         .map_err(|e| RuntimeError::Inference(format!("{what}: {e}")))?;
     if v.len() != want {
         return Err(RuntimeError::Inference(format!("{what}: expected {want} values, got {}", v.len())));
     }
-    Ok(v.to_vec())
+    Ok(v.iter().copied().collect())
 }
 
 impl Model {
