@@ -17,10 +17,13 @@ import numpy as np
 
 from ..errors import NinbValueError
 from ..motion import Motion
+from ..rig.units import UNITS
 
-__all__ = ["SCENE_FORMAT", "display_scale", "encode_positions", "decode_positions", "motion_entry", "build_scene"]
+__all__ = ["SCENE_FORMAT", "FIGURE_HEIGHT", "display_scale", "encode_positions", "decode_positions", "motion_entry", "build_scene"]
 
 SCENE_FORMAT = "ninb-view 1"
+#: metres from the feet to the highest joint of a standing person, for :func:`display_scale`
+FIGURE_HEIGHT = 1.6
 _LEVELS = 65535
 
 
@@ -28,13 +31,16 @@ def display_scale(positions: np.ndarray, scale: float = 1.0) -> float:
     """Factor from a motion's length unit to metres for display.
 
     A motion read with a scale (``scale != 1``) is in metres already. One in its file's units
-    is taken as centimetres when its figure is taller than 4 units at its first frame (no
-    person is 4 m tall) and as metres otherwise; the page draws a 1 m grid either way."""
+    is shown in the unit of :data:`ninb.rig.units.UNITS` (m, cm, mm, in, ft, dm, the CMU unit)
+    that makes its figure's height at its first frame the closest to :data:`FIGURE_HEIGHT`
+    (the page of ``ninb serve`` applies the same rule to uploads on other rigs)."""
     if abs(scale - 1.0) > 1e-12:
         return 1.0
-    first = positions[0]
+    first = np.asarray(positions)[0]
     height = float(first[:, 1].max() - first[:, 1].min()) if first.size else 0.0
-    return 0.01 if height > 4.0 else 1.0
+    if not (height > 0 and math.isfinite(height)):
+        return 1.0
+    return min(UNITS.values(), key=lambda per: abs(math.log(height * per / FIGURE_HEIGHT)))
 
 
 def encode_positions(pos: np.ndarray) -> Dict[str, Any]:

@@ -35,11 +35,26 @@
     if (viewer && viewer.data) viewer.setKeys(list.filter((k) => Number.isInteger(k)));
   }
 
-  function motionOf(text, name) {
+  // the model's own skeleton (its joint names in order, under a chain of single-child nodes the
+  // reader composes into the root, as Bandai's joint_Root), in the model's file units
+  function sameRig(bvh) {
+    const mine = model ? model.skeleton.joints : [], lead = bvh.joints.length - mine.length;
+    if (lead < 0 || !mine.length) return false;
+    for (let j = 1; j <= lead; j++) if (bvh.parents[j] !== j - 1 || bvh.parents.filter((p) => p === j - 1).length !== 1) return false;
+    return mine.every((n, j) => n === bvh.joints[lead + j]);
+  }
+
+  // A BVH text as a motion in metres. The model's rig is read with the model's file scale;
+  // another rig with the unit that makes its figure a person's height (NinbView.unitOf), as
+  // ninb.view does, while the service infers that rig's unit itself (the upload goes with scale 1).
+  function motionOf(text, name, perUnit) {
     const bvh = NinbBvh.parse(text, name);
-    const scale = model ? model.file_scale : 1;
-    return { name, fps: bvh.fps, frames: bvh.frames, joints: bvh.joints, parents: bvh.parents,
-             pos: NinbBvh.positions(bvh, scale) };
+    const raw = NinbBvh.positions(bvh, 1);
+    let per = perUnit;
+    if (per === undefined) per = sameRig(bvh) ? model.file_scale : NinbView.unitOf(raw, bvh.joints.length).metres;
+    for (let k = 0; k < raw.length; k++) raw[k] *= per;
+    return { name, fps: bvh.fps, frames: bvh.frames, joints: bvh.joints, parents: bvh.parents, pos: raw,
+             modelRig: sameRig(bvh), perUnit: per };
   }
 
   function ghostsOf(m, keys) {  // the keyed frames of a motion, as a motion of one frame per key
@@ -62,14 +77,32 @@
     }
     quiet();
     upload = { file, motion: m };
-    if (!frames().length) setFrames([0, Math.floor((m.frames - 1) / 2), m.frames - 1]);
+    if (!m.modelRig) say(`${file.name}: ${m.joints.length} joints, not the model's skeleton: keys on it are retargeted ` +
+                         `onto the model's and the in-betweens come back on this rig (${unitName(m.perUnit)}).`, true);
+    const step = keyStep(m), last = step * Math.floor((Math.min(m.frames, model.limits.max_frames) - 1) / step);
+    setFrames([0, step * Math.floor(last / step / 2), last]);  // a new file: its own default keys
     viewer.setScene({ fps: m.fps, keyFrames: frames().filter((k) => k >= 0 && k < m.frames), motions: [m], ghosts: null });
     setFrames(frames());
   }
 
+  function unitName(per) {
+    const u = Object.entries(NinbView.UNITS).find(([, m]) => m === per);
+    return u ? `shown with 1 unit = ${per} m (${u[0]})` : `shown at ${per} m a unit`;
+  }
+
+  // keys of a motion recorded faster than the model (120 fps CMU takes against a 30 fps model)
+  // go on the model's frames: every step-th frame of the file
+  function keyStep(m) {
+    const r = m.fps / model.fps;
+    return r > 1.5 && Math.abs(r - Math.round(r)) < 1e-3 ? Math.round(r) : 1;
+  }
+
   function toggleKey() {
     if (!upload) { say("Open a BVH file first."); return; }
-    const k = viewer.frame, list = frames().filter((x) => x !== k);
+    const step = keyStep(upload.motion);
+    const k = Math.min(step * Math.round(viewer.frame / step), step * Math.floor((upload.motion.frames - 1) / step));
+    if (k !== viewer.frame) viewer.setFrame(k);
+    const list = frames().filter((x) => x !== k);
     if (list.length === frames().length) list.push(k);
     setFrames(list.sort((a, b) => a - b));
   }
@@ -80,7 +113,7 @@
     const form = new FormData();
     form.append("bvh", upload.file, upload.file.name);
     form.append("frames", keys.join(","));
-    form.append("scale", String(model.file_scale));
+    form.append("scale", String(upload.motion.modelRig ? model.file_scale : 1));
     form.append("method", $("method").value);
     form.append("n_samples", $("samples").value);
     if ($("seed").value !== "") form.append("seed", $("seed").value);
@@ -106,7 +139,8 @@
 
   function show(result, keys) {
     const stem = upload.file.name.replace(/\.bvh$/i, "");
-    const motions = result.bvh.map((text, i) => motionOf(text, `${result.method} ${String(i).padStart(2, "0")}`));
+    const motions = result.bvh.map((text, i) => motionOf(text, `${result.method} ${String(i).padStart(2, "0")}`,
+                                                          upload.motion.perUnit));
     viewer.setScene({ fps: motions[0].fps, keyFrames: keys, motions, ghosts: ghostsOf(upload.motion, keys) }, true);
     const links = $("downloads");
     links.textContent = "";

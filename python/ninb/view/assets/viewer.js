@@ -11,6 +11,23 @@
   // (its lowest 5 % of heights) and moving slower than 0.2 m/s over the ground
   const CONTACT_MARGIN = 0.02, CONTACT_SPEED = 0.2;
 
+  // lengths in a BVH file's own units: the unit (metres per unit, as ninb.rig.units) that makes
+  // the figure's height at its first frame the closest to a standing person's (ninb.view.scene)
+  const UNITS = { m: 1, cm: 0.01, mm: 0.001, in: 0.0254, ft: 0.3048, dm: 0.1, cmu: 0.0254 / 0.45 };
+  const FIGURE_HEIGHT = 1.6;
+
+  function unitOf(pos, J) {
+    let lo = Infinity, hi = -Infinity;
+    for (let j = 0; j < J; j++) { lo = Math.min(lo, pos[j * 3 + 1]); hi = Math.max(hi, pos[j * 3 + 1]); }
+    const h = hi - lo;
+    if (!(h > 0 && Number.isFinite(h))) return { name: "m", metres: 1 };
+    let best = "m";
+    for (const u of Object.keys(UNITS)) {
+      if (Math.abs(Math.log((h * UNITS[u]) / FIGURE_HEIGHT)) < Math.abs(Math.log((h * UNITS[best]) / FIGURE_HEIGHT))) best = u;
+    }
+    return { name: best, metres: UNITS[best] };
+  }
+
   function decodeScene(scene) {
     const one = (m) => {
       const raw = atob(m.positions.data);
@@ -57,6 +74,19 @@
     return out;
   }
 
+  // a ball per joint: 2.8 cm, a third of the bone to its parent at most (fingers, toes, end joints
+  // stay thin on a 55-joint rig), 7 cm on the head (a joint named head, not its top or end)
+  function jointRadii(m) {
+    const J = m.joints.length;
+    return m.joints.map((n, j) => {
+      if (/head/i.test(n) && !/top|end|nub|site/i.test(n)) return 0.07;
+      const p = m.parents[j];
+      if (p < 0) return 0.028;
+      const len = Math.hypot(m.pos[j * 3] - m.pos[p * 3], m.pos[j * 3 + 1] - m.pos[p * 3 + 1], m.pos[j * 3 + 2] - m.pos[p * 3 + 2]);
+      return Math.max(0.006, Math.min(0.028, len / 3));
+    });
+  }
+
   const UP = new T.Vector3(0, 1, 0);
   const BONE = new T.CylinderGeometry(1, 1, 1, 6, 1, true);
   const BALL = new T.SphereGeometry(1, 8, 6);
@@ -68,7 +98,7 @@
       this.mat = new T.MeshLambertMaterial({ color: colour, transparent: opacity < 1, opacity, depthWrite: opacity >= 1 });
       this.boneJoints = [];
       for (let j = 0; j < m.joints.length; j++) if (m.parents[j] >= 0) this.boneJoints.push(j);
-      this.radius = m.joints.map((n) => (/head/i.test(n) ? 0.07 : 0.028));
+      this.radius = jointRadii(m);
       this.bones = new T.InstancedMesh(BONE, this.mat, Math.max(1, this.boneJoints.length));
       this.balls = new T.InstancedMesh(BALL, this.mat, m.joints.length);
       for (const mesh of [this.bones, this.balls]) {
@@ -360,5 +390,5 @@
     } catch (e) { return false; }
   }
 
-  global.NinbView = { Viewer, decodeScene, contacts, webglOk, COLOURS, BG };
+  global.NinbView = { Viewer, decodeScene, contacts, unitOf, webglOk, UNITS, COLOURS, BG };
 })(window);
