@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import browser  # noqa: E402
-from model_fixtures import PYTHON_DIR, WALK, require_fixture, walk_motion  # noqa: E402
+import browser
+from data_paths import OTHER
+from model_fixtures import PYTHON_DIR, WALK, require_fixture, walk_motion
 
 pytestmark = [pytest.mark.browser, pytest.mark.skipif(browser.missing() is not None, reason=str(browser.missing()))]
 
@@ -200,6 +200,76 @@ def test_serve_page_round_trip(driver, server, tmp_path):
     assert links[0].get_attribute("download") == f"{WALK.stem}_img_00.bvh"
     text = driver.execute_script("return fetch(arguments[0]).then(r => r.text())", links[0].get_attribute("href"))
     assert text.startswith("HIERARCHY") and "Frames: 61" in text.replace("\t", " ")
+    _drawn(driver)
+    img = browser.canvas_pixels(driver)
+    assert browser.blue(img).sum() > 100 and browser.pink(img).sum() > 100
+    assert browser.console_errors(driver) == []
+    assert _health(server)
+
+
+# rigs other than the model's: Mixamo (55 joints with fingers, cm, 30 fps), CMU (31 joints, its own unit, 120 fps)
+RIGS = {"mixamo": ("mixamo_bvh-python.bvh", 55, "mixamorig:LeftHandIndex1"), "cmu": ("cmu_131_01.bvh", 31, "LFingers")}
+
+
+def _height(driver, i=0):
+    """The i-th motion's figure height in the page at its first frame (metres)."""
+    return driver.execute_script("""
+        const m = window.ninbViewer.data.motions[arguments[0]], J = m.joints.length;
+        let lo = Infinity, hi = -Infinity;
+        for (let j = 0; j < J; j++) { lo = Math.min(lo, m.pos[j * 3 + 1]); hi = Math.max(hi, m.pos[j * 3 + 1]); }
+        return hi - lo;""", i)
+
+
+@pytest.mark.parametrize("rig", sorted(RIGS))
+def test_view_page_draws_any_rig_in_metres(driver, tmp_path, rig):
+    from ninb.io.bvh import load_bvh
+    from ninb.view import write_motions_page
+    import ninb
+
+    name, joints, _ = RIGS[rig]
+    m = load_bvh(require_fixture(OTHER / name))
+    m = m[:min(m.n_frames, 128)]
+    keys = ninb.Keyframes.from_motion(m, [0, m.n_frames - 1])
+    page = write_motions_page([m, m], tmp_path / "view.html", keys=keys)
+    driver.get(page.resolve().as_uri())
+    _drawn(driver)
+    assert browser.console_errors(driver) == []
+    assert driver.execute_script("return window.ninbViewer.data.motions[0].joints.length") == joints
+    assert 1.0 < _height(driver) < 2.0  # shown in metres whatever the file's unit
+    img = browser.canvas_pixels(driver)
+    assert browser.blue(img).sum() > 150 and browser.pink(img).sum() > 100
+
+
+@pytest.mark.parametrize("rig", sorted(RIGS))
+def test_serve_page_round_trip_on_another_rig(driver, server, rig):
+    name, joints, joint_name = RIGS[rig]
+    path = require_fixture(OTHER / name)
+    driver.get(server + "/")
+    _wait(driver, "return document.body.dataset.ready === '1'")
+    driver.find_element("id", "bvh").send_keys(str(path))
+    _wait(driver, "return window.ninbViewer.data && window.ninbViewer.data.motions.length === 1")
+    assert "not the model's skeleton" in _message(driver) and f"{joints} joints" in _message(driver)
+    assert 1.0 < _height(driver) < 2.0
+    keys = [int(k) for k in driver.find_element("id", "frames").get_attribute("value").split(",")]
+    fps = driver.execute_script("return window.ninbViewer.data.motions[0].fps")
+    step = round(fps / 30)
+    model = json.load(urllib.request.urlopen(server + "/v1/model"))
+    assert len(keys) == 3 and keys[-1] < model["limits"]["max_frames"] and all(k % step == 0 for k in keys), keys
+    driver.execute_script("window.ninbViewer.setFrame(arguments[0])", (keys[0] + keys[1]) // 2 + 1)
+    driver.find_element("id", "key-here").click()  # on a 120 fps take: the key goes to the model's frame
+    after = [int(k) for k in driver.find_element("id", "frames").get_attribute("value").split(",")]
+    assert len(after) == 4 and all(k % step == 0 for k in after), after
+    samples = driver.find_element("id", "samples")
+    samples.clear()
+    samples.send_keys("2")
+    driver.find_element("id", "go").click()
+    _wait(driver, "return document.querySelectorAll('#downloads a').length === 2", timeout=90)
+    assert "samples" in _message(driver), _message(driver)
+    assert driver.execute_script("return window.ninbViewer.data.motions.map(m => m.joints.length)") == [joints, joints]
+    assert driver.execute_script("return window.ninbViewer.frames") == max(after) + 1
+    text = driver.execute_script("return fetch(arguments[0]).then(r => r.text())",
+                                 driver.find_element("css selector", "#downloads a").get_attribute("href"))
+    assert text.startswith("HIERARCHY") and joint_name in text  # the in-between is on the upload's rig
     _drawn(driver)
     img = browser.canvas_pixels(driver)
     assert browser.blue(img).sum() > 100 and browser.pink(img).sum() > 100
