@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -61,10 +62,13 @@ def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_di
     assert r.returncode == 0, r.stderr
     bvhs = sorted(out.glob("*.bvh"))
     gifs = sorted(out.glob("*.gif"))
+    # the GIF, the 3-D page, and the MP4 where ffmpeg is installed
+    previews = sorted(out.glob("*_preview.*"))
+    assert [p.suffix for p in previews] == [".gif", ".html"] + ([".mp4"] if shutil.which("ffmpeg") else [])
     run = out / "run.json"
     assert len(bvhs) == 2 and len(gifs) == 1 and run.is_file(), sorted(p.name for p in out.iterdir())
     printed = [Path(line.strip()) for line in r.stdout.splitlines() if line.strip()]
-    assert sorted(printed) == sorted(bvhs + gifs + [run])
+    assert sorted(printed) == sorted(bvhs + previews + [run])
     assert sorted(out.parent.iterdir()) == [out]  # no staging folder or temporary file left beside it
     walk = walk_motion()
     for p in bvhs:
@@ -73,19 +77,19 @@ def test_inbetween_writes_bvh_and_preview_and_refuses_to_overwrite(tiny_model_di
         np.testing.assert_allclose(m.global_positions()[[0, 20, 40]], walk.global_positions()[[0, 20, 40]], atol=1e-4)
     assert _gif_frames(gifs[0]) > 1
 
-    before = _digest(bvhs + gifs + [run])
+    before = _digest(bvhs + previews + [run])
     again = run_ninb(args, cwd=tmp_path)
     assert again.returncode == 2
     assert "ninb: error:" in again.stderr and "exists" in again.stderr
     assert "overwrite" in again.stderr
     assert "Traceback" not in again.stderr
-    assert _digest(bvhs + gifs + [run]) == before
-    assert sorted(out.iterdir()) == sorted(bvhs + gifs + [run])
+    assert _digest(bvhs + previews + [run]) == before
+    assert sorted(out.iterdir()) == sorted(bvhs + previews + [run])
 
     from ninb.cli import main
 
     assert main([str(a) for a in args] + ["--overwrite", "--seed", "3"]) == 0
-    assert sorted(out.iterdir()) == sorted(bvhs + gifs + [run])
+    assert sorted(out.iterdir()) == sorted(bvhs + previews + [run])
     assert json.loads(run.read_text())["seed"] == 3
     assert sorted(out.parent.iterdir()) == [out]
 

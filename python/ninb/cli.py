@@ -174,7 +174,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             from .device import resolve_device
             from .pipeline import InBetweener
             from .view import write_motions_page
-            from .viz import render_gif
+            from .viz import ffmpeg_path, render_gif, render_mp4
 
             pipe = InBetweener.from_pretrained(a.model, device=resolve_device(a.device, "--device"))
         keys, extra = _inbetween_keys(a, src, pipe)
@@ -189,6 +189,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
             s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
+            if ffmpeg_path():
+                s.write(f"{stem}_preview.mp4", functools.partial(render_mp4, samples, key_frames=keys.frames.tolist()))
             s.write(f"{stem}_preview.html", functools.partial(write_motions_page, samples, keys=keys, title=f"ninb: {stem}"))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
                   **extra, "fps": float(keys.fps), "scale": float(keys.scale), "length": length}

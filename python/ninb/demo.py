@@ -2,7 +2,7 @@
 
 The model card (``model.json``) stores a few representative poses of its training
 data. The demo places the first at the origin and the second 3 m ahead, 100
-frames later, samples in-betweens, and writes BVH files, a preview GIF and a 3-D preview page.
+frames later, samples in-betweens, and writes BVH files, a preview GIF (and MP4 where ffmpeg is on PATH) and a 3-D preview page.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from .errors import CheckpointError
 from .keyframes import Keyframes
 from .pipeline import InBetweener
 from .view import write_motions_page
-from .viz import render_gif
+from .viz import ffmpeg_path, render_gif, render_mp4
 
 __all__ = ["demo_keyframes", "run_demo"]
 
@@ -40,7 +40,7 @@ def demo_keyframes(pipe: InBetweener) -> Keyframes:
 
 def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: int = 100, seed: int = 0,
              progress: bool = True, record: Optional[Dict[str, Any]] = None) -> List[Path]:
-    """Sample the demo and write ``demo_<method>_NN.bvh``, ``preview.gif``, ``preview.html`` and ``run.json``
+    """Sample the demo and write ``demo_<method>_NN.bvh``, ``preview.gif``, ``preview.mp4`` (where ffmpeg is on PATH), ``preview.html`` and ``run.json``
     into the new folder ``out``, all or nothing (:class:`ninb.outputs.OutputSet`).
 
     ``record`` adds entries to ``run.json`` (the CLI passes its options). Returns the paths
@@ -59,6 +59,8 @@ def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", ste
         for i, m in enumerate(samples):
             s.write(f"demo_{method}_{i:02d}.bvh", functools.partial(save_bvh, m))
         s.write("preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
+        if ffmpeg_path():
+            s.write("preview.mp4", functools.partial(render_mp4, samples, key_frames=keys.frames.tolist()))
         s.write("preview.html", functools.partial(write_motions_page, samples, keys=keys, title="ninb demo"))
         doc = {"command": "demo", "seed": seed, "n_samples": n_samples, "method": method, "steps": steps,
                "cfg": pipe.default_cfg(method), "length": length, "frames": keys.frames.tolist(), "fps": float(keys.fps),
