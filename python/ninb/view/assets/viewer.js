@@ -90,6 +90,9 @@
   const UP = new T.Vector3(0, 1, 0);
   const BONE = new T.CylinderGeometry(1, 1, 1, 6, 1, true);
   const BALL = new T.SphereGeometry(1, 8, 6);
+  const RING = new T.RingGeometry(0.05, 0.085, 24);  // a foot on the ground at the frame shown
+  const RING_MAT = new T.MeshBasicMaterial({ color: CONTACT_COLOUR, side: T.DoubleSide });
+  const KEY_DOT_MAT = new T.MeshBasicMaterial({ color: KEY_COLOUR });
 
   class Figure {  // one skeleton: two instanced meshes (bones, joints), posed from a frame of positions
     constructor(group, m, colour, opacity) {
@@ -252,7 +255,7 @@
         dots.userData.motion = i;
         this.content.add(dots);
         const now = this.contacts[i].map(() => {
-          const ring = new T.Mesh(new T.RingGeometry(0.05, 0.085, 24), new T.MeshBasicMaterial({ color: CONTACT_COLOUR, side: T.DoubleSide }));
+          const ring = new T.Mesh(RING, RING_MAT);
           ring.rotation.x = -Math.PI / 2;
           ring.userData.motion = i;
           this.content.add(ring);
@@ -275,7 +278,7 @@
             this.content.add(ghost);
             this.ghosts.push({ key: k, mat });
             const jp = g * d.ghosts.joints.length * 3;
-            const dot = new T.Mesh(BALL, new T.MeshBasicMaterial({ color: KEY_COLOUR }));
+            const dot = new T.Mesh(BALL, KEY_DOT_MAT);
             dot.scale.set(0.04, 0.01, 0.04);
             dot.position.set(d.ghosts.pos[jp] + off.x, ground + 0.01, d.ghosts.pos[jp + 2] + off.z);
             dot.userData.motion = i;
