@@ -11,8 +11,10 @@ a Bandai walk (21 joints, 30 fps) and of the Mixamo take resampled to 128 frames
 - open: navigation start to the first frame drawn (``performance.now()`` at the viewer's first
   render, which counts from navigation start), median and range over ``--repeat`` loads of the
   page from ``file://`` after ``about:blank``, with when the scripts had run and the scene was
-  built, and the CPU seconds all the browser's processes spent on the load (on a shared machine
-  the steadier figure: wall time there is mostly waiting for a core); the named alternative is
+  built, and the CPU seconds the browser's processes spent on the load, all of them, the page's
+  renderer, and the GPU process (SwiftShader: WebGL in software, which a machine with a GPU does
+  in hardware); on a shared machine CPU is the steadier figure, wall time there is mostly waiting
+  for a core; the named alternative is
   a page with the same inlined three.js and viewer and an empty scene (what the library alone costs);
 - play: frames advanced per second of the page's own clock over 3 s of playback (the frame due
   at each animation tick, against the motion's fps), and the ticks drawn per second.
@@ -26,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import statistics
 import sys
 import tempfile
@@ -92,6 +95,16 @@ def _tree_cpu(root: int) -> Dict[int, float]:
     return out
 
 
+def _kind(pid: int) -> str:
+    """A Chromium process's --type (renderer, gpu-process, ...), "browser" for the main one."""
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode("utf-8", "replace")
+    except OSError:
+        return "gone"
+    m = re.search(r"--type=([a-z-]+)", cmd)
+    return m.group(1) if m else "browser"
+
+
 def _open(driver, uri: str) -> Dict[str, float]:
     """One load of ``uri`` in the tab: ms from navigation start to the scripts run, the scene
     built and the first frame drawn, and the CPU seconds the browser's processes spent on it."""
@@ -103,9 +116,11 @@ def _open(driver, uri: str) -> Dict[str, float]:
         v = driver.execute_script("const v = window.ninbViewer; return v && v.stats.firstDrawMs !== null && v.stats")
         if v:
             after = _tree_cpu(driver.service.process.pid)
-            cpu = sum(t - before.get(p, 0.0) for p, t in after.items())
+            delta = {p: t - before.get(p, 0.0) for p, t in after.items()}
             return {"first_draw_ms": float(v["firstDrawMs"]), "scripts_ms": float(v["scriptsMs"]),
-                    "scene_ms": float(v["sceneMs"]), "cpu_s": cpu}
+                    "scene_ms": float(v["sceneMs"]), "cpu_s": sum(delta.values()),
+                    "renderer_cpu_s": sum(t for p, t in delta.items() if _kind(p) == "renderer"),
+                    "gpu_cpu_s": sum(t for p, t in delta.items() if _kind(p) == "gpu-process")}
         time.sleep(0.02)
     raise RuntimeError(f"{uri}: no frame drawn in 60 s")
 
@@ -164,7 +179,8 @@ def main(argv=None) -> int:
                          "open_ms_median": med(opens, "first_draw_ms"),
                          "open_ms_range": [min(r["first_draw_ms"] for r in opens), max(r["first_draw_ms"] for r in opens)],
                          "scripts_ms_median": med(opens, "scripts_ms"), "scene_ms_median": med(opens, "scene_ms"),
-                         "open_cpu_s_median": med(opens, "cpu_s"),
+                         "open_cpu_s_median": med(opens, "cpu_s"), "renderer_cpu_s_median": med(opens, "renderer_cpu_s"),
+                         "gpu_process_cpu_s_median": med(opens, "gpu_cpu_s"),
                          "empty_open_ms_median": med(bases, "first_draw_ms"), "empty_open_cpu_s_median": med(bases, "cpu_s"),
                          **play, "console_errors": len(errors), "loadavg_1min": os.getloadavg()[0]})
     finally:
@@ -172,14 +188,15 @@ def main(argv=None) -> int:
     host = f"{platform.node()} {platform.machine()}, {platform.python_version()}"
     print(f"host: {host}, {os.cpu_count()} CPUs; chromium headless, SwiftShader WebGL; {a.repeat} loads each, medians")
     print("| scene | page MB | scene kB (as float JSON, ratio) | first frame ms [range] | scripts / scene built ms | "
-          "browser CPU s (empty page) | advance fps / motion fps | draws/s | load avg |")
+          "browser CPU s: all (empty page) / renderer / GPU process | advance fps / motion fps | draws/s | load avg |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['scene']} | {r['page_bytes'] / 1e6:.3f} | {r['scene_bytes'] / 1e3:.0f} "
               f"({r['float_json_scene_bytes'] / 1e3:.0f}, {r['scene_bytes'] / r['float_json_scene_bytes']:.2f}) | "
               f"{r['open_ms_median']:.0f} [{r['open_ms_range'][0]:.0f}, {r['open_ms_range'][1]:.0f}] | "
               f"{r['scripts_ms_median']:.0f} / {r['scene_ms_median']:.0f} | "
-              f"{r['open_cpu_s_median']:.2f} ({r['empty_open_cpu_s_median']:.2f}) | "
+              f"{r['open_cpu_s_median']:.2f} ({r['empty_open_cpu_s_median']:.2f}) / {r['renderer_cpu_s_median']:.2f} / "
+              f"{r['gpu_process_cpu_s_median']:.2f} | "
               f"{r['advance_fps']:.2f} / {r['fps']:.0f} ({r['ratio']:.3f}) | {r['draws_per_s']:.0f} | {r['loadavg_1min']:.1f} |")
     if a.json:
         Path(a.json).write_text(json.dumps({"host": host, "rows": rows}, indent=2))

@@ -92,7 +92,24 @@
   const BALL = new T.SphereGeometry(1, 8, 6);
   const RING = new T.RingGeometry(0.05, 0.085, 24);  // a foot on the ground at the frame shown
   const RING_MAT = new T.MeshBasicMaterial({ color: CONTACT_COLOUR, side: T.DoubleSide });
-  const KEY_DOT_MAT = new T.MeshBasicMaterial({ color: KEY_COLOUR });
+  const KEY_DOT_MAT = new T.MeshBasicMaterial({ color: KEY_COLOUR, side: T.DoubleSide });
+  // the ground grid: 1 m lines as plain line segments (three's GridHelper colours them per vertex,
+  // which costs a shader program of its own: slow to compile under software WebGL)
+  const GRID_MAT = new T.LineBasicMaterial({ color: 0xd0d0ca }), AXIS_MAT = new T.LineBasicMaterial({ color: 0x9a9a94 });
+
+  function grid(extent, cx, cz, y) {
+    const half = extent / 2, lines = [], axes = [];
+    for (let k = -Math.floor(half); k <= Math.floor(half); k++) {  // on whole metres; x = 0 and z = 0 darker
+      const to = Math.abs(cx + k) < 1e-9 ? axes : lines;
+      to.push(new T.Vector3(cx + k, y, cz - half), new T.Vector3(cx + k, y, cz + half));
+      const tz = Math.abs(cz + k) < 1e-9 ? axes : lines;
+      tz.push(new T.Vector3(cx - half, y, cz + k), new T.Vector3(cx + half, y, cz + k));
+    }
+    const g = new T.Group();
+    g.add(new T.LineSegments(new T.BufferGeometry().setFromPoints(lines), GRID_MAT));
+    if (axes.length) g.add(new T.LineSegments(new T.BufferGeometry().setFromPoints(axes), AXIS_MAT));
+    return g;
+  }
 
   class Figure {  // one skeleton: two instanced meshes (bones, joints), posed from a frame of positions
     constructor(group, m, colour, opacity) {
@@ -288,9 +305,7 @@
       });
       const size = box.getSize(new T.Vector3()), centre = box.getCenter(new T.Vector3());
       const extent = Math.ceil(Math.max(size.x, size.z) + 4);
-      const grid = new T.GridHelper(extent, extent, 0x9a9a94, 0xd0d0ca);
-      grid.position.set(Math.round(centre.x), ground, Math.round(centre.z));
-      this.content.add(grid);
+      this.content.add(grid(extent, Math.round(centre.x), Math.round(centre.z), ground));
       if (!keepCamera) {
         const r = Math.max(1.5, 0.5 * size.length());
         this.controls.target.set(centre.x, ground + Math.min(1, size.y / 2), centre.z);
