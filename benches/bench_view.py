@@ -17,7 +17,9 @@ a Bandai walk (21 joints, 30 fps) and of the Mixamo take resampled to 128 frames
   for a core; the named alternative is
   a page with the same inlined three.js and viewer and an empty scene (what the library alone costs);
 - play: frames advanced per second of the page's own clock over 3 s of playback (the frame due
-  at each animation tick, against the motion's fps), and the ticks drawn per second.
+  at each animation tick, against the motion's fps), and the ticks drawn per second;
+- and the GIF and MP4 previews of the same samples (``ninb.viz``): bytes and seconds (the MP4's
+  encoding runs in ffmpeg, outside the Python CPU time).
 
 Needs Debian's chromium and chromium-driver and selenium (the test extra), as the browser tests.
 """
@@ -185,6 +187,17 @@ def main(argv=None) -> int:
                          **play, "console_errors": len(errors), "loadavg_1min": os.getloadavg()[0]})
     finally:
         driver.quit()
+    previews = []
+    from ninb.viz import ffmpeg_path, render_gif, render_mp4
+
+    for label, samples in _scenes().items():  # the preview pictures of the same samples
+        for kind, fn in (("gif", render_gif), ("mp4", render_mp4 if ffmpeg_path() else None)):
+            if fn is None:
+                continue
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn(samples, tmp / f"{label.split()[0]}.{kind}", key_frames=[0, 40, 80, 127], overwrite=True)
+            previews.append({"scene": label, "kind": kind, "bytes": out.stat().st_size,
+                             "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0})
     host = f"{platform.node()} {platform.machine()}, {platform.python_version()}"
     print(f"host: {host}, {os.cpu_count()} CPUs; chromium headless, SwiftShader WebGL; {a.repeat} loads each, medians")
     print("| scene | page MB | scene kB (as float JSON, ratio) | first frame ms [range] | scripts / scene built ms | "
@@ -198,8 +211,11 @@ def main(argv=None) -> int:
               f"{r['open_cpu_s_median']:.2f} ({r['empty_open_cpu_s_median']:.2f}) / {r['renderer_cpu_s_median']:.2f} / "
               f"{r['gpu_process_cpu_s_median']:.2f} | "
               f"{r['advance_fps']:.2f} / {r['fps']:.0f} ({r['ratio']:.3f}) | {r['draws_per_s']:.0f} | {r['loadavg_1min']:.1f} |")
+    print("\n| preview of the 4 samples | kB | wall s | Python CPU s |\n|---|---:|---:|---:|")
+    for r in previews:
+        print(f"| {r['scene']}, {r['kind']} | {r['bytes'] / 1e3:.0f} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} |")
     if a.json:
-        Path(a.json).write_text(json.dumps({"host": host, "rows": rows}, indent=2))
+        Path(a.json).write_text(json.dumps({"host": host, "rows": rows, "previews": previews}, indent=2))
     return 0
 
 
