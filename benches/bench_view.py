@@ -2,7 +2,7 @@
 
     python benches/bench_view.py [--repeat 5] [--json view.json]
 
-Targets (issue "See the motion"): the page for 4 samples of 128 frames under 2 MB, opening from
+Targets: the page for 4 samples of 128 frames under 2 MB, opening from
 disk in under a second, playing at the motion's frame rate. Measured on 4 windows of 128 frames of
 a Bandai walk (21 joints, 30 fps) and of the Mixamo take resampled to 128 frames (55 joints):
 
