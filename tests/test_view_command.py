@@ -93,6 +93,12 @@ def test_view_of_an_output_folder_marks_its_keys(tmp_path, capsys):
     scene = _scene_of((out / "view.html").read_text())
     assert scene["key_frames"] == [0, 39] and [m["name"] for m in scene["motions"]] == ["s_00", "s_01"]
 
+    for bad in ('{"files": {"s_00.bvh": "x"}, "frames": ["a"]}', "[1, 2]", "{not json"):
+        (out / "run.json").write_text(bad)
+        assert main(["view", str(out), "--overwrite"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("ninb: error:") and "run.json" in err and "Traceback" not in err, err
+
 
 @pytest.mark.parametrize("args, words", [
     (["nowhere.bvh"], ["nowhere.bvh", "not found"]),

@@ -41,8 +41,10 @@ def _folder(folder: Path) -> Tuple[List[Path], Optional[List[int]], Optional[Pat
     missing = [n for n in names if not (folder / n).is_file()]
     if missing:
         raise NinbError(f"{folder / missing[0]}: listed in {RUN_FILE} but not found")
-    opts = doc.get("options") if isinstance(doc.get("options"), dict) else {}
-    frames = doc.get("frames", opts.get("frames"))
+    opts = doc.get("options")
+    frames = doc.get("frames", opts.get("frames") if isinstance(opts, dict) else None)
+    if isinstance(frames, list) and not all(isinstance(k, int) and not isinstance(k, bool) for k in frames):
+        raise NinbError(f"{folder / RUN_FILE}: frames: expected a list of frame indices, got {str(frames)[:80]}")
     src = (doc.get("input") or {}).get("path") if isinstance(doc.get("input"), dict) else None
     scale = doc.get("scale")
     return ([folder / n for n in names], [int(k) for k in frames] if isinstance(frames, list) else None,

@@ -19,7 +19,7 @@ import shutil
 import subprocess
 from fractions import Fraction
 from pathlib import Path
-from typing import Callable, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from PIL import GifImagePlugin, Image, ImageDraw
@@ -152,7 +152,7 @@ class _Preview:
         if mode == "P":
             img = Image.new("P", (w, h), _BG)
             img.putpalette(_PALETTE + [0] * (768 - len(_PALETTE)))
-            col: Callable[[int], object] = lambda c: c  # noqa: E731
+            col: Callable[[int], Union[int, Tuple[int, ...]]] = lambda c: c  # noqa: E731
         else:
             img = Image.new("RGB", (w, h), _COLOURS[_BG])
             col = lambda c: _COLOURS[c]  # noqa: E731
@@ -244,7 +244,7 @@ def render_gif(motions: Sequence[Motion], path: os.PathLike, key_frames: Optiona
             for k, t in enumerate(starts):
                 frame = first if k == 0 else pv.frame(t, "P")
                 cur = np.asarray(frame)
-                part, offset, extra = frame, (0, 0), {}
+                part, offset, extra = frame, (0, 0), {}  # type: Image.Image, Tuple[int, int], Dict[str, Any]
                 if prev is not None:  # only what changed, the rest see-through onto the frame before
                     changed = cur != prev
                     ys, xs = np.nonzero(changed)
