@@ -254,11 +254,13 @@
       d.motions.forEach((m, i) => {
         const off = this.offsets[i], J = m.joints.length, colour = COLOURS[i % COLOURS.length];
         const path = [];
+        let top = ground;  // the highest joint of the motion, for the camera's fit
+        for (let k = 1; k < m.pos.length; k += 3) top = Math.max(top, m.pos[k]);
         for (let f = 0; f < m.frames; f++) {
           const p = new T.Vector3(m.pos[f * J * 3] + off.x, ground + 0.004, m.pos[f * J * 3 + 2] + off.z);
           path.push(p);
           box.expandByPoint(p);
-          box.expandByPoint(new T.Vector3(p.x, m.pos[f * J * 3 + 1] + 0.9, p.z));
+          box.expandByPoint(new T.Vector3(p.x, top, p.z));
         }
         const line = new T.Line(new T.BufferGeometry().setFromPoints(path), new T.LineBasicMaterial({ color: colour }));
         line.userData.motion = i;
@@ -307,9 +309,13 @@
       const extent = Math.ceil(Math.max(size.x, size.z) + 4);
       this.content.add(grid(extent, Math.round(centre.x), Math.round(centre.z), ground));
       if (!keepCamera) {
-        const r = Math.max(1.5, 0.5 * size.length());
-        this.controls.target.set(centre.x, ground + Math.min(1, size.y / 2), centre.z);
-        this.camera.position.set(centre.x + r * 1.1, ground + r * 0.65, centre.z + r * 1.3);
+        // the box's bounding sphere fits the narrower of the two fields of view
+        const radius = Math.max(0.9, 0.5 * size.length());
+        const half = Math.min(T.Math.degToRad(this.camera.fov) / 2,
+                              Math.atan(Math.tan(T.Math.degToRad(this.camera.fov) / 2) * this.camera.aspect));
+        const dist = (1.05 * radius) / Math.sin(half), dir = new T.Vector3(1.1, 0.65, 1.3).normalize();
+        this.controls.target.set(centre.x, ground + size.y / 2, centre.z);
+        this.camera.position.copy(this.controls.target).addScaledVector(dir, dist);
         this.controls.update();
       }
       this.layoutBtn.textContent = this.overlay ? "Side by side" : "Overlay";
