@@ -365,9 +365,13 @@ def test_adversarial_inputs():
     with pytest.raises(BvhError):
         read_raw_bytes(SMALL.replace("Frames: 2", "Frames: 99999999999999999999").encode(), "huge2")
     # many ROOTs
-    many = "HIERARCHY\n" + "ROOT r\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\n" * 500 + "MOTION\nFrames: 3\nFrame Time: 1\n"
+    many = ("HIERARCHY\n" + "".join(f"ROOT r{i}\n{{\nOFFSET 0 0 0\nCHANNELS 0\n}}\n" for i in range(500))
+            + "MOTION\nFrames: 3\nFrame Time: 1\n")
     r = read_raw_bytes(many.encode(), "roots")
     assert (r.parents == -1).all() and r.frames.shape == (3, 0)
+    # joints of one name: the second is refused at its line (Skeleton.index would find only the first)
+    with pytest.raises(BvhError, match="roots:7: joint name 'r0' is used twice"):
+        read_raw_bytes(many.replace("ROOT r1\n", "ROOT r0\n").encode(), "roots")
 
 
 @pytest.mark.parametrize("path", REGRESSIONS, ids=os.path.basename)

@@ -30,7 +30,7 @@ from ninb.serve import ServeConfig, create_app  # noqa: E402
 from ninb.serve.schemas import InbetweenRequest, Options  # noqa: E402
 
 LIMITS = dict(max_steps=8, default_steps=2, max_samples=4, max_frames=128, max_queue=6, max_body_bytes=1024 * 1024,
-              batch_window_ms=20.0, request_timeout_s=60.0)
+              batch_window_ms=20.0, request_timeout_s=60.0, time_budget_s=10.0)
 
 
 class Gated:
@@ -396,7 +396,7 @@ def _mutations(body):
     all_paths = [p for p in paths(body) if p]
     option = st.fixed_dictionaries({}, optional={
         "n_samples": st.integers(-2, 6), "steps": st.integers(-1, 10), "length": st.integers(-5, 200),
-        "method": st.sampled_from(["img", "slerp", "dps", "none", "x"]), "cfg": st.floats(allow_nan=False),
+        "method": st.sampled_from(["img", "slerp", "dps", "none", "dno", "latent-opt", "condmdi", "tst", "x"]), "cfg": st.floats(allow_nan=False),
         "seed": st.integers(-3, 2**64), "format": st.sampled_from(["json", "bvh", "xml"]),
         "exact": st.booleans(), "cleanup": st.sampled_from(["feet", None, "x"])})
 
@@ -472,12 +472,18 @@ def fuzz(client, body, n, seed=None):
     return seen
 
 
-def test_fuzzed_requests_never_5xx(client, body):
-    """~100 requests in CI; ``NINB_SERVE_FUZZ=1000 pytest tests/test_serve.py -k fuzz -s`` for the long run."""
+def test_fuzzed_requests_never_5xx(served, body):
+    """~100 requests in CI; ``NINB_SERVE_FUZZ=3000 pytest tests/test_serve.py -k fuzz -s`` for the long run.
+    No answer is a 5xx, and no sampling call held the worker past the time budget (one step of slack)."""
+    client, gated, engine = served
+    gated.gate.set()
     n = int(os.environ.get("NINB_SERVE_FUZZ", "100"))
+    t = time.monotonic()
     seen = fuzz(client, body, n)
-    print(f"\nfuzzed requests: {sum(seen.values())}, status counts {dict(sorted(seen.items()))}")
+    print(f"\nfuzzed requests: {sum(seen.values())} in {time.monotonic() - t:.0f} s, status counts "
+          f"{dict(sorted(seen.items()))}, engine stats {engine.stats}")
     assert seen.get(200, 0) > 0 and seen.get(422, 0) > 0, seen  # both valid and invalid inputs were reached
+    assert engine.stats["longest_batch_s"] < LIMITS["time_budget_s"] + 1.0, engine.stats
 
 
 # --- a real server process: graceful SIGTERM --------------------------------------------------------
