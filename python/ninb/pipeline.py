@@ -39,10 +39,11 @@ from .guidance.conditioning import KeyframeBatch, reads_channel_masks
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
+from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
-from .motion import Motion, inverse_transform, same_fps
+from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
@@ -219,7 +220,7 @@ class InBetweener:
                 d = None if self.directory is None else Path(self.directory) / kind
                 if d is None or not (d / "config.json").is_file():
                     raise CheckpointError(f"method {kind}: the model folder {self.directory} has no {kind}/ checkpoint "
-                                          f"(train one: ninb train {kind} --data ... --out ...; EVAL.md, issue 17)")
+                                          f"(train one: ninb train {kind} --data ... --out ...; docs/training.md)")
                 model, doc = load_frame_model(d, kind)
                 if model.config.n_joints != self.skeleton.n_joints or model.config.window != self.window:
                     raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
@@ -334,7 +335,9 @@ class InBetweener:
             raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
         exact = frames * scale
         on_grid = np.round(exact).astype(np.int64)
-        off = np.abs(exact - on_grid) > 1e-6
+        # a BVH frame time is written rounded (1/120 s as 0.0083333): rates within FPS_TOLERANCE
+        # of each other are one grid, so a key that close to a model frame (at most 0.01 frame) is on it
+        off = np.abs(exact - on_grid) > np.clip(FPS_TOLERANCE * exact, 1e-6, 0.01)
         if off.any() and not snap_keys:
             raise KeyframeError(
                 f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {self.fps:g} fps frames "
@@ -365,7 +368,7 @@ class InBetweener:
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
             batch_invariant: sample in blocks of :data:`ROW_BLOCK` rows, so that row k's
-                bits do not depend on B (README, "Reproducibility"; slower for large B).
+                bits do not depend on B (docs/reproducibility.md; slower for large B).
             method_kwargs: overrides of :class:`~ninb.guidance.GuidanceConfig` fields.
         Returns:
             (local rotations (B, T, J, 4), root positions (B, T, 3)).
@@ -544,11 +547,18 @@ class InBetweener:
         return (torch.from_numpy(np.concatenate([p[0] for p in parts])),
                 torch.from_numpy(np.concatenate([p[1] for p in parts])))
 
+    def _reference_pose(self) -> np.ndarray:
+        """The model's typical pose (mean 6D rotations of its features), for keys on other rigs."""
+        if getattr(self, "_reference", None) is None:
+            feats = self.vae.local_mean.detach().cpu().double().numpy().reshape(self.skeleton.n_joints, 15)
+            self._reference = reference_pose(feats[:, 6:12], self.skeleton.parents)
+        return self._reference
+
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
                         method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
-                        exact: bool = False, cleanup: Optional[str] = None,
+                        exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
                         **method_kwargs) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
 
@@ -557,7 +567,7 @@ class InBetweener:
         set, instead of ``seed``) seeds set ``i`` from ``(seeds[i], 0, s)``, the streams it
         would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` (the default on the CPU)
         also makes the bits independent of the batch: rows are sampled in blocks of :data:`ROW_BLOCK`,
-        side by side on the free cores (README, "Reproducibility"); ``False`` (the default on a GPU,
+        side by side on the free cores (docs/reproducibility.md); ``False`` (the default on a GPU,
         where small blocks waste the device) samples large chunks, which is faster for hundreds of
         rows (evaluation) but rounds differently for other batch sizes. Keys at a frame rate
         other than the model's must fall on its frames (``snap_keys=True`` moves them to the
@@ -565,6 +575,9 @@ class InBetweener:
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
         ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        Keys on another humanoid rig are retargeted onto the model's skeleton and the outputs back
+        onto theirs (``rig``: ``"auto"`` detects the joint map, or a preset name, a
+        :class:`ninb.JointMap`, a map file; ``None`` takes the model's skeleton only; docs/rigs.md).
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
@@ -579,6 +592,7 @@ class InBetweener:
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
         if not keysets:
             raise KeyframeError("keysets: expected at least one set of keyframes")
+        keysets, rigs = adapt_keysets(keysets, self.skeleton, rig, self._reference_pose())
         if len(keysets) * n_samples > MAX_ROWS:
             raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples is more than {MAX_ROWS} "
                                  f"in-betweens per call; call again with another seed for more")
@@ -618,6 +632,8 @@ class InBetweener:
                 m = m.slice(0, min(length, m.n_frames))
                 m.name = f"inbetween_{i:03d}_{s:02d}"
                 ms.append(m)
+            if rigs[i] is not None:  # back onto the keys' own rig, whose keys the post-processes meet
+                ms, keys = rigs[i].back(ms), rigs[i].keys
             if exact:
                 ms = exact_hits(ms, keys)
             if cleanup == "feet":
@@ -629,18 +645,21 @@ class InBetweener:
                   steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
-                  exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:
+                  exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
+                  **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
         Sample ``k`` is bit-identical for any ``n_samples`` (``batch_invariant``, on by default;
-        README, "Reproducibility"). ``exact`` and
-        ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
+        docs/reproducibility.md). ``exact`` and
+        ``cleanup`` are the post-processes of :meth:`inbetween_batch`; ``rig`` takes keys on
+        another humanoid rig (:meth:`inbetween_batch`).
         """
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
-                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
+                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, rig=rig,
+                                    **method_kwargs)[0]
 
     # --- keyframe refinement as a post-process ------------------------------------------
     def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 100,
@@ -655,7 +674,7 @@ class InBetweener:
         of any method (or to real motion) alike, so comparisons can give every method the same
         refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
         at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
-        latent, 40 occasionally overshot before converging (EVAL.md, standard protocol).
+        latent, 40 occasionally overshot before converging (docs/evaluation.md).
         """
         from .guidance.refine import refine_latent
 
