@@ -49,15 +49,21 @@ def load_rig_motion(path: Path, scale: Optional[float], rig: Any = "auto", model
     A file on ``model_skeleton`` with ``rig`` ``None`` is only loaded (its units are the model's check)."""
     from ..io.bvh import load_bvh
     from .adapter import resolve_rig, same_rig
-    from .units import infer_units
+    from .units import infer_units, rig_height
 
     motion = load_bvh(path, scale=1.0 if scale is None else scale)
     if rig is None and (model_skeleton is None or same_rig(motion.skeleton, model_skeleton)):
         return motion, {}
+    # the height is measured in file units (a huge --scale would overflow the bone lengths), and
+    # a given --scale is taken as it is: the pipeline's units check judges it against the model
+    in_file_units = motion if scale in (None, 1.0) else load_bvh(path, scale=1.0)
     try:
-        jm = resolve_rig(rig if rig is not None else "auto", motion.skeleton)
-        idx = jm.indices(motion.skeleton)
-        unit, per, height = infer_units(motion.skeleton, idx, 1.0 if scale is None else scale)
+        jm = resolve_rig(rig if rig is not None else "auto", in_file_units.skeleton)
+        idx = jm.indices(in_file_units.skeleton)
+        if scale is None:
+            unit, per, height = infer_units(in_file_units.skeleton, idx)
+        else:
+            height = rig_height(in_file_units.skeleton, idx) * scale
     except KeyframeError as e:
         raise KeyframeError(f"{path}: {e}") from None
     record: Dict[str, Any] = {"preset": jm.preset, "height_m": round(height, 4)}
