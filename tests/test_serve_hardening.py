@@ -20,7 +20,7 @@ pytest.importorskip("fastapi", reason="the serve extra is not installed (pip ins
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
 sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, walk_motion  # noqa: E402
+from model_fixtures import PYTHON_DIR, WALK, walk_motion  # noqa: E402
 
 from fastapi.testclient import TestClient  # noqa: E402
 
@@ -62,6 +62,42 @@ def _refused(r, status, field, *words):
                                            ({"seed": 2**64}, "seed"), ({"seed": "7"}, "seed")])
 def test_options_are_strict_not_coerced(client, body, change, field):
     _refused(client.post("/v1/inbetween", json={**body, **change}), 422, field)
+
+
+@pytest.mark.parametrize("field, value", [("cfg", -1), ("cfg", 100.5), ("cfg", True), ("cfg", "1.5"), ("n_samples", 0),
+                                          ("n_samples", 5000), ("n_samples", "4"), ("n_samples", True), ("seed", 2**64),
+                                          ("seed", -1), ("seed", 3.0)])
+def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_dir, tmp_path, capsys, field, value):
+    """The same value is refused by InBetweener, the service and the CLI, in the same words."""
+    from ninb.cli import main
+    from ninb.errors import NinbValueError
+
+    keys = ninb.Keyframes.from_json(body["keyframes"], skeleton=tiny_pipe.skeleton)
+    with pytest.raises(NinbValueError) as e:
+        tiny_pipe.inbetween(keys, length=61, method="slerp", **{field: value})
+    api = str(e.value)
+    assert api.startswith(f"{field}: expected "), api
+    e = _refused(client.post("/v1/inbetween", json={**body, field: value}), 422, field)
+    assert e["detail"] == api, (e, api)
+    if isinstance(value, (bool, str, float)):
+        return  # the command line reads text: its type rule is the parser's
+    flag = {"n_samples": "--samples"}.get(field, "--" + field)
+    rc = main(["inbetween", str(WALK), "--frames", "0,30", flag, str(value), "--model", str(tiny_model_dir),
+               "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"argument {flag}: {api.split(': ', 1)[1]}" in err, (api, err)
+
+
+def test_steps_bounds_agree(client, body, tiny_pipe):
+    keys = ninb.Keyframes.from_json(body["keyframes"], skeleton=tiny_pipe.skeleton)
+    for value in (0, -3, True, "2", 2.0):
+        with pytest.raises(ninb.errors.NinbValueError, match="steps: expected an integer"):
+            tiny_pipe.inbetween(keys, length=61, method="slerp", steps=value)
+        _refused(client.post("/v1/inbetween", json={**body, "steps": value}), 422, "steps", "expected an integer")
+    top = tiny_pipe.schedule.num_steps
+    with pytest.raises(ninb.errors.NinbValueError, match=rf"in \[1, {top}\]"):
+        tiny_pipe.inbetween(keys, length=61, method="slerp", steps=top + 1)
+    _refused(client.post("/v1/inbetween", json={**body, "steps": top + 1}), 422, "steps", f"at most {top}")
 
 
 def test_seed_range_is_the_apis(client, body):

@@ -20,7 +20,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
-from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list, int_in, joint_list
+from .cli_args import CFG, FRAMES_HELP, JOINTS_HELP, N_SAMPLES, POS, SEED, SHARED, check_out_folder, float_in, frame_list, int_in, joint_list
 from .device import DEVICE_HELP, device_option
 from .errors import NinbError
 
@@ -246,7 +246,7 @@ def _add_demo(sub: Any) -> None:
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
     d.add_argument("--out", default=None, help="output folder (default: ./ninb-demo); an existing one is never "
                                                "reused: -1, -2, ... is appended")
-    d.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
+    d.add_argument("--samples", type=N_SAMPLES, default=4, help="number of in-betweens")
     d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     d.add_argument("--steps", type=POS, default=100, help="sampling steps")
     d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
@@ -266,7 +266,7 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--keys", default=None, help="keyframes as a ninb-keyframes JSON document (versions 1 and 2: "
                     "full-body keys, joint positions, root paths, waypoints, facing) instead of INPUT and --frames; "
                     "loaded onto the model's skeleton")
-    ib.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
+    ib.add_argument("--samples", type=N_SAMPLES, default=4, help="number of in-betweens")
     ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
                                                  "with --overwrite")
@@ -275,7 +275,7 @@ def _add_inbetween(sub: Any) -> None:
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
     ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
-    ib.add_argument("--cfg", type=float_in(), default=None,
+    ib.add_argument("--cfg", type=CFG, default=None,
                     help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     ib.add_argument("--scale", type=float_in(positive=True), default=None,

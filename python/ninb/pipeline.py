@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
+from ._checks import (MAX_ROWS, SEED_MAX, check_bool, check_cfg, check_choice, check_float, check_int,
+                      check_n_samples, check_seed)
 from ._model_checks import check_card, check_skeleton, check_units
 from .chaining import MAX_LENGTH, WindowJob, chain
 from .device import DeviceArg, resolve_device
@@ -48,9 +49,6 @@ from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
-#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
-#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
-MAX_ROWS = 4096
 #: cap on the baselines' optimisation iterations (``lo_steps``, ``dno_steps``; defaults 600, 300).
 MAX_ITERATIONS = 10_000
 #: cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
@@ -65,7 +63,6 @@ DEFAULT_MEMORY_BUDGET = 1 << 30
 ROW_BLOCK = 4
 #: classifier-free guidance scale of a method the model card's ``cfg`` does not name
 DEFAULT_CFG = 1.2
-_MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
 _MIN_FPS = 1e-3
 _MAX_SEED = SEED_MAX
@@ -119,7 +116,7 @@ def check_cfg_defaults(value, where: str) -> dict:
         if method not in METHODS:
             raise CheckpointError(f"{where}: cfg.{method}: unknown method; expected one of {', '.join(METHODS)}")
         try:
-            out[method] = check_float(scale, f"cfg.{method}", 0.0, _MAX_CFG, error=CheckpointError)
+            out[method] = check_cfg(scale, f"cfg.{method}", CheckpointError)
         except CheckpointError as e:
             raise CheckpointError(f"{where}: {e}") from None
     return out
@@ -292,7 +289,7 @@ class InBetweener:
         check_choice(method, "method", METHODS)
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
-        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
+        cfg = self.default_cfg(method) if cfg is None else check_cfg(cfg)
         seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
@@ -586,7 +583,7 @@ class InBetweener:
             raise NinbValueError(f"cleanup: expected None or 'feet', got {cleanup!r}")
         opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
         length = check_int(length, "length", 1, error=KeyframeError)
-        n_samples = check_int(n_samples, "n_samples", 1, MAX_ROWS)
+        n_samples = check_n_samples(n_samples)
         snap_keys = check_bool(snap_keys, "snap_keys")
         if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence):
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")

@@ -7,7 +7,7 @@ from typing import Any, Dict, List, Literal, Optional
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSchema
 from typing_extensions import Annotated
 
-from .._checks import SEED_MAX, check_seed
+from .._checks import CFG_RANGE, MAX_ROWS, SEED_MAX, check_cfg, check_n_samples, check_seed, check_steps
 from ..guidance.methods import METHODS
 from ..keyframes_json import schema as keyframes_schema
 
@@ -25,8 +25,15 @@ def keyframes_doc_schema() -> Dict[str, Any]:
 Method = Literal[METHODS]  # type: ignore[valid-type]
 
 
-#: a seed, checked by the rule the API and the CLI use (ninb._checks.check_seed)
+# seed, cfg and n_samples are checked by the rules the API and the CLI use (ninb._checks); the
+# Field bounds only put the same ranges into the OpenAPI schema
 Seed = Annotated[Optional[Annotated[int, Field(ge=0, le=SEED_MAX)]], BeforeValidator(check_seed)]
+Cfg = Annotated[Optional[Annotated[float, Field(ge=CFG_RANGE[0], le=CFG_RANGE[1])]],
+                BeforeValidator(lambda v: None if v is None else check_cfg(v))]
+#: the upper bound is the server's max_steps and the model's schedule (checked with the request)
+Steps = Annotated[Optional[Annotated[int, Field(ge=1)]],
+                  BeforeValidator(lambda v: None if v is None else check_steps(v, 2**31 - 1))]
+NSamples = Annotated[Annotated[int, Field(ge=1, le=MAX_ROWS)], BeforeValidator(check_n_samples)]
 
 
 class Options(BaseModel):
@@ -38,11 +45,10 @@ class Options(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     length: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="output frames at the keys' fps (default: last key + 1)")
-    n_samples: int = Field(1, ge=1, le=2**31 - 1, description="motions to sample")
+    n_samples: NSamples = Field(1, description="motions to sample (at most the server's max_samples)")
     method: Method = Field("img", description="sampling / guidance method")
-    steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps)")
-    cfg: Optional[float] = Field(None, ge=-100.0, le=100.0, allow_inf_nan=False,
-                                 description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
+    steps: Steps = Field(None, description="sampler steps (default: the server's default_steps)")
+    cfg: Cfg = Field(None, description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
     seed: Seed = Field(None, description="same seed, same motions; an integer in [0, 2**64)")
     exact: bool = Field(False, description="post-process: make constrained joints hit their keys")
     cleanup: Optional[Literal["feet"]] = Field(None, description="post-process: remove foot sliding")
