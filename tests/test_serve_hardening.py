@@ -248,3 +248,20 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
         proc.send_signal(signal.SIGTERM)
         proc.wait(15)
         _stop(proc)
+
+
+def test_schema_fuzz_against_a_real_server(tiny_model_dir):
+    """The short run of fuzz/serve_schema.py (schemathesis cases from /openapi.json and mutated
+    requests, over HTTP): no 5xx or untyped 4xx, no sampling call past the time budget, /health
+    under 1 s throughout, SIGTERM exits 0. ``python fuzz/serve_schema.py --requests 3000`` is
+    the long run (docs/hardening.md)."""
+    pytest.importorskip("schemathesis", reason="schema fuzzing needs schemathesis (the test extra)")
+    script = Path(__file__).resolve().parents[1] / "fuzz" / "serve_schema.py"
+    n = int(os.environ.get("NINB_SERVE_FUZZ", "150"))
+    r = subprocess.run([sys.executable, str(script), "--model", str(tiny_model_dir), "--requests", str(n), "--seed", "0",
+                        "--quiet", "--python-dir", str(PYTHON_DIR), "--", "--time-budget", "1", "--max-steps", "1000",
+                        "--max-samples", "4", "--max-frames", "128"], capture_output=True, text=True, timeout=600)
+    summary = json.loads(r.stdout)
+    assert r.returncode == 0 and not summary["violations"], (r.returncode, summary, r.stderr[-2000:])
+    assert summary["requests"] == n and summary["status"].get("200") and summary["status"].get("422"), summary
+    assert summary["engine"]["longest_batch_s"] < 1.0 + 2.0 and summary["health"]["worst_s"] < 1.0, summary

@@ -113,7 +113,7 @@ class Engine:
         self.supports = {name: _accepts(pipe.inbetween, name) for name in ("exact", "cleanup")}
         self.batch_supports = {name: _accepts(pipe.inbetween_batch, name) for name in ("exact", "cleanup")}
         self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0,
-                      "longest_batch_s": 0.0}
+                      "longest_batch_s": 0.0, "longest_batch": None}
         self._step_s: Optional[float] = None  # EMA of one sampler step of one batch
         self._last_batch = (1, 0.0)  # (requests, seconds) of the last sampling call
         self._recent: Deque[int] = collections.deque(maxlen=4)  # requests in the last few batches
@@ -149,6 +149,12 @@ class Engine:
         rot = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (2, m.n_joints, 1))
         keys = Keyframes(m, [0, 7], rot, np.zeros((2, 3)), self.pipe.fps, 1.0)
         self.pipe.inbetween_batch([keys], length=8, n_samples=1, method="img", steps=1, seed=0)
+        # a process's first backward pass costs seconds (autograd's set-up): paid here, not inside
+        # the time budget of the first latent-opt or dno request (both differentiate the model)
+        try:
+            self.pipe.inbetween_batch([keys], length=8, n_samples=1, method="latent-opt", steps=1, seed=0)
+        except NinbError:
+            pass  # a model without latent-opt: its requests are refused anyway
 
     # --- queue -----------------------------------------------------------------------
     def queued(self) -> int:
@@ -261,10 +267,22 @@ class Engine:
         return per_work
 
     def _bounded_call(self, batch: List[Work]) -> List[List[Any]]:
-        """:meth:`_call` within the time budget, stopped early once every request of it is cancelled."""
-        with cancellation.budget(self.config.time_budget_s,
-                                 stop=lambda: self._abort or all(w.state == "cancelled" for w in batch)):
-            return self._call(batch)
+        """:meth:`_call` within the time budget, stopped early once every request of it is cancelled.
+        ``longest_batch_s`` is the longest such call (a failed batch retried one request at a time
+        gives each retry a budget of its own)."""
+        t = time.monotonic()
+        try:
+            with cancellation.budget(self.config.time_budget_s,
+                                     stop=lambda: self._abort or all(w.state == "cancelled" for w in batch)):
+                return self._call(batch)
+        finally:
+            took = time.monotonic() - t
+            if took > self.stats["longest_batch_s"]:
+                first = batch[0]
+                self.stats["longest_batch_s"] = round(took, 3)
+                self.stats["longest_batch"] = {"method": first.method, "steps": first.steps, "length": first.length,
+                                               "rows": sum(w.n_samples for w in batch), "exact": first.exact,
+                                               "cleanup": first.cleanup}
 
     def _sample(self, batch: List[Work]) -> None:
         now = time.monotonic()
@@ -291,7 +309,6 @@ class Engine:
         self._last_batch = (len(batch), elapsed)
         self._recent.append(len(batch))
         self.stats["batches"] += 1
-        self.stats["longest_batch_s"] = round(max(self.stats["longest_batch_s"], elapsed), 3)
         self.stats["merged_batches"] += len(batch) > 1
         self.stats["requests"] += len(batch)
         self.stats["rows"] += sum(w.n_samples for w in batch)
