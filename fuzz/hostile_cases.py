@@ -290,6 +290,12 @@ def slow_clients(model: str) -> None:
             (f"typed ({status}, after {ta:.1f} s)" if b" 408 " in answer.split(b"\r\n", 1)[0] else f"FAIL: {status}"))
         row("4. unfinished headers (read timeout 2 s)", "-", "-",
             f"closed after {tb:.1f} s" if closed else "FAIL: still open")
+        big = socket.create_connection(("127.0.0.1", port))
+        big.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n")
+        big.settimeout(15)
+        head = big.recv(4096)
+        big.close()
+        row("4. a 100 kB request head", "-", "-", _short(head.decode(errors="replace").replace("\r\n", " | "), 160))
         slow = socket.create_connection(("127.0.0.1", port))
         slow.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
         stuck = socket.create_connection(("127.0.0.1", port))

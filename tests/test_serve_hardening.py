@@ -228,6 +228,12 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
 
     proc, port, url = _server(tiny_model_dir, "--max-samples", "16", "--max-steps", "1000", "--time-budget", "8")
     try:
+        # the process's first backward pass (seconds of autograd set-up) was paid at warm-up, not
+        # inside the first dno request's budget
+        r = httpx.post(url + "/v1/inbetween", json={**body, "method": "dno", "steps": 1}, timeout=60)
+        assert r.status_code == 200, r.text
+        first = httpx.get(url + "/v1/model").json()["stats"]
+        assert first["longest_batch_s"] < 1.5 and first["longest_batch"]["method"] == "dno", first
         big = {**body, "method": "dps", "steps": 1000, "n_samples": 16, "length": 128}
         res = []
         th = threading.Thread(target=lambda: res.append(httpx.post(url + "/v1/inbetween", json=big, timeout=60)))
