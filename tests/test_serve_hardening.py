@@ -20,7 +20,7 @@ pytest.importorskip("fastapi", reason="the serve extra is not installed (pip ins
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
 sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, walk_motion  # noqa: E402
+from model_fixtures import PYTHON_DIR, WALK, walk_motion  # noqa: E402
 
 from fastapi.testclient import TestClient  # noqa: E402
 
@@ -62,6 +62,42 @@ def _refused(r, status, field, *words):
                                            ({"seed": 2**64}, "seed"), ({"seed": "7"}, "seed")])
 def test_options_are_strict_not_coerced(client, body, change, field):
     _refused(client.post("/v1/inbetween", json={**body, **change}), 422, field)
+
+
+@pytest.mark.parametrize("field, value", [("cfg", -1), ("cfg", 100.5), ("cfg", True), ("cfg", "1.5"), ("n_samples", 0),
+                                          ("n_samples", 5000), ("n_samples", "4"), ("n_samples", True), ("seed", 2**64),
+                                          ("seed", -1), ("seed", 3.0)])
+def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_dir, tmp_path, capsys, field, value):
+    """The same value is refused by InBetweener, the service and the CLI, in the same words."""
+    from ninb.cli import main
+    from ninb.errors import NinbValueError
+
+    keys = ninb.Keyframes.from_json(body["keyframes"], skeleton=tiny_pipe.skeleton)
+    with pytest.raises(NinbValueError) as e:
+        tiny_pipe.inbetween(keys, length=61, method="slerp", **{field: value})
+    api = str(e.value)
+    assert api.startswith(f"{field}: expected "), api
+    e = _refused(client.post("/v1/inbetween", json={**body, field: value}), 422, field)
+    assert e["detail"] == api, (e, api)
+    if isinstance(value, (bool, str, float)):
+        return  # the command line reads text: its type rule is the parser's
+    flag = {"n_samples": "--samples"}.get(field, "--" + field)
+    rc = main(["inbetween", str(WALK), "--frames", "0,30", flag, str(value), "--model", str(tiny_model_dir),
+               "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"argument {flag}: {api.split(': ', 1)[1]}" in err, (api, err)
+
+
+def test_steps_bounds_agree(client, body, tiny_pipe):
+    keys = ninb.Keyframes.from_json(body["keyframes"], skeleton=tiny_pipe.skeleton)
+    for value in (0, -3, True, "2", 2.0):
+        with pytest.raises(ninb.errors.NinbValueError, match="steps: expected an integer"):
+            tiny_pipe.inbetween(keys, length=61, method="slerp", steps=value)
+        _refused(client.post("/v1/inbetween", json={**body, "steps": value}), 422, "steps", "expected an integer")
+    top = tiny_pipe.schedule.num_steps
+    with pytest.raises(ninb.errors.NinbValueError, match=rf"in \[1, {top}\]"):
+        tiny_pipe.inbetween(keys, length=61, method="slerp", steps=top + 1)
+    _refused(client.post("/v1/inbetween", json={**body, "steps": top + 1}), 422, "steps", f"at most {top}")
 
 
 def test_seed_range_is_the_apis(client, body):
@@ -192,6 +228,12 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
 
     proc, port, url = _server(tiny_model_dir, "--max-samples", "16", "--max-steps", "1000", "--time-budget", "8")
     try:
+        # the process's first backward pass (seconds of autograd set-up) was paid at warm-up, not
+        # inside the first dno request's budget
+        r = httpx.post(url + "/v1/inbetween", json={**body, "method": "dno", "steps": 1}, timeout=60)
+        assert r.status_code == 200, r.text
+        first = httpx.get(url + "/v1/model").json()["stats"]
+        assert first["longest_batch_s"] < 1.5 and first["longest_batch"]["method"] == "dno", first
         big = {**body, "method": "dps", "steps": 1000, "n_samples": 16, "length": 128}
         res = []
         th = threading.Thread(target=lambda: res.append(httpx.post(url + "/v1/inbetween", json=big, timeout=60)))
@@ -212,3 +254,20 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
         proc.send_signal(signal.SIGTERM)
         proc.wait(15)
         _stop(proc)
+
+
+def test_schema_fuzz_against_a_real_server(tiny_model_dir):
+    """The short run of fuzz/serve_schema.py (schemathesis cases from /openapi.json and mutated
+    requests, over HTTP): no 5xx or untyped 4xx, no sampling call past the time budget, /health
+    under 1 s throughout, SIGTERM exits 0. ``python fuzz/serve_schema.py --requests 3000`` is
+    the long run (docs/hardening.md)."""
+    pytest.importorskip("schemathesis", reason="schema fuzzing needs schemathesis (the test extra)")
+    script = Path(__file__).resolve().parents[1] / "fuzz" / "serve_schema.py"
+    n = int(os.environ.get("NINB_SERVE_FUZZ", "150"))
+    r = subprocess.run([sys.executable, str(script), "--model", str(tiny_model_dir), "--requests", str(n), "--seed", "0",
+                        "--quiet", "--python-dir", str(PYTHON_DIR), "--", "--time-budget", "1", "--max-steps", "1000",
+                        "--max-samples", "4", "--max-frames", "128"], capture_output=True, text=True, timeout=600)
+    summary = json.loads(r.stdout)
+    assert r.returncode == 0 and not summary["violations"], (r.returncode, summary, r.stderr[-2000:])
+    assert summary["requests"] == n and summary["status"].get("200") and summary["status"].get("422"), summary
+    assert summary["engine"]["longest_batch_s"] < 1.0 + 2.0 and summary["health"]["worst_s"] < 1.0, summary
