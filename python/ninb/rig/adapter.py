@@ -25,7 +25,7 @@ from ..skeleton import Skeleton
 from .joint_map import JointMap
 from .presets import PRESETS
 from .retarget import retarget
-from .units import HEIGHT_RANGE, infer_units, rig_height
+from .units import check_height, infer_units
 
 __all__ = ["RigContext", "adapt_keysets", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
 
@@ -129,10 +129,7 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
             if keys.scale == 1.0:
                 unit, per, height = infer_units(keys.skeleton, idx)
             else:
-                unit, per, height = "m", 1.0, rig_height(keys.skeleton, idx)
-                if not HEIGHT_RANGE[0] <= height <= HEIGHT_RANGE[1]:
-                    raise KeyframeError(f"rig: implausible height {height:.3g} m (loaded with scale={keys.scale:g}); "
-                                        f"a person is {HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
+                unit, per, height = "m", 1.0, check_height(keys.skeleton, idx, keys.scale)
         except KeyframeError as e:
             raise KeyframeError(f"{where}: {e}") from None
         sk = _scaled(keys.skeleton, per)

@@ -49,7 +49,7 @@ def load_rig_motion(path: Path, scale: Optional[float], rig: Any = "auto", model
     A file on ``model_skeleton`` with ``rig`` ``None`` is only loaded (its units are the model's check)."""
     from ..io.bvh import load_bvh
     from .adapter import resolve_rig, same_rig
-    from .units import infer_units
+    from .units import check_height, infer_units
 
     motion = load_bvh(path, scale=1.0 if scale is None else scale)
     if rig is None and (model_skeleton is None or same_rig(motion.skeleton, model_skeleton)):
@@ -57,7 +57,10 @@ def load_rig_motion(path: Path, scale: Optional[float], rig: Any = "auto", model
     try:
         jm = resolve_rig(rig if rig is not None else "auto", motion.skeleton)
         idx = jm.indices(motion.skeleton)
-        unit, per, height = infer_units(motion.skeleton, idx, 1.0 if scale is None else scale)
+        if scale is None:
+            unit, per, height = infer_units(motion.skeleton, idx)
+        else:
+            height = check_height(motion.skeleton, idx, scale)
     except KeyframeError as e:
         raise KeyframeError(f"{path}: {e}") from None
     record: Dict[str, Any] = {"preset": jm.preset, "height_m": round(height, 4)}
@@ -103,6 +106,7 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
     from ..io.bvh import load_bvh, save_bvh
     from .joint_map import JointMap
     from .retarget import retarget
+    from .units import infer_units
 
     src, to, out = Path(a.src), Path(a.to), Path(a.out)
     for p, what in ((src, "src"), (to, "--to")):
@@ -116,6 +120,12 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
     for given, motion_path in ((a.source_map, src), (a.target_map, to)):
         maps.append(None if given is None else JointMap.from_json(given))
     source, target = load_bvh(src), load_bvh(to)
+    for motion, path, jm in ((source, src, maps[0]), (target, to, maps[1])):
+        try:
+            jm = JointMap.detect(motion.skeleton) if jm is None else jm
+            infer_units(motion.skeleton, jm.indices(motion.skeleton))
+        except KeyframeError as e:
+            raise KeyframeError(f"{path}: {e}") from None
     try:
         moved = retarget(source, target, maps[0], maps[1])
     except KeyframeError as e:

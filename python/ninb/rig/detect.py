@@ -19,7 +19,7 @@ from .names import _strip, matches, split_name
 from .presets import PRESETS
 from .roles import REQUIRED, SPINE
 
-__all__ = ["detect_roles", "preset_of", "preset_roles"]
+__all__ = ["detect_roles", "full_preset", "preset_of", "preset_roles"]
 
 
 def _ancestors(parents: Sequence[int], j: int) -> List[int]:
@@ -172,4 +172,21 @@ def preset_of(roles: Dict[str, str]) -> Optional[str]:
         if all(r in mine for r in REQUIRED) and all(mine.get(r) == v for r, v in theirs.items() if r in mine) \
                 and sum(mine.get(r) == v for r, v in theirs.items()) >= len(REQUIRED):
             return name
+    return None
+
+
+def full_preset(sk: Skeleton) -> Optional[Tuple[str, Dict[str, str]]]:
+    """``(preset, roles)`` of the first preset whose every joint name ``sk`` has, with chains that
+    follow its hierarchy (a rig exported by that tool), or ``None``."""
+    from .joint_map import JointMap
+
+    keys = {_key(n) for n in sk.names}
+    for name, pre in PRESETS.items():
+        if all(_key(j) in keys for j in pre.values()):
+            try:
+                roles = preset_roles(name, sk)
+                JointMap(roles, name).indices(sk)
+            except KeyframeError:
+                continue
+            return name, roles
     return None

@@ -57,10 +57,14 @@ class JointMap:
     # --- construction ------------------------------------------------------------------------
     @classmethod
     def detect(cls, skeleton: Skeleton) -> "JointMap":
-        """The map of a humanoid ``skeleton`` from its names and topology (:mod:`ninb.rig.detect`);
+        """The map of a humanoid ``skeleton``: a preset whose every name the skeleton has (and whose
+        chains follow its hierarchy), else found from names and topology (:mod:`ninb.rig.detect`);
         raises :class:`KeyframeError` naming what it could not find."""
-        from .detect import detect_roles, preset_of
+        from .detect import detect_roles, full_preset, preset_of
 
+        found = full_preset(skeleton)
+        if found is not None:
+            return cls(found[1], found[0])
         roles = detect_roles(skeleton)
         out = cls(roles, preset_of(roles))
         out.indices(skeleton)

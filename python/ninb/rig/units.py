@@ -16,7 +16,7 @@ from ..errors import KeyframeError
 from ..skeleton import Skeleton
 from .retarget import _path_down, leg_length
 
-__all__ = ["UNITS", "TYPICAL_HEIGHT", "HEIGHT_RANGE", "rig_height", "infer_units"]
+__all__ = ["UNITS", "TYPICAL_HEIGHT", "HEIGHT_RANGE", "rig_height", "infer_units", "check_height"]
 
 #: unit name -> metres per unit (``cmu``: the CMU mocap's ASF length unit, 1/0.45 inch)
 UNITS: Dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048, "dm": 0.1,
@@ -57,3 +57,13 @@ def infer_units(skeleton: Skeleton, idx: Dict[str, int], scale: float = 1.0) -> 
         raise KeyframeError(f"rig: implausible height {h:.3g} (file units x {scale:g}); no unit of "
                             f"{', '.join(UNITS)} makes it {HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
     return name, per, metres
+
+
+def check_height(skeleton: Skeleton, idx: Dict[str, int], scale: float) -> float:
+    """The height in metres of a skeleton already in metres (loaded with ``scale``); raises
+    :class:`KeyframeError` when it is not a person's (:data:`HEIGHT_RANGE`)."""
+    h = rig_height(skeleton, idx)
+    if not (math.isfinite(h) and HEIGHT_RANGE[0] <= h <= HEIGHT_RANGE[1]):
+        raise KeyframeError(f"rig: implausible height {h:.3g} m (loaded with scale {scale:g}); a person is "
+                            f"{HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
+    return h
