@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -66,6 +66,9 @@ class Skeleton:
         channels: per joint, the BVH channel names it was read with (kept for saving).
         bvh_prefix: nodes above the root that were composed into it when loading.
         bvh_root_offset: the root's original OFFSET line (file units), written back on save.
+        body: the joints a humanoid rig's roles give where its names alone do not
+            (``ninb.rig.body``): ``"hips"`` (left, right) for facing, ``"feet"`` for contacts,
+            ``"mirror"`` each joint's left/right counterpart; empty: found from the names.
     """
 
     names: List[str]
@@ -75,6 +78,7 @@ class Skeleton:
     channels: List[List[str]] = field(default_factory=list)
     bvh_prefix: List[BvhNode] = field(default_factory=list)
     bvh_root_offset: Optional[np.ndarray] = None
+    body: Dict[str, List[int]] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         self.parents = np.asarray(self.parents, dtype=np.int32).reshape(-1)
@@ -108,6 +112,8 @@ class Skeleton:
 
     def mirror_map(self) -> np.ndarray:
         """Index of each joint's left/right counterpart (itself for centre joints)."""
+        if "mirror" in self.body:
+            return np.asarray(self.body["mirror"], dtype=np.int64)
         out = np.arange(self.n_joints)
         for j, n in enumerate(self.names):
             c = _counterpart(n)
@@ -117,6 +123,8 @@ class Skeleton:
 
     def foot_joints(self) -> List[int]:
         """Joints used for contacts and foot skating: feet and toes, left then right."""
+        if "feet" in self.body:
+            return [int(j) for j in self.body["feet"]]
         pats = [r"foot", r"toe", r"ankle"]
         feet = [j for j, n in enumerate(self.names) if any(re.search(p, n, re.I) for p in pats)]
         feet = [j for j in feet if self.names[j].lower().find("end") < 0]
@@ -124,6 +132,9 @@ class Skeleton:
 
     def hip_pair(self) -> Tuple[int, int]:
         """(left, right) joint indices spanning the body's left-right axis."""
+        if "hips" in self.body:
+            left, right = self.body["hips"]
+            return int(left), int(right)
         m = self.mirror_map()
         pairs = [(j, int(m[j])) for j in range(self.n_joints) if m[j] != j and _is_left(self.names[j])]
         if not pairs:
@@ -151,6 +162,7 @@ class Skeleton:
                 for n in self.bvh_prefix
             ],
             "bvh_root_offset": None if self.bvh_root_offset is None else np.asarray(self.bvh_root_offset).tolist(),
+            **({"body": {k: [int(j) for j in v] for k, v in self.body.items()}} if self.body else {}),
         }
 
     @classmethod
@@ -166,4 +178,5 @@ class Skeleton:
                 for n in d.get("bvh_prefix") or []
             ],
             bvh_root_offset=None if d.get("bvh_root_offset") is None else np.asarray(d["bvh_root_offset"]),
+            body={k: [int(j) for j in v] for k, v in (d.get("body") or {}).items()},
         )

@@ -47,9 +47,12 @@ from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
 from ..checkpoint import sha256_file as sha256_path
-from ..errors import NinbError, NinbValueError
+from ..errors import KeyframeError, NinbError, NinbValueError
 from ..io.bvh import motion_from_raw
 from ..motion import Motion, Skeleton, same_fps
+from ..rig import JointMap
+from ..rig.body import with_body
+from ..rig.units import infer_units
 from .representation import compute_features, global_features, local_features
 
 __all__ = ["PrepareConfig", "prepare_dataset", "parse_labels", "window_starts", "load_label_lists", "FORMAT_VERSION"]
@@ -74,7 +77,7 @@ class PrepareConfig(StrictConfig):
     mirror: bool = True
     split: Tuple[float, float, float] = option((0.8, 0.1, 0.1), lo=0.0, hi=1.0)
     seed: int = option(0, lo=0, hi=SEED_MAX)
-    scale: Optional[float] = option(None, lo=0.0, lo_open=True)  # None: centimetre files detected from the hips height
+    scale: Optional[float] = option(None, lo=0.0, lo_open=True)  # None: inferred from the rig's height
     all_test: bool = False
 
     def __post_init__(self) -> None:
@@ -225,6 +228,28 @@ def _window_arrays(m: Motion, starts: Sequence[int], window: int) -> Tuple[np.nd
     return np.stack(rots), np.stack(roots), valid
 
 
+def _rig_units(raw, name: str) -> Optional[dict]:
+    """The unit of a humanoid rig's file inferred from its height (:func:`ninb.rig.units.infer_units`),
+    or ``None`` for a skeleton the roles do not describe."""
+    sk = motion_from_raw(raw, scale=1.0, name=name).skeleton
+    try:
+        idx = JointMap.detect(sk).indices(sk)
+    except KeyframeError:
+        return None
+    try:
+        unit, per, height = infer_units(sk, idx)
+    except KeyframeError as e:
+        raise NinbError(f"{name}: {e}; give the unit with --scale") from None
+    return {"unit": unit, "metres_per_unit": per, "height_m": round(height, 4), "inferred": True}
+
+
+def _joint_map(skeleton: Skeleton) -> Optional[JointMap]:
+    try:
+        return JointMap.detect(skeleton)
+    except KeyframeError:
+        return None
+
+
 def feature_stats(
     local_rot: np.ndarray, root_pos: np.ndarray, skeleton: Skeleton, fps: float, batch: int = 256
 ) -> Dict[str, np.ndarray]:
@@ -308,9 +333,12 @@ def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str
     buckets: Dict[str, Dict[str, list]] = {s: {k: [] for k in ("local_rot", "root_pos", "content", "style", "clip", "start", "valid", "mirrored", "source")} for s in ("train", "val", "test")}
     clips_meta, dropped = [], 0
     motions: List[Motion] = []
+    units = _rig_units(raws[0], names[0]) if cfg.scale is None and raws else None
     for i, raw in enumerate(raws):
         scale = cfg.scale
-        if scale is None:  # centimetre files have bones tens of units long
+        if scale is None and units is not None:
+            scale = units["metres_per_unit"]
+        elif scale is None:  # not a humanoid the roles describe: centimetre files have bones tens of units long
             scale = 0.01 if np.median(np.linalg.norm(np.asarray(raw.offsets), axis=1)) > 2.0 else 1.0
         m = motion_from_raw(raw, scale=scale, name=names[i])
         if not same_fps(m.fps, cfg.fps):
@@ -327,6 +355,13 @@ def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str
     skeleton = copy.deepcopy(motions[0].skeleton)
     skeleton.offsets = np.mean([m.skeleton.offsets for m in ref], axis=0)
     canon_len = np.linalg.norm(skeleton.offsets, axis=1).sum()
+    # a humanoid's facing, feet and sides from its roles (the names alone miss some rigs)
+    joint_map = _joint_map(skeleton)
+    if joint_map is not None:
+        try:
+            skeleton = with_body(skeleton, joint_map, mirror=cfg.mirror)
+        except KeyframeError as e:
+            raise NinbError(f"{names[0]}: {e}") from None
     # one set of mirror frames for the skeleton, so every mirrored clip agrees
     longest = max(ref, key=lambda m: m.n_frames)
     mirror_k = Motion(skeleton, longest.local_rot, longest.root_pos, longest.fps).mirror_frames()
@@ -390,6 +425,8 @@ def prepare_dataset(src: Union[os.PathLike, str, Sequence[Union[os.PathLike, str
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
         "skeleton": skeleton.to_dict(),
         "feet": skeleton.foot_joints(),
+        "joint_map": None if joint_map is None else joint_map.to_dict(),
+        "units": units,
         "file_scale": float(motions[0].scale) if motions else 1.0,
         "content_labels": content_vocab,
         "style_labels": style_vocab,

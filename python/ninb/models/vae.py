@@ -88,6 +88,17 @@ VAE_PRESETS: Dict[str, dict] = {
 }
 
 
+def _joint_map(skeleton: Skeleton) -> Optional[dict]:
+    """The humanoid joint map of the model's skeleton (``ninb.rig``), recorded with it; ``None``
+    for a skeleton the roles do not describe."""
+    from ..rig import JointMap
+
+    try:
+        return JointMap.detect(skeleton).to_dict()
+    except KeyframeError:
+        return None
+
+
 class MotionVAE(nn.Module):
     """The motion INR VAE with its skeleton, feature statistics and latent statistics.
 
@@ -273,8 +284,8 @@ class MotionVAE(nn.Module):
         net = {k: v for k, v in self.net.state_dict().items()}
         return save_checkpoint(
             directory, VAE_KIND, self.config.to_dict(), {"vae": net, "vae_stats": stats},
-            meta={"skeleton": self.skeleton.to_dict(), "fps": self.fps, "file_scale": self.file_scale, **(meta or {}),
-                  "vae_format": VAE_FORMAT},
+            meta={"skeleton": self.skeleton.to_dict(), "joint_map": _joint_map(self.skeleton), "fps": self.fps,
+                  "file_scale": self.file_scale, **(meta or {}), "vae_format": VAE_FORMAT},
         )
 
     @classmethod

@@ -104,12 +104,22 @@ def reference_pose(rot6: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return matrix_to_quat(np.ascontiguousarray(local))
 
 
+def _model_body(keys: Keyframes, model_skeleton: Skeleton) -> Keyframes:
+    """Keys on the model's rig read from a file take the model's facing, feet and sides
+    (:attr:`Skeleton.body`), which the file does not carry."""
+    if (isinstance(keys, Keyframes) and model_skeleton.body and keys.skeleton.body != model_skeleton.body
+            and same_rig(keys.skeleton, model_skeleton)):
+        return replace(keys, skeleton=replace(keys.skeleton, body=dict(model_skeleton.body)))
+    return keys
+
+
 def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: RigOption,
                   reference: Optional[np.ndarray] = None) -> Tuple[List[Keyframes], List[Optional[RigContext]]]:
     """Per set, the keys on the model's skeleton and their :class:`RigContext` (``None`` for a set
     already on the model's skeleton, or with ``rig=None``). ``reference``: (J_model, 4) local
     rotations of the model's typical pose (:func:`reference_pose`), which the retargeted keys keep
     for the joints it cannot aim and twist from, so they look like the model's training data."""
+    keysets = [_model_body(k, model_skeleton) for k in keysets]
     if rig is None:
         return list(keysets), [None] * len(keysets)
     model_map = JointMap.detect(model_skeleton)
