@@ -27,7 +27,7 @@ from .presets import PRESETS
 from .retarget import retarget
 from .units import check_height, infer_units
 
-__all__ = ["RigContext", "adapt_keysets", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
+__all__ = ["RigContext", "adapt_keysets", "check_rig", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
 
 #: what ``rig=`` takes: "auto", a preset name, a JointMap, a map file, or None (model's skeleton only)
 RigOption = Union[None, str, os.PathLike, JointMap]
@@ -102,6 +102,22 @@ def reference_pose(rot6: np.ndarray, parents: np.ndarray) -> np.ndarray:
     for j, p in enumerate(parents):
         local[j] = glob[j] if p < 0 else glob[p].T @ glob[j]
     return matrix_to_quat(np.ascontiguousarray(local))
+
+
+def check_rig(keys: Keyframes, model_skeleton: Skeleton, rig: RigOption = "auto") -> None:
+    """Raises :class:`KeyframeError` (naming what is wrong) where :func:`adapt_keysets` would
+    refuse the rig of ``keys``; nothing is retargeted (a service checks a request with it)."""
+    if rig is None or same_rig(keys.skeleton, model_skeleton):
+        return
+    jm = resolve_rig(rig, keys.skeleton)
+    if keys.is_partial:
+        raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
+                            "give full-body keys on this rig")
+    idx = jm.indices(keys.skeleton)
+    if keys.scale == 1.0:
+        infer_units(keys.skeleton, idx)
+    else:
+        check_height(keys.skeleton, idx, keys.scale)
 
 
 def _model_body(keys: Keyframes, model_skeleton: Skeleton) -> Keyframes:

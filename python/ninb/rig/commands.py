@@ -11,7 +11,7 @@ from typing import Any, Dict, Optional, Tuple
 
 from ..errors import KeyframeError, NinbError
 
-__all__ = ["add_parser", "RIG_HELP", "load_rig_motion", "rig_option", "own_skeleton"]
+__all__ = ["add_parser", "RIG_HELP", "load_rig_motion", "rig_option", "own_skeleton", "own_skeleton_doc"]
 
 
 def own_skeleton(path: Path, model_skeleton: Any) -> bool:
@@ -19,11 +19,16 @@ def own_skeleton(path: Path, model_skeleton: Any) -> bool:
     not the model's: its keys are then on that rig."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        sk = doc.get("skeleton") if isinstance(doc, dict) else None
-        return (isinstance(sk, dict) and "parents" in sk and "offsets" in sk
-                and list(sk.get("joints") or []) != list(model_skeleton.names))
     except (OSError, ValueError):
         return False  # the loader reports what is wrong with the file
+    return own_skeleton_doc(doc, model_skeleton)
+
+
+def own_skeleton_doc(doc: Any, model_skeleton: Any) -> bool:
+    """:func:`own_skeleton` of a parsed keys document."""
+    sk = doc.get("skeleton") if isinstance(doc, dict) else None
+    return (isinstance(sk, dict) and "parents" in sk and "offsets" in sk
+            and list(sk.get("joints") or []) != list(model_skeleton.names))
 
 RIG_HELP = ("the input's joint map: auto (detect it from names and topology), a preset "
             "(bandai, cmu, cmu-asf, mixamo, lafan1, smpl, smplx, unreal, rigify, biped) or a joint map JSON file")

@@ -20,6 +20,8 @@ from starlette.requests import ClientDisconnect
 from ..errors import BvhError, KeyframeError, NinbError
 from ..keyframes import Keyframes
 from ..keyframes_json import JsonTextError, keyframes_from_json, keyframes_to_dict, load_json
+from ..rig.adapter import check_rig
+from ..rig.commands import own_skeleton_doc
 from .config import ServeConfig
 from .engine import Engine, RequestError, Work
 from .schemas import ErrorBody, InbetweenAnswer, InbetweenRequest, JobStatus, Options, keyframes_doc_schema
@@ -145,11 +147,15 @@ class Service:
             req = InbetweenRequest.model_validate(doc)
         except ValidationError as e:
             raise _invalid(e) from None
+        own = own_skeleton_doc(req.keyframes, self.engine.pipe.skeleton)  # keys on the client's own rig
         try:
-            keys = keyframes_from_json(req.keyframes, skeleton=self.engine.pipe.skeleton, path="$.keyframes")
+            keys = keyframes_from_json(req.keyframes, skeleton=None if own else self.engine.pipe.skeleton,
+                                       path="$.keyframes")
         except KeyframeError as e:
             where, _, msg = str(e).partition(": ")
             raise RequestError(422, where, msg or where) from None
+        if own:
+            self._check_rig(keys, "keyframes.skeleton")
         units = req.keyframes.get("units") or {}
         out = {"format": req.format or "json", "rotation": units.get("rotation", "quaternion"),
                "length_unit": units.get("length", "m")}
@@ -203,7 +209,15 @@ class Service:
             raise RequestError(422, "frames", str(e).removeprefix("frames: ")) from None
         except NinbError as e:
             raise RequestError(422, "bvh", str(e)) from None
+        self._check_rig(keys, "bvh")
         return self._work(keys, opts), {"format": opts.format or "bvh", "rotation": "quaternion", "length_unit": "m"}
+
+    def _check_rig(self, keys: Keyframes, field: str) -> None:
+        """A rig the pipeline would refuse (not a humanoid, no person's height) is a 422 now."""
+        try:
+            check_rig(keys, self.engine.pipe.skeleton)
+        except KeyframeError as e:
+            raise RequestError(422, field, str(e)) from None
 
     def _work(self, keys: Keyframes, o: Options) -> Work:
         cfg, pipe = self.config, self.engine.pipe
