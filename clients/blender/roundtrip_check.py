@@ -46,6 +46,7 @@ def main():
     ap.add_argument("--samples", type=int, default=2)
     ap.add_argument("--steps", type=int, default=2)
     ap.add_argument("--no-exact", action="store_true", help="leave the exact-keys post-process off")
+    ap.add_argument("--scale", type=float, default=0.01, help="the BVH importer's global scale (file units to metres)")
     a = ap.parse_args(sys.argv[sys.argv.index("--") + 1:])
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -55,7 +56,8 @@ def main():
     prefs.server_url = "" if a.server == "local" else a.server
     prefs.python, prefs.model = a.python, a.model
 
-    bpy.ops.import_anim.bvh(filepath=a.bvh, global_scale=0.01, update_scene_fps=True, update_scene_duration=True)
+    report = {}
+    bpy.ops.import_anim.bvh(filepath=a.bvh, global_scale=a.scale, update_scene_fps=True, update_scene_duration=True)
     arm = [o for o in bpy.context.scene.objects if o.type == "ARMATURE"][0]
     bpy.context.view_layer.objects.active = arm
     scene = bpy.context.scene
@@ -81,6 +83,9 @@ def main():
 
     url = client.local_server(prefs.python, prefs.model) if a.server == "local" else a.server
     names = client.get(url, "/v1/model")["skeleton"]["joints"]
+    if not all(n in arm.pose.bones for n in names):  # another rig: every bone of its own
+        names = [pb.name for pb in arm.pose.bones]
+    report["joints"] = len(names)
     ref = {}
     for f in frames:
         scene.frame_set(f)
@@ -90,7 +95,7 @@ def main():
     res = bpy.ops.ninb.generate_inbetweens(n_samples=a.samples, method=a.method, steps=a.steps, seed=0,
                                            exact=not a.no_exact)
     new = sorted(set(bpy.data.actions.keys()) - before)
-    report = {"operator": sorted(res), "actions": {}, "frames": frames, "src_action": src.name}
+    report.update({"operator": sorted(res), "actions": {}, "frames": frames, "src_action": src.name})
     for name in new:
         act = bpy.data.actions[name]
         arm.animation_data.action = act

@@ -86,6 +86,15 @@ class NINB_OT_generate(bpy.types.Operator):
         url = prefs.server_url.strip() or client.local_server(prefs.python, prefs.model)
         info = client.get(url, "/v1/model", prefs.api_key)
         joints, parents = info["skeleton"]["joints"], info["skeleton"]["parents"]
+        if self.axis_forward.strip("-") == self.axis_up.strip("-"):
+            raise ValueError("BVH forward and up must be different axes")
+        conv = rig.bvh_axes(self.axis_forward, self.axis_up)
+        skeleton = {"joints": joints, "parents": parents}
+        if not all(n in arm.pose.bones for n in joints):
+            # another rig (Mixamo, a studio skeleton): its own hierarchy goes with the keys and the
+            # answer comes back on it
+            joints, parents, offsets = rig.armature_skeleton(arm, conv, self.to_metres)
+            skeleton = {"joints": joints, "parents": parents, "offsets": offsets}
         if self.frames.strip():
             try:
                 frames = sorted({int(x) for x in self.frames.replace(" ", "").split(",") if x})
@@ -95,9 +104,6 @@ class NINB_OT_generate(bpy.types.Operator):
             frames = rig.keyed_frames(action)
         if len(frames) < 1:
             raise ValueError("the action has no keyframes")
-        if self.axis_forward.strip("-") == self.axis_up.strip("-"):
-            raise ValueError("BVH forward and up must be different axes")
-        conv = rig.bvh_axes(self.axis_forward, self.axis_up)
         scene = context.scene
         start = frames[0]
         here = scene.frame_current
@@ -111,7 +117,7 @@ class NINB_OT_generate(bpy.types.Operator):
             scene.frame_set(here)
         fps = scene.render.fps / scene.render.fps_base
         doc = {"format": "ninb-keyframes", "version": 1, "fps": fps, "units": {"length": "m", "rotation": "quaternion"},
-               "skeleton": {"joints": joints, "parents": parents}, "keys": keys}
+               "skeleton": skeleton, "keys": keys}
         body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method, "steps": self.steps,
                 "length": frames[-1] - start + 1, "format": "json", "exact": bool(self.exact)}
         if self.seed >= 0:

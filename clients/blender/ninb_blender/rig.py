@@ -22,6 +22,25 @@ def bvh_axes(forward="-Z", up="Y"):
     return axis_conversion(from_forward=forward, from_up=up).to_3x3()
 
 
+def armature_skeleton(arm, conv, to_metres=1.0):
+    """(joints, parents, offsets) of the armature's own hierarchy in BVH axes and metres: the
+    bones parents first, each offset its rest head from its parent's (the root's is zero). A
+    rig other than the model's is sent with them, and the server retargets it."""
+    bones = list(arm.data.bones)  # parents before children
+    index = {b.name: i for i, b in enumerate(bones)}
+    inv = conv.inverted()
+    joints, parents, offsets = [], [], []
+    for b in bones:
+        joints.append(b.name)
+        parents.append(-1 if b.parent is None else index[b.parent.name])
+        if b.parent is None:
+            offsets.append([0.0, 0.0, 0.0])
+        else:
+            v = inv @ (b.head_local - b.parent.head_local)
+            offsets.append([v.x * to_metres, v.y * to_metres, v.z * to_metres])
+    return joints, parents, offsets
+
+
 def keyed_frames(action):
     """Sorted integer frames holding a keyframe point in any F-curve of ``action``."""
     frames = set()

@@ -25,10 +25,21 @@ def own_skeleton(path: Path, model_skeleton: Any) -> bool:
 
 
 def own_skeleton_doc(doc: Any, model_skeleton: Any) -> bool:
-    """:func:`own_skeleton` of a parsed keys document."""
+    """:func:`own_skeleton` of a parsed keys document: its joints are not the model's, and its keys
+    name its own joints (a document that names the model's joints is read as meant for the model,
+    whose loader then says what differs)."""
     sk = doc.get("skeleton") if isinstance(doc, dict) else None
-    return (isinstance(sk, dict) and "parents" in sk and "offsets" in sk
-            and list(sk.get("joints") or []) != list(model_skeleton.names))
+    if not (isinstance(sk, dict) and "parents" in sk and "offsets" in sk and isinstance(sk.get("joints"), list)):
+        return False
+    joints = [j for j in sk["joints"] if isinstance(j, str)]
+    if joints == list(model_skeleton.names):
+        return False
+    keys = doc.get("keys")
+    for k in keys if isinstance(keys, list) else []:
+        named = k.get("rotations") if isinstance(k, dict) else None
+        if isinstance(named, dict) and not set(named) <= set(joints):
+            return False
+    return True
 
 RIG_HELP = ("the input's joint map: auto (detect it from names and topology), a preset "
             "(bandai, cmu, cmu-asf, mixamo, lafan1, smpl, smplx, unreal, rigify, biped) or a joint map JSON file")
