@@ -19,6 +19,7 @@ _threads.apply_wait_policy()  # OpenMP reads its wait policy once, when torch lo
 
 if TYPE_CHECKING:  # type checkers see the classes; at run time they load on first use
     from .motion import Motion
+    from .rig import JointMap, retarget
     from .skeleton import Skeleton
 
 __version__ = "0.1.0"
@@ -37,6 +38,8 @@ __all__ = [
     "MotionVAE",
     "InBetweener",
     "Keyframes",
+    "JointMap",
+    "retarget",
 ]
 
 _LAZY = {
@@ -48,6 +51,8 @@ _LAZY = {
     "MotionVAE": ("ninb.models.vae", "MotionVAE"),
     "InBetweener": ("ninb.pipeline", "InBetweener"),
     "Keyframes": ("ninb.keyframes", "Keyframes"),
+    "JointMap": ("ninb.rig.joint_map", "JointMap"),
+    "retarget": ("ninb.rig.retarget", "retarget"),
 }
 
 
