@@ -1,7 +1,7 @@
 """Benchmark: in-betweening on a user's own rig against the model's own skeleton, on the same
 held-out Bandai clips, keys and seeds.
 
-    .venv/bin/python benches/bench_rig.py [--clips 8] [--steps 100] [--threads 1]
+    .venv/bin/python benches/bench_rig.py [--clips 8] [--steps 100] [--threads 1] [--no-real-rigs]
 
 The "user's rig" is each test clip made into another rig whose true motion is known: every
 joint frame rotated by a constant random rotation (the offsets turned with it, so positions are
@@ -10,9 +10,13 @@ inches, written as a BVH file and loaded the way a user loads one (``ninb.load_b
 the unit is inferred from the rig's height). Both paths run ``InBetweener.inbetween`` with the
 user's defaults (rig="auto") on keys at frames 0, 40, 80, 120 and compare, in metres, the key
 error (every joint, world space), the mean jerk of all joints and the foot skating ratio
-(:func:`ninb.metrics.foot_skating_ratio`, paper preset) of the output; the retargeting time is
-that of the rig path's keys onto the model and the outputs back
-(:func:`ninb.rig.adapter.adapt_keysets`, :meth:`RigContext.back`), over an in-between's time.
+(:func:`ninb.metrics.foot_skating_ratio`, presets paper and condmdi, on the evaluation's toe
+joints with heights above the clip's lowest toe, and the toes' mean sliding speed while in
+contact, which the ratios, zero on most clips, leave out) of the output; the retargeting time is that of the rig path's keys onto the model and the outputs back
+(:func:`ninb.rig.adapter.adapt_keysets`, :meth:`RigContext.back`), over an in-between's time,
+and the rig path's whole time over the native path's. A second table in-betweens each real rig
+of ``tests/data/rigs`` as ``ninb inbetween FILE`` does and checks the BVH written is on the
+input's hierarchy.
 
 Clips: the first ``--clips`` test-split clips of 121 frames or more of the prepared cache's
 manifest (``cache/bandai-v2``), read from ``dataset-2.tar.xz``.
@@ -63,6 +67,16 @@ def rerest(motion, rng):
     return Motion(rig, matrix_to_quat(np.ascontiguousarray(new)), motion.root_pos / INCH, motion.fps, 1.0, "in")
 
 
+def slide(pos, feet, fps, height=0.05):
+    """Mean horizontal speed (m/s) of the ``feet`` joints over the frame pairs where a joint is
+    below ``height`` at both frames (in contact): foot sliding as a number, where the skating
+    ratios count frames past a speed threshold."""
+    p = pos[:, feet]
+    v = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps
+    contact = (p[1:, :, 1] < height) & (p[:-1, :, 1] < height)
+    return float(v[contact].mean()) if contact.any() else 0.0
+
+
 def clips(n, data):
     man = json.loads(Path("cache/bandai-v2/manifest.json").read_text()) if Path("cache/bandai-v2").exists() else \
         json.loads(Path("/work/main/cache/bandai-v2/manifest.json").read_text())
@@ -85,12 +99,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default=os.environ.get("NINB_DATA", "../shared/data"))
+    ap.add_argument("--no-real-rigs", dest="real_rigs", action="store_false",
+                    help="leave out the table of the real rigs in tests/data/rigs")
     a = ap.parse_args()
     import torch
 
     import ninb
     from ninb.io.bvh import load_bvh, load_bvh_bytes, save_bvh
     from ninb.keyframes import Keyframes
+    from ninb.eval.protocol import skating_joints
     from ninb.metrics import foot_skating_ratio, jerk
     from ninb.rig.adapter import adapt_keysets
 
@@ -98,7 +115,7 @@ def main() -> None:
     pipe = ninb.InBetweener.from_pretrained("bandai-small", threads=a.threads)
     rng = np.random.default_rng(0)
     rows = {"native": [], "rig": []}
-    t_ib, t_rt = [], []
+    t_ib, t_rt, t_path = [], [], {"native": [], "rig": []}
     with tempfile.TemporaryDirectory() as tmp:
         for i, text in enumerate(clips(a.clips, Path(a.data))):
             native = load_bvh_bytes(text, f"clip_{i}.bvh", scale=0.01).slice(0, 121)
@@ -110,6 +127,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 out = pipe.inbetween(keys, length=121, n_samples=1, steps=a.steps, seed=i)[0]
                 dt = time.perf_counter() - t0
+                t_path[kind].append(dt)
                 if kind == "rig":
                     t1 = time.perf_counter()
                     km, ctx = adapt_keysets([keys], pipe.skeleton, "auto", pipe._reference_pose())
@@ -121,20 +139,59 @@ def main() -> None:
                 pos = out.global_positions()
                 truth = native.global_positions()
                 key_err = float(np.linalg.norm(pos[FRAMES] - truth[FRAMES], axis=-1).mean())
-                feet = out.skeleton.foot_joints()
-                skate = float(foot_skating_ratio(pos[None], feet, out.fps)[0])
-                rows[kind].append((key_err, float(jerk(pos[None]).mean()), skate))
+                # the evaluation's skating joints (toes) of the native skeleton, the same joints on both rigs
+                # (renaming keeps the order), heights from the clip's own ground (its lowest toe)
+                feet = skating_joints(native.skeleton.parents, native.skeleton.foot_joints())
+                low = pos.copy()
+                low[..., 1] -= truth[:, feet, 1].min()
+                skate = float(foot_skating_ratio(low[None], feet, out.fps, preset="paper")[0])
+                either = float(foot_skating_ratio(low[None], feet, out.fps, preset="condmdi")[0])
+                rows[kind].append((key_err, float(jerk(pos[None]).mean()), skate, either, slide(low, feet, out.fps)))
     nat, rig = np.array(rows["native"]), np.array(rows["rig"])
     print(f"host: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; {a.clips} clips, "
           f"{a.steps} steps, keys at {FRAMES}, 121 frames")
-    print("| path | key error (cm) | jerk (m/frame^3, mean) | foot skating | ")
-    print("|---|---|---|---|")
+    print("| path | key error (cm) | jerk (m/frame^3, mean) | foot skating (paper) | foot skating (condmdi) | contact sliding (cm/s) |")
+    print("|---|---|---|---|---|---|")
     for name, r in (("model's skeleton (native)", nat), ("user's rig (re-rested, renamed, inches)", rig)):
-        print(f"| {name} | {100 * r[:, 0].mean():.2f} | {r[:, 1].mean():.4f} | {r[:, 2].mean():.3f} |")
-    print(f"| rig - native | {100 * (rig[:, 0].mean() - nat[:, 0].mean()):+.2f} cm | "
-          f"{rig[:, 1].mean() / nat[:, 1].mean():.3f}x | {rig[:, 2].mean() / max(nat[:, 2].mean(), 1e-9):.3f}x |")
+        print(f"| {name} | {100 * r[:, 0].mean():.2f} | {r[:, 1].mean():.5f} | {r[:, 2].mean():.4f} | {r[:, 3].mean():.4f} | {100 * r[:, 4].mean():.2f} |")
+
+    def ratio(k: int) -> str:
+        return f"{rig[:, k].mean() / nat[:, k].mean():.3f}x" if nat[:, k].mean() > 0 else \
+            ("1x (both 0)" if rig[:, k].mean() == 0 else "inf (native 0)")
+
+    print(f"| rig vs native | {100 * (rig[:, 0].mean() - nat[:, 0].mean()):+.2f} cm | {ratio(1)} | {ratio(2)} | {ratio(3)} | {ratio(4)} |")
     print(f"retargeting (keys onto the model, the output back): {1000 * np.median(t_rt):.1f} ms median, "
-          f"{100 * np.median(np.array(t_rt) / np.array(t_ib)):.1f} % of the in-between's {np.median(t_ib):.2f} s")
+          f"{100 * np.median(np.array(t_rt) / np.array(t_ib)):.1f} % of the in-between's {np.median(t_ib):.2f} s; "
+          f"rig path / native path time, median over clips: "
+          f"{np.median(np.array(t_path['rig']) / np.array(t_path['native'])):.3f}x")
+    if a.real_rigs:
+        real_rigs(pipe, a.steps)
+
+
+def real_rigs(pipe, steps: int) -> None:
+    """Each real rig of tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it:
+    detected, units inferred, in-betweened, written as BVH and read back on the input's hierarchy."""
+    from ninb.io.bvh import load_bvh, save_bvh
+    from ninb.keyframes import Keyframes
+    from ninb.rig.commands import load_rig_motion
+
+    print()
+    print("| real rig (tests/data/rigs) | joints | preset | unit inferred | height | keys | BVH on the input's hierarchy |")
+    print("|---|---|---|---|---|---|---|")
+    folder = Path(__file__).resolve().parents[1] / "tests" / "data" / "rigs"
+    with tempfile.TemporaryDirectory() as tmp:
+        for path in sorted(folder.glob("*.bvh")):
+            motion, rec = load_rig_motion(path, None, "auto", pipe.skeleton)
+            frames = [0, motion.n_frames - 1] if motion.n_frames < 10 else [0, motion.n_frames // 2, motion.n_frames - 1]
+            length = max(frames[-1] + 1, 30)
+            out = pipe.inbetween(Keyframes.from_motion(motion, frames), length=length, steps=steps, seed=0)[0]
+            dst = Path(tmp) / path.name
+            save_bvh(out, dst)
+            src, got = load_bvh(path).skeleton, load_bvh(dst).skeleton
+            same = (got.names == src.names and np.array_equal(got.parents, src.parents)
+                    and np.allclose(got.offsets, src.offsets, atol=1e-4) and got.channels == src.channels)
+            print(f"| {path.name} | {src.n_joints} | {rec['preset'] or '(names + topology)'} | {rec['unit']} | "
+                  f"{rec['height_m']:.2f} m | {frames} | {'yes' if same else 'NO'} |")
 
 
 if __name__ == "__main__":
