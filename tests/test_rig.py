@@ -141,7 +141,7 @@ def test_every_preset_detected_on_a_renamed_real_rig(preset):
     for role in names:
         if role in by_name.roles:
             assert detected.roles.get(role) == by_name.roles[role], (preset, role)
-    assert detected.preset == preset or preset in ("cmu", "lafan1", "mixamo")  # three presets share names
+    assert detected.preset == preset
 
 
 def test_unknown_preset():
@@ -311,19 +311,14 @@ def test_two_roots_bvh():
         load_bvh_bytes(_bvh(tree), "two.bvh")
 
 
-def test_two_roots_keys_json(tiny_pipe):
-    from ninb.keyframes import Keyframes as K
+def test_two_roots_keys_json():
+    """Keys JSON on a rig of its own whose skeleton has a second root: a KeyframeError at the field."""
+    from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict
 
-    m = load_bvh_bytes(_bvh(HUMAN), "human.bvh")
-    doc = json.loads(K.from_motion(m, [0]).to_json()) if hasattr(K, "to_json") else None
-    if doc is None:
-        from ninb.keyframes_json import keyframes_to_dict
-
-        doc = keyframes_to_dict(K.from_motion(m, [0]))
+    m = load_bvh_bytes(_bvh(HUMAN), "human.bvh", scale=0.01)
+    doc = keyframes_to_dict(Keyframes.from_motion(m, [0]))
     doc["skeleton"]["parents"][5] = -1
-    from ninb.keyframes_json import keyframes_from_json
-
-    with pytest.raises(KeyframeError, match="parents"):
+    with pytest.raises(KeyframeError, match="skeleton.parents.*root"):
         keyframes_from_json(json.dumps(doc))
 
 
