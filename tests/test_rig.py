@@ -37,6 +37,7 @@ REAL: Dict[str, Tuple[int, Optional[str], float, Tuple[str, ...]]] = {
     "mixamo.bvh": (55, "mixamo", 0.01, ("spine2",)),
     "boxing_toes.bvh": (21, None, 0.01, ("spine1", "spine2")),
     "biovision_example.bvh": (18, None, 0.0254, ("spine", "spine1", "spine2", "toe_l", "toe_r")),
+    "pirouette.bvh": (20, None, 0.01, ("spine1", "spine2", "neck", "toe_l", "toe_r")),
 }
 
 
@@ -396,7 +397,8 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 PAIRS = [("cmu_01_01.bvh", "mixamo.bvh"), ("mixamo.bvh", "boxing_toes.bvh"), ("boxing_toes.bvh", "cmu_131_01.bvh"),
-         ("cmu_131_01.bvh", "biovision_example.bvh"), ("biovision_example.bvh", "cmu_01_01.bvh")]
+         ("cmu_131_01.bvh", "biovision_example.bvh"), ("biovision_example.bvh", "cmu_01_01.bvh"),
+         ("pirouette.bvh", "mixamo.bvh"), ("boxing_toes.bvh", "pirouette.bvh")]
 
 
 @pytest.mark.parametrize("a, b", PAIRS)
@@ -455,7 +457,7 @@ def test_retarget_bad_arguments():
 
 # --- in-betweening on the user's rig ----------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "biovision_example.bvh"])
+@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "biovision_example.bvh", "pirouette.bvh"])
 def test_inbetween_on_the_users_rig_exact(name, tiny_pipe):
     """Outputs are on the keys' skeleton, fps and units, and with exact=True every joint of the
     user's rig is within 1 mm of its key at every key."""
@@ -518,10 +520,10 @@ def test_inbetween_batch_mixed_rigs(tiny_pipe):
 @pytest.mark.parametrize("name", sorted(REAL))
 def test_cli_inbetween_writes_bvh_on_the_input_hierarchy(name, tiny_model_dir, tmp_path, capsys):
     m = rig(name)
-    frames = "0,1" if m.n_frames < 10 else f"0,{m.n_frames - 1}"
+    frames = f"0,{m.n_frames - 1}"  # the last frame: on a 30 fps model frame in every file here
     out = tmp_path / "out"
-    code = main(["inbetween", str(RIGS / name), "--frames", frames, "--length", "30" if m.n_frames < 10 else
-                 str(m.n_frames), "--samples", "1", "--steps", "3", "--model", str(tiny_model_dir),
+    code = main(["inbetween", str(RIGS / name), "--frames", frames, "--length", str(max(m.n_frames, 30)),
+                 "--samples", "1", "--steps", "3", "--model", str(tiny_model_dir),
                  "--out", str(out), "--quiet"])
     assert code == 0
     err = capsys.readouterr().err
