@@ -602,3 +602,20 @@ def test_roles_are_consistent():
         assert all(ROLES.index(a) > ROLES.index(role) for a in aims)
     for preset, names in PRESETS.items():
         assert set(REQUIRED) <= set(names), preset
+
+
+def test_cli_rig_option(tiny_model_dir, tmp_path, capsys):
+    """--rig auto, a preset and a map file give the same in-between; --rig none refuses another rig."""
+    mapfile = tmp_path / "map.json"
+    JointMap.detect(rig("mixamo.bvh").skeleton).to_json(mapfile)
+    outs = []
+    for i, option in enumerate(("auto", "mixamo", str(mapfile))):
+        out = tmp_path / f"out{i}"
+        assert main(["inbetween", str(RIGS / "mixamo.bvh"), "--frames", "0,40", "--rig", option, "--samples", "1",
+                     "--steps", "3", "--model", str(tiny_model_dir), "--out", str(out), "--quiet"]) == 0
+        outs.append(next(out.glob("*.bvh")).read_bytes())
+    assert outs[0] == outs[1] == outs[2]
+    capsys.readouterr()
+    assert main(["inbetween", str(RIGS / "mixamo.bvh"), "--frames", "0,40", "--rig", "none", "--scale", "0.01",
+                 "--model", str(tiny_model_dir), "--out", str(tmp_path / "none"), "--quiet"]) == 2
+    assert "55 joints" in capsys.readouterr().err and not (tmp_path / "none").exists()

@@ -89,3 +89,38 @@ def test_train_and_inbetween_on_the_cmu_rig(cmu_data, tmp_path):
     assert main(["inbetween", str(mixamo), "--frames", "0,40", "--model", str(model), "--samples", "1",
                  "--steps", "3", "--out", str(out2), "--quiet"]) == 0
     assert load_bvh(next(out2.glob("*.bvh"))).skeleton.n_joints == 55
+
+
+# Mixamo's rig is symmetric; CMU's bones differ by up to 2 mm between the sides, which a mirrored
+# motion (on the same skeleton) carries to about 3 cm at the ends; a joint paired wrongly is off
+# by its distance to the body's midline (tens of centimetres for a hand)
+MIRROR_TOL = {"mixamo.bvh": 2e-4, "cmu_131_01.bvh": 0.04}
+
+
+@pytest.mark.parametrize("name", sorted(MIRROR_TOL))
+def test_prepare_mirrors_by_the_roles(name, tmp_path):
+    """Mirrored training windows are the original reflected (x -> -x) with every joint on its
+    counterpart, on rigs whose names the patterns do not pair (Mixamo's namespace, CMU's
+    ``lhand``/``rhand``)."""
+    from safetensors.numpy import load_file
+
+    from ninb.motion import Motion, Skeleton
+
+    src = CMU.parent / name
+    cfg = PrepareConfig(window=128, fps=load_bvh(src).fps, min_frames=32, split=(1.0, 0.0, 0.0))
+    prepare_dataset(src, tmp_path / "data", cfg, progress=False)
+    man = json.loads((tmp_path / "data" / "manifest.json").read_text())
+    sk = Skeleton.from_dict(man["skeleton"])
+    swap = sk.mirror_map()
+    names = sk.names
+    assert "mirror" in man["skeleton"]["body"]
+    jm = JointMap.from_dict(man["joint_map"])
+    assert names[swap[names.index(jm.roles["hand_l"])]] == jm.roles["hand_r"]
+    w = load_file(str(tmp_path / "data" / "train.safetensors"))
+    orig, mirr = int(np.flatnonzero(w["mirrored"] == 0)[0]), int(np.flatnonzero(w["mirrored"] == 1)[0])
+    assert w["start"][orig] == w["start"][mirr]
+    pos = [Motion(sk, w["local_rot"][i].astype(np.float64), w["root_pos"][i].astype(np.float64), cfg.fps)
+           .global_positions()[: int(w["valid"][i])] for i in (orig, mirr)]
+    np.testing.assert_allclose(pos[1][:, swap], pos[0] * np.array([-1.0, 1.0, 1.0]), atol=MIRROR_TOL[name])
+    hand = names.index(jm.roles["hand_l"])
+    assert np.abs(pos[1][:, hand] - pos[0][:, hand] * np.array([-1.0, 1.0, 1.0])).max() > 0.2  # unswapped: far off
