@@ -1,7 +1,7 @@
 """Benchmark: in-betweening on a user's own rig against the model's own skeleton, on the same
 held-out Bandai clips, keys and seeds.
 
-    .venv/bin/python benches/bench_rig.py [--clips 8] [--steps 100] [--threads 1] [--no-real-rigs]
+    .venv/bin/python benches/bench_rig.py [--clips 8] [--steps 100] [--threads 1] [--no-exact] [--no-real-rigs]
 
 The "user's rig" is each test clip made into another rig whose true motion is known: every
 joint frame rotated by a constant random rotation (the offsets turned with it, so positions are
@@ -99,6 +99,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default=os.environ.get("NINB_DATA", "../shared/data"))
+    ap.add_argument("--no-exact", dest="exact", action="store_false",
+                    help="leave out the exact=True pass on the user's rig (its key error)")
     ap.add_argument("--no-real-rigs", dest="real_rigs", action="store_false",
                     help="leave out the table of the real rigs in tests/data/rigs")
     a = ap.parse_args()
@@ -116,6 +118,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     rows = {"native": [], "rig": []}
     t_ib, t_rt, t_path = [], [], {"native": [], "rig": []}
+    exact_err = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, text in enumerate(clips(a.clips, Path(a.data))):
             native = load_bvh_bytes(text, f"clip_{i}.bvh", scale=0.01).slice(0, 121)
@@ -136,6 +139,11 @@ def main() -> None:
                                         np.repeat(km[0].root_pos[:1], 121, 0), keys.fps)])
                     t_rt.append(time.perf_counter() - t1)
                     t_ib.append(dt)
+                    if a.exact:  # every joint of the user's rig at every key (the output in metres, the file in inches)
+                        ex = pipe.inbetween(keys, length=121, n_samples=1, steps=a.steps, seed=i, exact=True)[0]
+                        hit = ex.global_positions()[FRAMES]
+                        want = user.global_positions()[FRAMES] * INCH
+                        exact_err.append(float(np.linalg.norm(hit - want, axis=-1).max()))
                 pos = out.global_positions()
                 truth = native.global_positions()
                 key_err = float(np.linalg.norm(pos[FRAMES] - truth[FRAMES], axis=-1).mean())
@@ -164,6 +172,9 @@ def main() -> None:
           f"{100 * np.median(np.array(t_rt) / np.array(t_ib)):.1f} % of the in-between's {np.median(t_ib):.2f} s; "
           f"rig path / native path time, median over clips: "
           f"{np.median(np.array(t_path['rig']) / np.array(t_path['native'])):.3f}x")
+    if exact_err:
+        print(f"exact=True on the user's rig: every joint at every key within {1000 * max(exact_err):.3f} mm "
+              f"(max over {len(exact_err)} clips)")
     if a.real_rigs:
         real_rigs(pipe, a.steps)
 

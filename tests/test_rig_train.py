@@ -124,3 +124,17 @@ def test_prepare_mirrors_by_the_roles(name, tmp_path):
     np.testing.assert_allclose(pos[1][:, swap], pos[0] * np.array([-1.0, 1.0, 1.0]), atol=MIRROR_TOL[name])
     hand = names.index(jm.roles["hand_l"])
     assert np.abs(pos[1][:, hand] - pos[0][:, hand] * np.array([-1.0, 1.0, 1.0])).max() > 0.2  # unswapped: far off
+
+
+def test_cli_prepare_the_whole_cmu_take(tmp_path, capsys):
+    """`ninb data prepare` on the full CMU take of the shared data (2,752 frames at 120 fps), as a
+    user runs it: the facing from the thighs, the unit inferred."""
+    from data_paths import cmu_fairmotion
+
+    src = cmu_fairmotion()
+    if not src.is_file():
+        pytest.skip(f"{src} not found")
+    assert main(["data", "prepare", str(src), "--out", str(tmp_path / "data"), "--quiet"]) == 0
+    man = json.loads((tmp_path / "data" / "manifest.json").read_text())
+    assert man["units"]["unit"] == "cmu" and man["counts"]["train"]["windows"] > 0
+    assert man["config"]["fps"] == 30.0
