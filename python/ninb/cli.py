@@ -173,6 +173,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         stem = src.stem + "_" + a.method
         if a.cfg is None:
             a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
+        if a.steps is None:
+            a.steps = pipe.default_steps  # recorded in run.json as sampled
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup)
         for i, m in enumerate(samples):
@@ -230,6 +232,10 @@ def _methods() -> Sequence[str]:
     return METHODS
 
 
+STEPS_HELP = ("sampling steps (default: the model's default sampler, model.json 'sampler'; 100: the sampler "
+              "its guidance was tuned at; docs/sampling.md)")
+
+
 def _add_demo(sub: Any) -> None:
     d = sub.add_parser("demo", help=COMMANDS["demo"][0], description=COMMANDS["demo"][0])
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
@@ -237,7 +243,7 @@ def _add_demo(sub: Any) -> None:
                                                "reused: -1, -2, ... is appended")
     d.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
     d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
-    d.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    d.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
     d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_cmd_demo)
@@ -263,7 +269,7 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--length", type=POS, default=None,
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
-    ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    ib.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
     ib.add_argument("--cfg", type=float_in(), default=None,
                     help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")

@@ -37,7 +37,7 @@ def demo_keyframes(pipe: InBetweener) -> Keyframes:
     return Keyframes.from_poses(pipe.skeleton, frames, rot, root, fps=pipe.fps, scale=pipe.vae.file_scale)
 
 
-def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: int = 100, seed: int = 0,
+def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: Optional[int] = None, seed: int = 0,
              progress: bool = True, record: Optional[Dict[str, Any]] = None) -> List[Path]:
     """Sample the demo and write ``demo_<method>_NN.bvh``, ``preview.gif`` and ``run.json``
     into the new folder ``out``, all or nothing (:class:`ninb.outputs.OutputSet`).
@@ -52,6 +52,8 @@ def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", ste
         with deferred_interrupts():  # see ninb.outputs.deferred_interrupts
             pipe = InBetweener.from_pretrained(model)
         keys = demo_keyframes(pipe)
+        if steps is None:
+            steps = pipe.default_steps  # the model's default sampler, recorded in run.json as sampled
         length = int(keys.frames.max()) + 1
         samples = pipe.inbetween(keys, length=length, n_samples=n_samples, method=method, steps=steps, seed=seed,
                                  progress=progress)

@@ -42,6 +42,7 @@ from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
 from .motion import Motion, inverse_transform, same_fps
+from .sampling import SamplerDefaults, check_sampler
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
@@ -161,6 +162,8 @@ class InBetweener:
         self.directory = directory
         where = str(Path(directory) / "model.json") if directory is not None else "card"
         self.cfg_defaults = check_cfg_defaults(self.card.get("cfg", {}), where)
+        self.sampler = (check_sampler(self.card["sampler"], where, self.schedule.num_steps, self.guidance)
+                        if "sampler" in self.card else SamplerDefaults())
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
@@ -206,6 +209,12 @@ class InBetweener:
         (EVAL.md), else :data:`DEFAULT_CFG`."""
         check_choice(method, "method", METHODS)
         return self.cfg_defaults.get(method, DEFAULT_CFG)
+
+    @property
+    def default_steps(self) -> int:
+        """The sampling steps of a call that passes ``steps=None`` (the default): the model card's
+        ``sampler.steps`` (:mod:`ninb.sampling`), else 100."""
+        return self.sampler.steps
 
     @property
     def skeleton(self):
@@ -255,7 +264,7 @@ class InBetweener:
                  batch_invariant: bool = False) -> _Options:
         check_choice(method, "method", METHODS)
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
-        steps = check_int(steps, "steps", 1, self.schedule.num_steps)
+        steps = self.sampler.steps if steps is None else check_int(steps, "steps", 1, self.schedule.num_steps)
         cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
         seed = check_optional_int(seed, "seed", 0, _MAX_SEED)
         progress = check_bool(progress, "progress")
@@ -271,7 +280,8 @@ class InBetweener:
                 check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
         if method_kwargs.get("final_inner_steps") is not None:
             check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
-        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **method_kwargs})
+        # the card's guidance, its default sampler's settings at that sampler's steps, the call's options
+        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **self.sampler.overrides(steps), **method_kwargs})
         if seed is None:
             seed = secrets.randbits(63)  # fresh per call; the global torch RNG stays untouched
         return _Options(method, steps, cfg, seed, progress, gcfg, setting, batch_invariant)
@@ -307,7 +317,7 @@ class InBetweener:
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
-                       method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                       method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                        progress: bool = False, threads: Union[None, int, str] = None,
                        batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
@@ -319,8 +329,9 @@ class InBetweener:
                 partial keys the constraint tensor (B, T, 4J + 4) of
                 :func:`ninb.guidance.conditioning.pack_partial`.
             method: one of :data:`ninb.guidance.METHODS`.
-            steps, cfg: sampler steps and classifier-free guidance scale (``None``: the
-                model's for the method, :meth:`default_cfg`).
+            steps: DDIM steps (``None``: the model's default sampler, :attr:`default_steps`; at
+                that count the card's ``sampler.guidance`` applies too, :mod:`ninb.sampling`).
+            cfg: classifier-free guidance scale (``None``: the model's for the method, :meth:`default_cfg`).
             seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
@@ -505,7 +516,7 @@ class InBetweener:
                 torch.from_numpy(np.concatenate([p[1] for p in parts])))
 
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
-                        method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                        method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None,
@@ -524,7 +535,10 @@ class InBetweener:
         nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
-        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`); ``steps=None``
+        with the model's default sampler (:attr:`default_steps` DDIM steps and, at that count, the
+        card's ``sampler.guidance``; :mod:`ninb.sampling`); ``steps=100`` is the sampler the card's
+        ``guidance`` was chosen at.
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
@@ -586,7 +600,7 @@ class InBetweener:
         return out
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
-                  steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
+                  steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:

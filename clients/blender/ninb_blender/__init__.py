@@ -54,7 +54,8 @@ class NINB_OT_generate(bpy.types.Operator):
                            description="keyed frames to send, e.g. 1,41,81 (empty: every frame with a keyframe)")
     n_samples: IntProperty(name="Samples", default=2, min=1, max=64)
     method: EnumProperty(name="Method", items=[(m, m, "") for m in METHODS], default="img")
-    steps: IntProperty(name="Steps", default=50, min=1, max=1000)
+    steps: IntProperty(name="Steps", default=0, min=0, max=1000,
+                       description="sampler steps (0: the server's default, the model's default sampler)")
     seed: IntProperty(name="Seed", default=-1, min=-1, description="-1: a new random seed")
     exact: bpy.props.BoolProperty(name="Hit keys exactly", default=True,
                                   description="post-process the samples so the keyed poses are met exactly")
@@ -112,8 +113,10 @@ class NINB_OT_generate(bpy.types.Operator):
         fps = scene.render.fps / scene.render.fps_base
         doc = {"format": "ninb-keyframes", "version": 1, "fps": fps, "units": {"length": "m", "rotation": "quaternion"},
                "skeleton": {"joints": joints, "parents": parents}, "keys": keys}
-        body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method, "steps": self.steps,
+        body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method,
                 "length": frames[-1] - start + 1, "format": "json", "exact": bool(self.exact)}
+        if self.steps > 0:
+            body["steps"] = self.steps
         if self.seed >= 0:
             body["seed"] = self.seed
         answer = client.post(url, "/v1/inbetween", body, prefs.api_key)

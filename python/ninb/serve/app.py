@@ -185,6 +185,8 @@ class Service:
         if o.n_samples > cfg.max_samples:
             raise RequestError(422, "n_samples", f"{o.n_samples}; at most max_samples={cfg.max_samples}")
         steps = o.steps if o.steps is not None else cfg.default_steps
+        if steps is None:
+            steps = pipe.default_steps  # the model's default sampler (model.json "sampler")
         top = min(cfg.max_steps, pipe.schedule.num_steps)
         if steps > top:
             raise RequestError(422, "steps", f"{steps}; at most {top} (max_steps and the model's schedule)")
@@ -338,7 +340,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
                 "file_scale": float(p.vae.file_scale),
                 "methods": _runnable_methods(p),
                 "default_cfg": {m: p.default_cfg(m) for m in _runnable_methods(p)},
-                "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
+                "max_model_steps": int(p.schedule.num_steps),
+                "limits": {**config.limits(), "default_steps": config.default_steps or p.default_steps},
                 "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
                              "per_request_seeds_in_batches": s.engine.supports_seeds,
                              "bit_exact": bool(config.bit_exact and s.engine.supports_invariant), "joint_masks": False},

@@ -23,7 +23,8 @@ class ServeConfig:
         max_frames: longest output (frames at the request's fps; also bounded by the model window).
         max_samples: most samples one request may ask for.
         max_steps: most sampler steps one request may ask for.
-        default_steps: steps when a request names none.
+        default_steps: steps when a request names none (None: the model's default sampler,
+            :attr:`ninb.InBetweener.default_steps`).
         max_body_bytes: largest request body (JSON or multipart upload).
         max_queue: most requests waiting to be sampled (sync and jobs together).
         max_jobs: most async jobs kept (finished ones are forgotten after ``job_ttl_s``).
@@ -46,7 +47,7 @@ class ServeConfig:
     max_frames: int = 128
     max_samples: int = 16
     max_steps: int = 1000
-    default_steps: int = 50
+    default_steps: Optional[int] = None
     max_body_bytes: int = 8 * 1024 * 1024
     max_queue: int = 64
     max_jobs: int = 256
@@ -62,6 +63,8 @@ class ServeConfig:
         for name in ("max_frames", "max_samples", "max_steps", "default_steps", "max_body_bytes", "max_queue",
                      "max_jobs", "max_batch_rows"):
             v = getattr(self, name)
+            if v is None and name == "default_steps":
+                continue
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise NinbValueError(f"{name}: expected a positive integer, got {v!r}")
         for name in ("job_ttl_s", "request_timeout_s"):
@@ -72,7 +75,7 @@ class ServeConfig:
                 raise NinbValueError(f"{name}: expected 0 to 1000 ms, got {getattr(self, name)!r}")
         if self.max_samples > self.max_batch_rows:
             raise NinbValueError("max_samples: may not exceed max_batch_rows (a request's rows share one batch)")
-        if self.default_steps > self.max_steps:
+        if self.default_steps is not None and self.default_steps > self.max_steps:
             raise NinbValueError("default_steps: may not exceed max_steps")
         if not (isinstance(self.port, int) and 0 <= self.port <= 65535):
             raise NinbValueError(f"port: expected 0 to 65535, got {self.port!r}")

@@ -32,7 +32,7 @@ class Options(BaseModel):
     length: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="output frames at the keys' fps (default: last key + 1)")
     n_samples: int = Field(1, ge=1, le=2**31 - 1, description="motions to sample")
     method: Method = Field("img", description="sampling / guidance method")
-    steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps)")
+    steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps, else the model's default sampler; /v1/model)")
     cfg: Optional[float] = Field(None, ge=-100.0, le=100.0, allow_inf_nan=False,
                                  description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
     seed: Optional[int] = Field(None, ge=0, le=2**63 - 1, description="same seed, same motions")

@@ -63,7 +63,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=d.max_frames, help="longest output a request may ask for")
     p.add_argument("--max-samples", type=int, default=d.max_samples, help="most samples per request")
     p.add_argument("--max-steps", type=int, default=d.max_steps, help="most sampler steps per request")
-    p.add_argument("--default-steps", type=int, default=d.default_steps, help="sampler steps when a request names none")
+    p.add_argument("--default-steps", type=int, default=d.default_steps,
+                   help="sampler steps when a request names none (default: the model's default sampler, model.json 'sampler')")
     p.add_argument("--max-body-bytes", type=int, default=d.max_body_bytes, help="largest request body (413 above)")
     p.add_argument("--max-queue", type=int, default=d.max_queue, help="most requests waiting (429 above)")
     p.add_argument("--request-timeout", type=float, default=d.request_timeout_s, help="seconds a synchronous request may wait (then 429)")

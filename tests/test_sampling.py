@@ -1,0 +1,112 @@
+"""The model card's default sampler (``model.json`` ``sampler``, :mod:`ninb.sampling`)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_fixtures import walk_motion  # noqa: E402
+
+from ninb.errors import CheckpointError  # noqa: E402
+from ninb.keyframes import Keyframes  # noqa: E402
+from ninb.pipeline import InBetweener  # noqa: E402
+from ninb.sampling import REFERENCE_STEPS  # noqa: E402
+
+SAMPLER = {"steps": 3, "guidance": {"final_inner_steps": 9, "guide_frac": 1.0}}
+
+
+def _with_card(src: Path, dst: Path, **fields) -> Path:
+    shutil.copytree(src, dst)
+    card = json.loads((dst / "model.json").read_text())
+    card.update(fields)
+    (dst / "model.json").write_text(json.dumps(card))
+    return dst
+
+
+@pytest.fixture(scope="module")
+def fast_dir(tiny_model_dir, tmp_path_factory) -> Path:
+    return _with_card(tiny_model_dir, tmp_path_factory.mktemp("fast") / "m", sampler=SAMPLER)
+
+
+@pytest.fixture(scope="module")
+def fast_pipe(fast_dir):
+    return InBetweener.from_pretrained(fast_dir)
+
+
+@pytest.fixture(scope="module")
+def keys():
+    return Keyframes.from_motion(walk_motion(), [0, 20, 40])
+
+
+def _bits(ms):
+    return np.stack([m.local_rot for m in ms]), np.stack([m.root_pos for m in ms])
+
+
+def _same(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(_bits(a), _bits(b)))
+
+
+def test_default_call_samples_the_cards_sampler(fast_pipe, tiny_pipe, keys):
+    assert fast_pipe.default_steps == 3 and tiny_pipe.default_steps == REFERENCE_STEPS
+    default = fast_pipe.inbetween(keys, length=41, n_samples=2, seed=0)
+    assert _same(default, fast_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3))
+    # the card's sampler.guidance applies at its steps: without it (the card's guidance alone) the samples differ
+    plain = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3)
+    assert not _same(default, plain)
+    base = tiny_pipe.guidance
+    again = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3, **SAMPLER["guidance"])
+    assert _same(default, again) and base.final_inner_steps != 9
+    # a call's own guidance option wins over the sampler's
+    own = fast_pipe.inbetween(keys, length=41, n_samples=2, seed=0, final_inner_steps=base.final_inner_steps,
+                              guide_frac=base.guide_frac)
+    assert _same(own, plain)
+
+
+def test_reference_steps_are_bit_for_bit_the_cards_guidance_alone(fast_pipe, tiny_pipe, keys):
+    """``steps=100`` samples as a card without ``sampler`` does (today's 100-step IMG), for every row."""
+    a = fast_pipe.inbetween(keys, length=41, n_samples=2, seed=5, steps=100)
+    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=5, steps=100)
+    c = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=5)  # no sampler field: 100 steps by default
+    assert _same(a, b) and _same(b, c)
+    assert not _same(a, fast_pipe.inbetween(keys, length=41, n_samples=2, seed=5))
+
+
+def test_demo_records_the_default_steps(fast_dir, tmp_path):
+    from ninb.demo import run_demo
+
+    paths = run_demo(str(fast_dir), tmp_path / "demo", n_samples=1, progress=False)
+    assert json.loads(paths[-1].read_text())["steps"] == 3
+
+
+BAD = [
+    ("not-object", 8, "sampler: expected an object"),
+    ("unknown", {"steps": 8, "student": "x"}, "sampler: unknown fields ['student']"),
+    ("missing", {"guidance": {}}, "sampler.steps: missing"),
+    ("zero", {"steps": 0}, "sampler.steps"),
+    ("string", {"steps": "8"}, "sampler.steps"),
+    ("float", {"steps": 8.0}, "sampler.steps"),
+    ("beyond-schedule", {"steps": 100_000}, "sampler.steps"),
+    ("guidance-type", {"steps": 8, "guidance": [1]}, "sampler.guidance: expected an object"),
+    ("guidance-field", {"steps": 8, "guidance": {"final_steps": 3}}, "sampler.guidance"),
+    ("guidance-value", {"steps": 8, "guidance": {"guide_frac": 2.0}}, "sampler.guidance"),
+]
+
+
+@pytest.mark.parametrize("value, text", [c[1:] for c in BAD], ids=[c[0] for c in BAD])
+def test_bad_sampler_field_names_the_card_and_field(tiny_model_dir, tmp_path, value, text):
+    d = _with_card(tiny_model_dir, tmp_path / "m", sampler=value)
+    with pytest.raises(CheckpointError) as e:
+        InBetweener.from_pretrained(d)
+    assert str(d / "model.json") in str(e.value) and text in str(e.value), str(e.value)
+
+
+def test_shipped_card_names_a_few_step_default():
+    pipe = InBetweener.from_pretrained("bandai-small")
+    assert pipe.default_steps < REFERENCE_STEPS
+    assert pipe.sampler.overrides(REFERENCE_STEPS) == {}
