@@ -12,10 +12,16 @@ hits all alike):
 
 - ``one``: one 128-frame in-between, default and ``steps=100`` (the ratio: the speed-up);
 - ``four``: 4 samples of one keyframe set, default and ``steps=100``;
-- ``batch32``: 32 keyframe sets, one sample each, through ``inbetween_batch``, default;
+- ``batch32``: 32 keyframe sets, one sample each, through ``inbetween_batch``, default (bit-exact
+  blocks of 4 rows per set, docs/reproducibility.md), and ``batch32_chunked`` with
+  ``batch_invariant=False`` (one run of 32 rows);
 - ``chain1024``: one 1,024-frame chained request (keys every ~128 frames), default, and its ratio to ``one``;
 - ``loaded``: ``one`` (default) beside one CPU-bound process (``python -c "while True: pass"``,
   started before the call and killed after), and its ratio to ``one`` idle.
+
+Each cell reports wall seconds and the process's CPU seconds (``time.process_time``: on a machine
+shared with other work the CPU ratio is the steadier one). With ``--data`` the keyframe error (cm,
+mean over the keys of the ``one`` rounds) of the default call and of ``steps=100`` is reported too.
 
 Targets: ``one`` >= 10x faster than ``steps=100``; ``four`` < 1 s; ``batch32`` < 5 s;
 ``chain1024`` <= 9x ``one``; ``loaded`` <= 1.6x idle.
@@ -68,10 +74,20 @@ def _long_keys(pipe, keys, length: int):
     return Keyframes(keys.skeleton, frames, rot, root, keys.fps)
 
 
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
+def _timed(fn):
+    """(wall seconds, process CPU seconds, result) of ``fn()``."""
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - t, time.process_time() - c, out
+
+
+def _keys_cm(motion, keys) -> float:
+    """Mean world-space joint-position error (cm) at the key frames."""
+    from ninb import Motion
+
+    pos = motion.global_positions()
+    want = Motion(keys.skeleton, keys.local_rot, keys.root_pos, fps=keys.fps).global_positions()
+    return float(np.linalg.norm(pos[keys.frames] - want, axis=-1).mean() * 100.0)
 
 
 def main() -> None:
@@ -95,31 +111,44 @@ def main() -> None:
         "four": lambda r: pipe.inbetween(one[r], length=128, n_samples=4, seed=r),
         "four_100": lambda r: pipe.inbetween(one[r], length=128, n_samples=4, seed=r, steps=100),
         "batch32": lambda r: pipe.inbetween_batch(sets, length=128, seed=r),
+        "batch32_chunked": lambda r: pipe.inbetween_batch(sets, length=128, seed=r, batch_invariant=False),
         "chain1024": lambda r: pipe.inbetween(long_keys, length=1024, seed=r),
     }
     pipe.inbetween(one[0], length=128, seed=0)  # warm-up: caches, the bfloat16 copy, the thread pool
     times = {k: [] for k in list(cells) + ["loaded"]}
+    cpu = {k: [] for k in times}
+    keys_err = {"one": [], "one_100": []}
     loads = []
     for r in range(a.rounds):
         for name, fn in cells.items():
             loads.append(os.getloadavg()[0])
-            times[name].append(_timed(lambda: fn(r)))
+            w, c, out = _timed(lambda: fn(r))
+            times[name].append(w)
+            cpu[name].append(c)
+            if name in keys_err:
+                keys_err[name].append(_keys_cm(out[0], one[r]))
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
         try:
             time.sleep(0.5)
-            times["loaded"].append(_timed(lambda: cells["one"](r)))
+            w, c, _ = _timed(lambda: cells["one"](r))
+            times["loaded"].append(w)
+            cpu["loaded"].append(c)
         finally:
             busy.kill()
             busy.wait()
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     summary = {
         "model": a.model, "default_steps": pipe.default_steps, "sampler": pipe.sampler.to_dict(),
         "keys": "validation windows, Random K=5" if a.data else "model card demo keys",
         "rounds": a.rounds, "torch": torch.__version__, "cpu_count": os.cpu_count(),
         "load1_mean": round(float(np.mean(loads)), 2),
         "seconds": {k: round(v, 3) for k, v in med.items()},
+        "cpu_seconds": {k: round(v, 3) for k, v in med_cpu.items()},
+        "keys_cm": {k: round(float(np.mean(v)), 3) for k, v in keys_err.items()} if a.data else None,
         "ratios": {
             "one: steps=100 / default": round(med["one_100"] / med["one"], 2),
+            "one: steps=100 / default (CPU)": round(med_cpu["one_100"] / med_cpu["one"], 2),
             "four: steps=100 / default": round(med["four_100"] / med["four"], 2),
             "chain1024 / one": round(med["chain1024"] / med["one"], 2),
             "loaded / idle (one)": round(med["loaded"] / med["one"], 2),
@@ -128,6 +157,7 @@ def main() -> None:
             "one >= 10x faster": med["one_100"] / med["one"] >= 10.0,
             "four < 1 s": med["four"] < 1.0,
             "batch32 < 5 s": med["batch32"] < 5.0,
+            "batch32_chunked < 5 s": med["batch32_chunked"] < 5.0,
             "chain1024 <= 9x one": med["chain1024"] <= 9.0 * med["one"],
             "loaded <= 1.6x idle": med["loaded"] <= 1.6 * med["one"],
         },

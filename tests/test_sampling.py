@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from model_fixtures import walk_motion  # tests/ is on sys.path (conftest.py)
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import walk_motion  # noqa: E402
-
-from ninb.errors import CheckpointError  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.pipeline import InBetweener  # noqa: E402
-from ninb.sampling import REFERENCE_STEPS  # noqa: E402
+import ninb.pipeline as pipeline_module
+from ninb.errors import CheckpointError, NinbValueError
+from ninb.guidance.config import GuidanceConfig
+from ninb.keyframes import Keyframes
+from ninb.pipeline import InBetweener
+from ninb.sampling import REFERENCE_STEPS
 
 SAMPLER = {"steps": 3, "guidance": {"final_inner_steps": 9, "guide_frac": 1.0}}
 
@@ -75,6 +74,39 @@ def test_reference_steps_are_bit_for_bit_the_cards_guidance_alone(fast_pipe, tin
     c = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=5)  # no sampler field: 100 steps by default
     assert _same(a, b) and _same(b, c)
     assert not _same(a, fast_pipe.inbetween(keys, length=41, n_samples=2, seed=5))
+
+
+def test_reference_steps_sample_with_the_cards_guidance_alone(fast_pipe, tiny_pipe, keys):
+    """What ``steps=100`` hands the sampler is the card's guidance, the configuration of a card
+    without ``sampler``; the default steps get the sampler's fields on top."""
+    card = GuidanceConfig.from_dict(fast_pipe.card["guidance"]) if "guidance" in fast_pipe.card else fast_pipe.guidance
+    ref = fast_pipe._options("img", REFERENCE_STEPS, None, 0, False, None, {})
+    old = tiny_pipe._options("img", REFERENCE_STEPS, None, 0, False, None, {})
+    assert ref.gcfg == old.gcfg == card and ref.steps == old.steps == REFERENCE_STEPS
+    fast = fast_pipe._options("img", None, None, 0, False, None, {})
+    assert fast.steps == SAMPLER["steps"]
+    assert fast.gcfg == GuidanceConfig.from_dict({**card.to_dict(), **SAMPLER["guidance"]})
+
+
+def test_optimisers_keep_their_iteration_count(fast_pipe):
+    """``steps=None`` picks the few-step DDIM sampler for the DDIM methods only: DNO and latent-opt,
+    whose ``steps`` counts iterations, keep the reference count."""
+    assert fast_pipe._options("dno", None, None, 0, False, None, {}).gcfg.dno_steps == REFERENCE_STEPS
+    assert fast_pipe._options("latent-opt", None, None, 0, False, None, {}).gcfg.lo_steps == REFERENCE_STEPS
+    assert fast_pipe._options("none", None, None, 0, False, None, {}).steps == SAMPLER["steps"]
+
+
+@pytest.mark.parametrize("steps", [0, -1, 1001, 10**9, 2.5, "6", True, float("nan")])
+def test_unsupported_step_count_is_refused_before_any_work(fast_pipe, keys, monkeypatch, steps):
+    def no_sampling(*a, **k):
+        raise AssertionError("sampled with a bad step count")
+
+    monkeypatch.setattr(pipeline_module, "run_method", no_sampling)
+    for call in (lambda: fast_pipe.inbetween(keys, length=41, steps=steps),
+                 lambda: fast_pipe.inbetween_batch([keys], length=41, steps=steps)):
+        with pytest.raises(NinbValueError) as e:
+            call()
+        assert "steps" in str(e.value), str(e.value)
 
 
 def test_demo_records_the_default_steps(fast_dir, tmp_path):
