@@ -20,7 +20,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tuple
 
-from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, check_out_folder, float_in, frame_list, int_in, joint_list
+from .cli_args import CFG, FRAMES_HELP, JOINTS_HELP, N_SAMPLES, POS, SEED, SHARED, check_out_folder, float_in, frame_list, int_in, joint_list
 from .device import DEVICE_HELP, device_option
 from .errors import NinbError
 
@@ -174,7 +174,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             from .device import resolve_device
             from .pipeline import InBetweener
             from .view import write_motions_page
-            from .viz import render_gif
+            from .viz import ffmpeg_path, render_gif, render_mp4
 
             pipe = InBetweener.from_pretrained(a.model, device=resolve_device(a.device, "--device"))
         keys, extra = _inbetween_keys(a, src, pipe)
@@ -182,6 +182,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         stem = src.stem + "_" + a.method
         if a.cfg is None:
             a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
+        if a.steps is None:
+            a.steps = pipe.default_steps  # recorded in run.json as sampled
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup,
                                  rig=None if a.rig == "none" else a.rig)
@@ -189,6 +191,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
             s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
+            if ffmpeg_path():
+                s.write(f"{stem}_preview.mp4", functools.partial(render_mp4, samples, key_frames=keys.frames.tolist()))
             s.write(f"{stem}_preview.html", functools.partial(write_motions_page, samples, keys=keys, title=f"ninb: {stem}"))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
                   **extra, "fps": float(keys.fps), "scale": float(keys.scale), "length": length}
@@ -241,14 +245,18 @@ def _methods() -> Sequence[str]:
     return METHODS
 
 
+STEPS_HELP = ("sampling steps (default: the model's default sampler, model.json 'sampler'; 100: the sampler "
+              "its guidance was tuned at; docs/sampling.md)")
+
+
 def _add_demo(sub: Any) -> None:
     d = sub.add_parser("demo", help=COMMANDS["demo"][0], description=COMMANDS["demo"][0])
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
     d.add_argument("--out", default=None, help="output folder (default: ./ninb-demo); an existing one is never "
                                                "reused: -1, -2, ... is appended")
-    d.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
+    d.add_argument("--samples", type=N_SAMPLES, default=4, help="number of in-betweens")
     d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
-    d.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    d.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
     d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_cmd_demo)
@@ -266,7 +274,7 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--keys", default=None, help="keyframes as a ninb-keyframes JSON document (versions 1 and 2: "
                     "full-body keys, joint positions, root paths, waypoints, facing) instead of INPUT and --frames; "
                     "loaded onto the model's skeleton")
-    ib.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
+    ib.add_argument("--samples", type=N_SAMPLES, default=4, help="number of in-betweens")
     ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
                                                  "with --overwrite")
@@ -274,8 +282,8 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--length", type=POS, default=None,
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
-    ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
-    ib.add_argument("--cfg", type=float_in(), default=None,
+    ib.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
+    ib.add_argument("--cfg", type=CFG, default=None,
                     help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     ib.add_argument("--scale", type=float_in(positive=True), default=None,

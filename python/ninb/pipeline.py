@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
+from ._checks import (MAX_ROWS, SEED_MAX, check_bool, check_cfg, check_choice, check_float, check_int,
+                      check_n_samples, check_seed)
 from ._model_checks import check_card, check_skeleton, check_units
 from .chaining import MAX_LENGTH, WindowJob, chain
 from .device import DeviceArg, resolve_device
@@ -44,13 +45,11 @@ from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
 from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
+from .sampling import REFERENCE_STEPS, SamplerDefaults, check_sampler
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
-#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
-#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
-MAX_ROWS = 4096
 #: cap on the baselines' optimisation iterations (``lo_steps``, ``dno_steps``; defaults 600, 300).
 MAX_ITERATIONS = 10_000
 #: cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
@@ -65,7 +64,6 @@ DEFAULT_MEMORY_BUDGET = 1 << 30
 ROW_BLOCK = 4
 #: classifier-free guidance scale of a method the model card's ``cfg`` does not name
 DEFAULT_CFG = 1.2
-_MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
 _MIN_FPS = 1e-3
 _MAX_SEED = SEED_MAX
@@ -119,7 +117,7 @@ def check_cfg_defaults(value, where: str) -> dict:
         if method not in METHODS:
             raise CheckpointError(f"{where}: cfg.{method}: unknown method; expected one of {', '.join(METHODS)}")
         try:
-            out[method] = check_float(scale, f"cfg.{method}", 0.0, _MAX_CFG, error=CheckpointError)
+            out[method] = check_cfg(scale, f"cfg.{method}", CheckpointError)
         except CheckpointError as e:
             raise CheckpointError(f"{where}: {e}") from None
     return out
@@ -193,6 +191,8 @@ class InBetweener:
         self.directory = directory
         where = str(Path(directory) / "model.json") if directory is not None else "card"
         self.cfg_defaults = check_cfg_defaults(self.card.get("cfg", {}), where)
+        self.sampler = (check_sampler(self.card["sampler"], where, self.schedule.num_steps, self.guidance)
+                        if "sampler" in self.card else SamplerDefaults())
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
@@ -238,6 +238,12 @@ class InBetweener:
         (EVAL.md), else :data:`DEFAULT_CFG`."""
         check_choice(method, "method", METHODS)
         return self.cfg_defaults.get(method, DEFAULT_CFG)
+
+    @property
+    def default_steps(self) -> int:
+        """The sampling steps of a call that passes ``steps=None`` (the default): the model card's
+        ``sampler.steps`` (:mod:`ninb.sampling`), else 100."""
+        return self.sampler.steps
 
     @property
     def skeleton(self):
@@ -291,8 +297,10 @@ class InBetweener:
                  batch_invariant: bool = False) -> _Options:
         check_choice(method, "method", METHODS)
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
+        if steps is None:  # the default sampler is a DDIM one; the optimisers keep their iteration count
+            steps = REFERENCE_STEPS if method in _ITERATION_OPTIONS else self.sampler.steps
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
-        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
+        cfg = self.default_cfg(method) if cfg is None else check_cfg(cfg)
         seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
@@ -307,7 +315,8 @@ class InBetweener:
                 check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
         if method_kwargs.get("final_inner_steps") is not None:
             check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
-        given = {**self.guidance.to_dict(), **method_kwargs}
+        # the card's guidance, its default sampler's settings at that sampler's steps, the call's options
+        given = {**self.guidance.to_dict(), **self.sampler.overrides(steps), **method_kwargs}
         iterations = _ITERATION_OPTIONS.get(method)
         if iterations is not None and iterations not in method_kwargs and iterations not in self.card.get("guidance", {}):
             given[iterations] = steps  # `steps` bounds the work of every method, the optimisers' too
@@ -350,7 +359,7 @@ class InBetweener:
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
-                       method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                       method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                        progress: bool = False, threads: Union[None, int, str] = None,
                        batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
@@ -362,8 +371,9 @@ class InBetweener:
                 partial keys the constraint tensor (B, T, 4J + 4) of
                 :func:`ninb.guidance.conditioning.pack_partial`.
             method: one of :data:`ninb.guidance.METHODS`.
-            steps, cfg: sampler steps and classifier-free guidance scale (``None``: the
-                model's for the method, :meth:`default_cfg`).
+            steps: DDIM steps (``None``: the model's default sampler, :attr:`default_steps`; at
+                that count the card's ``sampler.guidance`` applies too, :mod:`ninb.sampling`).
+            cfg: classifier-free guidance scale (``None``: the model's for the method, :meth:`default_cfg`).
             seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
@@ -555,7 +565,7 @@ class InBetweener:
         return self._reference
 
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
-                        method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                        method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
@@ -574,7 +584,10 @@ class InBetweener:
         nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
-        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`); ``steps=None``
+        with the model's default sampler (:attr:`default_steps` DDIM steps and, at that count, the
+        card's ``sampler.guidance``; :mod:`ninb.sampling`); ``steps=100`` is the sampler the card's
+        ``guidance`` was chosen at.
         Keys on another humanoid rig are retargeted onto the model's skeleton and the outputs back
         onto theirs (``rig``: ``"auto"`` detects the joint map, or a preset name, a
         :class:`ninb.JointMap`, a map file; ``None`` takes the model's skeleton only; docs/rigs.md).
@@ -586,7 +599,7 @@ class InBetweener:
             raise NinbValueError(f"cleanup: expected None or 'feet', got {cleanup!r}")
         opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
         length = check_int(length, "length", 1, error=KeyframeError)
-        n_samples = check_int(n_samples, "n_samples", 1, MAX_ROWS)
+        n_samples = check_n_samples(n_samples)
         snap_keys = check_bool(snap_keys, "snap_keys")
         if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence):
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
@@ -642,7 +655,7 @@ class InBetweener:
         return out
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
-                  steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
+                  steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",

@@ -11,7 +11,7 @@ from typing import Any, Dict, Optional, Tuple
 
 from ..errors import KeyframeError, NinbError
 
-__all__ = ["add_parser", "RIG_HELP", "load_rig_motion", "rig_option", "own_skeleton"]
+__all__ = ["add_parser", "RIG_HELP", "load_rig_motion", "rig_option", "own_skeleton", "own_skeleton_doc"]
 
 
 def own_skeleton(path: Path, model_skeleton: Any) -> bool:
@@ -19,11 +19,27 @@ def own_skeleton(path: Path, model_skeleton: Any) -> bool:
     not the model's: its keys are then on that rig."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        sk = doc.get("skeleton") if isinstance(doc, dict) else None
-        return (isinstance(sk, dict) and "parents" in sk and "offsets" in sk
-                and list(sk.get("joints") or []) != list(model_skeleton.names))
     except (OSError, ValueError):
         return False  # the loader reports what is wrong with the file
+    return own_skeleton_doc(doc, model_skeleton)
+
+
+def own_skeleton_doc(doc: Any, model_skeleton: Any) -> bool:
+    """:func:`own_skeleton` of a parsed keys document: its joints are not the model's, and its keys
+    name its own joints (a document that names the model's joints is read as meant for the model,
+    whose loader then says what differs)."""
+    sk = doc.get("skeleton") if isinstance(doc, dict) else None
+    if not (isinstance(sk, dict) and "parents" in sk and "offsets" in sk and isinstance(sk.get("joints"), list)):
+        return False
+    joints = [j for j in sk["joints"] if isinstance(j, str)]
+    if joints == list(model_skeleton.names):
+        return False
+    keys = doc.get("keys")
+    for k in keys if isinstance(keys, list) else []:
+        named = k.get("rotations") if isinstance(k, dict) else None
+        if isinstance(named, dict) and not set(named) <= set(joints):
+            return False
+    return True
 
 RIG_HELP = ("the input's joint map: auto (detect it from names and topology), a preset "
             "(bandai, cmu, cmu-asf, mixamo, lafan1, smpl, smplx, unreal, rigify, biped) or a joint map JSON file")
@@ -49,15 +65,21 @@ def load_rig_motion(path: Path, scale: Optional[float], rig: Any = "auto", model
     A file on ``model_skeleton`` with ``rig`` ``None`` is only loaded (its units are the model's check)."""
     from ..io.bvh import load_bvh
     from .adapter import resolve_rig, same_rig
-    from .units import infer_units
+    from .units import check_height, infer_units
 
     motion = load_bvh(path, scale=1.0 if scale is None else scale)
     if rig is None and (model_skeleton is None or same_rig(motion.skeleton, model_skeleton)):
         return motion, {}
+    # the height is measured in file units (a huge --scale would overflow the bone lengths), and
+    # a given --scale is taken as it is: the pipeline's units check judges it against the model
+    in_file_units = motion if scale in (None, 1.0) else load_bvh(path, scale=1.0)
     try:
-        jm = resolve_rig(rig if rig is not None else "auto", motion.skeleton)
-        idx = jm.indices(motion.skeleton)
-        unit, per, height = infer_units(motion.skeleton, idx, 1.0 if scale is None else scale)
+        jm = resolve_rig(rig if rig is not None else "auto", in_file_units.skeleton)
+        idx = jm.indices(in_file_units.skeleton)
+        if scale is None:
+            unit, per, height = infer_units(in_file_units.skeleton, idx)
+        else:
+            height = check_height(motion.skeleton, idx, scale)
     except KeyframeError as e:
         raise KeyframeError(f"{path}: {e}") from None
     record: Dict[str, Any] = {"preset": jm.preset, "height_m": round(height, 4)}
@@ -103,6 +125,7 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
     from ..io.bvh import load_bvh, save_bvh
     from .joint_map import JointMap
     from .retarget import retarget
+    from .units import infer_units
 
     src, to, out = Path(a.src), Path(a.to), Path(a.out)
     for p, what in ((src, "src"), (to, "--to")):
@@ -116,6 +139,12 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
     for given, motion_path in ((a.source_map, src), (a.target_map, to)):
         maps.append(None if given is None else JointMap.from_json(given))
     source, target = load_bvh(src), load_bvh(to)
+    for motion, path, jm in ((source, src, maps[0]), (target, to, maps[1])):
+        try:
+            jm = JointMap.detect(motion.skeleton) if jm is None else jm
+            infer_units(motion.skeleton, jm.indices(motion.skeleton))
+        except KeyframeError as e:
+            raise KeyframeError(f"{path}: {e}") from None
     try:
         moved = retarget(source, target, maps[0], maps[1])
     except KeyframeError as e:

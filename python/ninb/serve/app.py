@@ -20,6 +20,8 @@ from starlette.requests import ClientDisconnect
 from ..errors import BvhError, KeyframeError, NinbError
 from ..keyframes import Keyframes
 from ..keyframes_json import JsonTextError, keyframes_from_json, keyframes_to_dict, load_json
+from ..rig.adapter import check_rig
+from ..rig.commands import own_skeleton_doc
 from .config import ServeConfig
 from .engine import Engine, RequestError, Work
 from .schemas import ErrorBody, InbetweenAnswer, InbetweenRequest, JobStatus, Options, keyframes_doc_schema
@@ -145,11 +147,15 @@ class Service:
             req = InbetweenRequest.model_validate(doc)
         except ValidationError as e:
             raise _invalid(e) from None
+        own = own_skeleton_doc(req.keyframes, self.engine.pipe.skeleton)  # keys on the client's own rig
         try:
-            keys = keyframes_from_json(req.keyframes, skeleton=self.engine.pipe.skeleton, path="$.keyframes")
+            keys = keyframes_from_json(req.keyframes, skeleton=None if own else self.engine.pipe.skeleton,
+                                       path="$.keyframes")
         except KeyframeError as e:
             where, _, msg = str(e).partition(": ")
             raise RequestError(422, where, msg or where) from None
+        if own:
+            self._check_rig(keys, "keyframes.skeleton")
         units = req.keyframes.get("units") or {}
         out = {"format": req.format or "json", "rotation": units.get("rotation", "quaternion"),
                "length_unit": units.get("length", "m")}
@@ -203,13 +209,23 @@ class Service:
             raise RequestError(422, "frames", str(e).removeprefix("frames: ")) from None
         except NinbError as e:
             raise RequestError(422, "bvh", str(e)) from None
+        self._check_rig(keys, "bvh")
         return self._work(keys, opts), {"format": opts.format or "bvh", "rotation": "quaternion", "length_unit": "m"}
+
+    def _check_rig(self, keys: Keyframes, field: str) -> None:
+        """A rig the pipeline would refuse (not a humanoid, no person's height) is a 422 now."""
+        try:
+            check_rig(keys, self.engine.pipe.skeleton)
+        except KeyframeError as e:
+            raise RequestError(422, field, str(e)) from None
 
     def _work(self, keys: Keyframes, o: Options) -> Work:
         cfg, pipe = self.config, self.engine.pipe
         if o.n_samples > cfg.max_samples:
             raise RequestError(422, "n_samples", f"{o.n_samples}; at most max_samples={cfg.max_samples}")
         steps = o.steps if o.steps is not None else cfg.default_steps
+        if steps is None:
+            steps = pipe.default_steps  # the model's default sampler (model.json "sampler")
         top = min(cfg.max_steps, pipe.schedule.num_steps)
         if steps > top:
             raise RequestError(422, "steps", f"{steps}; at most {top} (max_steps and the model's schedule)")
@@ -374,7 +390,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
                 "file_scale": float(p.vae.file_scale),
                 "methods": _runnable_methods(p),
                 "default_cfg": {m: p.default_cfg(m) for m in _runnable_methods(p)},
-                "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
+                "max_model_steps": int(p.schedule.num_steps),
+                "limits": {**config.limits(), "default_steps": config.default_steps or p.default_steps},
                 "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
                              "per_request_seeds_in_batches": s.engine.supports_seeds,
                              "bit_exact": bool(config.bit_exact and s.engine.supports_invariant), "joint_masks": False},

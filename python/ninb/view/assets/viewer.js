@@ -11,6 +11,23 @@
   // (its lowest 5 % of heights) and moving slower than 0.2 m/s over the ground
   const CONTACT_MARGIN = 0.02, CONTACT_SPEED = 0.2;
 
+  // lengths in a BVH file's own units: the unit (metres per unit, as ninb.rig.units) that makes
+  // the figure's height at its first frame the closest to a standing person's (ninb.view.scene)
+  const UNITS = { m: 1, cm: 0.01, mm: 0.001, in: 0.0254, ft: 0.3048, dm: 0.1, cmu: 0.0254 / 0.45 };
+  const FIGURE_HEIGHT = 1.6;
+
+  function unitOf(pos, J) {
+    let lo = Infinity, hi = -Infinity;
+    for (let j = 0; j < J; j++) { lo = Math.min(lo, pos[j * 3 + 1]); hi = Math.max(hi, pos[j * 3 + 1]); }
+    const h = hi - lo;
+    if (!(h > 0 && Number.isFinite(h))) return { name: "m", metres: 1 };
+    let best = "m";
+    for (const u of Object.keys(UNITS)) {
+      if (Math.abs(Math.log((h * UNITS[u]) / FIGURE_HEIGHT)) < Math.abs(Math.log((h * UNITS[best]) / FIGURE_HEIGHT))) best = u;
+    }
+    return { name: best, metres: UNITS[best] };
+  }
+
   function decodeScene(scene) {
     const one = (m) => {
       const raw = atob(m.positions.data);
@@ -57,9 +74,42 @@
     return out;
   }
 
+  // a ball per joint: 2.8 cm, a third of the bone to its parent at most (fingers, toes, end joints
+  // stay thin on a 55-joint rig), 7 cm on the head (a joint named head, not its top or end)
+  function jointRadii(m) {
+    const J = m.joints.length;
+    return m.joints.map((n, j) => {
+      if (/head/i.test(n) && !/top|end|nub|site/i.test(n)) return 0.07;
+      const p = m.parents[j];
+      if (p < 0) return 0.028;
+      const len = Math.hypot(m.pos[j * 3] - m.pos[p * 3], m.pos[j * 3 + 1] - m.pos[p * 3 + 1], m.pos[j * 3 + 2] - m.pos[p * 3 + 2]);
+      return Math.max(0.006, Math.min(0.028, len / 3));
+    });
+  }
+
   const UP = new T.Vector3(0, 1, 0);
   const BONE = new T.CylinderGeometry(1, 1, 1, 6, 1, true);
   const BALL = new T.SphereGeometry(1, 8, 6);
+  const RING = new T.RingGeometry(0.05, 0.085, 24);  // a foot on the ground at the frame shown
+  const RING_MAT = new T.MeshBasicMaterial({ color: CONTACT_COLOUR, side: T.DoubleSide });
+  const KEY_DOT_MAT = new T.MeshBasicMaterial({ color: KEY_COLOUR, side: T.DoubleSide });
+  // the ground grid: 1 m lines as plain line segments (three's GridHelper colours them per vertex,
+  // which costs a shader program of its own: slow to compile under software WebGL)
+  const GRID_MAT = new T.LineBasicMaterial({ color: 0xd0d0ca }), AXIS_MAT = new T.LineBasicMaterial({ color: 0x9a9a94 });
+
+  function grid(extent, cx, cz, y) {
+    const half = extent / 2, lines = [], axes = [];
+    for (let k = -Math.floor(half); k <= Math.floor(half); k++) {  // on whole metres; x = 0 and z = 0 darker
+      const to = Math.abs(cx + k) < 1e-9 ? axes : lines;
+      to.push(new T.Vector3(cx + k, y, cz - half), new T.Vector3(cx + k, y, cz + half));
+      const tz = Math.abs(cz + k) < 1e-9 ? axes : lines;
+      tz.push(new T.Vector3(cx - half, y, cz + k), new T.Vector3(cx + half, y, cz + k));
+    }
+    const g = new T.Group();
+    g.add(new T.LineSegments(new T.BufferGeometry().setFromPoints(lines), GRID_MAT));
+    if (axes.length) g.add(new T.LineSegments(new T.BufferGeometry().setFromPoints(axes), AXIS_MAT));
+    return g;
+  }
 
   class Figure {  // one skeleton: two instanced meshes (bones, joints), posed from a frame of positions
     constructor(group, m, colour, opacity) {
@@ -68,7 +118,7 @@
       this.mat = new T.MeshLambertMaterial({ color: colour, transparent: opacity < 1, opacity, depthWrite: opacity >= 1 });
       this.boneJoints = [];
       for (let j = 0; j < m.joints.length; j++) if (m.parents[j] >= 0) this.boneJoints.push(j);
-      this.radius = m.joints.map((n) => (/head/i.test(n) ? 0.07 : 0.028));
+      this.radius = jointRadii(m);
       this.bones = new T.InstancedMesh(BONE, this.mat, Math.max(1, this.boneJoints.length));
       this.balls = new T.InstancedMesh(BALL, this.mat, m.joints.length);
       for (const mesh of [this.bones, this.balls]) {
@@ -204,11 +254,13 @@
       d.motions.forEach((m, i) => {
         const off = this.offsets[i], J = m.joints.length, colour = COLOURS[i % COLOURS.length];
         const path = [];
+        let top = ground;  // the highest joint of the motion, for the camera's fit
+        for (let k = 1; k < m.pos.length; k += 3) top = Math.max(top, m.pos[k]);
         for (let f = 0; f < m.frames; f++) {
           const p = new T.Vector3(m.pos[f * J * 3] + off.x, ground + 0.004, m.pos[f * J * 3 + 2] + off.z);
           path.push(p);
           box.expandByPoint(p);
-          box.expandByPoint(new T.Vector3(p.x, m.pos[f * J * 3 + 1] + 0.9, p.z));
+          box.expandByPoint(new T.Vector3(p.x, top, p.z));
         }
         const line = new T.Line(new T.BufferGeometry().setFromPoints(path), new T.LineBasicMaterial({ color: colour }));
         line.userData.motion = i;
@@ -222,7 +274,7 @@
         dots.userData.motion = i;
         this.content.add(dots);
         const now = this.contacts[i].map(() => {
-          const ring = new T.Mesh(new T.RingGeometry(0.05, 0.085, 24), new T.MeshBasicMaterial({ color: CONTACT_COLOUR, side: T.DoubleSide }));
+          const ring = new T.Mesh(RING, RING_MAT);
           ring.rotation.x = -Math.PI / 2;
           ring.userData.motion = i;
           this.content.add(ring);
@@ -245,7 +297,7 @@
             this.content.add(ghost);
             this.ghosts.push({ key: k, mat });
             const jp = g * d.ghosts.joints.length * 3;
-            const dot = new T.Mesh(BALL, new T.MeshBasicMaterial({ color: KEY_COLOUR }));
+            const dot = new T.Mesh(BALL, KEY_DOT_MAT);
             dot.scale.set(0.04, 0.01, 0.04);
             dot.position.set(d.ghosts.pos[jp] + off.x, ground + 0.01, d.ghosts.pos[jp + 2] + off.z);
             dot.userData.motion = i;
@@ -255,13 +307,15 @@
       });
       const size = box.getSize(new T.Vector3()), centre = box.getCenter(new T.Vector3());
       const extent = Math.ceil(Math.max(size.x, size.z) + 4);
-      const grid = new T.GridHelper(extent, extent, 0x9a9a94, 0xd0d0ca);
-      grid.position.set(Math.round(centre.x), ground, Math.round(centre.z));
-      this.content.add(grid);
+      this.content.add(grid(extent, Math.round(centre.x), Math.round(centre.z), ground));
       if (!keepCamera) {
-        const r = Math.max(1.5, 0.5 * size.length());
-        this.controls.target.set(centre.x, ground + Math.min(1, size.y / 2), centre.z);
-        this.camera.position.set(centre.x + r * 1.1, ground + r * 0.65, centre.z + r * 1.3);
+        // the box's bounding sphere fits the narrower of the two fields of view
+        const radius = Math.max(0.9, 0.5 * size.length());
+        const half = Math.min(T.Math.degToRad(this.camera.fov) / 2,
+                              Math.atan(Math.tan(T.Math.degToRad(this.camera.fov) / 2) * this.camera.aspect));
+        const dist = (1.05 * radius) / Math.sin(half), dir = new T.Vector3(1.1, 0.65, 1.3).normalize();
+        this.controls.target.set(centre.x, ground + size.y / 2, centre.z);
+        this.camera.position.copy(this.controls.target).addScaledVector(dir, dist);
         this.controls.update();
       }
       this.layoutBtn.textContent = this.overlay ? "Side by side" : "Overlay";
@@ -360,5 +414,5 @@
     } catch (e) { return false; }
   }
 
-  global.NinbView = { Viewer, decodeScene, contacts, webglOk, COLOURS, BG };
+  global.NinbView = { Viewer, decodeScene, contacts, unitOf, webglOk, UNITS, COLOURS, BG };
 })(window);
