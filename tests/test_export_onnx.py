@@ -49,7 +49,7 @@ def masked_pipe(tiny_model_dir, tmp_path_factory):
     return ninb.InBetweener.from_pretrained(d)
 
 
-def _session(path):
+def _ort(path):
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
@@ -82,7 +82,7 @@ def test_onnxruntime_matches_torch(tiny_pipe, masked_pipe, tmp_path, opset, whic
     pipe = tiny_pipe if which == "plain" else masked_pipe
     man_path = pipe.export_onnx(tmp_path / "x", steps=STEPS, cfg=1.7, opset=opset)
     manifest = json.loads(man_path.read_text())
-    dit, dec = _session(tmp_path / "x/dit_step.onnx"), _session(tmp_path / "x/decoder.onnx")
+    dit, dec = _ort(tmp_path / "x/dit_step.onnx"), _ort(tmp_path / "x/decoder.onnx")
     _, kb = _batch(pipe)
     feats, mask = kb.feats.numpy().astype(np.float32), kb.mask.float().numpy()
     gcfg = dataclasses.replace(pipe.guidance, denoiser_precision="fp32")
