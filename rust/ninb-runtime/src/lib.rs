@@ -81,7 +81,9 @@ impl Runtime {
     /// Checks `keys` and `opts` against the model; returns the output length.
     pub fn check(&self, keys: &Keys, opts: &Options) -> Result<usize> {
         let m = self.manifest();
-        if (keys.fps - m.fps).abs() > 1e-6 * m.fps {
+        // BVH frame times are written rounded (0.0333333 s reads as 30.00003 fps): the same
+        // relative tolerance as ninb.motion.FPS_TOLERANCE
+        if (keys.fps - m.fps).abs() > 1e-3 * keys.fps.max(m.fps) {
             return Err(RuntimeError::Keyframes(format!(
                 "$.fps: {} fps; the runtime samples at the model's {} fps (resample the keys first)",
                 keys.fps, m.fps

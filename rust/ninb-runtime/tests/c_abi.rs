@@ -10,8 +10,12 @@ fn c_program_runs_against_the_cdylib() {
     let data = here.join("tests/data");
     // the cdylib lies beside the binary cargo built for the tests
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_ninb-rt")).parent().unwrap().to_path_buf();
-    let lib = bin_dir.join(format!("{}ninb_runtime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
-    assert!(lib.exists(), "no cdylib at {}", lib.display());
+    let name = format!("{}ninb_runtime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    let lib = [bin_dir.join(&name), bin_dir.join("deps").join(&name)]
+        .into_iter()
+        .find(|p| p.exists())
+        .unwrap_or_else(|| panic!("no {name} in {} or its deps/", bin_dir.display()));
+    let lib_dir = lib.parent().unwrap().to_path_buf();
     let work: PathBuf = std::env::temp_dir().join(format!("ninb-rt-c-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&work);
     std::fs::create_dir_all(work.join("truncated")).unwrap();
@@ -34,7 +38,7 @@ fn c_program_runs_against_the_cdylib() {
         .arg("-I")
         .arg(env!("OUT_DIR"))
         .arg(&lib)
-        .arg(format!("-Wl,-rpath,{}", bin_dir.display()))
+        .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
         .arg("-lm")
         .arg("-o")
         .arg(&exe)
