@@ -173,7 +173,7 @@ def main() -> None:
           f"rig path / native path time, median over clips: "
           f"{np.median(np.array(t_path['rig']) / np.array(t_path['native'])):.3f}x")
     if exact_err:
-        print(f"exact=True on the user's rig: every joint at every key within {1000 * max(exact_err):.3f} mm "
+        print(f"exact=True on the user's rig: every joint at every key within {1e6 * max(exact_err):.2f} um "
               f"(max over {len(exact_err)} clips)")
     if a.real_rigs:
         real_rigs(pipe, a.steps)

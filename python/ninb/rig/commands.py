@@ -133,13 +133,13 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise NinbError(f"--out {out}: folder {out.parent} does not exist")
     maps = []
-    for given, motion_path in ((a.source_map, src), (a.target_map, to)):
+    for given in (a.source_map, a.target_map):
         maps.append(None if given is None else JointMap.from_json(given))
     source, target = load_bvh(src), load_bvh(to)
-    for motion, path, jm in ((source, src, maps[0]), (target, to, maps[1])):
-        try:
-            jm = JointMap.detect(motion.skeleton) if jm is None else jm
-            infer_units(motion.skeleton, jm.indices(motion.skeleton))
+    for k, (motion, path) in enumerate(((source, src), (target, to))):
+        try:  # each a humanoid of a person's height in some unit
+            maps[k] = JointMap.detect(motion.skeleton) if maps[k] is None else maps[k]
+            infer_units(motion.skeleton, maps[k].indices(motion.skeleton))
         except KeyframeError as e:
             raise KeyframeError(f"{path}: {e}") from None
     try:
