@@ -70,11 +70,14 @@ def load_rig_motion(path: Path, scale: Optional[float], rig: Any = "auto", model
     motion = load_bvh(path, scale=1.0 if scale is None else scale)
     if rig is None and (model_skeleton is None or same_rig(motion.skeleton, model_skeleton)):
         return motion, {}
+    # the height is measured in file units (a huge --scale would overflow the bone lengths), and
+    # a given --scale is taken as it is: the pipeline's units check judges it against the model
+    in_file_units = motion if scale in (None, 1.0) else load_bvh(path, scale=1.0)
     try:
-        jm = resolve_rig(rig if rig is not None else "auto", motion.skeleton)
-        idx = jm.indices(motion.skeleton)
+        jm = resolve_rig(rig if rig is not None else "auto", in_file_units.skeleton)
+        idx = jm.indices(in_file_units.skeleton)
         if scale is None:
-            unit, per, height = infer_units(motion.skeleton, idx)
+            unit, per, height = infer_units(in_file_units.skeleton, idx)
         else:
             height = check_height(motion.skeleton, idx, scale)
     except KeyframeError as e:
