@@ -619,3 +619,19 @@ def test_cli_rig_option(tiny_model_dir, tmp_path, capsys):
     assert main(["inbetween", str(RIGS / "mixamo.bvh"), "--frames", "0,40", "--rig", "none", "--scale", "0.01",
                  "--model", str(tiny_model_dir), "--out", str(tmp_path / "none"), "--quiet"]) == 2
     assert "55 joints" in capsys.readouterr().err and not (tmp_path / "none").exists()
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"hand_l": "mixamorig:LeftPaw"}, ["role hand_l names joint 'mixamorig:LeftPaw'", "does not have"]),
+    ({"forearm_l": "mixamorig:LeftHand"}, ["'mixamorig:LeftHand' is mapped to two roles"]),
+])
+def test_cli_inbetween_bad_map_exit_2_nothing_written(change, words, tiny_model_dir, tmp_path, capsys):
+    roles = dict(JointMap.detect(rig("mixamo.bvh").skeleton).roles, **change)
+    mapfile = tmp_path / "map.json"
+    mapfile.write_text(json.dumps({"format": "ninb-joint-map", "roles": roles}))
+    out = tmp_path / "out"
+    assert main(["inbetween", str(RIGS / "mixamo.bvh"), "--frames", "0,40", "--rig", str(mapfile),
+                 "--model", str(tiny_model_dir), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ninb: error: ") and all(w in err[0] for w in words), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.json"]
