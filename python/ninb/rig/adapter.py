@@ -139,7 +139,8 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
     if rig is None:
         return list(keysets), [None] * len(keysets)
     model_map = JointMap.detect(model_skeleton)
-    out, ctxs = [], []
+    out: List[Keyframes] = []
+    ctxs: List[Optional[RigContext]] = []
     for i, keys in enumerate(keysets):
         where = "keyframes" if len(keysets) == 1 else f"keysets[{i}]"
         if not isinstance(keys, Keyframes) or same_rig(keys.skeleton, model_skeleton):

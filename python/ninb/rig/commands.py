@@ -7,7 +7,7 @@ import argparse
 import json
 import os
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from ..errors import KeyframeError, NinbError
 
@@ -135,14 +135,16 @@ def _cmd_retarget(a: argparse.Namespace) -> int:
         raise NinbError(f"--out {out}: exists; pass --overwrite to replace it")
     if not out.parent.is_dir():
         raise NinbError(f"--out {out}: folder {out.parent} does not exist")
-    maps = []
+    maps: List[Optional[JointMap]] = []
     for given in (a.source_map, a.target_map):
         maps.append(None if given is None else JointMap.from_json(given))
     source, target = load_bvh(src), load_bvh(to)
     for k, (motion, path) in enumerate(((source, src), (target, to))):
         try:  # each a humanoid of a person's height in some unit
-            maps[k] = JointMap.detect(motion.skeleton) if maps[k] is None else maps[k]
-            infer_units(motion.skeleton, maps[k].indices(motion.skeleton))
+            given = maps[k]
+            jm = JointMap.detect(motion.skeleton) if given is None else given
+            infer_units(motion.skeleton, jm.indices(motion.skeleton))
+            maps[k] = jm
         except KeyframeError as e:
             raise KeyframeError(f"{path}: {e}") from None
     try:

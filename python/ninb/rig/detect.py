@@ -11,7 +11,9 @@ the toe the foot's first child. Both sides must have the same structure (symmetr
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
 
 from ..errors import KeyframeError
 from ..skeleton import Skeleton
@@ -22,7 +24,7 @@ from .roles import REQUIRED, SPINE
 __all__ = ["detect_roles", "full_preset", "preset_of", "preset_roles"]
 
 
-def _ancestors(parents: Sequence[int], j: int) -> List[int]:
+def _ancestors(parents: Union[Sequence[int], np.ndarray], j: int) -> List[int]:
     out = []
     while j >= 0:
         out.append(j)
@@ -153,7 +155,7 @@ def preset_roles(name: str, sk: Skeleton) -> Dict[str, str]:
     """role -> joint name of preset ``name`` on ``sk`` (its roles whose joint ``sk`` has)."""
     if name not in PRESETS:
         raise KeyframeError(f"rig: unknown preset {name!r}; presets: {', '.join(PRESETS)}")
-    by_key = {}
+    by_key: Dict[str, str] = {}
     for n in sk.names:
         by_key.setdefault(_key(n), n)
     out = {role: by_key[_key(j)] for role, j in PRESETS[name].items() if _key(j) in by_key}

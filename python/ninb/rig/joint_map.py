@@ -46,9 +46,9 @@ class JointMap:
             raise KeyframeError(f"joint map: no joint for the roles {', '.join(missing)}")
         seen: Dict[str, str] = {}
         for role in ROLES:
-            name = self.roles.get(role)
-            if name is None:
+            if role not in self.roles:
                 continue
+            name = self.roles[role]
             if name in seen:
                 raise KeyframeError(f"joint map: joint {name!r} is mapped to two roles, {seen[name]} and {role}")
             seen[name] = role
@@ -90,7 +90,7 @@ class JointMap:
         if preset is not None and not isinstance(preset, str):
             raise KeyframeError(f"{where}: preset: expected a string, got {preset!r}")
         try:
-            return cls(roles, preset)
+            return cls(roles, preset)  # type: ignore[arg-type]  # checked by __post_init__
         except KeyframeError as e:
             raise KeyframeError(f"{where}: {str(e).split(': ', 1)[-1]}") from None
 

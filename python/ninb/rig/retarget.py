@@ -150,7 +150,7 @@ def retarget(motion: Motion, target: Union[Skeleton, Motion], source_map: Option
         h = np.asarray(hold, dtype=np.float64)
         if h.shape != (t, j, 4):
             raise KeyframeError(f"hold: expected shape ({t}, {j}, 4), got {h.shape}")
-        hmat = quat_to_matrix(np.ascontiguousarray(h))
+        hmat = np.asarray(quat_to_matrix(np.ascontiguousarray(h)), dtype=np.float64)
     src = motion.global_positions()
     sp = {r: src[:, i] for r, i in sidx.items()}
     ratio = leg_length(tsk, tidx) / max(leg_length(motion.skeleton, sidx), _EPS)
