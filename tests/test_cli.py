@@ -320,8 +320,10 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
 
 
 def test_inbetween_without_scale_reads_metres_and_names_the_scale_to_use(tiny_model_dir, tmp_path, capsys):
-    """``--scale`` defaults to ``ninb.load_bvh``'s default (file units are metres), one default for
-    API and CLI; a centimetre file is refused before sampling with the scale that fits."""
+    """``ninb.load_bvh`` reads file units as metres (one default); ``ninb inbetween`` without
+    ``--scale`` infers a rig's unit from its height, prints it and records it in run.json; with
+    ``--rig none`` (the model's skeleton only, nothing inferred) a centimetre file is refused
+    before sampling with the scale that fits."""
     from ninb.cli import main
     from ninb.io.bvh import DEFAULT_SCALE, load_bvh
     import inspect
@@ -330,6 +332,12 @@ def test_inbetween_without_scale_reads_metres_and_names_the_scale_to_use(tiny_mo
     src = require_fixture(WALK)
     out = tmp_path / "o"
     assert main(["inbetween", str(src), "--frames", "0,20", "--samples", "1", "--method", "slerp",
+                 "--model", str(tiny_model_dir), "--quiet", "--out", str(out)]) == 0
+    assert "units: cm (0.01 m), inferred from the rig's height" in capsys.readouterr().err
+    rec = json.loads((out / "run.json").read_text())["rig"]
+    assert rec["unit"] == "cm" and rec["metres_per_unit"] == 0.01 and rec["inferred"] is True
+    out = tmp_path / "o2"
+    assert main(["inbetween", str(src), "--frames", "0,20", "--samples", "1", "--method", "slerp", "--rig", "none",
                  "--model", str(tiny_model_dir), "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "scale" in err and "0.01" in err and "Traceback" not in err
