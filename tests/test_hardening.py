@@ -134,8 +134,9 @@ def test_a_bad_byte_in_a_keys_file_is_a_typed_error(keys, tiny_model_dir, tmp_pa
         ninb.Keyframes.from_json(path)
     with pytest.raises(KeyframeError, match="byte 0xff"):
         ninb.Keyframes.from_json(path.read_bytes())
-    _cli_error(["inbetween", "--keys", path, "--model", tiny_model_dir, "--out", tmp_path / "out", "--quiet"],
-               capsys, "--keys", "0xff")
+    line = _cli_error(["inbetween", "--keys", path, "--model", tiny_model_dir, "--out", tmp_path / "out", "--quiet"],
+                      capsys, "--keys", "0xff")
+    assert line.count("k.json") == 1, line  # the file is named once
 
 
 # --- 6. the model folder: finite weights, every sub-model's checksums, errors naming the file ------
@@ -221,6 +222,10 @@ def test_far_positions_refused_before_sampling(keys, tiny_pipe, monkeypatch):
 def test_messages_say_what_is_wrong(keys, tiny_pipe, capsys, tmp_path):
     with pytest.raises(KeyframeError, match="empty string: expected JSON text"):
         ninb.Keyframes.from_json("")
+    empty = tmp_path / "empty.json"
+    empty.write_text("\n")
+    with pytest.raises(KeyframeError, match="empty.json: empty: expected a JSON document"):
+        ninb.Keyframes.from_json(empty)
     with pytest.raises(KeyframeError, match="flat list of frame indices"):
         ninb.Keyframes.from_motion(walk_motion(), [[0, 30]])
     slow = ninb.Keyframes(keys.skeleton, keys.frames, keys.local_rot, keys.root_pos, 1e-300, keys.scale)

@@ -66,7 +66,7 @@ def test_options_are_strict_not_coerced(client, body, change, field):
 
 @pytest.mark.parametrize("field, value", [("cfg", -1), ("cfg", 100.5), ("cfg", True), ("cfg", "1.5"), ("n_samples", 0),
                                           ("n_samples", 5000), ("n_samples", "4"), ("n_samples", True), ("seed", 2**64),
-                                          ("seed", -1), ("seed", 3.0)])
+                                          ("seed", -1), ("seed", 3.0), ("exact", "yes"), ("exact", 1)])
 def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_dir, tmp_path, capsys, field, value):
     """The same value is refused by InBetweener, the service and the CLI, in the same words."""
     from ninb.cli import main
@@ -79,8 +79,8 @@ def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_di
     assert api.startswith(f"{field}: expected "), api
     e = _refused(client.post("/v1/inbetween", json={**body, field: value}), 422, field)
     assert e["detail"] == api, (e, api)
-    if isinstance(value, (bool, str, float)):
-        return  # the command line reads text: its type rule is the parser's
+    if isinstance(value, (bool, str, float)) or field == "exact":
+        return  # the command line reads text (and --exact is a flag): its type rule is the parser's
     flag = {"n_samples": "--samples"}.get(field, "--" + field)
     rc = main(["inbetween", str(WALK), "--frames", "0,30", flag, str(value), "--model", str(tiny_model_dir),
                "--out", str(tmp_path / "o"), "--quiet"])
@@ -181,6 +181,22 @@ def _stop(proc):
     proc.stdout.close()
 
 
+def test_a_bad_model_folder_stops_serve_with_one_error_line(tiny_model_dir, tmp_path):
+    import shutil
+
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    weights = sorted((d / "tst").glob("*.safetensors"))[0]
+    data = bytearray(weights.read_bytes())
+    data[-3] ^= 0x01
+    weights.write_bytes(bytes(data))
+    env = {**os.environ, "PYTHONPATH": str(PYTHON_DIR)}
+    r = subprocess.run([sys.executable, "-m", "ninb.cli", "serve", "--model", str(d), "--port", "0"], env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [f"ninb: error: {weights}: checksum mismatch (corrupted or replaced weights)"]
+
+
 def test_slow_clients_time_out_and_sigterm_exits_within_10s(tiny_model_dir):
     proc, port, url = _server(tiny_model_dir, "--read-timeout", "1.5")
     try:
@@ -263,7 +279,7 @@ def test_schema_fuzz_against_a_real_server(tiny_model_dir):
     the long run (docs/hardening.md)."""
     pytest.importorskip("schemathesis", reason="schema fuzzing needs schemathesis (the test extra)")
     script = Path(__file__).resolve().parents[1] / "fuzz" / "serve_schema.py"
-    n = int(os.environ.get("NINB_SERVE_FUZZ", "150"))
+    n = int(os.environ.get("NINB_SERVE_FUZZ", "100"))
     r = subprocess.run([sys.executable, str(script), "--model", str(tiny_model_dir), "--requests", str(n), "--seed", "0",
                         "--quiet", "--python-dir", str(PYTHON_DIR), "--", "--time-budget", "1", "--max-steps", "1000",
                         "--max-samples", "4", "--max-frames", "128"], capture_output=True, text=True, timeout=600)

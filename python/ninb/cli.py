@@ -147,7 +147,7 @@ def _inbetween_keys(a: argparse.Namespace, src: Path, pipe: Any) -> Tuple[Any, d
             keys = keyframes.from_json(src, skeleton=None if rig is not None and own_skeleton(src, pipe.skeleton)
                                        else pipe.skeleton)
         except KeyframeError as e:
-            raise NinbError(f"--keys {a.keys}: {e}") from None
+            raise NinbError(f"--keys {a.keys}: {str(e).removeprefix(f'{src}: ')}") from None
         return keys, {"keys": input_record(src)["input"]}
     motion, rig_record = load_rig_motion(src, a.scale, rig, pipe.skeleton)
     if rig_record.get("inferred"):

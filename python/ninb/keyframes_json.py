@@ -176,6 +176,8 @@ def load_json(data: Union[str, bytes]) -> Any:
             data = bytes(data).decode("utf-8")
         except UnicodeDecodeError as e:
             raise JsonTextError(f"$: not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start})") from None
+    if not data.strip():
+        raise JsonTextError("$: empty: expected a JSON document")
     try:
         return json.loads(data, parse_constant=_reject_constant, parse_int=_bounded_int)
     except json.JSONDecodeError as e:

@@ -7,7 +7,7 @@ from typing import Any, Dict, List, Literal, Optional
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSchema
 from typing_extensions import Annotated
 
-from .._checks import CFG_RANGE, MAX_ROWS, SEED_MAX, check_cfg, check_n_samples, check_seed, check_steps
+from .._checks import CFG_RANGE, MAX_ROWS, SEED_MAX, check_bool, check_cfg, check_n_samples, check_seed, check_steps
 from ..guidance.methods import METHODS
 from ..keyframes_json import schema as keyframes_schema
 
@@ -50,7 +50,8 @@ class Options(BaseModel):
     steps: Steps = Field(None, description="sampler steps (default: the server's default_steps)")
     cfg: Cfg = Field(None, description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
     seed: Seed = Field(None, description="same seed, same motions; an integer in [0, 2**64)")
-    exact: bool = Field(False, description="post-process: make constrained joints hit their keys")
+    exact: Annotated[bool, BeforeValidator(lambda v: check_bool(v, "exact"))] = Field(
+        False, description="post-process: make constrained joints hit their keys")
     cleanup: Optional[Literal["feet"]] = Field(None, description="post-process: remove foot sliding")
     format: Optional[Literal["json", "bvh"]] = Field(None, description="answer as ninb-keyframes documents or BVH text (default: json for JSON keys, bvh for a BVH upload)")
 

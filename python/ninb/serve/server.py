@@ -57,13 +57,18 @@ def _timed_protocol(seconds: float) -> type:
 
 
 def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -> int:
-    """Serve until SIGTERM or SIGINT; on either, stop accepting, give in-flight requests
-    ``shutdown_timeout_s`` to finish, stop sampling, return 0."""
+    """Load the model (``pipe``: an InBetweener already loaded), then serve until SIGTERM or
+    SIGINT; on either, stop accepting, give in-flight requests ``shutdown_timeout_s`` to finish,
+    stop sampling, return 0. ``/health`` answers 503 until the model has sampled once."""
     _require_extra()
     import uvicorn
 
     from .app import create_app
 
+    if pipe is None:  # a bad model folder is a typed error (ninb: error: ...) before the port opens
+        from ..pipeline import InBetweener
+
+        pipe = InBetweener.from_pretrained(config.model)
     app = create_app(config, pipe)
     server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
                                            http=_timed_protocol(config.read_timeout_s),
