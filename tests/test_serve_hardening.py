@@ -200,6 +200,19 @@ def test_a_bad_model_folder_stops_serve_with_one_error_line(tiny_model_dir, tmp_
 def test_slow_clients_time_out_and_sigterm_exits_within_10s(tiny_model_dir):
     proc, port, url = _server(tiny_model_dir, "--read-timeout", "1.5")
     try:
+        # what h11 cannot parse (garbage, an unfinished head over 64 KiB) gets the JSON error body
+        for data in (b"GARBAGE\r\n\r\n", b"GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000):
+            with socket.create_connection(("127.0.0.1", port)) as bad:
+                bad.sendall(data)
+                bad.settimeout(10)
+                answer = b""
+                while not answer.endswith(b"}"):
+                    part = bad.recv(4096)
+                    if not part:
+                        break
+                    answer += part
+            head, _, text = answer.partition(b"\r\n\r\n")
+            assert head.startswith(b"HTTP/1.1 400") and json.loads(text)["field"] == "request", answer
         short_body = socket.create_connection(("127.0.0.1", port))
         short_body.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
                            b"Content-Length: 100\r\n\r\n" + b"{" * 50)

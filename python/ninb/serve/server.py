@@ -24,7 +24,8 @@ def _require_extra() -> None:
 def _timed_protocol(seconds: float) -> type:
     """uvicorn's h11 protocol, closing a connection whose request head (request line and headers)
     has not arrived ``seconds`` after the connection opened or its last answer was sent (the
-    body's own deadline is the app's, :class:`ninb.serve.app._Limits`)."""
+    body's own deadline is the app's, :class:`ninb.serve.app._Limits`), and answering a request
+    it cannot parse with the service's JSON error body."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
     class HeadTimeoutProtocol(H11Protocol):
@@ -47,6 +48,21 @@ def _timed_protocol(seconds: float) -> type:
         def on_response_complete(self) -> None:
             super().on_response_complete()
             self._arm()
+
+        def send_400_response(self, msg: str) -> None:
+            # a request h11 cannot parse (malformed, or an unfinished head over 64 KiB): the
+            # service's JSON error body, not uvicorn's plain text
+            import json
+
+            import h11
+
+            body = json.dumps({"status": 400, "field": "request", "detail": f"request: {msg}"}).encode()
+            headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                       (b"connection", b"close")]
+            for event in (h11.Response(status_code=400, headers=headers, reason=b"Bad Request"), h11.Data(data=body),
+                          h11.EndOfMessage()):
+                self.transport.write(self.conn.send(event))
+            self.transport.close()
 
         def connection_lost(self, exc: Any) -> None:
             if self._head_timer is not None:
