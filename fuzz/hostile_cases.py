@@ -291,11 +291,14 @@ def slow_clients(model: str) -> None:
         row("4. unfinished headers (read timeout 2 s)", "-", "-",
             f"closed after {tb:.1f} s" if closed else "FAIL: still open")
         big = socket.create_connection(("127.0.0.1", port))
-        big.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n")
+        big.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000)
         big.settimeout(15)
         head = big.recv(4096)
         big.close()
-        row("4. a 100 kB request head", "-", "-", _short(head.decode(errors="replace").replace("\r\n", " | "), 160))
+        status, _, text = head.partition(b"\r\n")
+        typed = status.startswith(b"HTTP/1.1 400") and b'"field": "request"' in text
+        row("4. an unfinished request head of 100 kB", "-", "-",
+            f"typed ({status.decode()}, JSON)" if typed else "FAIL: " + _short(head.decode(errors="replace"), 160))
         slow = socket.create_connection(("127.0.0.1", port))
         slow.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
         stuck = socket.create_connection(("127.0.0.1", port))
