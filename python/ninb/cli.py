@@ -174,7 +174,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             from .device import resolve_device
             from .pipeline import InBetweener
             from .view import write_motions_page
-            from .viz import render_gif
+            from .viz import ffmpeg_path, render_gif, render_mp4
 
             pipe = InBetweener.from_pretrained(a.model, device=resolve_device(a.device, "--device"))
         keys, extra = _inbetween_keys(a, src, pipe)
@@ -182,6 +182,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         stem = src.stem + "_" + a.method
         if a.cfg is None:
             a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
+        if a.steps is None:
+            a.steps = pipe.default_steps  # recorded in run.json as sampled
         samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup,
                                  rig=None if a.rig == "none" else a.rig)
@@ -189,6 +191,8 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
             s.write(f"{stem}_{i:02d}.bvh", functools.partial(save_bvh, m))
         if a.preview:
             s.write(f"{stem}_preview.gif", functools.partial(render_gif, samples, key_frames=keys.frames.tolist()))
+            if ffmpeg_path():
+                s.write(f"{stem}_preview.mp4", functools.partial(render_mp4, samples, key_frames=keys.frames.tolist()))
             s.write(f"{stem}_preview.html", functools.partial(write_motions_page, samples, keys=keys, title=f"ninb: {stem}"))
         record = {"command": "inbetween", "seed": a.seed, "options": _options(a), **model_record(a.model, pipe.directory),
                   **extra, "fps": float(keys.fps), "scale": float(keys.scale), "length": length}
@@ -241,6 +245,10 @@ def _methods() -> Sequence[str]:
     return METHODS
 
 
+STEPS_HELP = ("sampling steps (default: the model's default sampler, model.json 'sampler'; 100: the sampler "
+              "its guidance was tuned at; docs/sampling.md)")
+
+
 def _add_demo(sub: Any) -> None:
     d = sub.add_parser("demo", help=COMMANDS["demo"][0], description=COMMANDS["demo"][0])
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
@@ -248,7 +256,7 @@ def _add_demo(sub: Any) -> None:
                                                "reused: -1, -2, ... is appended")
     d.add_argument("--samples", type=N_SAMPLES, default=4, help="number of in-betweens")
     d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
-    d.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    d.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
     d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_cmd_demo)
@@ -274,7 +282,7 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--length", type=POS, default=None,
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
-    ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
+    ib.add_argument("--steps", type=POS, default=None, help=STEPS_HELP)
     ib.add_argument("--cfg", type=CFG, default=None,
                     help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
     ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
@@ -420,6 +428,7 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "rig": ("humanoid rigs: detect a joint map, retarget between rigs", lambda sub: _register_rig(sub)),
     "serve": ("HTTP JSON service with a warm model (needs the ninb[serve] extra)", lambda sub: _register_serve(sub)),
     "view": ("a 3-D HTML page of BVH files or of a folder ninb wrote (works offline)", lambda sub: _register_view(sub)),
+    "export": ("export a model for runtimes without Python (onnx: the graphs ninb-rt runs)", lambda sub: _add_export(sub)),
 }
 
 
@@ -433,6 +442,31 @@ def _register_view(sub: Any) -> None:
     from .view_command import add_parser  # ninb.view_command: the page itself is ninb.view
 
     add_parser(sub)
+
+
+def _cmd_export_onnx(a: argparse.Namespace) -> int:
+    from .pipeline import InBetweener
+
+    pipe = InBetweener.from_pretrained(a.model)
+    print(pipe.export_onnx(a.out, steps=a.steps, cfg=a.cfg, opset=a.opset, overwrite=a.overwrite))
+    return 0
+
+
+def _add_export(sub: Any) -> None:
+    ex = sub.add_parser("export", help=COMMANDS["export"][0]).add_subparsers(dest="export_command", required=True)
+    h = ("write the DiT step and the VAE decoder as ONNX with a manifest (sampler, CFG scale, skeleton, "
+         "normalisation, checksums) for rust/ninb-runtime (docs/runtime.md)")
+    o = ex.add_parser("onnx", help=h, description=h)
+    o.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
+    o.add_argument("--out", required=True, help="export folder (must be empty or new unless --overwrite)")
+    o.add_argument("--steps", type=POS, default=None, help="DDIM steps the runtime takes by default "
+                                                            "(default: the model's default sampler's)")
+    o.add_argument("--cfg", type=float_in(0.0), default=None,
+                   help="classifier-free guidance scale (default: the model card's for method none)")
+    o.add_argument("--opset", type=int, choices=(15, 17), default=17,
+                   help="ONNX opset: 17 (onnxruntime, tract, Unreal NNE) or 15 (Unity's inference engine)")
+    o.add_argument("--overwrite", action="store_true", help="replace an export already in --out")
+    o.set_defaults(fn=_cmd_export_onnx)
 
 
 # --- serve (python/ninb/serve/) ---------------------------------------------------------------

@@ -25,9 +25,9 @@ from ..skeleton import Skeleton
 from .joint_map import JointMap
 from .presets import PRESETS
 from .retarget import retarget
-from .units import HEIGHT_RANGE, infer_units, rig_height
+from .units import check_height, infer_units
 
-__all__ = ["RigContext", "adapt_keysets", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
+__all__ = ["RigContext", "adapt_keysets", "check_rig", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
 
 #: what ``rig=`` takes: "auto", a preset name, a JointMap, a map file, or None (model's skeleton only)
 RigOption = Union[None, str, os.PathLike, JointMap]
@@ -104,12 +104,38 @@ def reference_pose(rot6: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return matrix_to_quat(np.ascontiguousarray(local))
 
 
+def check_rig(keys: Keyframes, model_skeleton: Skeleton, rig: RigOption = "auto") -> None:
+    """Raises :class:`KeyframeError` (naming what is wrong) where :func:`adapt_keysets` would
+    refuse the rig of ``keys``; nothing is retargeted (a service checks a request with it)."""
+    if rig is None or same_rig(keys.skeleton, model_skeleton):
+        return
+    jm = resolve_rig(rig, keys.skeleton)
+    if keys.is_partial:
+        raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
+                            "give full-body keys on this rig")
+    idx = jm.indices(keys.skeleton)
+    if keys.scale == 1.0:
+        infer_units(keys.skeleton, idx)
+    else:
+        check_height(keys.skeleton, idx, keys.scale)
+
+
+def _model_body(keys: Keyframes, model_skeleton: Skeleton) -> Keyframes:
+    """Keys on the model's rig read from a file take the model's facing, feet and sides
+    (:attr:`Skeleton.body`), which the file does not carry."""
+    if (isinstance(keys, Keyframes) and model_skeleton.body and keys.skeleton.body != model_skeleton.body
+            and same_rig(keys.skeleton, model_skeleton)):
+        return replace(keys, skeleton=replace(keys.skeleton, body=dict(model_skeleton.body)))
+    return keys
+
+
 def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: RigOption,
                   reference: Optional[np.ndarray] = None) -> Tuple[List[Keyframes], List[Optional[RigContext]]]:
     """Per set, the keys on the model's skeleton and their :class:`RigContext` (``None`` for a set
     already on the model's skeleton, or with ``rig=None``). ``reference``: (J_model, 4) local
     rotations of the model's typical pose (:func:`reference_pose`), which the retargeted keys keep
     for the joints it cannot aim and twist from, so they look like the model's training data."""
+    keysets = [_model_body(k, model_skeleton) for k in keysets]
     if rig is None:
         return list(keysets), [None] * len(keysets)
     model_map = JointMap.detect(model_skeleton)
@@ -129,10 +155,7 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
             if keys.scale == 1.0:
                 unit, per, height = infer_units(keys.skeleton, idx)
             else:
-                unit, per, height = "m", 1.0, rig_height(keys.skeleton, idx)
-                if not HEIGHT_RANGE[0] <= height <= HEIGHT_RANGE[1]:
-                    raise KeyframeError(f"rig: implausible height {height:.3g} m (loaded with scale={keys.scale:g}); "
-                                        f"a person is {HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
+                unit, per, height = "m", 1.0, check_height(keys.skeleton, idx, keys.scale)
         except KeyframeError as e:
             raise KeyframeError(f"{where}: {e}") from None
         sk = _scaled(keys.skeleton, per)

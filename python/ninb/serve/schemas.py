@@ -47,7 +47,7 @@ class Options(BaseModel):
     length: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="output frames at the keys' fps (default: last key + 1)")
     n_samples: NSamples = Field(1, description="motions to sample (at most the server's max_samples)")
     method: Method = Field("img", description="sampling / guidance method")
-    steps: Steps = Field(None, description="sampler steps (default: the server's default_steps)")
+    steps: Steps = Field(None, description="sampler steps (default: the server's default_steps, else the model's default sampler; /v1/model)")
     cfg: Cfg = Field(None, description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
     seed: Seed = Field(None, description="same seed, same motions; an integer in [0, 2**64)")
     exact: Annotated[bool, BeforeValidator(lambda v: check_bool(v, "exact"))] = Field(
