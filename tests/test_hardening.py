@@ -120,11 +120,14 @@ def test_huge_json_integers_are_typed_errors(keys, tiny_model_dir, tmp_path, cap
 
 
 # --- 5. the unit check for any finite scale; undecodable keys files ---------------------------------
-@pytest.mark.parametrize("scale, words", [("1e300", ["centimetres", "--scale 0.01"]), ("1e-300", ["centimetres"]),
-                                          ("1e305", ["scale=1e+305"]), ("1e308", ["root_pos", "NaN or inf"])])
-def test_unit_check_safe_for_any_finite_scale(scale, words, tiny_model_dir, tmp_path, capsys):
-    _cli_error(["inbetween", WALK, "--frames", "0,30", "--scale", scale, "--model", tiny_model_dir, "--method", "slerp",
-                "--out", tmp_path / "out", "--quiet"], capsys, *words)
+@pytest.mark.parametrize("scale, rig, words", [
+    ("1e300", "none", ["centimetres", "--scale 0.01"]), ("1e-300", "none", ["centimetres"]),
+    ("1e305", "none", ["scale=1e+305"]), ("1e308", "none", ["root_pos", "NaN or inf"]),
+    # with a rig (the default), its height is checked first, in file units (no overflow)
+    ("1e300", "auto", ["implausible height 1.53e+302 m", "scale 1e+300"]), ("1e-300", "auto", ["1.53e-298 m"])])
+def test_unit_check_safe_for_any_finite_scale(scale, rig, words, tiny_model_dir, tmp_path, capsys):
+    _cli_error(["inbetween", WALK, "--frames", "0,30", "--scale", scale, "--rig", rig, "--model", tiny_model_dir,
+                "--method", "slerp", "--out", tmp_path / "out", "--quiet"], capsys, *words)
 
 
 def test_a_bad_byte_in_a_keys_file_is_a_typed_error(keys, tiny_model_dir, tmp_path, capsys):

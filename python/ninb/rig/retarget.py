@@ -13,6 +13,7 @@ scaled by the ratio of leg lengths, so the target's units and proportions are ke
 
 from __future__ import annotations
 
+import math
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -56,7 +57,7 @@ def leg_length(skeleton: Skeleton, idx: Dict[str, int]) -> float:
     for chain in LIMBS.values():
         length = 0.0
         for a, b in zip(chain, chain[1:]):
-            length += sum(float(np.linalg.norm(skeleton.offsets[k])) for k in _path_down(skeleton.parents, idx[a], idx[b]))
+            length += sum(math.hypot(*skeleton.offsets[k]) for k in _path_down(skeleton.parents, idx[a], idx[b]))
         total.append(length)
     return float(np.mean(total))
 

@@ -27,7 +27,7 @@ HEIGHT_RANGE = (0.5, 3.0)
 
 
 def _chain(sk: Skeleton, top: int, bottom: int) -> float:
-    return sum(float(np.linalg.norm(sk.offsets[k])) for k in _path_down(sk.parents, top, bottom))
+    return sum(math.hypot(*sk.offsets[k]) for k in _path_down(sk.parents, top, bottom))
 
 
 def rig_height(skeleton: Skeleton, idx: Dict[str, int]) -> float:
