@@ -279,9 +279,27 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
         assert res and res[0].status_code in (200, 422), res[0].text
         stats = httpx.get(url + "/v1/model").json()["stats"]
         assert stats["longest_batch_s"] < 8.0 + 1.0, stats
-    finally:
+
+        # SIGTERM at the default timeouts (a body may take read_timeout_s = 10 s, longer than the
+        # 6 s shutdown wait): the body still arriving is given up with a 503 at once, no traceback
+        slow = socket.create_connection(("127.0.0.1", port))
+        slow.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                     b"Content-Length: 100\r\n\r\n" + b"{" * 50)
+        time.sleep(0.3)
+        t = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
+        rc = proc.wait(15)
+        took = time.monotonic() - t
+        out = proc.stdout.read().decode()
+        slow.settimeout(5)
+        answer = slow.recv(4096)
+        slow.close()
+        assert rc == 0 and took < 6.0 and "Traceback" not in out, (rc, took, out[-3000:])
+        assert answer.startswith(b"HTTP/1.1 503") and b"shutting down" in answer, answer
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(15)
         _stop(proc)
 
 

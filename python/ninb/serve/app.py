@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+import threading
 import time
 from contextlib import asynccontextmanager
 from typing import Any, Dict, List, Optional, Tuple
@@ -67,11 +68,14 @@ def _runnable_methods(pipe) -> list:
     return [m for m in default_methods(pipe) if m != "real"]
 
 class _Limits:
-    """Pure ASGI middleware: body size cap (413) and API key (401), before any route reads the body."""
+    """Pure ASGI middleware: body size cap (413), API key (401) and the body's read timeout (408),
+    before any route reads the body; once ``stopping`` is set (SIGTERM), a body still arriving
+    is given up (503) instead of holding the shutdown."""
 
-    def __init__(self, app, config: ServeConfig) -> None:
+    def __init__(self, app, config: ServeConfig, stopping: Optional[threading.Event] = None) -> None:
         self.app, self.config = app, config
         self.key = config.api_key.encode() if config.api_key else None
+        self.stopping = stopping if stopping is not None else threading.Event()
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -102,11 +106,20 @@ class _Limits:
             nonlocal seen, body_done
             if body_done:  # the app polls for a disconnect: no deadline on that
                 return await receive()
+            pending = asyncio.ensure_future(receive())
             try:
-                msg = await asyncio.wait_for(receive(), max(0.0, deadline - time.monotonic()))
-            except asyncio.TimeoutError:
-                raise StarletteHTTPException(408, f"body: not received within read_timeout_s="
-                                                  f"{self.config.read_timeout_s:g} s") from None
+                while not pending.done():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise StarletteHTTPException(408, f"body: not received within read_timeout_s="
+                                                          f"{self.config.read_timeout_s:g} s")
+                    if self.stopping.is_set():
+                        raise StarletteHTTPException(503, "server: shutting down before the request body arrived")
+                    await asyncio.wait({pending}, timeout=min(left, 0.1))
+            finally:
+                if not pending.done():
+                    pending.cancel()
+            msg = pending.result()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > cap:
@@ -337,7 +350,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
 
     app = FastAPI(title="ninb serve", version="1", lifespan=lifespan,
                   description="Generative motion in-betweening over HTTP. Keyframes use the ninb-keyframes v1 schema.")
-    app.add_middleware(_Limits, config=config)
+    app.state.stopping = threading.Event()  # set on SIGTERM by ninb.serve.server.run_server
+    app.add_middleware(_Limits, config=config, stopping=app.state.stopping)
 
     def svc() -> Service:
         s = state.get("service")

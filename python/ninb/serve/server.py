@@ -86,7 +86,13 @@ def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -
 
         pipe = InBetweener.from_pretrained(config.model)
     app = create_app(config, pipe)
-    server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
+
+    class _Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            app.state.stopping.set()  # bodies still arriving are given up, not waited for
+            super().handle_exit(sig, frame)
+
+    server = _Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
                                            http=_timed_protocol(config.read_timeout_s),
                                            timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
                                            h11_max_incomplete_event_size=64 * 1024))
