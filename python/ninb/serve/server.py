@@ -93,9 +93,9 @@ def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -
             super().handle_exit(sig, frame)
 
     server = _Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
-                                           http=_timed_protocol(config.read_timeout_s),
-                                           timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
-                                           h11_max_incomplete_event_size=64 * 1024))
+                                    http=_timed_protocol(config.read_timeout_s),
+                                    timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
+                                    h11_max_incomplete_event_size=64 * 1024))
     # uvicorn re-raises the signal it shut down for once it has restored the previous handler;
     # a handler that does nothing makes a graceful SIGTERM end with exit status 0
     previous = signal.signal(signal.SIGTERM, lambda *_: None)
