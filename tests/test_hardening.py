@@ -120,11 +120,14 @@ def test_huge_json_integers_are_typed_errors(keys, tiny_model_dir, tmp_path, cap
 
 
 # --- 5. the unit check for any finite scale; undecodable keys files ---------------------------------
-@pytest.mark.parametrize("scale, words", [("1e300", ["centimetres", "--scale 0.01"]), ("1e-300", ["centimetres"]),
-                                          ("1e305", ["scale=1e+305"]), ("1e308", ["root_pos", "NaN or inf"])])
-def test_unit_check_safe_for_any_finite_scale(scale, words, tiny_model_dir, tmp_path, capsys):
-    _cli_error(["inbetween", WALK, "--frames", "0,30", "--scale", scale, "--model", tiny_model_dir, "--method", "slerp",
-                "--out", tmp_path / "out", "--quiet"], capsys, *words)
+@pytest.mark.parametrize("scale, rig, words", [
+    ("1e300", "none", ["centimetres", "--scale 0.01"]), ("1e-300", "none", ["centimetres"]),
+    ("1e305", "none", ["scale=1e+305"]), ("1e308", "none", ["root_pos", "NaN or inf"]),
+    # with a rig (the default), its height is checked first, in file units (no overflow)
+    ("1e300", "auto", ["implausible height 1.53e+302 m", "scale 1e+300"]), ("1e-300", "auto", ["1.53e-298 m"])])
+def test_unit_check_safe_for_any_finite_scale(scale, rig, words, tiny_model_dir, tmp_path, capsys):
+    _cli_error(["inbetween", WALK, "--frames", "0,30", "--scale", scale, "--rig", rig, "--model", tiny_model_dir,
+                "--method", "slerp", "--out", tmp_path / "out", "--quiet"], capsys, *words)
 
 
 def test_a_bad_byte_in_a_keys_file_is_a_typed_error(keys, tiny_model_dir, tmp_path, capsys):
@@ -134,8 +137,9 @@ def test_a_bad_byte_in_a_keys_file_is_a_typed_error(keys, tiny_model_dir, tmp_pa
         ninb.Keyframes.from_json(path)
     with pytest.raises(KeyframeError, match="byte 0xff"):
         ninb.Keyframes.from_json(path.read_bytes())
-    _cli_error(["inbetween", "--keys", path, "--model", tiny_model_dir, "--out", tmp_path / "out", "--quiet"],
-               capsys, "--keys", "0xff")
+    line = _cli_error(["inbetween", "--keys", path, "--model", tiny_model_dir, "--out", tmp_path / "out", "--quiet"],
+                      capsys, "--keys", "0xff")
+    assert line.count("k.json") == 1, line  # the file is named once
 
 
 # --- 6. the model folder: finite weights, every sub-model's checksums, errors naming the file ------
@@ -221,6 +225,10 @@ def test_far_positions_refused_before_sampling(keys, tiny_pipe, monkeypatch):
 def test_messages_say_what_is_wrong(keys, tiny_pipe, capsys, tmp_path):
     with pytest.raises(KeyframeError, match="empty string: expected JSON text"):
         ninb.Keyframes.from_json("")
+    empty = tmp_path / "empty.json"
+    empty.write_text("\n")
+    with pytest.raises(KeyframeError, match="empty.json: empty: expected a JSON document"):
+        ninb.Keyframes.from_json(empty)
     with pytest.raises(KeyframeError, match="flat list of frame indices"):
         ninb.Keyframes.from_motion(walk_motion(), [[0, 30]])
     slow = ninb.Keyframes(keys.skeleton, keys.frames, keys.local_rot, keys.root_pos, 1e-300, keys.scale)
