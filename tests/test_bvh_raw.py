@@ -36,7 +36,7 @@ REGRESSIONS = sorted(
     p for p in glob.glob(str(ROOT / "tests" / "fuzz_regressions" / "*")) if not p.endswith("README.md")
 )
 
-needs_data = pytest.mark.skipif(len(FIXTURES) != 16 or len(CMU) != 3, reason=f"BVH data not found under {DATA}")
+needs_data = pytest.mark.skipif(len(FIXTURES) != 16 or len(CMU) < 3, reason=f"BVH data not found under {DATA}")
 
 SIX = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
 
