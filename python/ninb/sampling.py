@@ -3,7 +3,7 @@ guidance settings that step count takes.
 
 A model card (``model.json``) may hold::
 
-    "sampler": {"steps": 8, "guidance": {"final_inner_steps": 13}}
+    "sampler": {"steps": 16, "guidance": {"guide_frac": 0.125, "final_inner_steps": 13}}
 
 ``steps`` is the default DDIM step count of :meth:`ninb.InBetweener.inbetween` (and of
 ``ninb inbetween``, ``ninb demo``, the service and the Blender add-on, which pass none);
