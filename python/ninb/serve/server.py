@@ -24,7 +24,8 @@ def _require_extra() -> None:
 def _timed_protocol(seconds: float) -> type:
     """uvicorn's h11 protocol, closing a connection whose request head (request line and headers)
     has not arrived ``seconds`` after the connection opened or its last answer was sent (the
-    body's own deadline is the app's, :class:`ninb.serve.app._Limits`)."""
+    body's own deadline is the app's, :class:`ninb.serve.app._Limits`), and answering a request
+    it cannot parse with the service's JSON error body."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
     class HeadTimeoutProtocol(H11Protocol):
@@ -48,6 +49,21 @@ def _timed_protocol(seconds: float) -> type:
             super().on_response_complete()
             self._arm()
 
+        def send_400_response(self, msg: str) -> None:
+            # a request h11 cannot parse (malformed, or an unfinished head over 64 KiB): the
+            # service's JSON error body, not uvicorn's plain text
+            import json
+
+            import h11
+
+            body = json.dumps({"status": 400, "field": "request", "detail": f"request: {msg}"}).encode()
+            headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                       (b"connection", b"close")]
+            for event in (h11.Response(status_code=400, headers=headers, reason=b"Bad Request"), h11.Data(data=body),
+                          h11.EndOfMessage()):
+                self.transport.write(self.conn.send(event))
+            self.transport.close()
+
         def connection_lost(self, exc: Any) -> None:
             if self._head_timer is not None:
                 self._head_timer.cancel()
@@ -57,18 +73,29 @@ def _timed_protocol(seconds: float) -> type:
 
 
 def run_server(config: ServeConfig, pipe: Any = None, log_level: str = "info") -> int:
-    """Serve until SIGTERM or SIGINT; on either, stop accepting, give in-flight requests
-    ``shutdown_timeout_s`` to finish, stop sampling, return 0."""
+    """Load the model (``pipe``: an InBetweener already loaded), then serve until SIGTERM or
+    SIGINT; on either, stop accepting, give in-flight requests ``shutdown_timeout_s`` to finish,
+    stop sampling, return 0. ``/health`` answers 503 until the model has sampled once."""
     _require_extra()
     import uvicorn
 
     from .app import create_app
 
+    if pipe is None:  # a bad model folder is a typed error (ninb: error: ...) before the port opens
+        from ..pipeline import InBetweener
+
+        pipe = InBetweener.from_pretrained(config.model)
     app = create_app(config, pipe)
-    server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
-                                           http=_timed_protocol(config.read_timeout_s),
-                                           timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
-                                           h11_max_incomplete_event_size=64 * 1024))
+
+    class _Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            app.state.stopping.set()  # bodies still arriving are given up, not waited for
+            super().handle_exit(sig, frame)
+
+    server = _Server(uvicorn.Config(app, host=config.host, port=config.port, log_level=log_level,
+                                    http=_timed_protocol(config.read_timeout_s),
+                                    timeout_graceful_shutdown=config.shutdown_timeout_s,  # type: ignore[arg-type]
+                                    h11_max_incomplete_event_size=64 * 1024))
     # uvicorn re-raises the signal it shut down for once it has restored the previous handler;
     # a handler that does nothing makes a graceful SIGTERM end with exit status 0
     previous = signal.signal(signal.SIGTERM, lambda *_: None)
