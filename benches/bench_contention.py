@@ -9,8 +9,7 @@ when torch loads, so the policy cannot be switched inside one process): ``torch`
 previous default path, torch's own threads and waits (``NINB_THREADS=off``) on one 4-row run
 (``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on today's 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
 thread per block, passive waits: the same threads, waits and bits as the default); ``on`` is the
-default (``auto``); ``adaptive`` is ``NINB_THREADS=adaptive`` (a block that runs alone takes a
-second thread while no other process wants the cores, :func:`ninb.threads.retune`); ``before`` is the
+default (``auto``); ``before`` is the
 code as issue 18 found it, an older ninb installed elsewhere (``--before PATH``: ``pip install --no-deps
 --target PATH`` of its wheel) with its own shipped model and defaults (torch's threads and waits: it had no
 thread policy). A policy may name the model it runs, ``POLICY:MODEL`` (``on:runs/v1model`` is today's default
@@ -80,8 +79,6 @@ def start_worker(spec: str, model: str, n: int, steps: int, before: str = "") ->
         env["NINB_THREADS"] = "off"
     elif policy == "one":
         env["NINB_THREADS"] = "1"
-    elif policy == "adaptive":
-        env["NINB_THREADS"] = "adaptive"
     else:
         env.pop("NINB_THREADS", None)
     if policy == "torch":
@@ -120,7 +117,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on, adaptive, before, each "
+    ap.add_argument("--policies", default="torch,on", help="comma list of torch, off, one, on, before, each "
                     "optionally POLICY:MODEL (the last is the subject)")
     ap.add_argument("--before", default="", help="policy 'before': the folder an older ninb is installed in (pip --target)")
     ap.add_argument("--idle-only", default="", help="comma list of policies timed idle only (torch's loaded cell "

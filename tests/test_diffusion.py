@@ -1,4 +1,4 @@
-"""Tests of the noise schedule and the DDIM/DDPM samplers (tiny, CPU-only)."""
+"""Tests of the noise schedule and the DDIM sampler (tiny, CPU-only)."""
 
 from __future__ import annotations
 
@@ -108,12 +108,12 @@ def test_training_targets() -> None:
 
 
 # ---------------------------------------------------------------- samplers
-@pytest.mark.parametrize("mode,eta,steps", [("ddim", 0.0, 200), ("ddim", 0.5, 250), ("ddpm", 0.0, 500)])
-def test_gaussian_data_model(mode: str, eta: float, steps: int) -> None:
+@pytest.mark.parametrize("eta,steps", [(0.0, 200), (0.5, 250), (1.0, 500)])
+def test_gaussian_data_model(eta: float, steps: int) -> None:
     # With the exact posterior-mean denoiser the samplers must recover N(MU, SIG^2).
     # (Few-step samplers under-disperse by a few percent, hence >= 200 steps here.)
     s = NoiseSchedule()
-    sampler = DDIMSampler(s, steps, eta=eta, mode=mode)
+    sampler = DDIMSampler(s, steps, eta=eta)
     g = torch.Generator().manual_seed(1)
     z = sampler.sample(gaussian_posterior_mean(s), (3000, 3), generator=g, dtype=torch.float64)
     torch.testing.assert_close(z.mean(0), MU, atol=0.035, rtol=0)
@@ -136,33 +136,19 @@ def _trajectory(sampler: DDIMSampler, seed: int, hook=None):
                                                 dtype=torch.float64, hooks=Z0Hook(hook) if hook else None))
 
 
-def test_ddim_eta1_full_equals_ddpm_step_for_step() -> None:
+def test_ddim_eta1_full_matches_algorithm1_coefficients() -> None:
+    # with eta = 1 over all T steps, a DDIM step is the DDPM posterior step of the paper's Algorithm 1
     s = NoiseSchedule()
-
-    def hook(i, t, t_prev, z_t, z0):
-        return z0 * 0.9  # guidance changes z0; both modes must agree with eps_from="guided"
-
-    for h in (None, hook):
-        a = _trajectory(DDIMSampler(s, 1000, eta=1.0, mode="ddim"), 7, h)
-        b = _trajectory(DDIMSampler(s, 1000, mode="ddpm"), 7, h)
-        assert len(a) == len(b) == 1000
-        for sa, sb in zip(a, b):
-            assert (sa.step_index, sa.t, sa.t_prev) == (sb.step_index, sb.t, sb.t_prev)
-            torch.testing.assert_close(sa.z_prev, sb.z_prev, rtol=1e-9, atol=1e-9)
-    assert a[-1].t == 0 and a[-1].t_prev == -1
-
-
-def test_ddpm_full_matches_algorithm1_coefficients() -> None:
-    s = NoiseSchedule()
-    sampler = DDIMSampler(s, 1000, mode="ddpm")
-    i = 500
-    t = sampler.timesteps[i]
-    ab, ab_prev, alpha, beta = (s.alpha_bar(t), s.alpha_bar(t - 1), float(s.alphas[t]), float(s.betas[t]))
-    z_t, z0 = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 3, dtype=torch.float64)
-    n = torch.randn(2, 3, dtype=torch.float64)
-    expect = (math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * z_t + math.sqrt(ab_prev) * beta / (1 - ab) * z0
-              + math.sqrt((1 - ab_prev) / (1 - ab) * beta) * n)
-    torch.testing.assert_close(sampler.update(i, z_t, z0, noise=n), expect)
+    sampler = DDIMSampler(s, 1000, eta=1.0)
+    for i in (10, 500, 998):
+        t = sampler.timesteps[i]
+        ab, ab_prev, alpha, beta = (s.alpha_bar(t), s.alpha_bar(t - 1), float(s.alphas[t]), float(s.betas[t]))
+        z_t, z0 = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 3, dtype=torch.float64)
+        n = torch.randn(2, 3, dtype=torch.float64)
+        expect = (math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * z_t + math.sqrt(ab_prev) * beta / (1 - ab) * z0
+                  + math.sqrt((1 - ab_prev) / (1 - ab) * beta) * n)
+        torch.testing.assert_close(sampler.update(i, z_t, z0, noise=n), expect, rtol=1e-9, atol=1e-9)
+    assert sampler.t_prev(999) == -1
 
 
 def test_seed_determinism() -> None:
@@ -203,24 +189,18 @@ def test_hook_called_each_step_and_used() -> None:
     torch.testing.assert_close(states[-1].z_prev, target)  # the last step returns z0'
 
 
-def test_eps_from_unguided_differs_only_with_a_hook() -> None:
+def test_a_hooked_step_derives_its_noise_from_the_hooked_prediction() -> None:
     s = NoiseSchedule()
     z_T = torch.randn(2, 3)
-    kw = dict(z_T=z_T)
-    g_ = DDIMSampler(s, 10, eps_from="guided")
-    u_ = DDIMSampler(s, 10, eps_from="unguided")
-    assert torch.equal(g_.sample(nonlinear_denoiser, (2, 3), **kw), u_.sample(nonlinear_denoiser, (2, 3), **kw))
+    sampler = DDIMSampler(s, 10)
 
     def hook(i, t, t_prev, z_t, z0):
         return z0 + 0.3
 
-    a = g_.sample(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw)
-    b = u_.sample(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw)
-    assert not torch.allclose(a, b)
-    # one unguided DDIM step by hand
-    st = next(u_.sample_loop_progressive(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), **kw))
+    st = next(sampler.sample_loop_progressive(nonlinear_denoiser, (2, 3), hooks=Z0Hook(hook), z_T=z_T))
+    torch.testing.assert_close(st.z0_hat, st.z0_raw + 0.3)
     ab, ab_prev = s.alpha_bar(st.t), s.alpha_bar(st.t_prev)
-    eps = (z_T - math.sqrt(ab) * st.z0_raw) / math.sqrt(1 - ab)
+    eps = (z_T - math.sqrt(ab) * st.z0_hat) / math.sqrt(1 - ab)
     torch.testing.assert_close(st.z_prev, math.sqrt(ab_prev) * st.z0_hat + math.sqrt(1 - ab_prev) * eps)
 
 
@@ -296,9 +276,7 @@ def test_one_generator_per_row_makes_rows_independent_of_the_batch() -> None:
 def test_sampler_validation_and_explicit_timesteps() -> None:
     s = NoiseSchedule()
     with pytest.raises(NinbValueError):
-        DDIMSampler(s, 10, mode="euler")
-    with pytest.raises(NinbValueError):
-        DDIMSampler(s, 10, eps_from="x")
+        DDIMSampler(s, 10, eta=-1.0)
     with pytest.raises(NinbValueError):
         DDIMSampler(s, [10, 20])
     with pytest.raises(ShapeError):

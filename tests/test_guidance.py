@@ -186,7 +186,19 @@ def test_guidance_config_round_trip():
     with pytest.raises(NinbValueError, match="unknown option 'bogus'"):  # one strict policy for every config
         GuidanceConfig.from_dict({"geo_scale": 0.1, "bogus": 1})
     d = GuidanceConfig()
-    assert (d.guide_frac, d.detach_inp, d.lo_steps, d.lo_lr, d.dno_steps, d.dno_ode_steps) == (0.3, True, 600, 0.1, 300, 10)
+    assert (d.guide_frac, d.lo_steps, d.lo_lr, d.dno_steps, d.dno_ode_steps) == (0.3, 600, 0.1, 300, 10)
+
+
+def test_retired_guidance_keys_load_only_with_the_behaviour_they_had_by_default():
+    """A model card written with ``cfg_frac``, ``step_schedule`` or ``detach_inp`` at the value
+    that is now the only behaviour still loads; any other value is refused, not ignored."""
+    old = GuidanceConfig.from_dict({"geo_scale": 0.2, "cfg_frac": 1.0, "step_schedule": "constant", "detach_inp": True})
+    assert old == GuidanceConfig(geo_scale=0.2)
+    for key, value in (("cfg_frac", 0.5), ("step_schedule", "mpgd"), ("detach_inp", False), ("detach_inp", 1)):
+        with pytest.raises(NinbValueError, match=rf"^{key}: not an option of GuidanceConfig"):
+            GuidanceConfig.from_dict({key: value})
+    with pytest.raises(TypeError):
+        GuidanceConfig(cfg_frac=1.0)
 
 
 def test_run_method_rejects_unknown(tiny_pipe):
@@ -205,18 +217,6 @@ def test_run_method_shapes(tiny_pipe, method):
                       generator=torch.Generator().manual_seed(0), gcfg=gcfg, frame_models=tiny_pipe.frame_model)
     assert q.shape == (2, T, tiny_pipe.skeleton.n_joints, 4) and r.shape == (2, T, 3)
     assert q.dtype == torch.float32 and torch.isfinite(q).all() and torch.isfinite(r).all()
-
-
-def test_img_non_detached_manifold_term_runs(tiny_pipe):
-    keys = Keyframes.from_motion(walk_motion(), [0, 30])
-    (m,) = tiny_pipe.inbetween(keys, length=31, method="img", steps=STEPS, seed=0, detach_inp=False)
-    assert np.isfinite(m.local_rot).all()
-
-
-def test_mpgd_schedule_runs(tiny_pipe):
-    keys = Keyframes.from_motion(walk_motion(), [0, 30])
-    (m,) = tiny_pipe.inbetween(keys, length=31, method="img-geo", steps=STEPS, seed=0, step_schedule="mpgd")
-    assert np.isfinite(m.local_rot).all()
 
 
 # --- guidance pulls toward the keyframes ---------------------------------------------------------
@@ -316,37 +316,3 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     assert same == pytest.approx(one, rel=1e-6)
     # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
     assert more < one - 0.03, (more, one)
-
-
-def test_cfg_frac_guides_only_below_its_noise_level(tiny_pipe):
-    from ninb.guidance.methods import make_denoiser
-
-    rot, root, mask = _window_batch([[0, 40, 127]])
-    kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
-    dit = tiny_pipe.dit
-    n = tiny_pipe.schedule.num_steps
-    z = torch.randn(1, tiny_pipe.vae.latent_dim, generator=torch.Generator().manual_seed(0))
-    g = GuidanceConfig(denoiser_precision="fp32", cfg_frac=0.5)
-    with torch.no_grad():
-        interval = make_denoiser(dit, kb.feats, kb.mask, 1.2, g, num_timesteps=n)
-        for t, scale in ((n - 1, 1.0), (n // 2, 1.0), (n // 2 - 1, 1.2), (0, 1.2)):
-            tt = torch.full((1,), t)
-            want = dit.forward_cfg(z, tt, kb.feats, kb.mask, scale)
-            torch.testing.assert_close(interval(z, tt), want, rtol=1e-5, atol=1e-6)
-        assert float((dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.2)
-                      - dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.0)).abs().max()) > 0
-    with pytest.raises(ValueError, match="num_timesteps"):
-        make_denoiser(dit, kb.feats, kb.mask, 1.2, g)
-    with pytest.raises(NinbValueError, match="cfg_frac"):
-        GuidanceConfig(cfg_frac=1.5)
-
-
-def test_cfg_frac_zero_samples_as_cfg_one(tiny_pipe):
-    walk = walk_motion()
-    keys = Keyframes.from_motion(walk, [0, 20, 40])
-    kw = dict(length=41, method="none", steps=STEPS, seed=3)
-    a = tiny_pipe.inbetween(keys, cfg=1.0, **kw)[0].local_rot
-    b = tiny_pipe.inbetween(keys, cfg=1.2, cfg_frac=0.0, **kw)[0].local_rot
-    c = tiny_pipe.inbetween(keys, cfg=1.2, **kw)[0].local_rot
-    np.testing.assert_array_equal(a, b)
-    assert np.abs(a - c).max() > 1e-6

@@ -209,16 +209,6 @@ def test_dit_tokens_and_imgs_reference_for_partial_keys(tiny_pipe, walk):
     assert set(nz) <= {9 * j + 6, 9 * j + 8}
     with pytest.raises(KeyframeError, match="partial_tokens"):
         KeyframeBatch.build(pipe.vae, rot, root, cons, partial_tokens="all")
-    # "sparse": a dense root path shows the DiT PARTIAL_TOKEN_CAP of its frames, first and last among them
-    from ninb.guidance.conditioning import PARTIAL_TOKEN_CAP
-
-    path = ninb.Keyframes.root_path(walk.skeleton, walk.root_pos)
-    prot, proot, pcons, _ = pipe._canonical_batch([path], [np.arange(128)])
-    sparse = KeyframeBatch.build(pipe.vae, prot, proot, pcons, partial_tokens="sparse")
-    on = torch.nonzero(sparse.mask[0]).flatten().tolist()
-    assert len(on) == PARTIAL_TOKEN_CAP and on[0] == 0 and on[-1] == 127
-    assert max(np.diff(on)) - min(np.diff(on)) <= 1
-    assert int(sparse.key_valid.sum()) == 128  # the loss still sees every frame of the path
     # IMG's reference moves the decoded root onto the constrained axes at the keys, nothing else
     q = torch.nn.functional.normalize(torch.randn(1, 128, j, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
     r = torch.randn(1, 128, 3, generator=torch.Generator().manual_seed(1))

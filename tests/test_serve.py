@@ -207,13 +207,19 @@ def test_bad_keyframes_name_the_json_path(client, body):
     assert r.status_code == 422 and "joint_mask" in r.json()["detail"]  # partial keys: refused, not ignored
 
 
-def test_exact_and_cleanup_are_served(client, body, served):
-    """The pipeline takes both post-processes in its batched call, so merged requests keep them."""
-    engine = served[2]
-    assert engine.supports == {"exact": True, "cleanup": True} and all(engine.batch_supports.values())
+def test_exact_and_cleanup_are_served(client, body, keys):
+    """Both post-processes reach the pipeline: each changes the served motion, and ``exact``
+    puts the keyed poses on their frames."""
+    assert client.get("/v1/model").json()["supports"]["exact"] is True
+    plain = _poses(client.post("/v1/inbetween", json={**body, "seed": 4}).json()["motions"])
     for name, value in (("exact", True), ("cleanup", "feet")):
-        r = client.post("/v1/inbetween", json={**body, name: value})
+        r = client.post("/v1/inbetween", json={**body, "seed": 4, name: value})
         assert r.status_code == 200, r.text
+        got = _poses(r.json()["motions"])
+        assert np.abs(got - plain).max() > 1e-4, name
+        if name == "exact":
+            dots = np.abs((got[0][keys.frames] * keys.local_rot).sum(-1))
+            assert dots.min() > 1 - 1e-5
 
 
 def test_body_and_content_type_limits(client, body):
@@ -300,14 +306,11 @@ def test_seeded_requests_reproducible_whatever_the_batch(served, body):
     finally:
         gated.gate.set()
     res = [_job_done(c, j)["result"] for j in ids]
-    if engine.supports_seeds:  # one seed per set: seeded requests share a batch, each as if alone
-        assert [r["batched_with"] for r in res] == [3, 3, 3]  # the seedless one joins with a fresh seed
-        got = _poses(res[0]["motions"])
-        assert np.allclose(got, _poses(alone), atol=1e-4)  # same noise; CPU kernels may round differently
-        assert not np.allclose(got, _poses(res[1]["motions"]), atol=1e-3)
-    else:  # one generator per call: a seeded request runs alone
-        assert [r["batched_with"] for r in res] == [1, 1, 1]
-        assert res[0]["motions"] == alone
+    # one seed per set: seeded requests share a batch, each as if alone
+    assert [r["batched_with"] for r in res] == [3, 3, 3]  # the seedless one joins with a fresh seed
+    got = _poses(res[0]["motions"])
+    assert np.allclose(got, _poses(alone), atol=1e-4)  # same noise; CPU kernels may round differently
+    assert not np.allclose(got, _poses(res[1]["motions"]), atol=1e-3)
 
 
 def test_jobs_progress_cancel_and_dropped_rows(served, body):

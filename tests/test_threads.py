@@ -1,6 +1,5 @@
 """The thread policy (ninb.threads): which count it picks, the overrides, that it restores
-torch's setting, that ``import ninb`` sets OpenMP's waits before torch loads, and the opt-in
-load-following count of a block alone (with a stand-in probe, and the real probe on /proc).
+torch's setting and that ``import ninb`` sets OpenMP's waits before torch loads.
 Selection only: the speed it buys is measured in benches/bench_contention.py."""
 
 from __future__ import annotations
@@ -94,9 +93,8 @@ def test_each_python_thread_sets_and_restores_its_own_count():
     assert seen == {"inside": 1, "after": 2}
 
 
-def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch, fake_load):
-    """The count seen inside the sampler is the policy's (one thread per block, busy or idle;
-    under "adaptive" a block alone takes two on free cores, one beside a busy process), the
+def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch):
+    """The count seen inside the sampler is the policy's (one thread per block), the
     instance's or the call's."""
     keys = Keyframes.from_motion(walk_motion(), [0, 40])
     seen = []
@@ -108,12 +106,8 @@ def test_inbetween_samples_under_the_policy(tiny_pipe, monkeypatch, fake_load):
 
     monkeypatch.setattr(pipeline_mod, "run_method", spy)
     torch.set_num_threads(2)
-    for setting in ("auto", "adaptive"):
-        fake_load(1, [1.0] * 100)
-        tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, threads=setting)
-        fake_load(0, [0.0] * 100)
-        tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, threads=setting)
-    assert seen == [1, 1, 1, 2]
+    tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, threads="auto")
+    assert seen == [1]
     seen.clear()
     tiny_pipe.inbetween(keys, length=41, n_samples=2, method="none", steps=STEPS, seed=0, threads=2)
     monkeypatch.setenv("NINB_THREADS", "2")
@@ -138,8 +132,6 @@ def test_import_ninb_sets_the_waits_before_torch():
             "ninb.threads.describe()['wait_policy'])")
     assert _fresh(code) == "PASSIVE None passive"
     assert _fresh(code, NINB_THREADS="2") == "PASSIVE None passive"  # an explicit count: passive waits
-    if threads.LoadProbe.available():  # opt-in: short spins, the load probe keeps a block on one thread under load
-        assert _fresh(code, NINB_THREADS="adaptive").startswith(f"None {threads.SPIN_COUNT} short spins")
     code = "import ninb, os; print(os.environ.get('OMP_WAIT_POLICY'), ninb.threads.describe()['wait_policy'])"
     assert _fresh(code, OMP_WAIT_POLICY="ACTIVE").startswith("ACTIVE kept")
     assert _fresh(code, NINB_THREADS="off").startswith("None off")
@@ -187,135 +179,23 @@ def test_run_parallel_keeps_order_uses_other_threads_and_reraises():
     assert len(started) < 7  # the failure stopped the rest from starting
 
 
-# --- the opt-in load-following count ("adaptive": a block alone on one or two threads) ----------
-class _FakeProbe:
-    """Stands in for LoadProbe: other processes' load, one value per reading."""
-
-    loads: list = []
-    cpus = frozenset({0, 1})
-
-    def __init__(self):
-        self.readings = list(type(self).loads)
-
-    @staticmethod
-    def available():
-        return True
-
-    def seconds_since(self):
-        return 1.0  # every retune re-reads
-
-    def other_cores(self):
-        return self.readings.pop(0) if self.readings else 0.0
-
-
-@pytest.fixture
-def fake_load(monkeypatch):
-    monkeypatch.setattr(threads, "LoadProbe", _FakeProbe)
-    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
-    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
-
-    def set_load(now: int, later):
-        monkeypatch.setattr(threads, "runnable_others", lambda: now)
-        _FakeProbe.loads = list(later)
-
-    return set_load
-
-
-def test_a_block_alone_takes_two_threads_only_while_the_cores_are_free(fake_load):
-    torch.set_num_threads(1)
-    fake_load(0, [0.0, 0.9, 1.0, 0.1, 0.5])
-    with threads.sampling_threads(4, "adaptive", alone=True) as n:
-        seen = [n, torch.get_num_threads()] + [threads.retune() for _ in range(5)]
-        assert torch.get_num_threads() == seen[-1]
-    assert seen == [2, 2, 2, 1, 1, 2, 1]
-    assert torch.get_num_threads() == 1 and threads.retune() is None  # restored, not adaptive outside
-    fake_load(1, [])  # a competing process runnable when the call starts: begin with one
-    with threads.sampling_threads(4, "adaptive", alone=True) as n:
-        assert n == 1
-
-
-@pytest.mark.parametrize("kw, why", [
-    (dict(threads="auto"), "the default: one thread per block whatever the load (the bits never follow it)"),
-    (dict(threads=1), "an explicit count"),
-    (dict(threads="off"), "off"),
-    (dict(alone=False), "a block beside others"),
-])
-def test_only_adaptive_blocks_alone_follow_the_load(fake_load, kw, why):
-    torch.set_num_threads(1)
-    fake_load(0, [0.0] * 3)
-    with threads.sampling_threads(4, kw.get("threads", "adaptive"), alone=kw.get("alone", True)) as n:
-        assert threads.retune() is None, why
-        assert n in (None, 1)
-
-
-def test_passive_waits_keep_a_block_on_one_thread(fake_load, monkeypatch):
-    monkeypatch.setenv("OMP_WAIT_POLICY", "passive")
-    fake_load(0, [0.0])
-    with threads.sampling_threads(4, "adaptive", alone=True) as n:
-        assert n == 1 and threads.retune() is None
-
-
-def test_two_sampling_calls_of_one_process_take_one_thread_each(fake_load):
-    fake_load(0, [0.0] * 4)
-    inside, release = threading.Barrier(2), threading.Event()
-    seen = {}
-
-    def other_call():
-        with threads.sampling_threads(4, "adaptive", alone=True):
-            inside.wait()
-            release.wait()
-
-    t = threading.Thread(target=other_call)
-    t.start()
-    inside.wait()
-    with threads.sampling_threads(4, "adaptive", alone=True) as n:
-        seen["start"], seen["retune"] = n, threads.retune()
-    release.set()
-    t.join()
-    assert seen == {"start": 1, "retune": 1}
-
-
-def test_the_default_gives_the_same_bits_busy_or_idle(tiny_pipe, fake_load):
+def test_the_default_gives_the_same_bits_busy_or_idle(tiny_pipe):
     """README, "Reproducibility": under the default policy the load never moves the thread
     count, so a call gives the same bits beside a busy process and on free cores, also for a
     long (chained) request, whose 6-row GEMMs round differently on two threads."""
+    import time
     import numpy as np
 
     walk = walk_motion()
     for keys, length in ((Keyframes.from_motion(walk, [0, 20, 40]), 41), (Keyframes.from_motion(walk, [10, 150, 260]), 270)):
         kw = dict(length=length, n_samples=2, method="img", steps=STEPS, seed=9, inner_steps=1, final_inner_steps=1)
-        fake_load(1, [1.0] * 1000)
-        busy = tiny_pipe.inbetween(keys, **kw)
-        fake_load(0, [0.0] * 1000)
         idle = tiny_pipe.inbetween(keys, **kw)
+        child = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # a competing busy process
+        try:
+            time.sleep(0.2)
+            busy = tiny_pipe.inbetween(keys, **kw)
+        finally:
+            child.kill()
+            child.wait()
         for a, b in zip(busy, idle):
             assert np.array_equal(a.local_rot, b.local_rot) and np.array_equal(a.root_pos, b.root_pos), length
-
-
-def test_the_load_probe_sees_another_process_and_not_this_one():
-    """A child's busy loop counts as other load; this process's own busy loop does not."""
-    import time
-
-    if not threads.LoadProbe.available():
-        pytest.skip("the load probe reads /proc (Linux)")
-
-    def measure(work) -> float:
-        probe = threads.LoadProbe()
-        work()
-        return probe.other_cores()
-
-    def spin_here():
-        t = time.monotonic()
-        while time.monotonic() - t < 0.6:
-            pass
-
-    child = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-    try:
-        time.sleep(0.3)
-        theirs = measure(lambda: time.sleep(0.6))
-    finally:
-        child.kill()
-        child.wait()
-    ours = measure(spin_here)
-    assert theirs > 0.6, theirs
-    assert theirs - ours > 0.5, (theirs, ours)

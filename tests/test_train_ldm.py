@@ -134,35 +134,3 @@ def test_training_with_source_weights_runs_and_checks_their_count(run):
         train_vae(run / "data", run / "vae_w", VAETrainConfig(preset="tiny", max_steps=1, batch=8, crop=32, threads=1,
                                                               source_weights=[1.0, 2.0]), progress=False)
     assert not (run / "vae_w").exists()
-
-
-def test_signal_geo_weighting_scales_each_rows_geometric_term_by_its_noise_level(run):
-    """``geo_weighting="signal"`` multiplies each kept row's geometric term by sqrt(ab_t) and leaves
-    the latent term and every random draw alone: with the table set to a constant c the term is
-    exactly c times the uniform one; on the real schedule it lies strictly between 0 and it."""
-    import copy as _copy
-
-    from ninb.diffusion import NoiseSchedule
-    from ninb.models.dit import dit_from_preset
-    from ninb.train.ldm import ldm_losses
-
-    vae = MotionVAE.from_pretrained(run / "vae" / "best")
-    c = precompute_latents(vae, WindowDataset(run / "data", "train"))
-    torch.manual_seed(0)
-    dit = dit_from_preset("tiny", vae.latent_dim, 2 * key_feature_dim(vae.skeleton.n_joints)).eval()
-    base = LDMTrainConfig(preset="tiny", p_drop=0.0, p_partial=0.0)
-    signal = LDMTrainConfig(**{**base.__dict__, "geo_weighting": "signal"})
-
-    def terms(cfg, schedule):
-        with torch.no_grad():
-            return ldm_losses(dit, vae, schedule, c, cfg, torch.Generator().manual_seed(5))
-
-    real = NoiseSchedule()
-    flat = _copy.copy(real)
-    object.__setattr__(flat, "sqrt_alphas_cumprod", torch.full_like(real.sqrt_alphas_cumprod, 0.25))
-    u, s, f = terms(base, real), terms(signal, real), terms(signal, flat)
-    torch.testing.assert_close(s["z"], u["z"])
-    torch.testing.assert_close(f["geo"], 0.25 * u["geo"])
-    assert 0.0 < float(s["geo"]) < float(u["geo"])
-    with pytest.raises(NinbValueError, match="geo_weighting"):
-        LDMTrainConfig(geo_weighting="snr")

@@ -4,7 +4,8 @@ Configs arrive from user code, from ``model.json`` and checkpoint ``config.json`
 from the CLI, so they are checked where they are made, once, the same way:
 
 * ``from_dict`` rejects unknown keys with :class:`~ninb.errors.NinbValueError` naming them
-  (a misspelt option must never be dropped silently);
+  (a misspelt option must never be dropped silently); a class's ``RETIRED`` keys are accepted
+  with the one value that means what the class always does, and dropped;
 * ``__post_init__`` checks every field against its annotation (``int``, ``float``, ``bool``,
   ``str``, ``Optional[...]``, ``List[...]``, ``Dict[str, ...]``) and the bounds or choices
   declared with :func:`option`: bools are not ints, strings are not numbers, NaN and inf are
@@ -20,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Type, TypeVar
+from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, TypeVar
 
 from ._checks import check_bool, check_choice, check_float, check_int
 from .errors import NinbValueError
@@ -103,6 +104,10 @@ def _check(value: Any, tp: Any, name: str, spec: Mapping[str, Any]) -> Any:
 class StrictConfig:
     """Mixin of the config dataclasses: strict ``from_dict``, checked fields, ``to_dict``."""
 
+    #: keys that files written by older builds may hold, each with the only value accepted
+    #: (the behaviour the class has without the key); ``from_dict`` drops them
+    RETIRED: ClassVar[Mapping[str, Any]] = {}
+
     def __post_init__(self) -> None:
         hints = _hints(type(self))
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
@@ -141,9 +146,15 @@ class StrictConfig:
         """The config with the fields of ``d`` (others at their defaults); unknown keys raise."""
         if not isinstance(d, Mapping):
             raise NinbValueError(f"{cls.__name__}: expected a mapping of options, got {type(d).__name__}")
+        d = dict(d)
+        for k, v in cls.RETIRED.items():
+            if k in d:
+                if d[k] != v or isinstance(d[k], bool) != isinstance(v, bool):
+                    raise NinbValueError(f"{k}: not an option of {cls.__name__}; accepted only as {v!r}, got {d[k]!r}")
+                del d[k]
         cls.check_keys(d)
         try:
-            return cls(**dict(d))  # type: ignore[call-arg]
+            return cls(**d)  # type: ignore[call-arg]
         except TypeError as e:  # a required field missing
             raise NinbValueError(f"{cls.__name__}: {e}") from None
 

@@ -329,7 +329,7 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
 
 
 def _add_train(sub: Any) -> Any:
-    from .train.ldm import GEO_WEIGHTINGS, LDMTrainConfig
+    from .train.ldm import LDMTrainConfig
     from .train.vae import VAETrainConfig
 
     train = sub.add_parser("train", help=COMMANDS["train"][0]).add_subparsers(dest="train_command", required=True)
@@ -359,8 +359,6 @@ def _add_train(sub: Any) -> Any:
                        ("lambda_geo", "weight of the keyframe (geometric) loss on the decoded prediction, "
                                       "beside the latent loss's 1")):
         tl.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dl[name], help=text)
-    tl.add_argument("--geo-weighting", choices=GEO_WEIGHTINGS, default=dl["geo_weighting"],
-                    help="weight of each row's geometric loss by its noise level: uniform, or signal = sqrt(alpha_bar_t)")
     tl.add_argument("--max-startend-keys", type=int_in(1), default=dl["max_startend_keys"],
                     help="start/end rows hold 1 to this many keys (fewer: more training on weak conditions)")
     tl.set_defaults(fn=_cmd_train_ldm)

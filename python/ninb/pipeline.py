@@ -386,7 +386,7 @@ class InBetweener:
                 ix = slice(sel[0], sel[-1] + 1) if contiguous else torch.tensor(sel)  # a slice copies nothing
                 # blocks side by side: one progress bar per wave of workers, not one per block
                 o = opts if n % workers == 0 or not opts.progress else dataclasses.replace(opts, progress=False)
-                with torch.inference_mode(False), _threads.sampling_threads(len(sel), opts.threads, alone=workers == 1):
+                with torch.inference_mode(False), _threads.sampling_threads(len(sel), opts.threads):
                     q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, o)
                 return q[: len(idx)], r[: len(idx)]
 

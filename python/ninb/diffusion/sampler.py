@@ -1,4 +1,4 @@
-"""Model-agnostic DDIM / DDPM samplers over an x0-predicting denoiser.
+"""The DDIM sampler (any eta) over an x0-predicting denoiser.
 
 The denoiser is any callable ``denoise(z_t, t) -> z0_hat`` where ``t`` is a
 LongTensor of shape (B,); classifier-free guidance is expected to be folded in
@@ -20,18 +20,11 @@ only, so a sample does not depend on how many are drawn beside it.
 Update rules, for a respaced pair (t, t_prev) with ab = alphas_cumprod,
 ab_prev = ab[t_prev] (1 for t_prev = -1):
 
-* ``mode="ddim"``: eps = (z_t - sqrt(ab) z0) / sqrt(1 - ab);
-  z_prev = sqrt(ab_prev) z0' + sqrt(1 - ab_prev - sigma^2) eps + sigma n,
-  sigma = eta sqrt((1-ab_prev)/(1-ab)) sqrt(1 - ab/ab_prev).
-  ``eps_from="guided"`` computes eps from the hooked z0'; ``"unguided"`` from
-  the raw denoiser output (MPGD's pixel-space sampler).
-* ``mode="ddpm"``: the posterior mean step of Algorithm 1 generalised to
-  respaced steps, with a = ab/ab_prev, b = 1 - a:
-  z_prev = c1 z0' + c2 z_t + std n, c1 = sqrt(ab_prev) b/(1-ab),
-  c2 = sqrt(a)(1-ab_prev)/(1-ab), std = sqrt((1-ab_prev)/(1-ab) b). eta is ignored.
-
-The last step (t_prev = -1) returns z0' itself. With eta = 1 and all T steps,
-DDIM equals the DDPM mode exactly (up to rounding).
+eps = (z_t - sqrt(ab) z0') / sqrt(1 - ab);
+z_prev = sqrt(ab_prev) z0' + sqrt(1 - ab_prev - sigma^2) eps + sigma n,
+sigma = eta sqrt((1-ab_prev)/(1-ab)) sqrt(1 - ab/ab_prev), where z0' is the (hooked)
+prediction. The last step (t_prev = -1) returns z0' itself. With eta = 1 and all T steps
+this is the DDPM posterior step of the paper's Algorithm 1.
 """
 
 from __future__ import annotations
@@ -133,47 +126,30 @@ def _timesteps(schedule: NoiseSchedule, steps: Union[int, Sequence[int]]) -> Lis
 
 
 class DDIMSampler:
-    """DDIM (any eta) or respaced-DDPM sampler over an x0-predicting denoiser.
+    """DDIM sampler (any eta) over an x0-predicting denoiser.
 
     Args:
         schedule: the training noise schedule.
         steps: number of sampling steps (respaced with :meth:`NoiseSchedule.respace`)
             or an explicit strictly decreasing list of timesteps.
-        eta: DDIM stochasticity (0 = deterministic, 1 = DDPM-like). Ignored by ``mode="ddpm"``.
-        mode: ``"ddim"`` or ``"ddpm"`` (posterior-mean step of the paper's Algorithm 1).
-        eps_from: ``"guided"`` (default) or ``"unguided"``: which z0 the DDIM
-            noise estimate is derived from when a hook changes it.
+        eta: DDIM stochasticity (0 = deterministic, 1 = DDPM-like).
     """
 
     def __init__(self, schedule: NoiseSchedule, steps: Union[int, Sequence[int]] = 50,
-                 eta: float = 0.0, mode: str = "ddim", eps_from: str = "guided") -> None:
-        if mode not in ("ddim", "ddpm"):
-            raise NinbValueError(f"mode must be 'ddim' or 'ddpm', got {mode!r}")
-        if eps_from not in ("guided", "unguided"):
-            raise NinbValueError(f"eps_from must be 'guided' or 'unguided', got {eps_from!r}")
+                 eta: float = 0.0) -> None:
         if not (eta >= 0.0 and math.isfinite(eta)):
             raise NinbValueError(f"eta must be a finite number >= 0, got {eta!r}")
         self.schedule = schedule
         self.eta = float(eta)
-        self.mode = mode
-        self.eps_from = eps_from
         self.timesteps: List[int] = _timesteps(schedule, steps)
         # Per-step coefficients, computed in float64 Python floats.
         self._coef: List[Tuple[float, ...]] = []
         for i, t in enumerate(self.timesteps):
             t_prev = self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
             ab, ab_prev = schedule.alpha_bar(t), schedule.alpha_bar(t_prev)
-            if mode == "ddim":
-                sigma = self.eta * math.sqrt((1 - ab_prev) / (1 - ab)) * math.sqrt(max(1 - ab / ab_prev, 0.0))
-                c_eps = math.sqrt(max(1 - ab_prev - sigma ** 2, 0.0))
-                self._coef.append((math.sqrt(ab), math.sqrt(1 - ab), math.sqrt(ab_prev), c_eps, sigma))
-            else:
-                a = ab / ab_prev
-                b = 1 - a
-                c1 = math.sqrt(ab_prev) * b / (1 - ab)
-                c2 = math.sqrt(a) * (1 - ab_prev) / (1 - ab)
-                std = math.sqrt(max((1 - ab_prev) / (1 - ab) * b, 0.0))
-                self._coef.append((c1, c2, std))
+            sigma = self.eta * math.sqrt((1 - ab_prev) / (1 - ab)) * math.sqrt(max(1 - ab / ab_prev, 0.0))
+            c_eps = math.sqrt(max(1 - ab_prev - sigma ** 2, 0.0))
+            self._coef.append((math.sqrt(ab), math.sqrt(1 - ab), math.sqrt(ab_prev), c_eps, sigma))
 
     def __len__(self) -> int:
         return len(self.timesteps)
@@ -189,14 +165,13 @@ class DDIMSampler:
         return self._coef[step_index][-1]
 
     def update(self, step_index: int, z_t: torch.Tensor, z0_hat: torch.Tensor,
-               z0_raw: Optional[torch.Tensor] = None, noise: Optional[torch.Tensor] = None) -> torch.Tensor:
+               noise: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Apply the update rule for one step given the (possibly guided) prediction.
 
         Args:
             step_index: index into :attr:`timesteps`.
             z_t: current latent.
             z0_hat: the prediction to step towards (z0').
-            z0_raw: the unguided prediction (used only by ``eps_from="unguided"``).
             noise: standard normal noise like ``z_t``; required when :meth:`noise_std` > 0.
         """
         if step_index == len(self.timesteps) - 1:
@@ -204,14 +179,9 @@ class DDIMSampler:
         std = self.noise_std(step_index)
         if std > 0 and noise is None:
             raise NinbValueError("this step is stochastic: pass noise")
-        if self.mode == "ddim":
-            sab, s1mab, sab_prev, c_eps, sigma = self._coef[step_index]
-            z0_eps = z0_hat if (self.eps_from == "guided" or z0_raw is None) else z0_raw
-            eps = (z_t - sab * z0_eps) / s1mab
-            out = sab_prev * z0_hat + c_eps * eps
-        else:
-            c1, c2, _ = self._coef[step_index]
-            out = c1 * z0_hat + c2 * z_t
+        sab, s1mab, sab_prev, c_eps, _ = self._coef[step_index]
+        eps = (z_t - sab * z0_hat) / s1mab
+        out = sab_prev * z0_hat + c_eps * eps
         if std > 0:
             out = out + std * noise
         return out
@@ -255,7 +225,7 @@ class DDIMSampler:
             if not differentiable:
                 z0 = z0.detach()
         noise = randn_rows(z.shape, generator, z.device, z.dtype) if self.noise_std(i) > 0 else None
-        z_prev = self.update(i, z if differentiable else z.detach(), z0, z0_raw, noise)
+        z_prev = self.update(i, z if differentiable else z.detach(), z0, noise)
         if hooks is not None:
             z_prev = hooks.z_prev(ctx, z_in, z0_out, z_prev)
             if z_prev.shape != z.shape:
@@ -302,7 +272,7 @@ class DDIMSampler:
         if progress:
             from tqdm.auto import tqdm
 
-            indices = iter(tqdm(range(len(self.timesteps)), desc=f"{self.mode} sampling"))
+            indices = iter(tqdm(range(len(self.timesteps)), desc="ddim sampling"))
         for i in indices:
             state = self._step(i, z, denoise, generator, hooks, differentiable=False)
             yield state
@@ -351,7 +321,7 @@ def ddim_differentiable(
             (``torch.utils.checkpoint``) instead of storing activations.
     """
     schedule = schedule if schedule is not None else NoiseSchedule()
-    sampler = DDIMSampler(schedule, steps, eta=0.0, mode="ddim")
+    sampler = DDIMSampler(schedule, steps, eta=0.0)
     z = z_T
     for i in range(len(sampler)):
 

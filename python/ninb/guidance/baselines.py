@@ -66,8 +66,7 @@ def run_latent_opt(run: MethodRun) -> torch.Tensor:
 
 def run_dno(run: MethodRun) -> torch.Tensor:
     vae, kb, g = run.vae, run.kb, run.gcfg
-    denoise = make_denoiser(run.dit, kb.feats, kb.mask, run.cfg_scale, g, keep=kb.feat_keep,
-                             num_timesteps=run.schedule.num_steps)
+    denoise = make_denoiser(run.dit, kb.feats, kb.mask, run.cfg_scale, g, keep=kb.feat_keep)
     targets = kb.targets(vae.skeleton.n_joints)
     z_T = randn_rows((kb.batch, vae.latent_dim), run.generator, kb.feats.device).requires_grad_(True)
     opt = torch.optim.Adam([z_T], lr=g.dno_lr)

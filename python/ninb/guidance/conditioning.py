@@ -22,7 +22,7 @@ only its ground x/z, the facing) arrive as a *constraint tensor* in place of the
   (:func:`token_features`, :attr:`KeyframeBatch.feat_keep`: the root position channels of partial
   keys); v1's DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): it was
   trained on full-body keys only, and a token with most features zeroed is far outside what it
-  saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (an earlier
+  saw: such tokens (``"zero"``) lower the key error but raise FID 1.7-2.5x (an earlier
   session's measurement; EVAL.md, "Constraints"); a row with no full-body key is sampled unconditionally and
   guidance alone meets its constraints;
 - the keyframe loss of a partial key is the mean world-space L2 error of what it constrains
@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from ..errors import KeyframeError
-from ..ops.geometry import quat_to_matrix, sixd_to_matrix
+from ..ops.geometry import nlerp_quats, quat_to_matrix, sixd_to_matrix
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
@@ -55,17 +55,13 @@ __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FAC
 
 #: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens),
 #: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
-#: units, i.e. the training mean, and only the constrained root axes kept) or ``"sparse"``
-#: (``"zero"`` for at most :data:`PARTIAL_TOKEN_CAP` partial keys per row, evenly spread over
-#: them: the DiT was trained with up to ~25 keys per window, never a token on every frame)
+#: units, i.e. the training mean, and only the constrained root axes kept)
 PARTIAL_TOKENS = "drop"
-#: partial-key tokens per row in ``"sparse"`` mode
-PARTIAL_TOKEN_CAP = 16
 #: partial keys take the geometric (IMG and refinement) step this many times larger: with no
 #: DiT token pulling towards them the geometric term does all of the fitting (0.5 -> 0.8 for the
 #: shipped model; EVAL.md, "Constraints", measures it)
 PARTIAL_GEO_FACTOR = 1.6
-_TOKEN_MODES = ("drop", "zero", "sparse")
+_TOKEN_MODES = ("drop", "zero")
 
 
 def _check_key_shapes(vae, local_rot: torch.Tensor, root_pos: torch.Tensor, b: int, t: int) -> None:
@@ -260,13 +256,6 @@ class KeyframeBatch:
             token_keep = full[..., None].expand_as(z)
         else:
             dit_mask = keyed.clone()
-            if tokens == "sparse":
-                part = keyed & ~full
-                for i in torch.nonzero(part.sum(1) > PARTIAL_TOKEN_CAP).flatten().tolist():
-                    f = torch.nonzero(part[i]).flatten()
-                    keep = f[torch.linspace(0, len(f) - 1, PARTIAL_TOKEN_CAP).round().long()]
-                    dit_mask[i, f] = False
-                    dit_mask[i, keep] = True
             keep = torch.zeros_like(z, dtype=torch.bool)
             keep[full] = True
             keep[..., root_position_channels(j)] |= axes  # the root position channels of constrained axes
@@ -299,8 +288,6 @@ class KeyframeBatch:
         rotations nlerped towards the SLERP reference with the keyframe weights of the
         full-body keys; the root moved onto the root constraints (see the module docstring;
         for full-body keys only, the blend towards the SLERP reference's root)."""
-        from .steps import nlerp_quats
-
         ref_rot, ref_root = self.slerp_reference()
         w = self.weights(window)
         q_out = nlerp_quats(q, ref_rot, w)

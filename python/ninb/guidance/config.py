@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Optional
+from typing import Any, ClassVar, Dict, Mapping, Optional
 
 from .._config import StrictConfig, option
 from ..errors import NinbValueError
 
-__all__ = ["GuidanceConfig", "STEP_SCHEDULES", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS"]
+__all__ = ["GuidanceConfig", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS"]
 
-STEP_SCHEDULES = ("constant", "mpgd")
 DENOISER_PRECISIONS = ("auto", "bf16", "fp32")
 LOSS_TERMS = ("pos", "trans", "rot", "ori", "world")
 #: Cap on every iteration count (inner steps, DNO and latent-optimisation iterations): a
@@ -32,22 +31,19 @@ class GuidanceConfig(StrictConfig):
     naming the field (see :mod:`ninb._config`).
     """
 
+    RETIRED: ClassVar[Mapping[str, Any]] = {"cfg_frac": 1.0, "step_schedule": "constant", "detach_inp": True}
+
     eta: float = option(0.0, lo=0.0, doc="DDIM stochasticity")
     geo_scale: float = option(0.5, lo=0.0, doc="λ of IMG's geometric step")
-    step_schedule: str = option("constant", choices=STEP_SCHEDULES)
     manifold_scale: float = option(0.25, lo=0.0)
     slerp_scale: float = option(0.9, lo=0.0)
     max_step_rms: float = option(1.0, lo=0.0, lo_open=True)
     window: int = option(9, lo=0, hi=10_000, doc="half-width of the keyframe weights, frames")
     guide_frac: float = option(0.3, lo=0.0, hi=1.0)
-    cfg_frac: float = option(1.0, lo=0.0, hi=1.0,
-                             doc="classifier-free guidance only below this share of the noise levels "
-                                 "(timesteps t < cfg_frac * T); 1: at every step")
     inner_steps: int = option(5, lo=1, hi=MAX_ITERATIONS)
     final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS,
                                               doc="IMG methods: final_inner_steps - inner_steps refinement steps (refine.py)")
     refine_steps: int = option(0, lo=0, hi=MAX_ITERATIONS, doc="keyframe refinement after any method (refine.py)")
-    detach_inp: bool = True
     dps_scale: float = option(0.25, lo=0.0)
     recon_scale: float = option(0.25, lo=0.0, doc="condmdi: the damped step of its reconstruction guidance")
     dno_steps: int = option(300, lo=1, hi=MAX_ITERATIONS)

@@ -5,18 +5,16 @@
   motion space: a per-frame blend (weights ``w``) of the current decoded motion towards the
   SLERP reference, ``- γ_s ∇_{ẑ0} ||D(ẑ0) - ref||`` (no re-encoding).
 - ``img``: the geometric term plus the manifold term ``γ ∇ ||ẑ0 - ẑ_inp||²`` with
-  ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached by default), w the native Gaussian
+  ``ẑ_inp = E(w·SLERP(y) + (1 - w)·D(ẑ0))`` (detached), w the native Gaussian
   keyframe weights, SLERP(y) the native reference motion. With partial keys the blend is
   :meth:`~ninb.guidance.conditioning.KeyframeBatch.blend` (SLERP through the full-body keys,
   the root shifted onto the root constraints), the geometric term is their masked loss and its
   step is :data:`~ninb.guidance.conditioning.PARTIAL_GEO_FACTOR` times larger.
 
-The hook acts during the last ``guide_frac`` of the steps. ``λ_i = geo_scale``
-(``step_schedule="constant"``) or ``geo_scale / sqrt(ᾱ_prev)`` (``"mpgd"``), applied as a
+The hook acts during the last ``guide_frac`` of the steps. ``λ = geo_scale``, applied as a
 damped Polyak step (:func:`~ninb.guidance.steps.polyak_step`); ``inner_steps`` repeats the
-geometric step. The three differ in one term only and take the same number of geometric steps
-(issue 11); a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of
-the hook.
+geometric step. The three differ in one term only and take the same number of geometric steps;
+a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of the hook.
 """
 
 from __future__ import annotations
@@ -27,10 +25,10 @@ from typing import Optional
 import torch
 
 from ..diffusion import DDIMSampler, SamplerHooks, StepContext
-from ..ops.geometry import geodesic_angle, matrix_to_quat, quat_to_matrix
+from ..ops.geometry import geodesic_angle, matrix_to_quat, nlerp_quats, quat_to_matrix
 from .conditioning import PARTIAL_GEO_FACTOR, KeyframeBatch
 from .config import GuidanceConfig
-from .steps import decode_full, geo_grad, nlerp_quats, polyak_step
+from .steps import decode_full, geo_grad, polyak_step
 
 __all__ = ["IMGHooks", "IMG_METHODS"]
 
@@ -50,11 +48,8 @@ class IMGHooks(SamplerHooks):
             self.w = kb.weights(gcfg.window)
         self.last_loss: Optional[torch.Tensor] = None
 
-    def _lambda(self, t_prev: int) -> float:
-        scale = self.g.geo_scale * (PARTIAL_GEO_FACTOR if self.kb.partial is not None else 1.0)
-        if self.g.step_schedule == "mpgd":
-            return scale / math.sqrt(self.sampler.schedule.alpha_bar(t_prev))
-        return scale
+    def _lambda(self) -> float:
+        return self.g.geo_scale * (PARTIAL_GEO_FACTOR if self.kb.partial is not None else 1.0)
 
     def _blend(self, dec) -> tuple:
         if self.kb.partial is not None:  # partial keys: the root shifted onto its constraints too
@@ -71,7 +66,7 @@ class IMGHooks(SamplerHooks):
         if ctx.step_index < self.first_guided:
             return z0
         vae, g = self.vae, self.g
-        lam = self._lambda(ctx.t_prev)
+        lam = self._lambda()
         slerp_step = None
         if self.method == "img-slerp":
             q_ref, root_ref = self._reference(z0)
@@ -85,16 +80,9 @@ class IMGHooks(SamplerHooks):
             slerp_step = polyak_step(grad, loss.detach(), g.slerp_scale, g.max_step_rms)
         if self.method == "img":
             q_ref, root_ref = self._reference(z0)
-            with torch.set_grad_enabled(not g.detach_inp):
+            with torch.no_grad():
                 z_inp = vae.normalize_latent(vae.encode_mats(quat_to_matrix(q_ref), root_ref))
-            if g.detach_inp:
-                man_grad = 2.0 * (z0 - z_inp)
-            else:
-                with torch.enable_grad():
-                    x = z0.detach().requires_grad_(True)
-                    q_r, r_r = self._blend(decode_full(vae, x, self.kb.length))
-                    zi = vae.normalize_latent(vae.encode_mats(quat_to_matrix(q_r), r_r))
-                    (man_grad,) = torch.autograd.grad(((x - zi) ** 2).sum(), x)
+            man_grad = 2.0 * (z0 - z_inp)
         grad, loss = geo_grad(vae, z0, self.kb, self.targets, g.loss_weights)
         new = z0 - polyak_step(grad, loss, lam, g.max_step_rms)
         if self.method == "img":

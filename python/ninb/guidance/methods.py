@@ -55,8 +55,7 @@ class MethodRun:
 
 def _sample(run: MethodRun, hooks_for) -> torch.Tensor:
     sampler = DDIMSampler(run.schedule, run.steps, eta=run.gcfg.eta)
-    denoise = make_denoiser(run.dit, run.kb.feats, run.kb.mask, run.cfg_scale, run.gcfg, keep=run.kb.feat_keep,
-                             num_timesteps=run.schedule.num_steps)
+    denoise = make_denoiser(run.dit, run.kb.feats, run.kb.mask, run.cfg_scale, run.gcfg, keep=run.kb.feat_keep)
     return sampler.sample(denoise, (run.kb.batch, run.vae.latent_dim), generator=run.generator,
                           device=run.kb.feats.device, hooks=hooks_for(sampler), progress=run.progress)
 

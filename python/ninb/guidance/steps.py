@@ -6,14 +6,11 @@ from __future__ import annotations
 from typing import Callable, Dict, Optional, Tuple
 
 import torch
-import torch.nn.functional as F
 
-from ..errors import NinbValueError
-from ..threads import retune
 from .conditioning import KeyframeBatch, keyframe_loss
 from .config import GuidanceConfig
 
-__all__ = ["make_denoiser", "polyak_step", "geo_grad", "decode_full", "nlerp_quats"]
+__all__ = ["make_denoiser", "polyak_step", "geo_grad", "decode_full"]
 
 
 def _bf16_native() -> bool:
@@ -24,8 +21,8 @@ def _bf16_native() -> bool:
 
 
 def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float,
-                  gcfg: GuidanceConfig, device: Optional[str] = None, keep: Optional[torch.Tensor] = None,
-                  num_timesteps: Optional[int] = None) -> Callable:
+                  gcfg: GuidanceConfig, device: Optional[str] = None,
+                  keep: Optional[torch.Tensor] = None) -> Callable:
     """``denoise(z_t, t) -> ẑ0`` (float32 in and out) for a keyframe condition, with CFG.
 
     ``t`` is the sampler's (B,) timestep vector, one value for the whole batch (the samplers
@@ -33,29 +30,19 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     checking on the host that the entries agree (a device sync per step on a GPU).
     ``device`` (default: ``feats``' device type) decides what ``"auto"`` precision means.
     A DiT that reads channel masks gets ``keep`` (:attr:`KeyframeBatch.feat_keep`) beside the
-    features (:func:`~ninb.guidance.conditioning.token_features`). Each call first lets the
-    thread policy follow the load (:func:`ninb.threads.retune`).
+    features (:func:`~ninb.guidance.conditioning.token_features`).
 
     The denoiser runs in bfloat16 when asked (``denoiser_precision="bf16"``) or, with
     ``"auto"``, when the CPU has native BF16 dot products (AVX512-BF16): a cached bfloat16
     copy of the DiT (autocast would re-cast the weights at every call; BENCHMARKS.md has
     the speeds); ẑ0 moves by about 1 % relative. The VAE and every guidance gradient stay
     float32; gradients still flow to ``z_t`` (DPS, DNO).
-
-    With ``gcfg.cfg_frac < 1`` (and the schedule's ``num_timesteps``), steps at noise levels
-    ``t >= cfg_frac * num_timesteps`` run the conditional branch alone (scale 1): the "guidance
-    interval" of image diffusion, where guidance at high noise narrows the modes a sample can
-    reach (on the Bandai model it did not widen the spread: EVAL.md, seventeenth session).
     """
     from .conditioning import token_features
 
     feats = token_features(feats, mask, keep, int(dit.config.key_feat_dim) == 2 * feats.shape[-1])
     p = gcfg.denoiser_precision
     device = device or feats.device.type
-    interval = cfg_scale != 1.0 and gcfg.cfg_frac < 1.0
-    if interval and num_timesteps is None:
-        raise NinbValueError("make_denoiser: cfg_frac < 1 needs num_timesteps")
-    cut = gcfg.cfg_frac * num_timesteps if interval else None
     if p == "fp32" or (p == "auto" and not (device == "cpu" and _bf16_native())):
         net, cast = dit, None
     else:
@@ -64,22 +51,12 @@ def make_denoiser(dit, feats: torch.Tensor, mask: torch.Tensor, cfg_scale: float
     cond = net.prepare(feats, mask)
 
     def run(z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        retune()
         t0 = t[0] if t.dim() == 1 else t
-        scale = 1.0 if interval and float(t0.max()) >= cut else cfg_scale
         if cast is None:
-            return net.forward_prepared(z_t, t0, cond, scale)
-        return net.forward_prepared(z_t.to(cast), t0, cond, scale).float()
+            return net.forward_prepared(z_t, t0, cond, cfg_scale)
+        return net.forward_prepared(z_t.to(cast), t0, cond, cfg_scale).float()
 
     return run
-
-
-def nlerp_quats(q0: torch.Tensor, q1: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Per-frame blend (1 - w) q0 + w q1 on the same hemisphere, renormalised; w (B, T).
-    (A blend towards the SLERP reference, not an interpolation between keyframes.)"""
-    sign = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -1.0, 1.0)
-    w = w[..., None, None]
-    return F.normalize((1 - w) * q0 + w * sign * q1, dim=-1)
 
 
 def decode_full(vae, zn: torch.Tensor, t: int) -> Dict[str, torch.Tensor]:

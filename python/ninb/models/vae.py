@@ -20,7 +20,6 @@ and is what :meth:`MotionVAE.save` writes. A newer format raises
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
@@ -28,7 +27,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .._config import StrictConfig, option
 from ..checkpoint import load_checkpoint, load_state, save_checkpoint
 from ..data.representation import compute_features, global_features, local_features, local_from_global
 from ..errors import CheckpointError, KeyframeError, NinbValueError
@@ -36,37 +34,13 @@ from ..motion import Motion, Skeleton, inverse_transform, same_fps
 from ..ops.fk import _chain_tables, positions_from_global  # noqa: F401  (_chain_tables: cache tests clear)
 from ..ops.geometry import matrix_to_quat, quat_to_matrix, sixd_to_matrix
 from .hub import resolve_model_dir
-from .vae_layers import MotionVAENet, time_encoding
+from .vae_layers import MotionVAENet, VAEConfig, time_encoding
 
 __all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND", "VAE_FORMAT"]
 
 VAE_KIND = "ninb.vae"
 #: the checkpoint format :meth:`MotionVAE.save` writes (see the module docstring)
 VAE_FORMAT = 2
-
-
-@dataclass
-class VAEConfig(StrictConfig):
-    """Sizes of the VAE (checked on construction; ``from_dict`` rejects unknown keys)."""
-
-    n_joints: int = option(21, lo=2, hi=10_000)
-    n_contacts: int = option(4, lo=0, hi=10_000)
-    window: int = option(128, lo=16, hi=100_000)
-    z_local: int = option(256, lo=1, hi=1_000_000)
-    z_global: int = option(32, lo=1, hi=1_000_000)
-    hidden: int = option(320, lo=1, hi=1_000_000)
-    local_layers: int = option(5, lo=1, hi=1000)
-    global_layers: int = option(2, lo=1, hi=1000)
-    enc_local_channels: List[int] = option(default_factory=lambda: [256, 256, 384, 384], lo=1, hi=1_000_000)
-    enc_global_channels: List[int] = option(default_factory=lambda: [64, 128, 128, 128], lo=1, hi=1_000_000)
-    bandwidth: int = option(7, lo=1, hi=64)
-    activation: str = option("silu", choices=("relu", "silu"))
-    # what the training windows were placed at: "frame0" (format 1) or "first_key" (format 2)
-    placement: str = option("first_key", choices=("frame0", "first_key"))
-
-    @property
-    def latent_dim(self) -> int:
-        return self.z_local + self.z_global
 
 
 VAE_PRESETS: Dict[str, dict] = {

@@ -22,23 +22,47 @@ for every time of a window, so it is computed once per window, and a decode cost
 about hidden^2 multiply-adds per layer and time point.
 
 The network knows nothing of files, skeleton names or statistics: that is
-:class:`ninb.models.vae.MotionVAE`, which holds it next to its config and presets.
+:class:`ninb.models.vae.MotionVAE`, which holds it next to its presets; the sizes are
+:class:`VAEConfig`, defined here beside the network they shape.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Dict, Optional, Sequence, Tuple
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .._config import StrictConfig, option
 from ..data.representation import GLOBAL_CHANNELS, LOCAL_CHANNELS_PER_JOINT
 
-if TYPE_CHECKING:
-    from .vae import VAEConfig
+__all__ = ["MotionVAENet", "VAEConfig", "time_encoding"]
 
-__all__ = ["MotionVAENet", "time_encoding"]
+
+@dataclass
+class VAEConfig(StrictConfig):
+    """Sizes of the VAE (checked on construction; ``from_dict`` rejects unknown keys)."""
+
+    n_joints: int = option(21, lo=2, hi=10_000)
+    n_contacts: int = option(4, lo=0, hi=10_000)
+    window: int = option(128, lo=16, hi=100_000)
+    z_local: int = option(256, lo=1, hi=1_000_000)
+    z_global: int = option(32, lo=1, hi=1_000_000)
+    hidden: int = option(320, lo=1, hi=1_000_000)
+    local_layers: int = option(5, lo=1, hi=1000)
+    global_layers: int = option(2, lo=1, hi=1000)
+    enc_local_channels: List[int] = option(default_factory=lambda: [256, 256, 384, 384], lo=1, hi=1_000_000)
+    enc_global_channels: List[int] = option(default_factory=lambda: [64, 128, 128, 128], lo=1, hi=1_000_000)
+    bandwidth: int = option(7, lo=1, hi=64)
+    activation: str = option("silu", choices=("relu", "silu"))
+    # what the training windows were placed at: "frame0" (format 1) or "first_key" (format 2)
+    placement: str = option("first_key", choices=("frame0", "first_key"))
+
+    @property
+    def latent_dim(self) -> int:
+        return self.z_local + self.z_global
 
 
 def time_encoding(frames: torch.Tensor, window: int, bandwidth: int) -> torch.Tensor:

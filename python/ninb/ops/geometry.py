@@ -13,6 +13,7 @@ import torch.nn.functional as F
 
 __all__ = [
     "quat_to_matrix",
+    "nlerp_quats",
     "matrix_to_quat",
     "matrix_to_6d",
     "sixd_to_matrix",
@@ -137,3 +138,11 @@ def global_to_local(glob_mats: torch.Tensor, parents) -> torch.Tensor:
     local = glob_mats.index_select(-3, par).transpose(-1, -2) @ glob_mats  # one batched product
     roots = torch.tensor([p < 0 for p in parents], device=glob_mats.device)
     return torch.where(roots[:, None, None], glob_mats, local)
+
+
+def nlerp_quats(q0: torch.Tensor, q1: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Per-frame blend (1 - w) q0 + w q1 on the same hemisphere, renormalised; w (B, T).
+    (A blend towards the SLERP reference, not an interpolation between keyframes.)"""
+    sign = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    w = w[..., None, None]
+    return F.normalize((1 - w) * q0 + w * sign * q1, dim=-1)

@@ -193,9 +193,6 @@ class Service:
             raise RequestError(422, "length", f"{length} frames; at most max_frames={cfg.max_frames}")
         if int(keys.frames.max()) >= length:
             raise RequestError(422, "length", f"{length} frames do not reach the last key at frame {int(keys.frames.max())}")
-        for name, value in (("exact", o.exact), ("cleanup", o.cleanup)):
-            if value and not self.engine.supports[name]:
-                raise RequestError(422, name, "not supported by this build of ninb (InBetweener.inbetween has no such option)")
         try:
             keys.require_full_body("this build's sampler")
         except KeyframeError as e:
@@ -339,9 +336,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
                 "methods": _runnable_methods(p),
                 "default_cfg": {m: p.default_cfg(m) for m in _runnable_methods(p)},
                 "max_model_steps": int(p.schedule.num_steps), "limits": config.limits(),
-                "supports": {"exact": s.engine.supports["exact"], "cleanup": s.engine.supports["cleanup"],
-                             "per_request_seeds_in_batches": s.engine.supports_seeds,
-                             "bit_exact": bool(config.bit_exact and s.engine.supports_invariant), "joint_masks": False},
+                "supports": {"exact": True, "cleanup": True, "per_request_seeds_in_batches": True,
+                             "bit_exact": bool(config.bit_exact), "joint_masks": False},
                 "keyframes_schema": "ninb-keyframes v1 (GET /v1/schema/keyframes)",
                 "stats": dict(s.engine.stats), "queued": s.engine.queued()}
 

@@ -13,7 +13,6 @@ starts; a batch already running finishes and the cancelled rows' motions are dis
 from __future__ import annotations
 
 import collections
-import inspect
 import threading
 import time
 import uuid
@@ -84,14 +83,6 @@ class Work:
         return float(min(0.99, (time.monotonic() - self.started) / self.expected_s))
 
 
-def _accepts(fn, name: str) -> bool:
-    try:
-        params = inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
-    return name in params
-
-
 class Engine:
     """Owns the model and the worker thread that samples queued :class:`Work` in batches."""
 
@@ -104,11 +95,6 @@ class Engine:
         self._thread: Optional[threading.Thread] = None
         self.ready = threading.Event()
         self.warm_error: Optional[str] = None
-        # what this build of the pipeline can do, read from its signatures at startup
-        self.supports_seeds = _accepts(pipe.inbetween_batch, "seeds")
-        self.supports_invariant = _accepts(pipe.inbetween_batch, "batch_invariant")
-        self.supports = {name: _accepts(pipe.inbetween, name) for name in ("exact", "cleanup")}
-        self.batch_supports = {name: _accepts(pipe.inbetween_batch, name) for name in ("exact", "cleanup")}
         self.stats = {"batches": 0, "merged_batches": 0, "requests": 0, "rows": 0, "dropped_rows": 0, "failed": 0}
         self._step_s: Optional[float] = None  # EMA of one sampler step of one batch
         self._last_batch = (1, 0.0)  # (requests, seconds) of the last sampling call
@@ -156,11 +142,9 @@ class Engine:
     def _can_merge(self, a: Work, b: Work, rows: int) -> bool:
         if a.batch_key() != b.batch_key() or rows + b.n_samples > self.config.max_batch_rows:
             return False
-        if (a.exact or a.cleanup) and not all(self.batch_supports[k] for k in ("exact", "cleanup")):
-            return False
         if a.seed is None:  # a seedless batch: one set per sample row, any n_samples mix
             return b.seed is None
-        return self.supports_seeds and a.n_samples == b.n_samples  # one seed per set
+        return a.n_samples == b.n_samples  # one seed per set
 
     def _next_batch(self) -> Optional[List[Work]]:
         with self._cond:
@@ -226,11 +210,9 @@ class Engine:
         """One sampling call for ``batch``; per request, its list of Motions."""
         first = batch[0]
         kw: Dict[str, Any] = {name: getattr(first, name) for name in ("exact", "cleanup") if getattr(first, name)}
-        common = dict(length=first.length, method=first.method, steps=first.steps, cfg=first.cfg, **kw)
-        if self.supports_invariant:  # batched requests share large chunks unless bit-exact is asked for
-            common["batch_invariant"] = bool(self.config.bit_exact)
-        if kw and not all(self.batch_supports[k] for k in kw):  # post-processes only on the one-set call
-            return [self.pipe.inbetween(first.keys, n_samples=first.n_samples, seed=first.seed, **common)]
+        # batched requests share large chunks unless bit-exact is asked for
+        common = dict(length=first.length, method=first.method, steps=first.steps, cfg=first.cfg,
+                      batch_invariant=bool(self.config.bit_exact), **kw)
         if len(batch) == 1:
             return self.pipe.inbetween_batch([first.keys], n_samples=first.n_samples, seed=first.seed, **common)
         if first.seed is not None:  # set i as if sampled alone with its own seed (same n_samples in a batch)

@@ -17,9 +17,7 @@ z-scored with the latent statistics stored in the VAE checkpoint. Per step:
 - loss = λ_z ||z0 - DM(z_t, t)||^2 + λ_geo (10 L_pos + L_trans + L_rot + L_ori), the
   geometric terms computed on D(ẑ0) at up to ``geo_frames`` random keyframes (L1 for positions and
   translation in metres, geodesic radians for rotations); dropped samples get no
-  geometric term. λ_z = 1, λ_geo = 0.1 by default. With ``geo_weighting="signal"`` each row's
-  geometric term is scaled by sqrt(ᾱ_t): full at low noise, fading where z_t holds little of z0
-  (the normaliser stays the count of kept rows, so the low-noise strength equals "uniform"'s).
+  geometric term. λ_z = 1, λ_geo = 0.1 by default.
 
 An EMA of the weights (β = 0.999) is what gets saved.
 
@@ -57,10 +55,7 @@ from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
 from ..models.vae import MotionVAE
 
-__all__ = ["GEO_WEIGHTINGS", "LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
-
-#: how each row's geometric term is weighted by its noise level (``LDMTrainConfig.geo_weighting``)
-GEO_WEIGHTINGS = ("uniform", "signal")
+__all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
 
 
 @dataclass
@@ -83,12 +78,8 @@ class LDMTrainConfig(StrictConfig):
     placement: str = option("first_key", choices=("first_key", "frame0"))
     lambda_z: float = option(1.0, lo=0.0)
     lambda_geo: float = option(0.1, lo=0.0)
-    # how each row's geometric term is weighted by its noise level: "uniform" (1 at every t) or
-    # "signal" (sqrt(ab_t), the share of z0 in z_t): at high noise the key-hitting pull biases the
-    # prediction away from the posterior mean and makes it ignore z_t, which narrows the samples
-    geo_weighting: str = option("uniform", choices=GEO_WEIGHTINGS)
     geo_frames: int = option(8, lo=1, hi=100_000)
-    # partial keys (issue 13): tokens carry a channel mask beside the features (the DiT's key input
+    # partial keys: tokens carry a channel mask beside the features (the DiT's key input
     # is 2F wide); a share of the rows is keyed on the root position only, at its drawn keys or on
     # every real frame (a dense root path); those rows get the latent loss only
     key_masks: bool = True
@@ -221,8 +212,6 @@ def ldm_losses(dit, vae, schedule, c: Dict[str, torch.Tensor], cfg: LDMTrainConf
     loss_mask = torch.zeros_like(mask).scatter_(1, top.indices, top.values >= 0)
     geo = keyframe_loss(vae, vae.denormalize_latent(pred), batch_from_features(raw, loss_mask, vae))
     keep = ((~drop) & ~part).float()
-    if cfg.geo_weighting == "signal":
-        keep = keep * schedule.sqrt_alphas_cumprod.to(device=dev, dtype=keep.dtype)[t]
     # the mean over the kept conditions of the whole batch, once the ranks' terms are averaged
     l_geo = (geo * keep).sum() / (n_keep / ranks.world)
     return {"z": l_z, "geo": l_geo, "total": cfg.lambda_z * l_z + cfg.lambda_geo * l_geo}
