@@ -113,7 +113,7 @@ def main() -> int:
             gaussian_stats,
             multimodality,
         )
-    from ninb.eval.protocol import window_positions
+    from ninb.eval.windows import window_positions
     from ninb.eval.settings import keyframe_mask
 
     ds, rot, root, labels, source = _load_windows(Path(a.data), a.n)

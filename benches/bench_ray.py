@@ -1,4 +1,4 @@
-"""Wall-clock of a ``quick`` evaluation run: the local engine against the Ray engine (issue 15).
+"""Wall-clock of a ``quick`` evaluation run: the local engine against the Ray engine.
 
     PYTHONPATH=python nice -n 10 .venv/bin/python benches/bench_ray.py --data cache/bandai
         [--model bandai-small] [--threads 1] [--repeats 2] [--configs local ray2 ray1]
@@ -95,11 +95,14 @@ def main(argv=None) -> int:
     import torch
 
     from ninb.eval.engines import LocalEngine, ModelSource, RayEngine
+    from ninb.eval.merge import merge_shards
+    from ninb.models.hub import resolve_model_dir
     from ninb.eval.protocol import run_protocol
 
     out = Path(a.out or tempfile.mkdtemp(prefix="bench_ray_"))
     out.mkdir(parents=True, exist_ok=True)
     src = ModelSource.of(a.model, a.model, threads=a.threads)
+    ev_dir = resolve_model_dir(a.model, "evaluator")
     t0 = time.time()
     pipe, evaluator = src.load()  # as `ninb eval --threads T` loads them, and as every Ray worker does
     load_s = time.time() - t0
@@ -124,15 +127,14 @@ def main(argv=None) -> int:
             c0, t0 = tree_cpu(), time.time()
             if cfg == "local":
                 clock = TaskClock(LocalEngine(pipe, evaluator))
-                doc = run_protocol(pipe, evaluator, a.data, protocol="quick", settings=a.settings, methods=a.methods,
-                                   out_path=path, resume=False, progress=False, model_name=a.model, engine=clock)
+                run_protocol(pipe, evaluator, ev_dir, a.data, path, protocol="quick", settings=a.settings,
+                             methods=a.methods, resume=False, model_name=a.model, engine=clock)
                 wall, used = time.time() - t0, tree_cpu() - c0
             else:
                 with RayEngine(src, workers=1 if cfg == "ray1" else 2) as engine:
                     clock = TaskClock(engine)
-                    doc = run_protocol(pipe, evaluator, a.data, protocol="quick", settings=a.settings,
-                                       methods=a.methods, out_path=path, resume=False, progress=False,
-                                       model_name=a.model, engine=clock)
+                    run_protocol(pipe, evaluator, ev_dir, a.data, path, protocol="quick", settings=a.settings,
+                                 methods=a.methods, resume=False, model_name=a.model, engine=clock)
                     # read while the workers live: the raylet reaps them without adding their CPU to its own
                     wall, used = time.time() - t0, tree_cpu() - c0
                 pids = [int(w.rsplit(":", 1)[1]) for w in engine.worker_ids]
@@ -140,6 +142,7 @@ def main(argv=None) -> int:
                     if not any(Path(f"/proc/{pid}").exists() for pid in pids):
                         break
                     time.sleep(0.1)
+            doc = merge_shards([path])
             times[cfg].append(wall)
             cpu[cfg].append(used)
             rest[cfg].append(used - clock.task_cpu)

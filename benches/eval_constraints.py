@@ -314,7 +314,7 @@ def main(argv=None) -> int:
     p.add_argument("--reference", action="store_true", help="partial section: also img with full-body keys")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a GuidanceConfig override for the constrained runs, e.g. geo_scale=0.8")
-    p.add_argument("--tokens", choices=("drop", "zero", "sparse"), default=None, help="ablation: the DiT's view of partial keys")
+    p.add_argument("--tokens", choices=("drop", "zero"), default=None, help="ablation: the DiT's view of partial keys")
     p.add_argument("--out", default=str(ROOT / "runs" / "eval_constraints.json"))
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)

@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     from scipy.ndimage import gaussian_filter1d
 
     from ninb.data.windows import WindowDataset
-    from ninb.eval.protocol import window_positions
+    from ninb.eval.windows import window_positions
     from ninb.eval.reference import load_reference, valid_jerk_mean
     from ninb.eval.scores import fid
     from ninb.models.evaluator import Evaluator

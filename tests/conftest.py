@@ -3,7 +3,9 @@
 * ``one_thread`` (autouse, each test): one intra-op torch thread, since the suite's tensors
   are tiny and extra threads only add contention on a small shared CPU;
 * ``tiny_model_dir`` / ``tiny_pipe`` (session): a tiny trained-shape model folder and its
-  ``InBetweener``, built once (see ``model_fixtures.py`` for how).
+  ``InBetweener``, built once (see ``model_fixtures.py`` for how);
+* ``small_model`` (session): a tiny model with an evaluator on a synthetic skeleton, for the
+  evaluation protocol (``eval_fixtures.py``).
 """
 
 from __future__ import annotations
@@ -37,3 +39,16 @@ def tiny_pipe(tiny_model_dir):
     from model_fixtures import tiny_pipe_cached
 
     return tiny_pipe_cached(tiny_model_dir)
+
+
+@pytest.fixture(scope="session")
+def small_model(tmp_path_factory):
+    """A tiny model folder on the synthetic 7-joint skeleton of ``eval_fixtures`` (with its
+    evaluator and reference statistics), its prepared data and the loaded (pipeline, evaluator)."""
+    from eval_fixtures import build_model
+
+    from ninb.eval.engines import ModelSource
+
+    root = tmp_path_factory.mktemp("small_model")
+    model = build_model(root)
+    return model, root / "data", ModelSource.of(model, model, threads=1).load()

@@ -59,5 +59,5 @@ def scale_for(path: Path) -> float:
 
 
 needs_data = pytest.mark.skipif(
-    len(bandai_fixtures()) != 16 or len(other_bvh()) != 3, reason=f"BVH data not found under {DATA}"
+    len(bandai_fixtures()) != 16 or len(other_bvh()) < 3, reason=f"BVH data not found under {DATA}"
 )

@@ -11,32 +11,55 @@ import typing
 import numpy as np
 import pytest
 
+import importlib
+import pkgutil
+
+import ninb
 from ninb._config import StrictConfig
 from ninb.data.prepare import PrepareConfig
 from ninb.diffusion import NoiseSchedule
 from ninb.errors import NinbValueError
-from ninb.eval.protocol import ProtocolParams
 from ninb.eval.train_evaluator import EvaluatorTrainConfig
 from ninb.guidance import GuidanceConfig
 from ninb.models.dit import DiTConfig
-from ninb.models.evaluator import EvaluatorConfig
-from ninb.models.vae import VAEConfig
 from ninb.train.ldm import LDMTrainConfig
 from ninb.train.vae import VAETrainConfig
 
-# each config with the arguments its required fields need
-CONFIGS = {
-    GuidanceConfig: {},
-    VAEConfig: {},
-    DiTConfig: {"latent_dim": 64, "key_feat_dim": 10},
-    EvaluatorConfig: {"n_joints": 21, "n_content": 3, "n_style": 2},
-    NoiseSchedule: {},
-    LDMTrainConfig: {},
-    VAETrainConfig: {},
-    EvaluatorTrainConfig: {},
-    PrepareConfig: {},
-    ProtocolParams: {"name": "p", "n_windows": None, "repeats": 1, "steps": 2},
+#: the arguments a config's required fields need (every other config is built with no arguments)
+REQUIRED = {
+    "DiTConfig": {"latent_dim": 64, "key_feat_dim": 10},
+    "EvaluatorConfig": {"n_joints": 21, "n_content": 3, "n_style": 2},
+    "FrameModelConfig": {"n_joints": 21},
 }
+#: modules that need an optional extra, left out when it is not installed
+OPTIONAL = {"ninb.serve": "fastapi", "ninb.eval.engines_ray": "ray"}
+
+
+def _all_configs():
+    """Every StrictConfig subclass of the package: its modules are imported first, so a new
+    config is tested without being listed here."""
+    for mod in pkgutil.walk_packages(ninb.__path__, "ninb."):
+        if any(mod.name.startswith(p) and importlib.util.find_spec(dep) is None for p, dep in OPTIONAL.items()):
+            continue
+        if not mod.name.endswith("__main__"):
+            importlib.import_module(mod.name)
+    out, todo = {}, list(StrictConfig.__subclasses__())
+    while todo:
+        c = todo.pop()
+        todo += c.__subclasses__()
+        if dataclasses.is_dataclass(c) and c.__module__.startswith("ninb."):
+            out[c.__qualname__] = c
+    return [out[k] for k in sorted(out)]
+
+
+ALL = _all_configs()
+CONFIGS = {c: REQUIRED.get(c.__name__, {}) for c in ALL}
+
+
+def test_discovery_finds_the_configs_of_every_layer():
+    names = {c.__name__ for c in ALL}
+    assert {"GuidanceConfig", "VAEConfig", "DiTConfig", "EvaluatorConfig", "NoiseSchedule", "LDMTrainConfig",
+            "VAETrainConfig", "EvaluatorTrainConfig", "PrepareConfig", "ProtocolParams"} <= names, names
 
 
 @pytest.mark.parametrize("cls", list(CONFIGS), ids=lambda c: c.__name__)
@@ -69,11 +92,21 @@ def test_every_numeric_field_rejects_strings_nan_bools_and_none(cls):
     assert checked > 0
 
 
+@pytest.mark.parametrize("cls", [c for c in CONFIGS if any(
+    typing.get_type_hints(c).get(f.name) is bool for f in dataclasses.fields(c))], ids=lambda c: c.__name__)
+def test_every_bool_field_rejects_numbers_and_strings(cls):
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.init and hints.get(f.name) is bool:
+            for bad in (1, 0.0, "true", None):
+                with pytest.raises(NinbValueError, match=rf"^{f.name}: .*True or False"):
+                    cls(**{**CONFIGS[cls], f.name: bad})
+
+
 @pytest.mark.parametrize("field, value, why", [
     ("geo_scale", -5, ">= 0"),
     ("guide_frac", 2, r"in \[0.0, 1.0\]"),
     ("guide_frac", -0.1, r"in \[0.0, 1.0\]"),
-    ("step_schedule", "bogus", "one of 'constant', 'mpgd'"),
     ("denoiser_precision", "fp16", "one of 'auto', 'bf16', 'fp32'"),
     ("geo_scale", float("nan"), "finite"),
     ("geo_scale", float("inf"), "finite"),
@@ -84,7 +117,6 @@ def test_every_numeric_field_rejects_strings_nan_bools_and_none(cls):
     ("lo_steps", 10**9, "in \\[1, 100000\\]"),
     ("dno_steps", 10**9, "in \\[1, 100000\\]"),
     ("window", -1, "in \\[0,"),
-    ("detach_inp", 1, "True or False"),
     ("loss_weights", {"pos": -1.0}, "\\['pos'\\]: expected a finite number >= 0"),
     ("loss_weights", {"typo": 1.0}, "unknown terms"),
     ("loss_weights", "pos", "expected a mapping"),

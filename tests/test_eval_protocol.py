@@ -1,40 +1,20 @@
-"""Keyframe settings, the evaluation protocol end to end (fake pipeline, tiny evaluator) and the report."""
+"""Keyframe settings, the protocol's presets through its one runner (tiny model), the command's
+flags and the report."""
 
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
+from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from eval_fixtures import CONTENT, STYLE, FakeInBetweener, make_dataset, skeleton  # noqa: E402
-
-from ninb.errors import NinbError, NinbValueError  # noqa: E402
-from ninb.eval.protocol import METHODS, METRICS, PROTOCOLS, protocol_params, run_protocol  # noqa: E402
-
-NO_FRAMES = [m for m in METHODS if m not in ("condmdi", "tst")]  # pipelines built without a model folder
-from ninb.eval.report import render_report  # noqa: E402
-from ninb.eval.settings import SETTING_NAMES, keyframe_mask  # noqa: E402
-from ninb.models.evaluator import Evaluator, EvaluatorConfig  # noqa: E402
-from ninb.data.windows import WindowDataset  # noqa: E402
-
-SMALL = {"n_windows": 6, "repeats": 2, "mm_conditions": 2, "mm_repeats": 3, "batch_size": 4, "steps": 3}
-
-
-@pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    root = tmp_path_factory.mktemp("eval")
-    data = make_dataset(root / "data", n_train=6, n_val=3, n_test=9)
-    ds = WindowDataset(data, "test")
-    torch.manual_seed(0)
-    ev = Evaluator(EvaluatorConfig(n_joints=7, n_content=3, n_style=2, widths=[16, 16, 16, 16], embed_dim=16),
-                   skeleton(), content_labels=CONTENT, style_labels=STYLE)
-    ev.fit_normalisation(ds.local_rot, ds.root_pos)
-    return root, data, ds, ev
+from ninb.errors import NinbError, NinbValueError
+from ninb.eval.merge import merge_shards
+from ninb.eval.protocol import run_protocol
+from ninb.eval.report import render_report
+from ninb.eval.settings import SETTING_NAMES, keyframe_mask
+from ninb.eval.tasks import PROTOCOLS, ProtocolParams, protocol_params
 
 
 # --- settings -------------------------------------------------------------------------
@@ -93,139 +73,111 @@ def test_late_setting_leaves_the_start_free():
     assert np.array_equal(m, keyframe_mask("late5", 50, 128, seed=3))
 
 
-def test_protocol_parameters():
-    q, p = PROTOCOLS["quick"], PROTOCOLS["paper"]
-    assert (p.n_windows, p.repeats, p.steps, p.mm_repeats) == (None, 10, 1000, 10)
-    assert q.n_windows == 16 and q.steps < p.steps and q.repeats >= 2
-    assert protocol_params("quick", {"repeats": 3}).repeats == 3
-    with pytest.raises(NinbValueError):
+def test_protocol_presets_are_parameters_of_one_class():
+    q, p, s = PROTOCOLS["quick"], PROTOCOLS["paper"], PROTOCOLS["standard"]
+    assert all(isinstance(x, ProtocolParams) for x in (q, p, s)) and s == ProtocolParams()
+    assert (p.n_windows, p.repeats, p.steps, p.cfg, p.mm_conditions, p.mm_samples) == (None, 10, 1000, 1.2, 100, 10)
+    assert p.subset_windows > 10**5 and p.dno_repeats >= p.repeats  # the paper runs every method on every window
+    assert (q.n_windows, q.repeats, q.steps, q.lo_steps, q.dno_steps) == (16, 2, 20, 50, 5)
+    assert (s.n_windows, s.repeats, s.steps, s.cfg) == (None, 3, 100, None)
+    assert protocol_params("quick", {"repeats": 3, "steps": None}) == replace(q, repeats=3)
+    with pytest.raises(NinbValueError, match="--protocol"):
         protocol_params("fast")
-    with pytest.raises(NinbValueError):
+    with pytest.raises(NinbValueError, match="unknown option 'bogus'"):
         protocol_params("quick", {"bogus": 1})
+    with pytest.raises(NinbValueError, match="repeats"):
+        protocol_params("paper", {"repeats": 0})
 
 
-# --- protocol end to end --------------------------------------------------------------
-def _check_shape(doc, settings, methods):
-    assert set(doc) == {"settings", "config"}
-    assert list(doc["settings"]) == settings
-    for s in settings:
-        assert list(doc["settings"][s]) == methods
-        for m in methods:
-            entry = doc["settings"][s][m]
-            assert set(entry) <= set(METRICS)
-            for cell in entry.values():
-                assert set(cell) == {"mean", "ci95"}
-                assert np.isfinite(cell["mean"]) and cell["ci95"] >= 0
+# --- one runner for every preset ---------------------------------------------------------------
+SMALL = {"n_windows": 5, "repeats": 1, "steps": 2, "mm_conditions": 2, "mm_samples": 2, "chunk": 3}
 
 
-def test_protocol_end_to_end_and_resume(setup, tmp_path):
-    root, data, ds, ev = setup
-    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
-    out = tmp_path / "results.json"
-    settings, methods = ["random5", "startend2"], ["real", "slerp", "img", "none"]
-    doc = run_protocol(pipe, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
-                       progress=False, params=SMALL, model_name="fake")
-    _check_shape(doc, settings, methods)
-    assert json.loads(out.read_text()) == doc
-    cfg = doc["config"]
-    assert cfg["params"]["repeats"] == 2 and cfg["windows_evaluated"] == 6 and cfg["embedding_size"] == 16
-    assert cfg["reference_jerk"] > 0
-    real, slerp, img, none = (doc["settings"]["random5"][m] for m in methods)
-    # real: no keyframe error / MPJPE / multimodality; generated methods have all metrics
-    assert set(real) == set(METRICS) - {"keyframe_error", "mpjpe", "multimodality"}
-    assert set(img) == set(METRICS) and "multimodality" not in slerp
-    assert real["fid"]["mean"] >= 0
-    # the fake returns ground truth + method noise: more noise -> larger error, FID and jerk
-    assert slerp["mpjpe"]["mean"] < 1e-6 and slerp["fid"]["mean"] == pytest.approx(real["fid"]["mean"], abs=1e-6)
-    assert img["mpjpe"]["mean"] < none["mpjpe"]["mean"]
-    assert img["fid"]["mean"] < none["fid"]["mean"]
-    assert real["peak_jerk"]["mean"] < img["peak_jerk"]["mean"] < none["peak_jerk"]["mean"]
-    assert none["multimodality"]["mean"] > img["multimodality"]["mean"] > 0
-    # keyframes pinned by the fake -> zero keyframe error, while MPJPE is not
-    assert img["keyframe_error"]["mean"] < 1e-6 < img["mpjpe"]["mean"]
-    # per setting and repeat: windows (6) in batches of 4 -> 2 calls, multimodality 2 x 3 = 6 -> 2 more
-    calls = [c for c in pipe.calls if c[0] == "img"]
-    assert len(calls) == 2 * 2 * (2 + 2) and [c[1] for c in calls[:4]] == [4, 2, 4, 2]
-    assert all(c[2] == 3 for c in calls) and len({c[3] for c in calls}) == len(calls)  # steps, distinct seeds
+class Counting:
+    """The local engine, recording the tasks it is given."""
 
-    # resume: everything done -> no sampling at all, same numbers
-    pipe2 = FakeInBetweener(ds.local_rot, ds.root_pos)
-    doc2 = run_protocol(pipe2, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
-                        progress=False, params=SMALL)
-    assert pipe2.calls == [] and doc2["settings"] == doc["settings"]
-    # a partial file: drop one entry, only that one is recomputed, and identically (seeded)
-    partial = json.loads(out.read_text())
-    del partial["settings"]["startend2"]["img"]
-    out.write_text(json.dumps(partial))
-    pipe3 = FakeInBetweener(ds.local_rot, ds.root_pos)
-    doc3 = run_protocol(pipe3, ev, data, protocol="quick", settings=settings, methods=methods, out_path=out,
-                        progress=False, params=SMALL)
-    assert {c[0] for c in pipe3.calls} == {"img"}
-    assert doc3["settings"]["startend2"]["img"] == doc["settings"]["startend2"]["img"]
-    # other parameters -> refuse to mix results, unless resume is off
+    name = "local"
+
+    def __init__(self, pipe, ev) -> None:
+        from ninb.eval.engines import LocalEngine
+
+        self.inner, self.ran = LocalEngine(pipe, ev), []
+
+    def run(self, spec, tasks, on_result, workdir=None) -> None:
+        self.ran += [t.id for t in tasks]
+        self.inner.run(spec, tasks, on_result, workdir)
+
+
+def test_presets_run_through_one_runner_and_resume(small_model, tmp_path):
+    """``quick`` and ``standard`` are the same runner with other parameters: the preset's values
+    reach the samples (quick refines for 10 steps, standard for 100, so the refine rows differ
+    while the paper rows, sampled alike, do not); a finished run resumes without sampling and a
+    run of other parameters is refused."""
+    model, data, (pipe, ev) = small_model
+    kw = dict(settings=["random5"], methods=["real", "slerp", "none"], params=SMALL)
+    docs = {}
+    for name in ("quick", "standard"):
+        engine = Counting(pipe, ev)
+        shard = run_protocol(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", protocol=name,
+                             engine=engine, **kw)
+        assert shard["config"]["protocol"] == name and len(engine.ran) == shard["config"]["sampling_runs_in_shard"] > 0
+        docs[name] = merge_shards([tmp_path / f"{name}.json"])
+    q, s = (docs[n]["settings"]["random5"] for n in ("quick", "standard"))
+    assert docs["quick"]["config"]["params"]["refine_steps"] == 10 and docs["standard"]["config"]["params"]["refine_steps"] == 100
+    assert list(q) == ["real", "slerp", "slerp+refine", "none", "none+refine"]
+    assert q["none"]["fid"] == s["none"]["fid"]  # the same samples
+    assert q["none+refine"]["keyframe_error"] != s["none+refine"]["keyframe_error"]  # other refinement budgets
+    assert "Smoke test only" in render_report(docs["quick"]) and "Smoke test" not in render_report(docs["standard"])
+    # resume: everything done, nothing sampled again; other parameters are refused
+    again = Counting(pipe, ev)
+    run_protocol(pipe, ev, model / "evaluator", data, tmp_path / "quick.json", protocol="quick", engine=again, **kw)
+    assert again.ran == []
     with pytest.raises(NinbError, match="no-resume"):
-        run_protocol(pipe3, ev, data, settings=settings, methods=methods, out_path=out, progress=False,
-                     params={**SMALL, "repeats": 3})
-    doc4 = run_protocol(pipe3, ev, data, settings=["random1"], methods=["real"], out_path=out, progress=False,
-                        params={**SMALL, "repeats": 3}, resume=False)
-    assert list(doc4["settings"]) == ["random1"] and doc4["config"]["params"]["repeats"] == 3
+        run_protocol(pipe, ev, model / "evaluator", data, tmp_path / "quick.json", protocol="standard", **kw)
 
 
-def test_protocol_default_runs_all_settings_and_methods(setup, tmp_path):
-    root, data, ds, ev = setup
-    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
-    doc = run_protocol(pipe, ev, data, out_path=tmp_path / "r.json", progress=False,
-                       params={**SMALL, "repeats": 1, "mm_conditions": 0})
-    # a pipeline without condmdi/tst checkpoints runs every other method
-    _check_shape(doc, SETTING_NAMES, [m for m in METHODS if m not in ("condmdi", "tst")])
-    assert doc["config"]["method_kwargs"]["dno"] == {"dno_steps": 5, "dno_ode_steps": 4}  # quick cut-downs
-    # repeats=1 -> ci95 0; no multimodality when mm_conditions=0
-    assert all(c["ci95"] == 0 for s in doc["settings"].values() for m in s.values() for c in m.values())
-    assert all("multimodality" not in m for s in doc["settings"].values() for m in s.values())
+def test_protocol_rejects_bad_input(small_model, tmp_path):
+    model, data, (pipe, ev) = small_model
+    args = (pipe, ev, model / "evaluator", data, tmp_path / "r.json")
+    with pytest.raises(NinbValueError, match="ours"):
+        run_protocol(*args, methods=["ours"], params=SMALL)
+    with pytest.raises(NinbValueError, match="random7"):
+        run_protocol(*args, settings=["random7"], params=SMALL)
+    with pytest.raises(NinbValueError, match="--protocol"):
+        run_protocol(*args, protocol="fast", params=SMALL)
 
+    class OtherSkeleton:
+        skeleton = type(pipe.skeleton)(["a", "b"], np.array([-1, 0]), np.zeros((2, 3)))
+        fps = 30.0
 
-def test_protocol_rejects_bad_input(setup, tmp_path):
-    root, data, ds, ev = setup
-    pipe = FakeInBetweener(ds.local_rot, ds.root_pos)
-    with pytest.raises(NinbValueError):
-        run_protocol(pipe, ev, data, methods=["ours"], out_path=tmp_path / "r.json", progress=False)
-    with pytest.raises(NinbValueError):
-        run_protocol(pipe, ev, data, settings=["random7"], out_path=tmp_path / "r.json", progress=False)
+        def default_cfg(self, method):
+            return 1.0
 
-    class OtherSkeleton(FakeInBetweener):
-        pass
-
-    other = OtherSkeleton(ds.local_rot, ds.root_pos)
-    other.skeleton = type(other.skeleton)(["a", "b"], np.array([-1, 0]), np.zeros((2, 3)))
     with pytest.raises(NinbError, match="skeleton"):
-        run_protocol(other, ev, data, out_path=tmp_path / "r.json", progress=False, params=SMALL)
-
-    class Broken(FakeInBetweener):
-        def sample_windows(self, key_rot, key_root, key_mask, method, **kw):
-            r, t = super().sample_windows(key_rot, key_root, key_mask, method, **kw)
-            return r[:, :64], t[:, :64]
-
-    with pytest.raises(NinbError, match="sample_windows returned"):
-        run_protocol(Broken(ds.local_rot, ds.root_pos), ev, data, settings=["random1"], methods=["img"],
-                     out_path=tmp_path / "r.json", progress=False, params=SMALL, resume=False)
+        run_protocol(OtherSkeleton(), ev, model / "evaluator", data, tmp_path / "r.json", methods=["real"], params=SMALL)
+    assert not (tmp_path / "r.json").exists()
 
 
-def test_keyframes_are_the_only_ground_truth_given(setup, tmp_path):
-    root, data, ds, ev = setup
-    seen = {}
+def test_eval_command_runs_a_preset_and_refuses_flags_that_do_not_apply(small_model, tmp_path, capsys):
+    from ninb.cli import main
 
-    class Spy(FakeInBetweener):
-        def sample_windows(self, key_rot, key_root, key_mask, method, **kw):
-            seen["rot"], seen["root"], seen["mask"] = key_rot.clone(), key_root.clone(), key_mask.clone()
-            return super().sample_windows(key_rot, key_root, key_mask, method, **kw)
-
-    run_protocol(Spy(ds.local_rot, ds.root_pos), ev, data, settings=["random5"], methods=["dps"],
-                 out_path=tmp_path / "r.json", progress=False, params={**SMALL, "mm_conditions": 0, "repeats": 1})
-    m = seen["mask"]
-    assert (m.sum(1) == 5).all()
-    off = ~m
-    assert torch.all(seen["root"][off] == 0)
-    assert torch.all(seen["rot"][off] == torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    model, data, _ = small_model
+    out = tmp_path / "q.json"
+    args = ["eval", "--model", str(model), "--data", str(data), "--out", str(out), "--protocol", "quick",
+            "--settings", "startend2", "--methods", "real", "slerp", "--variants", "paper", "--windows", "4",
+            "--repeats", "1", "--steps", "2", "--mm-conditions", "2", "--mm-repeats", "2", "--threads", "1", "--quiet"]
+    assert main(args) == 0
+    cap = capsys.readouterr()
+    table = json.loads(out.with_suffix(".results.json").read_text())
+    assert list(table["settings"]["startend2"]) == ["real", "slerp"] and table["config"]["protocol"] == "quick"
+    assert table["config"]["params"]["n_windows"] == 4 and "## Start/End K=2 (`startend2`)" in cap.out
+    assert "smoke test" in cap.err
+    for bad, why in ((["eval", "merge", str(out), "--steps", "3"], "--steps: not an option of ninb eval merge"),
+                     (args + ["--partial"], "--partial: not an option of ninb eval"),
+                     (args + ["--workers", "2"], "--workers: not an option of ninb eval --engine local")):
+        assert main(bad) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"ninb: error: {why}") and err.count("\n") == 1, err
 
 
 # --- report ---------------------------------------------------------------------------
@@ -264,7 +216,7 @@ def test_report_marks_best_and_second():
     assert "closest to Real" in text and "lowest for FID" in text
 
 
-def test_report_command(setup, tmp_path, capsys):
+def test_report_command(tmp_path, capsys):
     from ninb.cli import main
 
     p = tmp_path / "results.json"
@@ -275,79 +227,18 @@ def test_report_command(setup, tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.json")]) == 2
 
 
-def test_eval_command_with_a_stand_in_pipeline(setup, tmp_path, monkeypatch, capsys):
-    """`ninb eval` wiring: model loading, overrides, results file, printed report."""
-    import types
-
-    from ninb.cli import main
-
-    root, data, ds, ev = setup
-    ev.save(tmp_path / "ev")
-    loaded = {}
-
-    class Stub:
-        @staticmethod
-        def from_pretrained(name, device="cpu"):
-            loaded["name"] = name
-            return FakeInBetweener(ds.local_rot, ds.root_pos)
-
-    monkeypatch.setitem(sys.modules, "ninb.pipeline", types.SimpleNamespace(InBetweener=Stub))
-    out = tmp_path / "res.json"
-    rc = main(["eval", "--model", "stand-in", "--data", str(data), "--out", str(out), "--evaluator", str(tmp_path / "ev"),
-               "--settings", "startend8", "--methods", "real", "img", "--windows", "4", "--repeats", "2",
-               "--steps", "2", "--mm-conditions", "2", "--mm-repeats", "2", "--threads", "1", "--quiet"])
-    assert rc == 0 and loaded["name"] == "stand-in"
-    doc = json.loads(out.read_text())
-    _check_shape(doc, ["startend8"], ["real", "img"])
-    assert doc["config"]["params"]["n_windows"] == 4 and doc["config"]["params"]["steps"] == 2
-    assert doc["config"]["model"] == "stand-in"
-    assert "## Start/End K=8 (`startend8`)" in capsys.readouterr().out
-
-
 def test_labels_are_matched_by_name():
-    from ninb.eval.protocol import _accuracy, _label_map
+    from ninb.eval.windows import accuracy, label_map
 
-    lab = _label_map(["run", "walk", "jump"], ["walk", "run"], np.array([0, 1, 2, 1]))
+    lab = label_map(["run", "walk", "jump"], ["walk", "run"], np.array([0, 1, 2, 1]))
     assert lab.tolist() == [1, 0, -1, 0]
     logits = np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-    assert _accuracy(logits, lab, 1) == pytest.approx(2 / 3)  # the unknown label is left out
-    assert _accuracy(logits, np.full(4, -1), 1) is None
-
-
-def test_protocol_on_a_tiny_real_model(setup, tmp_path):
-    """The protocol drives the real InBetweener (untrained tiny VAE + DiT): every method runs."""
-    from ninb.diffusion import NoiseSchedule
-    from ninb.guidance.conditioning import key_feature_dim
-    from ninb.models.dit import dit_from_preset
-    from ninb.pipeline import InBetweener
-    from ninb.models.vae import MotionVAE
-
-    root, data, ds, ev = setup
-    torch.manual_seed(0)
-    vae = MotionVAE.from_preset("tiny", ds.skeleton, ds.stats)
-    dit = dit_from_preset("tiny", vae.latent_dim, key_feature_dim(ds.skeleton.n_joints))
-    pipe = InBetweener(vae, dit, NoiseSchedule())
-    kw = {"latent-opt": {"lo_steps": 2}, "dno": {"dno_steps": 2, "dno_ode_steps": 2}, "dps": {"dps_scale": 0.01}}
-    doc = run_protocol(pipe, ev, data, settings=["random5"], methods=NO_FRAMES, out_path=tmp_path / "r.json",
-                       progress=False, params={"n_windows": 3, "repeats": 1, "steps": 2, "mm_conditions": 2,
-                                               "mm_repeats": 2, "batch_size": 4},
-                       method_kwargs=kw, data_override_normalisation_from_model=False)
-    _check_shape(doc, ["random5"], NO_FRAMES)
-    res = doc["settings"]["random5"]
-    assert set(res["img"]) == set(METRICS) and set(res["dno"]) == set(METRICS)
-    assert doc["config"]["method_kwargs"] == kw
-    # SLERP passes through its keyframes (up to FK of the reference), the untrained model does not
-    assert res["slerp"]["keyframe_error"]["mean"] < 1e-3
-    # the strict mode refuses data whose statistics are not the model's
-    with torch.no_grad():
-        pipe.vae.local_mean += 1.0
-    with pytest.raises(NinbError, match="differs from the model"):
-        run_protocol(pipe, ev, data, settings=["random5"], methods=["real"], out_path=tmp_path / "r2.json",
-                     progress=False, params={"n_windows": 3, "repeats": 1}, data_override_normalisation_from_model=False)
+    assert accuracy(logits, lab, 1) == pytest.approx(2 / 3)  # the unknown label is left out
+    assert accuracy(logits, np.full(4, -1), 1) is None
 
 
 def test_skating_joints_are_the_distal_foot_joints():
-    from ninb.eval.protocol import skating_joints
+    from ninb.eval.windows import skating_joints
 
     # hips 0; left: upper leg 1, foot 2, toes 3; right: 4, 5, 6
     parents = [-1, 0, 1, 2, 0, 4, 5]
@@ -356,7 +247,7 @@ def test_skating_joints_are_the_distal_foot_joints():
 
 
 def test_resume_results_reads_only_a_matching_run(tmp_path):
-    """The one resume check of both protocols: no file, a broken file, another run, this run."""
+    """The one resume check of a shard: no file, a broken file, another run, this run."""
     import json as _json
 
     from ninb.errors import NinbError as _NinbError

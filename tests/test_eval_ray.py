@@ -1,5 +1,5 @@
-"""`ninb eval --engine ray` (issue 15): on a local 2-CPU Ray cluster the quick and standard
-protocols give the local engine's results for the same seeds; a task that fails once (it raises,
+"""`ninb eval --engine ray`: on a local 2-CPU Ray cluster the quick and standard
+presets give the local engine's results for the same seeds; a task that fails once (it raises,
 or its worker process dies as on a pre-empted node) is retried and the run completes; with no
 retries the failure is reported by task id and a re-run resumes from the finished task files;
 without Ray the command says how to install it.
@@ -18,20 +18,20 @@ import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from eval_fixtures import build_model  # noqa: E402
+from eval_fixtures import build_model
 
-from ninb.errors import NinbError  # noqa: E402
-from ninb.eval.engines import FAIL_ONCE_ENV, ModelSource, RayEngine  # noqa: E402
-from ninb.eval.protocol import run_protocol  # noqa: E402
+from ninb.errors import NinbError
+from ninb.eval.engines import FAIL_ONCE_ENV, ModelSource, RayEngine
+from ninb.eval.merge import merge_shards
+from ninb.eval.protocol import run_protocol
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="Ray is not installed (pip install 'ninb[ray]')")
 
 QUICK = ["--protocol", "quick", "--settings", "random5", "--methods", "real", "slerp", "img", "none",
-         "--windows", "6", "--batch", "4", "--repeats", "2", "--steps", "2", "--mm-conditions", "2",
-         "--mm-repeats", "2", "--threads", "1", "--quiet"]
-QUICK_PARAMS = {"n_windows": 6, "batch_size": 4, "repeats": 2, "steps": 2, "mm_conditions": 2, "mm_repeats": 2}
+         "--variants", "paper", "--windows", "6", "--batch", "4", "--repeats", "2", "--steps", "2",
+         "--mm-conditions", "2", "--mm-repeats", "2", "--threads", "1", "--quiet"]
+QUICK_PARAMS = {"n_windows": 6, "chunk": 4, "repeats": 2, "steps": 2, "mm_conditions": 2, "mm_samples": 2}
 STANDARD = ["--protocol", "standard", "--settings", "random5", "--methods", "real", "slerp", "img",
             "--variants", "paper", "--windows", "6", "--repeats", "1", "--steps", "2", "--mm-conditions", "2",
             "--mm-repeats", "2", "--threads", "1", "--quiet"]
@@ -62,13 +62,13 @@ def _eval(args, capsys) -> None:
 
 @pytest.fixture(scope="module")
 def local_quick(setup):
-    """The quick protocol's results from the local engine (the reference of the Ray runs)."""
+    """The quick preset's table from the local engine (the reference of the Ray runs)."""
     from ninb.cli import main
 
     root, model, data = setup
     out = root / "local-quick.json"
     assert main(["eval", "--model", str(model), "--data", str(data), "--out", str(out), *QUICK]) == 0
-    return json.loads(out.read_text())
+    return json.loads(out.with_suffix(".results.json").read_text())
 
 
 def _loaded(model: Path):
@@ -82,12 +82,11 @@ def test_ray_quick_gives_the_local_results(setup, cluster, local_quick, tmp_path
     out = tmp_path / "ray-quick.json"
     _eval(["--model", str(model), "--data", str(data), "--out", str(out), *QUICK, "--engine", "ray", "--workers", "1"],
           capsys)  # one worker here (the other tests run two)
-    doc = json.loads(out.read_text())
+    doc = json.loads(out.with_suffix(".results.json").read_text())
     assert doc["config"]["engine"] == "ray" and local_quick["config"]["engine"] == "local"
     assert doc["settings"] == local_quick["settings"]  # every metric, bit for bit (and the order, below)
     assert list(doc["settings"]) == ["random5"]
     assert list(doc["settings"]["random5"]) == ["real", "slerp", "img", "none"]
-    assert "pending_tasks" not in doc["config"] and not Path(f"{out}.d").exists()  # task files merged, removed
     img, none = doc["settings"]["random5"]["img"], doc["settings"]["random5"]["none"]
     assert img["mpjpe"]["mean"] != none["mpjpe"]["mean"]  # the tiny model's samples depend on the method
 
@@ -101,14 +100,11 @@ def engine(setup, cluster):
 
 @needs_ray
 def test_ray_standard_gives_the_local_records_and_table(setup, engine, tmp_path):
-    from ninb.eval.merge import merge_shards
-    from ninb.eval.standard import run_standard
-
     root, model, data = setup
     pipe, ev = _loaded(model)
     kw = dict(settings=["random5"], methods=["real", "slerp", "img"], variants=("paper",),
               params={"n_windows": 6, "repeats": 1, "steps": 2, "mm_conditions": 2, "mm_samples": 2, "chunk": 4})
-    docs = {name: run_standard(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", engine=eng, **kw)
+    docs = {name: run_protocol(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", engine=eng, **kw)
             for name, eng in (("local", None), ("ray", engine))}
     a, b = docs["local"], docs["ray"]
     assert sorted(a["tasks"]) == sorted(b["tasks"]) and len(a["tasks"]) == 7  # 2 chunks each, and img's mm
@@ -145,35 +141,33 @@ def test_a_task_that_fails_once_is_retried(setup, engine, local_quick, tmp_path,
     monkeypatch.setenv(FAIL_ONCE_ENV, f"raise:{raised},exit:{killed}")
     pipe, ev = _loaded(model)
     out = tmp_path / "r.json"
-    doc = run_protocol(pipe, ev, data, protocol="quick", settings=["random5"],
-                       methods=["real", "slerp", "img", "none"], out_path=out, progress=False, params=QUICK_PARAMS,
-                       engine=engine)
+    run_protocol(pipe, ev, model / "evaluator", data, out, protocol="quick", settings=["random5"],
+                 methods=["real", "slerp", "img", "none"], variants=("paper",), params=QUICK_PARAMS, engine=engine)
     assert len(set(engine.worker_ids)) == 3  # the two workers of the 2-CPU cluster, and the restarted one
     markers = sorted(p.name for p in (Path(f"{out}.d") / ".fail-once").iterdir())
     assert markers == sorted(t.replace("/", "__") for t in (raised, killed))  # both first attempts failed
-    assert doc["settings"] == local_quick["settings"]
+    assert merge_shards([out])["settings"] == local_quick["settings"]
 
 
 @needs_ray
 def test_failed_task_is_reported_and_a_rerun_resumes(setup, engine, local_quick, tmp_path, monkeypatch):
     root, model, data = setup
     bad = "random5/img/paper/r1/w0"
-    kw = dict(protocol="quick", settings=["random5"], methods=["real", "slerp", "img", "none"],
-              progress=False, params=QUICK_PARAMS, out_path=tmp_path / "r.json")
+    out = tmp_path / "r.json"
+    kw = dict(protocol="quick", settings=["random5"], methods=["real", "slerp", "img", "none"], variants=("paper",),
+              params=QUICK_PARAMS)
     pipe, ev = _loaded(model)
     monkeypatch.setenv(FAIL_ONCE_ENV, f"raise:{bad}")
     monkeypatch.setattr(engine, "retries", 0)
-    with pytest.raises(NinbError, match=f"1 of 20 tasks failed after 0 retries.*{bad}.*InjectedFailure.*resume"):
-        run_protocol(pipe, ev, data, engine=engine, **kw)
-    part = json.loads((tmp_path / "r.json").read_text())
-    cell = [t for t in part["config"]["pending_tasks"] if t.startswith("random5/img/")]
-    assert len(cell) == 5 and bad not in cell  # the failed cell's other tasks are saved
-    assert list(part["settings"]["random5"]) == ["real", "slerp", "none"]  # the finished cells
+    with pytest.raises(NinbError, match=f"1 of 18 tasks failed after 0 retries.*{bad}.*InjectedFailure.*resume"):
+        run_protocol(pipe, ev, model / "evaluator", data, out, engine=engine, **kw)
+    part = json.loads(out.read_text())
+    assert len(part["tasks"]) == 17 and bad not in part["tasks"]  # the other tasks are saved
     monkeypatch.delenv(FAIL_ONCE_ENV)
     counting = Counting(engine)
-    doc = run_protocol(pipe, ev, data, engine=counting, **kw)
+    run_protocol(pipe, ev, model / "evaluator", data, out, engine=counting, **kw)
     assert counting.ran == [bad]  # only the failed task runs again
-    assert doc["settings"] == local_quick["settings"]
+    assert merge_shards([out])["settings"] == local_quick["settings"]
 
 
 def test_engine_ray_without_ray_says_how_to_install(setup, tmp_path, monkeypatch, capsys):

@@ -1,4 +1,4 @@
-"""The standard protocol (issue 11): FID/KID behave as their closed forms say, skating follows the
+"""The evaluation protocol's scoring and tasks: FID/KID behave as their closed forms say, skating follows the
 rest height, padded frames are masked, conditions go through inbetween_batch's canonicalisation,
 tasks shard into a partition whose seeds do not depend on the shard."""
 
@@ -19,8 +19,8 @@ from ninb.errors import NinbValueError  # noqa: E402
 from ninb.eval.merge import _jerk_curve  # noqa: E402
 from ninb.eval.reference import load_reference, valid_jerk_mean  # noqa: E402
 from ninb.eval.scores import fid, kid  # noqa: E402
-from ninb.eval.standard import _arrays, _refine, _sample, build_conditions, score_windows, spread_records  # noqa: E402
-from ninb.eval.tasks import (StandardParams, build_tasks, chunk_windows, parse_shard, sampling_task,  # noqa: E402
+from ninb.eval.protocol import _arrays, _refine, _sample, build_conditions, score_windows, spread_records  # noqa: E402
+from ninb.eval.tasks import (ProtocolParams, build_tasks, chunk_windows, parse_shard, sampling_task,  # noqa: E402
                              sampling_tasks, shard_tasks, task_cost, window_seeds)
 from ninb.models.hub import resolve_model_dir  # noqa: E402
 
@@ -116,7 +116,7 @@ def test_padded_frames_are_masked(ref, tiny_pipe):
     m = walk_motion().slice(0, 64)
     rot = np.repeat(m.local_rot[None].astype(np.float32), 2, 0)
     root = np.repeat(m.root_pos[None].astype(np.float32), 2, 0)
-    from ninb.eval.protocol import window_positions
+    from ninb.eval.windows import window_positions
 
     gt = window_positions(rot, root, torch.tensor(sk.offsets, dtype=torch.float32), sk.parents).astype(np.float64)
     mask = np.zeros((2, 64), bool)
@@ -135,7 +135,7 @@ def test_padded_frames_are_masked(ref, tiny_pipe):
 
 
 def test_pad_tails_repeats_the_last_real_frame_as_the_data_does():
-    from ninb.eval.standard import pad_tails
+    from ninb.eval.protocol import pad_tails
 
     rng = np.random.default_rng(0)
     rot, root = rng.normal(size=(3, 10, 2, 4)), rng.normal(size=(3, 10, 3))
@@ -206,7 +206,7 @@ def test_conditions_go_through_inbetween_batch_canonicalisation(tiny_pipe):
 
 def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
     rot, root, mask = _windows(2)
-    p = StandardParams(steps=STEPS, refine_steps=2)
+    p = ProtocolParams(steps=STEPS, refine_steps=2)
     keys = build_conditions(rot, root, mask, tiny_pipe.skeleton)
     seeds = window_seeds([4, 9], "random5", 0, p)
     outs = _sample(tiny_pipe, keys, 1, "img", p, seeds, 128)
@@ -226,7 +226,7 @@ def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
 
 # --- tasks and shards ------------------------------------------------------------------------------
 def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
-    p = StandardParams(repeats=2, chunk=5, subset_windows=7, mm_conditions=3)
+    p = ProtocolParams(repeats=2, chunk=5, subset_windows=7, mm_conditions=3)
     tasks = build_tasks(["random5", "startend2"], ["real", "slerp", "dno", "img"], 23, p)
     ids = [t.id for t in tasks]
     assert len(set(ids)) == len(ids)
@@ -269,7 +269,7 @@ def test_locomotion_keyframe_error_is_the_mean_over_that_subset(ref):
            "skate_paper": np.zeros(n), "skate_condmdi": np.zeros(n)}
     loco = np.zeros(n, bool)
     loco[[1, 4, 9]] = True
-    p = StandardParams(kid_subsets=2, kid_subset_size=8, diversity_pairs=4)
+    p = ProtocolParams(kid_subsets=2, kid_subset_size=8, diversity_pairs=4)
     out = aggregate_cell([rec], None, ref, np.full(n, -1), p, None, seed=0, locomotion=loco)
     assert out["keyframe_error_locomotion"] == pytest.approx((1 + 4 + 9) / 3)
     assert out["keyframe_error"] == pytest.approx(np.arange(n).mean())
@@ -277,15 +277,6 @@ def test_locomotion_keyframe_error_is_the_mean_over_that_subset(ref):
 
 
 # --- merging runs ------------------------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def small_model(tmp_path_factory):
-    from eval_fixtures import build_model
-    from ninb.eval.engines import ModelSource
-
-    root = tmp_path_factory.mktemp("merge_runs")
-    model = build_model(root)
-    return model, root / "data", ModelSource.of(model, model, threads=1).load()
 
 
 MERGE_PARAMS = {"n_windows": 5, "repeats": 1, "steps": 2, "mm_conditions": 2, "mm_samples": 2, "chunk": 3}
@@ -297,12 +288,12 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
     anything else is refused."""
     from ninb.errors import NinbError
     from ninb.eval.merge import merge_shards
-    from ninb.eval.standard import run_standard
+    from ninb.eval.protocol import run_protocol
 
     model, data, (pipe, ev) = small_model
 
     def run(name, methods, settings=("random5",), **params):
-        run_standard(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", settings=list(settings),
+        run_protocol(pipe, ev, model / "evaluator", data, tmp_path / f"{name}.json", settings=list(settings),
                      methods=methods, variants=("paper",), params={**MERGE_PARAMS, **params})
         return tmp_path / f"{name}.json"
 
@@ -343,14 +334,14 @@ def test_padded_test_windows_get_keys_on_real_frames_only(small_model, tmp_path)
 
     from safetensors.torch import load_file, save_file
 
-    from ninb.eval.standard import run_standard, split_windows
+    from ninb.eval.protocol import run_protocol, split_windows
 
     model, data, (pipe, ev) = small_model
     padded = tmp_path / "data"
     shutil.copytree(data, padded)
     arr = load_file(str(padded / "test.safetensors"))
     valid = arr["valid"].clone()
-    sel = split_windows(len(valid), MERGE_PARAMS["n_windows"], StandardParams())
+    sel = split_windows(len(valid), MERGE_PARAMS["n_windows"], ProtocolParams())
     valid[sel[1]], valid[sel[3]] = 70, 90
     for b in (sel[1], sel[3]):  # as `ninb data prepare` pads a short clip
         for k in ("local_rot", "root_pos"):
@@ -360,7 +351,7 @@ def test_padded_test_windows_get_keys_on_real_frames_only(small_model, tmp_path)
 
     def masks(name, **params):
         out = tmp_path / f"{name}.json"
-        run_standard(pipe, ev, model / "evaluator", padded, out, settings=["startend2"], methods=["slerp"],
+        run_protocol(pipe, ev, model / "evaluator", padded, out, settings=["startend2"], methods=["slerp"],
                      variants=("paper",), params={**MERGE_PARAMS, **params})
         recs = [np.load(f) for f in sorted((tmp_path / f"{name}.json.d").glob("*__w*.npz"))]
         return np.concatenate([r["windows"] for r in recs]), np.concatenate([r["mask"] for r in recs])

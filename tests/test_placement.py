@@ -45,9 +45,9 @@ def test_training_inbetween_and_protocol_place_a_window_the_same_way(tiny_pipe, 
     frames = np.asarray(keys)
     # inbetween: keys taken from the world-space window (a protocol condition is built the same way)
     rot, root, mask, _ = tiny_pipe._canonical_batch([Keyframes.from_motion(w, frames)], [frames])
-    # the evaluation protocol's condition (ninb.eval.standard.build_conditions) of the same clip,
+    # the evaluation protocol's condition (ninb.eval.protocol.build_conditions) of the same clip,
     # at another placement in the world
-    from ninb.eval.standard import build_conditions
+    from ninb.eval.protocol import build_conditions
 
     w2 = _world_window(60, yaw + 0.7, np.asarray(shift) + np.array([3.0, 0.0, 5.0]))
     key_mask = np.zeros((1, 128), dtype=bool)

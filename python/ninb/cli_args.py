@@ -158,7 +158,7 @@ SHARED: Dict[str, Tuple[Optional[Callable[[str], Any]], str]] = {
     "cfg": (float_in(), "classifier-free guidance scale"),
     "digits": (int_in(0, 12), "decimal digits in the tables"),
     "split": (None, "dataset split"),
-    "protocol": (None, "evaluation protocol (quick: minutes, paper: the paper's sizes)"),
+    "protocol": (None, "evaluation protocol preset (quick: minutes, standard, paper: the paper's sizes)"),
 }
 
 

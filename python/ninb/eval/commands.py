@@ -1,9 +1,10 @@
 """CLI commands of the evaluation layer (registered by ``ninb.cli``):
 
-* ``ninb eval --model NAME_OR_DIR --data DIR [--split test] [--protocol quick|paper|standard] --out results.json
+* ``ninb eval --model NAME_OR_DIR --data DIR [--split test] [--protocol quick|paper|standard] --out shard.json
   [--settings ...] [--methods ...] [--evaluator NAME_OR_DIR] [--no-resume] [--shard I/N]
-  [--engine local|ray [--address ADDR] [--workers N]]`` (``ray``: :mod:`ninb.eval.engines`)
-* ``ninb eval merge A.json B.json ... --out results.json`` (the standard protocol's shards -> table)
+  [--engine local|ray [--address ADDR] [--workers N]]`` (``ray``: :mod:`ninb.eval.engines`); the presets
+  are :data:`ninb.eval.tasks.PROTOCOLS`, every override applies to each of them
+* ``ninb eval merge A.json B.json ... --out results.json`` (the shards -> table)
 * ``ninb report results.json [--out FILE]``
 * ``ninb train evaluator --data DIR --out DIR [--minutes M] [--seed S]``
 """
@@ -33,44 +34,68 @@ def _cmd_merge(a: argparse.Namespace) -> int:
     return 0
 
 
-def _ray_engine(a: argparse.Namespace, evaluator, pipe_threads):
-    """``--engine ray``: the engine whose workers load ``--model`` and ``evaluator`` as this process
+def _ray_engine(a: argparse.Namespace, model, evaluator, threads: int, dev):
+    """``--engine ray``: the engine whose workers load ``model`` and ``evaluator`` as this process
     did (None for ``--engine local``)."""
     if a.engine != "ray":
         return None
     from .engines import ModelSource, RayEngine
 
     log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    dev = _device(a)  # a worker sees its one reserved GPU as cuda
-    models = ModelSource.of(a.model, evaluator, a.threads, pipe_threads, "cuda" if dev.type == "cuda" else dev.type)
+    # a worker sees its one reserved GPU as cuda
+    models = ModelSource.of(model, evaluator, threads, threads, "cuda" if dev.type == "cuda" else dev.type)
     return RayEngine(models, address=a.address, workers=a.workers, log=log)
 
 
-def _cmd_standard(a: argparse.Namespace) -> int:
+#: ``ninb eval`` options that set how shards are run: not options of ``ninb eval merge``
+RUN_ONLY = (("model", "--model"), ("data", "--data"), ("split", "--split"), ("protocol", "--protocol"),
+            ("settings", "--settings"), ("methods", "--methods"), ("evaluator", "--evaluator"),
+            ("no_resume", "--no-resume"), ("shard", "--shard"), ("variants", "--variants"), ("max_tasks", "--max-tasks"),
+            ("windows", "--windows"), ("repeats", "--repeats"), ("steps", "--steps"), ("batch", "--batch"),
+            ("mm_conditions", "--mm-conditions"), ("mm_repeats", "--mm-repeats"), ("cfg", "--cfg"), ("seed", "--seed"),
+            ("threads", "--threads"), ("device", "--device"), ("engine", "--engine"), ("address", "--address"),
+            ("workers", "--workers"))
+#: the protocol parameter each override flag sets
+OVERRIDES = (("windows", "n_windows"), ("repeats", "repeats"), ("steps", "steps"), ("batch", "chunk"),
+             ("mm_conditions", "mm_conditions"), ("mm_repeats", "mm_samples"), ("cfg", "cfg"), ("seed", "seed"))
+
+
+def _refuse(a: argparse.Namespace, flags, command: str) -> None:
+    from ..errors import NinbValueError
+
+    given = [flag for dest, flag in flags if getattr(a, dest) not in (None, False)]
+    if given:
+        raise NinbValueError(f"{', '.join(given)}: not {'an option' if len(given) == 1 else 'options'} of {command}")
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
     import torch
 
+    from ..device import resolve_device
     from ..models.evaluator import Evaluator
     from ..models.hub import resolve_model_dir
     from ..pipeline import InBetweener
     from .merge import merge_shards
+    from .protocol import run_protocol
     from .report import render_report
-    from .standard import run_standard
-    from .tasks import parse_shard
+    from .tasks import parse_shard, protocol_params
 
+    model, protocol, threads = a.model or "bandai-small", a.protocol or "quick", a.threads or 2
+    overrides = {param: getattr(a, dest) for dest, param in OVERRIDES if getattr(a, dest) is not None}
+    protocol_params(protocol, overrides)  # bad values fail before any model loads
     shard = parse_shard(a.shard)
-    torch.set_num_threads(max(1, a.threads))
+    torch.set_num_threads(max(1, threads))
     t0 = time.time()
-    pipe = InBetweener.from_pretrained(a.model, threads=a.threads, device=_device(a))
-    ev_dir = resolve_model_dir(a.evaluator or a.model, "evaluator")
+    dev = resolve_device(a.device or "cpu", "--device")
+    pipe = InBetweener.from_pretrained(model, threads=threads, device=dev)
+    ev_dir = resolve_model_dir(a.evaluator or model, "evaluator")
     evaluator = Evaluator.from_pretrained(ev_dir)
-    engine = _ray_engine(a, ev_dir, a.threads)
-    overrides = {"n_windows": a.windows, "repeats": a.repeats, "steps": a.steps, "mm_conditions": a.mm_conditions,
-                 "mm_samples": a.mm_repeats, "cfg": a.cfg, "seed": a.seed}
+    engine = _ray_engine(a, model, ev_dir, threads, dev)
     log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    doc = run_standard(pipe, evaluator, ev_dir, a.data, a.out, split=a.split, settings=a.settings, methods=a.methods,
-                       variants=a.variants or ("paper", "refine"), shard=shard,
-                       params={k: v for k, v in overrides.items() if v is not None}, resume=not a.no_resume,
-                       model_name=str(a.model), log=log, max_tasks=a.max_tasks, engine=engine)
+    doc = run_protocol(pipe, evaluator, ev_dir, a.data, a.out, protocol=protocol, split=a.split or "test",
+                       settings=a.settings, methods=a.methods, variants=a.variants or ("paper", "refine"), shard=shard,
+                       params=overrides, resume=not a.no_resume, model_name=str(model), log=log,
+                       max_tasks=a.max_tasks, engine=engine)
     done, total = len(doc["tasks"]), doc["config"]["tasks_in_shard"]
     print(f"shard {shard[0]}/{shard[1]}: {done} of {total} tasks in {a.out} ({(time.time() - t0) / 60:.1f} min)",
           file=sys.stderr)
@@ -78,52 +103,30 @@ def _cmd_standard(a: argparse.Namespace) -> int:
         res = Path(a.out).with_suffix(".results.json")
         print(render_report(merge_shards([a.out], res)))
         print(f"wrote {res}", file=sys.stderr)
+    if protocol == "quick":
+        print("note: quick is a smoke test; its FID and multimodality are not comparable (use --protocol standard)",
+              file=sys.stderr)
     return 0
 
 
 def _cmd_eval(a: argparse.Namespace) -> int:
-    import torch
+    from ..errors import NinbValueError
 
     if a.action == "merge":
+        _refuse(a, RUN_ONLY, "ninb eval merge (the shards hold their run's options)")
         return _cmd_merge(a)
+    _refuse(a, (("partial", "--partial"),), "ninb eval (it applies to ninb eval merge)")
     if a.inputs:
-        raise SystemExit(f"ninb eval: unexpected arguments {a.inputs} (only `ninb eval merge` takes files)")
+        raise NinbValueError(f"ninb eval: unexpected arguments {a.inputs} (only `ninb eval merge` takes files)")
     if not a.data:
-        raise SystemExit("ninb eval: error: the following arguments are required: --data")
+        raise NinbValueError("ninb eval: --data is required (a folder of `ninb data prepare`)")
     if a.engine == "ray":
         from .engines import import_ray
 
         import_ray()  # before any model loads: without Ray, say how to install it
-    elif a.address is not None or a.workers is not None:
-        raise SystemExit("ninb eval: --address and --workers apply to --engine ray only")
-    if a.protocol == "standard":
-        return _cmd_standard(a)
-    if a.shard is not None:
-        raise SystemExit("ninb eval: --shard applies to --protocol standard only")
-
-    from ..models.evaluator import Evaluator
-    from ..pipeline import InBetweener
-    from .protocol import run_protocol
-    from .report import render_report
-
-    torch.set_num_threads(max(1, a.threads))
-    t0 = time.time()
-    pipe = InBetweener.from_pretrained(a.model, device=_device(a))
-    evaluator = Evaluator.from_pretrained(a.evaluator or a.model)
-    engine = _ray_engine(a, a.evaluator or a.model, None)
-    overrides = {"n_windows": a.windows, "repeats": a.repeats, "steps": a.steps, "batch_size": a.batch,
-                 "mm_conditions": a.mm_conditions, "mm_repeats": a.mm_repeats, "cfg": a.cfg, "seed": a.seed}
-    log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    doc = run_protocol(pipe, evaluator, a.data, split=a.split, protocol=a.protocol, settings=a.settings,
-                       methods=a.methods, out_path=a.out, resume=not a.no_resume, progress=not a.quiet,
-                       params={k: v for k, v in overrides.items() if v is not None}, model_name=str(a.model),
-                       evaluator_name=str(a.evaluator or a.model), log=log, engine=engine)
-    print(render_report(doc))
-    if a.protocol == "quick":
-        print("note: quick is a smoke test; its FID and multimodality are not comparable (use --protocol standard)",
-              file=sys.stderr)
-    print(f"wrote {a.out} in {(time.time() - t0) / 60:.1f} min", file=sys.stderr)
-    return 0
+    else:
+        _refuse(a, (("address", "--address"), ("workers", "--workers")), "ninb eval --engine local (they apply to --engine ray)")
+    return _cmd_run(a)
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
@@ -168,22 +171,26 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     """Add ``eval``, ``report`` and ``train evaluator`` to the parsers."""
     from .engines import ENGINES
     from .settings import METHODS, SETTING_NAMES
+    from .tasks import PROTOCOLS
 
     e = sub.add_parser("eval", help="run the evaluation protocol (settings x methods) and write results.json")
     e.add_argument("action", nargs="?", choices=("merge",), default=None,
-                   help="merge: join the standard protocol's shard files (given after it) into --out")
+                   help="merge: join shard files (given after it) into --out")
     e.add_argument("inputs", nargs="*", help="shard files for `ninb eval merge`")
-    e.add_argument("--shard", default=None, help="standard protocol: run the I-th of N shards of its tasks (I/N)")
+    e.add_argument("--shard", default=None, help="run the I-th of N shards of the protocol's tasks (I/N)")
     e.add_argument("--variants", nargs="+", choices=("paper", "refine"), default=None,
-                   help="standard protocol: rows without (paper) and with the keyframe refinement (default: both)")
-    e.add_argument("--max-tasks", type=int, default=None, help="standard protocol: stop after this many new tasks")
+                   help="rows without (paper) and with the keyframe refinement (default: both)")
+    e.add_argument("--max-tasks", type=int, default=None, help="stop after this many new tasks (the shard resumes)")
     e.add_argument("--partial", action="store_true", help="merge: allow missing tasks (their cells are left out)")
-    e.add_argument("--model", default="bandai-small", help="shipped model name or checkpoint folder")
+    e.add_argument("--model", default=None, help="shipped model name or model folder (default: bandai-small)")
     e.add_argument("--data", default=None, help="prepared dataset folder (`ninb data prepare`, --all-test for new sets)")
-    e.add_argument("--split", default="test", choices=("train", "val", "test"))
-    e.add_argument("--protocol", default="quick", choices=("quick", "paper", "standard"),
-                   help="quick: a smoke test (minutes, FID/MM not comparable); standard: issue 11's protocol")
-    e.add_argument("--out", default="results.json", help="results file (partial results are saved and resumed)")
+    e.add_argument("--split", default=None, choices=("train", "val", "test"), help="default: test")
+    e.add_argument("--protocol", default=None, choices=tuple(PROTOCOLS),
+                   help="the preset (default: quick, a smoke test: minutes, FID/MM not comparable; standard: every "
+                        "window, 3 repeats, 100 steps; paper: the paper's tables, 10 repeats, 1000 steps)")
+    e.add_argument("--out", default="results.json",
+                   help="the shard file (resumed; a complete single shard also writes the table to OUT.results.json); "
+                        "merge: the table")
     e.add_argument("--settings", nargs="+", choices=SETTING_NAMES, default=None, help="default: all")
     e.add_argument("--methods", nargs="+", choices=METHODS, default=None, help="default: all")
     e.add_argument("--evaluator", default=None, help="evaluator name or folder (default: the model's)")
@@ -191,16 +198,17 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     e.add_argument("--windows", type=int, default=None, help="override: number of windows")
     e.add_argument("--repeats", type=int, default=None, help="override: repeats")
     e.add_argument("--steps", type=int, default=None, help="override: sampling steps")
-    e.add_argument("--batch", type=int, default=None, help="override: sampling batch size")
+    e.add_argument("--batch", type=int, default=None, help="override: windows per task and per sampling call")
     e.add_argument("--mm-conditions", type=int, default=None, help="override: multimodality conditions")
     e.add_argument("--mm-repeats", type=int, default=None, help="override: samples per multimodality condition")
     e.add_argument("--cfg", type=float, default=None,
-                   help="override: one classifier-free guidance scale for every method (default: standard: each "
-                        "method at the model's scale, InBetweener.default_cfg; quick/paper: 1.2)")
+                   help="override: one classifier-free guidance scale for every method (default: paper 1.2; "
+                        "standard and quick: each method at the model's scale, InBetweener.default_cfg)")
     e.add_argument("--seed", type=int, default=None, help="override: protocol seed")
-    e.add_argument("--threads", type=int, default=2)
-    e.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP + " (the sampling; scoring stays on cpu)")
-    e.add_argument("--engine", default="local", choices=ENGINES,
+    e.add_argument("--threads", type=int, default=None, help="default: 2")
+    e.add_argument("--device", type=device_option, default=None,
+                   help=DEVICE_HELP + " (the sampling; scoring stays on cpu; default: cpu)")
+    e.add_argument("--engine", default=None, choices=ENGINES,
                    help="local: this process; ray: the protocol's tasks on a Ray cluster, one model load per "
                         "worker, failed tasks retried (pip install 'ninb[ray]')")
     e.add_argument("--address", default=None,

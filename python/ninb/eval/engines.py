@@ -1,9 +1,8 @@
 """Where an evaluation protocol's tasks run: in this process (``local``) or on a Ray cluster (``ray``).
 
-Both protocols split their work into :class:`~ninb.eval.tasks.Task` s whose inputs are fixed by
-the protocol's parameters and the task's key alone (``standard``: :func:`ninb.eval.tasks.build_tasks`;
-``quick``/``paper``: :func:`ninb.eval.protocol.protocol_tasks`), so a task gives the same records
-in any process and any order. A protocol hands an engine
+The protocol splits its work into :class:`~ninb.eval.tasks.Task` s whose inputs are fixed by
+its parameters and the task's key alone (:func:`ninb.eval.tasks.build_tasks`), so a task gives
+the same records in any process and any order. A protocol hands an engine
 
 * a *spec*: a picklable object whose ``build(pipe, evaluator)`` returns the *runner*, a callable
   ``runner(task) -> {name: ndarray}`` (the task's records);

@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     from ..models.hub import resolve_model_dir
     from ..motion import Motion
     from ..pipeline import InBetweener
-    from .protocol import skating_joints, window_positions
+    from .windows import skating_joints, window_positions
     from .reference import load_reference, valid_jerk_mean
     from .settings import get_setting
 

@@ -1,4 +1,4 @@
-"""``ninb eval merge A.json B.json ... --out results.json``: the standard protocol's table from its shards.
+"""``ninb eval merge A.json B.json ... --out results.json``: the protocol's table from its shards.
 
 Shards of several runs merge into one table when the runs differ in their methods and repeats only (the same
 other parameters, split, windows, settings, variants, model and evaluator reference): a baseline trained
@@ -40,11 +40,15 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from .._files import write_json_atomic
 from ..errors import NinbError
 from ..threads import blas_threads
 from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality, percentile_interval, ratio_of_means_draws
 from .settings import LOCOMOTION
-from .tasks import StandardParams, build_tasks, cell_name
+from .tasks import ProtocolParams, build_tasks, cell_name
+
+#: the shard files' format (written by :func:`ninb.eval.protocol.run_protocol`)
+FORMAT = "ninb.eval.standard/1"
 
 __all__ = ["merge_shards", "aggregate_cell"]
 
@@ -58,8 +62,8 @@ def _load(paths: Sequence[os.PathLike]) -> List[dict]:
             raise NinbError(f"{p}: no such shard file") from None
         except json.JSONDecodeError as e:
             raise NinbError(f"{p}: not valid JSON ({e})") from None
-        if not isinstance(d, dict) or d.get("format") != "ninb.eval.standard/1":
-            raise NinbError(f"{p}: not a shard of the standard protocol (`ninb eval --protocol standard`)")
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise NinbError(f"{p}: not a shard of the evaluation protocol (`ninb eval`)")
         d["_path"] = str(p)
         docs.append(d)
     if not docs:
@@ -102,7 +106,7 @@ def _runs_tasks(docs: List[dict]) -> List:
     for d in docs:
         runs.setdefault(d["config"]["fingerprint"], d["config"])
     for cfg in runs.values():
-        p = StandardParams.from_dict(cfg["params"])
+        p = ProtocolParams.from_dict(cfg["params"])
         for t in build_tasks(cfg["settings"], cfg["methods"], cfg["windows"], p, cfg["variants"]):
             if t.id not in seen:
                 seen.add(t.id)
@@ -118,7 +122,7 @@ def _jerk_curve(jerk: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def aggregate_cell(recs: List[Dict[str, np.ndarray]], mm: Optional[Dict[str, np.ndarray]], ref, labels: np.ndarray,
-                   p: StandardParams, real_jerk: Optional[float], seed: int,
+                   p: ProtocolParams, real_jerk: Optional[float], seed: int,
                    locomotion: Optional[np.ndarray] = None) -> Dict[str, float]:
     """Scores of one (setting, row, repeat) from its window records (and its ``mm`` record);
     ``locomotion`` (bool per evaluated window) adds the keyframe error of that subset."""
@@ -162,12 +166,12 @@ def merge_shards(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike] =
 def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_partial: bool) -> dict:
     from ..data.windows import WindowDataset
     from ..models.evaluator import Evaluator
-    from .protocol import _label_map
     from .reference import load_reference
+    from .windows import label_map
 
     docs = _load(paths)
     cfg = docs[0]["config"]
-    p = StandardParams.from_dict(cfg["params"])
+    p = ProtocolParams.from_dict(cfg["params"])
     tasks = _runs_tasks(docs)
     files, seconds = {}, {}
     for d in docs:
@@ -184,7 +188,7 @@ def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_
     ev = Evaluator.from_pretrained(cfg["evaluator"])
     ds = WindowDataset(cfg["data"], cfg["split"])
     sel = np.asarray(cfg.get("window_indices", list(range(cfg["windows"]))), dtype=np.int64)
-    labels = _label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[sel])
+    labels = label_map(ds.manifest.get("content_labels", []), ev.content_labels, ds.content.numpy()[sel])
     names = list(ds.manifest.get("content_labels", []))
     content = ds.content.numpy()[sel]
     locomotion = np.array([0 <= c < len(names) and any(w in names[c] for w in LOCOMOTION) for c in content])
@@ -225,9 +229,7 @@ def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_
                       "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows "
                                              "(FID is biased upward at that size; compare their KID)",
                       "windows_evaluated": cfg["windows"],
-                      "repeats": max(StandardParams.from_dict(d["config"]["params"]).repeats for d in docs)}}
+                      "repeats": max(ProtocolParams.from_dict(d["config"]["params"]).repeats for d in docs)}}
     if out_path is not None:
-        tmp = Path(out_path).with_name(f".{Path(out_path).name}.tmp")
-        tmp.write_text(json.dumps(doc, indent=1))
-        os.replace(tmp, out_path)
+        write_json_atomic(out_path, doc)
     return doc

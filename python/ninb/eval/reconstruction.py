@@ -52,7 +52,7 @@ def evaluate_reconstruction(vae: MotionVAE, data_dir, split: str = "test", batch
         trans_err.append((out["root_pos"] - r).norm(dim=-1).mean(1).numpy())
     real = np.concatenate(real_pos)
     rec = np.concatenate(rec_pos)
-    from .protocol import skating_joints
+    from .windows import skating_joints
 
     feet = skating_joints(vae.skeleton.parents, vae.feet)  # toes: as the evaluation protocol
     ref_jerk = float(metrics.jerk(real).mean())
@@ -82,9 +82,9 @@ def _scores(evaluator_dir, ds: WindowDataset, rot: torch.Tensor, root: torch.Ten
     from ..models.evaluator import Evaluator
     from .reference import load_reference, valid_jerk_mean
     from .scores import fid, kid
-    from .tasks import StandardParams
+    from .tasks import ProtocolParams
 
-    ev, ref, p = Evaluator.from_pretrained(evaluator_dir), load_reference(evaluator_dir), StandardParams()
+    ev, ref, p = Evaluator.from_pretrained(evaluator_dir), load_reference(evaluator_dir), ProtocolParams()
     valid = ds.valid.numpy()
     out: Dict[str, float] = {}
     for name, (q, r, pos) in (("real", (ds.local_rot.float(), ds.root_pos.float(), real)), ("rec", (rot, root, rec))):

@@ -74,7 +74,7 @@ def build_reference(evaluator_dir: os.PathLike, data_dir: os.PathLike, split: st
     from ..data.windows import WindowDataset
     from ..models.evaluator import Evaluator
     from ..motion import Motion
-    from .protocol import window_positions
+    from .windows import window_positions
 
     d = Path(evaluator_dir)
     ev = Evaluator.from_pretrained(d)

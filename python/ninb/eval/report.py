@@ -130,8 +130,12 @@ def render_report(doc: dict, digits: int = 3) -> str:
     cfg = doc.get("config", {})
     lines: List[str] = ["# Evaluation results", ""]
     p = cfg.get("params", {})
-    if cfg.get("protocol") == "standard":
-        lines.append(f"Protocol `standard` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
+    if cfg.get("protocol") == "quick":
+        lines += ["**Smoke test only: the `quick` protocol's FID and multimodality are not comparable "
+                  f"({cfg.get('windows')} windows against a 256-D Gaussian; {p.get('mm_conditions')} conditions x "
+                  f"{p.get('mm_samples')} samples). Use `--protocol standard`.**", ""]
+    if cfg:
+        lines.append(f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
                      f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {_cfg_text(p, cfg)}, "
                      f"{p.get('precision')}; keyframes posed as a user poses them (world space through "
                      f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
@@ -142,24 +146,6 @@ def render_report(doc: dict, digits: int = 3) -> str:
                      f"{p.get('dno_mm_conditions', p.get('mm_conditions'))} conditions.")
         if cfg.get("missing_tasks"):
             lines.append(f"\n**Partial**: {len(cfg['missing_tasks'])} tasks missing; their cells are absent.")
-        lines.append("")
-    elif cfg:
-        if cfg.get("protocol") == "quick":
-            lines += ["**Smoke test only: the `quick` protocol's FID and multimodality are not comparable "
-                      "(16 windows against a 256-D Gaussian; 4 conditions x 2 samples). Use `--protocol standard`.**", ""]
-        lines.append(f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: "
-                     f"{cfg.get('windows_evaluated')} of {cfg.get('windows_in_split')} windows, "
-                     f"{p.get('repeats')} repeats, {p.get('steps')} steps, cfg {p.get('cfg')}, multimodality "
-                     f"{p.get('mm_conditions')} conditions × {p.get('mm_repeats')} samples; model "
-                     f"`{cfg.get('model')}`, evaluator `{cfg.get('evaluator')}` ({cfg.get('embedding_size')}-D "
-                     f"embedding); AUJ reference jerk {cfg.get('reference_jerk', float('nan')):.5f} m/frame³.")
-        n, total = cfg.get("windows_evaluated"), cfg.get("windows_in_split")
-        if n and total and n < total:
-            lines.append("")
-            few = "fewer outputs than embedding dimensions" if n < (cfg.get("embedding_size") or 0) else "a subset"
-            lines.append(f"FID compares {n} outputs with all {total} windows of the split; on {few} it carries a "
-                         f"small-sample bias, which the Real row (the same {n} ground-truth windows) measures: "
-                         f"read FID relative to it.")
         lines.append("")
     order = [s for s in SETTINGS if s in doc["settings"]] + [s for s in doc["settings"] if s not in SETTINGS]
     for s in order:

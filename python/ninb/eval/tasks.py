@@ -1,4 +1,17 @@
-"""The task units of the ``standard`` protocol: what one worker computes, independent of the others.
+"""The evaluation protocol's parameters (one class, three presets) and its task units: what one
+worker computes, independent of the others.
+
+Presets (:data:`PROTOCOLS`, ``ninb eval --protocol NAME``; any field can be overridden):
+
+============ ==========================================================================================
+``standard`` every window of the split, 3 repeats, 100 DDIM steps, each method at the model's CFG scale,
+             multimodality and spread on 32 conditions x 4 samples, DNO and latent-opt at their published
+             budgets on a seeded subset of 64 windows
+``paper``    the paper's Tables 1-2: every window, 10 repeats, 1000 steps, cfg 1.2, multimodality on
+             100 conditions x 10 samples, every method on every window and repeat
+``quick``    a smoke test (minutes on a CPU; its FID and multimodality are not comparable): 16 windows,
+             2 repeats, 20 steps, 4 conditions x 2 samples, the optimisation baselines cut down
+============ ==========================================================================================
 
 A task is ``(setting, method, variant, repeat, part)``:
 
@@ -19,8 +32,8 @@ can map the same list), and their per-window records merge into the same table
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from dataclasses import dataclass, replace
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -28,7 +41,7 @@ from .._config import SEED_MAX, StrictConfig, option
 from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
-__all__ = ["StandardParams", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
+__all__ = ["ProtocolParams", "PROTOCOLS", "protocol_params", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
            "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "method_chunk",
            "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
 
@@ -36,15 +49,14 @@ VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
 SUBSET_METHODS = ("dno", "latent-opt")
 DETERMINISTIC = ("real", "slerp")
-#: the settings the standard protocol runs by default (the others with ``--settings``): one sparse
-#: random and one transition setting, the pair the findings of issue 11 were measured on; all five
-#: settings take about 2.5x as long
+#: the settings a protocol runs by default (the others with ``--settings``): one sparse random and
+#: one transition setting; all five settings take about 2.5x as long
 STANDARD_SETTINGS = ("random5", "startend2")
 
 
 @dataclass(frozen=True)
-class StandardParams(StrictConfig):
-    """The sizes of the ``standard`` protocol (issue 11)."""
+class ProtocolParams(StrictConfig):
+    """The sizes of an evaluation protocol (the defaults: ``standard``)."""
 
     n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
     repeats: int = option(3, lo=1, hi=1000)
@@ -72,6 +84,24 @@ class StandardParams(StrictConfig):
     keys_on_real_frames: bool = True
 
 
+PROTOCOLS: Dict[str, ProtocolParams] = {
+    "standard": ProtocolParams(),
+    "paper": ProtocolParams(repeats=10, steps=1000, cfg=1.2, mm_conditions=100, mm_samples=10,
+                            subset_windows=1_000_000, dno_repeats=1000, dno_mm_conditions=100),
+    "quick": ProtocolParams(n_windows=16, repeats=2, steps=20, mm_conditions=4, mm_samples=2, subset_windows=16,
+                            refine_steps=10, dno_steps=5, dno_ode_steps=4, lo_steps=50, kid_subsets=10),
+}
+
+
+def protocol_params(protocol: str = "standard", overrides: Optional[Mapping[str, Any]] = None) -> ProtocolParams:
+    """The preset ``protocol`` with ``overrides`` (field -> value; None values are left out)."""
+    if protocol not in PROTOCOLS:
+        raise NinbValueError(f"--protocol: expected one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    changes = {k: v for k, v in (overrides or {}).items() if v is not None}
+    ProtocolParams.check_keys(changes)
+    return replace(PROTOCOLS[protocol], **changes)
+
+
 @dataclass(frozen=True)
 class Task:
     setting: str
@@ -94,32 +124,32 @@ def cell_name(method: str, variant: str) -> str:
     return method if variant == "paper" else f"{method}+refine"
 
 
-def method_chunk(method: str, p: StandardParams) -> int:
+def method_chunk(method: str, p: ProtocolParams) -> int:
     """Windows per task (and samples per sampler call) of a method."""
     return min(p.chunk, p.dno_chunk) if method == "dno" else p.chunk
 
 
-def method_repeats(method: str, p: StandardParams) -> int:
+def method_repeats(method: str, p: ProtocolParams) -> int:
     """Repeats of a method: DNO ``min(repeats, dno_repeats)``, the real windows 1, others ``repeats``."""
     if method == "real":
         return 1
     return min(p.repeats, p.dno_repeats) if method == "dno" else p.repeats
 
 
-def method_mm_conditions(method: str, p: StandardParams) -> int:
+def method_mm_conditions(method: str, p: ProtocolParams) -> int:
     if method in DETERMINISTIC:
         return 0
     return min(p.mm_conditions, p.dno_mm_conditions) if method == "dno" else p.mm_conditions
 
 
-def method_windows(method: str, n: int, p: StandardParams) -> np.ndarray:
+def method_windows(method: str, n: int, p: ProtocolParams) -> np.ndarray:
     """Window indices (sorted) a method is scored on: all ``n``, or the seeded subset."""
     if method in SUBSET_METHODS and p.subset_windows < n:
         return np.sort(np.random.default_rng(p.seed + 77).choice(n, p.subset_windows, replace=False))
     return np.arange(n)
 
 
-def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p: StandardParams,
+def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p: ProtocolParams,
                 valid: Optional[np.ndarray] = None) -> np.ndarray:
     """(n, frames) keyframe mask of every window for one (setting, repeat): the same for every method.
     ``valid`` (n,) real frame counts: with ``p.keys_on_real_frames`` no key falls in a padded tail."""
@@ -129,14 +159,14 @@ def repeat_mask(setting_mask, n: int, frames: int, setting: str, repeat: int, p:
     return setting_mask(n, frames, seed=seed)
 
 
-def window_seeds(idx: Sequence[int], setting: str, repeat: int, p: StandardParams, mm: bool = False) -> List[int]:
+def window_seeds(idx: Sequence[int], setting: str, repeat: int, p: ProtocolParams, mm: bool = False) -> List[int]:
     """One sampling seed per window (``inbetween_batch(seeds=...)``): the same for every method
     (common random numbers), independent of the chunk or shard the window is in."""
     base = p.seed + 1_000_003 * (repeat + 1) + 10_007 * SETTING_NAMES.index(setting) + (500_000_000 if mm else 0)
     return [int(base + 7 * int(i)) for i in idx]
 
 
-def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: StandardParams,
+def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: ProtocolParams,
                 variants: Sequence[str] = VARIANTS) -> List[Task]:
     """Every task of the protocol, in a fixed order."""
     out: List[Task] = []
@@ -153,7 +183,7 @@ def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: Stan
     return out
 
 
-def chunk_windows(task: Task, n: int, p: StandardParams) -> np.ndarray:
+def chunk_windows(task: Task, n: int, p: ProtocolParams) -> np.ndarray:
     """The window indices of a task."""
     w = method_windows(task.method, n, p)
     if task.part == "mm":
@@ -198,14 +228,14 @@ COST_PER_SAMPLE: Dict[str, float] = {"real": 0.003, "slerp": 0.10, "latent-opt":
                                      "condmdi": 2.47, "tst": 0.11}
 
 
-def task_cost(task: Task, n: int, p: StandardParams) -> float:
+def task_cost(task: Task, n: int, p: ProtocolParams) -> float:
     """Estimated CPU seconds of a task: its samples times its method's cost per sample."""
     samples = len(chunk_windows(task, n, p)) * (p.mm_samples if task.part == "mm" else 1)
     return samples * COST_PER_SAMPLE.get(task.method, 1.0)
 
 
 def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int], n: Optional[int] = None,
-                p: Optional[StandardParams] = None) -> List[Task]:
+                p: Optional[ProtocolParams] = None) -> List[Task]:
     """The I-th of N shards, in task order. Given the window count ``n`` and the parameters, the
     shards are balanced by estimated cost (longest tasks first, each to the least-loaded shard;
     deterministic, so every shard process computes the same partition); otherwise every N-th
