@@ -327,7 +327,7 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
 
 
 def test_padded_test_windows_get_keys_on_real_frames_only(small_model, tmp_path):
-    """Through ``run_standard``: the Start/End end keys of a window cut from a short clip are its
+    """Through ``run_protocol``: the Start/End end keys of a window cut from a short clip are its
     last real frames (not the repeated pose of its padded tail); ``keys_on_real_frames=False``
     gives the frame-127 keys of before."""
     import shutil

@@ -180,7 +180,7 @@ def test_run_parallel_keeps_order_uses_other_threads_and_reraises():
 
 
 def test_the_default_gives_the_same_bits_busy_or_idle(tiny_pipe):
-    """README, "Reproducibility": under the default policy the load never moves the thread
+    """docs/reproducibility.md: under the default policy the load never moves the thread
     count, so a call gives the same bits beside a busy process and on free cores, also for a
     long (chained) request, whose 6-row GEMMs round differently on two threads."""
     import time

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import check_bool, check_choice, check_float, check_int, check_optional_int
+from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
 from ._model_checks import check_card, check_skeleton, check_units
 from .chaining import MAX_LENGTH, WindowJob, chain
 from .device import DeviceArg, resolve_device
@@ -37,11 +37,13 @@ from .diffusion import NoiseSchedule
 from .errors import CheckpointError, KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
 from .guidance.methods import METHODS, GuidanceConfig, run_method
+from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
+from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
-from .motion import Motion, inverse_transform, same_fps
+from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
@@ -65,7 +67,14 @@ ROW_BLOCK = 4
 DEFAULT_CFG = 1.2
 _MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
-_MAX_SEED = 2**64 - 1
+_MIN_FPS = 1e-3
+_MAX_SEED = SEED_MAX
+#: keys (root positions, joint targets) further than this from the origin, in metres, are
+#: refused before sampling: float32 sampling of such distances overflows into NaN
+MAX_POSITION = 1e5
+#: the methods whose ``steps`` is their count of optimisation iterations, and the guidance
+#: option that overrides it
+_ITERATION_OPTIONS = {"dno": "dno_steps", "latent-opt": "lo_steps"}
 # working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
 # over the base at 256 rows): 1.3-1.9 MB for the DDIM methods, ~0.9 MB more per DNO ODE step
 _ROW_BYTES = 2 << 20
@@ -75,6 +84,29 @@ _DNO_ROW_BYTES_PER_ODE_STEP = 1 << 20
 def _model_length(length: int, scale: float) -> int:
     """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
+
+
+def _schedule(config, where: Path) -> NoiseSchedule:
+    """The noise schedule of a checkpoint's ``config.schedule``; a bad value is a
+    :class:`CheckpointError` naming ``where``."""
+    try:
+        return NoiseSchedule.from_dict(config)
+    except (NinbValueError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{where}: config.schedule: {e}") from None
+
+
+def _check_positions(keys: Keyframes, name: str) -> None:
+    """Root positions and joint targets within :data:`MAX_POSITION` metres of the origin."""
+    parts = [("root_pos", keys.root_pos[keys.root_mask] if keys.root_mask is not None else keys.root_pos)]
+    if keys.joint_mask is not None and keys.positions is not None:
+        used = keys.joint_mask & ~keys.full_keys[:, None]
+        used[:, 0] = False
+        parts.append(("positions", keys.positions[used]))
+    for what, values in parts:
+        far = np.abs(values) > MAX_POSITION
+        if far.any():
+            raise KeyframeError(f"{name}.{what}: {float(values[far][0]):.3g} m is beyond {MAX_POSITION:g} m from the "
+                                "origin (a unit mix-up? positions are in metres)")
 
 
 def check_cfg_defaults(value, where: str) -> dict:
@@ -188,13 +220,13 @@ class InBetweener:
                 d = None if self.directory is None else Path(self.directory) / kind
                 if d is None or not (d / "config.json").is_file():
                     raise CheckpointError(f"method {kind}: the model folder {self.directory} has no {kind}/ checkpoint "
-                                          f"(train one: ninb train {kind} --data ... --out ...; EVAL.md, issue 17)")
+                                          f"(train one: ninb train {kind} --data ... --out ...; docs/training.md)")
                 model, doc = load_frame_model(d, kind)
                 if model.config.n_joints != self.skeleton.n_joints or model.config.window != self.window:
                     raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
                                           f"does not fit this {self.skeleton.n_joints}-joint, {self.window}-frame model")
                 if kind == "condmdi":
-                    model.schedule = NoiseSchedule.from_dict(doc["config"].get("schedule", {}))
+                    model.schedule = _schedule(doc["config"].get("schedule", {}), d / "config.json")
                 for q in model.parameters():
                     q.requires_grad_(False)
                 self._frame_models[kind] = model.to(self.device)
@@ -236,7 +268,7 @@ class InBetweener:
         if not (d / "dit").is_dir():
             raise CheckpointError(f"{d}: no dit/ folder (a model folder holds vae/ and dit/)")
         dit, schedule_config, _ = load_dit(d / "dit")
-        schedule = NoiseSchedule.from_dict(schedule_config)
+        schedule = _schedule(schedule_config, d / "dit" / "config.json")
         card = {}
         if (d / "model.json").is_file():
             try:
@@ -248,7 +280,11 @@ class InBetweener:
             guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
         except (NinbValueError, TypeError, ValueError) as e:
             raise CheckpointError(f"{d / 'model.json'}: guidance: {e}") from None
-        return cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
+        pipe = cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
+        for kind in FRAME_METHODS:  # checked now (checksums, finite weights, fit), not at first use
+            if pipe.has_frame_model(kind):
+                pipe.frame_model(kind)
+        return pipe
 
     # --- the one validation layer -----------------------------------------------------
     def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
@@ -257,7 +293,7 @@ class InBetweener:
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
         cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
-        seed = check_optional_int(seed, "seed", 0, _MAX_SEED)
+        seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
         unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
@@ -271,7 +307,11 @@ class InBetweener:
                 check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
         if method_kwargs.get("final_inner_steps") is not None:
             check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
-        gcfg = GuidanceConfig.from_dict({**self.guidance.to_dict(), **method_kwargs})
+        given = {**self.guidance.to_dict(), **method_kwargs}
+        iterations = _ITERATION_OPTIONS.get(method)
+        if iterations is not None and iterations not in method_kwargs and iterations not in self.card.get("guidance", {}):
+            given[iterations] = steps  # `steps` bounds the work of every method, the optimisers' too
+        gcfg = GuidanceConfig.from_dict(given)
         if seed is None:
             seed = secrets.randbits(63)  # fresh per call; the global torch RNG stays untouched
         return _Options(method, steps, cfg, seed, progress, gcfg, setting, batch_invariant)
@@ -281,20 +321,23 @@ class InBetweener:
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
         check_skeleton(keyframes.skeleton, self.skeleton, name)
-        fps = check_float(keyframes.fps, f"{name}.fps", 0.0, _MAX_FPS, lo_open=True, error=KeyframeError)
+        fps = check_float(keyframes.fps, f"{name}.fps", _MIN_FPS, _MAX_FPS, error=KeyframeError)
         check_units(keyframes, self.skeleton, name)
+        _check_positions(keyframes, name)
         scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
-        model_len = _model_length(length, scale)
-        if model_len > MAX_LENGTH:
+        if (length - 1) * scale > MAX_LENGTH:
             raise KeyframeError(
-                f"length: {length} frames at {fps:g} fps is {model_len} frames at the model's {self.fps:g} fps; "
-                f"at most {MAX_LENGTH} are supported (join longer shots from several requests)")
+                f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
+                f"{self.fps:g} fps; at most {MAX_LENGTH} are supported (join longer shots from several requests)")
+        model_len = _model_length(length, scale)
         frames = keyframes.frames
         if frames.max() >= length:
             raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
         exact = frames * scale
         on_grid = np.round(exact).astype(np.int64)
-        off = np.abs(exact - on_grid) > 1e-6
+        # a BVH frame time is written rounded (1/120 s as 0.0083333): rates within FPS_TOLERANCE
+        # of each other are one grid, so a key that close to a model frame (at most 0.01 frame) is on it
+        off = np.abs(exact - on_grid) > np.clip(FPS_TOLERANCE * exact, 1e-6, 0.01)
         if off.any() and not snap_keys:
             raise KeyframeError(
                 f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {self.fps:g} fps frames "
@@ -325,7 +368,7 @@ class InBetweener:
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
             batch_invariant: sample in blocks of :data:`ROW_BLOCK` rows, so that row k's
-                bits do not depend on B (README, "Reproducibility"; slower for large B).
+                bits do not depend on B (docs/reproducibility.md; slower for large B).
             method_kwargs: overrides of :class:`~ninb.guidance.GuidanceConfig` fields.
         Returns:
             (local rotations (B, T, J, 4), root positions (B, T, 3)).
@@ -504,11 +547,18 @@ class InBetweener:
         return (torch.from_numpy(np.concatenate([p[0] for p in parts])),
                 torch.from_numpy(np.concatenate([p[1] for p in parts])))
 
+    def _reference_pose(self) -> np.ndarray:
+        """The model's typical pose (mean 6D rotations of its features), for keys on other rigs."""
+        if getattr(self, "_reference", None) is None:
+            feats = self.vae.local_mean.detach().cpu().double().numpy().reshape(self.skeleton.n_joints, 15)
+            self._reference = reference_pose(feats[:, 6:12], self.skeleton.parents)
+        return self._reference
+
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
                         method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
-                        exact: bool = False, cleanup: Optional[str] = None,
+                        exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
                         **method_kwargs) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
 
@@ -517,7 +567,7 @@ class InBetweener:
         set, instead of ``seed``) seeds set ``i`` from ``(seeds[i], 0, s)``, the streams it
         would get alone with ``seed=seeds[i]``. ``batch_invariant=True`` (the default on the CPU)
         also makes the bits independent of the batch: rows are sampled in blocks of :data:`ROW_BLOCK`,
-        side by side on the free cores (README, "Reproducibility"); ``False`` (the default on a GPU,
+        side by side on the free cores (docs/reproducibility.md); ``False`` (the default on a GPU,
         where small blocks waste the device) samples large chunks, which is faster for hundreds of
         rows (evaluation) but rounds differently for other batch sizes. Keys at a frame rate
         other than the model's must fall on its frames (``snap_keys=True`` moves them to the
@@ -525,6 +575,9 @@ class InBetweener:
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
         ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        Keys on another humanoid rig are retargeted onto the model's skeleton and the outputs back
+        onto theirs (``rig``: ``"auto"`` detects the joint map, or a preset name, a
+        :class:`ninb.JointMap`, a map file; ``None`` takes the model's skeleton only; docs/rigs.md).
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
@@ -539,6 +592,7 @@ class InBetweener:
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
         if not keysets:
             raise KeyframeError("keysets: expected at least one set of keyframes")
+        keysets, rigs = adapt_keysets(keysets, self.skeleton, rig, self._reference_pose())
         if len(keysets) * n_samples > MAX_ROWS:
             raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples is more than {MAX_ROWS} "
                                  f"in-betweens per call; call again with another seed for more")
@@ -578,6 +632,8 @@ class InBetweener:
                 m = m.slice(0, min(length, m.n_frames))
                 m.name = f"inbetween_{i:03d}_{s:02d}"
                 ms.append(m)
+            if rigs[i] is not None:  # back onto the keys' own rig, whose keys the post-processes meet
+                ms, keys = rigs[i].back(ms), rigs[i].keys
             if exact:
                 ms = exact_hits(ms, keys)
             if cleanup == "feet":
@@ -589,18 +645,21 @@ class InBetweener:
                   steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
-                  exact: bool = False, cleanup: Optional[str] = None, **method_kwargs) -> List[Motion]:
+                  exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
+                  **method_kwargs) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
         Sample ``k`` is bit-identical for any ``n_samples`` (``batch_invariant``, on by default;
-        README, "Reproducibility"). ``exact`` and
-        ``cleanup`` are the post-processes of :meth:`inbetween_batch`.
+        docs/reproducibility.md). ``exact`` and
+        ``cleanup`` are the post-processes of :meth:`inbetween_batch`; ``rig`` takes keys on
+        another humanoid rig (:meth:`inbetween_batch`).
         """
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
-                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, **method_kwargs)[0]
+                                    snap_keys, batch_invariant, exact=exact, cleanup=cleanup, rig=rig,
+                                    **method_kwargs)[0]
 
     # --- keyframe refinement as a post-process ------------------------------------------
     def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 100,
@@ -615,7 +674,7 @@ class InBetweener:
         of any method (or to real motion) alike, so comparisons can give every method the same
         refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
         at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
-        latent, 40 occasionally overshot before converging (EVAL.md, standard protocol).
+        latent, 40 occasionally overshot before converging (docs/evaluation.md).
         """
         from .guidance.refine import refine_latent
 

@@ -1,6 +1,6 @@
 """How many intra-op threads torch may use while ninb samples, and how idle ones wait.
 
-This is the one place that sets the thread policy (README, "Threads").
+This is the one place that sets the thread policy (docs/reproducibility.md, "Threads").
 
 Why: an in-between runs thousands of small operators (a few rows of latents through a
 small DiT and decoder). With torch's defaults, every operator is split over all cores and
@@ -38,6 +38,7 @@ touches neither torch's thread count nor the wait policy: torch's defaults).
 
 from __future__ import annotations
 
+import contextvars
 import os
 import sys
 import threading
@@ -207,7 +208,9 @@ def run_parallel(tasks: Sequence[Callable[[], T]], workers: int) -> List[T]:
                 stop.set()
                 return
 
-    helpers = [threading.Thread(target=work, name=f"ninb-sampler-{k}", daemon=True) for k in range(min(workers, n) - 1)]
+    # each helper runs in its own copy of the caller's context (a time budget follows the call)
+    helpers = [threading.Thread(target=contextvars.copy_context().run, args=(work,), name=f"ninb-sampler-{k}", daemon=True)
+               for k in range(min(workers, n) - 1)]
     for h in helpers:
         h.start()
     try:

@@ -103,7 +103,7 @@ def _sample(pipe, keysets, n_samples: int, method: str, p: ProtocolParams, seeds
     out = []
     for i in range(0, len(keysets), g):
         out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
-                                    cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False,
+                                    cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False, rig=None,
                                     **task_kwargs(method, p))
     return out
 
@@ -136,7 +136,7 @@ def pad_tails(rot: np.ndarray, root: np.ndarray, valid: np.ndarray) -> Tuple[np.
     return rot, root
 
 
-#: prefix of the refine sibling's records in a paper task's result (split off by ``run_standard``)
+#: prefix of the refine sibling's records in a paper task's result (split off by ``run_protocol``)
 REFINE_PREFIX = "refine:"
 
 

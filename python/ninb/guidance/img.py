@@ -13,8 +13,9 @@
 
 The hook acts during the last ``guide_frac`` of the steps. ``λ = geo_scale``, applied as a
 damped Polyak step (:func:`~ninb.guidance.steps.polyak_step`); ``inner_steps`` repeats the
-geometric step. The three differ in one term only and take the same number of geometric steps;
-a keyframe refinement after sampling is :mod:`ninb.guidance.refine`, not part of the hook.
+geometric step. The three differ in one term only and take the same number of geometric steps
+(so ablations compare like for like); a keyframe refinement after sampling is
+:mod:`ninb.guidance.refine`, not part of the hook.
 """
 
 from __future__ import annotations
