@@ -4,19 +4,16 @@ sampling behind the common API, training, checkpoints, bad input."""
 from __future__ import annotations
 
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import STEPS, walk_motion  # noqa: E402
+from model_fixtures import STEPS, walk_motion
 
-import ninb  # noqa: E402
-from ninb.errors import CheckpointError, KeyframeError  # noqa: E402
-from ninb.models.frames import (frame_features, frame_model_from_preset, from_frame_features,  # noqa: E402
+import ninb
+from ninb.errors import CheckpointError, KeyframeError
+from ninb.models.frames import (frame_features, frame_model_from_preset, from_frame_features,
                                 load_frame_model, save_frame_model)
 
 
@@ -89,12 +86,14 @@ def test_checkpoint_round_trip_and_wrong_kind(tmp_path):
 
 
 def test_shipping_stores_half_weights_and_float32_statistics(tiny_model_dir, tmp_path):
-    """``python -m ninb.train.package --condmdi/--tst``: the weights as float16, the feature
+    """``ninb package --condmdi/--tst``: the weights as float16, the feature
     statistics exact; the shipped model loads and predicts as the run did (to float16 rounding);
     an existing one is kept unless --overwrite; a folder without a model is refused."""
     from safetensors import safe_open
 
-    from ninb.train.package import main as package_main
+    from ninb.cli import main
+
+    package_main = lambda argv: main(["package", *argv])  # noqa: E731
 
     run = tmp_path / "run"
     m = frame_model_from_preset("tst", "tiny", 5, 16)

@@ -1,4 +1,4 @@
-"""``python -m ninb.train.package --cfg METHOD=SCALE``: the model card's per-method CFG scales."""
+"""``ninb package --cfg METHOD=SCALE``: the model card's per-method CFG scales."""
 
 import pytest
 

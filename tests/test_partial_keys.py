@@ -8,23 +8,21 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, smooth_miss, walk_motion  # noqa: E402
+from model_fixtures import FAST, smooth_miss, walk_motion
 
-import ninb  # noqa: E402
-from ninb.errors import KeyframeError, NinbValueError, ShapeError  # noqa: E402
-from ninb.guidance.conditioning import KeyframeBatch, keyframe_loss, pack_partial, partial_channels  # noqa: E402
-from ninb.guidance.postprocess import exact_hits  # noqa: E402
-from ninb.keyframes import heading_rotation  # noqa: E402
-from ninb.metrics import keyframe_error  # noqa: E402
+import ninb
+from ninb.errors import KeyframeError, NinbValueError, ShapeError
+from ninb.guidance.conditioning import KeyframeBatch, keyframe_loss
+from ninb.guidance.keys import pack_partial, partial_channels
+from ninb.guidance.postprocess import exact_hits
+from ninb.keyframes import heading_rotation
+from ninb.metrics import keyframe_error
 
 FEET = ["Hips", "Foot_L", "Foot_R"]
 FRAMES = [3, 30, 64, 90, 120]

@@ -134,3 +134,30 @@ def test_training_with_source_weights_runs_and_checks_their_count(run):
         train_vae(run / "data", run / "vae_w", VAETrainConfig(preset="tiny", max_steps=1, batch=8, crop=32, threads=1,
                                                               source_weights=[1.0, 2.0]), progress=False)
     assert not (run / "vae_w").exists()
+
+
+def test_the_cli_run_leaves_a_model_folder_and_a_run_folder_names_the_command(run, capsys):
+    """``ninb train ldm`` ends with OUT/model, a folder ``ninb inbetween --model`` takes; the run's
+    own checkpoint is refused with the command that makes a model folder of it."""
+    from ninb.cli import main
+    from ninb.keyframes import Keyframes
+    from ninb.pipeline import InBetweener
+
+    out = run / "ldm_cli"
+    assert main(["train", "ldm", "--data", str(run / "data"), "--vae", str(run / "vae" / "best"), "--out", str(out),
+                 "--preset", "tiny", "--max-steps", "2", "--batch", "8", "--threads", "1",
+                 "--quiet"]) == 0
+    assert f"model folder {out / 'model'}" in capsys.readouterr().out
+    pipe = InBetweener.from_pretrained(out / "model")
+    card = json.loads((out / "model" / "model.json").read_text())
+    assert card["window"] == pipe.window and card["fps"] == pipe.fps and len(card["demo"]["poses"]) == 2
+    ds = WindowDataset(run / "data", "test")
+    from ninb.motion import Motion
+
+    m = Motion(pipe.skeleton, ds.local_rot[0].double().numpy(), ds.root_pos[0].double().numpy(), pipe.fps)
+    (s,) = pipe.inbetween(Keyframes.from_motion(m, [0, 30]), length=31, steps=2, seed=0, rig=None)
+    assert s.n_frames == 31 and np.isfinite(s.root_pos).all()
+    for folder, command in ((out / "best", "ninb package --vae VAE --dit"), (out, f"its model folder is {out / 'model'}"),
+                            (run / "vae" / "best", "ninb train ldm --vae")):
+        with pytest.raises(CheckpointError, match=command.replace(".", r"\.")):
+            InBetweener.from_pretrained(folder)

@@ -1,100 +1,19 @@
-"""Checks against a model: its folder's ``model.json`` (the model card) at load, and a
-keyframe set's skeleton and units at each call.
-
-The card is plain JSON written by ``ninb train package`` or by hand; a wrong value
-(a string fps, a window that disagrees with the VAE, demo poses of the wrong shape)
-would otherwise surface as a torch error deep in sampling or in the demo. Guidance
-values are checked by :class:`~ninb.guidance.GuidanceConfig` itself.
-"""
+"""Checks of a keyframe set against a model at each call: its skeleton and its units (the card
+of a model folder is checked by :mod:`ninb.model_card`)."""
 
 from __future__ import annotations
-
-from pathlib import Path
-from typing import Any
 
 import math
 
 import numpy as np
 
-from ._checks import UNITS_TOLERANCE, check_float, check_int, exp_text, log_bone_ratio
-from .errors import CheckpointError, KeyframeError
+from ._checks import UNITS_TOLERANCE, exp_text, log_bone_ratio
+from .errors import KeyframeError
 
-__all__ = ["check_card", "check_skeleton", "check_units", "UNITS_TOLERANCE"]
+__all__ = ["check_skeleton", "check_units", "UNITS_TOLERANCE"]
 
 _UNIT_NAMES = ((1.0, "metres"), (0.01, "centimetres"), (0.001, "millimetres"), (0.0254, "inches"),
                (0.3048, "feet"), (0.1, "decimetres"))
-
-_TEXT_FIELDS = ("name", "data", "licence", "description")
-
-
-def _fail(path: Path, field: str, message: str) -> CheckpointError:
-    return CheckpointError(f"{path}: {field}: {message}")
-
-
-def _numbers(value: Any, path: Path, field: str, shape: tuple) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _fail(path, field, f"expected numbers of shape {shape}, got {type(value).__name__}") from None
-    if a.shape != shape:
-        raise _fail(path, field, f"expected shape {shape}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise _fail(path, field, "contains NaN or infinite values")
-    return a
-
-
-def check_card(card: Any, path: Path, vae) -> None:
-    """Raises :class:`CheckpointError` naming ``path`` and the field for a bad card value."""
-    if not isinstance(card, dict):
-        raise CheckpointError(f"{path}: expected a JSON object, got {type(card).__name__}")
-    for key in _TEXT_FIELDS:
-        if key in card and not isinstance(card[key], str):
-            raise _fail(path, key, f"expected a string, got {type(card[key]).__name__}")
-    try:
-        if "fps" in card:
-            fps = check_float(card["fps"], "fps", 0.0, lo_open=True, error=CheckpointError)
-            if abs(fps - float(vae.fps)) > 1e-3 * fps:
-                raise _fail(path, "fps", f"{fps:g} disagrees with the VAE's {float(vae.fps):g}")
-        if "window" in card:
-            w = check_int(card["window"], "window", 1, error=CheckpointError)
-            if w != int(vae.window):
-                raise _fail(path, "window", f"{w} disagrees with the VAE's {int(vae.window)}")
-    except CheckpointError as e:
-        if str(e).startswith(str(path)):
-            raise
-        raise CheckpointError(f"{path}: {e}") from None
-    if "guidance" in card and not isinstance(card["guidance"], dict):
-        raise _fail(path, "guidance", f"expected an object of GuidanceConfig fields, got {type(card['guidance']).__name__}")
-    if "demo" in card:
-        _check_demo(card["demo"], path, vae.skeleton.n_joints)
-
-
-def _check_demo(demo: Any, path: Path, n_joints: int) -> None:
-    if not isinstance(demo, dict):
-        raise _fail(path, "demo", f"expected an object, got {type(demo).__name__}")
-    poses = demo.get("poses", [])
-    if not isinstance(poses, list):
-        raise _fail(path, "demo.poses", f"expected a list, got {type(poses).__name__}")
-    for i, p in enumerate(poses):
-        if not isinstance(p, dict):
-            raise _fail(path, f"demo.poses[{i}]", f"expected an object, got {type(p).__name__}")
-        rot = _numbers(p.get("local_rot"), path, f"demo.poses[{i}].local_rot", (n_joints, 4))
-        if (np.linalg.norm(rot, axis=-1) < 1e-6).any():
-            raise _fail(path, f"demo.poses[{i}].local_rot", "holds a zero quaternion")
-        _numbers(p.get("root_pos"), path, f"demo.poses[{i}].root_pos", (3,))
-    if "frames" in demo:
-        frames = demo["frames"]
-        if not isinstance(frames, list) or not frames:
-            raise _fail(path, "demo.frames", "expected a non-empty list of frame indices")
-        for i, f in enumerate(frames):
-            if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < 1 << 31:
-                raise _fail(path, f"demo.frames[{i}]", f"expected a frame index >= 0, got {f!r}")
-        if any(b <= a for a, b in zip(frames, frames[1:])):
-            raise _fail(path, "demo.frames", f"expected increasing frame indices, got {frames}")
-        if len(frames) > len(poses):
-            raise _fail(path, "demo.frames", f"{len(frames)} frames for {len(poses)} poses")
-    if "offset" in demo:
-        _numbers(demo["offset"], path, "demo.offset", (3,))
 
 
 def check_skeleton(sk, mine, name: str) -> None:  # sk, mine: ninb.Skeleton

@@ -87,13 +87,34 @@ def _cmd_train_vae(a: argparse.Namespace) -> int:
 
 def _cmd_train_ldm(a: argparse.Namespace) -> int:
     from .device import resolve_device
+    from .distributed import is_main_process
     from .train.ldm import LDMTrainConfig, train_ldm
 
     check_out_folder(a.out)
     resolve_device(a.device, "--device")
-    train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet,
-              device=a.device, init=a.init)
+    m = train_ldm(a.data, a.vae, a.out, _train_config(a, LDMTrainConfig), resume=a.resume, progress=not a.quiet,
+                  device=a.device, init=a.init)
+    if is_main_process():  # one rank writes the model folder
+        from .train.package import package_model
+
+        model = package_model(a.vae, Path(a.out) / "best", a.data, Path(a.out) / "model", overwrite=True)
+        print(f"best validation loss {m['val']:.5f} after {m['steps']} steps; model folder {model} "
+              f"(ninb inbetween --model {model} ...)")
     return 0
+
+
+def _cmd_package(a: argparse.Namespace) -> int:
+    from .train.package import run
+
+    return run(a)
+
+
+def _add_package(sub: Any) -> None:
+    from .train.package import add_arguments
+
+    p = sub.add_parser("package", help=COMMANDS["package"][0])
+    add_arguments(p)
+    p.set_defaults(fn=_cmd_package)
 
 
 def _cmd_train_frames(a: argparse.Namespace) -> int:
@@ -413,6 +434,7 @@ COMMANDS: Dict[str, Tuple[str, Callable[[Any], None]]] = {
     "inbetween": ("sample in-betweens through keyframes taken from a BVH file or a keys JSON document", _add_inbetween),
     "data": ("dataset tools (prepare)", _add_data),
     "train": ("training (vae, ldm, evaluator)", _register_train),
+    "package": ("a model folder (vae/, dit/, model.json) from trained checkpoints", _add_package),
     "eval": ("run the evaluation protocol (settings x methods) and write results.json", _register_eval),
     "report": ("print Markdown tables of a results.json", _register_eval),
     "rig": ("humanoid rigs: detect a joint map, retarget between rigs", lambda sub: _register_rig(sub)),

@@ -15,12 +15,10 @@ that fit :attr:`InBetweener.memory_budget`, each row with its own generator seed
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import secrets
 import threading
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple, Union
@@ -30,69 +28,41 @@ import torch
 
 from . import threads as _threads
 from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
-from ._model_checks import check_card, check_skeleton, check_units
-from .chaining import MAX_LENGTH, WindowJob, chain
+from ._model_checks import check_skeleton, check_units
+from .chaining import MAX_LENGTH
 from .device import DeviceArg, resolve_device
-from .diffusion import NoiseSchedule
-from .errors import CheckpointError, KeyframeError, NinbValueError
+from .errors import KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
+from .guidance.keys import canonical_keys
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
 from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
-from .models.hub import resolve_model_dir
+from .model_card import DEFAULT_CFG, MAX_CFG, check_cfg_defaults, load_frame_model, load_model
 from .models.vae import MotionVAE
 from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
+from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, generator_device, row_generators,
+                        sample_chained, sample_rows)
 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
-#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
-#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
-MAX_ROWS = 4096
 #: cap on the baselines' optimisation iterations (``lo_steps``, ``dno_steps``; defaults 600, 300).
 MAX_ITERATIONS = 10_000
 #: cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
 MAX_INNER_STEPS = 1_000
-#: default working-memory budget of one call (bytes); rows are sampled in chunks that fit it.
-DEFAULT_MEMORY_BUDGET = 1 << 30
-#: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
-#: (the last block padded): CPU matrix kernels round differently for other batch sizes.
-#: Four rows: a 4-sample call (the demo's) is one block on one core, which a competing process
-#: cannot slow beyond its core; two 2-row blocks side by side were no faster idle and 1.3-1.7x
-#: slower beside a busy process, and cost 1.8x the CPU (BENCHMARKS.md, "Contention").
-ROW_BLOCK = 4
-#: classifier-free guidance scale of a method the model card's ``cfg`` does not name
-DEFAULT_CFG = 1.2
-_MAX_CFG = 100.0
 _MAX_FPS = 10_000.0
 _MIN_FPS = 1e-3
-_MAX_SEED = SEED_MAX
 #: keys (root positions, joint targets) further than this from the origin, in metres, are
 #: refused before sampling: float32 sampling of such distances overflows into NaN
 MAX_POSITION = 1e5
 #: the methods whose ``steps`` is their count of optimisation iterations, and the guidance
 #: option that overrides it
 _ITERATION_OPTIONS = {"dno": "dno_steps", "latent-opt": "lo_steps"}
-# working memory per batch row on a 128-frame window, measured on bandai-small (peak RSS
-# over the base at 256 rows): 1.3-1.9 MB for the DDIM methods, ~0.9 MB more per DNO ODE step
-_ROW_BYTES = 2 << 20
-_DNO_ROW_BYTES_PER_ODE_STEP = 1 << 20
-
-
 def _model_length(length: int, scale: float) -> int:
     """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
     return int(math.ceil((length - 1) * scale - 1e-9)) + 1
-
-
-def _schedule(config, where: Path) -> NoiseSchedule:
-    """The noise schedule of a checkpoint's ``config.schedule``; a bad value is a
-    :class:`CheckpointError` naming ``where``."""
-    try:
-        return NoiseSchedule.from_dict(config)
-    except (NinbValueError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{where}: config.schedule: {e}") from None
 
 
 def _check_positions(keys: Keyframes, name: str) -> None:
@@ -107,44 +77,6 @@ def _check_positions(keys: Keyframes, name: str) -> None:
         if far.any():
             raise KeyframeError(f"{name}.{what}: {float(values[far][0]):.3g} m is beyond {MAX_POSITION:g} m from the "
                                 "origin (a unit mix-up? positions are in metres)")
-
-
-def check_cfg_defaults(value, where: str) -> dict:
-    """The model card's ``cfg`` (``{method: scale}``, each method's classifier-free guidance scale
-    when a call gives none), checked; a :class:`CheckpointError` naming ``where`` and the field."""
-    if not isinstance(value, dict):
-        raise CheckpointError(f"{where}: cfg: expected an object {{method: scale}}, got {type(value).__name__}")
-    out = {}
-    for method, scale in value.items():
-        if method not in METHODS:
-            raise CheckpointError(f"{where}: cfg.{method}: unknown method; expected one of {', '.join(METHODS)}")
-        try:
-            out[method] = check_float(scale, f"cfg.{method}", 0.0, _MAX_CFG, error=CheckpointError)
-        except CheckpointError as e:
-            raise CheckpointError(f"{where}: {e}") from None
-    return out
-
-
-def row_generators(seed: int, set_index: int, samples: Sequence[int],
-                   device: Union[str, torch.device, None] = None) -> List[torch.Generator]:
-    """One generator per batch row, seeded from ``(seed, set_index, sample)``.
-
-    Sample ``k`` of a set therefore draws the same noise whatever ``n_samples`` is, and
-    however the rows are chunked. The streams come from numpy's ``SeedSequence``, which
-    mixes the three numbers into independent 64-bit seeds. ``device`` (default CPU) is where
-    the generators draw: a CUDA generator's stream differs from a CPU one's for the same seed.
-    """
-    out = []
-    for k in samples:
-        state = np.random.SeedSequence(int(seed), spawn_key=(int(set_index), int(k))).generate_state(2, np.uint32)
-        out.append(torch.Generator(device=device or "cpu").manual_seed(int(state[0]) << 32 | int(state[1])))
-    return out
-
-
-def _generator_device(device: torch.device) -> torch.device:
-    """Where a pipeline on ``device`` draws its noise: the GPU itself for CUDA (no host copy per
-    step), else the CPU."""
-    return device if device.type == "cuda" else torch.device("cpu")
 
 
 @dataclass(frozen=True)
@@ -213,22 +145,9 @@ class InBetweener:
         """The motion-space baseline ``kind`` ("condmdi" or "tst") of this model folder, loaded
         on first use from ``<folder>/<kind>/`` (a :class:`~ninb.errors.CheckpointError` naming
         the folder when it has none, or the skeleton differs)."""
-        from .models.frames import load_frame_model
-
         with self._frame_lock:
             if kind not in self._frame_models:
-                d = None if self.directory is None else Path(self.directory) / kind
-                if d is None or not (d / "config.json").is_file():
-                    raise CheckpointError(f"method {kind}: the model folder {self.directory} has no {kind}/ checkpoint "
-                                          f"(train one: ninb train {kind} --data ... --out ...; docs/training.md)")
-                model, doc = load_frame_model(d, kind)
-                if model.config.n_joints != self.skeleton.n_joints or model.config.window != self.window:
-                    raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
-                                          f"does not fit this {self.skeleton.n_joints}-joint, {self.window}-frame model")
-                if kind == "condmdi":
-                    model.schedule = _schedule(doc["config"].get("schedule", {}), d / "config.json")
-                for q in model.parameters():
-                    q.requires_grad_(False)
+                model = load_frame_model(self.directory, kind, self.skeleton.n_joints, self.window)
                 self._frame_models[kind] = model.to(self.device)
             return self._frame_models[kind]
 
@@ -260,27 +179,9 @@ class InBetweener:
         ``"auto"``; checked before anything loads, :func:`ninb.device.resolve_device`). Inputs and
         outputs stay where the caller has them; the same seed gives the same samples on the same
         kind of device (CPU and CUDA random streams differ)."""
-        from .models.dit import load_dit
-
         resolve_device(device)
-        d = resolve_model_dir(name_or_dir)
-        vae = MotionVAE.from_pretrained(d / "vae" if (d / "vae").is_dir() else d)
-        if not (d / "dit").is_dir():
-            raise CheckpointError(f"{d}: no dit/ folder (a model folder holds vae/ and dit/)")
-        dit, schedule_config, _ = load_dit(d / "dit")
-        schedule = _schedule(schedule_config, d / "dit" / "config.json")
-        card = {}
-        if (d / "model.json").is_file():
-            try:
-                card = json.loads((d / "model.json").read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                raise CheckpointError(f"{d / 'model.json'}: not valid JSON ({e})") from None
-            check_card(card, d / "model.json", vae)
-        try:
-            guidance = GuidanceConfig.from_dict(card.get("guidance", {}))
-        except (NinbValueError, TypeError, ValueError) as e:
-            raise CheckpointError(f"{d / 'model.json'}: guidance: {e}") from None
-        pipe = cls(vae, dit, schedule, guidance, card, d, threads=threads, device=device)
+        m = load_model(name_or_dir)
+        pipe = cls(m.vae, m.dit, m.schedule, m.guidance, m.card, m.directory, threads=threads, device=device)
         for kind in FRAME_METHODS:  # checked now (checksums, finite weights, fit), not at first use
             if pipe.has_frame_model(kind):
                 pipe.frame_model(kind)
@@ -292,7 +193,7 @@ class InBetweener:
         check_choice(method, "method", METHODS)
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = check_int(steps, "steps", 1, self.schedule.num_steps)
-        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, _MAX_CFG)
+        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, MAX_CFG)
         seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
@@ -325,7 +226,7 @@ class InBetweener:
         check_units(keyframes, self.skeleton, name)
         _check_positions(keyframes, name)
         scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
-        if (length - 1) * scale > MAX_LENGTH:
+        if (length - 1) * scale + 1 > MAX_LENGTH:
             raise KeyframeError(
                 f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
                 f"{self.fps:g} fps; at most {MAX_LENGTH} are supported (join longer shots from several requests)")
@@ -387,66 +288,18 @@ class InBetweener:
         rows = [(opts.seed, 0, k) for k in range(b)]
         return self._sample_rows(key_rot, key_root, key_mask, t, rows, opts)
 
-    def _chunk_rows(self, gcfg: GuidanceConfig, method: str) -> int:
-        per_row = _ROW_BYTES + (_DNO_ROW_BYTES_PER_ODE_STEP * gcfg.dno_ode_steps if method == "dno" else 0)
-        return max(1, self.memory_budget // per_row)
-
-    def _runs(self, rows: Sequence[Tuple[int, int, int]], opts: _Options) -> List[List[int]]:
-        """Row indices of each sampler run: chunks under the memory budget, or with
-        ``batch_invariant`` blocks of :data:`ROW_BLOCK` rows that never mix two sets."""
-        if not opts.batch_invariant:
-            chunk = self._chunk_rows(opts.gcfg, opts.method)
-            return [list(range(lo, min(len(rows), lo + chunk))) for lo in range(0, len(rows), chunk)]
-        runs, start = [], 0
-        for i in range(1, len(rows) + 1):
-            if i == len(rows) or rows[i][:2] != rows[start][:2] or i - start == ROW_BLOCK:
-                runs.append(list(range(start, i)))
-                start = i
-        return runs
-
     def _sample_rows(self, key_rot, key_root, key_mask, t: int, rows: Sequence[Tuple[int, int, int]],
                      opts: _Options) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Rows (seed, set, sample), one sampler run per chunk, each row its own generator."""
-        qs, rs = [], []
-        # Guidance differentiates through the decoder, which inference_mode forbids: leave it
-        # (a caller's inference_mode block is a common pattern in serving code) and work on
-        # ordinary copies of tensors created inside it.
-        with torch.inference_mode(False):
-            key_rot, key_root, key_mask = (x.clone() if x.is_inference() else x for x in (key_rot, key_root, key_mask))
-            runs = self._runs(rows, opts)
-            workers = _threads.parallel_workers(len(runs), opts.threads) if opts.batch_invariant else 1
-
-            def job(n: int, idx: List[int]):
-                gens = [row_generators(*rows[j][:2], [rows[j][2]])[0] for j in idx]
-                sel = list(idx)
-                if opts.batch_invariant and len(idx) < ROW_BLOCK:
-                    # pad with copies of the last row, drawing from streams no real sample uses
-                    pad = ROW_BLOCK - len(idx)
-                    sel += [idx[-1]] * pad
-                    seed, set_index, _ = rows[idx[-1]]
-                    gens += row_generators(seed, set_index, range(1 << 32, (1 << 32) + pad))
-                contiguous = sel == list(range(sel[0], sel[-1] + 1))
-                ix = slice(sel[0], sel[-1] + 1) if contiguous else torch.tensor(sel)  # a slice copies nothing
-                # blocks side by side: one progress bar per wave of workers, not one per block
-                o = opts if n % workers == 0 or not opts.progress else dataclasses.replace(opts, progress=False)
-                with torch.inference_mode(False), _threads.sampling_threads(len(sel), opts.threads):
-                    q, r = self._sample_chunk(key_rot[ix], key_root[ix], key_mask[ix], t, gens, o)
-                return q[: len(idx)], r[: len(idx)]
-
-            jobs = [lambda n=n, idx=idx: job(n, idx) for n, idx in enumerate(runs)]
-            # torch's MKL thread count is process-wide: hold one thread for the whole parallel section
-            outer = _threads.sampling_threads(ROW_BLOCK, opts.threads) if workers > 1 else nullcontext()
-            with outer:
-                for q, r in _threads.run_parallel(jobs, workers):
-                    qs.append(q)
-                    rs.append(r)
-        return torch.cat(qs), torch.cat(rs)
+        """Rows (seed, set, sample) of canonical keys of ``t`` frames (:func:`ninb.scheduler.sample_rows`)."""
+        chunk = chunk_rows(self.memory_budget, opts.method, opts.gcfg.dno_ode_steps)
+        return sample_rows(lambda kr, kt, km, gens, o: self._sample_chunk(kr, kt, km, t, gens, o),
+                           key_rot, key_root, key_mask, rows, opts, chunk)
 
     def _sample_chunk(self, key_rot, key_root, key_mask, t, gens, opts: _Options):
         home, dev = key_rot.device, self.device  # results go back where the keyframes came from
         key_rot, key_root = key_rot.to(dev, torch.float32), key_root.to(dev, torch.float32)
         key_mask = key_mask.to(dev, torch.bool if key_mask.dim() == 2 else torch.float32)  # 3-D: pack_partial's
-        gen_dev = _generator_device(dev)
+        gen_dev = generator_device(dev)
         gens = [g if g.device == gen_dev else torch.Generator(device=gen_dev).manual_seed(g.initial_seed())
                 for g in gens]
         if t < self.window and key_rot.dim() == 4 and key_root.dim() == 3:
@@ -465,87 +318,23 @@ class InBetweener:
 
     # --- Motion in, Motion out -------------------------------------------------------
     def _canonical_batch(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray]):
-        """Keyframe sets on the canonical window as float32 tensors (B, W, J, 4), (B, W, 3), (B, W)
-        (with any partial set, the mask is the constraint tensor (B, W, 4J + 4) of
-        :func:`ninb.guidance.conditioning.pack_partial`)."""
-        if any(k.is_partial for k in keysets):
-            return self._canonical_partial(keysets, grids)
-        b, j = len(keysets), self.skeleton.n_joints
-        rot = np.zeros((b, self.window, j, 4), dtype=np.float32)
-        rot[..., 3] = 1.0
-        root = np.zeros((b, self.window, 3), dtype=np.float32)
-        mask = np.zeros((b, self.window), dtype=bool)
-        transforms = []
-        for i, (keys, frames) in enumerate(zip(keysets, grids)):
-            km = keys.as_motion()
-            yaw, shift = km.canonical_transform(0)
-            c = km.transformed(yaw, shift)
-            rot[i, frames], root[i, frames], mask[i, frames] = c.local_rot, c.root_pos, True
-            transforms.append(inverse_transform(yaw, shift))
-        return torch.from_numpy(rot), torch.from_numpy(root), torch.from_numpy(mask), transforms
-
-    def _canonical_partial(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray]):
-        """:meth:`_canonical_batch` for sets of which some are partial (:meth:`Keyframes.canonical_transform`)."""
-        from .guidance.conditioning import pack_partial
-
-        b, j, w = len(keysets), self.skeleton.n_joints, self.window
-        rot = np.zeros((b, w, j, 4), dtype=np.float32)
-        rot[..., 3] = 1.0
-        root = np.zeros((b, w, 3), dtype=np.float32)
-        jm = np.zeros((b, w, j), dtype=bool)
-        axes = np.zeros((b, w, 3), dtype=bool)
-        pos = np.zeros((b, w, j, 3), dtype=np.float32)
-        facing = np.zeros((b, w), dtype=np.float32)
-        transforms = []
-        for i, (keys, frames) in enumerate(zip(keysets, grids)):
-            yaw, shift = keys.canonical_transform()
-            c = keys.transformed(yaw, shift)
-            rot[i, frames], root[i, frames] = c.local_rot, c.root_pos
-            if c.joint_mask is None:
-                jm[i, frames], axes[i, frames] = True, True
-            else:
-                jm[i, frames], axes[i, frames] = c.joint_mask, c.root_axes()
-                pos[i, frames], facing[i, frames] = c.positions, np.nan_to_num(np.asarray(c.facing))
-            transforms.append(inverse_transform(yaw, shift))
-        cons = pack_partial(*(torch.from_numpy(x) for x in (jm, axes, pos, facing)))
-        return torch.from_numpy(rot), torch.from_numpy(root), cons, transforms
+        """Keyframe sets on the canonical window (:func:`ninb.guidance.keys.canonical_keys`) and
+        each set's transform back into its world."""
+        rot, root, mask, placing = canonical_keys(keysets, grids, self.skeleton.n_joints, self.window)
+        return rot, root, mask, [inverse_transform(*p) for p in placing]
 
     def _chained(self, keysets: Sequence[Keyframes], grids: Sequence[np.ndarray], model_len: int, n_samples: int,
                  rows: Sequence[Tuple[int, int, int]], opts: _Options) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Rows longer than the window, by :func:`ninb.chaining.chain`: window ``w`` of row
-        ``(seed, set, sample)`` draws from the generator of ``(seed, set + w * 2**32, sample)``.
-        With ``batch_invariant`` each row's windows of a pass are one sampler run of their own,
-        whose batch depends on that row's keys alone (so the bits do not depend on the call)."""
-        on_grid = [dataclasses.replace(k, frames=g, fps=self.fps) for k, g in zip(keysets, grids)]
-        run_opts = dataclasses.replace(opts, batch_invariant=False)
-
-        def sample(jobs: Sequence[WindowJob]) -> List[Tuple[np.ndarray, np.ndarray]]:
-            keys = [j.keys for j in jobs]
+        """Rows longer than the window (:func:`ninb.scheduler.sample_chained`)."""
+        def sample_keys(keys: Sequence[Keyframes], window_rows, run_opts) -> List[Tuple[np.ndarray, np.ndarray]]:
             rot, root, mask, transforms = self._canonical_batch(keys, [k.frames for k in keys])
-            window_rows = [(rows[j.row][0], rows[j.row][1] + (j.window << 32), rows[j.row][2]) for j in jobs]
             q, r = self._sample_rows(rot, root, mask, self.window, window_rows, run_opts)
             out = [Motion(k.skeleton, q[i].double().numpy(), r[i].double().numpy(), self.fps).transformed(*transforms[i])
                    for i, k in enumerate(keys)]
             return [(m.local_rot, m.root_pos) for m in out]
 
-        if not opts.batch_invariant:
-            q, r = chain([on_grid[i // n_samples] for i in range(len(rows))], model_len, self.window, sample)
-            return torch.from_numpy(q), torch.from_numpy(r)
-
-        # batch-invariant: each row is chained on its own (its batches depend on its keys alone),
-        # the rows side by side on the free cores like the blocks of a short request
-        def one_row(i: int) -> Tuple[np.ndarray, np.ndarray]:
-            def sample_row(jobs: Sequence[WindowJob]) -> List[Tuple[np.ndarray, np.ndarray]]:
-                return sample([dataclasses.replace(j, row=i) for j in jobs])
-
-            return chain([on_grid[i // n_samples]], model_len, self.window, sample_row)
-
-        workers = _threads.parallel_workers(len(rows), opts.threads)
-        outer = _threads.sampling_threads(ROW_BLOCK, opts.threads) if workers > 1 else nullcontext()
-        with outer:
-            parts = _threads.run_parallel([lambda i=i: one_row(i) for i in range(len(rows))], workers)
-        return (torch.from_numpy(np.concatenate([p[0] for p in parts])),
-                torch.from_numpy(np.concatenate([p[1] for p in parts])))
+        on_grid = [dataclasses.replace(k, frames=g, fps=self.fps) for k, g in zip(keysets, grids)]
+        return sample_chained(sample_keys, on_grid, model_len, self.window, n_samples, rows, opts)
 
     def _reference_pose(self) -> np.ndarray:
         """The model's typical pose (mean 6D rotations of its features), for keys on other rigs."""
@@ -609,7 +398,7 @@ class InBetweener:
                 raise NinbValueError("seeds: pass either seed or seeds (one per keyframe set), not both")
             if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) != len(keysets):
                 raise NinbValueError(f"seeds: expected a list of {len(keysets)} seeds (one per keyframe set), got {seeds!r}")
-            sd = [check_int(x, f"seeds[{i}]", 0, _MAX_SEED) for i, x in enumerate(seeds)]
+            sd = [check_int(x, f"seeds[{i}]", 0, SEED_MAX) for i, x in enumerate(seeds)]
             rows = [(sd[i], 0, s) for i in range(len(keysets)) for s in range(n_samples)]
         if model_len > self.window:  # chained windows, already in each set's world frame
             q, r = self._chained(keysets, grids, model_len, n_samples, rows, opts)
@@ -701,9 +490,8 @@ class InBetweener:
                     raise NinbValueError(f"{where}: {m.n_frames} frames; refinement takes 1 to {self.window}")
                 rows.append((i, m))
             grids.append(self._check_keyframes(keys, max([m.n_frames for m in ms], default=1), False, name))
-        rot, root, mask, inverse = self._canonical_batch(keysets, grids)
-        partial = any(k.is_partial for k in keysets)
-        forward = [k.canonical_transform() if partial else k.as_motion().canonical_transform(0) for k in keysets]
+        rot, root, mask, placing = canonical_keys(keysets, grids, self.skeleton.n_joints, self.window)
+        forward, inverse = placing, [inverse_transform(*p) for p in placing]
         w, dev = self.window, self.device
         out_q, out_r = [], []
         with _threads.sampling_threads(len(rows), opts.threads, self.threads):

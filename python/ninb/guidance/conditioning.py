@@ -48,6 +48,7 @@ import torch
 
 from ..errors import KeyframeError
 from ..ops.geometry import nlerp_quats, quat_to_matrix, sixd_to_matrix
+from .keys import pack_partial, partial_channels, unpack_partial  # noqa: F401  (the constraint tensor)
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
@@ -74,35 +75,6 @@ def _check_key_shapes(vae, local_rot: torch.Tensor, root_pos: torch.Tensor, b: i
         raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
     if t > vae.window:
         raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
-
-
-def partial_channels(n_joints: int) -> int:
-    """Channels of the constraint tensor of :func:`pack_partial`: 4J + 4."""
-    return 4 * n_joints + 4
-
-
-def pack_partial(joint_mask: torch.Tensor, root_axes: torch.Tensor, positions: torch.Tensor,
-                 facing: torch.Tensor) -> torch.Tensor:
-    """The constraint tensor (B, T, 4J + 4) float32 of per-frame partial keys.
-
-    Layout along the last axis: ``[0, J)`` joint mask (1 where a key constrains joint j's
-    global position; at the root joint 0: the facing), ``[J, J+3)`` the root axes x, y, z it
-    constrains, ``[J+3, 4J+3)`` the target positions (J, 3) flattened, ``4J+3`` the target
-    heading (radians about +Y, 0 faces +Z). A frame with every mask channel set is a full-body
-    key (its pose in ``key_rot`` / ``key_root`` is the target); one with none is no key.
-    """
-    b, t, j = joint_mask.shape
-    return torch.cat([joint_mask.float(), root_axes.float(), positions.float().reshape(b, t, 3 * j),
-                      facing.float().reshape(b, t, 1)], dim=-1)
-
-
-def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
-    """:func:`pack_partial`'s tensor -> ``joints`` (B, T, J) bool, ``root_axes`` (B, T, 3) bool,
-    ``positions`` (B, T, J, 3), ``facing`` (B, T)."""
-    j = n_joints
-    b, t = x.shape[:2]
-    return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
-            "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
 
 
 @dataclass

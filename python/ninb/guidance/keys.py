@@ -1,0 +1,78 @@
+"""Keyframes on the model's canonical window: the tensors a
+:class:`~ninb.guidance.conditioning.KeyframeBatch` is built from.
+
+Every set is placed as the model's training windows were (:meth:`ninb.Keyframes.canonical_transform`:
+the first key's root at the origin in x/z, facing +Z), full-body and partial keys alike; with any
+partial set in a batch the key mask is the constraint tensor of :func:`pack_partial`.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+import torch
+
+__all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial"]
+
+
+def partial_channels(n_joints: int) -> int:
+    """Channels of the constraint tensor of :func:`pack_partial`: 4J + 4."""
+    return 4 * n_joints + 4
+
+
+def pack_partial(joint_mask: torch.Tensor, root_axes: torch.Tensor, positions: torch.Tensor,
+                 facing: torch.Tensor) -> torch.Tensor:
+    """The constraint tensor (B, T, 4J + 4) float32 of per-frame partial keys.
+
+    Layout along the last axis: ``[0, J)`` joint mask (1 where a key constrains joint j's
+    global position; at the root joint 0: the facing), ``[J, J+3)`` the root axes x, y, z it
+    constrains, ``[J+3, 4J+3)`` the target positions (J, 3) flattened, ``4J+3`` the target
+    heading (radians about +Y, 0 faces +Z). A frame with every mask channel set is a full-body
+    key (its pose in ``key_rot`` / ``key_root`` is the target); one with none is no key.
+    """
+    b, t, j = joint_mask.shape
+    return torch.cat([joint_mask.float(), root_axes.float(), positions.float().reshape(b, t, 3 * j),
+                      facing.float().reshape(b, t, 1)], dim=-1)
+
+
+def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
+    """:func:`pack_partial`'s tensor -> ``joints`` (B, T, J) bool, ``root_axes`` (B, T, 3) bool,
+    ``positions`` (B, T, J, 3), ``facing`` (B, T)."""
+    j = n_joints
+    b, t = x.shape[:2]
+    return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
+            "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
+
+
+def canonical_keys(keysets: Sequence, grids: Sequence[np.ndarray], n_joints: int, window: int
+                   ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, List[Tuple[float, np.ndarray]]]:
+    """Keyframe sets (:class:`ninb.Keyframes`, their keys at model frames ``grids``) on the
+    canonical window: float32 rotations (B, W, J, 4) (identity off the keys), roots (B, W, 3), the
+    key mask (B, W) bool, or with any partial set the constraint tensor (B, W, 4J + 4) of
+    :func:`pack_partial`, and each set's placing ``(yaw, shift)`` (its inverse maps results back)."""
+    b, j, w = len(keysets), n_joints, window
+    partial = any(k.is_partial for k in keysets)
+    rot = np.zeros((b, w, j, 4), dtype=np.float32)
+    rot[..., 3] = 1.0
+    root = np.zeros((b, w, 3), dtype=np.float32)
+    jm = np.zeros((b, w, j), dtype=bool)
+    axes = np.zeros((b, w, 3), dtype=bool)
+    pos = np.zeros((b, w, j, 3) if partial else (0,), dtype=np.float32)
+    facing = np.zeros((b, w) if partial else (0,), dtype=np.float32)
+    placing = []
+    for i, (keys, frames) in enumerate(zip(keysets, grids)):
+        yaw, shift = keys.canonical_transform()
+        c = keys.transformed(yaw, shift)
+        rot[i, frames], root[i, frames] = c.local_rot, c.root_pos
+        if c.joint_mask is None:
+            jm[i, frames], axes[i, frames] = True, True
+        else:
+            jm[i, frames], axes[i, frames] = c.joint_mask, c.root_axes()
+            pos[i, frames], facing[i, frames] = c.positions, np.nan_to_num(np.asarray(c.facing))
+        placing.append((yaw, shift))
+    if partial:
+        mask = pack_partial(*(torch.from_numpy(x) for x in (jm, axes, pos, facing)))
+    else:
+        mask = torch.from_numpy(jm[..., 0].copy())
+    return torch.from_numpy(rot), torch.from_numpy(root), mask, placing
