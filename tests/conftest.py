@@ -10,13 +10,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(autouse=True)
@@ -30,14 +27,12 @@ def one_thread():
 @pytest.fixture(scope="session")
 def tiny_model_dir(tmp_path_factory) -> Path:
     from model_fixtures import tiny_model_dir_cached
-
     return tiny_model_dir_cached(tmp_path_factory)
 
 
 @pytest.fixture(scope="session")
 def tiny_pipe(tiny_model_dir):
     from model_fixtures import tiny_pipe_cached
-
     return tiny_pipe_cached(tiny_model_dir)
 
 

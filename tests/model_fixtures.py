@@ -13,37 +13,25 @@ module sees them without importing anything); this module holds the plain helper
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Dict
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-try:
-    from data_paths import REPO, fixture  # noqa: E402
-except ImportError:  # same rule as data_paths: NINB_DATA, else <repo>/../shared/data (never the cwd)
-    import os
-
-    REPO = Path(__file__).resolve().parents[1]
-
-    def fixture(name: str) -> Path:
-        data = Path(os.environ["NINB_DATA"]) if os.environ.get("NINB_DATA") else REPO.parent / "shared" / "data"
-        return data / "bandai" / "fixtures" / name
-
-from ninb.data.prepare import feature_stats  # noqa: E402
-from ninb.diffusion import NoiseSchedule  # noqa: E402
-from ninb.guidance import key_feature_dim  # noqa: E402
-from ninb.io.bvh import load_bvh  # noqa: E402
-from ninb.models import dit_from_preset  # noqa: E402
-from ninb.motion import Motion  # noqa: E402
-from ninb.models.dit import save_dit  # noqa: E402
-from ninb.models.vae import MotionVAE  # noqa: E402
+import ninb as _ninb
+from data_paths import fixture
+from ninb.data.prepare import feature_stats
+from ninb.diffusion import NoiseSchedule
+from ninb.guidance import key_feature_dim
+from ninb.io.bvh import load_bvh
+from ninb.models import dit_from_preset
+from ninb.motion import Motion
+from ninb.models.dit import save_dit
+from ninb.models.vae import MotionVAE
 
 WALK = fixture("dataset-2_walk_normal_003.bvh")
 SCALE = 0.01
-import ninb as _ninb  # noqa: E402
 
 # the folder holding the `ninb` package actually under test (the source tree in development,
 # site-packages after `pip install .`), so subprocesses import the same build
@@ -148,6 +136,14 @@ def tiny_pipe_cached(model_dir: Path):
     return _CACHE["pipe"]
 
 
-# Test modules written before the fixtures moved import them from here; the names resolve to
-# the conftest fixtures (pytest imports conftest first, under this name).
-from conftest import one_thread as _one_thread, tiny_model_dir, tiny_pipe  # noqa: E402,F401
+def key_error(motions, ref: Motion, frames, per_motion: bool = False):
+    """The keyframe error (m) of ``motions`` against ``ref`` at ``frames``, as the product scores it
+    (:func:`ninb.metrics.keyframe_error`: the mean joint error at each key, then over the keys);
+    the mean over the motions, or with ``per_motion`` one value per motion."""
+    from ninb.metrics import keyframe_error
+
+    f = np.asarray(frames)
+    pos = np.stack([m.global_positions()[f] for m in motions])
+    gt = np.repeat(ref.global_positions()[f][None], len(motions), 0)
+    err = keyframe_error(pos, gt, np.arange(len(f)))
+    return err if per_motion else float(np.mean(err))

@@ -11,20 +11,17 @@ import dataclasses
 import json
 import math
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import STEPS, _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import STEPS, walk_motion
 
-import ninb.pipeline as pipeline_mod  # noqa: E402
-from ninb.errors import CheckpointError, KeyframeError, NinbError, NinbValueError  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.pipeline import MAX_ROWS, InBetweener  # noqa: E402
+import ninb.pipeline as pipeline_mod
+from ninb.errors import CheckpointError, KeyframeError, NinbError, NinbValueError
+from ninb.keyframes import Keyframes
+from ninb.pipeline import MAX_ROWS, InBetweener
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, WALK, tiny_model_dir  # noqa: E402,F401
+from model_fixtures import PYTHON_DIR, WALK
 
 pytestmark = pytest.mark.blender
 BLENDER = shutil.which("blender")

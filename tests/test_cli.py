@@ -15,10 +15,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, SCALE, WALK, _one_thread, require_fixture, tiny_model_dir, walk_motion  # noqa: E402,F401
+from model_fixtures import PYTHON_DIR, SCALE, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
+import ninb
 
 SHIPPED = PYTHON_DIR / "ninb" / "weights" / "bandai-small"
 

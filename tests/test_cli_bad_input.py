@@ -8,15 +8,13 @@ Cases run in-process through ``ninb.cli.main``; all but a few fail before any mo
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from data_paths import BANDAI_FIXTURES  # noqa: E402
+from data_paths import BANDAI_FIXTURES
 
-from ninb.cli import main  # noqa: E402
+from ninb.cli import main
 
 WALK = BANDAI_FIXTURES / "dataset-2_walk_normal_003.bvh"
 LONG = "a" * 300  # longer than a file name may be

@@ -6,17 +6,15 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import SCALE, WALK, require_fixture, walk_motion  # noqa: E402
+from model_fixtures import SCALE, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
-from ninb.cli import main  # noqa: E402
+import ninb
+from ninb.cli import main
 
 FRAMES = [0, 20, 40]
 

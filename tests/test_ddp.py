@@ -33,7 +33,6 @@ from typing import Dict, List
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
 
 STEPS, RESUMED = 6, 9
 

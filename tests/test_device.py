@@ -11,18 +11,15 @@ the device-to-host round trips that would stall a GPU at every step.
 from __future__ import annotations
 
 import dataclasses
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
 
-from ninb.errors import NinbValueError  # noqa: E402
-from ninb.kinematics import keyframe_weights, slerp_reference_masked  # noqa: E402
-from ninb.ops import reference  # noqa: E402
+from ninb.errors import NinbValueError
+from ninb.kinematics import keyframe_weights, slerp_reference_masked
+from ninb.ops import reference
 
 META = torch.device("meta")
 
@@ -86,7 +83,6 @@ def _batch(pipe, b: int = 2):
     from ninb.guidance.conditioning import KeyframeBatch
 
     from model_fixtures import walk_motion
-
     c = walk_motion().slice(0, pipe.window).canonicalize()
     rot = torch.tensor(c.local_rot, dtype=torch.float32)[None].repeat(b, 1, 1, 1)
     root = torch.tensor(c.root_pos, dtype=torch.float32)[None].repeat(b, 1, 1)

@@ -3,27 +3,19 @@ toward the re-encoded blend; DPS, DNO and latent-opt each lower keyframe error a
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import STEPS, walk_motion  # noqa: E402
+from model_fixtures import STEPS, key_error, walk_motion
 
-from ninb.diffusion import DDIMSampler  # noqa: E402
-from ninb.diffusion.sampler import StepContext  # noqa: E402
-from ninb.guidance import GuidanceConfig, KeyframeBatch  # noqa: E402
-from ninb.guidance.img import IMGHooks  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.ops.geometry import quat_to_matrix  # noqa: E402
-
-
-def _kf_error(ms, ref, frames):
-    g = ref.global_positions()[frames]
-    return float(np.mean([np.linalg.norm(m.global_positions()[frames] - g, axis=-1).mean() for m in ms]))
+from ninb.diffusion import DDIMSampler
+from ninb.diffusion.sampler import StepContext
+from ninb.guidance import GuidanceConfig, KeyframeBatch
+from ninb.guidance.img import IMGHooks
+from ninb.keyframes import Keyframes
+from ninb.ops.geometry import quat_to_matrix
 
 
 def test_manifold_term_changes_the_output_toward_the_reencoded_blend(tiny_pipe):
@@ -75,6 +67,6 @@ def test_baselines_lower_keyframe_error_against_none(tiny_pipe, method, kw, step
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
     common = dict(length=41, n_samples=2, steps=steps, seed=0, final_inner_steps=None)
-    none = _kf_error(tiny_pipe.inbetween(keys, method="none", **common), walk, frames)
-    got = _kf_error(tiny_pipe.inbetween(keys, method=method, **common, **kw), walk, frames)
+    none = key_error(tiny_pipe.inbetween(keys, method="none", **common), walk, frames)
+    got = key_error(tiny_pipe.inbetween(keys, method=method, **common, **kw), walk, frames)
     assert got < none - drop, (method, got, none)

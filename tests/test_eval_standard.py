@@ -4,25 +4,22 @@ tasks shard into a partition whose seeds do not depend on the shard."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import STEPS, walk_motion  # noqa: E402
+from model_fixtures import STEPS, walk_motion
 
-from ninb.contacts import FootCalibration, skating_ratio  # noqa: E402
-from ninb.errors import NinbValueError  # noqa: E402
-from ninb.eval.merge import _jerk_curve  # noqa: E402
-from ninb.eval.reference import load_reference, valid_jerk_mean  # noqa: E402
-from ninb.eval.scores import fid, kid  # noqa: E402
-from ninb.eval.protocol import _arrays, _refine, _sample, build_conditions, score_windows, spread_records  # noqa: E402
-from ninb.eval.tasks import (ProtocolParams, build_tasks, chunk_windows, parse_shard, sampling_task,  # noqa: E402
+from ninb.contacts import FootCalibration, skating_ratio
+from ninb.errors import NinbValueError
+from ninb.eval.merge import _jerk_curve
+from ninb.eval.reference import load_reference, valid_jerk_mean
+from ninb.eval.scores import fid, kid
+from ninb.eval.protocol import _arrays, _refine, _sample, build_conditions, score_windows, spread_records
+from ninb.eval.tasks import (ProtocolParams, build_tasks, chunk_windows, parse_shard, sampling_task,
                              sampling_tasks, shard_tasks, task_cost, window_seeds)
-from ninb.models.hub import resolve_model_dir  # noqa: E402
+from ninb.models.hub import resolve_model_dir
 
 
 # --- FID / KID -----------------------------------------------------------------------------------

@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).parent))
-from eval_fixtures import CONTENT, STYLE, make_dataset, skeleton, synth_windows  # noqa: E402
+from eval_fixtures import CONTENT, STYLE, make_dataset, skeleton, synth_windows
 
-from ninb.data.representation import compute_features  # noqa: E402
-from ninb.errors import CheckpointError, ShapeError  # noqa: E402
-from ninb.models.evaluator import Evaluator, EvaluatorConfig, evaluator_channels  # noqa: E402
-from ninb.ops.geometry import quat_to_matrix  # noqa: E402
+from ninb.data.representation import compute_features
+from ninb.errors import CheckpointError, ShapeError
+from ninb.models.evaluator import Evaluator, EvaluatorConfig, evaluator_channels
+from ninb.ops.geometry import quat_to_matrix
 
 
 def _windows(n=12, seed=0):

@@ -3,19 +3,16 @@ Gaussian keyframe weights, ``GuidanceConfig`` and ``run_method``; IMG-geo pulls 
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, STEPS, walk_motion  # noqa: E402
+from model_fixtures import FAST, STEPS, key_error, walk_motion
 
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.guidance import METHODS, GuidanceConfig, KeyframeBatch, key_feature_dim, keyframe_loss, run_method  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.guidance import METHODS, GuidanceConfig, KeyframeBatch, key_feature_dim, keyframe_loss, run_method
+from ninb.keyframes import Keyframes
 
 T = 128
 
@@ -220,18 +217,13 @@ def test_run_method_shapes(tiny_pipe, method):
 
 
 # --- guidance pulls toward the keyframes ---------------------------------------------------------
-def _kf_error(ms, ref, frames):
-    g = ref.global_positions()[frames]
-    return float(np.mean([np.linalg.norm(m.global_positions()[frames] - g, axis=-1).mean() for m in ms]))
-
-
 def test_img_geo_reduces_keyframe_error_vs_none(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0)
-    none = _kf_error(tiny_pipe.inbetween(keys, method="none", **kw), walk, frames)
-    geo = _kf_error(tiny_pipe.inbetween(keys, method="img-geo", geo_scale=10.0, guide_frac=1.0, inner_steps=10, **kw),
+    none = key_error(tiny_pipe.inbetween(keys, method="none", **kw), walk, frames)
+    geo = key_error(tiny_pipe.inbetween(keys, method="img-geo", geo_scale=10.0, guide_frac=1.0, inner_steps=10, **kw),
                     walk, frames)
     assert geo < none - 0.02, (geo, none)
 
@@ -240,8 +232,8 @@ def test_latent_opt_reduces_keyframe_loss_with_more_steps(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    few = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
-    more = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
+    few = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
     assert more < few, (more, few)
 
 
@@ -310,9 +302,53 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method="img-geo", inner_steps=1)
-    same = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
-    one = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
-    more = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
+    same = key_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
+    one = key_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
     assert same == pytest.approx(one, rel=1e-6)
     # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
     assert more < one - 0.03, (more, one)
+
+
+#: per GuidanceConfig field: a method that reads it and a value other than its default
+OPTION_CASES = {
+    "eta": ("none", 1.0),
+    "geo_scale": ("img-geo", 5.0),
+    "manifold_scale": ("img", 2.0),
+    "slerp_scale": ("img-slerp", 3.0),
+    "max_step_rms": ("img-geo", 1e-3),
+    "window": ("img", 0),
+    "guide_frac": ("img-geo", 1.0),
+    "inner_steps": ("img-geo", 1),
+    "final_inner_steps": ("img-geo", None),
+    "refine_steps": ("none", 5),
+    "dps_scale": ("dps", 2.0),
+    "recon_scale": ("condmdi", 2.0),
+    "dno_steps": ("dno", 3),
+    "dno_lr": ("dno", 0.5),
+    "dno_ode_steps": ("dno", 3),
+    "lo_steps": ("latent-opt", 5),
+    "lo_lr": ("latent-opt", 0.5),
+    "denoiser_precision": ("none", None),  # the precision "auto" does not pick on this CPU
+    "loss_weights": ("img-geo", {"pos": 0.0, "trans": 0.0, "rot": 1.0, "ori": 0.0, "world": 0.0}),
+}
+
+
+def test_the_option_cases_cover_every_guidance_option():
+    assert set(OPTION_CASES) == set(GuidanceConfig.__dataclass_fields__)
+
+
+@pytest.mark.parametrize("name", sorted(OPTION_CASES))
+def test_every_guidance_option_changes_the_output_of_a_method_that_reads_it(tiny_pipe, name):
+    from ninb.guidance.steps import _bf16_native
+
+    method, value = OPTION_CASES[name]
+    if name == "denoiser_precision":
+        value = "fp32" if _bf16_native() else "bf16"
+    walk = walk_motion()
+    keys = Keyframes.from_motion(walk, [0, 20, 40])
+    kw = dict(length=41, method=method, steps=STEPS, seed=0, **{k: v for k, v in FAST.items() if k != name})
+    (base,) = tiny_pipe.inbetween(keys, **kw)
+    (other,) = tiny_pipe.inbetween(keys, **kw, **{name: value})
+    moved = max(np.abs(base.local_rot - other.local_rot).max(), np.abs(base.root_pos - other.root_pos).max())
+    assert moved > 1e-5, f"{name}={value!r} did not change {method}'s output"

@@ -11,7 +11,6 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,15 +18,14 @@ import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, WALK, walk_motion  # noqa: E402
+from model_fixtures import PYTHON_DIR, WALK, walk_motion
 
-import ninb  # noqa: E402
-from ninb import cancellation  # noqa: E402
-from ninb.cli import main  # noqa: E402
-from ninb.errors import BvhError, CheckpointError, KeyframeError, NinbValueError, SamplingCancelled  # noqa: E402
-from ninb.io.bvh import load_bvh_bytes  # noqa: E402
-from ninb.keyframes_json import MAX_INT_DIGITS  # noqa: E402
+import ninb
+from ninb import cancellation
+from ninb.cli import main
+from ninb.errors import BvhError, CheckpointError, KeyframeError, NinbValueError, SamplingCancelled
+from ninb.io.bvh import load_bvh_bytes
+from ninb.keyframes_json import MAX_INT_DIGITS
 
 
 @pytest.fixture(scope="module")

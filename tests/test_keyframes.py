@@ -3,18 +3,15 @@ on its own and through the pipeline (lengths, skeleton mismatch, unknown method)
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import walk_motion  # noqa: E402
+from model_fixtures import walk_motion
 
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.motion import Skeleton  # noqa: E402
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.keyframes import Keyframes
+from ninb.motion import Skeleton
 
 
 @pytest.fixture(scope="module")

@@ -3,17 +3,15 @@ test_partial_keys.py): exact round trips, JSON-path errors, masks."""
 
 import copy
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import walk_motion  # noqa: E402
+from model_fixtures import walk_motion
 
-import ninb  # noqa: E402
-from ninb.keyframes_json import schema  # noqa: E402
+import ninb
+from ninb.keyframes_json import schema
 
 
 @pytest.fixture(scope="module")
@@ -158,4 +156,3 @@ def test_from_poses_does_not_modify_callers_array(motion):
     assert np.array_equal(rot, before) and np.allclose(np.linalg.norm(k.local_rot, axis=-1), 1.0)
 
 
-from model_fixtures import tiny_model_dir, tiny_pipe  # noqa: E402,F401  (session fixtures)

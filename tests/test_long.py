@@ -4,20 +4,17 @@ and the CLI on the tiny model."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, SCALE, STEPS, WALK, require_fixture, walk_motion  # noqa: E402
+from model_fixtures import FAST, SCALE, STEPS, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
-from ninb.chaining import MAX_LENGTH, OVERLAP, chain, plan_windows, schedule_passes  # noqa: E402
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.guidance import METHODS  # noqa: E402
-from ninb.metrics import jerk  # noqa: E402
+import ninb
+from ninb.chaining import MAX_LENGTH, OVERLAP, chain, plan_windows, schedule_passes
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.guidance import METHODS
+from ninb.metrics import jerk
 
 W = 128
 # IMG with one gradient step per sampling step and no final refinement: a fraction of a second

@@ -5,21 +5,18 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, STEPS, _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import FAST, STEPS, key_error, walk_motion
 
-from ninb.errors import CheckpointError  # noqa: E402
-from ninb.guidance import METHODS, GuidanceConfig  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.motion import Motion  # noqa: E402
-from ninb.pipeline import DEFAULT_CFG, InBetweener  # noqa: E402
+from ninb.errors import CheckpointError
+from ninb.guidance import METHODS, GuidanceConfig
+from ninb.keyframes import Keyframes
+from ninb.motion import Motion
+from ninb.pipeline import DEFAULT_CFG, InBetweener
 
 FRAMES = [0, 20, 40]
 STOCHASTIC = ["none", "dps", "img-geo", "img-slerp", "img", "dno", "condmdi"]
@@ -49,12 +46,6 @@ def _check_motions(ms, keys, length, n):
         assert np.isfinite(m.local_rot).all() and np.isfinite(m.root_pos).all()
         np.testing.assert_allclose(np.linalg.norm(m.local_rot, axis=-1), 1.0, atol=1e-4)
         assert np.isfinite(m.global_positions()).all()
-
-
-def _kf_error(ms, ref, frames):
-    """Largest global-position error (m) at the keyframes."""
-    g = ref.global_positions()[frames]
-    return max(float(np.abs(m.global_positions()[frames] - g).max()) for m in ms)
 
 
 def test_methods_are_the_documented_ones():
@@ -96,7 +87,7 @@ def test_slerp_hits_keyframes_exactly(tiny_pipe, walk, frames, length):
     keys = Keyframes.from_motion(walk, frames)
     (m,) = tiny_pipe.inbetween(keys, length=length, method="slerp")
     assert m.n_frames == length
-    assert _kf_error([m], walk, frames) < 1e-5
+    assert key_error([m], walk, frames) < 1e-5
     np.testing.assert_allclose(m.root_pos[frames], walk.root_pos[frames], atol=1e-5)
 
 
@@ -106,7 +97,7 @@ def test_slerp_hits_keyframes_far_from_origin_and_rotated(tiny_pipe, walk, yaw, 
     frames = [3, 50, 110]
     keys = Keyframes.from_motion(moved, frames)
     (m,) = tiny_pipe.inbetween(keys, length=120, method="slerp")
-    assert _kf_error([m], moved, frames) < 1e-5
+    assert key_error([m], moved, frames) < 1e-5
     # the in-betweens stay where the keyframes are (not at the canonical origin)
     mid = m.root_pos[25]
     assert np.linalg.norm(mid[[0, 2]] - moved.root_pos[25, [0, 2]]) < 1.0
@@ -177,7 +168,7 @@ def test_60fps_input_gives_60fps_output_of_the_requested_length(tiny_pipe, walk,
         assert ms[0].fps == 60.0
     (s,) = tiny_pipe.inbetween(keys, length=length, method="slerp", snap_keys=True)
     even = [f for f in frames if f % 2 == 0]  # on the model's 30 fps grid
-    assert _kf_error([s], m60, even) < 1e-5
+    assert key_error([s], m60, even) < 1e-5
 
 
 @pytest.mark.parametrize("length", [10, 11, 40])
@@ -209,7 +200,7 @@ def test_batch_of_two_sets_two_samples(tiny_pipe, walk):
             _check_motions(ms, k, 50, 2)
         assert len({m.name for ms in out for m in ms}) == 4
     out = tiny_pipe.inbetween_batch(sets, length=50, n_samples=2, method="slerp")
-    assert _kf_error(out[0], walk, [0, 20, 40]) < 1e-5
+    assert key_error(out[0], walk, [0, 20, 40]) < 1e-5
     g = out[1][0].global_positions()[[10, 45]]
     np.testing.assert_allclose(g, sets[1].as_motion().global_positions(), atol=1e-5)
 
@@ -402,7 +393,6 @@ def test_centimetre_keys_need_the_right_scale(tiny_pipe):
     """A centimetre file loaded at the default scale 1 is refused with the scale to use;
     loaded at that scale it runs."""
     from model_fixtures import WALK
-
     from ninb.errors import KeyframeError
     from ninb.io.bvh import load_bvh
 

@@ -3,19 +3,16 @@ real windows are (a perfect decoder gives the floor), and a worse decoder scores
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from eval_fixtures import build_model  # noqa: E402
+from eval_fixtures import build_model
 
-from ninb.eval.reconstruction import evaluate_reconstruction  # noqa: E402
-from ninb.models.vae import MotionVAE  # noqa: E402
-from ninb.ops.geometry import quat_to_matrix  # noqa: E402
+from ninb.eval.reconstruction import evaluate_reconstruction
+from ninb.models.vae import MotionVAE
+from ninb.ops.geometry import quat_to_matrix
 
 
 @pytest.fixture(scope="module")

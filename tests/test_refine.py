@@ -3,19 +3,16 @@ and what IMG's final_inner_steps now stands for."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import STEPS, walk_motion  # noqa: E402
+from model_fixtures import STEPS, walk_motion
 
-from ninb.errors import NinbValueError  # noqa: E402
-from ninb.guidance import GuidanceConfig  # noqa: E402
-from ninb.guidance.refine import refine_count  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
+from ninb.errors import NinbValueError
+from ninb.guidance import GuidanceConfig
+from ninb.guidance.refine import refine_count
+from ninb.keyframes import Keyframes
 
 
 def _kf(ms, ref, frames):

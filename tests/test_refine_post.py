@@ -2,30 +2,20 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import walk_motion  # noqa: E402
+from model_fixtures import key_error, walk_motion
 
-import ninb  # noqa: E402
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.metrics import keyframe_error  # noqa: E402
+import ninb
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.metrics import keyframe_error
 
 
 @pytest.fixture(scope="module")
 def walk():
     return walk_motion().slice(0, 128)
-
-
-def _key_error(motions, walk, frames) -> np.ndarray:
-    mask = np.zeros((len(motions), walk.n_frames), bool)
-    mask[:, frames] = True
-    pos = np.stack([m.global_positions() for m in motions])
-    return keyframe_error(pos, np.repeat(walk.global_positions()[None], len(motions), 0), mask)
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +34,9 @@ def test_refine_lowers_keyframe_error_of_any_methods_output_in_the_world_frame(s
     # 22 cm, so that there is something to refine
     target = moved.transformed(0.0, np.array([0.2, 0.0, 0.1]))
     keys = ninb.Keyframes.from_motion(target, frames)
-    before = _key_error(out, target, frames)
+    before = key_error(out, target, frames, per_motion=True)
     refined = shipped.refine(keys, out, steps=100)
-    after = _key_error(refined, target, frames)
+    after = key_error(refined, target, frames, per_motion=True)
     assert len(refined) == 2 and refined[0].n_frames == 128 and refined[0].fps == moved.fps
     # v2 as shipped: none 31 / 23 -> 1.3 / 2.1 cm, slerp 22.4 -> 12.6 cm (v1 took slerp below 12 cm)
     assert (after < 0.6 * before).all() and (after < 0.14).all(), (before, after)

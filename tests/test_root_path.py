@@ -4,18 +4,15 @@ its bad input, its placement, sampling on the tiny model and ``exact=True`` alon
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import walk_motion  # noqa: E402
+from model_fixtures import walk_motion
 
-import ninb  # noqa: E402
-from ninb.errors import KeyframeError  # noqa: E402
-from ninb.keyframes import MAX_FRAME  # noqa: E402
+import ninb
+from ninb.errors import KeyframeError
+from ninb.keyframes import MAX_FRAME
 
 
 @pytest.fixture(scope="module")

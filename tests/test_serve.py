@@ -10,7 +10,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,16 +17,15 @@ import pytest
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, WALK, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import PYTHON_DIR, WALK, walk_motion
 
-from fastapi.testclient import TestClient  # noqa: E402
+from fastapi.testclient import TestClient
 
-import ninb  # noqa: E402
-from ninb.errors import NinbValueError  # noqa: E402
-from ninb.pipeline import DEFAULT_CFG  # noqa: E402
-from ninb.serve import ServeConfig, create_app  # noqa: E402
-from ninb.serve.schemas import InbetweenRequest, Options  # noqa: E402
+import ninb
+from ninb.errors import NinbValueError
+from ninb.pipeline import DEFAULT_CFG
+from ninb.serve import ServeConfig, create_app
+from ninb.serve.schemas import InbetweenRequest, Options
 
 LIMITS = dict(max_steps=8, default_steps=2, max_samples=4, max_frames=128, max_queue=6, max_body_bytes=1024 * 1024,
               batch_window_ms=20.0, request_timeout_s=60.0)

@@ -19,13 +19,12 @@ import pytest
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, walk_motion  # noqa: E402
+from model_fixtures import PYTHON_DIR, walk_motion
 
-from fastapi.testclient import TestClient  # noqa: E402
+from fastapi.testclient import TestClient
 
-import ninb  # noqa: E402
-from ninb.serve import ServeConfig, create_app  # noqa: E402
+import ninb
+from ninb.serve import ServeConfig, create_app
 
 LIMITS = dict(max_steps=1000, default_steps=2, max_samples=4, max_frames=128, max_queue=6, batch_window_ms=5.0,
               request_timeout_s=60.0, time_budget_s=1.0)

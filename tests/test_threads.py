@@ -8,18 +8,16 @@ import os
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, STEPS, _one_thread, tiny_model_dir, tiny_pipe, walk_motion  # noqa: E402,F401
+from model_fixtures import PYTHON_DIR, STEPS, walk_motion
 
-import ninb.pipeline as pipeline_mod  # noqa: E402
-from ninb import threads  # noqa: E402
-from ninb.errors import NinbValueError  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
+import ninb.pipeline as pipeline_mod
+from ninb import threads
+from ninb.errors import NinbValueError
+from ninb.keyframes import Keyframes
 
 R = threads.ROWS_PER_THREAD
 

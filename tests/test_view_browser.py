@@ -7,14 +7,12 @@ import subprocess
 import sys
 import time
 import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import browser  # noqa: E402
-from model_fixtures import PYTHON_DIR, WALK, require_fixture, walk_motion  # noqa: E402
+import browser
+from model_fixtures import PYTHON_DIR, WALK, require_fixture, walk_motion
 
 pytestmark = [pytest.mark.browser, pytest.mark.skipif(browser.missing() is not None, reason=str(browser.missing()))]
 
