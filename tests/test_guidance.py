@@ -322,7 +322,7 @@ OPTION_CASES = {
     "inner_steps": ("img-geo", 1),
     "final_inner_steps": ("img-geo", None),
     "refine_steps": ("none", 5),
-    "dps_scale": ("dps", 2.0),
+    "dps_scale": ("dps", 1e-3),  # small: on the tiny model both 0.25 and 2 hit max_step_rms
     "recon_scale": ("condmdi", 2.0),
     "dno_steps": ("dno", 3),
     "dno_lr": ("dno", 0.5),
@@ -335,7 +335,9 @@ OPTION_CASES = {
 
 
 def test_the_option_cases_cover_every_guidance_option():
-    assert set(OPTION_CASES) == set(GuidanceConfig.__dataclass_fields__)
+    import dataclasses
+
+    assert set(OPTION_CASES) == {f.name for f in dataclasses.fields(GuidanceConfig)}
 
 
 @pytest.mark.parametrize("name", sorted(OPTION_CASES))

@@ -30,7 +30,7 @@ from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .errors import KeyframeError
-from .motion import Motion, Skeleton
+from .motion import Motion, Skeleton, heading_rotation, pose_headings as _headings  # noqa: F401
 from .rotations import quat_length
 
 __all__ = ["Keyframes", "MAX_FRAME", "heading_rotation"]
@@ -45,46 +45,6 @@ def _bool_array(value: Any, shape: Tuple[int, ...], name: str) -> np.ndarray:
     if a.shape != shape or a.dtype != np.bool_:
         raise KeyframeError(f"{name}: expected a {shape} bool array, got {a.dtype} {a.shape}")
     return a
-
-
-def _headings(skeleton: Skeleton, local_rot: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
-    """(K,) headings (radians about +Y, 0 = +Z) of poses, NaN where the hips are vertical."""
-    from .kinematics import forward_kinematics
-
-    pos = forward_kinematics(np.ascontiguousarray(local_rot), np.ascontiguousarray(root_pos),
-                             np.ascontiguousarray(skeleton.offsets), skeleton.parents)[0]
-    left, right = skeleton.hip_pair()
-    across = pos[:, left] - pos[:, right]
-    fx, fz = -across[:, 2], across[:, 0]  # forward = across x up (placement_transform)
-    out = np.arctan2(fx, fz)
-    out[np.hypot(fx, fz) < 1e-9] = np.nan
-    return out
-
-
-def heading_rotation(skeleton: Skeleton, heading: np.ndarray) -> np.ndarray:
-    """(K, 4) root rotations (xyzw) whose pose faces ``heading`` (K,) radians: a yaw about +Y
-    of the rotation that turns the skeleton's left-right hip offset onto +X (used to give
-    root-only keys a pose that faces where they say)."""
-    from .rotations import quat_mul
-
-    left, right = skeleton.hip_pair()
-    par = skeleton.parents
-    if par[left] != 0 or par[right] != 0:
-        raise KeyframeError("facing: the skeleton's hip pair is not attached to the root; give poses instead")
-    a = np.asarray(skeleton.offsets[left] - skeleton.offsets[right], dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    x = np.array([1.0, 0.0, 0.0])
-    axis = np.cross(a, x)
-    s, c = np.linalg.norm(axis), float(a @ x)
-    if s < 1e-12:
-        base = np.array([0.0, 0.0, 0.0, 1.0]) if c > 0 else np.array([0.0, 1.0, 0.0, 0.0])
-    else:
-        ang = np.arctan2(s, c)
-        base = np.concatenate([axis / s * np.sin(ang / 2), [np.cos(ang / 2)]])
-    h = np.asarray(heading, dtype=np.float64).reshape(-1)
-    yaw = np.zeros((len(h), 4))
-    yaw[:, 1], yaw[:, 3] = np.sin(h / 2), np.cos(h / 2)
-    return quat_mul(np.ascontiguousarray(yaw), np.ascontiguousarray(np.broadcast_to(base, (len(h), 4))))
 
 
 @dataclass

@@ -13,11 +13,11 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .errors import NinbValueError, ShapeError
+from .errors import KeyframeError, NinbValueError, ShapeError
 from .skeleton import BvhNode, Skeleton
 
 __all__ = ["Skeleton", "Motion", "BvhNode", "FPS_TOLERANCE", "same_fps", "yaw_matrix", "inverse_transform",
-           "placement_transform", "place_windows"]
+           "placement_transform", "place_windows", "pose_headings", "heading_rotation"]
 
 #: BVH frame times are written rounded (0.0333333 s reads as 30.00003 fps): frame rates
 #: this close (relative) are the same rate, taken as is rather than resampled.
@@ -376,3 +376,43 @@ def stack_motions(motions: Sequence[Motion]) -> Tuple[np.ndarray, np.ndarray]:
         if m.n_frames != t or not m.skeleton.same_as(motions[0].skeleton):
             raise NinbValueError("motions: all motions must share one skeleton and length")
     return np.stack([m.local_rot for m in motions]), np.stack([m.root_pos for m in motions])
+
+
+def pose_headings(skeleton: Skeleton, local_rot: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
+    """(K,) headings (radians about +Y, 0 = +Z) of poses, NaN where the hips are vertical."""
+    from .kinematics import forward_kinematics
+
+    pos = forward_kinematics(np.ascontiguousarray(local_rot), np.ascontiguousarray(root_pos),
+                             np.ascontiguousarray(skeleton.offsets), skeleton.parents)[0]
+    left, right = skeleton.hip_pair()
+    across = pos[:, left] - pos[:, right]
+    fx, fz = -across[:, 2], across[:, 0]  # forward = across x up (placement_transform)
+    out = np.arctan2(fx, fz)
+    out[np.hypot(fx, fz) < 1e-9] = np.nan
+    return out
+
+
+def heading_rotation(skeleton: Skeleton, heading: np.ndarray) -> np.ndarray:
+    """(K, 4) root rotations (xyzw) whose pose faces ``heading`` (K,) radians: a yaw about +Y
+    of the rotation that turns the skeleton's left-right hip offset onto +X (used to give
+    root-only keys a pose that faces where they say)."""
+    from .rotations import quat_mul
+
+    left, right = skeleton.hip_pair()
+    par = skeleton.parents
+    if par[left] != 0 or par[right] != 0:
+        raise KeyframeError("facing: the skeleton's hip pair is not attached to the root; give poses instead")
+    a = np.asarray(skeleton.offsets[left] - skeleton.offsets[right], dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    x = np.array([1.0, 0.0, 0.0])
+    axis = np.cross(a, x)
+    s, c = np.linalg.norm(axis), float(a @ x)
+    if s < 1e-12:
+        base = np.array([0.0, 0.0, 0.0, 1.0]) if c > 0 else np.array([0.0, 1.0, 0.0, 0.0])
+    else:
+        ang = np.arctan2(s, c)
+        base = np.concatenate([axis / s * np.sin(ang / 2), [np.cos(ang / 2)]])
+    h = np.asarray(heading, dtype=np.float64).reshape(-1)
+    yaw = np.zeros((len(h), 4))
+    yaw[:, 1], yaw[:, 3] = np.sin(h / 2), np.cos(h / 2)
+    return quat_mul(np.ascontiguousarray(yaw), np.ascontiguousarray(np.broadcast_to(base, (len(h), 4))))

@@ -48,7 +48,8 @@ import torch
 
 from ..errors import KeyframeError
 from ..ops.geometry import nlerp_quats, quat_to_matrix, sixd_to_matrix
-from .keys import pack_partial, partial_channels, unpack_partial  # noqa: F401  (the constraint tensor)
+from .keys import (key_feature_dim, key_features_from_raw, pack_partial,  # noqa: F401
+                   partial_channels, raw_key_features, root_position_channels, unpack_partial)
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
@@ -93,39 +94,6 @@ class PartialTargets:
     frame_full: torch.Tensor = field(repr=False)  # (B, T) bool
     frame_axes: torch.Tensor = field(repr=False)  # (B, T, 3) bool
     frame_root: torch.Tensor = field(repr=False)  # (B, T, 3)
-
-
-def key_feature_dim(n_joints: int) -> int:
-    return 9 * n_joints + 9
-
-
-def root_position_channels(n_joints: int) -> slice:
-    """The root position's three channels in a key feature vector (raw or z-scored): after the J
-    root-relative positions (3J), the J 6D rotations (6J) and the root orientation (6)."""
-    return slice(9 * n_joints + 6, 9 * n_joints + 9)
-
-
-def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
-    j = vae.skeleton.n_joints
-    lm = vae.local_mean.reshape(j, 15)
-    ls = vae.local_std.reshape(j, 15)
-    mean = torch.cat([lm[:, 0:3].reshape(-1), lm[:, 6:12].reshape(-1), vae.global_mean[:9]])
-    std = torch.cat([ls[:, 0:3].reshape(-1), ls[:, 6:12].reshape(-1), vae.global_std[:9]])
-    return mean.to(dtype), std.to(dtype)
-
-
-def key_features_from_raw(vae, raw: torch.Tensor) -> torch.Tensor:
-    """Unnormalised per-frame key features (..., F) -> z-scored ones."""
-    mean, std = _feature_slices(vae, raw.dtype)
-    return (raw - mean) / std
-
-
-def raw_key_features(f: Dict[str, torch.Tensor]) -> torch.Tensor:
-    """From :func:`ninb.data.representation.compute_features` output -> (B, T, 9J+9)."""
-    b, t = f["pos"].shape[:2]
-    return torch.cat(
-        [f["pos"].reshape(b, t, -1), f["rot6"].reshape(b, t, -1), f["root_orient"], f["root_pos"]], dim=-1
-    )
 
 
 @dataclass

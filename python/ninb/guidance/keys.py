@@ -1,4 +1,4 @@
-"""Keyframes on the model's canonical window: the tensors a
+"""Keyframes on the model's canonical window: the tensors and key features a
 :class:`~ninb.guidance.conditioning.KeyframeBatch` is built from.
 
 Every set is placed as the model's training windows were (:meth:`ninb.Keyframes.canonical_transform`:
@@ -13,7 +13,8 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import torch
 
-__all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial"]
+__all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial", "key_feature_dim",
+           "root_position_channels", "key_features_from_raw", "raw_key_features"]
 
 
 def partial_channels(n_joints: int) -> int:
@@ -43,6 +44,39 @@ def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
     b, t = x.shape[:2]
     return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
             "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
+
+
+def key_feature_dim(n_joints: int) -> int:
+    return 9 * n_joints + 9
+
+
+def root_position_channels(n_joints: int) -> slice:
+    """The root position's three channels in a key feature vector (raw or z-scored): after the J
+    root-relative positions (3J), the J 6D rotations (6J) and the root orientation (6)."""
+    return slice(9 * n_joints + 6, 9 * n_joints + 9)
+
+
+def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
+    j = vae.skeleton.n_joints
+    lm = vae.local_mean.reshape(j, 15)
+    ls = vae.local_std.reshape(j, 15)
+    mean = torch.cat([lm[:, 0:3].reshape(-1), lm[:, 6:12].reshape(-1), vae.global_mean[:9]])
+    std = torch.cat([ls[:, 0:3].reshape(-1), ls[:, 6:12].reshape(-1), vae.global_std[:9]])
+    return mean.to(dtype), std.to(dtype)
+
+
+def key_features_from_raw(vae, raw: torch.Tensor) -> torch.Tensor:
+    """Unnormalised per-frame key features (..., F) -> z-scored ones."""
+    mean, std = _feature_slices(vae, raw.dtype)
+    return (raw - mean) / std
+
+
+def raw_key_features(f: Dict[str, torch.Tensor]) -> torch.Tensor:
+    """From :func:`ninb.data.representation.compute_features` output -> (B, T, 9J+9)."""
+    b, t = f["pos"].shape[:2]
+    return torch.cat(
+        [f["pos"].reshape(b, t, -1), f["rot6"].reshape(b, t, -1), f["root_orient"], f["root_pos"]], dim=-1
+    )
 
 
 def canonical_keys(keysets: Sequence, grids: Sequence[np.ndarray], n_joints: int, window: int
