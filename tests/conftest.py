@@ -2,8 +2,8 @@
 
 * ``one_thread`` (autouse, each test): one intra-op torch thread, since the suite's tensors
   are tiny and extra threads only add contention on a small shared CPU;
-* ``tiny_model_dir`` / ``tiny_pipe`` (session): a tiny model folder (its DiT trained briefly)
-  and its ``InBetweener``, built once (see ``model_fixtures.py`` for how);
+* ``tiny_model_dir`` / ``tiny_pipe`` (session): a tiny model folder of random weights in the
+  trained model's shapes and its ``InBetweener``, built once (see ``model_fixtures.py`` for how);
 * ``small_model`` (session): a tiny model with an evaluator on a synthetic skeleton, for the
   evaluation protocol (``eval_fixtures.py``).
 """

@@ -3,8 +3,8 @@
 The VAE is the ``tiny`` preset on the Bandai skeleton with feature statistics of a
 fixture walk (random ReLU weights, whose decodings vary with the latent); the DiT is the ``tiny``
 preset with its adaLN-Zero / output layers re-initialised randomly (a zero-initialised DiT would
-predict z0 = 0 for every input), then trained briefly with the denoiser's own loss on the walk's
-windows (:func:`_fit_dit`). ``model.json``
+predict z0 = 0 for every input). Neither is trained: tests that need a trained model's behaviour
+use the shipped ``bandai-small``. ``model.json``
 carries demo poses taken from a fixture, as a shipped model card does.
 
 The session fixtures ``tiny_model_dir`` / ``tiny_pipe`` live in ``conftest.py`` (every test
@@ -76,39 +76,6 @@ def _windows(m: Motion, t: int = 128, stride: int = 64):
     return rot, root
 
 
-class _Windows:
-    """The part of a :class:`ninb.data.windows.WindowDataset` that training reads, over arrays."""
-
-    def __init__(self, rot: np.ndarray, root: np.ndarray) -> None:
-        self.q, self.r = torch.as_tensor(rot, dtype=torch.float32), torch.as_tensor(root, dtype=torch.float32)
-        self.valid = torch.full((len(self.q),), self.q.shape[1])
-
-    def __len__(self) -> int:
-        return len(self.q)
-
-    def batch(self, sel):
-        return self.q[sel], self.r[sel]
-
-
-def _fit_dit(vae: MotionVAE, dit, rot: np.ndarray, root: np.ndarray, steps: int = 40, seed: int = 0) -> None:
-    """A few steps of the real denoiser loss (:func:`ninb.train.ldm.ldm_losses`) on the walk's
-    windows: the DiT's predictions then follow its keyframes, as a trained one's do."""
-    from ninb.train.ldm import LDMTrainConfig, ldm_losses, precompute_latents
-
-    c = precompute_latents(vae, _Windows(rot, root))
-    cfg, schedule = LDMTrainConfig(preset="tiny", key_masks=False), NoiseSchedule()  # a DiT of full-body tokens
-    gen = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(dit.parameters(), lr=1e-3)
-    dit.train()
-    for _ in range(steps):
-        idx = torch.randint(0, len(c["pos"]), (8,), generator=gen)
-        loss = ldm_losses(dit, vae, schedule, {k: v[idx] for k, v in c.items()}, cfg, gen)["total"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    dit.eval()
-
-
 def build_tiny_model(directory: Path, seed: int = 0) -> Path:
     """Write a tiny model folder into ``directory`` and return it."""
     torch.manual_seed(seed)
@@ -126,7 +93,6 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
         for lin in layers:
             torch.nn.init.normal_(lin.weight, std=0.05)
             torch.nn.init.normal_(lin.bias, std=0.05)
-    _fit_dit(vae, dit, rot, root)
     save_dit(dit, directory / "dit", NoiseSchedule())
 
     # the motion-space baselines, untrained but with the walk's feature statistics and outputs

@@ -261,7 +261,7 @@ def test_cli_training_defaults_are_the_config_defaults():
         assert {"lr", "minutes", "batch", "seed", "threads"} <= {a.dest for a in parsers[name]._actions}
     assert checked >= 17
     assert parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v"]).lr == LDMTrainConfig.lr
-    from ninb.cli import _train_config
+    from ninb.train_commands import _train_config
 
     a = parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v", "--p-bernoulli", "0.35",
                                          "--max-startend-keys", "8", "--p-late", "0.2", "--p-partial", "0.1",

@@ -313,21 +313,21 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
 #: per GuidanceConfig field: a method that reads it and a value other than its default
 OPTION_CASES = {
     "eta": ("none", 1.0),
-    "geo_scale": ("img-geo", 5.0),
+    "geo_scale": ("img-geo", 1e-3),  # small scales: on the tiny model larger steps hit max_step_rms
     "manifold_scale": ("img", 2.0),
-    "slerp_scale": ("img-slerp", 3.0),
+    "slerp_scale": ("img-slerp", 1e-3),
     "max_step_rms": ("img-geo", 1e-3),
     "window": ("img", 0),
     "guide_frac": ("img-geo", 1.0),
     "inner_steps": ("img-geo", 1),
     "final_inner_steps": ("img-geo", None),
     "refine_steps": ("none", 5),
-    "dps_scale": ("dps", 1e-3),  # small: on the tiny model both 0.25 and 2 hit max_step_rms
+    "dps_scale": ("dps", 1e-3),
     "recon_scale": ("condmdi", 2.0),
-    "dno_steps": ("dno", 3),
+    "dno_steps": ("dno", 8),  # not STEPS: without the option the optimisers take `steps` iterations
     "dno_lr": ("dno", 0.5),
     "dno_ode_steps": ("dno", 3),
-    "lo_steps": ("latent-opt", 5),
+    "lo_steps": ("latent-opt", 8),
     "lo_lr": ("latent-opt", 0.5),
     "denoiser_precision": ("none", None),  # the precision "auto" does not pick on this CPU
     "loss_weights": ("img-geo", {"pos": 0.0, "trans": 0.0, "rot": 1.0, "ori": 0.0, "world": 0.0}),

@@ -13,8 +13,8 @@ import torch
 from data_paths import fixture, needs_data
 from ninb.data.prepare import PrepareConfig, prepare_dataset
 from ninb.data.windows import WindowDataset
-from ninb.errors import CheckpointError, NinbValueError
-from ninb.guidance.conditioning import key_feature_dim, raw_key_features
+from ninb.errors import CheckpointError
+from ninb.guidance.conditioning import raw_key_features
 from ninb.models.dit import load_dit
 from ninb.models.vae import MotionVAE
 from ninb.motion import place_windows

@@ -45,7 +45,7 @@ from ..errors import NinbError
 from ..threads import blas_threads
 from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality, percentile_interval, ratio_of_means_draws
 from .settings import LOCOMOTION
-from .tasks import ProtocolParams, build_tasks, cell_name
+from .tasks import ProtocolParams, build_tasks
 
 #: the shard files' format (written by :func:`ninb.eval.protocol.run_protocol`)
 FORMAT = "ninb.eval.standard/1"

@@ -24,7 +24,7 @@ from typing import Any, Deque, Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import cancellation
-from ..errors import NinbError, SamplingCancelled
+from ..errors import SamplingCancelled
 from ..keyframes import Keyframes
 from .config import ServeConfig
 
