@@ -208,7 +208,7 @@ def test_demo_without_poses_is_a_clear_error(tiny_model_dir, tmp_path, capsys, m
 def test_demo_with_the_shipped_model(tmp_path):
     assert (SHIPPED / "model.json").is_file() and (SHIPPED / "vae").is_dir() and (SHIPPED / "dit").is_dir(), (
         f"the shipped default model is missing: expected {SHIPPED} with vae/, dit/ and model.json "
-        "(issue 5, item 6: bandai-small committed with the package)"
+        "(bandai-small committed with the package)"
     )
     r = run_ninb(["demo", "--steps", "10", "--samples", "1", "--quiet"], cwd=tmp_path, timeout=300)
     folder = _demo_folder(r)
@@ -240,7 +240,7 @@ def _subparsers(parser):
 
 
 def test_cli_training_defaults_are_the_config_defaults():
-    """issue 16, item 7: `ninb train ldm` trained with the VAE's lr and minutes."""
+    """`ninb train ldm` trained with the VAE's lr and minutes."""
     import dataclasses
 
     from ninb.cli import build_parser

@@ -28,7 +28,7 @@ def _ib(*extra: str) -> list:
 
 # (argv, words the message must hold). {tmp}: a fresh folder; {out}: {tmp}/out (absent); {file}: a file in {tmp}
 CASES = [
-    # --frames (issue 18, item 2, and neighbours)
+    # --frames
     (_ib("--frames", "0 40"), ["--frames", "'0 40'", "commas"]),
     (_ib("--frames", "1 2 3,4"), ["--frames", "'1 2 3'"]),
     (_ib("--frames", "0_0,1_0"), ["--frames", "'0_0'"]),
@@ -70,7 +70,7 @@ CASES = [
     (_ib("--frames", "0,20", "--scale", "-0.01"), ["--scale", "> 0"]),
     (_ib("--frames", "0,20", "--scale", "nan"), ["--scale", "finite"]),
     (_ib("--frames", "0,20", "--method", "bogus"), ["--method", "bogus"]),
-    # --out (issue 18, item 6): all before any model loads
+    # --out: all before any model loads
     (["inbetween", "{walk}", "--frames", "0,20", "--out", "{file}"], ["--out", "is a file"]),
     (["inbetween", "{walk}", "--frames", "0,20", "--out", "{file}/sub"], ["--out", "is a file"]),
     (["inbetween", "{walk}", "--frames", "0,20", "--out", "{tmp}/" + LONG], ["--out", "too long"]),
@@ -92,7 +92,7 @@ CASES = [
     (["demo", "--steps", "many", "--out", "{out}"], ["--steps", "integer"]),
     (["demo", "--out", "{file}/sub"], ["--out", "is a file"]),
     (["demo", "--out", "{tmp}/" + LONG], ["--out", "too long"]),
-    # data prepare (issue 18, item 10)
+    # data prepare
     (["data", "prepare", "{walk}", "--out", "{out}", "--stride", "0"], ["--stride", ">= 1"]),
     (["data", "prepare", "{walk}", "--out", "{out}", "--eval-stride", "-4"], ["--eval-stride"]),
     (["data", "prepare", "{walk}", "--out", "{out}", "--min-frames", "x"], ["--min-frames", "integer"]),
@@ -101,7 +101,7 @@ CASES = [
     (["data", "prepare", "{walk}", "--out", "{file}/sub"], ["--out", "is a file"]),
     (["data", "prepare", "{tmp}/missing.tar.xz", "--out", "{out}"], ["src", "missing.tar.xz", "not found"]),
     (["data"], ["required"]),
-    # train (issue 18, item 10; defaults: test_cli.py)
+    # train (defaults: test_cli.py)
     (["train", "vae", "--data", "{tmp}", "--out", "{out}", "--threads", "0"], ["--threads", ">= 1"]),
     (["train", "vae", "--data", "{tmp}", "--out", "{out}", "--batch", "0"], ["--batch", ">= 1"]),
     (["train", "vae", "--data", "{tmp}", "--out", "{out}", "--lr", "0"], ["--lr", "> 0"]),

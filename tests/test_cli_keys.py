@@ -1,4 +1,4 @@
-"""``ninb inbetween`` with ``--joints`` and ``--keys`` (issue 13, item 5): partial keys from a BVH
+"""``ninb inbetween`` with ``--joints`` and ``--keys``: partial keys from a BVH
 file, keys as a JSON document without an input BVH, and their bad input as one clean message
 naming the option, no traceback, nothing written. In-process (``ninb.cli.main``), tiny model."""
 

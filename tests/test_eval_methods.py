@@ -1,4 +1,4 @@
-"""Issue 11's method checks on the tiny model: the manifold term changes IMG's output and moves ẑ0
+"""Method checks on the tiny model: the manifold term changes IMG's output and moves ẑ0
 toward the re-encoded blend; DPS, DNO and latent-opt each lower keyframe error against ``none``."""
 
 from __future__ import annotations

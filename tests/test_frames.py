@@ -1,4 +1,4 @@
-"""The motion-space baselines ``condmdi`` and ``tst`` (issue 17): representation, models,
+"""The motion-space baselines ``condmdi`` and ``tst``: representation, models,
 sampling behind the common API, training, checkpoints, bad input."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Partial keyframes (issue 13, item 2): some joints' global positions, the root position, the
+"""Partial keyframes: some joints' global positions, the root position, the
 facing. Semantics against independent references (the native FK, ``Motion.facing``,
 ``Motion.canonical_transform``), the masked loss and IMG's reference, every method on the tiny
 model, ``exact=True``, the masked keyframe-error metric (against a float64 loop), JSON v2."""

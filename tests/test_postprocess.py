@@ -91,7 +91,7 @@ def test_exact_hits_lists_and_inputs_kept(walk):
 
 @needs_bandai
 def test_exact_hits_partial_keys(walk):
-    # a partial key constrains a joint's global position (issue 13): LowerArm_L's position is
+    # a partial key constrains a joint's global position: LowerArm_L's position is
     # met by bending the joints above it; the joints below it and the other limbs stay as they were
     gen = perturb(walk)
     sk = walk.skeleton

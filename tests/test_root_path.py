@@ -1,4 +1,4 @@
-"""Root paths and ground waypoints as the only condition (issue 13, item 2): ``Keyframes.root_path``,
+"""Root paths and ground waypoints as the only condition: ``Keyframes.root_path``,
 its bad input, its placement, sampling on the tiny model and ``exact=True`` along the path."""
 
 from __future__ import annotations

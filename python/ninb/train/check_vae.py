@@ -1,4 +1,4 @@
-"""Reconstruction checks of a trained VAE against the issue-12 targets (<= 2.5 cm, mean jerk
+"""Reconstruction checks of a trained VAE against its targets (<= 2.5 cm, mean jerk
 <= 1.15x the real data's), on whole windows placed at several first-key frames.
 
     python -m ninb.train.check_vae --vae runs/vae/best --data cache/bandai-v2 --split val
