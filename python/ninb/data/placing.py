@@ -14,7 +14,7 @@ trainers compute those once and re-place only the root channels here, per step.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 import torch
@@ -98,8 +98,3 @@ def placed_global_features(root_mats: torch.Tensor, root_pos: torch.Tensor, fps:
     """(B, T, 12) global encoder channels [root_orient 6D, root_pos, root_vel] (as
     :func:`ninb.data.representation.global_features`) of placed root arrays."""
     return torch.cat([matrix_to_6d(root_mats), root_pos, finite_velocity(root_pos, fps)], dim=-1)
-
-
-def hip_indices(skeleton) -> Sequence[int]:
-    """(left, right) joint indices used for facing."""
-    return list(skeleton.hip_pair())

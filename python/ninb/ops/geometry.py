@@ -21,8 +21,6 @@ __all__ = [
     "sixd_to_quat",
     "geodesic_angle",
     "quat_mul",
-    "quat_conj",
-    "quat_rotate",
     "global_to_local",
 ]
 
@@ -115,18 +113,6 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         ],
         dim=-1,
     )
-
-
-def quat_conj(q: torch.Tensor) -> torch.Tensor:
-    return torch.cat([-q[..., :3], q[..., 3:]], dim=-1)
-
-
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors (..., 3) by unit quaternions (..., 4)."""
-    u = q[..., :3]
-    w = q[..., 3:]
-    t = 2.0 * torch.cross(u, v, dim=-1)
-    return v + w * t + torch.cross(u, t, dim=-1)
 
 
 
