@@ -18,7 +18,7 @@ from .errors import NinbValueError, ShapeError
 
 __all__ = ["FloatArray", "_fmt", "as_float_array", "check_finite", "check_trailing", "check_shape",
            "check_int", "check_float", "check_bool", "check_choice", "check_optional_int", "check_seed", "SEED_MAX",
-           "UNITS_TOLERANCE", "log_bone_ratio", "exp_text"]
+           "CFG_RANGE", "MAX_ROWS", "check_cfg", "check_steps", "check_n_samples", "UNITS_TOLERANCE", "log_bone_ratio", "exp_text"]
 
 FloatArray = NDArray[np.floating[Any]]
 
@@ -160,6 +160,33 @@ def check_seed(value: Any, name: str = "seed", error: type = NinbValueError) -> 
     """``None`` (a fresh random seed) or an integer in [0, :data:`SEED_MAX`]; never a bool,
     float or string."""
     return check_optional_int(value, name, 0, SEED_MAX, error)
+
+
+# --- the sampling options of every surface ---------------------------------------
+# ``InBetweener.inbetween``, ``ninb inbetween`` and ``ninb serve`` check these options with the
+# functions below (the service's own limits, ``max_samples`` and ``max_steps``, come on top),
+# so a value is refused, with the same words, wherever it is given.
+
+#: classifier-free guidance scales a call may ask for (0: unconditional, 1: conditional)
+CFG_RANGE = (0.0, 100.0)
+#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
+#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
+MAX_ROWS = 4096
+
+
+def check_cfg(value: Any, name: str = "cfg", error: type = NinbValueError) -> float:
+    """A classifier-free guidance scale: a finite number in :data:`CFG_RANGE` (never a bool or string)."""
+    return check_float(value, name, CFG_RANGE[0], CFG_RANGE[1], error=error)
+
+
+def check_steps(value: Any, top: int, name: str = "steps", error: type = NinbValueError) -> int:
+    """Sampler steps: an integer in [1, ``top``] (``top``: the model's schedule length)."""
+    return check_int(value, name, 1, top, error)
+
+
+def check_n_samples(value: Any, name: str = "n_samples", error: type = NinbValueError) -> int:
+    """Samples per keyframe set: an integer in [1, :data:`MAX_ROWS`]."""
+    return check_int(value, name, 1, MAX_ROWS, error)
 
 
 #: bone lengths may differ from a model's by this factor (people differ) before the keys are
