@@ -310,7 +310,8 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     assert more < one - 0.03, (more, one)
 
 
-#: per GuidanceConfig field: a method that reads it and a value other than its default
+#: per GuidanceConfig field: a method that reads it (ninb.guidance.registry.method_options) and a value
+#: other than its default
 OPTION_CASES = {
     "eta": ("none", 1.0),
     "geo_scale": ("img-geo", 1e-3),  # small scales: on the tiny model larger steps hit max_step_rms
@@ -344,7 +345,10 @@ def test_the_option_cases_cover_every_guidance_option():
 def test_every_guidance_option_changes_the_output_of_a_method_that_reads_it(tiny_pipe, name):
     from ninb.guidance.steps import _bf16_native
 
+    from ninb.guidance.registry import method_options
+
     method, value = OPTION_CASES[name]
+    assert name in method_options(method)  # the registry lists the option beside the method
     if name == "denoiser_precision":
         value = "fp32" if _bf16_native() else "bf16"
     walk = walk_motion()

@@ -5,8 +5,8 @@ hold each option's type, default, bounds and help. ``InBetweener.inbetween`` che
 arguments with them, ``ninb inbetween`` and ``ninb demo`` build their flags from them
 (:func:`add_flags`) and ``ninb serve`` its request model (:func:`specs`, read by
 :mod:`ninb.serve.schemas`), so a value is refused in the same words wherever it is given. The
-guidance options are the fields of :class:`~ninb.guidance.GuidanceConfig`; :data:`METHOD_OPTIONS`
-groups them by the method that reads them.
+guidance options are the fields of :class:`~ninb.guidance.GuidanceConfig`, listed beside each
+method that reads them (:func:`ninb.guidance.registry.method_options`).
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ import argparse
 import dataclasses
 import typing
 from dataclasses import dataclass
-from typing import Any, Dict, Iterator, Mapping, NamedTuple, Optional, Sequence, Tuple, Type
+from typing import Any, Iterator, Mapping, NamedTuple, Optional, Sequence, Tuple, Type
 
 from ._checks import CFG_RANGE, MAX_ROWS, SEED_MAX
 from ._config import _SPEC, StrictConfig, _check, _hints, option
 from .errors import NinbValueError
 from .guidance.registry import METHODS
 
-__all__ = ["SampleOptions", "OutputOptions", "METHOD_OPTIONS", "OptionSpec", "specs", "check_value", "add_flags"]
+__all__ = ["SampleOptions", "OutputOptions", "OptionSpec", "specs", "check_value", "add_flags"]
 
 #: the largest ``steps`` any surface accepts; a model's own schedule length bounds it further
 MAX_STEPS = 100_000
@@ -50,20 +50,6 @@ class OutputOptions(StrictConfig):
                                     "with the keyframe weights")
     cleanup: Optional[str] = option(None, choices=("feet",), doc="post-process: remove foot sliding (contacts "
                                                                   "pinned by two-bone IK)")
-
-
-#: the GuidanceConfig fields each method reads (besides ``eta``, ``refine_steps``,
-#: ``denoiser_precision`` and ``loss_weights``, which every diffusion method reads)
-METHOD_OPTIONS: Dict[str, Tuple[str, ...]] = {
-    "img": ("geo_scale", "manifold_scale", "max_step_rms", "window", "guide_frac", "inner_steps", "final_inner_steps"),
-    "img-geo": ("geo_scale", "max_step_rms", "guide_frac", "inner_steps", "final_inner_steps"),
-    "img-slerp": ("geo_scale", "slerp_scale", "max_step_rms", "window", "guide_frac", "inner_steps",
-                  "final_inner_steps"),
-    "dps": ("dps_scale", "max_step_rms"),
-    "dno": ("dno_steps", "dno_lr", "dno_ode_steps"),
-    "latent-opt": ("lo_steps", "lo_lr"),
-    "condmdi": ("recon_scale",),
-}
 
 
 class OptionSpec(NamedTuple):

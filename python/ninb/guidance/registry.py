@@ -17,21 +17,27 @@ from typing import Any, Callable, Dict, Tuple
 
 from ..errors import NinbValueError
 
-__all__ = ["METHODS", "DIFFUSION_METHODS", "FRAME_METHODS", "get_method", "check_method"]
+__all__ = ["METHODS", "DIFFUSION_METHODS", "FRAME_METHODS", "COMMON_OPTIONS", "get_method", "check_method",
+           "method_options"]
 
-# name -> (module, function). Order: baselines first, then the diffusion methods.
-_ENTRIES: Dict[str, Tuple[str, str]] = {
-    "slerp": ("ninb.guidance.baselines", "run_slerp"),
-    "latent-opt": ("ninb.guidance.baselines", "run_latent_opt"),
-    "dno": ("ninb.guidance.baselines", "run_dno"),
-    "condmdi": ("ninb.guidance.frames", "run_condmdi"),
-    "tst": ("ninb.guidance.frames", "run_tst"),
-    "dps": ("ninb.guidance.methods", "run_dps"),
-    "none": ("ninb.guidance.methods", "run_cfg"),
-    "img": ("ninb.guidance.methods", "run_img"),
-    "img-geo": ("ninb.guidance.methods", "run_img"),
-    "img-slerp": ("ninb.guidance.methods", "run_img"),
+# name -> (module, function, the GuidanceConfig fields it reads besides COMMON_OPTIONS). Order:
+# baselines first, then the diffusion methods.
+_IMG = ("geo_scale", "max_step_rms", "guide_frac", "inner_steps", "final_inner_steps", "window")
+_ENTRIES: Dict[str, Tuple[str, str, Tuple[str, ...]]] = {
+    "slerp": ("ninb.guidance.baselines", "run_slerp", ("window",)),
+    "latent-opt": ("ninb.guidance.baselines", "run_latent_opt", ("lo_steps", "lo_lr")),
+    "dno": ("ninb.guidance.baselines", "run_dno", ("dno_steps", "dno_lr", "dno_ode_steps")),
+    "condmdi": ("ninb.guidance.frames", "run_condmdi", ("recon_scale", "max_step_rms")),
+    "tst": ("ninb.guidance.frames", "run_tst", ()),
+    "dps": ("ninb.guidance.methods", "run_dps", ("dps_scale", "max_step_rms")),
+    "none": ("ninb.guidance.methods", "run_cfg", ()),
+    "img": ("ninb.guidance.methods", "run_img", _IMG + ("manifold_scale",)),
+    "img-geo": ("ninb.guidance.methods", "run_img", _IMG),
+    "img-slerp": ("ninb.guidance.methods", "run_img", _IMG + ("slerp_scale",)),
 }
+#: the GuidanceConfig fields every method reads: the sampler's ``eta``, the keyframe loss's
+#: ``loss_weights``, the denoiser's precision and the refinement after any method
+COMMON_OPTIONS: Tuple[str, ...] = ("eta", "loss_weights", "denoiser_precision", "refine_steps")
 
 #: Every method name, in the order tables list them.
 METHODS: Tuple[str, ...] = tuple(_ENTRIES)
@@ -54,6 +60,13 @@ def get_method(method: str) -> Callable[..., Any]:
     """The implementation registered under ``method``."""
     check_method(method)
     if method not in _loaded:
-        mod, attr = _ENTRIES[method]
+        mod, attr, _ = _ENTRIES[method]
         _loaded[method] = getattr(importlib.import_module(mod), attr)
     return _loaded[method]
+
+
+def method_options(method: str) -> Tuple[str, ...]:
+    """The :class:`~ninb.guidance.GuidanceConfig` fields ``method`` reads (its own, then
+    :data:`COMMON_OPTIONS`)."""
+    return _ENTRIES[check_method(method)][2] + COMMON_OPTIONS
+
