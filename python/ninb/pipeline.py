@@ -33,6 +33,7 @@ from .chaining import MAX_LENGTH
 from .device import DeviceArg, resolve_device
 from .errors import KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
+from .guidance.config import MAX_INNER_STEPS, MAX_ITERATIONS
 from .guidance.keys import canonical_keys
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.registry import FRAME_METHODS
@@ -49,10 +50,6 @@ from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
-#: cap on the baselines' optimisation iterations (``lo_steps``, ``dno_steps``; defaults 600, 300).
-MAX_ITERATIONS = 10_000
-#: cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
-MAX_INNER_STEPS = 1_000
 _MAX_FPS = 10_000.0
 _MIN_FPS = 1e-3
 #: keys (root positions, joint targets) further than this from the origin, in metres, are
@@ -198,17 +195,14 @@ class InBetweener:
         seed = check_seed(seed)
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
-        unknown = set(method_kwargs) - set(GuidanceConfig.__dataclass_fields__)
+        unknown = set(method_kwargs) - {f.name for f in dataclasses.fields(GuidanceConfig)}
         if unknown:
             raise NinbValueError(f"unknown guidance options: {', '.join(sorted(unknown))} "
                                  f"(see ninb.guidance.GuidanceConfig)")
-        for name, hi in (("lo_steps", MAX_ITERATIONS), ("dno_steps", MAX_ITERATIONS),
-                         ("dno_ode_steps", self.schedule.num_steps), ("inner_steps", MAX_INNER_STEPS),
-                         ("window", self.window)):
+        # bounds that depend on the model (GuidanceConfig checks the others)
+        for name, hi in (("dno_ode_steps", self.schedule.num_steps), ("window", self.window)):
             if name in method_kwargs:
-                check_int(method_kwargs[name], name, 0 if name in ("inner_steps", "window") else 1, hi)
-        if method_kwargs.get("final_inner_steps") is not None:
-            check_int(method_kwargs["final_inner_steps"], "final_inner_steps", 0, MAX_INNER_STEPS)
+                check_int(method_kwargs[name], name, 0 if name == "window" else 1, hi)
         given = {**self.guidance.to_dict(), **method_kwargs}
         iterations = _ITERATION_OPTIONS.get(method)
         if iterations is not None and iterations not in method_kwargs and iterations not in self.card.get("guidance", {}):

@@ -8,13 +8,15 @@ from typing import Any, ClassVar, Dict, Mapping, Optional
 from .._config import StrictConfig, option
 from ..errors import NinbValueError
 
-__all__ = ["GuidanceConfig", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS"]
+__all__ = ["GuidanceConfig", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS", "MAX_INNER_STEPS"]
 
 DENOISER_PRECISIONS = ("auto", "bf16", "fp32")
 LOSS_TERMS = ("pos", "trans", "rot", "ori", "world")
-#: Cap on every iteration count (inner steps, DNO and latent-optimisation iterations): a
+#: Cap on the optimisers' iteration counts (DNO, latent optimisation, the keyframe refinement): a
 #: typo such as ``lo_steps=6000000`` should fail at once, not run for a day.
-MAX_ITERATIONS = 100_000
+MAX_ITERATIONS = 10_000
+#: Cap on IMG's gradient steps per sampling step (``inner_steps``, ``final_inner_steps``).
+MAX_INNER_STEPS = 1_000
 
 
 def _default_loss_weights() -> Dict[str, float]:
@@ -40,8 +42,8 @@ class GuidanceConfig(StrictConfig):
     max_step_rms: float = option(1.0, lo=0.0, lo_open=True)
     window: int = option(9, lo=0, hi=10_000, doc="half-width of the keyframe weights, frames")
     guide_frac: float = option(0.3, lo=0.0, hi=1.0)
-    inner_steps: int = option(5, lo=1, hi=MAX_ITERATIONS)
-    final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_ITERATIONS,
+    inner_steps: int = option(5, lo=1, hi=MAX_INNER_STEPS)
+    final_inner_steps: Optional[int] = option(40, lo=1, hi=MAX_INNER_STEPS,
                                               doc="IMG methods: final_inner_steps - inner_steps refinement steps (refine.py)")
     refine_steps: int = option(0, lo=0, hi=MAX_ITERATIONS, doc="keyframe refinement after any method (refine.py)")
     dps_scale: float = option(0.25, lo=0.0)
