@@ -306,7 +306,7 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
                  "--out", str(out), "--model", str(tiny_model_dir), "--quiet"]) == 0
     doc = json.loads((out / "run.json").read_text())
     assert doc["seed"] == DEFAULT_SEED == 0 and doc["ninb"] == ninb.__version__
-    assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["samples"] == 1 and doc["length"] == 21
+    assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["n_samples"] == 1 and doc["length"] == 21
     assert doc["options"]["cfg"] == 1.2  # no --cfg: the model's scale for the method, recorded as sampled
     assert doc["input"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
     assert doc["model"]["folder"] == str(Path(tiny_model_dir).resolve()) and len(doc["model"]["sha256"]) == 64

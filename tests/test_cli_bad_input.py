@@ -54,10 +54,10 @@ CASES = [
     (_ib("--frames", "0-10-20"), ["--frames", "'0-10-20'"]),
     (_ib("--frames", "0:3"), ["--frames", "'0:3'"]),
     # numbers
-    (_ib("--frames", "0,20", "--samples", "0"), ["--samples", ">= 1"]),
+    (_ib("--frames", "0,20", "--samples", "0"), ["--samples", "in [1, 4096]"]),
     (_ib("--frames", "0,20", "--samples", "-1"), ["--samples"]),
     (_ib("--frames", "0,20", "--samples", "two"), ["--samples", "integer"]),
-    (_ib("--frames", "0,20", "--steps", "0"), ["--steps", ">= 1"]),
+    (_ib("--frames", "0,20", "--steps", "0"), ["--steps", "in [1, "]),
     (_ib("--frames", "0,20", "--steps", "1.5"), ["--steps", "integer"]),
     (_ib("--frames", "0,20", "--length", "0"), ["--length"]),
     (_ib("--frames", "0,20", "--seed", "-1"), ["--seed"]),

@@ -21,7 +21,7 @@ from typing import Any, Callable, NoReturn, Dict, List, Optional, Sequence, Tupl
 
 from . import train_commands
 from .train_commands import default_data_dir
-from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SEED, SHARED, float_in, frame_list, joint_list
+from .cli_args import FRAMES_HELP, JOINTS_HELP, POS, SHARED, float_in, frame_list, joint_list
 from .device import DEVICE_HELP, device_option
 from .errors import NinbError
 
@@ -104,7 +104,7 @@ def _cmd_inbetween(a: argparse.Namespace) -> int:
         stem = src.stem + "_" + a.method
         if a.cfg is None:
             a.cfg = pipe.default_cfg(a.method)  # recorded in run.json as sampled
-        samples = pipe.inbetween(keys, length=length, n_samples=a.samples, method=a.method, steps=a.steps,
+        samples = pipe.inbetween(keys, length=length, n_samples=a.n_samples, method=a.method, steps=a.steps,
                                  cfg=a.cfg, seed=a.seed, progress=not a.quiet, exact=a.exact, cleanup=a.cleanup,
                                  rig=None if a.rig == "none" else a.rig)
         for i, m in enumerate(samples):
@@ -137,7 +137,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
         from .demo import run_demo
 
     out = _free_dir(Path(a.out) if a.out else Path("ninb-demo"))  # run_demo checks it before loading anything
-    paths = run_demo(a.model, out, n_samples=a.samples, method=a.method, steps=a.steps, seed=a.seed,
+    paths = run_demo(a.model, out, n_samples=a.n_samples, method=a.method, steps=a.steps, seed=a.seed,
                      progress=not a.quiet, record={"options": _options(a)})
     print(f"ninb demo: wrote {len(paths)} files into {out.resolve()}")
     for p in paths:
@@ -168,12 +168,20 @@ def _add_demo(sub: Any) -> None:
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
     d.add_argument("--out", default=None, help="output folder (default: ./ninb-demo); an existing one is never "
                                                "reused: -1, -2, ... is appended")
-    d.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
-    d.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
-    d.add_argument("--steps", type=POS, default=100, help="sampling steps")
-    d.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
+    _sampling_flags(d, ("n_samples",), ("method", "steps", "seed"))
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_cmd_demo)
+
+
+def _sampling_flags(p: argparse.ArgumentParser, outputs: Sequence[str], samples: Optional[Sequence[str]] = None) -> None:
+    """The call's options ``outputs`` and ``samples`` (default: all) as flags, from their one schema
+    (:mod:`ninb.options`)."""
+    from .options import OutputOptions, SampleOptions, add_flags
+
+    add_flags(p, OutputOptions, outputs, flags={"n_samples": "--samples"}, defaults={"n_samples": 4},
+              helps={"n_samples": "number of in-betweens"})
+    add_flags(p, SampleOptions, samples, defaults={"seed": DEFAULT_SEED},
+              helps={"seed": "random seed (recorded in run.json)"})
 
 
 def _add_inbetween(sub: Any) -> None:
@@ -188,27 +196,18 @@ def _add_inbetween(sub: Any) -> None:
     ib.add_argument("--keys", default=None, help="keyframes as a ninb-keyframes JSON document (versions 1 and 2: "
                     "full-body keys, joint positions, root paths, waypoints, facing) instead of INPUT and --frames; "
                     "loaded onto the model's skeleton")
-    ib.add_argument("--samples", type=POS, default=4, help="number of in-betweens")
-    ib.add_argument("--method", default="img", choices=_methods(), help="in-betweening method")
     ib.add_argument("--out", required=True, help="output folder: a new or empty one, or an earlier output set "
                                                  "with --overwrite")
     ib.add_argument("--model", default="bandai-small", help="shipped model name or model folder")
     ib.add_argument("--length", type=POS, default=None,
                     help="output frames (default: last keyframe + 1); beyond the model's window (128 frames for "
                          "bandai-small) overlapping windows are chained, up to 4,096 frames at the model's fps")
-    ib.add_argument("--steps", type=POS, default=100, help="sampling steps")
-    ib.add_argument("--cfg", type=float_in(), default=None,
-                    help="classifier-free guidance scale (default: the model's for the method, model.json 'cfg')")
-    ib.add_argument("--seed", type=SEED, default=DEFAULT_SEED, help="random seed (recorded in run.json)")
     ib.add_argument("--scale", type=float_in(positive=True), default=None,
                     help="file units to metres, e.g. 0.01 for centimetres (default: inferred from the rig's height, "
                          "printed and recorded in run.json)")
     ib.add_argument("--rig", type=rig_option, default="auto", help=RIG_HELP + "; none: the model's skeleton only "
                     "(default: auto; keys on another rig are retargeted onto the model and the outputs back)")
-    ib.add_argument("--exact", action="store_true", help="post-process: hit the keyframes exactly, the correction "
-                                                          "blended in time with the keyframe weights")
-    ib.add_argument("--cleanup", choices=["feet"], default=None, help="post-process: remove foot sliding "
-                                                                    "(contacts pinned by two-bone IK)")
+    _sampling_flags(ib, ("n_samples", "exact", "cleanup"))
     ib.add_argument("--preview", action="store_true", help="also write a preview GIF (and MP4 where ffmpeg is installed) and a 3-D HTML page")
     ib.add_argument("--overwrite", action="store_true", help="replace an earlier output set in --out")
     ib.add_argument("--device", type=device_option, default="cpu", help=DEVICE_HELP)

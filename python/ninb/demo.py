@@ -38,7 +38,7 @@ def demo_keyframes(pipe: InBetweener) -> Keyframes:
     return Keyframes.from_poses(pipe.skeleton, frames, rot, root, fps=pipe.fps, scale=pipe.vae.file_scale)
 
 
-def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: int = 100, seed: int = 0,
+def run_demo(model: str, out: Path, n_samples: int = 4, method: str = "img", steps: Optional[int] = None, seed: int = 0,
              progress: bool = True, record: Optional[Dict[str, Any]] = None) -> List[Path]:
     """Sample the demo and write ``demo_<method>_NN.bvh``, ``preview.gif``, ``preview.html`` and ``run.json``
     into the new folder ``out``, all or nothing (:class:`ninb.outputs.OutputSet`).

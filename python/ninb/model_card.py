@@ -19,23 +19,19 @@ from typing import Any, Dict, Optional
 
 import numpy as np
 
-from ._checks import check_float, check_int
+from ._checks import check_cfg, check_float, check_int
 from .diffusion import NoiseSchedule
 from .errors import CheckpointError, NinbValueError
-from .guidance.config import GuidanceConfig
+from .guidance.config import DEFAULT_CFG, GuidanceConfig
 from .guidance.registry import METHODS
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
 
-__all__ = ["CARD", "DEFAULT_CFG", "MAX_CFG", "ModelFolder", "load_model", "load_frame_model", "check_card",
+__all__ = ["CARD", "DEFAULT_CFG", "ModelFolder", "load_model", "load_frame_model", "check_card",
            "check_cfg_defaults", "load_schedule", "write_card", "demo_poses"]
 
 #: the card's file name in a model folder
 CARD = "model.json"
-#: classifier-free guidance scale of a method the card's ``cfg`` does not name
-DEFAULT_CFG = 1.2
-#: the largest classifier-free guidance scale a card, a call or a request may ask for
-MAX_CFG = 100.0
 _TEXT_FIELDS = ("name", "data", "licence", "description")
 
 
@@ -74,7 +70,7 @@ def check_cfg_defaults(value: Any, where: str) -> Dict[str, float]:
         if method not in METHODS:
             raise CheckpointError(f"{where}: cfg.{method}: unknown method; expected one of {', '.join(METHODS)}")
         try:
-            out[method] = check_float(scale, f"cfg.{method}", 0.0, MAX_CFG, error=CheckpointError)
+            out[method] = check_cfg(scale, f"cfg.{method}", CheckpointError)
         except CheckpointError as e:
             raise CheckpointError(f"{where}: {e}") from None
     return out

@@ -86,7 +86,7 @@ def check_value(cls: Type[StrictConfig], name: str, value: Any, label: Optional[
 
 
 def _flag_type(cls: Type[StrictConfig], s: OptionSpec):
-    parse = int if s.type is int else float
+    parse = {int: int, float: float, str: str}[s.type]
 
     def typed(text: str) -> Any:
         try:
@@ -99,7 +99,7 @@ def _flag_type(cls: Type[StrictConfig], s: OptionSpec):
         except NinbValueError as e:
             raise argparse.ArgumentTypeError(str(e).split(": ", 1)[-1]) from None
 
-    typed.__name__ = "integer" if s.type is int else "number"
+    typed.__name__ = {int: "integer", float: "number", str: "choice"}[s.type]
     return typed
 
 
@@ -113,7 +113,8 @@ def add_flags(parser: argparse.ArgumentParser, cls: Type[StrictConfig], names: O
         text = helps.get(s.name, s.doc)
         if s.type is bool:
             parser.add_argument(flag, dest=s.name, action="store_true", help=text)
-        elif s.type is str:
-            parser.add_argument(flag, dest=s.name, choices=s.choices, default=default, help=text)
+        elif s.choices:  # checked by the schema's rule, the choices listed in the help
+            parser.add_argument(flag, dest=s.name, type=_flag_type(cls, s), default=default,
+                                metavar="{" + ",".join(s.choices) + "}", help=text)
         else:
             parser.add_argument(flag, dest=s.name, type=_flag_type(cls, s), default=default, help=text)

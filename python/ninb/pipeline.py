@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int, check_seed
+from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int
 from ._model_checks import check_skeleton, check_units
 from .chaining import MAX_LENGTH
 from .device import DeviceArg, resolve_device
@@ -40,8 +40,9 @@ from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
 from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
-from .model_card import DEFAULT_CFG, MAX_CFG, check_cfg_defaults, load_frame_model, load_model
+from .model_card import DEFAULT_CFG, check_cfg_defaults, load_frame_model, load_model
 from .models.vae import MotionVAE
+from .options import OutputOptions, SampleOptions
 from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
 from .refinement import refine_motions
 from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, generator_device, row_generators,
@@ -188,11 +189,11 @@ class InBetweener:
     # --- the one validation layer -----------------------------------------------------
     def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
                  batch_invariant: bool = False) -> _Options:
-        check_choice(method, "method", METHODS)
+        o = SampleOptions(method=method, steps=steps, cfg=cfg, seed=seed)  # the schema's bounds (ninb.options)
+        method, seed = o.method, o.seed
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
-        steps = check_int(steps, "steps", 1, self.schedule.num_steps)
-        cfg = self.default_cfg(method) if cfg is None else check_float(cfg, "cfg", 0.0, MAX_CFG)
-        seed = check_seed(seed)
+        steps = check_int(100 if o.steps is None else o.steps, "steps", 1, self.schedule.num_steps)
+        cfg = self.default_cfg(method) if o.cfg is None else o.cfg
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
         unknown = set(method_kwargs) - {f.name for f in dataclasses.fields(GuidanceConfig)}
@@ -246,7 +247,7 @@ class InBetweener:
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
-                       method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                       method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                        progress: bool = False, threads: Union[None, int, str] = None,
                        batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
@@ -339,7 +340,7 @@ class InBetweener:
         return self._reference
 
     def inbetween_batch(self, keysets: Sequence[Keyframes], length: int = 128, n_samples: int = 1,
-                        method: str = "img", steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None,
+                        method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
@@ -365,12 +366,10 @@ class InBetweener:
         """
         if batch_invariant is None:
             batch_invariant = self.device.type == "cpu"
-        exact = check_bool(exact, "exact")
-        if cleanup is not None and cleanup != "feet":
-            raise NinbValueError(f"cleanup: expected None or 'feet', got {cleanup!r}")
+        out_opts = OutputOptions(n_samples=n_samples, exact=exact, cleanup=cleanup)
+        n_samples, exact, cleanup = out_opts.n_samples, out_opts.exact, out_opts.cleanup
         opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
         length = check_int(length, "length", 1, error=KeyframeError)
-        n_samples = check_int(n_samples, "n_samples", 1, MAX_ROWS)
         snap_keys = check_bool(snap_keys, "snap_keys")
         if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence):
             raise KeyframeError(f"keysets: expected a list of ninb.Keyframes, got {type(keysets).__name__}")
@@ -426,7 +425,7 @@ class InBetweener:
         return out
 
     def inbetween(self, keyframes: Keyframes, length: int = 128, n_samples: int = 1, method: str = "img",
-                  steps: int = 100, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
+                  steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None, progress: bool = False,
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
@@ -460,7 +459,7 @@ class InBetweener:
         at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
         latent, 40 occasionally overshot before converging (docs/evaluation.md).
         """
-        opts = self._options("img", 1, 1.2, 0, False, threads, method_kwargs)
+        opts = self._options("img", 1, DEFAULT_CFG, 0, False, threads, method_kwargs)
         steps = check_int(steps, "steps", 0, MAX_ITERATIONS)
         return refine_motions(self, keysets, samples, steps, opts)
 

@@ -37,6 +37,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .._checks import CFG_RANGE
+from ..guidance.config import DEFAULT_CFG
 from .._config import SEED_MAX, StrictConfig, option
 from ..errors import NinbValueError
 from .settings import SETTING_NAMES
@@ -61,7 +63,7 @@ class ProtocolParams(StrictConfig):
     n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
     repeats: int = option(3, lo=1, hi=1000)
     steps: int = option(100, lo=1, hi=100_000)
-    cfg: Optional[float] = option(None, lo=0.0)  # None: each method at the model's scale (InBetweener.default_cfg)
+    cfg: Optional[float] = option(None, lo=CFG_RANGE[0], hi=CFG_RANGE[1])  # None: each method at the model's scale (InBetweener.default_cfg)
     mm_conditions: int = option(32, lo=0)
     mm_samples: int = option(4, lo=2, hi=64)
     subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
@@ -86,7 +88,7 @@ class ProtocolParams(StrictConfig):
 
 PROTOCOLS: Dict[str, ProtocolParams] = {
     "standard": ProtocolParams(),
-    "paper": ProtocolParams(repeats=10, steps=1000, cfg=1.2, mm_conditions=100, mm_samples=10,
+    "paper": ProtocolParams(repeats=10, steps=1000, cfg=DEFAULT_CFG, mm_conditions=100, mm_samples=10,
                             subset_windows=1_000_000, dno_repeats=1000, dno_mm_conditions=100),
     "quick": ProtocolParams(n_windows=16, repeats=2, steps=20, mm_conditions=4, mm_samples=2, subset_windows=16,
                             refine_steps=10, dno_steps=5, dno_ode_steps=4, lo_steps=50, kid_subsets=10),

@@ -8,8 +8,10 @@ from typing import Any, ClassVar, Dict, Mapping, Optional
 from .._config import StrictConfig, option
 from ..errors import NinbValueError
 
-__all__ = ["GuidanceConfig", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS", "MAX_INNER_STEPS"]
+__all__ = ["GuidanceConfig", "DEFAULT_CFG", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS", "MAX_INNER_STEPS"]
 
+#: classifier-free guidance scale of a method a model card's ``cfg`` does not name (the paper's)
+DEFAULT_CFG = 1.2
 DENOISER_PRECISIONS = ("auto", "bf16", "fp32")
 LOSS_TERMS = ("pos", "trans", "rot", "ori", "world")
 #: Cap on the optimisers' iteration counts (DNO, latent optimisation, the keyframe refinement): a

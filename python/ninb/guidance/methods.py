@@ -27,7 +27,7 @@ import torch
 
 from ..diffusion import DDIMSampler, Generators, NoiseSchedule
 from .conditioning import KeyframeBatch
-from .config import GuidanceConfig
+from .config import DEFAULT_CFG, GuidanceConfig
 from .refine import refine_count, refine_latent
 from .registry import METHODS, check_method, get_method
 from .steps import make_denoiser, polyak_step
@@ -83,7 +83,7 @@ def _default_generator(device: torch.device) -> torch.Generator:
 
 
 def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch, steps: int = 100,
-               cfg_scale: float = 1.2, generator: Generators = None,
+               cfg_scale: float = DEFAULT_CFG, generator: Generators = None,
                gcfg: Optional[GuidanceConfig] = None, progress: bool = False,
                frame_models: Any = None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Run ``method`` on a keyframe batch -> (local rotations (B, T, J, 4), root positions (B, T, 3))

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from typing import Any, Dict, List, Literal, Optional
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSchema
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSchema, create_model
 from typing_extensions import Annotated
 
-from .._checks import SEED_MAX, check_seed
-from ..guidance.methods import METHODS
+from ..options import OutputOptions, SampleOptions, check_value, specs
 from ..keyframes_json import schema as keyframes_schema
 
 __all__ = ["Options", "InbetweenRequest", "InbetweenAnswer", "JobStatus", "ErrorBody", "keyframes_doc_schema"]
@@ -22,31 +21,36 @@ def keyframes_doc_schema() -> Dict[str, Any]:
     return s
 
 
-Method = Literal[METHODS]  # type: ignore[valid-type]
+def _field(cls, spec):
+    """The request field of option ``spec`` of ``cls``: its type, default and bounds (the bounds in
+    the OpenAPI schema too), checked by the schema's own rule (:func:`ninb.options.check_value`),
+    so the service refuses what the API refuses, in the same words."""
+    base = Literal[spec.choices] if spec.choices else spec.type  # type: ignore[valid-type]
+    bounds = {k: v for k, v in (("ge", spec.lo), ("le", spec.hi)) if v is not None and spec.type in (int, float)}
+    tp = Annotated[base, Field(**bounds)] if bounds else base
+    if spec.optional:
+        tp = Optional[tp]
+
+    def check(value: Any) -> Any:
+        return value if value is None and spec.optional else check_value(cls, spec.name, value)
+
+    return Annotated[tp, BeforeValidator(check)], Field(spec.default, description=spec.doc)
 
 
-#: a seed, checked by the rule the API and the CLI use (ninb._checks.check_seed)
-Seed = Annotated[Optional[Annotated[int, Field(ge=0, le=SEED_MAX)]], BeforeValidator(check_seed)]
-
-
-class Options(BaseModel):
-    """Sampling options; caps (samples, steps, frames) are the server's limits in ``/v1/model``.
-
-    Strict: a value of another JSON type is refused, never converted (``"4"`` is not 4, ``true``
+class _Strict(BaseModel):
+    """Strict: a value of another JSON type is refused, never converted (``"4"`` is not 4, ``true``
     is not 1, ``"yes"`` is not true), as :class:`ninb.InBetweener` refuses it."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
     length: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="output frames at the keys' fps (default: last key + 1)")
-    n_samples: int = Field(1, ge=1, le=2**31 - 1, description="motions to sample")
-    method: Method = Field("img", description="sampling / guidance method")
-    steps: Optional[int] = Field(None, ge=1, le=2**31 - 1, description="sampler steps (default: the server's default_steps)")
-    cfg: Optional[float] = Field(None, ge=-100.0, le=100.0, allow_inf_nan=False,
-                                 description="classifier-free guidance scale (default: the model's for the method, /v1/model)")
-    seed: Seed = Field(None, description="same seed, same motions; an integer in [0, 2**64)")
-    exact: bool = Field(False, description="post-process: make constrained joints hit their keys")
-    cleanup: Optional[Literal["feet"]] = Field(None, description="post-process: remove foot sliding")
     format: Optional[Literal["json", "bvh"]] = Field(None, description="answer as ninb-keyframes documents or BVH text (default: json for JSON keys, bvh for a BVH upload)")
+
+
+#: the request's sampling options: the fields of ninb.options' SampleOptions and OutputOptions (caps
+#: such as max_samples and max_steps are the server's limits in ``/v1/model``)
+Options = create_model("Options", __base__=_Strict, __doc__="Sampling options of a request (ninb.options).",
+                       **{s.name: _field(cls, s) for cls in (SampleOptions, OutputOptions) for s in specs(cls)})
 
 
 KeyframesDoc = Annotated[Dict[str, Any], WithJsonSchema(keyframes_doc_schema())]
