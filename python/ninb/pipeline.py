@@ -15,7 +15,6 @@ that fit :attr:`InBetweener.memory_budget`, each row with its own generator seed
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import secrets
 import threading
@@ -27,8 +26,8 @@ import numpy as np
 import torch
 
 from . import threads as _threads
-from ._checks import SEED_MAX, check_bool, check_choice, check_float, check_int
-from ._model_checks import check_skeleton, check_units
+from ._checks import SEED_MAX, check_bool, check_choice, check_int
+from ._model_checks import check_keyframes, model_length
 from .chaining import MAX_LENGTH
 from .device import DeviceArg, resolve_device
 from .errors import KeyframeError, NinbValueError
@@ -43,7 +42,7 @@ from .keyframes import Keyframes
 from .model_card import DEFAULT_CFG, check_cfg_defaults, load_frame_model, load_model
 from .models.vae import MotionVAE
 from .options import OutputOptions, SampleOptions
-from .motion import FPS_TOLERANCE, Motion, inverse_transform, same_fps
+from .motion import Motion, inverse_transform, same_fps
 from .refinement import refine_motions
 from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, generator_device, row_generators,
                         sample_chained, sample_rows)
@@ -51,31 +50,9 @@ from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, 
 __all__ = ["InBetweener", "MAX_ROWS", "MAX_LENGTH", "MAX_ITERATIONS", "MAX_INNER_STEPS", "DEFAULT_MEMORY_BUDGET",
            "DEFAULT_CFG", "ROW_BLOCK", "row_generators"]
 
-_MAX_FPS = 10_000.0
-_MIN_FPS = 1e-3
-#: keys (root positions, joint targets) further than this from the origin, in metres, are
-#: refused before sampling: float32 sampling of such distances overflows into NaN
-MAX_POSITION = 1e5
 #: the methods whose ``steps`` is their count of optimisation iterations, and the guidance
 #: option that overrides it
 _ITERATION_OPTIONS = {"dno": "dno_steps", "latent-opt": "lo_steps"}
-def _model_length(length: int, scale: float) -> int:
-    """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
-    return int(math.ceil((length - 1) * scale - 1e-9)) + 1
-
-
-def _check_positions(keys: Keyframes, name: str) -> None:
-    """Root positions and joint targets within :data:`MAX_POSITION` metres of the origin."""
-    parts = [("root_pos", keys.root_pos[keys.root_mask] if keys.root_mask is not None else keys.root_pos)]
-    if keys.joint_mask is not None and keys.positions is not None:
-        used = keys.joint_mask & ~keys.full_keys[:, None]
-        used[:, 0] = False
-        parts.append(("positions", keys.positions[used]))
-    for what, values in parts:
-        far = np.abs(values) > MAX_POSITION
-        if far.any():
-            raise KeyframeError(f"{name}.{what}: {float(values[far][0]):.3g} m is beyond {MAX_POSITION:g} m from the "
-                                "origin (a unit mix-up? positions are in metres)")
 
 
 @dataclass(frozen=True)
@@ -215,35 +192,7 @@ class InBetweener:
 
     def _check_keyframes(self, keyframes: Keyframes, length: int, snap_keys: bool, name: str) -> np.ndarray:
         """Checks one keyframe set against the model; returns its frames on the model's grid."""
-        if not isinstance(keyframes, Keyframes):
-            raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
-        check_skeleton(keyframes.skeleton, self.skeleton, name)
-        fps = check_float(keyframes.fps, f"{name}.fps", _MIN_FPS, _MAX_FPS, error=KeyframeError)
-        check_units(keyframes, self.skeleton, name)
-        _check_positions(keyframes, name)
-        scale = 1.0 if same_fps(fps, self.fps) else self.fps / fps
-        if (length - 1) * scale + 1 > MAX_LENGTH:
-            raise KeyframeError(
-                f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
-                f"{self.fps:g} fps; at most {MAX_LENGTH} are supported (join longer shots from several requests)")
-        model_len = _model_length(length, scale)
-        frames = keyframes.frames
-        if frames.max() >= length:
-            raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
-        exact = frames * scale
-        on_grid = np.round(exact).astype(np.int64)
-        # a BVH frame time is written rounded (1/120 s as 0.0083333): rates within FPS_TOLERANCE
-        # of each other are one grid, so a key that close to a model frame (at most 0.01 frame) is on it
-        off = np.abs(exact - on_grid) > np.clip(FPS_TOLERANCE * exact, 1e-6, 0.01)
-        if off.any() and not snap_keys:
-            raise KeyframeError(
-                f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {self.fps:g} fps frames "
-                f"(at model frames {[round(float(x), 3) for x in exact[off]]}); move them to multiples of "
-                f"{fps / self.fps:g}, or pass snap_keys=True to place them on the nearest model frame "
-                f"(up to {0.5 / self.fps * 1000:.0f} ms away)")
-        if len(np.unique(on_grid)) != len(on_grid):
-            raise KeyframeError(f"{name}.frames: {frames.tolist()} collide after resampling to {self.fps:g} fps")
-        return on_grid
+        return check_keyframes(keyframes, length, snap_keys, name, self.skeleton, self.fps, MAX_LENGTH)
 
     # --- batch form on canonical windows -------------------------------------------
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
@@ -381,7 +330,7 @@ class InBetweener:
                                  f"in-betweens per call; call again with another seed for more")
         grids = [self._check_keyframes(k, length, snap_keys, "keyframes" if len(keysets) == 1 else f"keysets[{i}]")
                  for i, k in enumerate(keysets)]
-        model_len = max(_model_length(length, 1.0 if same_fps(k.fps, self.fps) else self.fps / k.fps) for k in keysets)
+        model_len = max(model_length(length, 1.0 if same_fps(k.fps, self.fps) else self.fps / k.fps) for k in keysets)
         if len(keysets) * n_samples * model_len > MAX_ROWS * self.window:
             raise NinbValueError(f"n_samples: {len(keysets)} sets x {n_samples} samples x {model_len} frames is more "
                                  f"than {MAX_ROWS * self.window:,} output frames per call; ask for fewer samples")
