@@ -9,6 +9,7 @@ import torch
 
 from data_paths import needs_data
 from model_fixtures import walk_motion
+
 from ninb.data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
 from ninb.errors import NinbValueError
 from ninb.keyframes import Keyframes

@@ -13,6 +13,7 @@ from ninb.motion import Motion, Skeleton
 
 from data_paths import BANDAI_FIXTURES
 from model_fixtures import smooth_miss
+
 from test_contacts import sway  # the synthetic sliding the contact tests use
 
 WALK = BANDAI_FIXTURES / "dataset-2_walk_normal_003.bvh"

@@ -34,7 +34,8 @@ class SampleOptions(StrictConfig):
 
     method: str = option("img", choices=METHODS, doc="in-betweening method")
     steps: Optional[int] = option(None, lo=1, hi=MAX_STEPS,
-                                  doc="sampler steps (default: the model's sampler, model.json 'sampler')")
+                                  doc="sampling steps (default: the model's default sampler, model.json 'sampler'; 100: "
+                                      "the sampler its guidance was tuned at; docs/sampling.md)")
     cfg: Optional[float] = option(None, lo=CFG_RANGE[0], hi=CFG_RANGE[1],
                                   doc="classifier-free guidance scale (default: the model's for the method, "
                                       "model.json 'cfg')")

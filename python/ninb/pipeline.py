@@ -44,6 +44,7 @@ from .models.vae import MotionVAE
 from .options import OutputOptions, SampleOptions
 from .motion import Motion, inverse_transform, same_fps
 from .refinement import refine_motions
+from .sampling import REFERENCE_STEPS, SamplerDefaults, check_sampler
 from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, generator_device, row_generators,
                         sample_chained, sample_rows)
 
@@ -101,6 +102,8 @@ class InBetweener:
         self.directory = directory
         where = str(Path(directory) / "model.json") if directory is not None else "card"
         self.cfg_defaults = check_cfg_defaults(self.card.get("cfg", {}), where)
+        self.sampler = (check_sampler(self.card["sampler"], where, self.schedule.num_steps, self.guidance)
+                        if "sampler" in self.card else SamplerDefaults())
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
@@ -133,6 +136,12 @@ class InBetweener:
         (EVAL.md), else :data:`DEFAULT_CFG`."""
         check_choice(method, "method", METHODS)
         return self.cfg_defaults.get(method, DEFAULT_CFG)
+
+    @property
+    def default_steps(self) -> int:
+        """The sampling steps of a call that passes ``steps=None`` (the default): the model card's
+        ``sampler.steps`` (:mod:`ninb.sampling`), else 100."""
+        return self.sampler.steps
 
     @property
     def skeleton(self):
@@ -169,7 +178,10 @@ class InBetweener:
         o = SampleOptions(method=method, steps=steps, cfg=cfg, seed=seed)  # the schema's bounds (ninb.options)
         method, seed = o.method, o.seed
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
-        steps = check_int(100 if o.steps is None else o.steps, "steps", 1, self.schedule.num_steps)
+        steps = o.steps
+        if steps is None:  # the default sampler is a DDIM one; the optimisers keep their iteration count
+            steps = REFERENCE_STEPS if method in _ITERATION_OPTIONS else self.sampler.steps
+        steps = check_int(steps, "steps", 1, self.schedule.num_steps)
         cfg = self.default_cfg(method) if o.cfg is None else o.cfg
         progress = check_bool(progress, "progress")
         setting = _threads.resolve(threads, self.threads)
@@ -181,7 +193,8 @@ class InBetweener:
         for name, hi in (("dno_ode_steps", self.schedule.num_steps), ("window", self.window)):
             if name in method_kwargs:
                 check_int(method_kwargs[name], name, 0 if name == "window" else 1, hi)
-        given = {**self.guidance.to_dict(), **method_kwargs}
+        # the card's guidance, its default sampler's settings at that sampler's steps, the call's options
+        given = {**self.guidance.to_dict(), **self.sampler.overrides(steps), **method_kwargs}
         iterations = _ITERATION_OPTIONS.get(method)
         if iterations is not None and iterations not in method_kwargs and iterations not in self.card.get("guidance", {}):
             given[iterations] = steps  # `steps` bounds the work of every method, the optimisers' too
@@ -208,8 +221,9 @@ class InBetweener:
                 partial keys the constraint tensor (B, T, 4J + 4) of
                 :func:`ninb.guidance.conditioning.pack_partial`.
             method: one of :data:`ninb.guidance.METHODS`.
-            steps, cfg: sampler steps and classifier-free guidance scale (``None``: the
-                model's for the method, :meth:`default_cfg`).
+            steps: DDIM steps (``None``: the model's default sampler, :attr:`default_steps`; at
+                that count the card's ``sampler.guidance`` applies too, :mod:`ninb.sampling`).
+            cfg: classifier-free guidance scale (``None``: the model's for the method, :meth:`default_cfg`).
             seed: row k draws from a generator seeded from ``(seed, 0, k)`` (same seed, same
                 rows; ``None``: a fresh random seed).
             threads: intra-op threads (see :mod:`ninb.threads`).
@@ -308,7 +322,10 @@ class InBetweener:
         nearest one instead of raising). Post-processes, on any method's output: ``exact=True``
         sets the keyed joints exactly (blended in time with the keyframe weights), then
         ``cleanup="feet"`` pins foot contacts by two-bone IK (``ninb.guidance.postprocess``).
-        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`).
+        ``cfg=None`` samples at the model's scale for the method (:meth:`default_cfg`); ``steps=None``
+        with the model's default sampler (:attr:`default_steps` DDIM steps and, at that count, the
+        card's ``sampler.guidance``; :mod:`ninb.sampling`); ``steps=100`` is the sampler the card's
+        ``guidance`` was chosen at.
         Keys on another humanoid rig are retargeted onto the model's skeleton and the outputs back
         onto theirs (``rig``: ``"auto"`` detects the joint map, or a preset name, a
         :class:`ninb.JointMap`, a map file; ``None`` takes the model's skeleton only; docs/rigs.md).
@@ -411,6 +428,16 @@ class InBetweener:
         opts = self._options("img", 1, DEFAULT_CFG, 0, False, threads, method_kwargs)
         steps = check_int(steps, "steps", 0, MAX_ITERATIONS)
         return refine_motions(self, keysets, samples, steps, opts)
+
+    def export_onnx(self, out_dir: Union[str, os.PathLike], steps: Optional[int] = None, cfg: Optional[float] = None,
+                    opset: int = 17, overwrite: bool = False) -> Path:
+        """Write this model as ONNX for runtimes without Python (``rust/ninb-runtime``, docs/runtime.md):
+        the CFG denoiser step, the decoder and ``manifest.json`` (:func:`ninb.export.export_onnx`).
+        ``steps`` defaults to the model's default sampler's, ``cfg`` to its scale for method
+        ``none``; ``opset`` 17 or 15 (Unity). Returns the manifest's path."""
+        from .export import export_onnx
+
+        return export_onnx(self, out_dir, steps=steps, cfg=cfg, opset=opset, overwrite=overwrite)
 
     def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 100,
                threads: Union[None, int, str] = None, **method_kwargs) -> List[Motion]:

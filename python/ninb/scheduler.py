@@ -18,14 +18,12 @@ import numpy as np
 import torch
 
 from . import threads as _threads
+from ._checks import MAX_ROWS
 from .chaining import WindowJob, chain
 
 __all__ = ["MAX_ROWS", "ROW_BLOCK", "DEFAULT_MEMORY_BUDGET", "Row", "row_generators", "generator_device",
            "chunk_rows", "plan_runs", "sample_rows", "sample_chained"]
 
-#: most batch rows (keyframe sets x n_samples) one call returns: the outputs alone are
-#: about 90 kB per 128-frame sample, so 4096 rows are ~0.4 GB of Motions.
-MAX_ROWS = 4096
 #: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
 #: (the last block padded): CPU matrix kernels round differently for other batch sizes.
 #: Four rows: a 4-sample call (the demo's) is one block on one core, which a competing process

@@ -54,7 +54,8 @@ class NINB_OT_generate(bpy.types.Operator):
                            description="keyed frames to send, e.g. 1,41,81 (empty: every frame with a keyframe)")
     n_samples: IntProperty(name="Samples", default=2, min=1, max=64)
     method: EnumProperty(name="Method", items=[(m, m, "") for m in METHODS], default="img")
-    steps: IntProperty(name="Steps", default=50, min=1, max=1000)
+    steps: IntProperty(name="Steps", default=0, min=0, max=1000,
+                       description="sampler steps (0: the server's default, the model's default sampler)")
     seed: IntProperty(name="Seed", default=-1, min=-1, description="-1: a new random seed")
     exact: bpy.props.BoolProperty(name="Hit keys exactly", default=True,
                                   description="post-process the samples so the keyed poses are met exactly")
@@ -86,6 +87,15 @@ class NINB_OT_generate(bpy.types.Operator):
         url = prefs.server_url.strip() or client.local_server(prefs.python, prefs.model)
         info = client.get(url, "/v1/model", prefs.api_key)
         joints, parents = info["skeleton"]["joints"], info["skeleton"]["parents"]
+        if self.axis_forward.strip("-") == self.axis_up.strip("-"):
+            raise ValueError("BVH forward and up must be different axes")
+        conv = rig.bvh_axes(self.axis_forward, self.axis_up)
+        skeleton = {"joints": joints, "parents": parents}
+        if not all(n in arm.pose.bones for n in joints):
+            # another rig (Mixamo, a studio skeleton): its own hierarchy goes with the keys and the
+            # answer comes back on it
+            joints, parents, offsets = rig.armature_skeleton(arm, conv, self.to_metres)
+            skeleton = {"joints": joints, "parents": parents, "offsets": offsets}
         if self.frames.strip():
             try:
                 frames = sorted({int(x) for x in self.frames.replace(" ", "").split(",") if x})
@@ -95,9 +105,6 @@ class NINB_OT_generate(bpy.types.Operator):
             frames = rig.keyed_frames(action)
         if len(frames) < 1:
             raise ValueError("the action has no keyframes")
-        if self.axis_forward.strip("-") == self.axis_up.strip("-"):
-            raise ValueError("BVH forward and up must be different axes")
-        conv = rig.bvh_axes(self.axis_forward, self.axis_up)
         scene = context.scene
         start = frames[0]
         here = scene.frame_current
@@ -111,9 +118,11 @@ class NINB_OT_generate(bpy.types.Operator):
             scene.frame_set(here)
         fps = scene.render.fps / scene.render.fps_base
         doc = {"format": "ninb-keyframes", "version": 1, "fps": fps, "units": {"length": "m", "rotation": "quaternion"},
-               "skeleton": {"joints": joints, "parents": parents}, "keys": keys}
-        body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method, "steps": self.steps,
+               "skeleton": skeleton, "keys": keys}
+        body = {"keyframes": doc, "n_samples": self.n_samples, "method": self.method,
                 "length": frames[-1] - start + 1, "format": "json", "exact": bool(self.exact)}
+        if self.steps > 0:
+            body["steps"] = self.steps
         if self.seed >= 0:
             body["seed"] = self.seed
         answer = client.post(url, "/v1/inbetween", body, prefs.api_key)

@@ -48,10 +48,10 @@ import torch
 
 from ..errors import KeyframeError
 from ..ops.geometry import nlerp_quats, quat_to_matrix, sixd_to_matrix
-from .keys import (key_feature_dim, key_features_from_raw, pack_partial,  # noqa: F401
+from .keys import (key_feature_dim, key_feature_stats, key_features_from_raw, pack_partial,  # noqa: F401
                    partial_channels, raw_key_features, root_position_channels, unpack_partial)
 
-__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw",
+__all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw", "key_feature_stats",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
            "unpack_partial", "partial_channels", "token_features", "reads_channel_masks", "root_position_channels"]
 

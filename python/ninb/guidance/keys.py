@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 __all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial", "key_feature_dim",
-           "root_position_channels", "key_features_from_raw", "raw_key_features"]
+           "root_position_channels", "key_feature_stats", "key_features_from_raw", "raw_key_features"]
 
 
 def partial_channels(n_joints: int) -> int:
@@ -63,6 +63,11 @@ def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
     mean = torch.cat([lm[:, 0:3].reshape(-1), lm[:, 6:12].reshape(-1), vae.global_mean[:9]])
     std = torch.cat([ls[:, 0:3].reshape(-1), ls[:, 6:12].reshape(-1), vae.global_std[:9]])
     return mean.to(dtype), std.to(dtype)
+
+
+def key_feature_stats(vae, dtype: torch.dtype = torch.float32) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The (mean, std) (F,) that z-score the key features (slices of the VAE's feature statistics)."""
+    return _feature_slices(vae, dtype)
 
 
 def key_features_from_raw(vae, raw: torch.Tensor) -> torch.Tensor:
