@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import asyncio
-import hmac
 import time
 from contextlib import asynccontextmanager
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, Tuple
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -24,16 +23,10 @@ from ..rig.adapter import check_rig
 from ..rig.commands import own_skeleton_doc
 from .config import ServeConfig
 from .engine import Engine, RequestError, Work
+from .limits import Limits, error_response as _error
 from .schemas import ErrorBody, InbetweenAnswer, InbetweenRequest, JobStatus, Options, keyframes_doc_schema
 
 __all__ = ["create_app"]
-
-_EXEMPT = ("/health", "/")  # probes work without the key, and the page (its API calls send the key)
-
-
-def _error(status: int, field: str, detail: str, headers: Optional[Dict[str, str]] = None) -> JSONResponse:
-    return JSONResponse({"status": status, "field": field, "detail": detail}, status_code=status, headers=headers)
-
 
 def _loc(loc) -> str:
     parts = [str(p) for p in loc if p not in ("body",)]
@@ -65,57 +58,6 @@ def _runnable_methods(pipe) -> list:
     from ..eval.settings import default_methods
 
     return [m for m in default_methods(pipe) if m != "real"]
-
-class _Limits:
-    """Pure ASGI middleware: body size cap (413) and API key (401), before any route reads the body."""
-
-    def __init__(self, app, config: ServeConfig) -> None:
-        self.app, self.config = app, config
-        self.key = config.api_key.encode() if config.api_key else None
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
-            return await self.app(scope, receive, send)
-        headers = {k.decode("latin-1").lower(): v for k, v in scope.get("headers", [])}
-        if self.key is not None and scope.get("path") not in _EXEMPT:
-            given = headers.get("x-api-key")
-            auth = headers.get("authorization", b"")
-            if given is None and auth[:7].lower() == b"bearer ":
-                given = auth[7:].strip()
-            if given is None or not hmac.compare_digest(given, self.key):
-                return await _error(401, "api_key", "missing or wrong API key (send `Authorization: Bearer KEY` or `X-API-Key: KEY`)",
-                                    {"WWW-Authenticate": "Bearer"})(scope, receive, send)
-        cap = self.config.max_body_bytes
-        cl = headers.get("content-length")
-        if cl is not None:
-            try:
-                n = int(cl)
-            except ValueError:
-                return await _error(400, "content-length", "not an integer")(scope, receive, send)
-            if n > cap:
-                return await _error(413, "body", f"{n} bytes; at most max_body_bytes={cap}")(scope, receive, send)
-        seen = 0
-        body_done = False
-        deadline = time.monotonic() + self.config.read_timeout_s
-
-        async def limited():
-            nonlocal seen, body_done
-            if body_done:  # the app polls for a disconnect: no deadline on that
-                return await receive()
-            try:
-                msg = await asyncio.wait_for(receive(), max(0.0, deadline - time.monotonic()))
-            except asyncio.TimeoutError:
-                raise StarletteHTTPException(408, f"body: not received within read_timeout_s="
-                                                  f"{self.config.read_timeout_s:g} s") from None
-            if msg["type"] == "http.request":
-                seen += len(msg.get("body", b""))
-                if seen > cap:
-                    raise StarletteHTTPException(413, f"body: more than max_body_bytes={cap} bytes")
-                body_done = not msg.get("more_body", False)
-            return msg
-
-        return await self.app(scope, limited, send)
-
 
 class Service:
     """The state behind the routes: the engine, the job table, request parsing, answers."""
@@ -334,7 +276,7 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
 
     app = FastAPI(title="ninb serve", version="1", lifespan=lifespan,
                   description="Generative motion in-betweening over HTTP. Keyframes use the ninb-keyframes v1 schema.")
-    app.add_middleware(_Limits, config=config)
+    app.add_middleware(Limits, config=config)
 
     def svc() -> Service:
         s = state.get("service")
