@@ -86,7 +86,7 @@ def test_onnxruntime_matches_torch(tiny_pipe, masked_pipe, tmp_path, opset, whic
     _, kb = _batch(pipe)
     feats, mask = kb.feats.numpy().astype(np.float32), kb.mask.float().numpy()
     gcfg = dataclasses.replace(pipe.guidance, denoiser_precision="fp32")
-    denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, 1.7, gcfg, keep=kb.feat_keep, num_timesteps=1000)
+    denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, 1.7, gcfg, keep=kb.feat_keep)
     rng = np.random.default_rng(0)
     with torch.no_grad():
         for t in (999, 500, 3):  # one guided step at three noise levels

@@ -52,8 +52,7 @@ def reference_inbetween(pipe: Any, keyframes: Keyframes, noise: np.ndarray, leng
     gcfg = dataclasses.replace(sampler_guidance(pipe, steps), denoiser_precision="fp32")
     sampler = DDIMSampler(pipe.schedule, steps, eta=gcfg.eta)
     with torch.no_grad():
-        denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, cfg, gcfg, keep=kb.feat_keep,
-                                num_timesteps=pipe.schedule.num_steps)
+        denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, cfg, gcfg, keep=kb.feat_keep)
         z = sampler.sample(denoise, (n, pipe.vae.latent_dim), z_T=torch.from_numpy(noise))
         q, r = pipe.vae.decode_arrays(pipe.vae.denormalize_latent(z), torch.arange(pipe.window, dtype=torch.float32))
     out = []
