@@ -7,17 +7,17 @@ with ninb's thread policy off (torch's defaults) and on, in one run.
 Each policy runs in its own long-lived worker process (OpenMP reads its wait policy once,
 when torch loads, so the policy cannot be switched inside one process): ``torch`` is the
 previous default path, torch's own threads and waits (``NINB_THREADS=off``) on one 4-row run
-(``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on today's 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
+(``batch_invariant=False``); ``off`` is ``NINB_THREADS=off`` on the 4-row blocks; ``one`` is ``NINB_THREADS=1`` (one
 thread per block, passive waits: the same threads, waits and bits as the default); ``on`` is the
 default (``auto``); ``before`` is the
-code as issue 18 found it, an older ninb installed elsewhere (``--before PATH``: ``pip install --no-deps
+code of an older ninb installed elsewhere (``--before PATH``: ``pip install --no-deps
 --target PATH`` of its wheel) with its own shipped model and defaults (torch's threads and waits: it had no
-thread policy). A policy may name the model it runs, ``POLICY:MODEL`` (``on:runs/v1model`` is today's default
+thread policy). A policy may name the model it runs, ``POLICY:MODEL`` (``on:runs/v1model`` is the default
 on the v1 weights, which ``before`` ships, so the two differ in the code only). Rounds interleave the cells
 (off/idle, off/loaded, on/idle, on/loaded) so drifting background load hits all alike;
 "loaded" starts ``python -c "while True: pass"`` just before the call and kills it after.
 Reported: per cell the median wall time and the worker's CPU time per call, the 1-minute
-load average seen before each call, and the ratios loaded/idle. The target (issue 18) is
+load average seen before each call, and the ratios loaded/idle. The target is
 loaded <= 1.6x idle with the policy on, and idle with the policy on not slower than off.
 """
 
