@@ -263,6 +263,7 @@ def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
     assert dit.cast_copy(torch.bfloat16) is a
     assert all(p.dtype == torch.bfloat16 for p in a.parameters())
     w = dit.final.linear.bias
+    saved = w.detach().clone()
     with torch.no_grad():
         w.add_(1.0)
     try:
@@ -271,7 +272,7 @@ def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
         torch.testing.assert_close(b.final.linear.bias.float(), w.detach(), rtol=1e-2, atol=1e-2)
     finally:
         with torch.no_grad():
-            w.sub_(1.0)
+            w.copy_(saved)  # bit for bit: the session's model is shared with every later test
 
 
 def test_world_loss_term_is_the_keyframe_error_metric(vae):

@@ -280,7 +280,7 @@ def test_bad_lengths_raise_typed_errors_naming_length(tiny_pipe, walk):
         with pytest.raises(KeyframeError, match=r"length.*at most 4096"):
             tiny_pipe.inbetween(keys, length=bad, method="slerp")
     m60 = walk.resample(60.0)
-    with pytest.raises(KeyframeError, match=r"length: 8193 frames at 60 fps is 4097"):
+    with pytest.raises(KeyframeError, match=r"length: 8193 frames at 60 fps is 4,097"):
         tiny_pipe.inbetween(ninb.Keyframes.from_motion(m60, [0, 20]), length=8193, method="slerp")
     tiny_pipe.inbetween(keys, length=MAX_LENGTH, method="slerp")  # the limit itself is fine
     with pytest.raises(NinbValueError, match="n_samples"):

@@ -58,7 +58,7 @@ def check_keyframes(keyframes, length: int, snap_keys: bool, name: str, skeleton
     scale = 1.0 if same_fps(fps, model_fps) else model_fps / fps
     if (length - 1) * scale + 1 > max_length:
         raise KeyframeError(
-            f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:.0f} frames at the model's "
+            f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
             f"{model_fps:g} fps; at most {max_length} are supported (join longer shots from several requests)")
     frames = keyframes.frames
     if frames.max() >= length:

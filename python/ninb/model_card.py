@@ -219,9 +219,10 @@ def demo_poses(ds) -> list:
     if len(idx) < 2:
         idx = list(range(min(2, len(ds))))
     picks = [idx[0], idx[len(idx) // 2]] if idx else []
+    clips = ds.manifest.get("clips", [])
     return [{"local_rot": ds.local_rot[i, 0].double().numpy().round(6).tolist(),
              "root_pos": ds.root_pos[i, 0].double().numpy().round(6).tolist(),
-             "source": ds.manifest["clips"][int(ds.clip[i])]["name"]} for i in picks]
+             **({"source": clips[int(ds.clip[i])]["name"]} if int(ds.clip[i]) < len(clips) else {})} for i in picks]
 
 
 def write_card(out: Path, card: Dict[str, Any], vae: Optional[MotionVAE] = None) -> Path:
