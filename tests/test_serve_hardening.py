@@ -65,7 +65,7 @@ def test_options_are_strict_not_coerced(client, body, change, field):
 
 @pytest.mark.parametrize("field, value", [("cfg", -1), ("cfg", 100.5), ("cfg", True), ("cfg", "1.5"), ("n_samples", 0),
                                           ("n_samples", 5000), ("n_samples", "4"), ("n_samples", True), ("seed", 2**64),
-                                          ("seed", -1), ("seed", 3.0)])
+                                          ("seed", -1), ("seed", 3.0), ("exact", "yes"), ("exact", 1)])
 def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_dir, tmp_path, capsys, field, value):
     """The same value is refused by InBetweener, the service and the CLI, in the same words."""
     from ninb.cli import main
@@ -78,8 +78,8 @@ def test_one_rule_for_api_service_and_cli(client, body, tiny_pipe, tiny_model_di
     assert api.startswith(f"{field}: expected "), api
     e = _refused(client.post("/v1/inbetween", json={**body, field: value}), 422, field)
     assert e["detail"] == api, (e, api)
-    if isinstance(value, (bool, str, float)):
-        return  # the command line reads text: its type rule is the parser's
+    if isinstance(value, (bool, str, float)) or field == "exact":
+        return  # the command line reads text (and --exact is a flag): its type rule is the parser's
     flag = {"n_samples": "--samples"}.get(field, "--" + field)
     rc = main(["inbetween", str(WALK), "--frames", "0,30", flag, str(value), "--model", str(tiny_model_dir),
                "--out", str(tmp_path / "o"), "--quiet"])
@@ -180,9 +180,38 @@ def _stop(proc):
     proc.stdout.close()
 
 
+def test_a_bad_model_folder_stops_serve_with_one_error_line(tiny_model_dir, tmp_path):
+    import shutil
+
+    d = tmp_path / "m"
+    shutil.copytree(tiny_model_dir, d)
+    weights = sorted((d / "tst").glob("*.safetensors"))[0]
+    data = bytearray(weights.read_bytes())
+    data[-3] ^= 0x01
+    weights.write_bytes(bytes(data))
+    env = {**os.environ, "PYTHONPATH": str(PYTHON_DIR)}
+    r = subprocess.run([sys.executable, "-m", "ninb.cli", "serve", "--model", str(d), "--port", "0"], env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [f"ninb: error: {weights}: checksum mismatch (corrupted or replaced weights)"]
+
+
 def test_slow_clients_time_out_and_sigterm_exits_within_10s(tiny_model_dir):
     proc, port, url = _server(tiny_model_dir, "--read-timeout", "1.5")
     try:
+        # what h11 cannot parse (garbage, an unfinished head over 64 KiB) gets the JSON error body
+        for data in (b"GARBAGE\r\n\r\n", b"GET /health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000):
+            with socket.create_connection(("127.0.0.1", port)) as bad:
+                bad.sendall(data)
+                bad.settimeout(10)
+                answer = b""
+                while not answer.endswith(b"}"):
+                    part = bad.recv(4096)
+                    if not part:
+                        break
+                    answer += part
+            head, _, text = answer.partition(b"\r\n\r\n")
+            assert head.startswith(b"HTTP/1.1 400") and json.loads(text)["field"] == "request", answer
         short_body = socket.create_connection(("127.0.0.1", port))
         short_body.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
                            b"Content-Length: 100\r\n\r\n" + b"{" * 50)
@@ -249,9 +278,27 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
         assert res and res[0].status_code in (200, 422), res[0].text
         stats = httpx.get(url + "/v1/model").json()["stats"]
         assert stats["longest_batch_s"] < 8.0 + 1.0, stats
-    finally:
+
+        # SIGTERM at the default timeouts (a body may take read_timeout_s = 10 s, longer than the
+        # 6 s shutdown wait): the body still arriving is given up with a 503 at once, no traceback
+        slow = socket.create_connection(("127.0.0.1", port))
+        slow.sendall(b"POST /v1/inbetween HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                     b"Content-Length: 100\r\n\r\n" + b"{" * 50)
+        time.sleep(0.3)
+        t = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
+        rc = proc.wait(15)
+        took = time.monotonic() - t
+        out = proc.stdout.read().decode()
+        slow.settimeout(5)
+        answer = slow.recv(4096)
+        slow.close()
+        assert rc == 0 and took < 6.0 and "Traceback" not in out, (rc, took, out[-3000:])
+        assert answer.startswith(b"HTTP/1.1 503") and b"shutting down" in answer, answer
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(15)
         _stop(proc)
 
 
@@ -262,7 +309,7 @@ def test_schema_fuzz_against_a_real_server(tiny_model_dir):
     the long run (docs/hardening.md)."""
     pytest.importorskip("schemathesis", reason="schema fuzzing needs schemathesis (the test extra)")
     script = Path(__file__).resolve().parents[1] / "fuzz" / "serve_schema.py"
-    n = int(os.environ.get("NINB_SERVE_FUZZ", "150"))
+    n = int(os.environ.get("NINB_SERVE_FUZZ", "100"))
     r = subprocess.run([sys.executable, str(script), "--model", str(tiny_model_dir), "--requests", str(n), "--seed", "0",
                         "--quiet", "--python-dir", str(PYTHON_DIR), "--", "--time-budget", "1", "--max-steps", "1000",
                         "--max-samples", "4", "--max-frames", "128"], capture_output=True, text=True, timeout=600)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from contextlib import asynccontextmanager
 from typing import Any, Dict, Tuple
@@ -276,7 +277,8 @@ def create_app(config: ServeConfig, pipe: Any = None, warm: bool = True) -> Fast
 
     app = FastAPI(title="ninb serve", version="1", lifespan=lifespan,
                   description="Generative motion in-betweening over HTTP. Keyframes use the ninb-keyframes v1 schema.")
-    app.add_middleware(Limits, config=config)
+    app.state.stopping = threading.Event()  # set on SIGTERM by ninb.serve.server.run_server
+    app.add_middleware(Limits, config=config, stopping=app.state.stopping)
 
     def svc() -> Service:
         s = state.get("service")
