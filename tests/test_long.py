@@ -4,20 +4,17 @@ and the CLI on the tiny model."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, SCALE, STEPS, WALK, require_fixture, walk_motion  # noqa: E402
+from model_fixtures import FAST, SCALE, STEPS, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
-from ninb.chaining import MAX_LENGTH, OVERLAP, chain, plan_windows, schedule_passes  # noqa: E402
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.guidance import METHODS  # noqa: E402
-from ninb.metrics import jerk  # noqa: E402
+import ninb
+from ninb.chaining import MAX_LENGTH, OVERLAP, chain, plan_windows, schedule_passes
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.guidance import METHODS
+from ninb.metrics import jerk
 
 W = 128
 # IMG with one gradient step per sampling step and no final refinement: a fraction of a second
@@ -283,7 +280,7 @@ def test_bad_lengths_raise_typed_errors_naming_length(tiny_pipe, walk):
         with pytest.raises(KeyframeError, match=r"length.*at most 4096"):
             tiny_pipe.inbetween(keys, length=bad, method="slerp")
     m60 = walk.resample(60.0)
-    with pytest.raises(KeyframeError, match=r"length: 8193 frames at 60 fps is 4097"):
+    with pytest.raises(KeyframeError, match=r"length: 8193 frames at 60 fps is 4,097"):
         tiny_pipe.inbetween(ninb.Keyframes.from_motion(m60, [0, 20]), length=8193, method="slerp")
     tiny_pipe.inbetween(keys, length=MAX_LENGTH, method="slerp")  # the limit itself is fine
     with pytest.raises(NinbValueError, match="n_samples"):

@@ -13,8 +13,8 @@ import torch
 from data_paths import fixture, needs_data
 from ninb.data.prepare import PrepareConfig, prepare_dataset
 from ninb.data.windows import WindowDataset
-from ninb.errors import CheckpointError, NinbValueError
-from ninb.guidance.conditioning import key_feature_dim, raw_key_features
+from ninb.errors import CheckpointError
+from ninb.guidance.conditioning import raw_key_features
 from ninb.models.dit import load_dit
 from ninb.models.vae import MotionVAE
 from ninb.motion import place_windows
@@ -136,33 +136,28 @@ def test_training_with_source_weights_runs_and_checks_their_count(run):
     assert not (run / "vae_w").exists()
 
 
-def test_signal_geo_weighting_scales_each_rows_geometric_term_by_its_noise_level(run):
-    """``geo_weighting="signal"`` multiplies each kept row's geometric term by sqrt(ab_t) and leaves
-    the latent term and every random draw alone: with the table set to a constant c the term is
-    exactly c times the uniform one; on the real schedule it lies strictly between 0 and it."""
-    import copy as _copy
+def test_the_cli_run_leaves_a_model_folder_and_a_run_folder_names_the_command(run, capsys):
+    """``ninb train ldm`` ends with OUT/model, a folder ``ninb inbetween --model`` takes; the run's
+    own checkpoint is refused with the command that makes a model folder of it."""
+    from ninb.cli import main
+    from ninb.keyframes import Keyframes
+    from ninb.pipeline import InBetweener
 
-    from ninb.diffusion import NoiseSchedule
-    from ninb.models.dit import dit_from_preset
-    from ninb.train.ldm import ldm_losses
+    out = run / "ldm_cli"
+    assert main(["train", "ldm", "--data", str(run / "data"), "--vae", str(run / "vae" / "best"), "--out", str(out),
+                 "--preset", "tiny", "--max-steps", "2", "--batch", "8", "--threads", "1",
+                 "--quiet"]) == 0
+    assert f"model folder {out / 'model'}" in capsys.readouterr().out
+    pipe = InBetweener.from_pretrained(out / "model")
+    card = json.loads((out / "model" / "model.json").read_text())
+    assert card["window"] == pipe.window and card["fps"] == pipe.fps and len(card["demo"]["poses"]) == 2
+    ds = WindowDataset(run / "data", "test")
+    from ninb.motion import Motion
 
-    vae = MotionVAE.from_pretrained(run / "vae" / "best")
-    c = precompute_latents(vae, WindowDataset(run / "data", "train"))
-    torch.manual_seed(0)
-    dit = dit_from_preset("tiny", vae.latent_dim, 2 * key_feature_dim(vae.skeleton.n_joints)).eval()
-    base = LDMTrainConfig(preset="tiny", p_drop=0.0, p_partial=0.0)
-    signal = LDMTrainConfig(**{**base.__dict__, "geo_weighting": "signal"})
-
-    def terms(cfg, schedule):
-        with torch.no_grad():
-            return ldm_losses(dit, vae, schedule, c, cfg, torch.Generator().manual_seed(5))
-
-    real = NoiseSchedule()
-    flat = _copy.copy(real)
-    object.__setattr__(flat, "sqrt_alphas_cumprod", torch.full_like(real.sqrt_alphas_cumprod, 0.25))
-    u, s, f = terms(base, real), terms(signal, real), terms(signal, flat)
-    torch.testing.assert_close(s["z"], u["z"])
-    torch.testing.assert_close(f["geo"], 0.25 * u["geo"])
-    assert 0.0 < float(s["geo"]) < float(u["geo"])
-    with pytest.raises(NinbValueError, match="geo_weighting"):
-        LDMTrainConfig(geo_weighting="snr")
+    m = Motion(pipe.skeleton, ds.local_rot[0].double().numpy(), ds.root_pos[0].double().numpy(), pipe.fps)
+    (s,) = pipe.inbetween(Keyframes.from_motion(m, [0, 30]), length=31, steps=2, seed=0, rig=None)
+    assert s.n_frames == 31 and np.isfinite(s.root_pos).all()
+    for folder, command in ((out / "best", "ninb package --vae VAE --dit"), (out, f"its model folder is {out / 'model'}"),
+                            (run / "vae" / "best", "ninb train ldm --vae")):
+        with pytest.raises(CheckpointError, match=command.replace(".", r"\.")):
+            InBetweener.from_pretrained(folder)

@@ -12,6 +12,7 @@ from PIL import Image
 import ninb
 from data_paths import OTHER
 from model_fixtures import require_fixture, walk_motion
+
 from ninb.errors import NinbError
 from ninb.viz import _COLOURS, _AXIS, _GHOST, _GRID, _KEY, _PATH, _POSE, _Preview, render_gif, render_mp4
 

@@ -20,7 +20,6 @@ import copy
 import hashlib
 import inspect
 import json
-import math
 import os
 import warnings
 from pathlib import Path
@@ -100,8 +99,6 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
     j = sk.n_joints
     gcfg = sampler_guidance(pipe, steps)
     sampler = DDIMSampler(pipe.schedule, steps, eta=gcfg.eta)
-    # the guidance interval (GuidanceConfig.cfg_frac): steps at t >= cfg_frac * T run at scale 1
-    cut = gcfg.cfg_frac * pipe.schedule.num_steps if gcfg.cfg_frac < 1.0 else math.inf
     mean, std = key_feature_stats(vae, torch.float64)
     skel = sk.to_dict()
     skel["hip_pair"] = list(sk.hip_pair())
@@ -122,7 +119,7 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
                     "default_steps": default_steps(pipe),
                     "timesteps": [int(t) for t in sampler.timesteps],
                     "alpha_bar": [pipe.schedule.alpha_bar(int(t)) for t in sampler.timesteps],
-                    "guided": [bool(t < cut) for t in sampler.timesteps]},
+                    "guided": [True] * len(sampler.timesteps)},  # classifier-free guidance at every step
         "schedule": pipe.schedule.to_dict(),
         "cfg": float(cfg),
         "exact_window": EXACT_WINDOW,

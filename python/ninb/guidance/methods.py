@@ -27,7 +27,7 @@ import torch
 
 from ..diffusion import DDIMSampler, Generators, NoiseSchedule
 from .conditioning import KeyframeBatch
-from .config import GuidanceConfig
+from .config import DEFAULT_CFG, GuidanceConfig
 from .refine import refine_count, refine_latent
 from .registry import METHODS, check_method, get_method
 from .steps import make_denoiser, polyak_step
@@ -55,8 +55,7 @@ class MethodRun:
 
 def _sample(run: MethodRun, hooks_for) -> torch.Tensor:
     sampler = DDIMSampler(run.schedule, run.steps, eta=run.gcfg.eta)
-    denoise = make_denoiser(run.dit, run.kb.feats, run.kb.mask, run.cfg_scale, run.gcfg, keep=run.kb.feat_keep,
-                             num_timesteps=run.schedule.num_steps)
+    denoise = make_denoiser(run.dit, run.kb.feats, run.kb.mask, run.cfg_scale, run.gcfg, keep=run.kb.feat_keep)
     return sampler.sample(denoise, (run.kb.batch, run.vae.latent_dim), generator=run.generator,
                           device=run.kb.feats.device, hooks=hooks_for(sampler), progress=run.progress)
 
@@ -84,7 +83,7 @@ def _default_generator(device: torch.device) -> torch.Generator:
 
 
 def run_method(method: str, vae, dit, schedule: NoiseSchedule, kb: KeyframeBatch, steps: int = 100,
-               cfg_scale: float = 1.2, generator: Generators = None,
+               cfg_scale: float = DEFAULT_CFG, generator: Generators = None,
                gcfg: Optional[GuidanceConfig] = None, progress: bool = False,
                frame_models: Any = None) -> Tuple[torch.Tensor, torch.Tensor]:
     """Run ``method`` on a keyframe batch -> (local rotations (B, T, J, 4), root positions (B, T, 3))
