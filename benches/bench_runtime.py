@@ -87,7 +87,7 @@ def _keysets(pipe, data, n: int):
         return [demo_keyframes(pipe)] * n
     from ninb.data.windows import WindowDataset
     from ninb.eval.settings import keyframe_mask
-    from ninb.eval.standard import build_conditions
+    from ninb.eval.protocol import build_conditions
 
     ds = WindowDataset(data, "val")
     idx = np.linspace(0, len(ds) - 1, n).astype(int)

@@ -16,10 +16,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import PYTHON_DIR, SCALE, WALK, _one_thread, require_fixture, tiny_model_dir, walk_motion  # noqa: E402,F401
+from model_fixtures import PYTHON_DIR, SCALE, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
+import ninb
 
 SHIPPED = PYTHON_DIR / "ninb" / "weights" / "bandai-small"
 
@@ -213,7 +212,7 @@ def test_demo_without_poses_is_a_clear_error(tiny_model_dir, tmp_path, capsys, m
 def test_demo_with_the_shipped_model(tmp_path):
     assert (SHIPPED / "model.json").is_file() and (SHIPPED / "vae").is_dir() and (SHIPPED / "dit").is_dir(), (
         f"the shipped default model is missing: expected {SHIPPED} with vae/, dit/ and model.json "
-        "(issue 5, item 6: bandai-small committed with the package)"
+        "(bandai-small committed with the package)"
     )
     r = run_ninb(["demo", "--steps", "10", "--samples", "1", "--quiet"], cwd=tmp_path, timeout=300)
     folder = _demo_folder(r)
@@ -245,7 +244,7 @@ def _subparsers(parser):
 
 
 def test_cli_training_defaults_are_the_config_defaults():
-    """issue 16, item 7: `ninb train ldm` trained with the VAE's lr and minutes."""
+    """`ninb train ldm` trained with the VAE's lr and minutes."""
     import dataclasses
 
     from ninb.cli import build_parser
@@ -266,7 +265,7 @@ def test_cli_training_defaults_are_the_config_defaults():
         assert {"lr", "minutes", "batch", "seed", "threads"} <= {a.dest for a in parsers[name]._actions}
     assert checked >= 17
     assert parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v"]).lr == LDMTrainConfig.lr
-    from ninb.cli import _train_config
+    from ninb.train_commands import _train_config
 
     a = parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v", "--p-bernoulli", "0.35",
                                          "--max-startend-keys", "8", "--p-late", "0.2", "--p-partial", "0.1",
@@ -311,7 +310,7 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
                  "--out", str(out), "--model", str(tiny_model_dir), "--quiet"]) == 0
     doc = json.loads((out / "run.json").read_text())
     assert doc["seed"] == DEFAULT_SEED == 0 and doc["ninb"] == ninb.__version__
-    assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["samples"] == 1 and doc["length"] == 21
+    assert doc["options"]["frames"] == [0, 10, 20] and doc["options"]["n_samples"] == 1 and doc["length"] == 21
     assert doc["options"]["cfg"] == 1.2  # no --cfg: the model's scale for the method, recorded as sampled
     assert doc["input"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
     assert doc["model"]["folder"] == str(Path(tiny_model_dir).resolve()) and len(doc["model"]["sha256"]) == 64
@@ -320,8 +319,10 @@ def test_run_json_records_seed_options_model_and_input(tiny_model_dir, tmp_path)
 
 
 def test_inbetween_without_scale_reads_metres_and_names_the_scale_to_use(tiny_model_dir, tmp_path, capsys):
-    """``--scale`` defaults to ``ninb.load_bvh``'s default (file units are metres), one default for
-    API and CLI; a centimetre file is refused before sampling with the scale that fits."""
+    """``ninb.load_bvh`` reads file units as metres (one default); ``ninb inbetween`` without
+    ``--scale`` infers a rig's unit from its height, prints it and records it in run.json; with
+    ``--rig none`` (the model's skeleton only, nothing inferred) a centimetre file is refused
+    before sampling with the scale that fits."""
     from ninb.cli import main
     from ninb.io.bvh import DEFAULT_SCALE, load_bvh
     import inspect
@@ -330,6 +331,12 @@ def test_inbetween_without_scale_reads_metres_and_names_the_scale_to_use(tiny_mo
     src = require_fixture(WALK)
     out = tmp_path / "o"
     assert main(["inbetween", str(src), "--frames", "0,20", "--samples", "1", "--method", "slerp",
+                 "--model", str(tiny_model_dir), "--quiet", "--out", str(out)]) == 0
+    assert "units: cm (0.01 m), inferred from the rig's height" in capsys.readouterr().err
+    rec = json.loads((out / "run.json").read_text())["rig"]
+    assert rec["unit"] == "cm" and rec["metres_per_unit"] == 0.01 and rec["inferred"] is True
+    out = tmp_path / "o2"
+    assert main(["inbetween", str(src), "--frames", "0,20", "--samples", "1", "--method", "slerp", "--rig", "none",
                  "--model", str(tiny_model_dir), "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "scale" in err and "0.01" in err and "Traceback" not in err

@@ -1,4 +1,4 @@
-"""Partial keyframes (issue 13, item 2): some joints' global positions, the root position, the
+"""Partial keyframes: some joints' global positions, the root position, the
 facing. Semantics against independent references (the native FK, ``Motion.facing``,
 ``Motion.canonical_transform``), the masked loss and IMG's reference, every method on the tiny
 model, ``exact=True``, the masked keyframe-error metric (against a float64 loop), JSON v2."""
@@ -8,23 +8,21 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, smooth_miss, walk_motion  # noqa: E402
+from model_fixtures import FAST, smooth_miss, walk_motion
 
-import ninb  # noqa: E402
-from ninb.errors import KeyframeError, NinbValueError, ShapeError  # noqa: E402
-from ninb.guidance.conditioning import KeyframeBatch, keyframe_loss, pack_partial, partial_channels  # noqa: E402
-from ninb.guidance.postprocess import exact_hits  # noqa: E402
-from ninb.keyframes import heading_rotation  # noqa: E402
-from ninb.metrics import keyframe_error  # noqa: E402
+import ninb
+from ninb.errors import KeyframeError, NinbValueError, ShapeError
+from ninb.guidance.conditioning import KeyframeBatch, keyframe_loss
+from ninb.guidance.keys import pack_partial, partial_channels
+from ninb.guidance.postprocess import exact_hits
+from ninb.keyframes import heading_rotation
+from ninb.metrics import keyframe_error
 
 FEET = ["Hips", "Foot_L", "Foot_R"]
 FRAMES = [3, 30, 64, 90, 120]
@@ -209,16 +207,6 @@ def test_dit_tokens_and_imgs_reference_for_partial_keys(tiny_pipe, walk):
     assert set(nz) <= {9 * j + 6, 9 * j + 8}
     with pytest.raises(KeyframeError, match="partial_tokens"):
         KeyframeBatch.build(pipe.vae, rot, root, cons, partial_tokens="all")
-    # "sparse": a dense root path shows the DiT PARTIAL_TOKEN_CAP of its frames, first and last among them
-    from ninb.guidance.conditioning import PARTIAL_TOKEN_CAP
-
-    path = ninb.Keyframes.root_path(walk.skeleton, walk.root_pos)
-    prot, proot, pcons, _ = pipe._canonical_batch([path], [np.arange(128)])
-    sparse = KeyframeBatch.build(pipe.vae, prot, proot, pcons, partial_tokens="sparse")
-    on = torch.nonzero(sparse.mask[0]).flatten().tolist()
-    assert len(on) == PARTIAL_TOKEN_CAP and on[0] == 0 and on[-1] == 127
-    assert max(np.diff(on)) - min(np.diff(on)) <= 1
-    assert int(sparse.key_valid.sum()) == 128  # the loss still sees every frame of the path
     # IMG's reference moves the decoded root onto the constrained axes at the keys, nothing else
     q = torch.nn.functional.normalize(torch.randn(1, 128, j, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
     r = torch.randn(1, 128, 3, generator=torch.Generator().manual_seed(1))

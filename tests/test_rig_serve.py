@@ -12,14 +12,14 @@ import pytest
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
-from fastapi.testclient import TestClient  # noqa: E402
+from fastapi.testclient import TestClient
 
-from ninb.io.bvh import load_bvh, load_bvh_bytes  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
-from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict  # noqa: E402
-from ninb.serve import ServeConfig, create_app  # noqa: E402
+from ninb.io.bvh import load_bvh, load_bvh_bytes
+from ninb.keyframes import Keyframes
+from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict
+from ninb.serve import ServeConfig, create_app
 
-from test_rig import BAD_RIGS, _bvh  # noqa: E402
+from test_rig import BAD_RIGS, _bvh
 
 RIGS = Path(__file__).parent / "data" / "rigs"
 LIMITS = dict(max_steps=8, default_steps=2, max_samples=2, max_frames=256, max_queue=4, max_body_bytes=4 * 1024 * 1024,

@@ -65,10 +65,8 @@ def test_train_and_inbetween_on_the_cmu_rig(cmu_data, tmp_path):
     assert main(["train", "vae", "--data", str(cmu_data), "--out", str(run / "vae"), *common]) == 0
     assert main(["train", "ldm", "--data", str(cmu_data), "--vae", str(run / "vae" / "best"),
                  "--out", str(run / "ldm"), *common]) == 0
-    from ninb.train.package import main as package
-
     model = run / "model"
-    assert package(["--vae", str(run / "vae" / "best"), "--dit", str(run / "ldm" / "best"), "--data", str(cmu_data),
+    assert main(["package", "--vae", str(run / "vae" / "best"), "--dit", str(run / "ldm" / "best"), "--data", str(cmu_data),
              "--out", str(model)]) == 0
     meta = json.loads((model / "vae" / "config.json").read_text())["meta"]
     assert meta["skeleton"]["names"][:3] == ["Hips", "LHipJoint", "LeftUpLeg"]

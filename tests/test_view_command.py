@@ -9,6 +9,7 @@ import pytest
 
 from data_paths import OTHER
 from model_fixtures import WALK, require_fixture, walk_motion
+
 from ninb.cli import main
 from ninb.errors import NinbError
 from ninb.view.scene import build_scene, decode_positions, display_scale, encode_positions

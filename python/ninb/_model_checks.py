@@ -1,100 +1,82 @@
-"""Checks against a model: its folder's ``model.json`` (the model card) at load, and a
-keyframe set's skeleton and units at each call.
-
-The card is plain JSON written by ``ninb train package`` or by hand; a wrong value
-(a string fps, a window that disagrees with the VAE, demo poses of the wrong shape)
-would otherwise surface as a torch error deep in sampling or in the demo. Guidance
-values are checked by :class:`~ninb.guidance.GuidanceConfig` itself.
-"""
+"""Checks of a keyframe set against a model at each call: its skeleton, units, positions, frame
+rate and frame grid (the card of a model folder is checked by :mod:`ninb.model_card`)."""
 
 from __future__ import annotations
-
-from pathlib import Path
-from typing import Any
 
 import math
 
 import numpy as np
 
-from ._checks import UNITS_TOLERANCE, check_float, check_int, exp_text, log_bone_ratio
-from .errors import CheckpointError, KeyframeError
+from ._checks import UNITS_TOLERANCE, check_float, exp_text, log_bone_ratio
+from .errors import KeyframeError
+from .keyframes import Keyframes
+from .motion import FPS_TOLERANCE, same_fps
 
-__all__ = ["check_card", "check_skeleton", "check_units", "UNITS_TOLERANCE"]
+__all__ = ["check_skeleton", "check_units", "check_keyframes", "check_positions", "model_length", "MAX_POSITION",
+           "UNITS_TOLERANCE"]
 
 _UNIT_NAMES = ((1.0, "metres"), (0.01, "centimetres"), (0.001, "millimetres"), (0.0254, "inches"),
                (0.3048, "feet"), (0.1, "decimetres"))
 
-_TEXT_FIELDS = ("name", "data", "licence", "description")
+_MAX_FPS = 10_000.0
+_MIN_FPS = 1e-3
+#: keys (root positions, joint targets) further than this from the origin, in metres, are
+#: refused before sampling: float32 sampling of such distances overflows into NaN
+MAX_POSITION = 1e5
 
 
-def _fail(path: Path, field: str, message: str) -> CheckpointError:
-    return CheckpointError(f"{path}: {field}: {message}")
+def model_length(length: int, scale: float) -> int:
+    """Frames at the model's fps needed to cover ``length`` input frames (never fewer)."""
+    return int(math.ceil((length - 1) * scale - 1e-9)) + 1
 
 
-def _numbers(value: Any, path: Path, field: str, shape: tuple) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _fail(path, field, f"expected numbers of shape {shape}, got {type(value).__name__}") from None
-    if a.shape != shape:
-        raise _fail(path, field, f"expected shape {shape}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise _fail(path, field, "contains NaN or infinite values")
-    return a
+def check_positions(keys: Keyframes, name: str) -> None:
+    """Root positions and joint targets within :data:`MAX_POSITION` metres of the origin."""
+    parts = [("root_pos", keys.root_pos[keys.root_mask] if keys.root_mask is not None else keys.root_pos)]
+    if keys.joint_mask is not None and keys.positions is not None:
+        used = keys.joint_mask & ~keys.full_keys[:, None]
+        used[:, 0] = False
+        parts.append(("positions", keys.positions[used]))
+    for what, values in parts:
+        far = np.abs(values) > MAX_POSITION
+        if far.any():
+            raise KeyframeError(f"{name}.{what}: {float(values[far][0]):.3g} m is beyond {MAX_POSITION:g} m from the "
+                                "origin (a unit mix-up? positions are in metres)")
 
 
-def check_card(card: Any, path: Path, vae) -> None:
-    """Raises :class:`CheckpointError` naming ``path`` and the field for a bad card value."""
-    if not isinstance(card, dict):
-        raise CheckpointError(f"{path}: expected a JSON object, got {type(card).__name__}")
-    for key in _TEXT_FIELDS:
-        if key in card and not isinstance(card[key], str):
-            raise _fail(path, key, f"expected a string, got {type(card[key]).__name__}")
-    try:
-        if "fps" in card:
-            fps = check_float(card["fps"], "fps", 0.0, lo_open=True, error=CheckpointError)
-            if abs(fps - float(vae.fps)) > 1e-3 * fps:
-                raise _fail(path, "fps", f"{fps:g} disagrees with the VAE's {float(vae.fps):g}")
-        if "window" in card:
-            w = check_int(card["window"], "window", 1, error=CheckpointError)
-            if w != int(vae.window):
-                raise _fail(path, "window", f"{w} disagrees with the VAE's {int(vae.window)}")
-    except CheckpointError as e:
-        if str(e).startswith(str(path)):
-            raise
-        raise CheckpointError(f"{path}: {e}") from None
-    if "guidance" in card and not isinstance(card["guidance"], dict):
-        raise _fail(path, "guidance", f"expected an object of GuidanceConfig fields, got {type(card['guidance']).__name__}")
-    if "demo" in card:
-        _check_demo(card["demo"], path, vae.skeleton.n_joints)
-
-
-def _check_demo(demo: Any, path: Path, n_joints: int) -> None:
-    if not isinstance(demo, dict):
-        raise _fail(path, "demo", f"expected an object, got {type(demo).__name__}")
-    poses = demo.get("poses", [])
-    if not isinstance(poses, list):
-        raise _fail(path, "demo.poses", f"expected a list, got {type(poses).__name__}")
-    for i, p in enumerate(poses):
-        if not isinstance(p, dict):
-            raise _fail(path, f"demo.poses[{i}]", f"expected an object, got {type(p).__name__}")
-        rot = _numbers(p.get("local_rot"), path, f"demo.poses[{i}].local_rot", (n_joints, 4))
-        if (np.linalg.norm(rot, axis=-1) < 1e-6).any():
-            raise _fail(path, f"demo.poses[{i}].local_rot", "holds a zero quaternion")
-        _numbers(p.get("root_pos"), path, f"demo.poses[{i}].root_pos", (3,))
-    if "frames" in demo:
-        frames = demo["frames"]
-        if not isinstance(frames, list) or not frames:
-            raise _fail(path, "demo.frames", "expected a non-empty list of frame indices")
-        for i, f in enumerate(frames):
-            if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < 1 << 31:
-                raise _fail(path, f"demo.frames[{i}]", f"expected a frame index >= 0, got {f!r}")
-        if any(b <= a for a, b in zip(frames, frames[1:])):
-            raise _fail(path, "demo.frames", f"expected increasing frame indices, got {frames}")
-        if len(frames) > len(poses):
-            raise _fail(path, "demo.frames", f"{len(frames)} frames for {len(poses)} poses")
-    if "offset" in demo:
-        _numbers(demo["offset"], path, "demo.offset", (3,))
+def check_keyframes(keyframes, length: int, snap_keys: bool, name: str, skeleton, model_fps: float,
+                    max_length: int) -> np.ndarray:
+    """Checks one keyframe set (:class:`ninb.Keyframes`) against a model of ``skeleton`` at
+    ``model_fps`` that answers at most ``max_length`` frames; returns its key frames on the
+    model's grid (a :class:`KeyframeError` naming ``name`` and the field otherwise)."""
+    if not isinstance(keyframes, Keyframes):
+        raise KeyframeError(f"{name}: expected ninb.Keyframes, got {type(keyframes).__name__}")
+    check_skeleton(keyframes.skeleton, skeleton, name)
+    fps = check_float(keyframes.fps, f"{name}.fps", _MIN_FPS, _MAX_FPS, error=KeyframeError)
+    check_units(keyframes, skeleton, name)
+    check_positions(keyframes, name)
+    scale = 1.0 if same_fps(fps, model_fps) else model_fps / fps
+    if (length - 1) * scale + 1 > max_length:
+        raise KeyframeError(
+            f"length: {length} frames at {fps:g} fps is {(length - 1) * scale + 1:,.0f} frames at the model's "
+            f"{model_fps:g} fps; at most {max_length} are supported (join longer shots from several requests)")
+    frames = keyframes.frames
+    if frames.max() >= length:
+        raise KeyframeError(f"{name}.frames: {frames[frames >= length].tolist()} out of range for length {length}")
+    exact = frames * scale
+    on_grid = np.round(exact).astype(np.int64)
+    # a BVH frame time is written rounded (1/120 s as 0.0083333): rates within FPS_TOLERANCE
+    # of each other are one grid, so a key that close to a model frame (at most 0.01 frame) is on it
+    off = np.abs(exact - on_grid) > np.clip(FPS_TOLERANCE * exact, 1e-6, 0.01)
+    if off.any() and not snap_keys:
+        raise KeyframeError(
+            f"{name}.frames: {frames[off].tolist()} at {fps:g} fps fall between the model's {model_fps:g} fps frames "
+            f"(at model frames {[round(float(x), 3) for x in exact[off]]}); move them to multiples of "
+            f"{fps / model_fps:g}, or pass snap_keys=True to place them on the nearest model frame "
+            f"(up to {0.5 / model_fps * 1000:.0f} ms away)")
+    if len(np.unique(on_grid)) != len(on_grid):
+        raise KeyframeError(f"{name}.frames: {frames.tolist()} collide after resampling to {model_fps:g} fps")
+    return on_grid
 
 
 def check_skeleton(sk, mine, name: str) -> None:  # sk, mine: ninb.Skeleton
