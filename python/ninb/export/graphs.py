@@ -41,9 +41,17 @@ class DiTStep(nn.Module):
         dit = self.dit
         m = key_mask[..., None]
         feats = key_feats * m
+        emb = dit.key_embed
         if self.with_masks:
-            feats = torch.cat([feats, m.expand_as(feats)], dim=-1)
-        tok = dit.key_embed(feats) + dit.frame_pe[: self.window].to(feats.dtype)[None]
+            # the embedding of [feats, mask broadcast over the channels] as two terms: the mask
+            # half of the weight summed over its columns, times the mask. The concatenated form
+            # (Expand then Concat into the MatMul) is what tract's declutter pass evaluates wrongly
+            # (z0 off by 5e-2 against onnxruntime and torch; the undecluttered plan agrees)
+            f = feats.shape[-1]
+            tok = (feats @ emb.weight[:, :f].t() + m * emb.weight[:, f:].sum(1) + emb.bias)
+        else:
+            tok = emb(feats)
+        tok = tok + dit.frame_pe[: self.window].to(feats.dtype)[None]
         tok = torch.cat([tok, dit.null_token.to(tok.dtype).expand(1, 1, -1)], dim=1)
         context = tok.expand(2, -1, -1)
         ones = torch.ones_like(key_mask[:, :1])

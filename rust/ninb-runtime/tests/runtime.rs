@@ -38,7 +38,6 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 }
 
 #[test]
-#[ignore = "open: the runtime's samples differ from torch's by 2.1e-2 m (max) on the fixture; target 1e-3 m"]
 fn samples_match_torch_from_the_same_noise() {
     let rt = runtime();
     let keys = rt.parse_keys(&keys_text()).unwrap();
@@ -48,6 +47,7 @@ fn samples_match_torch_from_the_same_noise() {
         let pos = rt.positions(&m).unwrap();
         let want = f64s(&data().join(file));
         let err = max_abs_diff(&pos, &want);
+        eprintln!("{file}: max joint position difference {err:.2e} m");
         // the target is 1e-3 m; float32 through the same graphs lands near 1e-6
         assert!(err < 1e-4, "{file}: max joint position difference {err} m");
         let scale = want.iter().map(|x| x.abs()).fold(0.0, f64::max);
