@@ -110,6 +110,21 @@ def test_onnxruntime_matches_torch(tiny_pipe, masked_pipe, tmp_path, opset, whic
         assert np.abs(root - out["root_pos"].numpy()).max() < 1e-4
 
 
+def test_masked_key_embedding_has_no_broadcast_concat(masked_pipe, tmp_path):
+    """The channel-masked key embedding is exported without concatenating the broadcast mask:
+    tract's declutter pass evaluates Expand -> Concat -> MatMul wrongly (the runtime's torch
+    parity test, ``cargo test -p ninb-runtime samples_match_torch``, fails by 2e-2 m with it)."""
+    import onnx
+
+    export_onnx(masked_pipe, tmp_path / "x", steps=STEPS)
+    g = onnx.load(str(tmp_path / "x/dit_step.onnx")).graph
+    expanded = {o for n in g.node if n.op_type == "Expand" for o in n.output}
+    multiplied = {i for n in g.node if n.op_type in ("MatMul", "Gemm") for i in n.input}
+    concats = [n for n in g.node if n.op_type == "Concat" and expanded & set(n.input)]
+    assert concats  # the null token is still broadcast and concatenated (not into a MatMul)
+    assert not [n.name for n in concats if multiplied & set(n.output)]
+
+
 def test_manifest_describes_the_sampler(masked_pipe, tmp_path):
     path = export_onnx(masked_pipe, tmp_path / "x", steps=STEPS)
     m = json.loads(path.read_text())
