@@ -37,7 +37,9 @@ __all__ = ["FORMAT", "VERSION", "OPSETS", "DEFAULT_OPSET", "METHOD", "EXACT_WIND
            "build_manifest", "default_steps", "sampler_guidance"]
 
 FORMAT = "ninb-onnx-export"
-VERSION = 1
+#: 2: the DiT step embeds channel-masked keys in the form tract evaluates correctly
+#: (:class:`~ninb.export.graphs.DiTStep`); the runtime refuses other versions
+VERSION = 2
 #: opsets the exporter writes: 17 (LayerNormalization as one op; onnxruntime, tract, Unreal NNE)
 #: and 15 (Unity's inference engine reads 7 to 15; LayerNormalization decomposed)
 OPSETS = (15, 17)

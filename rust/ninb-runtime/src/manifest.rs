@@ -8,7 +8,7 @@ use std::path::Path;
 
 /// The export format this runtime reads.
 pub const FORMAT: &str = "ninb-onnx-export";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct Sampler {
