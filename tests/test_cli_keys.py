@@ -1,4 +1,4 @@
-"""``ninb inbetween`` with ``--joints`` and ``--keys`` (issue 13, item 5): partial keys from a BVH
+"""``ninb inbetween`` with ``--joints`` and ``--keys``: partial keys from a BVH
 file, keys as a JSON document without an input BVH, and their bad input as one clean message
 naming the option, no traceback, nothing written. In-process (``ninb.cli.main``), tiny model."""
 
@@ -6,17 +6,15 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import SCALE, WALK, require_fixture, walk_motion  # noqa: E402
+from model_fixtures import SCALE, WALK, require_fixture, walk_motion
 
-import ninb  # noqa: E402
-from ninb.cli import main  # noqa: E402
+import ninb
+from ninb.cli import main
 
 FRAMES = [0, 20, 40]
 

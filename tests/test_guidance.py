@@ -3,19 +3,16 @@ Gaussian keyframe weights, ``GuidanceConfig`` and ``run_method``; IMG-geo pulls 
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from model_fixtures import FAST, STEPS, walk_motion  # noqa: E402
+from model_fixtures import FAST, STEPS, key_error, walk_motion
 
-from ninb.errors import KeyframeError, NinbValueError  # noqa: E402
-from ninb.guidance import METHODS, GuidanceConfig, KeyframeBatch, key_feature_dim, keyframe_loss, run_method  # noqa: E402
-from ninb.keyframes import Keyframes  # noqa: E402
+from ninb.errors import KeyframeError, NinbValueError
+from ninb.guidance import METHODS, GuidanceConfig, KeyframeBatch, key_feature_dim, keyframe_loss, run_method
+from ninb.keyframes import Keyframes
 
 T = 128
 
@@ -186,7 +183,19 @@ def test_guidance_config_round_trip():
     with pytest.raises(NinbValueError, match="unknown option 'bogus'"):  # one strict policy for every config
         GuidanceConfig.from_dict({"geo_scale": 0.1, "bogus": 1})
     d = GuidanceConfig()
-    assert (d.guide_frac, d.detach_inp, d.lo_steps, d.lo_lr, d.dno_steps, d.dno_ode_steps) == (0.3, True, 600, 0.1, 300, 10)
+    assert (d.guide_frac, d.lo_steps, d.lo_lr, d.dno_steps, d.dno_ode_steps) == (0.3, 600, 0.1, 300, 10)
+
+
+def test_retired_guidance_keys_load_only_with_the_behaviour_they_had_by_default():
+    """A model card written with ``cfg_frac``, ``step_schedule`` or ``detach_inp`` at the value
+    that is now the only behaviour still loads; any other value is refused, not ignored."""
+    old = GuidanceConfig.from_dict({"geo_scale": 0.2, "cfg_frac": 1.0, "step_schedule": "constant", "detach_inp": True})
+    assert old == GuidanceConfig(geo_scale=0.2)
+    for key, value in (("cfg_frac", 0.5), ("step_schedule", "mpgd"), ("detach_inp", False), ("detach_inp", 1)):
+        with pytest.raises(NinbValueError, match=rf"^{key}: not an option of GuidanceConfig"):
+            GuidanceConfig.from_dict({key: value})
+    with pytest.raises(TypeError):
+        GuidanceConfig(cfg_frac=1.0)
 
 
 def test_run_method_rejects_unknown(tiny_pipe):
@@ -207,31 +216,14 @@ def test_run_method_shapes(tiny_pipe, method):
     assert q.dtype == torch.float32 and torch.isfinite(q).all() and torch.isfinite(r).all()
 
 
-def test_img_non_detached_manifold_term_runs(tiny_pipe):
-    keys = Keyframes.from_motion(walk_motion(), [0, 30])
-    (m,) = tiny_pipe.inbetween(keys, length=31, method="img", steps=STEPS, seed=0, detach_inp=False)
-    assert np.isfinite(m.local_rot).all()
-
-
-def test_mpgd_schedule_runs(tiny_pipe):
-    keys = Keyframes.from_motion(walk_motion(), [0, 30])
-    (m,) = tiny_pipe.inbetween(keys, length=31, method="img-geo", steps=STEPS, seed=0, step_schedule="mpgd")
-    assert np.isfinite(m.local_rot).all()
-
-
 # --- guidance pulls toward the keyframes ---------------------------------------------------------
-def _kf_error(ms, ref, frames):
-    g = ref.global_positions()[frames]
-    return float(np.mean([np.linalg.norm(m.global_positions()[frames] - g, axis=-1).mean() for m in ms]))
-
-
 def test_img_geo_reduces_keyframe_error_vs_none(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0)
-    none = _kf_error(tiny_pipe.inbetween(keys, method="none", **kw), walk, frames)
-    geo = _kf_error(tiny_pipe.inbetween(keys, method="img-geo", geo_scale=10.0, guide_frac=1.0, inner_steps=10, **kw),
+    none = key_error(tiny_pipe.inbetween(keys, method="none", **kw), walk, frames)
+    geo = key_error(tiny_pipe.inbetween(keys, method="img-geo", geo_scale=10.0, guide_frac=1.0, inner_steps=10, **kw),
                     walk, frames)
     assert geo < none - 0.02, (geo, none)
 
@@ -240,8 +232,8 @@ def test_latent_opt_reduces_keyframe_loss_with_more_steps(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    few = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
-    more = _kf_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
+    few = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
     assert more < few, (more, few)
 
 
@@ -271,6 +263,7 @@ def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
     assert dit.cast_copy(torch.bfloat16) is a
     assert all(p.dtype == torch.bfloat16 for p in a.parameters())
     w = dit.final.linear.bias
+    saved = w.detach().clone()
     with torch.no_grad():
         w.add_(1.0)
     try:
@@ -279,7 +272,7 @@ def test_bf16_copy_is_cached_and_follows_weight_changes(tiny_pipe):
         torch.testing.assert_close(b.final.linear.bias.float(), w.detach(), rtol=1e-2, atol=1e-2)
     finally:
         with torch.no_grad():
-            w.sub_(1.0)
+            w.copy_(saved)  # bit for bit: the session's model is shared with every later test
 
 
 def test_world_loss_term_is_the_keyframe_error_metric(vae):
@@ -310,43 +303,59 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method="img-geo", inner_steps=1)
-    same = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
-    one = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
-    more = _kf_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
+    same = key_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
+    one = key_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
     assert same == pytest.approx(one, rel=1e-6)
     # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
     assert more < one - 0.03, (more, one)
 
 
-def test_cfg_frac_guides_only_below_its_noise_level(tiny_pipe):
-    from ninb.guidance.methods import make_denoiser
+#: per GuidanceConfig field: a method that reads it (ninb.guidance.registry.method_options) and a value
+#: other than its default
+OPTION_CASES = {
+    "eta": ("none", 1.0),
+    "geo_scale": ("img-geo", 1e-3),  # small scales: on the tiny model larger steps hit max_step_rms
+    "manifold_scale": ("img", 2.0),
+    "slerp_scale": ("img-slerp", 1e-3),
+    "max_step_rms": ("img-geo", 1e-3),
+    "window": ("img", 0),
+    "guide_frac": ("img-geo", 1.0),
+    "inner_steps": ("img-geo", 1),
+    "final_inner_steps": ("img-geo", None),
+    "refine_steps": ("none", 5),
+    "dps_scale": ("dps", 1e-3),
+    "recon_scale": ("condmdi", 2.0),
+    "dno_steps": ("dno", 8),  # not STEPS: without the option the optimisers take `steps` iterations
+    "dno_lr": ("dno", 0.5),
+    "dno_ode_steps": ("dno", 3),
+    "lo_steps": ("latent-opt", 8),
+    "lo_lr": ("latent-opt", 0.5),
+    "denoiser_precision": ("none", None),  # the precision "auto" does not pick on this CPU
+    "loss_weights": ("img-geo", {"pos": 0.0, "trans": 0.0, "rot": 1.0, "ori": 0.0, "world": 0.0}),
+}
 
-    rot, root, mask = _window_batch([[0, 40, 127]])
-    kb = KeyframeBatch.build(tiny_pipe.vae, rot, root, mask)
-    dit = tiny_pipe.dit
-    n = tiny_pipe.schedule.num_steps
-    z = torch.randn(1, tiny_pipe.vae.latent_dim, generator=torch.Generator().manual_seed(0))
-    g = GuidanceConfig(denoiser_precision="fp32", cfg_frac=0.5)
-    with torch.no_grad():
-        interval = make_denoiser(dit, kb.feats, kb.mask, 1.2, g, num_timesteps=n)
-        for t, scale in ((n - 1, 1.0), (n // 2, 1.0), (n // 2 - 1, 1.2), (0, 1.2)):
-            tt = torch.full((1,), t)
-            want = dit.forward_cfg(z, tt, kb.feats, kb.mask, scale)
-            torch.testing.assert_close(interval(z, tt), want, rtol=1e-5, atol=1e-6)
-        assert float((dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.2)
-                      - dit.forward_cfg(z, torch.full((1,), 0), kb.feats, kb.mask, 1.0)).abs().max()) > 0
-    with pytest.raises(ValueError, match="num_timesteps"):
-        make_denoiser(dit, kb.feats, kb.mask, 1.2, g)
-    with pytest.raises(NinbValueError, match="cfg_frac"):
-        GuidanceConfig(cfg_frac=1.5)
+
+def test_the_option_cases_cover_every_guidance_option():
+    import dataclasses
+
+    assert set(OPTION_CASES) == {f.name for f in dataclasses.fields(GuidanceConfig)}
 
 
-def test_cfg_frac_zero_samples_as_cfg_one(tiny_pipe):
+@pytest.mark.parametrize("name", sorted(OPTION_CASES))
+def test_every_guidance_option_changes_the_output_of_a_method_that_reads_it(tiny_pipe, name):
+    from ninb.guidance.steps import _bf16_native
+
+    from ninb.guidance.registry import method_options
+
+    method, value = OPTION_CASES[name]
+    assert name in method_options(method)  # the registry lists the option beside the method
+    if name == "denoiser_precision":
+        value = "fp32" if _bf16_native() else "bf16"
     walk = walk_motion()
     keys = Keyframes.from_motion(walk, [0, 20, 40])
-    kw = dict(length=41, method="none", steps=STEPS, seed=3)
-    a = tiny_pipe.inbetween(keys, cfg=1.0, **kw)[0].local_rot
-    b = tiny_pipe.inbetween(keys, cfg=1.2, cfg_frac=0.0, **kw)[0].local_rot
-    c = tiny_pipe.inbetween(keys, cfg=1.2, **kw)[0].local_rot
-    np.testing.assert_array_equal(a, b)
-    assert np.abs(a - c).max() > 1e-6
+    kw = dict(length=41, method=method, steps=STEPS, seed=0, **{k: v for k, v in FAST.items() if k != name})
+    (base,) = tiny_pipe.inbetween(keys, **kw)
+    (other,) = tiny_pipe.inbetween(keys, **kw, **{name: value})
+    moved = max(np.abs(base.local_rot - other.local_rot).max(), np.abs(base.root_pos - other.root_pos).max())
+    assert moved > 1e-5, f"{name}={value!r} did not change {method}'s output"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from model_fixtures import walk_motion  # tests/ is on sys.path (conftest.py)
+from model_fixtures import walk_motion
 
 import ninb.pipeline as pipeline_module
 from ninb.errors import CheckpointError, NinbValueError

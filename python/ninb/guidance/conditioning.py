@@ -22,7 +22,7 @@ only its ground x/z, the facing) arrive as a *constraint tensor* in place of the
   (:func:`token_features`, :attr:`KeyframeBatch.feat_keep`: the root position channels of partial
   keys); v1's DiT sees only the **full-body** keys (:data:`PARTIAL_TOKENS` ``"drop"``): it was
   trained on full-body keys only, and a token with most features zeroed is far outside what it
-  saw: such tokens ("zero", "sparse") lower the key error but raise FID 1.7-2.5x (measured
+  saw: such tokens (``"zero"``) lower the key error but raise FID 1.7-2.5x (measured
   on v1's DiT); a row with no full-body key is sampled unconditionally and
   guidance alone meets its constraints;
 - the keyframe loss of a partial key is the mean world-space L2 error of what it constrains
@@ -47,7 +47,9 @@ import numpy as np
 import torch
 
 from ..errors import KeyframeError
-from ..ops.geometry import quat_to_matrix, sixd_to_matrix
+from ..ops.geometry import nlerp_quats, quat_to_matrix, sixd_to_matrix
+from .keys import (key_feature_dim, key_feature_stats, key_features_from_raw, pack_partial,  # noqa: F401
+                   partial_channels, raw_key_features, root_position_channels, unpack_partial)
 
 __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FACTOR", "key_feature_dim", "key_features_from_raw", "key_feature_stats",
            "raw_key_features", "keyframe_loss", "batch_from_features", "slerp_reference_torch", "pack_partial",
@@ -55,17 +57,13 @@ __all__ = ["KeyframeBatch", "PartialTargets", "PARTIAL_TOKENS", "PARTIAL_GEO_FAC
 
 #: what v1's DiT sees of partial keys: ``"drop"`` (only full-body keys become tokens),
 #: ``"zero"`` (every constrained frame is a token, its unconstrained features zero in z-score
-#: units, i.e. the training mean, and only the constrained root axes kept) or ``"sparse"``
-#: (``"zero"`` for at most :data:`PARTIAL_TOKEN_CAP` partial keys per row, evenly spread over
-#: them: the DiT was trained with up to ~25 keys per window, never a token on every frame)
+#: units, i.e. the training mean, and only the constrained root axes kept)
 PARTIAL_TOKENS = "drop"
-#: partial-key tokens per row in ``"sparse"`` mode
-PARTIAL_TOKEN_CAP = 16
 #: partial keys take the geometric (IMG and refinement) step this many times larger: with no
 #: DiT token pulling towards them the geometric term does all of the fitting (0.5 -> 0.8 for the
 #: v1 model; EVAL.md, "Constraints", has what it gives v2)
 PARTIAL_GEO_FACTOR = 1.6
-_TOKEN_MODES = ("drop", "zero", "sparse")
+_TOKEN_MODES = ("drop", "zero")
 
 
 def _check_key_shapes(vae, local_rot: torch.Tensor, root_pos: torch.Tensor, b: int, t: int) -> None:
@@ -78,35 +76,6 @@ def _check_key_shapes(vae, local_rot: torch.Tensor, root_pos: torch.Tensor, b: i
         raise KeyframeError(f"key_root: expected shape ({b}, {t}, 3), got {tuple(root_pos.shape)}")
     if t > vae.window:
         raise KeyframeError(f"length: at most {vae.window} frames for this model, got {t}")
-
-
-def partial_channels(n_joints: int) -> int:
-    """Channels of the constraint tensor of :func:`pack_partial`: 4J + 4."""
-    return 4 * n_joints + 4
-
-
-def pack_partial(joint_mask: torch.Tensor, root_axes: torch.Tensor, positions: torch.Tensor,
-                 facing: torch.Tensor) -> torch.Tensor:
-    """The constraint tensor (B, T, 4J + 4) float32 of per-frame partial keys.
-
-    Layout along the last axis: ``[0, J)`` joint mask (1 where a key constrains joint j's
-    global position; at the root joint 0: the facing), ``[J, J+3)`` the root axes x, y, z it
-    constrains, ``[J+3, 4J+3)`` the target positions (J, 3) flattened, ``4J+3`` the target
-    heading (radians about +Y, 0 faces +Z). A frame with every mask channel set is a full-body
-    key (its pose in ``key_rot`` / ``key_root`` is the target); one with none is no key.
-    """
-    b, t, j = joint_mask.shape
-    return torch.cat([joint_mask.float(), root_axes.float(), positions.float().reshape(b, t, 3 * j),
-                      facing.float().reshape(b, t, 1)], dim=-1)
-
-
-def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
-    """:func:`pack_partial`'s tensor -> ``joints`` (B, T, J) bool, ``root_axes`` (B, T, 3) bool,
-    ``positions`` (B, T, J, 3), ``facing`` (B, T)."""
-    j = n_joints
-    b, t = x.shape[:2]
-    return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
-            "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
 
 
 @dataclass
@@ -125,44 +94,6 @@ class PartialTargets:
     frame_full: torch.Tensor = field(repr=False)  # (B, T) bool
     frame_axes: torch.Tensor = field(repr=False)  # (B, T, 3) bool
     frame_root: torch.Tensor = field(repr=False)  # (B, T, 3)
-
-
-def key_feature_dim(n_joints: int) -> int:
-    return 9 * n_joints + 9
-
-
-def root_position_channels(n_joints: int) -> slice:
-    """The root position's three channels in a key feature vector (raw or z-scored): after the J
-    root-relative positions (3J), the J 6D rotations (6J) and the root orientation (6)."""
-    return slice(9 * n_joints + 6, 9 * n_joints + 9)
-
-
-def _feature_slices(vae, dtype) -> Tuple[torch.Tensor, torch.Tensor]:
-    j = vae.skeleton.n_joints
-    lm = vae.local_mean.reshape(j, 15)
-    ls = vae.local_std.reshape(j, 15)
-    mean = torch.cat([lm[:, 0:3].reshape(-1), lm[:, 6:12].reshape(-1), vae.global_mean[:9]])
-    std = torch.cat([ls[:, 0:3].reshape(-1), ls[:, 6:12].reshape(-1), vae.global_std[:9]])
-    return mean.to(dtype), std.to(dtype)
-
-
-def key_feature_stats(vae, dtype: torch.dtype = torch.float32) -> Tuple[torch.Tensor, torch.Tensor]:
-    """The (mean, std) (F,) that z-score the key features (slices of the VAE's feature statistics)."""
-    return _feature_slices(vae, dtype)
-
-
-def key_features_from_raw(vae, raw: torch.Tensor) -> torch.Tensor:
-    """Unnormalised per-frame key features (..., F) -> z-scored ones."""
-    mean, std = _feature_slices(vae, raw.dtype)
-    return (raw - mean) / std
-
-
-def raw_key_features(f: Dict[str, torch.Tensor]) -> torch.Tensor:
-    """From :func:`ninb.data.representation.compute_features` output -> (B, T, 9J+9)."""
-    b, t = f["pos"].shape[:2]
-    return torch.cat(
-        [f["pos"].reshape(b, t, -1), f["rot6"].reshape(b, t, -1), f["root_orient"], f["root_pos"]], dim=-1
-    )
 
 
 @dataclass
@@ -265,13 +196,6 @@ class KeyframeBatch:
             token_keep = full[..., None].expand_as(z)
         else:
             dit_mask = keyed.clone()
-            if tokens == "sparse":
-                part = keyed & ~full
-                for i in torch.nonzero(part.sum(1) > PARTIAL_TOKEN_CAP).flatten().tolist():
-                    f = torch.nonzero(part[i]).flatten()
-                    keep = f[torch.linspace(0, len(f) - 1, PARTIAL_TOKEN_CAP).round().long()]
-                    dit_mask[i, f] = False
-                    dit_mask[i, keep] = True
             keep = torch.zeros_like(z, dtype=torch.bool)
             keep[full] = True
             keep[..., root_position_channels(j)] |= axes  # the root position channels of constrained axes
@@ -304,8 +228,6 @@ class KeyframeBatch:
         rotations nlerped towards the SLERP reference with the keyframe weights of the
         full-body keys; the root moved onto the root constraints (see the module docstring;
         for full-body keys only, the blend towards the SLERP reference's root)."""
-        from .steps import nlerp_quats
-
         ref_rot, ref_root = self.slerp_reference()
         w = self.weights(window)
         q_out = nlerp_quats(q, ref_rot, w)

@@ -24,7 +24,7 @@ def _require_extra() -> None:
 def _timed_protocol(seconds: float) -> type:
     """uvicorn's h11 protocol, closing a connection whose request head (request line and headers)
     has not arrived ``seconds`` after the connection opened or its last answer was sent (the
-    body's own deadline is the app's, :class:`ninb.serve.app._Limits`), and answering a request
+    body's own deadline is the app's, :class:`ninb.serve.limits.Limits`), and answering a request
     it cannot parse with the service's JSON error body."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
