@@ -161,6 +161,9 @@ def test_skeleton_mismatch_raises(tiny_pipe, walk):
     small = Skeleton(sk.names[:5], sk.parents[:5], sk.offsets[:5])
     k = Keyframes.from_poses(small, [0, 10], np.tile([0.0, 0.0, 0.0, 1.0], (2, 5, 1)), np.zeros((2, 3)))
     with pytest.raises(KeyframeError, match="5 joints.*21"):
+        tiny_pipe.inbetween(k, length=20, method="slerp", rig=None)
+    # rig="auto" (the default) looks for a humanoid in it and names what is missing
+    with pytest.raises(KeyframeError, match="no left hand"):
         tiny_pipe.inbetween(k, length=20, method="slerp")
     # same count, a renamed joint
     names = list(sk.names)
@@ -169,7 +172,7 @@ def test_skeleton_mismatch_raises(tiny_pipe, walk):
     rot, root = _poses(walk, [0, 10])
     k = Keyframes.from_poses(renamed, [0, 10], rot, root)
     with pytest.raises(KeyframeError, match="joint 3 is 'Neck_other'.*'Neck'"):
-        tiny_pipe.inbetween(k, length=20, method="slerp")
+        tiny_pipe.inbetween(k, length=20, method="slerp", rig=None)
 
 
 def test_unknown_method_raises(tiny_pipe, walk):

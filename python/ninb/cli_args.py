@@ -15,7 +15,6 @@ import re
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from ._checks import SEED_MAX, check_cfg, check_n_samples, check_seed
 from .errors import NinbError, NinbValueError
 
 __all__ = ["CFG", "FRAMES_HELP", "JOINTS_HELP", "N_SAMPLES", "POS", "SEED", "SHARED", "check_out_folder", "float_in", "frame_list",
@@ -139,6 +138,8 @@ def float_in(lo: float = -math.inf, positive: bool = False) -> Callable[[str], f
 
 def _seed(text: str) -> int:
     """``--seed``: the API's rule (:func:`ninb._checks.check_seed`), an integer in [0, 2**64)."""
+    from ._checks import SEED_MAX, check_seed  # numpy loads only once an option is parsed
+
     t = text.strip()
     if not re.fullmatch(r"[+-]?[0-9]{1,20}", t):
         raise argparse.ArgumentTypeError(f"expected an integer in [0, {SEED_MAX}], got {text!r}")
@@ -153,13 +154,15 @@ def _seed(text: str) -> int:
 _seed.__name__ = "integer"
 
 
-def _checked(parse: Callable[[str], Any], check: Callable[[Any], Any], name: str) -> Callable[[str], Any]:
+def _checked(parse: Callable[[str], Any], check: str, name: str) -> Callable[[str], Any]:
     """An argparse type: ``text`` parsed by ``parse`` (an :func:`int_in` or :func:`float_in`), then
-    the API's own check (:mod:`ninb._checks`), so the command line and ``InBetweener`` agree."""
+    the API's own check ``ninb._checks.<check>``, so the command line and ``InBetweener`` agree."""
     def typed(text: str) -> Any:
+        from . import _checks  # numpy loads only once an option is parsed
+
         value = parse(text)
         try:
-            return check(value)
+            return getattr(_checks, check)(value)
         except NinbValueError as e:
             raise argparse.ArgumentTypeError(str(e).split(": ", 1)[-1]) from None
     typed.__name__ = name
@@ -169,8 +172,8 @@ def _checked(parse: Callable[[str], Any], check: Callable[[Any], Any], name: str
 POS = int_in(1)
 SEED = _seed
 #: ``--cfg`` and ``--samples``: the API's rules (:func:`ninb._checks.check_cfg`, ``check_n_samples``)
-CFG = _checked(float_in(), check_cfg, "number")
-N_SAMPLES = _checked(int_in(-10**17), check_n_samples, "integer")
+CFG = _checked(float_in(), "check_cfg", "number")
+N_SAMPLES = _checked(int_in(-10**17), "check_n_samples", "integer")
 
 # Shared options get the same check and help text in every command, also in the commands
 # that ninb.eval.commands registers (by dest; explicit help wins).

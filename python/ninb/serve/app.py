@@ -156,7 +156,7 @@ class Service:
         return self._work(keys, opts), {"format": opts.format or "bvh", "rotation": "quaternion", "length_unit": "m"}
 
     def _check_rig(self, keys: Keyframes, field: str) -> None:
-        """A rig the pipeline would refuse (not a humanoid, no person's height) is a 422 now."""
+        """A rig the pipeline would refuse (not a humanoid, no person's height) is a 422."""
         try:
             check_rig(keys, self.engine.pipe.skeleton)
         except KeyframeError as e:
