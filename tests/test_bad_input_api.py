@@ -137,8 +137,9 @@ KEY_CASES = [
 
 @pytest.mark.parametrize("make, cls, text", [c[1:] for c in KEY_CASES], ids=[c[0] for c in KEY_CASES])
 def test_bad_keyframes(tiny_pipe, walk, no_sampling, make, cls, text):
+    """Keys meant for the model's own skeleton (``rig=None``: no retargeting of a renamed joint)."""
     with pytest.raises(cls) as e:
-        tiny_pipe.inbetween(make(walk), length=81, steps=STEPS, seed=0)
+        tiny_pipe.inbetween(make(walk), length=81, steps=STEPS, seed=0, rig=None)
     assert text in str(e.value), str(e.value)
 
 
@@ -149,7 +150,7 @@ def test_fewer_joints_names_the_missing_ones(tiny_pipe, walk, no_sampling):
                                 end_sites=sk.end_sites[:-1], channels=sk.channels[:-1])
     k = Keyframes(small, np.array([0, 40]), walk.local_rot[[0, 40]][:, keep], walk.root_pos[[0, 40]], 30.0, walk.scale)
     with pytest.raises(KeyframeError, match=sk.names[-1]):
-        tiny_pipe.inbetween(k, length=41)
+        tiny_pipe.inbetween(k, length=41, rig=None)
 
 
 def test_changed_parent_names_the_joint(tiny_pipe, walk, no_sampling):
@@ -160,7 +161,7 @@ def test_changed_parent_names_the_joint(tiny_pipe, walk, no_sampling):
     k = Keyframes(dataclasses.replace(sk, parents=parents), np.array([0, 40]), walk.local_rot[[0, 40]],
                   walk.root_pos[[0, 40]], 30.0, walk.scale)
     with pytest.raises(KeyframeError, match=sk.names[j]):
-        tiny_pipe.inbetween(k, length=41)
+        tiny_pipe.inbetween(k, length=41, rig=None)
 
 
 def test_off_grid_keys_with_snap_keys_run(tiny_pipe, walk):
