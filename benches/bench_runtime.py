@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_fast import _keysets  # noqa: E402  (the same validation keys as the sampler benchmark)
 from bench_report import emit  # noqa: E402
 
 
@@ -80,19 +81,6 @@ class Runtime:
         return rot[: n.value].astype(np.float64), root[: n.value].astype(np.float64)
 
 
-def _keysets(pipe, data, n: int):
-    if data is None:
-        from ninb.demo import demo_keyframes
-
-        return [demo_keyframes(pipe)] * n
-    from ninb.data.windows import WindowDataset
-    from ninb.eval.settings import keyframe_mask
-    from ninb.eval.protocol import build_conditions
-
-    ds = WindowDataset(data, "val")
-    idx = np.linspace(0, len(ds) - 1, n).astype(int)
-    mask = keyframe_mask("random5", n, pipe.window, seed=0)
-    return build_conditions(ds.local_rot[idx].numpy(), ds.root_pos[idx].numpy(), mask, ds.skeleton, pipe.fps)
 
 
 def _positions(keys, rot, root) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -104,16 +104,20 @@ def reference_pose(rot6: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return matrix_to_quat(np.ascontiguousarray(local))
 
 
+def _full_body_map(keys: Keyframes, rig: RigOption) -> Tuple[JointMap, Dict[str, int]]:
+    """The joint map of ``keys``' rig and its role -> joint indices; partial keys are refused."""
+    jm = resolve_rig(rig, keys.skeleton)
+    if keys.is_partial:
+        raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
+                            "give full-body keys on this rig")
+    return jm, jm.indices(keys.skeleton)
+
 def check_rig(keys: Keyframes, model_skeleton: Skeleton, rig: RigOption = "auto") -> None:
     """Raises :class:`KeyframeError` (naming what is wrong) where :func:`adapt_keysets` would
     refuse the rig of ``keys``; nothing is retargeted (a service checks a request with it)."""
     if rig is None or same_rig(keys.skeleton, model_skeleton):
         return
-    jm = resolve_rig(rig, keys.skeleton)
-    if keys.is_partial:
-        raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
-                            "give full-body keys on this rig")
-    idx = jm.indices(keys.skeleton)
+    jm, idx = _full_body_map(keys, rig)
     if keys.scale == 1.0:
         infer_units(keys.skeleton, idx)
     else:
@@ -148,11 +152,7 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
             ctxs.append(None)
             continue
         try:
-            jm = resolve_rig(rig, keys.skeleton)
-            if keys.is_partial:
-                raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
-                                    "give full-body keys on this rig")
-            idx = jm.indices(keys.skeleton)
+            jm, idx = _full_body_map(keys, rig)
             if keys.scale == 1.0:
                 unit, per, height = infer_units(keys.skeleton, idx)
             else:
