@@ -11,7 +11,7 @@ the toe the foot's first child. Both sides must have the same structure (symmetr
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .names import _strip, matches, split_name
 from .presets import PRESETS
 from .roles import REQUIRED, SPINE
 
-__all__ = ["detect_roles", "full_preset", "preset_of", "preset_roles"]
+__all__ = ["detect_roles", "preset_candidates", "preset_of", "preset_roles"]
 
 
 def _ancestors(parents: Union[Sequence[int], np.ndarray], j: int) -> List[int]:
@@ -177,18 +177,14 @@ def preset_of(roles: Dict[str, str]) -> Optional[str]:
     return None
 
 
-def full_preset(sk: Skeleton) -> Optional[Tuple[str, Dict[str, str]]]:
-    """``(preset, roles)`` of the first preset whose every joint name ``sk`` has, with chains that
-    follow its hierarchy (a rig exported by that tool), or ``None``."""
-    from .joint_map import JointMap
-
+def preset_candidates(sk: Skeleton) -> Iterator[Tuple[str, Dict[str, str]]]:
+    """``(preset, roles)`` for each preset whose every joint name ``sk`` has, in preset order; the
+    caller keeps the first whose chains follow ``sk``'s hierarchy (:meth:`JointMap.detect`)."""
     keys = {_key(n) for n in sk.names}
     for name, pre in PRESETS.items():
         if all(_key(j) in keys for j in pre.values()):
             try:
                 roles = preset_roles(name, sk)
-                JointMap(roles, name).indices(sk)
             except KeyframeError:
                 continue
-            return name, roles
-    return None
+            yield name, roles

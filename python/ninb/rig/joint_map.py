@@ -60,11 +60,15 @@ class JointMap:
         """The map of a humanoid ``skeleton``: a preset whose every name the skeleton has (and whose
         chains follow its hierarchy), else found from names and topology (:mod:`ninb.rig.detect`);
         raises :class:`KeyframeError` naming what it could not find."""
-        from .detect import detect_roles, full_preset, preset_of
+        from .detect import detect_roles, preset_candidates, preset_of
 
-        found = full_preset(skeleton)
-        if found is not None:
-            return cls(found[1], found[0])
+        for name, roles in preset_candidates(skeleton):
+            try:
+                found = cls(roles, name)
+                found.indices(skeleton)
+            except KeyframeError:
+                continue
+            return found
         roles = detect_roles(skeleton)
         out = cls(roles, preset_of(roles))
         out.indices(skeleton)
