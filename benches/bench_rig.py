@@ -15,7 +15,7 @@ joints with heights above the clip's lowest toe, and the toes' mean sliding spee
 contact, which the ratios, zero on most clips, leave out) of the output; the retargeting time is that of the rig path's keys onto the model and the outputs back
 (:func:`ninb.rig.adapter.adapt_keysets`, :meth:`RigContext.back`), over an in-between's time,
 and the rig path's whole time over the native path's. A second table in-betweens each real rig
-of ``tests/data/rigs`` as ``ninb inbetween FILE`` does and checks the BVH written is on the
+of the shared data (``other/``) and ``tests/data/rigs`` as ``ninb inbetween FILE`` does and checks the BVH written is on the
 input's hierarchy.
 
 Clips: the first ``--clips`` test-split clips of 121 frames or more of the prepared cache's
@@ -102,7 +102,7 @@ def main() -> None:
     ap.add_argument("--no-exact", dest="exact", action="store_false",
                     help="leave out the exact=True pass on the user's rig (its key error)")
     ap.add_argument("--no-real-rigs", dest="real_rigs", action="store_false",
-                    help="leave out the table of the real rigs in tests/data/rigs")
+                    help="leave out the table of the real rigs (the shared data's other/ and tests/data/rigs)")
     a = ap.parse_args()
     import torch
 
@@ -180,18 +180,20 @@ def main() -> None:
 
 
 def real_rigs(pipe, steps: int) -> None:
-    """Each real rig of tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it:
+    """Each real rig of the shared data's ``other/`` and of tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it:
     detected, units inferred, in-betweened, written as BVH and read back on the input's hierarchy."""
     from ninb.io.bvh import load_bvh, save_bvh
     from ninb.keyframes import Keyframes
     from ninb.rig.commands import load_rig_motion
 
     print()
-    print("| real rig (tests/data/rigs) | joints | preset | unit inferred | height | keys | BVH on the input's hierarchy |")
+    print("| real rig | joints | preset | unit inferred | height | keys | BVH on the input's hierarchy |")
     print("|---|---|---|---|---|---|---|")
-    folder = Path(__file__).resolve().parents[1] / "tests" / "data" / "rigs"
+    repo = Path(__file__).resolve().parents[1]
+    shared = Path(os.environ.get("NINB_DATA") or repo.parent / "shared" / "data") / "other"
+    files = sorted(shared.glob("*.bvh")) + sorted((repo / "tests" / "data" / "rigs").glob("*.bvh"))
     with tempfile.TemporaryDirectory() as tmp:
-        for path in sorted(folder.glob("*.bvh")):
+        for path in files:
             motion, rec = load_rig_motion(path, None, "auto", pipe.skeleton)
             frames = [0, motion.n_frames - 1] if motion.n_frames < 10 else [0, motion.n_frames // 2, motion.n_frames - 1]
             length = max(frames[-1] + 1, 30)

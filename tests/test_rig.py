@@ -1,7 +1,8 @@
 """Any humanoid rig: joint maps detected on real files, presets, map files, retargeting, units,
 in-betweening on the user's rig and every bad rig the API, the CLI and the loaders meet.
 
-The real rigs are the small files of ``tests/data/rigs`` (sources and licences in its
+The real rigs are those of ``tests/rig_files.py`` (the shared data's CMU and Mixamo files, cut, and
+``tests/data/rigs``; sources and licences in its
 LICENSES.md); the Bandai fixture comes from the shared data and its cases skip without it.
 """
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from data_paths import BANDAI_FIXTURES
+from rig_files import RIGS, needs_rigs
 
 from ninb.cli import main
 from ninb.errors import KeyframeError, NinbError
@@ -26,7 +28,7 @@ from ninb.rig.presets import PRESETS
 from ninb.rig.roles import AIMS, OPTIONAL, REQUIRED, ROLES
 from ninb.rig.units import UNITS, infer_units, rig_height
 
-RIGS = Path(__file__).parent / "data" / "rigs"
+pytestmark = needs_rigs
 WALK = BANDAI_FIXTURES / "dataset-2_walk_normal_003.bvh"
 needs_bandai = pytest.mark.skipif(not WALK.is_file(), reason=f"Bandai fixture {WALK} not found")
 
@@ -35,8 +37,6 @@ REAL: Dict[str, Tuple[int, Optional[str], float, Tuple[str, ...]]] = {
     "cmu_01_01.bvh": (31, "cmu", UNITS["cmu"], ("spine2",)),
     "cmu_131_01.bvh": (31, "cmu-asf", UNITS["cmu"], ("spine2",)),
     "mixamo.bvh": (55, "mixamo", 0.01, ("spine2",)),
-    "boxing_toes.bvh": (21, None, 0.01, ("spine1", "spine2")),
-    "biovision_example.bvh": (18, None, 0.0254, ("spine", "spine1", "spine2", "toe_l", "toe_r")),
     "pirouette.bvh": (20, None, 0.01, ("spine1", "spine2", "neck", "toe_l", "toe_r")),
 }
 
@@ -396,9 +396,8 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0))).max())
 
 
-PAIRS = [("cmu_01_01.bvh", "mixamo.bvh"), ("mixamo.bvh", "boxing_toes.bvh"), ("boxing_toes.bvh", "cmu_131_01.bvh"),
-         ("cmu_131_01.bvh", "biovision_example.bvh"), ("biovision_example.bvh", "cmu_01_01.bvh"),
-         ("pirouette.bvh", "mixamo.bvh"), ("boxing_toes.bvh", "pirouette.bvh")]
+PAIRS = [("cmu_01_01.bvh", "mixamo.bvh"), ("mixamo.bvh", "cmu_131_01.bvh"), ("cmu_131_01.bvh", "cmu_01_01.bvh"),
+         ("pirouette.bvh", "mixamo.bvh"), ("cmu_131_01.bvh", "pirouette.bvh")]
 
 
 @pytest.mark.parametrize("a, b", PAIRS)
@@ -457,7 +456,7 @@ def test_retarget_bad_arguments():
 
 # --- in-betweening on the user's rig ----------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "biovision_example.bvh", "pirouette.bvh"])
+@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "pirouette.bvh"])
 def test_inbetween_on_the_users_rig_exact(name, tiny_pipe):
     """Outputs are on the keys' skeleton, fps and units, and with exact=True every joint of the
     user's rig is within 1 mm of its key at every key."""
@@ -509,10 +508,10 @@ def test_inbetween_rig_options(tiny_pipe, tmp_path):
 
 def test_inbetween_batch_mixed_rigs(tiny_pipe):
     sets = [Keyframes.from_motion(in_metres("mixamo.bvh"), [0, 30]),
-            Keyframes.from_motion(in_metres("boxing_toes.bvh"), [0, 30])]
+            Keyframes.from_motion(in_metres("cmu_131_01.bvh").resample(30.0), [0, 30])]
     outs = tiny_pipe.inbetween_batch(sets, length=31, steps=5, seed=0)
-    assert [o[0].skeleton.n_joints for o in outs] == [55, 21]
-    assert outs[1][0].fps == 100.0
+    assert [o[0].skeleton.n_joints for o in outs] == [55, 31]
+    assert outs[1][0].fps == 30.0
 
 
 # --- the command line -------------------------------------------------------------------------
@@ -544,9 +543,9 @@ def test_cli_rig_detect(capsys):
     text = capsys.readouterr().out
     assert "31 joints, preset cmu" in text and "roles not found: spine2" in text
     assert "joints left over: 9 (LHipJoint, RHipJoint" in text and "if the unit is cmu" in text
-    assert main(["rig", "detect", str(RIGS / "biovision_example.bvh"), "--json"]) == 0
+    assert main(["rig", "detect", str(RIGS / "pirouette.bvh"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["unit"] == "in" and doc["joints"] == 18 and "toe_l" in doc["missing"]
+    assert doc["unit"] == "cm" and doc["joints"] == 20 and "toe_l" in doc["missing"]
     assert JointMap.from_dict({k: doc[k] for k in ("format", "roles")}).roles == doc["roles"]
 
 

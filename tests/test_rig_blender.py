@@ -7,10 +7,12 @@ from pathlib import Path
 
 import pytest
 
+from rig_files import RIGS, needs_rigs
+
 from test_blender import _blender, addon_zip, server  # noqa: F401  (fixtures; the module skips without Blender)
 
-pytestmark = pytest.mark.blender
-MIXAMO = Path(__file__).parent / "data" / "rigs" / "mixamo.bvh"
+pytestmark = [pytest.mark.blender, needs_rigs]
+MIXAMO = RIGS / "mixamo.bvh"
 
 
 def test_mixamo_armature_round_trip(tmp_path, addon_zip, server):  # noqa: F811

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig_files import RIGS, needs_rigs
+
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
@@ -21,7 +23,7 @@ from ninb.serve import ServeConfig, create_app
 
 from test_rig import BAD_RIGS, _bvh
 
-RIGS = Path(__file__).parent / "data" / "rigs"
+pytestmark = needs_rigs
 LIMITS = dict(max_steps=8, default_steps=2, max_samples=2, max_frames=256, max_queue=4, max_body_bytes=4 * 1024 * 1024,
               batch_window_ms=5.0, request_timeout_s=60.0)
 

@@ -1,7 +1,7 @@
 """Training on another skeleton: a tiny model on the CMU rig, prepare -> train vae -> train ldm
 -> package -> inbetween, each through the command line, ending in a BVH on the CMU hierarchy.
 
-The CMU take (``tests/data/rigs/cmu_01_01.bvh``, 121 frames at 120 fps) is cut into three clips
+The CMU take (the first 121 frames at 120 fps of the shared data's, ``tests/rig_files.py``) is cut into three clips
 (one per split), prepared at its own frame rate with windows padded from the clips, and each
 model trains two steps: what is shown is that every stage runs on the rig and records it, not
 that the model is any good.
@@ -15,12 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig_files import RIGS, needs_rigs
+
 from ninb.cli import main
 from ninb.data.prepare import PrepareConfig, prepare_dataset
 from ninb.io.bvh import load_bvh, save_bvh
 from ninb.rig import JointMap
 
-CMU = Path(__file__).parent / "data" / "rigs" / "cmu_01_01.bvh"
+CMU = RIGS / "cmu_01_01.bvh"
+pytestmark = needs_rigs
 
 
 @pytest.fixture(scope="module")
