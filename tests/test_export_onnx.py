@@ -171,3 +171,40 @@ def test_cli_export(tiny_model_dir, tmp_path, capsys):
     assert m["opset"] == 15 and m["sampler"]["steps"] == 4
     assert main(["export", "onnx", "--model", str(tiny_model_dir), "--out", str(tmp_path / "x")]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+def test_large_weights_are_stored_as_float16(masked_pipe, tmp_path, monkeypatch):
+    """Initialisers of HALF_MIN_ELEMENTS or more are float16 behind a Cast; the step computes the
+    denoiser with those weights rounded to float16, in float32."""
+    import copy
+
+    import onnx
+
+    from ninb.export import onnx_export
+
+    full = export_onnx(masked_pipe, tmp_path / "full", steps=STEPS).parent
+    monkeypatch.setattr(onnx_export, "HALF_MIN_ELEMENTS", 64)
+    half = export_onnx(masked_pipe, tmp_path / "half", steps=STEPS).parent
+    g = onnx.load(str(half / "dit_step.onnx")).graph
+    f16 = [i for i in g.initializer if i.data_type == onnx.TensorProto.FLOAT16]
+    assert f16 and all(int(np.prod(i.dims)) >= 64 for i in f16)
+    assert {n.input[0] for n in g.node if n.op_type == "Cast"} >= {i.name for i in f16}
+    for name in ("dit_step.onnx", "decoder.onnx"):
+        assert (half / name).stat().st_size < 0.8 * (full / name).stat().st_size
+    rounded = copy.deepcopy(masked_pipe.dit)
+    with torch.no_grad():
+        for p in rounded.parameters():
+            if p.numel() >= 64:
+                p.copy_(p.half().float())
+    _, kb = _batch(masked_pipe)
+    feats, mask = kb.feats.numpy().astype(np.float32), kb.mask.float().numpy()
+    gcfg = dataclasses.replace(masked_pipe.guidance, denoiser_precision="fp32")
+    dit = _ort(half / "dit_step.onnx")
+    z = np.random.default_rng(2).standard_normal((1, masked_pipe.vae.latent_dim)).astype(np.float32)
+    with torch.no_grad():
+        want = make_denoiser(rounded, kb.feats, kb.mask, 1.7, gcfg, keep=kb.feat_keep)(torch.from_numpy(z), torch.tensor([400])).numpy()
+        exact = make_denoiser(masked_pipe.dit, kb.feats, kb.mask, 1.7, gcfg, keep=kb.feat_keep)(torch.from_numpy(z), torch.tensor([400])).numpy()
+    got = dit.run(None, {"z_t": z, "t": np.array([400], np.float32), "key_feats": feats, "key_mask": mask,
+                         "cfg": np.array([1.7], np.float32)})[0]
+    assert np.abs(got - want).max() < 1e-4 * max(1.0, np.abs(want).max())
+    assert np.abs(got - exact).max() > 1e-6  # the weights were rounded

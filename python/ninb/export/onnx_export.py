@@ -34,7 +34,7 @@ from ..guidance.conditioning import key_feature_dim, key_feature_stats
 from .graphs import Decoder, DiTStep
 
 __all__ = ["FORMAT", "VERSION", "OPSETS", "DEFAULT_OPSET", "METHOD", "EXACT_WINDOW", "export_onnx",
-           "build_manifest", "default_steps", "sampler_guidance"]
+           "build_manifest", "default_steps", "sampler_guidance", "store_half", "HALF_MIN_ELEMENTS"]
 
 FORMAT = "ninb-onnx-export"
 #: 2: the DiT step embeds channel-masked keys in the form tract evaluates correctly
@@ -50,6 +50,10 @@ METHOD = "none"
 EXACT_WINDOW = 45
 #: the step count of a pipeline that names no default sampler
 REFERENCE_STEPS = 100
+#: float32 weight initialisers with at least this many elements are stored as float16, each
+#: behind a Cast to float32 in the graph (the graphs' inputs, outputs and arithmetic stay
+#: float32); the small ones (biases, norms, embeddings of a few rows) stay float32
+HALF_MIN_ELEMENTS = 1 << 14
 DIT_FILE = "dit_step.onnx"
 DECODER_FILE = "decoder.onnx"
 MANIFEST_FILE = "manifest.json"
@@ -151,6 +155,38 @@ def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list, outp
                           opset_version=opset, dynamo=False, do_constant_folding=True)
 
 
+def store_half(path: Path, min_elements: int = HALF_MIN_ELEMENTS) -> int:
+    """Rewrites the ONNX graph at ``path`` with its float32 initialisers of at least
+    ``min_elements`` elements stored as float16, each read through a ``Cast`` to float32 under
+    its old name (a tensor that float16 cannot hold finitely stays float32). Returns the
+    number of initialisers stored as float16."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    model = onnx.load(str(path))
+    g = model.graph
+    inits, casts = [], []
+    for init in g.initializer:
+        if init.data_type == TensorProto.FLOAT and int(np.prod(init.dims)) >= min_elements:
+            arr = numpy_helper.to_array(init)
+            half = arr.astype(np.float16)
+            if np.isfinite(half).all():
+                inits.append(numpy_helper.from_array(half, f"{init.name}__f16"))
+                casts.append(helper.make_node("Cast", [f"{init.name}__f16"], [init.name], to=TensorProto.FLOAT,
+                                              name=f"{init.name}__cast"))
+                continue
+        inits.append(init)
+    if casts:
+        del g.initializer[:]
+        g.initializer.extend(inits)
+        nodes = casts + list(g.node)
+        del g.node[:]
+        g.node.extend(nodes)
+        onnx.checker.check_model(model)
+        onnx.save(model, str(path))
+    return len(casts)
+
+
 def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int] = None,
                 cfg: Optional[float] = None, opset: int = DEFAULT_OPSET, overwrite: bool = False) -> Path:
     """Write the ONNX export of ``pipe`` (an :class:`~ninb.pipeline.InBetweener`) into ``out_dir``.
@@ -184,6 +220,8 @@ def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int
     _export(step, (torch.zeros(1, d), torch.tensor([500.0]), torch.zeros(1, w, f), mask, torch.tensor([1.5])),
             out / DIT_FILE, ["z_t", "t", "key_feats", "key_mask", "cfg"], ["z0"], opset)
     _export(Decoder(vae).eval(), (torch.zeros(1, d),), out / DECODER_FILE, ["z"], ["local_mats", "root_pos"], opset)
+    for name in (DIT_FILE, DECODER_FILE):
+        store_half(out / name, HALF_MIN_ELEMENTS)
     files = {"dit_step": _sha256(out / DIT_FILE), "decoder": _sha256(out / DECODER_FILE)}
     manifest = build_manifest(pipe, steps, cfg, opset, files)
     path = out / MANIFEST_FILE
