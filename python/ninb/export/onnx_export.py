@@ -6,8 +6,8 @@ A folder holds
 * ``decoder.onnx``: the VAE decoder at every frame of the window (:class:`~ninb.export.graphs.Decoder`);
 * ``manifest.json``: what the sampler around them needs (:func:`build_manifest`): the DDIM
   timesteps and their ``alpha_bar``, the default step count, eta and CFG scale, the skeleton (with
-  its BVH layout and the hip pair that defines facing), the key features' normalisation, and each
-  graph's SHA-256.
+  its BVH layout and the hip pair that defines facing), its joint map and typical pose (for keys
+  on other rigs), the key features' normalisation, and each graph's SHA-256.
 
 The runtime's method is ``none`` (classifier-free guidance, no gradient guidance): IMG's
 guidance differentiates through the decoder, which a forward-only runtime cannot.
@@ -108,6 +108,9 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
     mean, std = key_feature_stats(vae, torch.float64)
     skel = sk.to_dict()
     skel["hip_pair"] = list(sk.hip_pair())
+    from ..rig.joint_map import JointMap
+
+    reference = pipe._reference_pose()
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -133,6 +136,10 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
                                    "(first two rows, 6J), root orientation 6D (6), root position (3)",
                          "mean": _floats(mean), "std": _floats(std)},
         "skeleton": skel,
+        # keys on another rig: the model skeleton's roles, and the model's typical pose (local
+        # quaternions, xyzw) that retargeted keys keep where they cannot aim or twist a joint
+        "joint_map": JointMap.detect(sk).to_dict(),
+        "reference_pose": [_floats(q) for q in reference],
         "graphs": {
             "dit_step": {"file": DIT_FILE, "sha256": files["dit_step"],
                          "inputs": {"z_t": [1, vae.latent_dim], "t": [1], "key_feats": [1, pipe.window, key_feature_dim(j)],

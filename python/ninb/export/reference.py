@@ -17,24 +17,40 @@ import torch
 from ..diffusion import DDIMSampler
 from ..errors import KeyframeError, NinbValueError
 from ..guidance.conditioning import KeyframeBatch, reads_channel_masks
+from ..guidance.exact import exact_hits
 from ..guidance.steps import make_denoiser
 from ..keyframes import Keyframes
 from ..motion import Motion
+from ..rig.adapter import RigOption, adapt_keysets
 from .onnx_export import METHOD, default_steps, sampler_guidance
 
 __all__ = ["reference_inbetween"]
 
 
 def reference_inbetween(pipe: Any, keyframes: Keyframes, noise: np.ndarray, length: Optional[int] = None,
-                        steps: Optional[int] = None, cfg: Optional[float] = None) -> List[Motion]:
+                        steps: Optional[int] = None, cfg: Optional[float] = None, rig: RigOption = None,
+                        exact: bool = False) -> List[Motion]:
     """One Motion per row of ``noise`` (N, D): the in-between of ``keyframes`` (full-body keys
     at the model's fps, inside one window) sampled from that initial latent.
 
     ``steps`` / ``cfg`` default to the export's (:func:`~ninb.export.onnx_export.default_steps`,
-    the model's scale for method ``none``); the DiT runs in float32.
+    the model's scale for method ``none``); the DiT runs in float32. Keys on another rig take
+    its joint map ``rig`` (as :meth:`InBetweener.inbetween`'s): retargeted onto the model's
+    skeleton, sampled, and the motions carried back onto the keys' rig (metres). ``exact``: the
+    ``exact`` post-process on the keys' own rig.
     """
     if not isinstance(keyframes, Keyframes) or keyframes.is_partial:
         raise KeyframeError("keyframes: the export's sampler takes full-body keys (ninb.Keyframes without masks)")
+    (keyframes,), (ctx,) = adapt_keysets([keyframes], pipe.skeleton, rig, pipe._reference_pose())
+    out = _sample(pipe, keyframes, noise, length, steps, cfg)
+    keys = keyframes
+    if ctx is not None:
+        out, keys = ctx.back(out), ctx.keys
+    return exact_hits(out, keys) if exact else out
+
+
+def _sample(pipe: Any, keyframes: Keyframes, noise: np.ndarray, length: Optional[int], steps: Optional[int],
+            cfg: Optional[float]) -> List[Motion]:
     noise = np.asarray(noise, dtype=np.float32)
     if noise.ndim != 2 or noise.shape[1] != pipe.vae.latent_dim:
         raise NinbValueError(f"noise: expected shape (N, {pipe.vae.latent_dim}), got {noise.shape}")

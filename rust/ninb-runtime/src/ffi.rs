@@ -164,8 +164,17 @@ pub unsafe extern "C" fn ninb_rt_model_info(
     })
 }
 
-/// In-betweens the keyframes document `keys_json` (text) and writes the BVH `out_bvh`.
-/// `opts` may be null (the export's defaults).
+unsafe fn map_text<'a>(p: *const c_char) -> Result<Option<&'a str>, RuntimeError> {
+    if p.is_null() {
+        Ok(None)
+    } else {
+        text(p, "map_json").map(Some)
+    }
+}
+
+/// In-betweens the keyframes document `keys_json` (text) and writes the BVH `out_bvh` on the
+/// keys' skeleton. `map_json`: the joint map (JSON text, `ninb-joint-map`) of the keys' rig, or
+/// null for keys on the model's skeleton. `opts` may be null (the export's defaults).
 ///
 /// # Safety
 /// Strings are NUL-terminated or null; `opts` is null or points to a `NinbRtOptions` whose
@@ -174,34 +183,41 @@ pub unsafe extern "C" fn ninb_rt_model_info(
 pub unsafe extern "C" fn ninb_rt_inbetween_bvh(
     rt: *const NinbRt,
     keys_json: *const c_char,
+    map_json: *const c_char,
     opts: *const NinbRtOptions,
     out_bvh: *const c_char,
 ) -> i32 {
     guard(|| {
         let rt = runtime(rt)?;
-        let keys = rt.parse_keys(text(keys_json, "keys_json")?)?;
+        let keys = text(keys_json, "keys_json")?;
+        let map = map_text(map_json)?;
         let path = text(out_bvh, "out_bvh")?;
         let (o, overwrite) = options(opts)?;
-        let motion = rt.inbetween(&keys, &o)?;
-        rt.write_bvh(&motion, Path::new(path), overwrite)
+        let (sk, motion) = rt.inbetween_document(keys, map, &o)?;
+        crate::write_bvh_on(&sk, &motion, Path::new(path), overwrite)
     })
 }
 
-/// In-betweens `keys_json` into caller-owned arrays: `local_rot` (capacity frames x joints x 4,
-/// xyzw, joint 0 global) and `root_pos` (capacity x 3, metres); `*n_frames` receives the
-/// frames written. Nothing is written unless the whole request succeeds.
+/// In-betweens `keys_json` (on the model's skeleton with `map_json` null, else on the rig that
+/// joint map describes) into caller-owned arrays: `local_rot` (capacity frames x `n_joints` x 4,
+/// xyzw, joint 0 global) and `root_pos` (capacity x 3, metres); `n_joints` is the joint count of
+/// the keys' skeleton (refused when it is not); `*n_frames` receives the frames written.
+/// Nothing is written unless the whole request succeeds.
 ///
 /// # Safety
 /// As `ninb_rt_inbetween_bvh`; `local_rot` holds `capacity * n_joints * 4` floats, `root_pos`
 /// `capacity * 3`.
 #[no_mangle]
+#[allow(clippy::too_many_arguments)]
 pub unsafe extern "C" fn ninb_rt_inbetween(
     rt: *const NinbRt,
     keys_json: *const c_char,
+    map_json: *const c_char,
     opts: *const NinbRtOptions,
     local_rot: *mut f32,
     root_pos: *mut f32,
     capacity: usize,
+    n_joints: usize,
     n_frames: *mut usize,
 ) -> i32 {
     guard(|| {
@@ -209,14 +225,18 @@ pub unsafe extern "C" fn ninb_rt_inbetween(
         if local_rot.is_null() || root_pos.is_null() || n_frames.is_null() {
             return Err(RuntimeError::Argument("local_rot, root_pos, n_frames: null pointer".into()));
         }
-        let keys = rt.parse_keys(text(keys_json, "keys_json")?)?;
+        let keys = text(keys_json, "keys_json")?;
+        let map = map_text(map_json)?;
         let (o, _) = options(opts)?;
-        let length = rt.check(&keys, &o)?;
+        let length = o.length.unwrap_or(rt.manifest().window);
         if length > capacity {
             return Err(RuntimeError::Argument(format!("capacity: {capacity} frames; the request needs {length}")));
         }
-        let m = rt.inbetween(&keys, &o)?;
-        let j = rt.manifest().n_joints;
+        let (sk, m) = rt.inbetween_document(keys, map, &o)?;
+        let j = sk.n_joints();
+        if j != n_joints {
+            return Err(RuntimeError::Argument(format!("n_joints: {n_joints}; the keys' skeleton has {j} joints")));
+        }
         let rot = std::slice::from_raw_parts_mut(local_rot, m.n_frames() * j * 4);
         for (dst, q) in rot.chunks_exact_mut(4).zip(&m.local_rot) {
             for c in 0..4 {

@@ -98,7 +98,8 @@ fn check_skeleton(doc: &Map<String, Value>, sk: &Skeleton) -> Result<()> {
         return Err(fail(
             &jp,
             format!(
-                "expected the model's {} joints in its order ({}, ...); the keys are on another skeleton{}",
+                "expected the model's {} joints in its order ({}, ...); the keys are on another skeleton{} \
+                 (pass its joint map: `--rig MAP.json`, from `ninb rig detect FILE`)",
                 sk.n_joints(),
                 sk.names[..sk.n_joints().min(4)].join(", "),
                 if missing.is_empty() { String::new() } else { format!(" (missing {missing:?})") }
@@ -151,7 +152,107 @@ fn rotations(value: &Value, rp: &str, sk: &Skeleton, euler: bool, out: &mut [[f6
     Ok(())
 }
 
-/// Parses a keyframes document onto `sk` (the model's skeleton).
+fn int(v: &Value, path: &str, lo: i64, hi: i64) -> Result<i64> {
+    match v.as_i64() {
+        Some(x) if (lo..=hi).contains(&x) && !v.is_boolean() => Ok(x),
+        _ => Err(fail(path, format!("expected an integer in [{lo}, {hi}], got {v}"))),
+    }
+}
+
+const CHANNELS: &[&str] = &["Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"];
+
+/// The skeleton a keyframes document carries (`$.skeleton`: joints, parents and offsets
+/// required; channels and end sites optional), lengths in metres. `hip_pair` is left at the
+/// root: it describes the model's skeleton only.
+pub fn document_skeleton(text: &str) -> Result<Skeleton> {
+    let root: Value = serde_json::from_str(text).map_err(|e| fail("$", format!("not valid JSON ({e})")))?;
+    let doc = obj(&root, "$")?;
+    let unit = match doc.get("units").and_then(|u| u.get("length")).and_then(Value::as_str) {
+        Some("cm") => 0.01,
+        Some("mm") => 0.001,
+        _ => 1.0,
+    };
+    let sp = "$.skeleton";
+    let s = obj(doc.get("skeleton").ok_or_else(|| fail(sp, "required field missing"))?, sp)?;
+    unknown(s, SKEL, sp)?;
+    let jp = format!("{sp}.joints");
+    let joints = list(s.get("joints").ok_or_else(|| fail(&jp, "required field missing"))?, &jp)?;
+    if joints.is_empty() {
+        return Err(fail(&jp, "expected at least 1 joint"));
+    }
+    let mut names: Vec<String> = Vec::with_capacity(joints.len());
+    for (i, n) in joints.iter().enumerate() {
+        let n = n.as_str().filter(|n| !n.is_empty()).ok_or_else(|| fail(&format!("{jp}[{i}]"), "expected a joint name"))?;
+        if names.iter().any(|m| m == n) {
+            return Err(fail(&jp, format!("joint {n:?} is listed twice")));
+        }
+        names.push(n.to_string());
+    }
+    let j = names.len();
+    let field = |name: &str| -> Result<&Vec<Value>> {
+        let p = format!("{sp}.{name}");
+        let v = list(s.get(name).ok_or_else(|| fail(&p, "required for keys on a rig other than the model's"))?, &p)?;
+        if v.len() != j {
+            return Err(fail(&p, format!("expected {j} items (one per joint), got {}", v.len())));
+        }
+        Ok(v)
+    };
+    let mut parents = Vec::with_capacity(j);
+    for (i, p) in field("parents")?.iter().enumerate() {
+        let p = int(p, &format!("{sp}.parents[{i}]"), -1, j as i64 - 1)?;
+        if (i == 0) != (p == -1) || p >= i as i64 {
+            return Err(fail(
+                &format!("{sp}.parents[{i}]"),
+                format!("joint {:?} has parent {p}; expected a single root at index 0 and parents[j] < j", names[i]),
+            ));
+        }
+        parents.push(p);
+    }
+    let offsets = field("offsets")?
+        .iter()
+        .enumerate()
+        .map(|(i, o)| vec::<3>(o, &format!("{sp}.offsets[{i}]"), "x, y, z").map(|v| v.map(|x| x * unit)))
+        .collect::<Result<Vec<_>>>()?;
+    let channels = if s.contains_key("channels") {
+        let mut out = Vec::with_capacity(j);
+        for (i, ch) in field("channels")?.iter().enumerate() {
+            let cp = format!("{sp}.channels[{i}]");
+            let mut c = Vec::new();
+            for (k, name) in list(ch, &cp)?.iter().enumerate() {
+                match name.as_str() {
+                    Some(n) if CHANNELS.contains(&n) && !c.iter().any(|m: &String| m == n) => c.push(n.to_string()),
+                    _ => return Err(fail(&format!("{cp}[{k}]"), format!("expected one of {} (once each)", CHANNELS.join(", ")))),
+                }
+            }
+            out.push(c);
+        }
+        out
+    } else {
+        let rot = ["Zrotation", "Xrotation", "Yrotation"].map(String::from).to_vec();
+        (0..j)
+            .map(|i| if i == 0 { ["Xposition", "Yposition", "Zposition"].map(String::from).into_iter().chain(rot.clone()).collect() } else { rot.clone() })
+            .collect()
+    };
+    let end_sites = if s.contains_key("end_sites") {
+        field("end_sites")?
+            .iter()
+            .enumerate()
+            .map(|(i, e)| {
+                if e.is_null() {
+                    Ok(None)
+                } else {
+                    vec::<3>(e, &format!("{sp}.end_sites[{i}]"), "x, y, z").map(|v| Some(v.map(|x| x * unit)))
+                }
+            })
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        vec![None; j]
+    };
+    Ok(Skeleton { names, parents, offsets, end_sites, channels, bvh_prefix: vec![], bvh_root_offset: None, hip_pair: [0, 0] })
+}
+
+/// Parses a keyframes document onto `sk` (the model's skeleton, or the document's own from
+/// [`document_skeleton`]).
 pub fn parse_keys(text: &str, sk: &Skeleton) -> Result<Keys> {
     let root: Value = serde_json::from_str(text).map_err(|e| fail("$", format!("not valid JSON ({e})")))?;
     let doc = obj(&root, "$")?;

@@ -15,13 +15,16 @@ pub mod ffi;
 pub mod keys;
 pub mod manifest;
 pub mod model;
+pub mod rig;
 pub mod sampler;
 
 pub use error::{Result, RuntimeError};
-pub use keys::{parse_keys, Keys};
-pub use manifest::Manifest;
+pub use keys::{document_skeleton, parse_keys, Keys};
+pub use manifest::{Manifest, Skeleton};
+pub use rig::JointMap;
 
 use features::{canonical_placement, key_features};
+use glam::{DQuat, DVec3};
 use std::path::Path;
 
 /// How to sample one request; `None` fields take the export's defaults.
@@ -165,22 +168,123 @@ impl Runtime {
         Ok(out)
     }
 
-    /// World joint positions `T*J*3` of a motion (forward kinematics, `ninb-core`).
-    pub fn positions(&self, motion: &Motion) -> Result<Vec<f64>> {
-        let m = self.manifest();
-        let j = m.n_joints;
-        let mut out = Vec::with_capacity(motion.n_frames() * j * 3);
-        for t in 0..motion.n_frames() {
-            out.extend(features::pose_positions(m, &motion.local_rot[t * j..(t + 1) * j], &motion.root_pos[t])?);
+    /// One in-between through the keyframes document `text`, on the skeleton it carries: the
+    /// model's, or (with `joint_map`, JSON text of a `ninb-joint-map`) any humanoid rig. Keys on
+    /// another rig are put into metres (the unit inferred from the rig's height when the
+    /// document's `file_scale` is 1), retargeted onto the model's skeleton (holding the model's
+    /// typical pose where a joint has no bone to aim), sampled, and the motion carried back onto
+    /// the rig: joints the model lacks and bone ends it cannot aim follow the keys' own rotations,
+    /// interpolated between keys; `exact` then sets every joint of the rig at the keys.
+    /// Returns the skeleton the motion is on (lengths in metres) and the motion.
+    pub fn inbetween_document(&self, text: &str, joint_map: Option<&str>, opts: &Options) -> Result<(Skeleton, Motion)> {
+        let model = &self.manifest().skeleton;
+        let Some(map_text) = joint_map else {
+            return Ok((model.clone(), self.inbetween(&self.parse_keys(text)?, opts)?));
+        };
+        let jm = JointMap::parse(map_text, "joint map")?;
+        let mut sk = document_skeleton(text)?;
+        if sk.names == model.names && sk.parents == model.parents {
+            return Ok((model.clone(), self.inbetween(&self.parse_keys(text)?, opts)?));
         }
-        Ok(out)
+        let mut keys = parse_keys(text, &sk)?;
+        let mut user = rig::Rig { names: sk.names.clone(), parents: sk.parents.clone(), offsets: sk.offsets.clone() };
+        let idx = jm.indices(&user)?;
+        let per = if keys.file_scale == 1.0 {
+            rig::infer_units(&user, &idx)?.1
+        } else {
+            rig::check_height(&user, &idx, keys.file_scale)?;
+            1.0
+        };
+        if per != 1.0 {
+            for o in user.offsets.iter_mut().chain(sk.offsets.iter_mut()) {
+                *o = o.map(|x| x * per);
+            }
+            for e in sk.end_sites.iter_mut().flatten() {
+                *e = e.map(|x| x * per);
+            }
+            for r in &mut keys.root_pos {
+                *r = r.map(|x| x * per);
+            }
+            keys.file_scale *= per;
+        }
+        let m = self.manifest();
+        let (Some(model_map), Some(reference)) = (&m.joint_map, &m.reference_pose) else {
+            return Err(RuntimeError::Model(
+                "manifest: no joint_map / reference_pose, which keys on another rig need (re-export with `ninb export onnx`)".into(),
+            ));
+        };
+        let model_map = JointMap::from_value(model_map, "manifest: joint_map").map_err(|e| RuntimeError::Model(e.to_string()))?;
+        let model_rig = rig::Rig { names: model.names.clone(), parents: model.parents.clone(), offsets: model.offsets.clone() };
+        let midx = model_map.indices(&model_rig).map_err(|e| RuntimeError::Model(format!("manifest: {e}")))?;
+        let (k, ju, jm_) = (keys.frames.len(), user.n_joints(), model_rig.n_joints());
+        let quats = |v: &[[f64; 4]]| v.iter().map(|q| DQuat::from_array(*q)).collect::<Vec<_>>();
+        let poses = rig::Poses { local_rot: quats(&keys.local_rot), root_pos: keys.root_pos.iter().map(|p| DVec3::from_array(*p)).collect() };
+        let hold: Vec<DQuat> = (0..k).flat_map(|_| quats(reference)).collect();
+        let on_model = rig::retarget(&user, &idx, &poses, &model_rig, &midx, Some(&hold))?;
+        let model_keys = Keys {
+            fps: keys.fps,
+            frames: keys.frames.clone(),
+            local_rot: on_model.local_rot.iter().map(|q| q.to_array()).collect(),
+            root_pos: on_model.root_pos.iter().map(|p| p.to_array()).collect(),
+            file_scale: 1.0,
+        };
+        let sampled = self.inbetween(&model_keys, &Options { exact: false, ..opts.clone() })?;
+        let t = sampled.n_frames();
+        let (mut rot, mut root) = (vec![0.0; t * ju * 4], vec![0.0; t * 3]);
+        let frames: Vec<i64> = keys.frames.iter().map(|&f| f as i64).collect();
+        let flat_rot: Vec<f64> = keys.local_rot.iter().flatten().copied().collect();
+        let flat_root: Vec<f64> = keys.root_pos.iter().flatten().copied().collect();
+        ninb_core::kinematics::slerp_reference(&frames, &flat_rot, &flat_root, 1, k, ju, t, &mut rot, &mut root)
+            .map_err(|e| RuntimeError::Internal(format!("slerp: {e}")))?;
+        let hold: Vec<DQuat> = rot.chunks_exact(4).map(|q| DQuat::from_xyzw(q[0], q[1], q[2], q[3])).collect();
+        debug_assert_eq!(sampled.local_rot.len(), t * jm_);
+        let model_poses = rig::Poses {
+            local_rot: quats(&sampled.local_rot),
+            root_pos: sampled.root_pos.iter().map(|p| DVec3::from_array(*p)).collect(),
+        };
+        let back = rig::retarget(&model_rig, &midx, &model_poses, &user, &idx, Some(&hold))?;
+        let mut out = Motion {
+            fps: sampled.fps,
+            local_rot: back.local_rot.iter().map(|q| q.to_array()).collect(),
+            root_pos: back.root_pos.iter().map(|p| p.to_array()).collect(),
+            file_scale: keys.file_scale,
+        };
+        if opts.exact {
+            exact::exact_hits(&mut out, &keys, ju, m.exact_window)?;
+        }
+        Ok((sk, out))
+    }
+
+    /// World joint positions `T*J*3` of a motion on the model's skeleton (forward kinematics,
+    /// `ninb-core`).
+    pub fn positions(&self, motion: &Motion) -> Result<Vec<f64>> {
+        positions_on(&self.manifest().skeleton, motion)
     }
 
     /// Writes `motion` as BVH in the model skeleton's channel layout (refuses to replace a
     /// file unless `overwrite`; written atomically).
     pub fn write_bvh(&self, motion: &Motion, path: &Path, overwrite: bool) -> Result<()> {
-        let raw = bvh_out::motion_to_raw(&self.manifest().skeleton, motion)?;
-        ninb_core::bvh::write_file(&raw, path, overwrite)?;
-        Ok(())
+        write_bvh_on(&self.manifest().skeleton, motion, path, overwrite)
     }
+}
+
+/// World joint positions `T*J*3` (metres) of a motion on `sk`.
+pub fn positions_on(sk: &Skeleton, motion: &Motion) -> Result<Vec<f64>> {
+    let r = rig::Rig { names: sk.names.clone(), parents: sk.parents.clone(), offsets: sk.offsets.clone() };
+    if motion.local_rot.len() != motion.n_frames() * r.n_joints() {
+        return Err(RuntimeError::Internal("positions: the motion is on another skeleton".into()));
+    }
+    let poses = rig::Poses {
+        local_rot: motion.local_rot.iter().map(|q| DQuat::from_array(*q)).collect(),
+        root_pos: motion.root_pos.iter().map(|p| DVec3::from_array(*p)).collect(),
+    };
+    Ok(rig::world_positions(&r, &poses).iter().flat_map(|p| p.to_array()).collect())
+}
+
+/// Writes `motion` (on `sk`) as BVH in `sk`'s channel layout and the motion's file units
+/// (refuses to replace a file unless `overwrite`; written atomically).
+pub fn write_bvh_on(sk: &Skeleton, motion: &Motion, path: &Path, overwrite: bool) -> Result<()> {
+    let raw = bvh_out::motion_to_raw(sk, motion)?;
+    ninb_core::bvh::write_file(&raw, path, overwrite)?;
+    Ok(())
 }

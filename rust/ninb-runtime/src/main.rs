@@ -1,20 +1,22 @@
 //! `ninb-rt`: the runtime's command line.
 //!
 //! ```text
-//! ninb-rt inbetween KEYS.json --model DIR --out OUT.bvh [--length N] [--cfg S] [--seed N]
-//!                   [--noise FILE] [--exact] [--overwrite] [--positions FILE]
+//! ninb-rt inbetween KEYS.json --model DIR --out OUT.bvh [--rig MAP.json] [--length N] [--cfg S]
+//!                   [--seed N] [--noise FILE] [--exact] [--overwrite] [--positions FILE]
 //! ```
 //! Exit status 0 on success, 2 with one `ninb-rt: error: ...` line on bad input.
 
-use ninb_runtime::{Options, Runtime, RuntimeError};
+use ninb_runtime::{positions_on, write_bvh_on, Options, Runtime, RuntimeError};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: ninb-rt inbetween KEYS.json --model DIR --out OUT.bvh [--length N] [--cfg S] \
-[--seed N] [--noise FILE] [--exact] [--overwrite] [--positions FILE]
+const USAGE: &str = "usage: ninb-rt inbetween KEYS.json --model DIR --out OUT.bvh [--rig MAP.json] [--length N] \
+[--cfg S] [--seed N] [--noise FILE] [--exact] [--overwrite] [--positions FILE]
 
 Samples an in-between through the full-body keys of KEYS.json (schema ninb-keyframes) with the
 ONNX export in DIR (`ninb export onnx`): DDIM with classifier-free guidance, one window.
+  --rig MAP.json    the joint map of the keys' rig (`ninb rig detect FILE`): keys on any humanoid
+                    rig, the BVH written on that rig's hierarchy
   --noise FILE      initial latent: latent_dim little-endian float32 values
   --positions FILE  also write the world joint positions (frames x joints x 3, little-endian float64)
   --exact           set the keyed joints exactly at the keys (blended over 45 frames)";
@@ -48,12 +50,14 @@ fn run(args: Vec<String>) -> Result<(), RuntimeError> {
     }
     let (mut keys, mut model, mut out, mut positions): (Option<String>, Option<PathBuf>, Option<PathBuf>, Option<PathBuf>) =
         (None, None, None, None);
+    let mut rig: Option<String> = None;
     let mut opts = Options::default();
     let mut overwrite = false;
     while let Some(a) = it.next() {
         match a.as_str() {
             "--model" => model = Some(value(&mut it, "--model")?),
             "--out" => out = Some(value(&mut it, "--out")?),
+            "--rig" => rig = Some(value(&mut it, "--rig")?),
             "--length" => opts.length = Some(value(&mut it, "--length")?),
             "--cfg" => opts.cfg = Some(value(&mut it, "--cfg")?),
             "--seed" => opts.seed = value(&mut it, "--seed")?,
@@ -77,11 +81,20 @@ fn run(args: Vec<String>) -> Result<(), RuntimeError> {
         return Err(RuntimeError::Io(format!("--out {}: file exists; pass --overwrite to replace it", out.display())));
     }
     let text = std::fs::read_to_string(&keys).map_err(|e| RuntimeError::Io(format!("{keys}: {e}")))?;
+    let map = match &rig {
+        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| RuntimeError::Io(format!("--rig {p}: {e}")))?),
+        None => None,
+    };
     let rt = Runtime::load(&model)?;
-    let k = rt.parse_keys(&text).map_err(|e| RuntimeError::Keyframes(format!("{keys}: {e}")))?;
-    let motion = rt.inbetween(&k, &opts)?;
-    let pos = rt.positions(&motion)?;
-    rt.write_bvh(&motion, &out, overwrite)?;
+    let (sk, motion) = rt.inbetween_document(&text, map.as_deref(), &opts).map_err(|e| match e {
+        RuntimeError::Keyframes(m) if m.starts_with("joint map") => {
+            RuntimeError::Keyframes(format!("--rig {}: {m}", rig.as_deref().unwrap_or("")))
+        }
+        RuntimeError::Keyframes(m) => RuntimeError::Keyframes(format!("{keys}: {m}")),
+        other => other,
+    })?;
+    let pos = positions_on(&sk, &motion)?;
+    write_bvh_on(&sk, &motion, &out, overwrite)?;
     if let Some(p) = positions {
         let bytes: Vec<u8> = pos.iter().flat_map(|x| x.to_le_bytes()).collect();
         std::fs::write(&p, bytes).map_err(|e| RuntimeError::Io(format!("--positions {}: {e}", p.display())))?;

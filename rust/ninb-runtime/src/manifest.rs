@@ -95,6 +95,13 @@ pub struct Manifest {
     pub exact_window: usize,
     pub key_features: KeyFeatures,
     pub skeleton: Skeleton,
+    /// The model skeleton's joint map (`ninb.JointMap.to_dict()`), for keys on other rigs.
+    #[serde(default)]
+    pub joint_map: Option<serde_json::Value>,
+    /// The model's typical pose (`n_joints` local quaternions, xyzw) that keys retargeted from
+    /// another rig keep where they cannot aim or twist a joint.
+    #[serde(default)]
+    pub reference_pose: Option<Vec<[f64; 4]>>,
     pub graphs: Graphs,
 }
 
@@ -146,6 +153,11 @@ impl Manifest {
         }
         if s.alpha_bar.iter().any(|a| !(*a > 0.0 && *a < 1.0)) || !(s.eta >= 0.0 && s.eta.is_finite()) {
             return Err("sampler: alpha_bar must lie in (0, 1) and eta be >= 0".into());
+        }
+        if let Some(r) = &self.reference_pose {
+            if r.len() != j || r.iter().flatten().any(|x| !x.is_finite()) {
+                return Err(format!("reference_pose: expected {j} finite quaternions"));
+            }
         }
         if self.window == 0 || self.latent_dim == 0 || !(self.fps > 0.0) || !self.cfg.is_finite() {
             return Err("window, latent_dim, fps and cfg must be positive / finite".into());

@@ -4,6 +4,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+fn rig_joints(data: &Path) -> usize {
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(data.join("rig_keys.json")).unwrap()).unwrap();
+    doc["skeleton"]["joints"].as_array().unwrap().len()
+}
+
 #[test]
 fn c_program_runs_against_the_cdylib() {
     let here = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -50,6 +55,10 @@ fn c_program_runs_against_the_cdylib() {
         .arg(work.join("truncated"))
         .arg(data.join("keys.json"))
         .arg(work.join("other.json"))
+        .arg(data.join("rig_keys.json"))
+        .arg(data.join("rig_map.json"))
+        .arg(rig_joints(&data).to_string())
+        .arg(data.join("model_map.json"))
         .arg(work.join("out"))
         .output()
         .unwrap();
@@ -57,6 +66,7 @@ fn c_program_runs_against_the_cdylib() {
     assert!(out.status.success(), "abi_check failed:\n{stderr}");
     assert!(String::from_utf8_lossy(&out.stdout).contains("all checks passed"));
     assert!(work.join("out/good.bvh").exists());
+    assert!(work.join("out/rig.bvh").exists());
     assert!(!work.join("out/refused.bvh").exists());
     let _ = std::fs::remove_dir_all(&work);
 }

@@ -1,8 +1,11 @@
 /* The C ABI from C: one good in-between and every refused input of the contract (an error code
  * and a message, nothing written). Built and run by tests/c_abi.rs:
  *
- *     abi_check MODEL_DIR TRUNCATED_MODEL_DIR KEYS_JSON OTHER_SKELETON_KEYS_JSON OUT_DIR
+ *     abi_check MODEL_DIR TRUNCATED_MODEL_DIR KEYS_JSON OTHER_SKELETON_KEYS_JSON RIG_KEYS_JSON RIG_MAP_JSON
+ *               RIG_JOINTS MODEL_MAP_JSON OUT_DIR
  *
+ * RIG_KEYS_JSON holds keys on another humanoid rig (RIG_JOINTS joints), RIG_MAP_JSON its joint
+ * map, MODEL_MAP_JSON the model skeleton's (a map for another skeleton than the keys').
  * Exit status 0 when every check holds; otherwise the failed check on stderr. */
 #include "ninb_runtime.h"
 
@@ -54,30 +57,37 @@ static char *replace(const char *text, const char *from, const char *to) {
 }
 
 /* a refused request: the code, a message, no file and untouched arrays */
-static void refused(NinbRt *rt, const char *keys, const NinbRtOptions *o, const char *out, int want,
-                    const char *what) {
+static void refused_map(NinbRt *rt, const char *keys, const char *map, const NinbRtOptions *o, const char *out,
+                        int want, const char *what) {
     float rot[4] = {7, 7, 7, 7}, root[3] = {7, 7, 7};
     size_t n = 12345;
-    int rc = ninb_rt_inbetween_bvh(rt, keys, o, out);
+    int rc = ninb_rt_inbetween_bvh(rt, keys, map, o, out);
     CHECK(rc == want, what);
     CHECK(strlen(ninb_rt_last_error()) > 0, what);
     CHECK(!exists(out), what);
     if (rt) {
         /* capacity 0: a refusal must come before the capacity check could write anything */
-        rc = ninb_rt_inbetween(rt, keys, o, rot, root, 0, &n);
+        rc = ninb_rt_inbetween(rt, keys, map, o, rot, root, 0, 1, &n);
         CHECK(rc != NINB_RT_OK, what);
         CHECK(n == 12345 && rot[0] == 7 && root[2] == 7, what);
     }
 }
 
+static void refused(NinbRt *rt, const char *keys, const NinbRtOptions *o, const char *out, int want,
+                    const char *what) {
+    refused_map(rt, keys, NULL, o, out, want, what);
+}
+
 int main(int argc, char **argv) {
-    if (argc != 6) {
-        fprintf(stderr, "usage: abi_check MODEL TRUNCATED_MODEL KEYS OTHER_KEYS OUT_DIR\n");
+    if (argc != 10) {
+        fprintf(stderr, "usage: abi_check MODEL TRUNCATED_MODEL KEYS OTHER_KEYS RIG_KEYS RIG_MAP RIG_JOINTS MODEL_MAP OUT_DIR\n");
         return 2;
     }
-    const char *model = argv[1], *truncated = argv[2], *out_dir = argv[5];
-    char *keys = slurp(argv[3]), *other = slurp(argv[4]);
-    if (!keys || !other) {
+    const char *model = argv[1], *truncated = argv[2], *out_dir = argv[9];
+    char *keys = slurp(argv[3]), *other = slurp(argv[4]), *rig_keys = slurp(argv[5]), *rig_map = slurp(argv[6]),
+         *model_map = slurp(argv[8]);
+    size_t rig_joints = (size_t)atoi(argv[7]);
+    if (!keys || !other || !rig_keys || !rig_map || !model_map || rig_joints == 0) {
         fprintf(stderr, "cannot read the keys\n");
         return 2;
     }
@@ -107,7 +117,7 @@ int main(int argc, char **argv) {
     CHECK(ninb_rt_model_info(rt, NULL, &joints, &latent, &fps) == NINB_RT_EARG, "model_info(NULL)");
 
     refused(rt, NULL, NULL, out, NINB_RT_EARG, "keys_json=NULL");
-    CHECK(ninb_rt_inbetween_bvh(rt, keys, NULL, NULL) == NINB_RT_EARG, "out_bvh=NULL");
+    CHECK(ninb_rt_inbetween_bvh(rt, keys, NULL, NULL, NULL) == NINB_RT_EARG, "out_bvh=NULL");
     refused(rt, other, NULL, out, NINB_RT_EKEYS, "keys on another skeleton");
     CHECK(strstr(ninb_rt_last_error(), "skeleton") != NULL, "another skeleton: message");
     refused(rt, "{\"format\": \"ninb-keyframes\"", NULL, out, NINB_RT_EKEYS, "truncated JSON");
@@ -148,16 +158,45 @@ int main(int argc, char **argv) {
     /* the good request, then the same path again without overwrite */
     memset(&o, 0, sizeof o);
     o.seed = 3;
-    CHECK(ninb_rt_inbetween_bvh(rt, keys, &o, good) == NINB_RT_OK, "inbetween_bvh");
+    CHECK(ninb_rt_inbetween_bvh(rt, keys, NULL, &o, good) == NINB_RT_OK, "inbetween_bvh");
     CHECK(exists(good), "good.bvh written");
-    CHECK(ninb_rt_inbetween_bvh(rt, keys, &o, good) == NINB_RT_EIO, "no overwrite");
+    CHECK(ninb_rt_inbetween_bvh(rt, keys, NULL, &o, good) == NINB_RT_EIO, "no overwrite");
     size_t n = 0;
     float *rot = malloc(sizeof(float) * window * joints * 4), *root = malloc(sizeof(float) * window * 3);
-    CHECK(ninb_rt_inbetween(rt, keys, &o, rot, root, window, &n) == NINB_RT_OK && n == window, "inbetween");
+    CHECK(ninb_rt_inbetween(rt, keys, NULL, &o, rot, root, window, joints, &n) == NINB_RT_OK && n == window, "inbetween");
     int finite = 1;
     for (size_t i = 0; i < n * joints * 4; i++) finite &= isfinite(rot[i]);
     CHECK(finite, "finite rotations");
-    CHECK(ninb_rt_inbetween(rt, keys, &o, rot, root, window - 1, &n) == NINB_RT_EARG, "capacity too small");
+    CHECK(ninb_rt_inbetween(rt, keys, NULL, &o, rot, root, window - 1, joints, &n) == NINB_RT_EARG, "capacity too small");
+
+    /* keys on another rig: refused without its map, with a map naming a joint the rig lacks, with
+     * the map of another skeleton, with a map that is not JSON; then the good request */
+    refused_map(rt, rig_keys, NULL, NULL, out, NINB_RT_EKEYS, "rig keys without a map");
+    CHECK(strstr(ninb_rt_last_error(), "joint map") != NULL, "rig keys without a map: message names the map");
+    char *missing = replace(rig_map, "\"hips\": \"", "\"hips\": \"Missing");
+    CHECK(missing != NULL, "the rig's map names the hips");
+    refused_map(rt, rig_keys, missing, NULL, out, NINB_RT_EKEYS, "map naming a missing joint");
+    CHECK(strstr(ninb_rt_last_error(), "does not have") != NULL, "missing joint: message");
+    refused_map(rt, rig_keys, model_map, NULL, out, NINB_RT_EKEYS, "map of another skeleton");
+    refused_map(rt, rig_keys, "{\"roles\": ", NULL, out, NINB_RT_EKEYS, "map not JSON");
+    char rig_good[4096];
+    snprintf(rig_good, sizeof rig_good, "%s/rig.bvh", out_dir);
+    CHECK(ninb_rt_inbetween_bvh(rt, rig_keys, rig_map, &o, rig_good) == NINB_RT_OK, "inbetween_bvh on the rig");
+    CHECK(exists(rig_good), "rig.bvh written");
+    float *rrot = malloc(sizeof(float) * window * rig_joints * 4);
+    size_t before = n = 777;
+    CHECK(ninb_rt_inbetween(rt, rig_keys, rig_map, &o, rrot, root, window, joints, &n) == NINB_RT_EARG && n == before,
+          "rig arrays with the model's joint count");
+    CHECK(ninb_rt_inbetween(rt, rig_keys, rig_map, &o, rrot, root, window, rig_joints, &n) == NINB_RT_OK && n == window,
+          "inbetween on the rig");
+    finite = 1;
+    for (size_t i = 0; i < n * rig_joints * 4; i++) finite &= isfinite(rrot[i]);
+    CHECK(finite, "finite rig rotations");
+    free(rrot);
+    free(missing);
+    free(rig_keys);
+    free(rig_map);
+    free(model_map);
 
     ninb_rt_free(rt);
     free(rot);
