@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from model_fixtures import walk_motion
+from rig_files import RIGS, needs_rigs
 
 import ninb
 from ninb.cli import main
@@ -137,6 +138,12 @@ def test_manifest_describes_the_sampler(masked_pipe, tmp_path):
     assert m["cfg"] == masked_pipe.default_cfg("none")
     assert m["skeleton"]["names"] == list(masked_pipe.skeleton.names)
     assert len(m["key_features"]["mean"]) == key_feature_dim(masked_pipe.skeleton.n_joints)
+    from ninb.rig import JointMap
+
+    assert JointMap.from_dict(m["joint_map"]).indices(masked_pipe.skeleton)["hips"] == 0
+    ref = np.array(m["reference_pose"])
+    assert ref.shape == (masked_pipe.skeleton.n_joints, 4)
+    assert np.allclose(np.linalg.norm(ref, axis=1), 1.0) and not np.allclose(ref[1:, 3], 1.0)
     for g in m["graphs"].values():
         assert hashlib.sha256((tmp_path / "x" / g["file"]).read_bytes()).hexdigest() == g["sha256"]
 
@@ -208,3 +215,25 @@ def test_large_weights_are_stored_as_float16(masked_pipe, tmp_path, monkeypatch)
                          "cfg": np.array([1.7], np.float32)})[0]
     assert np.abs(got - want).max() < 1e-4 * max(1.0, np.abs(want).max())
     assert np.abs(got - exact).max() > 1e-6  # the weights were rounded
+
+
+@needs_rigs
+def test_reference_on_another_rig(tiny_pipe):
+    """Keys on the Mixamo rig: the reference retargets them, samples, and returns the motion on
+    the rig, whose every joint meets the keys with ``exact``."""
+    from ninb.io.bvh import load_bvh
+    from ninb.kinematics import forward_kinematics
+
+    src = load_bvh(RIGS / "mixamo.bvh")
+    keys = ninb.Keyframes(src.skeleton, np.array([0, 60, 120]), src.local_rot[[0, 20, 40]], src.root_pos[[0, 20, 40]],
+                          tiny_pipe.fps, 1.0)
+    noise = np.random.default_rng(4).standard_normal((1, tiny_pipe.vae.latent_dim)).astype(np.float32)
+    with pytest.raises(ninb.errors.KeyframeError):
+        reference_inbetween(tiny_pipe, keys, noise, steps=STEPS)
+    m = reference_inbetween(tiny_pipe, keys, noise, steps=STEPS, rig="auto", exact=True)[0]
+    assert m.skeleton.names == src.skeleton.names and m.n_frames == tiny_pipe.window
+    got = forward_kinematics(m.local_rot, m.root_pos, np.ascontiguousarray(m.skeleton.offsets), m.skeleton.parents)[0]
+    want = forward_kinematics(keys.local_rot, keys.root_pos * 0.01, np.ascontiguousarray(src.skeleton.offsets) * 0.01,
+                              src.skeleton.parents)[0]
+    assert np.abs(got[[0, 60, 120]] - want).max() < 1e-3
+    assert np.abs(got[30] - want[0]).max() > 1e-3

@@ -221,3 +221,111 @@ fn header_is_current() {
         "include/ninb_runtime.h is not cbindgen's header of src/ffi.rs; rerun the tests with NINB_RT_UPDATE_HEADER=1"
     );
 }
+
+fn rig_text(name: &str) -> String {
+    std::fs::read_to_string(data().join(name)).unwrap()
+}
+
+#[test]
+fn rig_samples_match_the_python_path_from_the_same_noise() {
+    let rt = runtime();
+    let (keys, map) = (rig_text("rig_keys.json"), rig_text("rig_map.json"));
+    for (exact, file) in [(false, "rig_expected_positions.f64"), (true, "rig_expected_exact_positions.f64")] {
+        let opts = Options { noise: Some(noise()), exact, ..Default::default() };
+        let (sk, m) = rt.inbetween_document(&keys, Some(&map), &opts).unwrap();
+        assert_eq!(sk.names.len(), 55);
+        assert!((m.file_scale - 0.01).abs() < 1e-12, "the Mixamo rig's centimetres inferred: {}", m.file_scale);
+        let pos = ninb_runtime::positions_on(&sk, &m).unwrap();
+        let want = f64s(&data().join(file));
+        let err = max_abs_diff(&pos, &want);
+        eprintln!("{file}: max joint position difference {err:.2e} m");
+        assert!(err < 1e-4, "{file}: max joint position difference {err} m");
+    }
+}
+
+#[test]
+fn exact_keys_hit_every_joint_of_the_rig() {
+    let rt = runtime();
+    let text = rig_text("rig_keys.json");
+    let (sk, m) = rt.inbetween_document(&text, Some(&rig_text("rig_map.json")), &Options { seed: 4, exact: true, ..Default::default() }).unwrap();
+    let mut metres = ninb_runtime::document_skeleton(&text).unwrap();
+    let mut keys = ninb_runtime::parse_keys(&text, &metres).unwrap();
+    for o in &mut metres.offsets {
+        *o = o.map(|x| x * 0.01);
+    }
+    for r in &mut keys.root_pos {
+        *r = r.map(|x| x * 0.01);
+    }
+    let key_motion = ninb_runtime::Motion { fps: keys.fps, local_rot: keys.local_rot.clone(), root_pos: keys.root_pos.clone(), file_scale: 0.01 };
+    let want = ninb_runtime::positions_on(&metres, &key_motion).unwrap();
+    let got = ninb_runtime::positions_on(&sk, &m).unwrap();
+    let j = sk.names.len();
+    for (k, &f) in keys.frames.iter().enumerate() {
+        let err = max_abs_diff(&got[f * j * 3..(f + 1) * j * 3], &want[k * j * 3..(k + 1) * j * 3]);
+        assert!(err < 1e-3, "key {k}: a joint {err} m off its key");
+    }
+    // between the keys the motion is sampled, not the keys held
+    let mid = ninb_runtime::positions_on(&sk, &m).unwrap();
+    assert!(max_abs_diff(&mid[30 * j * 3..31 * j * 3], &want[..j * 3]) > 1e-3);
+}
+
+#[test]
+fn bad_maps_and_rig_keys_are_refused() {
+    let rt = runtime();
+    let (keys, map) = (rig_text("rig_keys.json"), rig_text("rig_map.json"));
+    let model_map = rig_text("model_map.json");
+    let cases: Vec<(String, Option<String>, &str)> = vec![
+        (keys.clone(), None, "another skeleton"),
+        (keys.clone(), Some(map.replacen("\"hips\": \"", "\"hips\": \"Missing", 1)), "does not have"),
+        (keys.clone(), Some(model_map), "does not have"),
+        (keys.clone(), Some(map.replacen("\"hips\"", "\"pelvis\"", 1)), "unknown role"),
+        (keys.clone(), Some("{\"roles\": ".into()), "not valid JSON"),
+        (keys.clone(), Some(map.replacen("\"head\"", "\"neck\"", 1)), "joint map"),
+        (keys.replacen("\"frame\": 120", "\"frame\": 300", 1), Some(map.clone()), "$.keys[2].frame"),
+    ];
+    for (k, m, want) in cases {
+        match rt.inbetween_document(&k, m.as_deref(), &Options::default()) {
+            Err(e @ RuntimeError::Keyframes(_)) => assert!(e.to_string().contains(want), "{e} lacks {want}"),
+            other => panic!("expected a keyframes error naming {want}, got {:?}", other.map(|_| ())),
+        }
+    }
+    // keys on the model's skeleton with a map: the model's path
+    let a = rt.inbetween_document(&keys_text(), Some(&map), &Options { seed: 2, ..Default::default() }).unwrap();
+    let b = rt.inbetween(&rt.parse_keys(&keys_text()).unwrap(), &Options { seed: 2, ..Default::default() }).unwrap();
+    assert_eq!(a.1.root_pos, b.root_pos);
+}
+
+#[test]
+fn cli_writes_the_rig_hierarchy() {
+    let dir = tempdir("cli-rig");
+    let out = dir.join("rig.bvh");
+    let (model, keys, map) = (data().join("tiny"), data().join("rig_keys.json"), data().join("rig_map.json"));
+    let r = cli(&[
+        "inbetween",
+        keys.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--rig",
+        map.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--exact",
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let raw = ninb_core::bvh::read_file(&out).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&rig_text("rig_keys.json")).unwrap();
+    let names: Vec<&str> = doc["skeleton"]["joints"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert_eq!(raw.names, names);
+    assert_eq!(raw.n_frames, 128);
+    // centimetres, as the keys came: the hips' offset is the file's
+    let off = doc["skeleton"]["offsets"][1].as_array().unwrap()[1].as_f64().unwrap();
+    assert!((raw.offsets[1][1] - off).abs() < 1e-6 * off.abs().max(1.0), "{} vs {off}", raw.offsets[1][1]);
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, "{\"roles\": {}}").unwrap();
+    let fresh = dir.join("fresh.bvh");
+    let r = cli(&["inbetween", keys.to_str().unwrap(), "--model", model.to_str().unwrap(), "--rig", bad.to_str().unwrap(), "--out", fresh.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{stderr}");
+    assert!(stderr.starts_with("ninb-rt: error: --rig ") && stderr.contains("no joint for the roles"), "{stderr}");
+    assert!(!fresh.exists());
+}
