@@ -20,6 +20,13 @@ entry point an engine plug-in calls, model loaded once). Keys are held-out valid
   runtime / Python <= 1.
 - ``keys``: keyframe error (cm, mean over conditions) of the runtime's method (CFG, with and without
   ``exact``) beside the Python pipeline's IMG (its default method and sampler).
+- ``rig``: keys on real rigs (``--rigs``: the shared data's CMU and Mixamo files; four full-body
+  keys at 30 fps, the map from ``JointMap.detect``): the runtime's in-between on the rig (with and
+  without ``exact``) against the Python path (:func:`ninb.export.reference.reference_inbetween`
+  with ``rig``: the pipeline's retargeting and its way back) from the same noise, max joint-position
+  difference on the rig (m); the largest distance of any rig joint from its key with ``exact`` (m);
+  one warm in-between on the rig, the runtime against ``pipe.inbetween(keys, rig=map,
+  method="none")`` at one thread.
 - ``size``: the ``ninb-rt`` binary, the cdylib and the export (MB). Target: binary + export < 50 MB.
 - ``cli``: one cold ``ninb-rt inbetween`` (load, sample, write the BVH), seconds.
 """
@@ -67,17 +74,20 @@ class Runtime:
         if rc != 0:
             raise RuntimeError(f"ninb-runtime error {rc}: {self.lib.ninb_rt_last_error().decode()}")
 
-    def inbetween(self, keys_json: str, noise=None, seed: int = 0, exact: bool = False):
+    def inbetween(self, keys_json: str, noise=None, seed: int = 0, exact: bool = False, rig=None):
+        """``rig``: ``(map JSON text, the rig's joint count)`` for keys on another rig."""
         o = Options(seed=seed, exact=int(exact))
         if noise is not None:
             buf = np.ascontiguousarray(noise, dtype=np.float32)
             o.noise, o.noise_len = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), buf.size
-        rot = np.zeros((self.window, self.n_joints, 4), np.float32)
+        joints = self.n_joints if rig is None else rig[1]
+        rot = np.zeros((self.window, joints, 4), np.float32)
         root = np.zeros((self.window, 3), np.float32)
         n = ctypes.c_size_t()
-        self._ok(self.lib.ninb_rt_inbetween(self.rt, keys_json.encode(), ctypes.byref(o),
-                                            rot.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
-                                            root.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), self.window, ctypes.byref(n)))
+        self._ok(self.lib.ninb_rt_inbetween(self.rt, keys_json.encode(), None if rig is None else rig[0].encode(),
+                                            ctypes.byref(o), rot.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
+                                            root.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), self.window,
+                                            joints, ctypes.byref(n)))
         return rot[: n.value].astype(np.float64), root[: n.value].astype(np.float64)
 
 
@@ -92,6 +102,56 @@ def _positions(keys, rot, root) -> np.ndarray:
 def _key_error_cm(pos, keys) -> float:
     want = keys.as_motion().global_positions()
     return float(np.mean([np.linalg.norm(pos[f] - want[i], axis=-1).mean() for i, f in enumerate(keys.frames)]) * 100)
+
+
+#: the real rigs of the ``rig`` cell: file in the shared data's other/ -> source frames per model frame
+RIGS = {"cmu_01_01_fairmotion.bvh": 4, "mixamo_bvh-python.bvh": 1}
+RIG_FRAMES = [0, 20, 40, 60]
+
+
+def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> dict:
+    """The ``rig`` cell on each file of :data:`RIGS` found in ``folder``."""
+    from ninb.export.reference import reference_inbetween
+    from ninb.io.bvh import load_bvh
+    from ninb.keyframes import Keyframes
+    from ninb.keyframes_json import keyframes_from_json, keyframes_to_json
+    from ninb.motion import Motion
+    from ninb.rig import JointMap
+
+    out = {}
+    rng = np.random.default_rng(1)
+    for name, step in RIGS.items():
+        if not (folder / name).is_file():
+            continue
+        src = load_bvh(folder / name)
+        pick = [f * step for f in RIG_FRAMES]
+        keys = Keyframes(src.skeleton, np.array(RIG_FRAMES), src.local_rot[pick], src.root_pos[pick], pipe.fps, 1.0)
+        doc = keyframes_to_json(keys)
+        keys = keyframes_from_json(doc)
+        jmap = JointMap.detect(keys.skeleton)
+        arg = (jmap.to_json(), keys.skeleton.n_joints)
+        z = rng.standard_normal((1, rt.latent_dim)).astype(np.float32)
+        cell = {"joints": keys.skeleton.n_joints, "preset": jmap.preset}
+        for exact in (False, True):
+            want = reference_inbetween(pipe, keys, z, steps=steps, cfg=cfg, rig=jmap, exact=exact)[0]
+            rot, root = rt.inbetween(doc, noise=z[0], exact=exact, rig=arg)
+            got = Motion(want.skeleton, rot, root, want.fps, want.scale, "m").global_positions()
+            cell["exact" if exact else "cfg"] = float(np.abs(got - want.global_positions()).max())
+            if exact:
+                per = want.scale / keys.scale
+                on_keys = Motion(want.skeleton, keys.local_rot, keys.root_pos * per, keys.fps, want.scale, "m")
+                cell["exact_key_miss_m"] = float(np.abs(got[keys.frames] - on_keys.global_positions()).max())
+        times = {"runtime": [], "python_1thread": []}
+        rt.inbetween(doc, seed=0, rig=arg)
+        for r in range(rounds):
+            times["runtime"].append(_timed(lambda: rt.inbetween(doc, seed=r, rig=arg)))
+            times["python_1thread"].append(_timed(lambda: pipe.inbetween(keys, method="none", steps=steps, cfg=cfg, seed=r,
+                                                                         threads=1, rig=jmap)))
+        med = {k: statistics.median(v) for k, v in times.items()}
+        cell["speed_median_s"] = med
+        cell["ratio_runtime_to_python_1thread"] = med["runtime"] / med["python_1thread"]
+        out[name] = cell
+    return out
 
 
 def _timed(fn) -> float:
@@ -116,6 +176,8 @@ def main() -> None:
                     help="cargo profile folder of the build (debug: `cargo build`, dependencies at opt-level 2)")
     ap.add_argument("--out", default="runs/bench-runtime", help="folder for the export, the noise and the BVH")
     ap.add_argument("--conditions", type=int, default=8)
+    ap.add_argument("--rigs", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "other"),
+                    help="folder of the real rigs' BVH files (the shared data's other/)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
@@ -174,6 +236,8 @@ def main() -> None:
         kerr["runtime_cfg_exact"].append(_key_error_cm(_positions(k, *rt.inbetween(doc, seed=i, exact=True)), k))
         kerr["python_img"].append(_key_error_cm(pipe.inbetween(k, seed=i)[0].global_positions(), k))
 
+    rig = _rig_cell(pipe, rt, Path(a.rigs), steps, cfg, a.rounds)
+
     # a cold CLI run
     (out / "keys.json").write_text(docs[0])
     t_cli = _timed(lambda: subprocess.run([str(binary), "inbetween", str(out / "keys.json"), "--model", str(export),
@@ -190,6 +254,7 @@ def main() -> None:
                   f"ratio_runtime_to_python_{default_threads}threads": med["runtime"] / med[f"python_{default_threads}threads"],
                   "met": med["runtime"] <= med["python_1thread"]},
         "keyframe_error_cm": {k: float(np.mean(v)) for k, v in kerr.items()},
+        "rig_max_joint_position_diff_m": rig,
         "size_mb": {**sizes, "binary_plus_export": sizes["ninb_rt_binary"] + sizes["export"],
                     "met": sizes["ninb_rt_binary"] + sizes["export"] < 50},
         "cli_cold_seconds": round(t_cli, 2),
