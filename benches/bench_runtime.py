@@ -86,8 +86,8 @@ class Runtime:
         n = ctypes.c_size_t()
         self._ok(self.lib.ninb_rt_inbetween(self.rt, keys_json.encode(), None if rig is None else rig[0].encode(),
                                             ctypes.byref(o), rot.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
-                                            root.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), self.window,
-                                            joints, ctypes.byref(n)))
+                                            root.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
+                                            ctypes.c_size_t(self.window), ctypes.c_size_t(joints), ctypes.byref(n)))
         return rot[: n.value].astype(np.float64), root[: n.value].astype(np.float64)
 
 

@@ -26,7 +26,6 @@ pub const ROLES: [&str; 23] = [
 ];
 /// Roles a rig may lack.
 pub const OPTIONAL: [&str; 8] = ["spine", "spine1", "spine2", "neck", "clavicle_l", "clavicle_r", "toe_l", "toe_r"];
-const SPINE: [&str; 3] = ["spine", "spine1", "spine2"];
 const EPS: f64 = 1e-9;
 /// Sine of the bend below which a limb counts as straight, and above which as fully bent.
 const BENT: (f64, f64) = (0.05, 0.2);
