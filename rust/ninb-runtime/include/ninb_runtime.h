@@ -118,8 +118,9 @@ int32_t ninb_rt_model_info(const struct NinbRt *rt,
                            double *fps);
 
 /**
- * In-betweens the keyframes document `keys_json` (text) and writes the BVH `out_bvh`.
- * `opts` may be null (the export's defaults).
+ * In-betweens the keyframes document `keys_json` (text) and writes the BVH `out_bvh` on the
+ * keys' skeleton. `map_json`: the joint map (JSON text, `ninb-joint-map`) of the keys' rig, or
+ * null for keys on the model's skeleton. `opts` may be null (the export's defaults).
  *
  * # Safety
  * Strings are NUL-terminated or null; `opts` is null or points to a `NinbRtOptions` whose
@@ -127,13 +128,16 @@ int32_t ninb_rt_model_info(const struct NinbRt *rt,
  */
 int32_t ninb_rt_inbetween_bvh(const struct NinbRt *rt,
                               const char *keys_json,
+                              const char *map_json,
                               const struct NinbRtOptions *opts,
                               const char *out_bvh);
 
 /**
- * In-betweens `keys_json` into caller-owned arrays: `local_rot` (capacity frames x joints x 4,
- * xyzw, joint 0 global) and `root_pos` (capacity x 3, metres); `*n_frames` receives the
- * frames written. Nothing is written unless the whole request succeeds.
+ * In-betweens `keys_json` (on the model's skeleton with `map_json` null, else on the rig that
+ * joint map describes) into caller-owned arrays: `local_rot` (capacity frames x `n_joints` x 4,
+ * xyzw, joint 0 global) and `root_pos` (capacity x 3, metres); `n_joints` is the joint count of
+ * the keys' skeleton (refused when it is not); `*n_frames` receives the frames written.
+ * Nothing is written unless the whole request succeeds.
  *
  * # Safety
  * As `ninb_rt_inbetween_bvh`; `local_rot` holds `capacity * n_joints * 4` floats, `root_pos`
@@ -141,10 +145,12 @@ int32_t ninb_rt_inbetween_bvh(const struct NinbRt *rt,
  */
 int32_t ninb_rt_inbetween(const struct NinbRt *rt,
                           const char *keys_json,
+                          const char *map_json,
                           const struct NinbRtOptions *opts,
                           float *local_rot,
                           float *root_pos,
                           uintptr_t capacity,
+                          uintptr_t n_joints,
                           uintptr_t *n_frames);
 
 #ifdef __cplusplus

@@ -228,11 +228,11 @@ pub unsafe extern "C" fn ninb_rt_inbetween(
         let keys = text(keys_json, "keys_json")?;
         let map = map_text(map_json)?;
         let (o, _) = options(opts)?;
-        let length = o.length.unwrap_or(rt.manifest().window);
-        if length > capacity {
-            return Err(RuntimeError::Argument(format!("capacity: {capacity} frames; the request needs {length}")));
-        }
+        // the request is checked (and sampled) before the arrays' size: bad input is reported as such
         let (sk, m) = rt.inbetween_document(keys, map, &o)?;
+        if m.n_frames() > capacity {
+            return Err(RuntimeError::Argument(format!("capacity: {capacity} frames; the request needs {}", m.n_frames())));
+        }
         let j = sk.n_joints();
         if j != n_joints {
             return Err(RuntimeError::Argument(format!("n_joints: {n_joints}; the keys' skeleton has {j} joints")));

@@ -16,9 +16,11 @@ fn c_program_runs_against_the_cdylib() {
     // the cdylib lies beside the binary cargo built for the tests
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_ninb-rt")).parent().unwrap().to_path_buf();
     let name = format!("{}ninb_runtime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    // the newest of the two: `cargo test` builds into deps/ and leaves an older `cargo build`'s copy
     let lib = [bin_dir.join(&name), bin_dir.join("deps").join(&name)]
         .into_iter()
-        .find(|p| p.exists())
+        .filter(|p| p.exists())
+        .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok())
         .unwrap_or_else(|| panic!("no {name} in {} or its deps/", bin_dir.display()));
     let lib_dir = lib.parent().unwrap().to_path_buf();
     let work: PathBuf = std::env::temp_dir().join(format!("ninb-rt-c-{}", std::process::id()));
