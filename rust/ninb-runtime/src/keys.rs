@@ -1,5 +1,5 @@
 //! Keyframes documents (schema `ninb-keyframes`, versions 1 and 2; `ninb.keyframes_json`) read
-//! onto the model's skeleton. The runtime takes full-body keys (every joint's rotation and the
+//! onto the model's skeleton, or onto the skeleton the document carries ([`document_skeleton`]). The runtime takes full-body keys (every joint's rotation and the
 //! root position); a partial key is refused with its JSON path. Errors name the path of the bad
 //! field as the Python reader's do, e.g. `$.keys[2].rotations.Hips: expected 4 numbers`.
 

@@ -4,7 +4,8 @@
 //!
 //! The method is the export's (`none`: CFG without gradient guidance; IMG's guidance needs
 //! autograd through the decoder). One request is one window of the model (128 frames for
-//! `bandai-small`) at the model's frame rate, with full-body keys on the model's skeleton.
+//! `bandai-small`) at the model's frame rate, with full-body keys on the model's skeleton or,
+//! with its joint map, on any humanoid rig ([`rig`], [`Runtime::inbetween_document`]).
 //! A CLI (`ninb-rt`) and a C ABI ([`ffi`], header `include/ninb_runtime.h`) wrap [`Runtime`].
 
 pub mod bvh_out;
@@ -216,7 +217,7 @@ impl Runtime {
         let model_map = JointMap::from_value(model_map, "manifest: joint_map").map_err(|e| RuntimeError::Model(e.to_string()))?;
         let model_rig = rig::Rig { names: model.names.clone(), parents: model.parents.clone(), offsets: model.offsets.clone() };
         let midx = model_map.indices(&model_rig).map_err(|e| RuntimeError::Model(format!("manifest: {e}")))?;
-        let (k, ju, jm_) = (keys.frames.len(), user.n_joints(), model_rig.n_joints());
+        let (k, ju) = (keys.frames.len(), user.n_joints());
         let quats = |v: &[[f64; 4]]| v.iter().map(|q| DQuat::from_array(*q)).collect::<Vec<_>>();
         let poses = rig::Poses { local_rot: quats(&keys.local_rot), root_pos: keys.root_pos.iter().map(|p| DVec3::from_array(*p)).collect() };
         let hold: Vec<DQuat> = (0..k).flat_map(|_| quats(reference)).collect();
@@ -237,7 +238,6 @@ impl Runtime {
         ninb_core::kinematics::slerp_reference(&frames, &flat_rot, &flat_root, 1, k, ju, t, &mut rot, &mut root)
             .map_err(|e| RuntimeError::Internal(format!("slerp: {e}")))?;
         let hold: Vec<DQuat> = rot.chunks_exact(4).map(|q| DQuat::from_xyzw(q[0], q[1], q[2], q[3])).collect();
-        debug_assert_eq!(sampled.local_rot.len(), t * jm_);
         let model_poses = rig::Poses {
             local_rot: quats(&sampled.local_rot),
             root_pos: sampled.root_pos.iter().map(|p| DVec3::from_array(*p)).collect(),
