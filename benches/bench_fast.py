@@ -13,7 +13,7 @@ hits all alike):
 - ``one``: one 128-frame in-between, default and ``steps=100`` (the ratio: the speed-up);
 - ``four``: 4 samples of one keyframe set, default and ``steps=100``;
 - ``batch32``: 32 keyframe sets, one sample each, through ``inbetween_batch``, default (bit-exact
-  blocks of 4 rows per set, docs/reproducibility.md), and ``batch32_chunked`` with
+  blocks of 4 rows, sets with as many keys sharing a block, docs/reproducibility.md), and ``batch32_chunked`` with
   ``batch_invariant=False`` (one run of 32 rows);
 - ``chain1024``: one 1,024-frame chained request (keys every ~128 frames), default, and its ratio to ``one``;
 - ``loaded``: ``one`` (default) beside one CPU-bound process (``python -c "while True: pass"``,

@@ -347,6 +347,34 @@ def test_same_thread_count_fp32_is_bit_identical(tiny_pipe, keys):
     assert all(_same(x, y) for x, y in zip(a, b))
 
 
+@pytest.mark.parametrize("method", ["img", "dps"])
+def test_sets_packed_into_shared_blocks_give_the_bits_of_each_set_alone(tiny_pipe, walk, method, monkeypatch):
+    """One-sample sets with as many keys share blocks of ROW_BLOCK rows; each set's samples are
+    still the bits it gets alone, whatever the other sets' key counts."""
+    frames = [[0, 40], [5, 30, 45], [2, 41], [0, 20, 49], [7, 44], [1, 25, 48], [3, 39]]
+    sets = [Keyframes.from_motion(walk, f) for f in frames]
+    kw = dict(length=50, method=method, steps=STEPS)
+    blocks = []
+    real = tiny_pipe._sample_chunk
+    monkeypatch.setattr(tiny_pipe, "_sample_chunk",
+                        lambda kr, *a: blocks.append(int(kr.shape[0])) or real(kr, *a))
+    together = tiny_pipe.inbetween_batch(sets, seeds=list(range(20, 27)), **kw)
+    assert blocks == [4, 4]  # the four 2-key sets in one block, the three 3-key sets (padded) in another
+    for i, k in enumerate(sets):
+        assert _same(together[i][0], tiny_pipe.inbetween(k, seed=20 + i, **kw)[0]), i
+    assert not _same(together[0][0], together[2][0])
+
+
+def test_plan_runs_packs_rows_with_equal_token_counts():
+    from ninb.scheduler import ROW_BLOCK, plan_runs
+
+    rows = [(0, i, 0) for i in range(7)]
+    runs = plan_runs(rows, True, 64, [2, 3, 2, 3, 2, 3, 2])
+    assert runs == [[0, 2, 4, 6], [1, 3, 5]] and ROW_BLOCK == 4
+    assert plan_runs(rows, True, 64) == [[0, 1, 2, 3], [4, 5, 6]]
+    assert plan_runs(rows, False, 3) == [[0, 1, 2], [3, 4, 5], [6]]
+
+
 def test_seeds_per_set_match_the_set_alone(tiny_pipe, walk):
     k1, k2 = Keyframes.from_motion(walk, [0, 40]), Keyframes.from_motion(walk, [5, 30, 45])
     kw = dict(length=50, n_samples=2, method="img", steps=STEPS, batch_invariant=True)

@@ -3,8 +3,11 @@
 A row is ``(seed, set, sample)`` and draws from its own generator (:func:`row_generators`), so a
 sample does not depend on how many are drawn beside it or on how the rows are split. The rows go
 to the sampler in runs: chunks that fit the call's memory budget, or with ``batch_invariant``
-blocks of exactly :data:`ROW_BLOCK` rows of one set (the last one padded), side by side on the
-free cores under the policy of :mod:`ninb.threads`. Requests longer than the model's window are
+blocks of exactly :data:`ROW_BLOCK` rows with the same number of keyframe tokens (the last
+block of each count padded), side by side on the free cores under the policy of
+:mod:`ninb.threads`. Every operator of the sampler works row by row at a given shape, so a
+row's bits depend on its block's shape only, not on which other rows share the block: sets
+with as many keys are packed together, and 32 one-sample sets take 8 blocks, not 32. Requests longer than the model's window are
 chained (:mod:`ninb.chaining`) through the same runs.
 """
 
@@ -12,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from contextlib import nullcontext
-from typing import Callable, List, Sequence, Tuple, Union
+from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -20,12 +23,14 @@ import torch
 from . import threads as _threads
 from ._checks import MAX_ROWS
 from .chaining import WindowJob, chain
+from .guidance.keys import key_token_counts
 
 __all__ = ["MAX_ROWS", "ROW_BLOCK", "DEFAULT_MEMORY_BUDGET", "Row", "row_generators", "generator_device",
            "chunk_rows", "plan_runs", "sample_rows", "sample_chained"]
 
-#: with ``batch_invariant=True`` every sampler run holds exactly this many rows of one set
-#: (the last block padded): CPU matrix kernels round differently for other batch sizes.
+#: with ``batch_invariant=True`` every sampler run holds exactly this many rows with the same
+#: number of keyframe tokens (the last block padded): CPU matrix kernels round differently for
+#: other batch sizes, and the token axis is the largest count of the run.
 #: Four rows: a 4-sample call (the demo's) is one block on one core, which a competing process
 #: cannot slow beyond its core; two 2-row blocks side by side were no faster idle and 1.3-1.7x
 #: slower beside a busy process, and cost 1.8x the CPU (BENCHMARKS.md, "Contention").
@@ -70,17 +75,18 @@ def chunk_rows(memory_budget: int, method: str, dno_ode_steps: int) -> int:
     return max(1, memory_budget // per_row)
 
 
-def plan_runs(rows: Sequence[Row], batch_invariant: bool, chunk: int) -> List[List[int]]:
+def plan_runs(rows: Sequence[Row], batch_invariant: bool, chunk: int,
+              token_counts: Optional[Sequence[int]] = None) -> List[List[int]]:
     """Row indices of each sampler run: chunks of ``chunk`` rows, or with ``batch_invariant``
-    blocks of :data:`ROW_BLOCK` rows that never mix two sets."""
+    blocks of :data:`ROW_BLOCK` rows whose ``token_counts`` (keyframe tokens per row; ``None``:
+    all alike) are equal, in row order within each count."""
     if not batch_invariant:
         return [list(range(lo, min(len(rows), lo + chunk))) for lo in range(0, len(rows), chunk)]
-    runs, start = [], 0
-    for i in range(1, len(rows) + 1):
-        if i == len(rows) or rows[i][:2] != rows[start][:2] or i - start == ROW_BLOCK:
-            runs.append(list(range(start, i)))
-            start = i
-    return runs
+    counts = [0] * len(rows) if token_counts is None else [int(c) for c in token_counts]
+    groups: dict = {}
+    for i, c in enumerate(counts):
+        groups.setdefault(c, []).append(i)
+    return [idx[lo:lo + ROW_BLOCK] for idx in groups.values() for lo in range(0, len(idx), ROW_BLOCK)]
 
 
 def sample_rows(sample_chunk: ChunkSampler, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
@@ -94,7 +100,8 @@ def sample_rows(sample_chunk: ChunkSampler, key_rot: torch.Tensor, key_root: tor
     # ordinary copies of tensors created inside it.
     with torch.inference_mode(False):
         key_rot, key_root, key_mask = (x.clone() if x.is_inference() else x for x in (key_rot, key_root, key_mask))
-        runs = plan_runs(rows, opts.batch_invariant, chunk)
+        n_joints = key_rot.shape[-2]
+        runs = plan_runs(rows, opts.batch_invariant, chunk, key_token_counts(key_mask, n_joints).tolist())
         workers = _threads.parallel_workers(len(runs), opts.threads) if opts.batch_invariant else 1
 
         def job(n: int, idx: List[int]):
@@ -121,7 +128,13 @@ def sample_rows(sample_chunk: ChunkSampler, key_rot: torch.Tensor, key_root: tor
             for q, r in _threads.run_parallel(jobs, workers):
                 qs.append(q)
                 rs.append(r)
-    return torch.cat(qs), torch.cat(rs)
+        q, r = torch.cat(qs), torch.cat(rs)
+        order = [i for idx in runs for i in idx]
+        if order != list(range(len(rows))):  # runs grouped rows by token count: back to row order
+            back = torch.empty(len(order), dtype=torch.long)
+            back[torch.tensor(order)] = torch.arange(len(order))
+            q, r = q[back.to(q.device)], r[back.to(r.device)]
+    return q, r
 
 
 def sample_chained(sample_keys: Callable, on_grid: Sequence, model_len: int, window: int, n_samples: int,

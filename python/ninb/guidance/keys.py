@@ -13,7 +13,7 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import torch
 
-__all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial", "key_feature_dim",
+__all__ = ["canonical_keys", "partial_channels", "pack_partial", "unpack_partial", "key_token_counts", "key_feature_dim",
            "root_position_channels", "key_feature_stats", "key_features_from_raw", "raw_key_features"]
 
 
@@ -44,6 +44,15 @@ def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
     b, t = x.shape[:2]
     return {"joints": x[..., :j] > 0.5, "root_axes": x[..., j:j + 3] > 0.5,
             "positions": x[..., j + 3:4 * j + 3].reshape(b, t, j, 3), "facing": x[..., 4 * j + 3]}
+
+
+def key_token_counts(key_mask: torch.Tensor, n_joints: int) -> torch.Tensor:
+    """Keyed frames per row (B,) of a (B, T) key mask or a :func:`pack_partial` tensor: the
+    number of keyframe tokens each row has, whose batch maximum sets the token axis of a run."""
+    if key_mask.dim() == 3:
+        u = unpack_partial(key_mask, n_joints)
+        return (u["joints"].any(-1) | u["root_axes"].any(-1)).sum(1)
+    return key_mask.to(torch.bool).sum(1)
 
 
 def key_feature_dim(n_joints: int) -> int:
