@@ -25,7 +25,7 @@ from ninb import cancellation
 from ninb.cli import main
 from ninb.errors import BvhError, CheckpointError, KeyframeError, NinbValueError, SamplingCancelled
 from ninb.io.bvh import load_bvh_bytes
-from ninb.keyframes_json import MAX_INT_DIGITS
+from ninb.json_text import MAX_INT_DIGITS
 
 
 @pytest.fixture(scope="module")

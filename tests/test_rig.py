@@ -314,13 +314,13 @@ def test_two_roots_bvh():
 
 def test_two_roots_keys_json():
     """Keys JSON on a rig of its own whose skeleton has a second root: a KeyframeError at the field."""
-    from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict
+    from ninb.keyframes_json import keyframes_to_dict
 
     m = load_bvh_bytes(_bvh(HUMAN), "human.bvh", scale=0.01)
     doc = keyframes_to_dict(Keyframes.from_motion(m, [0]))
     doc["skeleton"]["parents"][5] = -1
     with pytest.raises(KeyframeError, match="skeleton.parents.*root"):
-        keyframes_from_json(json.dumps(doc))
+        Keyframes.from_json(json.dumps(doc))
 
 
 def test_map_naming_a_missing_joint():

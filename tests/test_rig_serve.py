@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 
 from ninb.io.bvh import load_bvh, load_bvh_bytes
 from ninb.keyframes import Keyframes
-from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict
+from ninb.keyframes_json import keyframes_to_dict
 from ninb.serve import ServeConfig, create_app
 
 from test_rig import BAD_RIGS, _bvh
@@ -51,7 +51,7 @@ def test_json_keys_on_their_own_rig(client):
     assert len(doc["skeleton"]["joints"]) == 55
     r = client.post("/v1/inbetween", json={"keyframes": doc, "n_samples": 1, "steps": 2, "seed": 0, "exact": True})
     assert r.status_code == 200, r.text
-    out = keyframes_from_json(r.json()["motions"][0])
+    out = Keyframes.from_json(r.json()["motions"][0])
     assert out.skeleton.names == m.skeleton.names and len(out.frames) == 41
     np.testing.assert_allclose(out.skeleton.offsets, m.skeleton.offsets, atol=1e-6)
     # exact=True: the answer meets the keys on the client's rig within 1 mm

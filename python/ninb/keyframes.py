@@ -30,6 +30,7 @@ from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .errors import KeyframeError
+from .keyframes_json import keyframes_fields, keyframes_to_dict, keyframes_to_json
 from .motion import Motion, Skeleton, heading_rotation, pose_headings as _headings  # noqa: F401
 from .rotations import quat_length
 
@@ -297,31 +298,25 @@ class Keyframes:
 
     @classmethod
     def from_json(cls, source: Union[str, bytes, os.PathLike, Mapping[str, Any]],
-                  skeleton: Optional[Skeleton] = None) -> "Keyframes":
+                  skeleton: Optional[Skeleton] = None, path: str = "$") -> "Keyframes":
         """Keys from a ``ninb-keyframes`` document, version 2 or 1 (JSON text, a path, or a dict).
 
         ``skeleton``: load onto this skeleton (names must match); otherwise the document's
         ``skeleton`` must carry parents and offsets. Invalid documents raise
-        :class:`KeyframeError` naming the JSON path, e.g. ``$.keys[2].rotations.Hips``.
-        See ``ninb/schema/keyframes-v2.json``.
+        :class:`KeyframeError` naming the JSON path, e.g. ``$.keys[2].rotations.Hips``
+        (``path``: the document's own path inside a larger one). See ``ninb/schema/keyframes-v2.json``.
         """
-        from .keyframes_json import keyframes_from_json
-
-        return keyframes_from_json(source, skeleton)
+        return cls(**keyframes_fields(source, skeleton, path))
 
     def to_json(self, rotation: str = "quaternion", length_unit: str = "m", indent: Optional[int] = None) -> str:
         """The keys as a document: version 1 when every key is full-body (what version 1 can
         hold), else version 2. ``from_json(to_json())`` reproduces poses and positions exactly
         (quaternions, metres; headings to 1e-15 rad). ``rotation="euler"`` writes degrees in
         each joint's channel order."""
-        from .keyframes_json import keyframes_to_json
-
         return keyframes_to_json(self, rotation, length_unit, indent)
 
     def to_dict(self, rotation: str = "quaternion", length_unit: str = "m") -> dict:
         """Like :meth:`to_json`, as a parsed dict."""
-        from .keyframes_json import keyframes_to_dict
-
         return keyframes_to_dict(self, rotation, length_unit)
 
     @classmethod

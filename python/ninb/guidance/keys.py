@@ -49,9 +49,8 @@ def unpack_partial(x: torch.Tensor, n_joints: int) -> Dict[str, torch.Tensor]:
 def key_token_counts(key_mask: torch.Tensor, n_joints: int) -> torch.Tensor:
     """Keyed frames per row (B,) of a (B, T) key mask or a :func:`pack_partial` tensor: the
     number of keyframe tokens each row has, whose batch maximum sets the token axis of a run."""
-    if key_mask.dim() == 3:
-        u = unpack_partial(key_mask, n_joints)
-        return (u["joints"].any(-1) | u["root_axes"].any(-1)).sum(1)
+    if key_mask.dim() == 3:  # the joint mask and root axes lead the channels (a bad layout is build's to refuse)
+        return (key_mask[..., :n_joints + 3] > 0.5).any(-1).sum(1)
     return key_mask.to(torch.bool).sum(1)
 
 

@@ -19,7 +19,8 @@ from starlette.requests import ClientDisconnect
 
 from ..errors import BvhError, KeyframeError, NinbError
 from ..keyframes import Keyframes
-from ..keyframes_json import JsonTextError, keyframes_from_json, keyframes_to_dict, load_json
+from ..json_text import JsonTextError, load_json
+from ..keyframes_json import keyframes_to_dict
 from ..rig.adapter import check_rig
 from ..rig.commands import own_skeleton_doc
 from .config import ServeConfig
@@ -92,7 +93,7 @@ class Service:
             raise _invalid(e) from None
         own = own_skeleton_doc(req.keyframes, self.engine.pipe.skeleton)  # keys on the client's own rig
         try:
-            keys = keyframes_from_json(req.keyframes, skeleton=None if own else self.engine.pipe.skeleton,
+            keys = Keyframes.from_json(req.keyframes, skeleton=None if own else self.engine.pipe.skeleton,
                                        path="$.keyframes")
         except KeyframeError as e:
             where, _, msg = str(e).partition(": ")
