@@ -157,8 +157,7 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, r
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for method in ("img", "none"):
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds,
-                                                   denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, batch_invariant=False, guidance=dict(GUIDE, denoiser_precision="fp32"))]
         dt = time.time() - t0
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         pl = plausibility(evaluator, ref, outs)
@@ -179,7 +178,7 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, r
     if reference:
         full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
+        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, batch_invariant=False, guidance=dict(denoiser_precision="fp32"))]
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         res["img_full_body_keys"] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs),
                                      "seconds": time.time() - t0}
@@ -204,7 +203,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
     row("real windows (floor)", err="–", mx="–", fid=real["fid"], kid=real["kid"], s="–")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, batch_invariant=False, guidance=dict(GUIDE, denoiser_precision="fp32"))]
         dt = time.time() - t0
         err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
         pl = plausibility(evaluator, ref, outs, f"path_{method}")
@@ -213,7 +212,7 @@ def section_path(pipe, ws, masks, seeds, steps, evaluator, ref, methods) -> dict
             s=round(dt))
     full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
     t0 = time.time()
-    outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False)]
+    outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, batch_invariant=False, guidance=dict(denoiser_precision="fp32"))]
     err = np.linalg.norm(np.stack([o.root_pos for o in outs]) - gt_root, axis=-1).mean(1)
     pl = plausibility(evaluator, ref, outs, "unconstrained")
     res["img_unconstrained"] = {"root_error_m": float(err.mean()), **pl, "seconds": time.time() - t0}
@@ -252,7 +251,7 @@ def section_waypoints(pipe, ws, masks, seeds, steps, methods, evaluator, ref) ->
     print("| --- | ---: | ---: | ---: | ---: |")
     for method in methods:
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32", batch_invariant=False, **GUIDE)]
+        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, batch_invariant=False, guidance=dict(GUIDE, denoiser_precision="fp32"))]
         dt = time.time() - t0
         err = np.array([np.linalg.norm(o.root_pos[k.frames][:, [0, 2]] - g, axis=-1).mean()
                         for o, k, g in zip(outs, keysets, gts)])
@@ -281,8 +280,8 @@ def section_feet(pipe, ws, masks, seeds, steps, methods, ref) -> dict:
     for method in methods:
         for clean in (None, "feet"):
             t0 = time.time()
-            outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, denoiser_precision="fp32",
-                                                       batch_invariant=False, cleanup=clean)]
+            outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds,
+                                                       batch_invariant=False, cleanup=clean, guidance=dict(denoiser_precision="fp32"))]
             dt = time.time() - t0
             sk = skate(outs)
             e = keyframe_error(positions(outs), gt, masks)

@@ -19,6 +19,7 @@ import torch
 from model_fixtures import STEPS, walk_motion
 
 import ninb.pipeline as pipeline_mod
+from ninb.guidance import GuidanceConfig
 from ninb.errors import CheckpointError, KeyframeError, NinbError, NinbValueError
 from ninb.keyframes import Keyframes
 from ninb.pipeline import MAX_ROWS, InBetweener
@@ -111,9 +112,11 @@ def no_sampling(monkeypatch):
 
 @pytest.mark.parametrize("kwargs, cls, text", [c[1:] for c in CALL_CASES], ids=[c[0] for c in CALL_CASES])
 def test_bad_call_arguments(tiny_pipe, keys, no_sampling, kwargs, cls, text):
-    kw = {"length": 41, "steps": STEPS, "seed": 0, **kwargs}
+    fields = {f.name for f in dataclasses.fields(GuidanceConfig)} | {"bogus_option"}
+    guidance = {k: v for k, v in kwargs.items() if k in fields}
+    kw = {"length": 41, "steps": STEPS, "seed": 0, **{k: v for k, v in kwargs.items() if k not in fields}}
     with pytest.raises(cls) as e:
-        tiny_pipe.inbetween(keys, **kw)
+        tiny_pipe.inbetween(keys, **kw, guidance=guidance or None)
     assert isinstance(e.value, NinbError)
     assert text in str(e.value), str(e.value)
 
@@ -273,3 +276,15 @@ def test_huge_quaternion_is_normalised_not_zeroed(keys):
     np.testing.assert_allclose(np.linalg.norm(k.local_rot, axis=-1), 1.0, atol=1e-12)
     np.testing.assert_allclose(k.local_rot[1, 3], keys.local_rot[1, 3] / np.linalg.norm(keys.local_rot[1, 3]), atol=1e-12)
     assert np.isfinite(rot).all() and np.abs(rot[1, 3]).max() > 1e299  # the caller's array is untouched
+
+
+def test_guidance_takes_a_mapping_or_a_config_and_nothing_else(tiny_pipe, keys):
+    kw = dict(length=41, steps=STEPS, seed=0, method="img")
+    as_map = tiny_pipe.inbetween(keys, **kw, guidance={"inner_steps": 1})[0]
+    as_config = tiny_pipe.inbetween(keys, **kw, guidance=tiny_pipe.guidance.replace(inner_steps=1))[0]
+    default = tiny_pipe.inbetween(keys, **kw)[0]
+    np.testing.assert_array_equal(as_map.local_rot, as_config.local_rot)
+    assert not np.array_equal(as_map.local_rot, default.local_rot)
+    for bad in (5, "inner_steps=1", [("inner_steps", 1)]):
+        with pytest.raises(NinbValueError, match="^guidance: expected a mapping"):
+            tiny_pipe.inbetween(keys, **kw, guidance=bad)

@@ -48,10 +48,10 @@ def test_img_slerp_differs_from_img_geo_in_one_term(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    kw = dict(length=41, n_samples=1, steps=STEPS, seed=0, final_inner_steps=None)
-    geo = tiny_pipe.inbetween(keys, method="img-geo", **kw)[0]
-    sl0 = tiny_pipe.inbetween(keys, method="img-slerp", slerp_scale=0.0, **kw)[0]
-    sl = tiny_pipe.inbetween(keys, method="img-slerp", **kw)[0]
+    kw = dict(length=41, n_samples=1, steps=STEPS, seed=0)
+    geo = tiny_pipe.inbetween(keys, method="img-geo", **kw, guidance=dict(final_inner_steps=None))[0]
+    sl0 = tiny_pipe.inbetween(keys, method="img-slerp", **kw, guidance=dict(final_inner_steps=None, slerp_scale=0.0))[0]
+    sl = tiny_pipe.inbetween(keys, method="img-slerp", **kw, guidance=dict(final_inner_steps=None))[0]
     np.testing.assert_allclose(sl0.root_pos, geo.root_pos, atol=1e-6)  # the term off: exactly img-geo
     assert not np.allclose(sl.root_pos, geo.root_pos, atol=1e-4)
 
@@ -66,7 +66,8 @@ def test_baselines_lower_keyframe_error_against_none(tiny_pipe, method, kw, step
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    common = dict(length=41, n_samples=2, steps=steps, seed=0, final_inner_steps=None)
-    none = key_error(tiny_pipe.inbetween(keys, method="none", **common), walk, frames)
-    got = key_error(tiny_pipe.inbetween(keys, method=method, **common, **kw), walk, frames)
+    common = dict(length=41, n_samples=2, steps=steps, seed=0)
+    none = key_error(tiny_pipe.inbetween(keys, method="none", **common, guidance=dict(final_inner_steps=None)), walk, frames)
+    got = key_error(tiny_pipe.inbetween(keys, method=method, **common, guidance=dict(final_inner_steps=None, **kw)),
+                    walk, frames)
     assert got < none - drop, (method, got, none)

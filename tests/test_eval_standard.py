@@ -208,8 +208,7 @@ def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
     seeds = window_seeds([4, 9], "random5", 0, p)
     outs = _sample(tiny_pipe, keys, 1, "img", p, seeds, 128)
     q, r = _arrays(outs)
-    ms = tiny_pipe.inbetween_batch(keys, length=128, method="img", steps=STEPS, seeds=seeds, final_inner_steps=None,
-                                   refine_steps=0, denoiser_precision="fp32", batch_invariant=False)
+    ms = tiny_pipe.inbetween_batch(keys, length=128, method="img", steps=STEPS, seeds=seeds, batch_invariant=False, guidance=dict(final_inner_steps=None, refine_steps=0, denoiser_precision="fp32"))
     np.testing.assert_array_equal(q[1], ms[1][0].local_rot.astype(np.float32))
     np.testing.assert_array_equal(r[0], ms[0][0].root_pos.astype(np.float32))
     # the refine rows are the public post-process of these very samples

@@ -48,7 +48,7 @@ def test_condmdi_reconstruction_guidance_changes_the_samples(tiny_pipe, walk):
     keys = ninb.Keyframes.from_motion(walk, [0, 64, 127])
     kw = dict(length=128, method="condmdi", steps=STEPS, seed=4)
     a = tiny_pipe.inbetween(keys, **kw)[0]
-    b = tiny_pipe.inbetween(keys, recon_scale=0.0, **kw)[0]
+    b = tiny_pipe.inbetween(keys, **kw, guidance=dict(recon_scale=0.0))[0]
     assert np.abs(a.root_pos - b.root_pos).max() > 1e-6
 
 

@@ -223,7 +223,7 @@ def test_img_geo_reduces_keyframe_error_vs_none(tiny_pipe):
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0)
     none = key_error(tiny_pipe.inbetween(keys, method="none", **kw), walk, frames)
-    geo = key_error(tiny_pipe.inbetween(keys, method="img-geo", geo_scale=10.0, guide_frac=1.0, inner_steps=10, **kw),
+    geo = key_error(tiny_pipe.inbetween(keys, method="img-geo", **kw, guidance=dict(geo_scale=10.0, guide_frac=1.0, inner_steps=10)),
                     walk, frames)
     assert geo < none - 0.02, (geo, none)
 
@@ -232,8 +232,8 @@ def test_latent_opt_reduces_keyframe_loss_with_more_steps(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    few = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=1), walk, frames)
-    more = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", lo_steps=30), walk, frames)
+    few = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", guidance=dict(lo_steps=1)), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, length=41, method="latent-opt", guidance=dict(lo_steps=30)), walk, frames)
     assert more < few, (more, few)
 
 
@@ -302,10 +302,10 @@ def test_final_inner_steps_refine_the_output(tiny_pipe):
     walk = walk_motion()
     frames = [0, 20, 40]
     keys = Keyframes.from_motion(walk, frames)
-    kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method="img-geo", inner_steps=1)
-    same = key_error(tiny_pipe.inbetween(keys, final_inner_steps=None, **kw), walk, frames)
-    one = key_error(tiny_pipe.inbetween(keys, final_inner_steps=1, **kw), walk, frames)
-    more = key_error(tiny_pipe.inbetween(keys, final_inner_steps=25, **kw), walk, frames)
+    kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method="img-geo")
+    same = key_error(tiny_pipe.inbetween(keys, **kw, guidance=dict(inner_steps=1, final_inner_steps=None)), walk, frames)
+    one = key_error(tiny_pipe.inbetween(keys, **kw, guidance=dict(inner_steps=1, final_inner_steps=1)), walk, frames)
+    more = key_error(tiny_pipe.inbetween(keys, **kw, guidance=dict(inner_steps=1, final_inner_steps=25)), walk, frames)
     assert same == pytest.approx(one, rel=1e-6)
     # the tiny model's decoder cannot fit the keys closely; the measured drop is 1.23 -> 1.15 m
     assert more < one - 0.03, (more, one)
@@ -354,8 +354,9 @@ def test_every_guidance_option_changes_the_output_of_a_method_that_reads_it(tiny
         value = "fp32" if _bf16_native() else "bf16"
     walk = walk_motion()
     keys = Keyframes.from_motion(walk, [0, 20, 40])
-    kw = dict(length=41, method=method, steps=STEPS, seed=0, **{k: v for k, v in FAST.items() if k != name})
-    (base,) = tiny_pipe.inbetween(keys, **kw)
-    (other,) = tiny_pipe.inbetween(keys, **kw, **{name: value})
+    fast = {k: v for k, v in FAST.items() if k != name}
+    kw = dict(length=41, method=method, steps=STEPS, seed=0)
+    (base,) = tiny_pipe.inbetween(keys, **kw, guidance=fast)
+    (other,) = tiny_pipe.inbetween(keys, **kw, guidance={**fast, name: value})
     moved = max(np.abs(base.local_rot - other.local_rot).max(), np.abs(base.root_pos - other.root_pos).max())
     assert moved > 1e-5, f"{name}={value!r} did not change {method}'s output"

@@ -81,7 +81,7 @@ def test_steps_drive_dno_and_latent_opt_iterations(keys, tiny_pipe):
         two = tiny_pipe.inbetween(keys, length=61, method=method, steps=2, seed=3)[0]
         assert not np.allclose(one.local_rot, two.local_rot), method  # steps changes the output
         # an explicit iteration count wins over steps: the same bits as steps=2
-        same = tiny_pipe.inbetween(keys, length=61, method=method, steps=7, seed=3, **{option: 2})[0]
+        same = tiny_pipe.inbetween(keys, length=61, method=method, steps=7, seed=3, guidance={option: 2})[0]
         np.testing.assert_array_equal(same.local_rot, two.local_rot)
     t = time.monotonic()
     tiny_pipe.inbetween(keys, length=61, method="dno", steps=1, seed=0)

@@ -184,7 +184,7 @@ def test_unknown_method_raises(tiny_pipe, walk):
 def test_bad_options_raise(tiny_pipe, walk):
     keys = Keyframes.from_motion(walk, [0, 20])
     with pytest.raises(NinbValueError, match="unknown guidance options: no_such_option"):
-        tiny_pipe.inbetween(keys, length=21, method="none", steps=2, no_such_option=1)
+        tiny_pipe.inbetween(keys, length=21, method="none", steps=2, guidance=dict(no_such_option=1))
     with pytest.raises(NinbValueError, match="steps"):
         tiny_pipe.inbetween(keys, length=21, method="none", steps=0)
     with pytest.raises(NinbValueError, match="n_samples"):

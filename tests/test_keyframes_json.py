@@ -145,7 +145,7 @@ def test_v1_rotation_masks_are_refused_and_v2_partial_keys_are_sampled(keys, mot
     back = ninb.Keyframes.from_json(doc)
     assert back.is_partial and np.array_equal(back.joint_mask, part.joint_mask)
     assert back.to_json() == part.to_json()
-    out = tiny_pipe.inbetween(ninb.Keyframes.from_json(doc, skeleton=tiny_pipe.skeleton), length=100, steps=2, refine_steps=2)
+    out = tiny_pipe.inbetween(ninb.Keyframes.from_json(doc, skeleton=tiny_pipe.skeleton), length=100, steps=2, guidance=dict(refine_steps=2))
     assert out[0].n_frames == 100
 
 

@@ -18,7 +18,7 @@ from ninb.metrics import jerk
 
 W = 128
 # IMG with one gradient step per sampling step and no final refinement: a fraction of a second
-LIGHT = dict(steps=STEPS, inner_steps=1, final_inner_steps=1)
+LIGHT = dict(steps=STEPS, guidance=dict(inner_steps=1, final_inner_steps=1))
 
 
 def _spaced_keys(length: int, lo: int, hi: int, seed: int) -> np.ndarray:
@@ -254,7 +254,7 @@ def test_each_sample_of_a_long_request_is_its_own_and_does_not_depend_on_the_cal
 @pytest.mark.parametrize("method", METHODS)
 def test_every_method_and_the_feet_cleanup_run_on_long_requests(tiny_pipe, walk, method):
     keys = ninb.Keyframes.from_motion(walk, [0, 60, 150])
-    out = tiny_pipe.inbetween(keys, length=160, method=method, seed=1, cleanup="feet", **FAST, **LIGHT)[0]
+    out = tiny_pipe.inbetween(keys, length=160, method=method, seed=1, cleanup="feet", steps=STEPS, guidance=dict(FAST, inner_steps=1, final_inner_steps=1))[0]
     assert out.n_frames == 160
     assert np.isfinite(out.local_rot).all() and np.isfinite(out.root_pos).all()
 

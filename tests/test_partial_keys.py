@@ -227,7 +227,7 @@ def test_every_method_samples_partial_keys_and_ignores_what_they_leave_free(tiny
         other.local_rot[:, walk.skeleton.index(n)] = [0.0, 0.0, 0.0, 1.0]
     keys2 = ninb.Keyframes.from_motion(other, FRAMES, joints=["Foot_L", "Hand_R"], root="ground")
     np.testing.assert_array_equal(keys.positions[:, [15, 12]], keys2.positions[:, [15, 12]])
-    kw = dict(length=124, steps=3, seed=4, method=method, refine_steps=2, **FAST)
+    kw = dict(length=124, steps=3, seed=4, method=method, guidance=dict(FAST, refine_steps=2))
     a = tiny_pipe.inbetween(keys, **kw)[0]
     b = tiny_pipe.inbetween(keys2, **kw)[0]
     assert a.n_frames == 124 and np.isfinite(a.local_rot).all()
@@ -238,7 +238,7 @@ def test_every_method_samples_partial_keys_and_ignores_what_they_leave_free(tiny
 def test_sample_windows_takes_a_constraint_tensor(tiny_pipe, walk):
     keys = ninb.Keyframes.from_motion(walk, FRAMES, joints=FEET)
     rot, root, cons, _ = tiny_pipe._canonical_batch([keys], [np.array(FRAMES)])
-    q, r = tiny_pipe.sample_windows(rot, root, cons, steps=2, seed=0, refine_steps=1)
+    q, r = tiny_pipe.sample_windows(rot, root, cons, steps=2, seed=0, guidance=dict(refine_steps=1))
     assert q.shape == (1, 128, walk.n_joints, 4) and r.shape == (1, 128, 3)
     with pytest.raises(KeyframeError, match="channels"):
         tiny_pipe.sample_windows(rot, root, cons[..., :-1], steps=2, seed=0)
@@ -316,7 +316,7 @@ def test_exact_through_the_pipeline(tiny_pipe, walk):
     keys = ninb.Keyframes.from_motion(walk, [3, 30], joints=["Hand_R"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tiny model's poses may leave a hand out of reach: warned, not tested
-        raw, ex = (tiny_pipe.inbetween(keys, length=128, steps=2, seed=2, refine_steps=1, exact=e)[0] for e in (False, True))
+        raw, ex = (tiny_pipe.inbetween(keys, length=128, steps=2, seed=2, exact=e, guidance=dict(refine_steps=1))[0] for e in (False, True))
     assert not np.array_equal(raw.local_rot, ex.local_rot)
     np.testing.assert_array_equal(ex.local_rot[90:], raw.local_rot[90:])
 

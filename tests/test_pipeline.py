@@ -54,7 +54,7 @@ def test_methods_are_the_documented_ones():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_every_method_runs(tiny_pipe, keys, method):
-    ms = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, **FAST)
+    ms = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, guidance=FAST)
     _check_motions(ms, keys, 41, 2)
     assert ms[0].name != ms[1].name
 
@@ -65,7 +65,7 @@ def test_guided_methods_work_inside_and_after_inference_mode(tiny_pipe, keys, me
     through the decoder, and caches first filled under inference_mode must not poison it."""
     import torch
 
-    kw = dict(length=41, n_samples=1, method=method, steps=STEPS, seed=3, **FAST)
+    kw = dict(length=41, n_samples=1, method=method, steps=STEPS, seed=3, guidance=FAST)
     from ninb.models.vae import _chain_tables
 
     ref = tiny_pipe.inbetween(keys, **kw)
@@ -113,8 +113,8 @@ def test_slerp_in_between_is_the_interpolation(tiny_pipe, walk):
 # --- seeding --------------------------------------------------------------------------------
 @pytest.mark.parametrize("method", METHODS)
 def test_same_seed_same_motions(tiny_pipe, keys, method):
-    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, **FAST)
-    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, **FAST)
+    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, guidance=FAST)
+    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=123, guidance=FAST)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.local_rot, y.local_rot)
         np.testing.assert_array_equal(x.root_pos, y.root_pos)
@@ -122,8 +122,8 @@ def test_same_seed_same_motions(tiny_pipe, keys, method):
 
 @pytest.mark.parametrize("method", STOCHASTIC)
 def test_different_seeds_differ(tiny_pipe, keys, method):
-    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, **FAST)
-    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=1, **FAST)
+    a = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=0, guidance=FAST)
+    b = tiny_pipe.inbetween(keys, length=41, n_samples=2, method=method, steps=STEPS, seed=1, guidance=FAST)
     assert np.abs(a[0].root_pos - b[0].root_pos).max() > 1e-4
     # and the samples of one call differ from each other
     assert np.abs(a[0].local_rot - a[1].local_rot).max() > 1e-4
@@ -294,7 +294,8 @@ def _same(a, b):
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("method", ["img", "dps"])
 def test_batch_invariant_sample_k_is_bit_identical_for_any_n_samples(tiny_pipe, keys, method, precision):
-    kw = dict(length=41, method=method, steps=STEPS, seed=11, batch_invariant=True, denoiser_precision=precision, eta=0.5)
+    kw = dict(length=41, method=method, steps=STEPS, seed=11, batch_invariant=True,
+              guidance=dict(denoiser_precision=precision, eta=0.5))
     one = tiny_pipe.inbetween(keys, n_samples=1, **kw)
     four = tiny_pipe.inbetween(keys, n_samples=4, **kw)
     six = tiny_pipe.inbetween(keys, n_samples=6, **kw)
@@ -341,7 +342,7 @@ def test_sample_k_draws_the_same_noise_for_any_n_samples(tiny_pipe, keys):
 
 
 def test_same_thread_count_fp32_is_bit_identical(tiny_pipe, keys):
-    kw = dict(length=41, n_samples=3, method="img", steps=STEPS, seed=2, denoiser_precision="fp32")
+    kw = dict(length=41, n_samples=3, method="img", steps=STEPS, seed=2, guidance=dict(denoiser_precision="fp32"))
     a = tiny_pipe.inbetween(keys, threads=1, **kw)
     b = tiny_pipe.inbetween(keys, **kw)  # the policy also picks one thread for 3 rows
     assert all(_same(x, y) for x, y in zip(a, b))

@@ -38,6 +38,6 @@ def test_refinement_lowers_keyframe_error_of_any_method(tiny_pipe, method):
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method=method)
     # slerp hits the keys exactly; refined, it starts from its (tiny-VAE) encoding, so compare 1 vs 20 steps
-    base = _kf(tiny_pipe.inbetween(keys, **({"refine_steps": 1} if method == "slerp" else {}), **kw), walk, frames)
-    refined = _kf(tiny_pipe.inbetween(keys, refine_steps=20, **kw), walk, frames)
+    base = _kf(tiny_pipe.inbetween(keys, guidance={"refine_steps": 1} if method == "slerp" else None, **kw), walk, frames)
+    refined = _kf(tiny_pipe.inbetween(keys, **kw, guidance=dict(refine_steps=20)), walk, frames)
     assert refined < base - 0.02, (base, refined)

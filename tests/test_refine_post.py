@@ -76,7 +76,7 @@ def test_refine_fits_partial_keys_on_what_they_constrain(shipped, walk):
     (lambda p, k, m: p.refine_batch([k], m), "samples\\[0\\]"),
     (lambda p, k, m: p.refine_batch([k, k], [m]), "one list"),
     (lambda p, k, m: p.refine(k, ["not a motion"]), "samples\\[0\\]\\[0\\]"),
-    (lambda p, k, m: p.refine(k, m, geo_scale=-1.0), "geo_scale"),
+    (lambda p, k, m: p.refine(k, m, guidance=dict(geo_scale=-1.0)), "geo_scale"),
 ])
 def test_refine_rejects_bad_input_by_name(tiny_pipe, walk, call, words):
     keys = ninb.Keyframes.from_motion(walk, [0, 127])

@@ -90,7 +90,7 @@ def test_paths_longer_than_the_request_or_the_limit_raise(tiny_pipe, walk):
 
 def test_a_path_is_followed_exactly_with_exact(tiny_pipe, walk):
     k = ninb.Keyframes.root_path(walk.skeleton, walk.root_pos)
-    raw, ex = (tiny_pipe.inbetween(k, length=128, steps=3, seed=0, refine_steps=2, exact=e)[0] for e in (False, True))
+    raw, ex = (tiny_pipe.inbetween(k, length=128, steps=3, seed=0, exact=e, guidance=dict(refine_steps=2))[0] for e in (False, True))
     assert np.abs(raw.root_pos - walk.root_pos).max() > 1e-2  # the tiny model alone does not follow it
     np.testing.assert_allclose(ex.root_pos, walk.root_pos, atol=1e-9)
     np.testing.assert_array_equal(ex.local_rot, raw.local_rot)  # a root-only key moves only the root
@@ -99,7 +99,7 @@ def test_a_path_is_followed_exactly_with_exact(tiny_pipe, walk):
 def test_waypoints_are_hit_on_the_ground_and_the_height_stays_free(tiny_pipe, walk):
     f = np.array([5, 50, 100])
     k = ninb.Keyframes.root_path(walk.skeleton, walk.root_pos[f][:, [0, 2]], frames=f)
-    raw, ex = (tiny_pipe.inbetween(k, length=128, steps=3, seed=0, refine_steps=2, exact=e)[0] for e in (False, True))
+    raw, ex = (tiny_pipe.inbetween(k, length=128, steps=3, seed=0, exact=e, guidance=dict(refine_steps=2))[0] for e in (False, True))
     np.testing.assert_allclose(ex.root_pos[f][:, [0, 2]], walk.root_pos[f][:, [0, 2]], atol=1e-9)
     np.testing.assert_array_equal(ex.root_pos[:, 1], raw.root_pos[:, 1])
 

@@ -60,11 +60,10 @@ def test_default_call_samples_the_cards_sampler(fast_pipe, tiny_pipe, keys):
     plain = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3)
     assert not _same(default, plain)
     base = tiny_pipe.guidance
-    again = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3, **SAMPLER["guidance"])
+    again = tiny_pipe.inbetween(keys, length=41, n_samples=2, seed=0, steps=3, guidance=SAMPLER["guidance"])
     assert _same(default, again) and base.final_inner_steps != 9
     # a call's own guidance option wins over the sampler's
-    own = fast_pipe.inbetween(keys, length=41, n_samples=2, seed=0, final_inner_steps=base.final_inner_steps,
-                              guide_frac=base.guide_frac)
+    own = fast_pipe.inbetween(keys, length=41, n_samples=2, seed=0, guidance=dict(final_inner_steps=base.final_inner_steps, guide_frac=base.guide_frac))
     assert _same(own, plain)
 
 

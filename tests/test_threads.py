@@ -186,7 +186,7 @@ def test_the_default_gives_the_same_bits_busy_or_idle(tiny_pipe):
 
     walk = walk_motion()
     for keys, length in ((Keyframes.from_motion(walk, [0, 20, 40]), 41), (Keyframes.from_motion(walk, [10, 150, 260]), 270)):
-        kw = dict(length=length, n_samples=2, method="img", steps=STEPS, seed=9, inner_steps=1, final_inner_steps=1)
+        kw = dict(length=length, n_samples=2, method="img", steps=STEPS, seed=9, guidance=dict(inner_steps=1, final_inner_steps=1))
         idle = tiny_pipe.inbetween(keys, **kw)
         child = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # a competing busy process
         try:

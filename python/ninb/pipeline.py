@@ -32,7 +32,7 @@ from .chaining import MAX_LENGTH
 from .device import DeviceArg, resolve_device
 from .errors import KeyframeError, NinbValueError
 from .guidance.conditioning import KeyframeBatch, reads_channel_masks
-from .guidance.config import MAX_INNER_STEPS, MAX_ITERATIONS
+from .guidance.config import MAX_INNER_STEPS, MAX_ITERATIONS, GuidanceArg, guidance_overrides
 from .guidance.keys import canonical_keys
 from .guidance.methods import METHODS, GuidanceConfig, run_method
 from .guidance.registry import FRAME_METHODS
@@ -173,9 +173,10 @@ class InBetweener:
         return pipe
 
     # --- the one validation layer -----------------------------------------------------
-    def _options(self, method, steps, cfg, seed, progress, threads, method_kwargs,
+    def _options(self, method, steps, cfg, seed, progress, threads, guidance: GuidanceArg,
                  batch_invariant: bool = False) -> _Options:
         o = SampleOptions(method=method, steps=steps, cfg=cfg, seed=seed)  # the schema's bounds (ninb.options)
+        method_kwargs = guidance_overrides(guidance)
         method, seed = o.method, o.seed
         batch_invariant = check_bool(batch_invariant, "batch_invariant")
         steps = o.steps
@@ -187,12 +188,12 @@ class InBetweener:
         setting = _threads.resolve(threads, self.threads)
         unknown = set(method_kwargs) - {f.name for f in dataclasses.fields(GuidanceConfig)}
         if unknown:
-            raise NinbValueError(f"unknown guidance options: {', '.join(sorted(unknown))} "
+            raise NinbValueError(f"guidance: unknown guidance options: {', '.join(sorted(unknown))} "
                                  f"(see ninb.guidance.GuidanceConfig)")
         # bounds that depend on the model (GuidanceConfig checks the others)
         for name, hi in (("dno_ode_steps", self.schedule.num_steps), ("window", self.window)):
             if name in method_kwargs:
-                check_int(method_kwargs[name], name, 0 if name == "window" else 1, hi)
+                check_int(method_kwargs[name], f"guidance.{name}", 0 if name == "window" else 1, hi)
         # the card's guidance, its default sampler's settings at that sampler's steps, the call's options
         given = {**self.guidance.to_dict(), **self.sampler.overrides(steps), **method_kwargs}
         iterations = _ITERATION_OPTIONS.get(method)
@@ -211,7 +212,7 @@ class InBetweener:
     def sample_windows(self, key_rot: torch.Tensor, key_root: torch.Tensor, key_mask: torch.Tensor,
                        method: str = "img", steps: Optional[int] = None, cfg: Optional[float] = None, seed: Optional[int] = None,
                        progress: bool = False, threads: Union[None, int, str] = None,
-                       batch_invariant: bool = False, **method_kwargs) -> Tuple[torch.Tensor, torch.Tensor]:
+                       batch_invariant: bool = False, guidance: GuidanceArg = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Sample B in-betweens on canonical windows.
 
         Args:
@@ -229,11 +230,12 @@ class InBetweener:
             threads: intra-op threads (see :mod:`ninb.threads`).
             batch_invariant: sample in blocks of :data:`ROW_BLOCK` rows, so that row k's
                 bits do not depend on B (docs/reproducibility.md; slower for large B).
-            method_kwargs: overrides of :class:`~ninb.guidance.GuidanceConfig` fields.
+            guidance: the method's options, overriding the model card's: a mapping of
+                :class:`~ninb.guidance.GuidanceConfig` fields or a ``GuidanceConfig``.
         Returns:
             (local rotations (B, T, J, 4), root positions (B, T, 3)).
         """
-        opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
+        opts = self._options(method, steps, cfg, seed, progress, threads, guidance, batch_invariant)
         for x, nm in ((key_rot, "key_rot"), (key_root, "key_root"), (key_mask, "key_mask")):
             if not isinstance(x, torch.Tensor):
                 raise KeyframeError(f"{nm}: expected a torch.Tensor, got {type(x).__name__}")
@@ -307,7 +309,7 @@ class InBetweener:
                         progress: bool = False, threads: Union[None, int, str] = None, snap_keys: bool = False,
                         batch_invariant: Optional[bool] = None, seeds: Optional[Sequence[int]] = None,
                         exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
-                        **method_kwargs) -> List[List[Motion]]:
+                        guidance: GuidanceArg = None) -> List[List[Motion]]:
         """Many keyframe sets at once -> per set, ``n_samples`` Motions.
 
         Sample ``s`` of set ``i`` draws from a generator seeded from ``(seed, i, s)``, so it
@@ -334,7 +336,7 @@ class InBetweener:
             batch_invariant = self.device.type == "cpu"
         out_opts = OutputOptions(n_samples=n_samples, exact=exact, cleanup=cleanup)
         n_samples, exact, cleanup = out_opts.n_samples, out_opts.exact, out_opts.cleanup
-        opts = self._options(method, steps, cfg, seed, progress, threads, method_kwargs, batch_invariant)
+        opts = self._options(method, steps, cfg, seed, progress, threads, guidance, batch_invariant)
         length = check_int(length, "length", 1, error=KeyframeError)
         snap_keys = check_bool(snap_keys, "snap_keys")
         if isinstance(keysets, Keyframes) or not isinstance(keysets, Sequence):
@@ -395,7 +397,7 @@ class InBetweener:
                   threads: Union[None, int, str] = None, snap_keys: bool = False,
                   batch_invariant: Optional[bool] = None,
                   exact: bool = False, cleanup: Optional[str] = None, rig: RigOption = "auto",
-                  **method_kwargs) -> List[Motion]:
+                  guidance: GuidanceArg = None) -> List[Motion]:
         """Sample ``n_samples`` motions of ``length`` frames through ``keyframes``.
 
         Outputs carry the keyframes' skeleton and fps; the same seed gives the same motions.
@@ -408,24 +410,24 @@ class InBetweener:
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
         return self.inbetween_batch([keyframes], length, n_samples, method, steps, cfg, seed, progress, threads,
                                     snap_keys, batch_invariant, exact=exact, cleanup=cleanup, rig=rig,
-                                    **method_kwargs)[0]
+                                    guidance=guidance)[0]
 
     # --- keyframe refinement as a post-process ------------------------------------------
     def refine_batch(self, keysets: Sequence[Keyframes], samples: Sequence[Sequence[Motion]], steps: int = 100,
-                     threads: Union[None, int, str] = None, **method_kwargs) -> List[List[Motion]]:
+                     threads: Union[None, int, str] = None, guidance: GuidanceArg = None) -> List[List[Motion]]:
         """Keyframe refinement of any motions, as a post-process: per keyframe set, its motions
         refined towards its keys.
 
         Each motion is placed as :meth:`inbetween_batch` places its set (canonical at the first
         key), encoded by the VAE, given ``steps`` keyframe-fitting steps on its latent
         (:func:`ninb.guidance.refine.refine_latent`, the guidance settings of the model and
-        ``method_kwargs``) and decoded back into the set's world frame. It applies to the output
+        ``guidance``) and decoded back into the set's world frame. It applies to the output
         of any method (or to real motion) alike, so comparisons can give every method the same
         refinement; the VAE round trip is part of it. Motions must be at the model's frame rate,
         at most one window long, on the model's skeleton. 100 steps by default: from a re-encoded
         latent, 40 occasionally overshot before converging (docs/evaluation.md).
         """
-        opts = self._options("img", 1, DEFAULT_CFG, 0, False, threads, method_kwargs)
+        opts = self._options("img", 1, DEFAULT_CFG, 0, False, threads, guidance)
         steps = check_int(steps, "steps", 0, MAX_ITERATIONS)
         return refine_motions(self, keysets, samples, steps, opts)
 
@@ -440,8 +442,8 @@ class InBetweener:
         return export_onnx(self, out_dir, steps=steps, cfg=cfg, opset=opset, overwrite=overwrite)
 
     def refine(self, keyframes: Keyframes, motions: Sequence[Motion], steps: int = 100,
-               threads: Union[None, int, str] = None, **method_kwargs) -> List[Motion]:
+               threads: Union[None, int, str] = None, guidance: GuidanceArg = None) -> List[Motion]:
         """:meth:`refine_batch` for one keyframe set: ``motions`` refined towards ``keyframes``."""
         if not isinstance(keyframes, Keyframes):
             raise KeyframeError(f"keyframes: expected ninb.Keyframes, got {type(keyframes).__name__}")
-        return self.refine_batch([keyframes], [motions], steps, threads, **method_kwargs)[0]
+        return self.refine_batch([keyframes], [motions], steps, threads, guidance)[0]

@@ -45,7 +45,7 @@ def score_method(pipe: InBetweener, ds: WindowDataset, idx: np.ndarray, setting:
     q, r = ds.batch(torch.from_numpy(idx))
     mask = keyframe_masks(len(idx), q.shape[1], setting, seed)
     t0 = time.time()
-    oq, orr = pipe.sample_windows(q, r, mask, method=method, steps=steps, cfg=cfg, seed=seed, **kw)
+    oq, orr = pipe.sample_windows(q, r, mask, method=method, steps=steps, cfg=cfg, seed=seed, guidance=kw)
     dt = time.time() - t0
     sk = pipe.skeleton
     gen = forward_kinematics(oq.double().numpy(), orr.double().numpy(), sk.offsets, sk.parents)[0]

@@ -104,7 +104,7 @@ def _sample(pipe, keysets, n_samples: int, method: str, p: ProtocolParams, seeds
     for i in range(0, len(keysets), g):
         out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
                                     cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False, rig=None,
-                                    **task_kwargs(method, p))
+                                    guidance=task_kwargs(method, p))
     return out
 
 

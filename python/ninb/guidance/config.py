@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar, Dict, Mapping, Optional
+from typing import Any, ClassVar, Dict, Mapping, Optional, Union
 
 from .._config import StrictConfig, option
 from ..errors import NinbValueError
 
-__all__ = ["GuidanceConfig", "DEFAULT_CFG", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS", "MAX_INNER_STEPS"]
+__all__ = ["GuidanceConfig", "GuidanceArg", "guidance_overrides", "DEFAULT_CFG", "DENOISER_PRECISIONS", "LOSS_TERMS", "MAX_ITERATIONS", "MAX_INNER_STEPS"]
 
 #: classifier-free guidance scale of a method a model card's ``cfg`` does not name (the paper's)
 DEFAULT_CFG = 1.2
@@ -63,3 +63,24 @@ class GuidanceConfig(StrictConfig):
         unknown = sorted(set(self.loss_weights) - set(LOSS_TERMS))
         if unknown:
             raise NinbValueError(f"loss_weights: unknown terms {unknown}; expected {', '.join(LOSS_TERMS)}")
+
+
+#: what a call's ``guidance`` argument takes: ``None`` (the model card's), a mapping of
+#: :class:`GuidanceConfig` fields that override the card's, or a whole ``GuidanceConfig``
+GuidanceArg = Union[None, GuidanceConfig, Mapping[str, Any]]
+
+
+def guidance_overrides(guidance: GuidanceArg) -> Dict[str, Any]:
+    """The fields a call's ``guidance`` argument sets (see :data:`GuidanceArg`); a
+    :class:`NinbValueError` naming ``guidance`` for anything else."""
+    if guidance is None:
+        return {}
+    if isinstance(guidance, GuidanceConfig):
+        return guidance.to_dict()
+    if not isinstance(guidance, Mapping):
+        raise NinbValueError(f"guidance: expected a mapping of GuidanceConfig fields or a GuidanceConfig, "
+                             f"got {type(guidance).__name__}")
+    bad = [k for k in guidance if not isinstance(k, str)]
+    if bad:
+        raise NinbValueError(f"guidance: field names are strings, got {bad[0]!r}")
+    return dict(guidance)
