@@ -123,7 +123,7 @@ CASES = [
     (["train", "evaluator", "--data", "{tmp}", "--out", "{out}", "--max-epochs", "0"], ["--max-epochs"]),
     # eval / report / the command itself
     (["eval", "--data", "{tmp}", "--threads", "0"], ["--threads", ">= 1"]),
-    (["eval", "--data", "{tmp}", "--windows", "0"], ["--windows", ">= 1"]),
+    (["eval", "--data", "{tmp}", "--windows", "0"], ["--windows", ">= 2", "got 0"]),
     (["eval", "--data", "{tmp}", "--split", "bogus"], ["--split", "bogus"]),
     (["report", "{tmp}/results.json", "--digits", "-1"], ["--digits"]),
     (["report", "{tmp}/results.json"], ["results.json"]),

@@ -118,4 +118,5 @@ def add_flags(parser: argparse.ArgumentParser, cls: Type[StrictConfig], names: O
             parser.add_argument(flag, dest=s.name, type=_flag_type(cls, s), default=default,
                                 metavar="{" + ",".join(s.choices) + "}", help=text)
         else:
-            parser.add_argument(flag, dest=s.name, type=_flag_type(cls, s), default=default, help=text)
+            parser.add_argument(flag, dest=s.name, type=_flag_type(cls, s), default=default,
+                                metavar=flag.lstrip("-").replace("-", "_").upper(), help=text)

@@ -51,13 +51,14 @@ def _ray_engine(a: argparse.Namespace, model, evaluator, threads: int, dev):
 RUN_ONLY = (("model", "--model"), ("data", "--data"), ("split", "--split"), ("protocol", "--protocol"),
             ("settings", "--settings"), ("methods", "--methods"), ("evaluator", "--evaluator"),
             ("no_resume", "--no-resume"), ("shard", "--shard"), ("variants", "--variants"), ("max_tasks", "--max-tasks"),
-            ("windows", "--windows"), ("repeats", "--repeats"), ("steps", "--steps"), ("batch", "--batch"),
-            ("mm_conditions", "--mm-conditions"), ("mm_repeats", "--mm-repeats"), ("cfg", "--cfg"), ("seed", "--seed"),
+            ("n_windows", "--windows"), ("repeats", "--repeats"), ("steps", "--steps"), ("chunk", "--batch"),
+            ("mm_conditions", "--mm-conditions"), ("mm_samples", "--mm-repeats"), ("cfg", "--cfg"), ("seed", "--seed"),
             ("threads", "--threads"), ("device", "--device"), ("engine", "--engine"), ("address", "--address"),
             ("workers", "--workers"))
-#: the protocol parameter each override flag sets
-OVERRIDES = (("windows", "n_windows"), ("repeats", "repeats"), ("steps", "steps"), ("batch", "chunk"),
-             ("mm_conditions", "mm_conditions"), ("mm_repeats", "mm_samples"), ("cfg", "cfg"), ("seed", "seed"))
+#: the protocol parameters ``ninb eval`` overrides, and their flags where not ``--name-with-dashes``
+#: (type, bounds and help come from :class:`~ninb.eval.tasks.ProtocolParams`)
+OVERRIDES = ("n_windows", "repeats", "steps", "chunk", "mm_conditions", "mm_samples", "cfg", "seed")
+OVERRIDE_FLAGS = {"n_windows": "--windows", "chunk": "--batch", "mm_samples": "--mm-repeats"}
 
 
 def _refuse(a: argparse.Namespace, flags, command: str) -> None:
@@ -81,7 +82,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     from .tasks import parse_shard, protocol_params
 
     model, protocol, threads = a.model or "bandai-small", a.protocol or "quick", a.threads or 2
-    overrides = {param: getattr(a, dest) for dest, param in OVERRIDES if getattr(a, dest) is not None}
+    overrides = {name: getattr(a, name) for name in OVERRIDES if getattr(a, name) is not None}
     protocol_params(protocol, overrides)  # bad values fail before any model loads
     shard = parse_shard(a.shard)
     torch.set_num_threads(max(1, threads))
@@ -169,9 +170,10 @@ def _cmd_train_evaluator(a: argparse.Namespace) -> int:
 
 def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersAction") -> None:
     """Add ``eval``, ``report`` and ``train evaluator`` to the parsers."""
+    from ..options import add_flags
     from .engines import ENGINES
     from .settings import METHODS, SETTING_NAMES
-    from .tasks import PROTOCOLS
+    from .tasks import PROTOCOLS, ProtocolParams
 
     e = sub.add_parser("eval", help="run the evaluation protocol (settings x methods) and write results.json")
     e.add_argument("action", nargs="?", choices=("merge",), default=None,
@@ -195,16 +197,8 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     e.add_argument("--methods", nargs="+", choices=METHODS, default=None, help="default: all")
     e.add_argument("--evaluator", default=None, help="evaluator name or folder (default: the model's)")
     e.add_argument("--no-resume", action="store_true", help="start over instead of resuming --out")
-    e.add_argument("--windows", type=int, default=None, help="override: number of windows")
-    e.add_argument("--repeats", type=int, default=None, help="override: repeats")
-    e.add_argument("--steps", type=int, default=None, help="override: sampling steps")
-    e.add_argument("--batch", type=int, default=None, help="override: windows per task and per sampling call")
-    e.add_argument("--mm-conditions", type=int, default=None, help="override: multimodality conditions")
-    e.add_argument("--mm-repeats", type=int, default=None, help="override: samples per multimodality condition")
-    e.add_argument("--cfg", type=float, default=None,
-                   help="override: one classifier-free guidance scale for every method (default: paper 1.2; "
-                        "standard and quick: each method at the model's scale, InBetweener.default_cfg)")
-    e.add_argument("--seed", type=int, default=None, help="override: protocol seed")
+    # the protocol's parameters, overriding the preset's (None: the preset's value)
+    add_flags(e, ProtocolParams, OVERRIDES, flags=OVERRIDE_FLAGS, defaults=dict.fromkeys(OVERRIDES))
     e.add_argument("--threads", type=int, default=None, help="default: 2")
     e.add_argument("--device", type=device_option, default=None,
                    help=DEVICE_HELP + " (the sampling; scoring stays on cpu; default: cpu)")

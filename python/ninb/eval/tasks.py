@@ -60,14 +60,18 @@ STANDARD_SETTINGS = ("random5", "startend2")
 class ProtocolParams(StrictConfig):
     """The sizes of an evaluation protocol (the defaults: ``standard``)."""
 
-    n_windows: Optional[int] = option(None, lo=2)  # None: every window of the split
-    repeats: int = option(3, lo=1, hi=1000)
-    steps: int = option(100, lo=1, hi=100_000)
-    cfg: Optional[float] = option(None, lo=CFG_RANGE[0], hi=CFG_RANGE[1])  # None: each method at the model's scale (InBetweener.default_cfg)
-    mm_conditions: int = option(32, lo=0)
-    mm_samples: int = option(4, lo=2, hi=64)
+    n_windows: Optional[int] = option(None, lo=2, doc="windows of the split to score, a seeded subset "
+                                                      "(default: every window)")
+    repeats: int = option(3, lo=1, hi=1000, doc="samples per window (FID, diversity and keyframe error "
+                                                "average over them)")
+    steps: int = option(100, lo=1, hi=100_000, doc="sampling steps of every diffusion method")
+    cfg: Optional[float] = option(None, lo=CFG_RANGE[0], hi=CFG_RANGE[1],
+                                  doc="one classifier-free guidance scale for every method (default: paper 1.2; "
+                                      "standard and quick: each method at the model's scale, InBetweener.default_cfg)")
+    mm_conditions: int = option(32, lo=0, doc="multimodality conditions (0: not measured)")
+    mm_samples: int = option(4, lo=2, hi=64, doc="samples per multimodality condition")
     subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
-    chunk: int = option(64, lo=1, hi=4096)
+    chunk: int = option(64, lo=1, hi=4096, doc="windows per task and per sampling call")
     dno_chunk: int = option(8, lo=1, hi=4096)  # DNO's CPU cost per sample rises with the batch (3x at 64)
     refine_steps: int = option(100, lo=1, hi=100_000)  # the post-process on the paper samples
     dno_steps: int = option(300, lo=1, hi=100_000)
@@ -79,7 +83,7 @@ class ProtocolParams(StrictConfig):
     diversity_pairs: int = option(300, lo=2)
     kid_subsets: int = option(100, lo=1)
     kid_subset_size: int = option(1000, lo=2)
-    seed: int = option(0, lo=0, hi=SEED_MAX)
+    seed: int = option(0, lo=0, hi=SEED_MAX, doc="the protocol's seed (windows, keyframe masks, noise)")
     # windows cut from clips shorter than the window end in a padded tail (the last frame repeated):
     # keys only on the clip's real frames, and every method's output past the clip's end padded the
     # same way before it is scored (what the real windows and the FID reference hold there)
