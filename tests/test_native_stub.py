@@ -9,6 +9,7 @@ checker.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,10 +24,14 @@ ALLOWLIST = Path(__file__).with_name("stubtest_allowlist.txt")
 def test_native_stub_matches_the_module(tmp_path):
     import ninb
 
-    src = str(Path(ninb.__file__).resolve().parents[1])  # the ninb under test, for both import and stub
-    env = {**os.environ, "PYTHONPATH": src}
-    if Path(src).name not in ("site-packages", "dist-packages"):  # mypy refuses site-packages in MYPYPATH
-        env["MYPYPATH"] = src
+    package = Path(ninb.__file__).resolve().parent
+    # mypy reads the stub beside an empty package stub, so it analyses the stub (and numpy's types)
+    # rather than ninb/__init__.py and everything it imports (torch): 6 s instead of 40
+    stubs = tmp_path / "stubs" / "ninb"
+    stubs.mkdir(parents=True)
+    shutil.copy(package / "_native.pyi", stubs / "_native.pyi")
+    (stubs / "__init__.pyi").write_text("")
+    env = {**os.environ, "PYTHONPATH": str(package.parent), "MYPYPATH": str(stubs.parent)}
     proc = subprocess.run(
         [sys.executable, "-m", "mypy.stubtest", "ninb._native", "--allowlist", str(ALLOWLIST)],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240,
