@@ -15,7 +15,7 @@ __version__: str
 # Errors: ninb.errors.ShapeError (shape/dtype), ninb.errors.NinbValueError
 # (NaN/inf, bad parents or keyframes). Non-contiguous input is copied.
 
-def rot_op(op: str, x: NDArray[np.floating], order: Optional[str] = None) -> NDArray[np.floating]:
+def rot_op(op: str, x: NDArray[np.floating], *, order: Optional[str] = None) -> NDArray[np.floating]:
     """x (..., in_width) f -> (..., out_width) f. ops: quat_normalize, quat_inverse,
     quat_to_matrix, matrix_to_quat, quat_to_6d, sixd_to_quat, matrix_to_6d,
     sixd_to_matrix, axis_angle_to_quat, quat_to_axis_angle, euler_to_quat,
@@ -30,7 +30,7 @@ def slerp_reference(
 ) -> Tuple[NDArray[np.floating], NDArray[np.floating]]:
     """key_frames (B, K), key_rot (B, K, J, 4) f, key_root (B, K, 3) f
     -> (rot (B, T, J, 4), root (B, T, 3))."""
-def keyframe_weights(mask: NDArray[np.uint8], window: int, float32: bool = False) -> NDArray[np.floating]:
+def keyframe_weights(mask: NDArray[np.uint8], window: int, *, float32: bool = False) -> NDArray[np.floating]:
     """mask (..., T) uint8 -> weights (..., T) float64 (float32 if asked)."""
 
 # --- metrics ---
@@ -41,6 +41,7 @@ def jerk(pos: NDArray[np.floating]) -> NDArray[np.floating]:
 def foot_skating(
     pos: NDArray[np.floating],
     feet: Sequence[int],
+    *,
     fps: float,
     height_threshold: float,
     velocity_threshold: float,
@@ -63,16 +64,15 @@ def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np
 #   "frame_time": float, "frames": float64 (T, C)}. Errors: ninb.errors.BvhError.
 from typing import Any, Optional, Sequence, Tuple
 
-def read_bvh(path: str) -> dict[str, Any]: ...
-def read_bvh_bytes(data: bytes, name: str) -> dict[str, Any]: ...
-def read_bvh_many(paths: Sequence[str]) -> list[dict[str, Any]]: ...
-def read_bvh_many_bytes(items: Sequence[Tuple[str, bytes]]) -> list[dict[str, Any]]: ...
-def write_bvh(path: str, raw: dict[str, Any], overwrite: bool = False) -> None: ...
+def read_bvh(source: str | bytes, *, name: Optional[str] = None) -> dict[str, Any]:
+    """A path, or BVH bytes named ``name`` in errors."""
+def read_bvh_many(sources: Sequence[str | Tuple[str, bytes]]) -> list[dict[str, Any]]:
+    """Paths or (name, bytes) pairs, parsed in parallel."""
+def write_bvh(path: str, raw: dict[str, Any], *, overwrite: bool = False) -> None: ...
 def format_bvh(raw: dict[str, Any]) -> str: ...
 # A Motion dict (ninb.io.bvh wraps it): {"names", "parents", "offsets", "end_sites", "channels",
 #   "prefix": list[(name, offset, channels)], "root_offset", "local_rot": (T, J, 4), "root_pos": (T, 3),
 #   "euler_alt": None | bool (T, J), "fps", "scale"}.
-def bvh_motion(path: str, scale: float) -> dict[str, Any]: ...
-def bvh_motion_bytes(data: bytes, name: str, scale: float) -> dict[str, Any]: ...
-def bvh_motion_many(paths: Sequence[str], scale: float, threads: Optional[int] = None) -> list[dict[str, Any]]: ...
-def bvh_motion_from_raw(raw: dict[str, Any], scale: float, file: str) -> dict[str, Any]: ...
+def bvh_motion(source: str | bytes, scale: float, *, name: Optional[str] = None) -> dict[str, Any]: ...
+def bvh_motion_many(paths: Sequence[str], scale: float, *, threads: Optional[int] = None) -> list[dict[str, Any]]: ...
+def bvh_motion_from_raw(raw: dict[str, Any], scale: float, *, file: str) -> dict[str, Any]: ...

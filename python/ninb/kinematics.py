@@ -232,4 +232,4 @@ def keyframe_weights(mask: Any, window: int) -> FloatArray:
         if m.size and not np.isin(m, (0, 1)).all():
             raise NinbValueError("mask: values must be 0 or 1 (or bool)")
     m8 = np.ascontiguousarray(m, dtype=np.uint8)
-    return _native.keyframe_weights(m8, int(window), f32)
+    return _native.keyframe_weights(m8, int(window), float32=f32)

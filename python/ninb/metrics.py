@@ -155,12 +155,12 @@ def foot_skating_ratio(
     return _native.foot_skating(
         p,
         feet_l,
-        float(fps),
-        float(cfg["height_threshold"]),
-        float(cfg["velocity_threshold"]),
-        cfg["mode"] == "both",
-        None if aw is None else int(aw),
-        int(up_axis),
+        fps=float(fps),
+        height_threshold=float(cfg["height_threshold"]),
+        velocity_threshold=float(cfg["velocity_threshold"]),
+        all_feet=cfg["mode"] == "both",
+        avg_window=None if aw is None else int(aw),
+        up_axis=int(up_axis),
     )
 
 

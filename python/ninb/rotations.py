@@ -66,7 +66,7 @@ def _op(op: str, x: Any, name: str, tail: Tuple[int, ...], out_tail: Tuple[int, 
     width = int(np.prod(tail))
     flat = a.reshape(lead + (width,))
     try:
-        out = _native.rot_op(op, flat, order)
+        out = _native.rot_op(op, flat, order=order)
     except ShapeError as e:
         raise ShapeError(str(e).replace("x:", f"{name}:", 1)) from None
     except NinbValueError as e:

@@ -1,6 +1,6 @@
 """BVH files <-> :class:`~ninb.motion.Motion`.
 
-Loading is one native call (``ninb._native.bvh_motion*``): the Rust core parses
+Loading is one native call (``ninb._native.bvh_motion`` and ``bvh_motion_many``): the Rust core parses
 the file and builds the Motion's arrays (its semantics are documented in
 ``rust/ninb-core/src/bvh/motion.rs``); this module only wraps them:
 
@@ -74,7 +74,7 @@ def motion_from_raw(raw: RawBvh, scale: float = DEFAULT_SCALE, path: Optional[st
     Errors name ``path`` (or ``name``); they carry no line number, since ``raw``
     no longer knows where its values were in a file.
     """
-    return _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), path or name or "<bvh>"), name)
+    return _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), file=path or name or "<bvh>"), name)
 
 
 def _scale(scale: float) -> float:
@@ -177,7 +177,7 @@ def load_bvh_bytes(data: bytes, name: str, scale: float = DEFAULT_SCALE) -> Moti
     """Like :func:`load_bvh` for in-memory file contents (a tar member, say)."""
     if not isinstance(data, bytes):
         data = bytes(data)
-    return _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem)
+    return _wrap(_native.bvh_motion(data, _scale(scale), name=name), Path(name).stem)
 
 
 def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threads: Optional[int] = None) -> List[Motion]:
@@ -188,7 +188,7 @@ def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threa
     ps = [os.fspath(p) for p in paths]
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise NinbValueError(f"threads: expected a positive int or None, got {threads!r}")
-    return [_wrap(d, Path(p).stem) for p, d in zip(ps, _native.bvh_motion_many(ps, _scale(scale), threads))]
+    return [_wrap(d, Path(p).stem) for p, d in zip(ps, _native.bvh_motion_many(ps, _scale(scale), threads=threads))]
 
 
 def save_bvh(motion: Motion, path: PathLike, overwrite: bool = False) -> None:

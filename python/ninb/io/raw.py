@@ -166,7 +166,7 @@ def read_raw_bytes(data: Union[bytes, bytearray, memoryview], name: str = "<byte
     """Parses BVH bytes; ``name`` is reported in errors."""
     if not isinstance(data, bytes):
         data = bytes(data)
-    return RawBvh.from_dict(_native.read_bvh_bytes(data, name))
+    return RawBvh.from_dict(_native.read_bvh(data, name=name))
 
 
 def read_raw_many(paths: Sequence[PathLike]) -> List[RawBvh]:
@@ -177,7 +177,7 @@ def read_raw_many(paths: Sequence[PathLike]) -> List[RawBvh]:
 
 def read_raw_many_bytes(items: Sequence[Tuple[str, bytes]]) -> List[RawBvh]:
     """Parses many ``(name, bytes)`` pairs in parallel."""
-    return [RawBvh.from_dict(d) for d in _native.read_bvh_many_bytes([(str(n), bytes(b)) for n, b in items])]
+    return [RawBvh.from_dict(d) for d in _native.read_bvh_many([(str(n), bytes(b)) for n, b in items])]
 
 
 def iter_tar_xz(path: PathLike) -> Iterator[Tuple[str, bytes]]:
@@ -217,4 +217,4 @@ def write_raw(raw: Union[RawBvh, Dict[str, Any]], path: PathLike, overwrite: boo
     """Writes a BVH file atomically (temp file + rename), LF line endings,
     6-decimal values. Refuses to replace an existing file unless
     ``overwrite=True`` (:class:`BvhError` naming the file)."""
-    _native.write_bvh(_fspath(path), _as_dict(raw), bool(overwrite))
+    _native.write_bvh(_fspath(path), _as_dict(raw), overwrite=bool(overwrite))

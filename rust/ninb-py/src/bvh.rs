@@ -146,47 +146,77 @@ fn from_dict(py: Python<'_>, raw: &Bound<'_, PyAny>) -> PyResult<RawBvh> {
     Ok(RawBvh { names, parents, offsets, channels, end_sites, frame_time, n_frames, frames })
 }
 
-/// read_bvh(path) -> dict: parse one BVH file.
-#[pyfunction]
-fn read_bvh<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>> {
-    let p = path.to_string();
-    let raw = py.detach(|| bvh::read_file(Path::new(&p))).map_err(NativeError::from)?;
-    to_dict(py, raw)
+/// A BVH source: a file path (`str`) or in-memory text (`bytes`, named in errors by `name`).
+enum Source {
+    Path(String),
+    Bytes(Vec<u8>, String),
 }
 
-/// read_bvh_bytes(data, name) -> dict: parse BVH bytes (e.g. a tar member); `name` is used in errors.
-#[pyfunction]
-fn read_bvh_bytes<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<Bound<'py, PyDict>> {
-    let raw = py.detach(|| bvh::parse(data, name)).map_err(NativeError::from)?;
-    to_dict(py, raw)
-}
-
-/// read_bvh_many(paths) -> list[dict]: parse files in parallel with the GIL released.
-#[pyfunction]
-fn read_bvh_many<'py>(py: Python<'py>, paths: Vec<String>) -> PyResult<Vec<Bound<'py, PyDict>>> {
-    let raws = py.detach(|| bvh::read_many(&paths)).map_err(NativeError::from)?;
-    raws.into_iter().map(|r| to_dict(py, r)).collect()
-}
-
-/// read_bvh_many_bytes(items) -> list[dict]: parse (name, bytes) pairs in parallel.
-#[pyfunction]
-fn read_bvh_many_bytes<'py>(
-    py: Python<'py>,
-    items: Vec<(Bound<'py, PyString>, Bound<'py, PyBytes>)>,
-) -> PyResult<Vec<Bound<'py, PyDict>>> {
-    let mut owned_names = Vec::with_capacity(items.len());
-    for (n, _) in &items {
-        owned_names.push(n.to_str()?.to_string());
+fn source(arg: &str, obj: &Bound<'_, PyAny>, name: Option<&str>) -> PyResult<Source> {
+    if let Ok(b) = obj.cast::<PyBytes>() {
+        let name = name.ok_or_else(|| value_error("name", format!("{arg} is bytes: name it (the text's file name, for errors)")))?;
+        return Ok(Source::Bytes(b.as_bytes().to_vec(), name.to_string()));
     }
-    let pairs: Vec<(&str, &[u8])> =
-        owned_names.iter().zip(&items).map(|(n, (_, b))| (n.as_str(), b.as_bytes())).collect();
-    let raws = py.detach(|| bvh::parse_many(&pairs)).map_err(NativeError::from)?;
+    if let Ok(p) = obj.cast::<PyString>() {
+        return Ok(Source::Path(p.to_str()?.to_string()));
+    }
+    Err(value_error(arg, format!("expected a path (str) or BVH text (bytes), got {}", obj.get_type().name()?)))
+}
+
+/// One source per item of `items`: a path, or a (name, bytes) pair.
+fn sources(items: &Bound<'_, PyAny>) -> PyResult<Vec<Source>> {
+    let mut out = Vec::new();
+    for (i, item) in items.try_iter()?.enumerate() {
+        let item = item?;
+        let arg = format!("sources[{i}]");
+        if let Ok((n, b)) = item.extract::<(String, Bound<'_, PyAny>)>() {
+            out.push(source(&arg, &b, Some(&n))?);
+        } else {
+            out.push(source(&arg, &item, None)?);
+        }
+    }
+    Ok(out)
+}
+
+/// read_bvh(source, name=None) -> dict: parse one BVH file (a path) or BVH bytes (e.g. a tar member; `name` in errors).
+#[pyfunction]
+#[pyo3(signature = (source, *, name = None))]
+fn read_bvh<'py>(py: Python<'py>, source: &Bound<'py, PyAny>, name: Option<&str>) -> PyResult<Bound<'py, PyDict>> {
+    let src = self::source("source", source, name)?;
+    let raw = py
+        .detach(|| match &src {
+            Source::Path(p) => bvh::read_file(Path::new(p)),
+            Source::Bytes(b, n) => bvh::parse(b, n),
+        })
+        .map_err(NativeError::from)?;
+    to_dict(py, raw)
+}
+
+/// read_bvh_many(sources) -> list[dict]: paths or (name, bytes) pairs, parsed in parallel with the GIL released.
+#[pyfunction]
+fn read_bvh_many<'py>(py: Python<'py>, sources: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let srcs = self::sources(sources)?;
+    let raws = py
+        .detach(|| -> Result<Vec<RawBvh>, ninb_core::CoreError> {
+            let paths: Vec<String> = srcs.iter().filter_map(|s| if let Source::Path(p) = s { Some(p.clone()) } else { None }).collect();
+            let pairs: Vec<(&str, &[u8])> =
+                srcs.iter().filter_map(|s| if let Source::Bytes(b, n) = s { Some((n.as_str(), b.as_slice())) } else { None }).collect();
+            let (mut from_paths, mut from_bytes) = (bvh::read_many(&paths)?.into_iter(), bvh::parse_many(&pairs)?.into_iter());
+            Ok(srcs
+                .iter()
+                .map(|s| match s {
+                    Source::Path(_) => from_paths.next().expect("one result per path"),
+                    Source::Bytes(..) => from_bytes.next().expect("one result per text"),
+                })
+                .collect())
+        })
+        .map_err(NativeError::from)?;
     raws.into_iter().map(|r| to_dict(py, r)).collect()
 }
 
 /// write_bvh(path, raw, overwrite=False): write atomically; refuses to replace a file unless overwrite.
 #[pyfunction]
-#[pyo3(signature = (path, raw, overwrite = false))]
+#[pyo3(signature = (path, raw, *, overwrite = false))]
 fn write_bvh(py: Python<'_>, path: &str, raw: &Bound<'_, PyAny>, overwrite: bool) -> PyResult<()> {
     let r = from_dict(py, raw)?;
     let p = path.to_string();
@@ -230,23 +260,23 @@ fn motion_dict<'py>(py: Python<'py>, m: BvhMotion) -> PyResult<Bound<'py, PyDict
     Ok(d)
 }
 
-/// bvh_motion(path, scale) -> dict: parse one file and build its Motion arrays.
+/// bvh_motion(source, scale, name=None) -> dict: parse one file (a path) or BVH bytes and build its Motion arrays.
 #[pyfunction]
-fn bvh_motion<'py>(py: Python<'py>, path: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
-    let m = py.detach(|| bvh::load_file(Path::new(path), scale)).map_err(NativeError::from)?;
-    motion_dict(py, m)
-}
-
-/// bvh_motion_bytes(data, name, scale) -> dict: the same for in-memory text.
-#[pyfunction]
-fn bvh_motion_bytes<'py>(py: Python<'py>, data: &[u8], name: &str, scale: f64) -> PyResult<Bound<'py, PyDict>> {
-    let m = py.detach(|| bvh::load_bytes(data, name, scale)).map_err(NativeError::from)?;
+#[pyo3(signature = (source, scale, *, name = None))]
+fn bvh_motion<'py>(py: Python<'py>, source: &Bound<'py, PyAny>, scale: f64, name: Option<&str>) -> PyResult<Bound<'py, PyDict>> {
+    let src = self::source("source", source, name)?;
+    let m = py
+        .detach(|| match &src {
+            Source::Path(p) => bvh::load_file(Path::new(p), scale),
+            Source::Bytes(b, n) => bvh::load_bytes(b, n, scale),
+        })
+        .map_err(NativeError::from)?;
     motion_dict(py, m)
 }
 
 /// bvh_motion_many(paths, scale, threads=None) -> list[dict]: in parallel, GIL released.
 #[pyfunction]
-#[pyo3(signature = (paths, scale, threads = None))]
+#[pyo3(signature = (paths, scale, *, threads = None))]
 fn bvh_motion_many<'py>(
     py: Python<'py>,
     paths: Vec<String>,
@@ -259,6 +289,7 @@ fn bvh_motion_many<'py>(
 
 /// bvh_motion_from_raw(raw, scale, file) -> dict: the Motion arrays of a raw dict.
 #[pyfunction]
+#[pyo3(signature = (raw, scale, *, file))]
 fn bvh_motion_from_raw<'py>(py: Python<'py>, raw: &Bound<'py, PyAny>, scale: f64, file: &str) -> PyResult<Bound<'py, PyDict>> {
     let r = from_dict(py, raw)?;
     let m = py
@@ -269,13 +300,10 @@ fn bvh_motion_from_raw<'py>(py: Python<'py>, raw: &Bound<'py, PyAny>, scale: f64
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(bvh_motion, m)?)?;
-    m.add_function(wrap_pyfunction!(bvh_motion_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(bvh_motion_many, m)?)?;
     m.add_function(wrap_pyfunction!(bvh_motion_from_raw, m)?)?;
     m.add_function(wrap_pyfunction!(read_bvh, m)?)?;
-    m.add_function(wrap_pyfunction!(read_bvh_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(read_bvh_many, m)?)?;
-    m.add_function(wrap_pyfunction!(read_bvh_many_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(write_bvh, m)?)?;
     m.add_function(wrap_pyfunction!(format_bvh, m)?)?;
     Ok(())

@@ -38,7 +38,7 @@ fn rot_op_t<T: Real + Element>(py: Python<'_>, op: RotOp, x: &Bound<'_, PyAny>) 
 
 /// Batched rotation conversion `op` on `x` of shape (..., in_width).
 #[pyfunction]
-#[pyo3(signature = (op, x, order=None))]
+#[pyo3(signature = (op, x, *, order=None))]
 fn rot_op(py: Python<'_>, op: &str, x: &Bound<'_, PyAny>, order: Option<&str>) -> PyResult<Py<PyAny>> {
     let op = RotOp::parse(op, order).map_err(NativeError::from)?;
     match dtype_of("x", x)? {
@@ -177,7 +177,7 @@ fn slerp_reference(
 /// Gaussian keyframe weights of a uint8 mask (..., T); see
 /// `ninb_core::kinematics::keyframe_weights` for the formula.
 #[pyfunction]
-#[pyo3(signature = (mask, window, float32=false))]
+#[pyo3(signature = (mask, window, *, float32=false))]
 fn keyframe_weights(py: Python<'_>, mask: &Bound<'_, PyAny>, window: usize, float32: bool) -> PyResult<Py<PyAny>> {
     let m = owned::<u8>("mask", mask).map_err(|_| shape_error("mask", "expected a uint8 numpy array"))?;
     let t = *m.shape.last().ok_or_else(|| shape_error("mask", "expected shape (..., T), got ()"))?;

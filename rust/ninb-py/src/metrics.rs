@@ -95,7 +95,7 @@ fn skate_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<
 
 /// Foot-skating ratio per sample (B,); reads only the `feet` joints of `pos`.
 #[pyfunction]
-#[pyo3(signature = (pos, feet, fps, height_threshold, velocity_threshold, all_feet, avg_window, up_axis))]
+#[pyo3(signature = (pos, feet, *, fps, height_threshold, velocity_threshold, all_feet, avg_window, up_axis))]
 #[allow(clippy::too_many_arguments)]
 fn foot_skating(
     py: Python<'_>,
