@@ -114,7 +114,7 @@ def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> di
     from ninb.export.reference import reference_inbetween
     from ninb.io.bvh import load_bvh
     from ninb.keyframes import Keyframes
-    from ninb.keyframes_json import keyframes_from_json, keyframes_to_json
+    from ninb.keyframes_json import keyframes_to_json
     from ninb.motion import Motion
     from ninb.rig import JointMap
 
@@ -127,7 +127,7 @@ def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> di
         pick = [f * step for f in RIG_FRAMES]
         keys = Keyframes(src.skeleton, np.array(RIG_FRAMES), src.local_rot[pick], src.root_pos[pick], pipe.fps, 1.0)
         doc = keyframes_to_json(keys)
-        keys = keyframes_from_json(doc)
+        keys = Keyframes.from_json(doc)
         jmap = JointMap.detect(keys.skeleton)
         arg = (jmap.to_json(), keys.skeleton.n_joints)
         z = rng.standard_normal((1, rt.latent_dim)).astype(np.float32)

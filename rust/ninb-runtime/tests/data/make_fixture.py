@@ -44,7 +44,7 @@ from ninb.export.reference import reference_inbetween
 from ninb.guidance import key_feature_dim
 from ninb.guidance.exact import exact_hits
 from ninb.io.bvh import load_bvh
-from ninb.keyframes_json import keyframes_from_json, keyframes_to_json
+from ninb.keyframes_json import keyframes_to_json
 from ninb.kinematics import forward_kinematics
 from ninb.models import dit_from_preset
 from ninb.models.dit import save_dit
@@ -96,7 +96,7 @@ def main() -> None:
     rig_keys = ninb.Keyframes(src.skeleton, np.array(RIG_FRAMES), src.local_rot[RIG_SOURCE_FRAMES],
                               src.root_pos[RIG_SOURCE_FRAMES], pipe.fps, 1.0)
     (HERE / "rig_keys.json").write_text(keyframes_to_json(rig_keys, indent=1) + "\n")
-    rig_keys = keyframes_from_json(HERE / "rig_keys.json")
+    rig_keys = ninb.Keyframes.from_json(HERE / "rig_keys.json")
     jmap = JointMap.detect(rig_keys.skeleton)
     jmap.to_json(HERE / "rig_map.json")
     JointMap.detect(pipe.skeleton).to_json(HERE / "model_map.json")
