@@ -577,3 +577,46 @@ pub fn retarget(
     }
     Ok(Poses { local_rot: local, root_pos: root })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn swing_turns_a_onto_b() {
+        for (a, b) in [
+            (DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 2.0, 0.0)),
+            (DVec3::new(0.3, -1.0, 0.2), DVec3::new(-0.3, 1.0, -0.2)), // opposite: a half turn
+            (DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, 0.0, 5.0)),
+        ] {
+            let r = swing(a, b);
+            assert!((r * a.normalize() - b.normalize()).length() < 1e-12, "{a} -> {b}");
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+        }
+        assert_eq!(swing(DVec3::ZERO, DVec3::X), DMat3::IDENTITY);
+    }
+
+    #[test]
+    fn frame_is_a_rotation_with_up_as_y() {
+        let f = frame(DVec3::new(0.1, 1.0, 0.0), DVec3::new(1.0, 0.3, 0.2));
+        assert!((f.transpose() * f - DMat3::IDENTITY).to_cols_array().iter().all(|x| x.abs() < 1e-12));
+        assert!((f.determinant() - 1.0).abs() < 1e-12);
+        assert!((f.y_axis - DVec3::new(0.1, 1.0, 0.0).normalize()).length() < 1e-12);
+    }
+
+    #[test]
+    fn maps_refuse_duplicates_and_missing_roles() {
+        let roles: Vec<String> =
+            ROLES.iter().filter(|r| !OPTIONAL.contains(r)).map(|r| format!("\"{r}\": \"J_{r}\"")).collect();
+        let good = format!("{{\"format\": \"ninb-joint-map\", \"roles\": {{{}}}}}", roles.join(", "));
+        let m = JointMap::parse(&good, "map").unwrap();
+        assert_eq!(m.roles[0].as_deref(), Some("J_hips"));
+        assert!(m.roles[role_index("spine")].is_none());
+        let dup = good.replace("\"J_head\"", "\"J_hips\"");
+        assert!(JointMap::parse(&dup, "map").unwrap_err().to_string().contains("mapped to two roles"));
+        let missing = good.replace("\"hand_l\": \"J_hand_l\", ", "");
+        assert!(JointMap::parse(&missing, "map").unwrap_err().to_string().contains("no joint for the roles hand_l"));
+        let other = good.replace("ninb-joint-map", "something");
+        assert!(JointMap::parse(&other, "map").unwrap_err().to_string().contains("format"));
+    }
+}
