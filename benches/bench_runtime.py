@@ -20,8 +20,9 @@ entry point an engine plug-in calls, model loaded once). Keys are held-out valid
   runtime / Python <= 1.
 - ``keys``: keyframe error (cm, mean over conditions) of the runtime's method (CFG, with and without
   ``exact``) beside the Python pipeline's IMG (its default method and sampler).
-- ``rig``: keys on real rigs (``--rigs``: the shared data's CMU and Mixamo files; four full-body
-  keys at 30 fps, the map from ``JointMap.detect``): the runtime's in-between on the rig (with and
+- ``rig``: keys on real rigs (:data:`RIGS`: the shared data's CMU files in CMU units and in metres,
+  its Mixamo file, and three.js's pirouette rig shipped in tests/data/rigs; four full-body keys at
+  30 fps, the map from ``JointMap.detect``): the runtime's in-between on the rig (with and
   without ``exact``) against the Python path (:func:`ninb.export.reference.reference_inbetween`
   with ``rig``: the pipeline's retargeting and its way back) from the same noise, max joint-position
   difference on the rig (m); the largest distance of any rig joint from its key with ``exact`` (m);
@@ -104,9 +105,12 @@ def _key_error_cm(pos, keys) -> float:
     return float(np.mean([np.linalg.norm(pos[f] - want[i], axis=-1).mean() for i, f in enumerate(keys.frames)]) * 100)
 
 
-#: the real rigs of the ``rig`` cell: file in the shared data's other/ -> source frames per model frame
-RIGS = {"cmu_01_01_fairmotion.bvh": 4, "mixamo_bvh-python.bvh": 1}
+#: the real rigs of the ``rig`` cell: file (in ``--rigs`` or tests/data/rigs) -> the source frames
+#: of the keys, placed at :data:`RIG_FRAMES` (CMU's 120 fps taken every 4th frame)
+RIGS = {"cmu_01_01_fairmotion.bvh": [0, 80, 160, 240], "cmu_131_01_metres.bvh": [0, 80, 160, 240],
+        "mixamo_bvh-python.bvh": [0, 20, 40, 60], "pirouette.bvh": [0, 1, 2, 4]}
 RIG_FRAMES = [0, 20, 40, 60]
+SHIPPED_RIGS = Path(__file__).resolve().parents[1] / "tests" / "data" / "rigs"
 
 
 def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> dict:
@@ -120,11 +124,11 @@ def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> di
 
     out = {}
     rng = np.random.default_rng(1)
-    for name, step in RIGS.items():
-        if not (folder / name).is_file():
+    for name, pick in RIGS.items():
+        path = next((d / name for d in (folder, SHIPPED_RIGS) if (d / name).is_file()), None)
+        if path is None:
             continue
-        src = load_bvh(folder / name)
-        pick = [f * step for f in RIG_FRAMES]
+        src = load_bvh(path)
         keys = Keyframes(src.skeleton, np.array(RIG_FRAMES), src.local_rot[pick], src.root_pos[pick], pipe.fps, 1.0)
         doc = keyframes_to_json(keys)
         keys = Keyframes.from_json(doc)
