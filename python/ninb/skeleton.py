@@ -16,29 +16,41 @@ from .errors import NinbValueError, ShapeError
 
 __all__ = ["Skeleton", "BvhNode"]
 
-_SIDE_PATTERNS = [
-    (re.compile(r"_L$"), "_R"),
-    (re.compile(r"_R$"), "_L"),
-    (re.compile(r"^Left"), "Right"),
-    (re.compile(r"^Right"), "Left"),
-    (re.compile(r"^L(?=[A-Z])"), "R"),
-    (re.compile(r"^R(?=[A-Z])"), "L"),
-    (re.compile(r"\.L$"), ".R"),
-    (re.compile(r"\.R$"), ".L"),
-    (re.compile(r"^left"), "right"),
-    (re.compile(r"^right"), "left"),
+# (left pattern, right pattern) of the side markers DCC tools put in joint names, tried in order on
+# the name after its namespace (``mixamorig:LeftArm``, ``Bip01 L Thigh``, ``thigh_l``, ``upperarm.L``)
+_SIDES = [
+    (r"_L$", r"_R$"), (r"_l$", r"_r$"), (r"^Left", r"^Right"), (r"^left", r"^right"),
+    (r"^L(?=[A-Z])", r"^R(?=[A-Z])"), (r"\.L$", r"\.R$"), (r"(?<= )L(?= )", r"(?<= )R(?= )"),
 ]
+_SIDE_PATTERNS = [(re.compile(a), re.compile(b), a, b) for a, b in _SIDES]
+_LITERAL = {r"_L$": "_L", r"_R$": "_R", r"_l$": "_l", r"_r$": "_r", r"^Left": "Left", r"^Right": "Right",
+            r"^left": "left", r"^right": "right", r"^L(?=[A-Z])": "L", r"^R(?=[A-Z])": "R",
+            r"\.L$": ".L", r"\.R$": ".R", r"(?<= )L(?= )": "L", r"(?<= )R(?= )": "R"}
+
+
+def _split_namespace(name: str) -> Tuple[str, str]:
+    cut = name.rfind(":") + 1
+    return name[:cut], name[cut:]
 
 
 def _counterpart(name: str) -> Optional[str]:
-    for pat, repl in _SIDE_PATTERNS:
-        if pat.search(name):
-            return pat.sub(repl, name, count=1)
+    ns, base = _split_namespace(name)
+    for left, right, lt, rt in _SIDE_PATTERNS:
+        if left.search(base):
+            return ns + left.sub(_LITERAL[rt], base, count=1)
+        if right.search(base):
+            return ns + right.sub(_LITERAL[lt], base, count=1)
     return None
 
 
 def _is_left(name: str) -> bool:
-    return bool(re.search(r"(_L$|^Left|^L(?=[A-Z])|\.L$|^left)", name))
+    base = _split_namespace(name)[1]
+    for left, right, _, _ in _SIDE_PATTERNS:
+        if left.search(base):
+            return True
+        if right.search(base):
+            return False
+    return False
 
 
 @dataclass

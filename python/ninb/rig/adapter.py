@@ -2,7 +2,8 @@
 
 :func:`adapt_keysets` puts each keyframe set into metres (the unit inferred from the rig's
 height unless the keys were loaded with a scale), retargets its poses onto the model's
-skeleton, and returns a :class:`RigContext` that carries the model's in-betweens back:
+skeleton (partial keys: their constrained joints by role, positions scaled like the root
+path), and returns a :class:`RigContext` that carries the model's in-betweens back:
 :meth:`RigContext.back` retargets them onto the keys' own skeleton, the joints the model does
 not have (fingers, twist bones) and the bone ends it cannot aim (hands, head, toes) following
 the keys' own rotations, interpolated between keys.
@@ -24,7 +25,7 @@ from ..rotations import matrix_to_quat, sixd_to_matrix
 from ..skeleton import Skeleton
 from .joint_map import JointMap
 from .presets import PRESETS
-from .retarget import retarget
+from .retarget import leg_length, retarget
 from .units import check_height, infer_units
 
 __all__ = ["RigContext", "adapt_keysets", "check_rig", "reference_pose", "resolve_rig", "RigOption", "same_rig"]
@@ -104,20 +105,73 @@ def reference_pose(rot6: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return matrix_to_quat(np.ascontiguousarray(local))
 
 
-def _full_body_map(keys: Keyframes, rig: RigOption) -> Tuple[JointMap, Dict[str, int]]:
-    """The joint map of ``keys``' rig and its role -> joint indices; partial keys are refused."""
+def _rig_map(keys: Keyframes, rig: RigOption, model_map: JointMap, model_skeleton: Skeleton
+             ) -> Tuple[JointMap, Dict[str, int]]:
+    """The joint map of ``keys``' rig and its role -> joint indices; partial keys must constrain
+    joints the model has (:func:`_partial_targets`)."""
     jm = resolve_rig(rig, keys.skeleton)
+    idx = jm.indices(keys.skeleton)
     if keys.is_partial:
-        raise KeyframeError("partial keys (joint positions, root paths) work on the model's skeleton only; "
-                            "give full-body keys on this rig")
-    return jm, jm.indices(keys.skeleton)
+        _partial_targets(keys, idx, model_map.indices(model_skeleton))
+    return jm, idx
+
+
+def _partial_targets(keys: Keyframes, idx: Dict[str, int], model_idx: Dict[str, int]) -> Dict[int, int]:
+    """user joint -> model joint of every joint whose position a partial key constrains (0: the
+    model's root, its hips); a :class:`KeyframeError` naming a joint the model cannot take."""
+    assert keys.joint_mask is not None and keys.root_mask is not None
+    names, role_of = keys.skeleton.names, {i: r for r, i in idx.items()}
+    partial = ~keys.full_keys
+    if model_idx.get("hips") != 0:
+        raise KeyframeError("partial keys on another rig need a model whose root is its hips")
+    if (keys.root_mask & partial).any() and role_of.get(0) != "hips":
+        hips = names[idx["hips"]] if "hips" in idx else "?"
+        raise KeyframeError(f"root_position: the root joint {names[0]!r} of this rig is not its hips ({hips!r}); "
+                            f"constrain the hips' position instead")
+    out: Dict[int, int] = {}
+    for j in np.flatnonzero(keys.joint_mask[partial][:, 1:].any(axis=0)) + 1:
+        role = role_of.get(int(j))
+        if role is None or role not in model_idx:
+            raise KeyframeError(f"positions: joint {names[j]!r} plays no role the model has (mapped: "
+                                f"{', '.join(names[i] for r, i in idx.items() if r in model_idx)})")
+        out[int(j)] = model_idx[role]
+    if 0 in out.values() and (keys.root_mask & partial).any():
+        raise KeyframeError("positions: the hips' position and the root position are both constrained; give one")
+    return out
+
+
+def _partial_on_model(mine: Keyframes, posed: Motion, model_skeleton: Skeleton, targets: Dict[int, int],
+                      ratio: float) -> Keyframes:
+    """``mine``'s partial keys (metres, the user's rig) on the model's skeleton: full-body keys
+    take their retargeted poses (``posed``), constrained positions and root paths scale by the
+    legs' ``ratio`` (as the retargeted root path does), facings carry over."""
+    assert mine.joint_mask is not None and mine.root_mask is not None and mine.ground_only is not None
+    assert mine.positions is not None and mine.facing is not None
+    k, jn = len(mine), model_skeleton.n_joints
+    full = mine.full_keys
+    jmask = np.zeros((k, jn), dtype=bool)
+    jmask[:, 0] = mine.joint_mask[:, 0]
+    rmask, ground = mine.root_mask.copy(), mine.ground_only.copy()
+    root = np.where(full[:, None], posed.root_pos, mine.root_pos * ratio)
+    positions = posed.global_positions().copy()
+    for j, m in targets.items():
+        rows = mine.joint_mask[:, j] & ~full
+        if m == 0:
+            rmask[rows], ground[rows] = True, False
+            root[rows] = mine.positions[rows, j] * ratio
+        else:
+            jmask[rows, m] = True
+            positions[rows, m] = mine.positions[rows, j] * ratio
+    jmask[full], rmask[full], ground[full] = True, True, False
+    return Keyframes(model_skeleton, mine.frames, posed.local_rot, root, mine.fps, 1.0, joint_mask=jmask,
+                     root_mask=rmask, ground_only=ground, positions=positions, facing=np.array(mine.facing))
 
 def check_rig(keys: Keyframes, model_skeleton: Skeleton, rig: RigOption = "auto") -> None:
     """Raises :class:`KeyframeError` (naming what is wrong) where :func:`adapt_keysets` would
     refuse the rig of ``keys``; nothing is retargeted (a service checks a request with it)."""
     if rig is None or same_rig(keys.skeleton, model_skeleton):
         return
-    jm, idx = _full_body_map(keys, rig)
+    jm, idx = _rig_map(keys, rig, JointMap.detect(model_skeleton), model_skeleton)
     if keys.scale == 1.0:
         infer_units(keys.skeleton, idx)
     else:
@@ -152,7 +206,7 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
             ctxs.append(None)
             continue
         try:
-            jm, idx = _full_body_map(keys, rig)
+            jm, idx = _rig_map(keys, rig, model_map, model_skeleton)
             if keys.scale == 1.0:
                 unit, per, height = infer_units(keys.skeleton, idx)
             else:
@@ -160,10 +214,23 @@ def adapt_keysets(keysets: Sequence[Keyframes], model_skeleton: Skeleton, rig: R
         except KeyframeError as e:
             raise KeyframeError(f"{where}: {e}") from None
         sk = _scaled(keys.skeleton, per)
-        mine = Keyframes(sk, keys.frames, keys.local_rot, keys.root_pos * per, keys.fps, keys.scale * per)
+        if keys.is_partial:
+            mine = Keyframes(sk, keys.frames, keys.local_rot, keys.root_pos * per, keys.fps, keys.scale * per,
+                             joint_mask=keys.joint_mask, root_mask=keys.root_mask, ground_only=keys.ground_only,
+                             positions=np.asarray(keys.positions) * per, facing=keys.facing)
+        else:
+            mine = Keyframes(sk, keys.frames, keys.local_rot, keys.root_pos * per, keys.fps, keys.scale * per)
         pose = Motion(sk, mine.local_rot, mine.root_pos, keys.fps, mine.scale, "m")
         hold = None if reference is None else np.broadcast_to(reference, (len(keys), model_skeleton.n_joints, 4))
         km = retarget(pose, model_skeleton, jm, model_map, hold=hold)
-        out.append(Keyframes(model_skeleton, keys.frames, km.local_rot, km.root_pos, keys.fps, 1.0))
+        if keys.is_partial:
+            model_idx = model_map.indices(model_skeleton)
+            ratio = leg_length(model_skeleton, model_idx) / max(leg_length(sk, idx), 1e-9)
+            try:
+                out.append(_partial_on_model(mine, km, model_skeleton, _partial_targets(mine, idx, model_idx), ratio))
+            except KeyframeError as e:
+                raise KeyframeError(f"{where}: {e}") from None
+        else:
+            out.append(Keyframes(model_skeleton, keys.frames, km.local_rot, km.root_pos, keys.fps, 1.0))
         ctxs.append(RigContext(mine, jm, model_map, unit, per, height))
     return out, ctxs

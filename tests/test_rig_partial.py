@@ -1,0 +1,78 @@
+"""Partial keys (joint positions, root paths, facings) on another humanoid rig: the constrained
+joints go to the model by role, positions scaled like the retargeted root path, and the
+in-betweens come back on the keys' own hierarchy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ninb import Keyframes
+from ninb.errors import KeyframeError
+from ninb.rig.adapter import check_rig
+from ninb.io.bvh import load_bvh
+from rig_files import RIGS, needs_rigs
+
+pytestmark = needs_rigs
+
+FEET = ("mixamorig:LeftFoot", "mixamorig:RightHand")
+
+
+def in_metres(name: str):
+    return load_bvh(RIGS / name, scale=0.01)  # the Mixamo file is in centimetres
+
+
+def _keys(m, joints=FEET):
+    """A full-body key at 0, a ground waypoint at 20, two joints' positions and the facing at 40,
+    the targets taken from the file's own motion."""
+    frames = np.array([0, 20, 40])
+    jm = np.zeros((3, m.skeleton.n_joints), bool)
+    jm[0] = True
+    for name in joints:
+        jm[2, m.skeleton.names.index(name)] = True
+    jm[2, 0] = True  # the root joint of a partial key: its facing
+    return Keyframes(m.skeleton, frames, m.local_rot[frames], m.root_pos[frames], m.fps, m.scale,
+                     joint_mask=jm, root_mask=np.array([True, True, False]), ground_only=np.array([False, True, False]))
+
+
+def test_partial_keys_on_the_mixamo_rig_come_back_on_it_and_exact_hits_them(tiny_pipe):
+    m = in_metres("mixamo.bvh")
+    keys = _keys(m)
+    assert keys.is_partial
+    out = tiny_pipe.inbetween(keys, length=41, steps=5, seed=0, exact=True)[0]
+    assert out.skeleton.names == m.skeleton.names and np.array_equal(out.skeleton.parents, m.skeleton.parents)
+    g, real = out.global_positions(), m.global_positions()
+    assert np.linalg.norm(g[0] - real[0], axis=-1).max() < 1e-3  # the full-body key, every joint
+    assert np.linalg.norm(g[20, 0, [0, 2]] - real[20, 0, [0, 2]]) < 1e-3  # the ground waypoint (x, z)
+    for name in FEET:
+        j = m.skeleton.names.index(name)
+        assert np.linalg.norm(g[40, j] - real[40, j]) < 1e-3, name
+
+
+def test_the_shipped_model_follows_partial_keys_on_another_rig():
+    """Without ``exact``, the model itself moves the constrained joints towards their targets on
+    the user's rig: nearer than the same keys without those position targets (measured, 4 samples:
+    the foot 11 cm against 93 cm, the hand 17 cm against 70 cm; what is left comes from the rigs'
+    other arm and leg proportions, which ``exact=True`` removes)."""
+    import ninb
+
+    pipe = ninb.InBetweener.from_pretrained("bandai-small")
+    m = in_metres("mixamo.bvh")
+    real = m.global_positions()[40]
+    idx = [m.skeleton.names.index(n) for n in FEET]
+
+    def miss(keys):
+        out = pipe.inbetween(keys, length=41, n_samples=4, seed=0)
+        return np.mean([np.linalg.norm(o.global_positions()[40, idx] - real[idx], axis=-1) for o in out], axis=0)
+
+    with_targets, without = miss(_keys(m)), miss(_keys(m, joints=()))
+    assert (with_targets < 0.5 * without).all(), (with_targets, without)
+
+
+def test_a_joint_the_model_has_no_role_for_is_named():
+    m = in_metres("mixamo.bvh")
+    keys = _keys(m, joints=("mixamorig:LeftHandIndex2",))
+    import ninb
+
+    with pytest.raises(KeyframeError, match="mixamorig:LeftHandIndex2.*plays no role"):
+        check_rig(keys, ninb.InBetweener.from_pretrained("bandai-small").skeleton)
