@@ -178,10 +178,9 @@ class Service:
             raise RequestError(422, "length", f"{length} frames; at most max_frames={cfg.max_frames}")
         if int(keys.frames.max()) >= length:
             raise RequestError(422, "length", f"{length} frames do not reach the last key at frame {int(keys.frames.max())}")
-        try:
-            keys.require_full_body("this build's sampler")
-        except KeyframeError as e:
-            raise RequestError(422, "keyframes.keys", str(e)) from None
+        if keys.is_partial and o.method == "slerp":
+            raise RequestError(422, "method", "slerp interpolates full-body poses and cannot honour partial keys; "
+                                              "use a diffusion method (img, none, dps, ...)")
         if o.method not in _runnable_methods(pipe):
             raise RequestError(422, "method", f"{o.method}: this server's model has no {o.method} checkpoint")
         scale = o.cfg if o.cfg is not None else pipe.default_cfg(o.method)

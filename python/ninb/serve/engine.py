@@ -62,7 +62,9 @@ class Work:
     batched_with: int = 0
 
     def batch_key(self) -> Tuple:
-        return (self.method, self.steps, float(self.cfg), self.length, self.exact, self.cleanup)
+        # partial keys sample through another key layout (a constraint tensor for every set of the
+        # call), so a full-body request shares no call with them and keeps the bits it has alone
+        return (self.method, self.steps, float(self.cfg), self.length, self.exact, self.cleanup, self.keys.is_partial)
 
     def cancel(self) -> bool:
         """Drop this request (its rows leave the batch if it has not started). True if it was pending."""
