@@ -114,3 +114,14 @@ def test_the_service_refuses_slerp_for_partial_keys(tiny_model_dir, tiny_pipe):
     with TestClient(create_app(cfg, pipe=tiny_pipe)) as c:
         r = c.post("/v1/inbetween", json={"keyframes": doc, "method": "slerp", "seed": 0})
         assert r.status_code == 422 and r.json()["field"] == "method", r.text
+
+
+def test_partial_and_full_body_requests_never_share_a_sampling_call():
+    pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
+    from ninb.serve.engine import Work
+
+    m = in_metres("mixamo.bvh")
+    full, partial = Keyframes.from_motion(m, [0, 40]), _keys(m)
+    a, b = (Work(k, 41, 1, "img", 4, 1.2, 0) for k in (full, partial))
+    assert a.batch_key() != b.batch_key()
+    assert a.batch_key() == Work(Keyframes.from_motion(m, [0, 20]), 41, 1, "img", 4, 1.2, 1).batch_key()
