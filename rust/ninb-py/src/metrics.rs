@@ -10,12 +10,13 @@
 //! GIL held (releasing and re-taking it costs more than the work); larger
 //! ones release it for the kernel.
 
+use ndarray::{ArrayView2, ArrayView4};
 use ninb_core::metrics as km;
 use ninb_core::rotation::Real;
-use numpy::{Element, PyArrayDyn};
+use numpy::{Element, IntoPyArray, PyArrayDyn};
 use pyo3::prelude::*;
 
-use crate::arrays::{dtype_of, fmt_shape, run, to_numpy, Dt, In};
+use crate::arrays::{dtype_of, fmt_shape, run, Dt, In};
 use crate::errors::{shape_error, NativeError};
 
 /// Calls reading fewer values than this keep the GIL.
@@ -44,6 +45,11 @@ fn pos4<'py, T: Element + Copy>(arg: &str, obj: &Bound<'py, PyAny>) -> PyResult<
 /// (pos, gt_pos, B, T, J)
 type Pair<'py, T> = (In<'py, T>, In<'py, T>, usize, usize, usize);
 
+/// The (B, T, J, 3) view of positions read by `pos4` / `pair`.
+fn view4<T>(data: &[T], b: usize, t: usize, j: usize) -> ArrayView4<'_, T> {
+    ArrayView4::from_shape((b, t, j, 3), data).expect("shape checked by pos4")
+}
+
 fn pair<'py, T: Element + Copy>(pos: &Bound<'py, PyAny>, gt: &Bound<'py, PyAny>) -> PyResult<Pair<'py, T>> {
     let (p, b, t, j) = pos4::<T>("pos", pos)?;
     let g = In::<T>::new("gt_pos", gt)?;
@@ -62,12 +68,8 @@ fn jerk_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>) -> PyResult
         return Err(shape_error("pos", format!("expected shape (B, T, J, 3) with T >= 4, got {}", fmt_shape(p.shape()))));
     }
     let data = p.data(); // borrowed from the guard `p`, which outlives the call
-    let out = call(py, data.len(), move || {
-        let mut o = vec![T::from_f64(0.0); b * (t - 3)];
-        km::jerk(data, b, t, j, &mut o)?;
-        Ok(o)
-    })?;
-    to_numpy(py, out, &[b, t - 3])
+    let out = call(py, data.len(), move || km::jerk(view4(data, b, t, j)))?;
+    Ok(out.into_pyarray(py).into_any().unbind())
 }
 
 /// Per-frame jerk (B, T-3) of positions (B, T, J, 3).
@@ -85,12 +87,8 @@ fn skate_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, feet: Vec<
         return Err(shape_error("pos", format!("expected shape (B, T, J, 3) with T >= 2, got {}", fmt_shape(x.shape()))));
     }
     let data = x.data();
-    let out = call(py, b * t * feet.len() * 3, move || {
-        let mut o = vec![T::from_f64(0.0); b];
-        km::foot_skating(data, b, t, j, &feet, &p, &mut o)?;
-        Ok(o)
-    })?;
-    to_numpy(py, out, &[b])
+    let out = call(py, b * t * feet.len() * 3, move || km::foot_skating(view4(data, b, t, j), &feet, &p))?;
+    Ok(out.into_pyarray(py).into_any().unbind())
 }
 
 /// Foot-skating ratio per sample (B,); reads only the `feet` joints of `pos`.
@@ -126,12 +124,9 @@ fn kpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'
     }
     let (pd, gd, md) = (p.data(), g.data(), m.data());
     let keys = md.iter().filter(|&&k| k != 0).count();
-    let out = call(py, 2 * keys * j * 3, move || {
-        let mut o = vec![T::from_f64(0.0); b];
-        km::keyframe_error(pd, gd, md, b, t, j, &mut o)?;
-        Ok(o)
-    })?;
-    to_numpy(py, out, &[b])
+    let mask = ArrayView2::from_shape((b, t), md).expect("mask shape checked");
+    let out = call(py, 2 * keys * j * 3, move || km::keyframe_error(view4(pd, b, t, j), view4(gd, b, t, j), mask))?;
+    Ok(out.into_pyarray(py).into_any().unbind())
 }
 
 /// Keyframe error per sample (B,), `mask` a uint8 (B, T) keyframe mask; only
@@ -161,11 +156,9 @@ fn kpe_idx_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bou
     // range-checked, sorted and de-duplicated here; (K,) is repeated for every sample
     let (keys, starts) = km::keys_from_indices(ix.data(), b, k, shared, t).map_err(NativeError::from)?;
     let out = call(py, 2 * keys.len() * j * 3, move || {
-        let mut o = vec![T::from_f64(0.0); b];
-        km::keyframe_error_keys(pd, gd, &keys, &starts, b, t, j, &mut o)?;
-        Ok(o)
+        km::keyframe_error_keys(view4(pd, b, t, j), view4(gd, b, t, j), &keys, &starts)
     })?;
-    to_numpy(py, out, &[b])
+    Ok(out.into_pyarray(py).into_any().unbind())
 }
 
 /// Keyframe error per sample (B,) from int64 frame indices `idx`: (K,) shared
@@ -182,12 +175,8 @@ fn keyframe_error_idx(py: Python<'_>, pos: &Bound<'_, PyAny>, gt_pos: &Bound<'_,
 fn mpjpe_t<T: Real + Element>(py: Python<'_>, pos: &Bound<'_, PyAny>, gt: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
     let (p, g, b, t, j) = pair::<T>(pos, gt)?;
     let (pd, gd) = (p.data(), g.data());
-    let out = call(py, 2 * pd.len(), move || {
-        let mut o = vec![T::from_f64(0.0); b];
-        km::mpjpe(pd, gd, b, t, j, &mut o)?;
-        Ok(o)
-    })?;
-    to_numpy(py, out, &[b])
+    let out = call(py, 2 * pd.len(), move || km::mpjpe(view4(pd, b, t, j), view4(gd, b, t, j)))?;
+    Ok(out.into_pyarray(py).into_any().unbind())
 }
 
 /// MPJPE per sample (B,).
