@@ -254,7 +254,7 @@ def test_slow_clients_time_out_and_sigterm_exits_within_10s(tiny_model_dir):
 def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
     import httpx
 
-    proc, port, url = _server(tiny_model_dir, "--max-samples", "16", "--max-steps", "1000", "--time-budget", "8")
+    proc, port, url = _server(tiny_model_dir, "--max-samples", "16", "--max-steps", "1000", "--time-budget", "3")
     try:
         # the process's first backward pass (seconds of autograd set-up) was paid at warm-up, not
         # inside the first dno request's budget
@@ -277,7 +277,7 @@ def test_health_answers_while_a_maximal_request_runs(tiny_model_dir, body):
         assert worst < 1.0, worst
         assert res and res[0].status_code in (200, 422), res[0].text
         stats = httpx.get(url + "/v1/model").json()["stats"]
-        assert stats["longest_batch_s"] < 8.0 + 1.0, stats
+        assert stats["longest_batch_s"] < 3.0 + 1.0, stats
 
         # SIGTERM at the default timeouts (a body may take read_timeout_s = 10 s, longer than the
         # 6 s shutdown wait): the body still arriving is given up with a 503 at once, no traceback
