@@ -7,17 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model_fixtures import STEPS, walk_motion
+from model_fixtures import STEPS, key_error, walk_motion
 
 from ninb.errors import NinbValueError
 from ninb.guidance import GuidanceConfig
 from ninb.guidance.refine import refine_count
 from ninb.keyframes import Keyframes
-
-
-def _kf(ms, ref, frames):
-    g = ref.global_positions()[frames]
-    return float(np.mean([np.linalg.norm(m.global_positions()[frames] - g, axis=-1).mean() for m in ms]))
 
 
 def test_refine_count_rules():
@@ -38,6 +33,6 @@ def test_refinement_lowers_keyframe_error_of_any_method(tiny_pipe, method):
     keys = Keyframes.from_motion(walk, frames)
     kw = dict(length=41, n_samples=2, steps=STEPS, seed=0, method=method)
     # slerp hits the keys exactly; refined, it starts from its (tiny-VAE) encoding, so compare 1 vs 20 steps
-    base = _kf(tiny_pipe.inbetween(keys, guidance={"refine_steps": 1} if method == "slerp" else None, **kw), walk, frames)
-    refined = _kf(tiny_pipe.inbetween(keys, **kw, guidance=dict(refine_steps=20)), walk, frames)
+    base = key_error(tiny_pipe.inbetween(keys, guidance={"refine_steps": 1} if method == "slerp" else None, **kw), walk, frames)
+    refined = key_error(tiny_pipe.inbetween(keys, **kw, guidance=dict(refine_steps=20)), walk, frames)
     assert refined < base - 0.02, (base, refined)
