@@ -4,7 +4,6 @@ and what IMG's final_inner_steps now stands for."""
 from __future__ import annotations
 
 
-import numpy as np
 import pytest
 
 from model_fixtures import STEPS, key_error, walk_motion
