@@ -1,8 +1,7 @@
 """The keyframe refinement post-process (guidance/refine.py): named, off by default, any method,
-and what IMG's final_inner_steps now stands for."""
+and what IMG's final_inner_steps stands for."""
 
 from __future__ import annotations
-
 
 import pytest
 
