@@ -33,6 +33,7 @@ or smoother than real is what ``jerk_ratio_real`` says (> 1: jerkier).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -41,11 +42,13 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from .._files import write_json_atomic
-from ..errors import NinbError
+from ..errors import CheckpointError, NinbError
 from ..threads import blas_threads
+from .paired import PAIRED_COLUMNS, RowRecords, paired_interval
+from .ranking import RULES, leaders
 from .scores import accuracy_topk, diversity, fid, kid, mean_ci, multimodality, percentile_interval, ratio_of_means_draws
 from .settings import LOCOMOTION
-from .tasks import ProtocolParams, build_tasks
+from .tasks import ProtocolParams, build_tasks, run_fingerprint
 
 #: the shard files' format (written by :func:`ninb.eval.protocol.run_protocol`)
 FORMAT = "ninb.eval.standard/1"
@@ -81,6 +84,35 @@ def _load(paths: Sequence[os.PathLike]) -> List[dict]:
                 raise NinbError(f"merge: method {m} sampled at cfg {scales[m]:g} in one run and {v:g} in another "
                                 f"({d['_path']}); the runs differ in more than their methods")
     return docs
+
+
+def _check_evaluator(docs: List[dict]) -> None:
+    """Refuse to score shards with an evaluator whose files differ from those the run was scored
+    with: the recorded ``evaluator_files`` checksums, or, for a shard that records only its
+    fingerprint, the reference statistics' checksum inside it."""
+    from .reference import REFERENCE_FILE, evaluator_files
+
+    ev = docs[0]["config"]["evaluator"]
+    now = evaluator_files(ev)
+    for d in docs:
+        cfg = d["config"]
+        recorded = cfg.get("evaluator_files")
+        if recorded is not None:
+            for name, sha in sorted(recorded.items()):
+                if now.get(name) != sha:
+                    raise CheckpointError(
+                        f"merge: {d['_path']} was scored with {name} sha256 {sha}, but {Path(ev) / name} has "
+                        f"sha256 {now.get(name, '(none)')}: the evaluator changed since the run; rerun the shards "
+                        "with this evaluator or merge with the one they were scored with")
+            continue
+        p = ProtocolParams.from_dict(cfg["params"])
+        ref_sha = now.get(REFERENCE_FILE, "")
+        if run_fingerprint(p, cfg["split"], cfg["windows"], ref_sha, cfg.get("model", ""), cfg["settings"],
+                           cfg["methods"], cfg["variants"], cfg.get("cfg_by_method") or {}) != cfg["fingerprint"]:
+            raise CheckpointError(
+                f"merge: {d['_path']} (fingerprint {cfg['fingerprint']}) was not scored against "
+                f"{Path(ev) / REFERENCE_FILE} (sha256 {ref_sha or '(none)'}): the evaluator's reference changed "
+                "since the run (or the shard was edited); rerun the shards with this evaluator")
 
 
 def _cfg_by_method(docs: List[dict]) -> Dict[str, float]:
@@ -184,6 +216,7 @@ def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_
     if missing and not allow_partial:
         raise NinbError(f"merge: {len(missing)} of {len(tasks)} tasks have no result (first: {missing[:3]}); "
                         "run the missing shards, or pass --partial for a table of the finished cells")
+    _check_evaluator(docs)
     ref = load_reference(cfg["evaluator"])
     ev = Evaluator.from_pretrained(cfg["evaluator"])
     ds = WindowDataset(cfg["data"], cfg["split"])
@@ -201,35 +234,130 @@ def _merge(paths: Sequence[os.PathLike], out_path: Optional[os.PathLike], allow_
                 g["mm" if t.part == "mm" else "w"].append({k: z[k] for k in z.files})
         else:
             g["incomplete"] = True
-    real_jerk: Dict[str, float] = {}
-    results: Dict[str, Dict[str, Dict[str, list]]] = {}
-    order = sorted(groups, key=lambda k: (k[1] != "real",))  # real first: its jerk is the others' reference
-    for key in order:
-        s, cell, r = key
-        g = groups[key]
+    cats: Dict[tuple, Dict[str, np.ndarray]] = {}
+    mms: Dict[tuple, Optional[Dict[str, np.ndarray]]] = {}
+    for key, g in groups.items():
         if g.get("incomplete") or not g["w"]:
             continue
-        sc = aggregate_cell(g["w"], g["mm"][0] if g["mm"] else None, ref, labels, p, real_jerk.get(s),
-                            seed=p.seed + r, locomotion=locomotion)
-        if cell == "real":
-            real_jerk[s] = sc["mean_jerk"]
-            for k in ("keyframe_error", "mpjpe", "keyframe_error_locomotion"):  # the ground truth has no error
-                sc.pop(k, None)
-        for k, v in sc.items():
-            results.setdefault(s, {}).setdefault(cell, {}).setdefault(k, []).append(v)
+        cat = {k: np.concatenate([r[k] for r in g["w"]]) for k in g["w"][0]}
+        order = np.argsort(cat["windows"], kind="stable")
+        cats[key] = {k: v[order] for k, v in cat.items()}
+        mms[key] = g["mm"][0] if g["mm"] else None
+    score = lambda recs, mm, jerk, r: aggregate_cell([recs], mm, ref, labels, p, jerk, seed=p.seed + r,  # noqa: E731
+                                                     locomotion=locomotion)
+    results = _score_rows({k: (v, mms[k]) for k, v in cats.items()}, score)
+    tables = _window_tables(cats, mms, results, score)
+    paired = {s: {wid: _paired_table(t, ref, labels, locomotion, p) for wid, t in by.items()}
+              for s, by in tables.items()}
     doc = {"settings": {s: {c: {k: mean_ci(v) for k, v in ms.items()} for c, ms in rows.items()}
                         for s, rows in results.items()},
            "repeats": {s: {c: len(ms["fid"]) for c, ms in rows.items()} for s, rows in results.items()},
+           "windows": {s: {"main": _main_set(by), "sets": {wid: {"n": len(t["windows"]), "indices": t["windows"].tolist()}
+                                                     for wid, t in by.items()},
+                           "rows": {c: wid for wid, t in by.items() for c in t["own"]}} for s, by in tables.items()},
+           "subsets": {s: {wid: {c: {k: mean_ci(v) for k, v in ms.items()} for c, ms in t["scores"].items()}
+                           for wid, t in by.items() if wid != _main_set(by)} for s, by in tables.items()},
+           "paired": paired,
            "config": {**{k: v for k, v in cfg.items() if k not in ("shard", "tasks_in_shard", "host")},
                       "methods": list(dict.fromkeys(m for d in docs for m in d["config"]["methods"])),
                       "cfg_by_method": _cfg_by_method(docs),
                       "fingerprints": sorted({d["config"]["fingerprint"] for d in docs}),
                       "shards": [d["_path"] for d in docs], "hosts": sorted({d["config"].get("host", "") for d in docs}),
                       "missing_tasks": missing, "task_seconds": seconds,
-                      "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows "
-                                             "(FID is biased upward at that size; compare their KID)",
+                      "subset_windows_note": f"dno and latent-opt on a seeded subset of {p.subset_windows} windows",
                       "windows_evaluated": cfg["windows"],
                       "repeats": max(ProtocolParams.from_dict(d["config"]["params"]).repeats for d in docs)}}
     if out_path is not None:
         write_json_atomic(out_path, doc)
     return doc
+
+
+def window_set_id(windows: np.ndarray) -> str:
+    """A short name of a set of window indices (the same windows, the same name)."""
+    return hashlib.sha256(np.asarray(windows, dtype=np.int64).tobytes()).hexdigest()[:12]
+
+
+def _score_rows(recs: Dict[tuple, tuple], score) -> Dict[str, Dict[str, Dict[str, list]]]:
+    """setting -> row -> metric -> one value per repeat, ``recs`` mapping (setting, row, repeat) to
+    (window records, multimodality records); the ``real`` row first: its mean jerk is the others' reference."""
+    real_jerk: Dict[str, float] = {}
+    out: Dict[str, Dict[str, Dict[str, list]]] = {}
+    for key in sorted(recs, key=lambda k: (k[1] != "real",)):
+        s, cell, r = key
+        sc = score(recs[key][0], recs[key][1], real_jerk.get(s), r)
+        if cell == "real":
+            real_jerk[s] = sc["mean_jerk"]
+            for k in ("keyframe_error", "mpjpe", "keyframe_error_locomotion"):  # the ground truth has no error
+                sc.pop(k, None)
+        for k, v in sc.items():
+            out.setdefault(s, {}).setdefault(cell, {}).setdefault(k, []).append(v)
+    return out
+
+
+def _main_set(tables: Dict[str, dict]) -> str:
+    """The window set of a setting's main table: the ``real`` row's, else the one most rows are on."""
+    for wid, t in tables.items():
+        if "real" in t["own"]:
+            return wid
+    return max(tables, key=lambda w: (len(tables[w]["own"]), len(tables[w]["windows"])))
+
+
+def _window_tables(cats: Dict[tuple, Dict[str, np.ndarray]], mms: Dict[tuple, Optional[dict]],
+                   results: Dict[str, Dict[str, Dict[str, list]]], score) -> Dict[str, Dict[str, dict]]:
+    """setting -> window set -> one table of the rows on those windows: ``own`` (the rows measured on
+    exactly these windows), ``records`` (row -> [(window records, multimodality records)] per repeat) and
+    ``scores`` (row -> metric -> values per repeat). A table on a subset of the main table's windows
+    also holds every row measured on more windows, scored on the subset alone (their multimodality
+    conditions are other windows: those columns are left out), and the ``real`` row on the subset."""
+    out: Dict[str, Dict[str, dict]] = {}
+    for s in sorted({k[0] for k in cats}):
+        rows = list(results.get(s, {}))
+        reps = {c: sorted(k[2] for k in cats if k[0] == s and k[1] == c) for c in rows}
+        wins = {c: cats[(s, c, reps[c][0])]["windows"] for c in rows}
+        by: Dict[str, dict] = {}
+        for c in rows:
+            wid = window_set_id(wins[c])
+            t = by.setdefault(wid, {"windows": wins[c], "own": [], "records": {}, "scores": {}})
+            t["own"].append(c)
+            t["records"][c] = {r: (cats[(s, c, r)], mms[(s, c, r)]) for r in reps[c]}
+            t["scores"][c] = results[s][c]
+        main = _main_set(by)
+        for wid, t in by.items():
+            if wid == main:
+                continue
+            for c in rows:
+                if c in t["own"] or not np.isin(t["windows"], wins[c]).all():
+                    continue
+                keep = np.isin(wins[c], t["windows"])
+                t["records"][c] = {r: ({k: v[keep] for k, v in cats[(s, c, r)].items()}, None) for r in reps[c]}
+            sub = _score_rows({(s, c, r): rm for c, recs in t["records"].items() for r, rm in recs.items()}, score)
+            t["scores"] = {c: sub[s][c] for c in rows if c in sub.get(s, {})}
+        out[s] = by
+    return out
+
+
+def _paired_table(table: dict, ref, labels: np.ndarray, locomotion: np.ndarray, p: ProtocolParams) -> Dict[str, dict]:
+    """column -> the paired interval of the runner-up against the best row of one table (columns
+    whose leaders are tied or cannot be redrawn are left out)."""
+    means = {c: {k: float(np.mean(v)) for k, v in ms.items()} for c, ms in table["scores"].items()}
+    recs: Dict[str, RowRecords] = {}
+
+    def rows(c: str) -> RowRecords:
+        if c not in recs:
+            by_r = table["records"][c]
+            recs[c] = RowRecords([by_r[r][0] for r in sorted(by_r)], [by_r[r][1] for r in sorted(by_r)], ref, labels,
+                                 locomotion, p.diversity_pairs, p.seed)
+        return recs[c]
+
+    out: Dict[str, dict] = {}
+    for col, rule in RULES.items():
+        vals = {c: m[col] for c, m in means.items() if c != "real" and col in m}
+        best, second = leaders(vals, rule, means.get("real", {}).get(col))
+        if len(best) != 1 or not second or col not in PAIRED_COLUMNS:
+            continue
+        iv = paired_interval(col, rule, rows(best[0]), rows(second[0]), rows("real") if "real" in means else None,
+                             seed=p.seed)
+        if iv is not None:
+            out[col] = {"best": best[0], "runner_up": second[0], **iv}
+    return out
+

@@ -36,7 +36,6 @@ task, so an interrupted shard resumes where it stopped.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -50,12 +49,12 @@ import torch
 
 from .._files import atomic_write, sha256_file, write_json_atomic
 from ..errors import NinbValueError
-from .reference import REFERENCE_FILE, ReferenceStats, load_reference
+from .reference import REFERENCE_FILE, ReferenceStats, evaluator_files, load_reference
 from .engines import LocalEngine
 from .merge import FORMAT
 from .report import resume_results
 from .settings import METHODS, default_methods, get_setting
-from .tasks import (STANDARD_SETTINGS, VARIANTS, ProtocolParams, Task, build_tasks, chunk_windows, method_chunk,
+from .tasks import (STANDARD_SETTINGS, run_fingerprint, VARIANTS, ProtocolParams, Task, build_tasks, chunk_windows, method_chunk,
                     protocol_params, repeat_mask, sampling_task, sampling_tasks, shard_tasks, window_seeds)
 from .windows import check_data, window_positions
 
@@ -178,13 +177,6 @@ def spread_records(pos: np.ndarray, gt_pos: np.ndarray, mask: np.ndarray, valid:
     return pair, to_gt
 
 
-def _fingerprint(p: ProtocolParams, split: str, n: int, ref_sha: str, model: str, settings, methods, variants,
-                 cfg_by_method: Dict[str, float]) -> str:
-    doc = {"params": asdict(p), "split": split, "n": n, "ref": ref_sha, "model": model, "settings": list(settings),
-           "methods": list(methods), "variants": list(variants), "cfg_by_method": cfg_by_method}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
-
-
 def _save_npz(path: Path, rec: Dict[str, np.ndarray]) -> None:
     with open(path, "wb") as f:  # a file object: np.savez would add ".npz" to a temporary name
         np.savez(f, **rec)
@@ -296,7 +288,7 @@ def run_protocol(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     n_records = sum(len(wanted[t.id]) for t in mine)
     # the scale each method samples with: the protocol's cfg, else the model's for the method
     cfg_by_method = {m: (p.cfg if p.cfg is not None else pipe.default_cfg(m)) for m in methods if m != "real"}
-    fp = _fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
+    fp = run_fingerprint(p, split, n, sha256_file(Path(evaluator_dir) / REFERENCE_FILE), model_name, settings, methods,
                       variants, cfg_by_method)
     out_path = Path(out_path)
     doc = resume_results(out_path, {"fingerprint": fp, "shard": list(shard)},
@@ -304,7 +296,7 @@ def run_protocol(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     if doc is None:
         doc = {"format": FORMAT, "config": {
             "protocol": protocol, "params": asdict(p), "split": split, "data": str(data_dir), "model": model_name,
-            "evaluator": str(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
+            "evaluator": str(evaluator_dir), "evaluator_files": evaluator_files(evaluator_dir), "reference": ref.meta, "windows_in_split": len(ds), "windows": n,
             "window_indices": split_windows(len(ds), n, p).tolist(),
             "settings": settings, "methods": methods, "variants": list(variants), "cfg_by_method": cfg_by_method,
             "shard": list(shard),

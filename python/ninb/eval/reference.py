@@ -38,7 +38,7 @@ from ..checkpoint import _atomic_write_bytes, load_checkpoint
 from ..contacts import FootCalibration, calibrate_feet
 from ..errors import CheckpointError, NinbError
 
-__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean"]
+__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean", "evaluator_files"]
 
 REFERENCE_FILE = "reference_stats.safetensors"
 EVALUATOR_KIND = "ninb.evaluator"
@@ -118,6 +118,26 @@ def build_reference(evaluator_dir: os.PathLike, data_dir: os.PathLike, split: st
     doc.setdefault("meta", {})["reference_stats"] = meta
     _atomic_write_bytes(cfg_path, json.dumps(doc, indent=1).encode())
     return meta
+
+
+def evaluator_files(evaluator_dir: os.PathLike) -> dict:
+    """File name -> SHA-256 of the evaluator folder's weights and reference statistics, hashed from
+    the files themselves (what a run records, and what ``ninb eval merge`` checks against it)."""
+    d = Path(evaluator_dir)
+    cfg = d / "config.json"
+    try:
+        names = sorted(json.loads(cfg.read_text())["files"])
+    except FileNotFoundError:
+        raise CheckpointError(f"{cfg}: no such evaluator config") from None
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{cfg}: not an evaluator config with a 'files' table ({e!r})") from None
+    out = {}
+    for name in names:
+        try:
+            out[name] = sha256_file(d / name)
+        except FileNotFoundError:
+            raise CheckpointError(f"{d / name}: listed in {cfg} but missing") from None
+    return out
 
 
 def load_reference(evaluator_dir: os.PathLike) -> ReferenceStats:

@@ -1,53 +1,54 @@
 """Markdown tables of a results.json, laid out like the paper's Tables 1-2.
 
-One table per setting: rows are methods (``real`` first, as the reference row), columns are the
-metrics, cells are ``mean ± ci95``. Among the non-``real`` rows the best value of a column is
-**bold** and the second best _italic_. "Best" is:
-
-* lowest for FID, keyframe error, both foot-skating ratios, AUJ and MPJPE;
-* highest for content accuracy (top-1, top-3) and multimodality;
-* closest to the ``real`` row for Diversity and Peak Jerk (the paper's "→": an over-smooth
-  interpolation has a low jerk and is not better for it); without a ``real`` row, highest
-  diversity and lowest peak jerk.
+One section per setting: rows are methods (``real`` first, as the reference row), columns are the
+metrics, cells are ``mean ± ci95`` over the repeats. Rows are ranked only against rows measured on
+the same windows: the main table holds the rows on the setting's full window set; rows measured on
+a seeded subset (DNO and latent-opt in the standard protocol) get a table of their own, beside every
+other row scored on the same subset and the real windows of that subset as its floor
+(:mod:`ninb.eval.merge` computes it). The ranking rules and marks are :mod:`ninb.eval.ranking`'s:
+**bold** only where the paired interval of the difference to the runner-up excludes 0.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from ..errors import NinbError
+from .ranking import RULES, decided, marks
 from .settings import METHODS, SETTINGS
+from .tasks import SUBSET_METHODS
 
 __all__ = ["render_report", "load_results", "METRIC_TITLES", "RULES"]
 
 METRIC_TITLES: Dict[str, str] = {
     "fid": "FID↓", "accuracy_top1": "Top-1↑", "accuracy_top3": "Top-3↑", "diversity": "Diversity→",
-    "multimodality": "MModality↑", "keyframe_error": "Keyframe err (m)↓", "foot_skating_paper": "Skate (paper)↓",
+    "multimodality": "MModality→", "keyframe_error": "Keyframe err (m)↓", "foot_skating_paper": "Skate (paper)↓",
     "foot_skating_condmdi": "Skate (CondMDI)↓", "peak_jerk": "Peak jerk→", "auj": "AUJ↓", "mpjpe": "MPJPE (m)↓",
     "kid": "KID↓", "kid_std": "KID std", "skate_paper": "Skate cal. (paper)↓", "skate_condmdi": "Skate cal. (CondMDI)↓",
-    "mean_jerk": "Mean jerk→", "jerk_ratio_real": "Jerk/real→1", "spread_ratio": "Spread→1",
+    "mean_jerk": "Mean jerk→", "jerk_ratio_real": "Jerk/real→1", "spread_ratio": "Spread→1 [95 % CI]",
     "keyframe_error_locomotion": "Key err loco (m)↓",
 }
 COLUMNS: List[str] = ["fid", "kid", "kid_std", "accuracy_top1", "accuracy_top3", "diversity", "multimodality", "keyframe_error",
                       "keyframe_error_locomotion", "foot_skating_paper", "foot_skating_condmdi", "skate_paper", "skate_condmdi", "peak_jerk", "auj",
                       "mean_jerk", "jerk_ratio_real", "spread_ratio", "mpjpe"]
-RULES: Dict[str, str] = {
-    "fid": "min", "keyframe_error": "min", "foot_skating_paper": "min", "foot_skating_condmdi": "min",
-    "auj": "min", "mpjpe": "min", "accuracy_top1": "max", "accuracy_top3": "max", "multimodality": "max",
-    "diversity": "real", "peak_jerk": "real", "kid": "min", "skate_paper": "min", "skate_condmdi": "min",
-    "mean_jerk": "real", "jerk_ratio_real": "one", "spread_ratio": "one", "kid_std": "none",
-    "keyframe_error_locomotion": "min",
-}
-_FALLBACK = {"diversity": "max", "peak_jerk": "min"}
+#: values shown inside another column's cell, never as columns of their own
+PART_OF = {"spread_ratio_lo": "spread_ratio", "spread_ratio_hi": "spread_ratio"}
 METHOD_TITLES = {"real": "Real", "slerp": "SLERP", "latent-opt": "Latent-opt (NeMF)", "dno": "DNO", "dps": "DPS",
                  "none": "Ours w/o IMG", "img": "Ours (IMG)", "img-geo": "Ours (IMG-geo)", "img-slerp": "Ours (IMG-slerp)",
-                 "condmdi": "CondMDI", "tst": "TST"}
-RULE_TEXT = ("Best **bold**, second best _italic_, among the non-Real rows: lowest for FID, keyframe error, "
-             "foot skating, AUJ and MPJPE; highest for Top-1/Top-3 content accuracy and multimodality; closest "
-             "to Real for Diversity and Peak jerk (→). Cells: mean ± 1.96·std/√R over R repeats.")
+                 "condmdi": "CondMDI-style", "tst": "TST-style"}
+RULE_TEXT = ("Ranked among the non-Real rows of one table (the same windows): lowest for FID, KID (a negative KID "
+             "counts as 0, the unbiased estimate's noise around 0, and its cell shows the std over reference subsets), "
+             "keyframe error, foot skating, AUJ and MPJPE; highest for Top-1/Top-3 content accuracy; closest to Real for "
+             "Diversity, MModality, Peak jerk and Mean jerk (→: an extreme value is not better), closest to 1 for "
+             "Jerk/real and Spread (→1); a → column without a Real value (MModality: a real window has one motion per "
+             "condition) is not ranked. **Bold**: the best row, where the paired 95 % interval of the runner-up's "
+             "difference to it (random halves of the windows, or of the conditions for Spread, the same for both rows) "
+             "excludes 0; _italic_: the runner-up of a bold row, and the two leaders where that interval includes 0 "
+             "or none was computed. Cells: mean ± 1.96·std/√R over R repeats.")
+NO_PAIRED_TEXT = ("This results file holds no paired intervals (`ninb eval merge` writes them): no row is bold; "
+                  "_italic_ marks the two leaders of each ranked column.")
 
 
 def load_results(path: os.PathLike) -> dict:
@@ -81,40 +82,73 @@ def resume_results(out_path: os.PathLike, expect: Dict[str, object], mismatch: s
     return doc
 
 
-def _rank(values: Dict[str, float], rule: str, real: Optional[float]) -> Dict[str, int]:
-    """method -> 1 (best) or 2 (second) for a column."""
-    if rule == "none":
-        return {}
-    if rule == "one":
-        key = {m: abs(v - 1.0) for m, v in values.items()}
-    elif rule == "real":
-        if real is None or not math.isfinite(real):
-            return {}
-        key = {m: abs(v - real) for m, v in values.items()}
-    elif rule == "min":
-        key = dict(values)
-    else:
-        key = {m: -v for m, v in values.items()}
-    key = {m: k for m, k in key.items() if math.isfinite(k)}
-    order = sorted(key, key=lambda m: key[m])
-    out: Dict[str, int] = {}
-    if order:
-        best = key[order[0]]
-        for m in order:
-            if key[m] == best:
-                out[m] = 1
-        rest = [m for m in order if out.get(m) != 1]
-        if rest:
-            second = key[rest[0]]
-            for m in rest:
-                if key[m] == second:
-                    out[m] = 2
-    return out
-
-
 def _fmt(cell: dict, digits: int = 3) -> str:
     m, c = cell["mean"], cell.get("ci95", 0.0)
     return f"{m:.{digits}f} ± {c:.{digits}f}"
+
+
+def _cell_text(row: dict, col: str, digits: int) -> str:
+    """A cell with what belongs to it: a negative KID's subset std, the spread ratio's interval."""
+    t = _fmt(row[col], digits)
+    if col == "kid" and row[col]["mean"] < 0 and "kid_std" in row:
+        t += f" (sd {row['kid_std']['mean']:.{digits}f})"
+    if col == "spread_ratio" and "spread_ratio_lo" in row and "spread_ratio_hi" in row:
+        t += f" [{row['spread_ratio_lo']['mean']:.2f}, {row['spread_ratio_hi']['mean']:.2f}]"
+    return t
+
+
+def _title(m: str) -> str:
+    base, plus, rest = m.partition("+")
+    return METHOD_TITLES.get(m) or (f"{METHOD_TITLES.get(base, base)} +{rest}" if plus else m)
+
+
+def _row_sets(doc: dict, s: str, rows: Dict[str, dict]) -> Tuple[str, Dict[str, str], Dict[str, int]]:
+    """(the main window set, row -> window set, window set -> window count) of a setting: as the
+    results record them, else as the run's parameters give them (a seeded subset for DNO and latent-opt)."""
+    rec = (doc.get("windows") or {}).get(s)
+    if rec:
+        return rec["main"], dict(rec["rows"]), {w: v["n"] for w, v in rec["sets"].items()}
+    cfg = doc.get("config", {})
+    n = cfg.get("windows")
+    sub = (cfg.get("params") or {}).get("subset_windows")
+    small = n is not None and sub is not None and sub < n
+    sets = {m: ("subset" if small and m.partition("+")[0] in SUBSET_METHODS else "all") for m in rows}
+    return "all", sets, {"all": n, "subset": sub}
+
+
+def _table(rows: Dict[str, dict], reps: Optional[dict], paired: Optional[Dict[str, dict]], digits: int) -> List[str]:
+    """One Markdown table of rows on the same windows, its marks and the paired intervals under it."""
+    methods = [m for m in METHODS if m in rows] + [m for m in rows if m not in METHODS]
+    methods = [m for m in methods if m == "real"] + [m for m in methods if m != "real"]
+    cols = [c for c in COLUMNS if any(c in rows[m] for m in methods)]
+    for m in methods:
+        cols += [c for c in rows[m] if c not in cols and c not in PART_OF]
+    lines = ["| Method | " + ("R | " if reps else "") + " | ".join(METRIC_TITLES.get(c, c) for c in cols) + " |",
+             "|---|" + ("---:|" if reps else "") + "---:|" * len(cols)]
+    mark: Dict[str, Dict[str, str]] = {}
+    for c in cols:
+        vals = {m: rows[m][c]["mean"] for m in methods if m != "real" and c in rows[m]}
+        real = rows.get("real", {}).get(c, {}).get("mean")
+        mark[c] = marks(vals, RULES.get(c, "none"), real, None if paired is None else paired.get(c))
+    for m in methods:
+        cells = []
+        for c in cols:
+            if c not in rows[m]:
+                cells.append("-")
+                continue
+            t, k = _cell_text(rows[m], c, digits), mark[c].get(m)
+            cells.append(f"**{t}**" if k == "bold" else f"_{t}_" if k == "italic" else t)
+        lines.append(f"| {_title(m)} | " + (f"{reps.get(m, '-')} | " if reps else "") + " | ".join(cells) + " |")
+    if paired:
+        shown = [(c, paired[c]) for c in cols if c in paired]
+        if shown:
+            n = shown[0][1].get("windows")
+            lines += ["", f"Paired 95 % intervals of the runner-up's ranking key minus the best's ({shown[0][1].get('draws')} "
+                          f"random halves of the {n} windows): " + "; ".join(
+                              f"{METRIC_TITLES.get(c, c)} {_title(v['best'])} over {_title(v['runner_up'])} "
+                              f"{v['diff']:.{digits}g} [{v['lo']:.{digits}g}, {v['hi']:.{digits}g}]"
+                              f"{'' if decided(v) else ' (not separated)'}" for c, v in shown) + "."]
+    return lines
 
 
 def _cfg_text(params: dict, config: dict) -> str:
@@ -148,37 +182,35 @@ def render_report(doc: dict, digits: int = 3) -> str:
             lines.append(f"\n**Partial**: {len(cfg['missing_tasks'])} tasks missing; their cells are absent.")
         lines.append("")
     order = [s for s in SETTINGS if s in doc["settings"]] + [s for s in doc["settings"] if s not in SETTINGS]
+    has_paired = "paired" in doc
     for s in order:
         rows = doc["settings"][s]
-        methods = [m for m in METHODS if m in rows] + [m for m in rows if m not in METHODS]
-        cols = [c for c in COLUMNS if any(c in rows[m] for m in methods)]
-        cols += [c for m in methods for c in rows[m] if c not in cols]
         title = SETTINGS[s].title if s in SETTINGS else s
-        lines += [f"## {title} (`{s}`)", ""]
         reps = doc.get("repeats", {}).get(s)  # the standard protocol's repeats per row (R of the ± column)
-        lines.append("| Method | " + ("R | " if reps else "") + " | ".join(METRIC_TITLES.get(c, c) for c in cols) + " |")
-        lines.append("|---|" + ("---:|" if reps else "") + "---:|" * len(cols))
-        ranks: Dict[str, Dict[str, int]] = {}
-        for c in cols:
-            vals = {m: rows[m][c]["mean"] for m in methods if m != "real" and c in rows[m]}
-            real = rows.get("real", {}).get(c, {}).get("mean")
-            rule = RULES.get(c, "min")
-            if rule == "real" and real is None:
-                rule = _FALLBACK.get(c, "min")
-            ranks[c] = _rank(vals, rule, real)
-        for m in methods:
-            cells = []
-            for c in cols:
-                if c not in rows[m]:
-                    cells.append("-")
-                    continue
-                t = _fmt(rows[m][c], digits)
-                r = ranks[c].get(m)
-                cells.append(f"**{t}**" if r == 1 else f"_{t}_" if r == 2 else t)
-            base, plus, _ = m.partition("+")
-            title = METHOD_TITLES.get(m) or (f"{METHOD_TITLES.get(base, base)} +{_}" if plus else m)
-            lines.append(f"| {title} | " + (f"{reps.get(m, '-')} | " if reps else "") + " | ".join(cells) + " |")
-        lines += ["", RULE_TEXT, ""]
+        paired = (doc.get("paired") or {}).get(s, {})
+        main, sets, sizes = _row_sets(doc, s, rows)
+        lines += [f"## {title} (`{s}`)", ""]
+        others = [w for w in dict.fromkeys(sets.values()) if w != main]
+        if others:
+            lines += [f"Every row below on the same {sizes.get(main)} windows.", ""]
+        lines += _table({m: r for m, r in rows.items() if sets.get(m, main) == main}, reps,
+                        paired.get(main) if has_paired else None, digits)
+        for w in others:
+            own = [m for m, v in sets.items() if v == w]
+            sub = (doc.get("subsets") or {}).get(s, {}).get(w)
+            lines += ["", f"### {title} on a seeded subset of {sizes.get(w)} windows", ""]
+            if sub:
+                lines += [f"{', '.join(_title(m) for m in own)}: measured on these {sizes.get(w)} windows only, so "
+                          "ranked here and not in the table above. Every other row is scored here on the same windows "
+                          "(its multimodality and spread conditions are other windows: left out), with Real on these "
+                          "windows as the floor.", ""]
+                lines += _table(sub, reps, paired.get(w) if has_paired else None, digits)
+            else:
+                lines += [f"{', '.join(_title(m) for m in own)}: measured on these {sizes.get(w)} windows only, so not "
+                          "ranked against the table above; this results file holds no other row, and no Real floor, "
+                          "on these windows. They are ranked among themselves only.", ""]
+                lines += _table({m: rows[m] for m in own}, reps, paired.get(w) if has_paired else None, digits)
+        lines += ["", RULE_TEXT + ("" if has_paired else " " + NO_PAIRED_TEXT), ""]
     t = cfg.get("last_run_seconds")
     if t is not None:
         lines.append(f"Last run: {t / 60:.1f} min.")

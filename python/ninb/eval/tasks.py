@@ -32,7 +32,9 @@ can map the same list), and their per-window records merge into the same table
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import hashlib
+import json
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
@@ -45,7 +47,7 @@ from .settings import SETTING_NAMES
 
 __all__ = ["ProtocolParams", "PROTOCOLS", "protocol_params", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
            "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "method_chunk",
-           "method_repeats", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
+           "method_repeats", "run_fingerprint", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
 
 VARIANTS = ("paper", "refine")
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
@@ -252,3 +254,12 @@ def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int], n: Optional[int] 
         owner[j] = s
         load[s] += costs[j]
     return [t for j, t in enumerate(tasks) if owner[j] == i - 1]
+
+
+def run_fingerprint(p: ProtocolParams, split: str, n: int, ref_sha: str, model: str, settings, methods, variants,
+                    cfg_by_method: Dict[str, float]) -> str:
+    """The run's fingerprint: its parameters, split, window count, reference checksum, model,
+    settings, methods, variants and scales (shards of one run share it)."""
+    doc = {"params": asdict(p), "split": split, "n": n, "ref": ref_sha, "model": model, "settings": list(settings),
+           "methods": list(methods), "variants": list(variants), "cfg_by_method": cfg_by_method}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
