@@ -194,25 +194,31 @@ def _doc():
     }}, "config": {"protocol": "quick", "params": {"repeats": 2, "steps": 50}, "reference_jerk": 0.01}}
 
 
-def test_report_marks_best_and_second():
-    text = render_report(_doc())
+def test_report_marks_the_leaders_and_bolds_only_a_separated_best():
+    doc = _doc()
+    doc["paired"] = {"startend2": {"all": {"fid": {"best": "img", "runner_up": "dno", "diff": 5.8, "lo": 4.0, "hi": 7.0,
+                                                   "draws": 200, "windows": 16}}}}
+    text = render_report(doc)
     assert "## Start/End K=2 (`startend2`)" in text
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in text.splitlines() if line.startswith("| ") and "Method" not in line}
     header = [line for line in text.splitlines() if line.startswith("| Method")][0]
     cols = [c.strip() for c in header.split("|")[2:-1]]
     col = {name: cols.index(t) for name, t in (("fid", "FID↓"), ("div", "Diversity→"), ("pj", "Peak jerk→"),
-                                              ("top3", "Top-3↑"), ("kf", "Keyframe err (m)↓"), ("mm", "MModality↑"))}
+                                              ("top3", "Top-3↑"), ("kf", "Keyframe err (m)↓"), ("mm", "MModality→"))}
     ours, dno, slerp, real = rows["Ours (IMG)"], rows["DNO"], rows["SLERP"], rows["Real"]
+    # FID: the paired interval excludes the runner-up, so the best is bold
     assert ours[col["fid"]] == "**0.500 ± 0.010**" and dno[col["fid"]] == "_6.300 ± 0.010_"
-    assert not real[col["fid"]].startswith("**")  # the reference row is never ranked
+    assert not real[col["fid"]].startswith(("*", "_"))  # the reference row is never ranked
     assert slerp[col["fid"]] == "8.600 ± 0.010"
+    # no paired interval for the others: the two leaders italic, none bold
     # diversity and peak jerk: closest to real (10.0 / 0.033), not highest / lowest
-    assert ours[col["div"]].startswith("**") and slerp[col["div"]].startswith("_")
-    assert ours[col["pj"]].startswith("**") and dno[col["pj"]].startswith("_") and not slerp[col["pj"]].startswith("*")
-    assert ours[col["top3"]].startswith("**") and dno[col["top3"]].startswith("_")
-    assert slerp[col["kf"]].startswith("**") and dno[col["kf"]].startswith("_")
-    assert ours[col["mm"]].startswith("**") and dno[col["mm"]].startswith("_") and slerp[col["mm"]] == "-"
+    assert ours[col["div"]].startswith("_9.7") and slerp[col["div"]].startswith("_7.7")
+    assert ours[col["pj"]].startswith("_") and dno[col["pj"]].startswith("_") and not slerp[col["pj"]].startswith("_")
+    assert ours[col["top3"]].startswith("_") and dno[col["top3"]].startswith("_")
+    assert slerp[col["kf"]].startswith("_") and dno[col["kf"]].startswith("_")
+    # multimodality: Real has none, so it is not ranked (the highest is not the best)
+    assert not ours[col["mm"]].startswith(("*", "_")) and slerp[col["mm"]] == "-"
     assert "closest to Real" in text and "lowest for FID" in text
 
 
@@ -223,7 +229,7 @@ def test_report_command(tmp_path, capsys):
     p.write_text(json.dumps(_doc()))
     assert main(["report", str(p)]) == 0
     out = capsys.readouterr().out
-    assert "| Method |" in out and "**0.500 ± 0.010**" in out
+    assert "| Method |" in out and "_0.500 ± 0.010_" in out and "holds no paired intervals" in out
     assert main(["report", str(tmp_path / "missing.json")]) == 2
 
 
