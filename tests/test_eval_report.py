@@ -239,3 +239,16 @@ def test_merge_refuses_an_evaluator_other_than_the_runs(runs, tmp_path, capsys):
     finally:
         ref_file.write_bytes(saved)
     assert merge_shards(shards)["settings"]["random5"]["real"]  # the run's own evaluator merges
+
+
+@pytest.mark.parametrize("n", [6, 40, 300])
+def test_fid_to_reference_is_the_fid_of_the_scores_module(n):
+    """Fewer rows than dimensions (a half of a small table) and more: the same distance as ``fid``."""
+    from ninb.eval.paired import fid_to_reference
+    from ninb.eval.scores import fid
+
+    rng = np.random.default_rng(n)
+    sample = rng.normal(size=(500, 16)) @ rng.normal(size=(16, 16))
+    ref = SimpleNamespace(mean=sample.mean(0), cov=np.cov(sample, rowvar=False))
+    x = rng.normal(size=(n, 16)) * 2.0 + 0.3
+    assert fid_to_reference(x, ref) == pytest.approx(fid(x, (ref.mean, ref.cov)), rel=1e-7)

@@ -36,7 +36,7 @@ from .reference import load_reference
 from .ranking import rank_key
 from .scores import _mmd2_from_kernels, _poly_kernel, diversity, fid
 
-__all__ = ["row_embeddings", "paired_difference", "RowRecords", "paired_interval", "PAIRED_DRAWS", "PAIRED_COLUMNS"]
+__all__ = ["row_embeddings", "paired_difference", "fid_to_reference", "RowRecords", "paired_interval", "PAIRED_DRAWS", "PAIRED_COLUMNS"]
 
 #: paired halves drawn per ranked column of a merged table
 PAIRED_DRAWS = 200
@@ -107,6 +107,36 @@ def _reference_term(sample: np.ndarray) -> float:
     return hit[1]
 
 
+_REFERENCE_ROOTS: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _reference_root(cov: np.ndarray) -> np.ndarray:
+    """The symmetric square root of the reference covariance (computed once per reference)."""
+    hit = _REFERENCE_ROOTS.get(id(cov))
+    if hit is None or hit[0] is not cov:
+        c = np.asarray(cov, dtype=np.float64)
+        w, v = np.linalg.eigh((c + c.T) / 2.0)
+        hit = (cov, (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T)
+        _REFERENCE_ROOTS.clear()
+        _REFERENCE_ROOTS[id(cov)] = hit
+    return hit[1]
+
+
+def fid_to_reference(emb: np.ndarray, ref) -> float:
+    """:func:`ninb.eval.scores.fid` of (N, E) embeddings against the reference Gaussian, with one
+    symmetric eigenproblem of the smaller of N x N and E x E: ``tr sqrt(S R)`` is the sum of the
+    square roots of the eigenvalues of ``R^1/2 S R^1/2 = A^T A`` with ``A = Xc R^1/2 / sqrt(N - 1)``,
+    which shares its nonzero eigenvalues with ``A A^T``."""
+    x = np.asarray(emb, dtype=np.float64)
+    mu = x.mean(0)
+    a = (x - mu) @ _reference_root(ref.cov) / np.sqrt(x.shape[0] - 1)
+    g = a @ a.T if a.shape[0] < a.shape[1] else a.T @ a
+    tr_covmean = float(np.sqrt(np.clip(np.linalg.eigvalsh(g), 0.0, None)).sum())
+    d = mu - np.asarray(ref.mean, dtype=np.float64)
+    tr_s = float(((x - mu) ** 2).sum() / (x.shape[0] - 1))
+    return max(float(d @ d + tr_s + np.trace(np.asarray(ref.cov, dtype=np.float64)) - 2.0 * tr_covmean), 0.0)
+
+
 class RowRecords:
     """One row of a table: its per-window records of every repeat (each sorted by window, on the
     table's windows) and its multimodality records (or None), with what a half needs precomputed."""
@@ -142,7 +172,7 @@ class RowRecords:
     def _one(self, metric: str, k: int, w: np.ndarray, c: Optional[np.ndarray]) -> Optional[float]:
         r = self.reps[k]
         if metric == "fid":
-            return fid(np.asarray(r["embedding"][w], dtype=np.float64), (self.ref.mean, self.ref.cov))
+            return fid_to_reference(r["embedding"][w], self.ref)
         if metric == "kid":
             return self._kid_of(k, w)
         if metric == "diversity":
