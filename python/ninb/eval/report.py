@@ -169,7 +169,8 @@ def render_report(doc: dict, digits: int = 3) -> str:
                   f"({cfg.get('windows')} windows against a 256-D Gaussian; {p.get('mm_conditions')} conditions x "
                   f"{p.get('mm_samples')} samples). Use `--protocol standard`.**", ""]
     if cfg:
-        lines.append(f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
+        lines.append(f"Model `{cfg.get('model') or '?'}`, evaluator `{cfg.get('evaluator') or '?'}`. "
+                     f"Protocol `{cfg.get('protocol')}` on split `{cfg.get('split')}` of `{cfg.get('data')}`: {cfg.get('windows')} "
                      f"windows, {p.get('repeats')} repeats, {p.get('steps')} DDIM steps, cfg {_cfg_text(p, cfg)}, "
                      f"{p.get('precision')}; keyframes posed as a user poses them (world space through "
                      f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
