@@ -36,7 +36,6 @@ task, so an interrupted shard resumes where it stopped.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
