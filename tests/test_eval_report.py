@@ -108,6 +108,7 @@ def test_bold_only_where_the_paired_interval_excludes_the_runner_up():
     text = render_report(doc)
     assert "**2.000" not in text and "holds no paired intervals" in text
     assert marks({"a": 1.0, "b": 1.0, "c": 2.0}, "min", None, {"best": "a", "lo": 1.0}) == {"a": "italic", "b": "italic"}
+    assert marks({"a": 1.0}, "min", None, None) == {}  # one ranked row is nobody's best
 
 
 def _records(n, rng, shift=0.0, key_err=0.05, noise=0.01):

@@ -19,7 +19,7 @@ Rows are ranked only against rows measured on the same windows (one table per wi
 :mod:`ninb.eval.merge`). The marks (:func:`marks`): **bold** for the best row where the paired
 95 % interval of the runner-up's key minus the best's excludes 0 (:mod:`ninb.eval.paired`);
 _italic_ for the runner-up of a bold row, and for the two leaders where that interval includes 0
-or where no paired interval was computed.
+or where no paired interval was computed. A column with one ranked row has no marks.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def marks(values: Mapping[str, float], rule: str, real: Optional[float],
     """Row -> ``"bold"`` or ``"italic"`` for one column of one table (see the module docstring).
     ``paired``: the column's entry of the results' paired intervals (its ``best`` and ``lo``), or None."""
     best, second = leaders(values, rule, real)
-    if not best:
+    if not best or (len(best) == 1 and not second):  # one ranked row: nothing to be best against
         return {}
     separated = len(best) == 1 and bool(second) and decided(paired) and paired.get("best") == best[0]
     if separated:
