@@ -26,6 +26,14 @@ as one set; each metric is reported as mean and ``1.96 std / sqrt(R)`` over the 
                       conditions it is about ±0.1 wide, so a spread target closer than that is not decided
 ===================== ==================================================================================
 
+Besides the ``settings`` table the document holds ``windows`` (per setting: its window sets, by
+:func:`window_set_id`, and each row's), ``subsets`` (per setting and window set other than the main
+one: every row whose windows cover the set, scored on those windows alone, with ``real`` on them as the
+floor) and ``paired`` (per setting and window set: for each ranked column, the paired interval of the
+runner-up against the best row, :func:`ninb.eval.paired.paired_interval`); :mod:`ninb.eval.report`
+ranks and marks the rows with them (:mod:`ninb.eval.ranking`). The evaluator at the run's recorded
+path must hash to the checksums the run recorded (``evaluator_files``), else the merge is refused.
+
 AUJ's and the jerk ratio's reading: AUJ sums ``|mean jerk curve - reference|`` over frames, so
 it measures a difference from real smoothness in either direction; whether a method is jerkier
 or smoother than real is what ``jerk_ratio_real`` says (> 1: jerkier).
@@ -53,7 +61,7 @@ from .tasks import ProtocolParams, build_tasks, run_fingerprint
 #: the shard files' format (written by :func:`ninb.eval.protocol.run_protocol`)
 FORMAT = "ninb.eval.standard/1"
 
-__all__ = ["merge_shards", "aggregate_cell"]
+__all__ = ["merge_shards", "aggregate_cell", "window_set_id"]
 
 
 def _load(paths: Sequence[os.PathLike]) -> List[dict]:
