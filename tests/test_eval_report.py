@@ -205,11 +205,19 @@ def test_subset_rows_are_ranked_beside_every_row_on_the_same_windows(runs):
     assert len(cols) == len(set(cols)), cols  # merged runs: each column once
     assert "Spread→1 [95 % CI]" in cols and not any("spread_ratio" in c for c in cols)
     # the paired intervals are computed for the leaders of each table, and the marks follow them
+    from ninb.eval.report import METRIC_TITLES, _title
+
+    assert doc["paired"]["random5"][win["main"]] and doc["paired"]["random5"][sub]
     for wid, cols_iv in doc["paired"]["random5"].items():
+        _, shown = _table(text, None if wid == win["main"] else heading)
         for col, iv in cols_iv.items():
-            assert iv["lo"] <= iv["diff"] <= iv["hi"] or iv["draws"] > 0
+            assert iv["lo"] <= iv["hi"] and iv["draws"] == 200
             assert iv["windows"] == doc["windows"]["random5"]["sets"][wid]["n"]
-    assert any(doc["paired"]["random5"].values())
+            best = shown[_title(iv["best"])][METRIC_TITLES[col]]
+            assert best.startswith("**") == (iv["lo"] > 0), (col, iv, best)
+            assert shown[_title(iv["runner_up"])][METRIC_TITLES[col]].startswith("_")
+    # SLERP writes the keys in: 0 on every window, so every half separates it from the runner-up
+    assert main["SLERP"]["Keyframe err (m)↓"].startswith("**0.000")
 
 
 def test_merge_refuses_an_evaluator_other_than_the_runs(runs, tmp_path, capsys):
