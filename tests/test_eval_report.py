@@ -83,6 +83,24 @@ def test_kid_below_zero_counts_as_zero_and_shows_its_spread():
                 assert "KID" not in line.split("|")[0], cell
 
 
+def test_a_results_file_without_window_records_splits_off_the_subset_rows():
+    """The v1 case: DNO (KID -9.4 on 64 windows) beside 408-window rows is not ranked against them."""
+    doc = {"settings": {"random5": {
+        "real": {"kid": _cell(2.4, 0.0), "kid_std": _cell(2.5, 0.0)},
+        "img": {"kid": _cell(1.9), "kid_std": _cell(2.3)}, "dps": {"kid": _cell(3.2), "kid_std": _cell(2.8)},
+        "dno": {"kid": _cell(-9.4, 0.0), "kid_std": _cell(14.3, 0.0)},
+        "dno+refine": {"kid": _cell(-8.9, 0.0), "kid_std": _cell(13.9, 0.0)},
+    }}, "config": {"protocol": "standard", "windows": 408, "params": {"subset_windows": 64}}}
+    text = render_report(doc)
+    _, main = _table(text)
+    assert set(main) == {"Real", "Ours (IMG)", "DPS"} and main["Ours (IMG)"]["KID↓"].startswith("_1.9")
+    heading = "### Random K=5 on a seeded subset of 64 windows"
+    _, sub = _table(text, heading)
+    assert set(sub) == {"DNO", "DNO +refine"}
+    assert sub["DNO"]["KID↓"] == "_-9.400 ± 0.000 (sd 14.300)_"  # tied with DNO +refine at 0: not a best
+    assert "ranked among themselves only" in text
+
+
 # --- bold only where the paired interval separates ----------------------------------------------
 def _doc_with_paired(lo):
     rows = {"real": {"fid": _cell(1.0)}, "img": {"fid": _cell(2.0), "keyframe_error": _cell(0.02)},
