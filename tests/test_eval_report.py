@@ -263,6 +263,12 @@ def test_merge_refuses_an_evaluator_other_than_the_runs(runs, tmp_path, capsys):
         assert main(["eval", "merge", str(shards[0]), "--out", str(tmp_path / "r.json")]) == 2
         err = capsys.readouterr().err
         assert err.startswith("ninb: error: merge:") and err.count("\n") == 1 and "sha256" in err
+        from ninb.eval.paired import main as paired
+
+        assert paired([f"{shards[0]}.d", f"{shards[0]}.d", "--evaluator", str(ev_dir), "--setting", "random5",
+                       "--method", "none"]) == 2
+        err = capsys.readouterr().err
+        assert str(shards[0]) in err and "sha256" in err and str(ref_file) in err
     finally:
         ref_file.write_bytes(saved)
     assert merge_shards(shards)["settings"]["random5"]["real"]  # the run's own evaluator merges

@@ -98,7 +98,7 @@ def _check_evaluator(docs: List[dict]) -> None:
     """Refuse to score shards with an evaluator whose files differ from those the run was scored
     with: the recorded ``evaluator_files`` checksums, or, for a shard that records only its
     fingerprint, the reference statistics' checksum inside it."""
-    from .reference import REFERENCE_FILE, evaluator_files
+    from .reference import REFERENCE_FILE, check_evaluator_files, evaluator_files
 
     ev = docs[0]["config"]["evaluator"]
     now = evaluator_files(ev)
@@ -106,12 +106,7 @@ def _check_evaluator(docs: List[dict]) -> None:
         cfg = d["config"]
         recorded = cfg.get("evaluator_files")
         if recorded is not None:
-            for name, sha in sorted(recorded.items()):
-                if now.get(name) != sha:
-                    raise CheckpointError(
-                        f"merge: {d['_path']} was scored with {name} sha256 {sha}, but {Path(ev) / name} has "
-                        f"sha256 {now.get(name, '(none)')}: the evaluator changed since the run; rerun the shards "
-                        "with this evaluator or merge with the one they were scored with")
+            check_evaluator_files(recorded, ev, f"merge: {d['_path']}", now)
             continue
         p = ProtocolParams.from_dict(cfg["params"])
         ref_sha = now.get(REFERENCE_FILE, "")

@@ -32,7 +32,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..errors import NinbError, NinbValueError
-from .reference import load_reference
+from .reference import check_evaluator_files, load_reference
 from .ranking import rank_key
 from .scores import _mmd2_from_kernels, _poly_kernel, diversity, fid
 
@@ -259,6 +259,19 @@ def paired_interval(metric: str, rule: str, best: RowRecords, runner_up: RowReco
             "conditions": conds}
 
 
+def _check_run_evaluator(records: Path, evaluator: str) -> None:
+    """The evaluator must be the one the run of ``records`` (``OUT.json.d``) recorded in ``OUT.json``, where it did."""
+    run = records.with_name(records.name[:-2]) if records.name.endswith(".d") else None
+    if run is None or not run.is_file():
+        return
+    try:
+        recorded = json.loads(run.read_text()).get("config", {}).get("evaluator_files")
+    except (ValueError, AttributeError):
+        return
+    if recorded:
+        check_evaluator_files(recorded, evaluator, str(run))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("a", help="row A's records (OUT.json.d of a standard run)")
@@ -271,6 +284,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     try:
+        for records in (a.a, a.b):
+            _check_run_evaluator(Path(records), a.evaluator)
         wa, ea = row_embeddings(Path(a.a), a.setting, a.method)
         wb, eb = row_embeddings(Path(a.b), a.setting, a.method_b or a.method)
         if not np.array_equal(wa, wb):

@@ -38,7 +38,8 @@ from ..checkpoint import _atomic_write_bytes, load_checkpoint
 from ..contacts import FootCalibration, calibrate_feet
 from ..errors import CheckpointError, NinbError
 
-__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean", "evaluator_files"]
+__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean", "evaluator_files",
+           "check_evaluator_files"]
 
 REFERENCE_FILE = "reference_stats.safetensors"
 EVALUATOR_KIND = "ninb.evaluator"
@@ -138,6 +139,20 @@ def evaluator_files(evaluator_dir: os.PathLike) -> dict:
         except FileNotFoundError:
             raise CheckpointError(f"{d / name}: listed in {cfg} but missing") from None
     return out
+
+
+def check_evaluator_files(recorded: dict, evaluator_dir: os.PathLike, source: str,
+                          now: Optional[dict] = None) -> None:
+    """Raise :class:`CheckpointError` naming ``source``, the evaluator's file and both checksums where
+    a file of ``evaluator_dir`` does not hash to the checksum ``recorded`` for it (``now``: the
+    folder's :func:`evaluator_files`, when already computed)."""
+    now = evaluator_files(evaluator_dir) if now is None else now
+    for name, sha in sorted(recorded.items()):
+        if now.get(name) != sha:
+            raise CheckpointError(
+                f"{source} was scored with {name} sha256 {sha}, but {Path(evaluator_dir) / name} has sha256 "
+                f"{now.get(name, '(none)')}: the evaluator changed since the run; rerun it with this evaluator "
+                "or use the one it was scored with")
 
 
 def load_reference(evaluator_dir: os.PathLike) -> ReferenceStats:
