@@ -151,3 +151,20 @@ def test_bootstrap_helpers_refuse_bad_input():
     for bad in (0.0, 1.0, 1.5):
         with pytest.raises(NinbValueError, match="level"):
             percentile_interval([1.0, 2.0], level=bad)
+
+
+def test_kid_against_a_read_only_reference_computes_its_kernel_once_with_the_same_bits(monkeypatch):
+    from ninb.eval import scores
+
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(30, 8)), rng.normal(size=(60, 8)) + 0.2
+    fixed = b.copy()
+    fixed.setflags(write=False)
+    want = scores.kid(a, b, n_subsets=9, subset_size=20, seed=3)  # a writeable set: never cached
+    calls = []
+    real_kernel = scores._poly_kernel
+    monkeypatch.setattr(scores, "_poly_kernel", lambda x, y: calls.append(y.shape) or real_kernel(x, y))
+    got = [scores.kid(a2, fixed, n_subsets=9, subset_size=20, seed=3) for a2 in (a, a, a[:25])]
+    assert sum(1 for s in calls if s == (60, 8)) == 3 + 1  # K(a, b) per call, K(b, b) once
+    assert got[0] == want and got[1] == want  # bit for bit
+    assert got[2] == scores.kid(a[:25], b, n_subsets=9, subset_size=20, seed=3)

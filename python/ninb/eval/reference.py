@@ -164,7 +164,9 @@ def load_reference(evaluator_dir: os.PathLike) -> ReferenceStats:
     if st is None or meta is None:
         raise CheckpointError(f"{d}: no {REFERENCE_FILE} (build it: python -m ninb.eval.reference {d} --data DIR)")
     try:
-        return ReferenceStats(st["mean"].double().numpy(), st["cov"].double().numpy(), st["kid_sample"].float().numpy(),
+        kid_sample = st["kid_sample"].float().numpy()
+        kid_sample.setflags(write=False)  # read-only: scores.kid computes its kernel once per loaded sample
+        return ReferenceStats(st["mean"].double().numpy(), st["cov"].double().numpy(), kid_sample,
                               FootCalibration.from_dict(meta["calibration"]), float(meta["reference_jerk"]), meta)
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{d / REFERENCE_FILE}: incomplete reference statistics ({e!r})") from None

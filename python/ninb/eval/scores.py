@@ -115,11 +115,24 @@ def kid(feats_a, feats_b, n_subsets: int = 100, subset_size: int = 1000, seed: O
     if na * na + nb * nb + na * nb > KERNEL_CACHE_ENTRIES:
         v = [mmd2_unbiased(a[i], b[j]) for i, j in draws]
     else:
-        v = _mmd2_subsets(a, b, draws, m)
+        v = _mmd2_subsets(a, b, draws, m, _fixed_kernel(feats_b, b))
     return float(np.mean(v)), float(np.std(v))
 
 
-def _mmd2_subsets(a: np.ndarray, b: np.ndarray, draws, m: int) -> np.ndarray:
+_FIXED_KERNEL: list = []
+
+
+def _fixed_kernel(source, b: np.ndarray) -> Optional[np.ndarray]:
+    """The kernel of a read-only second set (the shipped reference sample: the same in every call of
+    a merge), computed once; None for any other set."""
+    if not (isinstance(source, np.ndarray) and not source.flags.writeable):
+        return None
+    if not _FIXED_KERNEL or _FIXED_KERNEL[0] is not source:
+        _FIXED_KERNEL[:] = [source, _poly_kernel(b, b)]
+    return _FIXED_KERNEL[1]
+
+
+def _mmd2_subsets(a: np.ndarray, b: np.ndarray, draws, m: int, kbb: Optional[np.ndarray] = None) -> np.ndarray:
     """The unbiased MMD² of every subset pair at once: each subset is a 0/1 indicator column, so its
     kernel sums are ``u^T K u`` of the full kernels, computed once (the same sums as
     :func:`mmd2_unbiased` on the subsets, a few times faster)."""
@@ -133,7 +146,8 @@ def _mmd2_subsets(a: np.ndarray, b: np.ndarray, draws, m: int) -> np.ndarray:
         return ((u * (k @ u)).sum(0) - np.diag(k) @ u) / (m * (m - 1))
 
     kab = _poly_kernel(a, b)
-    return within(_poly_kernel(a, a), ua) + within(_poly_kernel(b, b), ub) - 2.0 * (ua * (kab @ ub)).sum(0) / (m * m)
+    kbb = _poly_kernel(b, b) if kbb is None else kbb
+    return within(_poly_kernel(a, a), ua) + within(kbb, ub) - 2.0 * (ua * (kab @ ub)).sum(0) / (m * m)
 
 
 #: ``kid`` computes the three full kernel matrices once when they hold at most this many entries (~400 MB)
