@@ -38,7 +38,8 @@ from ..checkpoint import _atomic_write_bytes, load_checkpoint
 from ..contacts import FootCalibration, calibrate_feet
 from ..errors import CheckpointError, NinbError
 
-__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean"]
+__all__ = ["ReferenceStats", "REFERENCE_FILE", "build_reference", "load_reference", "valid_jerk_mean", "evaluator_files",
+           "check_evaluator_files"]
 
 REFERENCE_FILE = "reference_stats.safetensors"
 EVALUATOR_KIND = "ninb.evaluator"
@@ -120,6 +121,40 @@ def build_reference(evaluator_dir: os.PathLike, data_dir: os.PathLike, split: st
     return meta
 
 
+def evaluator_files(evaluator_dir: os.PathLike) -> dict:
+    """File name -> SHA-256 of the evaluator folder's weights and reference statistics, hashed from
+    the files themselves (what a run records, and what ``ninb eval merge`` checks against it)."""
+    d = Path(evaluator_dir)
+    cfg = d / "config.json"
+    try:
+        names = sorted(json.loads(cfg.read_text())["files"])
+    except FileNotFoundError:
+        raise CheckpointError(f"{cfg}: no such evaluator config") from None
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{cfg}: not an evaluator config with a 'files' table ({e!r})") from None
+    out = {}
+    for name in names:
+        try:
+            out[name] = sha256_file(d / name)
+        except FileNotFoundError:
+            raise CheckpointError(f"{d / name}: listed in {cfg} but missing") from None
+    return out
+
+
+def check_evaluator_files(recorded: dict, evaluator_dir: os.PathLike, source: str,
+                          now: Optional[dict] = None) -> None:
+    """Raise :class:`CheckpointError` naming ``source``, the evaluator's file and both checksums where
+    a file of ``evaluator_dir`` does not hash to the checksum ``recorded`` for it (``now``: the
+    folder's :func:`evaluator_files`, when already computed)."""
+    now = evaluator_files(evaluator_dir) if now is None else now
+    for name, sha in sorted(recorded.items()):
+        if now.get(name) != sha:
+            raise CheckpointError(
+                f"{source} was scored with {name} sha256 {sha}, but {Path(evaluator_dir) / name} has sha256 "
+                f"{now.get(name, '(none)')}: the evaluator changed since the run; rerun it with this evaluator "
+                "or use the one it was scored with")
+
+
 def load_reference(evaluator_dir: os.PathLike) -> ReferenceStats:
     """The verified reference statistics of an evaluator folder (CheckpointError when absent)."""
     d = Path(evaluator_dir)
@@ -129,7 +164,9 @@ def load_reference(evaluator_dir: os.PathLike) -> ReferenceStats:
     if st is None or meta is None:
         raise CheckpointError(f"{d}: no {REFERENCE_FILE} (build it: python -m ninb.eval.reference {d} --data DIR)")
     try:
-        return ReferenceStats(st["mean"].double().numpy(), st["cov"].double().numpy(), st["kid_sample"].float().numpy(),
+        kid_sample = st["kid_sample"].float().numpy()
+        kid_sample.setflags(write=False)  # read-only: scores.kid computes its kernel once per loaded sample
+        return ReferenceStats(st["mean"].double().numpy(), st["cov"].double().numpy(), kid_sample,
                               FootCalibration.from_dict(meta["calibration"]), float(meta["reference_jerk"]), meta)
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{d / REFERENCE_FILE}: incomplete reference statistics ({e!r})") from None
