@@ -38,6 +38,10 @@ REAL: Dict[str, Tuple[int, Optional[str], float, Tuple[str, ...]]] = {
     "cmu_131_01.bvh": (31, "cmu-asf", UNITS["cmu"], ("spine2",)),
     "mixamo.bvh": (55, "mixamo", 0.01, ("spine2",)),
     "pirouette.bvh": (20, None, 0.01, ("spine1", "spine2", "neck", "toe_l", "toe_r")),
+    "mocapbank.bvh": (19, None, 0.01, ("spine1", "spine2", "toe_l", "toe_r")),
+    "momask_template.bvh": (22, "lafan1", 1.0, ("spine2",)),
+    "boxing_toes.bvh": (21, None, 0.01, ("spine1", "spine2")),
+    "biovision_example.bvh": (18, None, UNITS["in"], ("spine", "spine1", "spine2", "toe_l", "toe_r")),
 }
 
 
@@ -98,6 +102,34 @@ def test_detect_cmu_hip_joints_are_not_thighs():
     assert "LHipJoint" in jm.unmapped(rig("cmu_01_01.bvh").skeleton)
 
 
+def test_detect_mocapbank_19_joints_without_toes():
+    """A 19-joint rig with no toes and ASF-style arms (LeftCollar, then LeftShoulder as the upper
+    arm): the shoulder is not taken for the clavicle and the ankles are the feet."""
+    sk = rig("mocapbank.bvh").skeleton
+    jm = JointMap.detect(sk)
+    assert sk.n_joints == 19 and "toe_l" not in jm.roles and "toe_r" not in jm.roles
+    assert (jm.roles["clavicle_l"], jm.roles["upper_arm_l"], jm.roles["forearm_l"], jm.roles["hand_l"]) == (
+        "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist")
+    assert (jm.roles["thigh_r"], jm.roles["shin_r"], jm.roles["foot_r"]) == ("RightHip", "RightKnee", "RightAnkle")
+    assert (jm.roles["spine"], jm.roles["chest"]) == ("Chest", "Chest2") and jm.unmapped(sk) == []
+
+
+def _smpl_named(sk: Skeleton, preset: str) -> Skeleton:
+    """The momask template (the SMPL body's 22 joints under LaFAN1 names) under ``preset``'s names."""
+    by_joint = {j: r for r, j in JointMap.detect(sk).roles.items()}
+    return Skeleton([PRESETS[preset][by_joint[n]] for n in sk.names], sk.parents, sk.offsets, sk.end_sites)
+
+
+@pytest.mark.parametrize("preset", ["smpl", "smplx"])
+def test_smpl_presets_on_the_smpl_skeleton(preset):
+    """The SMPL skeleton of a real file, its joints named as an SMPL / SMPL-X export names them."""
+    sk = _smpl_named(rig("momask_template.bvh").skeleton, preset)
+    jm = JointMap.detect(sk)
+    assert jm.preset == preset and JointMap.from_preset(preset, sk).roles == jm.roles
+    assert len(jm.roles) == 22 and jm.unmapped(sk) == []
+    assert infer_units(sk, jm.indices(sk))[0] == "m"
+
+
 @needs_bandai
 def test_detect_bandai_fixture():
     m = load_bvh(WALK, scale=0.01)
@@ -108,7 +140,7 @@ def test_detect_bandai_fixture():
 
 # --- presets ----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["cmu_01_01.bvh", "cmu_131_01.bvh", "mixamo.bvh"])
+@pytest.mark.parametrize("name", ["cmu_01_01.bvh", "cmu_131_01.bvh", "mixamo.bvh", "momask_template.bvh"])
 def test_preset_on_its_real_file(name):
     sk = rig(name).skeleton
     preset = REAL[name][1]
@@ -397,7 +429,9 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 PAIRS = [("cmu_01_01.bvh", "mixamo.bvh"), ("mixamo.bvh", "cmu_131_01.bvh"), ("cmu_131_01.bvh", "cmu_01_01.bvh"),
-         ("pirouette.bvh", "mixamo.bvh"), ("cmu_131_01.bvh", "pirouette.bvh")]
+         ("pirouette.bvh", "mixamo.bvh"), ("cmu_131_01.bvh", "pirouette.bvh"), ("momask_template.bvh", "mocapbank.bvh"),
+         ("mocapbank.bvh", "mixamo.bvh"), ("boxing_toes.bvh", "momask_template.bvh"),
+         ("biovision_example.bvh", "cmu_01_01.bvh")]
 
 
 @pytest.mark.parametrize("a, b", PAIRS)
@@ -456,7 +490,8 @@ def test_retarget_bad_arguments():
 
 # --- in-betweening on the user's rig ----------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "pirouette.bvh"])
+@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "pirouette.bvh", "mocapbank.bvh",
+                                  "momask_template.bvh"])
 def test_inbetween_on_the_users_rig_exact(name, tiny_pipe):
     """Outputs are on the keys' skeleton, fps and units, and with exact=True every joint of the
     user's rig is within 1 mm of its key at every key."""
