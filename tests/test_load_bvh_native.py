@@ -300,7 +300,7 @@ def test_moving_joint_error_names_its_line(tmp_path):
 def test_second_root_and_no_frames_name_their_lines():
     one = "ROOT A\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n}\n"
     two = "HIERARCHY\n" + one + one.replace("ROOT A", "ROOT B") + "MOTION\nFrames: 1\nFrame Time: 0.1\n1 2 3 4 5 6\n"
-    with pytest.raises(BvhError, match="one ROOT") as e:
+    with pytest.raises(BvhError, match="2 roots \\('A', 'B' have no parent joint\\)") as e:
         load_bvh_bytes(two.encode(), "two.bvh")
     assert (e.value.path, e.value.line) == ("two.bvh", 7)
     empty = "HIERARCHY\n" + one + "MOTION\nFrames: 0\nFrame Time: 0.1\n"

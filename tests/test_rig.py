@@ -9,6 +9,7 @@ LICENSES.md); the Bandai fixture comes from the shared data and its cases skip w
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -19,7 +20,7 @@ from data_paths import BANDAI_FIXTURES
 from rig_files import RIGS, needs_rigs
 
 from ninb.cli import main
-from ninb.errors import KeyframeError, NinbError
+from ninb.errors import KeyframeError
 from ninb.io.bvh import load_bvh, load_bvh_bytes
 from ninb.keyframes import Keyframes
 from ninb.motion import Skeleton
@@ -338,10 +339,61 @@ def test_bad_rig_inbetween_api(case, tiny_pipe):
     assert words[0] in str(e.value)
 
 
-def test_two_roots_bvh():
-    tree = HUMAN + [("Prop", None, (50, 0, 0))]
-    with pytest.raises(NinbError, match="two.bvh:[0-9]+: .*exactly one ROOT"):
-        load_bvh_bytes(_bvh(tree), "two.bvh")
+TWO_ROOTS = HUMAN + [("Prop", None, (50, 0, 0))]
+TWO_ROOTS_WORDS = "the skeleton has 2 roots ('Hips', 'Prop' have no parent joint)"
+
+
+def _prop_line(text: str) -> int:
+    return 1 + text.splitlines().index("ROOT Prop")
+
+
+def test_two_roots_bvh_api(tmp_path):
+    """A BVH file with a second ROOT (a prop): every loader raises the rig check's KeyframeError
+    naming both roots, also a BvhError at the second root's line."""
+    data = _bvh(TWO_ROOTS)
+    path = tmp_path / "two.bvh"
+    path.write_bytes(data)
+    from ninb.errors import BvhError
+    from ninb.io.bvh import load_bvh_many, motion_from_raw
+    from ninb.io.raw import read_raw
+
+    line = _prop_line(data.decode())
+    for call, where in ((lambda: load_bvh_bytes(data, "two.bvh"), "two.bvh"), (lambda: load_bvh(path), str(path)),
+                        (lambda: load_bvh_many([RIGS / "mixamo.bvh", path], threads=1), str(path))):
+        with pytest.raises(KeyframeError) as e:
+            call()
+        assert isinstance(e.value, BvhError) and (e.value.path, e.value.line) == (where, line)
+        assert str(e.value).startswith(f"{where}:{line}: {TWO_ROOTS_WORDS}"), str(e.value)
+    with pytest.raises(KeyframeError, match=f"^two: {re.escape(TWO_ROOTS_WORDS)}"):
+        motion_from_raw(read_raw(path), path="two")
+    # the same check on a Skeleton built with two parent -1 joints
+    sk = load_bvh_bytes(_bvh(HUMAN), "human.bvh").skeleton
+    parents = sk.parents.copy()
+    parents[5] = -1
+    with pytest.raises(KeyframeError, match=re.escape(f"2 roots ('Hips', '{sk.names[5]}' have no parent joint)")):
+        Skeleton(sk.names, parents, sk.offsets)
+
+
+def test_cli_two_roots_exit_2_nothing_written(tmp_path, tiny_model_dir, capsys):
+    bad = tmp_path / "two.bvh"
+    bad.write_bytes(_bvh(TWO_ROOTS))
+    line = _prop_line(bad.read_text())
+    for argv in (
+        ["inbetween", str(bad), "--frames", "0,1", "--model", str(tiny_model_dir), "--out", str(tmp_path / "ib"),
+         "--quiet"],
+        ["inbetween", str(bad), "--frames", "0,1", "--scale", "0.01", "--model", str(tiny_model_dir),
+         "--out", str(tmp_path / "ib"), "--quiet"],
+        ["rig", "detect", str(bad)],
+        ["rig", "retarget", str(bad), "--to", str(RIGS / "mixamo.bvh"), "--out", str(tmp_path / "rt.bvh")],
+        ["rig", "retarget", str(RIGS / "mixamo.bvh"), "--to", str(bad), "--out", str(tmp_path / "rt.bvh")],
+    ):
+        before = sorted(p.name for p in tmp_path.iterdir())
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2, argv
+        assert len(err) == 1 and err[0] == f"ninb: error: {bad}:{line}: {TWO_ROOTS_WORDS}; a rig is one hierarchy " \
+            "under a single root joint: export the character without the other ROOT", err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written, no staging left
 
 
 def test_two_roots_keys_json():
@@ -351,7 +403,8 @@ def test_two_roots_keys_json():
     m = load_bvh_bytes(_bvh(HUMAN), "human.bvh", scale=0.01)
     doc = keyframes_to_dict(Keyframes.from_motion(m, [0]))
     doc["skeleton"]["parents"][5] = -1
-    with pytest.raises(KeyframeError, match="skeleton.parents.*root"):
+    with pytest.raises(KeyframeError, match=re.escape(f"skeleton.parents: the skeleton has 2 roots ('Hips', "
+                                                      f"'{m.skeleton.names[5]}' have no parent joint)")):
         keyframes_from_json(json.dumps(doc))
 
 

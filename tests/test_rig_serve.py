@@ -84,3 +84,12 @@ def test_bad_rig_is_a_422(client, case):
     r = client.post("/v1/inbetween", json={"keyframes": doc, "steps": 2})
     assert r.status_code == 422, r.text
     assert r.json()["field"] == "keyframes.skeleton"
+
+
+def test_two_roots_upload_is_a_422(client):
+    from test_rig import TWO_ROOTS, TWO_ROOTS_WORDS
+
+    r = client.post("/v1/inbetween", files={"bvh": ("two.bvh", _bvh(TWO_ROOTS))}, data={"frames": "0,1"})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["field"] == "bvh" and TWO_ROOTS_WORDS in json.dumps(body), body

@@ -14,6 +14,7 @@ __all__ = [
     "ShapeError",
     "BvhError",
     "KeyframeError",
+    "RigHierarchyError",
     "CheckpointError",
     "SamplingCancelled",
 ]
@@ -57,6 +58,14 @@ class BvhError(NinbError, ValueError):
 
 class KeyframeError(NinbError, ValueError):
     """Keyframes are invalid or do not match the model (skeleton, range, NaN)."""
+
+
+class RigHierarchyError(BvhError, KeyframeError):
+    """A BVH file that parses but whose hierarchy is not one rig (more than one ROOT).
+
+    Both a :class:`BvhError` (``path``, ``line``: the second root's) and a
+    :class:`KeyframeError` (the rig the keys would be on); the message names the roots found.
+    """
 
 
 class CheckpointError(NinbError):

@@ -234,6 +234,11 @@ def _skeleton(doc: Mapping[str, Any], skeleton: "Optional[Skeleton]", unit: floa
     parents = None
     if "parents" in sk:
         parents = [_int(p, f"{sp}.parents[{i}]", -1, j - 1) for i, p in enumerate(_list(sk["parents"], f"{sp}.parents", n=j))]
+        from .skeleton import roots_problem
+
+        problem = roots_problem(names, parents)
+        if problem is not None:
+            raise _fail(f"{sp}.parents", problem)
         for i, p in enumerate(parents):
             if (i == 0) != (p == -1) or p >= i:
                 raise _fail(f"{sp}.parents[{i}]", f"joint {names[i]!r} has parent {p}; expected a single root at index 0 and parents[j] < j")

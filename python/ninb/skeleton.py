@@ -8,13 +8,31 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .errors import NinbValueError, ShapeError
+from .errors import KeyframeError, NinbValueError, ShapeError
 
-__all__ = ["Skeleton", "BvhNode"]
+__all__ = ["Skeleton", "BvhNode", "check_one_root", "roots_problem"]
+
+
+def roots_problem(names: Sequence[str], parents: Sequence[int]) -> Optional[str]:
+    """What is wrong with a hierarchy of more than one root (joints with parent ``-1``), naming
+    them; ``None`` for a single root."""
+    roots = [str(names[j]) for j, p in enumerate(parents) if int(p) == -1]
+    if len(roots) < 2:
+        return None
+    others = "ROOT" if len(roots) == 2 else "ROOTs"
+    return (f"the skeleton has {len(roots)} roots ({', '.join(repr(r) for r in roots)} have no parent joint); "
+            f"a rig is one hierarchy under a single root joint: export the character without the other {others}")
+
+
+def check_one_root(names: Sequence[str], parents: Sequence[int]) -> None:
+    """Raises :class:`~ninb.errors.KeyframeError` naming the roots of a hierarchy with more than one."""
+    problem = roots_problem(names, parents)
+    if problem is not None:
+        raise KeyframeError(problem)
 
 _SIDE_PATTERNS = [
     (re.compile(r"_L$"), "_R"),
@@ -88,6 +106,7 @@ class Skeleton:
             raise ShapeError(f"parents: expected shape ({j},), got {self.parents.shape}")
         if self.offsets.shape != (j, 3):
             raise ShapeError(f"offsets: expected shape ({j}, 3), got {self.offsets.shape}")
+        check_one_root(self.names, self.parents)
         for k, p in enumerate(self.parents):
             if p >= k or p < -1 or (k > 0 and p < 0):
                 raise NinbValueError(

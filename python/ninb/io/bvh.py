@@ -23,14 +23,15 @@ from __future__ import annotations
 import numbers
 import os
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
 from .. import _native
-from ..errors import NinbError, NinbValueError
+from ..errors import BvhError, NinbError, NinbValueError, RigHierarchyError
 from ..motion import BvhNode, Motion, Skeleton
-from .raw import RawBvh, write_raw
+from ..skeleton import roots_problem
+from .raw import RawBvh, read_raw, read_raw_bytes, write_raw
 
 __all__ = ["load_bvh", "load_bvh_bytes", "load_bvh_many", "save_bvh", "motion_from_raw", "motion_to_raw"]
 
@@ -68,13 +69,33 @@ def _wrap(d: Dict[str, Any], name: str) -> Motion:
                   bvh_euler_alt=d["euler_alt"])
 
 
+def _one_rig(load: Callable[[], Any], hierarchy: Callable[[str], RawBvh]) -> Any:
+    """``load()``; where it fails on a file whose hierarchy has more than one ROOT (the Motion
+    builder takes one), the :class:`RigHierarchyError` naming the roots instead. ``hierarchy``
+    reads the failing file's :class:`RawBvh` (by its path) to name them."""
+    try:
+        return load()
+    except BvhError as e:
+        try:
+            raw = hierarchy(e.path)
+        except NinbError:
+            raise e from None  # not readable as a hierarchy either: the loader's error stands
+        problem = roots_problem(raw.names, raw.parents)
+        if problem is None:
+            raise
+        raise RigHierarchyError(problem, e.path, e.line) from None
+
+
 def motion_from_raw(raw: RawBvh, scale: float = DEFAULT_SCALE, path: Optional[str] = None, name: str = "") -> Motion:
     """Build a Motion from parsed BVH channels; ``scale`` multiplies every length.
 
     Errors name ``path`` (or ``name``); they carry no line number, since ``raw``
-    no longer knows where its values were in a file.
+    no longer knows where its values were in a file. A hierarchy of more than one root is a
+    :class:`~ninb.errors.RigHierarchyError` naming them.
     """
-    return _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), path or name or "<bvh>"), name)
+    where = path or name or "<bvh>"
+    return _one_rig(lambda: _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), where), name),
+                    lambda _: raw)
 
 
 def _scale(scale: float) -> float:
@@ -168,16 +189,18 @@ def load_bvh(path: PathLike, scale: float = DEFAULT_SCALE) -> Motion:
     (use 0.01 for centimetre files such as the Bandai-Namco data).
 
     Raises :class:`~ninb.errors.BvhError` naming the file (and the line, where
-    the problem has one)."""
+    the problem has one); for a file whose hierarchy has more than one ROOT, the
+    :class:`~ninb.errors.RigHierarchyError` (a BvhError and a KeyframeError) naming the roots."""
     p = os.fspath(path)
-    return _wrap(_native.bvh_motion(p, _scale(scale)), Path(p).stem)
+    return _one_rig(lambda: _wrap(_native.bvh_motion(p, _scale(scale)), Path(p).stem), read_raw)
 
 
 def load_bvh_bytes(data: bytes, name: str, scale: float = DEFAULT_SCALE) -> Motion:
     """Like :func:`load_bvh` for in-memory file contents (a tar member, say)."""
     if not isinstance(data, bytes):
         data = bytes(data)
-    return _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem)
+    return _one_rig(lambda: _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem),
+                    lambda _: read_raw_bytes(data, name))
 
 
 def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threads: Optional[int] = None) -> List[Motion]:
@@ -188,7 +211,8 @@ def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threa
     ps = [os.fspath(p) for p in paths]
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise NinbValueError(f"threads: expected a positive int or None, got {threads!r}")
-    return [_wrap(d, Path(p).stem) for p, d in zip(ps, _native.bvh_motion_many(ps, _scale(scale), threads))]
+    dicts = _one_rig(lambda: _native.bvh_motion_many(ps, _scale(scale), threads), read_raw)
+    return [_wrap(d, Path(p).stem) for p, d in zip(ps, dicts)]
 
 
 def save_bvh(motion: Motion, path: PathLike, overwrite: bool = False) -> None:
