@@ -15,8 +15,9 @@ joints with heights above the clip's lowest toe, and the toes' mean sliding spee
 contact, which the ratios, zero on most clips, leave out) of the output; the retargeting time is that of the rig path's keys onto the model and the outputs back
 (:func:`ninb.rig.adapter.adapt_keysets`, :meth:`RigContext.back`), over an in-between's time,
 and the rig path's whole time over the native path's. A second table in-betweens each real rig
-of the shared data (``other/``) and ``tests/data/rigs`` as ``ninb inbetween FILE`` does and checks the BVH written is on the
-input's hierarchy.
+of the shared data (``other/``, its first 121 frames) and ``tests/data/rigs`` as ``ninb inbetween FILE`` does, keys at
+the first, middle and last of its frames on the model's frames, checks the BVH written is on the input's hierarchy and,
+with ``exact=True``, how far any joint of the rig is from its key.
 
 Clips: the first ``--clips`` test-split clips of 121 frames or more of the prepared cache's
 manifest (``cache/bandai-v2``), read from ``dataset-2.tar.xz``.
@@ -179,32 +180,52 @@ def main() -> None:
         real_rigs(pipe, a.steps)
 
 
+#: frames of the shared data's files kept (their first ones), as tests/rig_files.py cuts them
+SHARED_FRAMES = 121
+
+
+def grid_keys(n_frames: int, fps: float, model_fps: float) -> list:
+    """First, middle and last of a file's frames that fall on the model's frames (as a user
+    picks ``--frames`` for ``ninb inbetween``)."""
+    on = [f for f in range(n_frames) if abs(f * model_fps / fps - round(f * model_fps / fps)) < 1e-3]
+    return sorted({on[0], on[len(on) // 2], on[-1]})
+
+
 def real_rigs(pipe, steps: int) -> None:
-    """Each real rig of the shared data's ``other/`` and of tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it:
-    detected, units inferred, in-betweened, written as BVH and read back on the input's hierarchy."""
+    """Each real rig of the shared data's ``other/`` (its first ``SHARED_FRAMES`` frames) and of
+    tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it: detected, units
+    inferred, in-betweened, written as BVH and read back on the input's hierarchy; and with
+    ``exact=True``, the largest distance of any joint of the rig from its key at the keys."""
     from ninb.io.bvh import load_bvh, save_bvh
     from ninb.keyframes import Keyframes
     from ninb.rig.commands import load_rig_motion
 
     print()
-    print("| real rig | joints | preset | unit inferred | height | keys | BVH on the input's hierarchy |")
-    print("|---|---|---|---|---|---|---|")
+    print("| real rig | joints | preset | unit inferred | height | keys | BVH on the input's hierarchy | "
+          "exact=True: max key error |")
+    print("|---|---|---|---|---|---|---|---|")
     repo = Path(__file__).resolve().parents[1]
     shared = Path(os.environ.get("NINB_DATA") or repo.parent / "shared" / "data") / "other"
     files = sorted(shared.glob("*.bvh")) + sorted((repo / "tests" / "data" / "rigs").glob("*.bvh"))
     with tempfile.TemporaryDirectory() as tmp:
         for path in files:
             motion, rec = load_rig_motion(path, None, "auto", pipe.skeleton)
-            frames = [0, motion.n_frames - 1] if motion.n_frames < 10 else [0, motion.n_frames // 2, motion.n_frames - 1]
+            motion = motion.slice(0, min(motion.n_frames, SHARED_FRAMES))
+            frames = grid_keys(motion.n_frames, motion.fps, pipe.fps)
             length = max(frames[-1] + 1, 30)
-            out = pipe.inbetween(Keyframes.from_motion(motion, frames), length=length, steps=steps, seed=0)[0]
+            keys = Keyframes.from_motion(motion, frames)
+            out = pipe.inbetween(keys, length=length, steps=steps, seed=0)[0]
+            exact = pipe.inbetween(keys, length=length, steps=steps, seed=0, exact=True)[0]
+            err = float(np.linalg.norm(exact.global_positions()[frames] - motion.global_positions()[frames],
+                                       axis=-1).max())
             dst = Path(tmp) / path.name
             save_bvh(out, dst)
             src, got = load_bvh(path).skeleton, load_bvh(dst).skeleton
             same = (got.names == src.names and np.array_equal(got.parents, src.parents)
                     and np.allclose(got.offsets, src.offsets, atol=1e-4) and got.channels == src.channels)
             print(f"| {path.name} | {src.n_joints} | {rec['preset'] or '(names + topology)'} | {rec['unit']} | "
-                  f"{rec['height_m']:.2f} m | {frames} | {'yes' if same else 'NO'} |")
+                  f"{rec['height_m']:.2f} m | {frames} | {'yes' if same else 'NO'} | {1e6 * err:.2f} µm |",
+                  flush=True)
 
 
 if __name__ == "__main__":
