@@ -372,6 +372,9 @@ def test_two_roots_bvh_api(tmp_path):
     parents[5] = -1
     with pytest.raises(KeyframeError, match=re.escape(f"2 roots ('Hips', '{sk.names[5]}' have no parent joint)")):
         Skeleton(sk.names, parents, sk.offsets)
+    # many roots (a scene of props): the first six named, the count of the others
+    with pytest.raises(KeyframeError, match=re.escape("9 roots ('r0', 'r1', 'r2', 'r3', 'r4', 'r5' and 3 more have")):
+        Skeleton([f"r{i}" for i in range(9)], [-1] * 9, np.zeros((9, 3)))
 
 
 def test_cli_two_roots_exit_2_nothing_written(tmp_path, tiny_model_dir, capsys):

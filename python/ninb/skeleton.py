@@ -24,7 +24,8 @@ def roots_problem(names: Sequence[str], parents: Sequence[int]) -> Optional[str]
     if len(roots) < 2:
         return None
     others = "ROOT" if len(roots) == 2 else "ROOTs"
-    return (f"the skeleton has {len(roots)} roots ({', '.join(repr(r) for r in roots)} have no parent joint); "
+    shown = ", ".join(repr(r) for r in roots[:6]) + (f" and {len(roots) - 6} more" if len(roots) > 6 else "")
+    return (f"the skeleton has {len(roots)} roots ({shown} have no parent joint); "
             f"a rig is one hierarchy under a single root joint: export the character without the other {others}")
 
 
