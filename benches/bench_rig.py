@@ -110,7 +110,7 @@ def main() -> None:
     import ninb
     from ninb.io.bvh import load_bvh, load_bvh_bytes, save_bvh
     from ninb.keyframes import Keyframes
-    from ninb.eval.protocol import skating_joints
+    from ninb.eval.windows import skating_joints
     from ninb.metrics import foot_skating_ratio, jerk
     from ninb.rig.adapter import adapt_keysets
 
