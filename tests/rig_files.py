@@ -2,8 +2,8 @@
 
 The CMU and Mixamo files come from the shared data (``../shared/data/other``, or ``NINB_DATA``):
 their first frames are cut into a temporary folder once per run (the header as it is, ``Frames:``
-set to the count kept), so tests see small files; ``pirouette.bvh`` (three.js's example, MIT) ships
-in ``tests/data/rigs``. Tests that read them skip where the shared data is missing.
+set to the count kept), so tests see small files; the files of ``tests/data/rigs`` ship cut (their
+sources and licences in its LICENSES.md). Tests that read them skip where the shared data is missing.
 """
 
 from __future__ import annotations
