@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from data_paths import bandai_fixtures, fixture, needs_data
-from ninb.errors import NinbValueError, ShapeError
+from ninb.errors import KeyframeError, NinbValueError, ShapeError
 from ninb.io.bvh import load_bvh
 from ninb.motion import Motion, Skeleton, stack_motions
 
@@ -85,7 +85,7 @@ def test_constructor_value_errors():
             Motion(sk, ident(5, 4), np.zeros((5, 3)), fps=fps)
     with pytest.raises(NinbValueError):
         Skeleton(names=["a", "b"], parents=[-1, 1], offsets=np.zeros((2, 3)))
-    with pytest.raises(NinbValueError):
+    with pytest.raises(KeyframeError, match="2 roots \\('a', 'b' have no parent joint\\)"):  # the rig check's
         Skeleton(names=["a", "b"], parents=[-1, -1], offsets=np.zeros((2, 3)))
     assert issubclass(ShapeError, ValueError) and issubclass(NinbValueError, ValueError)
 
