@@ -546,13 +546,18 @@ def test_retarget_bad_arguments():
 
 # --- in-betweening on the user's rig ----------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "pirouette.bvh", "mocapbank.bvh",
-                                  "momask_template.bvh"])
+def _grid_keys(m, model_fps: float) -> List[int]:
+    """The first, middle and last of the motion's frames that fall on the model's frames."""
+    on = [f for f in range(m.n_frames) if abs(f * model_fps / m.fps - round(f * model_fps / m.fps)) < 1e-3]
+    return sorted({on[0], on[len(on) // 2], on[-1]})
+
+
+@pytest.mark.parametrize("name", sorted(REAL))
 def test_inbetween_on_the_users_rig_exact(name, tiny_pipe):
     """Outputs are on the keys' skeleton, fps and units, and with exact=True every joint of the
     user's rig is within 1 mm of its key at every key."""
     m = in_metres(name)
-    frames = [0, m.n_frames - 1] if m.n_frames < 10 else [0, m.n_frames // 2, m.n_frames - 1]
+    frames = _grid_keys(m, tiny_pipe.fps)
     keys = Keyframes.from_motion(m, frames)
     length = max(frames[-1] + 1, 20)
     out = tiny_pipe.inbetween(keys, length=length, steps=5, seed=0, exact=True)
