@@ -401,14 +401,14 @@ def test_cli_two_roots_exit_2_nothing_written(tmp_path, tiny_model_dir, capsys):
 
 def test_two_roots_keys_json():
     """Keys JSON on a rig of its own whose skeleton has a second root: a KeyframeError at the field."""
-    from ninb.keyframes_json import keyframes_from_json, keyframes_to_dict
+    from ninb.keyframes_json import keyframes_to_dict
 
     m = load_bvh_bytes(_bvh(HUMAN), "human.bvh", scale=0.01)
     doc = keyframes_to_dict(Keyframes.from_motion(m, [0]))
     doc["skeleton"]["parents"][5] = -1
     with pytest.raises(KeyframeError, match=re.escape(f"skeleton.parents: the skeleton has 2 roots ('Hips', "
                                                       f"'{m.skeleton.names[5]}' have no parent joint)")):
-        keyframes_from_json(json.dumps(doc))
+        Keyframes.from_json(json.dumps(doc))
 
 
 def test_map_naming_a_missing_joint():
