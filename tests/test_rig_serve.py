@@ -93,3 +93,10 @@ def test_two_roots_upload_is_a_422(client):
     assert r.status_code == 422, r.text
     body = r.json()
     assert body["field"] == "bvh" and TWO_ROOTS_WORDS in json.dumps(body), body
+    # a keys document on its own rig whose skeleton has a second root
+    m = load_bvh_bytes(_bvh(TWO_ROOTS[:-1]), "one.bvh", scale=0.01)
+    doc = keyframes_to_dict(Keyframes.from_motion(m, [0, 1]))
+    doc["skeleton"]["parents"][5] = -1
+    r = client.post("/v1/inbetween", json={"keyframes": doc, "steps": 2})
+    assert r.status_code == 422, r.text
+    assert r.json()["field"] == "$.keyframes.skeleton.parents" and "2 roots" in r.text, r.text
