@@ -1,6 +1,6 @@
 """BVH files <-> :class:`~ninb.motion.Motion`.
 
-Loading is one native call (``ninb._native.bvh_motion*``): the Rust core parses
+Loading is one native call (``ninb._native.bvh_motion`` and ``bvh_motion_many``): the Rust core parses
 the file and builds the Motion's arrays (its semantics are documented in
 ``rust/ninb-core/src/bvh/motion.rs``); this module only wraps them:
 
@@ -94,7 +94,7 @@ def motion_from_raw(raw: RawBvh, scale: float = DEFAULT_SCALE, path: Optional[st
     :class:`~ninb.errors.RigHierarchyError` naming them.
     """
     where = path or name or "<bvh>"
-    return _one_rig(lambda: _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), where), name),
+    return _one_rig(lambda: _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), file=where), name),
                     lambda _: raw)
 
 
@@ -199,7 +199,7 @@ def load_bvh_bytes(data: bytes, name: str, scale: float = DEFAULT_SCALE) -> Moti
     """Like :func:`load_bvh` for in-memory file contents (a tar member, say)."""
     if not isinstance(data, bytes):
         data = bytes(data)
-    return _one_rig(lambda: _wrap(_native.bvh_motion_bytes(data, name, _scale(scale)), Path(name).stem),
+    return _one_rig(lambda: _wrap(_native.bvh_motion(data, _scale(scale), name=name), Path(name).stem),
                     lambda _: read_raw_bytes(data, name))
 
 
@@ -211,7 +211,7 @@ def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threa
     ps = [os.fspath(p) for p in paths]
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise NinbValueError(f"threads: expected a positive int or None, got {threads!r}")
-    dicts = _one_rig(lambda: _native.bvh_motion_many(ps, _scale(scale), threads), read_raw)
+    dicts = _one_rig(lambda: _native.bvh_motion_many(ps, _scale(scale), threads=threads), read_raw)
     return [_wrap(d, Path(p).stem) for p, d in zip(ps, dicts)]
 
 
