@@ -101,8 +101,8 @@ MIRROR_TOL = {"mixamo.bvh": 2e-4, "cmu_131_01.bvh": 0.04}
 @pytest.mark.parametrize("name", sorted(MIRROR_TOL))
 def test_prepare_mirrors_by_the_roles(name, tmp_path):
     """Mirrored training windows are the original reflected (x -> -x) with every joint on its
-    counterpart, on rigs whose names the patterns do not pair (Mixamo's namespace, CMU's
-    ``lhand``/``rhand``)."""
+    counterpart, on a rig whose names the patterns pair (Mixamo's, after its namespace) and one
+    whose names they do not (CMU's ``lhand``/``rhand``)."""
     from safetensors.numpy import load_file
 
     from ninb.motion import Motion, Skeleton
@@ -114,7 +114,9 @@ def test_prepare_mirrors_by_the_roles(name, tmp_path):
     sk = Skeleton.from_dict(man["skeleton"])
     swap = sk.mirror_map()
     names = sk.names
-    assert "mirror" in man["skeleton"]["body"]
+    # the roles' pairing is recorded with the skeleton where its names alone pair the joints otherwise
+    by_names = Skeleton(sk.names, sk.parents, sk.offsets).mirror_map()
+    assert ("mirror" in man["skeleton"].get("body", {})) == (list(by_names) != list(swap))
     jm = JointMap.from_dict(man["joint_map"])
     assert names[swap[names.index(jm.roles["hand_l"])]] == jm.roles["hand_r"]
     w = load_file(str(tmp_path / "data" / "train.safetensors"))
