@@ -4,6 +4,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+fn rig_joints(data: &Path) -> usize {
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(data.join("rig_keys.json")).unwrap()).unwrap();
+    doc["skeleton"]["joints"].as_array().unwrap().len()
+}
+
 #[test]
 fn c_program_runs_against_the_cdylib() {
     let here = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -11,9 +16,11 @@ fn c_program_runs_against_the_cdylib() {
     // the cdylib lies beside the binary cargo built for the tests
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_ninb-rt")).parent().unwrap().to_path_buf();
     let name = format!("{}ninb_runtime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    // the newest of the two: `cargo test` builds into deps/ and leaves an older `cargo build`'s copy
     let lib = [bin_dir.join(&name), bin_dir.join("deps").join(&name)]
         .into_iter()
-        .find(|p| p.exists())
+        .filter(|p| p.exists())
+        .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok())
         .unwrap_or_else(|| panic!("no {name} in {} or its deps/", bin_dir.display()));
     let lib_dir = lib.parent().unwrap().to_path_buf();
     let work: PathBuf = std::env::temp_dir().join(format!("ninb-rt-c-{}", std::process::id()));
@@ -50,6 +57,10 @@ fn c_program_runs_against_the_cdylib() {
         .arg(work.join("truncated"))
         .arg(data.join("keys.json"))
         .arg(work.join("other.json"))
+        .arg(data.join("rig_keys.json"))
+        .arg(data.join("rig_map.json"))
+        .arg(rig_joints(&data).to_string())
+        .arg(data.join("model_map.json"))
         .arg(work.join("out"))
         .output()
         .unwrap();
@@ -57,6 +68,7 @@ fn c_program_runs_against_the_cdylib() {
     assert!(out.status.success(), "abi_check failed:\n{stderr}");
     assert!(String::from_utf8_lossy(&out.stdout).contains("all checks passed"));
     assert!(work.join("out/good.bvh").exists());
+    assert!(work.join("out/rig.bvh").exists());
     assert!(!work.join("out/refused.bvh").exists());
     let _ = std::fs::remove_dir_all(&work);
 }
