@@ -9,6 +9,7 @@ LICENSES.md); the Bandai fixture comes from the shared data and its cases skip w
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -19,7 +20,7 @@ from data_paths import BANDAI_FIXTURES
 from rig_files import RIGS, needs_rigs
 
 from ninb.cli import main
-from ninb.errors import KeyframeError, NinbError
+from ninb.errors import KeyframeError
 from ninb.io.bvh import load_bvh, load_bvh_bytes
 from ninb.keyframes import Keyframes
 from ninb.motion import Skeleton
@@ -38,6 +39,10 @@ REAL: Dict[str, Tuple[int, Optional[str], float, Tuple[str, ...]]] = {
     "cmu_131_01.bvh": (31, "cmu-asf", UNITS["cmu"], ("spine2",)),
     "mixamo.bvh": (55, "mixamo", 0.01, ("spine2",)),
     "pirouette.bvh": (20, None, 0.01, ("spine1", "spine2", "neck", "toe_l", "toe_r")),
+    "mocapbank.bvh": (19, None, 0.01, ("spine1", "spine2", "toe_l", "toe_r")),
+    "momask_template.bvh": (22, "lafan1", 1.0, ("spine2",)),
+    "boxing_toes.bvh": (21, None, 0.01, ("spine1", "spine2")),
+    "biovision_example.bvh": (18, None, UNITS["in"], ("spine", "spine1", "spine2", "toe_l", "toe_r")),
 }
 
 
@@ -98,6 +103,34 @@ def test_detect_cmu_hip_joints_are_not_thighs():
     assert "LHipJoint" in jm.unmapped(rig("cmu_01_01.bvh").skeleton)
 
 
+def test_detect_mocapbank_19_joints_without_toes():
+    """A 19-joint rig with no toes and ASF-style arms (LeftCollar, then LeftShoulder as the upper
+    arm): the shoulder is not taken for the clavicle and the ankles are the feet."""
+    sk = rig("mocapbank.bvh").skeleton
+    jm = JointMap.detect(sk)
+    assert sk.n_joints == 19 and "toe_l" not in jm.roles and "toe_r" not in jm.roles
+    assert (jm.roles["clavicle_l"], jm.roles["upper_arm_l"], jm.roles["forearm_l"], jm.roles["hand_l"]) == (
+        "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist")
+    assert (jm.roles["thigh_r"], jm.roles["shin_r"], jm.roles["foot_r"]) == ("RightHip", "RightKnee", "RightAnkle")
+    assert (jm.roles["spine"], jm.roles["chest"]) == ("Chest", "Chest2") and jm.unmapped(sk) == []
+
+
+def _smpl_named(sk: Skeleton, preset: str) -> Skeleton:
+    """The momask template (the SMPL body's 22 joints under LaFAN1 names) under ``preset``'s names."""
+    by_joint = {j: r for r, j in JointMap.detect(sk).roles.items()}
+    return Skeleton([PRESETS[preset][by_joint[n]] for n in sk.names], sk.parents, sk.offsets, sk.end_sites)
+
+
+@pytest.mark.parametrize("preset", ["smpl", "smplx"])
+def test_smpl_presets_on_the_smpl_skeleton(preset):
+    """The SMPL skeleton of a real file, its joints named as an SMPL / SMPL-X export names them."""
+    sk = _smpl_named(rig("momask_template.bvh").skeleton, preset)
+    jm = JointMap.detect(sk)
+    assert jm.preset == preset and JointMap.from_preset(preset, sk).roles == jm.roles
+    assert len(jm.roles) == 22 and jm.unmapped(sk) == []
+    assert infer_units(sk, jm.indices(sk))[0] == "m"
+
+
 @needs_bandai
 def test_detect_bandai_fixture():
     m = load_bvh(WALK, scale=0.01)
@@ -108,7 +141,7 @@ def test_detect_bandai_fixture():
 
 # --- presets ----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["cmu_01_01.bvh", "cmu_131_01.bvh", "mixamo.bvh"])
+@pytest.mark.parametrize("name", ["cmu_01_01.bvh", "cmu_131_01.bvh", "mixamo.bvh", "momask_template.bvh"])
 def test_preset_on_its_real_file(name):
     sk = rig(name).skeleton
     preset = REAL[name][1]
@@ -306,10 +339,64 @@ def test_bad_rig_inbetween_api(case, tiny_pipe):
     assert words[0] in str(e.value)
 
 
-def test_two_roots_bvh():
-    tree = HUMAN + [("Prop", None, (50, 0, 0))]
-    with pytest.raises(NinbError, match="two.bvh:[0-9]+: .*exactly one ROOT"):
-        load_bvh_bytes(_bvh(tree), "two.bvh")
+TWO_ROOTS = HUMAN + [("Prop", None, (50, 0, 0))]
+TWO_ROOTS_WORDS = "the skeleton has 2 roots ('Hips', 'Prop' have no parent joint)"
+
+
+def _prop_line(text: str) -> int:
+    return 1 + text.splitlines().index("ROOT Prop")
+
+
+def test_two_roots_bvh_api(tmp_path):
+    """A BVH file with a second ROOT (a prop): every loader raises the rig check's KeyframeError
+    naming both roots, also a BvhError at the second root's line."""
+    data = _bvh(TWO_ROOTS)
+    path = tmp_path / "two.bvh"
+    path.write_bytes(data)
+    from ninb.errors import BvhError
+    from ninb.io.bvh import load_bvh_many, motion_from_raw
+    from ninb.io.raw import read_raw
+
+    line = _prop_line(data.decode())
+    for call, where in ((lambda: load_bvh_bytes(data, "two.bvh"), "two.bvh"), (lambda: load_bvh(path), str(path)),
+                        (lambda: load_bvh_many([RIGS / "mixamo.bvh", path], threads=1), str(path))):
+        with pytest.raises(KeyframeError) as e:
+            call()
+        assert isinstance(e.value, BvhError) and (e.value.path, e.value.line) == (where, line)
+        assert str(e.value).startswith(f"{where}:{line}: {TWO_ROOTS_WORDS}"), str(e.value)
+    with pytest.raises(KeyframeError, match=f"^two: {re.escape(TWO_ROOTS_WORDS)}"):
+        motion_from_raw(read_raw(path), path="two")
+    # the same check on a Skeleton built with two parent -1 joints
+    sk = load_bvh_bytes(_bvh(HUMAN), "human.bvh").skeleton
+    parents = sk.parents.copy()
+    parents[5] = -1
+    with pytest.raises(KeyframeError, match=re.escape(f"2 roots ('Hips', '{sk.names[5]}' have no parent joint)")):
+        Skeleton(sk.names, parents, sk.offsets)
+    # many roots (a scene of props): the first six named, the count of the others
+    with pytest.raises(KeyframeError, match=re.escape("9 roots ('r0', 'r1', 'r2', 'r3', 'r4', 'r5' and 3 more have")):
+        Skeleton([f"r{i}" for i in range(9)], [-1] * 9, np.zeros((9, 3)))
+
+
+def test_cli_two_roots_exit_2_nothing_written(tmp_path, tiny_model_dir, capsys):
+    bad = tmp_path / "two.bvh"
+    bad.write_bytes(_bvh(TWO_ROOTS))
+    line = _prop_line(bad.read_text())
+    for argv in (
+        ["inbetween", str(bad), "--frames", "0,1", "--model", str(tiny_model_dir), "--out", str(tmp_path / "ib"),
+         "--quiet"],
+        ["inbetween", str(bad), "--frames", "0,1", "--scale", "0.01", "--model", str(tiny_model_dir),
+         "--out", str(tmp_path / "ib"), "--quiet"],
+        ["rig", "detect", str(bad)],
+        ["rig", "retarget", str(bad), "--to", str(RIGS / "mixamo.bvh"), "--out", str(tmp_path / "rt.bvh")],
+        ["rig", "retarget", str(RIGS / "mixamo.bvh"), "--to", str(bad), "--out", str(tmp_path / "rt.bvh")],
+    ):
+        before = sorted(p.name for p in tmp_path.iterdir())
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2, argv
+        assert len(err) == 1 and err[0] == f"ninb: error: {bad}:{line}: {TWO_ROOTS_WORDS}; a rig is one hierarchy " \
+            "under a single root joint: export the character without the other ROOT", err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written, no staging left
 
 
 def test_two_roots_keys_json():
@@ -319,7 +406,8 @@ def test_two_roots_keys_json():
     m = load_bvh_bytes(_bvh(HUMAN), "human.bvh", scale=0.01)
     doc = keyframes_to_dict(Keyframes.from_motion(m, [0]))
     doc["skeleton"]["parents"][5] = -1
-    with pytest.raises(KeyframeError, match="skeleton.parents.*root"):
+    with pytest.raises(KeyframeError, match=re.escape(f"skeleton.parents: the skeleton has 2 roots ('Hips', "
+                                                      f"'{m.skeleton.names[5]}' have no parent joint)")):
         Keyframes.from_json(json.dumps(doc))
 
 
@@ -397,7 +485,9 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 PAIRS = [("cmu_01_01.bvh", "mixamo.bvh"), ("mixamo.bvh", "cmu_131_01.bvh"), ("cmu_131_01.bvh", "cmu_01_01.bvh"),
-         ("pirouette.bvh", "mixamo.bvh"), ("cmu_131_01.bvh", "pirouette.bvh")]
+         ("pirouette.bvh", "mixamo.bvh"), ("cmu_131_01.bvh", "pirouette.bvh"), ("momask_template.bvh", "mocapbank.bvh"),
+         ("mocapbank.bvh", "mixamo.bvh"), ("boxing_toes.bvh", "momask_template.bvh"),
+         ("biovision_example.bvh", "cmu_01_01.bvh")]
 
 
 @pytest.mark.parametrize("a, b", PAIRS)
@@ -456,12 +546,18 @@ def test_retarget_bad_arguments():
 
 # --- in-betweening on the user's rig ----------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["mixamo.bvh", "cmu_01_01.bvh", "pirouette.bvh"])
+def _grid_keys(m, model_fps: float) -> List[int]:
+    """The first, middle and last of the motion's frames that fall on the model's frames."""
+    on = [f for f in range(m.n_frames) if abs(f * model_fps / m.fps - round(f * model_fps / m.fps)) < 1e-3]
+    return sorted({on[0], on[len(on) // 2], on[-1]})
+
+
+@pytest.mark.parametrize("name", sorted(REAL))
 def test_inbetween_on_the_users_rig_exact(name, tiny_pipe):
     """Outputs are on the keys' skeleton, fps and units, and with exact=True every joint of the
     user's rig is within 1 mm of its key at every key."""
     m = in_metres(name)
-    frames = [0, m.n_frames - 1] if m.n_frames < 10 else [0, m.n_frames // 2, m.n_frames - 1]
+    frames = _grid_keys(m, tiny_pipe.fps)
     keys = Keyframes.from_motion(m, frames)
     length = max(frames[-1] + 1, 20)
     out = tiny_pipe.inbetween(keys, length=length, steps=5, seed=0, exact=True)
