@@ -15,7 +15,7 @@ joints with heights above the clip's lowest toe, and the toes' mean sliding spee
 contact, which the ratios, zero on most clips, leave out) of the output; the retargeting time is that of the rig path's keys onto the model and the outputs back
 (:func:`ninb.rig.adapter.adapt_keysets`, :meth:`RigContext.back`), over an in-between's time,
 and the rig path's whole time over the native path's. A second table in-betweens each real rig
-of the shared data (``other/``, its first 121 frames) and ``tests/data/rigs`` as ``ninb inbetween FILE`` does, keys at
+of the shared data (``other/``, its first 121 frames) and the public rigs of ``tests/rig_hierarchies.py`` as ``ninb inbetween FILE`` does, keys at
 the first, middle and last of its frames on the model's frames, checks the BVH written is on the input's hierarchy and,
 with ``exact=True``, how far any joint of the rig is from its key.
 
@@ -30,6 +30,7 @@ import io
 import json
 import os
 import platform
+import sys
 import tarfile
 import tempfile
 import time
@@ -103,7 +104,7 @@ def main() -> None:
     ap.add_argument("--no-exact", dest="exact", action="store_false",
                     help="leave out the exact=True pass on the user's rig (its key error)")
     ap.add_argument("--no-real-rigs", dest="real_rigs", action="store_false",
-                    help="leave out the table of the real rigs (the shared data's other/ and tests/data/rigs)")
+                    help="leave out the table of the real rigs (the shared data's other/ and tests/rig_hierarchies.py)")
     a = ap.parse_args()
     import torch
 
@@ -193,7 +194,7 @@ def grid_keys(n_frames: int, fps: float, model_fps: float) -> list:
 
 def real_rigs(pipe, steps: int) -> None:
     """Each real rig of the shared data's ``other/`` (its first ``SHARED_FRAMES`` frames) and of
-    tests/data/rigs the way ``ninb inbetween FILE --frames ...`` takes it: detected, units
+    tests/rig_hierarchies.py the way ``ninb inbetween FILE --frames ...`` takes it: detected, units
     inferred, in-betweened, written as BVH and read back on the input's hierarchy; and with
     ``exact=True``, the largest distance of any joint of the rig from its key at the keys."""
     from ninb.io.bvh import load_bvh, save_bvh
@@ -206,8 +207,11 @@ def real_rigs(pipe, steps: int) -> None:
     print("|---|---|---|---|---|---|---|---|")
     repo = Path(__file__).resolve().parents[1]
     shared = Path(os.environ.get("NINB_DATA") or repo.parent / "shared" / "data") / "other"
-    files = sorted(shared.glob("*.bvh")) + sorted((repo / "tests" / "data" / "rigs").glob("*.bvh"))
+    sys.path.insert(0, str(repo / "tests"))
+    from rig_hierarchies import write_rigs
+
     with tempfile.TemporaryDirectory() as tmp:
+        files = sorted(shared.glob("*.bvh")) + sorted(write_rigs(Path(tmp)))
         for path in files:
             motion, rec = load_rig_motion(path, None, "auto", pipe.skeleton)
             motion = motion.slice(0, min(motion.n_frames, SHARED_FRAMES))

@@ -21,7 +21,7 @@ entry point an engine plug-in calls, model loaded once). Keys are held-out valid
 - ``keys``: keyframe error (cm, mean over conditions) of the runtime's method (CFG, with and without
   ``exact``) beside the Python pipeline's IMG (its default method and sampler).
 - ``rig``: keys on real rigs (:data:`RIGS`: the shared data's CMU files in CMU units and in metres,
-  its Mixamo file, and three.js's pirouette rig shipped in tests/data/rigs; four full-body keys at
+  its Mixamo file, and three.js's pirouette hierarchy from tests/rig_hierarchies.py; four full-body keys at
   30 fps, the map from ``JointMap.detect``): the runtime's in-between on the rig (with and
   without ``exact``) against the Python path (:func:`ninb.export.reference.reference_inbetween`
   with ``rig``: the pipeline's retargeting and its way back) from the same noise, max joint-position
@@ -41,6 +41,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -105,12 +106,27 @@ def _key_error_cm(pos, keys) -> float:
     return float(np.mean([np.linalg.norm(pos[f] - want[i], axis=-1).mean() for i, f in enumerate(keys.frames)]) * 100)
 
 
-#: the real rigs of the ``rig`` cell: file (in ``--rigs`` or tests/data/rigs) -> the source frames
+#: the real rigs of the ``rig`` cell: file (in ``--rigs`` or tests/rig_hierarchies.py) -> the source frames
 #: of the keys, placed at :data:`RIG_FRAMES` (CMU's 120 fps taken every 4th frame)
 RIGS = {"cmu_01_01_fairmotion.bvh": [0, 80, 160, 240], "cmu_131_01_metres.bvh": [0, 80, 160, 240],
         "mixamo_bvh-python.bvh": [0, 20, 40, 60], "pirouette.bvh": [0, 1, 2, 4]}
 RIG_FRAMES = [0, 20, 40, 60]
-SHIPPED_RIGS = Path(__file__).resolve().parents[1] / "tests" / "data" / "rigs"
+_TESTS = Path(__file__).resolve().parents[1] / "tests"
+
+
+def _shipped_rigs() -> Path:
+    """The public rigs of the tests (tests/rig_hierarchies.py) written once into a temporary folder."""
+    global _SHIPPED
+    if _SHIPPED is None:
+        sys.path.insert(0, str(_TESTS))
+        from rig_hierarchies import write_rigs
+
+        _SHIPPED = Path(tempfile.mkdtemp(prefix="ninb-rigs-"))
+        write_rigs(_SHIPPED)
+    return _SHIPPED
+
+
+_SHIPPED = None
 
 
 def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> dict:
@@ -125,7 +141,7 @@ def _rig_cell(pipe, rt, folder: Path, steps: int, cfg: float, rounds: int) -> di
     out = {}
     rng = np.random.default_rng(1)
     for name, pick in RIGS.items():
-        path = next((d / name for d in (folder, SHIPPED_RIGS) if (d / name).is_file()), None)
+        path = next((d / name for d in (folder, _shipped_rigs()) if (d / name).is_file()), None)
         if path is None:
             continue
         src = load_bvh(path)

@@ -2,8 +2,9 @@
 
 The CMU and Mixamo files come from the shared data (``../shared/data/other``, or ``NINB_DATA``):
 their first frames are cut into a temporary folder once per run (the header as it is, ``Frames:``
-set to the count kept), so tests see small files; the files of ``tests/data/rigs`` ship cut (their
-sources and licences in its LICENSES.md). Tests that read them skip where the shared data is missing.
+set to the count kept), so tests see small files; the public rigs of ``rig_hierarchies.py`` (their
+hierarchies only, sources and licences in ``tests/data/rigs/LICENSES.md``) are written beside them with
+motion made here. Tests that read the shared files skip where the shared data is missing.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from data_paths import OTHER
+from rig_hierarchies import write_rigs
 
 #: name in the tests -> (file in the shared data's other/, frames kept)
 SHARED = {
@@ -23,7 +25,6 @@ SHARED = {
     "cmu_131_01.bvh": ("cmu_131_01.bvh", 121),
     "mixamo.bvh": ("mixamo_bvh-python.bvh", 41),
 }
-SHIPPED = Path(__file__).parent / "data" / "rigs"
 
 
 def _cut(src: Path, dst: Path, n: int) -> None:
@@ -40,8 +41,7 @@ def _build() -> Path:
     for name, (src, n) in SHARED.items():
         if (OTHER / src).is_file():
             _cut(OTHER / src, out / name, n)
-    for path in SHIPPED.glob("*.bvh"):
-        shutil.copy(path, out / path.name)
+    write_rigs(out)  # the public rigs' hierarchies, with motion made here (rig_hierarchies.py)
     return out
 
 

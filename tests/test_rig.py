@@ -2,8 +2,8 @@
 in-betweening on the user's rig and every bad rig the API, the CLI and the loaders meet.
 
 The real rigs are those of ``tests/rig_files.py`` (the shared data's CMU and Mixamo files, cut, and
-``tests/data/rigs``; sources and licences in its
-LICENSES.md); the Bandai fixture comes from the shared data and its cases skip without it.
+the hierarchies of ``tests/rig_hierarchies.py``; sources and licences in ``tests/data/rigs/LICENSES.md``);
+the Bandai fixture comes from the shared data and its cases skip without it.
 """
 
 from __future__ import annotations
