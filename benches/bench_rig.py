@@ -210,8 +210,8 @@ def real_rigs(pipe, steps: int) -> None:
     sys.path.insert(0, str(repo / "tests"))
     from rig_hierarchies import write_rigs
 
-    with tempfile.TemporaryDirectory() as tmp:
-        files = sorted(shared.glob("*.bvh")) + sorted(write_rigs(Path(tmp)))
+    with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as rigs:
+        files = sorted(shared.glob("*.bvh")) + sorted(write_rigs(Path(rigs)))
         for path in files:
             motion, rec = load_rig_motion(path, None, "auto", pipe.skeleton)
             motion = motion.slice(0, min(motion.n_frames, SHARED_FRAMES))
