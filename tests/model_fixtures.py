@@ -14,6 +14,8 @@ module sees them without importing anything); this module holds the plain helper
 from __future__ import annotations
 
 import json
+import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Dict
 
@@ -148,3 +150,16 @@ def key_error(motions, ref: Motion, frames, per_motion: bool = False):
     gt = np.repeat(ref.global_positions()[f][None], len(motions), 0)
     err = keyframe_error(pos, gt, np.arange(len(f)))
     return err if per_motion else float(np.mean(err))
+
+
+@contextmanager
+def serving(app, timeout: float = 60.0):
+    """A fastapi ``TestClient`` of ``app``, yielded once ``/health`` answers 200 (the model warm)."""
+    from fastapi.testclient import TestClient
+
+    with TestClient(app) as c:
+        t = time.monotonic()
+        while c.get("/health").status_code != 200:
+            assert time.monotonic() - t < timeout, "service not ready"
+            time.sleep(0.05)
+        yield c

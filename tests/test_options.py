@@ -4,11 +4,10 @@ the same value in the same words."""
 
 from __future__ import annotations
 
-import time
 
 import pytest
 
-from model_fixtures import WALK, walk_motion
+from model_fixtures import WALK, serving, walk_motion
 
 import ninb
 from ninb._checks import MAX_ROWS, SEED_MAX
@@ -52,17 +51,11 @@ def test_the_cli_refuses_in_the_same_words(tiny_model_dir, tmp_path, capsys, nam
 @pytest.fixture(scope="module")
 def client(tiny_pipe, tiny_model_dir):
     pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
-    from fastapi.testclient import TestClient
-
     from ninb.serve import ServeConfig, create_app
 
     app = create_app(ServeConfig(model=str(tiny_model_dir), max_samples=MAX_ROWS, max_batch_rows=MAX_ROWS,
                                  max_steps=1000), pipe=tiny_pipe)
-    with TestClient(app) as c:
-        t = time.monotonic()
-        while c.get("/health").status_code != 200:
-            assert time.monotonic() - t < 60
-            time.sleep(0.05)
+    with serving(app) as c:
         yield c
 
 

@@ -11,6 +11,7 @@ from ninb import Keyframes
 from ninb.errors import KeyframeError
 from ninb.rig.adapter import check_rig
 from ninb.io.bvh import load_bvh
+from model_fixtures import serving
 from rig_files import RIGS, needs_rigs
 
 pytestmark = needs_rigs
@@ -81,18 +82,13 @@ def test_a_joint_the_model_has_no_role_for_is_named():
 def test_the_service_answers_partial_keys_on_the_clients_rig(tiny_model_dir, tiny_pipe):
     pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
     pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
-    from fastapi.testclient import TestClient
-
     from ninb.serve import ServeConfig, create_app
 
     m = in_metres("mixamo.bvh")
     doc = _keys(m).to_dict()
     assert "rotations" not in doc["keys"][2]  # the document carries a partial key
     cfg = ServeConfig(model=str(tiny_model_dir), max_steps=8, default_steps=2, max_samples=2, max_frames=256)
-    with TestClient(create_app(cfg, pipe=tiny_pipe)) as c:
-        for _ in range(600):
-            if c.get("/health").status_code == 200:
-                break
+    with serving(create_app(cfg, pipe=tiny_pipe)) as c:
         r = c.post("/v1/inbetween", json={"keyframes": doc, "n_samples": 1, "steps": 2, "seed": 0, "exact": True})
         assert r.status_code == 200, r.text
         out = Keyframes.from_json(r.json()["motions"][0])
@@ -105,13 +101,11 @@ def test_the_service_answers_partial_keys_on_the_clients_rig(tiny_model_dir, tin
 def test_the_service_refuses_slerp_for_partial_keys(tiny_model_dir, tiny_pipe):
     pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
     pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
-    from fastapi.testclient import TestClient
-
     from ninb.serve import ServeConfig, create_app
 
     doc = _keys(in_metres("mixamo.bvh")).to_dict()
     cfg = ServeConfig(model=str(tiny_model_dir), max_steps=8, default_steps=2, max_samples=2, max_frames=256)
-    with TestClient(create_app(cfg, pipe=tiny_pipe)) as c:
+    with serving(create_app(cfg, pipe=tiny_pipe)) as c:
         r = c.post("/v1/inbetween", json={"keyframes": doc, "method": "slerp", "seed": 0})
         assert r.status_code == 422 and r.json()["field"] == "method", r.text
 

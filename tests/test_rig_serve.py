@@ -9,13 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model_fixtures import serving
 from rig_files import RIGS, needs_rigs
 
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
-
-from fastapi.testclient import TestClient
-
 from ninb.io.bvh import load_bvh, load_bvh_bytes
 from ninb.keyframes import Keyframes
 from ninb.keyframes_json import keyframes_to_dict
@@ -31,13 +29,7 @@ LIMITS = dict(max_steps=8, default_steps=2, max_samples=2, max_frames=256, max_q
 @pytest.fixture(scope="module")
 def client(tiny_model_dir, tiny_pipe):
     app = create_app(ServeConfig(model=str(tiny_model_dir), **LIMITS), pipe=tiny_pipe)
-    with TestClient(app) as c:
-        for _ in range(600):
-            if c.get("/health").status_code == 200:
-                break
-            import time
-
-            time.sleep(0.05)
+    with serving(app) as c:
         yield c
 
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from model_fixtures import walk_motion
+from model_fixtures import serving, walk_motion
 
 import ninb.pipeline as pipeline_module
 from ninb.errors import CheckpointError, NinbValueError
@@ -147,16 +146,10 @@ def test_shipped_card_names_a_few_step_default():
 def test_service_samples_the_default_sampler_when_a_request_names_no_steps(fast_pipe, fast_dir, keys):
     pytest.importorskip("fastapi", reason="the serve extra is not installed")
     pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
-    from fastapi.testclient import TestClient
-
     from ninb.serve import ServeConfig, create_app
 
     app = create_app(ServeConfig(model=str(fast_dir), max_frames=128, max_samples=2), pipe=fast_pipe)
-    with TestClient(app) as c:
-        t0 = time.monotonic()
-        while c.get("/health").json().get("status") != "ready":
-            assert time.monotonic() - t0 < 60, "service not ready"
-            time.sleep(0.05)
+    with serving(app) as c:
         assert c.get("/v1/model").json()["limits"]["default_steps"] == SAMPLER["steps"]
         r = c.post("/v1/inbetween", json={"keyframes": keys.to_dict(), "length": 41, "seed": 1})
         assert r.status_code == 200, r.text

@@ -19,10 +19,7 @@ import pytest
 pytest.importorskip("fastapi", reason="the serve extra is not installed (pip install 'ninb[serve]')")
 pytest.importorskip("httpx", reason="fastapi's TestClient needs httpx")
 
-from model_fixtures import PYTHON_DIR, WALK, walk_motion
-
-from fastapi.testclient import TestClient
-
+from model_fixtures import PYTHON_DIR, WALK, serving, walk_motion
 import ninb
 from ninb.serve import ServeConfig, create_app
 
@@ -39,11 +36,7 @@ def body():
 @pytest.fixture(scope="module")
 def client(tiny_pipe, tiny_model_dir):
     app = create_app(ServeConfig(model=str(tiny_model_dir), **LIMITS), pipe=tiny_pipe)
-    with TestClient(app) as c:
-        t = time.monotonic()
-        while c.get("/health").status_code != 200:
-            assert time.monotonic() - t < 60
-            time.sleep(0.05)
+    with serving(app) as c:
         yield c
 
 
