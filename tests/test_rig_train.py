@@ -101,8 +101,8 @@ MIRROR_TOL = {"mixamo.bvh": 2e-4, "cmu_131_01.bvh": 0.04}
 @pytest.mark.parametrize("name", sorted(MIRROR_TOL))
 def test_prepare_mirrors_by_the_roles(name, tmp_path):
     """Mirrored training windows are the original reflected (x -> -x) with every joint on its
-    counterpart, whether the name patterns pair the sides (Mixamo's, after its namespace) or only
-    the roles do (CMU's ``lhand``/``rhand``)."""
+    counterpart, on rigs whose names pair their sides only once read for a side and a base word
+    (Mixamo's namespace, CMU's ``lhand``/``rhand``)."""
     from safetensors.numpy import load_file
 
     from ninb.motion import Motion, Skeleton
@@ -114,7 +114,10 @@ def test_prepare_mirrors_by_the_roles(name, tmp_path):
     sk = Skeleton.from_dict(man["skeleton"])
     swap = sk.mirror_map()
     names = sk.names
-    assert ("mirror" in man["skeleton"].get("body", {})) == (name == "cmu_131_01.bvh")  # the roles' pairs where names fail
+    from ninb.rig.body import body_of
+
+    # the sides the names give (ninb.joint_names) are the ones the roles give: no mirror is recorded
+    assert "mirror" not in body_of(sk, JointMap.from_dict(man["joint_map"]))
     jm = JointMap.from_dict(man["joint_map"])
     assert names[swap[names.index(jm.roles["hand_l"])]] == jm.roles["hand_r"]
     w = load_file(str(tmp_path / "data" / "train.safetensors"))

@@ -13,6 +13,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .errors import KeyframeError, NinbValueError, ShapeError
+from .joint_names import split_name
 
 __all__ = ["Skeleton", "BvhNode", "check_one_root", "roots_problem"]
 
@@ -35,41 +36,8 @@ def check_one_root(names: Sequence[str], parents: Sequence[int]) -> None:
     if problem is not None:
         raise KeyframeError(problem)
 
-# (left pattern, right pattern) of the side markers DCC tools put in joint names, tried in order on
-# the name after its namespace (``mixamorig:LeftArm``, ``Bip01 L Thigh``, ``thigh_l``, ``upperarm.L``)
-_SIDES = [
-    (r"_L$", r"_R$"), (r"_l$", r"_r$"), (r"^Left", r"^Right"), (r"^left", r"^right"),
-    (r"^L(?=[A-Z])", r"^R(?=[A-Z])"), (r"\.L$", r"\.R$"), (r"(?<= )L(?= )", r"(?<= )R(?= )"),
-]
-_SIDE_PATTERNS = [(re.compile(a), re.compile(b), a, b) for a, b in _SIDES]
-_LITERAL = {r"_L$": "_L", r"_R$": "_R", r"_l$": "_l", r"_r$": "_r", r"^Left": "Left", r"^Right": "Right",
-            r"^left": "left", r"^right": "right", r"^L(?=[A-Z])": "L", r"^R(?=[A-Z])": "R",
-            r"\.L$": ".L", r"\.R$": ".R", r"(?<= )L(?= )": "L", r"(?<= )R(?= )": "R"}
-
-
-def _split_namespace(name: str) -> Tuple[str, str]:
-    cut = name.rfind(":") + 1
-    return name[:cut], name[cut:]
-
-
-def _counterpart(name: str) -> Optional[str]:
-    ns, base = _split_namespace(name)
-    for left, right, lt, rt in _SIDE_PATTERNS:
-        if left.search(base):
-            return ns + left.sub(_LITERAL[rt], base, count=1)
-        if right.search(base):
-            return ns + right.sub(_LITERAL[lt], base, count=1)
-    return None
-
-
 def _is_left(name: str) -> bool:
-    base = _split_namespace(name)[1]
-    for left, right, _, _ in _SIDE_PATTERNS:
-        if left.search(base):
-            return True
-        if right.search(base):
-            return False
-    return False
+    return split_name(name)[0] == "l"
 
 
 @dataclass
@@ -143,14 +111,20 @@ class Skeleton:
             raise NinbValueError(f"joint {name!r} is not in the skeleton ({', '.join(self.names)})") from None
 
     def mirror_map(self) -> np.ndarray:
-        """Index of each joint's left/right counterpart (itself for centre joints)."""
+        """Index of each joint's left/right counterpart (itself for centre joints): the joint of
+        the other side with the same base name (:func:`ninb.joint_names.split_name`), where one is."""
         if "mirror" in self.body:
             return np.asarray(self.body["mirror"], dtype=np.int64)
         out = np.arange(self.n_joints)
-        for j, n in enumerate(self.names):
-            c = _counterpart(n)
-            if c is not None and c in self.names:
-                out[j] = self.names.index(c)
+        named = [split_name(n) for n in self.names]
+        index: Dict[Tuple[str, str], List[int]] = {}
+        for j, (side, base) in enumerate(named):
+            if side is not None:
+                index.setdefault((side, base), []).append(j)
+        for j, (side, base) in enumerate(named):
+            other = index.get(("r" if side == "l" else "l", base)) if side is not None else None
+            if other is not None and len(other) == 1 and len(index[(side, base)]) == 1:
+                out[j] = other[0]
         return out
 
     def foot_joints(self) -> List[int]:

@@ -6,7 +6,7 @@ finds them from name patterns, which miss rigs such as CMU's, whose first left/r
 (``LHipJoint``/``RHipJoint``) has zero length and so no facing, or SMPL's ``L_Hip``. Here they
 come from the roles' joints instead: the thighs, the feet and toes, the mirrored roles, and
 for the joints no role names (fingers, twist bones) the joint of the other side with the
-same base name (:func:`ninb.rig.names.split_name`) under the mirrored parent.
+same base name (:func:`ninb.joint_names.split_name`) under the mirrored parent.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import KeyframeError, NinbValueError
 from ..skeleton import Skeleton
 from .joint_map import JointMap
-from .names import split_name
+from ..joint_names import split_name
 from .roles import MIRROR
 
 __all__ = ["body_of", "with_body"]

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import KeyframeError
 from ..skeleton import Skeleton
-from .names import _strip, matches, split_name
+from ..joint_names import _strip, matches, split_name
 from .presets import PRESETS
 from .roles import REQUIRED, SPINE
 
