@@ -124,8 +124,10 @@ def test_presets_run_through_one_runner_and_resume(small_model, tmp_path):
         docs[name] = merge_shards([tmp_path / f"{name}.json"])
     q, s = (docs[n]["settings"]["random5"] for n in ("quick", "standard"))
     assert docs["quick"]["config"]["params"]["refine_steps"] == 10 and docs["standard"]["config"]["params"]["refine_steps"] == 100
-    assert list(q) == ["real", "slerp", "slerp+refine", "none", "none+refine"]
+    assert list(q) == ["real", "slerp", "slerp+refine", "none", "none+refine", "none (default)"]
     assert q["none"]["fid"] == s["none"]["fid"]  # the same samples
+    for col in ("fid", "keyframe_error", "mean_jerk"):  # a user's call: no preset reaches its samples
+        assert q["none (default)"][col] == s["none (default)"][col]
     assert q["none+refine"]["keyframe_error"] != s["none+refine"]["keyframe_error"]  # other refinement budgets
     assert "Smoke test only" in render_report(docs["quick"]) and "Smoke test" not in render_report(docs["standard"])
     # resume: everything done, nothing sampled again; other parameters are refused

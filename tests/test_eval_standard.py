@@ -218,6 +218,11 @@ def test_protocol_samples_are_inbetween_batch_samples(tiny_pipe):
     assert not np.array_equal(ref[1][0].root_pos, outs[1][0].root_pos)
     # world-space outputs pass near the world-space keys (not the canonical ones)
     assert np.linalg.norm(r[0, 80, [0, 2]] - root[0, 80, [0, 2]]) < np.linalg.norm(root[0, 80, [0, 2]]) + 0.5
+    # the default variant is a user's call with the model's defaults: its own samples, the same seeds
+    user = tiny_pipe.inbetween_batch(keys, length=128, seeds=seeds, batch_invariant=False)
+    default = _sample(tiny_pipe, keys, 1, "img", p, seeds, 128, "default")
+    np.testing.assert_array_equal(default[1][0].local_rot, user[1][0].local_rot)
+    assert not np.array_equal(default[1][0].local_rot, outs[1][0].local_rot)
 
 
 # --- tasks and shards ------------------------------------------------------------------------------
@@ -242,10 +247,13 @@ def test_shards_partition_the_tasks_and_seeds_do_not_depend_on_chunks():
     assert not any(t.part == "mm" and t.method in ("real", "slerp") for t in tasks)
     # DNO: dno_repeats repeats, no multimodality by default
     assert {t.repeat for t in tasks if t.method == "dno"} == {0} and not any(t.method == "dno" and t.part == "mm" for t in tasks)
-    # a shard samples each paper task once; its refine sibling is scored from the same samples
+    # a shard samples each paper and default task once; a refine sibling is scored from its paper samples
     runs = sampling_tasks(tasks)
-    assert all(t.variant == "paper" for t in runs) and len(runs) == sum(t.variant == "paper" for t in tasks)
+    assert {t.variant for t in runs} == {"paper", "default"}
+    assert len(runs) == sum(t.variant != "refine" for t in tasks)
     assert {sampling_task(t).id for t in tasks} == {t.id for t in runs}
+    # the default variant: every method with options, not the real windows or slerp
+    assert {t.method for t in tasks if t.variant == "default"} == {"dno", "img"}
 
 
 @pytest.mark.parametrize("bad", ["0/2", "3/2", "1-2", "a/b"])
@@ -320,6 +328,26 @@ def test_a_later_run_with_other_methods_merges_into_the_same_table(small_model, 
         merge_shards([first, run("other", ["none"], settings=("startend2",))])
     with pytest.raises(NinbError, match="differ in more than their methods"):
         merge_shards([first, run("steps", ["none"], steps=3)])
+
+
+def test_default_rows_are_the_users_call_beside_the_paper_rows(small_model, tmp_path):
+    """``--variants default`` adds a row per method as a user runs it (the model card's sampler,
+    scale and guidance) beside the protocol's row, on the same windows, keys and seeds."""
+    from ninb.eval.merge import merge_shards
+    from ninb.eval.protocol import run_protocol
+    from ninb.eval.report import render_report
+
+    model, data, (pipe, ev) = small_model
+    out = tmp_path / "default.json"
+    run_protocol(pipe, ev, model / "evaluator", data, out, settings=["random5"], methods=["real", "slerp", "none"],
+                 variants=("paper", "default"), params=MERGE_PARAMS)
+    doc = merge_shards([out])
+    rows = doc["settings"]["random5"]
+    assert list(rows) == ["real", "slerp", "none", "none (default)"]
+    # 2 protocol steps against the card's sampler: other samples, so other scores
+    assert rows["none (default)"]["keyframe_error"] != rows["none"]["keyframe_error"]
+    table = render_report(doc)
+    assert "| Ours w/o IMG, the model's defaults |" in table and "the method as a user calls it" in table
 
 
 def test_padded_test_windows_get_keys_on_real_frames_only(small_model, tmp_path):

@@ -79,7 +79,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     from .merge import merge_shards
     from .protocol import run_protocol
     from .report import render_report
-    from .tasks import parse_shard, protocol_params
+    from .tasks import VARIANTS, parse_shard, protocol_params
 
     model, protocol, threads = a.model or "bandai-small", a.protocol or "quick", a.threads or 2
     overrides = {name: getattr(a, name) for name in OVERRIDES if getattr(a, name) is not None}
@@ -94,7 +94,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     engine = _ray_engine(a, model, ev_dir, threads, dev)
     log = None if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     doc = run_protocol(pipe, evaluator, ev_dir, a.data, a.out, protocol=protocol, split=a.split or "test",
-                       settings=a.settings, methods=a.methods, variants=a.variants or ("paper", "refine"), shard=shard,
+                       settings=a.settings, methods=a.methods, variants=a.variants or VARIANTS, shard=shard,
                        params=overrides, resume=not a.no_resume, model_name=str(model), log=log,
                        max_tasks=a.max_tasks, engine=engine)
     done, total = len(doc["tasks"]), doc["config"]["tasks_in_shard"]
@@ -173,15 +173,17 @@ def register(sub: "argparse._SubParsersAction", train: "argparse._SubParsersActi
     from ..options import add_flags
     from .engines import ENGINES
     from .settings import METHODS, SETTING_NAMES
-    from .tasks import PROTOCOLS, ProtocolParams
+    from .tasks import PROTOCOLS, VARIANTS, ProtocolParams
 
     e = sub.add_parser("eval", help="run the evaluation protocol (settings x methods) and write results.json")
     e.add_argument("action", nargs="?", choices=("merge",), default=None,
                    help="merge: join shard files (given after it) into --out")
     e.add_argument("inputs", nargs="*", help="shard files for `ninb eval merge`")
     e.add_argument("--shard", default=None, help="run the I-th of N shards of the protocol's tasks (I/N)")
-    e.add_argument("--variants", nargs="+", choices=("paper", "refine"), default=None,
-                   help="rows without (paper) and with the keyframe refinement (default: both)")
+    e.add_argument("--variants", nargs="+", choices=VARIANTS, default=None,
+                   help="paper: the protocol's steps and budgets, no refinement; refine: the same samples after "
+                        "the keyframe refinement; default: the method as a user calls it, with the model card's "
+                        "sampler and guidance (default: all three)")
     e.add_argument("--max-tasks", type=int, default=None, help="stop after this many new tasks (the shard resumes)")
     e.add_argument("--partial", action="store_true", help="merge: allow missing tasks (their cells are left out)")
     e.add_argument("--model", default=None, help="shipped model name or model folder (default: bandai-small)")

@@ -17,10 +17,11 @@ Its sizes are a :class:`~ninb.eval.tasks.ProtocolParams`, one of the presets ``s
   (:func:`pad_tails`), as the real window and the FID reference hold it there;
 * every method at its published budget (DNO 300 iterations through a 10-step ODE, latent-opt
   600 Adam steps; these two on a seeded subset of ``subset_windows`` windows, stated in the
-  results; DNO also on ``dno_repeats`` repeats and without multimodality), each twice:
-  ``paper`` (no refinement; IMG's ``final_inner_steps`` off) and ``refine`` (the same samples
+  results; DNO also on ``dno_repeats`` repeats and without multimodality), each as up to three
+  rows: ``paper`` (no refinement; IMG's ``final_inner_steps`` off), ``refine`` (the same samples
   after the same ``refine_steps`` keyframe-refinement post-process,
-  :meth:`ninb.InBetweener.refine_batch`: like for like, and no second sampling pass);
+  :meth:`ninb.InBetweener.refine_batch`: like for like, and no second sampling pass) and
+  ``default`` (the method as a user calls it, the model card's sampler and guidance);
 * scores against the **training split** (:mod:`ninb.eval.reference`): FID and KID of the
   evaluator embeddings; calibrated foot skating (:mod:`ninb.contacts`); jerk over valid
   (non-padded) frames only; multimodality on ``mm_conditions`` x ``mm_samples``; the
@@ -93,16 +94,18 @@ def build_conditions(local_rot: np.ndarray, root_pos: np.ndarray, mask: np.ndarr
     return out
 
 
-def _sample(pipe, keysets, n_samples: int, method: str, p: ProtocolParams, seeds: List[int], frames: int) -> list:
-    """``n_samples`` Motions per keyframe set (``inbetween_batch``'s lists)."""
+def _sample(pipe, keysets, n_samples: int, method: str, p: ProtocolParams, seeds: List[int], frames: int,
+            variant: str = "paper") -> list:
+    """``n_samples`` Motions per keyframe set (``inbetween_batch``'s lists): at the protocol's steps,
+    scale and budgets, or (``variant="default"``) as a user's call with the model card's defaults."""
     # sets per call: a method's chunk of samples (each set's noise comes from its own seed, so the
     # grouping does not change the samples)
     g = max(1, method_chunk(method, p) // n_samples)
+    options = {} if variant == "default" else {"steps": p.steps, "cfg": p.cfg, "guidance": task_kwargs(method, p)}
     out = []
     for i in range(0, len(keysets), g):
-        out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method, steps=p.steps,
-                                    cfg=p.cfg, seeds=seeds[i:i + g], batch_invariant=False, rig=None,
-                                    guidance=task_kwargs(method, p))
+        out += pipe.inbetween_batch(keysets[i:i + g], length=frames, n_samples=n_samples, method=method,
+                                    seeds=seeds[i:i + g], batch_invariant=False, rig=None, **options)
     return out
 
 
@@ -215,7 +218,7 @@ class _ProtocolRunner:
         self._masks: Dict[Tuple[str, int], np.ndarray] = {}
 
     def __call__(self, task: Task) -> Dict[str, np.ndarray]:
-        """Records of a paper task; with ``spec.refine`` also its refine sibling's, prefixed
+        """Records of a paper or default task; with ``spec.refine`` also a paper task's refine sibling's, prefixed
         :data:`REFINE_PREFIX`, scored on the same samples after the refinement."""
         sp, p, sk, n, frames = self.spec, self.spec.p, self.spec.skeleton, self.spec.n, int(self.spec.gt_rot.shape[1])
         key = (task.setting, task.repeat)
@@ -232,8 +235,10 @@ class _ProtocolRunner:
         keys = build_conditions(sp.gt_rot[idx], sp.gt_root[idx], mask, sk)
         mm = task.part == "mm"
         s = p.mm_samples if mm else 1
-        outs = _sample(self.pipe, keys, s, task.method, p, window_seeds(idx, task.setting, task.repeat, p, mm=mm), frames)
-        variants = [("", outs)] + ([(REFINE_PREFIX, _refine(self.pipe, keys, outs, p))] if sp.refine else [])
+        outs = _sample(self.pipe, keys, s, task.method, p, window_seeds(idx, task.setting, task.repeat, p, mm=mm), frames,
+                       task.variant)
+        refine = sp.refine and task.variant == "paper"
+        variants = [("", outs)] + ([(REFINE_PREFIX, _refine(self.pipe, keys, outs, p))] if refine else [])
         rec: Dict[str, np.ndarray] = {}
         for prefix, o in variants:
             q, r = _arrays(o)
@@ -315,12 +320,13 @@ def run_protocol(pipe, evaluator, evaluator_dir: os.PathLike, data_dir: os.PathL
     doc["config"]["engine"] = engine.name
 
     def on_result(task: Task, rec: Dict[str, np.ndarray], info: dict) -> None:
-        parts = {"paper": {k: v for k, v in rec.items() if not k.startswith(REFINE_PREFIX)},
+        parts = {"sampled": {k: v for k, v in rec.items() if not k.startswith(REFINE_PREFIX)},
                  "refine": {k[len(REFINE_PREFIX):]: v for k, v in rec.items() if k.startswith(REFINE_PREFIX)}}
-        for t in wanted[task.id]:  # the paper task and/or its refine sibling, as requested
+        for t in wanted[task.id]:  # the sampling task and/or its refine sibling, as requested
+            part = parts["refine" if t.variant == "refine" else "sampled"]
             f = task_file(out_path, t)
-            atomic_write(f, lambda tmp: _save_npz(tmp, parts[t.variant]))
-            n_idx = len(parts[t.variant]["windows"])
+            atomic_write(f, lambda tmp: _save_npz(tmp, part))
+            n_idx = len(part["windows"])
             done[t.id] = {"seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"], "load1": info["load1"],
                           "windows": int(n_idx), "samples": int(n_idx * (p.mm_samples if t.part == "mm" else 1)),
                           "file": f.name, "sampled_by": task.id}

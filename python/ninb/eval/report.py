@@ -18,7 +18,7 @@ from typing import Dict, List, Optional, Tuple
 from ..errors import NinbError
 from .ranking import RULES, decided, marks
 from .settings import METHODS, SETTINGS
-from .tasks import SUBSET_METHODS
+from .tasks import DEFAULT_SUFFIX, SUBSET_METHODS
 
 __all__ = ["render_report", "load_results", "METRIC_TITLES", "RULES"]
 
@@ -98,6 +98,9 @@ def _cell_text(row: dict, col: str, digits: int) -> str:
 
 
 def _title(m: str) -> str:
+    if m.endswith(DEFAULT_SUFFIX):
+        base = m[: -len(DEFAULT_SUFFIX)]
+        return f"{METHOD_TITLES.get(base, base)}, the model's defaults"
     base, plus, rest = m.partition("+")
     return METHOD_TITLES.get(m) or (f"{METHOD_TITLES.get(base, base)} +{rest}" if plus else m)
 
@@ -176,7 +179,9 @@ def render_report(doc: dict, digits: int = 3) -> str:
                      f"`inbetween_batch`); FID/KID against the training split; multimodality and spread on "
                      f"{p.get('mm_conditions')} conditions x {p.get('mm_samples')} samples; rows `+refine` are the "
                      f"same samples after {p.get('refine_steps')} keyframe-refinement steps (`InBetweener.refine_batch`, "
-                     f"a post-process: VAE encode, refine the latent, decode). {cfg.get('subset_windows_note', '')}; "
+                     f"a post-process: VAE encode, refine the latent, decode); rows \"the model's defaults\" are the "
+                     f"method as a user calls it (the model card's sampler, scale and guidance, the same keys and "
+                     f"seeds). {cfg.get('subset_windows_note', '')}; "
                      f"DNO on {p.get('dno_repeats', p.get('repeats'))} repeat(s), multimodality on "
                      f"{p.get('dno_mm_conditions', p.get('mm_conditions'))} conditions.")
         if cfg.get("missing_tasks"):

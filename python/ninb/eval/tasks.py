@@ -15,10 +15,14 @@ Presets (:data:`PROTOCOLS`, ``ninb eval --protocol NAME``; any field can be over
 
 A task is ``(setting, method, variant, repeat, part)``:
 
-* ``variant`` ``paper`` (no refinement, as in the paper) or ``refine`` (the same keyframe
+* ``variant`` ``paper`` (no refinement, as in the paper), ``refine`` (the same keyframe
   refinement post-process, :meth:`ninb.InBetweener.refine_batch` with ``refine_steps`` steps,
   applied to **the very samples of the paper task**: a refine task is computed with its paper
-  sibling, :func:`sampling_task`, so the two rows differ in the post-process only);
+  sibling, :func:`sampling_task`, so the two rows differ in the post-process only) or ``default``
+  (the method as a user calls it: ``inbetween_batch(keys, method=m, seeds=...)`` with the model
+  card's sampler, scale and guidance, none of the protocol's ``steps``, ``cfg`` or budgets; the same
+  keys and seeds as the paper task, its own samples; not for ``real`` and ``slerp``, whose call has
+  no options);
 * ``part`` ``w<k>``: the k-th chunk of ``chunk`` windows of the method's window set, or ``mm``:
   the multimodality and sample-spread conditions (the first ``mm_conditions`` windows of the
   set, ``mm_samples`` samples each).
@@ -45,11 +49,13 @@ from .._config import SEED_MAX, StrictConfig, option
 from ..errors import NinbValueError
 from .settings import SETTING_NAMES
 
-__all__ = ["ProtocolParams", "PROTOCOLS", "protocol_params", "Task", "VARIANTS", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
+__all__ = ["ProtocolParams", "PROTOCOLS", "protocol_params", "Task", "VARIANTS", "DEFAULT_SUFFIX", "SUBSET_METHODS", "DETERMINISTIC", "build_tasks", "method_windows",
            "window_seeds", "repeat_mask", "parse_shard", "shard_tasks", "cell_name", "chunk_windows", "method_chunk",
            "method_repeats", "run_fingerprint", "sampling_task", "sampling_tasks", "STANDARD_SETTINGS", "COST_PER_SAMPLE", "task_cost"]
 
-VARIANTS = ("paper", "refine")
+VARIANTS = ("paper", "refine", "default")
+#: the row-name suffix of a method's ``default`` variant (:func:`cell_name`)
+DEFAULT_SUFFIX = " (default)"
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
 SUBSET_METHODS = ("dno", "latent-opt")
 DETERMINISTIC = ("real", "slerp")
@@ -128,7 +134,9 @@ class Task:
 
 
 def cell_name(method: str, variant: str) -> str:
-    """The results table's row name: ``img`` (paper) or ``img+refine``."""
+    """The results table's row name: ``img`` (paper), ``img+refine`` or ``img (default)``."""
+    if variant == "default":
+        return method + DEFAULT_SUFFIX
     return method if variant == "paper" else f"{method}+refine"
 
 
@@ -181,8 +189,8 @@ def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: Prot
     for s in settings:
         for m in methods:
             for v in variants:
-                if m == "real" and v != "paper":
-                    continue  # the real windows are not refined
+                if (m in DETERMINISTIC and v == "default") or (m == "real" and v != "paper"):
+                    continue  # the real windows are not refined; slerp's default call is its paper one
                 for r in range(method_repeats(m, p)):
                     k = len(method_windows(m, n, p))
                     out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // method_chunk(m, p)))]
@@ -202,7 +210,7 @@ def chunk_windows(task: Task, n: int, p: ProtocolParams) -> np.ndarray:
 
 def sampling_task(task: Task) -> Task:
     """The task whose samples ``task`` is scored on: itself, or a refine task's paper sibling."""
-    return task if task.variant == "paper" else Task(task.setting, task.method, "paper", task.repeat, task.part)
+    return task if task.variant != "refine" else Task(task.setting, task.method, "paper", task.repeat, task.part)
 
 
 def sampling_tasks(tasks: Sequence[Task]) -> List[Task]:
@@ -234,12 +242,15 @@ def parse_shard(text: Optional[str]) -> Tuple[int, int]:
 COST_PER_SAMPLE: Dict[str, float] = {"real": 0.003, "slerp": 0.10, "latent-opt": 0.50, "dno": 33.3, "dps": 0.78,
                                      "none": 0.41, "img": 0.93, "img-geo": 0.51, "img-slerp": 1.25,
                                      "condmdi": 2.47, "tst": 0.11}
+#: a default task's cost against its paper task's (the model card's few-step sampler, no refine sibling)
+DEFAULT_COST_SHARE = 0.3
 
 
 def task_cost(task: Task, n: int, p: ProtocolParams) -> float:
     """Estimated CPU seconds of a task: its samples times its method's cost per sample."""
     samples = len(chunk_windows(task, n, p)) * (p.mm_samples if task.part == "mm" else 1)
-    return samples * COST_PER_SAMPLE.get(task.method, 1.0)
+    share = DEFAULT_COST_SHARE if task.variant == "default" else 1.0
+    return samples * COST_PER_SAMPLE.get(task.method, 1.0) * share
 
 
 def shard_tasks(tasks: Sequence[Task], shard: Tuple[int, int], n: Optional[int] = None,
