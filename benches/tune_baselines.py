@@ -36,6 +36,7 @@ GRID: Dict[str, tuple] = {
     "dps": ("dps_scale", (0.1, 0.25, 0.5, 1.0, 2.0)),
     "latent-opt": ("lo_lr", (0.03, 0.1, 0.3)),
     "dno": ("dno_lr", (0.02, 0.05, 0.1)),
+    "condmdi": ("recon_scale", (0.0, 0.1, 0.25, 0.5, 1.0)),
 }
 
 

@@ -38,8 +38,13 @@ def test_keys_are_hit_and_the_motion_is_in_the_keys_world_frame(tiny_pipe, walk,
     keys = ninb.Keyframes.from_motion(moved, frames)
     out = tiny_pipe.inbetween(keys, length=128, n_samples=2, method=method, steps=STEPS, seed=0)
     g = moved.global_positions()[frames]
-    for m in out:  # imputation (condmdi) and re-imposed keys (tst) hit them to float precision
-        assert np.abs(m.global_positions()[frames] - g).max() < 1e-4
+    err = [np.linalg.norm(m.global_positions()[frames] - g, axis=-1).max() for m in out]
+    if method == "tst":  # keys re-imposed after stage 2
+        assert max(err) < 1e-4
+    else:  # the last step's prediction (this model is untrained), not written over the keys
+        assert 1e-4 < min(err), err
+        exact = tiny_pipe.inbetween(keys, length=128, method=method, steps=STEPS, seed=0, exact=True)[0]
+        assert np.abs(exact.global_positions()[frames] - g).max() < 1e-4
     same = np.abs(out[0].root_pos - out[1].root_pos).max()
     assert (same == 0.0) == (method == "tst")  # tst is deterministic, condmdi samples
 

@@ -21,8 +21,8 @@ A task is ``(setting, method, variant, repeat, part)``:
   sibling, :func:`sampling_task`, so the two rows differ in the post-process only) or ``default``
   (the method as a user calls it: ``inbetween_batch(keys, method=m, seeds=...)`` with the model
   card's sampler, scale and guidance, none of the protocol's ``steps``, ``cfg`` or budgets; the same
-  keys and seeds as the paper task, its own samples; not for ``real`` and ``slerp``, whose call has
-  no options);
+  keys and seeds as the paper task, its own samples; not for :data:`WITHOUT_OPTIONS`, whose call
+  takes no sampler options);
 * ``part`` ``w<k>``: the k-th chunk of ``chunk`` windows of the method's window set, or ``mm``:
   the multimodality and sample-spread conditions (the first ``mm_conditions`` windows of the
   set, ``mm_samples`` samples each).
@@ -59,6 +59,8 @@ DEFAULT_SUFFIX = " (default)"
 #: methods allowed to run on a seeded subset of windows (their published budgets are 10-100x IMG's)
 SUBSET_METHODS = ("dno", "latent-opt")
 DETERMINISTIC = ("real", "slerp")
+#: methods whose call takes no sampler options: their ``default`` row would repeat the paper row
+WITHOUT_OPTIONS = ("real", "slerp", "tst")
 #: the settings a protocol runs by default (the others with ``--settings``): one sparse random and
 #: one transition setting (the paper's Tables 1 and 2); all five settings take about 2.5x as long
 STANDARD_SETTINGS = ("random5", "startend2")
@@ -189,8 +191,8 @@ def build_tasks(settings: Sequence[str], methods: Sequence[str], n: int, p: Prot
     for s in settings:
         for m in methods:
             for v in variants:
-                if (m in DETERMINISTIC and v == "default") or (m == "real" and v != "paper"):
-                    continue  # the real windows are not refined; slerp's default call is its paper one
+                if (m in WITHOUT_OPTIONS and v == "default") or (m == "real" and v != "paper"):
+                    continue  # the real windows are not refined; a call without options is its paper row
                 for r in range(method_repeats(m, p)):
                     k = len(method_windows(m, n, p))
                     out += [Task(s, m, v, r, f"w{c}") for c in range(-(-k // method_chunk(m, p)))]

@@ -5,10 +5,13 @@ key by the pipeline) and return poses directly, so any post-process (refinement,
 ``cleanup``) applies to them as to the others.
 
 * ``condmdi``: DDIM over the z-scored frames (``steps``, ``eta``) with the model's own noise
-  schedule; at every step the prediction's key frames are **imputed** with the keys, and after
-  every update but the last a **reconstruction-guidance** step moves the next frames down the
-  squared error of the raw prediction at the keys (its gradient through the denoiser, a damped
-  Polyak step of scale ``recon_scale``, as DPS does in latent space).
+  schedule; at every step but the last the prediction's key frames are **imputed** with the keys
+  (so the next, noisier-by-one frames carry them), and after each of those updates a
+  **reconstruction-guidance** step moves the next frames down the squared error of the raw
+  prediction at the keys (its gradient through the denoiser, a damped Polyak step of scale
+  ``recon_scale``, as DPS does in latent space). The output is the last step's prediction itself,
+  as CondMDI samples: its key frames are the model's, near the keys but not written over them
+  (``exact=True`` writes them, as for every method).
 * ``tst``: the two-stage transformer on the SLERP/linear interpolation through the keys
   (:attr:`KeyframeBatch.local_rot`/``root_pos``: the keys at their frames, the reference elsewhere); its
   stage-2 output, with the keys re-imposed. Deterministic: ``seed`` changes nothing.
@@ -40,7 +43,7 @@ class ImputationHooks(SamplerHooks):
         self.scale, self.max_rms = scale, max_rms
 
     def z0(self, ctx: StepContext, z_t: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
-        return torch.where(self.m > 0, self.keys, z0)
+        return z0 if ctx.last else torch.where(self.m > 0, self.keys, z0)
 
     def z_prev(self, ctx: StepContext, z_t: torch.Tensor, z0: torch.Tensor, z_prev: torch.Tensor) -> torch.Tensor:
         if ctx.last or self.scale == 0:
