@@ -3,7 +3,8 @@
     PYTHONPATH=python nice -n 10 .venv/bin/python benches/eval_constraints.py [--windows 24]
         [--fid-windows 24] [--waypoint-windows N] [--steps 100] [--seed 0] [--threads 1]
         [--data ../shared/data] [--sections partial,path,waypoints,feet] [--tokens drop|zero]
-        [--path-methods img[,none]] [--waypoint-methods img[,none]] [--feet-methods img,slerp] [--reference]
+        [--path-methods img[,none]] [--waypoint-methods img[,none]] [--feet-methods img,slerp]
+        [--partial-methods img,none,dps] [--reference]
         [--out runs/eval_constraints.json]
 
 Windows: 128-frame windows (start every 64 frames, as the evaluation split) of the dataset-2
@@ -19,9 +20,10 @@ Sections (each prints its own table):
 
 * ``partial``: Random K=5 frames (the protocol's mask, seed 0), keys on Hips (position and
   facing) and both feet only. Constrained-joint error (:func:`ninb.metrics.keyframe_error` with
-  ``joint_mask``: mean L2 over Hips, Foot_L, Foot_R at the keys) for ``img`` and ``none``, and
-  for ``img`` with ``exact=True`` (with its jerk change); full-body keys on the same frames for
-  reference.
+  ``joint_mask``: mean L2 over Hips, Foot_L, Foot_R at the keys), jerk, FID and KID, for each of
+  ``--partial-methods`` without refinement and with the same 200-step refinement
+  (``refine_batch``), then for ``img`` with the model's defaults, with and without ``exact=True``;
+  full-body keys on the same frames for reference.
 * ``path``: the window's dense root path (128 frames, x, y, z) as the only condition: mean root
   error along the path for ``img`` (and ``none``); plausibility as FID / KID of the evaluator
   (``bandai-small``'s, against its training-split reference) of ``--fid-windows`` windows,
@@ -142,8 +144,14 @@ def row(name: str, **cols) -> None:
 
 
 # --- sections -----------------------------------------------------------------------------------
-def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, ref) -> dict:
+def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, ref, methods) -> dict:
+    """Each method without any refinement (IMG's final fitting steps off), then the same samples
+    after the same :data:`~ninb.guidance.refine.PARTIAL_REFINE_STEPS`-step refinement
+    (``refine_batch``: like for like), then ``img`` as a user calls it (the model card's sampler and
+    guidance, which refine partial keys by default) with and without ``exact=True``."""
     import ninb
+    from ninb.guidance.postprocess import exact_hits
+    from ninb.guidance.refine import PARTIAL_REFINE_STEPS
     from ninb.metrics import keyframe_error
 
     sk = pipe.skeleton
@@ -153,39 +161,47 @@ def section_partial(pipe, ws, masks, seeds, steps, reference: bool, evaluator, r
     jm[:, :, idx] = True
     keysets = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk), joints=list(FEET)) for w, mk in zip(ws, masks)]
     res: Dict[str, dict] = {}
-    print("\n| Hips + feet keys, Random K=5 | constrained-joint error (cm) | per-window max (cm) | mean jerk | FID | s |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    for method in ("img", "none"):
-        t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, batch_invariant=False, guidance=dict(GUIDE, denoiser_precision="fp32"))]
-        dt = time.time() - t0
+
+    def score(name: str, outs, dt: float, title: str) -> None:
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         pl = plausibility(evaluator, ref, outs)
-        res[method] = {"error_m": float(e.mean()), "max_m": float(e.max()), "median_m": float(np.median(e)),
-                       "per_window_m": e.tolist(), "jerk": mean_jerk(outs), **pl, "seconds": dt}
-        row(f"`{method}`", err=100 * e.mean(), mx=100 * e.max(), j=res[method]["jerk"], fid=pl["fid"], s=round(dt))
-        if method == "img":
-            from ninb.guidance.postprocess import exact_hits
+        res[name] = {"error_m": float(e.mean()), "max_m": float(e.max()), "median_m": float(np.median(e)),
+                     "per_window_m": e.tolist(), "jerk": mean_jerk(outs), **pl, "seconds": dt}
+        row(title, err=100 * e.mean(), mx=100 * e.max(), j=res[name]["jerk"], fid=pl["fid"], kid=pl["kid"], s=round(dt))
 
-            t0 = time.time()
-            ex = [exact_hits(o, k) for o, k in zip(outs, keysets)]
-            dt = time.time() - t0
-            e2 = keyframe_error(positions(ex), gt, masks, joint_mask=jm)
-            res["img+exact"] = {"error_m": float(e2.mean()), "max_m": float(e2.max()), "jerk": mean_jerk(ex),
-                                "jerk_increase": mean_jerk(ex) / res["img"]["jerk"] - 1.0, "seconds": dt}
-            row("`img`, `exact=True`", err=100 * e2.mean(), mx=100 * e2.max(), j=res["img+exact"]["jerk"], fid="–",
-                s=round(dt, 1))
+    print("\n| Hips + feet keys, Random K=5 | constrained-joint error (cm) | per-window max (cm) | mean jerk | FID | KID | s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    off = dict(GUIDE, denoiser_precision="fp32", final_inner_steps=None, refine_steps=0)
+    for method in methods:
+        t0 = time.time()
+        outs = pipe.inbetween_batch(keysets, 128, 1, method, steps, seeds=seeds, batch_invariant=False, guidance=off)
+        score(method, [o[0] for o in outs], time.time() - t0, f"`{method}`, no refinement")
+        t0 = time.time()
+        refined = pipe.refine_batch(keysets, outs, steps=PARTIAL_REFINE_STEPS)
+        score(f"{method}+refine", [o[0] for o in refined], time.time() - t0,
+              f"`{method}` +{PARTIAL_REFINE_STEPS} refinement steps")
+    t0 = time.time()
+    outs = [o[0] for o in pipe.inbetween_batch(keysets, 128, 1, "img", seeds=seeds, batch_invariant=False)]
+    score("img (default)", outs, time.time() - t0, "`img`, the model's defaults")
+    t0 = time.time()
+    ex = [exact_hits(o, k) for o, k in zip(outs, keysets)]
+    dt = time.time() - t0
+    e2 = keyframe_error(positions(ex), gt, masks, joint_mask=jm)
+    res["img (default)+exact"] = {"error_m": float(e2.mean()), "max_m": float(e2.max()), "jerk": mean_jerk(ex),
+                                  "jerk_increase": mean_jerk(ex) / res["img (default)"]["jerk"] - 1.0, "seconds": dt}
+    row("`img`, the model's defaults, `exact=True`", err=100 * e2.mean(), mx=100 * e2.max(),
+        j=res["img (default)+exact"]["jerk"], fid="–", kid="–", s=round(dt, 1))
     if reference:
         full = [ninb.Keyframes.from_motion(w, np.flatnonzero(mk)) for w, mk in zip(ws, masks)]
         t0 = time.time()
-        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, batch_invariant=False, guidance=dict(denoiser_precision="fp32"))]
+        outs = [o[0] for o in pipe.inbetween_batch(full, 128, 1, "img", steps, seeds=seeds, batch_invariant=False, guidance=off)]
         e = keyframe_error(positions(outs), gt, masks, joint_mask=jm)
         res["img_full_body_keys"] = {"error_m": float(e.mean()), "max_m": float(e.max()), "jerk": mean_jerk(outs),
                                      "seconds": time.time() - t0}
-        row("`img`, full-body keys (reference)", err=100 * e.mean(), mx=100 * e.max(),
-            j=res["img_full_body_keys"]["jerk"], fid="–", s=round(time.time() - t0))
+        row("`img`, full-body keys, no refinement (reference)", err=100 * e.mean(), mx=100 * e.max(),
+            j=res["img_full_body_keys"]["jerk"], fid="–", kid="–", s=round(time.time() - t0))
     print(f"(real windows' mean jerk {mean_jerk(ws):.4g}; `exact=True` jerk change "
-          f"{100 * res['img+exact']['jerk_increase']:+.1f} %)")
+          f"{100 * res['img (default)+exact']['jerk_increase']:+.1f} %)")
     return res
 
 
@@ -310,6 +326,7 @@ def main(argv=None) -> int:
                    "for the FID ratio)")
     p.add_argument("--waypoint-methods", default="img")
     p.add_argument("--feet-methods", default="img,slerp", help="methods of the feet section (comma-separated)")
+    p.add_argument("--partial-methods", default="img,none,dps", help="methods of the partial section (comma-separated)")
     p.add_argument("--reference", action="store_true", help="partial section: also img with full-body keys")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a GuidanceConfig override for the constrained runs, e.g. geo_scale=0.8")
@@ -353,7 +370,7 @@ def main(argv=None) -> int:
     evaluator, ref = Evaluator.from_pretrained(ev_dir), load_reference(ev_dir)
     if "partial" in sections:
         out["partial"] = section_partial(pipe, ws_all[:n], masks_all[:n], seeds_all[:n], a.steps, a.reference,
-                                         evaluator, ref)
+                                         evaluator, ref, a.partial_methods.split(","))
         real = plausibility(evaluator, ref, ws_all[:n])
         print(f"(real windows' FID {real['fid']:.4g}, the floor at {n} windows)")
     if "path" in sections:
