@@ -52,12 +52,12 @@ RUN_ONLY = (("model", "--model"), ("data", "--data"), ("split", "--split"), ("pr
             ("settings", "--settings"), ("methods", "--methods"), ("evaluator", "--evaluator"),
             ("no_resume", "--no-resume"), ("shard", "--shard"), ("variants", "--variants"), ("max_tasks", "--max-tasks"),
             ("n_windows", "--windows"), ("repeats", "--repeats"), ("steps", "--steps"), ("chunk", "--batch"),
-            ("mm_conditions", "--mm-conditions"), ("mm_samples", "--mm-repeats"), ("cfg", "--cfg"), ("seed", "--seed"),
+            ("mm_conditions", "--mm-conditions"), ("mm_samples", "--mm-repeats"), ("cfg", "--cfg"), ("seed", "--seed"), ("subset_windows", "--subset-windows"),
             ("threads", "--threads"), ("device", "--device"), ("engine", "--engine"), ("address", "--address"),
             ("workers", "--workers"))
 #: the protocol parameters ``ninb eval`` overrides, and their flags where not ``--name-with-dashes``
 #: (type, bounds and help come from :class:`~ninb.eval.tasks.ProtocolParams`)
-OVERRIDES = ("n_windows", "repeats", "steps", "chunk", "mm_conditions", "mm_samples", "cfg", "seed")
+OVERRIDES = ("n_windows", "repeats", "steps", "chunk", "mm_conditions", "mm_samples", "cfg", "seed", "subset_windows")
 OVERRIDE_FLAGS = {"n_windows": "--windows", "chunk": "--batch", "mm_samples": "--mm-repeats"}
 
 

@@ -80,7 +80,8 @@ class ProtocolParams(StrictConfig):
                                       "standard and quick: each method at the model's scale, InBetweener.default_cfg)")
     mm_conditions: int = option(32, lo=0, doc="multimodality conditions (0: not measured)")
     mm_samples: int = option(4, lo=2, hi=64, doc="samples per multimodality condition")
-    subset_windows: int = option(64, lo=2)  # DNO and latent-opt windows (seeded subset)
+    subset_windows: int = option(64, lo=2, doc="windows of DNO and latent-opt, a seeded subset (their published "
+                                                 "budgets cost 10-100x IMG's per sample)")
     chunk: int = option(64, lo=1, hi=4096, doc="windows per task and per sampling call")
     dno_chunk: int = option(8, lo=1, hi=4096)  # DNO's CPU cost per sample rises with the batch (3x at 64)
     refine_steps: int = option(100, lo=1, hi=100_000)  # the post-process on the paper samples
