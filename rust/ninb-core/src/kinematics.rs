@@ -8,14 +8,18 @@
 //! `P = root_pos + offset[j]`. The global quaternion output is
 //! `Qg[j] = Qg[p] * (q[j]/|q[j]|)` (unit, the same rotation as `G[j]`).
 //!
-//! Batches are flat: `n` poses of `J` joints each, processed in parallel.
+//! Inputs are `ndarray` views (a view that is not in standard layout is copied
+//! once); outputs are owned arrays. Batches are processed in parallel.
 // Index loops mirror the math (rows, columns, xyz) more clearly than iterators.
 #![allow(clippy::needless_range_loop)]
 
+use std::borrow::Cow;
+
 use glam::{DQuat, DVec3};
+use ndarray::{Array2, Array3, Array4, ArrayView, ArrayView2, ArrayView3, ArrayView4, Dimension};
 use rayon::prelude::*;
 
-use crate::error::{check_len, CoreError, Result};
+use crate::error::{CoreError, Result};
 use crate::rotation::{quat_at, unit, Real};
 use crate::threads;
 
@@ -39,30 +43,48 @@ pub fn validate_parents(parents: &[i64]) -> Result<Vec<Option<usize>>> {
         .collect()
 }
 
+/// The values of a view in standard (row-major) order: borrowed when it is laid out so.
+fn flat<'a, T: Clone, D: Dimension>(a: &'a ArrayView<'a, T, D>) -> Cow<'a, [T]> {
+    match a.as_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(a.iter().cloned().collect()),
+    }
+}
+
+/// `Shape(arg, "expected shape {want}, got {got:?}")` unless `got == want`.
+fn check_shape(arg: &str, got: &[usize], want: &[usize], names: &str) -> Result<()> {
+    if got == want {
+        return Ok(());
+    }
+    Err(CoreError::Shape(arg.into(), format!("expected shape {names} = {want:?}, got {got:?}")))
+}
+
 /// Poses per rayon job of the FK loops (22 joints: ~10-50 us of work).
 const POSES_PER_JOB: usize = 8;
 
-/// Batched FK. `local_rot` is `n*J*4`, `root_pos` `n*3`, `offsets` `J*3`;
-/// writes `global_pos` (`n*J*3`) and `global_rot` (`n*J*4`).
+/// Batched FK: `local_rot` (N, J, 4), `root_pos` (N, 3), `offsets` (J, 3) and
+/// `parents` (J) -> (`global_pos` (N, J, 3), `global_rot` (N, J, 4)).
 pub fn fk_forward<T: Real>(
-    local_rot: &[T],
-    root_pos: &[T],
-    offsets: &[f64],
+    local_rot: ArrayView3<'_, T>,
+    root_pos: ArrayView2<'_, T>,
+    offsets: ArrayView2<'_, f64>,
     parents: &[i64],
-    global_pos: &mut [T],
-    global_rot: &mut [T],
-) -> Result<()> {
+) -> Result<(Array3<T>, Array3<T>)> {
     let par = validate_parents(parents)?;
     let j = par.len();
-    check_len("offsets", offsets.len(), j * 3, "(J, 3)")?;
-    let n = root_pos.len() / 3;
-    check_len("root_pos", root_pos.len(), n * 3, "(..., 3)")?;
-    check_len("local_rot", local_rot.len(), n * j * 4, "(..., J, 4)")?;
-    check_len("global_pos", global_pos.len(), n * j * 3, "(..., J, 3)")?;
-    check_len("global_rot", global_rot.len(), n * j * 4, "(..., J, 4)")?;
+    let n = local_rot.dim().0;
+    check_shape("local_rot", local_rot.shape(), &[n, j, 4], "(N, J, 4)")?;
+    check_shape("root_pos", root_pos.shape(), &[n, 3], "(N, 3)")?;
+    check_shape("offsets", offsets.shape(), &[j, 3], "(J, 3)")?;
+    let mut global_pos = vec![T::from_f64(0.0); n * j * 3];
+    let mut global_rot = vec![T::from_f64(0.0); n * j * 4];
+    let shaped = |p: Vec<T>, r: Vec<T>| {
+        (Array3::from_shape_vec((n, j, 3), p).expect("(N, J, 3)"), Array3::from_shape_vec((n, j, 4), r).expect("(N, J, 4)"))
+    };
     if j == 0 || n == 0 {
-        return Ok(());
+        return Ok(shaped(global_pos, global_rot));
     }
+    let (local_rot, root_pos, offsets) = (flat(&local_rot), flat(&root_pos), flat(&offsets));
     let offs: Vec<DVec3> = offsets.chunks_exact(3).map(DVec3::from_slice).collect();
     global_pos
         .par_chunks_mut(j * 3)
@@ -95,7 +117,7 @@ pub fn fk_forward<T: Real>(
                 }
             },
         );
-    Ok(())
+    Ok(shaped(global_pos, global_rot))
 }
 
 /// Validates sorted, unique keyframe indices in `[0, length)`.
@@ -114,31 +136,34 @@ pub fn validate_keyframes(arg: &str, frames: &[i64], length: usize) -> Result<()
     Ok(())
 }
 
-/// SLERP reference motion for `b` keyframe sets. `key_frames` is `b*K`
-/// (each row sorted, unique, in `[0, length)`), `key_rot` `b*K*J*4`,
-/// `key_root` `b*K*3`; writes `rot` (`b*T*J*4`) and `root` (`b*T*3`).
+/// SLERP reference motion for `B` keyframe sets: `key_frames` (B, K) (each
+/// row sorted, unique, in `[0, length)`), `key_rot` (B, K, J, 4), `key_root`
+/// (B, K, 3) -> (`rot` (B, length, J, 4), `root` (B, length, 3)).
 /// Per joint: shortest-path slerp of the normalised quaternions between the
 /// neighbouring keyframes; root: linear; constant hold outside `[k0, kK-1]`.
-#[allow(clippy::too_many_arguments)]
 pub fn slerp_reference<T: Real>(
-    key_frames: &[i64],
-    key_rot: &[T],
-    key_root: &[T],
-    b: usize,
-    k: usize,
-    j: usize,
+    key_frames: ArrayView2<'_, i64>,
+    key_rot: ArrayView4<'_, T>,
+    key_root: ArrayView3<'_, T>,
     length: usize,
-    rot: &mut [T],
-    root: &mut [T],
-) -> Result<()> {
-    check_len("key_frames", key_frames.len(), b * k, "(B, K)")?;
-    check_len("key_rot", key_rot.len(), b * k * j * 4, "(B, K, J, 4)")?;
-    check_len("key_root", key_root.len(), b * k * 3, "(B, K, 3)")?;
-    check_len("rot", rot.len(), b * length * j * 4, "(B, T, J, 4)")?;
-    check_len("root", root.len(), b * length * 3, "(B, T, 3)")?;
+) -> Result<(Array4<T>, Array3<T>)> {
+    let (b, k) = key_frames.dim();
+    let j = key_rot.dim().2;
+    check_shape("key_rot", key_rot.shape(), &[b, k, j, 4], "(B, K, J, 4)")?;
+    check_shape("key_root", key_root.shape(), &[b, k, 3], "(B, K, 3)")?;
+    let mut rot = vec![T::from_f64(0.0); b * length * j * 4];
+    let mut root = vec![T::from_f64(0.0); b * length * 3];
+    let shaped = |r: Vec<T>, t: Vec<T>| {
+        (Array4::from_shape_vec((b, length, j, 4), r).expect("(B, T, J, 4)"),
+         Array3::from_shape_vec((b, length, 3), t).expect("(B, T, 3)"))
+    };
     if b == 0 {
-        return Ok(());
+        return Ok(shaped(rot, root));
     }
+    if k == 0 {
+        return Err(CoreError::Value("key_frames".into(), "need at least one keyframe".into()));
+    }
+    let (key_frames, key_rot, key_root) = (flat(&key_frames), flat(&key_rot), flat(&key_root));
     for row in key_frames.chunks(k) {
         validate_keyframes("key_frames", row, length)?;
     }
@@ -183,25 +208,26 @@ pub fn slerp_reference<T: Real>(
                 }
             }
         });
-    Ok(())
+    Ok(shaped(rot, root))
 }
 
-/// Gaussian keyframe weights. `mask` is `n*T` (nonzero = keyframe); with
+/// Gaussian keyframe weights (N, T) of a mask (N, T) (nonzero = keyframe); with
 /// `d[t]` the distance to the nearest keyframe and `sigma = window / 3`:
 /// `weight[t] = exp(-d^2 / (2 sigma^2))` if `d <= window`, else 0
 /// (equivalently the max over keyframes of the truncated Gaussian). A row
 /// without keyframes is all zeros; `window = 0` returns the mask.
-pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut [T]) -> Result<()> {
-    check_len("weights", out.len(), mask.len(), "same as mask")?;
-    if t == 0 || mask.is_empty() {
-        return Ok(());
+pub fn keyframe_weights<T: Real>(mask: ArrayView2<'_, u8>, window: usize) -> Result<Array2<T>> {
+    let (n, t) = mask.dim();
+    let mut out = vec![T::from_f64(0.0); n * t];
+    if t == 0 || n == 0 {
+        return Ok(Array2::from_shape_vec((n, t), out).expect("(N, T)"));
     }
-    check_len("mask", mask.len(), (mask.len() / t) * t, "(..., T)")?;
+    let mask = flat(&mask);
     let sigma = window as f64 / 3.0;
     let table: Vec<f64> = (0..=window)
         .map(|d| if d == 0 { 1.0 } else { (-((d * d) as f64) / (2.0 * sigma * sigma)).exp() })
         .collect();
-    let min_len = threads::min_len(mask.len(), (1 << 14) / t);
+    let min_len = threads::min_len(n * t, (1 << 14) / t);
     out.par_chunks_mut(t).zip(mask.par_chunks(t)).with_min_len(min_len).for_each(|(o, m)| {
         let big = usize::MAX / 2;
         let mut dist = vec![big; t];
@@ -227,15 +253,20 @@ pub fn keyframe_weights<T: Real>(mask: &[u8], t: usize, window: usize, out: &mut
             o[i] = T::from_f64(if dist[i] <= window { table[dist[i]] } else { 0.0 });
         }
     });
-    Ok(())
+    Ok(Array2::from_shape_vec((n, t), out).expect("(N, T)"))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::{arr2, Array2, Array3};
 
-    fn chain() -> (Vec<i64>, Vec<f64>) {
-        (vec![-1, 0, 1, 1, -1], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 2.0])
+    fn chain() -> (Vec<i64>, Array2<f64>) {
+        (vec![-1, 0, 1, 1, -1], arr2(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 0.0], [0.0, 0.0, 2.0]]))
+    }
+
+    fn identity(n: usize, j: usize) -> Array3<f64> {
+        Array3::from_shape_fn((n, j, 4), |(_, _, c)| if c == 3 { 1.0 } else { 0.0 })
     }
 
     #[test]
@@ -249,60 +280,78 @@ mod tests {
     #[test]
     fn fk_identity_sums_offsets() {
         let (par, off) = chain();
+        let lr = identity(1, par.len());
+        let root = arr2(&[[1.0, 2.0, 3.0]]);
+        let (gp, _) = fk_forward(lr.view(), root.view(), off.view(), &par).unwrap();
+        assert_eq!(gp.slice(ndarray::s![0, 2, ..]).to_vec(), vec![2.0, 3.0, 3.0]);
+        assert_eq!(gp.slice(ndarray::s![0, 4, ..]).to_vec(), vec![1.0, 2.0, 5.0]);
+    }
+
+    #[test]
+    fn fk_reads_views_in_any_layout_and_checks_shapes() {
+        let (par, off) = chain();
         let j = par.len();
-        let lr: Vec<f64> = (0..j).flat_map(|_| [0.0, 0.0, 0.0, 1.0]).collect();
-        let root = [1.0, 2.0, 3.0];
-        let mut gp = vec![0.0; j * 3];
-        let mut gr = vec![0.0; j * 4];
-        fk_forward(&lr, &root, &off, &par, &mut gp, &mut gr).unwrap();
-        assert_eq!(&gp[6..9], &[2.0, 3.0, 3.0]);
-        assert_eq!(&gp[12..15], &[1.0, 2.0, 5.0]);
+        let mut lr = identity(3, j);
+        lr[[1, 0, 2]] = 0.3; // an unnormalised root rotation on pose 1
+        let root = arr2(&[[1.0, 2.0, 3.0], [0.0, 0.0, 0.0], [-1.0, 0.5, 0.0]]);
+        let (gp, gr) = fk_forward(lr.view(), root.view(), off.view(), &par).unwrap();
+        // the same poses from a reversed (non-contiguous) view, then reversed back
+        let rev_lr = lr.slice(ndarray::s![..;-1, .., ..]);
+        let rev_root = root.slice(ndarray::s![..;-1, ..]);
+        let (gp2, gr2) = fk_forward(rev_lr, rev_root, off.view(), &par).unwrap();
+        assert_eq!(gp2.slice(ndarray::s![..;-1, .., ..]), gp);
+        assert_eq!(gr2.slice(ndarray::s![..;-1, .., ..]), gr);
+        assert!(fk_forward(lr.view(), root.slice(ndarray::s![..2, ..]), off.view(), &par).is_err());
+        assert!(fk_forward(lr.view(), root.view(), off.slice(ndarray::s![..4, ..]), &par).is_err());
+        assert!(fk_forward(lr.view(), root.view(), off.view(), &par[..4]).is_err());
     }
 
     #[test]
     fn fk_rotation_of_root_moves_children() {
         // root rotated 90 deg about z: child offset x -> y
         let par = vec![-1, 0];
-        let off = vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+        let off = arr2(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]);
         let h = std::f64::consts::FRAC_1_SQRT_2;
-        let lr = vec![0.0, 0.0, h, h, 0.0, 0.0, 0.0, 1.0];
-        let mut gp = vec![0.0; 6];
-        let mut gr = vec![0.0; 8];
-        fk_forward(&lr, &[0.0; 3], &off, &par, &mut gp, &mut gr).unwrap();
-        assert!((gp[3]).abs() < 1e-12 && (gp[4] - 1.0).abs() < 1e-12);
-        assert!(quat_at(&gr[4..]).dot(DQuat::from_xyzw(0.0, 0.0, h, h)) > 1.0 - 1e-12);
+        let lr = Array3::from_shape_vec((1, 2, 4), vec![0.0, 0.0, h, h, 0.0, 0.0, 0.0, 1.0]).unwrap();
+        let (gp, gr) = fk_forward(lr.view(), arr2(&[[0.0; 3]]).view(), off.view(), &par).unwrap();
+        assert!((gp[[0, 1, 0]]).abs() < 1e-12 && (gp[[0, 1, 1]] - 1.0).abs() < 1e-12);
+        let g = gr.slice(ndarray::s![0, 1, ..]).to_vec();
+        assert!(quat_at(&g).dot(DQuat::from_xyzw(0.0, 0.0, h, h)) > 1.0 - 1e-12);
     }
 
     #[test]
     fn slerp_reference_holds_and_interpolates() {
         let h = std::f64::consts::FRAC_1_SQRT_2;
-        let kf = [2i64, 6];
-        let kr = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h];
-        let kt = [0.0, 0.0, 0.0, 4.0, 0.0, 0.0];
+        let kf = arr2(&[[2i64, 6]]);
+        let kr = Array4::from_shape_vec((1, 2, 1, 4), vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]).unwrap();
+        let kt = Array3::from_shape_vec((1, 2, 3), vec![0.0, 0.0, 0.0, 4.0, 0.0, 0.0]).unwrap();
         let t = 9;
-        let mut rot = vec![0.0; t * 4];
-        let mut root = vec![0.0; t * 3];
-        slerp_reference(&kf, &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).unwrap();
-        assert_eq!(root[0], 0.0);
-        assert_eq!(root[4 * 3], 2.0);
-        assert_eq!(root[8 * 3], 4.0);
+        let (rot, root) = slerp_reference(kf.view(), kr.view(), kt.view(), t).unwrap();
+        assert_eq!(rot.dim(), (1, t, 1, 4));
+        assert_eq!(root[[0, 0, 0]], 0.0);
+        assert_eq!(root[[0, 4, 0]], 2.0);
+        assert_eq!(root[[0, 8, 0]], 4.0);
         // frame 4 = halfway: 45 deg about z
         let a = std::f64::consts::PI / 8.0;
-        assert!((rot[4 * 4 + 2] - a.sin()).abs() < 1e-12);
-        assert!(slerp_reference(&[6, 2], &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).is_err());
-        assert!(slerp_reference(&[2, 9], &kr, &kt, 1, 2, 1, t, &mut rot, &mut root).is_err());
+        assert!((rot[[0, 4, 0, 2]] - a.sin()).abs() < 1e-12);
+        assert!(slerp_reference(arr2(&[[6i64, 2]]).view(), kr.view(), kt.view(), t).is_err());
+        assert!(slerp_reference(arr2(&[[2i64, 9]]).view(), kr.view(), kt.view(), t).is_err());
+        assert!(slerp_reference(Array2::<i64>::zeros((1, 0)).view(), kr.slice(ndarray::s![.., ..0, .., ..]),
+                                kt.slice(ndarray::s![.., ..0, ..]), t).is_err());
+        assert!(slerp_reference(kf.view(), kr.view(), kt.slice(ndarray::s![.., ..1, ..]), t).is_err());
     }
 
     #[test]
     fn weights_formula() {
-        let mask = [0u8, 0, 1, 0, 0, 0, 0, 0, 0, 0];
-        let mut w = vec![0.0f64; 10];
-        keyframe_weights(&mask, 10, 3, &mut w).unwrap();
-        assert_eq!(w[2], 1.0);
-        assert!((w[3] - (-0.5f64).exp()).abs() < 1e-12);
-        assert!((w[5] - (-4.5f64).exp()).abs() < 1e-12);
-        assert_eq!(w[6], 0.0);
-        keyframe_weights(&mask, 10, 0, &mut w).unwrap();
-        assert_eq!(w, mask.iter().map(|&m| m as f64).collect::<Vec<_>>());
+        let mask = arr2(&[[0u8, 0, 1, 0, 0, 0, 0, 0, 0, 0]]);
+        let w: Array2<f64> = keyframe_weights(mask.view(), 3).unwrap();
+        assert_eq!(w[[0, 2]], 1.0);
+        assert!((w[[0, 3]] - (-0.5f64).exp()).abs() < 1e-12);
+        assert!((w[[0, 5]] - (-4.5f64).exp()).abs() < 1e-12);
+        assert_eq!(w[[0, 6]], 0.0);
+        let w0: Array2<f64> = keyframe_weights(mask.view(), 0).unwrap();
+        assert_eq!(w0, mask.mapv(|m| m as f64));
+        let w32: Array2<f32> = keyframe_weights(mask.t().t(), 3).unwrap();
+        assert_eq!(w32.mapv(|x| x as f64), w.mapv(|x| x as f32 as f64));
     }
 }

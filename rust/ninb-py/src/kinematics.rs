@@ -8,6 +8,7 @@
 //! NaN/inf, then the GIL is released for the work. Core errors become
 //! `ninb.errors` classes; a panic becomes pyo3's `PanicException`.
 
+use ndarray::{ArrayView2, ArrayView3, ArrayView4};
 use ninb_core::kinematics as k;
 use ninb_core::rotation::{rot_batch, Real, RotOp};
 use numpy::Element;
@@ -93,10 +94,11 @@ fn fk_forward_t<T: Real + Element>(
         check_finite("local_rot", lrd)?;
         check_finite("root_pos", rpd)?;
         check_finite("offsets", &off.data)?;
-        let mut gp = vec![T::from_f64(0.0); n * j * 3];
-        let mut gr = vec![T::from_f64(0.0); n * j * 4];
-        k::fk_forward(lrd, rpd, &off.data, &parents, &mut gp, &mut gr)?;
-        Ok((gp, gr))
+        let lr = ArrayView3::from_shape((n, j, 4), lrd).expect("shape checked by fk_shapes");
+        let rp = ArrayView2::from_shape((n, 3), rpd).expect("shape checked by fk_shapes");
+        let of = ArrayView2::from_shape((j, 3), &off.data[..]).expect("shape checked by fk_shapes");
+        let (gp, gr) = k::fk_forward(lr, rp, of, &parents)?;
+        Ok((gp.into_raw_vec_and_offset().0, gr.into_raw_vec_and_offset().0))
     })?;
     let mut sp = s.lead.clone();
     sp.extend([j, 3]);
@@ -148,12 +150,13 @@ fn slerp_t<T: Real + Element>(
     let (rot, root) = run(py, move || {
         check_finite("key_rot", &kr.data)?;
         check_finite("key_root", &kt.data)?;
-        let mut rot = vec![T::from_f64(0.0); b * length * j * 4];
-        let mut root = vec![T::from_f64(0.0); b * length * 3];
-        k::slerp_reference(&frames, &kr.data, &kt.data, b, kk, j, length, &mut rot, &mut root)?;
-        Ok((rot, root))
+        let kf = ArrayView2::from_shape((b, kk), &frames[..]).expect("rows of one length");
+        let kr = ArrayView4::from_shape((b, kk, j, 4), &kr.data[..]).expect("shape checked");
+        let kt = ArrayView3::from_shape((b, kk, 3), &kt.data[..]).expect("shape checked");
+        k::slerp_reference(kf, kr, kt, length)
     })?;
-    Ok((to_numpy(py, rot, &[b, length, j, 4])?, to_numpy(py, root, &[b, length, 3])?))
+    Ok((to_numpy(py, rot.into_raw_vec_and_offset().0, &[b, length, j, 4])?,
+        to_numpy(py, root.into_raw_vec_and_offset().0, &[b, length, 3])?))
 }
 
 /// Batched SLERP reference: key_frames (B, K) ints, key_rot (B, K, J, 4),
@@ -182,20 +185,14 @@ fn keyframe_weights(py: Python<'_>, mask: &Bound<'_, PyAny>, window: usize, floa
     let m = owned::<u8>("mask", mask).map_err(|_| shape_error("mask", "expected a uint8 numpy array"))?;
     let t = *m.shape.last().ok_or_else(|| shape_error("mask", "expected shape (..., T), got ()"))?;
     let shape = m.shape.clone();
+    let rows = if t == 0 { 0 } else { m.data.len() / t };
+    let view = ArrayView2::from_shape((rows, t), &m.data[..]).expect("(..., T) rows");
     if float32 {
-        let out = run(py, move || {
-            let mut o = vec![0f32; m.data.len()];
-            k::keyframe_weights(&m.data, t, window, &mut o)?;
-            Ok(o)
-        })?;
-        to_numpy(py, out, &shape)
+        let out = run(py, move || k::keyframe_weights::<f32>(view, window))?;
+        to_numpy(py, out.into_raw_vec_and_offset().0, &shape)
     } else {
-        let out = run(py, move || {
-            let mut o = vec![0f64; m.data.len()];
-            k::keyframe_weights(&m.data, t, window, &mut o)?;
-            Ok(o)
-        })?;
-        to_numpy(py, out, &shape)
+        let out = run(py, move || k::keyframe_weights::<f64>(view, window))?;
+        to_numpy(py, out.into_raw_vec_and_offset().0, &shape)
     }
 }
 

@@ -24,10 +24,11 @@ fn envelope(frames: &[usize], length: usize, window: usize) -> Result<Vec<f64>> 
     let edge = (-4.5f64).exp();
     let mut keep = vec![1.0; length];
     for &f in frames {
-        let mut one = vec![0u8; length];
-        one[f] = 1;
-        let mut wk = vec![0.0f64; length];
-        keyframe_weights(&one, length, window, &mut wk).map_err(|e| RuntimeError::Internal(e.to_string()))?;
+        let mut one = ndarray::Array2::<u8>::zeros((1, length));
+        one[[0, f]] = 1;
+        let wk: ndarray::Array2<f64> =
+            keyframe_weights(one.view(), window).map_err(|e| RuntimeError::Internal(e.to_string()))?;
+        let wk = wk.row(0);
         for t in 0..length {
             keep[t] *= 1.0 - ((wk[t] - edge) / (1.0 - edge)).clamp(0.0, 1.0);
         }

@@ -7,6 +7,7 @@ use crate::keys::Keys;
 use crate::manifest::Manifest;
 use glam::{DMat3, DQuat, DVec3};
 use ninb_core::kinematics::fk_forward;
+use ndarray::{Array2, Array3, ArrayView2};
 
 /// A rotation by `yaw` about +Y through the origin, then a translation by `shift`
 /// (`ninb.Motion.transformed`).
@@ -35,13 +36,21 @@ impl Placement {
     }
 }
 
+/// (world positions `J*3`, global rotations `J*4`) of one pose, `rot` its `J*4` local rotations.
+fn pose_fk(m: &Manifest, rot: Vec<f64>, root: [f64; 3]) -> Result<(Vec<f64>, Vec<f64>)> {
+    let j = m.n_joints;
+    let internal = |e: ninb_core::CoreError| RuntimeError::Internal(format!("forward kinematics: {e}"));
+    let rot = Array3::from_shape_vec((1, j, 4), rot).map_err(|e| RuntimeError::Internal(e.to_string()))?;
+    let offsets = Array2::from_shape_vec((j, 3), m.skeleton.flat_offsets()).map_err(|e| RuntimeError::Internal(e.to_string()))?;
+    let (pos, glob) = fk_forward(rot.view(), ArrayView2::from_shape((1, 3), &root[..]).expect("(1, 3)"), offsets.view(),
+                                 &m.skeleton.parents).map_err(internal)?;
+    Ok((pos.into_raw_vec_and_offset().0, glob.into_raw_vec_and_offset().0))
+}
+
 /// World positions `J*3` of one pose.
 pub fn pose_positions(m: &Manifest, local_rot: &[[f64; 4]], root: &[f64; 3]) -> Result<Vec<f64>> {
-    let j = m.n_joints;
     let rot: Vec<f64> = local_rot.iter().flatten().copied().collect();
-    let (mut pos, mut glob) = (vec![0.0; j * 3], vec![0.0; j * 4]);
-    fk_forward(&rot, root, &m.skeleton.flat_offsets(), &m.skeleton.parents, &mut pos, &mut glob)
-        .map_err(|e| RuntimeError::Internal(format!("forward kinematics: {e}")))?;
+    let (pos, _) = pose_fk(m, rot, *root)?;
     Ok(pos)
 }
 
@@ -85,9 +94,7 @@ pub fn key_features(m: &Manifest, keys: &Keys) -> Result<(Vec<f32>, Vec<f32>)> {
         for q in &pose[1..] {
             unified.extend_from_slice(q);
         }
-        let (mut pos, mut glob) = (vec![0.0; j * 3], vec![0.0; j * 4]);
-        fk_forward(&unified, &[0.0; 3], &m.skeleton.flat_offsets(), &m.skeleton.parents, &mut pos, &mut glob)
-            .map_err(|e| RuntimeError::Internal(format!("forward kinematics: {e}")))?;
+        let (pos, glob) = pose_fk(m, unified, [0.0; 3])?;
         let mut raw = Vec::with_capacity(f);
         raw.extend_from_slice(&pos);
         for g in glob.chunks_exact(4) {

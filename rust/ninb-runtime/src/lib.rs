@@ -231,12 +231,18 @@ impl Runtime {
         };
         let sampled = self.inbetween(&model_keys, &Options { exact: false, ..opts.clone() })?;
         let t = sampled.n_frames();
-        let (mut rot, mut root) = (vec![0.0; t * ju * 4], vec![0.0; t * 3]);
         let frames: Vec<i64> = keys.frames.iter().map(|&f| f as i64).collect();
         let flat_rot: Vec<f64> = keys.local_rot.iter().flatten().copied().collect();
         let flat_root: Vec<f64> = keys.root_pos.iter().flatten().copied().collect();
-        ninb_core::kinematics::slerp_reference(&frames, &flat_rot, &flat_root, 1, k, ju, t, &mut rot, &mut root)
-            .map_err(|e| RuntimeError::Internal(format!("slerp: {e}")))?;
+        let shape = |e: ndarray::ShapeError| RuntimeError::Internal(format!("slerp: {e}"));
+        let (rot, _) = ninb_core::kinematics::slerp_reference(
+            ndarray::ArrayView2::from_shape((1, k), &frames[..]).map_err(shape)?,
+            ndarray::ArrayView4::from_shape((1, k, ju, 4), &flat_rot[..]).map_err(shape)?,
+            ndarray::ArrayView3::from_shape((1, k, 3), &flat_root[..]).map_err(shape)?,
+            t,
+        )
+        .map_err(|e| RuntimeError::Internal(format!("slerp: {e}")))?;
+        let rot = rot.into_raw_vec_and_offset().0;
         let hold: Vec<DQuat> = rot.chunks_exact(4).map(|q| DQuat::from_xyzw(q[0], q[1], q[2], q[3])).collect();
         let model_poses = rig::Poses {
             local_rot: quats(&sampled.local_rot),
