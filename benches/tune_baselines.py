@@ -31,6 +31,8 @@ from typing import Dict, List
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
 #: method -> (guidance field, values); the published or shipped value is among them
 GRID: Dict[str, tuple] = {
     "dps": ("dps_scale", (0.1, 0.25, 0.5, 1.0, 2.0)),
@@ -40,12 +42,14 @@ GRID: Dict[str, tuple] = {
 }
 
 
-def _keys_cm(records: Path, setting: str, method: str, rng: np.random.Generator):
-    """(mean, lo, hi) keyframe error in cm of a row's windows, 95 % bootstrap over windows."""
-    files = sorted(records.glob(f"{setting}__{method}__paper__r0__w*.npz"))
-    err = np.concatenate([np.load(f)["keyframe_error"] for f in files]) * 100.0
-    boots = rng.choice(err, (2000, len(err))).mean(1)
-    return float(err.mean()), float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))
+def _keys_cm(records: Path, setting: str, method: str):
+    """(mean, lo, hi) keyframe error in cm of a row's windows, 95 % bootstrap over windows (as keys_ci.py)."""
+    from keys_ci import load
+    from ninb.eval.scores import percentile_interval, ratio_of_means_draws
+
+    err = load(str(records), setting, method, "paper")["keys"]
+    lo, hi = percentile_interval(ratio_of_means_draws(err, np.ones_like(err), draws=2000, seed=0))
+    return float(err.mean()), lo, hi
 
 
 def main(argv=None) -> int:
@@ -78,7 +82,6 @@ def main(argv=None) -> int:
     ref = load_reference(ev_dir)
     base = pipe.guidance
     out_dir = Path(a.out)
-    rng = np.random.default_rng(0)
     report: Dict[str, dict] = {"split": "val", "model": a.model, "settings": a.settings, "methods": {}}
     for method in a.methods:
         field, values = GRID[method]
@@ -98,7 +101,7 @@ def main(argv=None) -> int:
             row = {field: v}
             for s in a.settings:
                 cell = doc["settings"][s][method]
-                k = _keys_cm(Path(f"{path}.d"), s, method, rng)
+                k = _keys_cm(Path(f"{path}.d"), s, method)
                 row[s] = {"keys_cm": k, "fid": cell["fid"]["mean"], "kid": cell["kid"]["mean"],
                           "real_fid": doc["settings"][s]["real"]["fid"]["mean"],
                           "real_kid": doc["settings"][s]["real"]["kid"]["mean"]}
