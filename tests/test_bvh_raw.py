@@ -7,7 +7,9 @@ import io
 import os
 import re
 import tarfile
+from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -419,34 +421,37 @@ def test_write_failure_keeps_old_file(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["a.bvh"]
 
 
-def test_write_validates_dict():
-    d = read_raw_bytes(SMALL.encode(), "s").to_dict()
-    bad = dict(d, frames=d["frames"][:, :5])
+def test_write_validates_the_fields():
+    r = read_raw_bytes(SMALL.encode(), "s")
     with pytest.raises(ShapeError):
-        _native.format_bvh(bad)
+        _native.format_bvh(replace(r, frames=r.frames[:, :5]))
     with pytest.raises(ShapeError):
-        _native.format_bvh(dict(d, offsets=np.zeros((2, 2))))
+        _native.format_bvh(replace(r, offsets=np.zeros((2, 2))))
     with pytest.raises(ShapeError):
-        _native.format_bvh(dict(d, end_sites=[None]))
-    with pytest.raises(NinbValueError):
-        _native.format_bvh(dict(d, channels=[SIX, ["Zrotation", "Wrotation", "Yrotation"]]))
-    with pytest.raises(NinbValueError):
-        _native.format_bvh({k: v for k, v in d.items() if k != "names"})
+        _native.format_bvh(replace(r, end_sites=[None]))
+    with pytest.raises(NinbValueError, match="raw.channels"):
+        _native.format_bvh(replace(r, channels=[SIX, ["Zrotation", "Wrotation", "Yrotation"]]))
+    with pytest.raises(NinbValueError, match="no field 'names'"):
+        _native.format_bvh(SimpleNamespace(**{k: v for k, v in vars(r).items() if k != "names"}))
     with pytest.raises(BvhError):
-        _native.format_bvh(dict(d, names=["Hips", ""]))
+        _native.format_bvh(replace(r, names=["Hips", ""]))
     with pytest.raises(BvhError):
-        _native.format_bvh(dict(d, names=["Hips", "a\nb"]))
+        _native.format_bvh(replace(r, names=["Hips", "a\nb"]))
     with pytest.raises(BvhError):
-        _native.format_bvh(dict(d, channels=[SIX, ["Zrotation", "Zrotation", "Yrotation"]]))
+        _native.format_bvh(replace(r, channels=[SIX, ["Zrotation", "Zrotation", "Yrotation"]]))
     with pytest.raises(BvhError):
-        _native.format_bvh(dict(d, frame_time=0.0))
+        _native.format_bvh(replace(r, frame_time=0.0))
     with pytest.raises(BvhError):
-        _native.format_bvh(dict(d, offsets=np.full((2, 3), np.inf)))
+        _native.format_bvh(replace(r, offsets=np.full((2, 3), np.inf)))
     with pytest.raises((BvhError, NinbValueError)):
-        _native.format_bvh(dict(d, parents=np.array([-1, 1])))
-    # lists and float32 are accepted
-    out = _native.format_bvh(dict(d, frames=d["frames"].astype(np.float32).tolist()))
+        _native.format_bvh(replace(r, parents=np.array([-1, 1])))
+    # lists and float32 are accepted, and so is what the native reader returns
+    out = _native.format_bvh(replace(r, frames=r.frames.astype(np.float32).tolist()))
     assert out.startswith("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n")
+    native = _native.read_bvh(SMALL.encode(), name="s")
+    assert type(native).__name__ == "RawBvh" and _native.format_bvh(native) == format_raw(r)
+    with pytest.raises(AttributeError):
+        native.frame_time = 1.0  # read-only
 
 
 def test_parents_must_be_depth_first():
@@ -454,15 +459,13 @@ def test_parents_must_be_depth_first():
         "HIERARCHY\nROOT R\n{\nOFFSET 0 0 0\nCHANNELS 0\nJOINT A\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\n"
         "JOINT B\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\n}\nMOTION\nFrames: 0\nFrame Time: 1\n"
     )
-    d = read_raw_bytes(text.encode(), "t").to_dict()
-    assert d["frames"].shape == (0, 0)
-    d["names"].append("C")
-    d["parents"] = np.array([-1, 0, 0, 1])  # C under A after B's subtree: not file order
-    d["offsets"] = np.zeros((4, 3))
-    d["channels"].append([])
-    d["end_sites"].append(None)
+    r = read_raw_bytes(text.encode(), "t")
+    assert r.frames.shape == (0, 0)
+    # C under A after B's subtree: not file order
+    r = replace(r, names=[*r.names, "C"], parents=np.array([-1, 0, 0, 1]), offsets=np.zeros((4, 3)),
+                channels=[*r.channels, []], end_sites=[*r.end_sites, None])
     with pytest.raises(BvhError, match="depth-first"):
-        _native.format_bvh(d)
+        _native.format_bvh(r)
 
 
 def test_iter_tar_xz(tmp_path):

@@ -59,20 +59,41 @@ def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np
     """-> (B,)."""
 
 # --- bvh ---
-# A raw BVH dict: {"names": list[str], "parents": int32 (J,), "offsets": float64 (J, 3),
-#   "channels": list[list[str]], "end_sites": list[None | tuple[float, float, float]],
-#   "frame_time": float, "frames": float64 (T, C)}. Errors: ninb.errors.BvhError.
+# Errors: ninb.errors.BvhError (.path, .line); a malformed RawBvh argument: ShapeError / NinbValueError.
 from typing import Any, Optional, Sequence, Tuple
 
-def read_bvh(source: str | bytes, *, name: Optional[str] = None) -> dict[str, Any]:
+class RawBvh:
+    """A BVH file as written (read-only; ``ninb.io.raw.RawBvh`` is the public, editable one). The
+    writers take any object with these fields."""
+    names: list[str]
+    parents: NDArray[np.int32]  # (J,), -1 for a ROOT
+    offsets: NDArray[np.float64]  # (J, 3)
+    channels: list[list[str]]
+    end_sites: list[Optional[Tuple[float, float, float]]]
+    frame_time: float
+    frames: NDArray[np.float64]  # (T, C)
+
+class BvhMotion:
+    """The arrays of a Motion (read-only; ``ninb.io.bvh`` wraps them)."""
+    names: list[str]
+    parents: NDArray[np.int32]
+    offsets: NDArray[np.float64]
+    end_sites: list[Optional[NDArray[np.float64]]]
+    channels: list[list[str]]
+    prefix: list[Tuple[str, NDArray[np.float64], list[str]]]  # the nodes above the first joint
+    root_offset: NDArray[np.float64]
+    local_rot: NDArray[np.float64]  # (T, J, 4)
+    root_pos: NDArray[np.float64]  # (T, 3)
+    euler_alt: Optional[NDArray[np.bool_]]  # (T, J)
+    fps: float
+    scale: float
+
+def read_bvh(source: str | bytes, *, name: Optional[str] = None) -> RawBvh:
     """A path, or BVH bytes named ``name`` in errors."""
-def read_bvh_many(sources: Sequence[str | Tuple[str, bytes]]) -> list[dict[str, Any]]:
+def read_bvh_many(sources: Sequence[str | Tuple[str, bytes]]) -> list[RawBvh]:
     """Paths or (name, bytes) pairs, parsed in parallel."""
-def write_bvh(path: str, raw: dict[str, Any], *, overwrite: bool = False) -> None: ...
-def format_bvh(raw: dict[str, Any]) -> str: ...
-# A Motion dict (ninb.io.bvh wraps it): {"names", "parents", "offsets", "end_sites", "channels",
-#   "prefix": list[(name, offset, channels)], "root_offset", "local_rot": (T, J, 4), "root_pos": (T, 3),
-#   "euler_alt": None | bool (T, J), "fps", "scale"}.
-def bvh_motion(source: str | bytes, scale: float, *, name: Optional[str] = None) -> dict[str, Any]: ...
-def bvh_motion_many(paths: Sequence[str], scale: float, *, threads: Optional[int] = None) -> list[dict[str, Any]]: ...
-def bvh_motion_from_raw(raw: dict[str, Any], scale: float, *, file: str) -> dict[str, Any]: ...
+def write_bvh(path: str, raw: Any, *, overwrite: bool = False) -> None: ...
+def format_bvh(raw: Any) -> str: ...
+def bvh_motion(source: str | bytes, scale: float, *, name: Optional[str] = None) -> BvhMotion: ...
+def bvh_motion_many(paths: Sequence[str], scale: float, *, threads: Optional[int] = None) -> list[BvhMotion]: ...
+def bvh_motion_from_raw(raw: Any, scale: float, *, file: str) -> BvhMotion: ...

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numbers
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, List, Optional, Sequence, Union
 
 import numpy as np
 
@@ -52,21 +52,20 @@ def _pos_channels(chans: Sequence[str]) -> List[tuple]:
     return [(k, _AXES[c[0].upper()]) for k, c in enumerate(chans) if c.lower().endswith("position")]
 
 
-def _wrap(d: Dict[str, Any], name: str) -> Motion:
-    """The Motion of a native ``bvh_motion*`` dict (arrays are used as they are)."""
+def _wrap(m: Any, name: str) -> Motion:
+    """The Motion of a native ``BvhMotion`` (arrays are used as they are)."""
     sk = Skeleton(
-        names=d["names"],
-        parents=d["parents"],
-        offsets=d["offsets"],
-        end_sites=d["end_sites"],
-        channels=d["channels"],
-        bvh_prefix=[BvhNode(n, off, ch) for n, off, ch in d["prefix"]],
-        bvh_root_offset=d["root_offset"],
+        names=m.names,
+        parents=m.parents,
+        offsets=m.offsets,
+        end_sites=m.end_sites,
+        channels=m.channels,
+        bvh_prefix=[BvhNode(n, off, ch) for n, off, ch in m.prefix],
+        bvh_root_offset=m.root_offset,
     )
-    scale = d["scale"]
-    units = "m" if abs(scale - 1.0) > 1e-12 else "file"
-    return Motion(sk, d["local_rot"], d["root_pos"], fps=d["fps"], scale=scale, units=units, name=name,
-                  bvh_euler_alt=d["euler_alt"])
+    units = "m" if abs(m.scale - 1.0) > 1e-12 else "file"
+    return Motion(sk, m.local_rot, m.root_pos, fps=m.fps, scale=m.scale, units=units, name=name,
+                  bvh_euler_alt=m.euler_alt)
 
 
 def _one_rig(load: Callable[[], Any], hierarchy: Callable[[str], RawBvh]) -> Any:
@@ -94,7 +93,7 @@ def motion_from_raw(raw: RawBvh, scale: float = DEFAULT_SCALE, path: Optional[st
     :class:`~ninb.errors.RigHierarchyError` naming them.
     """
     where = path or name or "<bvh>"
-    return _one_rig(lambda: _wrap(_native.bvh_motion_from_raw(raw.to_dict(), _scale(scale), file=where), name),
+    return _one_rig(lambda: _wrap(_native.bvh_motion_from_raw(raw._for_native(), _scale(scale), file=where), name),
                     lambda _: raw)
 
 
@@ -211,8 +210,8 @@ def load_bvh_many(paths: Sequence[PathLike], scale: float = DEFAULT_SCALE, threa
     ps = [os.fspath(p) for p in paths]
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise NinbValueError(f"threads: expected a positive int or None, got {threads!r}")
-    dicts = _one_rig(lambda: _native.bvh_motion_many(ps, _scale(scale), threads=threads), read_raw)
-    return [_wrap(d, Path(p).stem) for p, d in zip(ps, dicts)]
+    loaded = _one_rig(lambda: _native.bvh_motion_many(ps, _scale(scale), threads=threads), read_raw)
+    return [_wrap(m, Path(p).stem) for p, m in zip(ps, loaded)]
 
 
 def save_bvh(motion: Motion, path: PathLike, overwrite: bool = False) -> None:

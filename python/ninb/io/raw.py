@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import tarfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -71,30 +71,25 @@ class RawBvh:
 
     # -- construction -------------------------------------------------
     @classmethod
-    def from_dict(cls, d: Dict[str, Any]) -> "RawBvh":
+    def of(cls, raw: Any) -> "RawBvh":
+        """The RawBvh of any object with these fields (what ``ninb._native.read_bvh`` returns),
+        converted to their types."""
         return cls(
-            names=list(d["names"]),
-            parents=np.asarray(d["parents"], dtype=np.int32),
-            offsets=np.asarray(d["offsets"], dtype=np.float64),
-            channels=[list(c) for c in d["channels"]],
-            end_sites=[_end_site(e) for e in d["end_sites"]],
-            frame_time=float(d["frame_time"]),
-            frames=np.asarray(d["frames"], dtype=np.float64),
+            names=list(raw.names),
+            parents=np.asarray(raw.parents, dtype=np.int32),
+            offsets=np.asarray(raw.offsets, dtype=np.float64),
+            channels=[list(c) for c in raw.channels],
+            end_sites=[_end_site(e) for e in raw.end_sites],
+            frame_time=float(raw.frame_time),
+            frames=np.asarray(raw.frames, dtype=np.float64),
         )
 
-    def to_dict(self) -> Dict[str, Any]:
-        frames = np.asarray(self.frames, dtype=np.float64)
+    def _for_native(self) -> "RawBvh":
+        """Itself, with an empty 1-D ``frames`` read as (0, C), for the native writer."""
+        frames = np.asarray(self.frames)
         if frames.ndim == 1 and frames.size == 0:
-            frames = frames.reshape(0, self.n_channels)
-        return {
-            "names": list(self.names),
-            "parents": np.asarray(self.parents, dtype=np.int32),
-            "offsets": np.asarray(self.offsets, dtype=np.float64),
-            "channels": [list(c) for c in self.channels],
-            "end_sites": [_end_site(e) for e in self.end_sites],
-            "frame_time": float(self.frame_time),
-            "frames": frames,
-        }
+            return replace(self, frames=frames.reshape(0, self.n_channels))
+        return self
 
     # -- sizes --------------------------------------------------------
     @property
@@ -149,7 +144,9 @@ class RawBvh:
         return [start + i for i, c in enumerate(self.channels[j]) if c in _ROTATIONS]
 
     def copy(self) -> "RawBvh":
-        return RawBvh.from_dict({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.to_dict().items()})
+        return replace(self, names=list(self.names), parents=np.array(self.parents, dtype=np.int32),
+                       offsets=np.array(self.offsets, dtype=np.float64), channels=[list(c) for c in self.channels],
+                       end_sites=list(self.end_sites), frames=np.array(self.frames, dtype=np.float64))
 
 
 def _fspath(path: PathLike) -> str:
@@ -159,25 +156,25 @@ def _fspath(path: PathLike) -> str:
 def read_raw(path: PathLike) -> RawBvh:
     """Reads one BVH file. Raises :class:`BvhError` (with ``.path``) for a
     missing file, a directory or any syntax problem (with ``.line``)."""
-    return RawBvh.from_dict(_native.read_bvh(_fspath(path)))
+    return RawBvh.of(_native.read_bvh(_fspath(path)))
 
 
 def read_raw_bytes(data: Union[bytes, bytearray, memoryview], name: str = "<bytes>") -> RawBvh:
     """Parses BVH bytes; ``name`` is reported in errors."""
     if not isinstance(data, bytes):
         data = bytes(data)
-    return RawBvh.from_dict(_native.read_bvh(data, name=name))
+    return RawBvh.of(_native.read_bvh(data, name=name))
 
 
 def read_raw_many(paths: Sequence[PathLike]) -> List[RawBvh]:
     """Reads many files in parallel (Rust threads, GIL released). On failure
     raises the :class:`BvhError` of the first failing file in input order."""
-    return [RawBvh.from_dict(d) for d in _native.read_bvh_many([_fspath(p) for p in paths])]
+    return [RawBvh.of(d) for d in _native.read_bvh_many([_fspath(p) for p in paths])]
 
 
 def read_raw_many_bytes(items: Sequence[Tuple[str, bytes]]) -> List[RawBvh]:
     """Parses many ``(name, bytes)`` pairs in parallel."""
-    return [RawBvh.from_dict(d) for d in _native.read_bvh_many([(str(n), bytes(b)) for n, b in items])]
+    return [RawBvh.of(d) for d in _native.read_bvh_many([(str(n), bytes(b)) for n, b in items])]
 
 
 def iter_tar_xz(path: PathLike) -> Iterator[Tuple[str, bytes]]:
@@ -204,17 +201,13 @@ def iter_tar_xz(path: PathLike) -> Iterator[Tuple[str, bytes]]:
         yield name, members.pop(name)
 
 
-def _as_dict(raw: Union[RawBvh, Dict[str, Any]]) -> Dict[str, Any]:
-    return raw.to_dict() if isinstance(raw, RawBvh) else raw
-
-
-def format_raw(raw: Union[RawBvh, Dict[str, Any]]) -> str:
+def format_raw(raw: RawBvh) -> str:
     """The BVH text :func:`write_raw` would write."""
-    return _native.format_bvh(_as_dict(raw))
+    return _native.format_bvh(raw._for_native())
 
 
-def write_raw(raw: Union[RawBvh, Dict[str, Any]], path: PathLike, overwrite: bool = False) -> None:
+def write_raw(raw: RawBvh, path: PathLike, overwrite: bool = False) -> None:
     """Writes a BVH file atomically (temp file + rename), LF line endings,
     6-decimal values. Refuses to replace an existing file unless
     ``overwrite=True`` (:class:`BvhError` naming the file)."""
-    _native.write_bvh(_fspath(path), _as_dict(raw), overwrite=bool(overwrite))
+    _native.write_bvh(_fspath(path), raw._for_native(), overwrite=bool(overwrite))
