@@ -5,8 +5,7 @@
 
 ``RUN.json.d``: the per-window record folder of ``ninb eval --protocol standard ... --out RUN.json``
 (the ``paper`` rows of repeat 0, or with ``--variant refine`` their refined siblings). Each window's clip comes from the prepared data's manifest, so
-the dataset-1 takes inside the union's test split (issue 12: "dataset-1 test takes, seen contents,
-new takes") are scored from the same samples as the whole table, per content too.
+the dataset-1 takes inside the union's test split (seen contents, new takes) are scored from the same samples as the whole table, per content too.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Interrupt ``ninb inbetween --preview`` at random moments and check that every time there is
-either no output set or a complete one (issue 18, item 5).
+either no output set or a complete one.
 
 For each signal (SIGINT, SIGKILL) the script starts the command ``--trials`` times and sends the
 signal after a delay drawn uniformly (seeded) from the duration of an uninterrupted run (the median
