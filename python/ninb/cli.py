@@ -161,12 +161,6 @@ class _HelpFormatter(argparse.HelpFormatter):
         return text
 
 
-def _methods() -> Sequence[str]:
-    from .guidance.registry import METHODS
-
-    return METHODS
-
-
 def _add_demo(sub: Any) -> None:
     d = sub.add_parser("demo", help=COMMANDS["demo"][0], description=COMMANDS["demo"][0])
     d.add_argument("--model", default="bandai-small", help="shipped model name or model folder")

@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Union
 
-import numpy as np
 
 from ..errors import KeyframeError
 from ..skeleton import Skeleton
@@ -167,7 +166,3 @@ class JointMap:
         """Optional roles this map leaves out."""
         return [r for r in ROLES if r not in self.roles]
 
-    def index_array(self, skeleton: Skeleton) -> np.ndarray:
-        """(len(ROLES),) joint index per role, ``-1`` where the map leaves it out."""
-        idx = self.indices(skeleton)
-        return np.array([idx.get(r, -1) for r in ROLES], dtype=np.int64)

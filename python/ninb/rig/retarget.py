@@ -106,10 +106,6 @@ class _Target:
         return v
 
 
-def _first_common(options: Sequence[str], a: Dict[str, int], b: Dict[str, int]) -> Optional[str]:
-    return next((r for r in options if r in a and r in b), None)
-
-
 def retarget(motion: Motion, target: Union[Skeleton, Motion], source_map: Optional[JointMap] = None,
              target_map: Optional[JointMap] = None, hold: Optional[np.ndarray] = None) -> Motion:
     """``motion`` on the skeleton of ``target`` (a Skeleton, or a Motion whose fps, scale and
