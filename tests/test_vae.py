@@ -338,7 +338,7 @@ def _check_padding(model, cache, cfg, frames, valid, g):
         x[1, 20:30] += 0.3 * torch.randn_like(x[1, 20:30])
         real[k] = x.clamp(0, 1) if k == "contacts" else x
     moved = vae_losses(model, real, cfg, frames, g, sample=False)
-    for k in ("rot", "ori", "pos", "trans", "contact", "vel", "acc", "root_vel", "root_acc"):
+    for k in ("rot", "ori", "pos", "trans", "contact", "vel", "acc", "detail", "root_vel", "root_acc"):
         assert float(moved[k]) != pytest.approx(float(base[k]), rel=1e-6), k
 
 
@@ -626,3 +626,70 @@ def test_light_decode_keeps_the_loss_fields(data):
     assert "local_mats" not in light and "world_pos" not in light
     for k in ("rel_pos", "glob_mats", "root_mats", "root_pos"):
         assert torch.equal(light[k], full[k])
+
+
+def test_train_vae_more_bands_start_from_the_kept_decoder(tmp_path):
+    """``--init DIR --bandwidth N``: a decoder given more time-encoding bands than the kept one's
+    decodes the same motion before training (the added bands start at zero weight), then learns
+    them; a resumed run keeps the bands; fewer bands than ``--init``'s are refused naming the flag."""
+    from ninb.train.vae import train_vae
+
+    data_dir = _prepared(tmp_path, (0.34, 0.33, 0.33))
+    base = VAETrainConfig(preset="tiny", max_steps=2, eval_every=100, batch=8, crop=32, threads=1, minutes=5.0)
+    train_vae(data_dir, tmp_path / "first", base, progress=False)
+    kept = MotionVAE.from_pretrained(tmp_path / "first" / "best")
+    bands = kept.config.bandwidth + 1
+    wide = MotionVAENet(VAEConfig(**{**kept.config.to_dict(), "bandwidth": bands}))
+    wide.load_state_dict(wide.widened_state(kept.net.state_dict(), kept.config.bandwidth))
+    z, frames = torch.randn(3, kept.latent_dim), torch.linspace(0, 127, 50)
+    with torch.no_grad():
+        a, b = kept.net.decode(z, frames), wide.decode(z, frames)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    cfg = VAETrainConfig(**{**base.__dict__, "decoder_only": True, "bandwidth": bands, "lr": 1e-2})
+    train_vae(data_dir, tmp_path / "wide", cfg, progress=False, init=tmp_path / "first" / "best")
+    new = MotionVAE.from_pretrained(tmp_path / "wide" / "best")
+    assert new.config.bandwidth == bands
+    added = new.net.local_layers[0].w_t.weight[:, 2 * kept.config.bandwidth:]
+    assert added.abs().max() > 0, "the added bands did not train"
+    train_vae(data_dir, tmp_path / "wide", VAETrainConfig(**{**cfg.__dict__, "bandwidth": None, "max_steps": 3}),
+              resume=True, progress=False, init=tmp_path / "first" / "best")
+    assert MotionVAE.from_pretrained(tmp_path / "wide" / "last").config.bandwidth == bands
+    with pytest.raises(CheckpointError, match="--bandwidth: .* fewer bands"):
+        train_vae(data_dir, tmp_path / "narrow", VAETrainConfig(**{**cfg.__dict__, "bandwidth": bands - 2}),
+                  progress=False, init=tmp_path / "first" / "best")
+
+
+def test_detail_term_is_the_gap_in_mean_jerk_per_joint_and_span(data):
+    """``detail``: per joint and span of ``detail_span`` jerk frames inside the real frames,
+    |mean jerk of the decoded - of the real positions| (float64 reference), averaged; a span of the
+    whole window is one amount per window and joint."""
+    from ninb.ops.fk import positions_from_global
+
+    torch.manual_seed(0)
+    model = MotionVAE.from_preset("tiny", data["skeleton"], data["stats"]).eval()
+    valid = torch.tensor([128, 90, 128, 40])
+    f = place_batch(model, window_cache(model, data["q"], data["r"], valid), torch.tensor([0, 10, 50, 2]))
+    with torch.no_grad():
+        mu, _ = model.net.encode(f["lx"], f["gx"])
+        out = model.net.decode(mu, torch.arange(128).float())
+        p = positions_from_global(out["rot6"], model.offsets, model.parents).double().numpy()
+    g = f["pos"].double().numpy()
+    n = valid.numpy()
+
+    def jerk(x, b):  # (T_b - 3, J) over the real frames of window b
+        y = x[b, : n[b]]
+        return np.abs(y[3:] - 3 * y[2:-1] + 3 * y[1:-2] - y[:-3]).sum(-1)
+
+    for span in (9, 125):
+        gaps = []
+        for b in range(len(n)):
+            jp, jg = jerk(p, b), jerk(g, b)
+            for s in range(len(jp) - span + 1):
+                gaps.append(np.abs(jp[s:s + span].mean(0) - jg[s:s + span].mean(0)))
+        want = np.mean(np.concatenate(gaps))
+        cfg = VAETrainConfig(preset="tiny", detail_span=span)
+        with torch.no_grad():
+            got = vae_losses(model, f, cfg, None, torch.Generator().manual_seed(0), sample=False)["detail"]
+        assert float(got) == pytest.approx(want, rel=1e-4), span
+        assert want > 0

@@ -185,11 +185,18 @@ def _add_train(sub: Any) -> Any:
     tv.add_argument("--decoder-only", action="store_true",
                     help="with --init: train the decoder only; the encoder and the latent statistics stay --init's, "
                          "so a DiT trained on its latents still fits")
+    tv.add_argument("--bandwidth", type=int_in(1, 64), default=None,
+                    help="time-encoding bands of the decoder (default: the preset's, or --init's); with --init, "
+                         "added bands start at zero weight, so training starts from --init's motion")
     tv.add_argument("--crop", type=int_in(3), default=dv["crop"], help="contiguous frames decoded per window and step")
     for name, text in (("w_rot", "root-relative joint rotations (geodesic, rad)"), ("w_pos", "joint positions (L1, m)"),
-                       ("w_vel", "joint velocities (L1, m/frame)"), ("w_acc", "joint accelerations (L1, m/frame^2)")):
+                       ("w_vel", "joint velocities (L1, m/frame)"), ("w_acc", "joint accelerations (L1, m/frame^2)"),
+                       ("w_detail", "gap between the decoded and the real mean jerk per joint and span of "
+                                    "--detail-span frames (L1, m/frame^3)")):
         tv.add_argument("--" + name.replace("_", "-"), type=float_in(0.0), default=dv[name],
                         help=f"loss weight of the {text}")
+    tv.add_argument("--detail-span", type=int_in(1), default=dv["detail_span"],
+                    help="frames of jerk each detail span averages (a window's worth: one amount per window)")
     tv.set_defaults(fn=_cmd_train_vae)
     tl = train.add_parser("ldm", help="train the latent diffusion denoiser")
     _add_train_options(tl, LDMTrainConfig)

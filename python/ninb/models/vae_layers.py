@@ -239,6 +239,20 @@ class MotionVAENet(nn.Module):
             "contacts": out[..., 9:],
         }
 
+    def widened_state(self, state: Dict[str, torch.Tensor], bandwidth: int) -> Dict[str, torch.Tensor]:
+        """``state`` of a net of this config but ``bandwidth`` (at most this net's) time-encoding
+        bands, as this net's state: the added bands' columns of every ``w_t`` are zero, so the
+        decoder computes the same function of (z, t) and training starts from it."""
+        if bandwidth > self.cfg.bandwidth:
+            raise ValueError(f"bandwidth {bandwidth} is more than this decoder's {self.cfg.bandwidth}")
+        out = dict(state)
+        for k, v in state.items():
+            if k.endswith(".w_t.weight"):
+                w = v.new_zeros(v.shape[0], 2 * self.cfg.bandwidth)
+                w[:, : 2 * bandwidth] = v  # bands are interleaved (sin, cos) per frequency, lowest first
+                out[k] = w
+        return out
+
     def parameter_count(self) -> Dict[str, int]:
         enc = sum(p.numel() for m in (self.local_encoder, self.global_encoder) for p in m.parameters())
         total = sum(p.numel() for p in self.parameters())

@@ -16,6 +16,8 @@ term averaged over real frames only (padded tails, ``valid``, weigh nothing):
 - L1 of the per-frame first and second differences of the joint positions (w_vel, w_acc, in
   metres per frame and per frame squared) and of the root translation (w_root_vel, w_root_acc):
   the decoded motion must move like the data, so the decoder adds no wobble of its own;
+- the L1 gap between the decoded and the real mean jerk per joint over each span of
+  ``detail_span`` frames (w_detail, off by default): detail asked for in amount, not in phase;
 - a KL term whose weight ramps linearly from 0 over the first ``kl_warmup`` of training.
 
 Validation decodes whole windows at a fixed draw of placements; the best-on-validation
@@ -64,6 +66,10 @@ class VAETrainConfig(StrictConfig):
     """Options of ``ninb train vae`` (checked on construction; the CLI's defaults are these)."""
 
     preset: str = option("small", choices=tuple(VAE_PRESETS))
+    # the decoder's time-encoding bands (top frequency 2^(n-1) rad per unit of t); None: the
+    # preset's, or with ``init`` init's. More bands than init's start at zero weight (the same
+    # decoded motion), so a decoder-only run can learn detail above init's top frequency
+    bandwidth: Optional[int] = option(None, lo=1, hi=64)
     batch: int = option(32, lo=1, hi=1_000_000)
     lr: float = option(1e-3, lo=0.0, lo_open=True)
     weight_decay: float = option(1e-4, lo=0.0)
@@ -77,6 +83,14 @@ class VAETrainConfig(StrictConfig):
     w_contact: float = option(0.1, lo=0.0)
     w_vel: float = option(10.0, lo=0.0)
     w_acc: float = option(10.0, lo=0.0)
+    # weight of the detail term: per joint and span of frames, the L1 gap between the mean jerk of
+    # the decoded and of the real positions (m/frame^3). The velocity and acceleration terms score
+    # errors, whose least-L1 answer to detail the latent does not pin down is none at all; this
+    # term asks for as much detail as the real motion has, in whatever phase
+    w_detail: float = option(0.0, lo=0.0)
+    # frames of jerk each detail span averages: the amount is matched per span, so the detail
+    # lands where the motion has it (a span of the whole window lets it pile up at the edges)
+    detail_span: int = option(9, lo=1, hi=100_000)
     w_root_vel: float = option(1.0, lo=0.0)
     w_root_acc: float = option(1.0, lo=0.0)
     kl_weight: float = option(1e-5, lo=0.0)
@@ -156,6 +170,20 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
     def d2(x: torch.Tensor) -> torch.Tensor:
         return x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
 
+    m3 = m2[:, 1:] * m2[:, :-1]
+    span = min(cfg.detail_span, max(m3.shape[1], 1))
+
+    def span_jerk(x: torch.Tensor) -> torch.Tensor:
+        """(B, N, J, 3) -> (B, S, J): the mean jerk of each span of ``span`` jerk frames."""
+        j = (x[:, 3:] - 3 * x[:, 2:-1] + 3 * x[:, 1:-2] - x[:, :-3]).abs().sum(-1) * m3.unsqueeze(-1)
+        return j.unfold(1, span, 1).mean(-1)
+
+    def detail() -> torch.Tensor:
+        if m3.shape[1] < span or span < 1:
+            return p_pos.new_zeros(())
+        whole = (m3.unfold(1, span, 1).amin(-1) > 0).float()  # spans inside the real frames
+        return _masked_mean((span_jerk(p_pos) - span_jerk(g_pos)).abs(), whole)
+
     kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
     return {
         "rot": _masked_mean(geodesic_angle(p_glob[:, :, 1:], g_glob[:, :, 1:]), m),
@@ -165,6 +193,7 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
         "contact": _masked_mean(F.binary_cross_entropy_with_logits(out["contacts"], g_con, reduction="none"), m),
         "vel": _masked_mean((d1(p_pos) - d1(g_pos)).abs(), m1),
         "acc": _masked_mean((d2(p_pos) - d2(g_pos)).abs(), m2),
+        "detail": detail(),
         "root_vel": _masked_mean((d1(p_trans) - d1(g_trans)).abs(), m1),
         "root_acc": _masked_mean((d2(p_trans) - d2(g_trans)).abs(), m2),
         "kl": kl,
@@ -177,7 +206,7 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
 def _total(l: Dict[str, torch.Tensor], cfg: VAETrainConfig, kl_w: float) -> torch.Tensor:
     return (cfg.w_rot * l["rot"] + cfg.w_ori * l["ori"] + cfg.w_pos * l["pos"] + cfg.w_trans * l["trans"]
             + cfg.w_contact * l["contact"] + cfg.w_vel * l["vel"] + cfg.w_acc * l["acc"]
-            + cfg.w_root_vel * l["root_vel"] + cfg.w_root_acc * l["root_acc"] + kl_w * l["kl"])
+            + cfg.w_detail * l["detail"] + cfg.w_root_vel * l["root_vel"] + cfg.w_root_acc * l["root_acc"] + kl_w * l["kl"])
 
 
 @torch.no_grad()
@@ -225,13 +254,25 @@ def _initial_vae(init, cfg: VAETrainConfig, train: WindowDataset) -> MotionVAE:
         model = MotionVAE.from_pretrained(init)
     except NinbError as e:
         raise CheckpointError(f"--init: {e}") from None
-    want = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement).config.to_dict()
-    diff = config_difference(model.config.to_dict(), want)
+    bands = model.config.bandwidth if cfg.bandwidth is None else cfg.bandwidth
+    if bands < model.config.bandwidth:
+        raise CheckpointError(f"--bandwidth: {bands} is fewer bands than --init's {model.config.bandwidth}; "
+                              "a decoder can be given more bands, not fewer")
+    want = _preset_vae(cfg, train, bands).config.to_dict()
+    diff = config_difference({**model.config.to_dict(), "bandwidth": bands}, want)
     if diff:
         raise CheckpointError(f"--init: {init} is a different VAE: {diff}")
     if not train.skeleton.same_as(model.skeleton):
         raise CheckpointError(f"--init: {init} has another skeleton than the dataset's")
     return model
+
+
+def _preset_vae(cfg: VAETrainConfig, train: WindowDataset, bandwidth: Optional[int] = None) -> MotionVAE:
+    """A fresh VAE of the preset, the dataset's skeleton and statistics, and ``bandwidth`` bands
+    (default: ``cfg.bandwidth``, else the preset's)."""
+    bands = cfg.bandwidth if bandwidth is None else bandwidth
+    extra = {} if bands is None else {"bandwidth": bands}
+    return MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement, **extra)
 
 
 def encoder_parameters(model: MotionVAE) -> list:
@@ -258,9 +299,18 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
     log = make_logger(out, "vae", write=ranks.main)
     torch.manual_seed(cfg.seed)
     file_scale = float(train.manifest.get("file_scale", 1.0))
-    model = MotionVAE.from_preset(cfg.preset, train.skeleton, train.stats, placement=cfg.placement)
-    if start is not None:
-        model.load_state_dict(start.state_dict())  # weights and every statistic buffer
+    last: Optional[MotionVAE] = MotionVAE.from_pretrained(out / "last") if resuming else None
+    # the bands of the run being resumed, else the asked ones, else init's, else the preset's
+    bands = (last.config.bandwidth if last is not None else cfg.bandwidth if cfg.bandwidth is not None
+             else start.config.bandwidth if start is not None else None)
+    model = _preset_vae(cfg, train, bands)
+    if start is not None:  # weights and every statistic buffer
+        state = start.state_dict()
+        if start.config.bandwidth != model.config.bandwidth:
+            net = {k[len("net."):]: v for k, v in state.items() if k.startswith("net.")}
+            widened = model.net.widened_state(net, start.config.bandwidth)
+            state = {**state, **{"net." + k: v for k, v in widened.items()}}
+        model.load_state_dict(state)
         log.info(f"started from {init}" + (" (decoder only)" if cfg.decoder_only else ""))
     model.file_scale = file_scale
     model.to(ranks.device)
@@ -271,9 +321,7 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
                             weight_decay=cfg.weight_decay)
     step, offset, best = 0, 0.0, float("inf")
     gen = torch.Generator().manual_seed(cfg.seed)
-    last: Optional[MotionVAE] = None
-    if resuming:
-        last = MotionVAE.from_pretrained(out / "last")
+    if last is not None:
         model.net.load_state_dict(last.net.state_dict())
         # every statistic its weights were trained with (a decoder-only run keeps its latent ones)
         for k in ("local_mean", "local_std", "global_mean", "global_std", "latent_mean", "latent_std"):
