@@ -60,8 +60,9 @@ def mpjpe(pos: NDArray[np.floating], gt_pos: NDArray[np.floating]) -> NDArray[np
 
 # --- bvh ---
 # Errors: ninb.errors.BvhError (.path, .line); a malformed RawBvh argument: ShapeError / NinbValueError.
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Optional, Sequence, Tuple, final
 
+@final
 class RawBvh:
     """A BVH file as written (read-only; ``ninb.io.raw.RawBvh`` is the public, editable one). The
     writers take any object with these fields."""
@@ -73,6 +74,7 @@ class RawBvh:
     frame_time: float
     frames: NDArray[np.float64]  # (T, C)
 
+@final
 class BvhMotion:
     """The arrays of a Motion (read-only; ``ninb.io.bvh`` wraps them)."""
     names: list[str]
