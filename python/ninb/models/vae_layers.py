@@ -15,7 +15,9 @@ piecewise linear in t, so each unit that crosses zero puts a kink into the decod
 jerk spike); ``silu`` (format 2, the default) is smooth, so D(z, t) is smooth in t and its
 velocity and acceleration, which the v2 losses supervise, are continuous. The encoding's top
 frequency, 2^(bandwidth-1) rad per unit of t, is 4.8 Hz at bandwidth 7 on a 128-frame window at
-30 fps; 2.5 % of the real joint-position power lies above it, so the bandwidth stays.
+30 fps; 2.5 % of the real joint-position power lies above it. An eighth band alone does not bring the
+detail back (a decoder-only fine-tune with it kept 0.61x the real jerk, as without it); the loss does
+(``ninb train vae --w-detail``, EVAL.md "The VAE").
 
 Skip inputs are applied as W_h h + W_t PE(t) + W_z z: the W_z z part is the same
 for every time of a window, so it is computed once per window, and a decode costs
