@@ -38,6 +38,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .._config import StrictConfig, option
+from ..errors import NinbValueError
 from ..data.representation import GLOBAL_CHANNELS, LOCAL_CHANNELS_PER_JOINT
 
 __all__ = ["MotionVAENet", "VAEConfig", "time_encoding"]
@@ -242,11 +243,12 @@ class MotionVAENet(nn.Module):
         }
 
     def widened_state(self, state: Dict[str, torch.Tensor], bandwidth: int) -> Dict[str, torch.Tensor]:
-        """``state`` of a net of this config but ``bandwidth`` (at most this net's) time-encoding
-        bands, as this net's state: the added bands' columns of every ``w_t`` are zero, so the
-        decoder computes the same function of (z, t) and training starts from it."""
+        """``state`` of a net (or of a module holding one) of this config but ``bandwidth`` (at most
+        this net's) time-encoding bands, with this net's bands: the added bands' columns of every
+        ``w_t`` are zero, so the decoder computes the same function of (z, t) and training starts
+        from it. Every other entry is kept as it is."""
         if bandwidth > self.cfg.bandwidth:
-            raise ValueError(f"bandwidth {bandwidth} is more than this decoder's {self.cfg.bandwidth}")
+            raise NinbValueError(f"bandwidth: {bandwidth} is more than this decoder's {self.cfg.bandwidth}")
         out = dict(state)
         for k, v in state.items():
             if k.endswith(".w_t.weight"):

@@ -179,7 +179,7 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
         return j.unfold(1, span, 1).mean(-1)
 
     def detail() -> torch.Tensor:
-        if m3.shape[1] < span or span < 1:
+        if m3.shape[1] < span:
             return p_pos.new_zeros(())
         whole = (m3.unfold(1, span, 1).amin(-1) > 0).float()  # spans inside the real frames
         return _masked_mean((span_jerk(p_pos) - span_jerk(g_pos)).abs(), whole)
@@ -307,9 +307,7 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
     if start is not None:  # weights and every statistic buffer
         state = start.state_dict()
         if start.config.bandwidth != model.config.bandwidth:
-            net = {k[len("net."):]: v for k, v in state.items() if k.startswith("net.")}
-            widened = model.net.widened_state(net, start.config.bandwidth)
-            state = {**state, **{"net." + k: v for k, v in widened.items()}}
+            state = model.net.widened_state(state, start.config.bandwidth)
         model.load_state_dict(state)
         log.info(f"started from {init}" + (" (decoder only)" if cfg.decoder_only else ""))
     model.file_scale = file_scale
