@@ -248,6 +248,7 @@ def test_cli_training_defaults_are_the_config_defaults():
     import dataclasses
 
     from ninb.cli import build_parser
+    from ninb.train.distill import DistillConfig
     from ninb.train.ldm import LDMTrainConfig
     from ninb.train.vae import VAETrainConfig
 
@@ -256,14 +257,16 @@ def test_cli_training_defaults_are_the_config_defaults():
     parsers = dict(_subparsers(build_parser()))
     checked = 0
     for name, cls in (("train vae", VAETrainConfig), ("train ldm", LDMTrainConfig),
-                      ("train evaluator", EvaluatorTrainConfig)):
+                      ("train evaluator", EvaluatorTrainConfig), ("train distill", DistillConfig)):
         fields = {f.name: f.default for f in dataclasses.fields(cls)}
         for act in parsers[name]._actions:
             if act.dest in fields:
                 assert act.default == fields[act.dest], (name, act.dest, act.default, fields[act.dest])
                 checked += 1
         assert {"lr", "minutes", "batch", "seed", "threads"} <= {a.dest for a in parsers[name]._actions}
-    assert checked >= 17
+    assert checked >= 27
+    a = parsers["train distill"].parse_args(["--data", "d", "--out", "o", "--steps", "6", "--cfg", "1.5"])
+    assert (_train_config_of(a).steps, _train_config_of(a).cfg, a.model) == (6, 1.5, "bandai-small")
     assert parsers["train ldm"].parse_args(["--data", "d", "--out", "o", "--vae", "v"]).lr == LDMTrainConfig.lr
     from ninb.train_commands import _train_config
 
@@ -272,6 +275,13 @@ def test_cli_training_defaults_are_the_config_defaults():
                                          "--lambda-geo", "0.3"])
     cfg = _train_config(a, LDMTrainConfig)
     assert (cfg.p_bernoulli, cfg.max_startend_keys, cfg.p_late, cfg.p_partial, cfg.lambda_geo) == (0.35, 8, 0.2, 0.1, 0.3)
+
+
+def _train_config_of(a):
+    from ninb.train.distill import DistillConfig
+    from ninb.train_commands import _train_config
+
+    return _train_config(a, DistillConfig)
 
 
 def test_every_option_has_help_and_no_command_is_missing():

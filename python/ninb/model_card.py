@@ -26,8 +26,9 @@ from .guidance.config import DEFAULT_CFG, GuidanceConfig
 from .guidance.registry import METHODS
 from .models.hub import resolve_model_dir
 from .models.vae import MotionVAE
+from .sampling import SamplerDefaults, Student
 
-__all__ = ["CARD", "DEFAULT_CFG", "ModelFolder", "load_model", "load_frame_model", "check_card",
+__all__ = ["CARD", "DEFAULT_CFG", "ModelFolder", "load_model", "dit_fingerprint", "load_student", "load_frame_model", "check_card",
            "check_cfg_defaults", "load_schedule", "write_card", "demo_poses"]
 
 #: the card's file name in a model folder
@@ -187,6 +188,49 @@ def load_model(name_or_dir: Any) -> ModelFolder:
             raise CheckpointError(f"{d / CARD}: not valid JSON ({e})") from None
     guidance = check_card(card, d / CARD, vae)
     return ModelFolder(vae, dit, schedule, guidance, card, d)
+
+
+def dit_fingerprint(folder: Path) -> str:
+    """The SHA-256 of a model folder's DiT weights, as its checkpoint records it: what a student
+    (``ninb train distill``) records of its teacher."""
+    where = Path(folder) / "dit" / "config.json"
+    try:
+        return str(json.loads(where.read_text())["files"]["dit.safetensors"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{where}: no weights hash of dit.safetensors ({e!r})") from None
+
+
+def load_student(folder: Optional[Path], sampler: SamplerDefaults, where: str, dit: Any) -> Optional[Student]:
+    """The student a card's ``sampler.student`` names (None when it names none), checked: a
+    :class:`CheckpointError` naming the folder when it is missing, is no student, was distilled
+    from another DiT or for another step count than ``sampler.steps``."""
+    from .models.dit import load_dit
+
+    if sampler.student is None:
+        return None
+    if folder is None:
+        raise CheckpointError(f"{where}: sampler.student: {sampler.student!r} names a folder, but the model was not "
+                              f"loaded from a model folder")
+    d = Path(folder) / sampler.student
+    if not (d / "config.json").is_file():
+        raise CheckpointError(f"{where}: sampler.student: {d} holds no checkpoint (make one with "
+                              f"`ninb train distill --model {folder} --data DATA --out RUN` and copy RUN/best there)")
+    student, _, doc = load_dit(d)
+    meta = doc.get("meta", {}).get("student") if isinstance(doc.get("meta"), dict) else None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{d}: a DiT checkpoint without meta.student, not a distilled student (`ninb train distill`)")
+    teacher = dit_fingerprint(Path(folder))
+    if meta.get("teacher") != teacher or student.config.to_dict() != dit.config.to_dict():
+        raise CheckpointError(f"{d}: a student of another DiT (its teacher's weights {str(meta.get('teacher'))[:12]}..., "
+                              f"this model's dit/ {teacher[:12]}...)")
+    steps = check_int(meta.get("steps"), f"{d}: meta.student.steps", 1, error=CheckpointError)
+    cfg = check_float(meta.get("cfg"), f"{d}: meta.student.cfg", 0.0, 100.0, error=CheckpointError)
+    if steps != sampler.steps:
+        raise CheckpointError(f"{where}: sampler.steps: {sampler.steps}, but the student in {d} was distilled for "
+                              f"{steps} steps")
+    for p in student.parameters():
+        p.requires_grad_(False)
+    return Student(student.eval(), steps, cfg)
 
 
 def load_frame_model(directory: Optional[Path], kind: str, n_joints: int, window: int):

@@ -1,10 +1,9 @@
 """``InBetweener``: VAE + DiT + sampler + guidance, from a shipped model or a folder.
 
-A model folder holds ``vae/`` (a MotionVAE checkpoint), ``dit/`` (the denoiser),
-and ``model.json`` (defaults for guidance, each method's classifier-free guidance scale
-and the demo keyframes). Keyframes are
-placed on the model's canonical window (the first keyframe at the origin facing
-+Z), sampled there, and mapped back, so any placement in the world works.
+A model folder holds ``vae/`` (a MotionVAE checkpoint), ``dit/`` (the denoiser), and ``model.json``
+(defaults for guidance, each method's CFG scale, the default sampler and its student, the demo keys).
+Keyframes are placed on the model's canonical window (the first keyframe at the origin facing +Z),
+sampled there, and mapped back, so any placement in the world works.
 
 Every public call checks its arguments once, here (:mod:`ninb._checks`, the keyframes'
 skeleton, units and frame grid against the model), then samples in chunks of batch rows
@@ -39,12 +38,12 @@ from .guidance.registry import FRAME_METHODS
 from .guidance.postprocess import cleanup_feet, exact_hits
 from .rig.adapter import RigOption, adapt_keysets, reference_pose
 from .keyframes import Keyframes
-from .model_card import DEFAULT_CFG, check_cfg_defaults, load_frame_model, load_model
+from .model_card import DEFAULT_CFG, check_cfg_defaults, load_frame_model, load_model, load_student
 from .models.vae import MotionVAE
 from .options import OutputOptions, SampleOptions
 from .motion import Motion, inverse_transform, same_fps
 from .refinement import refine_motions
-from .sampling import REFERENCE_STEPS, SamplerDefaults, check_sampler
+from .sampling import REFERENCE_STEPS, SamplerDefaults, check_sampler, denoiser_for
 from .scheduler import (DEFAULT_MEMORY_BUDGET, MAX_ROWS, ROW_BLOCK, chunk_rows, generator_device, row_generators,
                         sample_chained, sample_rows)
 
@@ -104,14 +103,16 @@ class InBetweener:
         self.cfg_defaults = check_cfg_defaults(self.card.get("cfg", {}), where)
         self.sampler = (check_sampler(self.card["sampler"], where, self.schedule.num_steps, self.guidance)
                         if "sampler" in self.card else SamplerDefaults())
+        self.student = load_student(directory, self.sampler, where, self.dit)  # ninb.sampling: when it samples
         _threads.resolve(threads)  # reject a bad value now, not at the first call
         self.threads = threads
         self.memory_budget = check_int(memory_budget, "memory_budget", 1 << 20)
         for p in self.vae.parameters():
             p.requires_grad_(False)
-        if self.dit is not None:
-            for p in self.dit.parameters():
-                p.requires_grad_(False)
+        for p in self.dit.parameters() if self.dit is not None else ():
+            p.requires_grad_(False)
+        if self.student is not None:
+            self.student.dit.to(self.device)
         self._frame_models: dict = {}
         self._frame_lock = threading.Lock()
 
@@ -272,9 +273,9 @@ class InBetweener:
         # a DiT trained with partial keys (channel-masked tokens) sees them; v1's sees the full-body keys only
         tokens = "zero" if reads_channel_masks(self.dit, self.skeleton.n_joints) else None
         kb = KeyframeBatch.build(self.vae, key_rot, key_root, key_mask, partial_tokens=tokens)
-        q, r = run_method(opts.method, self.vae, self.dit, self.schedule, kb, steps=opts.steps, cfg_scale=opts.cfg,
-                          frame_models=self.frame_model,
-                          generator=gens, gcfg=opts.gcfg, progress=opts.progress)
+        dit, cfg = denoiser_for(self.dit, self.student, opts.method, opts.steps, opts.cfg)
+        q, r = run_method(opts.method, self.vae, dit, self.schedule, kb, steps=opts.steps, cfg_scale=cfg,
+                          frame_models=self.frame_model, generator=gens, gcfg=opts.gcfg, progress=opts.progress)
         return q[:, :t].to(home), r[:, :t].to(home)
 
     # --- Motion in, Motion out -------------------------------------------------------

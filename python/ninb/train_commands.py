@@ -147,6 +147,21 @@ def add_data(sub: Any) -> None:
     prep.set_defaults(fn=_cmd_data_prepare)
 
 
+def _cmd_train_distill(a: argparse.Namespace) -> int:
+    from .device import resolve_device
+    from .distributed import is_main_process
+    from .train.distill import DistillConfig, train_distill
+
+    check_out_folder(a.out)
+    resolve_device(a.device, "--device")
+    m = train_distill(a.data, a.model, a.out, _train_config(a, DistillConfig), resume=a.resume, progress=not a.quiet,
+                      device=a.device)
+    if is_main_process():
+        print(f"best validation loss {m['val']:.6f} after {m['steps']} steps; student {Path(a.out) / 'best'} "
+              f"(docs/sampling.md: how a model folder ships it)")
+    return 0
+
+
 def _config_defaults(cls: type) -> Dict[str, Any]:
     return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
 
@@ -156,7 +171,8 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
     d = _config_defaults(cls)
     t.add_argument("--data", required=True, help="prepared dataset folder")
     t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
-    t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
+    if "preset" in d:
+        t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
     for opt in ("minutes", "max_steps", "batch", "lr", "seed", "threads"):
         check, text = SHARED[opt]
         assert check is not None
@@ -213,6 +229,17 @@ def _add_train(sub: Any) -> Any:
     tl.add_argument("--max-startend-keys", type=int_in(1), default=dl["max_startend_keys"],
                     help="start/end rows hold 1 to this many keys (fewer: more training on weak conditions)")
     tl.set_defaults(fn=_cmd_train_ldm)
+    from .train.distill import DistillConfig
+
+    td = train.add_parser("distill", help="distil a model's DiT into a few-step student with its CFG built in")
+    _add_train_options(td, DistillConfig)
+    dd = _config_defaults(DistillConfig)
+    td.add_argument("--model", default="bandai-small", help="the teacher: a model folder or shipped model name")
+    td.add_argument("--steps", type=int_in(1, 500), default=dd["steps"],
+                    help="DDIM steps of the student (each does two of the teacher's)")
+    td.add_argument("--cfg", type=float_in(0.0), default=dd["cfg"],
+                    help="the teacher's classifier-free guidance scale the student learns")
+    td.set_defaults(fn=_cmd_train_distill)
     from .train.frames import FrameTrainConfig
 
     for kind, text in (("condmdi", "train the CondMDI baseline (motion-space diffusion over frames)"),

@@ -31,6 +31,7 @@ import torch
 from ..diffusion import DDIMSampler
 from ..errors import NinbValueError
 from ..guidance.conditioning import key_feature_dim, key_feature_stats
+from ..sampling import denoiser_for
 from .graphs import Decoder, DiTStep
 
 __all__ = ["FORMAT", "VERSION", "OPSETS", "DEFAULT_OPSET", "METHOD", "EXACT_WINDOW", "export_onnx",
@@ -218,7 +219,9 @@ def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise NinbValueError(f"out: {out} is not empty (pass overwrite=True to replace an export there)")
     out.mkdir(parents=True, exist_ok=True)
-    vae, dit = copy.deepcopy(pipe.vae).cpu().float(), copy.deepcopy(pipe.dit).cpu().float()
+    # a distilled student stands in for the DiT where a call would sample with it (ninb.sampling)
+    net, cfg = denoiser_for(pipe.dit, getattr(pipe, "student", None), METHOD, steps, cfg)
+    vae, dit = copy.deepcopy(pipe.vae).cpu().float(), copy.deepcopy(net).cpu().float()
     j, w, d = pipe.skeleton.n_joints, pipe.window, vae.latent_dim
     f = key_feature_dim(j)
     step = DiTStep(dit, j, w).eval()

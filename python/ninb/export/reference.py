@@ -22,6 +22,7 @@ from ..guidance.steps import make_denoiser
 from ..keyframes import Keyframes
 from ..motion import Motion
 from ..rig.adapter import RigOption, adapt_keysets
+from ..sampling import denoiser_for
 from .onnx_export import METHOD, default_steps, sampler_guidance
 
 __all__ = ["reference_inbetween"]
@@ -68,7 +69,8 @@ def _sample(pipe: Any, keyframes: Keyframes, noise: np.ndarray, length: Optional
     gcfg = dataclasses.replace(sampler_guidance(pipe, steps), denoiser_precision="fp32")
     sampler = DDIMSampler(pipe.schedule, steps, eta=gcfg.eta)
     with torch.no_grad():
-        denoise = make_denoiser(pipe.dit, kb.feats, kb.mask, cfg, gcfg, keep=kb.feat_keep)
+        dit, cfg = denoiser_for(pipe.dit, getattr(pipe, "student", None), METHOD, steps, cfg)
+        denoise = make_denoiser(dit, kb.feats, kb.mask, cfg, gcfg, keep=kb.feat_keep)
         z = sampler.sample(denoise, (n, pipe.vae.latent_dim), z_T=torch.from_numpy(noise))
         q, r = pipe.vae.decode_arrays(pipe.vae.denormalize_latent(z), torch.arange(pipe.window, dtype=torch.float32))
     out = []

@@ -4,6 +4,8 @@
         [--guidance guidance.json] [--cfg img=0.8]
     # the motion-space baselines (condmdi, tst), into an existing folder
     ninb package --condmdi runs/condmdi/best --tst runs/tst/best --out models/mine
+    # a distilled student of the folder's DiT (ninb train distill), the default sampler from then on
+    ninb package --student runs/student/best --out models/mine
 
 ``ninb train ldm`` runs the first form itself at the end of training (``OUT/model``). The card
 (:mod:`ninb.model_card`) holds the data source, the guidance defaults, each ``--cfg`` method's
@@ -25,7 +27,7 @@ from ..model_card import check_cfg_defaults, demo_poses, write_card
 from ..models.hub import resolve_model_dir
 from ..models.vae import MotionVAE
 
-__all__ = ["package_model", "add_frame_models", "parse_cfg", "add_arguments", "run"]
+__all__ = ["package_model", "add_frame_models", "add_student", "parse_cfg", "add_arguments", "run"]
 
 #: tensors that stay float32 when a checkpoint ships: normalisation statistics
 _STATS_SUFFIXES = ("_stats",)
@@ -70,6 +72,39 @@ def add_frame_models(out, runs: dict, overwrite: bool = False) -> Path:
         if (out / k).exists():
             shutil.rmtree(out / k)
         _ship(src, out / k, FRAME_KINDS[k])
+    return out
+
+
+def add_student(out, run, overwrite: bool = False) -> Path:
+    """Ship a student of ``out``'s DiT (a ``ninb train distill`` run's ``best``) as ``out/student`` and
+    make it the card's default sampler (``sampler.steps`` its step count, ``sampler.student``); the card's
+    ``sampler.guidance`` is kept. The folder is checked as a load checks it
+    (:func:`ninb.model_card.load_student`)."""
+    from ..pipeline import InBetweener
+
+    out, src = Path(out), resolve_model_dir(run)
+    if not (out / "model.json").is_file():
+        raise NinbError(f"--out: {out} holds no model (model.json); package the VAE and DiT first")
+    if (out / "student").exists() and not overwrite:
+        raise NinbError(f"--out: {out / 'student'} exists; pass --overwrite to replace it")
+    doc, _ = load_checkpoint(src, "ninb.dit")
+    steps = (doc.get("meta", {}).get("student") or {}).get("steps")
+    if not isinstance(steps, int):
+        raise NinbError(f"--student: {src} is not a distilled student (no meta.student; `ninb train distill` makes one)")
+    card_path = out / "model.json"
+    old = card_path.read_text()
+    card = json.loads(old)
+    if (out / "student").exists():
+        shutil.rmtree(out / "student")
+    _ship(src, out / "student", "ninb.dit")
+    card["sampler"] = {**card.get("sampler", {}), "steps": steps, "student": "student"}
+    card_path.write_text(json.dumps(card, indent=1))
+    try:
+        InBetweener.from_pretrained(out)
+    except NinbError:
+        card_path.write_text(old)
+        shutil.rmtree(out / "student")
+        raise
     return out
 
 
@@ -122,6 +157,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", help="the prepared dataset the model was trained on (model card, demo poses)")
     p.add_argument("--condmdi", help="a trained condmdi checkpoint to ship as OUT/condmdi")
     p.add_argument("--tst", help="a trained tst checkpoint to ship as OUT/tst")
+    p.add_argument("--student", help="a `ninb train distill` run's best/ to ship as OUT/student, the default sampler")
     p.add_argument("--out", required=True, help="the model folder")
     p.add_argument("--guidance", default=None, help="JSON file of GuidanceConfig defaults")
     p.add_argument("--cfg", action="append", metavar="METHOD=SCALE",
@@ -135,8 +171,8 @@ def run(a: argparse.Namespace) -> int:
     frames = {k: v for k, v in (("condmdi", a.condmdi), ("tst", a.tst)) if v}
     if any(core) and not all(core):
         raise NinbError("--vae, --dit and --data go together")
-    if not any(core) and not frames:
-        raise NinbError("nothing to package: give --vae/--dit/--data and/or --condmdi/--tst")
+    if not any(core) and not frames and not a.student:
+        raise NinbError("nothing to package: give --vae/--dit/--data, --condmdi/--tst and/or --student")
     cfg = parse_cfg(a.cfg)
     if all(core):
         try:
@@ -146,5 +182,7 @@ def run(a: argparse.Namespace) -> int:
         package_model(a.vae, a.dit, a.data, a.out, g, a.overwrite, cfg)
     if frames:
         add_frame_models(a.out, frames, a.overwrite)
+    if a.student:
+        add_student(a.out, a.student, a.overwrite)
     print(a.out)
     return 0
