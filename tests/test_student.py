@@ -200,3 +200,19 @@ def test_train_distill_writes_a_student_that_the_model_folder_accepts(tiny_model
         add_student(other, other / "dit")
     with pytest.raises(CheckpointError, match="not empty"):
         train_distill(tmp_path / "data", tiny_model_dir, tmp_path / "run", cfg, progress=False)
+
+
+def test_the_export_runs_the_student_where_the_default_call_does(student_dir, keys, tmp_path):
+    pytest.importorskip("onnx")
+    from ninb.export import export_onnx
+    from ninb.export.reference import reference_inbetween
+
+    pipe = InBetweener.from_pretrained(student_dir)
+    m = json.loads(export_onnx(pipe, tmp_path / "x").read_text())
+    assert m["sampler"]["steps"] == STEPS and m["cfg"] == 1.0  # its guidance is built in
+    assert json.loads(export_onnx(pipe, tmp_path / "y", steps=5).read_text())["cfg"] == pipe.default_cfg("none")
+    noise = np.random.default_rng(0).standard_normal((2, pipe.vae.latent_dim)).astype(np.float32)
+    got = reference_inbetween(pipe, keys, noise, length=41)
+    teacher = _without_student(pipe, pipe.dit)
+    want = reference_inbetween(_without_student(pipe, pipe.student.dit), keys, noise, length=41, cfg=1.0)
+    assert _same(got, want) and not _same(got, reference_inbetween(teacher, keys, noise, length=41))
