@@ -117,7 +117,9 @@ def test_demo_records_the_default_steps(fast_dir, tmp_path):
 
 BAD = [
     ("not-object", 8, "sampler: expected an object"),
-    ("unknown", {"steps": 8, "student": "x"}, "sampler: unknown fields ['student']"),
+    ("unknown", {"steps": 8, "teacher": "x"}, "sampler: unknown fields ['teacher']"),
+    ("student-path", {"steps": 8, "student": "../x"}, "sampler.student: expected the name of a folder"),
+    ("student-type", {"steps": 8, "student": 3}, "sampler.student: expected the name of a folder"),
     ("missing", {"guidance": {}}, "sampler.steps: missing"),
     ("zero", {"steps": 0}, "sampler.steps"),
     ("string", {"steps": "8"}, "sampler.steps"),
