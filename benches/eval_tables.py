@@ -1,6 +1,6 @@
 """EVAL.md's compact tables from a merged results file (``ninb eval merge``).
 
-    python benches/eval_tables.py results.json [--settings random5 startend2]
+    python benches/eval_tables.py results.json [--settings random5 startend2] [--drop "img (default)" ...]
 
 One table per setting and window set (the main set, then each seeded subset with every other row
 scored on it: their ``paper`` rows), the columns of the paper's Tables 1-2 and the library's floors:
@@ -70,11 +70,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results")
     ap.add_argument("--settings", nargs="+", default=None)
+    ap.add_argument("--drop", nargs="+", default=[], metavar="ROW",
+                    help="rows to leave out (a results row name, e.g. 'img (default)'), measured in another run")
     a = ap.parse_args(argv)
     with open(a.results) as f:
         doc = json.load(f)
     for s in a.settings or list(doc["settings"]):
-        rows = doc["settings"][s]
+        rows = {m: r for m, r in doc["settings"][s].items() if m not in a.drop}
         win = (doc.get("windows") or {}).get(s)
         main_set = win["main"] if win else None
         sets = dict(win["rows"]) if win else {}

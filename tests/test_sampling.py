@@ -143,6 +143,10 @@ def test_shipped_card_names_a_few_step_default():
     pipe = InBetweener.from_pretrained("bandai-small")
     assert pipe.default_steps < REFERENCE_STEPS
     assert pipe.sampler.overrides(REFERENCE_STEPS) == {}
+    # its student samples the default call, and only it
+    assert pipe.student is not None and pipe.student.steps == pipe.default_steps
+    assert pipe.student.applies("img", pipe.default_steps, pipe.default_cfg("img"))
+    assert not pipe.student.applies("img", REFERENCE_STEPS, pipe.default_cfg("img"))
 
 
 def test_service_samples_the_default_sampler_when_a_request_names_no_steps(fast_pipe, fast_dir, keys):
