@@ -35,24 +35,25 @@ class _Teacher:
         return scale * torch.tanh(z) * torch.cos(tt / 300.0) + 0.1 * tt / 1000.0
 
 
-def _two_teacher_steps(schedule, z, t: int, t_next: int, scale: float):
-    """Two DDIM steps t -> mid -> t_next of the library's sampler, with the stand-in teacher."""
-    mid = (t + max(t_next, 0)) // 2
-    s = DDIMSampler(schedule, [t, mid, t_next] if t_next >= 0 else [t, mid])
+def _teacher_steps(schedule, z, grid, scale: float):
+    """DDIM steps along ``grid`` (t, ..., t_next) of the library's sampler, with the stand-in teacher."""
+    s = DDIMSampler(schedule, grid)
     row = lambda v: torch.full((z.shape[0],), v)  # noqa: E731
-    z_m = s.update(0, z, _Teacher().forward_cfg(z, row(t), None, None, scale))
-    x_b = _Teacher().forward_cfg(z_m, row(mid), None, None, scale)
-    return s.update(1, z_m, x_b)
+    for i, t in enumerate(grid[:-1]):
+        z = s.update(i, z, _Teacher().forward_cfg(z, row(t), None, None, scale))
+    return z
 
 
-@pytest.mark.parametrize("t,t_next", [(999, 856), (428, 285), (143, 0), (40, 20)])
-def test_one_student_step_on_the_target_lands_where_two_teacher_steps_land(t, t_next):
+@pytest.mark.parametrize("t,t_next,k", [(999, 856, 2), (428, 285, 2), (143, 0, 2), (40, 20, 2), (999, 856, 3),
+                                        (143, 0, 5)])
+def test_one_student_step_on_the_target_lands_where_k_teacher_steps_land(t, t_next, k):
     schedule = NoiseSchedule()
     z = torch.randn(5, 7, generator=torch.Generator().manual_seed(t), dtype=torch.float64)
     rows = lambda v: torch.full((5,), v, dtype=torch.long)  # noqa: E731
-    target = student_targets(_Teacher(), schedule, z, rows(t), rows(t_next), None, None, 1.2)
+    target = student_targets(_Teacher(), schedule, z, rows(t), rows(t_next), None, None, 1.2, k)
     one = DDIMSampler(schedule, [t, t_next]).update(0, z, target)
-    assert torch.allclose(one, _two_teacher_steps(schedule, z, t, t_next, 1.2), rtol=1e-9, atol=1e-9)
+    grid = [(t * (k - i) + t_next * i) // k for i in range(k)] + [t_next]
+    assert torch.allclose(one, _teacher_steps(schedule, z, grid, 1.2), rtol=1e-9, atol=1e-9)
 
 
 def test_the_last_steps_target_is_the_teachers_guided_prediction():
@@ -170,7 +171,8 @@ def test_train_distill_writes_a_student_that_the_model_folder_accepts(tiny_model
     m = train_distill(tmp_path / "data", tiny_model_dir, tmp_path / "run", cfg, progress=False)
     assert m["steps"] == 3 and np.isfinite(m["val"])
     student, _, doc = load_dit(tmp_path / "run" / "best")
-    assert doc["meta"]["student"] == {"teacher": dit_fingerprint(tiny_model_dir), "steps": STEPS, "cfg": 1.2}
+    assert doc["meta"]["student"] == {"teacher": dit_fingerprint(tiny_model_dir), "steps": STEPS, "cfg": 1.2,
+                                      "teacher_steps": 2}
     teacher, _, _ = load_dit(tiny_model_dir / "dit")
     moved = any(not torch.equal(a, b) for a, b in zip(student.state_dict().values(), teacher.state_dict().values()))
     assert moved

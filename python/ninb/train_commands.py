@@ -236,7 +236,10 @@ def _add_train(sub: Any) -> Any:
     dd = _config_defaults(DistillConfig)
     td.add_argument("--model", default="bandai-small", help="the teacher: a model folder or shipped model name")
     td.add_argument("--steps", type=int_in(1, 500), default=dd["steps"],
-                    help="DDIM steps of the student (each does two of the teacher's)")
+                    help="DDIM steps of the student")
+    td.add_argument("--teacher-steps", type=int_in(2, 64), default=dd["teacher_steps"],
+                    help="the teacher's DDIM steps each student step is fitted to (2: the student of the 2S-step "
+                         "sampler; more: of a sampler with more steps, at that many teacher passes per iteration)")
     td.add_argument("--cfg", type=float_in(0.0), default=dd["cfg"],
                     help="the teacher's classifier-free guidance scale the student learns")
     td.set_defaults(fn=_cmd_train_distill)

@@ -3,8 +3,8 @@
 The student is a copy of the teacher DiT trained by progressive distillation (Salimans & Ho 2022)
 of the teacher's classifier-free-guided predictions (Meng et al. 2023): one DDIM step of the
 student from timestep t to the next timestep t'' of its ``steps``-step grid
-(:meth:`~ninb.diffusion.NoiseSchedule.respace`) lands where two DDIM steps of the teacher land,
-t -> (t + t'') / 2 -> t'', each with CFG at ``cfg``. The student's target is the ẑ0 that makes its
+(:meth:`~ninb.diffusion.NoiseSchedule.respace`) lands where ``teacher_steps`` (default two) DDIM steps
+of the teacher land, t -> (t + t'') / 2 -> t'', each with CFG at ``cfg``. The student's target is the ẑ0 that makes its
 one step do that:
 
     x̃ = (z_t'' - σ_t''/σ_t · z_t) / (α_t'' - σ_t''/σ_t · α_t),   α = √ᾱ, σ = √(1 - ᾱ);
@@ -53,6 +53,8 @@ class DistillConfig(StrictConfig):
     """Options of ``ninb train distill`` (checked on construction; the CLI's defaults are these)."""
 
     steps: int = option(8, lo=1, hi=500)
+    # teacher DDIM steps each student step is fitted to (2: progressive distillation's halving)
+    teacher_steps: int = option(2, lo=2, hi=64)
     cfg: float = option(DEFAULT_CFG, lo=0.0, hi=100.0)
     batch: int = option(64, lo=1, hi=1_000_000)
     lr: float = option(5e-5, lo=0.0, lo_open=True)
@@ -89,17 +91,22 @@ def _alpha_bar(schedule, t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def student_targets(teacher, schedule, z_t: torch.Tensor, t: torch.Tensor, t_next: torch.Tensor,
-                    feats: torch.Tensor, mask: torch.Tensor, scale: float) -> torch.Tensor:
-    """The ẑ0 whose one DDIM step ``t -> t_next`` lands where two guided teacher steps land (see the
-    module docstring); rows whose ``t_next`` is -1 get the teacher's guided ẑ0 at ``t``."""
+                    feats: torch.Tensor, mask: torch.Tensor, scale: float, k: int = 2) -> torch.Tensor:
+    """The ẑ0 whose one DDIM step ``t -> t_next`` lands where ``k`` guided teacher steps land, at
+    timesteps ``floor((t (k - i) + t_next i) / k)`` (see the module docstring); rows whose ``t_next`` is
+    -1 get the teacher's guided ẑ0 at ``t``."""
+    end = t_next.clamp_min(0)
     x_a = teacher.forward_cfg(z_t, t, feats, mask, scale)
-    mid = torch.div(t + t_next.clamp_min(0), 2, rounding_mode="floor")
-    z_m = _ddim(schedule, z_t, x_a, t, mid)
-    x_b = teacher.forward_cfg(z_m, mid, feats, mask, scale)
-    z_e = _ddim(schedule, z_m, x_b, mid, t_next)
+    z, x, cur = z_t, x_a, t
+    for i in range(1, k + 1):
+        nxt = torch.div(t * (k - i) + end * i, k, rounding_mode="floor") if i < k else t_next
+        z = _ddim(schedule, z, x, cur, nxt)
+        if i < k:
+            cur = nxt
+            x = teacher.forward_cfg(z, cur, feats, mask, scale)
     ab_t, ab_e = _alpha_bar(schedule, t, z_t), _alpha_bar(schedule, t_next, z_t)
     ratio = (1 - ab_e).sqrt() / (1 - ab_t).sqrt()
-    x_tilde = (z_e - ratio * z_t) / (ab_e.sqrt() - ratio * ab_t.sqrt())
+    x_tilde = (z - ratio * z_t) / (ab_e.sqrt() - ratio * ab_t.sqrt())
     return torch.where((t_next < 0)[:, None], x_a, x_tilde)
 
 
@@ -129,7 +136,7 @@ def distill_loss(student, teacher, vae, schedule, grid: torch.Tensor, c: Dict[st
     else:  # a DiT trained on full-body keys only
         feats, tok_mask = kb.feats, mask
     z_t = schedule.q_sample(z0, t, noise)
-    target = student_targets(teacher, schedule, z_t, t, t_next, feats, tok_mask, cfg.cfg)
+    target = student_targets(teacher, schedule, z_t, t, t_next, feats, tok_mask, cfg.cfg, cfg.teacher_steps)
     return ((student(z_t, t, feats, tok_mask) - target) ** 2).mean()
 
 
@@ -162,7 +169,8 @@ def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progres
     for p in student.parameters():
         p.requires_grad_(True)
     ema = copy.deepcopy(teacher).eval()
-    meta = {"student": {"teacher": dit_fingerprint(folder.directory), "steps": cfg.steps, "cfg": cfg.cfg}}
+    meta = {"student": {"teacher": dit_fingerprint(folder.directory), "steps": cfg.steps, "cfg": cfg.cfg,
+                        "teacher_steps": cfg.teacher_steps}}
     ranks.barrier()
     log = make_logger(out, "distill", write=ranks.main)
     opt = torch.optim.AdamW(student.parameters(), lr=cfg.lr, weight_decay=0.0)
