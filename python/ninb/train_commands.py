@@ -155,7 +155,7 @@ def _cmd_train_distill(a: argparse.Namespace) -> int:
     check_out_folder(a.out)
     resolve_device(a.device, "--device")
     m = train_distill(a.data, a.model, a.out, _train_config(a, DistillConfig), resume=a.resume, progress=not a.quiet,
-                      device=a.device)
+                      device=a.device, init=a.init)
     if is_main_process():
         print(f"best validation loss {m['val']:.6f} after {m['steps']} steps; student {Path(a.out) / 'best'} "
               f"(docs/sampling.md: how a model folder ships it)")
@@ -235,6 +235,7 @@ def _add_train(sub: Any) -> Any:
     _add_train_options(td, DistillConfig)
     dd = _config_defaults(DistillConfig)
     td.add_argument("--model", default="bandai-small", help="the teacher: a model folder or shipped model name")
+    td.add_argument("--init", default=None, help="start from this student's weights (a run's best/) instead of the teacher's")
     td.add_argument("--steps", type=int_in(1, 500), default=dd["steps"],
                     help="DDIM steps of the student")
     td.add_argument("--teacher-steps", type=int_in(2, 64), default=dd["teacher_steps"],

@@ -141,16 +141,18 @@ def distill_loss(student, teacher, vae, schedule, grid: torch.Tensor, c: Dict[st
 
 
 def train_distill(data_dir, model, out_dir, cfg: DistillConfig, resume: bool = False, progress: bool = True,
-                  device: DeviceArg = "auto") -> Dict[str, float]:
+                  device: DeviceArg = "auto", init=None) -> Dict[str, float]:
     """Distil the DiT of the model folder ``model`` (``"bandai-small"`` or a folder) into a
     ``cfg.steps``-step student in ``out_dir`` (``best/`` is the one to ship); returns the best
     validation loss, the steps and the seconds. Under torchrun each process takes ``cfg.batch``
-    windows of each step, as ``ninb train ldm``."""
+    windows of each step, as ``ninb train ldm``. ``init``: a student (a run's ``best``) whose weights
+    start this one instead of the teacher's, e.g. to fit it to more teacher steps."""
     with session(device) as ranks:
-        return _train(data_dir, model, Path(out_dir), cfg, resume, progress, ranks)
+        return _train(data_dir, model, Path(out_dir), cfg, resume, progress, ranks, init)
 
 
-def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progress: bool, ranks: Ranks) -> Dict[str, float]:
+def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progress: bool, ranks: Ranks,
+           init=None) -> Dict[str, float]:
     torch.set_num_threads(cfg.threads)
     if out.exists() and any(out.iterdir()) and not resume:
         raise CheckpointError(f"--out: {out} is not empty; pass --resume to continue that run or choose another folder")
@@ -166,9 +168,14 @@ def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progres
         for p in net.parameters():
             p.requires_grad_(False)
     student = copy.deepcopy(teacher)
+    if init is not None:
+        start = load_dit(init)[0]
+        if start.config.to_dict() != teacher.config.to_dict():
+            raise CheckpointError(f"--init: {init} is not a DiT of the teacher's shape")
+        student.load_state_dict(start.state_dict())
     for p in student.parameters():
         p.requires_grad_(True)
-    ema = copy.deepcopy(teacher).eval()
+    ema = copy.deepcopy(student).eval()
     meta = {"student": {"teacher": dit_fingerprint(folder.directory), "steps": cfg.steps, "cfg": cfg.cfg,
                         "teacher_steps": cfg.teacher_steps}}
     ranks.barrier()
@@ -212,7 +219,7 @@ def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progres
         save_optimizer(opt, out / "last" / "optimizer.safetensors", {"step": step, "elapsed": timer.elapsed, "best": best})
 
     if ranks.main and step == 0:
-        log.info(f"val step 0 (the teacher's weights, one pass per step): {evaluate(ema):.6f}")
+        log.info(f"val step 0 ({'--init' if init is not None else 'the teacher'}'s weights): {evaluate(ema):.6f}")
     student.train()
     while True:
         frac = ranks.agree(progress_fraction(step, cfg.max_steps, timer.elapsed, budget))
