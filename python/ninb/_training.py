@@ -9,7 +9,7 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Callable, Dict, Optional
 
 import numpy as np
 import torch
@@ -17,7 +17,7 @@ from safetensors.torch import load_file, save_file
 
 from .errors import CheckpointError
 
-__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "Timer",
+__all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "next_lr", "Timer",
            "config_difference", "draw_windows"]
 
 
@@ -94,6 +94,22 @@ def progress_fraction(step: int, max_steps: Optional[int], elapsed: float, budge
     if max_steps:
         frac = max(frac, step / max_steps)
     return frac
+
+
+def next_lr(opt: torch.optim.Optimizer, base_lr: float, step: int, max_steps: Optional[int], elapsed: float,
+            budget: float, agree: Optional[Callable[[float], float]] = None) -> Optional[float]:
+    """The learning rate of the next step (:func:`lr_at` of :func:`progress_fraction`), set on every
+    group of ``opt``; None when the budget or the step limit is spent. ``agree`` makes the ranks of a
+    distributed run take one decision (``Ranks.agree``)."""
+    frac = progress_fraction(step, max_steps, elapsed, budget)
+    if agree is not None:
+        frac = agree(frac)
+    if frac >= 1.0 or (max_steps is not None and step >= max_steps):
+        return None
+    lr = lr_at(frac, base_lr)
+    for gp in opt.param_groups:
+        gp["lr"] = lr
+    return lr
 
 
 class Timer:

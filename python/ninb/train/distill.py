@@ -34,7 +34,7 @@ import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, draw_windows, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, draw_windows, load_optimizer, make_logger, next_lr, save_optimizer
 from ..data.placing import draw_key_masks, first_key_frames
 from ..data.windows import WindowDataset
 from ..device import DeviceArg
@@ -222,12 +222,9 @@ def _train(data_dir, model, out: Path, cfg: DistillConfig, resume: bool, progres
         log.info(f"val step 0 ({'--init' if init is not None else 'the teacher'}'s weights): {evaluate(ema):.6f}")
     student.train()
     while True:
-        frac = ranks.agree(progress_fraction(step, cfg.max_steps, timer.elapsed, budget))
-        if frac >= 1.0 or (cfg.max_steps is not None and step >= cfg.max_steps):
+        lr = next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget, ranks.agree)
+        if lr is None:
             break
-        lr = lr_at(min(frac, 1.0), cfg.lr)
-        for gp in opt.param_groups:
-            gp["lr"] = lr
         idx = draw_windows(cfg.batch * ranks.world, n_train, gen, weights)
         loss = distill_loss(wrapped, teacher, vae, schedule, grid, _take(c_train, idx), cfg, gen, ranks)
         optimizer_step(student, ema, opt, loss, cfg.ema)

@@ -28,7 +28,7 @@ import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, load_optimizer, make_logger, next_lr, save_optimizer
 from ..data.placing import draw_key_masks, first_key_frames, place_globals
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
@@ -194,11 +194,8 @@ def train_frame_model(kind: str, data_dir, out_dir, cfg: FrameTrainConfig, resum
     bar = tqdm(total=int(budget), disable=not progress, unit="s", desc=f"train {kind}", initial=int(offset))
     model.train()
     while True:
-        frac = progress_fraction(step, cfg.max_steps, timer.elapsed, budget)
-        if frac >= 1.0:
+        if next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget) is None:
             break
-        for gp in opt.param_groups:
-            gp["lr"] = lr_at(frac, cfg.lr)
         idx = torch.randint(0, n_train, (cfg.batch,), generator=gen)
         l = frame_losses(model, _take(c_train, idx), cfg, gen, schedule, sk)
         opt.zero_grad(set_to_none=True)

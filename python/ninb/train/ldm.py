@@ -42,7 +42,7 @@ import torch
 from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, config_difference, draw_windows, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
+from .._training import Timer, config_difference, draw_windows, load_optimizer, make_logger, next_lr, save_optimizer
 from ..device import DeviceArg
 from ..distributed import Ranks, session
 from ..data.placing import draw_key_masks, first_key_frames, place_globals, placed_global_features
@@ -319,12 +319,9 @@ def _train_ldm(data_dir, vae_dir, out_dir, cfg: LDMTrainConfig, resume: bool, pr
 
     dit.train()
     while True:
-        frac = ranks.agree(progress_fraction(step, cfg.max_steps, timer.elapsed, budget))
-        if frac >= 1.0 or (cfg.max_steps is not None and step >= cfg.max_steps):
+        lr = next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget, ranks.agree)
+        if lr is None:
             break
-        lr = lr_at(min(frac, 1.0), cfg.lr)
-        for gp in opt.param_groups:
-            gp["lr"] = lr
         idx = draw_windows(cfg.batch * ranks.world, n_train, gen, weights)
         l = ldm_losses(model, vae, schedule, _take(c_train, idx), cfg, gen, ranks)
         optimizer_step(dit, ema, opt, l["total"], cfg.ema)
