@@ -221,7 +221,8 @@ def main() -> None:
     export = out / f"export-{steps}"
     t_export = _timed(lambda: pipe.export_onnx(export, overwrite=True))
     manifest = json.loads((export / "manifest.json").read_text())
-    cfg = manifest["cfg"]
+    # the Python call's scale: a student graph runs at 1 with the scale it learnt built in
+    cfg = (manifest.get("student") or {}).get("cfg", manifest["cfg"])
     rt = Runtime(lib, export)
     keysets = _keysets(pipe, a.data, a.conditions)
     docs = [keyframes_to_json(k) for k in keysets]

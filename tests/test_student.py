@@ -212,7 +212,9 @@ def test_the_export_runs_the_student_where_the_default_call_does(student_dir, ke
     pipe = InBetweener.from_pretrained(student_dir)
     m = json.loads(export_onnx(pipe, tmp_path / "x").read_text())
     assert m["sampler"]["steps"] == STEPS and m["cfg"] == 1.0  # its guidance is built in
-    assert json.loads(export_onnx(pipe, tmp_path / "y", steps=5).read_text())["cfg"] == pipe.default_cfg("none")
+    assert m["student"] == {"cfg": pipe.student.cfg}
+    other = json.loads(export_onnx(pipe, tmp_path / "y", steps=5).read_text())
+    assert other["cfg"] == pipe.default_cfg("none") and other["student"] is None
     noise = np.random.default_rng(0).standard_normal((2, pipe.vae.latent_dim)).astype(np.float32)
     got = reference_inbetween(pipe, keys, noise, length=41)
     teacher = _without_student(pipe, pipe.dit)

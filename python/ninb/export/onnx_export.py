@@ -99,9 +99,12 @@ def _floats(x) -> list:
     return [float(v) for v in np.asarray(x, dtype=np.float64).reshape(-1)]
 
 
-def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[str, str]) -> Dict[str, Any]:
+def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[str, str],
+                   student_cfg: Optional[float] = None) -> Dict[str, Any]:
     """The manifest of an export of ``pipe`` (see the module docstring); ``files`` maps each
-    graph's role to its SHA-256."""
+    graph's role to its SHA-256. ``cfg`` is the scale the runtime applies in the DiT graph;
+    ``student_cfg``, when the graph is the model's distilled student, the scale it learnt (the one a
+    Python call passes for the same samples)."""
     vae, sk = pipe.vae, pipe.skeleton
     j = sk.n_joints
     gcfg = sampler_guidance(pipe, steps)
@@ -132,6 +135,7 @@ def build_manifest(pipe: Any, steps: int, cfg: float, opset: int, files: Dict[st
                     "guided": [True] * len(sampler.timesteps)},  # classifier-free guidance at every step
         "schedule": pipe.schedule.to_dict(),
         "cfg": float(cfg),
+        "student": None if student_cfg is None else {"cfg": float(student_cfg)},
         "exact_window": EXACT_WINDOW,
         "key_features": {"layout": "root-relative positions (3J), root-relative global 6D rotations "
                                    "(first two rows, 6J), root orientation 6D (6), root position (3)",
@@ -220,7 +224,7 @@ def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int
         raise NinbValueError(f"out: {out} is not empty (pass overwrite=True to replace an export there)")
     out.mkdir(parents=True, exist_ok=True)
     # a distilled student stands in for the DiT where a call would sample with it (ninb.sampling)
-    net, cfg = denoiser_for(pipe.dit, getattr(pipe, "student", None), METHOD, steps, cfg)
+    net, graph_cfg = denoiser_for(pipe.dit, getattr(pipe, "student", None), METHOD, steps, cfg)
     vae, dit = copy.deepcopy(pipe.vae).cpu().float(), copy.deepcopy(net).cpu().float()
     j, w, d = pipe.skeleton.n_joints, pipe.window, vae.latent_dim
     f = key_feature_dim(j)
@@ -233,7 +237,7 @@ def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int
     for name in (DIT_FILE, DECODER_FILE):
         store_half(out / name, HALF_MIN_ELEMENTS)
     files = {"dit_step": _sha256(out / DIT_FILE), "decoder": _sha256(out / DECODER_FILE)}
-    manifest = build_manifest(pipe, steps, cfg, opset, files)
+    manifest = build_manifest(pipe, steps, graph_cfg, opset, files, None if net is pipe.dit else cfg)
     path = out / MANIFEST_FILE
     path.write_text(json.dumps(manifest, indent=1) + "\n")
     return path
