@@ -3,15 +3,15 @@
 The student is a copy of the teacher DiT trained by progressive distillation (Salimans & Ho 2022)
 of the teacher's classifier-free-guided predictions (Meng et al. 2023): one DDIM step of the
 student from timestep t to the next timestep t'' of its ``steps``-step grid
-(:meth:`~ninb.diffusion.NoiseSchedule.respace`) lands where ``teacher_steps`` (default two) DDIM steps
-of the teacher land, t -> (t + t'') / 2 -> t'', each with CFG at ``cfg``. The student's target is the ẑ0 that makes its
-one step do that:
+(:meth:`~ninb.diffusion.NoiseSchedule.respace`) lands where ``teacher_steps`` K (default 2) DDIM steps
+of the teacher land, evenly spaced between t and t'' (for K = 2: t -> (t + t'') / 2 -> t''), each with
+CFG at ``cfg``. The student's target is the ẑ0 that makes its one step do that:
 
     x̃ = (z_t'' - σ_t''/σ_t · z_t) / (α_t'' - σ_t''/σ_t · α_t),   α = √ᾱ, σ = √(1 - ᾱ);
 
 on the grid's last step (t -> the end) it is the teacher's guided ẑ0 itself. So a call samples
-with half the teacher's steps and one DiT pass per step instead of two (the conditional and the
-unconditional one), and the samples stay those of the teacher's sampler with twice the steps.
+with 1/K of the teacher's steps and one DiT pass per step instead of two (the conditional and the
+unconditional one), and the samples follow those of the teacher's sampler with K times the steps.
 
 z_t is a training window's z-scored VAE latent noised to t (t drawn uniformly from the grid), and
 the keyframe conditions are drawn as ``ninb train ldm`` draws them (masks, late first keys,
