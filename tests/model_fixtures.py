@@ -111,6 +111,20 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
                 if isinstance(mod, torch.nn.Linear) and mod.out_features == x.shape[-1]:
                     torch.nn.init.normal_(mod.weight, std=0.02)
         save_frame_model(fm, directory / kind, schedule=NoiseSchedule().to_dict() if kind == "condmdi" else None)
+    # the MMM baseline: an untrained tiny transformer over a tiny VQ-VAE whose codebook holds encoder
+    # outputs of the walk (one training-mode pass), so the decoded codes differ
+    from ninb.models.mmm import MMM, save_mmm
+    from ninb.ops.geometry import quat_to_matrix
+
+    vq = MotionVAE.from_preset("vq-tiny", sk, stats)
+    vq.file_scale = SCALE
+    vq.net.train()
+    with torch.no_grad():
+        lx, gx = vq.normalized_inputs(vq.features(quat_to_matrix(torch.as_tensor(rot, dtype=torch.float32)),
+                                                  torch.as_tensor(root, dtype=torch.float32)))
+        vq.net.quantize(vq.net.encode_continuous(lx, gx))
+    vq.net.eval()
+    save_mmm(MMM.from_preset("tiny", vq), directory / "mmm")
 
     poses = [{"local_rot": m.local_rot[f].tolist(), "root_pos": m.root_pos[f].tolist()} for f in (0, 60)]
     card = {"name": "tiny-test", "demo": {"poses": poses, "frames": [0, 40], "offset": [0.0, 0.0, 2.0]}}

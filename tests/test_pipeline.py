@@ -49,7 +49,8 @@ def _check_motions(ms, keys, length, n):
 
 
 def test_methods_are_the_documented_ones():
-    assert set(METHODS) == {"slerp", "latent-opt", "dno", "condmdi", "tst", "dps", "none", "img", "img-geo", "img-slerp"}
+    assert set(METHODS) == {"slerp", "latent-opt", "dno", "condmdi", "tst", "mmm", "dps", "none", "img", "img-geo",
+                            "img-slerp"}
 
 
 @pytest.mark.parametrize("method", METHODS)

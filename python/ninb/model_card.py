@@ -233,17 +233,23 @@ def load_student(folder: Optional[Path], sampler: SamplerDefaults, where: str, d
     return Student(student.eval(), steps, cfg)
 
 
-def load_frame_model(directory: Optional[Path], kind: str, n_joints: int, window: int):
-    """The motion-space baseline ``kind`` ("condmdi" or "tst") of a model folder, from
+def load_frame_model(directory: Optional[Path], kind: str, n_joints: int, window: int, skeleton=None):
+    """The baseline ``kind`` ("condmdi", "tst" or "mmm") of a model folder, from
     ``<folder>/<kind>/`` (a :class:`CheckpointError` naming the folder when it has none, or when
     its skeleton or window differs from the model's), frozen."""
     from .models.frames import load_frame_model as load
+    from .models.mmm import load_mmm
 
     d = None if directory is None else Path(directory) / kind
     if d is None or not (d / "config.json").is_file():
         raise CheckpointError(f"method {kind}: the model folder {directory} has no {kind}/ checkpoint "
                               f"(train one: ninb train {kind} --data ... --out ...; docs/training.md)")
-    model, doc = load(d, kind)
+    if kind == "mmm":
+        model, doc = load_mmm(d), {}
+        if skeleton is not None and not model.vq.skeleton.same_as(skeleton):
+            raise CheckpointError(f"{d / 'vq'}: the MMM's tokenizer has another skeleton than the model's")
+    else:
+        model, doc = load(d, kind)
     if model.config.n_joints != n_joints or model.config.window != window:
         raise CheckpointError(f"{d}: a {model.config.n_joints}-joint, {model.config.window}-frame {kind} "
                               f"does not fit this {n_joints}-joint, {window}-frame model")

@@ -117,17 +117,17 @@ class InBetweener:
         self._frame_lock = threading.Lock()
 
     def has_frame_model(self, kind: str) -> bool:
-        """Whether the model folder holds a ``kind`` ("condmdi" or "tst") checkpoint."""
+        """Whether the model folder holds a ``kind`` ("condmdi", "tst", "mmm") checkpoint."""
         return kind in self._frame_models or (self.directory is not None
                                               and (Path(self.directory) / kind / "config.json").is_file())
 
     def frame_model(self, kind: str):
-        """The motion-space baseline ``kind`` ("condmdi" or "tst") of this model folder, loaded
+        """The motion-space baseline ``kind`` ("condmdi", "tst", "mmm") of this model folder, loaded
         on first use from ``<folder>/<kind>/`` (a :class:`~ninb.errors.CheckpointError` naming
         the folder when it has none, or the skeleton differs)."""
         with self._frame_lock:
             if kind not in self._frame_models:
-                model = load_frame_model(self.directory, kind, self.skeleton.n_joints, self.window)
+                model = load_frame_model(self.directory, kind, self.skeleton.n_joints, self.window, self.skeleton)
                 self._frame_models[kind] = model.to(self.device)
             return self._frame_models[kind]
 

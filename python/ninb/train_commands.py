@@ -1,4 +1,4 @@
-"""The ``ninb`` commands that make models: ``data prepare``, ``train vae|ldm|condmdi|tst|evaluator``
+"""The ``ninb`` commands that make models: ``data prepare``, ``train vae|ldm|distill|condmdi|tst|mmm|evaluator``
 and ``package`` (registered by :mod:`ninb.cli`; the training options' defaults are read from each
 trainer's config dataclass)."""
 
@@ -19,7 +19,7 @@ __all__ = ["HELP", "default_data_dir", "add_data", "add_package", "register_trai
 #: the one-line help of each command of this module
 HELP = {
     "data": 'dataset tools (prepare)',
-    "train": 'training (vae, ldm, evaluator)',
+    "train": 'training (vae, ldm, distill, condmdi, tst, mmm, evaluator)',
     "package": 'a model folder (vae/, dit/, model.json) from trained checkpoints',
     "eval": 'run the evaluation protocol (settings x methods) and write results.json',
 }
@@ -125,6 +125,18 @@ def _cmd_train_frames(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_mmm(a: argparse.Namespace) -> int:
+    from .train.mmm import MMMTrainConfig, train_mmm
+
+    check_out_folder(a.out)
+    if a.device not in ("auto", "cpu"):
+        raise SystemExit(f"ninb train mmm: --device {a.device}: the MMM baseline trains on the CPU")
+    m = train_mmm(a.data, a.vq, a.out, _train_config(a, MMMTrainConfig), resume=a.resume, progress=not a.quiet)
+    print(f"best validation loss {m['val_loss']:.4f} after {m['steps']} steps ({m['seconds'] / 60:.1f} min); "
+          f"checkpoint {Path(a.out) / 'best'} (ninb package --mmm {Path(a.out) / 'best'} --out MODEL)")
+    return 0
+
+
 def add_data(sub: Any) -> None:
     data = sub.add_parser("data", help=HELP["data"]).add_subparsers(dest="data_command", required=True,
                                                                           metavar="{prepare}")
@@ -172,7 +184,9 @@ def _add_train_options(t: argparse.ArgumentParser, cls: type) -> None:
     t.add_argument("--data", required=True, help="prepared dataset folder")
     t.add_argument("--out", required=True, help="run folder (checkpoints, train.log)")
     if "preset" in d:
-        t.add_argument("--preset", default=d["preset"], choices=("small", "paper", "tiny"), help="model size")
+        spec = next(f for f in dataclasses.fields(cls) if f.name == "preset").metadata.get("ninb_spec", {})
+        t.add_argument("--preset", default=d["preset"], choices=spec.get("choices") or ("small", "paper", "tiny"),
+                       help="model size (and for the VAE its representation: mld-*, vq-* are the ablation's)")
     for opt in ("minutes", "max_steps", "batch", "lr", "seed", "threads"):
         check, text = SHARED[opt]
         assert check is not None
@@ -251,6 +265,12 @@ def _add_train(sub: Any) -> Any:
         tf = train.add_parser(kind, help=text)
         _add_train_options(tf, FrameTrainConfig)
         tf.set_defaults(fn=_cmd_train_frames)
+    from .train.mmm import MMMTrainConfig
+
+    tm = train.add_parser("mmm", help="train the MMM baseline's masked code transformer over a VQ-VAE")
+    _add_train_options(tm, MMMTrainConfig)
+    tm.add_argument("--vq", required=True, help="the VQ-VAE (a `ninb train vae --preset vq-small` run's best/)")
+    tm.set_defaults(fn=_cmd_train_mmm)
     return train
 
 

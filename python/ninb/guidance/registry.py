@@ -29,6 +29,7 @@ _ENTRIES: Dict[str, Tuple[str, str, Tuple[str, ...]]] = {
     "dno": ("ninb.guidance.baselines", "run_dno", ("dno_steps", "dno_lr", "dno_ode_steps")),
     "condmdi": ("ninb.guidance.frames", "run_condmdi", ("recon_scale", "max_step_rms")),
     "tst": ("ninb.guidance.frames", "run_tst", ()),
+    "mmm": ("ninb.guidance.mmm", "run_mmm", ()),
     "dps": ("ninb.guidance.methods", "run_dps", ("dps_scale", "max_step_rms")),
     "none": ("ninb.guidance.methods", "run_cfg", ()),
     "img": ("ninb.guidance.methods", "run_img", _IMG + ("manifold_scale",)),
@@ -43,8 +44,8 @@ COMMON_OPTIONS: Tuple[str, ...] = ("eta", "loss_weights", "denoiser_precision", 
 METHODS: Tuple[str, ...] = tuple(_ENTRIES)
 #: The methods that sample the diffusion model (they read ``steps`` and ``cfg``).
 DIFFUSION_METHODS: Tuple[str, ...] = ("dno", "dps", "none", "img", "img-geo", "img-slerp")
-#: The motion-space baselines: their own models, in the model folder's ``condmdi/`` and ``tst/``.
-FRAME_METHODS: Tuple[str, ...] = ("condmdi", "tst")
+#: The baselines with models of their own, in the model folder's ``condmdi/``, ``tst/`` and ``mmm/``.
+FRAME_METHODS: Tuple[str, ...] = ("condmdi", "tst", "mmm")
 
 _loaded: Dict[str, Callable[..., Any]] = {}
 

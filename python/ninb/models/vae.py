@@ -34,9 +34,12 @@ from ..motion import Motion, Skeleton, inverse_transform, same_fps
 from ..ops.fk import _chain_tables, positions_from_global  # noqa: F401  (_chain_tables: cache tests clear)
 from ..ops.geometry import matrix_to_quat, quat_to_matrix, sixd_to_matrix
 from .hub import resolve_model_dir
+from .mld_vae import MLD_PRESETS, MLDConfig, MLDVAENet
 from .vae_layers import MotionVAENet, VAEConfig, time_encoding
+from .vq_vae import VQ_PRESETS, VQConfig, VQVAENet
 
-__all__ = ["VAEConfig", "VAE_PRESETS", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND", "VAE_FORMAT"]
+__all__ = ["VAEConfig", "VAE_PRESETS", "ARCHITECTURES", "MotionVAE", "MotionVAENet", "time_encoding", "VAE_KIND",
+           "VAE_FORMAT", "architecture_of"]
 
 VAE_KIND = "ninb.vae"
 #: the checkpoint format :meth:`MotionVAE.save` writes (see the module docstring)
@@ -60,6 +63,18 @@ VAE_PRESETS: Dict[str, dict] = {
         enc_local_channels=[32, 32, 32, 32], enc_global_channels=[16, 16, 16, 16],
     ),
 }
+VAE_PRESETS.update({k: {**v, "architecture": "mld"} for k, v in MLD_PRESETS.items()})
+VAE_PRESETS.update({k: {**v, "architecture": "vq"} for k, v in VQ_PRESETS.items()})
+
+#: the latent representations: architecture -> (config, network). ``inr`` is the paper's (and the
+#: shipped model's); ``mld`` and ``vq`` are the representation ablation's (:mod:`ninb.models.mld_vae`,
+#: :mod:`ninb.models.vq_vae`). An INR checkpoint's config has no ``architecture`` field.
+ARCHITECTURES = {"inr": (VAEConfig, MotionVAENet), "mld": (MLDConfig, MLDVAENet), "vq": (VQConfig, VQVAENet)}
+
+
+def architecture_of(config) -> str:
+    """``"inr"``, ``"mld"`` or ``"vq"``: the representation a VAE config describes."""
+    return getattr(config, "architecture", "inr")
 
 
 def _joint_map(skeleton: Skeleton) -> Optional[dict]:
@@ -74,15 +89,17 @@ def _joint_map(skeleton: Skeleton) -> Optional[dict]:
 
 
 class MotionVAE(nn.Module):
-    """The motion INR VAE with its skeleton, feature statistics and latent statistics.
+    """A motion VAE with its skeleton, feature statistics and latent statistics: the INR VAE, or
+    one of the representation ablation's (``config``'s type picks the network, :data:`ARCHITECTURES`).
 
     ``encode`` takes canonical 128-frame windows and returns the posterior means;
-    ``decode`` evaluates D(z, t) at any frame times (fractional times super-sample).
+    ``decode`` evaluates the decoder at any frame times (the INR's D(z, t) super-samples
+    fractional times; the others interpolate their whole-window decode).
     """
 
     def __init__(
         self,
-        config: VAEConfig,
+        config: Union[VAEConfig, MLDConfig, VQConfig],
         skeleton: Skeleton,
         stats: Dict[str, np.ndarray],
         fps: float = 30.0,
@@ -97,7 +114,7 @@ class MotionVAE(nn.Module):
         self.skeleton = skeleton
         self.fps = float(fps)
         self.file_scale = float(file_scale)  # source-file units -> metres, so saved BVH keep the data's units
-        self.net = MotionVAENet(config)
+        self.net = ARCHITECTURES[architecture_of(config)][1](config)
         self.parents: List[int] = [int(p) for p in skeleton.parents]
         self.feet: List[int] = skeleton.foot_joints()
         self.register_buffer("offsets", torch.tensor(skeleton.offsets, dtype=torch.float32))
@@ -111,7 +128,9 @@ class MotionVAE(nn.Module):
     def from_preset(cls, preset: str, skeleton: Skeleton, stats: Dict[str, np.ndarray], **overrides) -> "MotionVAE":
         if preset not in VAE_PRESETS:
             raise NinbValueError(f"preset: expected one of {sorted(VAE_PRESETS)}, got {preset!r}")
-        cfg = VAEConfig(n_joints=skeleton.n_joints, n_contacts=len(skeleton.foot_joints()), **{**VAE_PRESETS[preset], **overrides})
+        fields = {**VAE_PRESETS[preset], **overrides}
+        config_class = ARCHITECTURES[fields.pop("architecture", "inr")][0]
+        cfg = config_class(n_joints=skeleton.n_joints, n_contacts=len(skeleton.foot_joints()), **fields)
         return cls(cfg, skeleton, stats)
 
     @property
@@ -268,7 +287,7 @@ class MotionVAE(nn.Module):
         d = resolve_model_dir(name_or_dir, "vae")
         doc, files = load_checkpoint(d, VAE_KIND)
         try:
-            cfg = VAEConfig.from_dict(_config_of_format(doc, d))
+            cfg = _config_of(doc, d)
             sk = Skeleton.from_dict(doc["meta"]["skeleton"])
             st = files["vae_stats"]
             model = cls(cfg, sk, {k: st[k].numpy() for k in ("local_mean", "local_std", "global_mean", "global_std")},
@@ -278,6 +297,18 @@ class MotionVAE(nn.Module):
         load_state(model.net, files["vae"], str(d))
         model.eval()
         return model
+
+
+def _config_of(doc: dict, where: Path):
+    """The VAE config of a checkpoint document: an ablation architecture's, or the INR's of any format."""
+    raw = doc.get("config")
+    arch = raw.get("architecture", "inr") if isinstance(raw, dict) else "inr"
+    if arch not in ARCHITECTURES:
+        raise CheckpointError(f"{where / 'config.json'}: config.architecture: {arch!r} is not one of "
+                              f"{', '.join(ARCHITECTURES)}")
+    if arch != "inr":
+        return ARCHITECTURES[arch][0].from_dict(raw)
+    return VAEConfig.from_dict(_config_of_format(doc, where))
 
 
 def _config_of_format(doc: dict, where: Path) -> dict:

@@ -53,7 +53,7 @@ from ..guidance.conditioning import (batch_from_features, key_feature_dim, key_f
                                      root_position_channels)
 from ..models.dit import DIT_PRESETS, dit_from_preset, load_dit, save_dit
 from ..ops.geometry import quat_to_matrix, sixd_to_matrix
-from ..models.vae import MotionVAE
+from ..models.vae import MotionVAE, architecture_of
 
 __all__ = ["LDMTrainConfig", "train_ldm", "ldm_losses", "sample_training_masks", "precompute_latents", "placed_batch", "optimizer_step"]
 
@@ -120,6 +120,7 @@ def precompute_latents(vae: MotionVAE, ds: WindowDataset, batch: int = 256) -> D
     hip positions and ``valid`` counts to place the window per step (:func:`placed_batch`)."""
     hips = list(vae.skeleton.hip_pair())
     dev = vae.offsets.device
+    inr = architecture_of(vae.config) == "inr"
     parts: Dict[str, list] = {k: [] for k in ("mu_l", "pos", "rot6", "root_orient", "root_pos", "hips", "valid")}
     for i in range(0, len(ds), batch):
         sel = torch.arange(i, min(i + batch, len(ds)))
@@ -128,7 +129,8 @@ def precompute_latents(vae: MotionVAE, ds: WindowDataset, batch: int = 256) -> D
         f = vae.features(quat_to_matrix(q), r)
         lx, _ = vae.normalized_inputs(f)
         b, t = q.shape[:2]
-        parts["mu_l"].append(vae.net.local_encoder(lx)[0])
+        # the INR's local latent does not depend on the placement; other encoders read both at once
+        parts["mu_l"].append(vae.net.local_encoder(lx)[0] if inr else lx.float())
         parts["pos"].append(f["pos"].reshape(b, t, -1).float())
         parts["rot6"].append(f["rot6"].reshape(b, t, -1).float())
         parts["root_orient"].append(f["root_orient"].float())
@@ -148,8 +150,11 @@ def placed_batch(vae: MotionVAE, c: Dict[str, torch.Tensor], frames: torch.Tenso
     g, pos = g.to(dev), pos.to(dev)
     gx = ((g - vae.global_mean) / vae.global_std).float()
     with torch.no_grad():
-        mu_g = vae.net.global_encoder(gx)[0]
-    z0 = vae.normalize_latent(torch.cat([c["mu_l"].to(dev), mu_g], -1))
+        if architecture_of(vae.config) == "inr":
+            z = torch.cat([c["mu_l"].to(dev), vae.net.global_encoder(gx)[0]], -1)
+        else:  # ``mu_l`` holds the normalised local features (precompute_latents)
+            z = vae.net.encode(c["mu_l"].to(dev), gx)[0]
+    z0 = vae.normalize_latent(z)
     raw = torch.cat([c["pos"].to(dev), c["rot6"].to(dev), g[..., :6], pos], dim=-1)
     return z0, raw
 

@@ -2,8 +2,8 @@
 
     ninb package --vae runs/vae/best --dit runs/ldm/best --data cache/bandai --out models/mine \\
         [--guidance guidance.json] [--cfg img=0.8]
-    # the motion-space baselines (condmdi, tst), into an existing folder
-    ninb package --condmdi runs/condmdi/best --tst runs/tst/best --out models/mine
+    # the baselines with models of their own (condmdi, tst, mmm), into an existing folder
+    ninb package --condmdi runs/condmdi/best --tst runs/tst/best --mmm runs/mmm/best --out models/mine
     # a distilled student of the folder's DiT (ninb train distill), the default sampler from then on
     ninb package --student runs/student/best --out models/mine
 
@@ -55,10 +55,13 @@ def _ship(src, dst: Path, kind: str) -> None:
 
 
 def add_frame_models(out, runs: dict, overwrite: bool = False) -> Path:
-    """Ship trained motion-space baselines (``{"condmdi": run_dir, "tst": run_dir}``) into the model
-    folder ``out`` (which must hold a model already), as ``out/condmdi``, ``out/tst``."""
-    from ..models.frames import FRAME_KINDS
+    """Ship trained baselines (``{"condmdi": run_dir, "tst": run_dir, "mmm": run_dir}``) into the model
+    folder ``out`` (which must hold a model already), as ``out/condmdi``, ``out/tst``, ``out/mmm``."""
+    from ..models.frames import FRAME_KINDS as MOTION_KINDS
+    from ..models.mmm import MMM_KIND
+    from ..models.vae import VAE_KIND
 
+    FRAME_KINDS = {**MOTION_KINDS, "mmm": MMM_KIND}
     out = Path(out)
     if not (out / "model.json").is_file():
         raise NinbError(f"--out: {out} holds no model (model.json); package the VAE and DiT first")
@@ -72,6 +75,8 @@ def add_frame_models(out, runs: dict, overwrite: bool = False) -> Path:
         if (out / k).exists():
             shutil.rmtree(out / k)
         _ship(src, out / k, FRAME_KINDS[k])
+        if k == "mmm":  # its tokenizer
+            _ship(Path(src) / "vq", out / k / "vq", VAE_KIND)
     return out
 
 
@@ -157,6 +162,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", help="the prepared dataset the model was trained on (model card, demo poses)")
     p.add_argument("--condmdi", help="a trained condmdi checkpoint to ship as OUT/condmdi")
     p.add_argument("--tst", help="a trained tst checkpoint to ship as OUT/tst")
+    p.add_argument("--mmm", help="a `ninb train mmm` run's best/ (with its vq/) to ship as OUT/mmm")
     p.add_argument("--student", help="a `ninb train distill` run's best/ to ship as OUT/student, the default sampler")
     p.add_argument("--out", required=True, help="the model folder")
     p.add_argument("--guidance", default=None, help="JSON file of GuidanceConfig defaults")
@@ -168,11 +174,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(a: argparse.Namespace) -> int:
     """``ninb package``; a :class:`NinbError` for bad arguments."""
     core = [a.vae, a.dit, a.data]
-    frames = {k: v for k, v in (("condmdi", a.condmdi), ("tst", a.tst)) if v}
+    frames = {k: v for k, v in (("condmdi", a.condmdi), ("tst", a.tst), ("mmm", a.mmm)) if v}
     if any(core) and not all(core):
         raise NinbError("--vae, --dit and --data go together")
     if not any(core) and not frames and not a.student:
-        raise NinbError("nothing to package: give --vae/--dit/--data, --condmdi/--tst and/or --student")
+        raise NinbError("nothing to package: give --vae/--dit/--data, --condmdi/--tst/--mmm and/or --student")
     cfg = parse_cfg(a.cfg)
     if all(core):
         try:

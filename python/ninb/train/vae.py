@@ -51,7 +51,7 @@ from ..errors import CheckpointError, NinbError
 from .._training import Timer, config_difference, draw_windows, load_optimizer, lr_at, make_logger, progress_fraction, save_optimizer
 from .._config import SEED_MAX, StrictConfig, option
 from ..data.windows import WindowDataset
-from ..models.vae import VAE_PRESETS, MotionVAE
+from ..models.vae import VAE_PRESETS, MotionVAE, architecture_of
 from ..ops.fk import positions_from_global
 from ..ops.geometry import geodesic_angle, sixd_to_matrix
 from .vae_data import (_placement_frames, _take, latent_statistics, place_batch,  # noqa: F401
@@ -95,6 +95,8 @@ class VAETrainConfig(StrictConfig):
     w_root_acc: float = option(1.0, lo=0.0)
     kl_weight: float = option(1e-5, lo=0.0)
     kl_warmup: float = option(0.2, lo=0.0, hi=1.0)
+    # VQ-VAE presets: weight of the commitment loss (MMM's 0.02; the codebook follows by EMA)
+    w_commit: float = option(0.02, lo=0.0)
     # with ``init``: train the decoder only. The encoder, its input statistics and the latent
     # statistics stay those of ``init``, so the latents a DiT was trained on keep their meaning
     decoder_only: bool = False
@@ -137,12 +139,17 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
     all frames. Frames at or past a window's ``valid`` count contribute nothing. With
     ``sample``, the latent is drawn with ``noise`` (B, D) standard normal (default: drawn from
     ``generator``)."""
-    mu, logvar = model.net.encode(f["lx"], f["gx"])
-    if sample:
-        eps = torch.randn(mu.shape, generator=generator) if noise is None else noise
-        z = mu + eps.to(mu.device) * (0.5 * logvar).exp()
+    if architecture_of(model.config) == "vq":  # a point latent: the commitment loss instead of the KL
+        z, commit, _ = model.net.quantize(model.net.encode_continuous(f["lx"], f["gx"]))
+        mu, logvar = z, None
     else:
-        z = mu
+        mu, logvar = model.net.encode(f["lx"], f["gx"])
+        commit = mu.new_zeros(())
+        if sample:
+            eps = torch.randn(mu.shape, generator=generator) if noise is None else noise
+            z = mu + eps.to(mu.device) * (0.5 * logvar).exp()
+        else:
+            z = mu
     b, t = f["lx"].shape[:2]
     if frames is None:
         frames = torch.arange(t, device=mu.device).expand(b, -1)
@@ -184,7 +191,7 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
         whole = (m3.unfold(1, span, 1).amin(-1) > 0).float()  # spans inside the real frames
         return _masked_mean((span_jerk(p_pos) - span_jerk(g_pos)).abs(), whole)
 
-    kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
+    kl = mu.new_zeros(()) if logvar is None else 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1).mean()
     return {
         "rot": _masked_mean(geodesic_angle(p_glob[:, :, 1:], g_glob[:, :, 1:]), m),
         "ori": _masked_mean(geodesic_angle(p_root, g_root), m),
@@ -197,6 +204,7 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
         "root_vel": _masked_mean((d1(p_trans) - d1(g_trans)).abs(), m1),
         "root_acc": _masked_mean((d2(p_trans) - d2(g_trans)).abs(), m2),
         "kl": kl,
+        "commit": commit,
         # metric-style errors for logs: mean L2 in metres over real frames
         "pos_l2": _masked_mean((p_pos - g_pos).norm(dim=-1), m).detach(),
         "trans_l2": _masked_mean((p_trans - g_trans).norm(dim=-1), m).detach(),
@@ -206,7 +214,8 @@ def vae_losses(model: MotionVAE, f: Dict[str, torch.Tensor], cfg: VAETrainConfig
 def _total(l: Dict[str, torch.Tensor], cfg: VAETrainConfig, kl_w: float) -> torch.Tensor:
     return (cfg.w_rot * l["rot"] + cfg.w_ori * l["ori"] + cfg.w_pos * l["pos"] + cfg.w_trans * l["trans"]
             + cfg.w_contact * l["contact"] + cfg.w_vel * l["vel"] + cfg.w_acc * l["acc"]
-            + cfg.w_detail * l["detail"] + cfg.w_root_vel * l["root_vel"] + cfg.w_root_acc * l["root_acc"] + kl_w * l["kl"])
+            + cfg.w_detail * l["detail"] + cfg.w_root_vel * l["root_vel"] + cfg.w_root_acc * l["root_acc"] + kl_w * l["kl"]
+            + cfg.w_commit * l["commit"])
 
 
 @torch.no_grad()
@@ -244,6 +253,8 @@ def train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool = False, prog
     process group (:func:`ninb.distributed.session`) and takes ``cfg.batch`` windows of each step."""
     if cfg.decoder_only and init is None:
         raise NinbError("--decoder-only needs --init: it trains the decoder of a kept VAE")
+    if VAE_PRESETS[cfg.preset].get("architecture", "inr") != "inr" and (cfg.bandwidth is not None or cfg.decoder_only):
+        raise NinbError(f"--preset {cfg.preset}: --bandwidth and --decoder-only apply to the INR presets only")
     with session(device) as ranks:
         return _train_vae(data_dir, out_dir, cfg, resume, progress, ranks, init)
 
@@ -254,6 +265,11 @@ def _initial_vae(init, cfg: VAETrainConfig, train: WindowDataset) -> MotionVAE:
         model = MotionVAE.from_pretrained(init)
     except NinbError as e:
         raise CheckpointError(f"--init: {e}") from None
+    if architecture_of(model.config) != "inr":
+        diff = config_difference(model.config.to_dict(), _preset_vae(cfg, train).config.to_dict())
+        if diff:
+            raise CheckpointError(f"--init: {init} is a different VAE: {diff}")
+        return model
     bands = model.config.bandwidth if cfg.bandwidth is None else cfg.bandwidth
     if bands < model.config.bandwidth:
         raise CheckpointError(f"--bandwidth: {bands} is fewer bands than --init's {model.config.bandwidth}; "
@@ -301,12 +317,12 @@ def _train_vae(data_dir, out_dir, cfg: VAETrainConfig, resume: bool, progress: b
     file_scale = float(train.manifest.get("file_scale", 1.0))
     last: Optional[MotionVAE] = MotionVAE.from_pretrained(out / "last") if resuming else None
     # the bands of the run being resumed, else the asked ones, else init's, else the preset's
-    bands = (last.config.bandwidth if last is not None else cfg.bandwidth if cfg.bandwidth is not None
-             else start.config.bandwidth if start is not None else None)
+    bands = (getattr(last.config, "bandwidth", None) if last is not None else cfg.bandwidth if cfg.bandwidth is not None
+             else getattr(start.config, "bandwidth", None) if start is not None else None)
     model = _preset_vae(cfg, train, bands)
     if start is not None:  # weights and every statistic buffer
         state = start.state_dict()
-        if start.config.bandwidth != model.config.bandwidth:
+        if getattr(start.config, "bandwidth", None) != getattr(model.config, "bandwidth", None):
             state = model.net.widened_state(state, start.config.bandwidth)
         model.load_state_dict(state)
         log.info(f"started from {init}" + (" (decoder only)" if cfg.decoder_only else ""))
