@@ -195,3 +195,14 @@ def test_bad_representation_inputs_are_named(runs, tmp_path):
     from ninb.train.vae import VAETrainConfig, train_vae
     with pytest.raises(NinbError, match="--preset vq-tiny: --bandwidth"):
         train_vae(runs["root"] / "data", tmp_path / "v", VAETrainConfig(preset="vq-tiny", bandwidth=8))
+
+
+@needs_data
+def test_the_export_names_a_latent_it_does_not_take(runs, tmp_path):
+    import ninb
+    from ninb.errors import NinbValueError
+    from ninb.export.onnx_export import export_onnx
+
+    with pytest.raises(NinbValueError, match="the export takes INR models; this one's VAE is a vq VAE"):
+        export_onnx(ninb.InBetweener.from_pretrained(runs["vq"]), tmp_path / "x")
+    assert not (tmp_path / "x").exists()

@@ -213,6 +213,11 @@ def export_onnx(pipe: Any, out_dir: Union[str, os.PathLike], steps: Optional[int
     """
     from .._checks import check_float, check_int
 
+    from ..models.vae import architecture_of
+
+    if architecture_of(pipe.vae.config) != "inr":
+        raise NinbValueError(f"model: the export takes INR models; this one's VAE is a "
+                             f"{architecture_of(pipe.vae.config)} VAE (docs/representations.md)")
     if check_int(opset, "opset") not in OPSETS:
         raise NinbValueError(f"opset: expected one of {', '.join(map(str, OPSETS))}, got {opset}")
     steps = check_int(default_steps(pipe) if steps is None else steps, "steps", 1, pipe.schedule.num_steps)
