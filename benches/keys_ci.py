@@ -43,8 +43,8 @@ def load(run: str, setting: str, method: str, variant: str) -> dict:
 def main() -> None:
     ap = run_pair_parser(__doc__.splitlines()[0])
     ap.add_argument("--method-b", default=None, help="the second run's method (default: --method)")
-    ap.add_argument("--variant", default="paper", choices=("paper", "refine"))
-    ap.add_argument("--variant-b", default=None, choices=("paper", "refine"), help="the second run's (default: --variant)")
+    ap.add_argument("--variant", default="paper", choices=("paper", "refine", "default"))
+    ap.add_argument("--variant-b", default=None, choices=("paper", "refine", "default"), help="the second run's (default: --variant)")
     a = parse_run_pair(ap)
     specs = [(a.method, a.variant), (a.method_b or a.method, a.variant_b or a.variant)]
     rows = [load(r, a.setting, *spec) for r, spec in zip(a.runs, specs)]
