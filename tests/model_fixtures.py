@@ -132,6 +132,25 @@ def build_tiny_model(directory: Path, seed: int = 0) -> Path:
     return directory
 
 
+def prepare_fixture_dataset(root: Path, padded_tail: bool = False) -> Path:
+    """``root/data``: a prepared dataset of two fixture clips, each under three style names (and, with
+    ``padded_tail``, a short run clip whose window has a padded tail), split 34/33/33 %."""
+    import shutil
+
+    from ninb.data.prepare import PrepareConfig, prepare_dataset
+
+    src = root / "src"
+    src.mkdir()
+    for f in ("dataset-2_walk_normal_003.bvh", "dataset-2_wave-left-hand_normal_002.bvh"):
+        content = f.split("_")[1]
+        for k, s in enumerate(("normal", "happy", "angry")):
+            shutil.copy(require_fixture(fixture(f)), src / f"dataset-2_{content}_{s}_{k:03d}.bvh")
+    if padded_tail:
+        shutil.copy(require_fixture(fixture("dataset-2_run_normal_001.bvh")), src / "dataset-2_run_normal_001.bvh")
+    prepare_dataset(src, root / "data", PrepareConfig(split=(0.34, 0.33, 0.33)), progress=False)
+    return root / "data"
+
+
 # settings that keep every method to a fraction of a second on the tiny model
 STEPS = 5
 FAST = dict(dno_steps=2, dno_ode_steps=2, lo_steps=3)

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from data_paths import fixture, needs_data
+from model_fixtures import prepare_fixture_dataset
 from ninb.errors import CheckpointError, KeyframeError, NinbError
 from ninb.models.mld_vae import MLDConfig, MLDVAENet
 from ninb.models.mmm import MaskedCodeTransformer, MMMConfig, fill_codes
@@ -106,7 +107,6 @@ def test_fill_codes_keeps_the_known_codes_and_fills_every_other():
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    from ninb.data.prepare import PrepareConfig, prepare_dataset
     from ninb.train.ldm import LDMTrainConfig, train_ldm
     from ninb.train.mmm import MMMTrainConfig, train_mmm
     from ninb.train.package import add_frame_models, package_model
@@ -116,13 +116,7 @@ def runs(tmp_path_factory):
         pytest.skip("BVH fixtures not found (set NINB_DATA)")
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("rep")
-    src = root / "src"
-    src.mkdir()
-    for f in ("dataset-2_walk_normal_003.bvh", "dataset-2_wave-left-hand_normal_002.bvh"):
-        content = f.split("_")[1]
-        for k, s in enumerate(("normal", "happy", "angry")):
-            shutil.copy(fixture(f), src / f"dataset-2_{content}_{s}_{k:03d}.bvh")
-    prepare_dataset(src, root / "data", PrepareConfig(split=(0.34, 0.33, 0.33)), progress=False)
+    prepare_fixture_dataset(root)
     out = {}
     for arch in ("mld", "vq"):
         train_vae(root / "data", root / arch, VAETrainConfig(preset=f"{arch}-tiny", max_steps=6, eval_every=3, batch=8,

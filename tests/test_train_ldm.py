@@ -4,14 +4,13 @@ placement as ``inbetween``, and a resumable run end to end."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 import torch
 
-from data_paths import fixture, needs_data
-from ninb.data.prepare import PrepareConfig, prepare_dataset
+from data_paths import needs_data
+from model_fixtures import prepare_fixture_dataset
 from ninb.data.windows import WindowDataset
 from ninb.errors import CheckpointError
 from ninb.guidance.conditioning import raw_key_features
@@ -29,14 +28,7 @@ pytestmark = needs_data
 def run(tmp_path_factory):
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("ldm")
-    src = root / "src"
-    src.mkdir()
-    for f in ("dataset-2_walk_normal_003.bvh", "dataset-2_wave-left-hand_normal_002.bvh"):
-        content = f.split("_")[1]
-        for k, s in enumerate(("normal", "happy", "angry")):
-            shutil.copy(fixture(f), src / f"dataset-2_{content}_{s}_{k:03d}.bvh")
-    shutil.copy(fixture("dataset-2_run_normal_001.bvh"), src / "dataset-2_run_normal_001.bvh")  # padded tail
-    prepare_dataset(src, root / "data", PrepareConfig(split=(0.34, 0.33, 0.33)), progress=False)
+    prepare_fixture_dataset(root, padded_tail=True)
     train_vae(root / "data", root / "vae", VAETrainConfig(preset="tiny", max_steps=3, eval_every=2, batch=8, crop=32,
                                                            threads=1), progress=False)
     return root

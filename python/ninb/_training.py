@@ -14,11 +14,12 @@ from typing import Callable, Dict, Optional
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
+from tqdm import tqdm
 
 from .errors import CheckpointError
 
 __all__ = ["make_logger", "save_optimizer", "load_optimizer", "lr_at", "progress_fraction", "next_lr", "Timer",
-           "config_difference", "draw_windows"]
+           "config_difference", "draw_windows", "run_single_process"]
 
 
 def make_logger(out_dir: Path, name: str, write: bool = True) -> logging.Logger:
@@ -128,3 +129,48 @@ def config_difference(theirs: dict, mine: dict) -> str:
     what an ``--init`` checkpoint's error names."""
     return ", ".join(f"{k} {theirs.get(k)} (here {mine.get(k)})" for k in sorted(set(mine) | set(theirs))
                      if mine.get(k) != theirs.get(k))
+
+
+def run_single_process(opt: torch.optim.Optimizer, cfg, params, loss_of: Callable[[], Dict[str, torch.Tensor]],
+                       evaluate: Callable[[], float], checkpoint: Callable[[str, int, Optional[dict]], None],
+                       log: logging.Logger, desc: str, progress: bool, step: int = 0, offset: float = 0.0,
+                       best: float = float("inf")) -> Dict[str, float]:
+    """The loop of a single-process trainer (the motion-space baselines, MMM): until ``cfg``'s budget
+    (``minutes``, ``max_steps``) is spent, a step of ``loss_of()["total"]`` (``params``' gradient norm
+    clipped at 1); every ``cfg.eval_every`` steps ``evaluate()``, with ``checkpoint("best", step, None)``
+    on a new best; every ``cfg.checkpoint_minutes`` ``checkpoint("last", step, state)``, the state a
+    resume reads. Starts at ``step`` with ``offset`` seconds spent (a resume) and ends with a last
+    evaluation and both checkpoints. Returns the best validation loss, steps and seconds."""
+    params = list(params)  # clipped at every step: not a one-pass iterator
+    budget = cfg.minutes * 60
+    timer = Timer(offset)
+    last_ckpt = time.time()
+    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc=desc, initial=int(offset))
+    while next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget) is not None:
+        terms = loss_of()
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        step += 1
+        if step % cfg.log_every == 0:
+            log.info(f"step {step} " + " ".join(f"{k} {float(v.detach()):.4f}" for k, v in terms.items()))
+        if step % cfg.eval_every == 0:
+            v = evaluate()
+            log.info(f"step {step} val {v:.4f}")
+            if v < best:
+                best = v
+                checkpoint("best", step, None)
+        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
+            checkpoint("last", step, {"step": step, "elapsed": timer.elapsed, "best": best})
+            last_ckpt = time.time()
+        bar.n = min(int(timer.elapsed), int(budget))
+        bar.refresh()
+    bar.close()
+    v = evaluate()
+    if v < best or best == float("inf"):
+        best = min(best, v)
+        checkpoint("best", step, None)
+    checkpoint("last", step, {"step": step, "elapsed": timer.elapsed, "best": best})
+    log.info(f"done: step {step}, best val {best:.4f}, {timer.elapsed:.0f} s")
+    return {"val_loss": best, "steps": step, "seconds": timer.elapsed}

@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import Dict, Optional
 
 import torch
-from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, load_optimizer, make_logger, next_lr, save_optimizer
+from .._training import load_optimizer, make_logger, run_single_process, save_optimizer
 from ..data.placing import draw_key_masks, first_key_frames, place_globals
 from ..data.windows import WindowDataset
 from ..diffusion import NoiseSchedule
@@ -183,44 +182,16 @@ def train_frame_model(kind: str, data_dir, out_dir, cfg: FrameTrainConfig, resum
         model.train()
         return tot / max(n, 1)
 
-    def checkpoint(name: str, extra: Optional[dict] = None) -> None:
-        save_frame_model(model, out / name, meta={**meta_doc, "step": step}, schedule=sched_doc)
+    def checkpoint(name: str, at: int, extra: Optional[dict]) -> None:
+        save_frame_model(model, out / name, meta={**meta_doc, "step": at}, schedule=sched_doc)
         if extra is not None:
             save_optimizer(opt, out / name / "optimizer.safetensors", extra)
 
-    budget = cfg.minutes * 60
-    timer = Timer(offset)
-    last_ckpt = time.time()
-    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc=f"train {kind}", initial=int(offset))
-    model.train()
-    while True:
-        if next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget) is None:
-            break
+    def loss_of() -> Dict[str, torch.Tensor]:
         idx = torch.randint(0, n_train, (cfg.batch,), generator=gen)
-        l = frame_losses(model, _take(c_train, idx), cfg, gen, schedule, sk)
-        opt.zero_grad(set_to_none=True)
-        l["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        step += 1
-        if step % cfg.log_every == 0:
-            log.info(f"step {step} " + " ".join(f"{k} {float(v.detach()):.4f}" for k, v in l.items()))
-        if step % cfg.eval_every == 0:
-            v = evaluate()
-            log.info(f"step {step} val {v:.4f}")
-            if v < best:
-                best = v
-                checkpoint("best")
-        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
-            checkpoint("last", {"step": step, "elapsed": timer.elapsed, "best": best})
-            last_ckpt = time.time()
-        bar.n = min(int(timer.elapsed), int(budget))
-        bar.refresh()
-    bar.close()
-    v = evaluate()
-    if v < best or not (out / "best" / "config.json").is_file():
-        best = min(best, v)
-        checkpoint("best")
-    checkpoint("last", {"step": step, "elapsed": timer.elapsed, "best": best})
-    log.info(f"done: step {step}, best val {best:.4f}, {timer.elapsed:.0f} s")
-    return {"val_loss": best, "steps": step, "seconds": timer.elapsed, "params": n_params}
+        return frame_losses(model, _take(c_train, idx), cfg, gen, schedule, sk)
+
+    model.train()
+    res = run_single_process(opt, cfg, model.parameters(), loss_of, evaluate, checkpoint, log, f"train {kind}",
+                             progress, step, offset, best)
+    return {**res, "params": n_params}

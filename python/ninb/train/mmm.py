@@ -15,17 +15,15 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, Optional
 
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from .._config import SEED_MAX, StrictConfig, option
-from .._training import Timer, load_optimizer, make_logger, next_lr, save_optimizer
+from .._training import load_optimizer, make_logger, run_single_process, save_optimizer
 from ..data.windows import WindowDataset
 from ..errors import CheckpointError, NinbError
 from ..models.mmm import MMM, MMM_PRESETS, load_mmm, save_mmm
@@ -125,44 +123,18 @@ def train_mmm(data_dir, vq_dir, out_dir, cfg: MMMTrainConfig, resume: bool = Fal
         model.transformer.train()
         return v
 
-    def checkpoint(name: str, extra: Optional[dict] = None) -> None:
-        save_mmm(model, out / name, meta={"step": step, "data": str(data_dir), "train_config": asdict(cfg)})
+    def checkpoint(name: str, at: int, extra: Optional[dict]) -> None:
+        save_mmm(model, out / name, meta={"step": at, "data": str(data_dir), "train_config": asdict(cfg)})
         if extra is not None:
             save_optimizer(opt, out / name / "optimizer.safetensors", extra)
 
-    budget = cfg.minutes * 60
-    timer = Timer(offset)
-    last_ckpt = time.time()
-    bar = tqdm(total=int(budget), disable=not progress, unit="s", desc="train mmm", initial=int(offset))
-    model.transformer.train()
-    while next_lr(opt, cfg.lr, step, cfg.max_steps, timer.elapsed, budget) is not None:
+    def loss_of() -> Dict[str, torch.Tensor]:
         idx = torch.randint(0, len(train), (cfg.batch,), generator=gen)
         f = _take(c_train, idx)
         codes = _codes(model.vq, place_batch(model.vq, f, _placement_frames(f, cfg, gen)))
-        loss = mmm_loss(model, codes, gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.transformer.parameters(), 1.0)
-        opt.step()
-        step += 1
-        if step % cfg.log_every == 0:
-            log.info(f"step {step} loss {float(loss):.4f}")
-        if step % cfg.eval_every == 0:
-            v = evaluate()
-            log.info(f"step {step} val {v:.4f}")
-            if v < best:
-                best = v
-                checkpoint("best")
-        if time.time() - last_ckpt > cfg.checkpoint_minutes * 60:
-            checkpoint("last", {"step": step, "elapsed": timer.elapsed, "best": best})
-            last_ckpt = time.time()
-        bar.n = min(int(timer.elapsed), int(budget))
-        bar.refresh()
-    bar.close()
-    v = evaluate()
-    if v < best or not (out / "best" / "config.json").is_file():
-        best = min(best, v)
-        checkpoint("best")
-    checkpoint("last", {"step": step, "elapsed": timer.elapsed, "best": best})
-    log.info(f"done: step {step}, best val {best:.4f}, {timer.elapsed:.0f} s")
-    return {"val_loss": best, "steps": step, "seconds": timer.elapsed, "params": n_params}
+        return {"total": mmm_loss(model, codes, gen)}
+
+    model.transformer.train()
+    res = run_single_process(opt, cfg, model.transformer.parameters(), loss_of, evaluate, checkpoint, log,
+                             "train mmm", progress, step, offset, best)
+    return {**res, "params": n_params}
