@@ -115,6 +115,7 @@ def main() -> None:
     ap.add_argument("--settings", nargs="+", default=["random5", "startend8"])
     ap.add_argument("--baseline", default=None)
     ap.add_argument("--evaluator", default=str(Path(__file__).resolve().parents[1] / "python/ninb/weights/bandai-small/evaluator"))
+    ap.add_argument("--halves", type=int, default=200, help="random halves of the FID/KID intervals")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", action="store_true", help="print the tables as markdown after the JSON")
     a = ap.parse_args()
@@ -123,7 +124,7 @@ def main() -> None:
     if baseline not in [r[0] for r in rows]:
         raise SystemExit(f"--baseline {baseline}: not a row name")
     ref = load_reference(a.evaluator)
-    out = {"baseline": baseline, "settings": {s: table(rows, s, ref, baseline) for s in a.settings}}
+    out = {"baseline": baseline, "settings": {s: table(rows, s, ref, baseline, halves=a.halves) for s in a.settings}}
     emit(out, a.json)
     if a.markdown:
         print(markdown(out))
