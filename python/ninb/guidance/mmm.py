@@ -42,8 +42,7 @@ def run_mmm(run) -> Tuple[torch.Tensor, torch.Tensor]:
     vq = model.vq
     with torch.no_grad():
         lx, gx = vq.normalized_inputs(vq.features(quat_to_matrix(kb.local_rot), kb.root_pos))
-        idx = vq.net.quantizer.indices(vq.net.encode_continuous(lx, gx).reshape(-1, vq.config.code_dim))
-        idx = idx.reshape(kb.batch, -1)
+        idx = vq.net.codes(lx, gx)
         known = known_codes(kb.mask.bool(), model.frames_per_code)
         gens = run.generator
         if gens is None or isinstance(gens, torch.Generator):

@@ -179,6 +179,12 @@ class VQVAENet(nn.Module):
         z, _, _ = self.quantize(self.encode_continuous(local_x, global_x))
         return z, torch.full_like(z, POINT_LOGVAR)
 
+    def codes(self, local_x: torch.Tensor, global_x: torch.Tensor) -> torch.Tensor:
+        """Normalised features (B, T, ...) -> the nearest code index of each position (B, P)."""
+        z_e = self.encode_continuous(local_x, global_x)
+        b, p, c = z_e.shape
+        return self.quantizer.indices(z_e.reshape(b * p, c)).reshape(b, p)
+
     def codes_to_latent(self, idx: torch.Tensor) -> torch.Tensor:
         """Code indices (B, P) -> latents (B, P*C)."""
         return self.quantizer.lookup(idx).reshape(idx.shape[0], -1)

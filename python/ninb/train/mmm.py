@@ -57,9 +57,7 @@ class MMMTrainConfig(StrictConfig):
 
 @torch.no_grad()
 def _codes(vq: MotionVAE, f: Dict[str, torch.Tensor]) -> torch.Tensor:
-    z_e = vq.net.encode_continuous(f["lx"], f["gx"])
-    b, p, c = z_e.shape
-    return vq.net.quantizer.indices(z_e.reshape(b * p, c)).reshape(b, p)
+    return vq.net.codes(f["lx"], f["gx"])
 
 
 def mmm_loss(model: MMM, codes: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
